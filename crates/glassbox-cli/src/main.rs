@@ -1,0 +1,67 @@
+//! `glassbox`: the command-line front end. The library never prints; this binary formats output,
+//! writes files and reports errors.
+
+mod bench;
+mod demo;
+mod track;
+mod validate;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// White-box adaptive nonlinear MPC for race cars.
+#[derive(Parser)]
+#[command(name = "glassbox", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the default job on the built-in track and write its report to `out/demo`.
+    Demo(demo::Args),
+    /// Re-simulate a recorded trajectory step by step and compare with the record.
+    Validate(validate::Args),
+    /// Inspect and plot race tracks.
+    #[command(subcommand)]
+    Track(track::Command),
+    /// Benchmarks that print JSON.
+    #[command(subcommand)]
+    Bench(bench::Command),
+}
+
+/// The error of a command: a message for the user (already naming the file, field or value).
+pub type CmdResult = Result<(), String>;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Demo(a) => demo::run(a),
+        Command::Validate(a) => validate::run(a),
+        Command::Track(c) => track::run(c),
+        Command::Bench(c) => bench::run(c),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Prints a serialisable value as pretty JSON on stdout.
+pub fn print_json<T: serde::Serialize>(value: &T) -> CmdResult {
+    let s = serde_json::to_string_pretty(value).map_err(|e| format!("cannot serialise output: {e}"))?;
+    println!("{s}");
+    Ok(())
+}
+
+/// Writes a file, creating its folder; the error names the path.
+pub fn write_file(path: &std::path::Path, contents: &str) -> CmdResult {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    std::fs::write(path, contents).map_err(|e| format!("{}: {e}", path.display()))
+}

@@ -1,0 +1,24 @@
+//! glassbox: a white-box adaptive nonlinear MPC for race cars.
+//!
+//! A library of regime-specific specialist models is blended on the simplex with weights estimated
+//! online by a small QP (the Governor); the blended dynamics drive an NMPC. The blended model stays
+//! an explicit symbolic graph ([`sx`]), so every derivative the solver uses can be traced to the
+//! specialists that make it up.
+//!
+//! Modules:
+//! * [`vehicle`]: the dynamic single-track model (generic over [`sx::Scalar`]), parameter sets,
+//!   regimes and integrators;
+//! * [`track`]: race tracks, their smooth arc-length parametrisation, projection and the NMPC
+//!   reference;
+//! * [`reference`]: recorded closed-loop trajectories and their re-simulation;
+//! * [`svg`]: minimal SVG figures (the library writes strings; the CLI writes files).
+//!
+//! The library never prints.
+
+pub mod error;
+pub mod reference;
+pub mod svg;
+pub mod track;
+pub mod vehicle;
+
+pub use error::{Error, Result};
