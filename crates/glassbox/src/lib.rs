@@ -11,12 +11,18 @@
 //! * [`track`]: race tracks, their smooth arc-length parametrisation, projection and the NMPC
 //!   reference;
 //! * [`reference`]: recorded closed-loop trajectories and their re-simulation;
+//! * [`specialist`]: specialist models (the MLP, generic over the scalar);
+//! * [`rng`]: a small deterministic random number generator;
+//! * [`bench`]: benchmark routines (the CLI prints their results);
 //! * [`svg`]: minimal SVG figures (the library writes strings; the CLI writes files).
 //!
 //! The library never prints.
 
+pub mod bench;
 pub mod error;
 pub mod reference;
+pub mod rng;
+pub mod specialist;
 pub mod svg;
 pub mod track;
 pub mod vehicle;

@@ -1,0 +1,277 @@
+//! Benchmark routines. They return numbers; the CLI prints them as JSON.
+//!
+//! Timings are wall-clock per call over many runs, reported as median, min and max: the machine is
+//! shared and noisy, so compare medians and ratios to a baseline measured in the same process.
+
+use crate::specialist::Mlp;
+use serde::Serialize;
+use std::time::Instant;
+use sx::{Function, Gate, Graph, Sx, LANES};
+
+/// Median, min and max of repeated timings, microseconds.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Timing {
+    pub median_us: f64,
+    pub min_us: f64,
+    pub max_us: f64,
+    pub runs: usize,
+}
+
+/// Times `f` over `runs` calls (after `runs / 10 + 1` warm-up calls).
+pub fn time(runs: usize, mut f: impl FnMut()) -> Timing {
+    for _ in 0..runs / 10 + 1 {
+        f();
+    }
+    let mut t: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    Timing { median_us: t[t.len() / 2], min_us: t[0], max_us: t[t.len() - 1], runs: t.len() }
+}
+
+/// Architecture of the benchmark ensemble: 5 -> 64 -> 64 -> 64 -> 3, tanh.
+pub const MLP_SIZES: [usize; 5] = [5, 64, 64, 64, 3];
+/// Specialists in the ensemble.
+pub const N_SPECIALISTS: usize = 8;
+/// Shooting stages evaluated per call.
+pub const STAGES: usize = 15;
+
+/// The ensemble `y = sum_i w_i Psi_i(z)` with its Jacobian `dy/dz`, compiled with one gate per
+/// specialist.
+pub struct EnsembleTape {
+    pub function: Function,
+    pub mlps: Vec<Mlp>,
+    pub build_ms: f64,
+    pub graph_nodes: usize,
+}
+
+/// Builds the benchmark ensemble from fixed-seed random weights. Outputs: `y` (3) then `dy/dz`
+/// (3 x 5, row-major); inputs: `z` (5) then `w` (8).
+pub fn ensemble_tape(seed: u64) -> EnsembleTape {
+    let mlps: Vec<Mlp> = (0..N_SPECIALISTS as u64).map(|i| Mlp::random(&MLP_SIZES, seed + i)).collect();
+    let start = Instant::now();
+    let g = Graph::with_capacity(1 << 20);
+    let z = g.symbols("z", 5);
+    let w = g.symbols("w", N_SPECIALISTS);
+    let mut y = vec![Sx::ZERO; 3];
+    for (i, m) in mlps.iter().enumerate() {
+        let psi = g.scope(&format!("specialist[{i}]"), || m.forward_sx(&g, &z));
+        for k in 0..3 {
+            y[k] = y[k] + w[i] * psi[k];
+        }
+    }
+    let jac = g.jacobian(&y, &z);
+    let mut outputs = y.clone();
+    outputs.extend_from_slice(&jac.entries);
+    let mut inputs = z.clone();
+    inputs.extend_from_slice(&w);
+    let gates: Vec<Gate> =
+        (0..N_SPECIALISTS).map(|i| Gate { scope: format!("specialist[{i}]"), weight: w[i] }).collect();
+    let function = Function::compile_gated("ensemble_f_jac", &g, &inputs, &outputs, &gates)
+        .expect("the ensemble graph is closed over its inputs");
+    let build_ms = start.elapsed().as_secs_f64() * 1e3;
+    EnsembleTape { function, mlps, build_ms, graph_nodes: g.len() }
+}
+
+/// Hand-written dense forward-mode value + Jacobian of the blended ensemble at one point: the
+/// ratio baseline for the tape. Writes `y` (3) and `J` (3 x 5) into `out` (18).
+pub fn dense_ensemble(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], scratch: &mut DenseScratch) {
+    #[cfg(target_arch = "x86_64")]
+    if sx::function::uses_fma() {
+        // SAFETY: AVX2 and FMA are available (checked at run time).
+        unsafe { dense_ensemble_avx2(mlps, z, w, out, scratch) };
+        return;
+    }
+    dense_ensemble_impl(mlps, z, w, out, scratch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dense_ensemble_avx2(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], s: &mut DenseScratch) {
+    dense_ensemble_impl(mlps, z, w, out, s)
+}
+
+/// Buffers of [`dense_ensemble`] (value and 5 tangents per layer).
+#[derive(Default)]
+pub struct DenseScratch {
+    h: Vec<f64>,
+    t: Vec<f64>,
+    h2: Vec<f64>,
+    t2: Vec<f64>,
+}
+
+#[inline(always)]
+fn dense_ensemble_impl(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], s: &mut DenseScratch) {
+    const D: usize = 5;
+    out.fill(0.0);
+    for (m, &wi) in mlps.iter().zip(w) {
+        // normalised input and its tangents (identity seeds scaled by 1/std)
+        s.h.clear();
+        s.t.clear();
+        for i in 0..D {
+            s.h.push((z[i] - m.input.mean[i]) / m.input.std[i]);
+        }
+        s.t.resize(D * D, 0.0); // t[i * D + d]
+        for i in 0..D {
+            s.t[i * D + i] = 1.0 / m.input.std[i];
+        }
+        let nl = m.layers.len();
+        for (k, l) in m.layers.iter().enumerate() {
+            s.h2.clear();
+            s.h2.resize(l.n_out, 0.0);
+            s.t2.clear();
+            s.t2.resize(l.n_out * D, 0.0);
+            for j in 0..l.n_out {
+                let row = &l.w[j * l.n_in..(j + 1) * l.n_in];
+                let mut acc = l.b[j];
+                let mut tacc = [0.0; D];
+                for i in 0..l.n_in {
+                    let wji = row[i];
+                    acc += wji * s.h[i];
+                    for d in 0..D {
+                        tacc[d] += wji * s.t[i * D + d];
+                    }
+                }
+                if k + 1 < nl {
+                    let y = acc.tanh();
+                    let dy = 1.0 - y * y;
+                    s.h2[j] = y;
+                    for d in 0..D {
+                        s.t2[j * D + d] = dy * tacc[d];
+                    }
+                } else {
+                    s.h2[j] = acc;
+                    s.t2[j * D..(j + 1) * D].copy_from_slice(&tacc);
+                }
+            }
+            std::mem::swap(&mut s.h, &mut s.h2);
+            std::mem::swap(&mut s.t, &mut s.t2);
+        }
+        for o in 0..3 {
+            let sd = m.output.std[o];
+            out[o] += wi * (s.h[o] * sd + m.output.mean[o]);
+            for d in 0..D {
+                out[3 + o * D + d] += wi * sd * s.t[o * D + d];
+            }
+        }
+    }
+}
+
+/// Results of `glassbox bench sx`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SxBench {
+    pub build_ms: f64,
+    pub graph_nodes: usize,
+    pub instructions: usize,
+    pub registers: usize,
+    pub segments: usize,
+    pub fma: bool,
+    /// Value + Jacobian at 15 stages in one lane-batched call.
+    pub lanes: Timing,
+    /// The same as 15 scalar calls.
+    pub scalar: Timing,
+    /// Lane-batched with 2 of 8 weights non-zero (6 gates skipped).
+    pub sparse_2_of_8: Timing,
+    /// Hand-written dense forward mode, 15 stages.
+    pub dense_baseline: Timing,
+    pub ratio_lanes_to_dense: f64,
+    pub ratio_scalar_to_dense: f64,
+    pub ratio_sparse_to_lanes: f64,
+    /// Largest difference between the tape and the dense baseline over all outputs and stages.
+    pub max_abs_diff_vs_dense: f64,
+}
+
+/// The stage points of the benchmark: a spread of plausible `z = (vx, vy, omega, D, delta)`.
+pub fn stage_points() -> Vec<[f64; 5]> {
+    (0..STAGES)
+        .map(|k| {
+            let s = k as f64 / STAGES as f64;
+            [1.0 + 0.5 * s, 0.1 * (6.0 * s).sin(), 2.0 * (4.0 * s).cos(), 0.5 + 0.3 * s, 0.3 * (5.0 * s).sin()]
+        })
+        .collect()
+}
+
+/// Runs the sx benchmark: `runs` timed calls of each variant.
+pub fn sx_bench(runs: usize, seed: u64) -> SxBench {
+    let tape = ensemble_tape(seed);
+    let f = &tape.function;
+    let pts = stage_points();
+    let weights: Vec<f64> = (0..N_SPECIALISTS).map(|i| 0.05 + 0.2 * i as f64 / N_SPECIALISTS as f64).collect();
+    let mut sparse_w = vec![0.0; N_SPECIALISTS];
+    sparse_w[1] = 0.6;
+    sparse_w[5] = 0.4;
+    let n_in = f.n_inputs();
+    let n_out = f.n_outputs();
+    let lane_inputs = |w: &[f64]| {
+        let mut x = vec![0.0; n_in * LANES];
+        for l in 0..LANES {
+            let p = pts[l.min(STAGES - 1)];
+            for j in 0..5 {
+                x[j * LANES + l] = p[j];
+            }
+            for (i, wi) in w.iter().enumerate() {
+                x[(5 + i) * LANES + l] = *wi;
+            }
+        }
+        x
+    };
+    let (xin, xsparse) = (lane_inputs(&weights), lane_inputs(&sparse_w));
+    let mut lws = f.lane_workspace();
+    let mut out = vec![0.0; n_out * LANES];
+    let lanes = time(runs, || {
+        f.eval_lanes(&xin, &mut out, &mut lws).expect("sizes match");
+    });
+    let mut sout = vec![0.0; n_out * LANES];
+    let sparse_2_of_8 = time(runs, || {
+        f.eval_lanes(&xsparse, &mut sout, &mut lws).expect("sizes match");
+    });
+    let mut ws = f.workspace();
+    let scalar_inputs: Vec<Vec<f64>> = pts
+        .iter()
+        .map(|p| {
+            let mut v = p.to_vec();
+            v.extend_from_slice(&weights);
+            v
+        })
+        .collect();
+    let mut sc_out = vec![0.0; n_out * STAGES];
+    let scalar = time(runs, || {
+        for (k, x) in scalar_inputs.iter().enumerate() {
+            f.eval(x, &mut sc_out[k * n_out..(k + 1) * n_out], &mut ws).expect("sizes match");
+        }
+    });
+    let mut scratch = DenseScratch::default();
+    let mut dense_out = vec![[0.0; 18]; STAGES];
+    let dense_baseline = time(runs, || {
+        for (k, p) in pts.iter().enumerate() {
+            dense_ensemble(&tape.mlps, p, &weights, &mut dense_out[k], &mut scratch);
+        }
+    });
+    let mut max_diff: f64 = 0.0;
+    for k in 0..STAGES {
+        for i in 0..n_out {
+            max_diff = max_diff.max((out[i * LANES + k] - dense_out[k][i]).abs());
+        }
+    }
+    let st = f.stats();
+    SxBench {
+        build_ms: tape.build_ms,
+        graph_nodes: tape.graph_nodes,
+        instructions: st.instructions,
+        registers: st.registers,
+        segments: st.segments,
+        fma: sx::function::uses_fma(),
+        ratio_lanes_to_dense: lanes.median_us / dense_baseline.median_us,
+        ratio_scalar_to_dense: scalar.median_us / dense_baseline.median_us,
+        ratio_sparse_to_lanes: sparse_2_of_8.median_us / lanes.median_us,
+        lanes,
+        scalar,
+        sparse_2_of_8,
+        dense_baseline,
+        max_abs_diff_vs_dense: max_diff,
+    }
+}

@@ -1,0 +1,419 @@
+//! Inspection of graphs: DOT and versioned JSON export (and JSON import), statistics, a stable
+//! content hash, and derivatives decomposed into per-scope contributions (the audit view).
+
+use crate::graph::{Graph, Node, NodeId, NONE};
+use crate::ops::Op;
+use crate::{Sx, SxError};
+use serde::Serialize;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write;
+
+/// The JSON format's name and version. Readers reject other versions.
+pub const FORMAT: &str = "sx-graph";
+pub const VERSION: u64 = 1;
+
+/// The reachable subgraph of some outputs in canonical order: a post-order depth-first walk from
+/// the outputs, arguments in stored order. Independent of arena numbering.
+fn canonical(graph: &Graph, outputs: &[Sx]) -> (Vec<(NodeId, Node)>, HashMap<u32, u32>) {
+    graph.with(|a| {
+        let mut order = Vec::new();
+        let mut index: HashMap<u32, u32> = HashMap::new();
+        let mut stack: Vec<(NodeId, bool)> = outputs.iter().rev().filter_map(|o| o.node_id()).map(|i| (i, false)).collect();
+        while let Some((id, expanded)) = stack.pop() {
+            if index.contains_key(&id.0) {
+                continue;
+            }
+            let nd = *a.node(id);
+            if expanded {
+                index.insert(id.0, order.len() as u32);
+                order.push((id, nd));
+            } else {
+                stack.push((id, true));
+                for k in (0..nd.op.info().arity).rev() {
+                    if !index.contains_key(&nd.args[k].0) {
+                        stack.push((nd.args[k], false));
+                    }
+                }
+            }
+        }
+        (order, index)
+    })
+}
+
+/// Output reference in exports: a node index or an inline constant.
+fn output_ref(o: &Sx, index: &HashMap<u32, u32>) -> Value {
+    match o.node_id() {
+        Some(id) => json!(index[&id.0]),
+        None => json!({ "const": num(o.constant_value().unwrap_or(f64::NAN)) }),
+    }
+}
+
+fn num(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        json!(v.to_string()) // "NaN", "inf", "-inf"
+    }
+}
+
+/// Serialises the subgraph of `outputs` as versioned JSON.
+pub fn to_json(graph: &Graph, outputs: &[Sx]) -> String {
+    let (order, index) = canonical(graph, outputs);
+    let mut scopes: Vec<String> = Vec::new();
+    let mut scope_ix: HashMap<u32, usize> = HashMap::new();
+    let nodes: Vec<Value> = order
+        .iter()
+        .map(|(id, nd)| {
+            let s = *scope_ix.entry(nd.scope.0).or_insert_with(|| {
+                scopes.push(graph.scope_name(nd.scope));
+                scopes.len() - 1
+            });
+            let info = nd.op.info();
+            match nd.op {
+                Op::Const => json!({ "op": "const", "value": num(nd.value), "scope": s }),
+                Op::Symbol => {
+                    json!({ "op": "symbol", "name": graph.symbol_name(graph.handle(*id)), "scope": s })
+                }
+                _ => {
+                    let args: Vec<u32> = (0..info.arity).map(|k| index[&nd.args[k].0]).collect();
+                    json!({ "op": info.name, "args": args, "scope": s })
+                }
+            }
+        })
+        .collect();
+    let outs: Vec<Value> = outputs.iter().map(|o| output_ref(o, &index)).collect();
+    let doc = json!({ "format": FORMAT, "version": VERSION, "scopes": scopes, "nodes": nodes, "outputs": outs });
+    serde_json::to_string(&doc).unwrap_or_default()
+}
+
+/// A graph read back from JSON.
+pub struct Imported {
+    pub graph: Graph,
+    pub outputs: Vec<Sx>,
+    /// The symbols, in the order they appear in the file.
+    pub symbols: Vec<Sx>,
+}
+
+fn jerr(position: impl Into<String>, message: impl Into<String>) -> SxError {
+    SxError::Json { position: position.into(), message: message.into() }
+}
+
+fn parse_num(v: &Value, pos: &str) -> Result<f64, SxError> {
+    match v {
+        Value::Number(n) => n.as_f64().ok_or_else(|| jerr(pos, "not a number")),
+        Value::String(s) => s.parse::<f64>().map_err(|_| jerr(pos, format!("`{s}` is not a number"))),
+        _ => Err(jerr(pos, "expected a number")),
+    }
+}
+
+/// Reads a graph written by [`to_json`]. Errors name the position (`nodes[17].args[1]`, or the
+/// line and column of a syntax error).
+pub fn from_json(text: &str) -> Result<Imported, SxError> {
+    let doc: Value = serde_json::from_str(text)
+        .map_err(|e| jerr(format!("line {} column {}", e.line(), e.column()), e.to_string()))?;
+    let format = doc.get("format").and_then(Value::as_str);
+    if format != Some(FORMAT) {
+        return Err(jerr("format", format!("expected \"{FORMAT}\", found {:?}", doc.get("format"))));
+    }
+    let version = doc.get("version").and_then(Value::as_u64).ok_or_else(|| jerr("version", "missing or not an integer"))?;
+    if version != VERSION {
+        return Err(SxError::Version { found: version, supported: VERSION });
+    }
+    let scopes: Vec<String> = doc
+        .get("scopes")
+        .and_then(Value::as_array)
+        .ok_or_else(|| jerr("scopes", "missing or not an array"))?
+        .iter()
+        .enumerate()
+        .map(|(i, s)| s.as_str().map(str::to_string).ok_or_else(|| jerr(format!("scopes[{i}]"), "not a string")))
+        .collect::<Result<_, _>>()?;
+    let nodes = doc.get("nodes").and_then(Value::as_array).ok_or_else(|| jerr("nodes", "missing or not an array"))?;
+    let graph = Graph::new();
+    let mut ids: Vec<NodeId> = Vec::with_capacity(nodes.len());
+    let mut symbols = Vec::new();
+    for (i, n) in nodes.iter().enumerate() {
+        let pos = format!("nodes[{i}]");
+        let op_name = n.get("op").and_then(Value::as_str).ok_or_else(|| jerr(&pos, "missing \"op\""))?;
+        let op = Op::from_name(op_name).ok_or_else(|| jerr(format!("{pos}.op"), format!("unknown operation `{op_name}`")))?;
+        let scope = n.get("scope").and_then(Value::as_u64).unwrap_or(0) as usize;
+        let scope_name = scopes.get(scope).ok_or_else(|| jerr(format!("{pos}.scope"), format!("scope {scope} is not defined")))?;
+        let id = graph.with(|a| {
+            let s = a.intern_scope(scope_name);
+            a.scope_stack_push(s);
+            let r = match op {
+                Op::Const => {
+                    let v = parse_num(n.get("value").unwrap_or(&Value::Null), &format!("{pos}.value"))?;
+                    Ok(a.constant(v))
+                }
+                Op::Symbol => {
+                    let name = n.get("name").and_then(Value::as_str).unwrap_or("");
+                    let idx = a.symbol_names.len();
+                    a.symbol_names.push(name.to_string());
+                    Ok(a.insert(Op::Symbol, NONE, NONE, idx as f64))
+                }
+                _ => {
+                    let args = n.get("args").and_then(Value::as_array).ok_or_else(|| jerr(format!("{pos}.args"), "missing"))?;
+                    let arity = op.info().arity;
+                    if args.len() != arity {
+                        return Err(jerr(format!("{pos}.args"), format!("`{op_name}` takes {arity} arguments, found {}", args.len())));
+                    }
+                    let mut an = [NONE; 2];
+                    for (k, v) in args.iter().enumerate() {
+                        let j = v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))? as usize;
+                        if j >= i {
+                            return Err(jerr(
+                                format!("{pos}.args[{k}]"),
+                                format!("refers to node {j}, which is not defined before node {i}"),
+                            ));
+                        }
+                        an[k] = ids[j];
+                    }
+                    if op == Op::Powi && a.node(an[1]).op != Op::Const {
+                        return Err(jerr(format!("{pos}.args[1]"), "the exponent of powi must be a constant"));
+                    }
+                    Ok(a.insert(op, an[0], an[1], 0.0))
+                }
+            };
+            a.scope_stack_pop();
+            r
+        })?;
+        if op == Op::Symbol {
+            symbols.push(graph.handle(id));
+        }
+        ids.push(id);
+    }
+    let outs = doc.get("outputs").and_then(Value::as_array).ok_or_else(|| jerr("outputs", "missing or not an array"))?;
+    let outputs = outs
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let pos = format!("outputs[{k}]");
+            if let Some(c) = o.get("const") {
+                return parse_num(c, &pos).map(Sx::from);
+            }
+            let j = o.as_u64().ok_or_else(|| jerr(&pos, "not a node index"))? as usize;
+            ids.get(j).map(|id| graph.handle(*id)).ok_or_else(|| jerr(&pos, format!("node {j} is not defined")))
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(Imported { graph, outputs, symbols })
+}
+
+/// A 64-bit content hash (FNV-1a) of the subgraph of `outputs`: operations, structure, constants
+/// (bit patterns), symbol names and scopes. Independent of arena numbering, run and machine.
+pub fn content_hash(graph: &Graph, outputs: &[Sx]) -> u64 {
+    let (order, index) = canonical(graph, outputs);
+    let mut h = Fnv::default();
+    h.bytes(FORMAT.as_bytes());
+    h.u64(VERSION);
+    for (id, nd) in &order {
+        h.bytes(nd.op.info().name.as_bytes());
+        h.bytes(graph.scope_name(nd.scope).as_bytes());
+        match nd.op {
+            Op::Const => h.u64(nd.value.to_bits()),
+            Op::Symbol => h.bytes(graph.symbol_name(graph.handle(*id)).unwrap_or_default().as_bytes()),
+            _ => {
+                let mut args: Vec<u32> = (0..nd.op.info().arity).map(|k| index[&nd.args[k].0]).collect();
+                if nd.op.info().commutative {
+                    args.sort_unstable();
+                }
+                for a in args {
+                    h.u64(a as u64);
+                }
+            }
+        }
+    }
+    for o in outputs {
+        match o.node_id() {
+            Some(id) => h.u64(index[&id.0] as u64),
+            None => h.u64(o.constant_value().unwrap_or(f64::NAN).to_bits() ^ 0xC0),
+        }
+    }
+    h.0
+}
+
+/// FNV-1a, 64 bit.
+struct Fnv(u64);
+impl Default for Fnv {
+    fn default() -> Self {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+}
+impl Fnv {
+    fn bytes(&mut self, b: &[u8]) {
+        for &x in b {
+            self.0 ^= x as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        self.u64(b.len() as u64 ^ 0xFF);
+    }
+    fn u64(&mut self, v: u64) {
+        for x in v.to_le_bytes() {
+            self.0 ^= x as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+}
+
+/// Size figures of a subgraph.
+#[derive(Clone, Debug, Serialize)]
+pub struct GraphStats {
+    pub nodes: usize,
+    pub symbols: usize,
+    pub constants: usize,
+    /// Longest path from a leaf to an output, in operations.
+    pub depth: usize,
+    pub ops: BTreeMap<String, usize>,
+    /// Nodes per scope path.
+    pub scopes: BTreeMap<String, usize>,
+}
+
+/// Statistics of the subgraph of `outputs`.
+pub fn stats(graph: &Graph, outputs: &[Sx]) -> GraphStats {
+    let (order, index) = canonical(graph, outputs);
+    let mut depth = vec![0usize; order.len()];
+    let mut s = GraphStats {
+        nodes: order.len(),
+        symbols: 0,
+        constants: 0,
+        depth: 0,
+        ops: BTreeMap::new(),
+        scopes: BTreeMap::new(),
+    };
+    let mut scope_names: HashMap<u32, String> = HashMap::new();
+    for (k, (_, nd)) in order.iter().enumerate() {
+        *s.ops.entry(nd.op.info().name.to_string()).or_default() += 1;
+        let name = scope_names.entry(nd.scope.0).or_insert_with(|| graph.scope_name(nd.scope)).clone();
+        *s.scopes.entry(name).or_default() += 1;
+        match nd.op {
+            Op::Const => s.constants += 1,
+            Op::Symbol => s.symbols += 1,
+            _ => {
+                depth[k] = 1 + (0..nd.op.info().arity).map(|a| depth[index[&nd.args[a].0] as usize]).max().unwrap_or(0);
+                s.depth = s.depth.max(depth[k]);
+            }
+        }
+    }
+    s
+}
+
+/// Graphviz DOT of the subgraph of `outputs`, one cluster per scope.
+pub fn to_dot(graph: &Graph, outputs: &[Sx]) -> String {
+    let (order, index) = canonical(graph, outputs);
+    let mut by_scope: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut edges = String::new();
+    for (k, (id, nd)) in order.iter().enumerate() {
+        let label = match nd.op {
+            Op::Const => format!("{}", nd.value),
+            Op::Symbol => graph.symbol_name(graph.handle(*id)).unwrap_or_default(),
+            _ => nd.op.info().name.to_string(),
+        };
+        let shape = if matches!(nd.op, Op::Symbol) { "ellipse" } else { "box" };
+        by_scope
+            .entry(graph.scope_name(nd.scope))
+            .or_default()
+            .push(format!("n{k} [label=\"{}\", shape={shape}];", label.replace('"', "\\\"")));
+        for a in 0..nd.op.info().arity {
+            let _ = writeln!(edges, "  n{} -> n{k};", index[&nd.args[a].0]);
+        }
+    }
+    let mut s = String::from("digraph sx {\n  rankdir=LR;\n");
+    for (c, (scope, nodes)) in by_scope.iter().enumerate() {
+        if scope.is_empty() {
+            for n in nodes {
+                let _ = writeln!(s, "  {n}");
+            }
+        } else {
+            let _ = writeln!(s, "  subgraph cluster_{c} {{\n    label=\"{scope}\";");
+            for n in nodes {
+                let _ = writeln!(s, "    {n}");
+            }
+            s.push_str("  }\n");
+        }
+    }
+    for (k, o) in outputs.iter().enumerate() {
+        if let Some(id) = o.node_id() {
+            let _ = writeln!(s, "  out{k} [label=\"out[{k}]\", shape=plaintext];\n  n{} -> out{k};", index[&id.0]);
+        }
+    }
+    s.push_str(&edges);
+    s.push_str("}\n");
+    s
+}
+
+/// One scope's share of a derivative.
+#[derive(Clone, Debug)]
+pub struct Contribution {
+    /// Scope path, truncated to the requested depth (`""` for terms built outside any scope).
+    pub scope: String,
+    /// The sum of this scope's terms.
+    pub expr: Sx,
+    /// Number of terms.
+    pub terms: usize,
+}
+
+/// `d output / d input`, decomposed into contributions by scope: the derivative's top-level sum
+/// (the additions, subtractions and negations built outside any scope, e.g. the ensemble blend) is
+/// split into terms, and each term is attributed to the first scoped node found below it, truncated
+/// to `depth` path components (`1`: `specialist[3]`). The contributions sum to the derivative.
+pub fn derivative_by_scope(graph: &Graph, output: Sx, input: Sx, depth: usize) -> Vec<Contribution> {
+    let d = graph.jvp(&[output], &[input], &[Sx::from(1.0)])[0];
+    let truncate = |s: String| s.split('/').take(depth).collect::<Vec<_>>().join("/");
+    // flatten the unscoped sum into signed terms
+    let mut terms: Vec<(Sx, bool)> = Vec::new();
+    let mut stack = vec![(d, false)];
+    while let Some((x, neg)) = stack.pop() {
+        let Some(id) = x.node_id() else {
+            terms.push((x, neg));
+            continue;
+        };
+        let nd = graph.node(id);
+        let unscoped = graph.scope_name(nd.scope).is_empty();
+        match nd.op {
+            Op::Add if unscoped => {
+                stack.push((graph.handle(nd.args[1]), neg));
+                stack.push((graph.handle(nd.args[0]), neg));
+            }
+            Op::Sub if unscoped => {
+                stack.push((graph.handle(nd.args[1]), !neg));
+                stack.push((graph.handle(nd.args[0]), neg));
+            }
+            Op::Neg if unscoped => stack.push((graph.handle(nd.args[0]), !neg)),
+            _ => terms.push((x, neg)),
+        }
+    }
+    let mut groups: Vec<Contribution> = Vec::new();
+    for (t, neg) in terms {
+        let scope = truncate(first_scope(graph, t));
+        let term = if neg { -t } else { t };
+        match groups.iter_mut().find(|c| c.scope == scope) {
+            Some(c) => {
+                c.expr = c.expr + term;
+                c.terms += 1;
+            }
+            None => groups.push(Contribution { scope, expr: term, terms: 1 }),
+        }
+    }
+    groups
+}
+
+/// The scope of the first node with a non-empty scope in a depth-first walk from `x`.
+fn first_scope(graph: &Graph, x: Sx) -> String {
+    let Some(root) = x.node_id() else { return String::new() };
+    let mut stack = vec![root];
+    let mut seen = std::collections::HashSet::new();
+    while let Some(id) = stack.pop() {
+        if !seen.insert(id) {
+            continue;
+        }
+        let nd = graph.node(id);
+        let name = graph.scope_name(nd.scope);
+        if !name.is_empty() {
+            return name;
+        }
+        for k in (0..nd.op.info().arity).rev() {
+            stack.push(nd.args[k]);
+        }
+    }
+    String::new()
+}

@@ -1,0 +1,550 @@
+//! The expression graph: an arena of hash-consed scalar nodes, and the [`Sx`] handle.
+//!
+//! A [`Graph`] owns an arena registered in thread-local storage; [`Sx`] is a `Copy` handle (graph
+//! id and node id, or a free constant) with operator overloading, so model code written against
+//! [`crate::Scalar`] builds graphs. Nodes are created in topological order (arguments before their
+//! users), hash-consed (the same operation on the same operands is one node) and simplified at
+//! construction: constant folding, `x + 0`, `x * 1`, `x * 0`, `-(-x)`, `x - x`, canonical operand
+//! order of commutative operations. Every node records the scope it was created in.
+
+use crate::ops::Op;
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+use std::marker::PhantomData;
+
+/// Index of a node in its graph's arena.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct NodeId(pub u32);
+
+/// Index of an interned scope path (`0` is the root scope `""`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ScopeId(pub u32);
+
+/// One scalar node.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Node {
+    pub op: Op,
+    /// Arguments (unused ones are `NodeId(u32::MAX)`).
+    pub args: [NodeId; 2],
+    /// The constant's value (`Const`), the symbol's index among the graph's symbols (`Symbol`).
+    pub value: f64,
+    pub scope: ScopeId,
+}
+
+pub(crate) const NONE: NodeId = NodeId(u32::MAX);
+
+/// FxHash-style hasher: the hash-consing table sees millions of small integer keys.
+#[derive(Default)]
+pub(crate) struct FxHasher(u64);
+impl Hasher for FxHasher {
+    #[inline]
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    #[inline]
+    fn write_u8(&mut self, i: u8) {
+        self.write_u64(i as u64)
+    }
+    #[inline]
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(i as u64)
+    }
+    #[inline]
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+    #[inline]
+    fn write_u128(&mut self, i: u128) {
+        self.write_u64(i as u64);
+        self.write_u64((i >> 64) as u64);
+    }
+    #[inline]
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+pub(crate) type FxBuild = BuildHasherDefault<FxHasher>;
+
+/// The arena behind a [`Graph`].
+#[derive(Default)]
+pub struct Arena {
+    pub(crate) nodes: Vec<Node>,
+    /// Hash-consing table: `op | a | b` for operations, `op | value bits` for leaves.
+    table: HashMap<u128, NodeId, FxBuild>,
+    pub(crate) symbol_names: Vec<String>,
+    pub(crate) scope_names: Vec<String>,
+    scope_index: HashMap<String, ScopeId>,
+    scope_stack: Vec<ScopeId>,
+}
+
+impl Arena {
+    fn new() -> Self {
+        let mut a = Arena::default();
+        a.scope_names.push(String::new());
+        a.scope_index.insert(String::new(), ScopeId(0));
+        a
+    }
+
+    pub(crate) fn scope_stack_push(&mut self, s: ScopeId) {
+        self.scope_stack.push(s);
+    }
+
+    pub(crate) fn scope_stack_pop(&mut self) {
+        self.scope_stack.pop();
+    }
+
+    #[inline]
+    fn current_scope(&self) -> ScopeId {
+        self.scope_stack.last().copied().unwrap_or(ScopeId(0))
+    }
+
+    pub(crate) fn intern_scope(&mut self, path: &str) -> ScopeId {
+        if let Some(&id) = self.scope_index.get(path) {
+            return id;
+        }
+        let id = ScopeId(self.scope_names.len() as u32);
+        self.scope_names.push(path.to_string());
+        self.scope_index.insert(path.to_string(), id);
+        id
+    }
+
+    /// Inserts a node (hash-consed), in the current scope if new.
+    pub(crate) fn insert(&mut self, op: Op, a: NodeId, b: NodeId, value: f64) -> NodeId {
+        let low = if matches!(op, Op::Const | Op::Symbol) { value.to_bits() } else { (a.0 as u64) << 32 | b.0 as u64 };
+        let key = ((op as u128) << 64) | low as u128;
+        let next = NodeId(self.nodes.len() as u32);
+        let id = *self.table.entry(key).or_insert(next);
+        if id == next {
+            assert!(id.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
+            let scope = self.current_scope();
+            self.nodes.push(Node { op, args: [a, b], value, scope });
+        }
+        id
+    }
+
+    pub fn constant(&mut self, v: f64) -> NodeId {
+        // one node for +0 and -0 would change signs of results; keep the bits
+        self.insert(Op::Const, NONE, NONE, v)
+    }
+
+    #[inline]
+    pub fn node(&self, id: NodeId) -> &Node {
+        &self.nodes[id.0 as usize]
+    }
+
+    fn const_of(&self, id: NodeId) -> Option<f64> {
+        let n = self.node(id);
+        (n.op == Op::Const).then_some(n.value)
+    }
+
+    /// The value of a constant node.
+    pub fn const_value(&self, id: NodeId) -> Option<f64> {
+        self.const_of(id)
+    }
+
+    /// Whether node `id` is the constant 0.
+    #[inline]
+    pub fn is_zero(&self, id: NodeId) -> bool {
+        self.const_of(id) == Some(0.0)
+    }
+
+    /// A constant node.
+    #[inline]
+    pub fn c(&mut self, v: f64) -> NodeId {
+        self.constant(v)
+    }
+    #[inline]
+    pub fn add(&mut self, a: NodeId, b: NodeId) -> NodeId {
+        self.apply(Op::Add, a, b)
+    }
+    #[inline]
+    pub fn sub(&mut self, a: NodeId, b: NodeId) -> NodeId {
+        self.apply(Op::Sub, a, b)
+    }
+    #[inline]
+    pub fn mul(&mut self, a: NodeId, b: NodeId) -> NodeId {
+        self.apply(Op::Mul, a, b)
+    }
+    #[inline]
+    pub fn div(&mut self, a: NodeId, b: NodeId) -> NodeId {
+        self.apply(Op::Div, a, b)
+    }
+    #[inline]
+    pub fn neg(&mut self, a: NodeId) -> NodeId {
+        self.apply(Op::Neg, a, NONE)
+    }
+    /// A unary operation.
+    #[inline]
+    pub fn un(&mut self, op: Op, a: NodeId) -> NodeId {
+        self.apply(op, a, NONE)
+    }
+
+    /// Builds `op(a, b)` with simplification.
+    pub fn apply(&mut self, op: Op, a: NodeId, b: NodeId) -> NodeId {
+        let info = op.info();
+        let ca = self.const_of(a);
+        let cb = if info.arity == 2 { self.const_of(b) } else { Some(0.0) };
+        if let (Some(x), Some(y)) = (ca, cb) {
+            return self.constant((info.eval)(x, y));
+        }
+        let is = |c: Option<f64>, v: f64| c == Some(v);
+        match op {
+            Op::Add => {
+                if is(ca, 0.0) {
+                    return b;
+                }
+                if is(cb, 0.0) {
+                    return a;
+                }
+            }
+            Op::Sub => {
+                if is(cb, 0.0) {
+                    return a;
+                }
+                if is(ca, 0.0) {
+                    return self.apply(Op::Neg, b, NONE);
+                }
+                if a == b {
+                    return self.constant(0.0);
+                }
+            }
+            Op::Mul => {
+                if is(ca, 0.0) || is(cb, 0.0) {
+                    return self.constant(0.0);
+                }
+                if is(ca, 1.0) {
+                    return b;
+                }
+                if is(cb, 1.0) {
+                    return a;
+                }
+                if is(ca, -1.0) {
+                    return self.apply(Op::Neg, b, NONE);
+                }
+                if is(cb, -1.0) {
+                    return self.apply(Op::Neg, a, NONE);
+                }
+            }
+            Op::Div => {
+                if is(cb, 1.0) {
+                    return a;
+                }
+                if is(ca, 0.0) {
+                    return self.constant(0.0);
+                }
+            }
+            Op::Neg => {
+                let n = *self.node(a);
+                if n.op == Op::Neg {
+                    return n.args[0];
+                }
+            }
+            Op::Powi => match cb {
+                Some(0.0) => return self.constant(1.0),
+                Some(1.0) => return a,
+                _ => {}
+            },
+            _ => {}
+        }
+        let (a, b) = if info.commutative && b < a { (b, a) } else { (a, b) };
+        self.insert(op, a, if info.arity == 2 { b } else { NONE }, 0.0)
+    }
+}
+
+/// Nodes reachable from `roots` and, for each node, how many times reachable nodes use it as an
+/// argument. A backward linear scan: node ids are topological, so this reads the arena in order
+/// instead of chasing pointers.
+pub(crate) fn reachable(a: &Arena, roots: impl Iterator<Item = NodeId>) -> (Vec<bool>, Vec<u32>) {
+    let n = a.nodes.len();
+    let mut seen = vec![false; n];
+    let mut uses = vec![0u32; n];
+    let mut top = 0;
+    for r in roots {
+        seen[r.0 as usize] = true;
+        top = top.max(r.0 as usize + 1);
+    }
+    for i in (0..top).rev() {
+        if !seen[i] {
+            continue;
+        }
+        let nd = &a.nodes[i];
+        for k in 0..nd.op.info().arity {
+            let j = nd.args[k].0 as usize;
+            seen[j] = true;
+            uses[j] += 1;
+        }
+    }
+    (seen, uses)
+}
+
+thread_local! {
+    static ARENAS: RefCell<Vec<Option<Arena>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on the arena of graph `g`. Panics if the graph was dropped or lives on another thread.
+#[inline]
+pub(crate) fn with_arena<R>(g: u32, f: impl FnOnce(&mut Arena) -> R) -> R {
+    ARENAS.with(|a| {
+        let mut a = a.borrow_mut();
+        let arena = a
+            .get_mut(g as usize)
+            .and_then(Option::as_mut)
+            .expect("sx: expression used after its Graph was dropped, or on another thread");
+        f(arena)
+    })
+}
+
+/// An expression graph. Owns its arena; the [`Sx`] handles built from it are valid while it lives,
+/// on the thread that created it.
+pub struct Graph {
+    id: u32,
+    _not_send: PhantomData<*const ()>,
+}
+
+impl Default for Graph {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Graph {
+    /// A new, empty graph.
+    pub fn new() -> Self {
+        Self::with_capacity(0)
+    }
+
+    /// A new graph with room for `nodes` nodes before its arena grows (growing a large arena
+    /// rehashes the hash-consing table).
+    pub fn with_capacity(nodes: usize) -> Self {
+        let mut arena = Arena::new();
+        arena.nodes.reserve(nodes);
+        arena.table.reserve(nodes);
+        let id = ARENAS.with(|a| {
+            let mut a = a.borrow_mut();
+            if let Some(free) = a.iter().position(Option::is_none) {
+                a[free] = Some(arena);
+                free
+            } else {
+                a.push(Some(arena));
+                a.len() - 1
+            }
+        });
+        Graph { id: id as u32, _not_send: PhantomData }
+    }
+
+    pub(crate) fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// Runs `f` on this graph's arena.
+    pub(crate) fn with<R>(&self, f: impl FnOnce(&mut Arena) -> R) -> R {
+        with_arena(self.id, f)
+    }
+
+    /// A new free symbol (an input or parameter of a later [`crate::Function`]).
+    pub fn symbol(&self, name: &str) -> Sx {
+        self.with(|a| {
+            let idx = a.symbol_names.len();
+            a.symbol_names.push(name.to_string());
+            let id = a.insert(Op::Symbol, NONE, NONE, idx as f64);
+            Sx::node(self.id, id)
+        })
+    }
+
+    /// `n` symbols named `name[0]`, `name[1]`, ...
+    pub fn symbols(&self, name: &str, n: usize) -> Vec<Sx> {
+        (0..n).map(|i| self.symbol(&format!("{name}[{i}]"))).collect()
+    }
+
+    /// A constant in this graph (as a node, e.g. to become a function output).
+    pub fn constant(&self, v: f64) -> Sx {
+        Sx::node(self.id, self.with(|a| a.constant(v)))
+    }
+
+    /// Runs `f` with `name` pushed onto the scope path: nodes created inside record
+    /// `outer/name` as their scope.
+    pub fn scope<R>(&self, name: &str, f: impl FnOnce() -> R) -> R {
+        self.with(|a| {
+            let parent = a.current_scope();
+            let path = if parent.0 == 0 {
+                name.to_string()
+            } else {
+                format!("{}/{name}", a.scope_names[parent.0 as usize])
+            };
+            let id = a.intern_scope(&path);
+            a.scope_stack.push(id);
+        });
+        let r = f();
+        self.with(|a| a.scope_stack.pop());
+        r
+    }
+
+    /// Total number of nodes in the arena.
+    pub fn len(&self) -> usize {
+        self.with(|a| a.nodes.len())
+    }
+
+    /// Whether the arena holds no nodes.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// A copy of node `id`.
+    pub fn node(&self, id: NodeId) -> Node {
+        self.with(|a| *a.node(id))
+    }
+
+    /// The full path of a scope.
+    pub fn scope_name(&self, id: ScopeId) -> String {
+        self.with(|a| a.scope_names[id.0 as usize].clone())
+    }
+
+    /// The name of a symbol node.
+    pub fn symbol_name(&self, x: Sx) -> Option<String> {
+        let id = x.node_id()?;
+        self.with(|a| {
+            let n = a.node(id);
+            (n.op == Op::Symbol).then(|| a.symbol_names[n.value as usize].clone())
+        })
+    }
+
+    /// The scope path a node was created in.
+    pub fn scope_of(&self, x: Sx) -> String {
+        match x.node_id() {
+            Some(id) => self.with(|a| a.scope_names[a.node(id).scope.0 as usize].clone()),
+            None => String::new(),
+        }
+    }
+
+    /// Handle of node `id` of this graph.
+    pub fn handle(&self, id: NodeId) -> Sx {
+        Sx::node(self.id, id)
+    }
+
+    /// Brings a free constant into this graph (leaves graph nodes alone).
+    pub(crate) fn lift(&self, x: Sx) -> NodeId {
+        match x.0 {
+            Repr::Node { graph, id } => {
+                assert_eq!(graph, self.id, "sx: expression belongs to another graph");
+                NodeId(id)
+            }
+            Repr::Const(v) => self.with(|a| a.constant(v)),
+        }
+    }
+}
+
+impl Drop for Graph {
+    fn drop(&mut self) {
+        let _ = ARENAS.try_with(|a| {
+            if let Some(slot) = a.borrow_mut().get_mut(self.id as usize) {
+                *slot = None;
+            }
+        });
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Repr {
+    /// A constant not yet placed in a graph.
+    Const(f64),
+    Node { graph: u32, id: u32 },
+}
+
+/// A symbolic scalar: a node of a [`Graph`] or a free constant. `Copy`, with operator overloading.
+#[derive(Clone, Copy, PartialEq)]
+pub struct Sx(pub(crate) Repr);
+
+impl std::fmt::Debug for Sx {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            Repr::Const(v) => write!(f, "Sx({v})"),
+            Repr::Node { graph, id } => write!(f, "Sx(g{graph}#{id})"),
+        }
+    }
+}
+
+impl From<f64> for Sx {
+    fn from(v: f64) -> Self {
+        Sx(Repr::Const(v))
+    }
+}
+
+impl Sx {
+    /// The constant 0.
+    pub const ZERO: Sx = Sx(Repr::Const(0.0));
+
+    pub(crate) fn node(graph: u32, id: NodeId) -> Self {
+        Sx(Repr::Node { graph, id: id.0 })
+    }
+
+    /// The node id, if this is a graph node.
+    pub fn node_id(self) -> Option<NodeId> {
+        match self.0 {
+            Repr::Node { id, .. } => Some(NodeId(id)),
+            Repr::Const(_) => None,
+        }
+    }
+
+    /// The graph id, if this is a graph node.
+    pub(crate) fn graph_id(self) -> Option<u32> {
+        match self.0 {
+            Repr::Node { graph, .. } => Some(graph),
+            Repr::Const(_) => None,
+        }
+    }
+
+    /// The value if the expression is a constant (free or a constant node).
+    pub fn constant_value(self) -> Option<f64> {
+        match self.0 {
+            Repr::Const(v) => Some(v),
+            Repr::Node { graph, id } => with_arena(graph, |a| {
+                let n = a.node(NodeId(id));
+                (n.op == Op::Const).then_some(n.value)
+            }),
+        }
+    }
+
+    /// Whether this is exactly the constant 0.
+    pub fn is_zero(self) -> bool {
+        self.constant_value() == Some(0.0)
+    }
+
+    /// Builds `op(a, b)`; `b` is ignored for unary operations.
+    pub(crate) fn apply(op: Op, a: Sx, b: Sx) -> Sx {
+        let unary = op.info().arity == 1;
+        match (a.0, b.0) {
+            (Repr::Const(x), Repr::Const(y)) => Sx::from((op.info().eval)(x, y)),
+            (Repr::Const(x), _) if unary => Sx::from((op.info().eval)(x, 0.0)),
+            _ => {
+                let g = a.graph_id().or(b.graph_id()).expect("checked above");
+                if let (Some(ga), Some(gb)) = (a.graph_id(), b.graph_id()) {
+                    assert!(unary || ga == gb, "sx: operands belong to different graphs");
+                }
+                with_arena(g, |ar| {
+                    let lift = |ar: &mut Arena, x: Sx| match x.0 {
+                        Repr::Const(v) => ar.constant(v),
+                        Repr::Node { id, .. } => NodeId(id),
+                    };
+                    let na = lift(ar, a);
+                    let nb = if unary { NONE } else { lift(ar, b) };
+                    let r = ar.apply(op, na, nb);
+                    // constants stay free so that they fold further without graph lookups
+                    let n = ar.node(r);
+                    if n.op == Op::Const {
+                        Sx::from(n.value)
+                    } else {
+                        Sx::node(g, r)
+                    }
+                })
+            }
+        }
+    }
+
+    /// `sign(self)`.
+    pub fn sign(self) -> Sx {
+        Sx::apply(Op::Sign, self, Sx::ZERO)
+    }
+}
