@@ -46,7 +46,19 @@ pub struct EnsembleTape {
     pub function: Function,
     pub mlps: Vec<Mlp>,
     pub build_ms: f64,
+    pub breakdown: BuildBreakdown,
     pub graph_nodes: usize,
+}
+
+/// Where the build time goes, milliseconds.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BuildBreakdown {
+    /// Building the blended graph from the MLPs.
+    pub graph_ms: f64,
+    /// The 3 x 5 Jacobian (reverse mode, graph -> graph).
+    pub jacobian_ms: f64,
+    /// Compilation to the tape (lowering, gate analysis, fusion, scheduling, registers).
+    pub compile_ms: f64,
 }
 
 /// Builds the benchmark ensemble from fixed-seed random weights. Outputs: `y` (3) then `dy/dz`
@@ -61,10 +73,12 @@ pub fn ensemble_tape(seed: u64) -> EnsembleTape {
     for (i, m) in mlps.iter().enumerate() {
         let psi = g.scope(&format!("specialist[{i}]"), || m.forward_sx(&g, &z));
         for k in 0..3 {
-            y[k] = y[k] + w[i] * psi[k];
+            y[k] += w[i] * psi[k];
         }
     }
+    let graph_ms = start.elapsed().as_secs_f64() * 1e3;
     let jac = g.jacobian(&y, &z);
+    let jacobian_ms = start.elapsed().as_secs_f64() * 1e3 - graph_ms;
     let mut outputs = y.clone();
     outputs.extend_from_slice(&jac.entries);
     let mut inputs = z.clone();
@@ -74,88 +88,104 @@ pub fn ensemble_tape(seed: u64) -> EnsembleTape {
     let function = Function::compile_gated("ensemble_f_jac", &g, &inputs, &outputs, &gates)
         .expect("the ensemble graph is closed over its inputs");
     let build_ms = start.elapsed().as_secs_f64() * 1e3;
-    EnsembleTape { function, mlps, build_ms, graph_nodes: g.len() }
+    let breakdown = BuildBreakdown { graph_ms, jacobian_ms, compile_ms: build_ms - graph_ms - jacobian_ms };
+    EnsembleTape { function, mlps, build_ms, breakdown, graph_nodes: g.len() }
 }
 
 /// Hand-written dense forward-mode value + Jacobian of the blended ensemble at one point: the
 /// ratio baseline for the tape. Writes `y` (3) and `J` (3 x 5) into `out` (18).
-pub fn dense_ensemble(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], scratch: &mut DenseScratch) {
+pub fn dense_ensemble(
+    mlps: &[Mlp],
+    z: &[f64; 5],
+    w: &[f64],
+    out: &mut [f64; 18],
+    scratch: &mut DenseScratch,
+) {
     #[cfg(target_arch = "x86_64")]
     if sx::function::uses_fma() {
         // SAFETY: AVX2 and FMA are available (checked at run time).
         unsafe { dense_ensemble_avx2(mlps, z, w, out, scratch) };
         return;
     }
-    dense_ensemble_impl(mlps, z, w, out, scratch)
+    dense_ensemble_impl::<false>(mlps, z, w, out, scratch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn dense_ensemble_avx2(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], s: &mut DenseScratch) {
-    dense_ensemble_impl(mlps, z, w, out, s)
+unsafe fn dense_ensemble_avx2(
+    mlps: &[Mlp],
+    z: &[f64; 5],
+    w: &[f64],
+    out: &mut [f64; 18],
+    s: &mut DenseScratch,
+) {
+    dense_ensemble_impl::<true>(mlps, z, w, out, s)
 }
 
-/// Buffers of [`dense_ensemble`] (value and 5 tangents per layer).
+/// Buffers of [`dense_ensemble`]: per neuron, the value and its 5 tangents.
 #[derive(Default)]
 pub struct DenseScratch {
-    h: Vec<f64>,
-    t: Vec<f64>,
-    h2: Vec<f64>,
-    t2: Vec<f64>,
+    h: Vec<[f64; 6]>,
+    h2: Vec<[f64; 6]>,
 }
 
 #[inline(always)]
-fn dense_ensemble_impl(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18], s: &mut DenseScratch) {
-    const D: usize = 5;
+fn fma<const FUSED: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FUSED {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// Dense forward mode: every neuron carries `[value, d/dz_0, ..., d/dz_4]`, and a layer is a
+/// matrix-vector product over these 6-vectors followed by `tanh` and its chain rule.
+#[inline(always)]
+fn dense_ensemble_impl<const FUSED: bool>(
+    mlps: &[Mlp],
+    z: &[f64; 5],
+    w: &[f64],
+    out: &mut [f64; 18],
+    s: &mut DenseScratch,
+) {
     out.fill(0.0);
     for (m, &wi) in mlps.iter().zip(w) {
-        // normalised input and its tangents (identity seeds scaled by 1/std)
         s.h.clear();
-        s.t.clear();
-        for i in 0..D {
-            s.h.push((z[i] - m.input.mean[i]) / m.input.std[i]);
-        }
-        s.t.resize(D * D, 0.0); // t[i * D + d]
-        for i in 0..D {
-            s.t[i * D + i] = 1.0 / m.input.std[i];
+        for i in 0..5 {
+            let mut v = [0.0; 6];
+            v[0] = (z[i] - m.input.mean[i]) / m.input.std[i];
+            v[1 + i] = 1.0 / m.input.std[i];
+            s.h.push(v);
         }
         let nl = m.layers.len();
         for (k, l) in m.layers.iter().enumerate() {
             s.h2.clear();
-            s.h2.resize(l.n_out, 0.0);
-            s.t2.clear();
-            s.t2.resize(l.n_out * D, 0.0);
             for j in 0..l.n_out {
                 let row = &l.w[j * l.n_in..(j + 1) * l.n_in];
-                let mut acc = l.b[j];
-                let mut tacc = [0.0; D];
-                for i in 0..l.n_in {
-                    let wji = row[i];
-                    acc += wji * s.h[i];
-                    for d in 0..D {
-                        tacc[d] += wji * s.t[i * D + d];
+                let mut acc = [0.0; 6];
+                for (wji, hi) in row.iter().zip(&s.h) {
+                    for d in 0..6 {
+                        acc[d] = fma::<FUSED>(*wji, hi[d], acc[d]);
                     }
                 }
+                acc[0] += l.b[j];
                 if k + 1 < nl {
-                    let y = acc.tanh();
+                    let y = sx::fastmath::tanh(acc[0]);
                     let dy = 1.0 - y * y;
-                    s.h2[j] = y;
-                    for d in 0..D {
-                        s.t2[j * D + d] = dy * tacc[d];
+                    acc[0] = y;
+                    for d in 1..6 {
+                        acc[d] *= dy;
                     }
-                } else {
-                    s.h2[j] = acc;
-                    s.t2[j * D..(j + 1) * D].copy_from_slice(&tacc);
                 }
+                s.h2.push(acc);
             }
             std::mem::swap(&mut s.h, &mut s.h2);
-            std::mem::swap(&mut s.t, &mut s.t2);
         }
         for o in 0..3 {
             let sd = m.output.std[o];
-            out[o] += wi * (s.h[o] * sd + m.output.mean[o]);
-            for d in 0..D {
-                out[3 + o * D + d] += wi * sd * s.t[o * D + d];
+            out[o] += wi * (s.h[o][0] * sd + m.output.mean[o]);
+            for d in 0..5 {
+                out[3 + o * 5 + d] += wi * sd * s.h[o][1 + d];
             }
         }
     }
@@ -165,6 +195,7 @@ fn dense_ensemble_impl(mlps: &[Mlp], z: &[f64; 5], w: &[f64], out: &mut [f64; 18
 #[derive(Clone, Debug, Serialize)]
 pub struct SxBench {
     pub build_ms: f64,
+    pub build_breakdown: BuildBreakdown,
     pub graph_nodes: usize,
     pub instructions: usize,
     pub registers: usize,
@@ -190,7 +221,13 @@ pub fn stage_points() -> Vec<[f64; 5]> {
     (0..STAGES)
         .map(|k| {
             let s = k as f64 / STAGES as f64;
-            [1.0 + 0.5 * s, 0.1 * (6.0 * s).sin(), 2.0 * (4.0 * s).cos(), 0.5 + 0.3 * s, 0.3 * (5.0 * s).sin()]
+            [
+                1.0 + 0.5 * s,
+                0.1 * (6.0 * s).sin(),
+                2.0 * (4.0 * s).cos(),
+                0.5 + 0.3 * s,
+                0.3 * (5.0 * s).sin(),
+            ]
         })
         .collect()
 }
@@ -200,7 +237,8 @@ pub fn sx_bench(runs: usize, seed: u64) -> SxBench {
     let tape = ensemble_tape(seed);
     let f = &tape.function;
     let pts = stage_points();
-    let weights: Vec<f64> = (0..N_SPECIALISTS).map(|i| 0.05 + 0.2 * i as f64 / N_SPECIALISTS as f64).collect();
+    let weights: Vec<f64> =
+        (0..N_SPECIALISTS).map(|i| 0.05 + 0.2 * i as f64 / N_SPECIALISTS as f64).collect();
     let mut sparse_w = vec![0.0; N_SPECIALISTS];
     sparse_w[1] = 0.6;
     sparse_w[5] = 0.4;
@@ -260,6 +298,7 @@ pub fn sx_bench(runs: usize, seed: u64) -> SxBench {
     let st = f.stats();
     SxBench {
         build_ms: tape.build_ms,
+        build_breakdown: tape.breakdown,
         graph_nodes: tape.graph_nodes,
         instructions: st.instructions,
         registers: st.registers,

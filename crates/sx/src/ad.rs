@@ -10,7 +10,7 @@
 
 use crate::graph::{Arena, Graph, Node, NodeId, NONE};
 use crate::ops::Op;
-use crate::sparsity::{BitSet, Sparsity};
+use crate::sparsity::Sparsity;
 use crate::Sx;
 
 /// A dense Jacobian (row-major, structural zeros are the constant 0) with its structural pattern.
@@ -64,7 +64,8 @@ impl Active {
         for (k, id) in inputs.iter().enumerate() {
             is_input[id.0 as usize] = k;
         }
-        let mut t = Active { ids: Vec::new(), nodes: Vec::new(), pos: vec![u32::MAX; n], input_of: Vec::new() };
+        let mut t =
+            Active { ids: Vec::new(), nodes: Vec::new(), pos: vec![u32::MAX; n], input_of: Vec::new() };
         for i in 0..n {
             if !seen[i] {
                 continue;
@@ -108,7 +109,12 @@ impl Active {
     }
 
     /// Tangents of all active nodes for input seeds `seed(j)`.
-    fn forward(&self, a: &mut Arena, partials: &[[NodeId; 2]], seed: impl Fn(usize) -> NodeId) -> Vec<NodeId> {
+    fn forward(
+        &self,
+        a: &mut Arena,
+        partials: &[[NodeId; 2]],
+        seed: impl Fn(usize) -> NodeId,
+    ) -> Vec<NodeId> {
         let zero = a.c(0.0);
         let mut tan = vec![zero; self.ids.len()];
         for k in 0..self.ids.len() {
@@ -133,7 +139,14 @@ impl Active {
     }
 
     /// Input adjoints for output seeds.
-    fn reverse(&self, a: &mut Arena, partials: &[[NodeId; 2]], outputs: &[NodeId], seeds: &[NodeId], nin: usize) -> Vec<NodeId> {
+    fn reverse(
+        &self,
+        a: &mut Arena,
+        partials: &[[NodeId; 2]],
+        outputs: &[NodeId],
+        seeds: &[NodeId],
+        nin: usize,
+    ) -> Vec<NodeId> {
         let zero = a.c(0.0);
         let mut adj = vec![zero; self.ids.len()];
         for (o, s) in outputs.iter().zip(seeds) {
@@ -191,7 +204,11 @@ impl Graph {
         xs.iter()
             .map(|x| {
                 let id = self.lift(*x);
-                assert_eq!(self.node(id).op, Op::Symbol, "sx: differentiation variable {x:?} is not a symbol");
+                assert_eq!(
+                    self.node(id).op,
+                    Op::Symbol,
+                    "sx: differentiation variable {x:?} is not a symbol"
+                );
                 id
             })
             .collect()
@@ -303,28 +320,36 @@ impl Graph {
     }
 }
 
-/// Structural dependence of the outputs on the inputs, by bitset propagation.
+/// Structural dependence of the outputs on the inputs, by bitset propagation (one flat array of
+/// words, `ceil(nin / 64)` per active node).
 fn sparsity(t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
-    let mut deps: Vec<BitSet> = Vec::with_capacity(t.ids.len());
+    let w = nin.div_ceil(64).max(1);
+    let mut deps = vec![0u64; w * t.ids.len()];
     for k in 0..t.ids.len() {
-        let mut b = BitSet::with_capacity(nin);
         if let Some(j) = t.input_of[k] {
-            b.insert(j);
-        } else {
-            let nd = &t.nodes[k];
-            for arg in nd.args.iter().take(nd.op.info().arity) {
-                if let Some(pa) = t.position(*arg) {
-                    let (head, _) = deps.split_at(k);
-                    b.union_with(&head[pa]);
+            deps[k * w + j / 64] |= 1 << (j % 64);
+            continue;
+        }
+        let nd = &t.nodes[k];
+        for arg in nd.args.iter().take(nd.op.info().arity) {
+            if let Some(pa) = t.position(*arg) {
+                let (head, tail) = deps.split_at_mut(k * w);
+                for (d, s) in tail[..w].iter_mut().zip(&head[pa * w..pa * w + w]) {
+                    *d |= s;
                 }
             }
         }
-        deps.push(b);
     }
     let mut s = Sparsity::empty(outputs.len(), nin);
     for (r, o) in outputs.iter().enumerate() {
         if let Some(p) = t.position(*o) {
-            s.rows[r] = deps[p].clone();
+            for (k, &word) in deps[p * w..p * w + w].iter().enumerate() {
+                let mut word = word;
+                while word != 0 {
+                    s.rows[r].insert(64 * k + word.trailing_zeros() as usize);
+                    word &= word - 1;
+                }
+            }
         }
     }
     s
@@ -333,8 +358,8 @@ fn sparsity(t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
 /// `acc + p t`, without building the trivial products.
 fn add_scaled(a: &mut Arena, acc: NodeId, p: NodeId, t: NodeId) -> NodeId {
     match a.const_value(p) {
-        Some(v) if v == 1.0 => a.add(acc, t),
-        Some(v) if v == -1.0 => a.sub(acc, t),
+        Some(1.0) => a.add(acc, t),
+        Some(-1.0) => a.sub(acc, t),
         _ => {
             let pt = a.mul(p, t);
             a.add(acc, pt)

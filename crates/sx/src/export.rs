@@ -19,7 +19,8 @@ fn canonical(graph: &Graph, outputs: &[Sx]) -> (Vec<(NodeId, Node)>, HashMap<u32
     graph.with(|a| {
         let mut order = Vec::new();
         let mut index: HashMap<u32, u32> = HashMap::new();
-        let mut stack: Vec<(NodeId, bool)> = outputs.iter().rev().filter_map(|o| o.node_id()).map(|i| (i, false)).collect();
+        let mut stack: Vec<(NodeId, bool)> =
+            outputs.iter().rev().filter_map(|o| o.node_id()).map(|i| (i, false)).collect();
         while let Some((id, expanded)) = stack.pop() {
             if index.contains_key(&id.0) {
                 continue;
@@ -83,7 +84,8 @@ pub fn to_json(graph: &Graph, outputs: &[Sx]) -> String {
         })
         .collect();
     let outs: Vec<Value> = outputs.iter().map(|o| output_ref(o, &index)).collect();
-    let doc = json!({ "format": FORMAT, "version": VERSION, "scopes": scopes, "nodes": nodes, "outputs": outs });
+    let doc =
+        json!({ "format": FORMAT, "version": VERSION, "scopes": scopes, "nodes": nodes, "outputs": outs });
     serde_json::to_string(&doc).unwrap_or_default()
 }
 
@@ -116,7 +118,10 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
     if format != Some(FORMAT) {
         return Err(jerr("format", format!("expected \"{FORMAT}\", found {:?}", doc.get("format"))));
     }
-    let version = doc.get("version").and_then(Value::as_u64).ok_or_else(|| jerr("version", "missing or not an integer"))?;
+    let version = doc
+        .get("version")
+        .and_then(Value::as_u64)
+        .ok_or_else(|| jerr("version", "missing or not an integer"))?;
     if version != VERSION {
         return Err(SxError::Version { found: version, supported: VERSION });
     }
@@ -126,18 +131,24 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
         .ok_or_else(|| jerr("scopes", "missing or not an array"))?
         .iter()
         .enumerate()
-        .map(|(i, s)| s.as_str().map(str::to_string).ok_or_else(|| jerr(format!("scopes[{i}]"), "not a string")))
+        .map(|(i, s)| {
+            s.as_str().map(str::to_string).ok_or_else(|| jerr(format!("scopes[{i}]"), "not a string"))
+        })
         .collect::<Result<_, _>>()?;
-    let nodes = doc.get("nodes").and_then(Value::as_array).ok_or_else(|| jerr("nodes", "missing or not an array"))?;
+    let nodes =
+        doc.get("nodes").and_then(Value::as_array).ok_or_else(|| jerr("nodes", "missing or not an array"))?;
     let graph = Graph::new();
     let mut ids: Vec<NodeId> = Vec::with_capacity(nodes.len());
     let mut symbols = Vec::new();
     for (i, n) in nodes.iter().enumerate() {
         let pos = format!("nodes[{i}]");
         let op_name = n.get("op").and_then(Value::as_str).ok_or_else(|| jerr(&pos, "missing \"op\""))?;
-        let op = Op::from_name(op_name).ok_or_else(|| jerr(format!("{pos}.op"), format!("unknown operation `{op_name}`")))?;
+        let op = Op::from_name(op_name)
+            .ok_or_else(|| jerr(format!("{pos}.op"), format!("unknown operation `{op_name}`")))?;
         let scope = n.get("scope").and_then(Value::as_u64).unwrap_or(0) as usize;
-        let scope_name = scopes.get(scope).ok_or_else(|| jerr(format!("{pos}.scope"), format!("scope {scope} is not defined")))?;
+        let scope_name = scopes
+            .get(scope)
+            .ok_or_else(|| jerr(format!("{pos}.scope"), format!("scope {scope} is not defined")))?;
         let id = graph.with(|a| {
             let s = a.intern_scope(scope_name);
             a.scope_stack_push(s);
@@ -153,14 +164,22 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
                     Ok(a.insert(Op::Symbol, NONE, NONE, idx as f64))
                 }
                 _ => {
-                    let args = n.get("args").and_then(Value::as_array).ok_or_else(|| jerr(format!("{pos}.args"), "missing"))?;
+                    let args = n
+                        .get("args")
+                        .and_then(Value::as_array)
+                        .ok_or_else(|| jerr(format!("{pos}.args"), "missing"))?;
                     let arity = op.info().arity;
                     if args.len() != arity {
-                        return Err(jerr(format!("{pos}.args"), format!("`{op_name}` takes {arity} arguments, found {}", args.len())));
+                        return Err(jerr(
+                            format!("{pos}.args"),
+                            format!("`{op_name}` takes {arity} arguments, found {}", args.len()),
+                        ));
                     }
                     let mut an = [NONE; 2];
                     for (k, v) in args.iter().enumerate() {
-                        let j = v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))? as usize;
+                        let j =
+                            v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))?
+                                as usize;
                         if j >= i {
                             return Err(jerr(
                                 format!("{pos}.args[{k}]"),
@@ -170,7 +189,10 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
                         an[k] = ids[j];
                     }
                     if op == Op::Powi && a.node(an[1]).op != Op::Const {
-                        return Err(jerr(format!("{pos}.args[1]"), "the exponent of powi must be a constant"));
+                        return Err(jerr(
+                            format!("{pos}.args[1]"),
+                            "the exponent of powi must be a constant",
+                        ));
                     }
                     Ok(a.insert(op, an[0], an[1], 0.0))
                 }
@@ -183,7 +205,10 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
         }
         ids.push(id);
     }
-    let outs = doc.get("outputs").and_then(Value::as_array).ok_or_else(|| jerr("outputs", "missing or not an array"))?;
+    let outs = doc
+        .get("outputs")
+        .and_then(Value::as_array)
+        .ok_or_else(|| jerr("outputs", "missing or not an array"))?;
     let outputs = outs
         .iter()
         .enumerate()
@@ -193,7 +218,9 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
                 return parse_num(c, &pos).map(Sx::from);
             }
             let j = o.as_u64().ok_or_else(|| jerr(&pos, "not a node index"))? as usize;
-            ids.get(j).map(|id| graph.handle(*id)).ok_or_else(|| jerr(&pos, format!("node {j} is not defined")))
+            ids.get(j)
+                .map(|id| graph.handle(*id))
+                .ok_or_else(|| jerr(&pos, format!("node {j} is not defined")))
         })
         .collect::<Result<_, _>>()?;
     Ok(Imported { graph, outputs, symbols })
@@ -289,7 +316,11 @@ pub fn stats(graph: &Graph, outputs: &[Sx]) -> GraphStats {
             Op::Const => s.constants += 1,
             Op::Symbol => s.symbols += 1,
             _ => {
-                depth[k] = 1 + (0..nd.op.info().arity).map(|a| depth[index[&nd.args[a].0] as usize]).max().unwrap_or(0);
+                depth[k] = 1
+                    + (0..nd.op.info().arity)
+                        .map(|a| depth[index[&nd.args[a].0] as usize])
+                        .max()
+                        .unwrap_or(0);
                 s.depth = s.depth.max(depth[k]);
             }
         }
@@ -333,7 +364,11 @@ pub fn to_dot(graph: &Graph, outputs: &[Sx]) -> String {
     }
     for (k, o) in outputs.iter().enumerate() {
         if let Some(id) = o.node_id() {
-            let _ = writeln!(s, "  out{k} [label=\"out[{k}]\", shape=plaintext];\n  n{} -> out{k};", index[&id.0]);
+            let _ = writeln!(
+                s,
+                "  out{k} [label=\"out[{k}]\", shape=plaintext];\n  n{} -> out{k};",
+                index[&id.0]
+            );
         }
     }
     s.push_str(&edges);
@@ -388,7 +423,7 @@ pub fn derivative_by_scope(graph: &Graph, output: Sx, input: Sx, depth: usize) -
         let term = if neg { -t } else { t };
         match groups.iter_mut().find(|c| c.scope == scope) {
             Some(c) => {
-                c.expr = c.expr + term;
+                c.expr += term;
                 c.terms += 1;
             }
             None => groups.push(Contribution { scope, expr: term, terms: 1 }),

@@ -267,7 +267,9 @@ impl Function {
             .collect::<Result<_, _>>()?;
 
         let (vis, out_opnds) = graph.with(|arena| lower(arena, &input_of, outputs));
-        let vis = vis.map_err(|id| SxError::FreeSymbol { name: graph.symbol_name(graph.handle(id)).unwrap_or_default() })?;
+        let vis = vis.map_err(|id| SxError::FreeSymbol {
+            name: graph.symbol_name(graph.handle(id)).unwrap_or_default(),
+        })?;
         let (mask, exports) = gate_masks(&vis, &out_opnds, &gate_inputs);
         let (dag, exports, out_opnds) = fuse_dots(vis, mask, exports, out_opnds);
         let order = schedule(&dag, &out_opnds);
@@ -314,6 +316,11 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
     let mut vindex = vec![u32::MAX; n];
     let mut vis: Vec<VInstr> = Vec::new();
     let opnd = |id: NodeId, vindex: &Vec<u32>| -> Result<Opnd, NodeId> {
+        // instructions are found in the (smaller, cache-friendlier) index without touching the node
+        let v = vindex[id.0 as usize];
+        if v != u32::MAX {
+            return Ok(Opnd::Instr(v));
+        }
         let nd = arena.node(id);
         Ok(match nd.op {
             Op::Const => Opnd::Const(nd.value),
@@ -425,7 +432,6 @@ fn zero_mask(vi: &VInstr, z: impl Fn(Opnd) -> u64) -> u64 {
 /// registers are read by instructions that still run (set to 0 when skipping).
 type Masks = (Vec<u64>, Vec<Vec<u32>>);
 
-
 /// All gates at once, one bit each: zeros forward (a gate's weight is 0), then liveness backward
 /// (an instruction that is zero needs none of its operands; a multiply-add whose product has a zero
 /// factor does not need the other factor).
@@ -520,7 +526,12 @@ const MAX_DOT: usize = u16::MAX as usize;
 /// Fuses chains `acc_m = a_m k_m + acc_{m-1}` (each link used once, by the next, within one gate
 /// mask) into one `DotK`: the accumulator stays in machine registers instead of going through the
 /// register file at every term. Renumbers instructions, exports and outputs.
-fn fuse_dots(vis: Vec<VInstr>, mask: Vec<u64>, exports: Vec<Vec<u32>>, outs: Vec<Opnd>) -> (Dag, Vec<Vec<u32>>, Vec<Opnd>) {
+fn fuse_dots(
+    vis: Vec<VInstr>,
+    mask: Vec<u64>,
+    exports: Vec<Vec<u32>>,
+    outs: Vec<Opnd>,
+) -> (Dag, Vec<Vec<u32>>, Vec<Opnd>) {
     let n = vis.len();
     let mut uses = vec![0u32; n];
     for vi in &vis {
@@ -632,7 +643,9 @@ fn fuse_dots(vis: Vec<VInstr>, mask: Vec<u64>, exports: Vec<Vec<u32>>, outs: Vec
 fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
     let n = dag.len();
     let mask = &dag.mask[..];
-    let instr_ops = |i: usize| dag.ops(i).iter().filter_map(|o| if let Opnd::Instr(j) = o { Some(*j as usize) } else { None });
+    let instr_ops = |i: usize| {
+        dag.ops(i).iter().filter_map(|o| if let Opnd::Instr(j) = o { Some(*j as usize) } else { None })
+    };
     // users (CSR, one entry per operand occurrence) and pending operand counts
     let mut start = vec![0u32; n + 1];
     for i in 0..n {
@@ -654,7 +667,11 @@ fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
         }
     }
     // roots of each gate's region: its instructions read by an instruction with another mask
-    let n_gates = mask.iter().fold(0u64, |a, m| a | m).count_ones().max(64 - mask.iter().fold(0u64, |a, m| a | m).leading_zeros()) as usize;
+    let n_gates = mask
+        .iter()
+        .fold(0u64, |a, m| a | m)
+        .count_ones()
+        .max(64 - mask.iter().fold(0u64, |a, m| a | m).leading_zeros()) as usize;
     let mut roots: Vec<Vec<u32>> = vec![Vec::new(); n_gates];
     let mut key = vec![u32::MAX; n_gates];
     for i in 0..n {
@@ -832,7 +849,14 @@ fn interleave(dag: &Dag, order: &[u32], users: &[u32], start: &[u32]) -> Vec<u32
     out
 }
 
-fn assign_registers(name: &str, n_in: usize, dag: &Dag, outs: &[Opnd], order: &[u32], exports: &[Vec<u32>]) -> Function {
+fn assign_registers(
+    name: &str,
+    n_in: usize,
+    dag: &Dag,
+    outs: &[Opnd],
+    order: &[u32],
+    exports: &[Vec<u32>],
+) -> Function {
     let n = dag.len();
     let mask = &dag.mask;
     // constant registers and the immediate pool
@@ -1052,7 +1076,7 @@ fn exec<const L: usize, A: Arith>(instrs: &[Instr], pool: &[f64], dot_regs: &[u3
                     let b = reg(ins.b);
                     lanes!(|l| a[l].atan2(b[l]))
                 }
-                Code::Tanh => lanes!(|l| a[l].tanh()),
+                Code::Tanh => lanes!(|l| crate::fastmath::tanh(a[l])),
                 Code::Exp => lanes!(|l| a[l].exp()),
                 Code::Ln => lanes!(|l| a[l].ln()),
                 Code::Sqrt => lanes!(|l| a[l].sqrt()),
@@ -1225,13 +1249,24 @@ impl Function {
     }
 
     /// As [`Function::eval_lanes`], never skipping.
-    pub fn eval_lanes_full(&self, inputs: &[f64], outputs: &mut [f64], ws: &mut Workspace) -> Result<(), SxError> {
+    pub fn eval_lanes_full(
+        &self,
+        inputs: &[f64],
+        outputs: &mut [f64],
+        ws: &mut Workspace,
+    ) -> Result<(), SxError> {
         self.check(ws, LANES, inputs.len(), outputs.len())?;
         self.run::<LANES>(inputs, outputs, ws, false);
         Ok(())
     }
 
-    fn run<const L: usize>(&self, inputs: &[f64], outputs: &mut [f64], ws: &mut Workspace, skip: bool) -> EvalInfo {
+    fn run<const L: usize>(
+        &self,
+        inputs: &[f64],
+        outputs: &mut [f64],
+        ws: &mut Workspace,
+        skip: bool,
+    ) -> EvalInfo {
         let (regs, _) = ws.regs.as_chunks_mut::<L>();
         for j in 0..self.n_in {
             regs[j].copy_from_slice(&inputs[j * L..(j + 1) * L]);
@@ -1255,7 +1290,12 @@ impl Function {
                         }
                     }
                 } else {
-                    dispatch::<L>(&self.instrs[s.start as usize..s.end as usize], &self.pool, &self.dot_regs, regs);
+                    dispatch::<L>(
+                        &self.instrs[s.start as usize..s.end as usize],
+                        &self.pool,
+                        &self.dot_regs,
+                        regs,
+                    );
                 }
             }
         }

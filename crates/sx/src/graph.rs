@@ -68,12 +68,104 @@ impl Hasher for FxHasher {
 }
 pub(crate) type FxBuild = BuildHasherDefault<FxHasher>;
 
+/// The hash-consing table: open addressing with linear probing over 8-byte slots
+/// `(node id + 1) << 32 | hash as u32` (0 is empty). The key of a slot is its node, so the table
+/// stays small (8 bytes per slot) and cache friendly; keys are compared only on a hash match.
+#[derive(Default)]
+struct ConsTable {
+    slots: Vec<u64>,
+    len: usize,
+}
+
+#[inline]
+fn key_hash(op: Op, a: NodeId, b: NodeId, bits: u64) -> u32 {
+    let mut x = (op as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ bits;
+    x ^= ((a.0 as u64) << 32 | b.0 as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
+    x = (x ^ (x >> 32)).wrapping_mul(0xD6E8_FEB8_6659_FD93);
+    (x ^ (x >> 32)) as u32
+}
+
+/// Home slot of a key.
+#[inline]
+fn home(h: u32, mask: usize) -> usize {
+    h as usize & mask
+}
+
+impl ConsTable {
+    fn reserve(&mut self, n: usize) {
+        let want = (2 * n).next_power_of_two().max(64);
+        if want > self.slots.len() {
+            let old = std::mem::replace(&mut self.slots, vec![0; want]);
+            let mask = want - 1;
+            for s in old.into_iter().filter(|&s| s != 0) {
+                let mut i = home(s as u32, mask);
+                while self.slots[i] != 0 {
+                    i = (i + 1) & mask;
+                }
+                self.slots[i] = s;
+            }
+        }
+    }
+
+    /// The node with this key, or `None` and the slot where it goes.
+    #[inline]
+    fn find(&self, nodes: &[Node], h: u32, op: Op, a: NodeId, b: NodeId, bits: u64) -> Result<NodeId, usize> {
+        let mask = self.slots.len() - 1;
+        let mut i = home(h, mask);
+        loop {
+            let s = self.slots[i];
+            if s == 0 {
+                return Err(i);
+            }
+            if s as u32 == h {
+                let id = (s >> 32) as u32 - 1;
+                let n = &nodes[id as usize];
+                if n.op == op && n.args == [a, b] && n.value.to_bits() == bits {
+                    return Ok(NodeId(id));
+                }
+            }
+            i = (i + 1) & mask;
+        }
+    }
+}
+
+/// Node ids per region of the hash-consing table.
+const REGION_BITS: u32 = 12;
+
+/// The hash-consing tables: one for leaves, and one per region of 4096 node ids for operations,
+/// keyed by the operation's newest argument. A node is usually built right after its newest
+/// argument, so lookups go to the few regions of recent nodes, which stay in cache, instead of
+/// to random places of one large table. Each region's table grows on its own.
+#[derive(Default)]
+struct ConsTables {
+    leaves: ConsTable,
+    regions: Vec<ConsTable>,
+}
+
+impl ConsTables {
+    #[inline]
+    fn table_for(&mut self, op: Op, a: NodeId, b: NodeId) -> &mut ConsTable {
+        if matches!(op, Op::Const | Op::Symbol) {
+            return &mut self.leaves;
+        }
+        let newest = if b == NONE { a.0 } else { a.0.max(b.0) };
+        let r = (newest >> REGION_BITS) as usize;
+        if r >= self.regions.len() {
+            self.regions.resize_with(r + 1, || {
+                let mut t = ConsTable::default();
+                t.reserve(1 << REGION_BITS);
+                t
+            });
+        }
+        &mut self.regions[r]
+    }
+}
+
 /// The arena behind a [`Graph`].
 #[derive(Default)]
 pub struct Arena {
     pub(crate) nodes: Vec<Node>,
-    /// Hash-consing table: `op | a | b` for operations, `op | value bits` for leaves.
-    table: HashMap<u128, NodeId, FxBuild>,
+    table: ConsTables,
     pub(crate) symbol_names: Vec<String>,
     pub(crate) scope_names: Vec<String>,
     scope_index: HashMap<String, ScopeId>,
@@ -83,6 +175,7 @@ pub struct Arena {
 impl Arena {
     fn new() -> Self {
         let mut a = Arena::default();
+        a.table.leaves.reserve(0);
         a.scope_names.push(String::new());
         a.scope_index.insert(String::new(), ScopeId(0));
         a
@@ -113,16 +206,24 @@ impl Arena {
 
     /// Inserts a node (hash-consed), in the current scope if new.
     pub(crate) fn insert(&mut self, op: Op, a: NodeId, b: NodeId, value: f64) -> NodeId {
-        let low = if matches!(op, Op::Const | Op::Symbol) { value.to_bits() } else { (a.0 as u64) << 32 | b.0 as u64 };
-        let key = ((op as u128) << 64) | low as u128;
+        let bits = value.to_bits();
+        let h = key_hash(op, a, b, bits);
         let next = NodeId(self.nodes.len() as u32);
-        let id = *self.table.entry(key).or_insert(next);
-        if id == next {
-            assert!(id.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
-            let scope = self.current_scope();
-            self.nodes.push(Node { op, args: [a, b], value, scope });
+        let table = self.table.table_for(op, a, b);
+        match table.find(&self.nodes, h, op, a, b, bits) {
+            Ok(id) => id,
+            Err(slot) => {
+                assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
+                table.slots[slot] = ((next.0 as u64 + 1) << 32) | h as u64;
+                table.len += 1;
+                if 2 * table.len > table.slots.len() {
+                    table.reserve(table.len);
+                }
+                let scope = self.current_scope();
+                self.nodes.push(Node { op, args: [a, b], value, scope });
+                next
+            }
         }
-        id
     }
 
     pub fn constant(&mut self, v: f64) -> NodeId {
@@ -321,7 +422,7 @@ impl Graph {
     pub fn with_capacity(nodes: usize) -> Self {
         let mut arena = Arena::new();
         arena.nodes.reserve(nodes);
-        arena.table.reserve(nodes);
+        arena.table.leaves.reserve(nodes / 4);
         let id = ARENAS.with(|a| {
             let mut a = a.borrow_mut();
             if let Some(free) = a.iter().position(Option::is_none) {
@@ -450,7 +551,10 @@ impl Drop for Graph {
 pub(crate) enum Repr {
     /// A constant not yet placed in a graph.
     Const(f64),
-    Node { graph: u32, id: u32 },
+    Node {
+        graph: u32,
+        id: u32,
+    },
 }
 
 /// A symbolic scalar: a node of a [`Graph`] or a free constant. `Copy`, with operator overloading.

@@ -31,6 +31,7 @@
 pub mod ad;
 pub mod export;
 mod expr;
+pub mod fastmath;
 pub mod function;
 pub mod graph;
 pub mod ops;

@@ -104,7 +104,10 @@ impl Mlp {
 
     /// Denormalised output.
     fn denormalize<S: Scalar>(&self, y: Vec<S>) -> Vec<S> {
-        y.into_iter().zip(self.output.mean.iter().zip(&self.output.std)).map(|(v, (m, s))| v * *s + *m).collect()
+        y.into_iter()
+            .zip(self.output.mean.iter().zip(&self.output.std))
+            .map(|(v, (m, s))| v * *s + *m)
+            .collect()
     }
 
     /// The network's output for input `z` (physical units).

@@ -1,0 +1,271 @@
+//! Construction-time simplification, scopes, gated (sparse-ensemble) evaluation, audit views,
+//! exports and error handling.
+
+use sx::{export, Function, Gate, Graph, Scalar, Sx, SxError, LANES};
+
+#[test]
+fn hash_consing_and_simplification() {
+    let g = Graph::new();
+    let x = g.symbol("x");
+    let y = g.symbol("y");
+    assert_eq!(x * y, y * x, "commutative operations share a node");
+    assert_eq!((x + y).sin(), (y + x).sin());
+    assert_eq!(x * 1.0, x);
+    assert_eq!(1.0 * x, x);
+    assert_eq!(x + 0.0, x);
+    assert_eq!(x - 0.0, x);
+    assert!((x * 0.0).is_zero());
+    assert!((x - x).is_zero());
+    assert_eq!(-(-x), x);
+    assert_eq!(x / 1.0, x);
+    assert_eq!(x.powi(1), x);
+    assert_eq!(Sx::from(2.0) * 3.0 + 1.0, Sx::from(7.0), "constant folding");
+    assert_eq!(Scalar::sin(Sx::from(0.5)).constant_value(), Some(0.5f64.sin()));
+    let n0 = g.len();
+    let _again = (x + y).sin() * x;
+    let _same = (y + x).sin() * x;
+    assert_eq!(g.len(), n0 + 1, "only the new product is a new node");
+}
+
+#[test]
+fn scopes_are_recorded_and_nested() {
+    let g = Graph::new();
+    let x = g.symbol("x");
+    let (a, b) = g.scope("specialist[3]", || {
+        let a = x.tanh();
+        let b = g.scope("layer[2]", || a * 2.0);
+        (a, b)
+    });
+    assert_eq!(g.scope_of(a), "specialist[3]");
+    assert_eq!(g.scope_of(b), "specialist[3]/layer[2]");
+    assert_eq!(g.scope_of(x), "");
+    let st = export::stats(&g, &[b]);
+    // the product and its constant operand
+    assert_eq!(st.scopes["specialist[3]/layer[2]"], 2);
+    assert_eq!(st.depth, 2);
+}
+
+/// A small ensemble: `y = sum_i w_i f_i(z)` with each `f_i` in its own scope.
+fn ensemble(g: &Graph, n: usize) -> (Vec<Sx>, Vec<Sx>, Vec<Sx>) {
+    let z = g.symbols("z", 2);
+    let w = g.symbols("w", n);
+    let mut y = vec![Sx::ZERO; 2];
+    for i in 0..n {
+        let f = g.scope(&format!("specialist[{i}]"), || {
+            let c = 0.3 + 0.1 * i as f64;
+            let h = (z[0] * c + z[1] * (1.0 - c)).tanh();
+            let h2 = (h * z[0] * (0.5 + c) - z[1]).tanh();
+            [h2 * 1.5 + c, (h2 * h).sin()]
+        });
+        y[0] += w[i] * f[0];
+        y[1] += w[i] * f[1];
+    }
+    (z, w, y)
+}
+
+#[test]
+fn skipped_gates_equal_zero_weights() {
+    let g = Graph::new();
+    let n = 5;
+    let (z, w, y) = ensemble(&g, n);
+    let j = g.jacobian(&y, &z);
+    let mut outs = y.clone();
+    outs.extend_from_slice(&j.entries);
+    let mut inputs = z.clone();
+    inputs.extend_from_slice(&w);
+    let gates: Vec<Gate> = (0..n).map(|i| Gate { scope: format!("specialist[{i}]"), weight: w[i] }).collect();
+    let f = Function::compile_gated("ens", &g, &inputs, &outs, &gates).unwrap();
+    for (g_, size) in f.stats().gates.iter().map(|(s, k)| (s.clone(), *k)) {
+        assert!(size > 0, "{g_} skips nothing");
+    }
+    let mut ws = f.workspace();
+    let mut full = vec![0.0; f.n_outputs()];
+    let mut sparse = vec![0.0; f.n_outputs()];
+    // every subset of zero weights
+    for pattern in 0u32..(1 << n) {
+        let mut x = vec![0.4, -0.7];
+        x.extend((0..n).map(|i| if pattern >> i & 1 == 1 { 0.0 } else { 0.1 + 0.2 * i as f64 }));
+        f.eval_full(&x, &mut full, &mut ws).unwrap();
+        let info = f.eval(&x, &mut sparse, &mut ws).unwrap();
+        assert_eq!(info.skipped_gates, pattern as u64);
+        assert_eq!(full, sparse, "pattern {pattern:b}");
+    }
+    // lanes: a gate is skipped only if its weight is zero in every lane
+    let mut xl = vec![0.0; f.n_inputs() * LANES];
+    for l in 0..LANES {
+        xl[l] = 0.1 * l as f64;
+        xl[LANES + l] = -0.05 * l as f64;
+        for i in 0..n {
+            xl[(2 + i) * LANES + l] = if i == 1 || (i == 3 && l == 7) { 0.5 } else { 0.0 };
+        }
+    }
+    let mut lf = vec![0.0; f.n_outputs() * LANES];
+    let mut ls = vec![0.0; f.n_outputs() * LANES];
+    let mut lws = f.lane_workspace();
+    f.eval_lanes_full(&xl, &mut lf, &mut lws).unwrap();
+    let info = f.eval_lanes(&xl, &mut ls, &mut lws).unwrap();
+    assert_eq!(info.skipped_gates, 0b10101);
+    assert_eq!(lf, ls);
+}
+
+#[test]
+fn skipping_ignores_non_finite_values_behind_a_zero_weight() {
+    let g = Graph::new();
+    let x = g.symbol("x");
+    let w = g.symbols("w", 2);
+    let a = g.scope("a", || (x - 1.0).ln()); // NaN for x < 1
+    let b = g.scope("b", || x * 2.0);
+    let y = w[0] * a + w[1] * b;
+    let gates = [Gate { scope: "a".into(), weight: w[0] }, Gate { scope: "b".into(), weight: w[1] }];
+    let f = Function::compile_gated("f", &g, &[x, w[0], w[1]], &[y], &gates).unwrap();
+    let mut ws = f.workspace();
+    let mut out = [0.0];
+    f.eval(&[0.5, 0.0, 1.0], &mut out, &mut ws).unwrap();
+    assert_eq!(out[0], 1.0, "the zero-weight specialist's NaN does not leak");
+    f.eval_full(&[0.5, 0.0, 1.0], &mut out, &mut ws).unwrap();
+    assert!(out[0].is_nan(), "without skipping, 0 * NaN is NaN");
+}
+
+#[test]
+fn derivative_contributions_by_scope_sum_to_the_derivative() {
+    let g = Graph::new();
+    let n = 3;
+    let (z, w, y) = ensemble(&g, n);
+    let parts = export::derivative_by_scope(&g, y[0], z[0], 1);
+    let scopes: Vec<&str> = parts.iter().map(|c| c.scope.as_str()).collect();
+    for i in 0..n {
+        assert!(scopes.contains(&format!("specialist[{i}]").as_str()), "{scopes:?}");
+    }
+    let total = g.jacobian(&[y[0]], &[z[0]]).get(0, 0);
+    let mut outs = vec![total];
+    outs.extend(parts.iter().map(|c| c.expr));
+    let mut inputs = z.clone();
+    inputs.extend_from_slice(&w);
+    let f = Function::compile("audit", &g, &inputs, &outs).unwrap();
+    let x = [0.3, -0.2, 0.5, 0.3, 0.2];
+    let mut out = vec![0.0; outs.len()];
+    f.eval_full(&x, &mut out, &mut f.workspace()).unwrap();
+    let sum: f64 = out[1..].iter().sum();
+    assert!((sum - out[0]).abs() < 1e-14, "contributions {sum} vs derivative {}", out[0]);
+    // each specialist's share is its weight times its own derivative
+    for (k, c) in parts.iter().enumerate() {
+        let i: usize = c.scope.trim_start_matches("specialist[").trim_end_matches(']').parse().unwrap();
+        let zero_others: Vec<f64> = (0..n).map(|m| if m == i { x[2 + m] } else { 0.0 }).collect();
+        let mut xi = x[..2].to_vec();
+        xi.extend(zero_others);
+        let mut oi = vec![0.0; outs.len()];
+        f.eval_full(&xi, &mut oi, &mut f.workspace()).unwrap();
+        assert!((out[1 + k] - oi[0]).abs() < 1e-14, "{}: {} vs {}", c.scope, out[1 + k], oi[0]);
+    }
+}
+
+#[test]
+fn exports_dot_stats_and_stable_hash() {
+    let g = Graph::new();
+    let (_, _, y) = ensemble(&g, 2);
+    let dot = export::to_dot(&g, &y);
+    assert!(dot.starts_with("digraph sx {"));
+    assert!(dot.contains("label=\"specialist[1]\""));
+    assert!(dot.contains("-> out1"));
+    let st = export::stats(&g, &y);
+    assert!(st.nodes > 20 && st.symbols == 4 && st.depth >= 5, "{st:?}");
+    // the hash is a function of content only: the same graph built again hashes the same, and
+    // hash values are fixed across runs and machines (this literal was recorded once)
+    let g2 = Graph::new();
+    let (_, _, y2) = ensemble(&g2, 2);
+    assert_eq!(export::content_hash(&g, &y), export::content_hash(&g2, &y2));
+    let g3 = Graph::new();
+    let (_, _, y3) = ensemble(&g3, 3);
+    assert_ne!(export::content_hash(&g, &y), export::content_hash(&g3, &y3));
+    let h = Graph::new();
+    let x = h.symbol("x");
+    let e = (x * 2.0).sin() + 1.0;
+    assert_eq!(format!("{:016x}", export::content_hash(&h, &[e])), STABLE_HASH);
+}
+
+/// Hash of `sin(x * 2) + 1`, recorded when the format was fixed (version 1).
+const STABLE_HASH: &str = "c077e11e770ca97b";
+
+#[test]
+fn malformed_json_is_rejected_with_a_position() {
+    let err = |t: &str| export::from_json(t).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(err("{\"format\": \"sx-graph\", ").contains("line 1 column"), "{}", err("{"));
+    assert!(err(r#"{"format":"other","version":1}"#).contains("format"));
+    let e = export::from_json(r#"{"format":"sx-graph","version":7,"scopes":[""],"nodes":[],"outputs":[]}"#);
+    assert!(matches!(e, Err(SxError::Version { found: 7, supported: 1 })));
+    let base = |nodes: &str| {
+        format!(r#"{{"format":"sx-graph","version":1,"scopes":[""],"nodes":[{nodes}],"outputs":[0]}}"#)
+    };
+    let e = err(&base(r#"{"op":"symbol","name":"x"},{"op":"add","args":[0,5]}"#));
+    assert!(e.contains("nodes[1].args[1]") && e.contains("not defined before"), "{e}");
+    let e = err(&base(r#"{"op":"frobnicate","args":[0]}"#));
+    assert!(e.contains("nodes[0].op") && e.contains("frobnicate"), "{e}");
+    let e = err(&base(r#"{"op":"symbol","name":"x"},{"op":"sin","args":[0,0]}"#));
+    assert!(e.contains("nodes[1].args") && e.contains("takes 1"), "{e}");
+    let e = err(&base(r#"{"op":"const","value":"abc"}"#));
+    assert!(e.contains("nodes[0].value"), "{e}");
+    let e = err(&base(r#"{"op":"symbol","name":"x","scope":3}"#));
+    assert!(e.contains("nodes[0].scope"), "{e}");
+}
+
+#[test]
+fn compile_and_eval_errors() {
+    let g = Graph::new();
+    let x = g.symbol("x");
+    let y = g.symbol("y");
+    let e = Function::compile("f", &g, &[x], &[x * y]).unwrap_err();
+    assert!(matches!(&e, SxError::FreeSymbol { name } if name == "y"), "{e}");
+    let e = Function::compile("f", &g, &[x, x], &[x]).unwrap_err();
+    assert!(matches!(e, SxError::DuplicateInput { index: 1, .. }));
+    let e = Function::compile("f", &g, &[x * 2.0], &[x]).unwrap_err();
+    assert!(matches!(e, SxError::NotASymbol { index: 0 }));
+    let e = Function::compile_gated("f", &g, &[x], &[x * y], &[Gate { scope: "s".into(), weight: y }])
+        .unwrap_err();
+    assert!(matches!(e, SxError::GateNotAnInput { .. }));
+    let f = Function::compile("f", &g, &[x, y], &[x * y, x + y]).unwrap();
+    let mut ws = f.workspace();
+    let mut out = [0.0; 2];
+    let e = f.eval(&[1.0], &mut out, &mut ws).unwrap_err().to_string();
+    assert!(e.contains("inputs has size 1, expected 2"), "{e}");
+    let e = f.eval(&[1.0, 2.0], &mut out[..1], &mut ws).unwrap_err().to_string();
+    assert!(e.contains("outputs has size 1, expected 2"), "{e}");
+    let mut lws = f.lane_workspace();
+    assert!(f.eval(&[1.0, 2.0], &mut out, &mut lws).is_err(), "a lane workspace is not a scalar one");
+    assert!(f.eval_lanes(&[1.0; 2 * LANES], &mut [0.0; 2 * LANES], &mut ws).is_err());
+    f.eval(&[3.0, 4.0], &mut out, &mut ws).unwrap();
+    assert_eq!(out, [12.0, 7.0]);
+    // constant outputs and outputs that are inputs
+    let f = Function::compile("c", &g, &[x], &[Sx::from(2.5), x, g.constant(-1.0)]).unwrap();
+    let mut out = [0.0; 3];
+    f.eval(&[9.0], &mut out, &mut f.workspace()).unwrap();
+    assert_eq!(out, [2.5, 9.0, -1.0]);
+}
+
+#[test]
+fn lagrangian_hessian_matches_its_definition() {
+    let g = Graph::new();
+    let x = g.symbols("x", 2);
+    let lam = g.symbols("lambda", 2);
+    let sigma = g.symbol("sigma");
+    let f = x[0] * x[0] * x[1] + x[1].sin();
+    let c = [x[0] * x[1], (x[0] + x[1]).exp()];
+    let h = g.lagrangian_hessian(f, sigma, &c, &lam, &x);
+    let mut inputs = x.clone();
+    inputs.extend_from_slice(&lam);
+    inputs.push(sigma);
+    let fun = Function::compile("h", &g, &inputs, &h.entries).unwrap();
+    let (x0, x1, l0, l1, s) = (0.7, -0.3, 2.0, -0.5, 1.5);
+    let mut out = [0.0; 4];
+    fun.eval(&[x0, x1, l0, l1, s], &mut out, &mut fun.workspace()).unwrap();
+    let e = (x0 + x1).exp();
+    let expect = [
+        s * 2.0 * x1 + l1 * e,
+        s * 2.0 * x0 + l0 + l1 * e,
+        s * 2.0 * x0 + l0 + l1 * e,
+        -s * x1.sin() + l1 * e,
+    ];
+    for k in 0..4 {
+        assert!((out[k] - expect[k]).abs() < 1e-13, "H[{k}] {} vs {}", out[k], expect[k]);
+    }
+    assert_eq!(h.sparsity.lower().nnz(), 3);
+}
