@@ -20,9 +20,14 @@
 
 pub mod bench;
 pub mod error;
+pub mod mpc;
+pub mod ocp;
+pub mod qp;
 pub mod reference;
 pub mod rng;
+pub mod sim;
 pub mod specialist;
+pub mod sqp;
 pub mod svg;
 pub mod track;
 pub mod vehicle;

@@ -1,0 +1,473 @@
+//! Native SQP with the Gauss-Newton Hessian, in two modes: converged (`Sqp`, to a KKT tolerance,
+//! with an l1-merit backtracking line search) and real-time iteration (`Rti`, one QP per sample).
+//!
+//! The cost is linear least squares, so the Gauss-Newton Hessian is its exact Hessian; only the
+//! curvature of the dynamics is dropped. Each iteration linearises the shooting constraints at the
+//! iterate, `x_{k+1} = F_k + A_k (x_k - xbar_k) + B_k (u_k - ubar_k)`, and solves the QP in the
+//! variables themselves. The QP's state is augmented with the previous input, `[x_k, u_{k-1}]`, so
+//! that the input-rate cost and the steering-rate limit are stage-wise (OCP-QP form).
+//!
+//! Convergence: at a fixed point of the iteration the QP's optimality conditions are the NLP's, so
+//! the reported KKT residual is `max(|input step|_inf, |defects|_inf)` at the iterate (the states
+//! follow from the inputs through the dynamics).
+
+use crate::ocp::{Ocp, StageEval};
+use crate::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use crate::vehicle::{NU, NX};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// QP state dimension: the car's state and the previous input.
+pub const NXA: usize = NX + NU;
+
+/// SQP or RTI.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    Sqp,
+    Rti,
+}
+
+/// Settings of the native solver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SqpSettings {
+    pub mode: Mode,
+    /// Iteration limit of `Sqp` (RTI does one).
+    pub max_iter: usize,
+    /// KKT tolerance of `Sqp`.
+    pub tol: f64,
+    /// Smallest line-search step before giving up on decrease.
+    pub min_step: f64,
+    /// Initial proximal (Levenberg-Marquardt) weight on the step, per unit of each state and
+    /// input: the QP minimises `J + prox |z - zbar|^2`. It keeps steps of the linearised, partly
+    /// unweighted problem (heading, velocities) modest and does not change the solution (a fixed
+    /// point has zero step). Adapted within a solve: divided by 3 after a full step that contracted,
+    /// multiplied by 4 otherwise (within `[1e-9, 1e3]`, at least `1e-7` after an increase).
+    pub prox: f64,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        SqpSettings { mode: Mode::Sqp, max_iter: 30, tol: 1e-6, min_step: 1e-4, prox: 1e-3 }
+    }
+}
+
+impl SqpSettings {
+    pub fn rti() -> Self {
+        SqpSettings { mode: Mode::Rti, ..Self::default() }
+    }
+
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.max_iter == 0 {
+            return Err(crate::Error::Value("sqp.max_iter must be at least 1".into()));
+        }
+        if !(self.prox.is_finite() && self.prox >= 0.0) {
+            return Err(crate::Error::Value(format!("sqp.prox = {} must be finite and >= 0", self.prox)));
+        }
+        if !(self.tol.is_finite() && self.tol > 0.0) {
+            return Err(crate::Error::Value(format!("sqp.tol = {} must be finite and positive", self.tol)));
+        }
+        Ok(())
+    }
+}
+
+/// How a solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    Solved,
+    MaxIterations,
+    QpFailure,
+    NonFinite,
+    /// A parameter (initial state, previous input, reference, model parameter) was not finite.
+    InvalidInput,
+}
+
+/// Where the time of a solve went, seconds.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct TimeSplit {
+    /// Function and derivative evaluation (the tape).
+    pub eval_s: f64,
+    /// QP solves.
+    pub qp_s: f64,
+    /// Everything else (QP assembly, line search bookkeeping).
+    pub other_s: f64,
+    pub total_s: f64,
+}
+
+impl std::ops::AddAssign for TimeSplit {
+    fn add_assign(&mut self, o: Self) {
+        self.eval_s += o.eval_s;
+        self.qp_s += o.qp_s;
+        self.other_s += o.other_s;
+        self.total_s += o.total_s;
+    }
+}
+
+/// Outcome of one solve.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct SolveInfo {
+    pub status: SolveStatus,
+    pub iterations: usize,
+    pub qp_iterations: usize,
+    pub qp_status: QpStatus,
+    pub kkt: f64,
+    pub objective: f64,
+    pub time: TimeSplit,
+}
+
+/// The parameters of one solve.
+#[derive(Clone, Debug)]
+pub struct Params<'a> {
+    pub x0: &'a [f64; NX],
+    pub u_prev: &'a [f64; NU],
+    /// `r_1..r_H`.
+    pub reference: &'a [[f64; 2]],
+    /// Model parameters (regime scales or weights).
+    pub model: &'a [f64],
+}
+
+/// The native SQP/RTI solver: workspace allocated once per OCP.
+pub struct Sqp<Q: QpSolver> {
+    pub settings: SqpSettings,
+    qp: OcpQp,
+    sol: QpSolution,
+    qp_solver: Q,
+    eval: StageEval,
+    /// Iterate: `x_0..x_H` and `u_0..u_{H-1}`.
+    x: Vec<f64>,
+    u: Vec<f64>,
+    /// Trial point of the line search, and the QP's states without the augmented inputs.
+    xt: Vec<f64>,
+    xq: Vec<f64>,
+    ut: Vec<f64>,
+    /// Defects `F(x_k, u_k) - x_{k+1}` at the iterate.
+    defect: Vec<f64>,
+    initialized: bool,
+    mu: f64,
+}
+
+impl<Q: QpSolver> Sqp<Q> {
+    /// A solver for `ocp` with the QP backend `qp_solver`.
+    pub fn new(ocp: &Ocp, settings: SqpSettings, qp_solver: Q) -> Result<Self, crate::Error> {
+        settings.validate()?;
+        let h = ocp.horizon();
+        let dims = Dims { n: h, nx: NXA, nu: NU, ng: 1 };
+        let mut qp = OcpQp::new(dims);
+        let s = &ocp.settings;
+        let lim = ocp.limits();
+        for k in 0..=h {
+            let q = &mut qp.q_mat[k * NXA * NXA..(k + 1) * NXA * NXA];
+            let w = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            q[0] = 2.0 * w;
+            q[NXA + 1] = 2.0 * w;
+
+            if k < h {
+                // (u_k - u_{k-1})' R (u_k - u_{k-1}), u_{k-1} the augmented state
+                for i in 0..NU {
+                    q[(NX + i) * NXA + NX + i] = 2.0 * s.r[i];
+                }
+            }
+        }
+        for k in 0..h {
+            for i in 0..NU {
+                qp.r_mat[k * NU * NU + i * NU + i] = 2.0 * s.r[i];
+                qp.s_mat[k * NU * NXA + i * NXA + NX + i] = -2.0 * s.r[i];
+                // the augmented state copies the input
+                qp.b[k * NXA * NU + (NX + i) * NU + i] = 1.0;
+            }
+            qp.u_lb[k * NU] = lim.duty[0];
+            qp.u_ub[k * NU] = lim.duty[1];
+            qp.u_lb[k * NU + 1] = -lim.steer;
+            qp.u_ub[k * NU + 1] = lim.steer;
+            // steering rate: delta_k - delta_{k-1}
+            qp.cg[k * NXA + NX + 1] = -1.0;
+            qp.dg[k * NU + 1] = 1.0;
+            qp.g_lb[k] = -lim.steer_rate * s.ts;
+            qp.g_ub[k] = lim.steer_rate * s.ts;
+        }
+        Ok(Sqp {
+            settings,
+            sol: QpSolution::new(dims),
+            qp,
+            qp_solver,
+            eval: StageEval::new(ocp),
+            x: vec![0.0; (h + 1) * NX],
+            u: vec![0.0; h * NU],
+            xt: vec![0.0; (h + 1) * NX],
+            xq: vec![0.0; (h + 1) * NX],
+            ut: vec![0.0; h * NU],
+            defect: vec![0.0; h * NX],
+            initialized: false,
+            mu: 1.0,
+        })
+    }
+
+    /// The QP backend's name.
+    pub fn qp_name(&self) -> &'static str {
+        self.qp_solver.name()
+    }
+
+    /// The current plan: states `x_0..x_H`, inputs `u_0..u_{H-1}`.
+    pub fn plan(&self) -> (&[f64], &[f64]) {
+        (&self.x, &self.u)
+    }
+
+    /// Sets the initial guess (e.g. a plan from elsewhere).
+    pub fn set_guess(&mut self, x: &[f64], u: &[f64]) {
+        self.x.copy_from_slice(x);
+        self.u.copy_from_slice(u);
+        self.initialized = true;
+    }
+
+    /// Forgets the warm start: the next solve starts from a rollout of `u_prev`.
+    pub fn reset(&mut self) {
+        self.initialized = false;
+    }
+
+    /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
+    /// `x_k <- x_{k+1}`, the last input repeated and the last state propagated with it.
+    pub fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        let h = ocp.horizon();
+        self.x.copy_within(NX.., 0);
+        self.u.copy_within(NU.., 0);
+        let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
+        self.u[(h - 1) * NU..].copy_from_slice(&ul);
+        // propagate the last state: F(x_{H-1}, u_{H-1})
+        self.eval.load(&self.x, &self.u, model, h);
+        self.eval.eval_value(ocp);
+        for i in 0..NX {
+            self.x[h * NX + i] = self.eval.value(i, h - 1);
+        }
+    }
+
+    /// Rollout of the model from `x0` with constant input `u`.
+    fn rollout(&mut self, ocp: &Ocp, x0: &[f64; NX], u: &[f64; NU], model: &[f64]) {
+        let h = ocp.horizon();
+        self.x[..NX].copy_from_slice(x0);
+        for k in 0..h {
+            self.u[k * NU..(k + 1) * NU].copy_from_slice(u);
+        }
+        // one stage at a time through the lanes (H small): stage k's input is x_k
+        for k in 0..h {
+            self.eval.load(&self.x, &self.u, model, h);
+            self.eval.eval_value(ocp);
+            for i in 0..NX {
+                self.x[(k + 1) * NX + i] = self.eval.value(i, k);
+            }
+        }
+    }
+
+    /// Solves the OCP for the parameters `p`, warm started from the current plan.
+    pub fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
+        let start = Instant::now();
+        let h = ocp.horizon();
+        let mut t = TimeSplit::default();
+        let mut info = SolveInfo {
+            status: SolveStatus::Solved,
+            iterations: 0,
+            qp_iterations: 0,
+            qp_status: QpStatus::Solved,
+            kkt: f64::INFINITY,
+            objective: f64::NAN,
+            time: t,
+        };
+        let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
+            && p.reference.len() >= h
+            && p.reference[..h].iter().all(|r| r[0].is_finite() && r[1].is_finite());
+        if !finite {
+            info.status = SolveStatus::InvalidInput;
+            info.time.total_s = start.elapsed().as_secs_f64();
+            return info;
+        }
+        if !self.initialized {
+            let te = Instant::now();
+            self.rollout(ocp, p.x0, p.u_prev, p.model);
+            t.eval_s += te.elapsed().as_secs_f64();
+            self.initialized = true;
+        }
+        // the measured state replaces the plan's first state
+        self.x[..NX].copy_from_slice(p.x0);
+        self.qp.x0[..NX].copy_from_slice(p.x0);
+        self.qp.x0[NX..].copy_from_slice(p.u_prev);
+        let max_iter = if self.settings.mode == Mode::Rti { 1 } else { self.settings.max_iter };
+        let mut status = SolveStatus::MaxIterations;
+        let mut prox = self.settings.prox;
+        let mut last_step = f64::INFINITY;
+        for it in 0..max_iter {
+            info.iterations = it + 1;
+            // linearise at the iterate
+            let te = Instant::now();
+            self.eval.load(&self.x, &self.u, p.model, h);
+            self.eval.eval(ocp);
+            t.eval_s += te.elapsed().as_secs_f64();
+            self.fill_dynamics(ocp, p.reference, h, prox);
+            let tq = Instant::now();
+            let qs = self.qp_solver.solve(&self.qp, &mut self.sol);
+            t.qp_s += tq.elapsed().as_secs_f64();
+            info.qp_iterations += self.sol.iterations;
+            info.qp_status = qs;
+            if qs != QpStatus::Solved {
+                status = if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
+                break;
+            }
+            // step and KKT measure at the iterate
+            let mut step: f64 = 0.0;
+            let mut ustep: f64 = 0.0;
+            for k in 0..h {
+                for i in 0..NU {
+                    ustep = ustep.max((self.sol.u[k * NU + i] - self.u[k * NU + i]).abs());
+                }
+                for i in 0..NX {
+                    step = step.max((self.sol.x[(k + 1) * NXA + i] - self.x[(k + 1) * NX + i]).abs());
+                }
+            }
+            step = step.max(ustep);
+            let infeas = self.defect.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+            // the inputs are the decisions; the states follow from them through the dynamics
+            info.kkt = ustep.max(infeas);
+            let alpha = if self.settings.mode == Mode::Rti {
+                1.0
+            } else {
+                let te = Instant::now();
+                let a = self.line_search(ocp, p, h);
+                t.eval_s += te.elapsed().as_secs_f64();
+                a
+            };
+            // Levenberg-Marquardt adaptation: damp more when the step was shortened or did not
+            // contract (Gauss-Newton neglects the dynamics' curvature and may not contract)
+            let contracted = step <= 0.7 * last_step;
+            prox = if alpha == 1.0 && contracted { (prox / 3.0).max(1e-9) } else { (prox * 4.0).clamp(1e-7, 1e3) };
+            last_step = step;
+            for k in 0..h {
+                for i in 0..NU {
+                    let v = &mut self.u[k * NU + i];
+                    *v += alpha * (self.sol.u[k * NU + i] - *v);
+                }
+                for i in 0..NX {
+                    let v = &mut self.x[(k + 1) * NX + i];
+                    *v += alpha * (self.sol.x[(k + 1) * NXA + i] - *v);
+                }
+            }
+            if self.settings.mode == Mode::Rti {
+                status = SolveStatus::Solved;
+                break;
+            }
+            if info.kkt <= self.settings.tol {
+                status = SolveStatus::Solved;
+                break;
+            }
+        }
+        if !(self.x.iter().chain(&self.u).all(|v| v.is_finite())) {
+            status = SolveStatus::NonFinite;
+        }
+        info.status = status;
+        info.objective = ocp.cost(&self.x, &self.u, p.u_prev, p.reference);
+        t.total_s = start.elapsed().as_secs_f64();
+        t.other_s = (t.total_s - t.eval_s - t.qp_s).max(0.0);
+        info.time = t;
+        info
+    }
+
+    /// Writes `A_k`, `B_k`, `b_k` of the augmented QP from the stage evaluation, the defects, and
+    /// the linear terms of the proximal weight, `-2 prox zbar`.
+    fn fill_dynamics(&mut self, ocp: &Ocp, reference: &[[f64; 2]], h: usize, prox: f64) {
+        let s = &ocp.settings;
+        for k in 1..=h {
+            let w = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            let q = &mut self.qp.q_mat[k * NXA * NXA..(k + 1) * NXA * NXA];
+            for i in 0..NX {
+                let wi = if i < 2 { w } else { 0.0 };
+                q[i * NXA + i] = 2.0 * (wi + prox);
+                let r = if i < 2 { -2.0 * w * reference[k - 1][i] } else { 0.0 };
+                self.qp.q[k * NXA + i] = r - 2.0 * prox * self.x[k * NX + i];
+            }
+        }
+        for k in 0..h {
+            for i in 0..NU {
+                self.qp.r_mat[k * NU * NU + i * NU + i] = 2.0 * (s.r[i] + prox);
+                self.qp.r[k * NU + i] = -2.0 * prox * self.u[k * NU + i];
+            }
+        }
+        let e = &self.eval;
+        for k in 0..h {
+            let a = &mut self.qp.a[k * NXA * NXA..(k + 1) * NXA * NXA];
+            let b = &mut self.qp.b[k * NXA * NU..(k + 1) * NXA * NU];
+            for i in 0..NX {
+                let mut c = e.out(i, k);
+                for j in 0..NX {
+                    let aij = e.out(NX + i * NX + j, k);
+                    a[i * NXA + j] = aij;
+                    c -= aij * self.x[k * NX + j];
+                }
+                for j in 0..NU {
+                    let bij = e.out(NX + NX * NX + i * NU + j, k);
+                    b[i * NU + j] = bij;
+                    c -= bij * self.u[k * NU + j];
+                }
+                self.qp.c[k * NXA + i] = c;
+                self.defect[k * NX + i] = e.out(i, k) - self.x[(k + 1) * NX + i];
+            }
+        }
+    }
+
+    /// Merit `J + mu |defects|_1`; returns the accepted step length.
+    fn line_search(&mut self, ocp: &Ocp, p: &Params<'_>, h: usize) -> f64 {
+        let pi_max = self.sol.pi.chunks(NXA).flat_map(|c| c[..NX].iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+        self.mu = self.mu.max(1.1 * pi_max + 1e-3);
+        let l1 = |d: &[f64]| d.iter().map(|v| v.abs()).sum::<f64>();
+        let j0 = ocp.cost(&self.x, &self.u, p.u_prev, p.reference);
+        let phi0 = j0 + self.mu * l1(&self.defect);
+        // directional derivative of the merit along the step d: grad J . d - mu |c|_1, with
+        // grad J . d = J(z + d) - J(z) - d'Hd/2 exactly (J is quadratic)
+        for k in 0..=h {
+            self.xq[k * NX..(k + 1) * NX].copy_from_slice(&self.sol.x[k * NXA..k * NXA + NX]);
+        }
+        let jqp = ocp.cost(&self.xq, &self.sol.u, p.u_prev, p.reference);
+        let s = &ocp.settings;
+        let mut half_dhd = 0.0;
+        for k in 0..h {
+            let w = if k + 1 == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            for i in 0..2 {
+                half_dhd += w * (self.xq[(k + 1) * NX + i] - self.x[(k + 1) * NX + i]).powi(2);
+            }
+            for i in 0..NU {
+                let d = self.sol.u[k * NU + i] - self.u[k * NU + i];
+                let dp = if k == 0 { 0.0 } else { self.sol.u[(k - 1) * NU + i] - self.u[(k - 1) * NU + i] };
+                half_dhd += s.r[i] * (d - dp).powi(2);
+            }
+        }
+        let dphi = (jqp - j0 - half_dhd) - self.mu * l1(&self.defect);
+        let mut alpha = 1.0;
+        loop {
+            for k in 0..h {
+                for i in 0..NU {
+                    self.ut[k * NU + i] = self.u[k * NU + i] + alpha * (self.sol.u[k * NU + i] - self.u[k * NU + i]);
+                }
+            }
+            self.xt[..NX].copy_from_slice(&self.x[..NX]);
+            for k in 0..h {
+                for i in 0..NX {
+                    let xi = self.x[(k + 1) * NX + i];
+                    self.xt[(k + 1) * NX + i] = xi + alpha * (self.sol.x[(k + 1) * NXA + i] - xi);
+                }
+            }
+            self.eval.load(&self.xt, &self.ut, p.model, h);
+            self.eval.eval_value(ocp);
+            let mut c1 = 0.0;
+            for k in 0..h {
+                for i in 0..NX {
+                    c1 += (self.eval.value(i, k) - self.xt[(k + 1) * NX + i]).abs();
+                }
+            }
+            let phi = ocp.cost(&self.xt, &self.ut, p.u_prev, p.reference) + self.mu * c1;
+            // (a relative 1e-12 allowance for rounding once the merit has converged)
+            let noise = 1e-12 * (1.0 + phi0.abs());
+            if (phi.is_finite() && phi <= phi0 + 1e-4 * alpha * dphi + noise) || alpha <= self.settings.min_step {
+                return alpha;
+            }
+            alpha *= 0.5;
+        }
+    }
+
+}
