@@ -1,8 +1,7 @@
-//! `glassbox demo`: the default job on built-in data.
+//! `glassbox demo`: the default job on built-in data: the physics NMPC drives the orca car one
+//! lap of the built-in circuit, and the report goes to `out/demo`.
 
-use crate::{write_file, CmdResult};
-use glassbox::svg;
-use glassbox::track::Track;
+use crate::{simulate, CmdResult};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -10,15 +9,26 @@ pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
+    /// sqp or rti.
+    #[arg(long, default_value = "rti")]
+    solver: String,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(a: Args) -> CmdResult {
-    let t = Track::builtin();
-    let info = t.info();
-    let json = serde_json::to_string_pretty(&info).map_err(|e| e.to_string())?;
-    write_file(&a.out.join("track.json"), &json)?;
-    write_file(&a.out.join("track.svg"), &svg::track_figure(&t, &[], "built-in circuit", 800.0))?;
-    println!("{json}");
-    eprintln!("wrote {}/track.json and track.svg", a.out.display());
-    Ok(())
+    simulate::run(simulate::Args {
+        car: "orca".into(),
+        track: "builtin".into(),
+        track_scale: 1.0,
+        controller: "physics".into(),
+        solver: a.solver,
+        duration: 14.0,
+        regime: String::new(),
+        v_ref: 1.5,
+        integrator: "rkf45".into(),
+        out: a.out,
+        json: a.json,
+    })
 }

@@ -3,6 +3,7 @@
 
 mod bench;
 mod demo;
+mod simulate;
 mod track;
 mod validate;
 
@@ -23,6 +24,8 @@ enum Command {
     Demo(demo::Args),
     /// Re-simulate a recorded trajectory step by step and compare with the record.
     Validate(validate::Args),
+    /// Drive a car around a track in closed loop with the NMPC.
+    Simulate(simulate::Args),
     /// Inspect and plot race tracks.
     #[command(subcommand)]
     Track(track::Command),
@@ -39,6 +42,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::Validate(a) => validate::run(a),
+        Command::Simulate(a) => simulate::run(a),
         Command::Track(c) => track::run(c),
         Command::Bench(c) => bench::run(c),
     };

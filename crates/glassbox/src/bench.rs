@@ -314,3 +314,52 @@ pub fn sx_bench(runs: usize, seed: u64) -> SxBench {
         max_abs_diff_vs_dense: max_diff,
     }
 }
+
+/// Results of `glassbox bench solve`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SolveBench {
+    pub car: String,
+    pub model: String,
+    pub solver: String,
+    pub qp: String,
+    pub track: String,
+    pub build_ms: f64,
+    pub solves: usize,
+    pub solve_ms: crate::sim::Percentiles,
+    pub solve_min_ms: f64,
+    pub iterations: crate::sim::Percentiles,
+    pub qp_iterations: crate::sim::Percentiles,
+    /// Mean time per solve, ms.
+    pub breakdown: crate::sim::Breakdown,
+    /// Solves by status.
+    pub status: std::collections::BTreeMap<String, usize>,
+}
+
+/// Replays a recorded closed-loop sequence of `(state, previous input)` through a fresh solver,
+/// warm started and shifted as in closed loop, and times every solve.
+pub fn solve_bench<Q: crate::qp::QpSolver>(
+    ocp: &crate::ocp::Ocp,
+    solver: &mut crate::sqp::Sqp<Q>,
+    track: &crate::track::Track,
+    record: &[crate::sim::Sample],
+    v_ref: f64,
+    model: &[f64],
+) -> (Vec<crate::sqp::SolveInfo>, f64) {
+    let h = ocp.horizon();
+    let mut reference = vec![[0.0; 2]; h];
+    let mut infos = Vec::with_capacity(record.len());
+    let mut s_guess = None;
+    let mut u_prev = [0.0; 2];
+    let start = Instant::now();
+    for m in record {
+        let pr = track.project([m.x[0], m.x[1]], s_guess);
+        s_guess = Some(pr.s);
+        track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
+        let p = crate::sqp::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
+        let info = solver.solve(ocp, &p);
+        solver.shift(ocp, model);
+        infos.push(info);
+        u_prev = m.u;
+    }
+    (infos, start.elapsed().as_secs_f64())
+}

@@ -223,7 +223,9 @@ impl StageEval {
 
     /// `F` only.
     pub fn eval_value(&mut self, ocp: &Ocp) {
-        ocp.stage_value.eval_lanes(&self.inputs, &mut self.values, &mut self.ws_value).expect("buffers sized by new()");
+        ocp.stage_value
+            .eval_lanes(&self.inputs, &mut self.values, &mut self.ws_value)
+            .expect("buffers sized by new()");
     }
 
     /// Output `o` of stage `k` from [`StageEval::eval`].

@@ -183,7 +183,10 @@ pub fn to_csv(samples: &[Sample]) -> String {
     );
     for m in samples {
         use std::fmt::Write;
-        let status = serde_json::to_value(m.status).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+        let status = serde_json::to_value(m.status)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default();
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{}",

@@ -308,7 +308,8 @@ impl<Q: QpSolver> Sqp<Q> {
             info.qp_iterations += self.sol.iterations;
             info.qp_status = qs;
             if qs != QpStatus::Solved {
-                status = if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
+                status =
+                    if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
                 break;
             }
             // step and KKT measure at the iterate
@@ -337,7 +338,11 @@ impl<Q: QpSolver> Sqp<Q> {
             // Levenberg-Marquardt adaptation: damp more when the step was shortened or did not
             // contract (Gauss-Newton neglects the dynamics' curvature and may not contract)
             let contracted = step <= 0.7 * last_step;
-            prox = if alpha == 1.0 && contracted { (prox / 3.0).max(1e-9) } else { (prox * 4.0).clamp(1e-7, 1e3) };
+            prox = if alpha == 1.0 && contracted {
+                (prox / 3.0).max(1e-9)
+            } else {
+                (prox * 4.0).clamp(1e-7, 1e3)
+            };
             last_step = step;
             for k in 0..h {
                 for i in 0..NU {
@@ -442,7 +447,8 @@ impl<Q: QpSolver> Sqp<Q> {
         loop {
             for k in 0..h {
                 for i in 0..NU {
-                    self.ut[k * NU + i] = self.u[k * NU + i] + alpha * (self.sol.u[k * NU + i] - self.u[k * NU + i]);
+                    self.ut[k * NU + i] =
+                        self.u[k * NU + i] + alpha * (self.sol.u[k * NU + i] - self.u[k * NU + i]);
                 }
             }
             self.xt[..NX].copy_from_slice(&self.x[..NX]);
@@ -463,11 +469,12 @@ impl<Q: QpSolver> Sqp<Q> {
             let phi = ocp.cost(&self.xt, &self.ut, p.u_prev, p.reference) + self.mu * c1;
             // (a relative 1e-12 allowance for rounding once the merit has converged)
             let noise = 1e-12 * (1.0 + phi0.abs());
-            if (phi.is_finite() && phi <= phi0 + 1e-4 * alpha * dphi + noise) || alpha <= self.settings.min_step {
+            if (phi.is_finite() && phi <= phi0 + 1e-4 * alpha * dphi + noise)
+                || alpha <= self.settings.min_step
+            {
                 return alpha;
             }
             alpha *= 0.5;
         }
     }
-
 }

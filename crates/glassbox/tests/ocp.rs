@@ -15,8 +15,14 @@ fn stage_function_and_jacobians_match_the_model() {
         let mut u = vec![0.0; h * NU];
         for k in 0..h {
             let s = k as f64 / h as f64;
-            x[k * NX..(k + 1) * NX]
-                .copy_from_slice(&[0.3 * s, -0.2, 0.5 + s, scale * (0.6 + s), scale * 0.05 * (s - 0.5), 1.5 * (s - 0.3)]);
+            x[k * NX..(k + 1) * NX].copy_from_slice(&[
+                0.3 * s,
+                -0.2,
+                0.5 + s,
+                scale * (0.6 + s),
+                scale * 0.05 * (s - 0.5),
+                1.5 * (s - 0.3),
+            ]);
             u[k * NU..(k + 1) * NU].copy_from_slice(&[0.2 + 0.5 * s, 0.3 * (s - 0.5)]);
         }
         let regime = Regime { mu: 0.8, mass: 1.1, drag: 1.3 };
@@ -33,7 +39,11 @@ fn stage_function_and_jacobians_match_the_model() {
             let (xk, uk) = (&x[k * NX..(k + 1) * NX], &u[k * NU..(k + 1) * NU]);
             let f = step(xk, uk);
             for i in 0..NX {
-                assert!((ev.out(i, k) - f[i]).abs() <= 1e-13 * (1.0 + f[i].abs()), "{} F[{i}] stage {k}", car.name);
+                assert!(
+                    (ev.out(i, k) - f[i]).abs() <= 1e-13 * (1.0 + f[i].abs()),
+                    "{} F[{i}] stage {k}",
+                    car.name
+                );
             }
             let eps = 1e-6;
             for j in 0..NX + NU {
@@ -50,7 +60,11 @@ fn stage_function_and_jacobians_match_the_model() {
                     let fd = (fp[i] - fm[i]) / (2.0 * eps);
                     let o = if j < NX { NX + i * NX + j } else { NX + NX * NX + i * NU + (j - NX) };
                     let v = ev.out(o, k);
-                    assert!((v - fd).abs() <= 1e-6 * (1.0 + fd.abs()), "{} d F[{i}]/d z[{j}] stage {k}: {v} vs {fd}", car.name);
+                    assert!(
+                        (v - fd).abs() <= 1e-6 * (1.0 + fd.abs()),
+                        "{} d F[{i}]/d z[{j}] stage {k}: {v} vs {fd}",
+                        car.name
+                    );
                 }
             }
         }

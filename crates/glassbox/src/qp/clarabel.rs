@@ -205,7 +205,6 @@ impl Assembler {
                 }
             }
         }
-        drop(bound);
         for upper in [false, true] {
             for k in 0..n {
                 for i in 0..ng {
@@ -306,9 +305,15 @@ impl ClarabelQp {
         let a_pat = Pattern::from_triplets(m, nv, &arc);
         let neq = qp.dims.n * qp.dims.nx;
         let cones = [SupportedConeT::ZeroConeT(neq), SupportedConeT::NonnegativeConeT(m - neq)];
-        let solver =
-            DefaultSolver::new(&p_pat.matrix(&p_vals), &q, &a_pat.matrix(&a_vals), &b, &cones, self.clarabel_settings())
-                .ok()?;
+        let solver = DefaultSolver::new(
+            &p_pat.matrix(&p_vals),
+            &q,
+            &a_pat.matrix(&a_vals),
+            &b,
+            &cones,
+            self.clarabel_settings(),
+        )
+        .ok()?;
         let (p_nz, a_nz) = (p_pat.csc_values(&p_vals), a_pat.csc_values(&a_vals));
         Some(Built { solver, finite, p_pat, a_pat, p_vals, a_vals, p_nz, a_nz, q, b })
     }
@@ -326,12 +331,22 @@ impl QpSolver for ClarabelQp {
     }
 
     fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
-        let data_finite = qp.x0.iter().chain(&qp.a).chain(&qp.b).chain(&qp.c).chain(&qp.q).chain(&qp.r).all(|v| v.is_finite());
+        let data_finite = qp
+            .x0
+            .iter()
+            .chain(&qp.a)
+            .chain(&qp.b)
+            .chain(&qp.c)
+            .chain(&qp.q)
+            .chain(&qp.r)
+            .all(|v| v.is_finite());
         if !data_finite {
             sol.status = QpStatus::NonFinite;
             return sol.status;
         }
-        let reuse = self.built.as_ref().is_some_and(|b| b.finite == Finite::of(qp) && b.q.len() == qp.dims.n * (qp.dims.nu + qp.dims.nx));
+        let reuse = self.built.as_ref().is_some_and(|b| {
+            b.finite == Finite::of(qp) && b.q.len() == qp.dims.n * (qp.dims.nu + qp.dims.nx)
+        });
         if reuse {
             let bt = self.built.as_mut().expect("checked");
             let asm = Assembler { dims: qp.dims };

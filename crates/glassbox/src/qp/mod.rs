@@ -107,7 +107,8 @@ impl OcpQp {
         for k in 0..=n {
             let xk = &x[k * nx..(k + 1) * nx];
             if k > 0 {
-                f += 0.5 * quad(&self.q_mat[k * nx * nx..(k + 1) * nx * nx], xk, xk) + dot(&self.q[k * nx..(k + 1) * nx], xk);
+                f += 0.5 * quad(&self.q_mat[k * nx * nx..(k + 1) * nx * nx], xk, xk)
+                    + dot(&self.q[k * nx..(k + 1) * nx], xk);
             }
             if k < n {
                 let uk = &u[k * nu..(k + 1) * nu];

@@ -1,0 +1,134 @@
+//! The controller in closed loop: it drives the car around the track, falls back to the previous
+//! plan on a failed solve, rejects non-finite measurements, and reports an infeasible QP.
+
+use glassbox::mpc::{Controller, MpcSettings};
+use glassbox::ocp::{Ocp, OcpSettings};
+use glassbox::qp::clarabel::ClarabelQp;
+use glassbox::qp::QpStatus;
+use glassbox::sim::{self, start_state, SimConfig};
+use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
+use glassbox::track::Track;
+use glassbox::vehicle::{CarParams, Integrator, Regime};
+
+fn controller(settings: SqpSettings) -> Controller<ClarabelQp> {
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let sqp = Sqp::new(&ocp, settings, ClarabelQp::default()).unwrap();
+    Controller::new(ocp, sqp, MpcSettings::default())
+}
+
+const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
+
+#[test]
+fn rti_drives_a_lap_of_the_builtin_track() {
+    let track = Track::builtin();
+    let mut ctrl = controller(SqpSettings::rti());
+    let cfg = SimConfig {
+        car: CarParams::orca(),
+        regime: Regime::NOMINAL,
+        integrator: Integrator::Rkf45,
+        duration: 13.0,
+        v0: 0.75,
+    };
+    let run = sim::run(&cfg, &track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {});
+    let s = &run.summary;
+    assert_eq!(s.failures, 0);
+    assert_eq!(s.fallbacks, 0);
+    assert!(s.laps >= 1.0, "laps {}", s.laps);
+    assert!(s.rmse.cross_track < 0.05, "cross-track rmse {}", s.rmse.cross_track);
+    // the car stays on the track (0.37 m wide)
+    let worst = run.samples.iter().map(|m| m.cross_track.abs()).fold(0.0, f64::max);
+    assert!(worst < 0.185, "left the track: {worst} m");
+}
+
+#[test]
+fn injected_failure_falls_back_to_the_previous_plan() {
+    let track = Track::builtin();
+    let mut ctrl = controller(SqpSettings::rti());
+    let mut x = start_state(&track, 1.0);
+    let car = CarParams::orca();
+    let mut planned = None;
+    for k in 0..30 {
+        if k == 20 {
+            ctrl.inject_failure = true;
+        }
+        let rep = ctrl.step(&track, &x, &NOMINAL);
+        if k == 19 {
+            planned = Some(ctrl.sqp.plan().1.to_vec()); // the plan after the shift: u_1, u_2, ...
+        }
+        if k == 20 {
+            assert!(rep.fallback);
+            assert_eq!(rep.status, SolveStatus::QpFailure);
+            let p = planned.clone().unwrap();
+            // sample 19's plan was shifted by one: its first entry is the input for sample 20
+            assert_eq!(rep.u, [p[0], p[1]]);
+        } else {
+            assert!(!rep.fallback, "sample {k}");
+        }
+        x = Integrator::Rkf45.step(
+            |s| glassbox::vehicle::derivative(&car, &Regime::NOMINAL, s, &rep.u),
+            &x,
+            0.02,
+        );
+    }
+}
+
+#[test]
+fn non_finite_measurement_is_rejected_and_the_car_keeps_driving() {
+    let track = Track::builtin();
+    let mut ctrl = controller(SqpSettings::rti());
+    let x = start_state(&track, 1.0);
+    let first = ctrl.step(&track, &x, &NOMINAL);
+    assert_eq!(first.status, SolveStatus::Solved);
+    let mut bad = x;
+    bad[3] = f64::NAN;
+    let rep = ctrl.step(&track, &bad, &NOMINAL);
+    assert_eq!(rep.status, SolveStatus::InvalidInput);
+    assert!(rep.fallback);
+    assert!(rep.u.iter().all(|v| v.is_finite()));
+    let mut inf = x;
+    inf[0] = f64::INFINITY;
+    assert_eq!(ctrl.step(&track, &inf, &NOMINAL).status, SolveStatus::InvalidInput);
+    // a good measurement afterwards is solved again
+    assert_eq!(ctrl.step(&track, &x, &NOMINAL).status, SolveStatus::Solved);
+}
+
+#[test]
+fn previous_input_beyond_the_rate_limit_makes_the_qp_infeasible() {
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let mut sqp = Sqp::new(&ocp, SqpSettings::default(), ClarabelQp::default()).unwrap();
+    let track = Track::builtin();
+    let x0 = start_state(&track, 1.0);
+    let reference = track.reference(0.0, 1.5, 0.02, 15);
+    // |delta_0 - delta_prev| <= 0.1 and |delta_0| <= 0.35 cannot both hold for delta_prev = 0.6
+    let info =
+        sqp.solve(&ocp, &Params { x0: &x0, u_prev: &[0.5, 0.6], reference: &reference, model: &NOMINAL });
+    assert_eq!(info.status, SolveStatus::QpFailure);
+    assert_eq!(info.qp_status, QpStatus::Infeasible);
+    // within the limit it solves
+    sqp.reset();
+    let info =
+        sqp.solve(&ocp, &Params { x0: &x0, u_prev: &[0.5, 0.3], reference: &reference, model: &NOMINAL });
+    assert_ne!(info.status, SolveStatus::QpFailure);
+    assert!(info.status == SolveStatus::Solved || info.status == SolveStatus::MaxIterations);
+}
+
+#[test]
+fn ethz_lap_with_rti() {
+    let Some(dir) = std::env::var_os("GLASSBOX_DATA") else {
+        eprintln!("skipped: GLASSBOX_DATA is not set (point it at shared/data)");
+        return;
+    };
+    let track = Track::load(std::path::Path::new(&dir).join("ethz").to_str().unwrap()).unwrap();
+    let mut ctrl = controller(SqpSettings::rti());
+    let cfg = SimConfig {
+        car: CarParams::orca(),
+        regime: Regime::NOMINAL,
+        integrator: Integrator::Rkf45,
+        duration: 13.0,
+        v0: 0.75,
+    };
+    let run = sim::run(&cfg, &track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {});
+    assert_eq!(run.summary.failures, 0);
+    assert!(run.summary.laps >= 1.0, "laps {}", run.summary.laps);
+    assert!(run.summary.rmse.cross_track < 0.06, "{}", run.summary.rmse.cross_track);
+}
