@@ -2,7 +2,7 @@
 
 use crate::{print_json, CmdResult};
 use glassbox::bench::{solve_bench, SolveBench};
-use glassbox::mpc::{Controller, MpcSettings};
+use glassbox::mpc::{Controller, MpcSettings, NmpcSolver};
 use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
 use glassbox::sim::{self, Breakdown, Percentiles, SimConfig};
@@ -32,7 +32,7 @@ pub enum Command {
         /// physics.
         #[arg(long, default_value = "physics")]
         model: String,
-        /// sqp or rti.
+        /// sqp, rti, ipopt or ipopt-lbfgs (feature `ipopt`).
         #[arg(long, default_value = "sqp")]
         solver: String,
         /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
@@ -66,12 +66,6 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
     if model != "physics" {
         return Err(format!("--model `{model}`: only `physics` is available (valid: physics)"));
     }
-    let settings = match solver {
-        "sqp" => SqpSettings::default(),
-        "rti" => SqpSettings::rti(),
-        "ipopt" => return Err("--solver ipopt: the IPOPT backend is not built yet (valid: sqp, rti)".into()),
-        other => return Err(format!("--solver `{other}` (valid: sqp, rti)")),
-    };
     let scale = if car.name == "f1tenth" { 4.3 } else { 1.0 };
     let mut tr = Track::load(track).map_err(|e| e.to_string())?;
     if scale != 1.0 {
@@ -95,7 +89,7 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
     // build and replay
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
     let build_ms = ocp.build_ms;
-    let mut sqp = Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(|e| e.to_string())?;
+    let mut sqp = crate::nmpc_solver(solver, &ocp)?;
     eprintln!("replaying {} states with {solver} ...", record.len());
     let (infos, _) = solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &nominal);
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
@@ -116,7 +110,7 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
         car: car.name.clone(),
         model: model.into(),
         solver: solver.into(),
-        qp: sqp.qp_name().into(),
+        qp: sqp.name(),
         track: tr.name().into(),
         build_ms,
         solves: infos.len(),

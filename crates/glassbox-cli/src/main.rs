@@ -62,6 +62,37 @@ pub fn print_json<T: serde::Serialize>(value: &T) -> CmdResult {
     Ok(())
 }
 
+/// The NMPC solver named on the command line: `sqp`, `rti` (native, Clarabel QPs) or `ipopt`
+/// (exact Hessian; `ipopt-lbfgs` for limited memory), the latter with the `ipopt` feature.
+pub fn nmpc_solver(
+    name: &str,
+    ocp: &glassbox::ocp::Ocp,
+) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
+    use glassbox::qp::clarabel::ClarabelQp;
+    use glassbox::sqp::{Sqp, SqpSettings};
+    let native = |s: SqpSettings| -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
+        Ok(Box::new(Sqp::new(ocp, s, ClarabelQp::default()).map_err(|e| e.to_string())?))
+    };
+    match name {
+        "sqp" => native(SqpSettings::default()),
+        "rti" => native(SqpSettings::rti()),
+        #[cfg(feature = "ipopt")]
+        "ipopt" | "ipopt-lbfgs" => {
+            let settings = glassbox::ipopt::IpoptSettings {
+                exact_hessian: name == "ipopt",
+                ..glassbox::ipopt::IpoptSettings::default()
+            };
+            Ok(Box::new(glassbox::ipopt::Ipopt::new(ocp, settings).map_err(|e| e.to_string())?))
+        }
+        #[cfg(not(feature = "ipopt"))]
+        "ipopt" | "ipopt-lbfgs" => {
+            Err("--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
+                .into())
+        }
+        other => Err(format!("--solver `{other}` (valid: sqp, rti, ipopt, ipopt-lbfgs)")),
+    }
+}
+
 /// Writes a file, creating its folder; the error names the path.
 pub fn write_file(path: &std::path::Path, contents: &str) -> CmdResult {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

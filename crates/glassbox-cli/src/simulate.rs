@@ -3,9 +3,7 @@
 use crate::{print_json, write_file, CmdResult};
 use glassbox::mpc::{Controller, MpcSettings};
 use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::clarabel::ClarabelQp;
 use glassbox::sim::{self, SimConfig};
-use glassbox::sqp::{Sqp, SqpSettings};
 use glassbox::svg::{self, Polyline};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
@@ -26,7 +24,7 @@ pub struct Args {
     /// Controller model: physics (the exact model at the plant's regime).
     #[arg(long, default_value = "physics")]
     pub controller: String,
-    /// sqp (converged) or rti (one QP per sample).
+    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
     #[arg(long, default_value = "rti")]
     pub solver: String,
     /// Simulated time, s.
@@ -70,19 +68,13 @@ pub fn run(a: Args) -> CmdResult {
     if a.controller != "physics" {
         return Err(format!("--controller `{}`: only `physics` is available (valid: physics)", a.controller));
     }
-    let settings = match a.solver.as_str() {
-        "sqp" => SqpSettings::default(),
-        "rti" => SqpSettings::rti(),
-        "ipopt" => return Err("--solver ipopt: the IPOPT backend is not built yet (valid: sqp, rti)".into()),
-        other => return Err(format!("--solver `{other}` (valid: sqp, rti)")),
-    };
     let mut track = Track::load(&a.track).map_err(|e| e.to_string())?;
     if a.track_scale != 1.0 {
         track = track.scaled(a.track_scale);
     }
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-    let sqp = Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(|e| e.to_string())?;
-    let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref: a.v_ref });
+    let solver = crate::nmpc_solver(&a.solver, &ocp)?;
+    let mut ctrl = Controller::new(ocp, solver, MpcSettings { v_ref: a.v_ref });
     let cfg = SimConfig { car, regime, integrator, duration: a.duration, v0: 0.5 * a.v_ref };
     let model = [regime.mu, regime.mass, regime.drag];
     let mut last_pct = usize::MAX;

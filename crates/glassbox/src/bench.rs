@@ -337,9 +337,9 @@ pub struct SolveBench {
 
 /// Replays a recorded closed-loop sequence of `(state, previous input)` through a fresh solver,
 /// warm started and shifted as in closed loop, and times every solve.
-pub fn solve_bench<Q: crate::qp::QpSolver>(
+pub fn solve_bench<S: crate::mpc::NmpcSolver>(
     ocp: &crate::ocp::Ocp,
-    solver: &mut crate::sqp::Sqp<Q>,
+    solver: &mut S,
     track: &crate::track::Track,
     record: &[crate::sim::Sample],
     v_ref: f64,

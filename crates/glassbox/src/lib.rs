@@ -20,6 +20,8 @@
 
 pub mod bench;
 pub mod error;
+#[cfg(feature = "ipopt")]
+pub mod ipopt;
 pub mod mpc;
 pub mod ocp;
 pub mod qp;

@@ -10,6 +10,55 @@
 use crate::ocp::Ocp;
 use crate::qp::QpSolver;
 use crate::sqp::{Params, SolveInfo, SolveStatus, Sqp};
+
+/// What the controller needs of an NMPC solver: solve warm started from its plan, expose and shift
+/// the plan, forget it.
+pub trait NmpcSolver {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo;
+    /// States `x_0..x_H`, inputs `u_0..u_{H-1}`.
+    fn plan(&self) -> (&[f64], &[f64]);
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]);
+    fn reset(&mut self);
+    /// `sqp/clarabel`, `rti/clarabel`, `ipopt/exact`, ...
+    fn name(&self) -> String;
+}
+
+impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
+        (**self).solve(ocp, p)
+    }
+    fn plan(&self) -> (&[f64], &[f64]) {
+        (**self).plan()
+    }
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        (**self).shift(ocp, model)
+    }
+    fn reset(&mut self) {
+        (**self).reset()
+    }
+    fn name(&self) -> String {
+        (**self).name()
+    }
+}
+
+impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
+        Sqp::solve(self, ocp, p)
+    }
+    fn plan(&self) -> (&[f64], &[f64]) {
+        Sqp::plan(self)
+    }
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        Sqp::shift(self, ocp, model)
+    }
+    fn reset(&mut self) {
+        Sqp::reset(self)
+    }
+    fn name(&self) -> String {
+        let mode = if self.settings.mode == crate::sqp::Mode::Rti { "rti" } else { "sqp" };
+        format!("{mode}/{}", self.qp_name())
+    }
+}
 use crate::track::Track;
 use crate::vehicle::{NU, NX};
 use serde::Serialize;
@@ -44,10 +93,10 @@ pub struct StepReport {
     pub reference: [f64; 2],
 }
 
-/// An MPC controller around a native solver.
-pub struct Controller<Q: QpSolver> {
+/// An MPC controller around an NMPC solver.
+pub struct Controller<S: NmpcSolver> {
     pub ocp: Ocp,
-    pub sqp: Sqp<Q>,
+    pub sqp: S,
     pub settings: MpcSettings,
     reference: Vec<[f64; 2]>,
     u_prev: [f64; NU],
@@ -60,8 +109,8 @@ pub struct Controller<Q: QpSolver> {
     pub inject_failure: bool,
 }
 
-impl<Q: QpSolver> Controller<Q> {
-    pub fn new(ocp: Ocp, sqp: Sqp<Q>, settings: MpcSettings) -> Self {
+impl<S: NmpcSolver> Controller<S> {
+    pub fn new(ocp: Ocp, sqp: S, settings: MpcSettings) -> Self {
         let h = ocp.horizon();
         Controller {
             ocp,

@@ -87,6 +87,9 @@ pub struct Ocp {
     pub stage: Function,
     /// `[x, u, p] -> F` (for line searches).
     pub stage_value: Function,
+    /// `[x, u, p, lambda] -> lower triangle of d^2 (lambda' F) / d(x, u)^2` (36 entries, row by
+    /// row): the dynamics' share of the exact Lagrangian Hessian.
+    pub stage_hessian: Function,
     /// Time to build the graph and compile, ms.
     pub build_ms: f64,
     /// Graph nodes of the stage model.
@@ -108,7 +111,7 @@ impl Ocp {
         let f = g.scope("physics", || vehicle::derivative(&car, &regime, &xs, &us));
         let ts = settings.ts;
         let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
-        let (stage, stage_value) = compile_stage(&g, &x, &u, &p, &next)?;
+        let (stage, stage_value, stage_hessian) = compile_stage(&g, &x, &u, &p, &next)?;
         Ok(Ocp {
             settings,
             car,
@@ -116,6 +119,7 @@ impl Ocp {
             np: 3,
             stage,
             stage_value,
+            stage_hessian,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
             graph_nodes: g.len(),
         })
@@ -149,14 +153,17 @@ impl Ocp {
     }
 }
 
-/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]` and `[x, u, p] -> F`.
+/// Number of entries of the stage Hessian's lower triangle.
+pub const STAGE_HESS: usize = (NX + NU) * (NX + NU + 1) / 2;
+
+/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian.
 pub(crate) fn compile_stage(
     g: &Graph,
     x: &[Sx],
     u: &[Sx],
     p: &[Sx],
     next: &[Sx],
-) -> Result<(Function, Function), crate::Error> {
+) -> Result<(Function, Function, Function), crate::Error> {
     let mut xu = x.to_vec();
     xu.extend_from_slice(u);
     let jac = g.jacobian(next, &xu); // 6 x 8: [A | B]
@@ -176,7 +183,18 @@ pub(crate) fn compile_stage(
     let err = |e: sx::SxError| crate::Error::Value(format!("compiling the stage function: {e}"));
     let stage = Function::compile("stage", g, &inputs, &outs).map_err(err)?;
     let value = Function::compile("stage_value", g, &inputs, next).map_err(err)?;
-    Ok((stage, value))
+    let lam = g.symbols("lambda", NX);
+    let hess = g.lagrangian_hessian(Sx::ZERO, Sx::ZERO, next, &lam, &xu);
+    let mut lower = Vec::with_capacity(STAGE_HESS);
+    for i in 0..NX + NU {
+        for j in 0..=i {
+            lower.push(hess.get(i, j));
+        }
+    }
+    let mut hin = inputs.clone();
+    hin.extend_from_slice(&lam);
+    let hessian = Function::compile("stage_hessian", g, &hin, &lower).map_err(err)?;
+    Ok((stage, value, hessian))
 }
 
 /// Buffers for lane-batched stage evaluation (allocated once).

@@ -3,8 +3,7 @@
 //! The plant is the ground-truth single-track model at the plant's regime, integrated with RKF45
 //! (or RK4 with sub-steps) over each sample with the input held.
 
-use crate::mpc::{Controller, StepReport};
-use crate::qp::QpSolver;
+use crate::mpc::{Controller, NmpcSolver, StepReport};
 use crate::track::Track;
 use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NX};
 use serde::Serialize;
@@ -100,10 +99,10 @@ pub fn start_state(track: &Track, v0: f64) -> [f64; NX] {
 
 /// Runs the closed loop; `model(t)` gives the controller's model parameters at time `t`, and
 /// `on_step` sees every step (progress reporting).
-pub fn run<Q: QpSolver>(
+pub fn run<S: NmpcSolver>(
     cfg: &SimConfig,
     track: &Track,
-    ctrl: &mut Controller<Q>,
+    ctrl: &mut Controller<S>,
     model: impl Fn(f64) -> Vec<f64>,
     mut on_step: impl FnMut(usize, usize),
 ) -> Run {

@@ -81,6 +81,8 @@ pub enum SolveStatus {
     NonFinite,
     /// A parameter (initial state, previous input, reference, model parameter) was not finite.
     InvalidInput,
+    /// An external NLP solver (IPOPT) failed: infeasible, restoration failure, ...
+    SolverFailure,
 }
 
 /// Where the time of a solve went, seconds.
@@ -145,6 +147,8 @@ pub struct Sqp<Q: QpSolver> {
     defect: Vec<f64>,
     initialized: bool,
     mu: f64,
+    /// Merits of the last accepted iterates (non-monotone line search).
+    merits: [f64; 3],
 }
 
 impl<Q: QpSolver> Sqp<Q> {
@@ -200,6 +204,7 @@ impl<Q: QpSolver> Sqp<Q> {
             defect: vec![0.0; h * NX],
             initialized: false,
             mu: 1.0,
+            merits: [f64::NEG_INFINITY; 3],
         })
     }
 
@@ -294,6 +299,8 @@ impl<Q: QpSolver> Sqp<Q> {
         let mut status = SolveStatus::MaxIterations;
         let mut prox = self.settings.prox;
         let mut last_step = f64::INFINITY;
+        self.mu = 1e-3;
+        self.merits = [f64::NEG_INFINITY; 3];
         for it in 0..max_iter {
             info.iterations = it + 1;
             // linearise at the iterate
@@ -378,6 +385,9 @@ impl<Q: QpSolver> Sqp<Q> {
     /// the linear terms of the proximal weight, `-2 prox zbar`.
     fn fill_dynamics(&mut self, ocp: &Ocp, reference: &[[f64; 2]], h: usize, prox: f64) {
         let s = &ocp.settings;
+        self.qp.q_mat.fill(0.0);
+        self.qp.s_mat.fill(0.0);
+        self.qp.r_mat.fill(0.0);
         for k in 1..=h {
             let w = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
             let q = &mut self.qp.q_mat[k * NXA * NXA..(k + 1) * NXA * NXA];
@@ -387,10 +397,17 @@ impl<Q: QpSolver> Sqp<Q> {
                 let r = if i < 2 { -2.0 * w * reference[k - 1][i] } else { 0.0 };
                 self.qp.q[k * NXA + i] = r - 2.0 * prox * self.x[k * NX + i];
             }
+            if k < h {
+                // (u_k - u_{k-1})' R (u_k - u_{k-1}), u_{k-1} the augmented state
+                for i in 0..NU {
+                    q[(NX + i) * NXA + NX + i] = 2.0 * s.r[i];
+                }
+            }
         }
         for k in 0..h {
             for i in 0..NU {
                 self.qp.r_mat[k * NU * NU + i * NU + i] = 2.0 * (s.r[i] + prox);
+                self.qp.s_mat[k * NU * NXA + i * NXA + NX + i] = -2.0 * s.r[i];
                 self.qp.r[k * NU + i] = -2.0 * prox * self.u[k * NU + i];
             }
         }
@@ -423,6 +440,9 @@ impl<Q: QpSolver> Sqp<Q> {
         let l1 = |d: &[f64]| d.iter().map(|v| v.abs()).sum::<f64>();
         let j0 = ocp.cost(&self.x, &self.u, p.u_prev, p.reference);
         let phi0 = j0 + self.mu * l1(&self.defect);
+        // non-monotone reference (Grippo-Lampariello-Lucidi): the worst of the last merits, so that
+        // a full step that raises the merit once (the Maratos effect) is still taken
+        let phi_ref = self.merits.iter().copied().fold(phi0, f64::max);
         // directional derivative of the merit along the step d: grad J . d - mu |c|_1, with
         // grad J . d = J(z + d) - J(z) - d'Hd/2 exactly (J is quadratic)
         for k in 0..=h {
@@ -469,9 +489,11 @@ impl<Q: QpSolver> Sqp<Q> {
             let phi = ocp.cost(&self.xt, &self.ut, p.u_prev, p.reference) + self.mu * c1;
             // (a relative 1e-12 allowance for rounding once the merit has converged)
             let noise = 1e-12 * (1.0 + phi0.abs());
-            if (phi.is_finite() && phi <= phi0 + 1e-4 * alpha * dphi + noise)
+            if (phi.is_finite() && phi <= phi_ref + 1e-4 * alpha * dphi + noise)
                 || alpha <= self.settings.min_step
             {
+                self.merits.rotate_right(1);
+                self.merits[0] = phi0;
                 return alpha;
             }
             alpha *= 0.5;

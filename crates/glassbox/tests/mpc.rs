@@ -10,7 +10,7 @@ use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 
-fn controller(settings: SqpSettings) -> Controller<ClarabelQp> {
+fn controller(settings: SqpSettings) -> Controller<Sqp<ClarabelQp>> {
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
     let sqp = Sqp::new(&ocp, settings, ClarabelQp::default()).unwrap();
     Controller::new(ocp, sqp, MpcSettings::default())

@@ -175,7 +175,8 @@ pub struct EvalInfo {
 enum Opnd {
     Instr(u32),
     Input(u32),
-    Const(f64),
+    /// Index into the constants collected while lowering (keeps operands 8 bytes).
+    Const(u32),
     None,
 }
 
@@ -266,21 +267,21 @@ impl Function {
             })
             .collect::<Result<_, _>>()?;
 
-        let (vis, out_opnds) = graph.with(|arena| lower(arena, &input_of, outputs));
+        let (vis, out_opnds, consts) = graph.with(|arena| lower(arena, &input_of, outputs));
         let vis = vis.map_err(|id| SxError::FreeSymbol {
             name: graph.symbol_name(graph.handle(id)).unwrap_or_default(),
         })?;
         let (mask, exports) = gate_masks(&vis, &out_opnds, &gate_inputs);
         let (dag, exports, out_opnds) = fuse_dots(vis, mask, exports, out_opnds);
         let order = schedule(&dag, &out_opnds);
-        let mut f = assign_registers(name, inputs.len(), &dag, &out_opnds, &order, &exports);
+        let mut f = assign_registers(name, inputs.len(), &dag, &out_opnds, &order, &exports, &consts);
         f.gates = gates.iter().zip(&f.gate_sizes).map(|(g, n)| (g.scope.clone(), *n)).collect();
         f.gate_inputs = gate_inputs;
         Ok(f)
     }
 }
 
-type Lowered = (Result<Vec<VInstr>, NodeId>, Vec<Opnd>);
+type Lowered = (Result<Vec<VInstr>, NodeId>, Vec<Opnd>, Vec<f64>);
 
 /// Turns the reachable subgraph into virtual instructions (with multiply-add fusion).
 fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, outputs: &[Sx]) -> Lowered {
@@ -315,6 +316,12 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
     }
     let mut vindex = vec![u32::MAX; n];
     let mut vis: Vec<VInstr> = Vec::new();
+    let consts = std::cell::RefCell::new(Vec::<f64>::new());
+    let push_const = |v: f64| {
+        let mut c = consts.borrow_mut();
+        c.push(v);
+        Opnd::Const(c.len() as u32 - 1)
+    };
     let opnd = |id: NodeId, vindex: &Vec<u32>| -> Result<Opnd, NodeId> {
         // instructions are found in the (smaller, cache-friendlier) index without touching the node
         let v = vindex[id.0 as usize];
@@ -323,7 +330,7 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
         }
         let nd = arena.node(id);
         Ok(match nd.op {
-            Op::Const => Opnd::Const(nd.value),
+            Op::Const => push_const(nd.value),
             Op::Symbol => Opnd::Input(*input_of.get(&id.0).ok_or(id)?),
             _ => Opnd::Instr(vindex[id.0 as usize]),
         })
@@ -362,16 +369,17 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
                     match mul {
                         Some((x, y)) => {
                             let (x, y) = (opnd(x, &vindex)?, opnd(y, &vindex)?);
-                            fused(x, y, other, sub)
+                            fused(x, y, other, sub, &consts.borrow())
                         }
-                        None => binary(nd.op, a, b),
+                        None => binary(nd.op, a, b, &consts.borrow()),
                     }
                 }
                 Op::Powi => {
-                    let Opnd::Const(k) = b else { unreachable!("powi exponent is a constant") };
+                    let Opnd::Const(i) = b else { unreachable!("powi exponent is a constant") };
+                    let k = consts.borrow()[i as usize];
                     VInstr { code: Code::Powi, a, b: Opnd::None, c: Opnd::None, k }
                 }
-                op if op.info().arity == 2 => binary(op, a, b),
+                op if op.info().arity == 2 => binary(op, a, b, &consts.borrow()),
                 op => VInstr { code: code_of(op), a, b: Opnd::None, c: Opnd::None, k: 0.0 },
             };
             vindex[i] = vis.len() as u32;
@@ -383,32 +391,35 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
     let outs: Vec<Opnd> = outputs
         .iter()
         .map(|o| match o.node_id() {
-            None => Opnd::Const(o.constant_value().unwrap_or(f64::NAN)),
+            None => push_const(o.constant_value().unwrap_or(f64::NAN)),
             Some(id) => opnd(id, &vindex).unwrap_or(Opnd::None),
         })
         .collect();
-    (built.map(|_| vis), outs)
+    (built.map(|_| vis), outs, consts.into_inner())
 }
 
 /// A binary operation with at most one constant operand (two constants are folded in the graph).
-fn binary(op: Op, a: Opnd, b: Opnd) -> VInstr {
+fn binary(op: Op, a: Opnd, b: Opnd, consts: &[f64]) -> VInstr {
     let v = |code, a, b, k| VInstr { code, a, b, c: Opnd::None, k };
+    let k = |i: u32| consts[i as usize];
     match (op, a, b) {
-        (Op::Add, Opnd::Const(k), x) | (Op::Add, x, Opnd::Const(k)) => v(Code::AddK, x, Opnd::None, k),
-        (Op::Sub, x, Opnd::Const(k)) => v(Code::AddK, x, Opnd::None, -k),
-        (Op::Sub, Opnd::Const(k), x) => v(Code::KSub, x, Opnd::None, k),
-        (Op::Mul, Opnd::Const(k), x) | (Op::Mul, x, Opnd::Const(k)) => v(Code::MulK, x, Opnd::None, k),
-        (Op::Div, x, Opnd::Const(k)) => v(Code::DivK, x, Opnd::None, k),
-        (Op::Div, Opnd::Const(k), x) => v(Code::KDiv, x, Opnd::None, k),
+        (Op::Add, Opnd::Const(i), x) | (Op::Add, x, Opnd::Const(i)) => v(Code::AddK, x, Opnd::None, k(i)),
+        (Op::Sub, x, Opnd::Const(i)) => v(Code::AddK, x, Opnd::None, -k(i)),
+        (Op::Sub, Opnd::Const(i), x) => v(Code::KSub, x, Opnd::None, k(i)),
+        (Op::Mul, Opnd::Const(i), x) | (Op::Mul, x, Opnd::Const(i)) => v(Code::MulK, x, Opnd::None, k(i)),
+        (Op::Div, x, Opnd::Const(i)) => v(Code::DivK, x, Opnd::None, k(i)),
+        (Op::Div, Opnd::Const(i), x) => v(Code::KDiv, x, Opnd::None, k(i)),
         (op, a, b) => v(code_of(op), a, b, 0.0),
     }
 }
 
 /// `x * y + c` (or `c - x * y` when `sub`).
-fn fused(x: Opnd, y: Opnd, c: Opnd, sub: bool) -> VInstr {
+fn fused(x: Opnd, y: Opnd, c: Opnd, sub: bool, consts: &[f64]) -> VInstr {
     let (code, codek) = if sub { (Code::Fnma, Code::FnmaK) } else { (Code::Fma, Code::FmaK) };
     match (x, y) {
-        (Opnd::Const(k), z) | (z, Opnd::Const(k)) => VInstr { code: codek, a: z, b: Opnd::None, c, k },
+        (Opnd::Const(i), z) | (z, Opnd::Const(i)) => {
+            VInstr { code: codek, a: z, b: Opnd::None, c, k: consts[i as usize] }
+        }
         _ => VInstr { code, a: x, b: y, c, k: 0.0 },
     }
 }
@@ -856,6 +867,7 @@ fn assign_registers(
     outs: &[Opnd],
     order: &[u32],
     exports: &[Vec<u32>],
+    consts: &[f64],
 ) -> Function {
     let n = dag.len();
     let mask = &dag.mask;
@@ -867,7 +879,8 @@ fn assign_registers(
     let mut next = n_in as u32;
     for i in 0..n {
         for &o in dag.ops(i) {
-            if let Opnd::Const(v) = o {
+            if let Opnd::Const(i) = o {
+                let v = consts[i as usize];
                 const_reg.entry(v.to_bits()).or_insert_with(|| {
                     const_regs.push((next, v));
                     next += 1;
@@ -901,7 +914,7 @@ fn assign_registers(
     let reg_of = |o: Opnd, reg: &Vec<u32>| match o {
         Opnd::Instr(j) => reg[j as usize],
         Opnd::Input(j) => j,
-        Opnd::Const(v) => const_reg[&v.to_bits()],
+        Opnd::Const(i) => const_reg[&consts[i as usize].to_bits()],
         Opnd::None => 0,
     };
     let mut dot_regs = Vec::new();
@@ -971,7 +984,7 @@ fn assign_registers(
     let outputs = outs
         .iter()
         .map(|o| match *o {
-            Opnd::Const(v) => OutSrc::Const(v),
+            Opnd::Const(i) => OutSrc::Const(consts[i as usize]),
             o => OutSrc::Reg(reg_of(o, &reg)),
         })
         .collect();
