@@ -472,6 +472,23 @@ unsafe fn ctx<'a>(user: *mut c_void, n: Index, x: *mut Number) -> (&'a mut Data,
     unsafe { (&mut *(user as *mut Data), std::slice::from_raw_parts(x, n as usize)) }
 }
 
+/// Copies a sparsity structure into IPOPT's index arrays.
+///
+/// # Safety
+/// `rows` and `cols` point to `nele` writable entries, `nele == src_rows.len() == src_cols.len()`.
+unsafe fn write_structure(
+    rows: *mut Index,
+    cols: *mut Index,
+    nele: Index,
+    src_rows: &[Index],
+    src_cols: &[Index],
+) {
+    unsafe {
+        std::slice::from_raw_parts_mut(rows, nele as usize).copy_from_slice(src_rows);
+        std::slice::from_raw_parts_mut(cols, nele as usize).copy_from_slice(src_cols);
+    }
+}
+
 extern "C" fn eval_f(n: Index, x: *mut Number, _new: Bool, obj: *mut Number, user: *mut c_void) -> Bool {
     // SAFETY: called by IPOPT with our user data and n-vectors.
     let (d, w) = unsafe { ctx(user, n, x) };
@@ -555,14 +572,8 @@ extern "C" fn eval_jac_g(
     // SAFETY: user data is ours; arrays have nele entries.
     let d = unsafe { &mut *(user as *mut Data) };
     if values.is_null() {
-        let (r, c) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(rows, nele as usize),
-                std::slice::from_raw_parts_mut(cols, nele as usize),
-            )
-        };
-        r.copy_from_slice(&d.jac_rows);
-        c.copy_from_slice(&d.jac_cols);
+        // SAFETY: IPOPT asks for the structure with arrays of nele entries.
+        unsafe { write_structure(rows, cols, nele, &d.jac_rows, &d.jac_cols) };
         return 1;
     }
     let w = unsafe { std::slice::from_raw_parts(x, n as usize) }.to_vec();
@@ -614,14 +625,8 @@ extern "C" fn eval_h(
     // SAFETY: as above.
     let d = unsafe { &mut *(user as *mut Data) };
     if values.is_null() {
-        let (r, c) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(rows, nele as usize),
-                std::slice::from_raw_parts_mut(cols, nele as usize),
-            )
-        };
-        r.copy_from_slice(&d.hess_rows);
-        c.copy_from_slice(&d.hess_cols);
+        // SAFETY: as above.
+        unsafe { write_structure(rows, cols, nele, &d.hess_rows, &d.hess_cols) };
         return 1;
     }
     let w = unsafe { std::slice::from_raw_parts(x, n as usize) }.to_vec();

@@ -18,9 +18,8 @@ fn controller(settings: SqpSettings) -> Controller<Sqp<ClarabelQp>> {
 
 const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
-#[test]
-fn rti_drives_a_lap_of_the_builtin_track() {
-    let track = Track::builtin();
+/// 13 s of closed loop with RTI on `track`, from 0.75 m/s.
+fn lap(track: &Track) -> sim::Run {
     let mut ctrl = controller(SqpSettings::rti());
     let cfg = SimConfig {
         car: CarParams::orca(),
@@ -29,7 +28,12 @@ fn rti_drives_a_lap_of_the_builtin_track() {
         duration: 13.0,
         v0: 0.75,
     };
-    let run = sim::run(&cfg, &track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {});
+    sim::run(&cfg, track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {})
+}
+
+#[test]
+fn rti_drives_a_lap_of_the_builtin_track() {
+    let run = lap(&Track::builtin());
     let s = &run.summary;
     assert_eq!(s.failures, 0);
     assert_eq!(s.fallbacks, 0);
@@ -119,15 +123,7 @@ fn ethz_lap_with_rti() {
         return;
     };
     let track = Track::load(std::path::Path::new(&dir).join("ethz").to_str().unwrap()).unwrap();
-    let mut ctrl = controller(SqpSettings::rti());
-    let cfg = SimConfig {
-        car: CarParams::orca(),
-        regime: Regime::NOMINAL,
-        integrator: Integrator::Rkf45,
-        duration: 13.0,
-        v0: 0.75,
-    };
-    let run = sim::run(&cfg, &track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {});
+    let run = lap(&track);
     assert_eq!(run.summary.failures, 0);
     assert!(run.summary.laps >= 1.0, "laps {}", run.summary.laps);
     assert!(run.summary.rmse.cross_track < 0.06, "{}", run.summary.rmse.cross_track);
