@@ -50,8 +50,24 @@ type EvalH = extern "C" fn(
     *mut c_void,
 ) -> Bool;
 
+type Intermediate = extern "C" fn(
+    Index,
+    Index,
+    Number,
+    Number,
+    Number,
+    Number,
+    Number,
+    Number,
+    Number,
+    Number,
+    Index,
+    *mut c_void,
+) -> Bool;
+
 #[link(name = "ipopt")]
 extern "C" {
+    fn SetIntermediateCallback(p: *mut c_void, cb: Intermediate) -> Bool;
     fn CreateIpoptProblem(
         n: Index,
         x_l: *mut Number,
@@ -121,6 +137,9 @@ struct Data {
     hess_slot: HashMap<(usize, usize), usize>,
     eval_s: f64,
     evaluated_at: Option<Vec<f64>>,
+    /// Iterations and the last primal/dual infeasibilities (from the intermediate callback).
+    iterations: usize,
+    kkt: f64,
 }
 
 fn off_u(k: usize) -> usize {
@@ -297,6 +316,8 @@ impl Ipopt {
             hess_slot: slots,
             eval_s: 0.0,
             evaluated_at: None,
+            iterations: 0,
+            kkt: f64::NAN,
         });
         // SAFETY: the arrays outlive the call (IPOPT copies them); callbacks are `extern "C"`.
         let problem = unsafe {
@@ -320,6 +341,8 @@ impl Ipopt {
         if problem.is_null() {
             return Err(crate::Error::Value("IPOPT refused the problem definition".into()));
         }
+        // SAFETY: live problem, `extern "C"` callback.
+        unsafe { SetIntermediateCallback(problem, intermediate) };
         let mut s = Ipopt {
             settings: settings.clone(),
             problem,
@@ -395,6 +418,8 @@ impl NmpcSolver for Ipopt {
         d.model.copy_from_slice(p.model);
         d.eval_s = 0.0;
         d.evaluated_at = None;
+        d.iterations = 0;
+        d.kkt = f64::NAN;
         if !self.initialized {
             // start from the measured state held over the horizon, inputs at the previous input
             for k in 0..=h {
@@ -437,6 +462,8 @@ impl NmpcSolver for Ipopt {
             info.status = SolveStatus::NonFinite;
         }
         info.objective = ocp.cost(&self.plan_x, &self.plan_u, p.u_prev, p.reference);
+        info.iterations = d.iterations;
+        info.kkt = d.kkt;
         info.time.eval_s = d.eval_s;
         info.time.total_s = start.elapsed().as_secs_f64();
         info.time.qp_s = (info.time.total_s - info.time.eval_s).max(0.0);
@@ -470,6 +497,28 @@ impl NmpcSolver for Ipopt {
 /// `user` is the `Data` passed to `IpoptSolve`; `x` has `n` entries.
 unsafe fn ctx<'a>(user: *mut c_void, n: Index, x: *mut Number) -> (&'a mut Data, &'a [f64]) {
     unsafe { (&mut *(user as *mut Data), std::slice::from_raw_parts(x, n as usize)) }
+}
+
+/// Records the iteration count and the KKT measure `max(inf_pr, inf_du)`.
+extern "C" fn intermediate(
+    _alg_mod: Index,
+    iter: Index,
+    _obj: Number,
+    inf_pr: Number,
+    inf_du: Number,
+    _mu: Number,
+    _d_norm: Number,
+    _reg: Number,
+    _alpha_du: Number,
+    _alpha_pr: Number,
+    _ls: Index,
+    user: *mut c_void,
+) -> Bool {
+    // SAFETY: IPOPT passes the user data given to IpoptSolve.
+    let d = unsafe { &mut *(user as *mut Data) };
+    d.iterations = iter.max(0) as usize;
+    d.kkt = inf_pr.max(inf_du);
+    1
 }
 
 /// Copies a sparsity structure into IPOPT's index arrays.
