@@ -74,12 +74,19 @@ impl Pattern {
 struct Finite(Vec<bool>);
 
 impl Finite {
+    fn bounds(qp: &OcpQp) -> impl Iterator<Item = bool> + '_ {
+        [&qp.u_lb, &qp.u_ub, &qp.x_lb, &qp.x_ub, &qp.g_lb, &qp.g_ub]
+            .into_iter()
+            .flat_map(|v| v.iter().map(|x| x.is_finite()))
+    }
+
     fn of(qp: &OcpQp) -> Self {
-        let mut f = Vec::new();
-        for v in [&qp.u_lb, &qp.u_ub, &qp.x_lb, &qp.x_ub, &qp.g_lb, &qp.g_ub] {
-            f.extend(v.iter().map(|x| x.is_finite()));
-        }
-        Finite(f)
+        Finite(Self::bounds(qp).collect())
+    }
+
+    /// Whether `qp` has the same finite bounds (without allocating).
+    fn matches(&self, qp: &OcpQp) -> bool {
+        self.0.len() == Self::bounds(qp).count() && self.0.iter().copied().eq(Self::bounds(qp))
     }
 }
 
@@ -344,9 +351,10 @@ impl QpSolver for ClarabelQp {
             sol.status = QpStatus::NonFinite;
             return sol.status;
         }
-        let reuse = self.built.as_ref().is_some_and(|b| {
-            b.finite == Finite::of(qp) && b.q.len() == qp.dims.n * (qp.dims.nu + qp.dims.nx)
-        });
+        let reuse = self
+            .built
+            .as_ref()
+            .is_some_and(|b| b.finite.matches(qp) && b.q.len() == qp.dims.n * (qp.dims.nu + qp.dims.nx));
         if reuse {
             let bt = self.built.as_mut().expect("checked");
             let asm = Assembler { dims: qp.dims };

@@ -1,0 +1,81 @@
+//! Allocations in the control loop: a counting allocator around warm-started RTI and SQP solves.
+//! Clarabel allocates inside its `solve` (its timers, once per QP); the QP backend is therefore
+//! wrapped and its allocations counted apart: everything else in a solve must allocate nothing.
+
+use glassbox::ocp::{Ocp, OcpSettings};
+use glassbox::qp::clarabel::ClarabelQp;
+use glassbox::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
+use glassbox::sim::start_state;
+use glassbox::sqp::{Params, Sqp, SqpSettings};
+use glassbox::track::Track;
+use glassbox::vehicle::CarParams;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+thread_local! {
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+    static IN_BACKEND: Cell<usize> = const { Cell::new(0) };
+}
+
+/// Clarabel, with the allocations it makes moved to their own counter.
+struct Backend(ClarabelQp);
+
+impl QpSolver for Backend {
+    fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
+        let before = allocations();
+        let s = self.0.solve(qp, sol);
+        let n = allocations() - before;
+        COUNT.with(|c| c.set(c.get() - n));
+        IN_BACKEND.with(|c| c.set(c.get() + n));
+        s
+    }
+    fn name(&self) -> &'static str {
+        "clarabel (counted)"
+    }
+}
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    COUNT.with(Cell::get)
+}
+
+#[test]
+fn warm_started_solves_do_not_allocate() {
+    let track = Track::builtin();
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let x0 = start_state(&track, 1.0);
+    let reference = track.reference(0.0, 1.5, 0.02, 15);
+    let model = [1.0, 1.0, 1.0];
+    for settings in [SqpSettings::rti(), SqpSettings::default()] {
+        let mut sqp = Sqp::new(&ocp, settings.clone(), Backend(ClarabelQp::default())).unwrap();
+        let p = Params { x0: &x0, u_prev: &[0.5, 0.0], reference: &reference, model: &model };
+        // the first solve builds the QP solver
+        sqp.solve(&ocp, &p);
+        sqp.shift(&ocp, &model);
+        let before = allocations();
+        IN_BACKEND.with(|c| c.set(0));
+        for _ in 0..5 {
+            sqp.solve(&ocp, &p);
+            sqp.shift(&ocp, &model);
+        }
+        let n = allocations() - before;
+        let backend = IN_BACKEND.with(Cell::get);
+        eprintln!("{:?}: {n} allocations outside the QP backend in 5 warm-started solves ({backend} inside Clarabel)", settings.mode);
+        assert_eq!(n, 0, "{:?} allocated {n} times", settings.mode);
+    }
+}
