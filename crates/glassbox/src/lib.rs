@@ -10,6 +10,11 @@
 //!   regimes and integrators;
 //! * [`track`]: race tracks, their smooth arc-length parametrisation, projection and the NMPC
 //!   reference;
+//! * [`ocp`]: the NMPC's optimal control problem, built once on the graph;
+//! * [`qp`]: OCP-QPs in stage form and their solvers ([`qp::clarabel`]);
+//! * [`sqp`]: the native SQP (Gauss-Newton) and RTI; `ipopt` (feature `ipopt`): IPOPT by FFI;
+//! * [`mpc`]: the controller (reference, warm start, fallback) and the [`mpc::NmpcSolver`] trait;
+//! * [`sim`]: synchronous closed-loop simulation;
 //! * [`reference`]: recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
 //! * [`rng`]: a small deterministic random number generator;
