@@ -15,10 +15,10 @@
 //! * [`sqp`]: the native SQP (Gauss-Newton) and RTI; `ipopt` (feature `ipopt`): IPOPT by FFI;
 //! * [`mpc`]: the controller (reference, warm start, fallback) and the [`mpc::NmpcSolver`] trait;
 //! * [`sim`]: synchronous closed-loop simulation;
-//! * [`reference`]: recorded closed-loop trajectories and their re-simulation;
+//! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
 //! * [`rng`]: a small deterministic random number generator;
-//! * [`bench`]: benchmark routines (the CLI prints their results);
+//! * [`bench`](mod@bench): benchmark routines (the CLI prints their results);
 //! * [`svg`]: minimal SVG figures (the library writes strings; the CLI writes files).
 //!
 //! The library never prints.
