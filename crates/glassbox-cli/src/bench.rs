@@ -24,6 +24,18 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Governor latency: one update (8 specialists, window 20) and its simplex QP.
+    Governor {
+        /// Timed updates.
+        #[arg(long, default_value_t = 2000)]
+        runs: usize,
+        /// Seed of the random transitions.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
     /// NMPC solve time over a recorded closed-loop sequence of states.
     Solve {
         /// orca or f1tenth.
@@ -54,6 +66,12 @@ pub fn run(cmd: Command) -> CmdResult {
                 return Err("--runs must be at least 1".into());
             }
             print_json(&glassbox::bench::sx_bench(runs, seed))
+        }
+        Command::Governor { runs, seed, json: _ } => {
+            if runs == 0 {
+                return Err("--runs must be at least 1".into());
+            }
+            print_json(&glassbox::bench::governor_bench(runs, seed))
         }
         Command::Solve { car, model, solver, track, duration, json: _ } => {
             bench_solve(&car, &model, &solver, &track, duration)

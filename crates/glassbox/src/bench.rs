@@ -363,3 +363,64 @@ pub fn solve_bench<S: crate::mpc::NmpcSolver>(
     }
     (infos, start.elapsed().as_secs_f64())
 }
+
+/// Results of `glassbox bench governor`.
+#[derive(Clone, Debug, Serialize)]
+pub struct GovernorBench {
+    pub specialists: usize,
+    pub window: usize,
+    /// One full update: window bookkeeping, normal equations, simplex QP, smoothing.
+    pub update_us: Timing,
+    /// The simplex QP alone on the same data.
+    pub qp_us: Timing,
+}
+
+/// Times Governor updates with 8 specialists over a full window of random transitions.
+pub fn governor_bench(runs: usize, seed: u64) -> GovernorBench {
+    use crate::governor::{Governor, GovernorSettings, SimplexQp};
+    let n = N_SPECIALISTS;
+    let mut rng = crate::rng::Rng::new(seed);
+    let settings = GovernorSettings::default();
+    let mut gov = Governor::new(settings.clone(), &vec![1.0 / n as f64; n]).expect("valid settings");
+    let transitions: Vec<([f64; 3], Vec<[f64; 3]>)> = (0..settings.window + runs + runs / 10 + 1)
+        .map(|_| {
+            let psi: Vec<[f64; 3]> = (0..n)
+                .map(|_| [rng.range(-3.0, 3.0), rng.range(-1.0, 1.0), rng.range(-30.0, 30.0)])
+                .collect();
+            let dv = [0.02 * psi[1][0], 0.02 * psi[1][1], 0.02 * psi[1][2]];
+            (dv, psi)
+        })
+        .collect();
+    for (dv, psi) in &transitions[..settings.window] {
+        gov.update(dv, psi);
+    }
+    let mut k = settings.window;
+    let update_us = time(runs, || {
+        let (dv, psi) = &transitions[k];
+        gov.update(dv, psi);
+        k += 1;
+    });
+    // the QP alone: a fixed positive definite problem
+    let mut g = vec![0.0; n * n];
+    for (dv, psi) in &transitions[..settings.window] {
+        let _ = dv;
+        for d in 0..3 {
+            for i in 0..n {
+                for j in 0..n {
+                    g[i * n + j] += psi[i][d] * psi[j][d];
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        g[i * n + i] += 1e-6;
+    }
+    let c: Vec<f64> = (0..n).map(|i| g[i * n + 1]).collect();
+    let mut qp = SimplexQp::new(n);
+    let mut w = vec![0.0; n];
+    let qp_us = time(runs, || {
+        w.fill(1.0 / n as f64);
+        qp.solve(&g, &c, &mut w);
+    });
+    GovernorBench { specialists: n, window: settings.window, update_us, qp_us }
+}

@@ -15,6 +15,7 @@
 //! * [`sqp`]: the native SQP (Gauss-Newton) and RTI; `ipopt` (feature `ipopt`): IPOPT by FFI;
 //! * [`mpc`]: the controller (reference, warm start, fallback) and the [`mpc::NmpcSolver`] trait;
 //! * [`sim`]: synchronous closed-loop simulation;
+//! * [`governor`]: the Governor, blend weights on the simplex from recent transitions;
 //! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
 //! * [`rng`]: a small deterministic random number generator;
@@ -25,6 +26,7 @@
 
 pub mod bench;
 pub mod error;
+pub mod governor;
 #[cfg(feature = "ipopt")]
 pub mod ipopt;
 pub mod mpc;

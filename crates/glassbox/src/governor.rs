@@ -1,0 +1,419 @@
+//! The Governor: blend weights on the simplex from recent measurements.
+//!
+//! Over a sliding window of the last `W` transitions `(x_{k-1}, u_{k-1}) -> x_k` it solves
+//!
+//! ```text
+//! min_w  sum_k || S (x_k - x_{k-1} - Ts sum_i w_i Psi_i(x_{k-1}, u_{k-1})) ||^2 + rho ||w - w_prev||^2
+//! s.t.   w_i >= 0,  sum_i w_i = 1
+//! ```
+//!
+//! over the dynamic states (`vx, vy, omega`), with `S` the inverse output scales so that `omega'`
+//! does not dominate, then smooths `w <- alpha w_new + (1 - alpha) w_old`. The small proximal term
+//! `rho` (relative to the data's curvature) keeps the problem strictly convex when the window does
+//! not excite every specialist (straight driving), so the weights do not drift there.
+//!
+//! The QP has `N` (8) variables; it is solved exactly by a primal active-set method on the simplex
+//! (equality-constrained KKT solves on the free set, blocking-step ratio test, dropping the most
+//! negative multiplier), allocation-free after construction.
+
+/// Settings of the Governor (the paper's values by default).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GovernorSettings {
+    /// Window length `W` (transitions).
+    pub window: usize,
+    /// EMA factor `alpha`.
+    pub alpha: f64,
+    /// Proximal weight relative to the mean diagonal of the data's Gram matrix.
+    pub rho: f64,
+    /// Per-state output scales of `(vx', vy', omega')` (residuals are divided by them).
+    pub scales: [f64; 3],
+    pub ts: f64,
+}
+
+impl Default for GovernorSettings {
+    fn default() -> Self {
+        GovernorSettings { window: 20, alpha: 0.1, rho: 1e-6, scales: [1.0; 3], ts: 0.02 }
+    }
+}
+
+/// Why an update was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpdateStatus {
+    /// The weights were re-estimated.
+    Updated,
+    /// A non-finite measurement or prediction: the transition was rejected, weights unchanged.
+    Rejected,
+}
+
+/// The Governor: a window of transitions, the simplex QP and the smoothed weights.
+#[derive(Clone, Debug)]
+pub struct Governor {
+    pub settings: GovernorSettings,
+    n: usize,
+    /// Ring buffer, per transition: observed `dv` (3), then `Ts Psi_i` (3 per specialist).
+    buf: Vec<f64>,
+    len: usize,
+    head: usize,
+    weights: Vec<f64>,
+    w_new: Vec<f64>,
+    g: Vec<f64>,
+    c: Vec<f64>,
+    qp: SimplexQp,
+}
+
+impl Governor {
+    /// A Governor for `n` specialists starting at `initial` weights (on the simplex).
+    pub fn new(settings: GovernorSettings, initial: &[f64]) -> Result<Self, crate::Error> {
+        let n = initial.len();
+        let sum: f64 = initial.iter().sum();
+        if n == 0 || initial.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || (sum - 1.0).abs() > 1e-9 {
+            return Err(crate::Error::Value(format!(
+                "governor: initial weights {initial:?} are not on the simplex"
+            )));
+        }
+        if settings.window == 0 || !(settings.alpha > 0.0 && settings.alpha <= 1.0) {
+            return Err(crate::Error::Value(format!(
+                "governor: window {} must be >= 1 and alpha {} in (0, 1]",
+                settings.window, settings.alpha
+            )));
+        }
+        if settings.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(crate::Error::Value(format!(
+                "governor: scales {:?} must be positive",
+                settings.scales
+            )));
+        }
+        let stride = 3 + 3 * n;
+        Ok(Governor {
+            buf: vec![0.0; settings.window * stride],
+            settings,
+            n,
+            len: 0,
+            head: 0,
+            weights: initial.to_vec(),
+            w_new: initial.to_vec(),
+            g: vec![0.0; n * n],
+            c: vec![0.0; n],
+            qp: SimplexQp::new(n),
+        })
+    }
+
+    /// The smoothed weights.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Adds the transition with observed velocity change `dv = v_k - v_{k-1}` and the specialists'
+    /// accelerations `psi[i] = Psi_i(x_{k-1}, u_{k-1})`, re-estimates and smooths the weights.
+    pub fn update(&mut self, dv: &[f64; 3], psi: &[[f64; 3]]) -> UpdateStatus {
+        let n = self.n;
+        if psi.len() != n || !dv.iter().chain(psi.iter().flatten()).all(|v| v.is_finite()) {
+            return UpdateStatus::Rejected;
+        }
+        let stride = 3 + 3 * n;
+        let row = &mut self.buf[self.head * stride..(self.head + 1) * stride];
+        row[..3].copy_from_slice(dv);
+        for (i, p) in psi.iter().enumerate() {
+            for d in 0..3 {
+                row[3 + 3 * i + d] = self.settings.ts * p[d];
+            }
+        }
+        self.head = (self.head + 1) % self.settings.window;
+        self.len = (self.len + 1).min(self.settings.window);
+        // normal equations of the scaled residuals, plus the proximal term
+        self.g.fill(0.0);
+        self.c.fill(0.0);
+        for k in 0..self.len {
+            let r = &self.buf[k * stride..(k + 1) * stride];
+            for d in 0..3 {
+                let s2 = 1.0 / (self.settings.scales[d] * self.settings.scales[d]);
+                for i in 0..n {
+                    let pi = r[3 + 3 * i + d];
+                    self.c[i] += s2 * pi * r[d];
+                    for j in 0..n {
+                        self.g[i * n + j] += s2 * pi * r[3 + 3 * j + d];
+                    }
+                }
+            }
+        }
+        let mean_diag = (0..n).map(|i| self.g[i * n + i]).sum::<f64>() / n as f64;
+        let rho = self.settings.rho * mean_diag.max(1e-300);
+        for i in 0..n {
+            self.g[i * n + i] += rho;
+            self.c[i] += rho * self.weights[i];
+        }
+        self.w_new.copy_from_slice(&self.weights);
+        self.qp.solve(&self.g, &self.c, &mut self.w_new);
+        let a = self.settings.alpha;
+        for (w, wn) in self.weights.iter_mut().zip(&self.w_new) {
+            *w = a * wn + (1.0 - a) * *w;
+        }
+        UpdateStatus::Updated
+    }
+}
+
+/// Exact minimiser of `1/2 w' G w - c' w` on the simplex, for small dimension (active set).
+#[derive(Clone, Debug)]
+pub struct SimplexQp {
+    n: usize,
+    /// KKT matrix and right-hand side of the free set, and the factorisation work space.
+    kkt: Vec<f64>,
+    rhs: Vec<f64>,
+    free: Vec<bool>,
+    idx: Vec<usize>,
+    step: Vec<f64>,
+}
+
+impl SimplexQp {
+    pub fn new(n: usize) -> Self {
+        SimplexQp {
+            n,
+            kkt: vec![0.0; (n + 1) * (n + 1)],
+            rhs: vec![0.0; n + 1],
+            free: vec![true; n],
+            idx: Vec::with_capacity(n),
+            step: vec![0.0; n],
+        }
+    }
+
+    /// Solves the equality-constrained problem on the free set: `w_F` and the multiplier `nu` of
+    /// `sum w = 1`; returns `false` if the KKT matrix is singular.
+    fn solve_free(&mut self, g: &[f64], c: &[f64], out: &mut [f64]) -> (bool, f64) {
+        let n = self.n;
+        self.idx.clear();
+        self.idx.extend((0..n).filter(|&i| self.free[i]));
+        let m = self.idx.len() + 1;
+        for (a, &i) in self.idx.iter().enumerate() {
+            for (b, &j) in self.idx.iter().enumerate() {
+                self.kkt[a * m + b] = g[i * n + j];
+            }
+            self.kkt[a * m + m - 1] = 1.0;
+            self.kkt[(m - 1) * m + a] = 1.0;
+            self.rhs[a] = c[i];
+        }
+        self.kkt[(m - 1) * m + m - 1] = 0.0;
+        self.rhs[m - 1] = 1.0;
+        // Gaussian elimination with partial pivoting on the m x m system
+        for col in 0..m {
+            let piv =
+                (col..m).max_by(|&a, &b| self.kkt[a * m + col].abs().total_cmp(&self.kkt[b * m + col].abs()));
+            let Some(p) = piv else { return (false, 0.0) };
+            if self.kkt[p * m + col].abs() < 1e-300 {
+                return (false, 0.0);
+            }
+            if p != col {
+                for k in 0..m {
+                    self.kkt.swap(p * m + k, col * m + k);
+                }
+                self.rhs.swap(p, col);
+            }
+            for r in col + 1..m {
+                let f = self.kkt[r * m + col] / self.kkt[col * m + col];
+                if f != 0.0 {
+                    for k in col..m {
+                        self.kkt[r * m + k] -= f * self.kkt[col * m + k];
+                    }
+                    self.rhs[r] -= f * self.rhs[col];
+                }
+            }
+        }
+        for r in (0..m).rev() {
+            let mut v = self.rhs[r];
+            for k in r + 1..m {
+                v -= self.kkt[r * m + k] * self.rhs[k];
+            }
+            self.rhs[r] = v / self.kkt[r * m + r];
+        }
+        out.fill(0.0);
+        for (a, &i) in self.idx.iter().enumerate() {
+            out[i] = self.rhs[a];
+        }
+        // stationarity: G_F w_F - c_F + nu 1 = 0 (the system solved above has +nu in the last column)
+        (true, self.rhs[m - 1])
+    }
+
+    /// Minimises `1/2 w' G w - c' w` over the simplex, starting from the feasible `w` (overwritten
+    /// with the minimiser). `G` must be positive definite. Returns the number of active-set
+    /// iterations.
+    pub fn solve(&mut self, g: &[f64], c: &[f64], w: &mut [f64]) -> usize {
+        let n = self.n;
+        for i in 0..n {
+            self.free[i] = w[i] > 0.0;
+        }
+        if !self.free.iter().any(|&f| f) {
+            w.iter_mut().for_each(|v| *v = 1.0 / n as f64);
+            self.free.iter_mut().for_each(|f| *f = true);
+        }
+        let mut cand = std::mem::take(&mut self.step);
+        for it in 1..=4 * n + 10 {
+            let (ok, nu) = self.solve_free(g, c, &mut cand);
+            if !ok {
+                break;
+            }
+            // step towards the free-set optimum, blocked by the first bound that would be crossed
+            let mut t = 1.0;
+            let mut block = None;
+            for i in 0..n {
+                if self.free[i] && cand[i] < 0.0 {
+                    let ti = w[i] / (w[i] - cand[i]);
+                    if ti < t {
+                        t = ti;
+                        block = Some(i);
+                    }
+                }
+            }
+            for i in 0..n {
+                w[i] += t * (cand[i] - w[i]);
+            }
+            if let Some(i) = block {
+                w[i] = 0.0;
+                self.free[i] = false;
+                continue;
+            }
+            // at the free-set optimum: multipliers of the active bounds, mu_i = (G w - c)_i + nu
+            let mut worst = (0.0, None);
+            for i in 0..n {
+                if !self.free[i] {
+                    let gi: f64 = (0..n).map(|j| g[i * n + j] * w[j]).sum::<f64>() - c[i] + nu;
+                    if gi < worst.0 {
+                        worst = (gi, Some(i));
+                    }
+                }
+            }
+            match worst.1 {
+                Some(i) if worst.0 < -1e-14 * (1.0 + nu.abs()) => self.free[i] = true,
+                _ => {
+                    self.step = cand;
+                    return it;
+                }
+            }
+        }
+        self.step = cand;
+        4 * n + 10
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT};
+
+    fn clarabel_simplex(g: &[f64], c: &[f64], n: usize) -> Vec<f64> {
+        // P upper triangle, q = -c; constraints: sum w = 1 (zero cone), -w <= 0
+        let mut col = vec![0usize; n + 1];
+        let mut rows = Vec::new();
+        let mut vals = Vec::new();
+        for j in 0..n {
+            for i in 0..=j {
+                rows.push(i);
+                vals.push(g[i * n + j]);
+            }
+            col[j + 1] = rows.len();
+        }
+        let p = CscMatrix::new(n, n, col, rows, vals);
+        let mut acol = vec![0usize; n + 1];
+        let (mut arow, mut aval) = (Vec::new(), Vec::new());
+        for j in 0..n {
+            arow.push(0);
+            aval.push(1.0);
+            arow.push(1 + j);
+            aval.push(-1.0);
+            acol[j + 1] = arow.len();
+        }
+        let a = CscMatrix::new(n + 1, n, acol, arow, aval);
+        let mut b = vec![0.0; n + 1];
+        b[0] = 1.0;
+        let q: Vec<f64> = c.iter().map(|v| -v).collect();
+        let cones = [SupportedConeT::ZeroConeT(1), SupportedConeT::NonnegativeConeT(n)];
+        let settings = DefaultSettings {
+            verbose: false,
+            tol_gap_abs: 1e-12,
+            tol_gap_rel: 1e-12,
+            tol_feas: 1e-12,
+            ..DefaultSettings::default()
+        };
+        let mut s = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).unwrap();
+        s.solve();
+        s.solution.x.clone()
+    }
+
+    fn random_psi(rng: &mut Rng, n: usize) -> Vec<[f64; 3]> {
+        (0..n).map(|_| [rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-50.0, 50.0)]).collect()
+    }
+
+    #[test]
+    fn recovers_the_weights_of_a_blend_from_noise_free_data() {
+        let mut rng = Rng::new(5);
+        let n = 8;
+        let truth = [0.0, 0.3, 0.0, 0.0, 0.5, 0.0, 0.2, 0.0];
+        let settings =
+            GovernorSettings { alpha: 1.0, scales: [1.0, 1.0, 20.0], ..GovernorSettings::default() };
+        let mut gov = Governor::new(settings.clone(), &[1.0 / n as f64; 8]).unwrap();
+        for _ in 0..20 {
+            let psi = random_psi(&mut rng, n);
+            let mut dv = [0.0; 3];
+            for d in 0..3 {
+                dv[d] = settings.ts * (0..n).map(|i| truth[i] * psi[i][d]).sum::<f64>();
+            }
+            assert_eq!(gov.update(&dv, &psi), UpdateStatus::Updated);
+        }
+        for (w, t) in gov.weights().iter().zip(&truth) {
+            assert!((w - t).abs() < 1e-5, "{:?}", gov.weights());
+        }
+    }
+
+    #[test]
+    fn unexciting_windows_keep_the_weights() {
+        // every specialist predicts the same (straight driving): the data cannot tell them apart
+        let n = 4;
+        let start = [0.1, 0.2, 0.3, 0.4];
+        let mut gov = Governor::new(GovernorSettings::default(), &start).unwrap();
+        for _ in 0..200 {
+            let psi = vec![[0.7, 0.0, 0.0]; n];
+            assert_eq!(gov.update(&[0.02 * 0.7, 0.0, 0.0], &psi), UpdateStatus::Updated);
+        }
+        let w = gov.weights().to_vec();
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12 && w.iter().all(|&v| v >= 0.0));
+        for (a, b) in w.iter().zip(&start) {
+            assert!((a - b).abs() < 1e-9, "drift: {w:?}");
+        }
+        // non-finite input is rejected and changes nothing
+        assert_eq!(gov.update(&[f64::NAN, 0.0, 0.0], &vec![[0.0; 3]; n]), UpdateStatus::Rejected);
+        assert_eq!(gov.weights(), &w[..]);
+        assert!(Governor::new(GovernorSettings::default(), &[0.5, 0.6]).is_err());
+    }
+
+    #[test]
+    fn active_set_matches_clarabel_on_random_problems() {
+        let mut rng = Rng::new(11);
+        for n in [2usize, 3, 5, 8] {
+            for trial in 0..40 {
+                // G = M'M + eps I (positive definite), c arbitrary: optima on faces and inside
+                let m: Vec<f64> = (0..n * n).map(|_| rng.range(-1.0, 1.0)).collect();
+                let mut g = vec![0.0; n * n];
+                for i in 0..n {
+                    for j in 0..n {
+                        g[i * n + j] = (0..n).map(|k| m[k * n + i] * m[k * n + j]).sum::<f64>()
+                            + if i == j { 1e-3 } else { 0.0 };
+                    }
+                }
+                let c: Vec<f64> = (0..n).map(|_| rng.range(-2.0, 2.0)).collect();
+                let mut w = vec![1.0 / n as f64; n];
+                let mut qp = SimplexQp::new(n);
+                let iters = qp.solve(&g, &c, &mut w);
+                assert!(iters < 4 * n + 10, "n {n} trial {trial}: the active set did not settle");
+                let reference = clarabel_simplex(&g, &c, n);
+                assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+                assert!(w.iter().all(|&v| v >= 0.0));
+                for i in 0..n {
+                    assert!(
+                        (w[i] - reference[i]).abs() < 1e-8,
+                        "n {n} trial {trial}: {w:?} vs {reference:?}"
+                    );
+                }
+            }
+        }
+    }
+}
