@@ -109,20 +109,12 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
     let build_ms = ocp.build_ms;
     let mut sqp = crate::nmpc_solver(solver, &ocp)?;
     eprintln!("replaying {} states with {solver} ...", record.len());
-    let (infos, _) = solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &nominal);
+    let infos = solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &nominal);
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
-    let n = infos.len().max(1) as f64;
-    let mut breakdown = Breakdown::default();
+    let breakdown = Breakdown::mean_ms(infos.iter());
     let mut status = std::collections::BTreeMap::new();
     for i in &infos {
-        breakdown.eval += i.time.eval_s * 1e3 / n;
-        breakdown.qp += i.time.qp_s * 1e3 / n;
-        breakdown.other += i.time.other_s * 1e3 / n;
-        let key = serde_json::to_value(i.status)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default();
-        *status.entry(key).or_insert(0) += 1;
+        *status.entry(i.status.as_str().to_string()).or_insert(0) += 1;
     }
     let out = SolveBench {
         car: car.name.clone(),

@@ -344,13 +344,12 @@ pub fn solve_bench<S: crate::mpc::NmpcSolver>(
     record: &[crate::sim::Sample],
     v_ref: f64,
     model: &[f64],
-) -> (Vec<crate::sqp::SolveInfo>, f64) {
+) -> Vec<crate::sqp::SolveInfo> {
     let h = ocp.horizon();
     let mut reference = vec![[0.0; 2]; h];
     let mut infos = Vec::with_capacity(record.len());
     let mut s_guess = None;
     let mut u_prev = [0.0; 2];
-    let start = Instant::now();
     for m in record {
         let pr = track.project([m.x[0], m.x[1]], s_guess);
         s_guess = Some(pr.s);
@@ -361,7 +360,7 @@ pub fn solve_bench<S: crate::mpc::NmpcSolver>(
         infos.push(info);
         u_prev = m.u;
     }
-    (infos, start.elapsed().as_secs_f64())
+    infos
 }
 
 /// Results of `glassbox bench governor`.

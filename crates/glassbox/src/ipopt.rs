@@ -563,7 +563,7 @@ extern "C" fn eval_grad_f(
     let s = &d.ocp().settings;
     let h = d.h;
     for k in 1..=h {
-        let wk = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
+        let wk = s.position_weight(k, h);
         for i in 0..2 {
             g[off_x(k) + i] = 2.0 * wk * (d.x[k * NX + i] - d.reference[k - 1][i]);
         }
@@ -725,7 +725,7 @@ extern "C" fn eval_h(
     // the cost
     let s = &ocp.settings;
     for k in 1..=h {
-        let wk = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
+        let wk = s.position_weight(k, h);
         for i in 0..2 {
             v[d.hess_slot[&(off_x(k) + i, off_x(k) + i)]] += sigma * 2.0 * wk;
         }

@@ -42,6 +42,15 @@ impl Default for OcpSettings {
 }
 
 impl OcpSettings {
+    /// Weight of the position error at stage `k` (`1..=h`): `Q`, and `Q + P` at the last stage.
+    pub fn position_weight(&self, k: usize, h: usize) -> f64 {
+        if k == h {
+            self.q_pos + self.p_terminal
+        } else {
+            self.q_pos
+        }
+    }
+
     /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         let bad = |f: &str, v: f64| crate::Error::Value(format!("ocp.{f} = {v} must be finite and positive"));
@@ -142,7 +151,7 @@ impl Ocp {
         let mut j = 0.0;
         for k in 0..h {
             let xk = &x[(k + 1) * NX..(k + 2) * NX];
-            let w = if k + 1 == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            let w = s.position_weight(k + 1, h);
             j += w * ((xk[0] - reference[k][0]).powi(2) + (xk[1] - reference[k][1]).powi(2));
             let up = if k == 0 { &u_prev[..] } else { &u[(k - 1) * NU..k * NU] };
             for i in 0..NU {

@@ -74,6 +74,20 @@ pub struct Breakdown {
     pub other: f64,
 }
 
+impl Breakdown {
+    /// The mean time split of some solves, ms.
+    pub fn mean_ms<'a>(infos: impl ExactSizeIterator<Item = &'a crate::sqp::SolveInfo>) -> Self {
+        let n = infos.len().max(1) as f64;
+        let mut bd = Breakdown::default();
+        for i in infos {
+            bd.eval += i.time.eval_s * 1e3 / n;
+            bd.qp += i.time.qp_s * 1e3 / n;
+            bd.other += i.time.other_s * 1e3 / n;
+        }
+        bd
+    }
+}
+
 /// A closed-loop run.
 pub struct Run {
     pub samples: Vec<Sample>,
@@ -151,12 +165,7 @@ pub fn run<S: NmpcSolver>(
     let rms = |f: &dyn Fn(&Sample) -> f64| (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
     let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
     let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
-    let mut bd = Breakdown::default();
-    for r in &reports {
-        bd.eval += r.info.time.eval_s * 1e3 / n;
-        bd.qp += r.info.time.qp_s * 1e3 / n;
-        bd.other += r.info.time.other_s * 1e3 / n;
-    }
+    let bd = Breakdown::mean_ms(reports.iter().map(|r| &r.info));
     let summary = Summary {
         steps: samples.len(),
         progress_m: progress,
@@ -182,10 +191,7 @@ pub fn to_csv(samples: &[Sample]) -> String {
     );
     for m in samples {
         use std::fmt::Write;
-        let status = serde_json::to_value(m.status)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default();
+        let status = m.status.as_str();
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{}",

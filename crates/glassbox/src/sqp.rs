@@ -85,6 +85,20 @@ pub enum SolveStatus {
     SolverFailure,
 }
 
+impl SolveStatus {
+    /// The name used in JSON and CSV output (`solved`, `max_iterations`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SolveStatus::Solved => "solved",
+            SolveStatus::MaxIterations => "max_iterations",
+            SolveStatus::QpFailure => "qp_failure",
+            SolveStatus::NonFinite => "non_finite",
+            SolveStatus::InvalidInput => "invalid_input",
+            SolveStatus::SolverFailure => "solver_failure",
+        }
+    }
+}
+
 /// Where the time of a solve went, seconds.
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct TimeSplit {
@@ -160,23 +174,9 @@ impl<Q: QpSolver> Sqp<Q> {
         let mut qp = OcpQp::new(dims);
         let s = &ocp.settings;
         let lim = ocp.limits();
-        for k in 0..=h {
-            let q = &mut qp.q_mat[k * NXA * NXA..(k + 1) * NXA * NXA];
-            let w = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
-            q[0] = 2.0 * w;
-            q[NXA + 1] = 2.0 * w;
-
-            if k < h {
-                // (u_k - u_{k-1})' R (u_k - u_{k-1}), u_{k-1} the augmented state
-                for i in 0..NU {
-                    q[(NX + i) * NXA + NX + i] = 2.0 * s.r[i];
-                }
-            }
-        }
+        // the cost blocks (Q, S, R, q, r) are written by `fill_dynamics` at every iteration
         for k in 0..h {
             for i in 0..NU {
-                qp.r_mat[k * NU * NU + i * NU + i] = 2.0 * s.r[i];
-                qp.s_mat[k * NU * NXA + i * NXA + NX + i] = -2.0 * s.r[i];
                 // the augmented state copies the input
                 qp.b[k * NXA * NU + (NX + i) * NU + i] = 1.0;
             }
@@ -389,7 +389,7 @@ impl<Q: QpSolver> Sqp<Q> {
         self.qp.s_mat.fill(0.0);
         self.qp.r_mat.fill(0.0);
         for k in 1..=h {
-            let w = if k == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            let w = s.position_weight(k, h);
             let q = &mut self.qp.q_mat[k * NXA * NXA..(k + 1) * NXA * NXA];
             for i in 0..NX {
                 let wi = if i < 2 { w } else { 0.0 };
@@ -452,7 +452,7 @@ impl<Q: QpSolver> Sqp<Q> {
         let s = &ocp.settings;
         let mut half_dhd = 0.0;
         for k in 0..h {
-            let w = if k + 1 == h { s.q_pos + s.p_terminal } else { s.q_pos };
+            let w = s.position_weight(k + 1, h);
             for i in 0..2 {
                 half_dhd += w * (self.xq[(k + 1) * NX + i] - self.x[(k + 1) * NX + i]).powi(2);
             }
@@ -497,6 +497,19 @@ impl<Q: QpSolver> Sqp<Q> {
                 return alpha;
             }
             alpha *= 0.5;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_names_match_the_json_names() {
+        use SolveStatus::*;
+        for s in [Solved, MaxIterations, QpFailure, NonFinite, InvalidInput, SolverFailure] {
+            assert_eq!(serde_json::to_value(s).unwrap(), serde_json::Value::from(s.as_str()));
         }
     }
 }

@@ -8,6 +8,7 @@ mod builtin;
 mod io;
 mod spline;
 
+use spline::dist;
 pub use spline::PeriodicSpline;
 
 use serde::Serialize;
@@ -280,10 +281,6 @@ fn circumradius(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
     } else {
         ab * bc * ca / (2.0 * cross.abs())
     }
-}
-
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 #[cfg(test)]

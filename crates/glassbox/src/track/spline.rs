@@ -145,7 +145,8 @@ impl PeriodicSpline {
     }
 }
 
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+/// Euclidean distance of two points.
+pub(super) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
