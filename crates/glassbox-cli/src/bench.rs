@@ -1,10 +1,11 @@
 //! `glassbox bench ...`: benchmarks that print JSON.
 
 use crate::{print_json, CmdResult};
-use glassbox::bench::{solve_bench, SolveBench};
+use glassbox::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
 use glassbox::mpc::{Controller, MpcSettings, NmpcSolver};
 use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
+use glassbox::qp::riccati::RiccatiQp;
 use glassbox::sim::{self, Breakdown, Percentiles, SimConfig};
 use glassbox::sqp::{Sqp, SqpSettings};
 use glassbox::track::Track;
@@ -36,6 +37,60 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel.
+    Qp {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
+        #[arg(long, default_value = "builtin")]
+        track: String,
+        /// Seconds of closed loop to record.
+        #[arg(long, default_value_t = 13.0)]
+        duration: f64,
+        /// Mode whose QPs are recorded on replay: rti (one per sample) or sqp (every iteration).
+        #[arg(long, default_value = "rti")]
+        solver: String,
+        /// Timed passes over the recorded QPs.
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Two NMPC solvers on the same closed-loop states (default: sqp against ipopt, which needs
+    /// the `ipopt` feature): objective and input differences per state.
+    Parity {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
+        #[arg(long, default_value = "builtin")]
+        track: String,
+        /// Seconds of closed loop to record (RTI) and replay.
+        #[arg(long, default_value_t = 13.0)]
+        duration: f64,
+        /// Use every n-th recorded state.
+        #[arg(long, default_value_t = 5)]
+        every: usize,
+        /// The two solvers (see `bench solve --solver`).
+        #[arg(long, default_value = "sqp")]
+        a: String,
+        #[arg(long, default_value = "ipopt")]
+        b: String,
+        /// QP backend of native solvers.
+        #[arg(long, default_value = "riccati")]
+        qp: String,
+        /// IPOPT's tolerance (tighter than its default: the reference optimum).
+        #[arg(long, default_value_t = 1e-12)]
+        ipopt_tol: f64,
+        /// Also print every state.
+        #[arg(long)]
+        per_state: bool,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
     /// NMPC solve time over a recorded closed-loop sequence of states.
     Solve {
         /// orca or f1tenth.
@@ -47,6 +102,9 @@ pub enum Command {
         /// sqp, rti, ipopt or ipopt-lbfgs (feature `ipopt`).
         #[arg(long, default_value = "sqp")]
         solver: String,
+        /// QP backend of sqp/rti: riccati or clarabel.
+        #[arg(long, default_value = "riccati")]
+        qp: String,
         /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
         #[arg(long, default_value = "builtin")]
         track: String,
@@ -73,16 +131,28 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::bench::governor_bench(runs, seed))
         }
-        Command::Solve { car, model, solver, track, duration, json: _ } => {
-            bench_solve(&car, &model, &solver, &track, duration)
+        Command::Solve { car, model, solver, qp, track, duration, json: _ } => {
+            bench_solve(&car, &model, &solver, &qp, &track, duration)
+        }
+        Command::Parity { car, track, duration, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
+            bench_parity(&car, &track, duration, every, [&a, &b], (&qp, ipopt_tol), per_state)
+        }
+        Command::Qp { car, track, duration, solver, reps, json: _ } => {
+            bench_qp(&car, &track, duration, &solver, reps)
         }
     }
 }
 
-fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration: f64) -> CmdResult {
+/// A closed-loop run of the physics controller (RTI, Riccati QPs) at the nominal regime, for
+/// replay: the car, track, reference speed and samples.
+fn record(
+    car_name: &str,
+    track: &str,
+    duration: f64,
+) -> Result<(CarParams, Track, f64, Vec<sim::Sample>), String> {
     let car = CarParams::by_name(car_name).map_err(|e| e.to_string())?;
-    if model != "physics" {
-        return Err(format!("--model `{model}`: only `physics` is available (valid: physics)"));
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(format!("--duration {duration} must be positive"));
     }
     let scale = if car.name == "f1tenth" { 4.3 } else { 1.0 };
     let mut tr = Track::load(track).map_err(|e| e.to_string())?;
@@ -93,7 +163,7 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
     let nominal = [1.0, 1.0, 1.0];
     // record a closed-loop run with RTI
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-    let sqp = Sqp::new(&ocp, SqpSettings::rti(), ClarabelQp::default()).map_err(|e| e.to_string())?;
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).map_err(|e| e.to_string())?;
     let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
     let cfg = SimConfig {
         car: car.clone(),
@@ -104,10 +174,19 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
     };
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
     let record = sim::run(&cfg, &tr, &mut ctrl, |_| nominal.to_vec(), |_, _| {}).samples;
+    Ok((car, tr, v_ref, record))
+}
+
+fn bench_solve(car_name: &str, model: &str, solver: &str, qp: &str, track: &str, duration: f64) -> CmdResult {
+    if model != "physics" {
+        return Err(format!("--model `{model}`: only `physics` is available (valid: physics)"));
+    }
+    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let nominal = [1.0, 1.0, 1.0];
     // build and replay
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
     let build_ms = ocp.build_ms;
-    let mut sqp = crate::nmpc_solver(solver, &ocp)?;
+    let mut sqp = crate::nmpc_solver(solver, qp, &ocp)?;
     eprintln!("replaying {} states with {solver} ...", record.len());
     let infos = solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &nominal);
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
@@ -131,5 +210,65 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, track: &str, duration:
         breakdown,
         status,
     };
+    print_json(&out)
+}
+
+fn bench_qp(car_name: &str, track: &str, duration: f64, solver: &str, reps: usize) -> CmdResult {
+    if reps == 0 {
+        return Err("--reps must be at least 1".into());
+    }
+    let settings = match solver {
+        "rti" => SqpSettings::rti(),
+        "sqp" => SqpSettings::default(),
+        other => return Err(format!("--solver `{other}` (valid: rti, sqp)")),
+    };
+    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
+    let rec = RecordingQp { inner: RiccatiQp::default(), qps: Vec::new() };
+    let mut sqp = Sqp::new(&ocp, settings, rec).map_err(|e| e.to_string())?;
+    eprintln!("recording the QPs of {} states ({solver}) ...", record.len());
+    solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &[1.0, 1.0, 1.0]);
+    let qps = std::mem::take(&mut sqp.qp_solver_mut().qps);
+    if qps.is_empty() {
+        return Err("no QPs were recorded".into());
+    }
+    eprintln!("timing {} QPs x {reps} ...", qps.len());
+    let mut riccati = RiccatiQp::default();
+    let mut clarabel = ClarabelQp::default();
+    print_json(&qp_bench(&qps, &mut [&mut riccati, &mut clarabel], reps))
+}
+
+fn bench_parity(
+    car_name: &str,
+    track: &str,
+    duration: f64,
+    every: usize,
+    names: [&str; 2],
+    (qp, ipopt_tol): (&str, f64),
+    per_state: bool,
+) -> CmdResult {
+    if every == 0 {
+        return Err("--every must be at least 1".into());
+    }
+    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let record: Vec<_> = record.into_iter().step_by(every).collect();
+    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
+    let mut a = crate::nmpc_solver_with(names[0], qp, Some(ipopt_tol), &ocp)?;
+    let mut b = crate::nmpc_solver_with(names[1], qp, Some(ipopt_tol), &ocp)?;
+    let bar = crate::progress::Bar::new(&format!("{} vs {}", names[0], names[1]), record.len());
+    let mut out = glassbox::bench::parity(
+        &ocp,
+        [&mut a, &mut b],
+        &tr,
+        &record,
+        v_ref,
+        &[1.0, 1.0, 1.0],
+        (1e-6, 1e-5, 1e-6),
+        |i, _| bar.set(i),
+    );
+    bar.finish();
+    if !per_state {
+        out.per_state.clear();
+    }
     print_json(&out)
 }

@@ -12,6 +12,9 @@ pub struct Args {
     /// sqp or rti.
     #[arg(long, default_value = "rti")]
     solver: String,
+    /// QP backend: riccati or clarabel.
+    #[arg(long, default_value = "riccati")]
+    qp: String,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -24,6 +27,7 @@ pub fn run(a: Args) -> CmdResult {
         track_scale: 1.0,
         controller: "physics".into(),
         solver: a.solver,
+        qp: a.qp,
         duration: 14.0,
         regime: String::new(),
         v_ref: 1.5,

@@ -3,6 +3,7 @@
 
 mod bench;
 mod demo;
+mod progress;
 mod simulate;
 mod track;
 mod validate;
@@ -62,30 +63,51 @@ pub fn print_json<T: serde::Serialize>(value: &T) -> CmdResult {
     Ok(())
 }
 
-/// The NMPC solver named on the command line: `sqp`, `rti` (native, Clarabel QPs) or `ipopt`
-/// (exact Hessian; `ipopt-lbfgs` for limited memory), the latter with the `ipopt` feature.
+/// The NMPC solver named on the command line: `sqp`, `rti` (native, with the QP backend `qp`:
+/// `riccati` or `clarabel`) or `ipopt` (exact Hessian; `ipopt-lbfgs` for limited memory), the
+/// latter with the `ipopt` feature.
 pub fn nmpc_solver(
     name: &str,
+    qp: &str,
+    ocp: &glassbox::ocp::Ocp,
+) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
+    nmpc_solver_with(name, qp, None, ocp)
+}
+
+/// [`nmpc_solver`] with IPOPT's tolerance set (`None`: its default).
+pub fn nmpc_solver_with(
+    name: &str,
+    qp: &str,
+    ipopt_tol: Option<f64>,
     ocp: &glassbox::ocp::Ocp,
 ) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
     use glassbox::qp::clarabel::ClarabelQp;
+    use glassbox::qp::riccati::RiccatiQp;
     use glassbox::sqp::{Sqp, SqpSettings};
     let native = |s: SqpSettings| -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
-        Ok(Box::new(Sqp::new(ocp, s, ClarabelQp::default()).map_err(|e| e.to_string())?))
+        let e = |e: glassbox::Error| e.to_string();
+        match qp {
+            "riccati" => Ok(Box::new(Sqp::new(ocp, s, RiccatiQp::default()).map_err(e)?)),
+            "clarabel" => Ok(Box::new(Sqp::new(ocp, s, ClarabelQp::default()).map_err(e)?)),
+            other => Err(format!("--qp `{other}` (valid: riccati, clarabel)")),
+        }
     };
     match name {
         "sqp" => native(SqpSettings::default()),
         "rti" => native(SqpSettings::rti()),
         #[cfg(feature = "ipopt")]
         "ipopt" | "ipopt-lbfgs" => {
+            let defaults = glassbox::ipopt::IpoptSettings::default();
             let settings = glassbox::ipopt::IpoptSettings {
                 exact_hessian: name == "ipopt",
-                ..glassbox::ipopt::IpoptSettings::default()
+                tol: ipopt_tol.unwrap_or(defaults.tol),
+                ..defaults
             };
             Ok(Box::new(glassbox::ipopt::Ipopt::new(ocp, settings).map_err(|e| e.to_string())?))
         }
         #[cfg(not(feature = "ipopt"))]
         "ipopt" | "ipopt-lbfgs" => {
+            let _ = ipopt_tol;
             Err("--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
                 .into())
         }

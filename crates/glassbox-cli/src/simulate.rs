@@ -7,7 +7,6 @@ use glassbox::sim::{self, SimConfig};
 use glassbox::svg::{self, Polyline};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone)]
@@ -27,6 +26,9 @@ pub struct Args {
     /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
     #[arg(long, default_value = "rti")]
     pub solver: String,
+    /// QP backend of sqp/rti: riccati (structure-exploiting interior point) or clarabel.
+    #[arg(long, default_value = "riccati")]
+    pub qp: String,
     /// Simulated time, s.
     #[arg(long, default_value_t = 14.0)]
     pub duration: f64,
@@ -73,31 +75,19 @@ pub fn run(a: Args) -> CmdResult {
         track = track.scaled(a.track_scale);
     }
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-    let solver = crate::nmpc_solver(&a.solver, &ocp)?;
+    let solver = crate::nmpc_solver(&a.solver, &a.qp, &ocp)?;
     let mut ctrl = Controller::new(ocp, solver, MpcSettings { v_ref: a.v_ref });
     let cfg = SimConfig { car, regime, integrator, duration: a.duration, v0: 0.5 * a.v_ref };
     let model = [regime.mu, regime.mass, regime.drag];
-    let mut last_pct = usize::MAX;
+    let bar = crate::progress::Bar::new("simulating", (a.duration / 0.02).round() as usize);
     let run = sim::run(
         &cfg,
         &track,
         &mut ctrl,
         |_| model.to_vec(),
-        |k, n| {
-            let pct = 100 * k / n;
-            if pct != last_pct && pct % 5 == 0 {
-                last_pct = pct;
-                eprint!(
-                    "\rsimulating {:>5.1}/{:.1} s [{:<20}] {pct:>3}%",
-                    k as f64 * 0.02,
-                    n as f64 * 0.02,
-                    "#".repeat(pct / 5)
-                );
-                let _ = std::io::stderr().flush();
-            }
-        },
+        |k, n| bar.set_with(k, &format!("{:>5.1}/{:.1} s", k as f64 * 0.02, n as f64 * 0.02)),
     );
-    eprintln!();
+    bar.finish();
     write_outputs(&a.out, &track, &run, &format!("{} on {} ({})", a.car, track.name(), a.solver))?;
     if a.json {
         print_json(&run.summary)

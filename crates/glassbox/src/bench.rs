@@ -423,3 +423,225 @@ pub fn governor_bench(runs: usize, seed: u64) -> GovernorBench {
     });
     GovernorBench { specialists: n, window: settings.window, update_us, qp_us }
 }
+
+/// A QP backend that keeps a copy of every QP it solves (with the inner backend): records the
+/// NMPC's QPs for [`qp_bench`].
+pub struct RecordingQp<Q> {
+    pub inner: Q,
+    pub qps: Vec<crate::qp::OcpQp>,
+}
+
+impl<Q: crate::qp::QpSolver> crate::qp::QpSolver for RecordingQp<Q> {
+    fn solve(&mut self, qp: &crate::qp::OcpQp, sol: &mut crate::qp::QpSolution) -> crate::qp::QpStatus {
+        self.qps.push(qp.clone());
+        self.inner.solve(qp, sol)
+    }
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn accepts_indefinite_hessian(&self) -> bool {
+        self.inner.accepts_indefinite_hessian()
+    }
+}
+
+/// One QP backend over a set of QPs.
+#[derive(Clone, Debug, Serialize)]
+pub struct QpBackendBench {
+    pub name: String,
+    /// Time per QP solve, over all QPs and repetitions.
+    pub time: Timing,
+    pub iterations: crate::sim::Percentiles,
+    pub max_iterations: usize,
+    /// QPs not solved.
+    pub failures: usize,
+}
+
+/// Results of `glassbox bench qp`.
+#[derive(Clone, Debug, Serialize)]
+pub struct QpBench {
+    pub qps: usize,
+    pub dims: [usize; 4],
+    /// Inequality sides with a finite bound, per QP.
+    pub inequalities: usize,
+    pub backends: Vec<QpBackendBench>,
+    /// Median time of each backend over the first one's.
+    pub ratio_to_first: Vec<f64>,
+    /// Largest difference of any primal variable between the first backend and each other one.
+    pub max_primal_diff: Vec<f64>,
+    /// Largest relative objective difference, likewise.
+    pub max_objective_rel_diff: Vec<f64>,
+}
+
+/// Solves every QP in `qps` with each backend, `reps` times (one timing per solve).
+pub fn qp_bench(
+    qps: &[crate::qp::OcpQp],
+    backends: &mut [&mut dyn crate::qp::QpSolver],
+    reps: usize,
+) -> QpBench {
+    use crate::qp::{QpSolution, QpStatus};
+    let dims = qps[0].dims;
+    let inequalities = qps[0]
+        .u_lb
+        .iter()
+        .chain(&qps[0].x_lb[dims.nx..])
+        .chain(&qps[0].g_lb)
+        .chain(&qps[0].u_ub)
+        .chain(&qps[0].x_ub[dims.nx..])
+        .chain(&qps[0].g_ub)
+        .filter(|v| v.is_finite())
+        .count();
+    let mut sols: Vec<Vec<QpSolution>> = Vec::new();
+    let mut out = Vec::new();
+    for b in backends.iter_mut() {
+        let mut times = Vec::with_capacity(qps.len() * reps);
+        let mut iters = Vec::with_capacity(qps.len());
+        let mut failures = 0;
+        let mut last: Vec<QpSolution> = qps.iter().map(|q| QpSolution::new(q.dims)).collect();
+        for rep in 0..reps + 1 {
+            for (qp, sol) in qps.iter().zip(last.iter_mut()) {
+                let t = Instant::now();
+                let st = b.solve(qp, sol);
+                let us = t.elapsed().as_secs_f64() * 1e6;
+                // the first pass warms caches and builds the backends; it is not timed
+                if rep > 0 {
+                    times.push(us);
+                }
+                if rep == 1 {
+                    iters.push(sol.iterations as f64);
+                    failures += usize::from(st != QpStatus::Solved);
+                }
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let time = Timing {
+            median_us: times[times.len() / 2],
+            min_us: times[0],
+            max_us: times[times.len() - 1],
+            runs: times.len(),
+        };
+        let max_iterations = iters.iter().copied().fold(0.0, f64::max) as usize;
+        out.push(QpBackendBench {
+            name: b.name().into(),
+            time,
+            iterations: crate::sim::Percentiles::of(&iters),
+            max_iterations,
+            failures,
+        });
+        sols.push(last);
+    }
+    let ratio_to_first = out.iter().map(|b| b.time.median_us / out[0].time.median_us).collect();
+    let mut max_primal_diff = Vec::new();
+    let mut max_objective_rel_diff = Vec::new();
+    for s in &sols {
+        let mut d: f64 = 0.0;
+        let mut o: f64 = 0.0;
+        for (a, b) in sols[0].iter().zip(s) {
+            for (x, y) in a.x.iter().chain(&a.u).zip(b.x.iter().chain(&b.u)) {
+                d = d.max((x - y).abs());
+            }
+            o = o.max((a.objective - b.objective).abs() / b.objective.abs().max(1.0));
+        }
+        max_primal_diff.push(d);
+        max_objective_rel_diff.push(o);
+    }
+    QpBench {
+        qps: qps.len(),
+        dims: [dims.n, dims.nx, dims.nu, dims.ng],
+        inequalities,
+        backends: out,
+        ratio_to_first,
+        max_primal_diff,
+        max_objective_rel_diff,
+    }
+}
+
+/// One state of [`parity`].
+#[derive(Clone, Debug, Serialize)]
+pub struct ParityState {
+    pub index: usize,
+    pub objective: [f64; 2],
+    /// `|J_a - J_b| / max(|J_b|, floor)`.
+    pub objective_rel_diff: f64,
+    /// Largest difference of any planned input.
+    pub input_diff: f64,
+    pub status: [crate::sqp::SolveStatus; 2],
+    pub iterations: [usize; 2],
+    /// Both plans' inputs `u_0..u_{H-1}`.
+    pub inputs: [Vec<f64>; 2],
+}
+
+/// Results of `glassbox bench parity`: two NMPC solvers on the same closed-loop states.
+#[derive(Clone, Debug, Serialize)]
+pub struct ParityBench {
+    pub solvers: [String; 2],
+    pub states: usize,
+    /// Objective floor of the relative difference (objectives near zero are compared absolutely).
+    pub objective_floor: f64,
+    /// States where both solved and agree within `objective_rel_tol` and `input_tol`.
+    pub agreeing: usize,
+    pub objective_rel_tol: f64,
+    pub input_tol: f64,
+    pub max_objective_rel_diff: f64,
+    pub max_input_diff: f64,
+    pub per_state: Vec<ParityState>,
+}
+
+/// Replays a recorded closed-loop sequence through two solvers, each warm started from its own
+/// shifted previous plan as in closed loop, and compares their optima state by state.
+#[allow(clippy::too_many_arguments)]
+pub fn parity(
+    ocp: &crate::ocp::Ocp,
+    solvers: [&mut dyn crate::mpc::NmpcSolver; 2],
+    track: &crate::track::Track,
+    record: &[crate::sim::Sample],
+    v_ref: f64,
+    model: &[f64],
+    (objective_rel_tol, input_tol, objective_floor): (f64, f64, f64),
+    mut on_state: impl FnMut(usize, usize),
+) -> ParityBench {
+    let [a, b] = solvers;
+    let h = ocp.horizon();
+    let mut reference = vec![[0.0; 2]; h];
+    let mut s_guess = None;
+    let mut u_prev = [0.0; 2];
+    let mut per_state = Vec::with_capacity(record.len());
+    for (index, m) in record.iter().enumerate() {
+        let pr = track.project([m.x[0], m.x[1]], s_guess);
+        s_guess = Some(pr.s);
+        track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
+        let p = crate::sqp::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
+        let ia = a.solve(ocp, &p);
+        let ib = b.solve(ocp, &p);
+        let input_diff = a.plan().1.iter().zip(b.plan().1).fold(0.0f64, |d, (x, y)| d.max((x - y).abs()));
+        let rel = (ia.objective - ib.objective).abs() / ib.objective.abs().max(objective_floor);
+        per_state.push(ParityState {
+            index,
+            objective: [ia.objective, ib.objective],
+            objective_rel_diff: rel,
+            input_diff,
+            status: [ia.status, ib.status],
+            iterations: [ia.iterations, ib.iterations],
+            inputs: [a.plan().1.to_vec(), b.plan().1.to_vec()],
+        });
+        a.shift(ocp, model);
+        b.shift(ocp, model);
+        u_prev = m.u;
+        on_state(index + 1, record.len());
+    }
+    let ok = |s: &ParityState| {
+        s.status.iter().all(|st| *st == crate::sqp::SolveStatus::Solved)
+            && s.objective_rel_diff <= objective_rel_tol
+            && s.input_diff <= input_tol
+    };
+    ParityBench {
+        solvers: [a.name(), b.name()],
+        states: per_state.len(),
+        objective_floor,
+        agreeing: per_state.iter().filter(|s| ok(s)).count(),
+        objective_rel_tol,
+        input_tol,
+        max_objective_rel_diff: per_state.iter().map(|s| s.objective_rel_diff).fold(0.0, f64::max),
+        max_input_diff: per_state.iter().map(|s| s.input_diff).fold(0.0, f64::max),
+        per_state,
+    }
+}

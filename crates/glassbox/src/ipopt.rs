@@ -9,13 +9,12 @@
 //! Lagrangian Hessian (the cost's plus `-sum_k lambda_k' d^2 F_k`) or IPOPT's limited memory.
 
 use crate::mpc::NmpcSolver;
-use crate::ocp::{Ocp, StageEval, STAGE_HESS};
+use crate::ocp::{Ocp, StageEval, StageHessEval};
 use crate::sqp::{Params, SolveInfo, SolveStatus, TimeSplit};
 use crate::vehicle::{NU, NX};
 use std::collections::HashMap;
 use std::ffi::{c_char, c_int, c_void, CString};
 use std::time::Instant;
-use sx::{Workspace, LANES};
 
 type Number = f64;
 type Index = c_int;
@@ -64,6 +63,9 @@ type Intermediate = extern "C" fn(
     Index,
     *mut c_void,
 ) -> Bool;
+
+/// Serialises IPOPT solves (see [`Ipopt`]).
+static SOLVE_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[link(name = "ipopt")]
 extern "C" {
@@ -124,9 +126,7 @@ struct Data {
     reference: Vec<[f64; 2]>,
     model: Vec<f64>,
     eval: StageEval,
-    hess_in: Vec<f64>,
-    hess_out: Vec<f64>,
-    hess_ws: Workspace,
+    hess: StageHessEval,
     /// Unpacked `x_0..x_H`, `u_0..u_{H-1}`.
     x: Vec<f64>,
     u: Vec<f64>,
@@ -248,7 +248,8 @@ fn structure(h: usize) -> (Triplets, Triplets, HashMap<(usize, usize), usize>) {
     ((jr, jc), (hr, hc), slots)
 }
 
-/// IPOPT as an NMPC solver.
+/// IPOPT as an NMPC solver. Solves are serialised process-wide: the sequential MUMPS behind
+/// IPOPT keeps global state.
 pub struct Ipopt {
     pub settings: IpoptSettings,
     problem: *mut c_void,
@@ -295,7 +296,6 @@ impl Ipopt {
             gu[h * NX + k] = lim.steer_rate * ocp.settings.ts;
         }
         let ((jr, jc), (hr, hc), slots) = structure(h);
-        let hess_ws = ocp.stage_hessian.lane_workspace();
         let data = Box::new(Data {
             ocp: ocp as *const Ocp,
             h,
@@ -304,9 +304,7 @@ impl Ipopt {
             reference: vec![[0.0; 2]; h],
             model: vec![0.0; ocp.np],
             eval: StageEval::new(ocp),
-            hess_in: vec![0.0; ocp.stage_hessian.n_inputs() * LANES],
-            hess_out: vec![0.0; STAGE_HESS * LANES],
-            hess_ws,
+            hess: StageHessEval::new(ocp),
             x: vec![0.0; (h + 1) * NX],
             u: vec![0.0; h * NU],
             jac_rows: jr,
@@ -359,6 +357,9 @@ impl Ipopt {
         s.option_int("print_level", 0);
         s.option_num("tol", settings.tol);
         s.option_int("max_iter", settings.max_iter);
+        // the bounds as stated (IPOPT relaxes them by 1e-8 relative by default, which moves the
+        // optimum by as much wherever the steering or its rate saturates)
+        s.option_num("bound_relax_factor", 0.0);
         s.option_str(
             "hessian_approximation",
             if settings.exact_hessian { "exact" } else { "limited-memory" },
@@ -402,6 +403,7 @@ impl NmpcSolver for Ipopt {
             kkt: f64::NAN,
             objective: f64::NAN,
             time: TimeSplit::default(),
+            exact_hessian_iterations: 0,
         };
         let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
             && p.reference.len() >= h
@@ -433,6 +435,9 @@ impl NmpcSolver for Ipopt {
         self.pack_plan();
         let mut obj = 0.0;
         let user = &mut *self.data as *mut Data as *mut c_void;
+        // IPOPT's linear solver (sequential MUMPS) keeps global state: one solve at a time
+        // per process
+        let _guard = SOLVE_LOCK.lock().unwrap_or_else(|e| e.into_inner());
         // SAFETY: buffers sized n and m; `user` points to the boxed data, alive during the call.
         let rc = unsafe {
             IpoptSolve(
@@ -689,30 +694,12 @@ extern "C" fn eval_h(
     let ocp = d.ocp;
     // SAFETY: as in `Data::ocp`.
     let ocp = unsafe { &*ocp };
-    let nin = NX + NU + d.model.len();
-    for l in 0..LANES {
-        let k = l.min(h - 1);
-        for i in 0..NX {
-            d.hess_in[i * LANES + l] = d.x[k * NX + i];
-        }
-        for i in 0..NU {
-            d.hess_in[(NX + i) * LANES + l] = d.u[k * NU + i];
-        }
-        for (i, p) in d.model.iter().enumerate() {
-            d.hess_in[(NX + NU + i) * LANES + l] = *p;
-        }
-        for i in 0..NX {
-            d.hess_in[(nin + i) * LANES + l] = -lam[k * NX + i];
-        }
-    }
-    ocp.stage_hessian.eval_lanes(&d.hess_in, &mut d.hess_out, &mut d.hess_ws).expect("sized in new()");
+    d.hess.eval(ocp, (&d.x, &d.u, &d.model), lam, NX, -1.0, h);
     let var = |k: usize, a: usize| if a < NX { off_x(k) + a } else { off_u(k) + a - NX };
     for k in 0..h {
-        let mut e = 0;
         for a in 0..NX + NU {
             for b in 0..=a {
-                let val = d.hess_out[e * LANES + k];
-                e += 1;
+                let val = d.hess.get(a, b, k);
                 if k == 0 && (a < NX || b < NX) {
                     continue; // x_0 is fixed
                 }

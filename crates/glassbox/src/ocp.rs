@@ -267,3 +267,56 @@ impl StageEval {
         self.values[i * LANES + k]
     }
 }
+
+/// Buffers for the lane-batched stage Lagrangian Hessian `d^2 (lambda_k' F_k) / d(x_k, u_k)^2`
+/// (allocated once).
+pub struct StageHessEval {
+    inputs: Vec<f64>,
+    outputs: Vec<f64>,
+    ws: Workspace,
+}
+
+impl StageHessEval {
+    pub fn new(ocp: &Ocp) -> Self {
+        StageHessEval {
+            inputs: vec![0.0; ocp.stage_hessian.n_inputs() * LANES],
+            outputs: vec![0.0; STAGE_HESS * LANES],
+            ws: ocp.stage_hessian.lane_workspace(),
+        }
+    }
+
+    /// Evaluates at stage `k`'s `(x_k, u_k)` with multiplier `lambda_k = sign * lam[k * stride..][..NX]`
+    /// for every stage `k < stages` (unused lanes repeat the last stage).
+    pub fn eval(
+        &mut self,
+        ocp: &Ocp,
+        (x, u, p): (&[f64], &[f64], &[f64]),
+        lam: &[f64],
+        stride: usize,
+        sign: f64,
+        stages: usize,
+    ) {
+        let nin = NX + NU + p.len();
+        for l in 0..LANES {
+            let k = l.min(stages - 1);
+            for i in 0..NX {
+                self.inputs[i * LANES + l] = x[k * NX + i];
+                self.inputs[(nin + i) * LANES + l] = sign * lam[k * stride + i];
+            }
+            for i in 0..NU {
+                self.inputs[(NX + i) * LANES + l] = u[k * NU + i];
+            }
+            for (i, v) in p.iter().enumerate() {
+                self.inputs[(NX + NU + i) * LANES + l] = *v;
+            }
+        }
+        ocp.stage_hessian.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by new()");
+    }
+
+    /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.
+    #[inline]
+    pub fn get(&self, a: usize, b: usize, k: usize) -> f64 {
+        let (a, b) = if a >= b { (a, b) } else { (b, a) };
+        self.outputs[(a * (a + 1) / 2 + b) * LANES + k]
+    }
+}

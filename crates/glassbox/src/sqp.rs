@@ -1,8 +1,12 @@
-//! Native SQP with the Gauss-Newton Hessian, in two modes: converged (`Sqp`, to a KKT tolerance,
-//! with an l1-merit backtracking line search) and real-time iteration (`Rti`, one QP per sample).
+//! Native SQP in two modes: converged (`Sqp`, to a KKT tolerance, with an l1-merit backtracking
+//! line search) and real-time iteration (`Rti`, one QP per sample).
 //!
-//! The cost is linear least squares, so the Gauss-Newton Hessian is its exact Hessian; only the
-//! curvature of the dynamics is dropped. Each iteration linearises the shooting constraints at the
+//! Hessian: the cost is linear least squares, so the Gauss-Newton Hessian is its exact Hessian
+//! and only the curvature of the dynamics, `sum_k d^2 (pi_k' F_k)`, is dropped. With a QP backend
+//! that accepts indefinite Hessians (the Riccati recursion: it needs only the reduced Hessian
+//! positive definite) that curvature is added from the stage Lagrangian-Hessian tape at the
+//! current multipliers (exact Hessian, locally quadratic convergence); if a QP is then not convex,
+//! the iteration falls back to Gauss-Newton. Each iteration linearises the shooting constraints at the
 //! iterate, `x_{k+1} = F_k + A_k (x_k - xbar_k) + B_k (u_k - ubar_k)`, and solves the QP in the
 //! variables themselves. The QP's state is augmented with the previous input, `[x_k, u_{k-1}]`, so
 //! that the input-rate cost and the steering-rate limit are stage-wise (OCP-QP form).
@@ -11,7 +15,7 @@
 //! the reported KKT residual is `max(|input step|_inf, |defects|_inf)` at the iterate (the states
 //! follow from the inputs through the dynamics).
 
-use crate::ocp::{Ocp, StageEval};
+use crate::ocp::{Ocp, StageEval, StageHessEval};
 use crate::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::vehicle::{NU, NX};
 use serde::{Deserialize, Serialize};
@@ -28,6 +32,17 @@ pub enum Mode {
     Rti,
 }
 
+/// Which Hessian the QPs use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HessianKind {
+    /// `Exact` when the QP backend accepts indefinite Hessians, `GaussNewton` otherwise.
+    Auto,
+    GaussNewton,
+    /// Gauss-Newton plus the dynamics' curvature at the current multipliers.
+    Exact,
+}
+
 /// Settings of the native solver.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SqpSettings {
@@ -41,14 +56,24 @@ pub struct SqpSettings {
     /// Initial proximal (Levenberg-Marquardt) weight on the step, per unit of each state and
     /// input: the QP minimises `J + prox |z - zbar|^2`. It keeps steps of the linearised, partly
     /// unweighted problem (heading, velocities) modest and does not change the solution (a fixed
-    /// point has zero step). Adapted within a solve: divided by 3 after a full step that contracted,
-    /// multiplied by 4 otherwise (within `[1e-9, 1e3]`, at least `1e-7` after an increase).
+    /// point has zero step). Adapted within a solve: divided by 3 after a full step that contracted
+    /// (with the exact Hessian: after any full step), multiplied by 4 otherwise (within
+    /// `[1e-9, 1e3]`, at least `1e-7` after an increase).
     pub prox: f64,
+    /// Gauss-Newton or exact Hessian (see the module docs).
+    pub hessian: HessianKind,
 }
 
 impl Default for SqpSettings {
     fn default() -> Self {
-        SqpSettings { mode: Mode::Sqp, max_iter: 30, tol: 1e-6, min_step: 1e-4, prox: 1e-3 }
+        SqpSettings {
+            mode: Mode::Sqp,
+            max_iter: 30,
+            tol: 1e-6,
+            min_step: 1e-4,
+            prox: 1e-3,
+            hessian: HessianKind::Auto,
+        }
     }
 }
 
@@ -130,6 +155,8 @@ pub struct SolveInfo {
     pub kkt: f64,
     pub objective: f64,
     pub time: TimeSplit,
+    /// Iterations whose QP used the exact Hessian.
+    pub exact_hessian_iterations: usize,
 }
 
 /// The parameters of one solve.
@@ -150,6 +177,12 @@ pub struct Sqp<Q: QpSolver> {
     sol: QpSolution,
     qp_solver: Q,
     eval: StageEval,
+    hess: StageHessEval,
+    /// The dynamics' curvature goes into the QPs.
+    exact: bool,
+    /// Multiplier estimates of the dynamics `x_{k+1} = F_k`, `H x NX`, and whether they are set.
+    lam: Vec<f64>,
+    have_lam: bool,
     /// Iterate: `x_0..x_H` and `u_0..u_{H-1}`.
     x: Vec<f64>,
     u: Vec<f64>,
@@ -169,6 +202,17 @@ impl<Q: QpSolver> Sqp<Q> {
     /// A solver for `ocp` with the QP backend `qp_solver`.
     pub fn new(ocp: &Ocp, settings: SqpSettings, qp_solver: Q) -> Result<Self, crate::Error> {
         settings.validate()?;
+        let exact = match settings.hessian {
+            HessianKind::Auto => qp_solver.accepts_indefinite_hessian(),
+            HessianKind::GaussNewton => false,
+            HessianKind::Exact if qp_solver.accepts_indefinite_hessian() => true,
+            HessianKind::Exact => {
+                return Err(crate::Error::Value(format!(
+                "sqp.hessian = exact needs a QP backend that accepts indefinite Hessians (riccati), not {}",
+                qp_solver.name()
+            )))
+            }
+        };
         let h = ocp.horizon();
         let dims = Dims { n: h, nx: NXA, nu: NU, ng: 1 };
         let mut qp = OcpQp::new(dims);
@@ -196,6 +240,10 @@ impl<Q: QpSolver> Sqp<Q> {
             qp,
             qp_solver,
             eval: StageEval::new(ocp),
+            hess: StageHessEval::new(ocp),
+            exact,
+            lam: vec![0.0; h * NX],
+            have_lam: false,
             x: vec![0.0; (h + 1) * NX],
             u: vec![0.0; h * NU],
             xt: vec![0.0; (h + 1) * NX],
@@ -208,9 +256,29 @@ impl<Q: QpSolver> Sqp<Q> {
         })
     }
 
+    /// Whether the QPs carry the dynamics' curvature (see [`HessianKind`]).
+    pub fn exact_hessian(&self) -> bool {
+        self.exact
+    }
+
     /// The QP backend's name.
     pub fn qp_name(&self) -> &'static str {
         self.qp_solver.name()
+    }
+
+    /// The QP of the last iteration (for inspection and for recording QP benchmarks).
+    pub fn qp(&self) -> &OcpQp {
+        &self.qp
+    }
+
+    /// The QP backend.
+    pub fn qp_solver(&self) -> &Q {
+        &self.qp_solver
+    }
+
+    /// The QP backend, mutable (e.g. to take what a recording backend kept).
+    pub fn qp_solver_mut(&mut self) -> &mut Q {
+        &mut self.qp_solver
     }
 
     /// The current plan: states `x_0..x_H`, inputs `u_0..u_{H-1}`.
@@ -228,6 +296,7 @@ impl<Q: QpSolver> Sqp<Q> {
     /// Forgets the warm start: the next solve starts from a rollout of `u_prev`.
     pub fn reset(&mut self) {
         self.initialized = false;
+        self.have_lam = false;
     }
 
     /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
@@ -238,6 +307,7 @@ impl<Q: QpSolver> Sqp<Q> {
         self.u.copy_within(NU.., 0);
         let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
         self.u[(h - 1) * NU..].copy_from_slice(&ul);
+        self.lam.copy_within(NX.., 0);
         // propagate the last state: F(x_{H-1}, u_{H-1})
         self.eval.load(&self.x, &self.u, model, h);
         self.eval.eval_value(ocp);
@@ -276,6 +346,7 @@ impl<Q: QpSolver> Sqp<Q> {
             kkt: f64::INFINITY,
             objective: f64::NAN,
             time: t,
+            exact_hessian_iterations: 0,
         };
         let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
             && p.reference.len() >= h
@@ -309,10 +380,25 @@ impl<Q: QpSolver> Sqp<Q> {
             self.eval.eval(ocp);
             t.eval_s += te.elapsed().as_secs_f64();
             self.fill_dynamics(ocp, p.reference, h, prox);
+            let curvature = self.exact && self.have_lam;
+            if curvature {
+                let te = Instant::now();
+                self.hess.eval(ocp, (&self.x, &self.u, p.model), &self.lam, NX, 1.0, h);
+                t.eval_s += te.elapsed().as_secs_f64();
+                self.add_curvature(h);
+            }
             let tq = Instant::now();
-            let qs = self.qp_solver.solve(&self.qp, &mut self.sol);
-            t.qp_s += tq.elapsed().as_secs_f64();
+            let mut qs = self.qp_solver.solve(&self.qp, &mut self.sol);
             info.qp_iterations += self.sol.iterations;
+            if curvature && qs != QpStatus::Solved && qs != QpStatus::Infeasible {
+                // not convex with the curvature: this iteration is Gauss-Newton
+                self.fill_dynamics(ocp, p.reference, h, prox);
+                qs = self.qp_solver.solve(&self.qp, &mut self.sol);
+                info.qp_iterations += self.sol.iterations;
+            } else if curvature {
+                info.exact_hessian_iterations += 1;
+            }
+            t.qp_s += tq.elapsed().as_secs_f64();
             info.qp_status = qs;
             if qs != QpStatus::Solved {
                 status =
@@ -342,15 +428,24 @@ impl<Q: QpSolver> Sqp<Q> {
                 t.eval_s += te.elapsed().as_secs_f64();
                 a
             };
-            // Levenberg-Marquardt adaptation: damp more when the step was shortened or did not
-            // contract (Gauss-Newton neglects the dynamics' curvature and may not contract)
-            let contracted = step <= 0.7 * last_step;
+            // Levenberg-Marquardt adaptation: damp more when the step was shortened or, for
+            // Gauss-Newton (which neglects the dynamics' curvature and may not contract), did
+            // not contract
+            let contracted = step <= 0.7 * last_step || (curvature && alpha == 1.0);
             prox = if alpha == 1.0 && contracted {
-                (prox / 3.0).max(1e-9)
+                // with the exact Hessian the proximal term only regularises: let it vanish fast
+                (prox / if curvature { 10.0 } else { 3.0 }).max(1e-9)
             } else {
                 (prox * 4.0).clamp(1e-7, 1e3)
             };
             last_step = step;
+            for k in 0..h {
+                for i in 0..NX {
+                    let v = &mut self.lam[k * NX + i];
+                    *v += alpha * (self.sol.pi[k * NXA + i] - *v);
+                }
+            }
+            self.have_lam = true;
             for k in 0..h {
                 for i in 0..NU {
                     let v = &mut self.u[k * NU + i];
@@ -429,6 +524,44 @@ impl<Q: QpSolver> Sqp<Q> {
                 }
                 self.qp.c[k * NXA + i] = c;
                 self.defect[k * NX + i] = e.out(i, k) - self.x[(k + 1) * NX + i];
+            }
+        }
+    }
+
+    /// Adds the dynamics' curvature `d^2 (lam_k' F_k)` (in `self.hess`) to the QP's stage
+    /// Hessians, with the linear terms that centre it at the iterate: the QP is written in the
+    /// variables, so `1/2 (z - zbar)' H (z - zbar)` adds `-H zbar` to the gradient.
+    fn add_curvature(&mut self, h: usize) {
+        let e = &self.hess;
+        for k in 0..h {
+            let xk = &self.x[k * NX..(k + 1) * NX];
+            let uk = &self.u[k * NU..(k + 1) * NU];
+            let zbar = |j: usize| if j < NX { xk[j] } else { uk[j - NX] };
+            for i in 0..NX + NU {
+                let mut g = 0.0;
+                for j in 0..NX + NU {
+                    g += e.get(i, j, k) * zbar(j);
+                }
+                if i < NX {
+                    if k > 0 {
+                        self.qp.q[k * NXA + i] -= g;
+                    }
+                } else {
+                    self.qp.r[k * NU + i - NX] -= g;
+                }
+            }
+            for i in 0..NX {
+                for j in 0..NX {
+                    self.qp.q_mat[k * NXA * NXA + i * NXA + j] += e.get(i, j, k);
+                }
+            }
+            for i in 0..NU {
+                for j in 0..NX {
+                    self.qp.s_mat[k * NU * NXA + i * NXA + j] += e.get(NX + i, j, k);
+                }
+                for j in 0..NU {
+                    self.qp.r_mat[k * NU * NU + i * NU + j] += e.get(NX + i, NX + j, k);
+                }
             }
         }
     }

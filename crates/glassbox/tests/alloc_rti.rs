@@ -1,9 +1,11 @@
 //! Allocations in the control loop: a counting allocator around warm-started RTI and SQP solves.
-//! Clarabel allocates inside its `solve` (its timers, once per QP); the QP backend is therefore
-//! wrapped and its allocations counted apart: everything else in a solve must allocate nothing.
+//! With the Riccati QP backend nothing allocates. Clarabel allocates inside its `solve` (its
+//! timers, once per QP); with it the QP backend is wrapped and its allocations counted apart:
+//! everything else in a solve must allocate nothing.
 
 use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
+use glassbox::qp::riccati::RiccatiQp;
 use glassbox::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
 use glassbox::sim::start_state;
 use glassbox::sqp::{Params, Sqp, SqpSettings};
@@ -76,6 +78,35 @@ fn warm_started_solves_do_not_allocate() {
         let n = allocations() - before;
         let backend = IN_BACKEND.with(Cell::get);
         eprintln!("{:?}: {n} allocations outside the QP backend in 5 warm-started solves ({backend} inside Clarabel)", settings.mode);
+        assert_eq!(n, 0, "{:?} allocated {n} times", settings.mode);
+    }
+}
+
+#[test]
+fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
+    let track = Track::builtin();
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let mut x0 = start_state(&track, 1.0);
+    let reference = track.reference(0.0, 1.5, 0.02, 15);
+    let model = [1.0, 1.0, 1.0];
+    for settings in [SqpSettings::rti(), SqpSettings::default()] {
+        let mut sqp = Sqp::new(&ocp, settings.clone(), RiccatiQp::default()).unwrap();
+        assert!(sqp.exact_hessian());
+        let p = Params { x0: &x0, u_prev: &[0.5, 0.0], reference: &reference, model: &model };
+        // the first solve sizes the QP workspace
+        sqp.solve(&ocp, &p);
+        sqp.shift(&ocp, &model);
+        let before = allocations();
+        let mut iterations = 0;
+        for k in 0..5 {
+            x0[3] = 1.0 + 0.01 * k as f64;
+            let p = Params { x0: &x0, u_prev: &[0.5, 0.0], reference: &reference, model: &model };
+            let info = sqp.solve(&ocp, &p);
+            iterations += info.iterations;
+            sqp.shift(&ocp, &model);
+        }
+        let n = allocations() - before;
+        eprintln!("{:?}: {n} allocations in 5 warm-started solves ({iterations} iterations)", settings.mode);
         assert_eq!(n, 0, "{:?} allocated {n} times", settings.mode);
     }
 }

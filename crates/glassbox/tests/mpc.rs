@@ -4,15 +4,21 @@
 use glassbox::mpc::{Controller, MpcSettings};
 use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
-use glassbox::qp::QpStatus;
+use glassbox::qp::riccati::RiccatiQp;
+use glassbox::qp::{QpSolver, QpStatus};
 use glassbox::sim::{self, start_state, SimConfig};
 use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 
-fn controller(settings: SqpSettings) -> Controller<Sqp<ClarabelQp>> {
+/// The controller with the default (Riccati) QP backend.
+fn controller(settings: SqpSettings) -> Controller<Sqp<RiccatiQp>> {
+    controller_with(settings, RiccatiQp::default())
+}
+
+fn controller_with<Q: QpSolver>(settings: SqpSettings, qp: Q) -> Controller<Sqp<Q>> {
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
-    let sqp = Sqp::new(&ocp, settings, ClarabelQp::default()).unwrap();
+    let sqp = Sqp::new(&ocp, settings, qp).unwrap();
     Controller::new(ocp, sqp, MpcSettings::default())
 }
 
@@ -20,7 +26,10 @@ const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
 /// 13 s of closed loop with RTI on `track`, from 0.75 m/s.
 fn lap(track: &Track) -> sim::Run {
-    let mut ctrl = controller(SqpSettings::rti());
+    lap_with(track, controller(SqpSettings::rti()))
+}
+
+fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> sim::Run {
     let cfg = SimConfig {
         car: CarParams::orca(),
         regime: Regime::NOMINAL,
@@ -42,6 +51,18 @@ fn rti_drives_a_lap_of_the_builtin_track() {
     // the car stays on the track (0.37 m wide)
     let worst = run.samples.iter().map(|m| m.cross_track.abs()).fold(0.0, f64::max);
     assert!(worst < 0.185, "left the track: {worst} m");
+}
+
+#[test]
+fn rti_with_clarabel_qps_drives_a_lap_like_with_riccati() {
+    let track = Track::builtin();
+    let a = lap(&track).summary;
+    let b = lap_with(&track, controller_with(SqpSettings::rti(), ClarabelQp::default())).summary;
+    assert_eq!(b.failures, 0);
+    assert!(b.laps >= 1.0);
+    // the same controller up to the QP backends' tolerances (and the Hessian: Clarabel's QPs are
+    // Gauss-Newton, Riccati's carry the dynamics' curvature)
+    assert!((a.rmse.cross_track - b.rmse.cross_track).abs() < 5e-3, "{:?} vs {:?}", a.rmse, b.rmse);
 }
 
 #[test]
@@ -98,16 +119,21 @@ fn non_finite_measurement_is_rejected_and_the_car_keeps_driving() {
 
 #[test]
 fn previous_input_beyond_the_rate_limit_makes_the_qp_infeasible() {
+    infeasible_rate_limit(ClarabelQp::default());
+    infeasible_rate_limit(RiccatiQp::default());
+}
+
+fn infeasible_rate_limit<Q: QpSolver>(qp: Q) {
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
-    let mut sqp = Sqp::new(&ocp, SqpSettings::default(), ClarabelQp::default()).unwrap();
+    let mut sqp = Sqp::new(&ocp, SqpSettings::default(), qp).unwrap();
     let track = Track::builtin();
     let x0 = start_state(&track, 1.0);
     let reference = track.reference(0.0, 1.5, 0.02, 15);
     // |delta_0 - delta_prev| <= 0.1 and |delta_0| <= 0.35 cannot both hold for delta_prev = 0.6
     let info =
         sqp.solve(&ocp, &Params { x0: &x0, u_prev: &[0.5, 0.6], reference: &reference, model: &NOMINAL });
-    assert_eq!(info.status, SolveStatus::QpFailure);
-    assert_eq!(info.qp_status, QpStatus::Infeasible);
+    assert_eq!(info.status, SolveStatus::QpFailure, "{}", sqp.qp_name());
+    assert_eq!(info.qp_status, QpStatus::Infeasible, "{}", sqp.qp_name());
     // within the limit it solves
     sqp.reset();
     let info =

@@ -15,6 +15,7 @@
 //! (`+-inf`) are absent constraints.
 
 pub mod clarabel;
+pub mod riccati;
 
 use serde::Serialize;
 
@@ -129,6 +130,8 @@ pub enum QpStatus {
     MaxIterations,
     Infeasible,
     NonFinite,
+    /// The Hessian is not positive definite on the dynamics (the QP has no unique minimiser).
+    NonConvex,
     /// Any other failure of the backend.
     Failed,
 }
@@ -166,4 +169,10 @@ pub trait QpSolver {
     fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus;
     /// A short name for reports (`clarabel`, `riccati`).
     fn name(&self) -> &'static str;
+    /// Whether the backend solves QPs whose Hessian is indefinite as long as the problem is
+    /// convex on the dynamics (reduced Hessian positive definite), as a Riccati recursion does;
+    /// general conic solvers need a positive semidefinite Hessian.
+    fn accepts_indefinite_hessian(&self) -> bool {
+        false
+    }
 }

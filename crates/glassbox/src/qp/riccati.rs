@@ -1,0 +1,1024 @@
+//! The structure-exploiting backend: a primal-dual interior-point method (Mehrotra
+//! predictor-corrector) whose Newton systems are solved by a Riccati recursion over the stages.
+//!
+//! Every finite bound and general-constraint side is one inequality row `a' z_k <= h` of the stage
+//! variables `z_k = (x_k, u_k)`, with slack `s >= 0` and multiplier `lambda >= 0`. With
+//! `W = diag(lambda / s)` the Newton system of the perturbed KKT conditions is, after eliminating
+//! slacks and multipliers, the KKT system of an equality-constrained LQ problem with stage
+//! Hessians `H_k + G_k' W_k G_k`, solved exactly by the backward recursion
+//!
+//! ```text
+//! P_N = Q~_N
+//! R^_k = R~_k + B_k' P_{k+1} B_k,   S^_k = S~_k + B_k' P_{k+1} A_k,   K_k = -R^_k^{-1} S^_k
+//! P_k = Q~_k + A_k' P_{k+1} A_k + S^_k' K_k
+//! ```
+//!
+//! and a forward sweep, O(N (nx + nu)^3) per iteration on dense stage blocks. The factorisation is
+//! shared by the predictor and the corrector (only the right-hand side changes). The recursion
+//! needs `R^_k` positive definite (a convex QP whose reduced Hessian is positive definite).
+//!
+//! Primal infeasibility is detected by a Farkas certificate: when the multipliers grow without
+//! bound, their direction `(pi, lambda) / |(pi, lambda)|` is checked to satisfy
+//! `E' pi + G' lambda ~ 0` with a positive value of `pi' (E z - e) + lambda' (G z - h)`, which no
+//! feasible point allows.
+//!
+//! All memory is allocated when the solver is built (or when the QP's dimensions change).
+
+use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use serde::{Deserialize, Serialize};
+
+/// Settings of the Riccati interior-point method.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RiccatiSettings {
+    pub max_iter: usize,
+    /// Tolerance on the stationarity, equality and inequality residuals, relative to
+    /// `1 + |data|_inf` of the corresponding right-hand side.
+    pub tol: f64,
+    /// Tolerance on the complementarity of every row, `max_i s_i lambda_i`. The largest (not the
+    /// mean) matters where a bound is weakly active (zero multiplier at the solution): there the
+    /// distance to the bound falls only like the square root of the complementarity.
+    pub tol_comp: f64,
+    /// Fraction of the step to the boundary that is taken (`< 1`).
+    pub tau: f64,
+    /// Start from the previous solution's primal point (the slacks and multipliers are reset).
+    /// Consecutive QPs of an SQP or of closed-loop RTI are close: it saves about a quarter of
+    /// the iterations there (`glassbox bench solve`).
+    pub warm_start: bool,
+    /// Before iterating, check that the QP is strictly convex on the dynamics (the recursion
+    /// succeeds without barrier terms) and report [`QpStatus::NonConvex`] otherwise, instead of
+    /// converging to a saddle point. Costs one factorisation.
+    pub check_convexity: bool,
+}
+
+impl Default for RiccatiSettings {
+    fn default() -> Self {
+        RiccatiSettings {
+            max_iter: 50,
+            tol: 1e-9,
+            tol_comp: 1e-12,
+            tau: 0.995,
+            warm_start: true,
+            check_convexity: true,
+        }
+    }
+}
+
+impl RiccatiSettings {
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.max_iter == 0 {
+            return Err(crate::Error::Value("riccati.max_iter must be at least 1".into()));
+        }
+        for (name, v) in [("tol", self.tol), ("tol_comp", self.tol_comp)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(crate::Error::Value(format!("riccati.{name} = {v} must be finite and positive")));
+            }
+        }
+        if !(self.tau > 0.0 && self.tau < 1.0) {
+            return Err(crate::Error::Value(format!("riccati.tau = {} must be in (0, 1)", self.tau)));
+        }
+        Ok(())
+    }
+}
+
+/// Residuals at the end of the last solve.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct RiccatiInfo {
+    pub iterations: usize,
+    /// `|H z + g + E' pi + G' lambda|_inf`.
+    pub res_stat: f64,
+    /// `|E z - e|_inf` (dynamics).
+    pub res_eq: f64,
+    /// `|G z + s - h|_inf`.
+    pub res_ineq: f64,
+    /// `s' lambda / m`.
+    pub mu: f64,
+}
+
+/// What an inequality row constrains (`a' z_k` up to its sign).
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    /// State component `x_k[j]`.
+    X(usize),
+    /// Input component `u_k[j]`.
+    U(usize),
+    /// General constraint `C_k[i] x_k + D_k[i] u_k`.
+    G(usize),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Row {
+    kind: Kind,
+    /// `+1` for an upper bound, `-1` for a lower bound.
+    sign: f64,
+    h: f64,
+}
+
+/// The Riccati interior-point OCP-QP solver (see the module docs).
+#[derive(Default)]
+pub struct RiccatiQp {
+    pub settings: RiccatiSettings,
+    info: RiccatiInfo,
+    ws: Option<Workspace>,
+}
+
+impl RiccatiQp {
+    pub fn new(settings: RiccatiSettings) -> Result<Self, crate::Error> {
+        settings.validate()?;
+        Ok(RiccatiQp { settings, info: RiccatiInfo::default(), ws: None })
+    }
+
+    /// A solver for QPs of size `dims`, its workspace allocated now.
+    pub fn with_dims(settings: RiccatiSettings, dims: Dims) -> Result<Self, crate::Error> {
+        let mut s = Self::new(settings)?;
+        s.ws = Some(Workspace::new(dims));
+        Ok(s)
+    }
+
+    /// Residuals and iterations of the last solve.
+    pub fn info(&self) -> RiccatiInfo {
+        self.info
+    }
+}
+
+impl QpSolver for RiccatiQp {
+    fn name(&self) -> &'static str {
+        "riccati"
+    }
+
+    fn accepts_indefinite_hessian(&self) -> bool {
+        true
+    }
+
+    fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
+        if self.ws.as_ref().is_none_or(|w| w.dims != qp.dims) {
+            self.ws = Some(Workspace::new(qp.dims));
+        }
+        let ws = self.ws.as_mut().expect("just built");
+        let (set, info) = (&self.settings, &mut self.info);
+        let status = match (qp.dims.nx, qp.dims.nu) {
+            // the NMPC's augmented QP, and small shapes, unrolled by the compiler
+            (8, 2) => solve_simd(ws, Fixed::<8, 2>, set, qp, sol, info),
+            (6, 2) => solve_simd(ws, Fixed::<6, 2>, set, qp, sol, info),
+            (nx, nu) => solve_simd(ws, Dynamic { nx, nu }, set, qp, sol, info),
+        };
+        sol.status = status;
+        sol.iterations = self.info.iterations;
+        sol.objective = qp.objective(&sol.x, &sol.u);
+        status
+    }
+}
+
+/// Everything the method needs, allocated once per size.
+struct Workspace {
+    dims: Dims,
+    rows: Vec<Row>,
+    /// Rows of stage `k` are `rows[row_start[k]..row_start[k + 1]]`, `k = 0..N`.
+    row_start: Vec<usize>,
+    // iterate
+    x: Vec<f64>,
+    u: Vec<f64>,
+    pi: Vec<f64>,
+    s: Vec<f64>,
+    lam: Vec<f64>,
+    // residuals: dynamics, inequalities, and the gradient H z + g + G' lambda (without E' pi)
+    re: Vec<f64>,
+    ri: Vec<f64>,
+    gx: Vec<f64>,
+    gu: Vec<f64>,
+    // factorisation: P_k (k = 0..N), K_k, Cholesky factors of R^_k
+    p_mat: Vec<f64>,
+    k_mat: Vec<f64>,
+    l_mat: Vec<f64>,
+    // per-stage scratch
+    qt: Vec<f64>,
+    st: Vec<f64>,
+    rt: Vec<f64>,
+    pa: Vec<f64>,
+    pb: Vec<f64>,
+    // right-hand side and direction
+    rc: Vec<f64>,
+    p_vec: Vec<f64>,
+    kff: Vec<f64>,
+    v: Vec<f64>,
+    gxh: Vec<f64>,
+    guh: Vec<f64>,
+    dx: Vec<f64>,
+    du: Vec<f64>,
+    pi_plus: Vec<f64>,
+    ds: Vec<f64>,
+    dl: Vec<f64>,
+    /// Whether `x`/`u` hold a previous solution (warm start).
+    have_previous: bool,
+}
+
+impl Workspace {
+    fn new(dims: Dims) -> Self {
+        let Dims { n, nx, nu, ng } = dims;
+        let max_rows = 2 * ((n + 1) * nx + n * nu + n * ng);
+        let z = |len: usize| vec![0.0; len];
+        Workspace {
+            dims,
+            rows: Vec::with_capacity(max_rows),
+            row_start: vec![0; n + 2],
+            x: z((n + 1) * nx),
+            u: z(n * nu),
+            pi: z(n * nx),
+            s: Vec::with_capacity(max_rows),
+            lam: Vec::with_capacity(max_rows),
+            re: z(n * nx),
+            ri: Vec::with_capacity(max_rows),
+            gx: z((n + 1) * nx),
+            gu: z(n * nu),
+            p_mat: z((n + 1) * nx * nx),
+            k_mat: z(n * nu * nx),
+            l_mat: z(n * nu * nu),
+            qt: z(nx * nx),
+            st: z(nu * nx),
+            rt: z(nu * nu),
+            pa: z(nx * nx),
+            pb: z(nx * nx.max(nu)),
+            rc: Vec::with_capacity(max_rows),
+            p_vec: z((n + 1) * nx),
+            kff: z(n * nu),
+            v: z(nx.max(nu)),
+            gxh: z((n + 1) * nx),
+            guh: z(n * nu),
+            dx: z((n + 1) * nx),
+            du: z(n * nu),
+            pi_plus: z(n * nx),
+            ds: Vec::with_capacity(max_rows),
+            dl: Vec::with_capacity(max_rows),
+            have_previous: false,
+        }
+    }
+
+    /// Collects the inequality rows of `qp` (within the capacity reserved at construction).
+    fn collect_rows(&mut self, qp: &OcpQp) -> bool {
+        let Dims { n, nx, nu, ng } = self.dims;
+        self.rows.clear();
+        let mut consistent = true;
+        let mut push = |rows: &mut Vec<Row>, kind: Kind, lb: f64, ub: f64| {
+            if lb > ub {
+                consistent = false;
+            }
+            if ub < f64::INFINITY {
+                rows.push(Row { kind, sign: 1.0, h: ub });
+            }
+            if lb > f64::NEG_INFINITY {
+                rows.push(Row { kind, sign: -1.0, h: -lb });
+            }
+        };
+        for k in 0..=n {
+            self.row_start[k] = self.rows.len();
+            if k > 0 {
+                for j in 0..nx {
+                    push(&mut self.rows, Kind::X(j), qp.x_lb[k * nx + j], qp.x_ub[k * nx + j]);
+                }
+            }
+            if k < n {
+                for j in 0..nu {
+                    push(&mut self.rows, Kind::U(j), qp.u_lb[k * nu + j], qp.u_ub[k * nu + j]);
+                }
+                for i in 0..ng {
+                    push(&mut self.rows, Kind::G(i), qp.g_lb[k * ng + i], qp.g_ub[k * ng + i]);
+                }
+            }
+        }
+        self.row_start[n + 1] = self.rows.len();
+        let m = self.rows.len();
+        for v in [&mut self.s, &mut self.lam, &mut self.ri, &mut self.rc, &mut self.ds, &mut self.dl] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
+        consistent
+    }
+
+    /// `a' z_k` of row `r` at stage `k` (with its sign).
+    #[inline(always)]
+    fn row_dot<D: StageDims>(qp: &OcpQp, d: D, k: usize, r: &Row, xk: &[f64], uk: &[f64]) -> f64 {
+        let (nx, nu, ng) = (d.nx(), d.nu(), qp.dims.ng);
+        let v = match r.kind {
+            Kind::X(j) => xk[j],
+            Kind::U(j) => uk[j],
+            Kind::G(i) => {
+                let c = &qp.cg[(k * ng + i) * nx..(k * ng + i + 1) * nx];
+                let d = &qp.dg[(k * ng + i) * nu..(k * ng + i + 1) * nu];
+                dot(c, xk) + dot(d, uk)
+            }
+        };
+        r.sign * v
+    }
+
+    /// `g_k += coef a` for row `r` at stage `k`.
+    #[inline(always)]
+    fn row_axpy<D: StageDims>(
+        qp: &OcpQp,
+        d: D,
+        k: usize,
+        r: &Row,
+        coef: f64,
+        gx: &mut [f64],
+        gu: &mut [f64],
+    ) {
+        let (nx, nu, ng) = (d.nx(), d.nu(), qp.dims.ng);
+        let c = coef * r.sign;
+        match r.kind {
+            Kind::X(j) => gx[j] += c,
+            Kind::U(j) => gu[j] += c,
+            Kind::G(i) => {
+                let cr = &qp.cg[(k * ng + i) * nx..(k * ng + i + 1) * nx];
+                let dr = &qp.dg[(k * ng + i) * nu..(k * ng + i + 1) * nu];
+                for (g, a) in gx.iter_mut().zip(cr) {
+                    *g += c * a;
+                }
+                for (g, a) in gu.iter_mut().zip(dr) {
+                    *g += c * a;
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn initial_point<D: StageDims>(&mut self, settings: &RiccatiSettings, qp: &OcpQp, d: D) {
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        if !(settings.warm_start && self.have_previous) {
+            self.x.fill(0.0);
+            self.u.fill(0.0);
+            // inputs at the middle of their finite bounds
+            for i in 0..n * nu {
+                let (lb, ub) = (qp.u_lb[i], qp.u_ub[i]);
+                self.u[i] = match (lb.is_finite(), ub.is_finite()) {
+                    (true, true) => 0.5 * (lb + ub),
+                    (true, false) => lb.max(0.0),
+                    (false, true) => ub.min(0.0),
+                    (false, false) => 0.0,
+                };
+            }
+            // states by rolling the dynamics forward
+            self.x[..nx].copy_from_slice(&qp.x0);
+            for k in 0..n {
+                for i in 0..nx {
+                    let a = &qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx];
+                    let b = &qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu];
+                    self.x[(k + 1) * nx + i] = qp.c[k * nx + i]
+                        + dot(a, &self.x[k * nx..(k + 1) * nx])
+                        + dot(b, &self.u[k * nu..(k + 1) * nu]);
+                }
+            }
+        }
+        self.x[..nx].copy_from_slice(&qp.x0);
+        self.pi.fill(0.0);
+        // slacks at the row's distance to its bound, kept away from zero; multipliers
+        // balanced to a common complementarity
+        for k in 0..=n {
+            let xk = &self.x[k * nx..(k + 1) * nx];
+            let uk = if k < n { &self.u[k * nu..(k + 1) * nu] } else { &[][..] };
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let row = &self.rows[r];
+                let gap = row.h - Self::row_dot(qp, d, k, row, xk, uk);
+                self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
+                self.lam[r] = 1.0 / self.s[r];
+            }
+        }
+    }
+
+    /// Residuals at the iterate; returns `(stationarity, equality, inequality)` infinity norms.
+    #[inline(always)]
+    fn residuals<D: StageDims>(&mut self, qp: &OcpQp, d: D) -> (f64, f64, f64) {
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        let (mut rd, mut rei, mut rii) = (0.0f64, 0.0f64, 0.0f64);
+        for k in 0..n {
+            let xk = &self.x[k * nx..(k + 1) * nx];
+            let uk = &self.u[k * nu..(k + 1) * nu];
+            for i in 0..nx {
+                let a = &qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx];
+                let b = &qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu];
+                let r = qp.c[k * nx + i] + dot(a, xk) + dot(b, uk) - self.x[(k + 1) * nx + i];
+                self.re[k * nx + i] = r;
+                rei = rei.max(r.abs());
+            }
+        }
+        // gradient of the cost and of lambda' G z
+        for k in 0..=n {
+            let xk = &self.x[k * nx..(k + 1) * nx];
+            let gx = &mut self.gx[k * nx..(k + 1) * nx];
+            let qm = &qp.q_mat[k * nx * nx..(k + 1) * nx * nx];
+            for i in 0..nx {
+                gx[i] = qp.q[k * nx + i] + dot(&qm[i * nx..(i + 1) * nx], xk);
+            }
+            if k < n {
+                let uk = &self.u[k * nu..(k + 1) * nu];
+                let sm = &qp.s_mat[k * nu * nx..(k + 1) * nu * nx];
+                let rm = &qp.r_mat[k * nu * nu..(k + 1) * nu * nu];
+                let gu = &mut self.gu[k * nu..(k + 1) * nu];
+                for i in 0..nu {
+                    gu[i] = qp.r[k * nu + i]
+                        + dot(&rm[i * nu..(i + 1) * nu], uk)
+                        + dot(&sm[i * nx..(i + 1) * nx], xk);
+                }
+                for j in 0..nx {
+                    let mut acc = 0.0;
+                    for i in 0..nu {
+                        acc += sm[i * nx + j] * uk[i];
+                    }
+                    gx[j] += acc;
+                }
+            }
+            let uk = if k < n { &self.u[k * nu..(k + 1) * nu] } else { &[][..] };
+            let gu = if k < n { &mut self.gu[k * nu..(k + 1) * nu] } else { &mut [][..] };
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let row = &self.rows[r];
+                let res = Self::row_dot(qp, d, k, row, xk, uk) + self.s[r] - row.h;
+                self.ri[r] = res;
+                rii = rii.max(res.abs());
+                Self::row_axpy(qp, d, k, row, self.lam[r], gx, gu);
+            }
+        }
+        // stationarity: add E' pi (x_{k+1} enters stage k's dynamics with -I)
+        rd = rd.max(stationarity(qp, d, &self.gx, &self.gu, &self.pi, &mut self.v));
+        (rd, rei, rii)
+    }
+
+    /// Backward Riccati factorisation of the Newton matrix with `W = lambda / s` (`W = 0` without
+    /// `barrier`). Returns `false` when a reduced Hessian `R^_k` is not positive definite.
+    #[inline(always)]
+    fn factorize<D: StageDims>(&mut self, qp: &OcpQp, d: D, barrier: bool) -> bool {
+        let (n, nx, nu, ng) = (self.dims.n, d.nx(), d.nu(), self.dims.ng);
+        // P_N = Q_N + G_N' W G_N
+        {
+            let p = &mut self.p_mat[n * nx * nx..(n + 1) * nx * nx];
+            p.copy_from_slice(&qp.q_mat[n * nx * nx..(n + 1) * nx * nx]);
+            for r in self.row_start[n]..self.row_start[n + 1] {
+                let w = if barrier { self.lam[r] / self.s[r] } else { 0.0 };
+                if let Kind::X(j) = self.rows[r].kind {
+                    p[j * nx + j] += w;
+                }
+            }
+        }
+        for k in (0..n).rev() {
+            // stage Hessian with the barrier terms
+            self.qt.copy_from_slice(&qp.q_mat[k * nx * nx..(k + 1) * nx * nx]);
+            self.st.copy_from_slice(&qp.s_mat[k * nu * nx..(k + 1) * nu * nx]);
+            self.rt.copy_from_slice(&qp.r_mat[k * nu * nu..(k + 1) * nu * nu]);
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let w = if barrier { self.lam[r] / self.s[r] } else { 0.0 };
+                match self.rows[r].kind {
+                    Kind::X(j) => self.qt[j * nx + j] += w,
+                    Kind::U(j) => self.rt[j * nu + j] += w,
+                    Kind::G(i) => {
+                        let c = &qp.cg[(k * ng + i) * nx..(k * ng + i + 1) * nx];
+                        let d = &qp.dg[(k * ng + i) * nu..(k * ng + i + 1) * nu];
+                        for a in 0..nx {
+                            if c[a] != 0.0 {
+                                for b in 0..nx {
+                                    self.qt[a * nx + b] += w * c[a] * c[b];
+                                }
+                            }
+                        }
+                        for a in 0..nu {
+                            if d[a] != 0.0 {
+                                for b in 0..nx {
+                                    self.st[a * nx + b] += w * d[a] * c[b];
+                                }
+                                for b in 0..nu {
+                                    self.rt[a * nu + b] += w * d[a] * d[b];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let (p_lo, p_hi) = self.p_mat.split_at_mut((k + 1) * nx * nx);
+            let pn = &p_hi[..nx * nx];
+            let a = &qp.a[k * nx * nx..(k + 1) * nx * nx];
+            let b = &qp.b[k * nx * nu..(k + 1) * nx * nu];
+            // P A = (A' P)' and B' P, by rows of A and B: their structural zeros (the linearised
+            // dynamics are sparse) are skipped
+            self.pb.fill(0.0);
+            at_b_acc(&mut self.pb, a, pn, nx, nx, nx);
+            for i in 0..nx {
+                for j in 0..nx {
+                    self.pa[i * nx + j] = self.pb[j * nx + i];
+                }
+            }
+            self.pb[..nu * nx].fill(0.0);
+            at_b_acc(&mut self.pb[..nu * nx], b, pn, nx, nu, nx);
+            // R^ = R~ + (B' P) B, S^ = S~ + B' (P A)
+            ab_acc(&mut self.rt, &self.pb[..nu * nx], b, nu, nx, nu);
+            at_b_acc(&mut self.st, b, &self.pa, nx, nu, nx);
+            let lk = &mut self.l_mat[k * nu * nu..(k + 1) * nu * nu];
+            lk.copy_from_slice(&self.rt);
+            if !cholesky(lk, nu) {
+                return false;
+            }
+            // K = -R^^{-1} S^, column by column
+            let kk = &mut self.k_mat[k * nu * nx..(k + 1) * nu * nx];
+            for j in 0..nx {
+                let mut col = [0.0; MAX_NU];
+                for i in 0..nu {
+                    col[i] = -self.st[i * nx + j];
+                }
+                chol_solve(lk, nu, &mut col[..nu]);
+                for i in 0..nu {
+                    kk[i * nx + j] = col[i];
+                }
+            }
+            if k == 0 {
+                break;
+            }
+            // P_k = Q~ + A' P A + S^' K, symmetrised
+            let pk = &mut p_lo[k * nx * nx..];
+            pk.copy_from_slice(&self.qt);
+            at_b_acc(pk, a, &self.pa, nx, nx, nx);
+            at_b_acc(pk, &self.st, kk, nu, nx, nx);
+            for i in 0..nx {
+                for j in 0..i {
+                    let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
+                    pk[i * nx + j] = m;
+                    pk[j * nx + i] = m;
+                }
+            }
+        }
+        true
+    }
+
+    /// Newton direction for the complementarity right-hand side `rc` (in `self.rc`), with the
+    /// factorisation of the last [`Self::factorize`].
+    #[inline(always)]
+    fn direction<D: StageDims>(&mut self, qp: &OcpQp, d: D) {
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        // modified gradient g + G' lambda + G' ((lambda r_i - r_c) / s)
+        self.gxh.copy_from_slice(&self.gx);
+        self.guh.copy_from_slice(&self.gu);
+        for k in 0..=n {
+            let gx = &mut self.gxh[k * nx..(k + 1) * nx];
+            let gu = if k < n { &mut self.guh[k * nu..(k + 1) * nu] } else { &mut [][..] };
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let coef = (self.lam[r] * self.ri[r] - self.rc[r]) / self.s[r];
+                Self::row_axpy(qp, d, k, &self.rows[r], coef, gx, gu);
+            }
+        }
+        // backward: p_N = g_N; v = P_{k+1} b_k + p_{k+1}; s = g_u + B' v; kff = -R^^{-1} s;
+        // p_k = g_x + A' v + K' s
+        self.p_vec[n * nx..].copy_from_slice(&self.gxh[n * nx..]);
+        for k in (0..n).rev() {
+            let pn = &self.p_mat[(k + 1) * nx * nx..(k + 2) * nx * nx];
+            let bk = &self.re[k * nx..(k + 1) * nx];
+            for i in 0..nx {
+                self.v[i] = dot(&pn[i * nx..(i + 1) * nx], bk) + self.p_vec[(k + 1) * nx + i];
+            }
+            let b = &qp.b[k * nx * nu..(k + 1) * nx * nu];
+            let mut sv = [0.0; MAX_NU];
+            sv[..nu].copy_from_slice(&self.guh[k * nu..(k + 1) * nu]);
+            atv_acc(&mut sv[..nu], b, &self.v, nx, nu);
+            let kf = &mut self.kff[k * nu..(k + 1) * nu];
+            for j in 0..nu {
+                kf[j] = -sv[j];
+            }
+            chol_solve(&self.l_mat[k * nu * nu..(k + 1) * nu * nu], nu, kf);
+            if k == 0 {
+                break;
+            }
+            let a = &qp.a[k * nx * nx..(k + 1) * nx * nx];
+            let kk = &self.k_mat[k * nu * nx..(k + 1) * nu * nx];
+            let pv = &mut self.p_vec[k * nx..(k + 1) * nx];
+            pv.copy_from_slice(&self.gxh[k * nx..(k + 1) * nx]);
+            atv_acc(pv, a, &self.v, nx, nx);
+            atv_acc(pv, kk, &sv[..nu], nu, nx);
+        }
+        // forward sweep
+        self.dx[..nx].fill(0.0);
+        for k in 0..n {
+            let kk = &self.k_mat[k * nu * nx..(k + 1) * nu * nx];
+            let (dxk, dxn) = self.dx.split_at_mut((k + 1) * nx);
+            let dxk = &dxk[k * nx..];
+            for i in 0..nu {
+                self.du[k * nu + i] = self.kff[k * nu + i] + dot(&kk[i * nx..(i + 1) * nx], dxk);
+            }
+            let duk = &self.du[k * nu..(k + 1) * nu];
+            for i in 0..nx {
+                let a = &qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx];
+                let b = &qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu];
+                dxn[i] = self.re[k * nx + i] + dot(a, dxk) + dot(b, duk);
+            }
+            let pn = &self.p_mat[(k + 1) * nx * nx..(k + 2) * nx * nx];
+            for i in 0..nx {
+                self.pi_plus[k * nx + i] =
+                    dot(&pn[i * nx..(i + 1) * nx], &dxn[..nx]) + self.p_vec[(k + 1) * nx + i];
+            }
+        }
+        // slacks and multipliers
+        for k in 0..=n {
+            let dxk = &self.dx[k * nx..(k + 1) * nx];
+            let duk = if k < n { &self.du[k * nu..(k + 1) * nu] } else { &[][..] };
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let ds = -self.ri[r] - Self::row_dot(qp, d, k, &self.rows[r], dxk, duk);
+                self.ds[r] = ds;
+                self.dl[r] = (-self.rc[r] - self.lam[r] * ds) / self.s[r];
+            }
+        }
+    }
+
+    /// Largest step in `(0, 1]` that keeps slacks and multipliers non-negative.
+    #[inline(always)]
+    fn max_step(&self) -> f64 {
+        let mut alpha: f64 = 1.0;
+        for r in 0..self.rows.len() {
+            if self.ds[r] < 0.0 {
+                alpha = alpha.min(-self.s[r] / self.ds[r]);
+            }
+            if self.dl[r] < 0.0 {
+                alpha = alpha.min(-self.lam[r] / self.dl[r]);
+            }
+        }
+        alpha
+    }
+
+    /// Whether the multipliers' direction certifies primal infeasibility (module docs).
+    #[inline(always)]
+    fn infeasibility_certificate<D: StageDims>(&self, qp: &OcpQp, d: D) -> bool {
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        let scale = self.lam.iter().chain(&self.pi).fold(0.0f64, |m, v| m.max(v.abs()));
+        if scale < 1e6 {
+            return false;
+        }
+        // E' pi + G' lambda, normalised, must vanish ...
+        let mut gx = [0.0; MAX_NX * 2];
+        let (gx, t) = gx.split_at_mut(MAX_NX);
+        let mut gu = [0.0; MAX_NU];
+        let mut res = 0.0f64;
+        for k in 0..=n {
+            gx[..nx].fill(0.0);
+            gu[..nu].fill(0.0);
+            for r in self.row_start[k]..self.row_start[k + 1] {
+                let gus = if k < n { &mut gu[..nu] } else { &mut [][..] };
+                Self::row_axpy(qp, d, k, &self.rows[r], self.lam[r], &mut gx[..nx], gus);
+            }
+            res = res.max(stage_stationarity(qp, d, k, &gx[..nx], &gu[..nu], &self.pi, &mut t[..nx]));
+        }
+        // ... while pi' (E z - e) + lambda' (G z - h) stays positive
+        let mut value = 0.0;
+        for (p, r) in self.pi.iter().zip(&self.re) {
+            value += p * r;
+        }
+        for r in 0..self.rows.len() {
+            value += self.lam[r] * (self.ri[r] - self.s[r]);
+        }
+        let zmax = self.x.iter().chain(&self.u).fold(1.0f64, |m, v| m.max(v.abs()));
+        res / scale <= 1e-6 && value / scale > 1e-6 * zmax.max(1.0) + res / scale * zmax
+    }
+
+    /// Solves with the stage sizes `d` (compile-time constants for the common shapes).
+    #[inline(always)]
+    fn solve_with<D: StageDims>(
+        &mut self,
+        d: D,
+        settings: &RiccatiSettings,
+        qp: &OcpQp,
+        sol: &mut QpSolution,
+        info: &mut RiccatiInfo,
+    ) -> QpStatus {
+        *info = RiccatiInfo::default();
+        let finite = qp
+            .x0
+            .iter()
+            .chain(&qp.a)
+            .chain(&qp.b)
+            .chain(&qp.c)
+            .chain(&qp.q_mat)
+            .chain(&qp.s_mat)
+            .chain(&qp.r_mat)
+            .chain(&qp.q)
+            .chain(&qp.r)
+            .chain(&qp.cg)
+            .chain(&qp.dg)
+            .all(|v| v.is_finite());
+        let bounds_ok = qp.u_lb.iter().chain(&qp.x_lb).chain(&qp.g_lb).all(|v| *v != f64::INFINITY)
+            && qp.u_ub.iter().chain(&qp.x_ub).chain(&qp.g_ub).all(|v| *v != f64::NEG_INFINITY)
+            && !qp
+                .u_lb
+                .iter()
+                .chain(&qp.x_lb)
+                .chain(&qp.g_lb)
+                .chain(&qp.u_ub)
+                .chain(&qp.x_ub)
+                .chain(&qp.g_ub)
+                .any(|v| v.is_nan());
+        if !finite {
+            return QpStatus::NonFinite;
+        }
+        if !bounds_ok || !self.collect_rows(qp) {
+            self.have_previous = false;
+            return QpStatus::Infeasible;
+        }
+        if self.dims.nu > MAX_NU || self.dims.nx > MAX_NX {
+            return QpStatus::Failed;
+        }
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        // residual scales
+        let inf_norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let g_scale = 1.0 + inf_norm(&qp.q).max(inf_norm(&qp.r));
+        let e_scale = 1.0 + inf_norm(&qp.c).max(inf_norm(&qp.x0));
+        let h_scale = 1.0 + self.rows.iter().fold(0.0f64, |m, r| m.max(r.h.abs()));
+        // convex on the dynamics? (the Riccati recursion without barrier terms)
+        if settings.check_convexity && !self.factorize(qp, d, false) {
+            self.have_previous = false;
+            return QpStatus::NonConvex;
+        }
+        self.initial_point(settings, qp, d);
+        let m = self.rows.len();
+        let mut status = QpStatus::MaxIterations;
+        for it in 0..=settings.max_iter {
+            let (rd, re, ri) = self.residuals(qp, d);
+            let mu = if m > 0 { dot(&self.s, &self.lam) / m as f64 } else { 0.0 };
+            let comp_max = self.s.iter().zip(&self.lam).fold(0.0f64, |c, (s, l)| c.max(s * l));
+            *info = RiccatiInfo { iterations: it, res_stat: rd, res_eq: re, res_ineq: ri, mu };
+            if !(rd.is_finite() && re.is_finite() && ri.is_finite() && mu.is_finite()) {
+                status = QpStatus::NonFinite;
+                break;
+            }
+            if rd <= settings.tol * g_scale
+                && re <= settings.tol * e_scale
+                && ri <= settings.tol * h_scale
+                && comp_max <= settings.tol_comp
+            {
+                status = QpStatus::Solved;
+                break;
+            }
+            if self.infeasibility_certificate(qp, d) {
+                status = QpStatus::Infeasible;
+                break;
+            }
+            if it == settings.max_iter {
+                break;
+            }
+            if !self.factorize(qp, d, true) {
+                status = QpStatus::Failed;
+                break;
+            }
+            // predictor (affine scaling)
+            for r in 0..m {
+                self.rc[r] = self.s[r] * self.lam[r];
+            }
+            self.direction(qp, d);
+            let alpha_aff = self.max_step();
+            let mut sigma = 0.0;
+            if m > 0 {
+                let mut mu_aff = 0.0;
+                for r in 0..m {
+                    mu_aff += (self.s[r] + alpha_aff * self.ds[r]) * (self.lam[r] + alpha_aff * self.dl[r]);
+                }
+                mu_aff /= m as f64;
+                sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
+                // centring target, kept above a tenth of the tolerance: beyond it the barrier
+                // weights lambda / s only lose conditioning
+                let target = (sigma * mu).max(0.1 * settings.tol_comp);
+                // corrector: second-order term and centring
+                for r in 0..m {
+                    self.rc[r] = self.s[r] * self.lam[r] + self.ds[r] * self.dl[r] - target;
+                }
+                self.direction(qp, d);
+            }
+            let alpha = (settings.tau * self.max_step()).min(1.0);
+            let alpha = if m == 0 { 1.0 } else { alpha };
+            let _ = sigma;
+            for i in 0..(n + 1) * nx {
+                self.x[i] += alpha * self.dx[i];
+            }
+            for i in 0..n * nu {
+                self.u[i] += alpha * self.du[i];
+            }
+            for i in 0..n * nx {
+                self.pi[i] += alpha * (self.pi_plus[i] - self.pi[i]);
+            }
+            for r in 0..m {
+                self.s[r] += alpha * self.ds[r];
+                self.lam[r] += alpha * self.dl[r];
+            }
+        }
+        sol.x.copy_from_slice(&self.x);
+        sol.u.copy_from_slice(&self.u);
+        sol.pi.copy_from_slice(&self.pi);
+        self.have_previous = status == QpStatus::Solved;
+        status
+    }
+}
+
+/// [`Workspace::solve_with`] compiled for AVX2 when the CPU has it (detected at run time). Only
+/// the vector width changes: no multiply-add contraction, so both paths give the same bits.
+#[inline(always)]
+fn solve_simd<D: StageDims>(
+    ws: &mut Workspace,
+    d: D,
+    settings: &RiccatiSettings,
+    qp: &OcpQp,
+    sol: &mut QpSolution,
+    info: &mut RiccatiInfo,
+) -> QpStatus {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<D: StageDims>(
+            ws: &mut Workspace,
+            d: D,
+            settings: &RiccatiSettings,
+            qp: &OcpQp,
+            sol: &mut QpSolution,
+            info: &mut RiccatiInfo,
+        ) -> QpStatus {
+            ws.solve_with(d, settings, qp, sol, info)
+        }
+        if sx::function::uses_fma() {
+            // SAFETY: the CPU supports AVX2 (checked at run time).
+            return unsafe { avx2(ws, d, settings, qp, sol, info) };
+        }
+    }
+    ws.solve_with(d, settings, qp, sol, info)
+}
+
+/// State and input sizes of the stages: compile-time constants ([`Fixed`]) let the compiler
+/// unroll and vectorise the small dense kernels; [`Dynamic`] serves every other shape with the
+/// same code.
+trait StageDims: Copy {
+    fn nx(self) -> usize;
+    fn nu(self) -> usize;
+}
+
+#[derive(Clone, Copy)]
+struct Fixed<const NX: usize, const NU: usize>;
+
+impl<const NX: usize, const NU: usize> StageDims for Fixed<NX, NU> {
+    #[inline(always)]
+    fn nx(self) -> usize {
+        NX
+    }
+    #[inline(always)]
+    fn nu(self) -> usize {
+        NU
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Dynamic {
+    nx: usize,
+    nu: usize,
+}
+
+impl StageDims for Dynamic {
+    #[inline(always)]
+    fn nx(self) -> usize {
+        self.nx
+    }
+    #[inline(always)]
+    fn nu(self) -> usize {
+        self.nu
+    }
+}
+
+/// Largest input and state dimensions (stack scratch of the recursion).
+const MAX_NU: usize = 16;
+const MAX_NX: usize = 64;
+
+#[inline(always)]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut s = 0.0;
+    for (x, y) in a.iter().zip(b) {
+        s += x * y;
+    }
+    s
+}
+
+/// `y += A' x` for row-major `A` (l x m), by contiguous rows, skipping zeros of `x`.
+#[inline(always)]
+fn atv_acc(y: &mut [f64], a: &[f64], x: &[f64], l: usize, m: usize) {
+    for p in 0..l {
+        let xp = x[p];
+        if xp != 0.0 {
+            for (yi, ai) in y.iter_mut().zip(&a[p * m..(p + 1) * m]) {
+                *yi += ai * xp;
+            }
+        }
+    }
+}
+
+/// `C += A' B` for row-major `A` (l x m) and `B` (l x n), by contiguous rows.
+#[inline(always)]
+fn at_b_acc(c: &mut [f64], a: &[f64], b: &[f64], l: usize, m: usize, n: usize) {
+    for p in 0..l {
+        let bp = &b[p * n..(p + 1) * n];
+        for i in 0..m {
+            let api = a[p * m + i];
+            if api != 0.0 {
+                for (cj, bj) in c[i * n..(i + 1) * n].iter_mut().zip(bp) {
+                    *cj += api * bj;
+                }
+            }
+        }
+    }
+}
+
+/// `|[g_x; g_u] + E_k' pi|_inf` at stage `k` (the `x_k` part for `k >= 1`, the `u_k` part for
+/// `k < N`), with `t` as scratch of length `nx`.
+#[inline(always)]
+fn stage_stationarity<D: StageDims>(
+    qp: &OcpQp,
+    d: D,
+    k: usize,
+    gx: &[f64],
+    gu: &[f64],
+    pi: &[f64],
+    t: &mut [f64],
+) -> f64 {
+    let (n, nx, nu) = (qp.dims.n, d.nx(), d.nu());
+    let mut rd = 0.0f64;
+    if k > 0 {
+        // x_k enters stage k-1's dynamics with -I and stage k's with A_k
+        for j in 0..nx {
+            t[j] = gx[j] - pi[(k - 1) * nx + j];
+        }
+        if k < n {
+            atv_acc(t, &qp.a[k * nx * nx..(k + 1) * nx * nx], &pi[k * nx..(k + 1) * nx], nx, nx);
+        }
+        rd = t.iter().fold(rd, |m, v| m.max(v.abs()));
+    }
+    if k < n {
+        let tu = &mut t[..nu];
+        tu.copy_from_slice(gu);
+        atv_acc(tu, &qp.b[k * nx * nu..(k + 1) * nx * nu], &pi[k * nx..(k + 1) * nx], nx, nu);
+        rd = tu.iter().fold(rd, |m, v| m.max(v.abs()));
+    }
+    rd
+}
+
+/// `|H z + g + G' lambda + E' pi|_inf` over all stages, given the first three terms in `gx`, `gu`.
+#[inline(always)]
+fn stationarity<D: StageDims>(qp: &OcpQp, d: D, gx: &[f64], gu: &[f64], pi: &[f64], t: &mut [f64]) -> f64 {
+    let (n, nx, nu) = (qp.dims.n, d.nx(), d.nu());
+    let mut rd = 0.0f64;
+    for k in 0..=n {
+        let gu_k = if k < n { &gu[k * nu..(k + 1) * nu] } else { &[][..] };
+        rd = rd.max(stage_stationarity(qp, d, k, &gx[k * nx..(k + 1) * nx], gu_k, pi, t));
+    }
+    rd
+}
+
+/// `C += A B` for row-major `A` (m x l) and `B` (l x n), skipping zeros of `A`.
+#[inline(always)]
+fn ab_acc(c: &mut [f64], a: &[f64], b: &[f64], m: usize, l: usize, n: usize) {
+    for i in 0..m {
+        let ci = &mut c[i * n..(i + 1) * n];
+        for p in 0..l {
+            let aip = a[i * l + p];
+            if aip != 0.0 {
+                let bp = &b[p * n..(p + 1) * n];
+                for j in 0..n {
+                    ci[j] += aip * bp[j];
+                }
+            }
+        }
+    }
+}
+
+/// In-place lower Cholesky factor of a symmetric `n x n` matrix; `false` if not positive definite.
+#[inline(always)]
+fn cholesky(a: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for p in 0..j {
+            d -= a[j * n + p] * a[j * n + p];
+        }
+        // (also rejects NaN)
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for p in 0..j {
+                v -= a[i * n + p] * a[j * n + p];
+            }
+            a[i * n + j] = v / d;
+        }
+    }
+    true
+}
+
+/// Solves `L L' x = b` in place with the factor of [`cholesky`].
+#[inline(always)]
+fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut v = b[i];
+        for p in 0..i {
+            v -= l[i * n + p] * b[p];
+        }
+        b[i] = v / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut v = b[i];
+        for p in i + 1..n {
+            v -= l[p * n + i] * b[p];
+        }
+        b[i] = v / l[i * n + i];
+    }
+}
