@@ -404,6 +404,7 @@ impl NmpcSolver for Ipopt {
             objective: f64::NAN,
             time: TimeSplit::default(),
             exact_hessian_iterations: 0,
+            second_order_corrections: 0,
         };
         let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
             && p.reference.len() >= h

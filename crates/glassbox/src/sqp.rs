@@ -157,6 +157,8 @@ pub struct SolveInfo {
     pub time: TimeSplit,
     /// Iterations whose QP used the exact Hessian.
     pub exact_hessian_iterations: usize,
+    /// Full steps accepted after a second-order correction.
+    pub second_order_corrections: usize,
 }
 
 /// The parameters of one solve.
@@ -196,6 +198,12 @@ pub struct Sqp<Q: QpSolver> {
     mu: f64,
     /// Merits of the last accepted iterates (non-monotone line search).
     merits: [f64; 3],
+    /// Second-order correction: its QP solution, the defects it shifts by, and its counters.
+    sol_soc: QpSolution,
+    soc_shift: Vec<f64>,
+    soc_qp_s: f64,
+    soc_qp_iterations: usize,
+    soc_accepted: usize,
 }
 
 impl<Q: QpSolver> Sqp<Q> {
@@ -253,6 +261,11 @@ impl<Q: QpSolver> Sqp<Q> {
             initialized: false,
             mu: 1.0,
             merits: [f64::NEG_INFINITY; 3],
+            sol_soc: QpSolution::new(dims),
+            soc_shift: vec![0.0; h * NX],
+            soc_qp_s: 0.0,
+            soc_qp_iterations: 0,
+            soc_accepted: 0,
         })
     }
 
@@ -347,6 +360,7 @@ impl<Q: QpSolver> Sqp<Q> {
             objective: f64::NAN,
             time: t,
             exact_hessian_iterations: 0,
+            second_order_corrections: 0,
         };
         let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
             && p.reference.len() >= h
@@ -372,6 +386,7 @@ impl<Q: QpSolver> Sqp<Q> {
         let mut last_step = f64::INFINITY;
         self.mu = 1e-3;
         self.merits = [f64::NEG_INFINITY; 3];
+        self.soc_accepted = 0;
         for it in 0..max_iter {
             info.iterations = it + 1;
             // linearise at the iterate
@@ -424,8 +439,12 @@ impl<Q: QpSolver> Sqp<Q> {
                 1.0
             } else {
                 let te = Instant::now();
+                self.soc_qp_s = 0.0;
+                self.soc_qp_iterations = 0;
                 let a = self.line_search(ocp, p, h);
-                t.eval_s += te.elapsed().as_secs_f64();
+                t.eval_s += te.elapsed().as_secs_f64() - self.soc_qp_s;
+                t.qp_s += self.soc_qp_s;
+                info.qp_iterations += self.soc_qp_iterations;
                 a
             };
             // Levenberg-Marquardt adaptation: damp more when the step was shortened or, for
@@ -469,6 +488,7 @@ impl<Q: QpSolver> Sqp<Q> {
             status = SolveStatus::NonFinite;
         }
         info.status = status;
+        info.second_order_corrections = self.soc_accepted;
         info.objective = ocp.cost(&self.x, &self.u, p.u_prev, p.reference);
         t.total_s = start.elapsed().as_secs_f64();
         t.other_s = (t.total_s - t.eval_s - t.qp_s).max(0.0);
@@ -629,7 +649,60 @@ impl<Q: QpSolver> Sqp<Q> {
                 self.merits[0] = phi0;
                 return alpha;
             }
+            if alpha == 1.0 && self.second_order_correction(ocp, p, h, phi_ref + 1e-4 * dphi + noise) {
+                self.merits.rotate_right(1);
+                self.merits[0] = phi0;
+                return 1.0;
+            }
             alpha *= 0.5;
+        }
+    }
+
+    /// Second-order correction of a rejected full step (against the Maratos effect): the QP again
+    /// with its dynamics shifted by the defects at the trial point (in `self.eval`), `c(z) <-
+    /// c(z + d) - A d`, which bends the step back onto the constraints to second order. If the
+    /// corrected point's merit is below `accept`, it replaces the QP solution and `true` is
+    /// returned; otherwise the QP and its solution are restored.
+    fn second_order_correction(&mut self, ocp: &Ocp, p: &Params<'_>, h: usize, accept: f64) -> bool {
+        for k in 0..h {
+            for i in 0..NX {
+                let d = self.eval.value(i, k) - self.xt[(k + 1) * NX + i];
+                self.soc_shift[k * NX + i] = d;
+                self.qp.c[k * NXA + i] += d;
+            }
+        }
+        let tq = Instant::now();
+        let qs = self.qp_solver.solve(&self.qp, &mut self.sol_soc);
+        self.soc_qp_s += tq.elapsed().as_secs_f64();
+        self.soc_qp_iterations += self.sol_soc.iterations;
+        for k in 0..h {
+            for i in 0..NX {
+                self.qp.c[k * NXA + i] -= self.soc_shift[k * NX + i];
+            }
+        }
+        if qs != QpStatus::Solved {
+            return false;
+        }
+        self.xt[..NX].copy_from_slice(&self.x[..NX]);
+        for k in 0..h {
+            self.xt[(k + 1) * NX..(k + 2) * NX]
+                .copy_from_slice(&self.sol_soc.x[(k + 1) * NXA..(k + 1) * NXA + NX]);
+        }
+        self.eval.load(&self.xt, &self.sol_soc.u, p.model, h);
+        self.eval.eval_value(ocp);
+        let mut c1 = 0.0;
+        for k in 0..h {
+            for i in 0..NX {
+                c1 += (self.eval.value(i, k) - self.xt[(k + 1) * NX + i]).abs();
+            }
+        }
+        let phi = ocp.cost(&self.xt, &self.sol_soc.u, p.u_prev, p.reference) + self.mu * c1;
+        if phi.is_finite() && phi <= accept {
+            std::mem::swap(&mut self.sol, &mut self.sol_soc);
+            self.soc_accepted += 1;
+            true
+        } else {
+            false
         }
     }
 }

@@ -53,6 +53,18 @@ fn rti_drives_a_lap_of_the_builtin_track() {
     assert!(worst < 0.185, "left the track: {worst} m");
 }
 
+/// The converged SQP (exact Hessian, second-order corrections) solves every sample of a lap,
+/// hairpins included.
+#[test]
+fn sqp_solves_every_sample_of_a_lap() {
+    let run = lap_with(&Track::builtin(), controller(SqpSettings::default()));
+    let s = &run.summary;
+    assert_eq!(s.failures, 0, "iterations {:?}", s.iterations);
+    assert_eq!(s.fallbacks, 0);
+    assert!(s.laps >= 1.0, "laps {}", s.laps);
+    assert!(s.iterations.max < 30.0);
+}
+
 #[test]
 fn rti_with_clarabel_qps_drives_a_lap_like_with_riccati() {
     let track = Track::builtin();
