@@ -7,7 +7,7 @@ use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
 use glassbox::qp::riccati::RiccatiQp;
 use glassbox::sim::{self, Breakdown, Percentiles, SimConfig};
-use glassbox::sqp::{Sqp, SqpSettings};
+use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 
@@ -37,7 +37,8 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel.
+    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel
+    /// (Gauss-Newton QPs, which both accept).
     Qp {
         /// orca or f1tenth.
         #[arg(long, default_value = "orca")]
@@ -217,9 +218,10 @@ fn bench_qp(car_name: &str, track: &str, duration: f64, solver: &str, reps: usiz
     if reps == 0 {
         return Err("--reps must be at least 1".into());
     }
+    // Gauss-Newton QPs: positive semidefinite, so that Clarabel can solve them too
     let settings = match solver {
-        "rti" => SqpSettings::rti(),
-        "sqp" => SqpSettings::default(),
+        "rti" => SqpSettings { hessian: HessianKind::GaussNewton, ..SqpSettings::rti() },
+        "sqp" => SqpSettings { hessian: HessianKind::GaussNewton, ..SqpSettings::default() },
         other => return Err(format!("--solver `{other}` (valid: rti, sqp)")),
     };
     let (car, tr, v_ref, record) = record(car_name, track, duration)?;
