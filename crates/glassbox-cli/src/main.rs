@@ -3,6 +3,7 @@
 
 mod bench;
 mod demo;
+mod library;
 mod progress;
 mod simulate;
 mod track;
@@ -30,6 +31,12 @@ enum Command {
     /// Inspect and plot race tracks.
     #[command(subcommand)]
     Track(track::Command),
+    /// Specialist training data.
+    #[command(subcommand)]
+    Data(library::DataCommand),
+    /// Specialist libraries: regime selection.
+    #[command(subcommand)]
+    Library(library::LibraryCommand),
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -46,6 +53,8 @@ fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Track(c) => track::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Data(c) => library::run_data(c),
+        Command::Library(c) => library::run_library(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,114 @@
+//! `glassbox data generate` and `glassbox library select`.
+
+use crate::{print_json, write_file, CmdResult};
+use glassbox::specialist::data::{self, DataSettings, OperatingBox};
+use glassbox::specialist::library;
+use glassbox::vehicle::{CarParams, Regime};
+use std::path::PathBuf;
+
+#[derive(clap::Subcommand)]
+pub enum DataCommand {
+    /// Training data of one regime: uniform samples plus chirp trajectories, exact labels, as CSV
+    /// (`<out>` for training, `<out stem>.validation.csv` for validation).
+    Generate {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// e.g. `mu=0.5,mass=1.2,drag=1.4` (missing fields nominal).
+        #[arg(long, default_value = "")]
+        regime: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Uniform samples over the operating box.
+        #[arg(long, default_value_t = DataSettings::default().uniform)]
+        uniform: usize,
+        /// Chirp trajectories (5 s each).
+        #[arg(long, default_value_t = DataSettings::default().chirps)]
+        chirps: usize,
+        /// Print a JSON summary.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(clap::Subcommand)]
+pub enum LibraryCommand {
+    /// Greedy worst-case selection of the regimes of a library from a candidate grid.
+    Select {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// Library size.
+        #[arg(long, default_value_t = 8)]
+        size: usize,
+        /// Probe states (uniform over the operating box).
+        #[arg(long, default_value_t = 2000)]
+        probes: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run_data(cmd: DataCommand) -> CmdResult {
+    let DataCommand::Generate { car, regime, out, seed, uniform, chirps, json } = cmd;
+    let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
+    let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
+    let settings = DataSettings { uniform, chirps, seed, ..DataSettings::default() };
+    settings.validate().map_err(|e| e.to_string())?;
+    let bx = OperatingBox::for_car(&car);
+    let split = data::generate(&car, &regime, &bx, &settings);
+    let stem = out.with_extension("");
+    let val_path = PathBuf::from(format!("{}.validation.csv", stem.display()));
+    write_file(&out, &split.train.to_csv())?;
+    write_file(&val_path, &split.validation.to_csv())?;
+    let summary = serde_json::json!({
+        "car": car.name,
+        "regime": regime,
+        "box": bx,
+        "settings": settings,
+        "train": split.train.len(),
+        "validation": split.validation.len(),
+        "chirp_samples": split.chirp_samples,
+        "files": [out.display().to_string(), val_path.display().to_string()],
+    });
+    if json {
+        print_json(&summary)
+    } else {
+        println!(
+            "{} training and {} validation samples ({} from chirps) -> {}, {}",
+            split.train.len(),
+            split.validation.len(),
+            split.chirp_samples,
+            out.display(),
+            val_path.display()
+        );
+        Ok(())
+    }
+}
+
+pub fn run_library(cmd: LibraryCommand) -> CmdResult {
+    let LibraryCommand::Select { car, size, probes, seed, json: _ } = cmd;
+    let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
+    if size == 0 || probes == 0 {
+        return Err("--size and --probes must be at least 1".into());
+    }
+    let bx = OperatingBox::for_car(&car);
+    let probe = library::probe_states(&bx, probes, seed);
+    let scales = library::output_scales(&car, &probe);
+    let candidates = library::candidate_grid();
+    let sel = library::select(&car, &candidates, &probe, &scales, size);
+    print_json(&serde_json::json!({
+        "car": car.name,
+        "candidates": candidates.len(),
+        "probes": probes,
+        "output_scales": scales,
+        "regimes": sel.regimes,
+        "coverage": sel.coverage,
+        "worst_after_each_pick": sel.worst,
+    }))
+}

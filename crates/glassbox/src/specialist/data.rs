@@ -1,0 +1,234 @@
+//! Training data of a specialist: per regime, uniform samples over the operating box plus
+//! "chirp" trajectories of the ground truth (frequency-swept steering and throttle) that reach
+//! high-slip states; labels are the exact accelerations. Deterministic from a seed.
+
+use crate::rng::Rng;
+use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
+use serde::{Deserialize, Serialize};
+
+/// Ranges of the dynamic states; the inputs span their limits.
+///
+/// orca: closed-loop runs of the physics NMPC at 1.5 m/s on the ETHZ and built-in tracks stay
+/// within `vx` 0.75..1.6 m/s, `|vy|` <= 0.24 m/s, `|omega|` <= 5.3 rad/s (measured with
+/// `glassbox simulate`); the box adds margin on each side. f1tenth: the same box with the speeds
+/// scaled by the track scale 4.3 (the yaw rate is scale-free).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OperatingBox {
+    pub vx: [f64; 2],
+    pub vy: [f64; 2],
+    pub omega: [f64; 2],
+    pub duty: [f64; 2],
+    pub steer: [f64; 2],
+}
+
+impl OperatingBox {
+    pub fn for_car(car: &CarParams) -> Self {
+        let s = if car.name == "f1tenth" { 4.3 } else { 1.0 };
+        let l = car.limits;
+        OperatingBox {
+            vx: [0.5 * s, 2.2 * s],
+            vy: [-0.4 * s, 0.4 * s],
+            omega: [-7.0, 7.0],
+            duty: l.duty,
+            steer: [-l.steer, l.steer],
+        }
+    }
+
+    fn ranges(&self) -> [[f64; 2]; NZ] {
+        [self.vx, self.vy, self.omega, self.duty, self.steer]
+    }
+
+    /// A uniform sample of `z`.
+    pub fn sample(&self, rng: &mut Rng) -> [f64; NZ] {
+        let r = self.ranges();
+        std::array::from_fn(|i| rng.range(r[i][0], r[i][1]))
+    }
+
+    /// Whether `z` is inside the box widened by `margin` (a fraction of each range).
+    pub fn contains(&self, z: &[f64; NZ], margin: f64) -> bool {
+        self.ranges().iter().zip(z).all(|(r, v)| {
+            let w = margin * (r[1] - r[0]);
+            *v >= r[0] - w && *v <= r[1] + w
+        })
+    }
+}
+
+/// How much data, and from which seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataSettings {
+    /// Uniform samples over the box.
+    pub uniform: usize,
+    /// Chirp trajectories, each `chirp_seconds` long at `Ts = 0.02 s`.
+    pub chirps: usize,
+    pub chirp_seconds: f64,
+    /// Chirp frequency sweep, Hz.
+    pub chirp_hz: [f64; 2],
+    /// Share of the samples held out for validation.
+    pub validation_fraction: f64,
+    pub seed: u64,
+}
+
+impl Default for DataSettings {
+    fn default() -> Self {
+        DataSettings {
+            uniform: 20_000,
+            chirps: 40,
+            chirp_seconds: 5.0,
+            chirp_hz: [0.2, 3.0],
+            validation_fraction: 0.2,
+            seed: 1,
+        }
+    }
+}
+
+impl DataSettings {
+    /// A small set for tests and `--quick` runs.
+    pub fn quick() -> Self {
+        DataSettings { uniform: 1500, chirps: 4, ..Self::default() }
+    }
+
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.uniform + self.chirps == 0 {
+            return Err(crate::Error::Value("data: uniform and chirps are both 0".into()));
+        }
+        if !(self.validation_fraction > 0.0 && self.validation_fraction < 1.0) {
+            return Err(crate::Error::Value(format!(
+                "data.validation_fraction = {} must be in (0, 1)",
+                self.validation_fraction
+            )));
+        }
+        let chirp_ok = self.chirp_seconds.is_finite()
+            && self.chirp_seconds > 0.0
+            && self.chirp_hz[0] > 0.0
+            && self.chirp_hz[1] >= self.chirp_hz[0];
+        if !chirp_ok {
+            return Err(crate::Error::Value("data: chirp_seconds and chirp_hz must be positive".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Inputs `z` and exact labels `(vx', vy', omega')`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Dataset {
+    pub z: Vec<[f64; NZ]>,
+    pub y: Vec<[f64; NV]>,
+}
+
+impl Dataset {
+    pub fn len(&self) -> usize {
+        self.z.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.z.is_empty()
+    }
+
+    /// CSV with header `vx,vy,omega,D,delta,dvx,dvy,domega` (full precision).
+    pub fn to_csv(&self) -> String {
+        let mut s = String::from("vx,vy,omega,D,delta,dvx,dvy,domega\n");
+        for (z, y) in self.z.iter().zip(&self.y) {
+            let row: Vec<String> = z.iter().chain(y).map(|v| format!("{v:e}")).collect();
+            s.push_str(&row.join(","));
+            s.push('\n');
+        }
+        s
+    }
+}
+
+/// Training and validation sets of one regime.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Split {
+    pub train: Dataset,
+    pub validation: Dataset,
+    /// How many samples came from chirp trajectories (before the split).
+    pub chirp_samples: usize,
+}
+
+/// The hybrid data set of `regime`: uniform samples, then chirp trajectories simulated with the
+/// ground truth (RK4, 4 sub-steps) from random states in the box, kept while they stay within the
+/// box widened by half its size; shuffled, then split.
+pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSettings) -> Split {
+    let mut rng = Rng::new(s.seed);
+    let mut all = Dataset::default();
+    for _ in 0..s.uniform {
+        let z = bx.sample(&mut rng);
+        all.y.push(vehicle::accelerations(car, regime, &z));
+        all.z.push(z);
+    }
+    let ts = 0.02;
+    let steps = (s.chirp_seconds / ts).round() as usize;
+    let integrator = Integrator::Rk4 { substeps: 4 };
+    let mut chirp_samples = 0;
+    for _ in 0..s.chirps {
+        let z0 = bx.sample(&mut rng);
+        let mut x: [f64; NX] = [0.0, 0.0, 0.0, z0[0], 0.5 * z0[1], 0.5 * z0[2]];
+        // steering and throttle sweep [f0, f1] with random phases and amplitudes
+        let amp_s = rng.range(0.3, 1.0) * bx.steer[1];
+        let (mid_d, amp_d) =
+            (0.5 * (bx.duty[0] + bx.duty[1]), rng.range(0.2, 0.5) * (bx.duty[1] - bx.duty[0]));
+        let tau = std::f64::consts::TAU;
+        let (ph_s, ph_d) = (rng.range(0.0, tau), rng.range(0.0, tau));
+        let (f0, f1) = (s.chirp_hz[0], s.chirp_hz[1]);
+        let t_end = steps as f64 * ts;
+        for k in 0..steps {
+            let t = k as f64 * ts;
+            let phase = 2.0 * std::f64::consts::PI * (f0 * t + 0.5 * (f1 - f0) * t * t / t_end);
+            let u: [f64; NU] = [
+                (mid_d + amp_d * (phase + ph_d).sin()).clamp(bx.duty[0], bx.duty[1]),
+                (amp_s * (phase + ph_s).sin()).clamp(bx.steer[0], bx.steer[1]),
+            ];
+            let z = [x[3], x[4], x[5], u[0], u[1]];
+            if !bx.contains(&z, 0.5) {
+                break;
+            }
+            all.y.push(vehicle::accelerations(car, regime, &z));
+            all.z.push(z);
+            chirp_samples += 1;
+            x = integrator.step(|x: &[f64; NX]| vehicle::derivative(car, regime, x, &u), &x, ts);
+        }
+    }
+    // Fisher-Yates shuffle, then the split
+    for i in (1..all.len()).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        all.z.swap(i, j);
+        all.y.swap(i, j);
+    }
+    let n_val = ((all.len() as f64) * s.validation_fraction).round() as usize;
+    let n_train = all.len() - n_val;
+    let validation = Dataset { z: all.z.split_off(n_train), y: all.y.split_off(n_train) };
+    Split { train: all, validation, chirp_samples }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn data_is_deterministic_labelled_exactly_and_split() {
+        let car = CarParams::orca();
+        let bx = OperatingBox::for_car(&car);
+        let s = DataSettings::quick();
+        let a = generate(&car, &Regime::WET, &bx, &s);
+        let b = generate(&car, &Regime::WET, &bx, &s);
+        assert_eq!(a, b, "same seed, same data");
+        let c = generate(&car, &Regime::WET, &bx, &DataSettings { seed: 2, ..s.clone() });
+        assert_ne!(a.train.z, c.train.z);
+        let total = a.train.len() + a.validation.len();
+        assert_eq!(total, s.uniform + a.chirp_samples);
+        assert!(a.chirp_samples > 100, "chirps contributed {}", a.chirp_samples);
+        assert_eq!(a.validation.len(), (total as f64 * 0.2).round() as usize);
+        for (z, y) in a.train.z.iter().zip(&a.train.y).take(50) {
+            assert_eq!(*y, vehicle::accelerations(&car, &Regime::WET, z));
+        }
+        // chirps reach beyond the uniform box's slip: larger |vy| than most uniform samples
+        let max_vy = a.train.z.iter().chain(&a.validation.z).map(|z| z[1].abs()).fold(0.0, f64::max);
+        assert!(max_vy > 0.3, "max |vy| {max_vy}");
+    }
+
+    #[test]
+    fn bad_settings_are_rejected() {
+        assert!(DataSettings { validation_fraction: 1.0, ..DataSettings::quick() }.validate().is_err());
+        assert!(DataSettings { uniform: 0, chirps: 0, ..DataSettings::quick() }.validate().is_err());
+    }
+}
