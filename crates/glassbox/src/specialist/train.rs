@@ -1,0 +1,670 @@
+//! Physics-informed training of MLP specialists: Adam on mini-batches with early stopping on the
+//! validation set, then (protocol `hybrid`) full-batch L-BFGS with a strong-Wolfe line search
+//! from the best Adam weights.
+//!
+//! Loss `L = L_data + lambda_phy L_phy`: `L_data` is the mean squared error on normalised outputs;
+//! `L_phy` the mean squared mirror-symmetry residual on raw collocation states,
+//! `Psi(vx, -vy, -omega, D, -delta) - M Psi(vx, vy, omega, D, delta)` with `M = diag(1, -1, -1)`,
+//! divided by the output standard deviations (every regime satisfies it exactly). Batched `f64`
+//! forward and backward passes over the flat parameter vector `theta = [W_1, b_1, W_2, ...]`.
+
+use super::data::Dataset;
+use super::mlp::{Dense, Mlp, Normalization};
+use crate::rng::Rng;
+use crate::vehicle::{NV, NZ};
+use serde::{Deserialize, Serialize};
+
+/// Adam only, or Adam then L-BFGS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    Adam,
+    Hybrid,
+}
+
+/// Training settings (the paper's values by default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainSettings {
+    pub protocol: Protocol,
+    pub hidden: Vec<usize>,
+    pub lr: f64,
+    pub batch: usize,
+    pub max_epochs: usize,
+    /// Early stopping: epochs without a better validation loss.
+    pub patience: usize,
+    /// `lambda_phy`.
+    pub phy_weight: f64,
+    /// Collocation states per physics evaluation (taken from the training inputs).
+    pub collocation: usize,
+    pub lbfgs_iterations: usize,
+    pub lbfgs_memory: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainSettings {
+    fn default() -> Self {
+        TrainSettings {
+            protocol: Protocol::Hybrid,
+            hidden: vec![64, 64, 64],
+            lr: 1e-3,
+            batch: 256,
+            max_epochs: 300,
+            patience: 25,
+            phy_weight: 0.1,
+            collocation: 256,
+            lbfgs_iterations: 3000,
+            lbfgs_memory: 20,
+            seed: 1,
+        }
+    }
+}
+
+impl TrainSettings {
+    /// Seconds, for tests and `--quick`.
+    pub fn quick() -> Self {
+        TrainSettings {
+            hidden: vec![16, 16],
+            max_epochs: 30,
+            patience: 10,
+            lbfgs_iterations: 150,
+            collocation: 64,
+            ..Self::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        let bad = |m: String| Err(crate::Error::Value(m));
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!("train.hidden = {:?} needs at least one non-empty layer", self.hidden));
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) || self.batch == 0 || self.max_epochs == 0 {
+            return bad("train.lr, batch and max_epochs must be positive".into());
+        }
+        if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) || self.lbfgs_memory == 0 {
+            return bad("train.phy_weight must be >= 0 and lbfgs_memory >= 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// Where training stands (for a progress bar).
+#[derive(Clone, Copy, Debug)]
+pub enum Progress {
+    Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
+    Lbfgs { iteration: usize, max_iterations: usize, loss: f64 },
+}
+
+/// What a training run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainReport {
+    pub protocol: Protocol,
+    pub adam_epochs: usize,
+    pub adam_best_val_loss: f64,
+    pub lbfgs_iterations: usize,
+    pub final_train_loss: f64,
+    /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
+    pub val_rmse_normalized: f64,
+    pub val_rmse_physical: [f64; NV],
+}
+
+/// The network's shapes and the flat parameter layout.
+#[derive(Clone, Debug)]
+struct Shape {
+    sizes: Vec<usize>,
+}
+
+impl Shape {
+    fn n_params(&self) -> usize {
+        self.sizes.windows(2).map(|s| s[0] * s[1] + s[1]).sum()
+    }
+    fn layers(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        // (offset, n_in, n_out)
+        let mut off = 0;
+        self.sizes.windows(2).map(move |s| {
+            let o = off;
+            off += s[0] * s[1] + s[1];
+            (o, s[0], s[1])
+        })
+    }
+}
+
+/// Forward pass of a batch of normalised inputs `x` (`rows x n_in`) keeping every layer's
+/// activations (for the backward pass). Returns the normalised outputs (last activations).
+fn forward(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
+    acts.clear();
+    acts.push(x.to_vec());
+    let n_layers = shape.sizes.len() - 1;
+    for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
+        let (w, b) =
+            (&theta[off..off + n_in * n_out], &theta[off + n_in * n_out..off + n_in * n_out + n_out]);
+        let h = &acts[l];
+        let mut a = vec![0.0; rows * n_out];
+        for r in 0..rows {
+            let hr = &h[r * n_in..(r + 1) * n_in];
+            let ar = &mut a[r * n_out..(r + 1) * n_out];
+            for j in 0..n_out {
+                let wj = &w[j * n_in..(j + 1) * n_in];
+                let mut s = b[j];
+                for i in 0..n_in {
+                    s += wj[i] * hr[i];
+                }
+                ar[j] = if l + 1 < n_layers { s.tanh() } else { s };
+            }
+        }
+        acts.push(a);
+    }
+}
+
+/// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
+/// [`forward`] (`dy`: the loss's derivative with respect to the normalised outputs).
+fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
+    let layers: Vec<_> = shape.layers().collect();
+    let n_layers = layers.len();
+    let mut delta = dy.to_vec();
+    for l in (0..n_layers).rev() {
+        let (off, n_in, n_out) = layers[l];
+        let h = &acts[l];
+        let w = &theta[off..off + n_in * n_out];
+        {
+            let (gw, gb) = grad[off..off + n_in * n_out + n_out].split_at_mut(n_in * n_out);
+            for r in 0..rows {
+                let hr = &h[r * n_in..(r + 1) * n_in];
+                let dr = &delta[r * n_out..(r + 1) * n_out];
+                for j in 0..n_out {
+                    let d = dr[j];
+                    gb[j] += d;
+                    for (g, x) in gw[j * n_in..(j + 1) * n_in].iter_mut().zip(hr) {
+                        *g += d * x;
+                    }
+                }
+            }
+        }
+        if l == 0 {
+            break;
+        }
+        // back through W and the previous layer's tanh
+        let mut prev = vec![0.0; rows * n_in];
+        for r in 0..rows {
+            let dr = &delta[r * n_out..(r + 1) * n_out];
+            let pr = &mut prev[r * n_in..(r + 1) * n_in];
+            for j in 0..n_out {
+                let d = dr[j];
+                for (p, wji) in pr.iter_mut().zip(&w[j * n_in..(j + 1) * n_in]) {
+                    *p += d * wji;
+                }
+            }
+            let hr = &h[r * n_in..(r + 1) * n_in];
+            for (p, a) in pr.iter_mut().zip(hr) {
+                *p *= 1.0 - a * a;
+            }
+        }
+        delta = prev;
+    }
+}
+
+/// The training problem: normalised data, collocation states, the loss and its gradient.
+struct Problem<'a> {
+    shape: Shape,
+    output: &'a Normalization,
+    phy_weight: f64,
+    /// Normalised mirrored and direct collocation inputs.
+    colloc: Vec<f64>,
+    colloc_mirror: Vec<f64>,
+    colloc_rows: usize,
+}
+
+const MIRROR_OUT: [f64; NV] = [1.0, -1.0, -1.0];
+
+fn normalize_rows(z: &[[f64; NZ]], n: &Normalization) -> Vec<f64> {
+    z.iter().flat_map(|r| (0..NZ).map(move |i| (r[i] - n.mean[i]) / n.std[i])).collect()
+}
+
+fn normalize_out(y: &[[f64; NV]], n: &Normalization) -> Vec<f64> {
+    y.iter().flat_map(|r| (0..NV).map(move |i| (r[i] - n.mean[i]) / n.std[i])).collect()
+}
+
+impl Problem<'_> {
+    /// `L_data + lambda L_phy` on the batch `(x, t)` (normalised) and its gradient (added to
+    /// `grad`, which is zeroed first).
+    fn loss_grad(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize, grad: &mut [f64]) -> f64 {
+        grad.fill(0.0);
+        let mut acts = Vec::new();
+        forward(&self.shape, theta, x, rows, &mut acts);
+        let y = acts.last().expect("output layer");
+        let scale = 1.0 / (rows * NV) as f64;
+        let mut loss = 0.0;
+        let dy: Vec<f64> = y
+            .iter()
+            .zip(t)
+            .map(|(a, b)| {
+                loss += (a - b) * (a - b) * scale;
+                2.0 * (a - b) * scale
+            })
+            .collect();
+        backward(&self.shape, theta, &acts, rows, &dy, grad);
+        if self.phy_weight > 0.0 && self.colloc_rows > 0 {
+            loss += self.phy_weight * self.physics(theta, grad);
+        }
+        loss
+    }
+
+    /// `L_phy`, its gradient (times `lambda`) added to `grad`.
+    fn physics(&self, theta: &[f64], grad: &mut [f64]) -> f64 {
+        let rows = self.colloc_rows;
+        let (mut a1, mut a2) = (Vec::new(), Vec::new());
+        forward(&self.shape, theta, &self.colloc_mirror, rows, &mut a1);
+        forward(&self.shape, theta, &self.colloc, rows, &mut a2);
+        let (ym, yd) = (a1.last().expect("output"), a2.last().expect("output"));
+        // r = y(m z) - M y(z) + (mean - M mean) / std, in normalised output units
+        let scale = 1.0 / (rows * NV) as f64;
+        let mut loss = 0.0;
+        let mut d1 = vec![0.0; rows * NV];
+        let mut d2 = vec![0.0; rows * NV];
+        for r in 0..rows {
+            for d in 0..NV {
+                let m = MIRROR_OUT[d];
+                let offset = (self.output.mean[d] - m * self.output.mean[d]) / self.output.std[d];
+                let res = ym[r * NV + d] - m * yd[r * NV + d] + offset;
+                loss += res * res * scale;
+                d1[r * NV + d] = self.phy_weight * 2.0 * res * scale;
+                d2[r * NV + d] = -m * self.phy_weight * 2.0 * res * scale;
+            }
+        }
+        backward(&self.shape, theta, &a1, rows, &d1, grad);
+        backward(&self.shape, theta, &a2, rows, &d2, grad);
+        loss
+    }
+
+    /// Data MSE on normalised outputs (no physics, no gradient).
+    fn mse(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
+        let mut acts = Vec::new();
+        forward(&self.shape, theta, x, rows, &mut acts);
+        let y = acts.last().expect("output");
+        y.iter().zip(t).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / (rows * NV) as f64
+    }
+}
+
+fn stats<const N: usize>(rows: &[[f64; N]]) -> Normalization {
+    let n = rows.len().max(1) as f64;
+    let mean: Vec<f64> = (0..N).map(|i| rows.iter().map(|r| r[i]).sum::<f64>() / n).collect();
+    let std = (0..N)
+        .map(|i| (rows.iter().map(|r| (r[i] - mean[i]).powi(2)).sum::<f64>() / n).sqrt().max(1e-12))
+        .collect();
+    Normalization { mean, std }
+}
+
+fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalization) -> Mlp {
+    let layers = shape
+        .layers()
+        .map(|(off, n_in, n_out)| Dense {
+            n_in,
+            n_out,
+            w: theta[off..off + n_in * n_out].to_vec(),
+            b: theta[off + n_in * n_out..off + n_in * n_out + n_out].to_vec(),
+        })
+        .collect();
+    Mlp { layers, input, output }
+}
+
+/// Trains a specialist on `train`, early-stopping and reporting on `validation`.
+pub fn train(
+    train: &Dataset,
+    validation: &Dataset,
+    s: &TrainSettings,
+    mut progress: impl FnMut(Progress),
+) -> Result<(Mlp, TrainReport), crate::Error> {
+    s.validate()?;
+    if train.is_empty() || validation.is_empty() {
+        return Err(crate::Error::Value("train: the training and validation sets must not be empty".into()));
+    }
+    let input = stats(&train.z);
+    let output = stats(&train.y);
+    let mut sizes = vec![NZ];
+    sizes.extend(&s.hidden);
+    sizes.push(NV);
+    let shape = Shape { sizes };
+    let mut rng = Rng::new(s.seed);
+    let init = Mlp::random(&shape.sizes, rng.next_u64());
+    let mut theta: Vec<f64> = init.layers.iter().flat_map(|l| l.w.iter().chain(&l.b).copied()).collect();
+    debug_assert_eq!(theta.len(), shape.n_params());
+    let x = normalize_rows(&train.z, &input);
+    let t = normalize_out(&train.y, &output);
+    let xv = normalize_rows(&validation.z, &input);
+    let tv = normalize_out(&validation.y, &output);
+    let n = train.len();
+    // collocation states: a fixed random subset of the training inputs
+    let colloc_z: Vec<[f64; NZ]> =
+        (0..s.collocation.min(n)).map(|_| train.z[(rng.next_u64() % n as u64) as usize]).collect();
+    let mirrored: Vec<[f64; NZ]> = colloc_z.iter().map(|z| [z[0], -z[1], -z[2], z[3], -z[4]]).collect();
+    let problem = Problem {
+        shape: shape.clone(),
+        output: &output,
+        phy_weight: s.phy_weight,
+        colloc: normalize_rows(&colloc_z, &input),
+        colloc_mirror: normalize_rows(&mirrored, &input),
+        colloc_rows: colloc_z.len(),
+    };
+    let np = theta.len();
+    // Adam
+    let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
+    let (mut m, mut v) = (vec![0.0; np], vec![0.0; np]);
+    let mut grad = vec![0.0; np];
+    let mut order: Vec<usize> = (0..n).collect();
+    let (mut best, mut best_val, mut since, mut step) = (theta.clone(), f64::INFINITY, 0, 0usize);
+    let mut epochs = 0;
+    let (mut xb, mut tb) = (Vec::with_capacity(s.batch * NZ), Vec::with_capacity(s.batch * NV));
+    for epoch in 0..s.max_epochs {
+        epochs = epoch + 1;
+        for i in (1..n).rev() {
+            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        for chunk in order.chunks(s.batch) {
+            xb.clear();
+            tb.clear();
+            for &i in chunk {
+                xb.extend_from_slice(&x[i * NZ..(i + 1) * NZ]);
+                tb.extend_from_slice(&t[i * NV..(i + 1) * NV]);
+            }
+            problem.loss_grad(&theta, &xb, &tb, chunk.len(), &mut grad);
+            step += 1;
+            let (c1, c2) = (1.0 - b1.powi(step as i32), 1.0 - b2.powi(step as i32));
+            for k in 0..np {
+                m[k] = b1 * m[k] + (1.0 - b1) * grad[k];
+                v[k] = b2 * v[k] + (1.0 - b2) * grad[k] * grad[k];
+                theta[k] -= s.lr * (m[k] / c1) / ((v[k] / c2).sqrt() + eps);
+            }
+        }
+        let val = problem.mse(&theta, &xv, &tv, validation.len());
+        progress(Progress::Adam { epoch: epochs, max_epochs: s.max_epochs, val_loss: val });
+        if !val.is_finite() {
+            return Err(crate::Error::Value(format!("train: validation loss is {val} at epoch {epochs}")));
+        }
+        if val < best_val {
+            (best_val, best, since) = (val, theta.clone(), 0);
+        } else {
+            since += 1;
+            if since >= s.patience {
+                break;
+            }
+        }
+    }
+    theta = best;
+    let mut lbfgs_iterations = 0;
+    if s.protocol == Protocol::Hybrid {
+        let f = |th: &[f64], g: &mut [f64]| problem.loss_grad(th, &x, &t, n, g);
+        lbfgs_iterations = lbfgs(f, &mut theta, s.lbfgs_iterations, s.lbfgs_memory, |it, loss| {
+            progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss })
+        });
+    }
+    let final_train_loss = problem.loss_grad(&theta, &x, &t, n, &mut grad);
+    let mlp = to_mlp(&shape, &theta, input.clone(), output.clone());
+    let val_rmse_normalized = problem.mse(&theta, &xv, &tv, validation.len()).sqrt();
+    let mut phys = [0.0; NV];
+    for (z, y) in validation.z.iter().zip(&validation.y) {
+        let p = mlp.forward(z);
+        for d in 0..NV {
+            phys[d] += (p[d] - y[d]).powi(2);
+        }
+    }
+    let val_rmse_physical = phys.map(|e| (e / validation.len() as f64).sqrt());
+    Ok((
+        mlp,
+        TrainReport {
+            protocol: s.protocol,
+            adam_epochs: epochs,
+            adam_best_val_loss: best_val,
+            lbfgs_iterations,
+            final_train_loss,
+            val_rmse_normalized,
+            val_rmse_physical,
+        },
+    ))
+}
+
+/// Limited-memory BFGS (two-loop recursion) with a strong-Wolfe line search (bracketing and
+/// bisection-safeguarded cubic zoom). Minimises `f` from `x` in place; returns the iterations.
+pub fn lbfgs(
+    mut f: impl FnMut(&[f64], &mut [f64]) -> f64,
+    x: &mut [f64],
+    max_iter: usize,
+    memory: usize,
+    mut progress: impl FnMut(usize, f64),
+) -> usize {
+    let n = x.len();
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
+    let mut g = vec![0.0; n];
+    let mut fx = f(x, &mut g);
+    let (mut s_hist, mut y_hist, mut rho): (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>) =
+        (vec![], vec![], vec![]);
+    let mut d = vec![0.0; n];
+    let (mut xt, mut gt) = (vec![0.0; n], vec![0.0; n]);
+    let mut alpha_hist = vec![0.0; memory];
+    for it in 0..max_iter {
+        // two-loop recursion: d = -H g
+        d.copy_from_slice(&g);
+        let k = s_hist.len();
+        for i in (0..k).rev() {
+            alpha_hist[i] = rho[i] * dot(&s_hist[i], &d);
+            for (dj, yj) in d.iter_mut().zip(&y_hist[i]) {
+                *dj -= alpha_hist[i] * yj;
+            }
+        }
+        if k > 0 {
+            let gamma = dot(&s_hist[k - 1], &y_hist[k - 1]) / dot(&y_hist[k - 1], &y_hist[k - 1]);
+            d.iter_mut().for_each(|v| *v *= gamma);
+        } else {
+            let gn = dot(&g, &g).sqrt().max(1e-300);
+            d.iter_mut().for_each(|v| *v /= gn);
+        }
+        for i in 0..k {
+            let beta = rho[i] * dot(&y_hist[i], &d);
+            for (dj, sj) in d.iter_mut().zip(&s_hist[i]) {
+                *dj += (alpha_hist[i] - beta) * sj;
+            }
+        }
+        d.iter_mut().for_each(|v| *v = -*v);
+        let mut dg0 = dot(&g, &d);
+        if dg0 >= 0.0 {
+            // not a descent direction: restart with steepest descent
+            s_hist.clear();
+            y_hist.clear();
+            rho.clear();
+            d.iter_mut().zip(&g).for_each(|(di, gi)| *di = -gi);
+            dg0 = dot(&g, &d);
+        }
+        if dg0.abs() < 1e-30 {
+            return it;
+        }
+        // strong Wolfe line search
+        let (c1, c2) = (1e-4, 0.9);
+        let eval = |a: f64, xt: &mut [f64], gt: &mut [f64], f: &mut dyn FnMut(&[f64], &mut [f64]) -> f64| {
+            for j in 0..n {
+                xt[j] = x[j] + a * d[j];
+            }
+            let fv = f(xt, gt);
+            (fv, dot(gt, &d))
+        };
+        let (mut a_lo, mut f_lo, mut dg_lo) = (0.0, fx, dg0);
+        let mut a = 1.0;
+        let mut a_hi = f64::INFINITY;
+        let mut accepted = None;
+        for _ in 0..30 {
+            let (fa, dga) = eval(a, &mut xt, &mut gt, &mut f);
+            if !fa.is_finite() || fa > fx + c1 * a * dg0 || fa >= f_lo && a_hi.is_finite() {
+                a_hi = a;
+            } else if dga.abs() <= -c2 * dg0 {
+                accepted = Some(fa);
+                break;
+            } else if dga * (a_hi - a_lo) >= 0.0 && a_hi.is_finite() {
+                a_hi = a_lo;
+                (a_lo, f_lo, dg_lo) = (a, fa, dga);
+            } else {
+                (a_lo, f_lo, dg_lo) = (a, fa, dga);
+            }
+            a = if a_hi.is_finite() {
+                // cubic-free safeguarded step: bisection, nudged by the slope at the low end
+                let mid = 0.5 * (a_lo + a_hi);
+                if dg_lo < 0.0 {
+                    mid
+                } else {
+                    0.5 * (a_lo + mid)
+                }
+            } else {
+                2.0 * a
+            };
+        }
+        let Some(fa) = accepted else {
+            // no Wolfe point: take the best low point if it decreased, else stop
+            if a_lo > 0.0 && f_lo < fx {
+                eval(a_lo, &mut xt, &mut gt, &mut f);
+            } else {
+                return it;
+            }
+            let fa = f_lo;
+            update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
+            fx = fa;
+            progress(it + 1, fx);
+            continue;
+        };
+        update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
+        fx = fa;
+        progress(it + 1, fx);
+    }
+    max_iter
+}
+
+/// Moves to the accepted point and records the curvature pair (skipped when `s'y <= 0`).
+#[allow(clippy::too_many_arguments)]
+fn update(
+    x: &mut [f64],
+    g: &mut [f64],
+    xt: &[f64],
+    gt: &[f64],
+    s_hist: &mut Vec<Vec<f64>>,
+    y_hist: &mut Vec<Vec<f64>>,
+    rho: &mut Vec<f64>,
+    memory: usize,
+) {
+    let s: Vec<f64> = xt.iter().zip(x.iter()).map(|(a, b)| a - b).collect();
+    let y: Vec<f64> = gt.iter().zip(g.iter()).map(|(a, b)| a - b).collect();
+    let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+    if sy > 1e-16 * s.iter().map(|v| v * v).sum::<f64>().sqrt() * y.iter().map(|v| v * v).sum::<f64>().sqrt()
+    {
+        if s_hist.len() == memory {
+            s_hist.remove(0);
+            y_hist.remove(0);
+            rho.remove(0);
+        }
+        s_hist.push(s);
+        y_hist.push(y);
+        rho.push(1.0 / sy);
+    }
+    x.copy_from_slice(xt);
+    g.copy_from_slice(gt);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::specialist::data::{generate, DataSettings, OperatingBox};
+    use crate::vehicle::{CarParams, Regime};
+
+    fn problem_for<'a>(
+        input: &'a Normalization,
+        output: &'a Normalization,
+        sizes: Vec<usize>,
+    ) -> Problem<'a> {
+        let z = [[1.0, 0.1, -1.0, 0.5, 0.1], [1.5, -0.2, 2.0, 0.3, -0.2], [0.8, 0.05, 0.5, 0.9, 0.3]];
+        let mirrored: Vec<[f64; NZ]> = z.iter().map(|z| [z[0], -z[1], -z[2], z[3], -z[4]]).collect();
+        Problem {
+            shape: Shape { sizes },
+            output,
+            phy_weight: 0.1,
+            colloc: normalize_rows(&z, input),
+            colloc_mirror: normalize_rows(&mirrored, input),
+            colloc_rows: 3,
+        }
+    }
+
+    /// The analytic gradient of the full loss (data + physics) against central differences, for
+    /// several network sizes.
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let mut rng = Rng::new(9);
+        for sizes in [vec![5, 3, 3], vec![5, 8, 6, 3], vec![5, 4, 4, 4, 3]] {
+            let input =
+                Normalization { mean: vec![1.0, 0.0, 0.0, 0.4, 0.0], std: vec![0.5, 0.2, 3.0, 0.3, 0.2] };
+            let output = Normalization { mean: vec![0.3, -0.1, 2.0], std: vec![1.5, 4.0, 60.0] };
+            let p = problem_for(&input, &output, sizes.clone());
+            let np = p.shape.n_params();
+            let theta: Vec<f64> = (0..np).map(|_| 0.5 * rng.normal()).collect();
+            let rows = 4;
+            let x: Vec<f64> = (0..rows * NZ).map(|_| rng.normal()).collect();
+            let t: Vec<f64> = (0..rows * NV).map(|_| rng.normal()).collect();
+            let mut g = vec![0.0; np];
+            p.loss_grad(&theta, &x, &t, rows, &mut g);
+            let mut scratch = vec![0.0; np];
+            let h = 1e-6;
+            for k in 0..np {
+                let (mut tp, mut tm) = (theta.clone(), theta.clone());
+                tp[k] += h;
+                tm[k] -= h;
+                let fd = (p.loss_grad(&tp, &x, &t, rows, &mut scratch)
+                    - p.loss_grad(&tm, &x, &t, rows, &mut scratch))
+                    / (2.0 * h);
+                let tol = 1e-6 * (1.0 + fd.abs()) * (np as f64).sqrt();
+                assert!((g[k] - fd).abs() <= tol, "{sizes:?} param {k}: {} vs {fd}", g[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn lbfgs_minimises_the_rosenbrock_function() {
+        let f = |x: &[f64], g: &mut [f64]| {
+            let (a, b) = (x[0], x[1]);
+            g[0] = -2.0 * (1.0 - a) - 400.0 * a * (b - a * a);
+            g[1] = 200.0 * (b - a * a);
+            (1.0 - a).powi(2) + 100.0 * (b - a * a).powi(2)
+        };
+        let mut x = vec![-1.2, 1.0];
+        lbfgs(f, &mut x, 200, 5, |_, _| {});
+        assert!((x[0] - 1.0).abs() < 1e-6 && (x[1] - 1.0).abs() < 1e-6, "{x:?}");
+    }
+
+    #[test]
+    fn quick_hybrid_training_beats_adam_and_the_mlp_runs_on_the_graph() {
+        let car = CarParams::orca();
+        let bx = OperatingBox::for_car(&car);
+        let data = generate(
+            &car,
+            &Regime::NOMINAL,
+            &bx,
+            &DataSettings { uniform: 600, chirps: 2, ..DataSettings::quick() },
+        );
+        let adam = TrainSettings { protocol: Protocol::Adam, ..TrainSettings::quick() };
+        let (_, ra) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
+        let (mlp, rh) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
+        assert!(
+            rh.val_rmse_normalized < ra.val_rmse_normalized,
+            "hybrid {} vs adam {}",
+            rh.val_rmse_normalized,
+            ra.val_rmse_normalized
+        );
+        assert!(rh.lbfgs_iterations > 0);
+        // f64 and graph evaluations of the trained network agree
+        let g = sx::Graph::new();
+        let zs = g.symbols("z", NZ);
+        let y = mlp.forward_sx(&g, &zs);
+        let f = sx::Function::compile("mlp", &g, &zs, &y).unwrap();
+        let z = data.validation.z[0];
+        let mut out = [0.0; NV];
+        f.eval(&z, &mut out, &mut f.workspace()).unwrap();
+        let want = mlp.forward(&z);
+        for d in 0..NV {
+            assert!((out[d] - want[d]).abs() <= 1e-12 * (1.0 + want[d].abs()), "{} vs {}", out[d], want[d]);
+        }
+        // same seed, same network
+        let (mlp2, _) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
+        assert_eq!(mlp, mlp2);
+    }
+}
