@@ -35,6 +35,33 @@ pub enum DataCommand {
 
 #[derive(clap::Subcommand)]
 pub enum LibraryCommand {
+    /// Select the regimes and train every specialist of a library (resumable).
+    Build {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// adam or hybrid.
+        #[arg(long, default_value = "hybrid")]
+        protocol: String,
+        /// Library folder (library.json and one folder per specialist).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        size: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Small data and networks (for tests).
+        #[arg(long)]
+        quick: bool,
+    },
+    /// The specialists of a library with their validation errors (checks every hash).
+    Info {
+        #[arg(long)]
+        library: PathBuf,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Greedy worst-case selection of the regimes of a library from a candidate grid.
     Select {
         /// orca or f1tenth.
@@ -92,7 +119,13 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 }
 
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
-    let LibraryCommand::Select { car, size, probes, seed, json: _ } = cmd;
+    let (car, size, probes, seed) = match cmd {
+        LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
+        LibraryCommand::Build { car, protocol, out, size, seed, quick } => {
+            return crate::train::run_build(&car, &protocol, &out, quick, seed, size)
+        }
+        LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),
+    };
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
     if size == 0 || probes == 0 {
         return Err("--size and --probes must be at least 1".into());

@@ -7,6 +7,7 @@ mod library;
 mod progress;
 mod simulate;
 mod track;
+mod train;
 mod validate;
 
 use clap::{Parser, Subcommand};
@@ -31,6 +32,8 @@ enum Command {
     /// Inspect and plot race tracks.
     #[command(subcommand)]
     Track(track::Command),
+    /// Train one specialist (MLP) of a regime.
+    Train(train::TrainArgs),
     /// Specialist training data.
     #[command(subcommand)]
     Data(library::DataCommand),
@@ -54,6 +57,7 @@ fn main() -> ExitCode {
         Command::Track(c) => track::run(c),
         Command::Bench(c) => bench::run(c),
         Command::Data(c) => library::run_data(c),
+        Command::Train(a) => train::run_train(a),
         Command::Library(c) => library::run_library(c),
     };
     match result {

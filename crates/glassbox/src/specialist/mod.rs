@@ -11,6 +11,7 @@
 pub mod data;
 pub mod library;
 pub mod mlp;
+pub mod store;
 pub mod train;
 
 pub use mlp::{Dense, Mlp, Normalization};

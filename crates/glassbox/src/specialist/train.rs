@@ -95,7 +95,7 @@ pub enum Progress {
 }
 
 /// What a training run did.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainReport {
     pub protocol: Protocol,
     pub adam_epochs: usize,

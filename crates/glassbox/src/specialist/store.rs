@@ -1,0 +1,337 @@
+//! Storage of trained specialists: the weights as safetensors (little-endian `F64` tensors
+//! `layer{k}.weight` (`out x in`) and `layer{k}.bias`), described by a versioned JSON manifest
+//! (car, regime, normalisation, architecture, protocol, seed, data and training settings,
+//! validation RMSE) that carries the FNV-1a hash of the weights file. Loading checks the format,
+//! the version, the tensor shapes and the hash, and names the file in every error.
+
+use super::data::DataSettings;
+use super::mlp::{Dense, Mlp, Normalization};
+use super::train::{TrainReport, TrainSettings};
+use crate::vehicle::Regime;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Format name and version of a specialist manifest.
+pub const MANIFEST_FORMAT: &str = "glassbox-specialist";
+pub const MANIFEST_VERSION: u32 = 1;
+
+/// The manifest of one trained specialist.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: String,
+    pub version: u32,
+    pub car: String,
+    pub regime: Regime,
+    /// Layer sizes, input first (`[5, 64, 64, 64, 3]`); hidden activations tanh.
+    pub architecture: Vec<usize>,
+    pub input_normalization: Normalization,
+    pub output_normalization: Normalization,
+    pub data: DataSettings,
+    pub training: TrainSettings,
+    pub report: TrainReport,
+    /// The weights file, relative to the manifest.
+    pub weights: String,
+    /// FNV-1a 64 of the weights file, hex.
+    pub weights_hash: String,
+    /// The command line that produced it.
+    pub command: String,
+}
+
+/// FNV-1a 64-bit hash of `bytes`, hex.
+pub fn fnv_hex(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    format!("{h:016x}")
+}
+
+#[derive(Serialize, Deserialize)]
+struct TensorInfo {
+    dtype: String,
+    shape: Vec<usize>,
+    data_offsets: [usize; 2],
+}
+
+/// The MLP's layers as safetensors bytes.
+pub fn to_safetensors(mlp: &Mlp) -> Vec<u8> {
+    let mut header = BTreeMap::new();
+    let mut data: Vec<u8> = Vec::new();
+    for (k, l) in mlp.layers.iter().enumerate() {
+        for (name, shape, vals) in [
+            (format!("layer{k}.weight"), vec![l.n_out, l.n_in], &l.w),
+            (format!("layer{k}.bias"), vec![l.n_out], &l.b),
+        ] {
+            let begin = data.len();
+            for v in vals {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            header.insert(name, TensorInfo { dtype: "F64".into(), shape, data_offsets: [begin, data.len()] });
+        }
+    }
+    let mut json = serde_json::to_string(&header).expect("serialisable header").into_bytes();
+    // the header is padded with spaces to a multiple of 8 bytes (safetensors alignment)
+    while json.len() % 8 != 0 {
+        json.push(b' ');
+    }
+    let mut out = (json.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&data);
+    out
+}
+
+/// Reads the tensors of a safetensors file: name -> (shape, values).
+pub fn read_safetensors(
+    path: &Path,
+    bytes: &[u8],
+) -> crate::Result<BTreeMap<String, (Vec<usize>, Vec<f64>)>> {
+    let bad = |m: String| crate::Error::invalid(path, m);
+    if bytes.len() < 8 {
+        return Err(bad(format!("truncated: {} bytes, no header length", bytes.len())));
+    }
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    if n > bytes.len() - 8 {
+        return Err(bad(format!("truncated: header of {n} bytes, file has {}", bytes.len())));
+    }
+    let header: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&bytes[8..8 + n])
+        .map_err(|e| bad(format!("header is not valid JSON: {e}")))?;
+    let data = &bytes[8 + n..];
+    let mut out = BTreeMap::new();
+    for (name, v) in header {
+        if name == "__metadata__" {
+            continue;
+        }
+        let t: TensorInfo =
+            serde_json::from_value(v).map_err(|e| bad(format!("tensor `{name}`: malformed entry: {e}")))?;
+        if t.dtype != "F64" {
+            return Err(bad(format!("tensor `{name}`: dtype {} (expected F64)", t.dtype)));
+        }
+        let [b, e] = t.data_offsets;
+        let count: usize = t.shape.iter().product();
+        if b > e || e > data.len() {
+            return Err(bad(format!(
+                "tensor `{name}`: data {b}..{e} beyond the {} data bytes (truncated?)",
+                data.len()
+            )));
+        }
+        if e - b != 8 * count {
+            return Err(bad(format!("tensor `{name}`: {} bytes for shape {:?}", e - b, t.shape)));
+        }
+        let vals =
+            data[b..e].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
+        out.insert(name, (t.shape, vals));
+    }
+    Ok(out)
+}
+
+/// Writes `manifest.json` and the weights into `dir`.
+pub fn save(dir: &Path, mlp: &Mlp, manifest: &mut Manifest) -> crate::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+    let bytes = to_safetensors(mlp);
+    manifest.weights_hash = fnv_hex(&bytes);
+    let wpath = dir.join(&manifest.weights);
+    std::fs::write(&wpath, &bytes).map_err(|e| crate::Error::io(&wpath, e))?;
+    let mpath = dir.join("manifest.json");
+    let json = serde_json::to_string_pretty(manifest).expect("serialisable manifest");
+    std::fs::write(&mpath, json).map_err(|e| crate::Error::io(&mpath, e))
+}
+
+/// Loads a specialist from `dir` (its `manifest.json` and weights), checking version, hash and
+/// shapes.
+pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
+    let mpath = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&mpath).map_err(|e| crate::Error::io(&mpath, e))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| crate::Error::invalid(&mpath, format!("not valid JSON: {e}")))?;
+    let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+    let version = value.get("version").and_then(|v| v.as_u64());
+    if format != MANIFEST_FORMAT {
+        return Err(crate::Error::invalid(&mpath, format!("format `{format}` (expected {MANIFEST_FORMAT})")));
+    }
+    if version != Some(u64::from(MANIFEST_VERSION)) {
+        return Err(crate::Error::invalid(
+            &mpath,
+            format!("unknown manifest version {version:?} (this build reads {MANIFEST_VERSION})"),
+        ));
+    }
+    let manifest: Manifest = serde_json::from_value(value)
+        .map_err(|e| crate::Error::invalid(&mpath, format!("malformed manifest: {e}")))?;
+    let wpath = dir.join(&manifest.weights);
+    let bytes = std::fs::read(&wpath).map_err(|e| crate::Error::io(&wpath, e))?;
+    let hash = fnv_hex(&bytes);
+    if hash != manifest.weights_hash {
+        return Err(crate::Error::invalid(
+            &wpath,
+            format!(
+                "hash {hash} does not match the manifest's {} (corrupted or replaced)",
+                manifest.weights_hash
+            ),
+        ));
+    }
+    let mut tensors = read_safetensors(&wpath, &bytes)?;
+    let sizes = &manifest.architecture;
+    if sizes.len() < 2 {
+        return Err(crate::Error::invalid(&mpath, format!("architecture {sizes:?} has no layer")));
+    }
+    let mut layers = Vec::new();
+    for (k, s) in sizes.windows(2).enumerate() {
+        let (n_in, n_out) = (s[0], s[1]);
+        let mut take = |name: String, shape: Vec<usize>| -> crate::Result<Vec<f64>> {
+            let (got, vals) = tensors
+                .remove(&name)
+                .ok_or_else(|| crate::Error::invalid(&wpath, format!("tensor `{name}` is missing")))?;
+            if got != shape {
+                return Err(crate::Error::invalid(
+                    &wpath,
+                    format!("tensor `{name}` has shape {got:?}, the architecture needs {shape:?}"),
+                ));
+            }
+            Ok(vals)
+        };
+        let w = take(format!("layer{k}.weight"), vec![n_out, n_in])?;
+        let b = take(format!("layer{k}.bias"), vec![n_out])?;
+        layers.push(Dense { n_in, n_out, w, b });
+    }
+    let mlp = Mlp {
+        layers,
+        input: manifest.input_normalization.clone(),
+        output: manifest.output_normalization.clone(),
+    };
+    Ok((manifest, mlp))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::specialist::train::{Protocol, TrainReport};
+
+    fn sample() -> (Mlp, Manifest) {
+        let mlp = Mlp::random(&[5, 8, 3], 4);
+        let manifest = Manifest {
+            format: MANIFEST_FORMAT.into(),
+            version: MANIFEST_VERSION,
+            car: "orca".into(),
+            regime: Regime::WET,
+            architecture: vec![5, 8, 3],
+            input_normalization: mlp.input.clone(),
+            output_normalization: mlp.output.clone(),
+            data: DataSettings::quick(),
+            training: TrainSettings::quick(),
+            report: TrainReport {
+                protocol: Protocol::Hybrid,
+                adam_epochs: 1,
+                adam_best_val_loss: 0.1,
+                lbfgs_iterations: 0,
+                final_train_loss: 0.1,
+                val_rmse_normalized: 0.1,
+                val_rmse_physical: [0.1; 3],
+            },
+            weights: "weights.safetensors".into(),
+            weights_hash: String::new(),
+            command: "test".into(),
+        };
+        (mlp, manifest)
+    }
+
+    #[test]
+    fn round_trip_and_bad_files_are_reported_with_their_name() {
+        let dir = std::env::temp_dir().join(format!("glassbox-store-{}", std::process::id()));
+        let (mlp, mut manifest) = sample();
+        save(&dir, &mlp, &mut manifest).unwrap();
+        let (m2, back) = load(&dir).unwrap();
+        assert_eq!(back, mlp);
+        assert_eq!(m2.weights_hash, manifest.weights_hash);
+        let wpath = dir.join("weights.safetensors");
+        let good = std::fs::read(&wpath).unwrap();
+        // a flipped byte: the hash no longer matches
+        let mut bad = good.clone();
+        let last = bad.len() - 1;
+        bad[last] ^= 1;
+        std::fs::write(&wpath, &bad).unwrap();
+        let e = load(&dir).unwrap_err().to_string();
+        assert!(e.contains("weights.safetensors") && e.contains("hash"), "{e}");
+        // truncated, with a matching hash: the reader itself reports it
+        let cut = &good[..good.len() - 16];
+        let e = read_safetensors(&wpath, cut).unwrap_err().to_string();
+        assert!(e.contains("weights.safetensors") && e.contains("truncated"), "{e}");
+        assert!(read_safetensors(&wpath, &good[..4]).unwrap_err().to_string().contains("truncated"));
+        // wrong shapes: an architecture that does not match the tensors
+        std::fs::write(&wpath, &good).unwrap();
+        let mut wrong = manifest.clone();
+        wrong.architecture = vec![5, 9, 3];
+        std::fs::write(dir.join("manifest.json"), serde_json::to_string(&wrong).unwrap()).unwrap();
+        let e = load(&dir).unwrap_err().to_string();
+        assert!(e.contains("shape"), "{e}");
+        // unknown version
+        let mut v = serde_json::to_value(&manifest).unwrap();
+        v["version"] = serde_json::json!(99);
+        std::fs::write(dir.join("manifest.json"), v.to_string()).unwrap();
+        let e = load(&dir).unwrap_err().to_string();
+        assert!(e.contains("manifest.json") && e.contains("version"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+/// Format name and version of a library manifest (`library.json`).
+pub const LIBRARY_FORMAT: &str = "glassbox-library";
+pub const LIBRARY_VERSION: u32 = 1;
+
+/// One specialist of a library.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LibraryEntry {
+    /// Folder of the specialist, relative to the library.
+    pub dir: String,
+    pub regime: Regime,
+    pub val_rmse_normalized: f64,
+    pub val_rmse_physical: [f64; 3],
+    /// The specialist's weights hash (as in its manifest).
+    pub hash: String,
+}
+
+/// `library.json`: the specialists of a library, in selection order.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LibraryManifest {
+    pub format: String,
+    pub version: u32,
+    pub car: String,
+    pub protocol: super::train::Protocol,
+    pub command: String,
+    pub specialists: Vec<LibraryEntry>,
+}
+
+/// Loads `library.json` of `dir` and every specialist it lists (each checked as in [`load`]).
+pub fn load_library(dir: &Path) -> crate::Result<(LibraryManifest, Vec<(Manifest, Mlp)>)> {
+    let path = dir.join("library.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| crate::Error::io(&path, e))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| crate::Error::invalid(&path, format!("not valid JSON: {e}")))?;
+    if value.get("format").and_then(|v| v.as_str()) != Some(LIBRARY_FORMAT) {
+        return Err(crate::Error::invalid(&path, format!("not a {LIBRARY_FORMAT} manifest")));
+    }
+    let version = value.get("version").and_then(|v| v.as_u64());
+    if version != Some(u64::from(LIBRARY_VERSION)) {
+        return Err(crate::Error::invalid(
+            &path,
+            format!("unknown library version {version:?} (this build reads {LIBRARY_VERSION})"),
+        ));
+    }
+    let lib: LibraryManifest =
+        serde_json::from_value(value).map_err(|e| crate::Error::invalid(&path, format!("malformed: {e}")))?;
+    let mut specialists = Vec::with_capacity(lib.specialists.len());
+    for e in &lib.specialists {
+        let (m, mlp) = load(&dir.join(&e.dir))?;
+        if m.weights_hash != e.hash {
+            return Err(crate::Error::invalid(
+                &path,
+                format!(
+                    "specialist `{}`: hash {} in library.json, {} in its manifest",
+                    e.dir, e.hash, m.weights_hash
+                ),
+            ));
+        }
+        specialists.push((m, mlp));
+    }
+    Ok((lib, specialists))
+}
