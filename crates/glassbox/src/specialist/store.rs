@@ -82,11 +82,11 @@ pub fn to_safetensors(mlp: &Mlp) -> Vec<u8> {
     out
 }
 
-/// Reads the tensors of a safetensors file: name -> (shape, values).
-pub fn read_safetensors(
-    path: &Path,
-    bytes: &[u8],
-) -> crate::Result<BTreeMap<String, (Vec<usize>, Vec<f64>)>> {
+/// Tensors by name: shape and values.
+pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f64>)>;
+
+/// Reads the tensors of a safetensors file (`path` names it in errors).
+pub fn read_safetensors(path: &Path, bytes: &[u8]) -> crate::Result<Tensors> {
     let bad = |m: String| crate::Error::invalid(path, m);
     if bytes.len() < 8 {
         return Err(bad(format!("truncated: {} bytes, no header length", bytes.len())));
