@@ -129,35 +129,74 @@ impl Shape {
 }
 
 /// Forward pass of a batch of normalised inputs `x` (`rows x n_in`) keeping every layer's
-/// activations (for the backward pass). Returns the normalised outputs (last activations).
+/// activations (for the backward pass); the last are the normalised outputs.
 fn forward(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
+    simd(|| forward_impl(shape, theta, x, rows, acts))
+}
+
+/// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
+/// [`forward`] (`dy`: the loss's derivative with respect to the normalised outputs).
+fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
+    simd(|| backward_impl(shape, theta, acts, rows, dy, grad))
+}
+
+/// Runs `f` compiled for AVX2 when the CPU has it. Only the vector width changes (no multiply-add
+/// contraction), so results are the same bits on every machine.
+#[inline(always)]
+fn simd<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        if sx::function::uses_fma() {
+            // SAFETY: the CPU supports AVX2 (checked at run time).
+            return unsafe { avx2(f) };
+        }
+    }
+    f()
+}
+
+#[inline(always)]
+fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
     acts.clear();
     acts.push(x.to_vec());
     let n_layers = shape.sizes.len() - 1;
+    let mut wt = Vec::new();
     for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
         let (w, b) =
             (&theta[off..off + n_in * n_out], &theta[off + n_in * n_out..off + n_in * n_out + n_out]);
+        // W' (n_in x n_out): each row of the output is b + sum_i h_i W'[i, :], contiguous over the
+        // outputs (the same summation order per output as a dot product from b)
+        wt.clear();
+        wt.resize(n_in * n_out, 0.0);
+        for j in 0..n_out {
+            for i in 0..n_in {
+                wt[i * n_out + j] = w[j * n_in + i];
+            }
+        }
         let h = &acts[l];
         let mut a = vec![0.0; rows * n_out];
         for r in 0..rows {
             let hr = &h[r * n_in..(r + 1) * n_in];
             let ar = &mut a[r * n_out..(r + 1) * n_out];
-            for j in 0..n_out {
-                let wj = &w[j * n_in..(j + 1) * n_in];
-                let mut s = b[j];
-                for i in 0..n_in {
-                    s += wj[i] * hr[i];
+            ar.copy_from_slice(b);
+            for (i, hi) in hr.iter().enumerate() {
+                for (aj, wij) in ar.iter_mut().zip(&wt[i * n_out..(i + 1) * n_out]) {
+                    *aj += wij * hi;
                 }
-                ar[j] = if l + 1 < n_layers { s.tanh() } else { s };
+            }
+            if l + 1 < n_layers {
+                ar.iter_mut().for_each(|v| *v = v.tanh());
             }
         }
         acts.push(a);
     }
 }
 
-/// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
-/// [`forward`] (`dy`: the loss's derivative with respect to the normalised outputs).
-fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
+#[inline(always)]
+fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
     let layers: Vec<_> = shape.layers().collect();
     let n_layers = layers.len();
     let mut delta = dy.to_vec();
