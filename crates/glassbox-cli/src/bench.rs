@@ -40,15 +40,8 @@ pub enum Command {
     /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel
     /// (Gauss-Newton QPs, which both accept).
     Qp {
-        /// orca or f1tenth.
-        #[arg(long, default_value = "orca")]
-        car: String,
-        /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
-        #[arg(long, default_value = "builtin")]
-        track: String,
-        /// Seconds of closed loop to record.
-        #[arg(long, default_value_t = 13.0)]
-        duration: f64,
+        #[command(flatten)]
+        run: RecordArgs,
         /// Mode whose QPs are recorded on replay: rti (one per sample) or sqp (every iteration).
         #[arg(long, default_value = "rti")]
         solver: String,
@@ -62,15 +55,8 @@ pub enum Command {
     /// Two NMPC solvers on the same closed-loop states (default: sqp against ipopt, which needs
     /// the `ipopt` feature): objective and input differences per state.
     Parity {
-        /// orca or f1tenth.
-        #[arg(long, default_value = "orca")]
-        car: String,
-        /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
-        #[arg(long, default_value = "builtin")]
-        track: String,
-        /// Seconds of closed loop to record (RTI) and replay.
-        #[arg(long, default_value_t = 13.0)]
-        duration: f64,
+        #[command(flatten)]
+        run: RecordArgs,
         /// Use every n-th recorded state.
         #[arg(long, default_value_t = 5)]
         every: usize,
@@ -94,9 +80,8 @@ pub enum Command {
     },
     /// NMPC solve time over a recorded closed-loop sequence of states.
     Solve {
-        /// orca or f1tenth.
-        #[arg(long, default_value = "orca")]
-        car: String,
+        #[command(flatten)]
+        run: RecordArgs,
         /// physics.
         #[arg(long, default_value = "physics")]
         model: String,
@@ -106,16 +91,24 @@ pub enum Command {
         /// QP backend of sqp/rti: riccati or clarabel.
         #[arg(long, default_value = "riccati")]
         qp: String,
-        /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
-        #[arg(long, default_value = "builtin")]
-        track: String,
-        /// Seconds of closed loop to record (RTI) and replay.
-        #[arg(long, default_value_t = 13.0)]
-        duration: f64,
         /// Print JSON (the only output format of benchmarks).
         #[arg(long)]
         json: bool,
     },
+}
+
+/// The closed-loop run a benchmark records (RTI at the nominal regime) and replays.
+#[derive(clap::Args)]
+pub struct RecordArgs {
+    /// orca or f1tenth.
+    #[arg(long, default_value = "orca")]
+    car: String,
+    /// Track of the recorded run (`builtin`, a folder or file); f1tenth scales it by 4.3.
+    #[arg(long, default_value = "builtin")]
+    track: String,
+    /// Seconds of closed loop to record.
+    #[arg(long, default_value_t = 13.0)]
+    duration: f64,
 }
 
 pub fn run(cmd: Command) -> CmdResult {
@@ -132,25 +125,20 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::bench::governor_bench(runs, seed))
         }
-        Command::Solve { car, model, solver, qp, track, duration, json: _ } => {
-            bench_solve(&car, &model, &solver, &qp, &track, duration)
+        Command::Solve { run, model, solver, qp, json: _ } => bench_solve(&run, &model, &solver, &qp),
+        Command::Parity { run, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
+            bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
         }
-        Command::Parity { car, track, duration, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
-            bench_parity(&car, &track, duration, every, [&a, &b], (&qp, ipopt_tol), per_state)
-        }
-        Command::Qp { car, track, duration, solver, reps, json: _ } => {
-            bench_qp(&car, &track, duration, &solver, reps)
-        }
+        Command::Qp { run, solver, reps, json: _ } => bench_qp(&run, &solver, reps),
     }
 }
 
 /// A closed-loop run of the physics controller (RTI, Riccati QPs) at the nominal regime, for
 /// replay: the car, track, reference speed and samples.
 fn record(
-    car_name: &str,
-    track: &str,
-    duration: f64,
+    RecordArgs { car: car_name, track, duration }: &RecordArgs,
 ) -> Result<(CarParams, Track, f64, Vec<sim::Sample>), String> {
+    let duration = *duration;
     let car = CarParams::by_name(car_name).map_err(|e| e.to_string())?;
     if !(duration.is_finite() && duration > 0.0) {
         return Err(format!("--duration {duration} must be positive"));
@@ -178,11 +166,11 @@ fn record(
     Ok((car, tr, v_ref, record))
 }
 
-fn bench_solve(car_name: &str, model: &str, solver: &str, qp: &str, track: &str, duration: f64) -> CmdResult {
+fn bench_solve(run: &RecordArgs, model: &str, solver: &str, qp: &str) -> CmdResult {
     if model != "physics" {
         return Err(format!("--model `{model}`: only `physics` is available (valid: physics)"));
     }
-    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let (car, tr, v_ref, record) = record(run)?;
     let nominal = [1.0, 1.0, 1.0];
     // build and replay
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
@@ -214,7 +202,7 @@ fn bench_solve(car_name: &str, model: &str, solver: &str, qp: &str, track: &str,
     print_json(&out)
 }
 
-fn bench_qp(car_name: &str, track: &str, duration: f64, solver: &str, reps: usize) -> CmdResult {
+fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {
     if reps == 0 {
         return Err("--reps must be at least 1".into());
     }
@@ -224,7 +212,7 @@ fn bench_qp(car_name: &str, track: &str, duration: f64, solver: &str, reps: usiz
         "sqp" => SqpSettings { hessian: HessianKind::GaussNewton, ..SqpSettings::default() },
         other => return Err(format!("--solver `{other}` (valid: rti, sqp)")),
     };
-    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let (car, tr, v_ref, record) = record(run)?;
     let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
     let rec = RecordingQp { inner: RiccatiQp::default(), qps: Vec::new() };
     let mut sqp = Sqp::new(&ocp, settings, rec).map_err(|e| e.to_string())?;
@@ -241,9 +229,7 @@ fn bench_qp(car_name: &str, track: &str, duration: f64, solver: &str, reps: usiz
 }
 
 fn bench_parity(
-    car_name: &str,
-    track: &str,
-    duration: f64,
+    run: &RecordArgs,
     every: usize,
     names: [&str; 2],
     (qp, ipopt_tol): (&str, f64),
@@ -252,7 +238,7 @@ fn bench_parity(
     if every == 0 {
         return Err("--every must be at least 1".into());
     }
-    let (car, tr, v_ref, record) = record(car_name, track, duration)?;
+    let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();
     let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
     let mut a = crate::nmpc_solver_with(names[0], qp, Some(ipopt_tol), &ocp)?;

@@ -338,15 +338,7 @@ impl QpSolver for ClarabelQp {
     }
 
     fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
-        let data_finite = qp
-            .x0
-            .iter()
-            .chain(&qp.a)
-            .chain(&qp.b)
-            .chain(&qp.c)
-            .chain(&qp.q)
-            .chain(&qp.r)
-            .all(|v| v.is_finite());
+        let data_finite = qp.data_is_finite();
         if !data_finite {
             sol.status = QpStatus::NonFinite;
             return sol.status;

@@ -90,6 +90,33 @@ impl OcpQp {
         }
     }
 
+    /// Whether every matrix and vector of the data (not the bounds) is finite.
+    pub fn data_is_finite(&self) -> bool {
+        [
+            &self.x0,
+            &self.a,
+            &self.b,
+            &self.c,
+            &self.q_mat,
+            &self.s_mat,
+            &self.r_mat,
+            &self.q,
+            &self.r,
+            &self.cg,
+            &self.dg,
+        ]
+        .iter()
+        .all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
+    /// Whether the bounds are usable: no NaN, no lower bound at `+inf`, no upper bound at `-inf`.
+    pub fn bounds_are_valid(&self) -> bool {
+        let lower = [&self.u_lb, &self.x_lb, &self.g_lb];
+        let upper = [&self.u_ub, &self.x_ub, &self.g_ub];
+        lower.iter().all(|v| v.iter().all(|x| !x.is_nan() && *x != f64::INFINITY))
+            && upper.iter().all(|v| v.iter().all(|x| !x.is_nan() && *x != f64::NEG_INFINITY))
+    }
+
     /// Objective value of a candidate `(x_1..x_N, u_0..u_{N-1})` (`x` holds `x_0..x_N`).
     pub fn objective(&self, x: &[f64], u: &[f64]) -> f64 {
         let Dims { n, nx, nu, .. } = self.dims;

@@ -679,31 +679,7 @@ impl Workspace {
         info: &mut RiccatiInfo,
     ) -> QpStatus {
         *info = RiccatiInfo::default();
-        let finite = qp
-            .x0
-            .iter()
-            .chain(&qp.a)
-            .chain(&qp.b)
-            .chain(&qp.c)
-            .chain(&qp.q_mat)
-            .chain(&qp.s_mat)
-            .chain(&qp.r_mat)
-            .chain(&qp.q)
-            .chain(&qp.r)
-            .chain(&qp.cg)
-            .chain(&qp.dg)
-            .all(|v| v.is_finite());
-        let bounds_ok = qp.u_lb.iter().chain(&qp.x_lb).chain(&qp.g_lb).all(|v| *v != f64::INFINITY)
-            && qp.u_ub.iter().chain(&qp.x_ub).chain(&qp.g_ub).all(|v| *v != f64::NEG_INFINITY)
-            && !qp
-                .u_lb
-                .iter()
-                .chain(&qp.x_lb)
-                .chain(&qp.g_lb)
-                .chain(&qp.u_ub)
-                .chain(&qp.x_ub)
-                .chain(&qp.g_ub)
-                .any(|v| v.is_nan());
+        let (finite, bounds_ok) = (qp.data_is_finite(), qp.bounds_are_valid());
         if !finite {
             return QpStatus::NonFinite;
         }
