@@ -35,6 +35,7 @@ pub mod qp;
 pub mod reference;
 pub mod rng;
 pub mod sim;
+mod simd;
 pub mod specialist;
 pub mod sqp;
 pub mod svg;

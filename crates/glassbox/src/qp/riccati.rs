@@ -780,8 +780,7 @@ impl Workspace {
     }
 }
 
-/// [`Workspace::solve_with`] compiled for AVX2 when the CPU has it (detected at run time). Only
-/// the vector width changes: no multiply-add contraction, so both paths give the same bits.
+/// [`Workspace::solve_with`] compiled for AVX2 when the CPU has it ([`crate::simd`]).
 #[inline(always)]
 fn solve_simd<D: StageDims>(
     ws: &mut Workspace,
@@ -791,25 +790,7 @@ fn solve_simd<D: StageDims>(
     sol: &mut QpSolution,
     info: &mut RiccatiInfo,
 ) -> QpStatus {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<D: StageDims>(
-            ws: &mut Workspace,
-            d: D,
-            settings: &RiccatiSettings,
-            qp: &OcpQp,
-            sol: &mut QpSolution,
-            info: &mut RiccatiInfo,
-        ) -> QpStatus {
-            ws.solve_with(d, settings, qp, sol, info)
-        }
-        if sx::function::uses_fma() {
-            // SAFETY: the CPU supports AVX2 (checked at run time).
-            return unsafe { avx2(ws, d, settings, qp, sol, info) };
-        }
-    }
-    ws.solve_with(d, settings, qp, sol, info)
+    crate::simd::with_avx2(|| ws.solve_with(d, settings, qp, sol, info))
 }
 
 /// State and input sizes of the stages: compile-time constants ([`Fixed`]) let the compiler

@@ -131,31 +131,13 @@ impl Shape {
 /// Forward pass of a batch of normalised inputs `x` (`rows x n_in`) keeping every layer's
 /// activations (for the backward pass); the last are the normalised outputs.
 fn forward(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
-    simd(|| forward_impl(shape, theta, x, rows, acts))
+    crate::simd::with_avx2(|| forward_impl(shape, theta, x, rows, acts))
 }
 
 /// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
 /// [`forward`] (`dy`: the loss's derivative with respect to the normalised outputs).
 fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
-    simd(|| backward_impl(shape, theta, acts, rows, dy, grad))
-}
-
-/// Runs `f` compiled for AVX2 when the CPU has it. Only the vector width changes (no multiply-add
-/// contraction), so results are the same bits on every machine.
-#[inline(always)]
-fn simd<R>(f: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
-            f()
-        }
-        if sx::function::uses_fma() {
-            // SAFETY: the CPU supports AVX2 (checked at run time).
-            return unsafe { avx2(f) };
-        }
-    }
-    f()
+    crate::simd::with_avx2(|| backward_impl(shape, theta, acts, rows, dy, grad))
 }
 
 #[inline(always)]
