@@ -170,7 +170,7 @@ fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut
                 }
             }
             if l + 1 < n_layers {
-                ar.iter_mut().for_each(|v| *v = v.tanh());
+                ar.iter_mut().for_each(|v| *v = sx::fastmath::tanh(*v));
             }
         }
         acts.push(a);
