@@ -489,54 +489,21 @@ impl Workspace {
                 }
             }
             let (p_lo, p_hi) = self.p_mat.split_at_mut((k + 1) * nx * nx);
-            let pn = &p_hi[..nx * nx];
-            let a = &qp.a[k * nx * nx..(k + 1) * nx * nx];
-            let b = &qp.b[k * nx * nu..(k + 1) * nx * nu];
-            // P A = (A' P)' and B' P, by rows of A and B: their structural zeros (the linearised
-            // dynamics are sparse) are skipped
-            self.pb.fill(0.0);
-            at_b_acc(&mut self.pb, a, pn, nx, nx, nx);
-            for i in 0..nx {
-                for j in 0..nx {
-                    self.pa[i * nx + j] = self.pb[j * nx + i];
-                }
-            }
-            self.pb[..nu * nx].fill(0.0);
-            at_b_acc(&mut self.pb[..nu * nx], b, pn, nx, nu, nx);
-            // R^ = R~ + (B' P) B, S^ = S~ + B' (P A)
-            ab_acc(&mut self.rt, &self.pb[..nu * nx], b, nu, nx, nu);
-            at_b_acc(&mut self.st, b, &self.pa, nx, nu, nx);
-            let lk = &mut self.l_mat[k * nu * nu..(k + 1) * nu * nu];
-            lk.copy_from_slice(&self.rt);
-            if !cholesky(lk, nu) {
+            let blocks = Step {
+                a: &qp.a[k * nx * nx..(k + 1) * nx * nx],
+                b: &qp.b[k * nx * nu..(k + 1) * nx * nu],
+                pn: &p_hi[..nx * nx],
+                qt: &self.qt,
+                st: &mut self.st,
+                rt: &mut self.rt,
+                lk: &mut self.l_mat[k * nu * nu..(k + 1) * nu * nu],
+                kk: &mut self.k_mat[k * nu * nx..(k + 1) * nu * nx],
+                pk: if k > 0 { Some(&mut p_lo[k * nx * nx..]) } else { None },
+                pa: &mut self.pa,
+                pb: &mut self.pb,
+            };
+            if !riccati_step(d.nx(), d.nu(), blocks) {
                 return false;
-            }
-            // K = -R^^{-1} S^, column by column
-            let kk = &mut self.k_mat[k * nu * nx..(k + 1) * nu * nx];
-            for j in 0..nx {
-                let mut col = [0.0; MAX_NU];
-                for i in 0..nu {
-                    col[i] = -self.st[i * nx + j];
-                }
-                chol_solve(lk, nu, &mut col[..nu]);
-                for i in 0..nu {
-                    kk[i * nx + j] = col[i];
-                }
-            }
-            if k == 0 {
-                break;
-            }
-            // P_k = Q~ + A' P A + S^' K, symmetrised
-            let pk = &mut p_lo[k * nx * nx..];
-            pk.copy_from_slice(&self.qt);
-            at_b_acc(pk, a, &self.pa, nx, nx, nx);
-            at_b_acc(pk, &self.st, kk, nu, nx, nx);
-            for i in 0..nx {
-                for j in 0..i {
-                    let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
-                    pk[i * nx + j] = m;
-                    pk[j * nx + i] = m;
-                }
             }
         }
         true
@@ -801,6 +768,73 @@ trait StageDims: Copy {
     fn nu(self) -> usize;
 }
 
+/// The blocks of one backward step at stage `k`: `A_k`, `B_k`, `P_{k+1}`, the barrier-augmented
+/// `Q~_k` and (overwritten with `S^_k`, `R^_k`) `S~_k`, `R~_k`; outputs the Cholesky factor of
+/// `R^_k`, `K_k` and (for `k > 0`) `P_k`; `pa`, `pb` are scratch.
+struct Step<'a> {
+    a: &'a [f64],
+    b: &'a [f64],
+    pn: &'a [f64],
+    qt: &'a [f64],
+    st: &'a mut [f64],
+    rt: &'a mut [f64],
+    lk: &'a mut [f64],
+    kk: &'a mut [f64],
+    pk: Option<&'a mut [f64]>,
+    pa: &'a mut [f64],
+    pb: &'a mut [f64],
+}
+
+/// One backward step of the recursion (see the module docs); `false` if `R^_k` is not positive
+/// definite.
+#[inline(always)]
+fn riccati_step(nx: usize, nu: usize, s: Step<'_>) -> bool {
+    let Step { a, b, pn, qt, st, rt, lk, kk, pk, pa, pb } = s;
+    // P A = (A' P)' and B' P, by rows of A and B: their structural zeros (the linearised
+    // dynamics are sparse) are skipped
+    pb.fill(0.0);
+    at_b_acc(pb, a, pn, nx, nx, nx);
+    for i in 0..nx {
+        for j in 0..nx {
+            pa[i * nx + j] = pb[j * nx + i];
+        }
+    }
+    pb[..nu * nx].fill(0.0);
+    at_b_acc(&mut pb[..nu * nx], b, pn, nx, nu, nx);
+    // R^ = R~ + (B' P) B, S^ = S~ + B' (P A)
+    ab_acc(rt, &pb[..nu * nx], b, nu, nx, nu);
+    at_b_acc(st, b, pa, nx, nu, nx);
+    lk.copy_from_slice(rt);
+    if !cholesky(lk, nu) {
+        return false;
+    }
+    // K = -R^^{-1} S^, column by column
+    for j in 0..nx {
+        let mut col = [0.0; MAX_NU];
+        for i in 0..nu {
+            col[i] = -st[i * nx + j];
+        }
+        chol_solve(lk, nu, &mut col[..nu]);
+        for i in 0..nu {
+            kk[i * nx + j] = col[i];
+        }
+    }
+    // P_k = Q~ + A' P A + S^' K, symmetrised
+    if let Some(pk) = pk {
+        pk.copy_from_slice(qt);
+        at_b_acc(pk, a, pa, nx, nx, nx);
+        at_b_acc(pk, st, kk, nu, nx, nx);
+        for i in 0..nx {
+            for j in 0..i {
+                let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
+                pk[i * nx + j] = m;
+                pk[j * nx + i] = m;
+            }
+        }
+    }
+    true
+}
+
 #[derive(Clone, Copy)]
 struct Fixed<const NX: usize, const NU: usize>;
 
@@ -977,5 +1011,62 @@ fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
             v -= l[p * n + i] * b[p];
         }
         b[i] = v / l[i * n + i];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The code compiled for the compile-time sizes (8, 2) and for run-time sizes gives the same
+    /// bits.
+    #[test]
+    fn fixed_and_dynamic_paths_agree_bit_for_bit() {
+        let dims = Dims { n: 6, nx: 8, nu: 2, ng: 1 };
+        let mut rng = crate::rng::Rng::new(11);
+        let mut qp = OcpQp::new(dims);
+        for (i, v) in qp.a.iter_mut().enumerate() {
+            // sparse like the NMPC's: some structural zeros
+            *v = if i % 3 == 0 { 0.0 } else { 0.3 * rng.normal() } + if i % 9 == 0 { 1.0 } else { 0.0 };
+        }
+        for v in qp.b.iter_mut() {
+            *v = rng.normal();
+        }
+        for k in 0..=dims.n {
+            for i in 0..8 {
+                qp.q_mat[k * 64 + i * 9] = 1.0 + rng.uniform();
+                qp.q[k * 8 + i] = rng.normal();
+            }
+        }
+        for k in 0..dims.n {
+            for i in 0..2 {
+                qp.r_mat[k * 4 + i * 3] = 0.5;
+                qp.u_lb[k * 2 + i] = -0.3;
+                qp.u_ub[k * 2 + i] = 0.3;
+            }
+            qp.cg[k * 8 + 7] = -1.0;
+            qp.dg[k * 2 + 1] = 1.0;
+            qp.g_lb[k] = -0.1;
+            qp.g_ub[k] = 0.1;
+        }
+        let set = RiccatiSettings::default();
+        let run = |fixed: bool| {
+            let mut ws = Workspace::new(dims);
+            let (mut sol, mut info) = (QpSolution::new(dims), RiccatiInfo::default());
+            let st = if fixed {
+                ws.solve_with(Fixed::<8, 2>, &set, &qp, &mut sol, &mut info)
+            } else {
+                ws.solve_with(Dynamic { nx: 8, nu: 2 }, &set, &qp, &mut sol, &mut info)
+            };
+            (st, sol)
+        };
+        let (sa, a) = run(true);
+        let (sb, b) = run(false);
+        assert_eq!(sa, QpStatus::Solved);
+        assert_eq!(sa, sb);
+        let bits =
+            |s: &QpSolution| s.x.iter().chain(&s.u).chain(&s.pi).map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.iterations, b.iterations);
     }
 }
