@@ -10,7 +10,7 @@
 
 use crate::mpc::NmpcSolver;
 use crate::ocp::{Ocp, StageEval, StageHessEval};
-use crate::sqp::{Params, SolveInfo, SolveStatus, TimeSplit};
+use crate::sqp::{Params, SolveInfo, SolveStatus};
 use crate::vehicle::{NU, NX};
 use std::collections::HashMap;
 use std::ffi::{c_char, c_int, c_void, CString};
@@ -395,21 +395,8 @@ impl NmpcSolver for Ipopt {
     fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
         let start = Instant::now();
         let h = ocp.horizon();
-        let mut info = SolveInfo {
-            status: SolveStatus::Solved,
-            iterations: 0,
-            qp_iterations: 0,
-            qp_status: crate::qp::QpStatus::Solved,
-            kkt: f64::NAN,
-            objective: f64::NAN,
-            time: TimeSplit::default(),
-            exact_hessian_iterations: 0,
-            second_order_corrections: 0,
-        };
-        let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
-            && p.reference.len() >= h
-            && p.reference[..h].iter().all(|r| r[0].is_finite() && r[1].is_finite());
-        if !finite {
+        let mut info = SolveInfo { kkt: f64::NAN, ..SolveInfo::start() };
+        if !p.is_valid(h) {
             info.status = SolveStatus::InvalidInput;
             return info;
         }

@@ -161,6 +161,23 @@ pub struct SolveInfo {
     pub second_order_corrections: usize,
 }
 
+impl SolveInfo {
+    /// A solve that has not iterated yet (status `solved` until it says otherwise).
+    pub fn start() -> Self {
+        SolveInfo {
+            status: SolveStatus::Solved,
+            iterations: 0,
+            qp_iterations: 0,
+            qp_status: QpStatus::Solved,
+            kkt: f64::INFINITY,
+            objective: f64::NAN,
+            time: TimeSplit::default(),
+            exact_hessian_iterations: 0,
+            second_order_corrections: 0,
+        }
+    }
+}
+
 /// The parameters of one solve.
 #[derive(Clone, Debug)]
 pub struct Params<'a> {
@@ -170,6 +187,15 @@ pub struct Params<'a> {
     pub reference: &'a [[f64; 2]],
     /// Model parameters (regime scales or weights).
     pub model: &'a [f64],
+}
+
+impl Params<'_> {
+    /// Whether every parameter is finite and the reference covers the horizon `h`.
+    pub fn is_valid(&self, h: usize) -> bool {
+        self.x0.iter().chain(self.u_prev).chain(self.model).all(|v| v.is_finite())
+            && self.reference.len() >= h
+            && self.reference[..h].iter().all(|r| r[0].is_finite() && r[1].is_finite())
+    }
 }
 
 /// The native SQP/RTI solver: workspace allocated once per OCP.
@@ -351,21 +377,8 @@ impl<Q: QpSolver> Sqp<Q> {
         let start = Instant::now();
         let h = ocp.horizon();
         let mut t = TimeSplit::default();
-        let mut info = SolveInfo {
-            status: SolveStatus::Solved,
-            iterations: 0,
-            qp_iterations: 0,
-            qp_status: QpStatus::Solved,
-            kkt: f64::INFINITY,
-            objective: f64::NAN,
-            time: t,
-            exact_hessian_iterations: 0,
-            second_order_corrections: 0,
-        };
-        let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite())
-            && p.reference.len() >= h
-            && p.reference[..h].iter().all(|r| r[0].is_finite() && r[1].is_finite());
-        if !finite {
+        let mut info = SolveInfo::start();
+        if !p.is_valid(h) {
             info.status = SolveStatus::InvalidInput;
             info.time.total_s = start.elapsed().as_secs_f64();
             return info;
@@ -631,15 +644,7 @@ impl<Q: QpSolver> Sqp<Q> {
                     self.xt[(k + 1) * NX + i] = xi + alpha * (self.sol.x[(k + 1) * NXA + i] - xi);
                 }
             }
-            self.eval.load(&self.xt, &self.ut, p.model, h);
-            self.eval.eval_value(ocp);
-            let mut c1 = 0.0;
-            for k in 0..h {
-                for i in 0..NX {
-                    c1 += (self.eval.value(i, k) - self.xt[(k + 1) * NX + i]).abs();
-                }
-            }
-            let phi = ocp.cost(&self.xt, &self.ut, p.u_prev, p.reference) + self.mu * c1;
+            let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.ut);
             // (a relative 1e-12 allowance for rounding once the merit has converged)
             let noise = 1e-12 * (1.0 + phi0.abs());
             if (phi.is_finite() && phi <= phi_ref + 1e-4 * alpha * dphi + noise)
@@ -688,15 +693,7 @@ impl<Q: QpSolver> Sqp<Q> {
             self.xt[(k + 1) * NX..(k + 2) * NX]
                 .copy_from_slice(&self.sol_soc.x[(k + 1) * NXA..(k + 1) * NXA + NX]);
         }
-        self.eval.load(&self.xt, &self.sol_soc.u, p.model, h);
-        self.eval.eval_value(ocp);
-        let mut c1 = 0.0;
-        for k in 0..h {
-            for i in 0..NX {
-                c1 += (self.eval.value(i, k) - self.xt[(k + 1) * NX + i]).abs();
-            }
-        }
-        let phi = ocp.cost(&self.xt, &self.sol_soc.u, p.u_prev, p.reference) + self.mu * c1;
+        let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.sol_soc.u);
         if phi.is_finite() && phi <= accept {
             std::mem::swap(&mut self.sol, &mut self.sol_soc);
             self.soc_accepted += 1;
@@ -705,6 +702,21 @@ impl<Q: QpSolver> Sqp<Q> {
             false
         }
     }
+}
+
+/// The l1 merit `J(x, u) + mu |F(x_k, u_k) - x_{k+1}|_1` of a trial point (its defects stay in
+/// `eval`'s values).
+fn merit(eval: &mut StageEval, ocp: &Ocp, p: &Params<'_>, mu: f64, x: &[f64], u: &[f64]) -> f64 {
+    let h = ocp.horizon();
+    eval.load(x, u, p.model, h);
+    eval.eval_value(ocp);
+    let mut c1 = 0.0;
+    for k in 0..h {
+        for i in 0..NX {
+            c1 += (eval.value(i, k) - x[(k + 1) * NX + i]).abs();
+        }
+    }
+    ocp.cost(x, u, p.u_prev, p.reference) + mu * c1
 }
 
 #[cfg(test)]

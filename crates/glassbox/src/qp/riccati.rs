@@ -705,14 +705,13 @@ impl Workspace {
             }
             self.direction(qp, d);
             let alpha_aff = self.max_step();
-            let mut sigma = 0.0;
             if m > 0 {
                 let mut mu_aff = 0.0;
                 for r in 0..m {
                     mu_aff += (self.s[r] + alpha_aff * self.ds[r]) * (self.lam[r] + alpha_aff * self.dl[r]);
                 }
                 mu_aff /= m as f64;
-                sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
+                let sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
                 // centring target, kept above a tenth of the tolerance: beyond it the barrier
                 // weights lambda / s only lose conditioning
                 let target = (sigma * mu).max(0.1 * settings.tol_comp);
@@ -724,7 +723,6 @@ impl Workspace {
             }
             let alpha = (settings.tau * self.max_step()).min(1.0);
             let alpha = if m == 0 { 1.0 } else { alpha };
-            let _ = sigma;
             for i in 0..(n + 1) * nx {
                 self.x[i] += alpha * self.dx[i];
             }

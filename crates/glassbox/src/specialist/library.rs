@@ -40,13 +40,9 @@ pub fn probe_states(bx: &OperatingBox, n: usize, seed: u64) -> Vec<[f64; NZ]> {
 
 /// Standard deviations of the nominal model's outputs over `probe` (the residual scales).
 pub fn output_scales(car: &CarParams, probe: &[[f64; NZ]]) -> [f64; NV] {
-    let n = probe.len().max(1) as f64;
     let ys: Vec<[f64; NV]> = probe.iter().map(|z| vehicle::accelerations(car, &Regime::NOMINAL, z)).collect();
-    std::array::from_fn(|d| {
-        let m = ys.iter().map(|y| y[d]).sum::<f64>() / n;
-        let v = ys.iter().map(|y| (y[d] - m).powi(2)).sum::<f64>() / n;
-        v.sqrt().max(1e-12)
-    })
+    let std = super::Normalization::of(&ys).std;
+    std::array::from_fn(|d| std[d])
 }
 
 /// The best simplex blend of `library` (vector fields on the probe states, scaled) for `target`:

@@ -43,6 +43,17 @@ pub struct Normalization {
 }
 
 impl Normalization {
+    /// Means and (population) standard deviations of `rows`, each standard deviation at least
+    /// 1e-12.
+    pub fn of<const N: usize>(rows: &[[f64; N]]) -> Self {
+        let n = rows.len().max(1) as f64;
+        let mean: Vec<f64> = (0..N).map(|i| rows.iter().map(|r| r[i]).sum::<f64>() / n).collect();
+        let std = (0..N)
+            .map(|i| (rows.iter().map(|r| (r[i] - mean[i]).powi(2)).sum::<f64>() / n).sqrt().max(1e-12))
+            .collect();
+        Normalization { mean, std }
+    }
+
     /// The identity (`mean = 0`, `std = 1`).
     pub fn identity(n: usize) -> Self {
         Normalization { mean: vec![0.0; n], std: vec![1.0; n] }

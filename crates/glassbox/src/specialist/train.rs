@@ -305,15 +305,6 @@ impl Problem<'_> {
     }
 }
 
-fn stats<const N: usize>(rows: &[[f64; N]]) -> Normalization {
-    let n = rows.len().max(1) as f64;
-    let mean: Vec<f64> = (0..N).map(|i| rows.iter().map(|r| r[i]).sum::<f64>() / n).collect();
-    let std = (0..N)
-        .map(|i| (rows.iter().map(|r| (r[i] - mean[i]).powi(2)).sum::<f64>() / n).sqrt().max(1e-12))
-        .collect();
-    Normalization { mean, std }
-}
-
 fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalization) -> Mlp {
     let layers = shape
         .layers()
@@ -338,8 +329,8 @@ pub fn train(
     if train.is_empty() || validation.is_empty() {
         return Err(crate::Error::Value("train: the training and validation sets must not be empty".into()));
     }
-    let input = stats(&train.z);
-    let output = stats(&train.y);
+    let input = Normalization::of(&train.z);
+    let output = Normalization::of(&train.y);
     let mut sizes = vec![NZ];
     sizes.extend(&s.hidden);
     sizes.push(NV);
