@@ -8,6 +8,7 @@ use glassbox::specialist::store::{self, LibraryEntry, LibraryManifest, Manifest}
 use glassbox::specialist::train::{self, Progress, Protocol, TrainSettings};
 use glassbox::specialist::{library, Mlp};
 use glassbox::vehicle::{CarParams, Regime};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -29,6 +30,31 @@ pub struct TrainArgs {
     /// Small data and network: seconds (for tests).
     #[arg(long)]
     pub quick: bool,
+    /// Override the Adam epoch limit.
+    #[arg(long)]
+    pub max_epochs: Option<usize>,
+    /// Override the L-BFGS iteration limit.
+    #[arg(long)]
+    pub lbfgs_iterations: Option<usize>,
+    /// Override the L-BFGS memory (curvature pairs).
+    #[arg(long)]
+    pub lbfgs_memory: Option<usize>,
+    /// Gauss-Newton (Levenberg-Marquardt, CG) steps after L-BFGS.
+    #[arg(long)]
+    pub gn_iterations: Option<usize>,
+    /// CG iterations per Gauss-Newton step.
+    #[arg(long)]
+    pub gn_cg: Option<usize>,
+    /// Data rows of the Gauss-Newton curvature batch.
+    #[arg(long)]
+    pub gn_rows: Option<usize>,
+    /// Start from this specialist's weights (an Adam-only training of the same regime and
+    /// settings) and skip the Adam phase.
+    #[arg(long)]
+    pub from: Option<PathBuf>,
+    /// Write the training curve as CSV (`phase,step,loss,seconds`).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -58,19 +84,73 @@ fn train_one(
     dir: &Path,
     label: &str,
     command: &str,
+    (log, start): (Option<&Path>, Option<&Path>),
 ) -> Result<(Manifest, Mlp), String> {
+    let warm = match start {
+        Some(dir) => {
+            let (m, mlp) = store::load(dir).map_err(|e| e.to_string())?;
+            let same = m.car == car.name
+                && m.regime == *regime
+                && m.data == *ds
+                && m.training.protocol == Protocol::Adam
+                && m.training.same_adam_phase(ts);
+            if !same {
+                return Err(format!(
+                    "{}: not an Adam-only training of this car, regime, data and settings; it cannot \
+                     start this one",
+                    dir.display()
+                ));
+            }
+            Some((mlp, m.report))
+        }
+        None => None,
+    };
     let bx = OperatingBox::for_car(car);
     let split = data::generate(car, regime, &bx, ds);
     let bar = Bar::new(
         label,
-        ts.max_epochs + if ts.protocol == Protocol::Hybrid { ts.lbfgs_iterations } else { 0 },
+        ts.max_epochs
+            + if ts.protocol == Protocol::Hybrid {
+                ts.lbfgs_iterations + ts.gauss_newton.iterations
+            } else {
+                0
+            },
     );
-    let (mlp, report) = train::train(&split.train, &split.validation, ts, |p| match p {
-        Progress::Adam { epoch, val_loss, .. } => {
-            bar.set_with(epoch, &format!("adam {epoch} val {val_loss:.2e}"))
+    let start = std::time::Instant::now();
+    // the curve is written as it goes, so a long run can be watched
+    let mut curve = match log {
+        Some(path) => {
+            let mut f = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            writeln!(f, "phase,step,loss,seconds").map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(f)
         }
-        Progress::Lbfgs { iteration, loss, .. } => {
-            bar.set_with(ts.max_epochs + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
+        None => None,
+    };
+    let mut log_line = |line: String| {
+        if let Some(f) = curve.as_mut() {
+            // a full disk mid-run loses only the curve, never the model
+            let _ = writeln!(f, "{line}");
+        }
+    };
+    let warm = warm.as_ref().map(|(m, r)| (m, r));
+    let (mlp, report) = train::train_from(&split.train, &split.validation, ts, warm, |p| {
+        let t = start.elapsed().as_secs_f64();
+        match p {
+            Progress::Adam { epoch, val_loss, .. } => {
+                log_line(format!("adam_val,{epoch},{val_loss:e},{t:.3}"));
+                bar.set_with(epoch, &format!("adam {epoch} val {val_loss:.2e}"))
+            }
+            Progress::Lbfgs { iteration, loss, .. } => {
+                log_line(format!("lbfgs_train,{iteration},{loss:e},{t:.3}"));
+                bar.set_with(ts.max_epochs + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
+            }
+            Progress::GaussNewton { iteration, loss, .. } => {
+                log_line(format!("gauss_newton_train,{iteration},{loss:e},{t:.3}"));
+                bar.set_with(
+                    ts.max_epochs + ts.lbfgs_iterations + iteration,
+                    &format!("gauss-newton {iteration} loss {loss:.2e}"),
+                )
+            }
         }
     })
     .map_err(|e| e.to_string())?;
@@ -102,8 +182,23 @@ fn command_line() -> String {
 pub fn run_train(a: TrainArgs) -> CmdResult {
     let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
-    let (ds, ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
-    let (m, _) = train_one(&car, &regime, (&ds, &ts), &a.out, "training", &command_line())?;
+    let (ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
+    ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
+    ts.lbfgs_iterations = a.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
+    ts.lbfgs_memory = a.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
+    let gn = &mut ts.gauss_newton;
+    gn.iterations = a.gn_iterations.unwrap_or(gn.iterations);
+    gn.cg_iterations = a.gn_cg.unwrap_or(gn.cg_iterations);
+    gn.curvature_rows = a.gn_rows.unwrap_or(gn.curvature_rows);
+    let (m, _) = train_one(
+        &car,
+        &regime,
+        (&ds, &ts),
+        &a.out,
+        "training",
+        &command_line(),
+        (a.log.as_deref(), a.from.as_deref()),
+    )?;
     if a.json {
         print_json(&m.report)
     } else {
@@ -154,6 +249,7 @@ pub fn run_build(
                 &dir,
                 &format!("{name} mu={} mass={} drag={}", regime.mu, regime.mass, regime.drag),
                 &command,
+                (None, None),
             )?,
         };
         entries.push(LibraryEntry {

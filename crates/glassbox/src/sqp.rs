@@ -513,6 +513,8 @@ impl<Q: QpSolver> Sqp<Q> {
     /// the linear terms of the proximal weight, `-2 prox zbar`.
     fn fill_dynamics(&mut self, ocp: &Ocp, reference: &[[f64; 2]], h: usize, prox: f64) {
         let s = &ocp.settings;
+        // Gauss-Newton: the cost's Hessian plus the proximal term, PSD by construction
+        self.qp.hessian_psd = true;
         self.qp.q_mat.fill(0.0);
         self.qp.s_mat.fill(0.0);
         self.qp.r_mat.fill(0.0);
@@ -565,6 +567,7 @@ impl<Q: QpSolver> Sqp<Q> {
     /// Hessians, with the linear terms that centre it at the iterate: the QP is written in the
     /// variables, so `1/2 (z - zbar)' H (z - zbar)` adds `-H zbar` to the gradient.
     fn add_curvature(&mut self, h: usize) {
+        self.qp.hessian_psd = false;
         let e = &self.hess;
         for k in 0..h {
             let xk = &self.x[k * NX..(k + 1) * NX];

@@ -61,6 +61,10 @@ pub struct OcpQp {
     pub dg: Vec<f64>,
     pub g_lb: Vec<f64>,
     pub g_ub: Vec<f64>,
+    /// The caller guarantees every stage Hessian `[Q_k S_k'; S_k R_k]` is positive semidefinite
+    /// (a Gauss-Newton Hessian): a backend may then skip its convexity check. `false` (check)
+    /// unless set.
+    pub hessian_psd: bool,
 }
 
 impl OcpQp {
@@ -87,6 +91,7 @@ impl OcpQp {
             dg: vec![0.0; n * ng * nu],
             g_lb: vec![-inf; n * ng],
             g_ub: vec![inf; n * ng],
+            hessian_psd: false,
         }
     }
 

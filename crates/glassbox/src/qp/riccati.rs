@@ -46,7 +46,8 @@ pub struct RiccatiSettings {
     pub warm_start: bool,
     /// Before iterating, check that the QP is strictly convex on the dynamics (the recursion
     /// succeeds without barrier terms) and report [`QpStatus::NonConvex`] otherwise, instead of
-    /// converging to a saddle point. Costs one factorisation.
+    /// converging to a saddle point. Costs one factorisation; skipped for QPs marked
+    /// [`OcpQp::hessian_psd`].
     pub check_convexity: bool,
 }
 
@@ -663,8 +664,9 @@ impl Workspace {
         let g_scale = 1.0 + inf_norm(&qp.q).max(inf_norm(&qp.r));
         let e_scale = 1.0 + inf_norm(&qp.c).max(inf_norm(&qp.x0));
         let h_scale = 1.0 + self.rows.iter().fold(0.0f64, |m, r| m.max(r.h.abs()));
-        // convex on the dynamics? (the Riccati recursion without barrier terms)
-        if settings.check_convexity && !self.factorize(qp, d, false) {
+        // convex on the dynamics? (the Riccati recursion without barrier terms; a PSD Hessian
+        // with a positive definite barrier-augmented R^ needs no check)
+        if settings.check_convexity && !qp.hessian_psd && !self.factorize(qp, d, false) {
             self.have_previous = false;
             return QpStatus::NonConvex;
         }

@@ -9,6 +9,7 @@
 //! forward and backward passes over the flat parameter vector `theta = [W_1, b_1, W_2, ...]`.
 
 use super::data::Dataset;
+use super::gemm::gemm_acc;
 use super::mlp::{Dense, Mlp, Normalization};
 use crate::rng::Rng;
 use crate::vehicle::{NV, NZ};
@@ -38,6 +39,9 @@ pub struct TrainSettings {
     pub collocation: usize,
     pub lbfgs_iterations: usize,
     pub lbfgs_memory: usize,
+    /// A Gauss-Newton (Levenberg-Marquardt, CG) phase after L-BFGS (protocol `hybrid`).
+    #[serde(default)]
+    pub gauss_newton: GaussNewtonSettings,
     pub seed: u64,
 }
 
@@ -54,6 +58,7 @@ impl Default for TrainSettings {
             collocation: 256,
             lbfgs_iterations: 3000,
             lbfgs_memory: 20,
+            gauss_newton: GaussNewtonSettings::default(),
             seed: 1,
         }
     }
@@ -70,6 +75,14 @@ impl TrainSettings {
             collocation: 64,
             ..Self::default()
         }
+    }
+
+    /// Whether `other` runs the same Adam phase (so its Adam result can start this training).
+    pub fn same_adam_phase(&self, other: &TrainSettings) -> bool {
+        (&self.hidden, self.lr, self.batch, self.max_epochs, self.patience)
+            == (&other.hidden, other.lr, other.batch, other.max_epochs, other.patience)
+            && (self.phy_weight, self.collocation, self.seed)
+                == (other.phy_weight, other.collocation, other.seed)
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
@@ -92,6 +105,7 @@ impl TrainSettings {
 pub enum Progress {
     Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
     Lbfgs { iteration: usize, max_iterations: usize, loss: f64 },
+    GaussNewton { iteration: usize, max_iterations: usize, loss: f64 },
 }
 
 /// What a training run did.
@@ -101,6 +115,8 @@ pub struct TrainReport {
     pub adam_epochs: usize,
     pub adam_best_val_loss: f64,
     pub lbfgs_iterations: usize,
+    #[serde(default)]
+    pub gauss_newton_iterations: usize,
     pub final_train_loss: f64,
     /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
     pub val_rmse_normalized: f64,
@@ -149,8 +165,7 @@ fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut
     for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
         let (w, b) =
             (&theta[off..off + n_in * n_out], &theta[off + n_in * n_out..off + n_in * n_out + n_out]);
-        // W' (n_in x n_out): each row of the output is b + sum_i h_i W'[i, :], contiguous over the
-        // outputs (the same summation order per output as a dot product from b)
+        // a = b + h W' row by row, W' (n_in x n_out) so the product runs along the outputs
         wt.clear();
         wt.resize(n_in * n_out, 0.0);
         for j in 0..n_out {
@@ -158,20 +173,13 @@ fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut
                 wt[i * n_out + j] = w[j * n_in + i];
             }
         }
-        let h = &acts[l];
-        let mut a = vec![0.0; rows * n_out];
-        for r in 0..rows {
-            let hr = &h[r * n_in..(r + 1) * n_in];
-            let ar = &mut a[r * n_out..(r + 1) * n_out];
-            ar.copy_from_slice(b);
-            for (i, hi) in hr.iter().enumerate() {
-                for (aj, wij) in ar.iter_mut().zip(&wt[i * n_out..(i + 1) * n_out]) {
-                    *aj += wij * hi;
-                }
-            }
-            if l + 1 < n_layers {
-                ar.iter_mut().for_each(|v| *v = sx::fastmath::tanh(*v));
-            }
+        let mut a = Vec::with_capacity(rows * n_out);
+        for _ in 0..rows {
+            a.extend_from_slice(b);
+        }
+        gemm_acc(rows, n_out, n_in, &acts[l], n_in, 1, &wt, &mut a);
+        if l + 1 < n_layers {
+            a.iter_mut().for_each(|v| *v = sx::fastmath::tanh(*v));
         }
         acts.push(a);
     }
@@ -187,17 +195,11 @@ fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, d
         let h = &acts[l];
         let w = &theta[off..off + n_in * n_out];
         {
+            // dW += delta' h, db += sum of the rows of delta
             let (gw, gb) = grad[off..off + n_in * n_out + n_out].split_at_mut(n_in * n_out);
-            for r in 0..rows {
-                let hr = &h[r * n_in..(r + 1) * n_in];
-                let dr = &delta[r * n_out..(r + 1) * n_out];
-                for j in 0..n_out {
-                    let d = dr[j];
-                    gb[j] += d;
-                    for (g, x) in gw[j * n_in..(j + 1) * n_in].iter_mut().zip(hr) {
-                        *g += d * x;
-                    }
-                }
+            gemm_acc(n_out, n_in, rows, &delta, 1, n_out, h, gw);
+            for dr in delta.chunks_exact(n_out) {
+                gb.iter_mut().zip(dr).for_each(|(g, d)| *g += d);
             }
         }
         if l == 0 {
@@ -205,22 +207,54 @@ fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, d
         }
         // back through W and the previous layer's tanh
         let mut prev = vec![0.0; rows * n_in];
-        for r in 0..rows {
-            let dr = &delta[r * n_out..(r + 1) * n_out];
-            let pr = &mut prev[r * n_in..(r + 1) * n_in];
-            for j in 0..n_out {
-                let d = dr[j];
-                for (p, wji) in pr.iter_mut().zip(&w[j * n_in..(j + 1) * n_in]) {
-                    *p += d * wji;
-                }
-            }
-            let hr = &h[r * n_in..(r + 1) * n_in];
-            for (p, a) in pr.iter_mut().zip(hr) {
-                *p *= 1.0 - a * a;
-            }
+        gemm_acc(rows, n_in, n_out, &delta, n_out, 1, w, &mut prev);
+        for (p, a) in prev.iter_mut().zip(h) {
+            *p *= 1.0 - a * a;
         }
         delta = prev;
     }
+}
+
+/// The outputs' directional derivative `dy = J(theta) v` for the batch of the last
+/// [`forward`] (`acts`): forward-mode through the layers, `da_l = db_l + h_{l-1} dW_l' + dh_{l-1}
+/// W_l'`, `dh_l = (1 - h_l^2) da_l`.
+fn jvp(shape: &Shape, theta: &[f64], v: &[f64], acts: &[Vec<f64>], rows: usize) -> Vec<f64> {
+    crate::simd::with_avx2(|| jvp_impl(shape, theta, v, acts, rows))
+}
+
+#[inline(always)]
+fn jvp_impl(shape: &Shape, theta: &[f64], v: &[f64], acts: &[Vec<f64>], rows: usize) -> Vec<f64> {
+    let n_layers = shape.sizes.len() - 1;
+    let transpose = |m: &[f64], n_in: usize, n_out: usize| {
+        let mut t = vec![0.0; n_in * n_out];
+        for j in 0..n_out {
+            for i in 0..n_in {
+                t[i * n_out + j] = m[j * n_in + i];
+            }
+        }
+        t
+    };
+    let mut dh = Vec::new();
+    for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
+        let nw = n_in * n_out;
+        let (wt, vwt) =
+            (transpose(&theta[off..off + nw], n_in, n_out), transpose(&v[off..off + nw], n_in, n_out));
+        let mut da = Vec::with_capacity(rows * n_out);
+        for _ in 0..rows {
+            da.extend_from_slice(&v[off + nw..off + nw + n_out]);
+        }
+        gemm_acc(rows, n_out, n_in, &acts[l], n_in, 1, &vwt, &mut da);
+        if l > 0 {
+            gemm_acc(rows, n_out, n_in, &dh, n_in, 1, &wt, &mut da);
+        }
+        if l + 1 < n_layers {
+            for (d, h) in da.iter_mut().zip(&acts[l + 1]) {
+                *d *= 1.0 - h * h;
+            }
+        }
+        dh = da;
+    }
+    dh
 }
 
 /// The training problem: normalised data, collocation states, the loss and its gradient.
@@ -236,6 +270,9 @@ struct Problem<'a> {
 
 const MIRROR_OUT: [f64; NV] = [1.0, -1.0, -1.0];
 
+/// Rows per forward/backward block of a full-batch pass.
+const ROW_BLOCK: usize = 512;
+
 fn normalize_rows(z: &[[f64; NZ]], n: &Normalization) -> Vec<f64> {
     z.iter().flat_map(|r| (0..NZ).map(move |i| (r[i] - n.mean[i]) / n.std[i])).collect()
 }
@@ -249,20 +286,24 @@ impl Problem<'_> {
     /// `grad`, which is zeroed first).
     fn loss_grad(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize, grad: &mut [f64]) -> f64 {
         grad.fill(0.0);
-        let mut acts = Vec::new();
-        forward(&self.shape, theta, x, rows, &mut acts);
-        let y = acts.last().expect("output layer");
         let scale = 1.0 / (rows * NV) as f64;
         let mut loss = 0.0;
-        let dy: Vec<f64> = y
-            .iter()
-            .zip(t)
-            .map(|(a, b)| {
-                loss += (a - b) * (a - b) * scale;
-                2.0 * (a - b) * scale
-            })
-            .collect();
-        backward(&self.shape, theta, &acts, rows, &dy, grad);
+        let mut acts = Vec::new();
+        // blocks of rows whose activations stay in cache (a full batch is ~10 MB of them)
+        for r0 in (0..rows).step_by(ROW_BLOCK) {
+            let nr = ROW_BLOCK.min(rows - r0);
+            forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
+            let y = acts.last().expect("output layer");
+            let dy: Vec<f64> = y
+                .iter()
+                .zip(&t[r0 * NV..(r0 + nr) * NV])
+                .map(|(a, b)| {
+                    loss += (a - b) * (a - b) * scale;
+                    2.0 * (a - b) * scale
+                })
+                .collect();
+            backward(&self.shape, theta, &acts, nr, &dy, grad);
+        }
         if self.phy_weight > 0.0 && self.colloc_rows > 0 {
             loss += self.phy_weight * self.physics(theta, grad);
         }
@@ -296,6 +337,53 @@ impl Problem<'_> {
         loss
     }
 
+    /// The Gauss-Newton matrix of the loss on a batch of data rows and the collocation states,
+    /// linearised at `theta`: the activations it multiplies with, kept for the CG iterations.
+    fn curvature(&self, theta: &[f64], x: &[f64], rows: usize) -> Curvature {
+        let mut data = Vec::new();
+        for r0 in (0..rows).step_by(ROW_BLOCK) {
+            let nr = ROW_BLOCK.min(rows - r0);
+            let mut acts = Vec::new();
+            forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
+            data.push((nr, acts));
+        }
+        let (mut mirror, mut direct) = (Vec::new(), Vec::new());
+        if self.phy_weight > 0.0 && self.colloc_rows > 0 {
+            forward(&self.shape, theta, &self.colloc_mirror, self.colloc_rows, &mut mirror);
+            forward(&self.shape, theta, &self.colloc, self.colloc_rows, &mut direct);
+        }
+        Curvature { data, data_rows: rows, mirror, direct }
+    }
+
+    /// `out = G v`, `G = 2/(rows 3) J' J + lambda 2/(c 3) J_phy' J_phy` (the data part on the
+    /// curvature batch: an estimate of the full-data one).
+    fn gauss_newton_product(&self, theta: &[f64], c: &Curvature, v: &[f64], out: &mut [f64]) {
+        out.fill(0.0);
+        let scale = 2.0 / (c.data_rows * NV) as f64;
+        for (nr, acts) in &c.data {
+            let mut dy = jvp(&self.shape, theta, v, acts, *nr);
+            dy.iter_mut().for_each(|d| *d *= scale);
+            backward(&self.shape, theta, acts, *nr, &dy, out);
+        }
+        if !c.mirror.is_empty() {
+            let rows = self.colloc_rows;
+            let jm = jvp(&self.shape, theta, v, &c.mirror, rows);
+            let jd = jvp(&self.shape, theta, v, &c.direct, rows);
+            let scale = self.phy_weight * 2.0 / (rows * NV) as f64;
+            let (mut um, mut ud) = (vec![0.0; rows * NV], vec![0.0; rows * NV]);
+            for r in 0..rows {
+                for d in 0..NV {
+                    let i = r * NV + d;
+                    let u = scale * (jm[i] - MIRROR_OUT[d] * jd[i]);
+                    um[i] = u;
+                    ud[i] = -MIRROR_OUT[d] * u;
+                }
+            }
+            backward(&self.shape, theta, &c.mirror, rows, &um, out);
+            backward(&self.shape, theta, &c.direct, rows, &ud, out);
+        }
+    }
+
     /// Data MSE on normalised outputs (no physics, no gradient).
     fn mse(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
         let mut acts = Vec::new();
@@ -303,6 +391,14 @@ impl Problem<'_> {
         let y = acts.last().expect("output");
         y.iter().zip(t).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / (rows * NV) as f64
     }
+}
+
+/// Activations of a curvature batch (see [`Problem::curvature`]).
+struct Curvature {
+    data: Vec<(usize, Vec<Vec<f64>>)>,
+    data_rows: usize,
+    mirror: Vec<Vec<f64>>,
+    direct: Vec<Vec<f64>>,
 }
 
 fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalization) -> Mlp {
@@ -323,6 +419,19 @@ pub fn train(
     train: &Dataset,
     validation: &Dataset,
     s: &TrainSettings,
+    progress: impl FnMut(Progress),
+) -> Result<(Mlp, TrainReport), crate::Error> {
+    train_from(train, validation, s, None, progress)
+}
+
+/// [`train`], optionally from the result of an Adam phase already run (`start`: the network
+/// and report of an Adam-only training with the same data and settings, e.g. of the `adam`
+/// library): the Adam phase is then skipped, the rest is identical.
+pub fn train_from(
+    train: &Dataset,
+    validation: &Dataset,
+    s: &TrainSettings,
+    start: Option<(&Mlp, &TrainReport)>,
     mut progress: impl FnMut(Progress),
 ) -> Result<(Mlp, TrainReport), crate::Error> {
     s.validate()?;
@@ -365,7 +474,19 @@ pub fn train(
     let (mut best, mut best_val, mut since, mut step) = (theta.clone(), f64::INFINITY, 0, 0usize);
     let mut epochs = 0;
     let (mut xb, mut tb) = (Vec::with_capacity(s.batch * NZ), Vec::with_capacity(s.batch * NV));
-    for epoch in 0..s.max_epochs {
+    if let Some((mlp, report)) = start {
+        let sizes: Vec<usize> = mlp.layers.iter().map(|l| l.n_in).chain([mlp.n_out()]).collect();
+        if sizes != shape.sizes || mlp.input != input || mlp.output != output {
+            return Err(crate::Error::Value(format!(
+                "train: the starting network ({sizes:?}) does not match this data and architecture ({:?}) \
+                 or its normalisation differs",
+                shape.sizes
+            )));
+        }
+        theta = mlp.layers.iter().flat_map(|l| l.w.iter().chain(&l.b).copied()).collect();
+        (best, best_val, epochs) = (theta.clone(), report.adam_best_val_loss, report.adam_epochs);
+    }
+    for epoch in 0..if start.is_some() { 0 } else { s.max_epochs } {
         epochs = epoch + 1;
         for i in (1..n).rev() {
             order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
@@ -408,6 +529,25 @@ pub fn train(
             progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss })
         });
     }
+    let mut gauss_newton_iterations = 0;
+    if s.protocol == Protocol::Hybrid && s.gauss_newton.iterations > 0 {
+        // its own stream: the same steps whether the Adam phase ran here or was loaded
+        let mut gn_rng = Rng::new(s.seed ^ 0x6a09_e667_f3bc_c908);
+        gauss_newton_iterations = levenberg_marquardt(
+            &problem,
+            (&x, &t, n),
+            &mut theta,
+            &s.gauss_newton,
+            &mut gn_rng,
+            |it, loss| {
+                progress(Progress::GaussNewton {
+                    iteration: it,
+                    max_iterations: s.gauss_newton.iterations,
+                    loss,
+                })
+            },
+        );
+    }
     let final_train_loss = problem.loss_grad(&theta, &x, &t, n, &mut grad);
     let mlp = to_mlp(&shape, &theta, input.clone(), output.clone());
     let val_rmse_normalized = problem.mse(&theta, &xv, &tv, validation.len()).sqrt();
@@ -426,11 +566,98 @@ pub fn train(
             adam_epochs: epochs,
             adam_best_val_loss: best_val,
             lbfgs_iterations,
+            gauss_newton_iterations,
             final_train_loss,
             val_rmse_normalized,
             val_rmse_physical,
         },
     ))
+}
+
+/// Settings of the Gauss-Newton phase: Levenberg-Marquardt steps `(G + mu I) p = -g` solved by
+/// conjugate gradients ("Hessian-free": `G v` by a forward and a backward pass).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GaussNewtonSettings {
+    pub iterations: usize,
+    /// CG iterations per step.
+    pub cg_iterations: usize,
+    /// Data rows of the curvature batch (re-drawn every step); the gradient is full-batch.
+    pub curvature_rows: usize,
+}
+
+/// Levenberg-Marquardt with CG inner solves on `problem` (full-batch loss and gradient on
+/// `(x, t)`, curvature on `s.curvature_rows` rows drawn per step), from `theta` in place.
+/// Returns the steps taken.
+fn levenberg_marquardt(
+    problem: &Problem,
+    (x, t, rows): (&[f64], &[f64], usize),
+    theta: &mut [f64],
+    s: &GaussNewtonSettings,
+    rng: &mut Rng,
+    mut progress: impl FnMut(usize, f64),
+) -> usize {
+    let n = theta.len();
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
+    let mut g = vec![0.0; n];
+    let mut fx = problem.loss_grad(theta, x, t, rows, &mut g);
+    let (mut p, mut r, mut d, mut ad) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut trial, mut gt) = (vec![0.0; n], vec![0.0; n]);
+    let mut mu = 1e-3 * fx.max(1e-300);
+    let m = s.curvature_rows.clamp(1, rows);
+    let mut xs = vec![0.0; m * NZ];
+    for it in 0..s.iterations {
+        for i in 0..m {
+            let j = (rng.next_u64() % rows as u64) as usize;
+            xs[i * NZ..(i + 1) * NZ].copy_from_slice(&x[j * NZ..(j + 1) * NZ]);
+        }
+        let curvature = problem.curvature(theta, &xs, m);
+        let lin = theta.to_vec();
+        let apply = |v: &[f64], out: &mut [f64]| problem.gauss_newton_product(&lin, &curvature, v, out);
+        // CG on (G + mu I) p = -g from p = 0
+        p.fill(0.0);
+        r.iter_mut().zip(&g).for_each(|(ri, gi)| *ri = -gi);
+        d.copy_from_slice(&r);
+        let (mut rr, g_norm) = (dot(&r, &r), dot(&g, &g).sqrt());
+        for _ in 0..s.cg_iterations {
+            apply(&d, &mut ad);
+            ad.iter_mut().zip(&d).for_each(|(a, di)| *a += mu * di);
+            let dad = dot(&d, &ad);
+            if !(dad > 0.0) {
+                break;
+            }
+            let alpha = rr / dad;
+            p.iter_mut().zip(&d).for_each(|(pi, di)| *pi += alpha * di);
+            r.iter_mut().zip(&ad).for_each(|(ri, ai)| *ri -= alpha * ai);
+            let rr_new = dot(&r, &r);
+            if rr_new.sqrt() <= 1e-4 * g_norm {
+                break;
+            }
+            let beta = rr_new / rr;
+            d.iter_mut().zip(&r).for_each(|(di, ri)| *di = ri + beta * *di);
+            rr = rr_new;
+        }
+        // predicted decrease of the Gauss-Newton model, actual decrease
+        apply(&p, &mut ad);
+        let predicted = dot(&g, &p) + 0.5 * dot(&p, &ad);
+        for i in 0..n {
+            trial[i] = theta[i] + p[i];
+        }
+        let ft = problem.loss_grad(&trial, x, t, rows, &mut gt);
+        let rho = if predicted < 0.0 { (ft - fx) / predicted } else { -1.0 };
+        if ft.is_finite() && ft < fx {
+            theta.copy_from_slice(&trial);
+            g.copy_from_slice(&gt);
+            fx = ft;
+        }
+        if rho > 0.75 {
+            mu /= 3.0;
+        } else if rho < 0.25 {
+            mu *= 2.0;
+        }
+        mu = mu.clamp(1e-30, 1e30);
+        progress(it + 1, fx);
+    }
+    s.iterations
 }
 
 /// Limited-memory BFGS (two-loop recursion) with a strong-Wolfe line search (bracketing and
@@ -627,6 +854,52 @@ mod tests {
                 let tol = 1e-6 * (1.0 + fd.abs()) * (np as f64).sqrt();
                 assert!((g[k] - fd).abs() <= tol, "{sizes:?} param {k}: {} vs {fd}", g[k]);
             }
+        }
+    }
+
+    /// The Gauss-Newton product against finite differences of the outputs: `v' G v` equals
+    /// `2/(rows 3) |J v|^2 + lambda 2/(c 3) |J_phy v|^2` with `J v` by central differences, and
+    /// `G` is symmetric, over several sizes.
+    #[test]
+    fn gauss_newton_product_matches_finite_differences() {
+        let mut rng = Rng::new(11);
+        for sizes in [vec![5, 3, 3], vec![5, 8, 6, 3], vec![5, 4, 4, 4, 3]] {
+            let input =
+                Normalization { mean: vec![1.0, 0.0, 0.0, 0.4, 0.0], std: vec![0.5, 0.2, 3.0, 0.3, 0.2] };
+            let output = Normalization { mean: vec![0.3, -0.1, 2.0], std: vec![1.5, 4.0, 60.0] };
+            let p = problem_for(&input, &output, sizes.clone());
+            let np = p.shape.n_params();
+            let theta: Vec<f64> = (0..np).map(|_| 0.5 * rng.normal()).collect();
+            let rows = 5;
+            let x: Vec<f64> = (0..rows * NZ).map(|_| rng.normal()).collect();
+            let (v, w): (Vec<f64>, Vec<f64>) =
+                ((0..np).map(|_| rng.normal()).collect(), (0..np).map(|_| rng.normal()).collect());
+            let c = p.curvature(&theta, &x, rows);
+            let (mut gv, mut gw) = (vec![0.0; np], vec![0.0; np]);
+            p.gauss_newton_product(&theta, &c, &v, &mut gv);
+            p.gauss_newton_product(&theta, &c, &w, &mut gw);
+            let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+            let (wgv, vgw) = (dot(&w, &gv), dot(&v, &gw));
+            assert!((wgv - vgw).abs() <= 1e-12 * (1.0 + wgv.abs()), "{sizes:?}: not symmetric {wgv} {vgw}");
+            // J v by central differences of the outputs
+            let outputs = |th: &[f64], xs: &[f64], n: usize| {
+                let mut acts = Vec::new();
+                forward(&p.shape, th, xs, n, &mut acts);
+                acts.pop().expect("output")
+            };
+            let h = 1e-5;
+            let tp: Vec<f64> = theta.iter().zip(&v).map(|(a, b)| a + h * b).collect();
+            let tm: Vec<f64> = theta.iter().zip(&v).map(|(a, b)| a - h * b).collect();
+            let jv = |xs: &[f64], n: usize| -> Vec<f64> {
+                let (yp, ym) = (outputs(&tp, xs, n), outputs(&tm, xs, n));
+                yp.iter().zip(&ym).map(|(a, b)| (a - b) / (2.0 * h)).collect()
+            };
+            let jd = jv(&x, rows);
+            let (jm, jc) = (jv(&p.colloc_mirror, 3), jv(&p.colloc, 3));
+            let phy: f64 = (0..3 * NV).map(|i| (jm[i] - MIRROR_OUT[i % NV] * jc[i]).powi(2)).sum();
+            let want = 2.0 / (rows * NV) as f64 * dot(&jd, &jd) + p.phy_weight * 2.0 / (3 * NV) as f64 * phy;
+            let got = dot(&v, &gv);
+            assert!((got - want).abs() <= 1e-6 * (1.0 + want.abs()), "{sizes:?}: v'Gv {got} vs {want}");
         }
     }
 
