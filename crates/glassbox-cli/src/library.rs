@@ -53,6 +53,10 @@ pub enum LibraryCommand {
         /// Small data and networks (for tests).
         #[arg(long)]
         quick: bool,
+        /// An `adam` library of the same car, seed and settings: each hybrid specialist starts
+        /// from its Adam result (the same weights the Adam phase would give) and runs only L-BFGS.
+        #[arg(long)]
+        from_library: Option<PathBuf>,
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {
@@ -121,8 +125,14 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build { car, protocol, out, size, seed, quick } => {
-            return crate::train::run_build(&car, &protocol, &out, quick, seed, size)
+        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library } => {
+            return crate::train::run_build(
+                &car,
+                &protocol,
+                &out,
+                (quick, seed, size),
+                from_library.as_deref(),
+            )
         }
         LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),
     };

@@ -39,15 +39,6 @@ pub struct TrainArgs {
     /// Override the L-BFGS memory (curvature pairs).
     #[arg(long)]
     pub lbfgs_memory: Option<usize>,
-    /// Gauss-Newton (Levenberg-Marquardt, CG) steps after L-BFGS.
-    #[arg(long)]
-    pub gn_iterations: Option<usize>,
-    /// CG iterations per Gauss-Newton step.
-    #[arg(long)]
-    pub gn_cg: Option<usize>,
-    /// Data rows of the Gauss-Newton curvature batch.
-    #[arg(long)]
-    pub gn_rows: Option<usize>,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
     /// settings) and skip the Adam phase.
     #[arg(long)]
@@ -109,12 +100,7 @@ fn train_one(
     let split = data::generate(car, regime, &bx, ds);
     let bar = Bar::new(
         label,
-        ts.max_epochs
-            + if ts.protocol == Protocol::Hybrid {
-                ts.lbfgs_iterations + ts.gauss_newton.iterations
-            } else {
-                0
-            },
+        ts.max_epochs + if ts.protocol == Protocol::Hybrid { ts.lbfgs_iterations } else { 0 },
     );
     let start = std::time::Instant::now();
     // the curve is written as it goes, so a long run can be watched
@@ -143,13 +129,6 @@ fn train_one(
             Progress::Lbfgs { iteration, loss, .. } => {
                 log_line(format!("lbfgs_train,{iteration},{loss:e},{t:.3}"));
                 bar.set_with(ts.max_epochs + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
-            }
-            Progress::GaussNewton { iteration, loss, .. } => {
-                log_line(format!("gauss_newton_train,{iteration},{loss:e},{t:.3}"));
-                bar.set_with(
-                    ts.max_epochs + ts.lbfgs_iterations + iteration,
-                    &format!("gauss-newton {iteration} loss {loss:.2e}"),
-                )
             }
         }
     })
@@ -186,10 +165,6 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     ts.lbfgs_iterations = a.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
     ts.lbfgs_memory = a.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
-    let gn = &mut ts.gauss_newton;
-    gn.iterations = a.gn_iterations.unwrap_or(gn.iterations);
-    gn.cg_iterations = a.gn_cg.unwrap_or(gn.cg_iterations);
-    gn.curvature_rows = a.gn_rows.unwrap_or(gn.curvature_rows);
     let (m, _) = train_one(
         &car,
         &regime,
@@ -218,9 +193,8 @@ pub fn run_build(
     car: &str,
     protocol_name: &str,
     out: &Path,
-    quick: bool,
-    seed: u64,
-    size: usize,
+    (quick, seed, size): (bool, u64, usize),
+    from_library: Option<&Path>,
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(|e| e.to_string())?;
     let protocol = protocol(protocol_name)?;
@@ -230,6 +204,10 @@ pub fn run_build(
     let scales = library::output_scales(&car, &probe);
     let sel = library::select(&car, &library::candidate_grid(), &probe, &scales, size);
     let command = command_line();
+    if from_library.is_some() && protocol != Protocol::Hybrid {
+        return Err("--from-library: only a hybrid library starts from an adam library".into());
+    }
+    let started = std::time::Instant::now();
     let mut entries = Vec::new();
     for (i, regime) in sel.regimes.iter().enumerate() {
         let name = format!("specialist_{i}");
@@ -242,15 +220,26 @@ pub fn run_build(
                 eprintln!("{name}: already trained ({:?}), kept", regime);
                 x
             }
-            None => train_one(
-                &car,
-                regime,
-                (&ds, &ts),
-                &dir,
-                &format!("{name} mu={} mass={} drag={}", regime.mu, regime.mass, regime.drag),
-                &command,
-                (None, None),
-            )?,
+            None => {
+                let from = from_library.map(|d| d.join(&name));
+                let t0 = std::time::Instant::now();
+                let trained = train_one(
+                    &car,
+                    regime,
+                    (&ds, &ts),
+                    &dir,
+                    &format!("{name} mu={} mass={} drag={}", regime.mu, regime.mass, regime.drag),
+                    &command,
+                    (None, from.as_deref()),
+                )?;
+                eprintln!(
+                    "{name}: validation RMSE {:.3e} (normalised), trained in {:.0} s ({:.1} min so far)",
+                    trained.0.report.val_rmse_normalized,
+                    t0.elapsed().as_secs_f64(),
+                    started.elapsed().as_secs_f64() / 60.0
+                );
+                trained
+            }
         };
         entries.push(LibraryEntry {
             dir: name,

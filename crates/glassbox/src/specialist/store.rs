@@ -224,7 +224,6 @@ mod tests {
                 adam_epochs: 1,
                 adam_best_val_loss: 0.1,
                 lbfgs_iterations: 0,
-                gauss_newton_iterations: 0,
                 final_train_loss: 0.1,
                 val_rmse_normalized: 0.1,
                 val_rmse_physical: [0.1; 3],

@@ -39,9 +39,6 @@ pub struct TrainSettings {
     pub collocation: usize,
     pub lbfgs_iterations: usize,
     pub lbfgs_memory: usize,
-    /// A Gauss-Newton (Levenberg-Marquardt, CG) phase after L-BFGS (protocol `hybrid`).
-    #[serde(default)]
-    pub gauss_newton: GaussNewtonSettings,
     pub seed: u64,
 }
 
@@ -56,9 +53,8 @@ impl Default for TrainSettings {
             patience: 25,
             phy_weight: 0.1,
             collocation: 256,
-            lbfgs_iterations: 3000,
-            lbfgs_memory: 20,
-            gauss_newton: GaussNewtonSettings::default(),
+            lbfgs_iterations: 1500,
+            lbfgs_memory: 100,
             seed: 1,
         }
     }
@@ -105,7 +101,6 @@ impl TrainSettings {
 pub enum Progress {
     Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
     Lbfgs { iteration: usize, max_iterations: usize, loss: f64 },
-    GaussNewton { iteration: usize, max_iterations: usize, loss: f64 },
 }
 
 /// What a training run did.
@@ -115,8 +110,6 @@ pub struct TrainReport {
     pub adam_epochs: usize,
     pub adam_best_val_loss: f64,
     pub lbfgs_iterations: usize,
-    #[serde(default)]
-    pub gauss_newton_iterations: usize,
     pub final_train_loss: f64,
     /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
     pub val_rmse_normalized: f64,
@@ -215,48 +208,6 @@ fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, d
     }
 }
 
-/// The outputs' directional derivative `dy = J(theta) v` for the batch of the last
-/// [`forward`] (`acts`): forward-mode through the layers, `da_l = db_l + h_{l-1} dW_l' + dh_{l-1}
-/// W_l'`, `dh_l = (1 - h_l^2) da_l`.
-fn jvp(shape: &Shape, theta: &[f64], v: &[f64], acts: &[Vec<f64>], rows: usize) -> Vec<f64> {
-    crate::simd::with_avx2(|| jvp_impl(shape, theta, v, acts, rows))
-}
-
-#[inline(always)]
-fn jvp_impl(shape: &Shape, theta: &[f64], v: &[f64], acts: &[Vec<f64>], rows: usize) -> Vec<f64> {
-    let n_layers = shape.sizes.len() - 1;
-    let transpose = |m: &[f64], n_in: usize, n_out: usize| {
-        let mut t = vec![0.0; n_in * n_out];
-        for j in 0..n_out {
-            for i in 0..n_in {
-                t[i * n_out + j] = m[j * n_in + i];
-            }
-        }
-        t
-    };
-    let mut dh = Vec::new();
-    for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
-        let nw = n_in * n_out;
-        let (wt, vwt) =
-            (transpose(&theta[off..off + nw], n_in, n_out), transpose(&v[off..off + nw], n_in, n_out));
-        let mut da = Vec::with_capacity(rows * n_out);
-        for _ in 0..rows {
-            da.extend_from_slice(&v[off + nw..off + nw + n_out]);
-        }
-        gemm_acc(rows, n_out, n_in, &acts[l], n_in, 1, &vwt, &mut da);
-        if l > 0 {
-            gemm_acc(rows, n_out, n_in, &dh, n_in, 1, &wt, &mut da);
-        }
-        if l + 1 < n_layers {
-            for (d, h) in da.iter_mut().zip(&acts[l + 1]) {
-                *d *= 1.0 - h * h;
-            }
-        }
-        dh = da;
-    }
-    dh
-}
-
 /// The training problem: normalised data, collocation states, the loss and its gradient.
 struct Problem<'a> {
     shape: Shape,
@@ -337,53 +288,6 @@ impl Problem<'_> {
         loss
     }
 
-    /// The Gauss-Newton matrix of the loss on a batch of data rows and the collocation states,
-    /// linearised at `theta`: the activations it multiplies with, kept for the CG iterations.
-    fn curvature(&self, theta: &[f64], x: &[f64], rows: usize) -> Curvature {
-        let mut data = Vec::new();
-        for r0 in (0..rows).step_by(ROW_BLOCK) {
-            let nr = ROW_BLOCK.min(rows - r0);
-            let mut acts = Vec::new();
-            forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
-            data.push((nr, acts));
-        }
-        let (mut mirror, mut direct) = (Vec::new(), Vec::new());
-        if self.phy_weight > 0.0 && self.colloc_rows > 0 {
-            forward(&self.shape, theta, &self.colloc_mirror, self.colloc_rows, &mut mirror);
-            forward(&self.shape, theta, &self.colloc, self.colloc_rows, &mut direct);
-        }
-        Curvature { data, data_rows: rows, mirror, direct }
-    }
-
-    /// `out = G v`, `G = 2/(rows 3) J' J + lambda 2/(c 3) J_phy' J_phy` (the data part on the
-    /// curvature batch: an estimate of the full-data one).
-    fn gauss_newton_product(&self, theta: &[f64], c: &Curvature, v: &[f64], out: &mut [f64]) {
-        out.fill(0.0);
-        let scale = 2.0 / (c.data_rows * NV) as f64;
-        for (nr, acts) in &c.data {
-            let mut dy = jvp(&self.shape, theta, v, acts, *nr);
-            dy.iter_mut().for_each(|d| *d *= scale);
-            backward(&self.shape, theta, acts, *nr, &dy, out);
-        }
-        if !c.mirror.is_empty() {
-            let rows = self.colloc_rows;
-            let jm = jvp(&self.shape, theta, v, &c.mirror, rows);
-            let jd = jvp(&self.shape, theta, v, &c.direct, rows);
-            let scale = self.phy_weight * 2.0 / (rows * NV) as f64;
-            let (mut um, mut ud) = (vec![0.0; rows * NV], vec![0.0; rows * NV]);
-            for r in 0..rows {
-                for d in 0..NV {
-                    let i = r * NV + d;
-                    let u = scale * (jm[i] - MIRROR_OUT[d] * jd[i]);
-                    um[i] = u;
-                    ud[i] = -MIRROR_OUT[d] * u;
-                }
-            }
-            backward(&self.shape, theta, &c.mirror, rows, &um, out);
-            backward(&self.shape, theta, &c.direct, rows, &ud, out);
-        }
-    }
-
     /// Data MSE on normalised outputs (no physics, no gradient).
     fn mse(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
         let mut acts = Vec::new();
@@ -391,14 +295,6 @@ impl Problem<'_> {
         let y = acts.last().expect("output");
         y.iter().zip(t).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / (rows * NV) as f64
     }
-}
-
-/// Activations of a curvature batch (see [`Problem::curvature`]).
-struct Curvature {
-    data: Vec<(usize, Vec<Vec<f64>>)>,
-    data_rows: usize,
-    mirror: Vec<Vec<f64>>,
-    direct: Vec<Vec<f64>>,
 }
 
 fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalization) -> Mlp {
@@ -529,25 +425,6 @@ pub fn train_from(
             progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss })
         });
     }
-    let mut gauss_newton_iterations = 0;
-    if s.protocol == Protocol::Hybrid && s.gauss_newton.iterations > 0 {
-        // its own stream: the same steps whether the Adam phase ran here or was loaded
-        let mut gn_rng = Rng::new(s.seed ^ 0x6a09_e667_f3bc_c908);
-        gauss_newton_iterations = levenberg_marquardt(
-            &problem,
-            (&x, &t, n),
-            &mut theta,
-            &s.gauss_newton,
-            &mut gn_rng,
-            |it, loss| {
-                progress(Progress::GaussNewton {
-                    iteration: it,
-                    max_iterations: s.gauss_newton.iterations,
-                    loss,
-                })
-            },
-        );
-    }
     let final_train_loss = problem.loss_grad(&theta, &x, &t, n, &mut grad);
     let mlp = to_mlp(&shape, &theta, input.clone(), output.clone());
     let val_rmse_normalized = problem.mse(&theta, &xv, &tv, validation.len()).sqrt();
@@ -566,98 +443,11 @@ pub fn train_from(
             adam_epochs: epochs,
             adam_best_val_loss: best_val,
             lbfgs_iterations,
-            gauss_newton_iterations,
             final_train_loss,
             val_rmse_normalized,
             val_rmse_physical,
         },
     ))
-}
-
-/// Settings of the Gauss-Newton phase: Levenberg-Marquardt steps `(G + mu I) p = -g` solved by
-/// conjugate gradients ("Hessian-free": `G v` by a forward and a backward pass).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct GaussNewtonSettings {
-    pub iterations: usize,
-    /// CG iterations per step.
-    pub cg_iterations: usize,
-    /// Data rows of the curvature batch (re-drawn every step); the gradient is full-batch.
-    pub curvature_rows: usize,
-}
-
-/// Levenberg-Marquardt with CG inner solves on `problem` (full-batch loss and gradient on
-/// `(x, t)`, curvature on `s.curvature_rows` rows drawn per step), from `theta` in place.
-/// Returns the steps taken.
-fn levenberg_marquardt(
-    problem: &Problem,
-    (x, t, rows): (&[f64], &[f64], usize),
-    theta: &mut [f64],
-    s: &GaussNewtonSettings,
-    rng: &mut Rng,
-    mut progress: impl FnMut(usize, f64),
-) -> usize {
-    let n = theta.len();
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
-    let mut g = vec![0.0; n];
-    let mut fx = problem.loss_grad(theta, x, t, rows, &mut g);
-    let (mut p, mut r, mut d, mut ad) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    let (mut trial, mut gt) = (vec![0.0; n], vec![0.0; n]);
-    let mut mu = 1e-3 * fx.max(1e-300);
-    let m = s.curvature_rows.clamp(1, rows);
-    let mut xs = vec![0.0; m * NZ];
-    for it in 0..s.iterations {
-        for i in 0..m {
-            let j = (rng.next_u64() % rows as u64) as usize;
-            xs[i * NZ..(i + 1) * NZ].copy_from_slice(&x[j * NZ..(j + 1) * NZ]);
-        }
-        let curvature = problem.curvature(theta, &xs, m);
-        let lin = theta.to_vec();
-        let apply = |v: &[f64], out: &mut [f64]| problem.gauss_newton_product(&lin, &curvature, v, out);
-        // CG on (G + mu I) p = -g from p = 0
-        p.fill(0.0);
-        r.iter_mut().zip(&g).for_each(|(ri, gi)| *ri = -gi);
-        d.copy_from_slice(&r);
-        let (mut rr, g_norm) = (dot(&r, &r), dot(&g, &g).sqrt());
-        for _ in 0..s.cg_iterations {
-            apply(&d, &mut ad);
-            ad.iter_mut().zip(&d).for_each(|(a, di)| *a += mu * di);
-            let dad = dot(&d, &ad);
-            if !(dad > 0.0) {
-                break;
-            }
-            let alpha = rr / dad;
-            p.iter_mut().zip(&d).for_each(|(pi, di)| *pi += alpha * di);
-            r.iter_mut().zip(&ad).for_each(|(ri, ai)| *ri -= alpha * ai);
-            let rr_new = dot(&r, &r);
-            if rr_new.sqrt() <= 1e-4 * g_norm {
-                break;
-            }
-            let beta = rr_new / rr;
-            d.iter_mut().zip(&r).for_each(|(di, ri)| *di = ri + beta * *di);
-            rr = rr_new;
-        }
-        // predicted decrease of the Gauss-Newton model, actual decrease
-        apply(&p, &mut ad);
-        let predicted = dot(&g, &p) + 0.5 * dot(&p, &ad);
-        for i in 0..n {
-            trial[i] = theta[i] + p[i];
-        }
-        let ft = problem.loss_grad(&trial, x, t, rows, &mut gt);
-        let rho = if predicted < 0.0 { (ft - fx) / predicted } else { -1.0 };
-        if ft.is_finite() && ft < fx {
-            theta.copy_from_slice(&trial);
-            g.copy_from_slice(&gt);
-            fx = ft;
-        }
-        if rho > 0.75 {
-            mu /= 3.0;
-        } else if rho < 0.25 {
-            mu *= 2.0;
-        }
-        mu = mu.clamp(1e-30, 1e30);
-        progress(it + 1, fx);
-    }
-    s.iterations
 }
 
 /// Limited-memory BFGS (two-loop recursion) with a strong-Wolfe line search (bracketing and
@@ -857,52 +647,6 @@ mod tests {
         }
     }
 
-    /// The Gauss-Newton product against finite differences of the outputs: `v' G v` equals
-    /// `2/(rows 3) |J v|^2 + lambda 2/(c 3) |J_phy v|^2` with `J v` by central differences, and
-    /// `G` is symmetric, over several sizes.
-    #[test]
-    fn gauss_newton_product_matches_finite_differences() {
-        let mut rng = Rng::new(11);
-        for sizes in [vec![5, 3, 3], vec![5, 8, 6, 3], vec![5, 4, 4, 4, 3]] {
-            let input =
-                Normalization { mean: vec![1.0, 0.0, 0.0, 0.4, 0.0], std: vec![0.5, 0.2, 3.0, 0.3, 0.2] };
-            let output = Normalization { mean: vec![0.3, -0.1, 2.0], std: vec![1.5, 4.0, 60.0] };
-            let p = problem_for(&input, &output, sizes.clone());
-            let np = p.shape.n_params();
-            let theta: Vec<f64> = (0..np).map(|_| 0.5 * rng.normal()).collect();
-            let rows = 5;
-            let x: Vec<f64> = (0..rows * NZ).map(|_| rng.normal()).collect();
-            let (v, w): (Vec<f64>, Vec<f64>) =
-                ((0..np).map(|_| rng.normal()).collect(), (0..np).map(|_| rng.normal()).collect());
-            let c = p.curvature(&theta, &x, rows);
-            let (mut gv, mut gw) = (vec![0.0; np], vec![0.0; np]);
-            p.gauss_newton_product(&theta, &c, &v, &mut gv);
-            p.gauss_newton_product(&theta, &c, &w, &mut gw);
-            let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-            let (wgv, vgw) = (dot(&w, &gv), dot(&v, &gw));
-            assert!((wgv - vgw).abs() <= 1e-12 * (1.0 + wgv.abs()), "{sizes:?}: not symmetric {wgv} {vgw}");
-            // J v by central differences of the outputs
-            let outputs = |th: &[f64], xs: &[f64], n: usize| {
-                let mut acts = Vec::new();
-                forward(&p.shape, th, xs, n, &mut acts);
-                acts.pop().expect("output")
-            };
-            let h = 1e-5;
-            let tp: Vec<f64> = theta.iter().zip(&v).map(|(a, b)| a + h * b).collect();
-            let tm: Vec<f64> = theta.iter().zip(&v).map(|(a, b)| a - h * b).collect();
-            let jv = |xs: &[f64], n: usize| -> Vec<f64> {
-                let (yp, ym) = (outputs(&tp, xs, n), outputs(&tm, xs, n));
-                yp.iter().zip(&ym).map(|(a, b)| (a - b) / (2.0 * h)).collect()
-            };
-            let jd = jv(&x, rows);
-            let (jm, jc) = (jv(&p.colloc_mirror, 3), jv(&p.colloc, 3));
-            let phy: f64 = (0..3 * NV).map(|i| (jm[i] - MIRROR_OUT[i % NV] * jc[i]).powi(2)).sum();
-            let want = 2.0 / (rows * NV) as f64 * dot(&jd, &jd) + p.phy_weight * 2.0 / (3 * NV) as f64 * phy;
-            let got = dot(&v, &gv);
-            assert!((got - want).abs() <= 1e-6 * (1.0 + want.abs()), "{sizes:?}: v'Gv {got} vs {want}");
-        }
-    }
-
     #[test]
     fn lbfgs_minimises_the_rosenbrock_function() {
         let f = |x: &[f64], g: &mut [f64]| {
@@ -948,8 +692,19 @@ mod tests {
         for d in 0..NV {
             assert!((out[d] - want[d]).abs() <= 1e-12 * (1.0 + want[d].abs()), "{} vs {}", out[d], want[d]);
         }
-        // same seed, same network
+        // same seed, same network; and the same when starting from the Adam-only result
         let (mlp2, _) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
         assert_eq!(mlp, mlp2);
+        let (adam_mlp, _) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
+        let (mlp3, r3) = train_from(
+            &data.train,
+            &data.validation,
+            &TrainSettings::quick(),
+            Some((&adam_mlp, &ra)),
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(mlp, mlp3);
+        assert_eq!(r3.adam_epochs, rh.adam_epochs);
     }
 }
