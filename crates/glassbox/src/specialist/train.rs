@@ -53,7 +53,7 @@ impl Default for TrainSettings {
             patience: 25,
             phy_weight: 0.1,
             collocation: 256,
-            lbfgs_iterations: 1500,
+            lbfgs_iterations: 1000,
             lbfgs_memory: 100,
             seed: 1,
         }
