@@ -212,9 +212,9 @@ pub fn run_build(
     for (i, regime) in sel.regimes.iter().enumerate() {
         let name = format!("specialist_{i}");
         let dir = out.join(&name);
-        let done = store::load(&dir)
-            .ok()
-            .filter(|(m, _)| m.regime == *regime && m.training == ts && m.data == ds && m.car == car.name);
+        let done = store::load(&dir).ok().filter(|(m, _)| {
+            m.regime == *regime && m.training.same_training(&ts) && m.data == ds && m.car == car.name
+        });
         let (m, _) = match done {
             Some(x) => {
                 eprintln!("{name}: already trained ({:?}), kept", regime);

@@ -81,6 +81,15 @@ impl TrainSettings {
                 == (other.phy_weight, other.collocation, other.seed)
     }
 
+    /// Whether `other` trains the same network: the same Adam phase, and for `hybrid` the same
+    /// L-BFGS phase (the L-BFGS fields do not matter to an Adam-only training).
+    pub fn same_training(&self, other: &TrainSettings) -> bool {
+        self.protocol == other.protocol
+            && self.same_adam_phase(other)
+            && (self.protocol == Protocol::Adam
+                || (self.lbfgs_iterations, self.lbfgs_memory) == (other.lbfgs_iterations, other.lbfgs_memory))
+    }
+
     pub fn validate(&self) -> Result<(), crate::Error> {
         let bad = |m: String| Err(crate::Error::Value(m));
         if self.hidden.is_empty() || self.hidden.contains(&0) {

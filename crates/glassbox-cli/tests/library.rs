@@ -1,0 +1,85 @@
+//! `glassbox library build` end to end (quick settings): resumable, and a hybrid library that
+//! starts from an adam library's Adam phase equals one trained from scratch, bit for bit.
+
+use std::path::Path;
+use std::process::Command;
+
+fn glassbox(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_glassbox")).args(args).output().expect("the CLI runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn hashes(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("library.json")).expect("library.json written");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    v["specialists"]
+        .as_array()
+        .expect("specialists")
+        .iter()
+        .map(|s| s["hash"].as_str().unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
+    let root = std::env::temp_dir().join(format!("glassbox_library_test_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (adam, scratch, warm) = (root.join("adam"), root.join("scratch"), root.join("warm"));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let build = |extra: &[&str]| {
+        let mut args = vec!["library", "build", "--quick", "--size", "2"];
+        args.extend_from_slice(extra);
+        let (ok, _, err) = glassbox(&args);
+        assert!(ok, "library build {extra:?} failed: {err}");
+        err
+    };
+    build(&["--protocol", "adam", "--out", &s(&adam)]);
+    build(&["--protocol", "hybrid", "--out", &s(&scratch)]);
+    build(&["--protocol", "hybrid", "--out", &s(&warm), "--from-library", &s(&adam)]);
+    let (h_scratch, h_warm) = (hashes(&scratch), hashes(&warm));
+    assert_eq!(h_scratch.len(), 2);
+    assert_eq!(h_scratch, h_warm, "the warm-started library differs");
+    assert_ne!(h_scratch, hashes(&adam), "L-BFGS changed nothing");
+    // resumable: a second build keeps what is trained
+    let err = build(&["--protocol", "hybrid", "--out", &s(&warm), "--from-library", &s(&adam)]);
+    assert_eq!(err.matches("already trained").count(), 2, "{err}");
+    // info reads the library and checks its hashes
+    let (ok, out, err) = glassbox(&["library", "info", "--library", &s(&warm), "--json"]);
+    assert!(ok, "{err}");
+    let info: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(info["protocol"], "hybrid");
+    assert_eq!(info["specialists"].as_array().map(|a| a.len()), Some(2));
+    // an adam library cannot start from another, and a mismatched one is refused by name
+    let (ok, _, err) = glassbox(&[
+        "library",
+        "build",
+        "--quick",
+        "--size",
+        "2",
+        "--protocol",
+        "adam",
+        "--out",
+        &s(&root.join("x")),
+        "--from-library",
+        &s(&adam),
+    ]);
+    assert!(!ok && err.contains("--from-library"), "{err}");
+    let (ok, _, err) = glassbox(&[
+        "library",
+        "build",
+        "--size",
+        "2",
+        "--protocol",
+        "hybrid",
+        "--out",
+        &s(&root.join("y")),
+        "--from-library",
+        &s(&adam),
+    ]);
+    assert!(!ok && err.contains("specialist_0"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}
