@@ -98,10 +98,10 @@ fn train_one(
     };
     let bx = OperatingBox::for_car(car);
     let split = data::generate(car, regime, &bx, ds);
-    let bar = Bar::new(
-        label,
-        ts.max_epochs + if ts.protocol == Protocol::Hybrid { ts.lbfgs_iterations } else { 0 },
-    );
+    // (a warm start skips the Adam phase: the bar counts only L-BFGS then)
+    let adam_steps = if warm.is_some() { 0 } else { ts.max_epochs };
+    let bar =
+        Bar::new(label, adam_steps + if ts.protocol == Protocol::Hybrid { ts.lbfgs_iterations } else { 0 });
     let start = std::time::Instant::now();
     // the curve is written as it goes, so a long run can be watched
     let mut curve = match log {
@@ -128,7 +128,7 @@ fn train_one(
             }
             Progress::Lbfgs { iteration, loss, .. } => {
                 log_line(format!("lbfgs_train,{iteration},{loss:e},{t:.3}"));
-                bar.set_with(ts.max_epochs + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
+                bar.set_with(adam_steps + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
             }
         }
     })
