@@ -54,32 +54,16 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert_eq!(info["protocol"], "hybrid");
     assert_eq!(info["specialists"].as_array().map(|a| a.len()), Some(2));
     // an adam library cannot start from another, and a mismatched one is refused by name
-    let (ok, _, err) = glassbox(&[
-        "library",
-        "build",
-        "--quick",
-        "--size",
-        "2",
-        "--protocol",
-        "adam",
-        "--out",
-        &s(&root.join("x")),
-        "--from-library",
-        &s(&adam),
-    ]);
+    let (x, y) = (s(&root.join("x")), s(&root.join("y")));
+    let adam_path = s(&adam);
+    let refused = |args: &str, out: &str| {
+        let mut a: Vec<&str> = args.split(' ').collect();
+        a.extend(["--out", out, "--from-library", &adam_path]);
+        glassbox(&a)
+    };
+    let (ok, _, err) = refused("library build --quick --size 2 --protocol adam", &x);
     assert!(!ok && err.contains("--from-library"), "{err}");
-    let (ok, _, err) = glassbox(&[
-        "library",
-        "build",
-        "--size",
-        "2",
-        "--protocol",
-        "hybrid",
-        "--out",
-        &s(&root.join("y")),
-        "--from-library",
-        &s(&adam),
-    ]);
+    let (ok, _, err) = refused("library build --size 2 --protocol hybrid", &y);
     assert!(!ok && err.contains("specialist_0"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }

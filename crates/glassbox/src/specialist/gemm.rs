@@ -10,19 +10,29 @@
 const MR: usize = 4;
 const NR: usize = 8;
 
-/// `C += A B` (see the module docs for the layouts).
-#[allow(clippy::too_many_arguments)]
+/// A matrix read through strides: entry `(r, p)` is `data[r * rs + p * ks]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Strided<'a> {
+    pub data: &'a [f64],
+    pub rs: usize,
+    pub ks: usize,
+}
+
+impl<'a> Strided<'a> {
+    /// Row-major with `cols` columns.
+    pub fn rows(data: &'a [f64], cols: usize) -> Self {
+        Strided { data, rs: cols, ks: 1 }
+    }
+    /// The transpose of a row-major matrix with `cols` columns.
+    pub fn transposed(data: &'a [f64], cols: usize) -> Self {
+        Strided { data, rs: 1, ks: cols }
+    }
+}
+
+/// `C += A B` (`m x k` times `k x n`; see the module docs for the layouts).
 #[inline(always)]
-pub(crate) fn gemm_acc(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f64],
-    ars: usize,
-    aks: usize,
-    b: &[f64],
-    c: &mut [f64],
-) {
+pub(crate) fn gemm_acc((m, n, k): (usize, usize, usize), a: Strided<'_>, b: &[f64], c: &mut [f64]) {
+    let Strided { data: a, rs: ars, ks: aks } = a;
     if m == 0 || n == 0 {
         return;
     }
@@ -55,7 +65,7 @@ pub(crate) fn gemm_acc(
             c0 += NR;
         }
         for r in r0..r0 + MR {
-            edge_columns(r, n_full, n, k, a, ars, aks, b, c);
+            edge_columns(r, (n_full, n, k), Strided { data: a, rs: ars, ks: aks }, b, c);
         }
         r0 += MR;
     }
@@ -74,27 +84,17 @@ pub(crate) fn gemm_acc(
             c[r * n + c0..r * n + c0 + NR].copy_from_slice(&acc);
             c0 += NR;
         }
-        edge_columns(r, n_full, n, k, a, ars, aks, b, c);
+        edge_columns(r, (n_full, n, k), Strided { data: a, rs: ars, ks: aks }, b, c);
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Row `r` of `C += A B`, columns `c_from..n`, one entry at a time.
 #[inline(always)]
-fn edge_columns(
-    r: usize,
-    c_from: usize,
-    n: usize,
-    k: usize,
-    a: &[f64],
-    ars: usize,
-    aks: usize,
-    b: &[f64],
-    c: &mut [f64],
-) {
+fn edge_columns(r: usize, (c_from, n, k): (usize, usize, usize), a: Strided<'_>, b: &[f64], c: &mut [f64]) {
     for col in c_from..n {
         let mut s = c[r * n + col];
         for p in 0..k {
-            s += a[r * ars + p * aks] * b[p * n + col];
+            s += a.data[r * a.rs + p * a.ks] * b[p * n + col];
         }
         c[r * n + col] = s;
     }
@@ -117,7 +117,8 @@ mod tests {
             let b: Vec<f64> = (0..k * n).map(|_| rng.normal()).collect();
             let c0: Vec<f64> = (0..m * n).map(|_| rng.normal()).collect();
             for transposed in [false, true] {
-                let (ars, aks) = if transposed { (1, m) } else { (k, 1) };
+                let sa = if transposed { Strided::transposed(&a, m) } else { Strided::rows(&a, k) };
+                let (ars, aks) = (sa.rs, sa.ks);
                 let mut want = c0.clone();
                 for r in 0..m {
                     for col in 0..n {
@@ -127,7 +128,7 @@ mod tests {
                     }
                 }
                 let mut got = c0.clone();
-                gemm_acc(m, n, k, &a, ars, aks, &b, &mut got);
+                gemm_acc((m, n, k), sa, &b, &mut got);
                 assert!(
                     got.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()),
                     "{m}x{n}x{k} transposed={transposed}"

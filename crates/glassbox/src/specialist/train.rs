@@ -9,7 +9,7 @@
 //! forward and backward passes over the flat parameter vector `theta = [W_1, b_1, W_2, ...]`.
 
 use super::data::Dataset;
-use super::gemm::gemm_acc;
+use super::gemm::{gemm_acc, Strided};
 use super::mlp::{Dense, Mlp, Normalization};
 use crate::rng::Rng;
 use crate::vehicle::{NV, NZ};
@@ -179,7 +179,7 @@ fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut
         for _ in 0..rows {
             a.extend_from_slice(b);
         }
-        gemm_acc(rows, n_out, n_in, &acts[l], n_in, 1, &wt, &mut a);
+        gemm_acc((rows, n_out, n_in), Strided::rows(&acts[l], n_in), &wt, &mut a);
         if l + 1 < n_layers {
             a.iter_mut().for_each(|v| *v = sx::fastmath::tanh(*v));
         }
@@ -199,7 +199,7 @@ fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, d
         {
             // dW += delta' h, db += sum of the rows of delta
             let (gw, gb) = grad[off..off + n_in * n_out + n_out].split_at_mut(n_in * n_out);
-            gemm_acc(n_out, n_in, rows, &delta, 1, n_out, h, gw);
+            gemm_acc((n_out, n_in, rows), Strided::transposed(&delta, n_out), h, gw);
             for dr in delta.chunks_exact(n_out) {
                 gb.iter_mut().zip(dr).for_each(|(g, d)| *g += d);
             }
@@ -209,7 +209,7 @@ fn backward_impl(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, d
         }
         // back through W and the previous layer's tanh
         let mut prev = vec![0.0; rows * n_in];
-        gemm_acc(rows, n_in, n_out, &delta, n_out, 1, w, &mut prev);
+        gemm_acc((rows, n_in, n_out), Strided::rows(&delta, n_out), w, &mut prev);
         for (p, a) in prev.iter_mut().zip(h) {
             *p *= 1.0 - a * a;
         }
