@@ -60,12 +60,16 @@ impl Active {
     fn new(a: &Arena, outputs: &[NodeId], inputs: &[NodeId]) -> Self {
         let n = a.nodes.len();
         let (seen, _) = crate::graph::reachable(a, outputs.iter().copied());
-        let mut is_input = vec![usize::MAX; n];
+        let mut is_input = crate::mem::filled(n, usize::MAX);
         for (k, id) in inputs.iter().enumerate() {
             is_input[id.0 as usize] = k;
         }
-        let mut t =
-            Active { ids: Vec::new(), nodes: Vec::new(), pos: vec![u32::MAX; n], input_of: Vec::new() };
+        let mut t = Active {
+            ids: Vec::new(),
+            nodes: Vec::new(),
+            pos: crate::mem::filled(n, u32::MAX),
+            input_of: Vec::new(),
+        };
         for i in 0..n {
             if !seen[i] {
                 continue;

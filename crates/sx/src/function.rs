@@ -292,7 +292,7 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
         uses[o.0 as usize] += 2; // outputs are never fused away
     }
     // products absorbed into a multiply-add
-    let mut absorbed = vec![false; n];
+    let mut absorbed = crate::mem::filled(n, false);
     let single_mul = |id: NodeId, absorbed: &Vec<bool>| {
         let i = id.0 as usize;
         arena.node(id).op == Op::Mul && uses[i] == 1 && !absorbed[i]
@@ -314,7 +314,7 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
             _ => {}
         }
     }
-    let mut vindex = vec![u32::MAX; n];
+    let mut vindex = crate::mem::filled(n, u32::MAX);
     let mut vis: Vec<VInstr> = Vec::new();
     let consts = std::cell::RefCell::new(Vec::<f64>::new());
     let push_const = |v: f64| {
@@ -452,7 +452,7 @@ fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
     for (g, &w) in gate_inputs.iter().enumerate() {
         *input_zero.entry(w).or_default() |= 1 << g;
     }
-    let mut zero = vec![0u64; n];
+    let mut zero = crate::mem::filled(n, 0u64);
     for i in 0..n {
         let zf = |o: Opnd| match o {
             Opnd::Instr(j) => zero[j as usize],
@@ -462,8 +462,8 @@ fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
         zero[i] = zero_mask(&vis[i], zf);
     }
     let all: u64 = if gate_inputs.len() == 64 { u64::MAX } else { (1u64 << gate_inputs.len()) - 1 };
-    let mut live = vec![0u64; n];
-    let mut read = vec![0u64; n];
+    let mut live = crate::mem::filled(n, 0u64);
+    let mut read = crate::mem::filled(n, 0u64);
     for o in outs {
         if let Opnd::Instr(j) = o {
             live[*j as usize] = all;
@@ -495,7 +495,7 @@ fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
             }
         }
     }
-    let mut mask = vec![0u64; n];
+    let mut mask = crate::mem::filled(n, 0u64);
     let mut exports = vec![Vec::new(); gate_inputs.len()];
     for i in 0..n {
         mask[i] = (zero[i] | !live[i]) & all;
@@ -544,7 +544,7 @@ fn fuse_dots(
     outs: Vec<Opnd>,
 ) -> (Dag, Vec<Vec<u32>>, Vec<Opnd>) {
     let n = vis.len();
-    let mut uses = vec![0u32; n];
+    let mut uses = crate::mem::filled(n, 0u32);
     for vi in &vis {
         for o in vi.operands() {
             if let Opnd::Instr(j) = o {
@@ -565,9 +565,9 @@ fn fuse_dots(
         _ => 0,
     };
     // prev[i]: the chain link that FmaK i absorbs
-    let mut prev = vec![u32::MAX; n];
-    let mut absorbed = vec![false; n];
-    let mut len = vec![1u32; n];
+    let mut prev = crate::mem::filled(n, u32::MAX);
+    let mut absorbed = crate::mem::filled(n, false);
+    let mut len = crate::mem::filled(n, 1u32);
     for i in 0..n {
         if vis[i].code != Code::FmaK {
             continue;
@@ -586,7 +586,7 @@ fn fuse_dots(
             }
         }
     }
-    let mut new_index = vec![u32::MAX; n];
+    let mut new_index = crate::mem::filled(n, u32::MAX);
     let mut count = 0u32;
     for i in 0..n {
         if !absorbed[i] {
@@ -669,7 +669,7 @@ fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
     }
     let mut fill = start.clone();
     let mut users = vec![0u32; start[n] as usize];
-    let mut pending = vec![0u32; n];
+    let mut pending = crate::mem::filled(n, 0u32);
     for i in 0..n {
         for j in instr_ops(i) {
             users[fill[j] as usize] = i as u32;
@@ -761,7 +761,7 @@ fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
         }
     }
     let mut st = State {
-        done: vec![false; n],
+        done: crate::mem::filled(n, false),
         order: Vec::with_capacity(n),
         ready: (0..n as u32).rev().filter(|&i| pending[i as usize] == 0 && mask[i as usize] == 0).collect(),
         pending,
@@ -801,11 +801,11 @@ fn interleave(dag: &Dag, order: &[u32], users: &[u32], start: &[u32]) -> Vec<u32
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
     let n = order.len();
-    let mut rank = vec![0u32; n];
+    let mut rank = crate::mem::filled(n, 0u32);
     for (r, &i) in order.iter().enumerate() {
         rank[i as usize] = r as u32;
     }
-    let mut pending = vec![0u32; n];
+    let mut pending = crate::mem::filled(n, 0u32);
     let mut heap: BinaryHeap<Reverse<u32>> = BinaryHeap::new();
     for i in 0..n {
         pending[i] = dag.ops(i).iter().filter(|o| matches!(o, Opnd::Instr(_))).count() as u32;
@@ -813,7 +813,7 @@ fn interleave(dag: &Dag, order: &[u32], users: &[u32], start: &[u32]) -> Vec<u32
             heap.push(Reverse(rank[i]));
         }
     }
-    let mut at = vec![0u32; n];
+    let mut at = crate::mem::filled(n, 0u32);
     let mut out = Vec::with_capacity(n);
     let mut held: Vec<u32> = Vec::with_capacity(WINDOW);
     while out.len() < n {
@@ -890,11 +890,11 @@ fn assign_registers(
         }
     }
     // last use of every instruction's value, in schedule positions
-    let mut pos = vec![0u32; n];
+    let mut pos = crate::mem::filled(n, 0u32);
     for (p, &i) in order.iter().enumerate() {
         pos[i as usize] = p as u32;
     }
-    let mut last = vec![0u32; n];
+    let mut last = crate::mem::filled(n, 0u32);
     for (p, &i) in order.iter().enumerate() {
         for &o in dag.ops(i as usize) {
             if let Opnd::Instr(j) = o {
@@ -907,7 +907,7 @@ fn assign_registers(
             last[*j as usize] = u32::MAX;
         }
     }
-    let mut reg = vec![u32::MAX; n];
+    let mut reg = crate::mem::filled(n, u32::MAX);
     let mut free: Vec<u32> = Vec::new();
     let mut n_regs = next;
     let mut instrs = Vec::with_capacity(n);

@@ -95,7 +95,7 @@ impl ConsTable {
     fn reserve(&mut self, n: usize) {
         let want = (2 * n).next_power_of_two().max(64);
         if want > self.slots.len() {
-            let old = std::mem::replace(&mut self.slots, vec![0; want]);
+            let old = std::mem::replace(&mut self.slots, crate::mem::filled(want, 0));
             let mask = want - 1;
             for s in old.into_iter().filter(|&s| s != 0) {
                 let mut i = home(s as u32, mask);
@@ -360,8 +360,8 @@ impl Arena {
 /// instead of chasing pointers.
 pub(crate) fn reachable(a: &Arena, roots: impl Iterator<Item = NodeId>) -> (Vec<bool>, Vec<u32>) {
     let n = a.nodes.len();
-    let mut seen = vec![false; n];
-    let mut uses = vec![0u32; n];
+    let mut seen = crate::mem::filled(n, false);
+    let mut uses = crate::mem::filled(n, 0u32);
     let mut top = 0;
     for r in roots {
         seen[r.0 as usize] = true;
@@ -422,6 +422,7 @@ impl Graph {
     pub fn with_capacity(nodes: usize) -> Self {
         let mut arena = Arena::new();
         arena.nodes.reserve(nodes);
+        crate::mem::advise_huge(&arena.nodes);
         arena.table.leaves.reserve(nodes / 4);
         let id = ARENAS.with(|a| {
             let mut a = a.borrow_mut();
