@@ -65,10 +65,10 @@ impl Active {
             is_input[id.0 as usize] = k;
         }
         let mut t = Active {
-            ids: Vec::new(),
-            nodes: Vec::new(),
+            ids: crate::mem::with_capacity(n),
+            nodes: crate::mem::with_capacity(n),
             pos: crate::mem::filled(n, u32::MAX),
-            input_of: Vec::new(),
+            input_of: crate::mem::with_capacity(n),
         };
         for i in 0..n {
             if !seen[i] {
@@ -97,19 +97,17 @@ impl Active {
 
     /// The partials of every active node, each built in its node's scope.
     fn partials(&self, a: &mut Arena) -> Vec<[NodeId; 2]> {
-        self.ids
-            .iter()
-            .zip(&self.nodes)
-            .map(|(&id, nd)| {
-                if nd.op.info().arity == 0 {
-                    return [NONE, NONE];
-                }
-                a.scope_stack_push(nd.scope);
-                let p = (nd.op.info().partials)(a, nd.args[0], nd.args[1], id);
-                a.scope_stack_pop();
-                p
-            })
-            .collect()
+        let mut out = crate::mem::with_capacity(self.ids.len());
+        out.extend(self.ids.iter().zip(&self.nodes).map(|(&id, nd)| {
+            if nd.op.info().arity == 0 {
+                return [NONE, NONE];
+            }
+            a.scope_stack_push(nd.scope);
+            let p = (nd.op.info().partials)(a, nd.args[0], nd.args[1], id);
+            a.scope_stack_pop();
+            p
+        }));
+        out
     }
 
     /// Tangents of all active nodes for input seeds `seed(j)`.
@@ -120,7 +118,7 @@ impl Active {
         seed: impl Fn(usize) -> NodeId,
     ) -> Vec<NodeId> {
         let zero = a.c(0.0);
-        let mut tan = vec![zero; self.ids.len()];
+        let mut tan = crate::mem::filled(self.ids.len(), zero);
         for k in 0..self.ids.len() {
             if let Some(j) = self.input_of[k] {
                 tan[k] = seed(j);
@@ -152,7 +150,7 @@ impl Active {
         nin: usize,
     ) -> Vec<NodeId> {
         let zero = a.c(0.0);
-        let mut adj = vec![zero; self.ids.len()];
+        let mut adj = crate::mem::filled(self.ids.len(), zero);
         for (o, s) in outputs.iter().zip(seeds) {
             if let Some(p) = self.position(*o) {
                 adj[p] = a.add(adj[p], *s);

@@ -315,8 +315,8 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
         }
     }
     let mut vindex = crate::mem::filled(n, u32::MAX);
-    let mut vis: Vec<VInstr> = Vec::new();
-    let consts = std::cell::RefCell::new(Vec::<f64>::new());
+    let mut vis: Vec<VInstr> = crate::mem::with_capacity(n);
+    let consts = std::cell::RefCell::new(crate::mem::with_capacity::<f64>(n));
     let push_const = |v: f64| {
         let mut c = consts.borrow_mut();
         c.push(v);
@@ -599,12 +599,12 @@ fn fuse_dots(
         o => o,
     };
     let mut dag = Dag {
-        vis: Vec::with_capacity(count as usize),
+        vis: crate::mem::with_capacity(count as usize),
         start: vec![0],
-        ops: Vec::with_capacity(3 * count as usize),
-        dot_k: Vec::new(),
-        dot_k_start: Vec::with_capacity(count as usize),
-        mask: Vec::with_capacity(count as usize),
+        ops: crate::mem::with_capacity(3 * count as usize),
+        dot_k: crate::mem::with_capacity(count as usize),
+        dot_k_start: crate::mem::with_capacity(count as usize),
+        mask: crate::mem::with_capacity(count as usize),
     };
     let mut chain: Vec<usize> = Vec::new();
     for i in 0..n {
@@ -762,7 +762,7 @@ fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
     }
     let mut st = State {
         done: crate::mem::filled(n, false),
-        order: Vec::with_capacity(n),
+        order: crate::mem::with_capacity(n),
         ready: (0..n as u32).rev().filter(|&i| pending[i as usize] == 0 && mask[i as usize] == 0).collect(),
         pending,
         users: &users,
@@ -814,7 +814,7 @@ fn interleave(dag: &Dag, order: &[u32], users: &[u32], start: &[u32]) -> Vec<u32
         }
     }
     let mut at = crate::mem::filled(n, 0u32);
-    let mut out = Vec::with_capacity(n);
+    let mut out = crate::mem::with_capacity(n);
     let mut held: Vec<u32> = Vec::with_capacity(WINDOW);
     while out.len() < n {
         let t = out.len() as u32;
@@ -910,7 +910,7 @@ fn assign_registers(
     let mut reg = crate::mem::filled(n, u32::MAX);
     let mut free: Vec<u32> = Vec::new();
     let mut n_regs = next;
-    let mut instrs = Vec::with_capacity(n);
+    let mut instrs = crate::mem::with_capacity(n);
     let reg_of = |o: Opnd, reg: &Vec<u32>| match o {
         Opnd::Instr(j) => reg[j as usize],
         Opnd::Input(j) => j,

@@ -18,6 +18,13 @@ pub(crate) fn filled<T: Clone>(n: usize, value: T) -> Vec<T> {
     v
 }
 
+/// `Vec::with_capacity(n)`, with huge pages advised for the capacity (filled by pushes later).
+pub(crate) fn with_capacity<T>(n: usize) -> Vec<T> {
+    let v = Vec::with_capacity(n);
+    advise_huge(&v);
+    v
+}
+
 /// Advises huge pages for the (not yet touched) capacity of `v` when it is large.
 pub(crate) fn advise_huge<T>(v: &Vec<T>) {
     advise_huge_range(v.as_ptr().cast(), v.capacity() * std::mem::size_of::<T>());
