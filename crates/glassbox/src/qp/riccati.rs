@@ -44,6 +44,10 @@ pub struct RiccatiSettings {
     /// Consecutive QPs of an SQP or of closed-loop RTI are close: it saves about a quarter of
     /// the iterations there (`glassbox bench solve`).
     pub warm_start: bool,
+    /// Complementarity `s_i lambda_i` of a warm-started initial point (a cold start uses 1): the
+    /// previous solution is near-optimal, so the barrier starts small. On the NMPC's QPs 1e-4
+    /// takes the median from 6 to 4 iterations, with a longer tail (p95 12 -> 15).
+    pub warm_start_mu: f64,
     /// Before iterating, check that the QP is strictly convex on the dynamics (the recursion
     /// succeeds without barrier terms) and report [`QpStatus::NonConvex`] otherwise, instead of
     /// converging to a saddle point. Costs one factorisation; skipped for QPs marked
@@ -59,6 +63,7 @@ impl Default for RiccatiSettings {
             tol_comp: 1e-12,
             tau: 0.995,
             warm_start: true,
+            warm_start_mu: 1e-4,
             check_convexity: true,
         }
     }
@@ -69,7 +74,9 @@ impl RiccatiSettings {
         if self.max_iter == 0 {
             return Err(crate::Error::Value("riccati.max_iter must be at least 1".into()));
         }
-        for (name, v) in [("tol", self.tol), ("tol_comp", self.tol_comp)] {
+        for (name, v) in
+            [("tol", self.tol), ("tol_comp", self.tol_comp), ("warm_start_mu", self.warm_start_mu)]
+        {
             if !(v.is_finite() && v > 0.0) {
                 return Err(crate::Error::Value(format!("riccati.{name} = {v} must be finite and positive")));
             }
@@ -342,7 +349,8 @@ impl Workspace {
     #[inline(always)]
     fn initial_point<D: StageDims>(&mut self, settings: &RiccatiSettings, qp: &OcpQp, d: D) {
         let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
-        if !(settings.warm_start && self.have_previous) {
+        let warm = settings.warm_start && self.have_previous;
+        if !warm {
             self.x.fill(0.0);
             self.u.fill(0.0);
             // inputs at the middle of their finite bounds
@@ -371,6 +379,7 @@ impl Workspace {
         self.pi.fill(0.0);
         // slacks at the row's distance to its bound, kept away from zero; multipliers
         // balanced to a common complementarity
+        let mu0 = if warm { settings.warm_start_mu } else { 1.0 };
         for k in 0..=n {
             let xk = &self.x[k * nx..(k + 1) * nx];
             let uk = if k < n { &self.u[k * nu..(k + 1) * nu] } else { &[][..] };
@@ -378,7 +387,7 @@ impl Workspace {
                 let row = &self.rows[r];
                 let gap = row.h - Self::row_dot(qp, d, k, row, xk, uk);
                 self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
-                self.lam[r] = 1.0 / self.s[r];
+                self.lam[r] = mu0 / self.s[r];
             }
         }
     }
