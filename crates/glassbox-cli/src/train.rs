@@ -67,6 +67,11 @@ fn settings(protocol: Protocol, quick: bool, seed: u64) -> (DataSettings, TrainS
     (DataSettings { seed, ..d }, TrainSettings { protocol, seed, ..t })
 }
 
+/// Whether the specialist of `m` was trained on the data of this car, regime and data settings.
+fn same_data(m: &Manifest, car: &CarParams, regime: &Regime, ds: &DataSettings) -> bool {
+    m.car == car.name && m.regime == *regime && m.data == *ds
+}
+
 /// Generates the data of `regime`, trains, and saves into `dir`.
 fn train_one(
     car: &CarParams,
@@ -80,9 +85,7 @@ fn train_one(
     let warm = match start {
         Some(dir) => {
             let (m, mlp) = store::load(dir).map_err(|e| e.to_string())?;
-            let same = m.car == car.name
-                && m.regime == *regime
-                && m.data == *ds
+            let same = same_data(&m, car, regime, ds)
                 && m.training.protocol == Protocol::Adam
                 && m.training.same_adam_phase(ts);
             if !same {
@@ -139,7 +142,7 @@ fn train_one(
         version: store::MANIFEST_VERSION,
         car: car.name.clone(),
         regime: *regime,
-        architecture: mlp.layers.iter().map(|l| l.n_in).chain([mlp.n_out()]).collect(),
+        architecture: mlp.sizes(),
         input_normalization: mlp.input.clone(),
         output_normalization: mlp.output.clone(),
         data: ds.clone(),
@@ -198,23 +201,23 @@ pub fn run_build(
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(|e| e.to_string())?;
     let protocol = protocol(protocol_name)?;
+    if from_library.is_some() && protocol != Protocol::Hybrid {
+        return Err("--from-library: only a hybrid library starts from an adam library".into());
+    }
     let (ds, ts) = settings(protocol, quick, seed);
     let bx = OperatingBox::for_car(&car);
     let probe = library::probe_states(&bx, 2000, seed);
     let scales = library::output_scales(&car, &probe);
     let sel = library::select(&car, &library::candidate_grid(), &probe, &scales, size);
     let command = command_line();
-    if from_library.is_some() && protocol != Protocol::Hybrid {
-        return Err("--from-library: only a hybrid library starts from an adam library".into());
-    }
     let started = std::time::Instant::now();
     let mut entries = Vec::new();
     for (i, regime) in sel.regimes.iter().enumerate() {
         let name = format!("specialist_{i}");
         let dir = out.join(&name);
-        let done = store::load(&dir).ok().filter(|(m, _)| {
-            m.regime == *regime && m.training.same_training(&ts) && m.data == ds && m.car == car.name
-        });
+        let done = store::load(&dir)
+            .ok()
+            .filter(|(m, _)| same_data(m, &car, regime, &ds) && m.training.same_training(&ts));
         let (m, _) = match done {
             Some(x) => {
                 eprintln!("{name}: already trained ({:?}), kept", regime);

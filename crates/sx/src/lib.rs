@@ -34,7 +34,7 @@ mod expr;
 pub mod fastmath;
 pub mod function;
 pub mod graph;
-pub mod mem;
+mod mem;
 pub mod ops;
 pub mod scalar;
 pub mod sparsity;

@@ -30,11 +30,9 @@ pub(crate) fn advise_huge<T>(v: &Vec<T>) {
     advise_huge_range(v.as_ptr().cast(), v.capacity() * std::mem::size_of::<T>());
 }
 
-/// Advises huge pages for the whole 2 MiB pages within `len` bytes from `begin` when `len` is at
-/// least 4 MiB (a binary's global allocator may call it on every large allocation). Safe: the
-/// advice only changes how the kernel backs pages of the caller's own mapping.
-pub fn advise_huge_range(begin: *const u8, len: usize) {
-    let bytes = len;
+/// Advises huge pages for the whole 2 MiB pages within `bytes` bytes from `begin` when `bytes` is
+/// at least 4 MiB.
+fn advise_huge_range(begin: *const u8, bytes: usize) {
     if bytes < HUGE_FROM || begin.is_null() {
         return;
     }

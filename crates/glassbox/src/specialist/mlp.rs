@@ -98,6 +98,11 @@ impl Mlp {
         self.layers.last().map_or(0, |l| l.n_out)
     }
 
+    /// Layer widths, input first (`[5, 64, 64, 64, 3]`).
+    pub fn sizes(&self) -> Vec<usize> {
+        self.layers.iter().map(|l| l.n_in).chain([self.n_out()]).collect()
+    }
+
     /// Normalised input.
     fn normalize<S: Scalar>(&self, z: &[S]) -> Vec<S> {
         z.iter().zip(self.input.mean.iter().zip(&self.input.std)).map(|(x, (m, s))| (*x - *m) / *s).collect()

@@ -306,6 +306,11 @@ impl Problem<'_> {
     }
 }
 
+/// The flat parameter vector `theta = [W_1, b_1, W_2, ...]` of a network (see [`to_mlp`]).
+fn flat_params(mlp: &Mlp) -> Vec<f64> {
+    mlp.layers.iter().flat_map(|l| l.w.iter().chain(&l.b).copied()).collect()
+}
+
 fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalization) -> Mlp {
     let layers = shape
         .layers()
@@ -351,7 +356,7 @@ pub fn train_from(
     let shape = Shape { sizes };
     let mut rng = Rng::new(s.seed);
     let init = Mlp::random(&shape.sizes, rng.next_u64());
-    let mut theta: Vec<f64> = init.layers.iter().flat_map(|l| l.w.iter().chain(&l.b).copied()).collect();
+    let mut theta = flat_params(&init);
     debug_assert_eq!(theta.len(), shape.n_params());
     let x = normalize_rows(&train.z, &input);
     let t = normalize_out(&train.y, &output);
@@ -380,7 +385,7 @@ pub fn train_from(
     let mut epochs = 0;
     let (mut xb, mut tb) = (Vec::with_capacity(s.batch * NZ), Vec::with_capacity(s.batch * NV));
     if let Some((mlp, report)) = start {
-        let sizes: Vec<usize> = mlp.layers.iter().map(|l| l.n_in).chain([mlp.n_out()]).collect();
+        let sizes = mlp.sizes();
         if sizes != shape.sizes || mlp.input != input || mlp.output != output {
             return Err(crate::Error::Value(format!(
                 "train: the starting network ({sizes:?}) does not match this data and architecture ({:?}) \
@@ -388,10 +393,11 @@ pub fn train_from(
                 shape.sizes
             )));
         }
-        theta = mlp.layers.iter().flat_map(|l| l.w.iter().chain(&l.b).copied()).collect();
+        theta = flat_params(mlp);
         (best, best_val, epochs) = (theta.clone(), report.adam_best_val_loss, report.adam_epochs);
     }
-    for epoch in 0..if start.is_some() { 0 } else { s.max_epochs } {
+    let adam_epochs = if start.is_some() { 0 } else { s.max_epochs };
+    for epoch in 0..adam_epochs {
         epochs = epoch + 1;
         for i in (1..n).rev() {
             order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
@@ -680,7 +686,7 @@ mod tests {
             &DataSettings { uniform: 600, chirps: 2, ..DataSettings::quick() },
         );
         let adam = TrainSettings { protocol: Protocol::Adam, ..TrainSettings::quick() };
-        let (_, ra) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
+        let (adam_mlp, ra) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
         let (mlp, rh) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
         assert!(
             rh.val_rmse_normalized < ra.val_rmse_normalized,
@@ -704,7 +710,6 @@ mod tests {
         // same seed, same network; and the same when starting from the Adam-only result
         let (mlp2, _) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
         assert_eq!(mlp, mlp2);
-        let (adam_mlp, _) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
         let (mlp3, r3) = train_from(
             &data.train,
             &data.validation,
