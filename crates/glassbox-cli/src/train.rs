@@ -39,6 +39,10 @@ pub struct TrainArgs {
     /// Override the L-BFGS memory (curvature pairs).
     #[arg(long)]
     pub lbfgs_memory: Option<usize>,
+    /// L-BFGS over all layers jointly (the paper's protocol) instead of over the hidden layers
+    /// with the output layer solved exactly (variable projection, the default).
+    #[arg(long)]
+    pub lbfgs_joint: bool,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
     /// settings) and skip the Adam phase.
     #[arg(long)]
@@ -168,6 +172,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     ts.lbfgs_iterations = a.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
     ts.lbfgs_memory = a.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
+    ts.lbfgs_projection &= !a.lbfgs_joint;
     let (m, _) = train_one(
         &car,
         &regime,

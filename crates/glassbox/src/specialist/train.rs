@@ -39,6 +39,11 @@ pub struct TrainSettings {
     pub collocation: usize,
     pub lbfgs_iterations: usize,
     pub lbfgs_memory: usize,
+    /// L-BFGS over the hidden layers only, the linear output layer eliminated by solving its
+    /// least-squares problem exactly at every evaluation (variable projection). Absent in
+    /// manifests written before it existed, which trained all layers jointly (`false`).
+    #[serde(default)]
+    pub lbfgs_projection: bool,
     pub seed: u64,
 }
 
@@ -54,7 +59,8 @@ impl Default for TrainSettings {
             phy_weight: 0.1,
             collocation: 256,
             lbfgs_iterations: 1000,
-            lbfgs_memory: 100,
+            lbfgs_memory: 300,
+            lbfgs_projection: true,
             seed: 1,
         }
     }
@@ -87,7 +93,8 @@ impl TrainSettings {
         self.protocol == other.protocol
             && self.same_adam_phase(other)
             && (self.protocol == Protocol::Adam
-                || (self.lbfgs_iterations, self.lbfgs_memory) == (other.lbfgs_iterations, other.lbfgs_memory))
+                || (self.lbfgs_iterations, self.lbfgs_memory, self.lbfgs_projection)
+                    == (other.lbfgs_iterations, other.lbfgs_memory, other.lbfgs_projection))
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
@@ -297,6 +304,96 @@ impl Problem<'_> {
         loss
     }
 
+    /// Variable projection: overwrites the output layer of `theta` with the one that minimises
+    /// `L + rho |W|^2` for its hidden layers, and returns `rho |W|^2`.
+    ///
+    /// The network is linear in its last layer, `y_d = w_d . phi(z)` with `phi = [h_L(z), 1]`,
+    /// and so is the mirror residual, `w_d . (phi(m z) - M_d phi(z)) + c_d`. Each output's
+    /// loss is therefore a linear least-squares problem in `w_d`, solved by its normal equations
+    /// `(Phi'Phi / 3N + lambda Psi_d'Psi_d / 3R + rho I) w_d = Phi't_d / 3N - lambda c_d Psi_d'1 / 3R`.
+    /// The tiny ridge `rho` (relative to the Gram's trace) keeps saturated, collinear features
+    /// solvable; it is part of the objective so that values and gradients stay consistent.
+    fn project_output(&self, theta: &mut [f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
+        let (off, h, n_out) = self.shape.layers().last().expect("output layer");
+        debug_assert_eq!(n_out, NV);
+        let k = h + 1;
+        let n_layers = self.shape.sizes.len() - 1;
+        let mut acts = Vec::new();
+        let features = |acts: &[Vec<f64>], nr: usize| -> Vec<f64> {
+            let hl = &acts[n_layers - 1];
+            let mut phi = Vec::with_capacity(nr * k);
+            for r in 0..nr {
+                phi.extend_from_slice(&hl[r * h..(r + 1) * h]);
+                phi.push(1.0);
+            }
+            phi
+        };
+        let gram = |a: &[f64], nr: usize, out: &mut [f64]| {
+            crate::simd::with_avx2(|| gemm_acc((k, k, nr), Strided::transposed(a, k), a, out))
+        };
+        let (mut g, mut rhs) = (vec![0.0; k * k], vec![0.0; k * NV]);
+        for r0 in (0..rows).step_by(ROW_BLOCK) {
+            let nr = ROW_BLOCK.min(rows - r0);
+            forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
+            let phi = features(&acts, nr);
+            gram(&phi, nr, &mut g);
+            let tb = &t[r0 * NV..(r0 + nr) * NV];
+            crate::simd::with_avx2(|| gemm_acc((k, NV, nr), Strided::transposed(&phi, k), tb, &mut rhs));
+        }
+        let data_scale = 1.0 / (rows * NV) as f64;
+        // the physics term's Grams for M_d = +1 (psi = phi_m - phi) and -1 (psi = phi_m + phi)
+        let rc = self.colloc_rows;
+        let phy = self.phy_weight > 0.0 && rc > 0;
+        let (mut gp, mut gm, mut sp, mut sm) =
+            (vec![0.0; k * k], vec![0.0; k * k], vec![0.0; k], vec![0.0; k]);
+        if phy {
+            forward(&self.shape, theta, &self.colloc_mirror, rc, &mut acts);
+            let phim = features(&acts, rc);
+            forward(&self.shape, theta, &self.colloc, rc, &mut acts);
+            let phic = features(&acts, rc);
+            let plus: Vec<f64> = phim.iter().zip(&phic).map(|(a, b)| a - b).collect();
+            let minus: Vec<f64> = phim.iter().zip(&phic).map(|(a, b)| a + b).collect();
+            gram(&plus, rc, &mut gp);
+            gram(&minus, rc, &mut gm);
+            for r in 0..rc {
+                for i in 0..k {
+                    sp[i] += plus[r * k + i];
+                    sm[i] += minus[r * k + i];
+                }
+            }
+        }
+        let phy_scale = self.phy_weight / (rc.max(1) * NV) as f64;
+        let trace: f64 = (0..k).map(|i| g[i * k + i]).sum::<f64>() * data_scale;
+        let mut ridge = 1e-14 * trace / k as f64;
+        let mut a = vec![0.0; k * k];
+        let mut w = vec![0.0; k];
+        let mut penalty = 0.0;
+        for d in 0..NV {
+            let m = MIRROR_OUT[d];
+            let c = (self.output.mean[d] - m * self.output.mean[d]) / self.output.std[d];
+            let (gd, sd) = if m > 0.0 { (&gp, &sp) } else { (&gm, &sm) };
+            loop {
+                for i in 0..k * k {
+                    a[i] = g[i] * data_scale + if phy { phy_scale * gd[i] } else { 0.0 };
+                }
+                for i in 0..k {
+                    a[i * k + i] += ridge;
+                    w[i] = rhs[i * NV + d] * data_scale - if phy { phy_scale * c * sd[i] } else { 0.0 };
+                }
+                if cholesky_solve(&mut a, k, &mut w) {
+                    break;
+                }
+                ridge *= 100.0;
+            }
+            for i in 0..h {
+                theta[off + d * h + i] = w[i];
+            }
+            theta[off + NV * h + d] = w[h];
+            penalty += ridge * w.iter().map(|v| v * v).sum::<f64>();
+        }
+        penalty
+    }
+
     /// Data MSE on normalised outputs (no physics, no gradient).
     fn mse(&self, theta: &[f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
         let mut acts = Vec::new();
@@ -304,6 +401,44 @@ impl Problem<'_> {
         let y = acts.last().expect("output");
         y.iter().zip(t).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / (rows * NV) as f64
     }
+}
+
+/// Solves `A x = b` in place for a symmetric positive definite `A` (`n x n`, row-major; its
+/// lower triangle is overwritten by the Cholesky factor). `false` when a pivot is not positive.
+fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for p in 0..j {
+            d -= a[j * n + p] * a[j * n + p];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for p in 0..j {
+                v -= a[i * n + p] * a[j * n + p];
+            }
+            a[i * n + j] = v / d;
+        }
+    }
+    for i in 0..n {
+        let mut v = b[i];
+        for p in 0..i {
+            v -= a[i * n + p] * b[p];
+        }
+        b[i] = v / a[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut v = b[i];
+        for p in i + 1..n {
+            v -= a[p * n + i] * b[p];
+        }
+        b[i] = v / a[i * n + i];
+    }
+    true
 }
 
 /// The flat parameter vector `theta = [W_1, b_1, W_2, ...]` of a network (see [`to_mlp`]).
@@ -435,10 +570,27 @@ pub fn train_from(
     theta = best;
     let mut lbfgs_iterations = 0;
     if s.protocol == Protocol::Hybrid {
-        let f = |th: &[f64], g: &mut [f64]| problem.loss_grad(th, &x, &t, n, g);
-        lbfgs_iterations = lbfgs(f, &mut theta, s.lbfgs_iterations, s.lbfgs_memory, |it, loss| {
-            progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss })
-        });
+        let report =
+            |it, loss| progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss });
+        if s.lbfgs_projection {
+            // L-BFGS over the hidden layers; the output layer follows them exactly
+            let (off, _, _) = shape.layers().last().expect("output layer");
+            let (mut full, mut gfull) = (theta.clone(), vec![0.0; np]);
+            let f = |th: &[f64], g: &mut [f64]| {
+                full[..off].copy_from_slice(th);
+                let penalty = problem.project_output(&mut full, &x, &t, n);
+                let loss = problem.loss_grad(&full, &x, &t, n, &mut gfull) + penalty;
+                g.copy_from_slice(&gfull[..off]);
+                loss
+            };
+            let mut hidden = theta[..off].to_vec();
+            lbfgs_iterations = lbfgs(f, &mut hidden, s.lbfgs_iterations, s.lbfgs_memory, report);
+            theta[..off].copy_from_slice(&hidden);
+            problem.project_output(&mut theta, &x, &t, n);
+        } else {
+            let f = |th: &[f64], g: &mut [f64]| problem.loss_grad(th, &x, &t, n, g);
+            lbfgs_iterations = lbfgs(f, &mut theta, s.lbfgs_iterations, s.lbfgs_memory, report);
+        }
     }
     let final_train_loss = problem.loss_grad(&theta, &x, &t, n, &mut grad);
     let mlp = to_mlp(&shape, &theta, input.clone(), output.clone());
@@ -658,6 +810,62 @@ mod tests {
                     / (2.0 * h);
                 let tol = 1e-6 * (1.0 + fd.abs()) * (np as f64).sqrt();
                 assert!((g[k] - fd).abs() <= tol, "{sizes:?} param {k}: {} vs {fd}", g[k]);
+            }
+        }
+    }
+
+    /// Variable projection: the projected output layer is optimal (the loss's gradient in it
+    /// is `-2 rho W`, i.e. the normal equations hold), and the reduced objective's gradient in
+    /// the hidden layers (the full gradient at the projected layer) matches central differences
+    /// of the reduced objective, for several sizes.
+    #[test]
+    fn projected_output_layer_is_optimal_and_the_reduced_gradient_is_exact() {
+        let mut rng = Rng::new(21);
+        for sizes in [vec![5, 3, 3], vec![5, 8, 6, 3], vec![5, 6, 5, 4, 3]] {
+            let input =
+                Normalization { mean: vec![1.0, 0.0, 0.0, 0.4, 0.0], std: vec![0.5, 0.2, 3.0, 0.3, 0.2] };
+            let output = Normalization { mean: vec![0.3, -0.1, 2.0], std: vec![1.5, 4.0, 60.0] };
+            let p = problem_for(&input, &output, sizes.clone());
+            let np = p.shape.n_params();
+            let (off, _, _) = p.shape.layers().last().unwrap();
+            let mut theta: Vec<f64> = (0..np).map(|_| 0.5 * rng.normal()).collect();
+            let rows = 40;
+            let x: Vec<f64> = (0..rows * NZ).map(|_| rng.normal()).collect();
+            let t: Vec<f64> = (0..rows * NV).map(|_| rng.normal()).collect();
+            let mut g = vec![0.0; np];
+            let before = p.loss_grad(&theta, &x, &t, rows, &mut g);
+            let before_norm = g[off..].iter().map(|v| v * v).sum::<f64>().sqrt();
+            let penalty = p.project_output(&mut theta, &x, &t, rows);
+            let after = p.loss_grad(&theta, &x, &t, rows, &mut g);
+            assert!(after + penalty < before, "{sizes:?}: {after} + {penalty} vs {before}");
+            let after_norm = g[off..].iter().map(|v| v * v).sum::<f64>().sqrt();
+            assert!(
+                after_norm <= 1e-9 * before_norm,
+                "{sizes:?}: output-layer gradient {after_norm} vs {before_norm}"
+            );
+            // the reduced objective F(hidden) = min_W L(hidden, W) + rho |W|^2
+            let reduced = |hidden: &[f64], grad: Option<&mut [f64]>| {
+                let mut full = theta.clone();
+                full[..off].copy_from_slice(hidden);
+                let pen = p.project_output(&mut full, &x, &t, rows);
+                let mut gf = vec![0.0; np];
+                let l = p.loss_grad(&full, &x, &t, rows, &mut gf) + pen;
+                if let Some(gr) = grad {
+                    gr.copy_from_slice(&gf[..off]);
+                }
+                l
+            };
+            let hidden = theta[..off].to_vec();
+            let mut gr = vec![0.0; off];
+            reduced(&hidden, Some(&mut gr));
+            let h = 1e-6;
+            for k in 0..off {
+                let (mut hp, mut hm) = (hidden.clone(), hidden.clone());
+                hp[k] += h;
+                hm[k] -= h;
+                let fd = (reduced(&hp, None) - reduced(&hm, None)) / (2.0 * h);
+                let tol = 1e-6 * (1.0 + fd.abs()) * (np as f64).sqrt();
+                assert!((gr[k] - fd).abs() <= tol, "{sizes:?} param {k}: {} vs {fd}", gr[k]);
             }
         }
     }
