@@ -43,6 +43,10 @@ pub struct TrainArgs {
     /// with the output layer solved exactly (variable projection, the default).
     #[arg(long)]
     pub lbfgs_joint: bool,
+    /// L-BFGS early stopping: iterations without a better validation loss (0: run them all and
+    /// keep the last weights).
+    #[arg(long)]
+    pub lbfgs_patience: Option<usize>,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
     /// settings) and skip the Adam phase.
     #[arg(long)]
@@ -133,9 +137,13 @@ fn train_one(
                 log_line(format!("adam_val,{epoch},{val_loss:e},{t:.3}"));
                 bar.set_with(epoch, &format!("adam {epoch} val {val_loss:.2e}"))
             }
-            Progress::Lbfgs { iteration, loss, .. } => {
+            Progress::Lbfgs { iteration, loss, val_loss, .. } => {
                 log_line(format!("lbfgs_train,{iteration},{loss:e},{t:.3}"));
-                bar.set_with(adam_steps + iteration, &format!("l-bfgs {iteration} loss {loss:.2e}"))
+                log_line(format!("lbfgs_val,{iteration},{val_loss:e},{t:.3}"));
+                bar.set_with(
+                    adam_steps + iteration,
+                    &format!("l-bfgs {iteration} loss {loss:.2e} val {val_loss:.2e}"),
+                )
             }
         }
     })
@@ -173,6 +181,11 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     ts.lbfgs_iterations = a.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
     ts.lbfgs_memory = a.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
     ts.lbfgs_projection &= !a.lbfgs_joint;
+    if a.lbfgs_patience == Some(0) {
+        ts.lbfgs_patience = None;
+    } else if a.lbfgs_patience.is_some() {
+        ts.lbfgs_patience = a.lbfgs_patience;
+    }
     let (m, _) = train_one(
         &car,
         &regime,

@@ -224,6 +224,7 @@ mod tests {
                 adam_epochs: 1,
                 adam_best_val_loss: 0.1,
                 lbfgs_iterations: 0,
+                lbfgs_best_iteration: 0,
                 final_train_loss: 0.1,
                 val_rmse_normalized: 0.1,
                 val_rmse_physical: [0.1; 3],

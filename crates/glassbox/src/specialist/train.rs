@@ -44,6 +44,11 @@ pub struct TrainSettings {
     /// manifests written before it existed, which trained all layers jointly (`false`).
     #[serde(default)]
     pub lbfgs_projection: bool,
+    /// Early stopping of L-BFGS on the validation set: stop after this many iterations without a
+    /// better validation loss and keep the best weights. `None` (and manifests written before
+    /// it existed): run all iterations and keep the last.
+    #[serde(default)]
+    pub lbfgs_patience: Option<usize>,
     pub seed: u64,
 }
 
@@ -61,6 +66,7 @@ impl Default for TrainSettings {
             lbfgs_iterations: 1000,
             lbfgs_memory: 300,
             lbfgs_projection: true,
+            lbfgs_patience: Some(100),
             seed: 1,
         }
     }
@@ -93,8 +99,13 @@ impl TrainSettings {
         self.protocol == other.protocol
             && self.same_adam_phase(other)
             && (self.protocol == Protocol::Adam
-                || (self.lbfgs_iterations, self.lbfgs_memory, self.lbfgs_projection)
-                    == (other.lbfgs_iterations, other.lbfgs_memory, other.lbfgs_projection))
+                || (self.lbfgs_iterations, self.lbfgs_memory, self.lbfgs_projection, self.lbfgs_patience)
+                    == (
+                        other.lbfgs_iterations,
+                        other.lbfgs_memory,
+                        other.lbfgs_projection,
+                        other.lbfgs_patience,
+                    ))
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
@@ -116,7 +127,7 @@ impl TrainSettings {
 #[derive(Clone, Copy, Debug)]
 pub enum Progress {
     Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
-    Lbfgs { iteration: usize, max_iterations: usize, loss: f64 },
+    Lbfgs { iteration: usize, max_iterations: usize, loss: f64, val_loss: f64 },
 }
 
 /// What a training run did.
@@ -126,6 +137,9 @@ pub struct TrainReport {
     pub adam_epochs: usize,
     pub adam_best_val_loss: f64,
     pub lbfgs_iterations: usize,
+    /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights).
+    #[serde(default)]
+    pub lbfgs_best_iteration: usize,
     pub final_train_loss: f64,
     /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
     pub val_rmse_normalized: f64,
@@ -156,7 +170,8 @@ impl Shape {
 /// Forward pass of a batch of normalised inputs `x` (`rows x n_in`) keeping every layer's
 /// activations (for the backward pass); the last are the normalised outputs.
 fn forward(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
-    crate::simd::with_avx2(|| forward_impl(shape, theta, x, rows, acts))
+    let n_layers = shape.sizes.len() - 1;
+    crate::simd::with_avx2(|| forward_impl(shape, theta, x, rows, acts, 0..n_layers))
 }
 
 /// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
@@ -165,13 +180,25 @@ fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[
     crate::simd::with_avx2(|| backward_impl(shape, theta, acts, rows, dy, grad))
 }
 
+/// The layers `range` of a forward pass: `acts[l + 1]` from `acts[l]` (`acts[0] = x` when the
+/// range starts at 0). Reuses the buffers in `acts`.
 #[inline(always)]
-fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
-    acts.clear();
-    acts.push(x.to_vec());
+fn forward_impl(
+    shape: &Shape,
+    theta: &[f64],
+    x: &[f64],
+    rows: usize,
+    acts: &mut Vec<Vec<f64>>,
+    range: std::ops::Range<usize>,
+) {
     let n_layers = shape.sizes.len() - 1;
+    acts.resize_with(n_layers + 1, Vec::new);
+    if range.start == 0 {
+        acts[0].clear();
+        acts[0].extend_from_slice(x);
+    }
     let mut wt = Vec::new();
-    for (l, (off, n_in, n_out)) in shape.layers().enumerate() {
+    for (l, (off, n_in, n_out)) in shape.layers().enumerate().take(range.end).skip(range.start) {
         let (w, b) =
             (&theta[off..off + n_in * n_out], &theta[off + n_in * n_out..off + n_in * n_out + n_out]);
         // a = b + h W' row by row, W' (n_in x n_out) so the product runs along the outputs
@@ -182,15 +209,16 @@ fn forward_impl(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut
                 wt[i * n_out + j] = w[j * n_in + i];
             }
         }
-        let mut a = Vec::with_capacity(rows * n_out);
+        let (done, rest) = acts.split_at_mut(l + 1);
+        let a = &mut rest[0];
+        a.clear();
         for _ in 0..rows {
             a.extend_from_slice(b);
         }
-        gemm_acc((rows, n_out, n_in), Strided::rows(&acts[l], n_in), &wt, &mut a);
+        gemm_acc((rows, n_out, n_in), Strided::rows(&done[l], n_in), &wt, a);
         if l + 1 < n_layers {
             a.iter_mut().for_each(|v| *v = sx::fastmath::tanh(*v));
         }
-        acts.push(a);
     }
 }
 
@@ -313,29 +341,41 @@ impl Problem<'_> {
     /// `(Phi'Phi / 3N + lambda Psi_d'Psi_d / 3R + rho I) w_d = Phi't_d / 3N - lambda c_d Psi_d'1 / 3R`.
     /// The tiny ridge `rho` (relative to the Gram's trace) keeps saturated, collinear features
     /// solvable; it is part of the objective so that values and gradients stay consistent.
-    fn project_output(&self, theta: &mut [f64], x: &[f64], t: &[f64], rows: usize) -> f64 {
+    fn project_output(
+        &self,
+        theta: &mut [f64],
+        x: &[f64],
+        t: &[f64],
+        rows: usize,
+        stash: &mut Vec<Vec<Vec<f64>>>,
+    ) -> f64 {
         let (off, h, n_out) = self.shape.layers().last().expect("output layer");
         debug_assert_eq!(n_out, NV);
         let k = h + 1;
         let n_layers = self.shape.sizes.len() - 1;
         let mut acts = Vec::new();
-        let features = |acts: &[Vec<f64>], nr: usize| -> Vec<f64> {
+        let mut phi = Vec::new();
+        let features = |acts: &[Vec<f64>], nr: usize, phi: &mut Vec<f64>| {
             let hl = &acts[n_layers - 1];
-            let mut phi = Vec::with_capacity(nr * k);
+            phi.clear();
             for r in 0..nr {
                 phi.extend_from_slice(&hl[r * h..(r + 1) * h]);
                 phi.push(1.0);
             }
-            phi
         };
         let gram = |a: &[f64], nr: usize, out: &mut [f64]| {
             crate::simd::with_avx2(|| gemm_acc((k, k, nr), Strided::transposed(a, k), a, out))
         };
         let (mut g, mut rhs) = (vec![0.0; k * k], vec![0.0; k * NV]);
-        for r0 in (0..rows).step_by(ROW_BLOCK) {
+        // the hidden layers once per block, kept for the loss and gradient that follow
+        stash.resize_with(rows.div_ceil(ROW_BLOCK), Vec::new);
+        for (b, r0) in (0..rows).step_by(ROW_BLOCK).enumerate() {
             let nr = ROW_BLOCK.min(rows - r0);
-            forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
-            let phi = features(&acts, nr);
+            let xb = &x[r0 * NZ..(r0 + nr) * NZ];
+            crate::simd::with_avx2(|| {
+                forward_impl(&self.shape, theta, xb, nr, &mut stash[b], 0..n_layers - 1)
+            });
+            features(&stash[b], nr, &mut phi);
             gram(&phi, nr, &mut g);
             let tb = &t[r0 * NV..(r0 + nr) * NV];
             crate::simd::with_avx2(|| gemm_acc((k, NV, nr), Strided::transposed(&phi, k), tb, &mut rhs));
@@ -347,12 +387,14 @@ impl Problem<'_> {
         let (mut gp, mut gm, mut sp, mut sm) =
             (vec![0.0; k * k], vec![0.0; k * k], vec![0.0; k], vec![0.0; k]);
         if phy {
+            let mut phim = Vec::new();
             forward(&self.shape, theta, &self.colloc_mirror, rc, &mut acts);
-            let phim = features(&acts, rc);
+            features(&acts, rc, &mut phim);
             forward(&self.shape, theta, &self.colloc, rc, &mut acts);
-            let phic = features(&acts, rc);
-            let plus: Vec<f64> = phim.iter().zip(&phic).map(|(a, b)| a - b).collect();
-            let minus: Vec<f64> = phim.iter().zip(&phic).map(|(a, b)| a + b).collect();
+            features(&acts, rc, &mut phi);
+            let phic = &phi;
+            let plus: Vec<f64> = phim.iter().zip(phic).map(|(a, b)| a - b).collect();
+            let minus: Vec<f64> = phim.iter().zip(phic).map(|(a, b)| a + b).collect();
             gram(&plus, rc, &mut gp);
             gram(&minus, rc, &mut gm);
             for r in 0..rc {
@@ -392,6 +434,42 @@ impl Problem<'_> {
             penalty += ridge * w.iter().map(|v| v * v).sum::<f64>();
         }
         penalty
+    }
+
+    /// [`Self::project_output`] then [`Self::loss_grad`] at the projected layer (bit for bit),
+    /// reusing the hidden activations of the projection instead of a second forward pass.
+    fn loss_grad_projected(
+        &self,
+        theta: &mut [f64],
+        x: &[f64],
+        t: &[f64],
+        rows: usize,
+        grad: &mut [f64],
+        stash: &mut Vec<Vec<Vec<f64>>>,
+    ) -> f64 {
+        let penalty = self.project_output(theta, x, t, rows, stash);
+        let n_layers = self.shape.sizes.len() - 1;
+        grad.fill(0.0);
+        let scale = 1.0 / (rows * NV) as f64;
+        let mut loss = 0.0;
+        let mut dy = Vec::new();
+        for (b, r0) in (0..rows).step_by(ROW_BLOCK).enumerate() {
+            let nr = ROW_BLOCK.min(rows - r0);
+            let acts = &mut stash[b];
+            crate::simd::with_avx2(|| {
+                forward_impl(&self.shape, theta, &[], nr, acts, n_layers - 1..n_layers)
+            });
+            dy.clear();
+            dy.extend(acts[n_layers].iter().zip(&t[r0 * NV..(r0 + nr) * NV]).map(|(a, b)| {
+                loss += (a - b) * (a - b) * scale;
+                2.0 * (a - b) * scale
+            }));
+            backward(&self.shape, theta, acts, nr, &dy, grad);
+        }
+        if self.phy_weight > 0.0 && self.colloc_rows > 0 {
+            loss += self.phy_weight * self.physics(theta, grad);
+        }
+        loss + penalty
     }
 
     /// Data MSE on normalised outputs (no physics, no gradient).
@@ -568,28 +646,60 @@ pub fn train_from(
         }
     }
     theta = best;
-    let mut lbfgs_iterations = 0;
+    let (mut lbfgs_iterations, mut lbfgs_best_iteration) = (0, 0);
     if s.protocol == Protocol::Hybrid {
-        let report =
-            |it, loss| progress(Progress::Lbfgs { iteration: it, max_iterations: s.lbfgs_iterations, loss });
+        // the output layer's entries of theta: L-BFGS with projection runs over the rest only
+        let (off, _, _) = shape.layers().last().expect("output layer");
+        let free = if s.lbfgs_projection { off } else { np };
         if s.lbfgs_projection {
-            // L-BFGS over the hidden layers; the output layer follows them exactly
-            let (off, _, _) = shape.layers().last().expect("output layer");
-            let (mut full, mut gfull) = (theta.clone(), vec![0.0; np]);
-            let f = |th: &[f64], g: &mut [f64]| {
-                full[..off].copy_from_slice(th);
-                let penalty = problem.project_output(&mut full, &x, &t, n);
-                let loss = problem.loss_grad(&full, &x, &t, n, &mut gfull) + penalty;
-                g.copy_from_slice(&gfull[..off]);
-                loss
+            problem.project_output(&mut theta, &x, &t, n, &mut Vec::new());
+        }
+        // the full parameters of the last evaluation (the accepted point when progress is called)
+        let full = std::cell::RefCell::new(theta.clone());
+        let mut best = (problem.mse(&theta, &xv, &tv, validation.len()), theta.clone(), 0usize);
+        let (mut gfull, mut stash) = (vec![0.0; np], Vec::new());
+        let f = |th: &[f64], g: &mut [f64]| {
+            let mut fl = full.borrow_mut();
+            fl[..free].copy_from_slice(th);
+            let loss = if s.lbfgs_projection {
+                problem.loss_grad_projected(&mut fl, &x, &t, n, &mut gfull, &mut stash)
+            } else {
+                problem.loss_grad(&fl, &x, &t, n, &mut gfull)
             };
-            let mut hidden = theta[..off].to_vec();
-            lbfgs_iterations = lbfgs(f, &mut hidden, s.lbfgs_iterations, s.lbfgs_memory, report);
-            theta[..off].copy_from_slice(&hidden);
-            problem.project_output(&mut theta, &x, &t, n);
+            g.copy_from_slice(&gfull[..free]);
+            loss
+        };
+        let report = |it: usize, loss: f64, th: &[f64]| {
+            let mut fl = full.borrow_mut();
+            if fl[..free].iter().zip(th).any(|(a, b)| a.to_bits() != b.to_bits()) {
+                fl[..free].copy_from_slice(th);
+                if s.lbfgs_projection {
+                    problem.project_output(&mut fl, &x, &t, n, &mut Vec::new());
+                }
+            }
+            let val = problem.mse(&fl, &xv, &tv, validation.len());
+            progress(Progress::Lbfgs {
+                iteration: it,
+                max_iterations: s.lbfgs_iterations,
+                loss,
+                val_loss: val,
+            });
+            if val < best.0 {
+                best = (val, fl.clone(), it);
+            }
+            s.lbfgs_patience.is_none_or(|p| it - best.2 < p)
+        };
+        let mut free_params = theta[..free].to_vec();
+        lbfgs_iterations = lbfgs(f, &mut free_params, s.lbfgs_iterations, s.lbfgs_memory, report);
+        if s.lbfgs_patience.is_some() {
+            (theta, lbfgs_best_iteration) = (best.1, best.2);
         } else {
-            let f = |th: &[f64], g: &mut [f64]| problem.loss_grad(th, &x, &t, n, g);
-            lbfgs_iterations = lbfgs(f, &mut theta, s.lbfgs_iterations, s.lbfgs_memory, report);
+            theta = full.into_inner();
+            theta[..free].copy_from_slice(&free_params);
+            if s.lbfgs_projection {
+                problem.project_output(&mut theta, &x, &t, n, &mut Vec::new());
+            }
+            lbfgs_best_iteration = lbfgs_iterations;
         }
     }
     let final_train_loss = problem.loss_grad(&theta, &x, &t, n, &mut grad);
@@ -610,6 +720,7 @@ pub fn train_from(
             adam_epochs: epochs,
             adam_best_val_loss: best_val,
             lbfgs_iterations,
+            lbfgs_best_iteration,
             final_train_loss,
             val_rmse_normalized,
             val_rmse_physical,
@@ -619,12 +730,14 @@ pub fn train_from(
 
 /// Limited-memory BFGS (two-loop recursion) with a strong-Wolfe line search (bracketing and
 /// bisection-safeguarded cubic zoom). Minimises `f` from `x` in place; returns the iterations.
+/// `progress(iteration, f, x)` is called after every step (`f` was last evaluated at that `x`)
+/// and stops the iteration by returning `false`.
 pub fn lbfgs(
     mut f: impl FnMut(&[f64], &mut [f64]) -> f64,
     x: &mut [f64],
     max_iter: usize,
     memory: usize,
-    mut progress: impl FnMut(usize, f64),
+    mut progress: impl FnMut(usize, f64, &[f64]) -> bool,
 ) -> usize {
     let n = x.len();
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
@@ -719,12 +832,16 @@ pub fn lbfgs(
             let fa = f_lo;
             update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
             fx = fa;
-            progress(it + 1, fx);
+            if !progress(it + 1, fx, x) {
+                return it + 1;
+            }
             continue;
         };
         update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
         fx = fa;
-        progress(it + 1, fx);
+        if !progress(it + 1, fx, x) {
+            return it + 1;
+        }
     }
     max_iter
 }
@@ -835,8 +952,26 @@ mod tests {
             let mut g = vec![0.0; np];
             let before = p.loss_grad(&theta, &x, &t, rows, &mut g);
             let before_norm = g[off..].iter().map(|v| v * v).sum::<f64>().sqrt();
-            let penalty = p.project_output(&mut theta, &x, &t, rows);
+            let mut stash = Vec::new();
+            let penalty = p.project_output(&mut theta, &x, &t, rows, &mut stash);
             let after = p.loss_grad(&theta, &x, &t, rows, &mut g);
+            // the fused evaluation is the same computation, bit for bit
+            let mut g2 = vec![0.0; np];
+            let mut theta2 = theta.clone();
+            let fused = p.loss_grad_projected(&mut theta2, &x, &t, rows, &mut g2, &mut stash);
+            assert_eq!(fused.to_bits(), (after + penalty).to_bits(), "{sizes:?}");
+            assert!(g2.iter().zip(&g).all(|(a, b)| a.to_bits() == b.to_bits()), "{sizes:?}");
+            // also over several row blocks
+            let big = 2 * ROW_BLOCK + 77;
+            let xl: Vec<f64> = (0..big * NZ).map(|_| rng.normal()).collect();
+            let tl: Vec<f64> = (0..big * NV).map(|_| rng.normal()).collect();
+            let (mut t1, mut t2) = (theta.clone(), theta.clone());
+            let (mut g1, mut g3) = (vec![0.0; np], vec![0.0; np]);
+            let pen = p.project_output(&mut t1, &xl, &tl, big, &mut Vec::new());
+            let composed = p.loss_grad(&t1, &xl, &tl, big, &mut g1) + pen;
+            let fused = p.loss_grad_projected(&mut t2, &xl, &tl, big, &mut g3, &mut stash);
+            assert_eq!(fused.to_bits(), composed.to_bits(), "{sizes:?}");
+            assert!(g1.iter().zip(&g3).all(|(a, b)| a.to_bits() == b.to_bits()), "{sizes:?}");
             assert!(after + penalty < before, "{sizes:?}: {after} + {penalty} vs {before}");
             let after_norm = g[off..].iter().map(|v| v * v).sum::<f64>().sqrt();
             assert!(
@@ -847,7 +982,7 @@ mod tests {
             let reduced = |hidden: &[f64], grad: Option<&mut [f64]>| {
                 let mut full = theta.clone();
                 full[..off].copy_from_slice(hidden);
-                let pen = p.project_output(&mut full, &x, &t, rows);
+                let pen = p.project_output(&mut full, &x, &t, rows, &mut Vec::new());
                 let mut gf = vec![0.0; np];
                 let l = p.loss_grad(&full, &x, &t, rows, &mut gf) + pen;
                 if let Some(gr) = grad {
@@ -871,6 +1006,22 @@ mod tests {
     }
 
     #[test]
+    fn lbfgs_stops_when_progress_says_so() {
+        let f = |x: &[f64], g: &mut [f64]| {
+            g[0] = 2.0 * (x[0] - 3.0) + 0.4 * x[1];
+            g[1] = 20.0 * x[1] + 0.4 * (x[0] - 3.0);
+            (x[0] - 3.0).powi(2) + 10.0 * x[1] * x[1] + 0.4 * (x[0] - 3.0) * x[1]
+        };
+        let mut x = vec![0.0, 1.0];
+        let mut seen = 0;
+        let its = lbfgs(f, &mut x, 100, 5, |it, _, _| {
+            seen = it;
+            it < 2
+        });
+        assert_eq!((its, seen), (2, 2));
+    }
+
+    #[test]
     fn lbfgs_minimises_the_rosenbrock_function() {
         let f = |x: &[f64], g: &mut [f64]| {
             let (a, b) = (x[0], x[1]);
@@ -879,7 +1030,7 @@ mod tests {
             (1.0 - a).powi(2) + 100.0 * (b - a * a).powi(2)
         };
         let mut x = vec![-1.2, 1.0];
-        lbfgs(f, &mut x, 200, 5, |_, _| {});
+        lbfgs(f, &mut x, 200, 5, |_, _, _| true);
         assert!((x[0] - 1.0).abs() < 1e-6 && (x[1] - 1.0).abs() < 1e-6, "{x:?}");
     }
 
@@ -895,7 +1046,20 @@ mod tests {
         );
         let adam = TrainSettings { protocol: Protocol::Adam, ..TrainSettings::quick() };
         let (adam_mlp, ra) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
-        let (mlp, rh) = train(&data.train, &data.validation, &TrainSettings::quick(), |_| {}).unwrap();
+        let mut vals = Vec::new();
+        let (mlp, rh) = train(&data.train, &data.validation, &TrainSettings::quick(), |p| {
+            if let Progress::Lbfgs { val_loss, .. } = p {
+                vals.push(val_loss)
+            }
+        })
+        .unwrap();
+        // early stopping on validation keeps the best iterate seen
+        assert_eq!(vals.len(), rh.lbfgs_iterations);
+        if rh.lbfgs_best_iteration > 0 {
+            let best = vals[rh.lbfgs_best_iteration - 1];
+            assert!(vals.iter().all(|v| *v >= best), "{vals:?}");
+            assert_eq!(rh.val_rmse_normalized, best.sqrt());
+        }
         assert!(
             rh.val_rmse_normalized < ra.val_rmse_normalized,
             "hybrid {} vs adam {}",
