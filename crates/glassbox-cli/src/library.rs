@@ -57,6 +57,8 @@ pub enum LibraryCommand {
         /// from its Adam result (the same weights the Adam phase would give) and runs only L-BFGS.
         #[arg(long)]
         from_library: Option<PathBuf>,
+        #[command(flatten)]
+        lbfgs: crate::train::LbfgsArgs,
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {
@@ -125,13 +127,14 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library } => {
+        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, lbfgs } => {
             return crate::train::run_build(
                 &car,
                 &protocol,
                 &out,
                 (quick, seed, size),
                 from_library.as_deref(),
+                &lbfgs,
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),

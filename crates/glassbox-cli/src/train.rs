@@ -33,6 +33,22 @@ pub struct TrainArgs {
     /// Override the Adam epoch limit.
     #[arg(long)]
     pub max_epochs: Option<usize>,
+    #[command(flatten)]
+    pub lbfgs: LbfgsArgs,
+    /// Start from this specialist's weights (an Adam-only training of the same regime and
+    /// settings) and skip the Adam phase.
+    #[arg(long)]
+    pub from: Option<PathBuf>,
+    /// Write the training curve as CSV (`phase,step,loss,seconds`).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Overrides of the L-BFGS phase (`glassbox train` and `glassbox library build`).
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct LbfgsArgs {
     /// Override the L-BFGS iteration limit.
     #[arg(long)]
     pub lbfgs_iterations: Option<usize>,
@@ -47,15 +63,23 @@ pub struct TrainArgs {
     /// keep the last weights).
     #[arg(long)]
     pub lbfgs_patience: Option<usize>,
-    /// Start from this specialist's weights (an Adam-only training of the same regime and
-    /// settings) and skip the Adam phase.
+    /// Ridge of the projected output layer (relative to its Gram matrix's mean diagonal).
     #[arg(long)]
-    pub from: Option<PathBuf>,
-    /// Write the training curve as CSV (`phase,step,loss,seconds`).
-    #[arg(long)]
-    pub log: Option<PathBuf>,
-    #[arg(long)]
-    pub json: bool,
+    pub lbfgs_ridge: Option<f64>,
+}
+
+impl LbfgsArgs {
+    fn apply(&self, ts: &mut TrainSettings) {
+        ts.lbfgs_iterations = self.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
+        ts.lbfgs_memory = self.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
+        ts.lbfgs_projection &= !self.lbfgs_joint;
+        match self.lbfgs_patience {
+            Some(0) => ts.lbfgs_patience = None,
+            Some(p) => ts.lbfgs_patience = Some(p),
+            None => {}
+        }
+        ts.lbfgs_ridge = self.lbfgs_ridge.unwrap_or(ts.lbfgs_ridge);
+    }
 }
 
 fn protocol(name: &str) -> Result<Protocol, String> {
@@ -178,14 +202,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
     let (ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
-    ts.lbfgs_iterations = a.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
-    ts.lbfgs_memory = a.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
-    ts.lbfgs_projection &= !a.lbfgs_joint;
-    if a.lbfgs_patience == Some(0) {
-        ts.lbfgs_patience = None;
-    } else if a.lbfgs_patience.is_some() {
-        ts.lbfgs_patience = a.lbfgs_patience;
-    }
+    a.lbfgs.apply(&mut ts);
     let (m, _) = train_one(
         &car,
         &regime,
@@ -216,13 +233,16 @@ pub fn run_build(
     out: &Path,
     (quick, seed, size): (bool, u64, usize),
     from_library: Option<&Path>,
+    lbfgs: &LbfgsArgs,
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(|e| e.to_string())?;
     let protocol = protocol(protocol_name)?;
     if from_library.is_some() && protocol != Protocol::Hybrid {
         return Err("--from-library: only a hybrid library starts from an adam library".into());
     }
-    let (ds, ts) = settings(protocol, quick, seed);
+    let (ds, mut ts) = settings(protocol, quick, seed);
+    lbfgs.apply(&mut ts);
+    ts.validate().map_err(|e| e.to_string())?;
     let bx = OperatingBox::for_car(&car);
     let probe = library::probe_states(&bx, 2000, seed);
     let scales = library::output_scales(&car, &probe);

@@ -49,6 +49,9 @@ pub struct TrainSettings {
     /// it existed): run all iterations and keep the last.
     #[serde(default)]
     pub lbfgs_patience: Option<usize>,
+    /// Ridge on the projected output layer, relative to the mean diagonal of its Gram matrix.
+    #[serde(default = "default_ridge")]
+    pub lbfgs_ridge: f64,
     pub seed: u64,
 }
 
@@ -67,9 +70,14 @@ impl Default for TrainSettings {
             lbfgs_memory: 300,
             lbfgs_projection: true,
             lbfgs_patience: Some(100),
+            lbfgs_ridge: default_ridge(),
             seed: 1,
         }
     }
+}
+
+fn default_ridge() -> f64 {
+    1e-14
 }
 
 impl TrainSettings {
@@ -105,7 +113,8 @@ impl TrainSettings {
                         other.lbfgs_memory,
                         other.lbfgs_projection,
                         other.lbfgs_patience,
-                    ))
+                    )
+                    && self.lbfgs_ridge == other.lbfgs_ridge)
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
@@ -118,6 +127,9 @@ impl TrainSettings {
         }
         if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) || self.lbfgs_memory == 0 {
             return bad("train.phy_weight must be >= 0 and lbfgs_memory >= 1".into());
+        }
+        if !(self.lbfgs_ridge.is_finite() && self.lbfgs_ridge >= 0.0) {
+            return bad(format!("train.lbfgs_ridge = {} must be finite and >= 0", self.lbfgs_ridge));
         }
         Ok(())
     }
@@ -257,6 +269,8 @@ struct Problem<'a> {
     shape: Shape,
     output: &'a Normalization,
     phy_weight: f64,
+    /// [`TrainSettings::lbfgs_ridge`].
+    ridge: f64,
     /// Normalised mirrored and direct collocation inputs.
     colloc: Vec<f64>,
     colloc_mirror: Vec<f64>,
@@ -406,7 +420,7 @@ impl Problem<'_> {
         }
         let phy_scale = self.phy_weight / (rc.max(1) * NV) as f64;
         let trace: f64 = (0..k).map(|i| g[i * k + i]).sum::<f64>() * data_scale;
-        let mut ridge = 1e-14 * trace / k as f64;
+        let mut ridge = self.ridge * trace / k as f64;
         let mut a = vec![0.0; k * k];
         let mut w = vec![0.0; k];
         let mut penalty = 0.0;
@@ -584,6 +598,7 @@ pub fn train_from(
         shape: shape.clone(),
         output: &output,
         phy_weight: s.phy_weight,
+        ridge: s.lbfgs_ridge,
         colloc: normalize_rows(&colloc_z, &input),
         colloc_mirror: normalize_rows(&mirrored, &input),
         colloc_rows: colloc_z.len(),
@@ -893,6 +908,7 @@ mod tests {
             shape: Shape { sizes },
             output,
             phy_weight: 0.1,
+            ridge: 1e-14,
             colloc: normalize_rows(&z, input),
             colloc_mirror: normalize_rows(&mirrored, input),
             colloc_rows: 3,
