@@ -52,17 +52,18 @@ struct Active {
     nodes: Vec<Node>,
     /// Position of a node in `ids`, or `u32::MAX`.
     pos: Vec<u32>,
-    /// `input_of[k]`: which input (if any) node `ids[k]` is.
-    input_of: Vec<Option<usize>>,
+    /// `input_of[k]`: which input node `ids[k]` is, or `u32::MAX`.
+    input_of: Vec<u32>,
 }
 
 impl Active {
     fn new(a: &Arena, outputs: &[NodeId], inputs: &[NodeId]) -> Self {
         let n = a.nodes.len();
         let (seen, _) = crate::graph::reachable(a, outputs.iter().copied());
-        let mut is_input = crate::mem::filled(n, usize::MAX);
+        // inputs are symbols: only symbol nodes are looked up
+        let mut input_index: std::collections::HashMap<u32, u32, crate::graph::FxBuild> = Default::default();
         for (k, id) in inputs.iter().enumerate() {
-            is_input[id.0 as usize] = k;
+            input_index.insert(id.0, k as u32);
         }
         let mut t = Active {
             ids: crate::mem::with_capacity(n),
@@ -75,16 +76,28 @@ impl Active {
                 continue;
             }
             let nd = *a.node(NodeId(i as u32));
-            let active = is_input[i] != usize::MAX
+            let input = if nd.op == Op::Symbol {
+                input_index.get(&(i as u32)).copied().unwrap_or(u32::MAX)
+            } else {
+                u32::MAX
+            };
+            let active = input != u32::MAX
                 || (0..nd.op.info().arity).any(|k| t.pos[nd.args[k].0 as usize] != u32::MAX);
             if active {
                 t.pos[i] = t.ids.len() as u32;
                 t.ids.push(NodeId(i as u32));
                 t.nodes.push(nd);
-                t.input_of.push((is_input[i] != usize::MAX).then_some(is_input[i]));
+                t.input_of.push(input);
             }
         }
         t
+    }
+
+    /// Which input active node `k` is, if any.
+    #[inline]
+    fn input(&self, k: usize) -> Option<usize> {
+        let j = self.input_of[k];
+        (j != u32::MAX).then_some(j as usize)
     }
 
     #[inline]
@@ -120,7 +133,7 @@ impl Active {
         let zero = a.c(0.0);
         let mut tan = crate::mem::filled(self.ids.len(), zero);
         for k in 0..self.ids.len() {
-            if let Some(j) = self.input_of[k] {
+            if let Some(j) = self.input(k) {
                 tan[k] = seed(j);
                 continue;
             }
@@ -162,14 +175,14 @@ impl Active {
         let mut to_input: Vec<Vec<(NodeId, NodeId, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
         for k in (0..self.ids.len()).rev() {
             let ak = adj[k];
-            if a.is_zero(ak) || self.input_of[k].is_some() {
+            if a.is_zero(ak) || self.input(k).is_some() {
                 continue;
             }
             let nd = &self.nodes[k];
             a.scope_stack_push(nd.scope);
             for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
                 if let Some(pa) = self.position(*arg) {
-                    match self.input_of[pa] {
+                    match self.input(pa) {
                         Some(j) => to_input[j].push((*p, ak, nd.scope)),
                         None => adj[pa] = add_scaled(a, adj[pa], *p, ak),
                     }
@@ -178,8 +191,8 @@ impl Active {
             a.scope_stack_pop();
         }
         let mut grad = vec![zero; nin];
-        for (k, j) in self.input_of.iter().enumerate() {
-            if let Some(j) = *j {
+        for k in 0..self.ids.len() {
+            if let Some(j) = self.input(k) {
                 let mut acc = adj[k]; // seeded directly (an output that is an input)
                 for &(p, ak, scope) in to_input[j].iter().rev() {
                     a.scope_stack_push(scope);
@@ -328,7 +341,7 @@ fn sparsity(t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
     let w = nin.div_ceil(64).max(1);
     let mut deps = vec![0u64; w * t.ids.len()];
     for k in 0..t.ids.len() {
-        if let Some(j) = t.input_of[k] {
+        if let Some(j) = t.input(k) {
             deps[k * w + j / 64] |= 1 << (j % 64);
             continue;
         }

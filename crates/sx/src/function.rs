@@ -601,7 +601,8 @@ fn fuse_dots(
     let mut dag = Dag {
         vis: crate::mem::with_capacity(count as usize),
         start: vec![0],
-        ops: crate::mem::with_capacity(3 * count as usize),
+        // three per instruction, and one more per link absorbed into a dot product
+        ops: crate::mem::with_capacity(3 * count as usize + (n - count as usize)),
         dot_k: crate::mem::with_capacity(count as usize),
         dot_k_start: crate::mem::with_capacity(count as usize),
         mask: crate::mem::with_capacity(count as usize),
@@ -875,7 +876,7 @@ fn assign_registers(
     let mut const_reg: HashMap<u64, u32, FxBuild> = HashMap::default();
     let mut const_regs = Vec::new();
     let mut pool_index: HashMap<u64, u32, FxBuild> = HashMap::default();
-    let mut pool = Vec::new();
+    let mut pool = crate::mem::with_capacity(dag.dot_k.len() + n);
     let mut next = n_in as u32;
     for i in 0..n {
         for &o in dag.ops(i) {
@@ -917,7 +918,7 @@ fn assign_registers(
         Opnd::Const(i) => const_reg[&consts[i as usize].to_bits()],
         Opnd::None => 0,
     };
-    let mut dot_regs = Vec::new();
+    let mut dot_regs = crate::mem::with_capacity(dag.dot_k.len());
     for (p, &i) in order.iter().enumerate() {
         let vi = &dag.vis[i as usize];
         let ops = dag.ops(i as usize);

@@ -71,9 +71,12 @@ pub(crate) type FxBuild = BuildHasherDefault<FxHasher>;
 /// The hash-consing table: open addressing with linear probing over 8-byte slots
 /// `(node id + 1) << 32 | hash as u32` (0 is empty). The key of a slot is its node, so the table
 /// stays small (8 bytes per slot) and cache friendly; keys are compared only on a hash match.
-#[derive(Default)]
+/// Its slots live in the [`Slab`] at `off..off + cap`.
+#[derive(Default, Clone, Copy)]
 struct ConsTable {
-    slots: Vec<u64>,
+    chunk: u32,
+    off: usize,
+    cap: usize,
     len: usize,
 }
 
@@ -91,29 +94,87 @@ fn home(h: u32, mask: usize) -> usize {
     h as usize & mask
 }
 
+/// Slots per chunk of the slab (32 MiB of address space; only what the tables use is touched).
+const CHUNK_SLOTS: usize = 1 << 22;
+
+/// Bump storage for the slots of all hash-consing tables: large zeroed chunks with huge pages
+/// advised, so that the hundreds of region tables of a big graph cost a few huge-page faults
+/// instead of one fault per 4 KiB each. A table that grows moves to fresh slots; its old ones are
+/// left unused until the graph is dropped.
+#[derive(Default)]
+struct Slab {
+    chunks: Vec<Vec<u64>>,
+    used: usize,
+}
+
+impl Slab {
+    /// `n` zeroed slots: (chunk, offset).
+    fn alloc(&mut self, n: usize) -> (u32, usize) {
+        let room = self.chunks.last().map_or(0, |c| c.len() - self.used);
+        if n > room {
+            // zeroed by the allocator (fresh pages, first touched by the table that uses them)
+            let c = vec![0u64; n.max(CHUNK_SLOTS)];
+            crate::mem::advise_huge(&c);
+            self.chunks.push(c);
+            self.used = 0;
+        }
+        let at = (self.chunks.len() as u32 - 1, self.used);
+        self.used += n;
+        at
+    }
+
+    #[inline]
+    fn slots(&self, t: &ConsTable) -> &[u64] {
+        &self.chunks[t.chunk as usize][t.off..t.off + t.cap]
+    }
+
+    #[inline]
+    fn slots_mut(&mut self, t: &ConsTable) -> &mut [u64] {
+        &mut self.chunks[t.chunk as usize][t.off..t.off + t.cap]
+    }
+}
+
 impl ConsTable {
-    fn reserve(&mut self, n: usize) {
+    /// Room for `n` keys at load <= 1/2 (rehashes into fresh slots when it grows).
+    fn reserve(&mut self, slab: &mut Slab, n: usize) {
         let want = (2 * n).next_power_of_two().max(64);
-        if want > self.slots.len() {
-            let old = std::mem::replace(&mut self.slots, crate::mem::filled(want, 0));
+        if want > self.cap {
+            let (chunk, off) = slab.alloc(want);
+            let old = *self;
+            *self = ConsTable { chunk, off, cap: want, len: old.len };
             let mask = want - 1;
-            for s in old.into_iter().filter(|&s| s != 0) {
+            for k in 0..old.cap {
+                let s = slab.slots(&old)[k];
+                if s == 0 {
+                    continue;
+                }
+                let slots = slab.slots_mut(self);
                 let mut i = home(s as u32, mask);
-                while self.slots[i] != 0 {
+                while slots[i] != 0 {
                     i = (i + 1) & mask;
                 }
-                self.slots[i] = s;
+                slots[i] = s;
             }
         }
     }
 
     /// The node with this key, or `None` and the slot where it goes.
     #[inline]
-    fn find(&self, nodes: &[Node], h: u32, op: Op, a: NodeId, b: NodeId, bits: u64) -> Result<NodeId, usize> {
-        let mask = self.slots.len() - 1;
+    fn find(
+        &self,
+        slab: &Slab,
+        nodes: &[Node],
+        h: u32,
+        op: Op,
+        a: NodeId,
+        b: NodeId,
+        bits: u64,
+    ) -> Result<NodeId, usize> {
+        let slots = slab.slots(self);
+        let mask = self.cap - 1;
         let mut i = home(h, mask);
         loop {
-            let s = self.slots[i];
+            let s = slots[i];
             if s == 0 {
                 return Err(i);
             }
@@ -140,24 +201,24 @@ const REGION_BITS: u32 = 12;
 struct ConsTables {
     leaves: ConsTable,
     regions: Vec<ConsTable>,
+    slab: Slab,
 }
 
 impl ConsTables {
+    /// The table of a key (created on first use) and the slab.
     #[inline]
-    fn table_for(&mut self, op: Op, a: NodeId, b: NodeId) -> &mut ConsTable {
+    fn table_for(&mut self, op: Op, a: NodeId, b: NodeId) -> (&mut ConsTable, &mut Slab) {
         if matches!(op, Op::Const | Op::Symbol) {
-            return &mut self.leaves;
+            return (&mut self.leaves, &mut self.slab);
         }
         let newest = if b == NONE { a.0 } else { a.0.max(b.0) };
         let r = (newest >> REGION_BITS) as usize;
-        if r >= self.regions.len() {
-            self.regions.resize_with(r + 1, || {
-                let mut t = ConsTable::default();
-                t.reserve(1 << REGION_BITS);
-                t
-            });
+        while r >= self.regions.len() {
+            let mut t = ConsTable::default();
+            t.reserve(&mut self.slab, 1 << REGION_BITS);
+            self.regions.push(t);
         }
-        &mut self.regions[r]
+        (&mut self.regions[r], &mut self.slab)
     }
 }
 
@@ -175,7 +236,7 @@ pub struct Arena {
 impl Arena {
     fn new() -> Self {
         let mut a = Arena::default();
-        a.table.leaves.reserve(0);
+        a.table.leaves.reserve(&mut a.table.slab, 0);
         a.scope_names.push(String::new());
         a.scope_index.insert(String::new(), ScopeId(0));
         a
@@ -209,15 +270,15 @@ impl Arena {
         let bits = value.to_bits();
         let h = key_hash(op, a, b, bits);
         let next = NodeId(self.nodes.len() as u32);
-        let table = self.table.table_for(op, a, b);
-        match table.find(&self.nodes, h, op, a, b, bits) {
+        let (table, slab) = self.table.table_for(op, a, b);
+        match table.find(slab, &self.nodes, h, op, a, b, bits) {
             Ok(id) => id,
             Err(slot) => {
                 assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
-                table.slots[slot] = ((next.0 as u64 + 1) << 32) | h as u64;
+                slab.slots_mut(table)[slot] = ((next.0 as u64 + 1) << 32) | h as u64;
                 table.len += 1;
-                if 2 * table.len > table.slots.len() {
-                    table.reserve(table.len);
+                if 2 * table.len > table.cap {
+                    table.reserve(slab, table.len);
                 }
                 let scope = self.current_scope();
                 self.nodes.push(Node { op, args: [a, b], value, scope });
@@ -423,7 +484,7 @@ impl Graph {
         let mut arena = Arena::new();
         arena.nodes.reserve(nodes);
         crate::mem::advise_huge(&arena.nodes);
-        arena.table.leaves.reserve(nodes / 4);
+        arena.table.leaves.reserve(&mut arena.table.slab, nodes / 4);
         let id = ARENAS.with(|a| {
             let mut a = a.borrow_mut();
             if let Some(free) = a.iter().position(Option::is_none) {

@@ -6,8 +6,8 @@
 //! them on the large arrays makes it one fault per 2 MiB. Elsewhere (or when the kernel declines)
 //! the advice is a no-op: results never depend on it.
 
-/// Arrays from this size on get the advice.
-const HUGE_FROM: usize = 4 << 20;
+/// Arrays from this size on get the advice (smaller ones cannot contain an aligned huge page).
+const HUGE_FROM: usize = 2 << 20;
 const HUGE_PAGE: usize = 2 << 20;
 
 /// `vec![value; n]`, with huge pages advised before the memory is first touched.
@@ -30,8 +30,8 @@ pub(crate) fn advise_huge<T>(v: &Vec<T>) {
     advise_huge_range(v.as_ptr().cast(), v.capacity() * std::mem::size_of::<T>());
 }
 
-/// Advises huge pages for the whole 2 MiB pages within `bytes` bytes from `begin` when `bytes` is
-/// at least 4 MiB.
+/// Advises huge pages for the whole 2 MiB pages within `bytes` bytes from `begin` (an array of
+/// 2-4 MiB contains one or none, depending on where it starts).
 fn advise_huge_range(begin: *const u8, bytes: usize) {
     if bytes < HUGE_FROM || begin.is_null() {
         return;

@@ -27,6 +27,37 @@ fn hash_consing_and_simplification() {
     assert_eq!(g.len(), n0 + 1, "only the new product is a new node");
 }
 
+/// Hash-consing across many regions of the consing tables and through their growth: building
+/// the same expressions again finds every node (no new ones), and different constants stay
+/// distinct, for several graph sizes.
+#[test]
+fn hash_consing_survives_table_growth() {
+    for n in [100usize, 5_000, 60_000] {
+        let g = Graph::new();
+        let x = g.symbol("x");
+        let build = |g: &Graph| {
+            // many constants (the leaves table grows), chains over old and new nodes (region tables)
+            let mut acc = x;
+            let mut out = Vec::with_capacity(n);
+            for i in 0..n {
+                let k = g.constant(1.0 + i as f64 * 1e-3);
+                acc = acc * k + x;
+                out.push(acc);
+                if i % 7 == 0 {
+                    out.push(out[i / 2] * out[i / 3]);
+                }
+            }
+            out
+        };
+        let first = build(&g);
+        let len = g.len();
+        let second = build(&g);
+        assert_eq!(g.len(), len, "n = {n}: rebuilding created nodes");
+        assert_eq!(first, second, "n = {n}");
+        assert_ne!(g.constant(1.0), g.constant(1.0 + 1e-3));
+    }
+}
+
 #[test]
 fn scopes_are_recorded_and_nested() {
     let g = Graph::new();
