@@ -165,10 +165,7 @@ impl ConsTable {
         slab: &Slab,
         nodes: &[Node],
         h: u32,
-        op: Op,
-        a: NodeId,
-        b: NodeId,
-        bits: u64,
+        (op, a, b, bits): (Op, NodeId, NodeId, u64),
     ) -> Result<NodeId, usize> {
         let slots = slab.slots(self);
         let mask = self.cap - 1;
@@ -271,7 +268,7 @@ impl Arena {
         let h = key_hash(op, a, b, bits);
         let next = NodeId(self.nodes.len() as u32);
         let (table, slab) = self.table.table_for(op, a, b);
-        match table.find(slab, &self.nodes, h, op, a, b, bits) {
+        match table.find(slab, &self.nodes, h, (op, a, b, bits)) {
             Ok(id) => id,
             Err(slot) => {
                 assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
