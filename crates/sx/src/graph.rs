@@ -68,9 +68,9 @@ impl Hasher for FxHasher {
 }
 pub(crate) type FxBuild = BuildHasherDefault<FxHasher>;
 
-/// The hash-consing table: open addressing with linear probing over 8-byte slots
-/// `(node id + 1) << 32 | hash as u32` (0 is empty). The key of a slot is its node, so the table
-/// stays small (8 bytes per slot) and cache friendly; keys are compared only on a hash match.
+/// The hash-consing table: open addressing with linear probing over 4-byte slots `node id + 1`
+/// (0 is empty). The key of a slot is its node, so the table stays small (4 bytes per slot, half
+/// empty); a probe compares the operation first, which rejects most other nodes.
 /// Its slots live in the [`Slab`] at `off..off + cap`.
 #[derive(Default, Clone, Copy)]
 struct ConsTable {
@@ -103,7 +103,7 @@ const CHUNK_SLOTS: usize = 1 << 22;
 /// left unused until the graph is dropped.
 #[derive(Default)]
 struct Slab {
-    chunks: Vec<Vec<u64>>,
+    chunks: Vec<Vec<u32>>,
     used: usize,
 }
 
@@ -113,7 +113,7 @@ impl Slab {
         let room = self.chunks.last().map_or(0, |c| c.len() - self.used);
         if n > room {
             // zeroed by the allocator (fresh pages, first touched by the table that uses them)
-            let c = vec![0u64; n.max(CHUNK_SLOTS)];
+            let c = vec![0u32; n.max(CHUNK_SLOTS)];
             crate::mem::advise_huge(&c);
             self.chunks.push(c);
             self.used = 0;
@@ -124,19 +124,19 @@ impl Slab {
     }
 
     #[inline]
-    fn slots(&self, t: &ConsTable) -> &[u64] {
+    fn slots(&self, t: &ConsTable) -> &[u32] {
         &self.chunks[t.chunk as usize][t.off..t.off + t.cap]
     }
 
     #[inline]
-    fn slots_mut(&mut self, t: &ConsTable) -> &mut [u64] {
+    fn slots_mut(&mut self, t: &ConsTable) -> &mut [u32] {
         &mut self.chunks[t.chunk as usize][t.off..t.off + t.cap]
     }
 }
 
 impl ConsTable {
     /// Room for `n` keys at load <= 1/2 (rehashes into fresh slots when it grows).
-    fn reserve(&mut self, slab: &mut Slab, n: usize) {
+    fn reserve(&mut self, slab: &mut Slab, nodes: &[Node], n: usize) {
         let want = (2 * n).next_power_of_two().max(64);
         if want > self.cap {
             let (chunk, off) = slab.alloc(want);
@@ -148,8 +148,9 @@ impl ConsTable {
                 if s == 0 {
                     continue;
                 }
+                let nd = &nodes[s as usize - 1];
                 let slots = slab.slots_mut(self);
-                let mut i = home(s as u32, mask);
+                let mut i = home(key_hash(nd.op, nd.args[0], nd.args[1], nd.value.to_bits()), mask);
                 while slots[i] != 0 {
                     i = (i + 1) & mask;
                 }
@@ -175,12 +176,9 @@ impl ConsTable {
             if s == 0 {
                 return Err(i);
             }
-            if s as u32 == h {
-                let id = (s >> 32) as u32 - 1;
-                let n = &nodes[id as usize];
-                if n.op == op && n.args == [a, b] && n.value.to_bits() == bits {
-                    return Ok(NodeId(id));
-                }
+            let n = &nodes[s as usize - 1];
+            if n.op == op && n.args == [a, b] && n.value.to_bits() == bits {
+                return Ok(NodeId(s - 1));
             }
             i = (i + 1) & mask;
         }
@@ -212,7 +210,7 @@ impl ConsTables {
         let r = (newest >> REGION_BITS) as usize;
         while r >= self.regions.len() {
             let mut t = ConsTable::default();
-            t.reserve(&mut self.slab, 1 << REGION_BITS);
+            t.reserve(&mut self.slab, &[], 1 << REGION_BITS);
             self.regions.push(t);
         }
         (&mut self.regions[r], &mut self.slab)
@@ -233,7 +231,7 @@ pub struct Arena {
 impl Arena {
     fn new() -> Self {
         let mut a = Arena::default();
-        a.table.leaves.reserve(&mut a.table.slab, 0);
+        a.table.leaves.reserve(&mut a.table.slab, &[], 0);
         a.scope_names.push(String::new());
         a.scope_index.insert(String::new(), ScopeId(0));
         a
@@ -267,18 +265,19 @@ impl Arena {
         let bits = value.to_bits();
         let h = key_hash(op, a, b, bits);
         let next = NodeId(self.nodes.len() as u32);
+        let scope = self.current_scope();
         let (table, slab) = self.table.table_for(op, a, b);
         match table.find(slab, &self.nodes, h, (op, a, b, bits)) {
             Ok(id) => id,
             Err(slot) => {
                 assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
-                slab.slots_mut(table)[slot] = ((next.0 as u64 + 1) << 32) | h as u64;
+                slab.slots_mut(table)[slot] = next.0 + 1;
                 table.len += 1;
-                if 2 * table.len > table.cap {
-                    table.reserve(slab, table.len);
-                }
-                let scope = self.current_scope();
+                // (the node is in place before a rehash reads it)
                 self.nodes.push(Node { op, args: [a, b], value, scope });
+                if 2 * table.len > table.cap {
+                    table.reserve(slab, &self.nodes, table.len);
+                }
                 next
             }
         }
@@ -481,7 +480,7 @@ impl Graph {
         let mut arena = Arena::new();
         arena.nodes.reserve(nodes);
         crate::mem::advise_huge(&arena.nodes);
-        arena.table.leaves.reserve(&mut arena.table.slab, nodes / 4);
+        arena.table.leaves.reserve(&mut arena.table.slab, &[], nodes / 4);
         let id = ARENAS.with(|a| {
             let mut a = a.borrow_mut();
             if let Some(free) = a.iter().position(Option::is_none) {
