@@ -979,16 +979,17 @@ fn ab_acc(c: &mut [f64], a: &[f64], b: &[f64], m: usize, l: usize, n: usize) {
     }
 }
 
-/// In-place lower Cholesky factor of a symmetric `n x n` matrix; `false` if not positive definite.
+/// In-place lower Cholesky factor of a symmetric `n x n` matrix (row-major; the lower triangle is
+/// overwritten); `false` if not positive definite (or a pivot is not finite).
 #[inline(always)]
-fn cholesky(a: &mut [f64], n: usize) -> bool {
+pub(crate) fn cholesky(a: &mut [f64], n: usize) -> bool {
     for j in 0..n {
         let mut d = a[j * n + j];
         for p in 0..j {
             d -= a[j * n + p] * a[j * n + p];
         }
-        // (also rejects NaN)
-        if d.is_nan() || d <= 0.0 {
+        // (also rejects NaN and infinity)
+        if !(d > 0.0 && d.is_finite()) {
             return false;
         }
         let d = d.sqrt();
@@ -1006,7 +1007,7 @@ fn cholesky(a: &mut [f64], n: usize) -> bool {
 
 /// Solves `L L' x = b` in place with the factor of [`cholesky`].
 #[inline(always)]
-fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
+pub(crate) fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
     for i in 0..n {
         let mut v = b[i];
         for p in 0..i {

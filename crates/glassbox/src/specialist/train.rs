@@ -498,39 +498,11 @@ impl Problem<'_> {
 /// Solves `A x = b` in place for a symmetric positive definite `A` (`n x n`, row-major; its
 /// lower triangle is overwritten by the Cholesky factor). `false` when a pivot is not positive.
 fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for p in 0..j {
-            d -= a[j * n + p] * a[j * n + p];
-        }
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut v = a[i * n + j];
-            for p in 0..j {
-                v -= a[i * n + p] * a[j * n + p];
-            }
-            a[i * n + j] = v / d;
-        }
+    use crate::qp::riccati::{chol_solve, cholesky};
+    cholesky(a, n) && {
+        chol_solve(a, n, b);
+        true
     }
-    for i in 0..n {
-        let mut v = b[i];
-        for p in 0..i {
-            v -= a[i * n + p] * b[p];
-        }
-        b[i] = v / a[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut v = b[i];
-        for p in i + 1..n {
-            v -= a[p * n + i] * b[p];
-        }
-        b[i] = v / a[i * n + i];
-    }
-    true
 }
 
 /// The flat parameter vector `theta = [W_1, b_1, W_2, ...]` of a network (see [`to_mlp`]).
