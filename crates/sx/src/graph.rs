@@ -94,7 +94,7 @@ fn home(h: u32, mask: usize) -> usize {
     h as usize & mask
 }
 
-/// Slots per chunk of the slab (32 MiB of address space; only what the tables use is touched).
+/// Slots per chunk of the slab (16 MiB of address space; only what the tables use is touched).
 const CHUNK_SLOTS: usize = 1 << 22;
 
 /// Bump storage for the slots of all hash-consing tables: large zeroed chunks with huge pages

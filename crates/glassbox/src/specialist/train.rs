@@ -107,14 +107,19 @@ impl TrainSettings {
         self.protocol == other.protocol
             && self.same_adam_phase(other)
             && (self.protocol == Protocol::Adam
-                || (self.lbfgs_iterations, self.lbfgs_memory, self.lbfgs_projection, self.lbfgs_patience)
-                    == (
-                        other.lbfgs_iterations,
-                        other.lbfgs_memory,
-                        other.lbfgs_projection,
-                        other.lbfgs_patience,
-                    )
-                    && self.lbfgs_ridge == other.lbfgs_ridge)
+                || (
+                    self.lbfgs_iterations,
+                    self.lbfgs_memory,
+                    self.lbfgs_projection,
+                    self.lbfgs_patience,
+                    self.lbfgs_ridge,
+                ) == (
+                    other.lbfgs_iterations,
+                    other.lbfgs_memory,
+                    other.lbfgs_projection,
+                    other.lbfgs_patience,
+                    other.lbfgs_ridge,
+                ))
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
@@ -149,7 +154,8 @@ pub struct TrainReport {
     pub adam_epochs: usize,
     pub adam_best_val_loss: f64,
     pub lbfgs_iterations: usize,
-    /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights).
+    /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights,
+    /// with the output layer projected under variable projection).
     #[serde(default)]
     pub lbfgs_best_iteration: usize,
     pub final_train_loss: f64,
@@ -297,20 +303,13 @@ impl Problem<'_> {
         grad.fill(0.0);
         let scale = 1.0 / (rows * NV) as f64;
         let mut loss = 0.0;
-        let mut acts = Vec::new();
+        let (mut acts, mut dy) = (Vec::new(), Vec::new());
         // blocks of rows whose activations stay in cache (a full batch is ~10 MB of them)
         for r0 in (0..rows).step_by(ROW_BLOCK) {
             let nr = ROW_BLOCK.min(rows - r0);
             forward(&self.shape, theta, &x[r0 * NZ..(r0 + nr) * NZ], nr, &mut acts);
             let y = acts.last().expect("output layer");
-            let dy: Vec<f64> = y
-                .iter()
-                .zip(&t[r0 * NV..(r0 + nr) * NV])
-                .map(|(a, b)| {
-                    loss += (a - b) * (a - b) * scale;
-                    2.0 * (a - b) * scale
-                })
-                .collect();
+            data_term(y, &t[r0 * NV..(r0 + nr) * NV], scale, &mut loss, &mut dy);
             backward(&self.shape, theta, &acts, nr, &dy, grad);
         }
         if self.phy_weight > 0.0 && self.colloc_rows > 0 {
@@ -473,11 +472,7 @@ impl Problem<'_> {
             crate::simd::with_avx2(|| {
                 forward_impl(&self.shape, theta, &[], nr, acts, n_layers - 1..n_layers)
             });
-            dy.clear();
-            dy.extend(acts[n_layers].iter().zip(&t[r0 * NV..(r0 + nr) * NV]).map(|(a, b)| {
-                loss += (a - b) * (a - b) * scale;
-                2.0 * (a - b) * scale
-            }));
+            data_term(&acts[n_layers], &t[r0 * NV..(r0 + nr) * NV], scale, &mut loss, &mut dy);
             backward(&self.shape, theta, acts, nr, &dy, grad);
         }
         if self.phy_weight > 0.0 && self.colloc_rows > 0 {
@@ -493,6 +488,16 @@ impl Problem<'_> {
         let y = acts.last().expect("output");
         y.iter().zip(t).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / (rows * NV) as f64
     }
+}
+
+/// The data term of a block: adds `scale |y - t|^2` to `loss` and writes its derivative with
+/// respect to `y` into `dy`.
+fn data_term(y: &[f64], t: &[f64], scale: f64, loss: &mut f64, dy: &mut Vec<f64>) {
+    dy.clear();
+    dy.extend(y.iter().zip(t).map(|(a, b)| {
+        *loss += (a - b) * (a - b) * scale;
+        2.0 * (a - b) * scale
+    }));
 }
 
 /// Solves `A x = b` in place for a symmetric positive definite `A` (`n x n`, row-major; its
@@ -657,13 +662,9 @@ pub fn train_from(
             loss
         };
         let report = |it: usize, loss: f64, th: &[f64]| {
-            let mut fl = full.borrow_mut();
-            if fl[..free].iter().zip(th).any(|(a, b)| a.to_bits() != b.to_bits()) {
-                fl[..free].copy_from_slice(th);
-                if s.lbfgs_projection {
-                    problem.project_output(&mut fl, &x, &t, n, &mut Vec::new());
-                }
-            }
+            let fl = full.borrow();
+            // (`lbfgs` reports right after evaluating at `th`)
+            debug_assert!(fl[..free].iter().zip(th).all(|(a, b)| a.to_bits() == b.to_bits()));
             let val = problem.mse(&fl, &xv, &tv, validation.len());
             progress(Progress::Lbfgs {
                 iteration: it,
