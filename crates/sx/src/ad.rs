@@ -81,8 +81,7 @@ impl Active {
             } else {
                 u32::MAX
             };
-            let active = input != u32::MAX
-                || (0..nd.op.info().arity).any(|k| t.pos[nd.args[k].0 as usize] != u32::MAX);
+            let active = input != u32::MAX || a.operands(&nd).iter().any(|x| t.pos[x.0 as usize] != u32::MAX);
             if active {
                 t.pos[i] = t.ids.len() as u32;
                 t.ids.push(NodeId(i as u32));
@@ -132,6 +131,7 @@ impl Active {
     ) -> Vec<NodeId> {
         let zero = a.c(0.0);
         let mut tan = crate::mem::filled(self.ids.len(), zero);
+        let (mut xs, mut ks) = (Vec::new(), Vec::new());
         for k in 0..self.ids.len() {
             if let Some(j) = self.input(k) {
                 tan[k] = seed(j);
@@ -139,6 +139,24 @@ impl Active {
             }
             let nd = &self.nodes[k];
             a.scope_stack_push(nd.scope);
+            if nd.op == Op::Lin {
+                // t(r) = sum_m k_m t(a_m): one linear combination of the terms' tangents
+                let (s, l) = (nd.args[0].0 as usize, nd.args[1].0 as usize);
+                xs.clear();
+                ks.clear();
+                for m in s..s + l {
+                    let (arg, k) = (a.lin_terms_at(m), a.lin_coef_at(m));
+                    if let Some(pa) = self.position(arg) {
+                        if !a.is_zero(tan[pa]) {
+                            xs.push(tan[pa]);
+                            ks.push(k);
+                        }
+                    }
+                }
+                tan[k] = a.lin(&xs, &ks);
+                a.scope_stack_pop();
+                continue;
+            }
             let mut acc = zero;
             for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
                 if let Some(pa) = self.position(*arg) {
@@ -154,6 +172,12 @@ impl Active {
     }
 
     /// Input adjoints for output seeds.
+    ///
+    /// The contributions `rbar dr/da` to a node's adjoint are collected (a linked list per node
+    /// in one flat array) and summed when the node is reached, as one linear combination
+    /// ([`Op::Lin`]) built in the node's scope: a constant partial (the weights of a dense layer)
+    /// becomes a coefficient, any other partial one product. So `W^T ybar` is one node per
+    /// component instead of a chain of products and sums.
     fn reverse(
         &self,
         a: &mut Arena,
@@ -163,37 +187,70 @@ impl Active {
         nin: usize,
     ) -> Vec<NodeId> {
         let zero = a.c(0.0);
-        let mut adj = crate::mem::filled(self.ids.len(), zero);
+        let n = self.ids.len();
+        let mut adj = Adjoints {
+            head: crate::mem::filled(n, u32::MAX),
+            contrib: Vec::new(),
+            xs: Vec::new(),
+            ks: Vec::new(),
+        };
         for (o, s) in outputs.iter().zip(seeds) {
             if let Some(p) = self.position(*o) {
-                adj[p] = a.add(adj[p], *s);
+                if !a.is_zero(*s) {
+                    adj.push(p, *s, 1.0);
+                }
             }
         }
         // Contributions to the inputs' adjoints are collected and summed at the end in creation
         // order of their sources: in an ensemble, specialist 0's share comes first, as in the blend
         // itself, so that each specialist's share can be consumed as soon as it is computed.
         let mut to_input: Vec<Vec<(NodeId, NodeId, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
-        for k in (0..self.ids.len()).rev() {
-            let ak = adj[k];
-            if a.is_zero(ak) || self.input(k).is_some() {
+        for k in (0..n).rev() {
+            if self.input(k).is_some() {
+                continue;
+            }
+            let ak = adj.sum(a, k, self.nodes[k].scope);
+            if a.is_zero(ak) {
                 continue;
             }
             let nd = &self.nodes[k];
             a.scope_stack_push(nd.scope);
-            for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
-                if let Some(pa) = self.position(*arg) {
-                    match self.input(pa) {
-                        Some(j) => to_input[j].push((*p, ak, nd.scope)),
-                        None => adj[pa] = add_scaled(a, adj[pa], *p, ak),
+            if nd.op == Op::Lin {
+                let (s, l) = (nd.args[0].0 as usize, nd.args[1].0 as usize);
+                for m in s..s + l {
+                    let (arg, c) = (a.lin_terms_at(m), a.lin_coef_at(m));
+                    if let Some(pa) = self.position(arg) {
+                        match self.input(pa) {
+                            Some(j) => {
+                                let p = a.c(c);
+                                to_input[j].push((p, ak, nd.scope))
+                            }
+                            None => adj.push(pa, ak, c),
+                        }
+                    }
+                }
+            } else {
+                for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
+                    if let Some(pa) = self.position(*arg) {
+                        match self.input(pa) {
+                            Some(j) => to_input[j].push((*p, ak, nd.scope)),
+                            None => match a.const_value(*p) {
+                                Some(c) => adj.push(pa, ak, c),
+                                None => {
+                                    let pt = a.mul(*p, ak);
+                                    adj.push(pa, pt, 1.0)
+                                }
+                            },
+                        }
                     }
                 }
             }
             a.scope_stack_pop();
         }
         let mut grad = vec![zero; nin];
-        for k in 0..self.ids.len() {
+        for k in 0..n {
             if let Some(j) = self.input(k) {
-                let mut acc = adj[k]; // seeded directly (an output that is an input)
+                let mut acc = adj.sum(a, k, self.nodes[k].scope); // seeded (an output that is an input)
                 for &(p, ak, scope) in to_input[j].iter().rev() {
                     a.scope_stack_push(scope);
                     acc = add_scaled(a, acc, p, ak);
@@ -207,6 +264,43 @@ impl Active {
 
     fn lookup(&self, vals: &[NodeId], x: NodeId, zero: NodeId) -> NodeId {
         self.position(x).map_or(zero, |p| vals[p])
+    }
+}
+
+/// The adjoint contributions of a reverse sweep: `rbar dr/da` as (value, coefficient) pairs, a
+/// linked list per node (`head[k]` is the newest of node `k`) in one flat array.
+struct Adjoints {
+    head: Vec<u32>,
+    contrib: Vec<(NodeId, f64, u32)>,
+    xs: Vec<NodeId>,
+    ks: Vec<f64>,
+}
+
+impl Adjoints {
+    #[inline]
+    fn push(&mut self, k: usize, x: NodeId, c: f64) {
+        self.contrib.push((x, c, self.head[k]));
+        self.head[k] = self.contrib.len() as u32 - 1;
+    }
+
+    /// The adjoint of node `k`: its contributions summed in the order they were made, built in
+    /// `scope`.
+    fn sum(&mut self, a: &mut Arena, k: usize, scope: crate::graph::ScopeId) -> NodeId {
+        self.xs.clear();
+        self.ks.clear();
+        let mut e = self.head[k];
+        while e != u32::MAX {
+            let (x, c, next) = self.contrib[e as usize];
+            self.xs.push(x);
+            self.ks.push(c);
+            e = next;
+        }
+        self.xs.reverse();
+        self.ks.reverse();
+        a.scope_stack_push(scope);
+        let r = a.lin(&self.xs, &self.ks);
+        a.scope_stack_pop();
+        r
     }
 }
 
@@ -268,7 +362,7 @@ impl Graph {
     /// The structural Jacobian pattern of `outputs` with respect to the symbols `inputs`.
     pub fn jacobian_sparsity(&self, outputs: &[Sx], inputs: &[Sx]) -> Sparsity {
         let (o, i) = (self.ids(outputs), self.symbol_ids(inputs));
-        self.with(|a| sparsity(&Active::new(a, &o, &i), &o, i.len()))
+        self.with(|a| sparsity(a, &Active::new(a, &o, &i), &o, i.len()))
     }
 
     /// The Jacobian `d outputs / d inputs` in the mode with fewer sweeps.
@@ -287,7 +381,7 @@ impl Graph {
         };
         self.with(|a| {
             let t = Active::new(a, &o, &i);
-            let sp = sparsity(&t, &o, n);
+            let sp = sparsity(a, &t, &o, n);
             let p = t.partials(a);
             let (zero, one) = (a.c(0.0), a.c(1.0));
             let mut entries = vec![zero; m * n];
@@ -337,7 +431,7 @@ impl Graph {
 
 /// Structural dependence of the outputs on the inputs, by bitset propagation (one flat array of
 /// words, `ceil(nin / 64)` per active node).
-fn sparsity(t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
+fn sparsity(a: &Arena, t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
     let w = nin.div_ceil(64).max(1);
     let mut deps = vec![0u64; w * t.ids.len()];
     for k in 0..t.ids.len() {
@@ -345,8 +439,7 @@ fn sparsity(t: &Active, outputs: &[NodeId], nin: usize) -> Sparsity {
             deps[k * w + j / 64] |= 1 << (j % 64);
             continue;
         }
-        let nd = &t.nodes[k];
-        for arg in nd.args.iter().take(nd.op.info().arity) {
+        for arg in a.operands(&t.nodes[k]) {
             if let Some(pa) = t.position(*arg) {
                 let (head, tail) = deps.split_at_mut(k * w);
                 for (d, s) in tail[..w].iter_mut().zip(&head[pa * w..pa * w + w]) {

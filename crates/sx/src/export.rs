@@ -9,13 +9,28 @@ use serde_json::{json, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write;
 
-/// The JSON format's name and version. Readers reject other versions.
+/// The JSON format's name and version. Readers reject other versions. Version 2 added linear
+/// combinations (`{"op": "lin", "args": [...], "coefs": [...]}`); version 1 files are read too.
 pub const FORMAT: &str = "sx-graph";
-pub const VERSION: u64 = 1;
+pub const VERSION: u64 = 2;
+/// Versions this build reads.
+pub const READS: [u64; 2] = [1, 2];
+/// Salt of the content hash's scheme (independent of the file format's version, so graphs that
+/// version 1 could express keep their hash).
+const HASH_SCHEME: u64 = 1;
+
+/// A node of the canonical order with its operands (the terms' arguments and coefficients for a
+/// linear combination).
+struct CNode {
+    id: NodeId,
+    nd: Node,
+    args: Vec<NodeId>,
+    coefs: Vec<f64>,
+}
 
 /// The reachable subgraph of some outputs in canonical order: a post-order depth-first walk from
 /// the outputs, arguments in stored order. Independent of arena numbering.
-fn canonical(graph: &Graph, outputs: &[Sx]) -> (Vec<(NodeId, Node)>, HashMap<u32, u32>) {
+fn canonical(graph: &Graph, outputs: &[Sx]) -> (Vec<CNode>, HashMap<u32, u32>) {
     graph.with(|a| {
         let mut order = Vec::new();
         let mut index: HashMap<u32, u32> = HashMap::new();
@@ -28,12 +43,13 @@ fn canonical(graph: &Graph, outputs: &[Sx]) -> (Vec<(NodeId, Node)>, HashMap<u32
             let nd = *a.node(id);
             if expanded {
                 index.insert(id.0, order.len() as u32);
-                order.push((id, nd));
+                let (args, coefs) = (a.operands(&nd).to_vec(), a.lin_terms(&nd).1.to_vec());
+                order.push(CNode { id, nd, args, coefs });
             } else {
                 stack.push((id, true));
-                for k in (0..nd.op.info().arity).rev() {
-                    if !index.contains_key(&nd.args[k].0) {
-                        stack.push((nd.args[k], false));
+                for &x in a.operands(&nd).iter().rev() {
+                    if !index.contains_key(&x.0) {
+                        stack.push((x, false));
                     }
                 }
             }
@@ -65,7 +81,7 @@ pub fn to_json(graph: &Graph, outputs: &[Sx]) -> String {
     let mut scope_ix: HashMap<u32, usize> = HashMap::new();
     let nodes: Vec<Value> = order
         .iter()
-        .map(|(id, nd)| {
+        .map(|CNode { id, nd, args, coefs }| {
             let s = *scope_ix.entry(nd.scope.0).or_insert_with(|| {
                 scopes.push(graph.scope_name(nd.scope));
                 scopes.len() - 1
@@ -77,8 +93,13 @@ pub fn to_json(graph: &Graph, outputs: &[Sx]) -> String {
                     json!({ "op": "symbol", "name": graph.symbol_name(graph.handle(*id)), "scope": s })
                 }
                 _ => {
-                    let args: Vec<u32> = (0..info.arity).map(|k| index[&nd.args[k].0]).collect();
-                    json!({ "op": info.name, "args": args, "scope": s })
+                    let args: Vec<u32> = args.iter().map(|x| index[&x.0]).collect();
+                    if nd.op == Op::Lin {
+                        let coefs: Vec<Value> = coefs.iter().map(|&k| num(k)).collect();
+                        json!({ "op": info.name, "args": args, "coefs": coefs, "scope": s })
+                    } else {
+                        json!({ "op": info.name, "args": args, "scope": s })
+                    }
                 }
             }
         })
@@ -122,7 +143,7 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
         .get("version")
         .and_then(Value::as_u64)
         .ok_or_else(|| jerr("version", "missing or not an integer"))?;
-    if version != VERSION {
+    if !READS.contains(&version) {
         return Err(SxError::Version { found: version, supported: VERSION });
     }
     let scopes: Vec<String> = doc
@@ -168,6 +189,12 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
                         .get("args")
                         .and_then(Value::as_array)
                         .ok_or_else(|| jerr(format!("{pos}.args"), "missing"))?;
+                    if op == Op::Lin {
+                        if version < 2 {
+                            return Err(jerr(format!("{pos}.op"), "`lin` needs format version 2"));
+                        }
+                        return import_lin(a, n, args, &ids, i, &pos);
+                    }
                     let arity = op.info().arity;
                     if args.len() != arity {
                         return Err(jerr(
@@ -226,26 +253,68 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
     Ok(Imported { graph, outputs, symbols })
 }
 
+/// A linear combination node of an import: as many coefficients as arguments, at least two terms
+/// (construction simplifies smaller ones away), arguments defined before.
+fn import_lin(
+    a: &mut crate::graph::Arena,
+    n: &Value,
+    args: &[Value],
+    ids: &[NodeId],
+    i: usize,
+    pos: &str,
+) -> Result<NodeId, SxError> {
+    let coefs = n
+        .get("coefs")
+        .and_then(Value::as_array)
+        .ok_or_else(|| jerr(format!("{pos}.coefs"), "missing or not an array"))?;
+    if coefs.len() != args.len() {
+        return Err(jerr(
+            format!("{pos}.coefs"),
+            format!("{} coefficients for {} arguments", coefs.len(), args.len()),
+        ));
+    }
+    if args.len() < 2 {
+        return Err(jerr(format!("{pos}.args"), "`lin` takes at least 2 terms"));
+    }
+    let mut xs = Vec::with_capacity(args.len());
+    let mut ks = Vec::with_capacity(args.len());
+    for (k, (v, c)) in args.iter().zip(coefs).enumerate() {
+        let j = v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))? as usize;
+        if j >= i {
+            return Err(jerr(
+                format!("{pos}.args[{k}]"),
+                format!("refers to node {j}, which is not defined before node {i}"),
+            ));
+        }
+        xs.push(ids[j]);
+        ks.push(parse_num(c, &format!("{pos}.coefs[{k}]"))?);
+    }
+    Ok(a.insert_lin(&xs, &ks))
+}
+
 /// A 64-bit content hash (FNV-1a) of the subgraph of `outputs`: operations, structure, constants
 /// (bit patterns), symbol names and scopes. Independent of arena numbering, run and machine.
 pub fn content_hash(graph: &Graph, outputs: &[Sx]) -> u64 {
     let (order, index) = canonical(graph, outputs);
     let mut h = Fnv::default();
     h.bytes(FORMAT.as_bytes());
-    h.u64(VERSION);
-    for (id, nd) in &order {
+    h.u64(HASH_SCHEME);
+    for CNode { id, nd, args, coefs } in &order {
         h.bytes(nd.op.info().name.as_bytes());
         h.bytes(graph.scope_name(nd.scope).as_bytes());
         match nd.op {
             Op::Const => h.u64(nd.value.to_bits()),
             Op::Symbol => h.bytes(graph.symbol_name(graph.handle(*id)).unwrap_or_default().as_bytes()),
             _ => {
-                let mut args: Vec<u32> = (0..nd.op.info().arity).map(|k| index[&nd.args[k].0]).collect();
+                let mut args: Vec<u32> = args.iter().map(|x| index[&x.0]).collect();
                 if nd.op.info().commutative {
                     args.sort_unstable();
                 }
                 for a in args {
                     h.u64(a as u64);
+                }
+                for k in coefs {
+                    h.u64(k.to_bits());
                 }
             }
         }
@@ -308,7 +377,7 @@ pub fn stats(graph: &Graph, outputs: &[Sx]) -> GraphStats {
         scopes: BTreeMap::new(),
     };
     let mut scope_names: HashMap<u32, String> = HashMap::new();
-    for (k, (_, nd)) in order.iter().enumerate() {
+    for (k, CNode { nd, args, .. }) in order.iter().enumerate() {
         *s.ops.entry(nd.op.info().name.to_string()).or_default() += 1;
         let name = scope_names.entry(nd.scope.0).or_insert_with(|| graph.scope_name(nd.scope)).clone();
         *s.scopes.entry(name).or_default() += 1;
@@ -316,11 +385,7 @@ pub fn stats(graph: &Graph, outputs: &[Sx]) -> GraphStats {
             Op::Const => s.constants += 1,
             Op::Symbol => s.symbols += 1,
             _ => {
-                depth[k] = 1
-                    + (0..nd.op.info().arity)
-                        .map(|a| depth[index[&nd.args[a].0] as usize])
-                        .max()
-                        .unwrap_or(0);
+                depth[k] = 1 + args.iter().map(|x| depth[index[&x.0] as usize]).max().unwrap_or(0);
                 s.depth = s.depth.max(depth[k]);
             }
         }
@@ -333,7 +398,7 @@ pub fn to_dot(graph: &Graph, outputs: &[Sx]) -> String {
     let (order, index) = canonical(graph, outputs);
     let mut by_scope: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut edges = String::new();
-    for (k, (id, nd)) in order.iter().enumerate() {
+    for (k, CNode { id, nd, args, .. }) in order.iter().enumerate() {
         let label = match nd.op {
             Op::Const => format!("{}", nd.value),
             Op::Symbol => graph.symbol_name(graph.handle(*id)).unwrap_or_default(),
@@ -344,8 +409,8 @@ pub fn to_dot(graph: &Graph, outputs: &[Sx]) -> String {
             .entry(graph.scope_name(nd.scope))
             .or_default()
             .push(format!("n{k} [label=\"{}\", shape={shape}];", label.replace('"', "\\\"")));
-        for a in 0..nd.op.info().arity {
-            let _ = writeln!(edges, "  n{} -> n{k};", index[&nd.args[a].0]);
+        for x in args {
+            let _ = writeln!(edges, "  n{} -> n{k};", index[&x.0]);
         }
     }
     let mut s = String::from("digraph sx {\n  rankdir=LR;\n");
@@ -388,7 +453,8 @@ pub struct Contribution {
 }
 
 /// `d output / d input`, decomposed into contributions by scope: the derivative's top-level sum
-/// (the additions, subtractions and negations built outside any scope, e.g. the ensemble blend) is
+/// (the additions, subtractions, negations and linear combinations built outside any scope, e.g.
+/// the ensemble blend) is
 /// split into terms, and each term is attributed to the first scoped node found below it, truncated
 /// to `depth` path components (`1`: `specialist[3]`). The contributions sum to the derivative.
 pub fn derivative_by_scope(graph: &Graph, output: Sx, input: Sx, depth: usize) -> Vec<Contribution> {
@@ -414,6 +480,12 @@ pub fn derivative_by_scope(graph: &Graph, output: Sx, input: Sx, depth: usize) -
                 stack.push((graph.handle(nd.args[0]), neg));
             }
             Op::Neg if unscoped => stack.push((graph.handle(nd.args[0]), !neg)),
+            Op::Lin if unscoped => {
+                let (args, coefs) = (graph.operands(id), graph.lin_coefficients(id));
+                for (x, k) in args.iter().zip(coefs).rev() {
+                    stack.push((graph.handle(*x) * k, neg));
+                }
+            }
             _ => terms.push((x, neg)),
         }
     }
@@ -446,9 +518,7 @@ fn first_scope(graph: &Graph, x: Sx) -> String {
         if !name.is_empty() {
             return name;
         }
-        for k in (0..nd.op.info().arity).rev() {
-            stack.push(nd.args[k]);
-        }
+        stack.extend(graph.operands(id).into_iter().rev());
     }
     String::new()
 }

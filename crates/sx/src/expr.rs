@@ -85,6 +85,10 @@ impl Scalar for Sx {
     fn powi(self, n: i32) -> Sx {
         Sx::apply(Op::Powi, self, Sx::from(n as f64))
     }
+    #[inline]
+    fn dot(xs: &[Sx], coefs: &[f64]) -> Sx {
+        Sx::dot(xs, coefs)
+    }
     fn to_f64(self) -> Option<f64> {
         self.constant_value()
     }

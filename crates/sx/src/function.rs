@@ -216,6 +216,7 @@ fn code_of(op: Op) -> Code {
         Op::Sign => Code::Sign,
         Op::Powi => Code::Powi,
         Op::Const | Op::Symbol => unreachable!("leaves are not instructions"),
+        Op::Lin => unreachable!("linear combinations are lowered to multiply-add chains"),
     }
 }
 
@@ -343,6 +344,29 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
             let nd = *arena.node(NodeId(i as u32));
             if matches!(nd.op, Op::Const | Op::Symbol) {
                 opnd(NodeId(i as u32), &vindex)?; // checks that symbols are inputs
+                continue;
+            }
+            if nd.op == Op::Lin {
+                // `a_1 k_1 + ... + a_n k_n` as `MulK` then a chain of `FmaK` (which `fuse_dots`
+                // turns into one `DotK`); a leading unit coefficient starts the chain at `a_1`
+                let (args, coefs) = arena.lin_terms(&nd);
+                let mut acc = Opnd::None;
+                for (m, (&x, &k)) in args.iter().zip(coefs).enumerate() {
+                    let x = opnd(x, &vindex)?;
+                    let vi = if m == 0 {
+                        if k == 1.0 && args.len() > 1 {
+                            acc = x;
+                            continue;
+                        }
+                        VInstr { code: Code::MulK, a: x, b: Opnd::None, c: Opnd::None, k }
+                    } else {
+                        VInstr { code: Code::FmaK, a: x, b: Opnd::None, c: acc, k }
+                    };
+                    acc = Opnd::Instr(vis.len() as u32);
+                    vis.push(vi);
+                }
+                let Opnd::Instr(v) = acc else { unreachable!("a linear combination has terms") };
+                vindex[i] = v;
                 continue;
             }
             let a = opnd(nd.args[0], &vindex)?;

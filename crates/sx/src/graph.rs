@@ -25,9 +25,12 @@ pub struct ScopeId(pub u32);
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Node {
     pub op: Op,
-    /// Arguments (unused ones are `NodeId(u32::MAX)`).
+    /// Arguments (unused ones are `NodeId(u32::MAX)`). For [`Op::Lin`]: the position of its first
+    /// term in the arena's term list and the number of terms (read them with
+    /// [`Arena::lin_terms`] or [`Graph::operands`]).
     pub args: [NodeId; 2],
-    /// The constant's value (`Const`), the symbol's index among the graph's symbols (`Symbol`).
+    /// The constant's value (`Const`), the symbol's index among the graph's symbols (`Symbol`),
+    /// the hash of the terms (`Lin`).
     pub value: f64,
     pub scope: ScopeId,
 }
@@ -85,6 +88,27 @@ fn key_hash(op: Op, a: NodeId, b: NodeId, bits: u64) -> u32 {
     let mut x = (op as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ bits;
     x ^= ((a.0 as u64) << 32 | b.0 as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
     x = (x ^ (x >> 32)).wrapping_mul(0xD6E8_FEB8_6659_FD93);
+    (x ^ (x >> 32)) as u32
+}
+
+/// The table hash of a stored node (a linear combination is keyed by the hash of its terms).
+#[inline]
+fn node_hash(nd: &Node) -> u32 {
+    if nd.op == Op::Lin {
+        key_hash(Op::Lin, NONE, NONE, nd.value.to_bits())
+    } else {
+        key_hash(nd.op, nd.args[0], nd.args[1], nd.value.to_bits())
+    }
+}
+
+/// Hash of the terms of a linear combination (arguments and coefficient bits, in order).
+fn lin_hash(args: &[NodeId], coefs: &[f64]) -> u32 {
+    let mut h = FxHasher::default();
+    for (a, k) in args.iter().zip(coefs) {
+        h.write_u32(a.0);
+        h.write_u64(k.to_bits());
+    }
+    let x = h.finish();
     (x ^ (x >> 32)) as u32
 }
 
@@ -150,7 +174,7 @@ impl ConsTable {
                 }
                 let nd = &nodes[s as usize - 1];
                 let slots = slab.slots_mut(self);
-                let mut i = home(key_hash(nd.op, nd.args[0], nd.args[1], nd.value.to_bits()), mask);
+                let mut i = home(node_hash(nd), mask);
                 while slots[i] != 0 {
                     i = (i + 1) & mask;
                 }
@@ -159,14 +183,14 @@ impl ConsTable {
         }
     }
 
-    /// The node with this key, or `None` and the slot where it goes.
+    /// The node with hash `h` that satisfies `same`, or `None` and the slot where it goes.
     #[inline]
     fn find(
         &self,
         slab: &Slab,
         nodes: &[Node],
         h: u32,
-        (op, a, b, bits): (Op, NodeId, NodeId, u64),
+        same: impl Fn(&Node) -> bool,
     ) -> Result<NodeId, usize> {
         let slots = slab.slots(self);
         let mask = self.cap - 1;
@@ -176,8 +200,7 @@ impl ConsTable {
             if s == 0 {
                 return Err(i);
             }
-            let n = &nodes[s as usize - 1];
-            if n.op == op && n.args == [a, b] && n.value.to_bits() == bits {
+            if same(&nodes[s as usize - 1]) {
                 return Ok(NodeId(s - 1));
             }
             i = (i + 1) & mask;
@@ -221,6 +244,12 @@ impl ConsTables {
 #[derive(Default)]
 pub struct Arena {
     pub(crate) nodes: Vec<Node>,
+    /// Terms of the linear combinations: arguments and coefficients.
+    lin_args: Vec<NodeId>,
+    lin_coefs: Vec<f64>,
+    /// Scratch of [`Arena::lin`] (kept to avoid an allocation per node).
+    lin_scratch: (Vec<NodeId>, Vec<f64>),
+    lin_scratch_ids: Vec<NodeId>,
     table: ConsTables,
     pub(crate) symbol_names: Vec<String>,
     pub(crate) scope_names: Vec<String>,
@@ -267,7 +296,9 @@ impl Arena {
         let next = NodeId(self.nodes.len() as u32);
         let scope = self.current_scope();
         let (table, slab) = self.table.table_for(op, a, b);
-        match table.find(slab, &self.nodes, h, (op, a, b, bits)) {
+        match table
+            .find(slab, &self.nodes, h, |n| n.op == op && n.args == [a, b] && n.value.to_bits() == bits)
+        {
             Ok(id) => id,
             Err(slot) => {
                 assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
@@ -281,6 +312,123 @@ impl Arena {
                 next
             }
         }
+    }
+
+    /// Inserts the linear combination `sum_m coefs[m] args[m]` as it is (hash-consed, no
+    /// simplification; [`Arena::lin`] simplifies).
+    pub(crate) fn insert_lin(&mut self, args: &[NodeId], coefs: &[f64]) -> NodeId {
+        debug_assert_eq!(args.len(), coefs.len());
+        let content = lin_hash(args, coefs) as f64;
+        let h = key_hash(Op::Lin, NONE, NONE, content.to_bits());
+        let next = NodeId(self.nodes.len() as u32);
+        let scope = self.current_scope();
+        let newest = args.iter().copied().max().unwrap_or(NodeId(0));
+        let (table, slab) = self.table.table_for(Op::Lin, newest, NONE);
+        let (la, lc) = (&self.lin_args, &self.lin_coefs);
+        let same = |n: &Node| {
+            let (s, l) = (n.args[0].0 as usize, n.args[1].0 as usize);
+            n.op == Op::Lin
+                && n.value == content
+                && l == args.len()
+                && la[s..s + l] == *args
+                && lc[s..s + l].iter().zip(coefs).all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        match table.find(slab, &self.nodes, h, same) {
+            Ok(id) => id,
+            Err(slot) => {
+                assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
+                assert!(self.lin_args.len() + args.len() < u32::MAX as usize, "too many linear terms");
+                slab.slots_mut(table)[slot] = next.0 + 1;
+                table.len += 1;
+                let start = NodeId(self.lin_args.len() as u32);
+                self.lin_args.extend_from_slice(args);
+                self.lin_coefs.extend_from_slice(coefs);
+                self.nodes.push(Node {
+                    op: Op::Lin,
+                    args: [start, NodeId(args.len() as u32)],
+                    value: content,
+                    scope,
+                });
+                if 2 * table.len > table.cap {
+                    table.reserve(slab, &self.nodes, table.len);
+                }
+                next
+            }
+        }
+    }
+
+    /// The linear combination `coefs[0] args[0] + ... + coefs[n-1] args[n-1]`, simplified: terms
+    /// with a zero coefficient or the constant 0 are dropped; no term left is the constant 0, a
+    /// single term `k a` is `a`, `-a` or `a * k`; if every argument is a constant the sum is
+    /// folded. Terms keep their order (it is the order of summation) and equal arguments are not
+    /// merged.
+    pub fn lin(&mut self, args: &[NodeId], coefs: &[f64]) -> NodeId {
+        assert_eq!(args.len(), coefs.len(), "sx: one coefficient per term");
+        let (mut xs, mut ks) = std::mem::take(&mut self.lin_scratch);
+        xs.clear();
+        ks.clear();
+        let mut all_const = true;
+        for (&x, &k) in args.iter().zip(coefs) {
+            if k == 0.0 || self.is_zero(x) {
+                continue;
+            }
+            all_const &= self.node(x).op == Op::Const;
+            xs.push(x);
+            ks.push(k);
+        }
+        let r = match xs.len() {
+            0 => self.constant(0.0),
+            1 if ks[0] == 1.0 => xs[0],
+            1 if ks[0] == -1.0 => self.neg(xs[0]),
+            1 => {
+                let k = self.constant(ks[0]);
+                self.mul(xs[0], k)
+            }
+            _ if all_const => {
+                let mut acc = self.nodes[xs[0].0 as usize].value * ks[0];
+                for (x, k) in xs.iter().zip(&ks).skip(1) {
+                    acc += self.nodes[x.0 as usize].value * k;
+                }
+                self.constant(acc)
+            }
+            _ => self.insert_lin(&xs, &ks),
+        };
+        self.lin_scratch = (xs, ks);
+        r
+    }
+
+    /// The argument nodes of `nd` (its terms' arguments for a linear combination).
+    #[inline]
+    pub fn operands<'a>(&'a self, nd: &'a Node) -> &'a [NodeId] {
+        match nd.op {
+            Op::Lin => {
+                let s = nd.args[0].0 as usize;
+                &self.lin_args[s..s + nd.args[1].0 as usize]
+            }
+            op => &nd.args[..op.info().arity],
+        }
+    }
+
+    /// Argument of term `m` of the arena's term list.
+    #[inline]
+    pub(crate) fn lin_terms_at(&self, m: usize) -> NodeId {
+        self.lin_args[m]
+    }
+
+    /// Coefficient of term `m` of the arena's term list.
+    #[inline]
+    pub(crate) fn lin_coef_at(&self, m: usize) -> f64 {
+        self.lin_coefs[m]
+    }
+
+    /// The arguments and coefficients of a linear combination (empty for other nodes).
+    #[inline]
+    pub fn lin_terms(&self, nd: &Node) -> (&[NodeId], &[f64]) {
+        if nd.op != Op::Lin {
+            return (&[], &[]);
+        }
+        let (s, l) = (nd.args[0].0 as usize, nd.args[1].0 as usize);
+        (&self.lin_args[s..s + l], &self.lin_coefs[s..s + l])
     }
 
     pub fn constant(&mut self, v: f64) -> NodeId {
@@ -428,9 +576,8 @@ pub(crate) fn reachable(a: &Arena, roots: impl Iterator<Item = NodeId>) -> (Vec<
         if !seen[i] {
             continue;
         }
-        let nd = &a.nodes[i];
-        for k in 0..nd.op.info().arity {
-            let j = nd.args[k].0 as usize;
+        for &arg in a.operands(&a.nodes[i]) {
+            let j = arg.0 as usize;
             seen[j] = true;
             uses[j] += 1;
         }
@@ -554,6 +701,16 @@ impl Graph {
     /// A copy of node `id`.
     pub fn node(&self, id: NodeId) -> Node {
         self.with(|a| *a.node(id))
+    }
+
+    /// The argument nodes of node `id` (for a linear combination, its terms' arguments).
+    pub fn operands(&self, id: NodeId) -> Vec<NodeId> {
+        self.with(|a| a.operands(a.node(id)).to_vec())
+    }
+
+    /// The coefficients of a linear combination node (empty for other nodes).
+    pub fn lin_coefficients(&self, id: NodeId) -> Vec<f64> {
+        self.with(|a| a.lin_terms(a.node(id)).1.to_vec())
     }
 
     /// The full path of a scope.
@@ -703,6 +860,41 @@ impl Sx {
                 })
             }
         }
+    }
+
+    /// The linear combination `coefs[0] xs[0] + ... + coefs[n-1] xs[n-1]` as one node
+    /// ([`Op::Lin`], simplified as [`Arena::lin`] says), or the folded constant when every `xs[m]`
+    /// is one. Summed left to right, as [`Scalar::dot`](crate::Scalar::dot) does for `f64`.
+    pub fn dot(xs: &[Sx], coefs: &[f64]) -> Sx {
+        assert_eq!(xs.len(), coefs.len(), "sx: one coefficient per term");
+        let Some(g) = xs.iter().find_map(|x| x.graph_id()) else {
+            return <f64 as crate::Scalar>::dot(
+                &xs.iter().map(|x| x.constant_value().unwrap_or(f64::NAN)).collect::<Vec<_>>(),
+                coefs,
+            )
+            .into();
+        };
+        with_arena(g, |ar| {
+            let mut ids = std::mem::take(&mut ar.lin_scratch_ids);
+            ids.clear();
+            for x in xs {
+                ids.push(match x.0 {
+                    Repr::Const(v) => ar.constant(v),
+                    Repr::Node { graph, id } => {
+                        assert_eq!(graph, g, "sx: operands belong to different graphs");
+                        NodeId(id)
+                    }
+                });
+            }
+            let r = ar.lin(&ids, coefs);
+            ar.lin_scratch_ids = ids;
+            let n = ar.node(r);
+            if n.op == Op::Const {
+                Sx::from(n.value)
+            } else {
+                Sx::node(g, r)
+            }
+        })
     }
 
     /// `sign(self)`.

@@ -64,6 +64,6 @@ pub enum SxError {
     BufferSize { function: String, what: &'static str, expected: usize, found: usize },
     #[error("graph JSON at {position}: {message}")]
     Json { position: String, message: String },
-    #[error("graph JSON version {found} is not supported (this build reads version {supported})")]
+    #[error("graph JSON version {found} is not supported (this build reads versions 1 to {supported})")]
     Version { found: u64, supported: u64 },
 }

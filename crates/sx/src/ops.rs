@@ -34,6 +34,12 @@ pub enum Op {
     Sign,
     /// `a^n` with `n` an integer constant node in the second argument.
     Powi,
+    /// A linear combination `k_1 a_1 + ... + k_n a_n` of any number of nodes with constant
+    /// coefficients, summed left to right (`(a_1 k_1 + a_2 k_2) + ...`). Its terms live in the
+    /// arena (see [`Arena::operands`] and [`Arena::lin_terms`]), not in the node's argument slots,
+    /// so `arity` is 0. A dense layer `W x` and a reverse-mode adjoint `W^T ybar` are one such node
+    /// per output instead of a chain of `n` products and `n - 1` sums.
+    Lin,
 }
 
 /// Everything the graph, the AD and the tape need to know about an operation.
@@ -64,7 +70,7 @@ macro_rules! table {
        eval: |$ea:ident, $eb:ident| $ev:expr,
        partials: |$e:ident, $a:ident, $b:ident, $r:ident| $pd:block;)*) => {
         /// The table, indexed by `Op as usize`.
-        pub static OPS: [OpInfo; 19] = [
+        pub static OPS: [OpInfo; 20] = [
             OpInfo { op: Op::Const, name: "const", arity: 0, commutative: false, eval: no_eval, partials: no_partials },
             OpInfo { op: Op::Symbol, name: "symbol", arity: 0, commutative: false, eval: no_eval, partials: no_partials },
             $(OpInfo {
@@ -77,6 +83,8 @@ macro_rules! table {
                 #[allow(unused_variables)]
                 partials: |$e, $a, $b, $r| $pd,
             },)*
+            // partials d r / d a_m = k_m: constants, read from the terms by the AD itself
+            OpInfo { op: Op::Lin, name: "lin", arity: 0, commutative: false, eval: no_eval, partials: no_partials },
         ];
     };
 }

@@ -50,6 +50,18 @@ pub trait Scalar:
     fn mul_add(self, a: Self, b: Self) -> Self {
         self * a + b
     }
+    /// The dot product `xs[0] coefs[0] + ... + xs[n-1] coefs[n-1]` with constant coefficients,
+    /// accumulated left to right with [`Scalar::mul_add`] (`0` when empty). On graphs it is one
+    /// linear-combination node ([`crate::ops::Op::Lin`]) instead of a chain of `2n - 1` nodes.
+    fn dot(xs: &[Self], coefs: &[f64]) -> Self {
+        assert_eq!(xs.len(), coefs.len(), "dot: one coefficient per term");
+        let Some((&x0, rest)) = xs.split_first() else { return Self::cst(0.0) };
+        let mut acc = x0 * coefs[0];
+        for (x, &k) in rest.iter().zip(&coefs[1..]) {
+            acc = x.mul_add(Self::cst(k), acc);
+        }
+        acc
+    }
     /// The numeric value if this scalar is a known constant (always for `f64`).
     fn to_f64(self) -> Option<f64>;
 }

@@ -223,7 +223,7 @@ fn malformed_json_is_rejected_with_a_position() {
     assert!(err("{\"format\": \"sx-graph\", ").contains("line 1 column"), "{}", err("{"));
     assert!(err(r#"{"format":"other","version":1}"#).contains("format"));
     let e = export::from_json(r#"{"format":"sx-graph","version":7,"scopes":[""],"nodes":[],"outputs":[]}"#);
-    assert!(matches!(e, Err(SxError::Version { found: 7, supported: 1 })));
+    assert!(matches!(e, Err(SxError::Version { found: 7, supported: 2 })));
     let base = |nodes: &str| {
         format!(r#"{{"format":"sx-graph","version":1,"scopes":[""],"nodes":[{nodes}],"outputs":[0]}}"#)
     };
@@ -237,6 +237,95 @@ fn malformed_json_is_rejected_with_a_position() {
     assert!(e.contains("nodes[0].value"), "{e}");
     let e = err(&base(r#"{"op":"symbol","name":"x","scope":3}"#));
     assert!(e.contains("nodes[0].scope"), "{e}");
+    // linear combinations: version 2 only, one coefficient per argument, at least two terms
+    let lin =
+        r#"{"op":"symbol","name":"x"},{"op":"symbol","name":"y"},{"op":"lin","args":[0,1],"coefs":[2,3]}"#;
+    let e = err(&base(lin));
+    assert!(e.contains("nodes[2].op") && e.contains("version 2"), "{e}");
+    let v2 = |nodes: &str| base(nodes).replace(r#""version":1"#, r#""version":2"#);
+    assert!(export::from_json(&v2(lin)).is_ok());
+    let e = err(&v2(
+        r#"{"op":"symbol","name":"x"},{"op":"symbol","name":"y"},{"op":"lin","args":[0,1],"coefs":[2]}"#,
+    ));
+    assert!(e.contains("nodes[2].coefs") && e.contains("1 coefficients for 2"), "{e}");
+    let e = err(&v2(r#"{"op":"symbol","name":"x"},{"op":"lin","args":[0],"coefs":[2]}"#));
+    assert!(e.contains("nodes[1].args") && e.contains("at least 2"), "{e}");
+    let e = err(&v2(r#"{"op":"symbol","name":"x"},{"op":"lin","args":[0,0],"coefs":[2,"x"]}"#));
+    assert!(e.contains("nodes[1].coefs[1]"), "{e}");
+    let e = err(&v2(r#"{"op":"symbol","name":"x"},{"op":"lin","args":[0,4],"coefs":[2,1]}"#));
+    assert!(e.contains("nodes[1].args[1]") && e.contains("not defined before"), "{e}");
+}
+
+#[test]
+fn linear_combinations_simplify_hash_cons_and_differentiate() {
+    let g = Graph::new();
+    let x = g.symbols("x", 3);
+    let dot = Sx::dot(&x, &[2.0, -1.0, 0.5]);
+    let n = g.len();
+    assert_eq!(Sx::dot(&x, &[2.0, -1.0, 0.5]), dot, "the same terms are one node");
+    assert_eq!(g.len(), n);
+    assert_ne!(Sx::dot(&x, &[2.0, -1.0, 0.25]), dot, "another coefficient is another node");
+    assert_ne!(Sx::dot(&[x[1], x[0], x[2]], &[-1.0, 2.0, 0.5]), dot, "terms keep their order");
+    assert_eq!(
+        g.operands(dot.node_id().unwrap()),
+        x.iter().map(|v| v.node_id().unwrap()).collect::<Vec<_>>()
+    );
+    assert_eq!(g.lin_coefficients(dot.node_id().unwrap()), vec![2.0, -1.0, 0.5]);
+    // simplification: zero terms dropped, one term left is that term (scaled), constants fold
+    assert_eq!(Sx::dot(&x, &[0.0, 1.0, 0.0]), x[1]);
+    assert_eq!(Sx::dot(&[x[0], Sx::ZERO], &[3.0, 4.0]), x[0] * 3.0);
+    assert_eq!(Sx::dot(&x, &[0.0, 0.0, 0.0]).constant_value(), Some(0.0));
+    assert_eq!(Sx::dot(&[Sx::from(2.0), Sx::from(3.0)], &[0.5, 2.0]).constant_value(), Some(7.0));
+    assert_eq!(Sx::dot(&[g.constant(2.0), g.constant(3.0)], &[0.5, 2.0]).constant_value(), Some(7.0));
+    // value, Jacobian and Hessian of a nonlinear function of linear combinations
+    let u = Sx::dot(&x, &[0.3, -0.7, 1.1]);
+    let v = Sx::dot(&[u, x[0], x[2]], &[1.5, 0.25, -2.0]);
+    let f = u.tanh() * v + v.sin();
+    let jac = g.jacobian(&[f], &x);
+    let hes = g.hessian(f, &x);
+    let mut outs = vec![f];
+    outs.extend(&jac.entries);
+    outs.extend(&hes.entries);
+    let fun = Function::compile("lin", &g, &x, &outs).unwrap();
+    let eval = |p: &[f64]| {
+        let mut out = vec![0.0; outs.len()];
+        fun.eval(p, &mut out, &mut fun.workspace()).unwrap();
+        out
+    };
+    let p = [0.4, -0.3, 0.9];
+    let r = eval(&p);
+    let fv = |p: &[f64]| {
+        let u = 0.3 * p[0] - 0.7 * p[1] + 1.1 * p[2];
+        let v = 1.5 * u + 0.25 * p[0] - 2.0 * p[2];
+        u.tanh() * v + v.sin()
+    };
+    assert!((r[0] - fv(&p)).abs() < 1e-14, "value {} vs {}", r[0], fv(&p));
+    let h = 1e-5;
+    for j in 0..3 {
+        let (mut a, mut b) = (p, p);
+        a[j] += h;
+        b[j] -= h;
+        let fd = (fv(&a) - fv(&b)) / (2.0 * h);
+        assert!((r[1 + j] - fd).abs() < 1e-8, "df/dx{j}: {} vs {fd}", r[1 + j]);
+        let (ga, gb) = (eval(&a), eval(&b));
+        for i in 0..3 {
+            let fd2 = (ga[1 + i] - gb[1 + i]) / (2.0 * h);
+            assert!((r[4 + 3 * j + i] - fd2).abs() < 1e-7, "d2f/dx{j}dx{i}: {} vs {fd2}", r[4 + 3 * j + i]);
+        }
+    }
+    // forward and reverse mode agree, and the JSON round trip keeps hash and values
+    let jf = g.jacobian_with(&[f], &x, sx::Mode::Forward);
+    let jr = g.jacobian_with(&[f], &x, sx::Mode::Reverse);
+    let both = Function::compile("fr", &g, &x, &[jf.entries, jr.entries].concat()).unwrap();
+    let mut o = [0.0; 6];
+    both.eval(&p, &mut o, &mut both.workspace()).unwrap();
+    for j in 0..3 {
+        assert!((o[j] - o[3 + j]).abs() < 1e-14, "forward {} vs reverse {}", o[j], o[3 + j]);
+    }
+    let json = export::to_json(&g, &outs);
+    assert!(json.contains(r#""op":"lin""#) && json.contains(r#""version":2"#));
+    let back = export::from_json(&json).unwrap();
+    assert_eq!(export::content_hash(&g, &outs), export::content_hash(&back.graph, &back.outputs));
 }
 
 #[test]

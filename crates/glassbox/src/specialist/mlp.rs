@@ -19,19 +19,11 @@ pub struct Dense {
 }
 
 impl Dense {
-    /// `W x + b`, accumulated left to right as `((w_0 x_0 + w_1 x_1) + ...) + b`.
+    /// `W x + b`, accumulated left to right as `((w_0 x_0 + w_1 x_1) + ...) + b` ([`Scalar::dot`]:
+    /// on a graph, one linear-combination node per output).
     #[inline]
     pub fn apply<S: Scalar>(&self, x: &[S]) -> Vec<S> {
-        (0..self.n_out)
-            .map(|j| {
-                let row = &self.w[j * self.n_in..(j + 1) * self.n_in];
-                let mut acc = x[0] * row[0];
-                for i in 1..self.n_in {
-                    acc = x[i].mul_add(S::cst(row[i]), acc);
-                }
-                acc + self.b[j]
-            })
-            .collect()
+        (0..self.n_out).map(|j| S::dot(x, &self.w[j * self.n_in..(j + 1) * self.n_in]) + self.b[j]).collect()
     }
 }
 
