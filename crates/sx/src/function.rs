@@ -188,11 +188,23 @@ struct VInstr {
     c: Opnd,
     /// Immediate of `K` variants and the exponent of `Powi`.
     k: f64,
+    /// `DotK` lowered from a linear combination: its terms `c + sum a_m k_m` are
+    /// `terms[t[0]..t[1]]` of the lowering (`c` is the accumulator it starts from).
+    t: [u32; 2],
 }
+
+/// No terms (every instruction but a lowered `DotK`).
+const NO_TERMS: [u32; 2] = [0, 0];
 
 impl VInstr {
     fn operands(&self) -> [Opnd; 3] {
         [self.a, self.b, self.c]
+    }
+
+    /// The terms of a lowered `DotK` (empty otherwise).
+    #[inline]
+    fn terms<'a>(&self, terms: &'a [(Opnd, f64)]) -> &'a [(Opnd, f64)] {
+        &terms[self.t[0] as usize..self.t[1] as usize]
     }
 }
 
@@ -268,12 +280,12 @@ impl Function {
             })
             .collect::<Result<_, _>>()?;
 
-        let (vis, out_opnds, consts) = graph.with(|arena| lower(arena, &input_of, outputs));
+        let (vis, terms, out_opnds, consts) = graph.with(|arena| lower(arena, &input_of, outputs));
         let vis = vis.map_err(|id| SxError::FreeSymbol {
             name: graph.symbol_name(graph.handle(id)).unwrap_or_default(),
         })?;
-        let (mask, exports) = gate_masks(&vis, &out_opnds, &gate_inputs);
-        let (dag, exports, out_opnds) = fuse_dots(vis, mask, exports, out_opnds);
+        let (mask, exports) = gate_masks(&vis, &terms, &out_opnds, &gate_inputs);
+        let (dag, exports, out_opnds) = fuse_dots(vis, &terms, mask, exports, out_opnds);
         let order = schedule(&dag, &out_opnds);
         let mut f = assign_registers(name, inputs.len(), &dag, &out_opnds, &order, &exports, &consts);
         f.gates = gates.iter().zip(&f.gate_sizes).map(|(g, n)| (g.scope.clone(), *n)).collect();
@@ -282,7 +294,9 @@ impl Function {
     }
 }
 
-type Lowered = (Result<Vec<VInstr>, NodeId>, Vec<Opnd>, Vec<f64>);
+/// The virtual instructions (or the free symbol met), the terms of their `DotK`s, the outputs'
+/// operands and the constants.
+type Lowered = (Result<Vec<VInstr>, NodeId>, Vec<(Opnd, f64)>, Vec<Opnd>, Vec<f64>);
 
 /// Turns the reachable subgraph into virtual instructions (with multiply-add fusion).
 fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, outputs: &[Sx]) -> Lowered {
@@ -317,6 +331,7 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
     }
     let mut vindex = crate::mem::filled(n, u32::MAX);
     let mut vis: Vec<VInstr> = crate::mem::with_capacity(n);
+    let mut terms: Vec<(Opnd, f64)> = crate::mem::with_capacity(arena.lin_len());
     let consts = std::cell::RefCell::new(crate::mem::with_capacity::<f64>(n));
     let push_const = |v: f64| {
         let mut c = consts.borrow_mut();
@@ -347,23 +362,34 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
                 continue;
             }
             if nd.op == Op::Lin {
-                // `a_1 k_1 + ... + a_n k_n` as `MulK` then a chain of `FmaK` (which `fuse_dots`
-                // turns into one `DotK`); a leading unit coefficient starts the chain at `a_1`
+                // `a_1 k_1 + ... + a_n k_n` as `a_1 k_1` (`MulK`, or `a_1` itself when `k_1 = 1`)
+                // followed by one `DotK` over the other terms: the same arithmetic as the chain of
+                // multiply-adds it stands for
                 let (args, coefs) = arena.lin_terms(&nd);
-                let mut acc = Opnd::None;
-                for (m, (&x, &k)) in args.iter().zip(coefs).enumerate() {
-                    let x = opnd(x, &vindex)?;
-                    let vi = if m == 0 {
-                        if k == 1.0 && args.len() > 1 {
-                            acc = x;
-                            continue;
-                        }
-                        VInstr { code: Code::MulK, a: x, b: Opnd::None, c: Opnd::None, k }
-                    } else {
-                        VInstr { code: Code::FmaK, a: x, b: Opnd::None, c: acc, k }
-                    };
-                    acc = Opnd::Instr(vis.len() as u32);
-                    vis.push(vi);
+                let x0 = opnd(args[0], &vindex)?;
+                let mut acc = if coefs[0] == 1.0 && args.len() > 1 {
+                    x0
+                } else {
+                    vis.push(VInstr {
+                        code: Code::MulK,
+                        a: x0,
+                        b: Opnd::None,
+                        c: Opnd::None,
+                        k: coefs[0],
+                        t: NO_TERMS,
+                    });
+                    Opnd::Instr(vis.len() as u32 - 1)
+                };
+                let mut m = 1;
+                while m < args.len() {
+                    let (start, end) = (terms.len() as u32, (m + MAX_DOT).min(args.len()));
+                    for (&x, &k) in args[m..end].iter().zip(&coefs[m..end]) {
+                        terms.push((opnd(x, &vindex)?, k));
+                    }
+                    let t = [start, terms.len() as u32];
+                    vis.push(VInstr { code: Code::DotK, a: Opnd::None, b: Opnd::None, c: acc, k: 0.0, t });
+                    acc = Opnd::Instr(vis.len() as u32 - 1);
+                    m = end;
                 }
                 let Opnd::Instr(v) = acc else { unreachable!("a linear combination has terms") };
                 vindex[i] = v;
@@ -401,10 +427,10 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
                 Op::Powi => {
                     let Opnd::Const(i) = b else { unreachable!("powi exponent is a constant") };
                     let k = consts.borrow()[i as usize];
-                    VInstr { code: Code::Powi, a, b: Opnd::None, c: Opnd::None, k }
+                    VInstr { code: Code::Powi, a, b: Opnd::None, c: Opnd::None, k, t: NO_TERMS }
                 }
                 op if op.info().arity == 2 => binary(op, a, b, &consts.borrow()),
-                op => VInstr { code: code_of(op), a, b: Opnd::None, c: Opnd::None, k: 0.0 },
+                op => VInstr { code: code_of(op), a, b: Opnd::None, c: Opnd::None, k: 0.0, t: NO_TERMS },
             };
             vindex[i] = vis.len() as u32;
             vis.push(vi);
@@ -419,12 +445,12 @@ fn lower(arena: &crate::graph::Arena, input_of: &HashMap<u32, u32, FxBuild>, out
             Some(id) => opnd(id, &vindex).unwrap_or(Opnd::None),
         })
         .collect();
-    (built.map(|_| vis), outs, consts.into_inner())
+    (built.map(|_| vis), terms, outs, consts.into_inner())
 }
 
 /// A binary operation with at most one constant operand (two constants are folded in the graph).
 fn binary(op: Op, a: Opnd, b: Opnd, consts: &[f64]) -> VInstr {
-    let v = |code, a, b, k| VInstr { code, a, b, c: Opnd::None, k };
+    let v = |code, a, b, k| VInstr { code, a, b, c: Opnd::None, k, t: NO_TERMS };
     let k = |i: u32| consts[i as usize];
     match (op, a, b) {
         (Op::Add, Opnd::Const(i), x) | (Op::Add, x, Opnd::Const(i)) => v(Code::AddK, x, Opnd::None, k(i)),
@@ -442,9 +468,9 @@ fn fused(x: Opnd, y: Opnd, c: Opnd, sub: bool, consts: &[f64]) -> VInstr {
     let (code, codek) = if sub { (Code::Fnma, Code::FnmaK) } else { (Code::Fma, Code::FmaK) };
     match (x, y) {
         (Opnd::Const(i), z) | (z, Opnd::Const(i)) => {
-            VInstr { code: codek, a: z, b: Opnd::None, c, k: consts[i as usize] }
+            VInstr { code: codek, a: z, b: Opnd::None, c, k: consts[i as usize], t: NO_TERMS }
         }
-        _ => VInstr { code, a: x, b: y, c, k: 0.0 },
+        _ => VInstr { code, a: x, b: y, c, k: 0.0, t: NO_TERMS },
     }
 }
 
@@ -470,7 +496,7 @@ type Masks = (Vec<u64>, Vec<Vec<u32>>);
 /// All gates at once, one bit each: zeros forward (a gate's weight is 0), then liveness backward
 /// (an instruction that is zero needs none of its operands; a multiply-add whose product has a zero
 /// factor does not need the other factor).
-fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
+fn gate_masks(vis: &[VInstr], terms: &[(Opnd, f64)], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
     let n = vis.len();
     let mut input_zero: HashMap<u32, u64, FxBuild> = HashMap::default();
     for (g, &w) in gate_inputs.iter().enumerate() {
@@ -483,7 +509,11 @@ fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
             Opnd::Input(j) => input_zero.get(&j).copied().unwrap_or(0),
             _ => 0,
         };
-        zero[i] = zero_mask(&vis[i], zf);
+        zero[i] = if vis[i].code == Code::DotK {
+            vis[i].terms(terms).iter().fold(zf(vis[i].c), |m, (o, _)| m & zf(*o))
+        } else {
+            zero_mask(&vis[i], zf)
+        };
     }
     let all: u64 = if gate_inputs.len() == 64 { u64::MAX } else { (1u64 << gate_inputs.len()) - 1 };
     let mut live = crate::mem::filled(n, 0u64);
@@ -506,6 +536,12 @@ fn gate_masks(vis: &[VInstr], outs: &[Opnd], gate_inputs: &[u32]) -> Masks {
             _ => 0,
         };
         let fused = matches!(vi.code, Code::Fma | Code::Fnma);
+        for (o, _) in vi.terms(terms) {
+            if let Opnd::Instr(j) = *o {
+                read[j as usize] |= kept;
+                live[j as usize] |= kept;
+            }
+        }
         for (k, o) in vi.operands().into_iter().enumerate() {
             if let Opnd::Instr(j) = o {
                 let j = j as usize;
@@ -563,6 +599,7 @@ const MAX_DOT: usize = u16::MAX as usize;
 /// register file at every term. Renumbers instructions, exports and outputs.
 fn fuse_dots(
     vis: Vec<VInstr>,
+    terms: &[(Opnd, f64)],
     mask: Vec<u64>,
     exports: Vec<Vec<u32>>,
     outs: Vec<Opnd>,
@@ -570,7 +607,7 @@ fn fuse_dots(
     let n = vis.len();
     let mut uses = crate::mem::filled(n, 0u32);
     for vi in &vis {
-        for o in vi.operands() {
+        for o in vi.operands().into_iter().chain(vi.terms(terms).iter().map(|t| t.0)) {
             if let Opnd::Instr(j) = o {
                 uses[j as usize] += 1;
             }
@@ -625,9 +662,9 @@ fn fuse_dots(
     let mut dag = Dag {
         vis: crate::mem::with_capacity(count as usize),
         start: vec![0],
-        // three per instruction, and one more per link absorbed into a dot product
-        ops: crate::mem::with_capacity(3 * count as usize + (n - count as usize)),
-        dot_k: crate::mem::with_capacity(count as usize),
+        // three per instruction, one more per link absorbed into a dot product, and the terms
+        ops: crate::mem::with_capacity(3 * count as usize + (n - count as usize) + terms.len()),
+        dot_k: crate::mem::with_capacity(count as usize + terms.len()),
         dot_k_start: crate::mem::with_capacity(count as usize),
         mask: crate::mem::with_capacity(count as usize),
     };
@@ -654,7 +691,21 @@ fn fuse_dots(
                 dag.ops.push(remap(vis[m].a));
                 dag.dot_k.push(vis[m].k);
             }
-            dag.vis.push(VInstr { code: Code::DotK, a: Opnd::None, b: Opnd::None, c: Opnd::None, k: 0.0 });
+            dag.vis.push(VInstr {
+                code: Code::DotK,
+                a: Opnd::None,
+                b: Opnd::None,
+                c: Opnd::None,
+                k: 0.0,
+                t: NO_TERMS,
+            });
+        } else if vi.code == Code::DotK {
+            dag.ops.push(remap(vi.c));
+            for &(o, k) in vi.terms(terms) {
+                dag.ops.push(remap(o));
+                dag.dot_k.push(k);
+            }
+            dag.vis.push(VInstr { t: NO_TERMS, ..vi });
         } else {
             dag.ops.extend([remap(vi.a), remap(vi.b), remap(vi.c)]);
             dag.vis.push(vi);

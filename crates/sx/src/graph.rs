@@ -409,6 +409,11 @@ impl Arena {
         }
     }
 
+    /// Number of terms of all linear combinations.
+    pub(crate) fn lin_len(&self) -> usize {
+        self.lin_args.len()
+    }
+
     /// Argument of term `m` of the arena's term list.
     #[inline]
     pub(crate) fn lin_terms_at(&self, m: usize) -> NodeId {

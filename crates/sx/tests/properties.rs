@@ -1,7 +1,8 @@
 //! Property tests of the graph, AD and tape on random expressions: values against direct f64
 //! evaluation, Jacobians against forward-mode dual numbers (num-dual) and central finite
 //! differences, Hessians for symmetry and against differences of gradients, lane-batched against
-//! scalar evaluation (bit for bit), and JSON round trips.
+//! scalar evaluation (bit for bit), and JSON round trips. Expressions include linear combinations
+//! (`lin` nodes), and every reverse sweep builds them.
 //!
 //! Failing cases are persisted by proptest in `proptest-regressions/` (committed).
 
@@ -31,6 +32,8 @@ enum E {
     Tan(Box<E>),
     Atan2(Box<E>, Box<E>),
     Powi(Box<E>, i32),
+    /// A linear combination with constant coefficients ([`Scalar::dot`]; one `lin` node).
+    Dot(Vec<(E, f64)>),
 }
 
 const NV: usize = 3;
@@ -54,7 +57,10 @@ fn expr() -> impl Strategy<Value = E> {
             inner.clone().prop_map(move |x| E::Sqrt(b(x))),
             inner.clone().prop_map(move |x| E::Tan(b(x))),
             (inner.clone(), inner.clone()).prop_map(move |(x, y)| E::Atan2(b(x), b(y))),
-            (inner, 2..4i32).prop_map(move |(x, n)| E::Powi(b(x), n)),
+            (inner.clone(), 2..4i32).prop_map(move |(x, n)| E::Powi(b(x), n)),
+            // coefficients include 0 and +-1, which construction simplifies
+            prop::collection::vec((inner, prop_oneof![Just(0.0), Just(1.0), Just(-1.0), -2.0..2.0f64]), 1..5)
+                .prop_map(E::Dot),
         ]
     })
 }
@@ -70,6 +76,7 @@ trait Num: Copy {
     fn f(self, name: &str) -> Self;
     fn atan2(self, o: Self) -> Self;
     fn powi(self, n: i32) -> Self;
+    fn dot(xs: &[Self], ks: &[f64]) -> Self;
 }
 
 macro_rules! num_via_scalar {
@@ -111,6 +118,9 @@ macro_rules! num_via_scalar {
             }
             fn powi(self, n: i32) -> Self {
                 Scalar::powi(self, n)
+            }
+            fn dot(xs: &[Self], ks: &[f64]) -> Self {
+                <$t as Scalar>::dot(xs, ks)
             }
         }
     };
@@ -156,6 +166,9 @@ impl Num for Dual64 {
     fn powi(self, n: i32) -> Self {
         DualNum::powi(&self, n)
     }
+    fn dot(xs: &[Self], ks: &[f64]) -> Self {
+        xs.iter().zip(ks).fold(Dual64::from(0.0), |acc, (x, k)| acc + *x * *k)
+    }
 }
 
 /// Evaluates an expression; unsafe domains are mapped into safe ones the same way for every type.
@@ -179,6 +192,11 @@ fn ev<T: Num>(e: &E, x: &[T]) -> T {
         E::Tan(a) => ev(a, x).f("tanh").mul(T::k(0.7)).f("tan"),
         E::Atan2(a, b) => ev(a, x).atan2(sq_plus(ev(b, x), 0.3)),
         E::Powi(a, n) => ev(a, x).f("tanh").add(T::k(1.5)).powi(*n),
+        E::Dot(terms) => {
+            let xs: Vec<T> = terms.iter().map(|(a, _)| ev(a, x)).collect();
+            let ks: Vec<f64> = terms.iter().map(|(_, k)| *k).collect();
+            T::dot(&xs, &ks)
+        }
     }
 }
 
