@@ -204,7 +204,8 @@ impl Active {
         // Contributions to the inputs' adjoints are collected and summed at the end in creation
         // order of their sources: in an ensemble, specialist 0's share comes first, as in the blend
         // itself, so that each specialist's share can be consumed as soon as it is computed.
-        let mut to_input: Vec<Vec<(NodeId, NodeId, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
+        // (partial, or NONE for the constant partial `c`; c; adjoint of the source; its scope)
+        let mut to_input: Vec<Vec<(NodeId, f64, NodeId, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
         for k in (0..n).rev() {
             if self.input(k).is_some() {
                 continue;
@@ -221,10 +222,7 @@ impl Active {
                     let (arg, c) = (a.lin_terms_at(m), a.lin_coef_at(m));
                     if let Some(pa) = self.position(arg) {
                         match self.input(pa) {
-                            Some(j) => {
-                                let p = a.c(c);
-                                to_input[j].push((p, ak, nd.scope))
-                            }
+                            Some(j) => to_input[j].push((NONE, c, ak, nd.scope)),
                             None => adj.push(pa, ak, c),
                         }
                     }
@@ -233,7 +231,7 @@ impl Active {
                 for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
                     if let Some(pa) = self.position(*arg) {
                         match self.input(pa) {
-                            Some(j) => to_input[j].push((*p, ak, nd.scope)),
+                            Some(j) => to_input[j].push((*p, 0.0, ak, nd.scope)),
                             None => match a.const_value(*p) {
                                 Some(c) => adj.push(pa, ak, c),
                                 None => {
@@ -247,14 +245,39 @@ impl Active {
             }
             a.scope_stack_pop();
         }
+        // per input, one linear combination per run of contributions from the same scope (one
+        // specialist's layer), each continuing the previous: a gate's terms are consumed as soon
+        // as its region has run
         let mut grad = vec![zero; nin];
+        let (mut xs, mut ks) = (Vec::new(), Vec::new());
         for k in 0..n {
             if let Some(j) = self.input(k) {
                 let mut acc = adj.sum(a, k, self.nodes[k].scope); // seeded (an output that is an input)
-                for &(p, ak, scope) in to_input[j].iter().rev() {
+                let terms = &to_input[j];
+                let mut end = terms.len();
+                while end > 0 {
+                    let scope = terms[end - 1].3;
+                    let mut start = end - 1;
+                    while start > 0 && terms[start - 1].3 == scope {
+                        start -= 1;
+                    }
                     a.scope_stack_push(scope);
-                    acc = add_scaled(a, acc, p, ak);
+                    xs.clear();
+                    ks.clear();
+                    xs.push(acc);
+                    ks.push(1.0);
+                    for &(p, c, ak, _) in terms[start..end].iter().rev() {
+                        let partial = if p == NONE { Some(c) } else { a.const_value(p) };
+                        let (x, c) = match partial {
+                            Some(c) => (ak, c),
+                            None => (a.mul(p, ak), 1.0),
+                        };
+                        xs.push(x);
+                        ks.push(c);
+                    }
+                    acc = a.lin(&xs, &ks);
                     a.scope_stack_pop();
+                    end = start;
                 }
                 grad[j] = acc;
             }

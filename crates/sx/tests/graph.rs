@@ -389,3 +389,43 @@ fn lagrangian_hessian_matches_its_definition() {
     }
     assert_eq!(h.sparsity.lower().nnz(), 3);
 }
+
+/// A reverse sweep through a dense layer builds one node per adjoint component (a `lin` of the
+/// weights), not a chain of `2 n` products and sums each: the gradient of
+/// `f = sum_i c_i tanh(W_i . x)` adds O(n) nodes for an `n x n` layer (it was ~`2 n^2`).
+#[test]
+fn reverse_sweeps_through_dense_layers_stay_linear_in_size() {
+    for n in [8usize, 32, 64] {
+        let g = Graph::new();
+        let x = g.symbols("x", n);
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut coef = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let w: Vec<Vec<f64>> = (0..n).map(|_| (0..n).map(|_| coef()).collect()).collect();
+        let c: Vec<f64> = (0..n).map(|_| coef()).collect();
+        let h: Vec<Sx> = w.iter().map(|row| Sx::dot(&x, row).tanh()).collect();
+        let f = Sx::dot(&h, &c);
+        let before = g.len();
+        let grad = g.gradient(f, &x);
+        let added = g.len() - before;
+        assert!(added <= 6 * n + 8, "n = {n}: the gradient added {added} nodes");
+        // and it is the gradient: sum_i c_i (1 - h_i^2) W_ij
+        let fun = Function::compile("grad", &g, &x, &grad).unwrap();
+        let p: Vec<f64> = (0..n).map(|j| 0.1 * j as f64 - 0.2).collect();
+        let mut out = vec![0.0; n];
+        fun.eval(&p, &mut out, &mut fun.workspace()).unwrap();
+        for (j, o) in out.iter().enumerate() {
+            let exact: f64 = (0..n)
+                .map(|i| {
+                    let hi = w[i].iter().zip(&p).map(|(a, b)| a * b).sum::<f64>().tanh();
+                    c[i] * (1.0 - hi * hi) * w[i][j]
+                })
+                .sum();
+            assert!((o - exact).abs() < 1e-12 * (1.0 + exact.abs()), "n = {n}, df/dx{j}: {o} vs {exact}");
+        }
+    }
+}
