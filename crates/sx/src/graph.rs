@@ -5,7 +5,9 @@
 //! [`crate::Scalar`] builds graphs. Nodes are created in topological order (arguments before their
 //! users), hash-consed (the same operation on the same operands is one node) and simplified at
 //! construction: constant folding, `x + 0`, `x * 1`, `x * 0`, `-(-x)`, `x - x`, canonical operand
-//! order of commutative operations. Every node records the scope it was created in.
+//! order of commutative operations. Every node records the scope it was created in. A linear
+//! combination with constant coefficients (a dense layer's `W x`, a reverse-mode adjoint) is one
+//! node of any number of terms ([`Sx::dot`], [`Arena::lin`]).
 
 use crate::ops::Op;
 use std::cell::RefCell;

@@ -3,7 +3,8 @@
 //! In the spirit of CasADi's SX, in Rust, with no solver or domain knowledge:
 //!
 //! * [`Graph`]: an arena of hash-consed scalar nodes, simplified and constant-folded at
-//!   construction, each recording the scope it was built in ([`Graph::scope`]);
+//!   construction, each recording the scope it was built in ([`Graph::scope`]); linear
+//!   combinations with constant coefficients are single nodes ([`Sx::dot`]);
 //! * [`Sx`]: a `Copy` expression handle with operator overloading that implements [`Scalar`], so
 //!   model code is written once for `f64` and for graphs;
 //! * [`ops`]: one table that defines each operation's value and partial derivatives;

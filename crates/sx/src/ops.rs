@@ -47,7 +47,7 @@ pub struct OpInfo {
     pub op: Op,
     /// Name in DOT and JSON.
     pub name: &'static str,
-    /// Number of node arguments (0 for leaves).
+    /// Number of node arguments (0 for leaves, and for `lin`, whose terms are in the arena).
     pub arity: usize,
     /// Commutative binary operation (its arguments are stored in canonical order).
     pub commutative: bool,
