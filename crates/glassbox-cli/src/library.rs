@@ -68,6 +68,19 @@ pub enum LibraryCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Where each specialist's validation error lies: RMSE per output, and per region (inside or
+    /// outside the operating box, low or high slip angle) with its share of the squared error.
+    /// Regenerates each specialist's validation set from its manifest.
+    Errors {
+        #[arg(long)]
+        library: PathBuf,
+        /// Slip angle |atan2(vy, vx)| (rad) that separates low from high slip.
+        #[arg(long, default_value_t = 0.2)]
+        slip: f64,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Greedy worst-case selection of the regimes of a library from a candidate grid.
     Select {
         /// orca or f1tenth.
@@ -138,6 +151,7 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),
+        LibraryCommand::Errors { library, slip, json: _ } => return crate::train::run_errors(&library, slip),
     };
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
     if size == 0 || probes == 0 {

@@ -306,6 +306,26 @@ pub fn run_build(
     run_info(out)
 }
 
+/// `library errors`: each specialist's validation error by output and region.
+pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
+    if !(slip.is_finite() && slip >= 0.0) {
+        return Err(format!("--slip {slip}: must be a finite angle >= 0 (rad)"));
+    }
+    let (lib, specialists) = store::load_library(dir).map_err(|e| e.to_string())?;
+    let bar = Bar::new("errors", specialists.len());
+    let mut out = Vec::with_capacity(specialists.len());
+    for (k, (m, mlp)) in specialists.iter().enumerate() {
+        bar.set_with(k, &format!("specialist {k}: generating its validation set"));
+        let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let bx = OperatingBox::for_car(&car);
+        let split = data::generate(&car, &m.regime, &bx, &m.data);
+        let b = glassbox::specialist::errors::breakdown(mlp, &split.validation, &bx, slip);
+        out.push(serde_json::json!({ "regime": m.regime, "errors": b }));
+    }
+    bar.finish();
+    print_json(&serde_json::json!({ "car": lib.car, "protocol": lib.protocol, "specialists": out }))
+}
+
 pub fn run_info(dir: &Path) -> CmdResult {
     let (lib, _) = store::load_library(dir).map_err(|e| e.to_string())?;
     print_json(&serde_json::json!({

@@ -53,6 +53,20 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     let info: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert_eq!(info["protocol"], "hybrid");
     assert_eq!(info["specialists"].as_array().map(|a| a.len()), Some(2));
+    // errors regenerates each validation set: its total is the manifest's validation RMSE
+    let (ok, out, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--json"]);
+    assert!(ok, "{err}");
+    let errors: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    for (e, i) in
+        errors["specialists"].as_array().unwrap().iter().zip(info["specialists"].as_array().unwrap())
+    {
+        let (a, b) =
+            (e["errors"]["rmse_normalized"].as_f64().unwrap(), i["val_rmse_normalized"].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-9 * b, "errors {a} vs info {b}");
+        assert_eq!(e["errors"]["regions"].as_array().map(|r| r.len()), Some(4));
+    }
+    let (ok, _, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--slip=-1"]);
+    assert!(!ok && err.contains("--slip"), "{err}");
     // an adam library cannot start from another, and a mismatched one is refused by name
     let (x, y) = (s(&root.join("x")), s(&root.join("y")));
     let adam_path = s(&adam);

@@ -9,6 +9,7 @@
 //! [`sx`], so the blended model stays one traceable expression.
 
 pub mod data;
+pub mod errors;
 mod gemm;
 pub mod library;
 pub mod mlp;
