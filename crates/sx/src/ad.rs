@@ -204,8 +204,8 @@ impl Active {
         // Contributions to the inputs' adjoints are collected and summed at the end in creation
         // order of their sources: in an ensemble, specialist 0's share comes first, as in the blend
         // itself, so that each specialist's share can be consumed as soon as it is computed.
-        // (partial, or NONE for the constant partial `c`; c; adjoint of the source; its scope)
-        let mut to_input: Vec<Vec<(NodeId, f64, NodeId, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
+        // (value, coefficient, scope of the source)
+        let mut to_input: Vec<Vec<(NodeId, f64, crate::graph::ScopeId)>> = vec![Vec::new(); nin];
         for k in (0..n).rev() {
             if self.input(k).is_some() {
                 continue;
@@ -222,7 +222,7 @@ impl Active {
                     let (arg, c) = (a.lin_terms_at(m), a.lin_coef_at(m));
                     if let Some(pa) = self.position(arg) {
                         match self.input(pa) {
-                            Some(j) => to_input[j].push((NONE, c, ak, nd.scope)),
+                            Some(j) => to_input[j].push((ak, c, nd.scope)),
                             None => adj.push(pa, ak, c),
                         }
                     }
@@ -230,15 +230,14 @@ impl Active {
             } else {
                 for (arg, p) in nd.args.iter().zip(&partials[k]).take(nd.op.info().arity) {
                     if let Some(pa) = self.position(*arg) {
+                        // a constant partial is a coefficient, any other one a product
+                        let (x, c) = match a.const_value(*p) {
+                            Some(c) => (ak, c),
+                            None => (a.mul(*p, ak), 1.0),
+                        };
                         match self.input(pa) {
-                            Some(j) => to_input[j].push((*p, 0.0, ak, nd.scope)),
-                            None => match a.const_value(*p) {
-                                Some(c) => adj.push(pa, ak, c),
-                                None => {
-                                    let pt = a.mul(*p, ak);
-                                    adj.push(pa, pt, 1.0)
-                                }
-                            },
+                            Some(j) => to_input[j].push((x, c, nd.scope)),
+                            None => adj.push(pa, x, c),
                         }
                     }
                 }
@@ -256,9 +255,9 @@ impl Active {
                 let terms = &to_input[j];
                 let mut end = terms.len();
                 while end > 0 {
-                    let scope = terms[end - 1].3;
+                    let scope = terms[end - 1].2;
                     let mut start = end - 1;
-                    while start > 0 && terms[start - 1].3 == scope {
+                    while start > 0 && terms[start - 1].2 == scope {
                         start -= 1;
                     }
                     a.scope_stack_push(scope);
@@ -266,12 +265,7 @@ impl Active {
                     ks.clear();
                     xs.push(acc);
                     ks.push(1.0);
-                    for &(p, c, ak, _) in terms[start..end].iter().rev() {
-                        let partial = if p == NONE { Some(c) } else { a.const_value(p) };
-                        let (x, c) = match partial {
-                            Some(c) => (ak, c),
-                            None => (a.mul(p, ak), 1.0),
-                        };
+                    for &(x, c, _) in terms[start..end].iter().rev() {
                         xs.push(x);
                         ks.push(c);
                     }
