@@ -3,7 +3,8 @@
 //! [`Function::compile`] takes chosen outputs of chosen input symbols and produces a tape:
 //!
 //! 1. the reachable subgraph becomes virtual instructions; a product used once by a sum is fused
-//!    into a multiply-add; a constant operand becomes an immediate (`x * k`, `x * k + y`, ...);
+//!    into a multiply-add; a constant operand becomes an immediate (`x * k`, `x * k + y`, ...); a
+//!    linear combination becomes one dot product (`DotK`) after its first term;
 //! 2. *gates* (a scope and the weight symbol that multiplies it, e.g. a specialist and its ensemble
 //!    weight) are analysed: assuming the weight is exactly 0, zeros are propagated forward through
 //!    products, and liveness backward; what is zero or dead when the weight is 0 can be skipped;
@@ -228,7 +229,7 @@ fn code_of(op: Op) -> Code {
         Op::Sign => Code::Sign,
         Op::Powi => Code::Powi,
         Op::Const | Op::Symbol => unreachable!("leaves are not instructions"),
-        Op::Lin => unreachable!("linear combinations are lowered to multiply-add chains"),
+        Op::Lin => unreachable!("linear combinations are lowered to `DotK`"),
     }
 }
 
