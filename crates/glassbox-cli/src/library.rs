@@ -27,6 +27,9 @@ pub enum DataCommand {
         /// Chirp trajectories (5 s each).
         #[arg(long, default_value_t = DataSettings::default().chirps)]
         chirps: usize,
+        /// Keep chirps while they stay inside the box widened by this fraction of each range.
+        #[arg(long, default_value_t = DataSettings::default().chirp_margin)]
+        chirp_margin: f64,
         /// Print a JSON summary.
         #[arg(long)]
         json: bool,
@@ -101,10 +104,10 @@ pub enum LibraryCommand {
 }
 
 pub fn run_data(cmd: DataCommand) -> CmdResult {
-    let DataCommand::Generate { car, regime, out, seed, uniform, chirps, json } = cmd;
+    let DataCommand::Generate { car, regime, out, seed, uniform, chirps, chirp_margin, json } = cmd;
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
-    let settings = DataSettings { uniform, chirps, seed, ..DataSettings::default() };
+    let settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
     settings.validate().map_err(|e| e.to_string())?;
     let bx = OperatingBox::for_car(&car);
     let split = data::generate(&car, &regime, &bx, &settings);

@@ -33,6 +33,10 @@ pub struct TrainArgs {
     /// Override the Adam epoch limit.
     #[arg(long)]
     pub max_epochs: Option<usize>,
+    /// Keep chirp trajectories while they stay inside the operating box widened by this fraction
+    /// of each range (default 0.5; 0: inside the box).
+    #[arg(long)]
+    pub chirp_margin: Option<f64>,
     #[command(flatten)]
     pub lbfgs: LbfgsArgs,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
@@ -200,7 +204,9 @@ fn command_line() -> String {
 pub fn run_train(a: TrainArgs) -> CmdResult {
     let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
-    let (ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
+    let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
+    ds.chirp_margin = a.chirp_margin.unwrap_or(ds.chirp_margin);
+    ds.validate().map_err(|e| format!("--chirp-margin: {e}"))?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     a.lbfgs.apply(&mut ts);
     let (m, _) = train_one(

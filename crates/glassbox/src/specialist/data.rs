@@ -65,7 +65,15 @@ pub struct DataSettings {
     pub chirp_hz: [f64; 2],
     /// Share of the samples held out for validation.
     pub validation_fraction: f64,
+    /// A chirp trajectory is kept while it stays inside the box widened by this fraction of each
+    /// range (0: inside the box). Absent in manifests written before it existed: 0.5.
+    #[serde(default = "default_chirp_margin")]
+    pub chirp_margin: f64,
     pub seed: u64,
+}
+
+fn default_chirp_margin() -> f64 {
+    0.5
 }
 
 impl Default for DataSettings {
@@ -76,6 +84,7 @@ impl Default for DataSettings {
             chirp_seconds: 5.0,
             chirp_hz: [0.2, 3.0],
             validation_fraction: 0.2,
+            chirp_margin: default_chirp_margin(),
             seed: 1,
         }
     }
@@ -103,6 +112,12 @@ impl DataSettings {
             && self.chirp_hz[1] >= self.chirp_hz[0];
         if !chirp_ok {
             return Err(crate::Error::Value("data: chirp_seconds and chirp_hz must be positive".into()));
+        }
+        if !(self.chirp_margin.is_finite() && self.chirp_margin >= 0.0) {
+            return Err(crate::Error::Value(format!(
+                "data.chirp_margin = {} must be finite and >= 0",
+                self.chirp_margin
+            )));
         }
         Ok(())
     }
@@ -147,7 +162,7 @@ pub struct Split {
 
 /// The hybrid data set of `regime`: uniform samples, then chirp trajectories simulated with the
 /// ground truth (RK4, 4 sub-steps) from random states in the box, kept while they stay within the
-/// box widened by half its size; shuffled, then split.
+/// box widened by [`DataSettings::chirp_margin`] (half its size by default); shuffled, then split.
 pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSettings) -> Split {
     let mut rng = Rng::new(s.seed);
     let mut all = Dataset::default();
@@ -179,7 +194,7 @@ pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSet
                 (amp_s * (phase + ph_s).sin()).clamp(bx.steer[0], bx.steer[1]),
             ];
             let z = [x[3], x[4], x[5], u[0], u[1]];
-            if !bx.contains(&z, 0.5) {
+            if !bx.contains(&z, s.chirp_margin) {
                 break;
             }
             all.y.push(vehicle::accelerations(car, regime, &z));
@@ -224,11 +239,18 @@ mod tests {
         // chirps reach beyond the uniform box's slip: larger |vy| than most uniform samples
         let max_vy = a.train.z.iter().chain(&a.validation.z).map(|z| z[1].abs()).fold(0.0, f64::max);
         assert!(max_vy > 0.3, "max |vy| {max_vy}");
+        assert!(a.train.z.iter().any(|z| !bx.contains(z, 0.0)), "chirps leave the box by default");
+        // with no margin every sample is inside the box
+        let d = generate(&car, &Regime::WET, &bx, &DataSettings { chirp_margin: 0.0, ..s.clone() });
+        assert!(d.train.z.iter().chain(&d.validation.z).all(|z| bx.contains(z, 0.0)));
+        assert!(d.chirp_samples > 0 && d.chirp_samples < a.chirp_samples);
     }
 
     #[test]
     fn bad_settings_are_rejected() {
         assert!(DataSettings { validation_fraction: 1.0, ..DataSettings::quick() }.validate().is_err());
         assert!(DataSettings { uniform: 0, chirps: 0, ..DataSettings::quick() }.validate().is_err());
+        assert!(DataSettings { chirp_margin: -0.1, ..DataSettings::quick() }.validate().is_err());
+        assert!(DataSettings { chirp_margin: f64::NAN, ..DataSettings::quick() }.validate().is_err());
     }
 }
