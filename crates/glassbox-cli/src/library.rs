@@ -60,6 +60,10 @@ pub enum LibraryCommand {
         /// from its Adam result (the same weights the Adam phase would give) and runs only L-BFGS.
         #[arg(long)]
         from_library: Option<PathBuf>,
+        /// Keep chirp trajectories while they stay inside the operating box widened by this
+        /// fraction of each range (default 0.5; 0: inside the box).
+        #[arg(long)]
+        chirp_margin: Option<f64>,
         #[command(flatten)]
         lbfgs: crate::train::LbfgsArgs,
     },
@@ -143,12 +147,22 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, lbfgs } => {
+        LibraryCommand::Build {
+            car,
+            protocol,
+            out,
+            size,
+            seed,
+            quick,
+            from_library,
+            chirp_margin,
+            lbfgs,
+        } => {
             return crate::train::run_build(
                 &car,
                 &protocol,
                 &out,
-                (quick, seed, size),
+                (quick, seed, size, chirp_margin),
                 from_library.as_deref(),
                 &lbfgs,
             )

@@ -237,7 +237,7 @@ pub fn run_build(
     car: &str,
     protocol_name: &str,
     out: &Path,
-    (quick, seed, size): (bool, u64, usize),
+    (quick, seed, size, chirp_margin): (bool, u64, usize, Option<f64>),
     from_library: Option<&Path>,
     lbfgs: &LbfgsArgs,
 ) -> CmdResult {
@@ -246,7 +246,9 @@ pub fn run_build(
     if from_library.is_some() && protocol != Protocol::Hybrid {
         return Err("--from-library: only a hybrid library starts from an adam library".into());
     }
-    let (ds, mut ts) = settings(protocol, quick, seed);
+    let (mut ds, mut ts) = settings(protocol, quick, seed);
+    ds.chirp_margin = chirp_margin.unwrap_or(ds.chirp_margin);
+    ds.validate().map_err(|e| format!("--chirp-margin: {e}"))?;
     lbfgs.apply(&mut ts);
     ts.validate().map_err(|e| e.to_string())?;
     let bx = OperatingBox::for_car(&car);

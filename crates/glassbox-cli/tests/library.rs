@@ -67,6 +67,10 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     }
     let (ok, _, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--slip=-1"]);
     assert!(!ok && err.contains("--slip"), "{err}");
+    let bad = s(&root.join("bad"));
+    let (ok, _, err) =
+        glassbox(&["library", "build", "--quick", "--size", "1", "--out", &bad, "--chirp-margin=-1"]);
+    assert!(!ok && err.contains("--chirp-margin"), "{err}");
     // an adam library cannot start from another, and a mismatched one is refused by name
     let (x, y) = (s(&root.join("x")), s(&root.join("y")));
     let adam_path = s(&adam);
