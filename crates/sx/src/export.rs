@@ -173,57 +173,8 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
         let id = graph.with(|a| {
             let s = a.intern_scope(scope_name);
             a.scope_stack_push(s);
-            let r = match op {
-                Op::Const => {
-                    let v = parse_num(n.get("value").unwrap_or(&Value::Null), &format!("{pos}.value"))?;
-                    Ok(a.constant(v))
-                }
-                Op::Symbol => {
-                    let name = n.get("name").and_then(Value::as_str).unwrap_or("");
-                    let idx = a.symbol_names.len();
-                    a.symbol_names.push(name.to_string());
-                    Ok(a.insert(Op::Symbol, NONE, NONE, idx as f64))
-                }
-                _ => {
-                    let args = n
-                        .get("args")
-                        .and_then(Value::as_array)
-                        .ok_or_else(|| jerr(format!("{pos}.args"), "missing"))?;
-                    if op == Op::Lin {
-                        if version < 2 {
-                            return Err(jerr(format!("{pos}.op"), "`lin` needs format version 2"));
-                        }
-                        return import_lin(a, n, args, &ids, i, &pos);
-                    }
-                    let arity = op.info().arity;
-                    if args.len() != arity {
-                        return Err(jerr(
-                            format!("{pos}.args"),
-                            format!("`{op_name}` takes {arity} arguments, found {}", args.len()),
-                        ));
-                    }
-                    let mut an = [NONE; 2];
-                    for (k, v) in args.iter().enumerate() {
-                        let j =
-                            v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))?
-                                as usize;
-                        if j >= i {
-                            return Err(jerr(
-                                format!("{pos}.args[{k}]"),
-                                format!("refers to node {j}, which is not defined before node {i}"),
-                            ));
-                        }
-                        an[k] = ids[j];
-                    }
-                    if op == Op::Powi && a.node(an[1]).op != Op::Const {
-                        return Err(jerr(
-                            format!("{pos}.args[1]"),
-                            "the exponent of powi must be a constant",
-                        ));
-                    }
-                    Ok(a.insert(op, an[0], an[1], 0.0))
-                }
-            };
+            // (popped on every path, errors included)
+            let r = import_node(a, op, n, version, &ids, i, &pos);
             a.scope_stack_pop();
             r
         })?;
@@ -253,16 +204,74 @@ pub fn from_json(text: &str) -> Result<Imported, SxError> {
     Ok(Imported { graph, outputs, symbols })
 }
 
+/// Node `i` of an import, built in the arena's current scope.
+fn import_node(
+    a: &mut crate::graph::Arena,
+    op: Op,
+    n: &Value,
+    version: u64,
+    ids: &[NodeId],
+    i: usize,
+    pos: &str,
+) -> Result<NodeId, SxError> {
+    match op {
+        Op::Const => {
+            let v = parse_num(n.get("value").unwrap_or(&Value::Null), &format!("{pos}.value"))?;
+            Ok(a.constant(v))
+        }
+        Op::Symbol => {
+            let name = n.get("name").and_then(Value::as_str).unwrap_or("");
+            let idx = a.symbol_names.len();
+            a.symbol_names.push(name.to_string());
+            Ok(a.insert(Op::Symbol, NONE, NONE, idx as f64))
+        }
+        Op::Lin if version < 2 => Err(jerr(format!("{pos}.op"), "`lin` needs format version 2")),
+        Op::Lin => import_lin(a, n, ids, i, pos),
+        _ => {
+            let args = import_args(n, pos)?;
+            let (name, arity) = (op.info().name, op.info().arity);
+            if args.len() != arity {
+                return Err(jerr(
+                    format!("{pos}.args"),
+                    format!("`{name}` takes {arity} arguments, found {}", args.len()),
+                ));
+            }
+            let mut an = [NONE; 2];
+            for (k, v) in args.iter().enumerate() {
+                an[k] = import_arg(v, ids, i, &format!("{pos}.args[{k}]"))?;
+            }
+            if op == Op::Powi && a.node(an[1]).op != Op::Const {
+                return Err(jerr(format!("{pos}.args[1]"), "the exponent of powi must be a constant"));
+            }
+            Ok(a.insert(op, an[0], an[1], 0.0))
+        }
+    }
+}
+
+/// The `args` array of an imported node.
+fn import_args<'a>(n: &'a Value, pos: &str) -> Result<&'a Vec<Value>, SxError> {
+    n.get("args").and_then(Value::as_array).ok_or_else(|| jerr(format!("{pos}.args"), "missing"))
+}
+
+/// An argument of node `i` of an import: the index of a node defined before it.
+fn import_arg(v: &Value, ids: &[NodeId], i: usize, pos: &str) -> Result<NodeId, SxError> {
+    let j = v.as_u64().ok_or_else(|| jerr(pos, "not a node index"))? as usize;
+    if j >= i {
+        return Err(jerr(pos, format!("refers to node {j}, which is not defined before node {i}")));
+    }
+    Ok(ids[j])
+}
+
 /// A linear combination node of an import: as many coefficients as arguments, at least two terms
 /// (construction simplifies smaller ones away), arguments defined before.
 fn import_lin(
     a: &mut crate::graph::Arena,
     n: &Value,
-    args: &[Value],
     ids: &[NodeId],
     i: usize,
     pos: &str,
 ) -> Result<NodeId, SxError> {
+    let args = import_args(n, pos)?;
     let coefs = n
         .get("coefs")
         .and_then(Value::as_array)
@@ -279,14 +288,7 @@ fn import_lin(
     let mut xs = Vec::with_capacity(args.len());
     let mut ks = Vec::with_capacity(args.len());
     for (k, (v, c)) in args.iter().zip(coefs).enumerate() {
-        let j = v.as_u64().ok_or_else(|| jerr(format!("{pos}.args[{k}]"), "not a node index"))? as usize;
-        if j >= i {
-            return Err(jerr(
-                format!("{pos}.args[{k}]"),
-                format!("refers to node {j}, which is not defined before node {i}"),
-            ));
-        }
-        xs.push(ids[j]);
+        xs.push(import_arg(v, ids, i, &format!("{pos}.args[{k}]"))?);
         ks.push(parse_num(c, &format!("{pos}.coefs[{k}]"))?);
     }
     Ok(a.insert_lin(&xs, &ks))

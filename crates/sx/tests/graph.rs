@@ -326,6 +326,14 @@ fn linear_combinations_simplify_hash_cons_and_differentiate() {
     assert!(json.contains(r#""op":"lin""#) && json.contains(r#""version":2"#));
     let back = export::from_json(&json).unwrap();
     assert_eq!(export::content_hash(&g, &outs), export::content_hash(&back.graph, &back.outputs));
+    // a scoped linear combination imports into its scope and leaves the scope stack as it was:
+    // what is built afterwards on the imported graph is in the root scope
+    let h = Graph::new();
+    let y = h.symbols("y", 2);
+    let d = h.scope("layer", || Sx::dot(&y, &[0.5, -2.0]));
+    let back = export::from_json(&export::to_json(&h, &[d])).unwrap();
+    assert_eq!(back.graph.scope_of(back.outputs[0]), "layer");
+    assert_eq!(back.graph.scope_of(back.outputs[0] * back.outputs[0]), "");
 }
 
 #[test]
