@@ -141,15 +141,14 @@ impl Active {
             a.scope_stack_push(nd.scope);
             if nd.op == Op::Lin {
                 // t(r) = sum_m k_m t(a_m): one linear combination of the terms' tangents
-                let (s, l) = (nd.args[0].0 as usize, nd.args[1].0 as usize);
                 xs.clear();
                 ks.clear();
-                for m in s..s + l {
-                    let (arg, k) = (a.lin_terms_at(m), a.lin_coef_at(m));
-                    if let Some(pa) = self.position(arg) {
+                let (args, coefs) = a.lin_terms(nd);
+                for (arg, &c) in args.iter().zip(coefs) {
+                    if let Some(pa) = self.position(*arg) {
                         if !a.is_zero(tan[pa]) {
                             xs.push(tan[pa]);
-                            ks.push(k);
+                            ks.push(c);
                         }
                     }
                 }
@@ -217,9 +216,8 @@ impl Active {
             let nd = &self.nodes[k];
             a.scope_stack_push(nd.scope);
             if nd.op == Op::Lin {
-                let (s, l) = (nd.args[0].0 as usize, nd.args[1].0 as usize);
-                for m in s..s + l {
-                    let (arg, c) = (a.lin_terms_at(m), a.lin_coef_at(m));
+                let (args, coefs) = a.lin_terms(nd);
+                for (&arg, &c) in args.iter().zip(coefs) {
                     if let Some(pa) = self.position(arg) {
                         match self.input(pa) {
                             Some(j) => to_input[j].push((ak, c, nd.scope)),

@@ -185,6 +185,21 @@ impl ConsTable {
         }
     }
 
+    /// Appends `nd` to `nodes` as a new node in the empty `slot` that [`Self::find`] returned,
+    /// growing the table when it is half full; its id.
+    fn place(&mut self, slab: &mut Slab, nodes: &mut Vec<Node>, slot: usize, nd: Node) -> NodeId {
+        let id = nodes.len() as u32;
+        assert!(id < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
+        slab.slots_mut(self)[slot] = id + 1;
+        self.len += 1;
+        // (the node is in place before a rehash reads it)
+        nodes.push(nd);
+        if 2 * self.len > self.cap {
+            self.reserve(slab, nodes, self.len);
+        }
+        NodeId(id)
+    }
+
     /// The node with hash `h` that satisfies `same`, or `None` and the slot where it goes.
     #[inline]
     fn find(
@@ -295,24 +310,13 @@ impl Arena {
     pub(crate) fn insert(&mut self, op: Op, a: NodeId, b: NodeId, value: f64) -> NodeId {
         let bits = value.to_bits();
         let h = key_hash(op, a, b, bits);
-        let next = NodeId(self.nodes.len() as u32);
         let scope = self.current_scope();
         let (table, slab) = self.table.table_for(op, a, b);
         match table
             .find(slab, &self.nodes, h, |n| n.op == op && n.args == [a, b] && n.value.to_bits() == bits)
         {
             Ok(id) => id,
-            Err(slot) => {
-                assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
-                slab.slots_mut(table)[slot] = next.0 + 1;
-                table.len += 1;
-                // (the node is in place before a rehash reads it)
-                self.nodes.push(Node { op, args: [a, b], value, scope });
-                if 2 * table.len > table.cap {
-                    table.reserve(slab, &self.nodes, table.len);
-                }
-                next
-            }
+            Err(slot) => table.place(slab, &mut self.nodes, slot, Node { op, args: [a, b], value, scope }),
         }
     }
 
@@ -322,7 +326,6 @@ impl Arena {
         debug_assert_eq!(args.len(), coefs.len());
         let content = lin_hash(args, coefs) as f64;
         let h = key_hash(Op::Lin, NONE, NONE, content.to_bits());
-        let next = NodeId(self.nodes.len() as u32);
         let scope = self.current_scope();
         let newest = args.iter().copied().max().unwrap_or(NodeId(0));
         let (table, slab) = self.table.table_for(Op::Lin, newest, NONE);
@@ -338,23 +341,13 @@ impl Arena {
         match table.find(slab, &self.nodes, h, same) {
             Ok(id) => id,
             Err(slot) => {
-                assert!(next.0 < u32::MAX - 1, "expression graph exceeds 2^32 nodes");
                 assert!(self.lin_args.len() + args.len() < u32::MAX as usize, "too many linear terms");
-                slab.slots_mut(table)[slot] = next.0 + 1;
-                table.len += 1;
                 let start = NodeId(self.lin_args.len() as u32);
                 self.lin_args.extend_from_slice(args);
                 self.lin_coefs.extend_from_slice(coefs);
-                self.nodes.push(Node {
-                    op: Op::Lin,
-                    args: [start, NodeId(args.len() as u32)],
-                    value: content,
-                    scope,
-                });
-                if 2 * table.len > table.cap {
-                    table.reserve(slab, &self.nodes, table.len);
-                }
-                next
+                let nd =
+                    Node { op: Op::Lin, args: [start, NodeId(args.len() as u32)], value: content, scope };
+                table.place(slab, &mut self.nodes, slot, nd)
             }
         }
     }
@@ -414,18 +407,6 @@ impl Arena {
     /// Number of terms of all linear combinations.
     pub(crate) fn lin_len(&self) -> usize {
         self.lin_args.len()
-    }
-
-    /// Argument of term `m` of the arena's term list.
-    #[inline]
-    pub(crate) fn lin_terms_at(&self, m: usize) -> NodeId {
-        self.lin_args[m]
-    }
-
-    /// Coefficient of term `m` of the arena's term list.
-    #[inline]
-    pub(crate) fn lin_coef_at(&self, m: usize) -> f64 {
-        self.lin_coefs[m]
     }
 
     /// The arguments and coefficients of a linear combination (empty for other nodes).
