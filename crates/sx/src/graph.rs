@@ -819,6 +819,17 @@ impl Sx {
         self.constant_value() == Some(0.0)
     }
 
+    /// The handle of node `r` just built in graph `g`: constants stay free, so that they fold
+    /// further without graph lookups.
+    fn built(ar: &Arena, g: u32, r: NodeId) -> Sx {
+        let n = ar.node(r);
+        if n.op == Op::Const {
+            Sx::from(n.value)
+        } else {
+            Sx::node(g, r)
+        }
+    }
+
     /// Builds `op(a, b)`; `b` is ignored for unary operations.
     pub(crate) fn apply(op: Op, a: Sx, b: Sx) -> Sx {
         let unary = op.info().arity == 1;
@@ -838,13 +849,7 @@ impl Sx {
                     let na = lift(ar, a);
                     let nb = if unary { NONE } else { lift(ar, b) };
                     let r = ar.apply(op, na, nb);
-                    // constants stay free so that they fold further without graph lookups
-                    let n = ar.node(r);
-                    if n.op == Op::Const {
-                        Sx::from(n.value)
-                    } else {
-                        Sx::node(g, r)
-                    }
+                    Sx::built(ar, g, r)
                 })
             }
         }
@@ -876,12 +881,7 @@ impl Sx {
             }
             let r = ar.lin(&ids, coefs);
             ar.lin_scratch_ids = ids;
-            let n = ar.node(r);
-            if n.op == Op::Const {
-                Sx::from(n.value)
-            } else {
-                Sx::node(g, r)
-            }
+            Sx::built(ar, g, r)
         })
     }
 
