@@ -476,11 +476,12 @@ fn fused(x: Opnd, y: Opnd, c: Opnd, sub: bool, consts: &[f64]) -> VInstr {
 }
 
 /// Bitmask of the gates under which the instruction's value is exactly 0, given the masks of its
-/// operands (`z`).
+/// operands (`z`; a lowered `DotK`'s terms are in `terms`).
 #[inline]
-fn zero_mask(vi: &VInstr, z: impl Fn(Opnd) -> u64) -> u64 {
+fn zero_mask(vi: &VInstr, terms: &[(Opnd, f64)], z: impl Fn(Opnd) -> u64) -> u64 {
     use Code::*;
     match vi.code {
+        DotK => vi.terms(terms).iter().fold(z(vi.c), |m, (o, _)| m & z(*o)),
         Mul => z(vi.a) | z(vi.b),
         MulK | DivK | Div | Neg | Sin | Tan | Atan | Tanh | Sqrt | Abs | Sign => z(vi.a),
         Add | Sub => z(vi.a) & z(vi.b),
@@ -510,11 +511,7 @@ fn gate_masks(vis: &[VInstr], terms: &[(Opnd, f64)], outs: &[Opnd], gate_inputs:
             Opnd::Input(j) => input_zero.get(&j).copied().unwrap_or(0),
             _ => 0,
         };
-        zero[i] = if vis[i].code == Code::DotK {
-            vis[i].terms(terms).iter().fold(zf(vis[i].c), |m, (o, _)| m & zf(*o))
-        } else {
-            zero_mask(&vis[i], zf)
-        };
+        zero[i] = zero_mask(&vis[i], terms, zf);
     }
     let all: u64 = if gate_inputs.len() == 64 { u64::MAX } else { (1u64 << gate_inputs.len()) - 1 };
     let mut live = crate::mem::filled(n, 0u64);
