@@ -60,10 +60,8 @@ pub enum LibraryCommand {
         /// from its Adam result (the same weights the Adam phase would give) and runs only L-BFGS.
         #[arg(long)]
         from_library: Option<PathBuf>,
-        /// Keep chirp trajectories while they stay inside the operating box widened by this
-        /// fraction of each range (default 0.5; 0: inside the box).
-        #[arg(long)]
-        chirp_margin: Option<f64>,
+        #[command(flatten)]
+        data: crate::train::DataArgs,
         #[command(flatten)]
         lbfgs: crate::train::LbfgsArgs,
     },
@@ -147,24 +145,14 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build {
-            car,
-            protocol,
-            out,
-            size,
-            seed,
-            quick,
-            from_library,
-            chirp_margin,
-            lbfgs,
-        } => {
+        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, data, lbfgs } => {
             return crate::train::run_build(
                 &car,
                 &protocol,
                 &out,
-                (quick, seed, size, chirp_margin),
+                (quick, seed, size),
                 from_library.as_deref(),
-                &lbfgs,
+                (&data, &lbfgs),
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),

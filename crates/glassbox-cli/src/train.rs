@@ -33,10 +33,8 @@ pub struct TrainArgs {
     /// Override the Adam epoch limit.
     #[arg(long)]
     pub max_epochs: Option<usize>,
-    /// Keep chirp trajectories while they stay inside the operating box widened by this fraction
-    /// of each range (default 0.5; 0: inside the box).
-    #[arg(long)]
-    pub chirp_margin: Option<f64>,
+    #[command(flatten)]
+    pub data: DataArgs,
     #[command(flatten)]
     pub lbfgs: LbfgsArgs,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
@@ -70,6 +68,22 @@ pub struct LbfgsArgs {
     /// Ridge of the projected output layer (relative to its Gram matrix's mean diagonal).
     #[arg(long)]
     pub lbfgs_ridge: Option<f64>,
+}
+
+/// Data overrides shared by `train` and `library build`.
+#[derive(clap::Args, Debug, Default)]
+pub struct DataArgs {
+    /// Keep chirp trajectories while they stay inside the operating box widened by this fraction
+    /// of each range (default 0.5; 0: inside the box).
+    #[arg(long)]
+    pub chirp_margin: Option<f64>,
+}
+
+impl DataArgs {
+    fn apply(&self, ds: &mut DataSettings) -> Result<(), String> {
+        ds.chirp_margin = self.chirp_margin.unwrap_or(ds.chirp_margin);
+        ds.validate().map_err(|e| format!("--chirp-margin: {e}"))
+    }
 }
 
 impl LbfgsArgs {
@@ -205,8 +219,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
-    ds.chirp_margin = a.chirp_margin.unwrap_or(ds.chirp_margin);
-    ds.validate().map_err(|e| format!("--chirp-margin: {e}"))?;
+    a.data.apply(&mut ds)?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     a.lbfgs.apply(&mut ts);
     let (m, _) = train_one(
@@ -237,9 +250,9 @@ pub fn run_build(
     car: &str,
     protocol_name: &str,
     out: &Path,
-    (quick, seed, size, chirp_margin): (bool, u64, usize, Option<f64>),
+    (quick, seed, size): (bool, u64, usize),
     from_library: Option<&Path>,
-    lbfgs: &LbfgsArgs,
+    (data, lbfgs): (&DataArgs, &LbfgsArgs),
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(|e| e.to_string())?;
     let protocol = protocol(protocol_name)?;
@@ -247,8 +260,7 @@ pub fn run_build(
         return Err("--from-library: only a hybrid library starts from an adam library".into());
     }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
-    ds.chirp_margin = chirp_margin.unwrap_or(ds.chirp_margin);
-    ds.validate().map_err(|e| format!("--chirp-margin: {e}"))?;
+    data.apply(&mut ds)?;
     lbfgs.apply(&mut ts);
     ts.validate().map_err(|e| e.to_string())?;
     let bx = OperatingBox::for_car(&car);
