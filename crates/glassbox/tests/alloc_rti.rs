@@ -11,12 +11,16 @@ use glassbox::sim::start_state;
 use glassbox::sqp::{Params, Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::CarParams;
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-struct Counting;
+#[path = "../../sx/tests/support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{allocations, uncount, Counting};
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
 thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
     static IN_BACKEND: Cell<usize> = const { Cell::new(0) };
 }
 
@@ -28,32 +32,13 @@ impl QpSolver for Backend {
         let before = allocations();
         let s = self.0.solve(qp, sol);
         let n = allocations() - before;
-        COUNT.with(|c| c.set(c.get() - n));
+        uncount(n);
         IN_BACKEND.with(|c| c.set(c.get() + n));
         s
     }
     fn name(&self) -> &'static str {
         "clarabel (counted)"
     }
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    COUNT.with(Cell::get)
 }
 
 #[test]
