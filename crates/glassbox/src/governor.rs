@@ -127,13 +127,7 @@ impl Governor {
             let r = &self.buf[k * stride..(k + 1) * stride];
             for d in 0..3 {
                 let s2 = 1.0 / (self.settings.scales[d] * self.settings.scales[d]);
-                for i in 0..n {
-                    let pi = r[3 + 3 * i + d];
-                    self.c[i] += s2 * pi * r[d];
-                    for j in 0..n {
-                        self.g[i * n + j] += s2 * pi * r[3 + 3 * j + d];
-                    }
-                }
+                add_observation((&mut self.g, &mut self.c), |i| r[3 + 3 * i + d], r[d], s2);
             }
         }
         let mean_diag = (0..n).map(|i| self.g[i * n + i]).sum::<f64>() / n as f64;
@@ -149,6 +143,20 @@ impl Governor {
             *w = a * wn + (1.0 - a) * *w;
         }
         UpdateStatus::Updated
+    }
+}
+
+/// Adds one scaled scalar observation `t ~ sum_i w_i p_i` (weight `s2`) to the normal equations
+/// of a blend's least squares: `G += s2 p p'`, `c += s2 p t` (`G` row-major, `p_i = p(i)`).
+#[inline(always)]
+pub(crate) fn add_observation((g, c): (&mut [f64], &mut [f64]), p: impl Fn(usize) -> f64, t: f64, s2: f64) {
+    let n = c.len();
+    for i in 0..n {
+        let pi = p(i);
+        c[i] += s2 * pi * t;
+        for j in 0..n {
+            g[i * n + j] += s2 * pi * p(j);
+        }
     }
 }
 

@@ -13,7 +13,7 @@
 //! `r` over all candidates after each pick.
 
 use super::data::OperatingBox;
-use crate::governor::SimplexQp;
+use crate::governor::{add_observation, SimplexQp};
 use crate::rng::Rng;
 use crate::vehicle::{self, CarParams, Regime, NV, NZ};
 use serde::Serialize;
@@ -56,12 +56,7 @@ pub fn fit(library: &[Vec<[f64; NV]>], target: &[[f64; NV]], scales: &[f64; NV])
         for d in 0..NV {
             let s2 = 1.0 / (scales[d] * scales[d]);
             norm += s2 * t[d] * t[d];
-            for i in 0..n {
-                c[i] += s2 * library[i][p][d] * t[d];
-                for j in 0..n {
-                    g[i * n + j] += s2 * library[i][p][d] * library[j][p][d];
-                }
-            }
+            add_observation((&mut g, &mut c), |i| library[i][p][d], t[d], s2);
         }
     }
     // a tiny ridge keeps G positive definite when specialists coincide on the probes
