@@ -728,7 +728,6 @@ pub fn lbfgs(
     mut progress: impl FnMut(usize, f64, &[f64]) -> bool,
 ) -> usize {
     let n = x.len();
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
     let mut g = vec![0.0; n];
     let mut fx = f(x, &mut g);
     let (mut s_hist, mut y_hist, mut rho): (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>) =
@@ -772,58 +771,8 @@ pub fn lbfgs(
         if dg0.abs() < 1e-30 {
             return it;
         }
-        // strong Wolfe line search
-        let (c1, c2) = (1e-4, 0.9);
-        let eval = |a: f64, xt: &mut [f64], gt: &mut [f64], f: &mut dyn FnMut(&[f64], &mut [f64]) -> f64| {
-            for j in 0..n {
-                xt[j] = x[j] + a * d[j];
-            }
-            let fv = f(xt, gt);
-            (fv, dot(gt, &d))
-        };
-        let (mut a_lo, mut f_lo, mut dg_lo) = (0.0, fx, dg0);
-        let mut a = 1.0;
-        let mut a_hi = f64::INFINITY;
-        let mut accepted = None;
-        for _ in 0..30 {
-            let (fa, dga) = eval(a, &mut xt, &mut gt, &mut f);
-            if !fa.is_finite() || fa > fx + c1 * a * dg0 || fa >= f_lo && a_hi.is_finite() {
-                a_hi = a;
-            } else if dga.abs() <= -c2 * dg0 {
-                accepted = Some(fa);
-                break;
-            } else if dga * (a_hi - a_lo) >= 0.0 && a_hi.is_finite() {
-                a_hi = a_lo;
-                (a_lo, f_lo, dg_lo) = (a, fa, dga);
-            } else {
-                (a_lo, f_lo, dg_lo) = (a, fa, dga);
-            }
-            a = if a_hi.is_finite() {
-                // cubic-free safeguarded step: bisection, nudged by the slope at the low end
-                let mid = 0.5 * (a_lo + a_hi);
-                if dg_lo < 0.0 {
-                    mid
-                } else {
-                    0.5 * (a_lo + mid)
-                }
-            } else {
-                2.0 * a
-            };
-        }
-        let Some(fa) = accepted else {
-            // no Wolfe point: take the best low point if it decreased, else stop
-            if a_lo > 0.0 && f_lo < fx {
-                eval(a_lo, &mut xt, &mut gt, &mut f);
-            } else {
-                return it;
-            }
-            let fa = f_lo;
-            update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
-            fx = fa;
-            if !progress(it + 1, fx, x) {
-                return it + 1;
-            }
-            continue;
+        let Some(fa) = strong_wolfe(&mut f, x, fx, dg0, &d, &mut xt, &mut gt) else {
+            return it;
         };
         update(x, &mut g, &xt, &gt, &mut s_hist, &mut y_hist, &mut rho, memory);
         fx = fa;
@@ -832,6 +781,64 @@ pub fn lbfgs(
         }
     }
     max_iter
+}
+
+/// Strong-Wolfe line search along `d` from `x` (`f(x) = fx`, slope `dg0 < 0`): bracketing by
+/// doubling, then bisection nudged by the slope at the low end. Leaves the accepted point and its
+/// gradient in `xt`, `gt` and returns its value; without a Wolfe point, the best decreasing point
+/// found; `None` when no trial decreased `f`.
+fn strong_wolfe(
+    f: &mut impl FnMut(&[f64], &mut [f64]) -> f64,
+    x: &[f64],
+    fx: f64,
+    dg0: f64,
+    d: &[f64],
+    xt: &mut [f64],
+    gt: &mut [f64],
+) -> Option<f64> {
+    let (c1, c2) = (1e-4, 0.9);
+    let mut eval = |a: f64, xt: &mut [f64], gt: &mut [f64]| {
+        for ((t, xj), dj) in xt.iter_mut().zip(x).zip(d) {
+            *t = xj + a * dj;
+        }
+        let fv = f(xt, gt);
+        (fv, dot(gt, d))
+    };
+    let (mut a_lo, mut f_lo, mut dg_lo) = (0.0, fx, dg0);
+    let mut a = 1.0;
+    let mut a_hi = f64::INFINITY;
+    for _ in 0..30 {
+        let (fa, dga) = eval(a, xt, gt);
+        if !fa.is_finite() || fa > fx + c1 * a * dg0 || fa >= f_lo && a_hi.is_finite() {
+            a_hi = a;
+        } else if dga.abs() <= -c2 * dg0 {
+            return Some(fa);
+        } else if dga * (a_hi - a_lo) >= 0.0 && a_hi.is_finite() {
+            a_hi = a_lo;
+            (a_lo, f_lo, dg_lo) = (a, fa, dga);
+        } else {
+            (a_lo, f_lo, dg_lo) = (a, fa, dga);
+        }
+        a = if a_hi.is_finite() {
+            let mid = 0.5 * (a_lo + a_hi);
+            if dg_lo < 0.0 {
+                mid
+            } else {
+                0.5 * (a_lo + mid)
+            }
+        } else {
+            2.0 * a
+        };
+    }
+    // no Wolfe point: the best low point if it decreased
+    (a_lo > 0.0 && f_lo < fx).then(|| {
+        eval(a_lo, xt, gt);
+        f_lo
+    })
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>()
 }
 
 /// Moves to the accepted point and records the curvature pair (skipped when `s'y <= 0`).
