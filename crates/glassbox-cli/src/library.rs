@@ -73,6 +73,23 @@ pub enum LibraryCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Retrain specialists from their manifests (car, regime, data and training settings, seed)
+    /// and check that the weights come out bit for bit: the manifest's hash. Exits non-zero when
+    /// any differs. Takes as long as the training did (minutes to an hour per specialist).
+    Verify {
+        #[arg(long)]
+        library: PathBuf,
+        /// Only this specialist (its index in library.json).
+        #[arg(long)]
+        specialist: Option<usize>,
+        /// The `adam` library a hybrid library was built from: its Adam phase is reused instead
+        /// of repeated (the same weights either way, only faster).
+        #[arg(long)]
+        from_library: Option<PathBuf>,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Where each specialist's validation error lies: RMSE per output, and per region (inside or
     /// outside the operating box, low or high slip angle) with its share of the squared error.
     /// Regenerates each specialist's validation set from its manifest.
@@ -156,6 +173,9 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),
+        LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
+            return crate::train::run_verify(&library, specialist, from_library.as_deref())
+        }
         LibraryCommand::Errors { library, slip, json: _ } => return crate::train::run_errors(&library, slip),
     };
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;

@@ -346,6 +346,66 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
     print_json(&serde_json::json!({ "car": lib.car, "protocol": lib.protocol, "specialists": out }))
 }
 
+/// `library verify`: retrains specialists from their manifests into a scratch folder and compares
+/// the weights' hash with the manifest's.
+pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>) -> CmdResult {
+    let (lib, specialists) = store::load_library(dir).map_err(|e| e.to_string())?;
+    if let Some(k) = only.filter(|&k| k >= specialists.len()) {
+        return Err(format!("--specialist {k}: {} has {} specialists", dir.display(), specialists.len()));
+    }
+    let scratch = std::env::temp_dir().join(format!("glassbox-verify-{}", std::process::id()));
+    let (mut out, mut differ) = (Vec::new(), Vec::new());
+    for (k, ((m, _), e)) in specialists.iter().zip(&lib.specialists).enumerate() {
+        if only.is_some_and(|o| o != k) {
+            continue;
+        }
+        let car =
+            CarParams::by_name(&m.car).map_err(|err| format!("{}: {err}", dir.join(&e.dir).display()))?;
+        let from = from_library.map(|d| d.join(&e.dir));
+        let t0 = std::time::Instant::now();
+        let tmp = scratch.join(&e.dir);
+        let label = format!("verify {}", e.dir);
+        let trained = train_one(
+            &car,
+            &m.regime,
+            (&m.data, &m.training),
+            &tmp,
+            &label,
+            &m.command,
+            (None, from.as_deref()),
+        );
+        let _ = std::fs::remove_dir_all(&scratch);
+        let (got, _) = trained?;
+        let identical = got.weights_hash == m.weights_hash;
+        if !identical {
+            differ.push(e.dir.clone());
+        }
+        out.push(serde_json::json!({
+            "dir": e.dir,
+            "regime": m.regime,
+            "hash": m.weights_hash,
+            "retrained_hash": got.weights_hash,
+            "identical": identical,
+            "seconds": t0.elapsed().as_secs_f64(),
+        }));
+    }
+    print_json(&serde_json::json!({
+        "car": lib.car,
+        "protocol": lib.protocol,
+        "identical": differ.is_empty(),
+        "specialists": out,
+    }))?;
+    if differ.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{}: retrained weights differ from the manifest for {}",
+            dir.display(),
+            differ.join(", ")
+        ))
+    }
+}
+
 pub fn run_info(dir: &Path) -> CmdResult {
     let (lib, _) = store::load_library(dir).map_err(|e| e.to_string())?;
     print_json(&serde_json::json!({

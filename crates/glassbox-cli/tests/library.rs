@@ -1,5 +1,6 @@
 //! `glassbox library build` end to end (quick settings): resumable, and a hybrid library that
-//! starts from an adam library's Adam phase equals one trained from scratch, bit for bit.
+//! starts from an adam library's Adam phase equals one trained from scratch, bit for bit;
+//! `library verify` retrains it from its manifests and catches a manifest that does not.
 
 use std::path::Path;
 use std::process::Command;
@@ -65,6 +66,40 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
         assert!((a - b).abs() <= 1e-9 * b, "errors {a} vs info {b}");
         assert_eq!(e["errors"]["regions"].as_array().map(|r| r.len()), Some(4));
     }
+    // verify retrains from the manifests: the same bits, with or without the Adam library
+    let (ok, out, err) =
+        glassbox(&["library", "verify", "--library", &s(&warm), "--from-library", &s(&adam), "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(v["identical"], true, "{out}");
+    assert_eq!(v["specialists"].as_array().map(|a| a.len()), Some(2));
+    let (ok, out, err) = glassbox(&["library", "verify", "--library", &s(&warm), "--specialist", "1"]);
+    assert!(ok && out.contains("\"identical\": true"), "{out}{err}");
+    let (ok, _, err) = glassbox(&["library", "verify", "--library", &s(&warm), "--specialist", "2"]);
+    assert!(!ok && err.contains("--specialist 2"), "{err}");
+    // a manifest whose settings do not give its weights is caught and named
+    let tampered = root.join("tampered");
+    std::fs::create_dir_all(tampered.join("specialist_0")).unwrap();
+    for f in ["library.json", "specialist_0/weights.safetensors", "specialist_1/weights.safetensors"] {
+        let _ = std::fs::create_dir_all(tampered.join(f).parent().unwrap());
+        std::fs::copy(warm.join(f), tampered.join(f)).unwrap();
+    }
+    for k in [0, 1] {
+        let f = format!("specialist_{k}/manifest.json");
+        let mut m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(warm.join(&f)).unwrap()).unwrap();
+        if k == 0 {
+            let it = m["training"]["lbfgs_iterations"].as_u64().unwrap();
+            m["training"]["lbfgs_iterations"] = (it - 1).into();
+        }
+        std::fs::write(tampered.join(&f), serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    }
+    let (ok, out, err) = glassbox(&["library", "verify", "--library", &s(&tampered), "--json"]);
+    let line = err.lines().find(|l| l.contains("differ")).unwrap_or_default();
+    assert!(!ok && line.contains("specialist_0") && !line.contains("specialist_1"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(v["identical"], false);
+    assert_eq!(v["specialists"][1]["identical"], true);
     let (ok, _, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--slip=-1"]);
     assert!(!ok && err.contains("--slip"), "{err}");
     let bad = s(&root.join("bad"));
