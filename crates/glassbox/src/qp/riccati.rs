@@ -879,8 +879,9 @@ impl StageDims for Dynamic {
 const MAX_NU: usize = 16;
 const MAX_NX: usize = 64;
 
+/// `a . b`, summed left to right.
 #[inline(always)]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let mut s = 0.0;
     for (x, y) in a.iter().zip(b) {
         s += x * y;

@@ -11,6 +11,7 @@
 use super::data::Dataset;
 use super::gemm::{gemm_acc, Strided};
 use super::mlp::{Dense, Mlp, Normalization};
+use crate::qp::riccati::dot;
 use crate::rng::Rng;
 use crate::vehicle::{NV, NZ};
 use serde::{Deserialize, Serialize};
@@ -835,10 +836,6 @@ fn strong_wolfe(
         eval(a_lo, xt, gt);
         f_lo
     })
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>()
 }
 
 /// Moves to the accepted point and records the curvature pair (skipped when `s'y <= 0`).
