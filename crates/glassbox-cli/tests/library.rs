@@ -79,9 +79,8 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert!(!ok && err.contains("--specialist 2"), "{err}");
     // a manifest whose settings do not give its weights is caught and named
     let tampered = root.join("tampered");
-    std::fs::create_dir_all(tampered.join("specialist_0")).unwrap();
     for f in ["library.json", "specialist_0/weights.safetensors", "specialist_1/weights.safetensors"] {
-        let _ = std::fs::create_dir_all(tampered.join(f).parent().unwrap());
+        std::fs::create_dir_all(tampered.join(f).parent().unwrap()).unwrap();
         std::fs::copy(warm.join(f), tampered.join(f)).unwrap();
     }
     for k in [0, 1] {
