@@ -6,10 +6,10 @@ use glassbox::mpc::{Controller, MpcSettings, NmpcSolver};
 use glassbox::ocp::{Ocp, OcpSettings};
 use glassbox::qp::clarabel::ClarabelQp;
 use glassbox::qp::riccati::RiccatiQp;
-use glassbox::sim::{self, Breakdown, Percentiles, SimConfig};
+use glassbox::sim::{self, Breakdown, ModelSource, Percentiles, SimConfig};
 use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::track::Track;
-use glassbox::vehicle::{CarParams, Integrator, Regime};
+use glassbox::vehicle::{CarParams, Regime};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -82,9 +82,13 @@ pub enum Command {
     Solve {
         #[command(flatten)]
         run: RecordArgs,
-        /// physics.
+        /// physics, or ensemble (the hybrid library's specialists, uniform weights; also replays
+        /// physics on the same states and reports `slowdown`).
         #[arg(long, default_value = "physics")]
         model: String,
+        /// Specialist library of `--model ensemble` (default: models/<car>/hybrid).
+        #[arg(long)]
+        library: Option<std::path::PathBuf>,
         /// sqp, rti, ipopt or ipopt-lbfgs (feature `ipopt`).
         #[arg(long, default_value = "sqp")]
         solver: String,
@@ -125,7 +129,9 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::bench::governor_bench(runs, seed))
         }
-        Command::Solve { run, model, solver, qp, json: _ } => bench_solve(&run, &model, &solver, &qp),
+        Command::Solve { run, model, library, solver, qp, json: _ } => {
+            bench_solve(&run, &model, library.as_deref(), &solver, &qp)
+        }
         Command::Parity { run, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
             bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
         }
@@ -149,48 +155,90 @@ fn record(
         tr = tr.scaled(scale);
     }
     let v_ref = 1.5 * scale;
-    let nominal = [1.0, 1.0, 1.0];
     // record a closed-loop run with RTI
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).map_err(|e| e.to_string())?;
     let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
-    let cfg = SimConfig {
-        car: car.clone(),
-        regime: Regime::NOMINAL,
-        integrator: Integrator::Rkf45,
-        duration,
-        v0: 0.5 * v_ref,
-    };
+    // start at v_ref: a slow start's first samples are far outside the specialists' box
+    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
-    let record = sim::run(&cfg, &tr, &mut ctrl, |_| nominal.to_vec(), |_, _| {}).samples;
+    let mut source = ModelSource::Physics(Regime::NOMINAL);
+    let record = sim::run(&cfg, &tr, &mut ctrl, &mut source, |_, _| {}).samples;
     Ok((car, tr, v_ref, record))
 }
 
-fn bench_solve(run: &RecordArgs, model: &str, solver: &str, qp: &str) -> CmdResult {
-    if model != "physics" {
-        return Err(format!("--model `{model}`: only `physics` is available (valid: physics)"));
+fn bench_solve(
+    run: &RecordArgs,
+    model: &str,
+    library: Option<&std::path::Path>,
+    solver: &str,
+    qp: &str,
+) -> CmdResult {
+    if model != "physics" && model != "ensemble" {
+        return Err(format!("--model `{model}` (valid: physics, ensemble)"));
     }
+    let spec = glassbox::mpc::SolverSpec::new(solver, qp);
+    spec.validate().map_err(crate::simulate::strip)?;
+    let car = CarParams::by_name(&run.car).map_err(|e| e.to_string())?;
+    // the library is loaded (and checked) before the recording
+    let set = if model == "ensemble" {
+        let dir = library.map(|d| d.to_path_buf()).unwrap_or_else(|| {
+            crate::simulate::default_library(&car.name, glassbox::specialist::tier::Tier::Hybrid)
+        });
+        Some(
+            glassbox::specialist::tier::load_tier(&car, glassbox::specialist::tier::Tier::Hybrid, &dir)
+                .map_err(|e| format!("--library: {e}"))?,
+        )
+    } else {
+        None
+    };
     let (car, tr, v_ref, record) = record(run)?;
-    let nominal = [1.0, 1.0, 1.0];
-    // build and replay
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
+    let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics")?;
+    let Some(set) = set else { return print_json(&physics) };
+    let ensemble = solve_stats(&car, &tr, v_ref, &record, &spec, Some(&set), "ensemble")?;
+    let slowdown = ensemble.solve_ms.median / physics.solve_ms.median;
+    let mut out = serde_json::to_value(&ensemble).map_err(|e| e.to_string())?;
+    out["slowdown"] = serde_json::json!(slowdown);
+    out["library"] = serde_json::json!(set.library);
+    out["weights"] = serde_json::json!("uniform (every specialist evaluated)");
+    out["physics"] = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+    print_json(&out)
+}
+
+/// Builds the OCP (physics, or the ensemble of `set` with uniform weights) and replays `record`.
+fn solve_stats(
+    car: &CarParams,
+    tr: &Track,
+    v_ref: f64,
+    record: &[sim::Sample],
+    spec: &glassbox::mpc::SolverSpec,
+    set: Option<&glassbox::specialist::tier::SpecialistSet>,
+    model: &str,
+) -> Result<SolveBench, String> {
+    let ocp = match set {
+        Some(s) => Ocp::ensemble(car.clone(), &s.refs(), OcpSettings::default()),
+        None => Ocp::physics(car.clone(), OcpSettings::default()),
+    }
+    .map_err(|e| e.to_string())?;
+    let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let build_ms = ocp.build_ms;
-    let mut sqp = crate::nmpc_solver(solver, qp, &ocp)?;
-    eprintln!("replaying {} states with {solver} ...", record.len());
-    let infos = solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &nominal);
+    let mut sqp = spec.build(&ocp).map_err(crate::simulate::strip)?;
+    eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
+    let infos = solve_bench(&ocp, &mut sqp, tr, record, v_ref, &params);
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
     let breakdown = Breakdown::mean_ms(infos.iter());
     let mut status = std::collections::BTreeMap::new();
     for i in &infos {
         *status.entry(i.status.as_str().to_string()).or_insert(0) += 1;
     }
-    let out = SolveBench {
+    Ok(SolveBench {
         car: car.name.clone(),
         model: model.into(),
-        solver: solver.into(),
+        solver: spec.solver.clone(),
         qp: sqp.name(),
         track: tr.name().into(),
         build_ms,
+        build: ocp.build,
         solves: infos.len(),
         solve_ms: Percentiles::of(&ms),
         solve_min_ms: ms.iter().copied().fold(f64::INFINITY, f64::min),
@@ -198,8 +246,7 @@ fn bench_solve(run: &RecordArgs, model: &str, solver: &str, qp: &str) -> CmdResu
         qp_iterations: Percentiles::of(&infos.iter().map(|i| i.qp_iterations as f64).collect::<Vec<_>>()),
         breakdown,
         status,
-    };
-    print_json(&out)
+    })
 }
 
 fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {

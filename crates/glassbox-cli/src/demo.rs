@@ -1,7 +1,12 @@
-//! `glassbox demo`: the default job on built-in data: the physics NMPC drives the orca car one
-//! lap of the built-in circuit, and the report goes to `out/demo`.
+//! `glassbox demo`: the adaptive white-box ensemble NMPC on built-in data. The orca car drives the
+//! built-in circuit with the hybrid specialist library; after one lap the track turns wet
+//! (friction 1 -> 0.5). The adaptive controller (Governor on) and the frozen baseline (weights
+//! fixed at their nominal estimate) drive the same scenario; both post-shift RMSEs are printed and
+//! the report goes to `out/demo`.
 
-use crate::{simulate, CmdResult};
+use crate::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
+use crate::{print_json, CmdResult};
+use glassbox::scenario::ControllerKind;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -9,30 +14,73 @@ pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
-    /// sqp or rti.
-    #[arg(long, default_value = "rti")]
+    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
+    #[arg(long, default_value = "sqp")]
     solver: String,
-    /// QP backend: riccati or clarabel.
+    /// QP backend of sqp/rti: riccati or clarabel.
     #[arg(long, default_value = "riccati")]
     qp: String,
-    /// Print the summary as JSON.
+    /// Scenario: wet, fleet, nominal or grip.
+    #[arg(long, default_value = "wet")]
+    scenario: String,
+    /// Print both summaries as JSON: {"adaptive": ..., "frozen": ...}.
     #[arg(long)]
     json: bool,
 }
 
 pub fn run(a: Args) -> CmdResult {
-    simulate::run(simulate::Args {
+    let args = simulate::Args {
         car: "orca".into(),
         track: "builtin".into(),
-        track_scale: 1.0,
-        controller: "physics".into(),
+        track_scale: None,
+        controller: "adaptive".into(),
+        tier: "3b".into(),
+        library: None,
+        scenario: a.scenario,
+        shift_at: None,
+        duration: None,
+        v_ref: None,
+        seed: 1,
+        noise_sigma: None,
+        noise_target: "both".into(),
         solver: a.solver,
         qp: a.qp,
-        duration: 14.0,
-        regime: String::new(),
-        v_ref: 1.5,
         integrator: "rkf45".into(),
-        out: a.out,
+        out: a.out.clone(),
         json: a.json,
-    })
+    };
+    let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
+    let p = prepare(&args, &controllers)?;
+    check_out(&a.out)?;
+    if !a.json {
+        println!(
+            "orca on the built-in track, hybrid specialists ({} of them), {} at {:.1} s of {:.1} s, v_ref {} m/s",
+            p.plant.ensemble.as_ref().map_or(0, |o| o.np),
+            p.settings.scenario.name(),
+            p.settings.shift_at,
+            p.settings.duration,
+            p.settings.v_ref
+        );
+    }
+    let w0 = p.plant.nominal_weights(&p.settings, &p.track).map_err(strip)?;
+    let adaptive = run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive")?;
+    let frozen = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen")?;
+    let title = format!(
+        "glassbox demo: {} shift at {:.1} s, adaptive vs frozen (orca, built-in track, tier 3b)",
+        p.settings.scenario.name(),
+        p.settings.shift_at
+    );
+    simulate::write_outputs(&a.out, &p.track, &[("adaptive", &adaptive), ("frozen", &frozen)], &title)?;
+    if a.json {
+        return print_json(&serde_json::json!({ "adaptive": adaptive.summary, "frozen": frozen.summary }));
+    }
+    print_summary("adaptive", &adaptive.summary);
+    print_summary("frozen", &frozen.summary);
+    let (pa, pf) = (adaptive.summary.post_shift.rmse.position, frozen.summary.post_shift.rmse.position);
+    println!(
+        "post-shift position RMSE: adaptive {pa:.4} m, frozen {pf:.4} m ({:+.1} %)",
+        100.0 * (pa - pf) / pf
+    );
+    println!("wrote {}/{{report.svg,adaptive_*,frozen_*}}", a.out.display());
+    Ok(())
 }

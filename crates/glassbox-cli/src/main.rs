@@ -5,6 +5,7 @@ mod bench;
 mod demo;
 mod library;
 mod progress;
+mod report;
 mod simulate;
 mod track;
 mod train;
@@ -94,38 +95,8 @@ pub fn nmpc_solver_with(
     ipopt_tol: Option<f64>,
     ocp: &glassbox::ocp::Ocp,
 ) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
-    use glassbox::qp::clarabel::ClarabelQp;
-    use glassbox::qp::riccati::RiccatiQp;
-    use glassbox::sqp::{Sqp, SqpSettings};
-    let native = |s: SqpSettings| -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
-        let e = |e: glassbox::Error| e.to_string();
-        match qp {
-            "riccati" => Ok(Box::new(Sqp::new(ocp, s, RiccatiQp::default()).map_err(e)?)),
-            "clarabel" => Ok(Box::new(Sqp::new(ocp, s, ClarabelQp::default()).map_err(e)?)),
-            other => Err(format!("--qp `{other}` (valid: riccati, clarabel)")),
-        }
-    };
-    match name {
-        "sqp" => native(SqpSettings::default()),
-        "rti" => native(SqpSettings::rti()),
-        #[cfg(feature = "ipopt")]
-        "ipopt" | "ipopt-lbfgs" => {
-            let defaults = glassbox::ipopt::IpoptSettings::default();
-            let settings = glassbox::ipopt::IpoptSettings {
-                exact_hessian: name == "ipopt",
-                tol: ipopt_tol.unwrap_or(defaults.tol),
-                ..defaults
-            };
-            Ok(Box::new(glassbox::ipopt::Ipopt::new(ocp, settings).map_err(|e| e.to_string())?))
-        }
-        #[cfg(not(feature = "ipopt"))]
-        "ipopt" | "ipopt-lbfgs" => {
-            let _ = ipopt_tol;
-            Err("--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
-                .into())
-        }
-        other => Err(format!("--solver `{other}` (valid: sqp, rti, ipopt, ipopt-lbfgs)")),
-    }
+    let spec = glassbox::mpc::SolverSpec { solver: name.into(), qp: qp.into(), ipopt_tol };
+    spec.build(ocp).map_err(|e| e.to_string().trim_start_matches("invalid value: ").to_string())
 }
 
 /// Writes a file, creating its folder; the error names the path.

@@ -1,12 +1,14 @@
-//! `glassbox simulate` and the closed-loop part of `glassbox demo`.
+//! `glassbox simulate`: one closed-loop experiment (scenario x tier x controller), and the
+//! report writer `glassbox demo` shares.
 
 use crate::{print_json, write_file, CmdResult};
-use glassbox::mpc::{Controller, MpcSettings};
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::sim::{self, SimConfig};
-use glassbox::svg::{self, Polyline};
+use glassbox::mpc::SolverSpec;
+use glassbox::scenario::{ControllerKind, Plant, Scenario, ScenarioSettings};
+use glassbox::sim;
+use glassbox::specialist::tier::{self, Tier};
+use glassbox::specialist::{NoiseSpec, NoiseTarget};
 use glassbox::track::Track;
-use glassbox::vehicle::{CarParams, Integrator, Regime};
+use glassbox::vehicle::{CarParams, Integrator};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone)]
@@ -17,31 +19,54 @@ pub struct Args {
     /// A folder with `<name>_center.txt` (ETHZ format), such a file, a CSV `x,y[,width]`, or `builtin`.
     #[arg(long, default_value = "builtin")]
     pub track: String,
-    /// Scale the track (e.g. 4.3 for the 1:10 car on the 1:43 ETHZ track).
-    #[arg(long, default_value_t = 1.0)]
-    pub track_scale: f64,
-    /// Controller model: physics (the exact model at the plant's regime).
-    #[arg(long, default_value = "physics")]
+    /// Scale the track (default: 4.3 for f1tenth, the 1:10 car on a 1:43 track; 1 otherwise).
+    #[arg(long)]
+    pub track_scale: Option<f64>,
+    /// adaptive (Governor on), frozen (weights fixed at their nominal estimate), physics (the
+    /// physics model at the nominal regime) or oracle (the physics model at the true regime).
+    #[arg(long, default_value = "adaptive")]
     pub controller: String,
+    /// Specialists of the ensemble: 1 (exact models), 2 (exact, noisy measurements), 3a (Adam
+    /// MLPs), 3b (hybrid MLPs).
+    #[arg(long, default_value = "3b")]
+    pub tier: String,
+    /// Specialist library (default: models/<car>/hybrid, models/<car>/adam for tier 3a; tiers 1 and
+    /// 2 take its regimes).
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// The plant's regime shift: wet (mu 1 -> 0.5), fleet (mu 0.5, mass 1.2, drag 1.4), nominal
+    /// (none) or grip (mu 1 -> 1.25).
+    #[arg(long, default_value = "wet")]
+    pub scenario: String,
+    /// Time of the shift, s (default: one lap at v_ref).
+    #[arg(long)]
+    pub shift_at: Option<f64>,
+    /// Simulated time, s (default: two laps at v_ref).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Reference speed, m/s (default: 1.0; 4.3 for f1tenth).
+    #[arg(long)]
+    pub v_ref: Option<f64>,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Measurement noise (standard deviation in each state's units) for any tier (default: 0.05
+    /// for tier 2, none otherwise).
+    #[arg(long)]
+    pub noise_sigma: Option<f64>,
+    /// Who sees the noisy measurement: governor, or both (the Governor and the controller).
+    #[arg(long, default_value = "both")]
+    pub noise_target: String,
     /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
-    #[arg(long, default_value = "rti")]
+    #[arg(long, default_value = "sqp")]
     pub solver: String,
     /// QP backend of sqp/rti: riccati (structure-exploiting interior point) or clarabel.
     #[arg(long, default_value = "riccati")]
     pub qp: String,
-    /// Simulated time, s.
-    #[arg(long, default_value_t = 14.0)]
-    pub duration: f64,
-    /// The plant's regime, e.g. `mu=0.5,mass=1.2,drag=1.4`.
-    #[arg(long, default_value = "")]
-    pub regime: String,
-    /// Reference speed, m/s.
-    #[arg(long, default_value_t = 1.5)]
-    pub v_ref: f64,
     /// Plant integrator: rkf45, rk4 (4 sub-steps), rk4:N.
     #[arg(long, default_value = "rkf45")]
     pub integrator: String,
-    /// Output folder (CSV time series, JSON summary, SVG trajectory).
+    /// Output folder (samples.csv, summary.json, report.svg).
     #[arg(long, default_value = "out/simulate")]
     pub out: PathBuf,
     /// Print the summary as JSON.
@@ -49,73 +74,195 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(a: Args) -> CmdResult {
-    let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
-    let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
+/// Everything `simulate` checks before any work: car, track, library, settings, solver.
+pub struct Prepared {
+    pub car: CarParams,
+    pub track: Track,
+    pub settings: ScenarioSettings,
+    pub plant: Plant,
+}
+
+/// The default library folder `models/<car>/<kind>`: relative to the working directory, else to
+/// the repository this binary was built from.
+pub fn default_library(car: &str, tier: Tier) -> PathBuf {
+    let rel = Path::new("models").join(car).join(tier.default_library());
+    if rel.is_dir() {
+        return rel;
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
+    if repo.is_dir() {
+        repo
+    } else {
+        rel
+    }
+}
+
+/// Parses and checks the arguments, loads the track and the library, and builds the OCPs.
+pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, String> {
+    let e = |e: glassbox::Error| e.to_string();
+    let car = CarParams::by_name(&a.car).map_err(e)?;
+    let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
+    let tier = Tier::parse(&a.tier).map_err(|e| format!("--tier: {}", strip(e)))?;
     let integrator = Integrator::parse(&a.integrator).map_err(|e| format!("--integrator: {e}"))?;
     if a.integrator == "euler" {
         return Err(
             "--integrator: the plant needs rkf45 or rk4 (euler is the controller's discretisation)".into()
         );
     }
-    if !(a.duration.is_finite() && a.duration > 0.0) {
-        return Err(format!("--duration {} must be positive", a.duration));
+    let target = match a.noise_target.as_str() {
+        "governor" => NoiseTarget::Governor,
+        "both" => NoiseTarget::GovernorAndController,
+        other => return Err(format!("--noise-target `{other}` (valid: governor, both)")),
+    };
+    let solver = SolverSpec::new(&a.solver, &a.qp);
+    solver.validate().map_err(strip)?;
+    let scale = a.track_scale.unwrap_or(if car.name == "f1tenth" { 4.3 } else { 1.0 });
+    if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
+        return Err(format!("--track-scale {scale} must be in (0, 1000]"));
     }
-    if !(a.v_ref.is_finite() && a.v_ref > 0.0) {
-        return Err(format!("--v-ref {} must be positive", a.v_ref));
+    let mut track = Track::load(&a.track).map_err(e)?;
+    if scale != 1.0 {
+        track = track.scaled(scale);
     }
-    if !(a.track_scale.is_finite() && a.track_scale > 0.0) {
-        return Err(format!("--track-scale {} must be positive", a.track_scale));
+    let mut s = ScenarioSettings::defaults(&car, &track);
+    s.scenario = scenario;
+    s.tier = tier;
+    s.integrator = integrator;
+    s.seed = a.seed;
+    if let Some(v) = a.v_ref {
+        s.v_ref = v;
+        s.shift_at = glassbox::scenario::lap_time(&track, v);
+        s.duration = 2.0 * s.shift_at;
     }
-    if a.controller != "physics" {
-        return Err(format!("--controller `{}`: only `physics` is available (valid: physics)", a.controller));
+    if let Some(d) = a.duration {
+        s.duration = d;
+        if a.shift_at.is_none() {
+            s.shift_at = s.shift_at.min(0.5 * d);
+        }
     }
-    let mut track = Track::load(&a.track).map_err(|e| e.to_string())?;
-    if a.track_scale != 1.0 {
-        track = track.scaled(a.track_scale);
+    if let Some(t) = a.shift_at {
+        s.shift_at = t;
     }
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-    let solver = crate::nmpc_solver(&a.solver, &a.qp, &ocp)?;
-    let mut ctrl = Controller::new(ocp, solver, MpcSettings { v_ref: a.v_ref });
-    let cfg = SimConfig { car, regime, integrator, duration: a.duration, v0: 0.5 * a.v_ref };
-    let model = [regime.mu, regime.mass, regime.drag];
-    let bar = crate::progress::Bar::new("simulating", (a.duration / 0.02).round() as usize);
-    let run = sim::run(
-        &cfg,
-        &track,
-        &mut ctrl,
-        |_| model.to_vec(),
-        |k, n| bar.set_with(k, &format!("{:>5.1}/{:.1} s", k as f64 * 0.02, n as f64 * 0.02)),
-    );
-    bar.finish();
-    write_outputs(&a.out, &track, &run, &format!("{} on {} ({})", a.car, track.name(), a.solver))?;
-    if a.json {
-        print_json(&run.summary)
+    if let Some(sigma) = a.noise_sigma {
+        s.noise = Some(NoiseSpec { sigma, target });
+    } else if tier.noisy() {
+        s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
+    }
+    s.validate().map_err(strip)?;
+    let needs_library = controllers.iter().any(|c| c.uses_ensemble());
+    let set = if needs_library {
+        let dir = a.library.clone().unwrap_or_else(|| default_library(&car.name, tier));
+        Some(tier::load_tier(&car, tier, &dir).map_err(|e| format!("--library: {e}"))?)
     } else {
-        let s = &run.summary;
-        println!(
-            "steps {}  laps {:.3}  progress {:.2} m  failures {}  fallbacks {}",
-            s.steps, s.laps, s.progress_m, s.failures, s.fallbacks
-        );
-        println!(
-            "rmse  vx-v_ref {:.4} m/s  vy {:.4} m/s  cross-track {:.4} m",
-            s.rmse.vx, s.rmse.vy, s.rmse.cross_track
-        );
-        println!(
-            "solve median {:.3} ms  p95 {:.3} ms  max {:.3} ms",
-            s.solve_ms.median, s.solve_ms.p95, s.solve_ms.max
-        );
-        println!("wrote {}/{{samples.csv,summary.json,trajectory.svg}}", a.out.display());
-        Ok(())
-    }
+        None
+    };
+    let plant = Plant::new(car.clone(), set, solver).map_err(strip)?;
+    Ok(Prepared { car, track, settings: s, plant })
 }
 
-/// Writes `samples.csv`, `summary.json` and `trajectory.svg` into `out`.
-pub fn write_outputs(out: &Path, track: &Track, run: &sim::Run, title: &str) -> CmdResult {
-    write_file(&out.join("samples.csv"), &sim::to_csv(&run.samples))?;
-    let json = serde_json::to_string_pretty(&run.summary).map_err(|e| e.to_string())?;
-    write_file(&out.join("summary.json"), &json)?;
-    let path: Vec<[f64; 2]> = run.samples.iter().map(|s| [s.x[0], s.x[1]]).collect();
-    let lines = [Polyline { points: &path, closed: false, stroke: "#1f77b4", width: 2.0 }];
-    write_file(&out.join("trajectory.svg"), &svg::track_figure(track, &lines, title, 900.0))
+/// The library's message without its generic "invalid value: " prefix.
+pub fn strip(e: glassbox::Error) -> String {
+    e.to_string().trim_start_matches("invalid value: ").to_string()
+}
+
+/// Creates `out` and checks it is writable, before any work.
+pub fn check_out(out: &Path) -> CmdResult {
+    std::fs::create_dir_all(out).map_err(|e| format!("--out {}: {e}", out.display()))?;
+    let probe = out.join(".glassbox-write-test");
+    std::fs::write(&probe, b"").map_err(|e| format!("--out {}: not writable: {e}", out.display()))?;
+    let _ = std::fs::remove_file(probe);
+    Ok(())
+}
+
+/// Runs one controller of a prepared experiment, with a progress bar.
+pub fn run_controller(
+    p: &Prepared,
+    controller: ControllerKind,
+    initial: Option<&[f64]>,
+    label: &str,
+) -> Result<sim::Run, String> {
+    let mut s = p.settings.clone();
+    s.controller = controller;
+    let steps = (s.duration / 0.02).round() as usize;
+    let bar = crate::progress::Bar::new(label, steps);
+    let run = p
+        .plant
+        .run(&s, &p.track, initial, |k, n| {
+            bar.set_with(k, &format!("{:>5.1}/{:.1} s", k as f64 * 0.02, n as f64 * 0.02))
+        })
+        .map_err(strip)?;
+    bar.finish();
+    Ok(run)
+}
+
+pub fn run(a: Args) -> CmdResult {
+    let controller =
+        ControllerKind::parse(&a.controller).map_err(|e| format!("--controller: {}", strip(e)))?;
+    let p = prepare(&a, &[controller])?;
+    check_out(&a.out)?;
+    let initial = if controller.uses_ensemble() {
+        Some(p.plant.nominal_weights(&p.settings, &p.track).map_err(strip)?)
+    } else {
+        None
+    };
+    let run = run_controller(&p, controller, initial.as_deref(), controller.name())?;
+    let title = format!(
+        "{} on {}: {} controller, tier {}, {} at {:.1} s",
+        a.car,
+        p.track.name(),
+        controller.name(),
+        p.settings.tier.name(),
+        p.settings.scenario.name(),
+        p.settings.shift_at
+    );
+    write_outputs(&a.out, &p.track, &[(controller.name(), &run)], &title)?;
+    if a.json {
+        print_json(&run.summary)?;
+    } else {
+        print_summary(controller.name(), &run.summary);
+        println!("wrote {}/{{samples.csv,summary.json,report.svg}}", a.out.display());
+    }
+    if run.summary.verdict == sim::Verdict::Diverged {
+        return Err(format!(
+            "the run diverged at t = {:.2} s (non-finite state)",
+            run.summary.steps as f64 * 0.02
+        ));
+    }
+    Ok(())
+}
+
+/// Prints a summary for a person.
+pub fn print_summary(name: &str, s: &sim::Summary) {
+    println!(
+        "{name}: {:?}, {} steps, {:.2} laps, failures {}, fallbacks {}, off-track steps {}, max |cross-track| {:.3} m",
+        s.verdict, s.steps, s.laps, s.failures, s.fallbacks, s.off_track_steps, s.max_abs_cross_track_m
+    );
+    for (w, label) in [(&s.pre_shift, "pre-shift "), (&s.post_shift, "post-shift")] {
+        println!(
+            "  {label} rmse: vx {:.4} m/s  vy {:.4} m/s  position {:.4} m",
+            w.rmse.vx, w.rmse.vy, w.rmse.position
+        );
+    }
+    let adapt = s.adaptation_time_s.map_or("never".to_string(), |t| format!("{t:.2} s"));
+    println!(
+        "  adaptation time {adapt}, out of box {:.1} %, solve median {:.3} ms p95 {:.3} ms",
+        100.0 * s.out_of_box_fraction,
+        s.solve_ms.median,
+        s.solve_ms.p95
+    );
+}
+
+/// Writes `samples.csv` and `summary.json` of each run (prefixed by its name when there are
+/// several) and `report.svg`.
+pub fn write_outputs(out: &Path, track: &Track, runs: &[(&str, &sim::Run)], title: &str) -> CmdResult {
+    for (name, run) in runs {
+        let prefix = if runs.len() > 1 { format!("{name}_") } else { String::new() };
+        write_file(
+            &out.join(format!("{prefix}samples.csv")),
+            &sim::to_csv(&run.samples, &run.weights, run.n_weights),
+        )?;
+        let json = serde_json::to_string_pretty(&run.summary).map_err(|e| e.to_string())?;
+        write_file(&out.join(format!("{prefix}summary.json")), &json)?;
+    }
+    write_file(&out.join("report.svg"), &crate::report::run_figure(track, runs, title))
 }

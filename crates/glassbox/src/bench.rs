@@ -324,6 +324,7 @@ pub struct SolveBench {
     pub qp: String,
     pub track: String,
     pub build_ms: f64,
+    pub build: crate::ocp::BuildTimes,
     pub solves: usize,
     pub solve_ms: crate::sim::Percentiles,
     pub solve_min_ms: f64,

@@ -16,6 +16,8 @@
 //! * [`mpc`]: the controller (reference, warm start, fallback) and the [`mpc::NmpcSolver`] trait;
 //! * [`sim`]: synchronous closed-loop simulation;
 //! * [`governor`]: the Governor, blend weights on the simplex from recent transitions;
+//! * [`adaptation`]: the Governor in the loop, its weights injected into the ensemble OCP;
+//! * [`scenario`]: the adaptive closed loop as an experiment (scenario, tier, controller);
 //! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
 //! * [`rng`]: a small deterministic random number generator;
@@ -24,6 +26,7 @@
 //!
 //! The library never prints.
 
+pub mod adaptation;
 pub mod bench;
 pub mod error;
 pub mod governor;
@@ -34,6 +37,7 @@ pub mod ocp;
 pub mod qp;
 pub mod reference;
 pub mod rng;
+pub mod scenario;
 pub mod sim;
 mod simd;
 pub mod specialist;

@@ -63,6 +63,67 @@ use crate::track::Track;
 use crate::vehicle::{NU, NX};
 use serde::Serialize;
 
+/// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
+/// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SolverSpec {
+    pub solver: String,
+    pub qp: String,
+    /// IPOPT's tolerance (`None`: its default).
+    pub ipopt_tol: Option<f64>,
+}
+
+impl SolverSpec {
+    pub fn new(solver: &str, qp: &str) -> Self {
+        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None }
+    }
+
+    /// Checks the names without building anything.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        match self.solver.as_str() {
+            "sqp" | "rti" => match self.qp.as_str() {
+                "riccati" | "clarabel" => Ok(()),
+                other => Err(crate::Error::Value(format!("--qp `{other}` (valid: riccati, clarabel)"))),
+            },
+            #[cfg(feature = "ipopt")]
+            "ipopt" | "ipopt-lbfgs" => Ok(()),
+            #[cfg(not(feature = "ipopt"))]
+            "ipopt" | "ipopt-lbfgs" => Err(crate::Error::Value(
+                "--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
+                    .into(),
+            )),
+            other => {
+                Err(crate::Error::Value(format!("--solver `{other}` (valid: sqp, rti, ipopt, ipopt-lbfgs)")))
+            }
+        }
+    }
+
+    /// Builds the solver for `ocp`.
+    pub fn build(&self, ocp: &Ocp) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+        use crate::qp::clarabel::ClarabelQp;
+        use crate::qp::riccati::RiccatiQp;
+        use crate::sqp::SqpSettings;
+        self.validate()?;
+        let settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        match (self.solver.as_str(), self.qp.as_str()) {
+            ("sqp" | "rti", "riccati") => Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?)),
+            ("sqp" | "rti", _) => Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?)),
+            #[cfg(feature = "ipopt")]
+            (name, _) => {
+                let defaults = crate::ipopt::IpoptSettings::default();
+                let settings = crate::ipopt::IpoptSettings {
+                    exact_hessian: name == "ipopt",
+                    tol: self.ipopt_tol.unwrap_or(defaults.tol),
+                    ..defaults
+                };
+                Ok(Box::new(crate::ipopt::Ipopt::new(ocp, settings)?))
+            }
+            #[cfg(not(feature = "ipopt"))]
+            _ => unreachable!("validated"),
+        }
+    }
+}
+
 /// Settings of the controller.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MpcSettings {

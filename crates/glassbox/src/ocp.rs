@@ -11,16 +11,24 @@
 //! with `p` the position `(X, Y)`, `Q = q_pos I`, `P = p_terminal I` (DESIGN: `P = Q`), `R =
 //! diag(R_D, R_delta)`, input bounds, and the steering-rate limit `|delta_k - delta_{k-1}| <=
 //! rate Ts`. Everything that changes between samples is a parameter: `x_0`, `u_prev`, the reference
-//! and the model parameters `p` (regime scales of the physics model; ensemble weights later).
-//! Changing a parameter never rebuilds anything.
+//! and the model parameters `p`. Changing a parameter never rebuilds anything.
+//!
+//! Two models ([`ModelKind`]):
+//!
+//! * physics: the single-track model, `p` = the regime scales `(mu, mass, drag)`;
+//! * ensemble: `f(x, u; w) = [kinematics(x); sum_i w_i Psi_i(z)]`, `z = (vx, vy, omega, D, delta)`,
+//!   `p = w` the blend weights of `N` frozen specialists. Each specialist is built in its own scope
+//!   `specialist[i]` and is a gate of every tape: a specialist whose weight is exactly 0 is skipped in
+//!   evaluation (the sparse ensemble), with the results of the full evaluation.
 //!
 //! The stage function and its Jacobians `A = dF/dx`, `B = dF/du` are one compiled tape evaluated
 //! over all stages in a single lane-batched call.
 
-use crate::vehicle::{self, CarParams, Regime, NU, NX};
+use crate::specialist::{Specialist, SpecialistKind};
+use crate::vehicle::{self, CarParams, Regime, NU, NV, NX, NZ};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
-use sx::{Function, Graph, Sx, Workspace, LANES};
+use sx::{Function, Gate, Graph, Sx, Workspace, LANES};
 
 /// Settings of the OCP (the paper's values by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,12 +88,31 @@ impl OcpSettings {
 pub enum ModelKind {
     /// The single-track model with the regime scales `(mu, mass, drag)` as parameters.
     Physics,
+    /// The blend of specialists with their weights as parameters.
+    Ensemble {
+        /// Kind and regime of each specialist, in weight order.
+        specialists: Vec<(SpecialistKind, Regime)>,
+    },
 }
+
+impl ModelKind {
+    /// `physics` or `ensemble`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ModelKind::Physics => "physics",
+            ModelKind::Ensemble { .. } => "ensemble",
+        }
+    }
+}
+
+/// Most specialists an ensemble OCP takes (one tape gate each).
+pub const MAX_SPECIALISTS: usize = 64;
 
 /// Outputs of the stage tape: `F` (6), `A` (6 x 6, row-major), `B` (6 x 2, row-major).
 pub const STAGE_OUT: usize = NX + NX * NX + NX * NU;
 
 /// The OCP: settings, car, and the compiled stage functions.
+#[derive(Clone)]
 pub struct Ocp {
     pub settings: OcpSettings,
     pub car: CarParams,
@@ -99,10 +126,26 @@ pub struct Ocp {
     /// `[x, u, p, lambda] -> lower triangle of d^2 (lambda' F) / d(x, u)^2` (36 entries, row by
     /// row): the dynamics' share of the exact Lagrangian Hessian.
     pub stage_hessian: Function,
+    /// Ensemble only: `z -> [Psi_0(z), ..., Psi_{N-1}(z)]` (`3 N` outputs, specialist-major), the
+    /// specialists' own accelerations for the Governor (not gated: it needs every one).
+    pub specialist_values: Option<Function>,
     /// Time to build the graph and compile, ms.
     pub build_ms: f64,
+    /// Where the build time went.
+    pub build: BuildTimes,
     /// Graph nodes of the stage model.
     pub graph_nodes: usize,
+}
+
+/// Build time of an OCP by phase, ms.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct BuildTimes {
+    /// The model graph.
+    pub graph_ms: f64,
+    /// Jacobian and Lagrangian Hessian (graph -> graph).
+    pub derivatives_ms: f64,
+    /// Compilation of the tapes.
+    pub compile_ms: f64,
 }
 
 impl Ocp {
@@ -120,7 +163,9 @@ impl Ocp {
         let f = g.scope("physics", || vehicle::derivative(&car, &regime, &xs, &us));
         let ts = settings.ts;
         let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
-        let (stage, stage_value, stage_hessian) = compile_stage(&g, &x, &u, &p, &next)?;
+        let graph_ms = start.elapsed().as_secs_f64() * 1e3;
+        let (stage, stage_value, stage_hessian, mut build) = compile_stage(&g, &x, &u, &p, &next, &[])?;
+        build.graph_ms = graph_ms;
         Ok(Ocp {
             settings,
             car,
@@ -129,7 +174,68 @@ impl Ocp {
             stage,
             stage_value,
             stage_hessian,
+            specialist_values: None,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
+            build,
+            graph_nodes: g.len(),
+        })
+    }
+
+    /// The ensemble OCP for `car` with the blend of `specialists` (at least 1, at most
+    /// [`MAX_SPECIALISTS`]); the parameters are their weights, in this order.
+    pub fn ensemble(
+        car: CarParams,
+        specialists: &[&dyn Specialist],
+        settings: OcpSettings,
+    ) -> Result<Self, crate::Error> {
+        settings.validate()?;
+        let n = specialists.len();
+        if n == 0 || n > MAX_SPECIALISTS {
+            return Err(crate::Error::Value(format!(
+                "an ensemble OCP takes 1 to {MAX_SPECIALISTS} specialists, not {n}"
+            )));
+        }
+        let start = Instant::now();
+        let g = Graph::with_capacity(1 << 18);
+        let x = g.symbols("x", NX);
+        let u = g.symbols("u", NU);
+        let w = g.symbols("w", n);
+        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
+        let z: [Sx; NZ] = [x[3], x[4], x[5], u[0], u[1]];
+        let mut acc = [Sx::ZERO; NV];
+        let mut psi_all = Vec::with_capacity(NV * n);
+        let mut gates = Vec::with_capacity(n);
+        for (i, s) in specialists.iter().enumerate() {
+            let scope = format!("specialist[{i}]");
+            let psi = g.scope(&scope, || s.eval_sx(&g, &z));
+            for d in 0..NV {
+                acc[d] += w[i] * psi[d];
+            }
+            psi_all.extend_from_slice(&psi);
+            gates.push(Gate { scope, weight: w[i] });
+        }
+        let f = vehicle::kinematics_with(&xs, acc);
+        let ts = settings.ts;
+        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
+        let graph_ms = start.elapsed().as_secs_f64() * 1e3;
+        let (stage, stage_value, stage_hessian, mut build) = compile_stage(&g, &x, &u, &w, &next, &gates)?;
+        build.graph_ms = graph_ms;
+        let tc = Instant::now();
+        let values = Function::compile("specialist_values", &g, &z, &psi_all)
+            .map_err(|e| crate::Error::Value(format!("compiling the specialists' values: {e}")))?;
+        build.compile_ms += tc.elapsed().as_secs_f64() * 1e3;
+        let specialists = specialists.iter().map(|s| (s.kind(), s.regime())).collect();
+        Ok(Ocp {
+            settings,
+            car,
+            model: ModelKind::Ensemble { specialists },
+            np: n,
+            stage,
+            stage_value,
+            stage_hessian,
+            specialist_values: Some(values),
+            build_ms: start.elapsed().as_secs_f64() * 1e3,
+            build,
             graph_nodes: g.len(),
         })
     }
@@ -165,14 +271,18 @@ impl Ocp {
 /// Number of entries of the stage Hessian's lower triangle.
 pub const STAGE_HESS: usize = (NX + NU) * (NX + NU + 1) / 2;
 
-/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian.
+/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian,
+/// every tape with the `gates`; returns their derivative and compile times.
 pub(crate) fn compile_stage(
     g: &Graph,
     x: &[Sx],
     u: &[Sx],
     p: &[Sx],
     next: &[Sx],
-) -> Result<(Function, Function, Function), crate::Error> {
+    gates: &[Gate],
+) -> Result<(Function, Function, Function, BuildTimes), crate::Error> {
+    let mut times = BuildTimes::default();
+    let t0 = Instant::now();
     let mut xu = x.to_vec();
     xu.extend_from_slice(u);
     let jac = g.jacobian(next, &xu); // 6 x 8: [A | B]
@@ -189,9 +299,6 @@ pub(crate) fn compile_stage(
     }
     let mut inputs = xu.clone();
     inputs.extend_from_slice(p);
-    let err = |e: sx::SxError| crate::Error::Value(format!("compiling the stage function: {e}"));
-    let stage = Function::compile("stage", g, &inputs, &outs).map_err(err)?;
-    let value = Function::compile("stage_value", g, &inputs, next).map_err(err)?;
     let lam = g.symbols("lambda", NX);
     let hess = g.lagrangian_hessian(Sx::ZERO, Sx::ZERO, next, &lam, &xu);
     let mut lower = Vec::with_capacity(STAGE_HESS);
@@ -202,8 +309,14 @@ pub(crate) fn compile_stage(
     }
     let mut hin = inputs.clone();
     hin.extend_from_slice(&lam);
-    let hessian = Function::compile("stage_hessian", g, &hin, &lower).map_err(err)?;
-    Ok((stage, value, hessian))
+    times.derivatives_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let t1 = Instant::now();
+    let err = |e: sx::SxError| crate::Error::Value(format!("compiling the stage function: {e}"));
+    let stage = Function::compile_gated("stage", g, &inputs, &outs, gates).map_err(err)?;
+    let value = Function::compile_gated("stage_value", g, &inputs, next, gates).map_err(err)?;
+    let hessian = Function::compile_gated("stage_hessian", g, &hin, &lower, gates).map_err(err)?;
+    times.compile_ms = t1.elapsed().as_secs_f64() * 1e3;
+    Ok((stage, value, hessian, times))
 }
 
 /// Buffers for lane-batched stage evaluation (allocated once).

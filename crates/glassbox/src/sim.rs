@@ -1,50 +1,120 @@
 //! Synchronous closed-loop simulation: the plant waits for the controller.
 //!
 //! The plant is the ground-truth single-track model at the plant's regime, integrated with RKF45
-//! (or RK4 with sub-steps) over each sample with the input held.
+//! (or RK4 with sub-steps) over each sample with the input held. The regime may switch once
+//! ([`Shift`]); measurements may carry Gaussian noise ([`MeasurementNoise`]).
+//!
+//! Every sample: measure, let the model source see the measured transition (the Governor updates
+//! the blend weights, [`ModelSource::Ensemble`]), solve, apply, integrate. The metrics are taken
+//! on the true state: the RMSE of `vx - v_ref`, of `vy` and of the cross-track position error
+//! before and after the shift, the steps off the track, the share of samples outside the
+//! specialists' training box, and the model's one-step prediction error.
 
+use crate::adaptation::{Adaptation, GovernorStatus};
 use crate::mpc::{Controller, NmpcSolver, StepReport};
+use crate::rng::Rng;
+use crate::specialist::data::OperatingBox;
+use crate::specialist::NoiseTarget;
 use crate::track::Track;
-use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NX};
+use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
 use serde::Serialize;
 
-/// One logged sample.
+/// One logged sample (true state; the measurement may differ when it is noisy).
 #[derive(Clone, Debug, Serialize)]
 pub struct Sample {
     pub t: f64,
     pub x: [f64; NX],
     pub u: [f64; NU],
     pub reference: [f64; 2],
+    /// Cross-track error of the true position, m (positive to the left).
     pub cross_track: f64,
     pub solve_ms: f64,
     pub iterations: usize,
     pub status: crate::sqp::SolveStatus,
     pub fallback: bool,
+    pub governor: GovernorStatus,
+    /// One-step prediction error of the controller's model, normalised (see [`prediction_error`]);
+    /// NaN at the first sample.
+    pub prediction_error: f64,
+    /// The plant runs at the regime after the shift.
+    pub shifted: bool,
+    /// `z = (vx, vy, omega, D, delta)` is inside the specialists' training box.
+    pub in_box: bool,
+}
+
+/// RMSE of `vx - v_ref`, `vy` and the cross-track position error over a window.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Rmse {
+    /// Of `vx - v_ref`, m/s.
+    pub vx: f64,
+    /// Of `vy`, m/s.
+    pub vy: f64,
+    /// Of the cross-track error, m.
+    pub position: f64,
+}
+
+/// The metrics of one window (before or after the shift).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Window {
+    /// Start and end time, s.
+    pub from_s: f64,
+    pub to_s: f64,
+    pub samples: usize,
+    pub rmse: Rmse,
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The car stayed on the track for the whole run.
+    Completed,
+    /// The car left the track (|cross-track| beyond the half-width) at least once.
+    LeftTrack,
+    /// The state became non-finite: the run was stopped there.
+    Diverged,
 }
 
 /// Summary statistics of a run.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    pub verdict: Verdict,
     pub steps: usize,
     /// Arc length driven along the centre line, m.
     pub progress_m: f64,
     pub laps: f64,
     /// Solves whose status is not `solved`.
     pub failures: usize,
+    /// Samples whose input came from the last good plan.
     pub fallbacks: usize,
+    /// Over the whole run.
     pub rmse: Rmse,
+    /// From `settle_s` to the shift, and from the shift to the end.
+    pub pre_shift: Window,
+    pub post_shift: Window,
+    /// Time of the shift, s (`null` without one).
+    pub shift_at_s: Option<f64>,
+    /// Samples with |cross-track| beyond the track's half-width (0 when the width is unknown).
+    pub off_track_steps: usize,
+    pub max_abs_cross_track_m: f64,
+    /// Share of samples whose `z` lies outside the specialists' training box.
+    pub out_of_box_fraction: f64,
+    /// Seconds after the shift from which the model's one-step prediction error (RMS over the
+    /// Governor's window) stays within twice its pre-shift level (at least [`ADAPT_FLOOR`]);
+    /// `null` if it never does.
+    pub adaptation_time_s: Option<f64>,
+    /// Mean normalised one-step prediction error before and after the shift.
+    pub prediction_error_pre: f64,
+    pub prediction_error_post: f64,
+    /// Blend weights at the last sample before the shift and at the end (ensemble only).
+    pub weights_pre_shift: Option<Vec<f64>>,
+    pub weights_final: Option<Vec<f64>>,
+    /// Governor transitions rejected (non-finite measurements).
+    pub governor_rejected: usize,
     pub solve_ms: Percentiles,
     pub iterations: Percentiles,
     /// Mean time split per solve, ms.
     pub breakdown_ms: Breakdown,
-}
-
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct Rmse {
-    /// Of `vx - v_ref`.
-    pub vx: f64,
-    pub vy: f64,
-    pub cross_track: f64,
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize)]
@@ -91,18 +161,82 @@ impl Breakdown {
 /// A closed-loop run.
 pub struct Run {
     pub samples: Vec<Sample>,
+    /// Blend weights per sample (`samples.len() x n_weights`, row-major; empty for physics).
+    pub weights: Vec<f64>,
+    pub n_weights: usize,
     pub summary: Summary,
 }
 
+/// A regime shift of the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Shift {
+    /// Time of the shift, s.
+    pub at: f64,
+    /// The regime from then on.
+    pub regime: Regime,
+}
+
+/// Gaussian measurement noise on the state, standard deviation `sigma` in each state's units.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MeasurementNoise {
+    pub sigma: f64,
+    pub target: NoiseTarget,
+    pub seed: u64,
+}
+
 /// Configuration of a run.
+#[derive(Clone, Debug)]
 pub struct SimConfig {
     pub car: CarParams,
-    /// The plant's regime.
+    /// The plant's regime (before the shift).
     pub regime: Regime,
+    pub shift: Option<Shift>,
     pub integrator: Integrator,
     pub duration: f64,
     /// Initial forward speed, m/s.
     pub v0: f64,
+    pub noise: Option<MeasurementNoise>,
+    /// The pre-shift window starts here (the start-up is not part of it), s.
+    pub settle_s: f64,
+}
+
+impl SimConfig {
+    /// A run at a constant regime, noise-free, with RKF45.
+    pub fn steady(car: CarParams, regime: Regime, duration: f64, v0: f64) -> Self {
+        SimConfig {
+            car,
+            regime,
+            shift: None,
+            integrator: Integrator::Rkf45,
+            duration,
+            v0,
+            noise: None,
+            settle_s: 1.0,
+        }
+    }
+
+    /// The plant's regime at time `t`.
+    pub fn regime_at(&self, t: f64) -> Regime {
+        match self.shift {
+            Some(s) if t >= s.at => s.regime,
+            _ => self.regime,
+        }
+    }
+
+    /// Number of samples of the run.
+    pub fn steps(&self, ts: f64) -> usize {
+        (self.duration / ts).round() as usize
+    }
+}
+
+/// Where the controller's model parameters come from.
+pub enum ModelSource {
+    /// The physics model at a fixed regime.
+    Physics(Regime),
+    /// The physics model at the plant's true regime (switched at the shift): the oracle.
+    Oracle,
+    /// The blend weights of the Governor (adapting, or frozen when `adapt` is false).
+    Ensemble(Box<Adaptation>),
 }
 
 /// Where a run starts: on the centre line at `s = 0`, aligned with it, at speed `v0`.
@@ -111,28 +245,101 @@ pub fn start_state(track: &Track, v0: f64) -> [f64; NX] {
     [p[0], p[1], track.heading(0.0), v0, 0.0, 0.0]
 }
 
-/// Runs the closed loop; `model(t)` gives the controller's model parameters at time `t`, and
-/// `on_step` sees every step (progress reporting).
+/// One-step prediction error of a model's accelerations `a` against the plant's true
+/// accelerations `truth` at the same `z`, normalised as the specialists' validation RMSE: the RMS
+/// over `(vx', vy', omega')` of `(a - truth) / scale` with the Governor's output scales (the
+/// discretisation is the same for both and drops out; a relative error would blow up where the
+/// true accelerations vanish, on straights at constant speed).
+pub fn prediction_error(a: &[f64; NV], truth: &[f64; NV], scales: &[f64; NV]) -> f64 {
+    let e: f64 = (0..NV).map(|d| ((a[d] - truth[d]) / scales[d]).powi(2)).sum();
+    (e / NV as f64).sqrt()
+}
+
+fn add_noise(x: &[f64; NX], sigma: f64, rng: &mut Rng) -> [f64; NX] {
+    std::array::from_fn(|i| x[i] + sigma * rng.normal())
+}
+
+/// Runs the closed loop; the controller's model parameters come from `source`, and `on_step`
+/// sees every step (progress reporting).
 pub fn run<S: NmpcSolver>(
     cfg: &SimConfig,
     track: &Track,
     ctrl: &mut Controller<S>,
-    model: impl Fn(f64) -> Vec<f64>,
+    source: &mut ModelSource,
     mut on_step: impl FnMut(usize, usize),
 ) -> Run {
     let ts = ctrl.ocp.settings.ts;
-    let steps = (cfg.duration / ts).round() as usize;
+    let steps = cfg.steps(ts);
+    let nw = match source {
+        ModelSource::Ensemble(a) => a.weights().len(),
+        _ => 0,
+    };
+    let scales = crate::adaptation::output_scales(&cfg.car);
+    let bx = OperatingBox::for_car(&cfg.car);
+    let mut rng = Rng::new(cfg.noise.map_or(0, |n| n.seed));
     let mut x = start_state(track, cfg.v0);
     let mut samples = Vec::with_capacity(steps);
-    let mut progress = 0.0;
-    let mut last_s: Option<f64> = None;
+    let mut weights = Vec::with_capacity(steps * nw);
     let mut reports: Vec<StepReport> = Vec::with_capacity(steps);
+    let (mut progress, mut last_s, mut s_true) = (0.0, None::<f64>, None::<f64>);
+    let mut prev: Option<([f64; NX], [f64; NU])> = None; // the Governor's last measurement and input
+    let mut diverged = false;
     for k in 0..steps {
         let t = k as f64 * ts;
-        let rep = ctrl.step(track, &x, &model(t));
+        let regime = cfg.regime_at(t);
+        // measurements
+        let (x_ctrl, x_gov) = match cfg.noise {
+            Some(n) if n.sigma > 0.0 => {
+                let y = add_noise(&x, n.sigma, &mut rng);
+                match n.target {
+                    NoiseTarget::Governor => (x, y),
+                    NoiseTarget::GovernorAndController => (y, y),
+                }
+            }
+            _ => (x, x),
+        };
+        // the model source sees the transition and gives the parameters
+        let mut status = GovernorStatus::Idle;
+        let mut pred = f64::NAN;
+        let phys: [f64; 3];
+        let params: &[f64] = match source {
+            ModelSource::Physics(r) => {
+                phys = [r.mu, r.mass, r.drag];
+                if let Some((xp, up)) = &prev {
+                    let z = [xp[3], xp[4], xp[5], up[0], up[1]];
+                    let truth = vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z);
+                    pred = prediction_error(&vehicle::accelerations(&cfg.car, r, &z), &truth, &scales);
+                }
+                &phys
+            }
+            ModelSource::Oracle => {
+                phys = [regime.mu, regime.mass, regime.drag];
+                if prev.is_some() {
+                    pred = 0.0;
+                }
+                &phys
+            }
+            ModelSource::Ensemble(a) => {
+                if let Some((xp, up)) = &prev {
+                    status = a.observe(xp, up, &x_gov);
+                    if status != GovernorStatus::Rejected {
+                        let z = [xp[3], xp[4], xp[5], up[0], up[1]];
+                        let truth = vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z);
+                        pred = prediction_error(&a.blend(a.weights_before()), &truth, &scales);
+                    }
+                }
+                weights.extend_from_slice(a.weights());
+                a.weights()
+            }
+        };
+        let rep = ctrl.step(track, &x_ctrl, params);
+        prev = Some((x_gov, rep.u));
+        // metrics on the true state
+        let pr = track.project([x[0], x[1]], s_true);
+        s_true = Some(pr.s);
         if let Some(ls) = last_s {
             let l = track.length();
-            let mut ds = rep.s - ls;
+            let mut ds = pr.s - ls;
             if ds < -0.5 * l {
                 ds += l;
             } else if ds > 0.5 * l {
@@ -142,59 +349,174 @@ pub fn run<S: NmpcSolver>(
                 progress += ds;
             }
         }
-        last_s = Some(rep.s);
+        last_s = Some(pr.s);
+        let z: [f64; NZ] = [x[3], x[4], x[5], rep.u[0], rep.u[1]];
         samples.push(Sample {
             t,
             x,
             u: rep.u,
             reference: rep.reference,
-            cross_track: rep.cross_track,
+            cross_track: pr.lateral,
             solve_ms: rep.info.time.total_s * 1e3,
             iterations: rep.info.iterations,
             status: rep.status,
             fallback: rep.fallback,
+            governor: status,
+            prediction_error: pred,
+            shifted: cfg.shift.is_some_and(|s| t >= s.at),
+            in_box: bx.contains(&z, 0.0),
         });
         reports.push(rep);
         let u = rep.u;
-        let regime = cfg.regime;
         x = cfg.integrator.step(|x: &[f64; NX]| vehicle::derivative(&cfg.car, &regime, x, &u), &x, ts);
         on_step(k + 1, steps);
+        if !x.iter().all(|v| v.is_finite()) {
+            diverged = true;
+            break;
+        }
     }
-    let v_ref = ctrl.settings.v_ref;
-    let n = samples.len().max(1) as f64;
-    let rms = |f: &dyn Fn(&Sample) -> f64| (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
-    let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
-    let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
-    let bd = Breakdown::mean_ms(reports.iter().map(|r| &r.info));
-    let summary = Summary {
-        steps: samples.len(),
-        progress_m: progress,
-        laps: progress / track.length(),
-        failures: samples.iter().filter(|s| s.status != crate::sqp::SolveStatus::Solved).count(),
-        fallbacks: samples.iter().filter(|s| s.fallback).count(),
-        rmse: Rmse {
-            vx: rms(&|s| s.x[3] - v_ref),
-            vy: rms(&|s| s.x[4]),
-            cross_track: rms(&|s| if s.cross_track.is_finite() { s.cross_track } else { 0.0 }),
-        },
-        solve_ms: Percentiles::of(&solve),
-        iterations: Percentiles::of(&iters),
-        breakdown_ms: bd,
-    };
-    Run { samples, summary }
+    let mut summary = summarize(cfg, track, ctrl.settings.v_ref, &samples, &weights, nw, &reports, diverged);
+    summary.progress_m = progress;
+    summary.laps = progress / track.length();
+    Run { samples, weights, n_weights: nw, summary }
 }
 
-/// The samples as CSV (header first).
-pub fn to_csv(samples: &[Sample]) -> String {
+/// RMSE of a window of samples.
+fn rmse(samples: &[&Sample], v_ref: f64) -> Rmse {
+    let n = samples.len().max(1) as f64;
+    let rms = |f: &dyn Fn(&Sample) -> f64| (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
+    Rmse { vx: rms(&|s| s.x[3] - v_ref), vy: rms(&|s| s.x[4]), position: rms(&|s| s.cross_track) }
+}
+
+/// Mean of the finite values.
+fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+/// Samples in the Governor's window (the adaptation time's moving RMS).
+const ADAPT_WINDOW: usize = 20;
+/// The prediction error counts as recovered below this, whatever its pre-shift level.
+pub const ADAPT_FLOOR: f64 = 1e-3;
+
+/// The adaptation time: seconds after the shift from which the moving RMS (over
+/// [`ADAPT_WINDOW`] samples) of the prediction error stays within `max(2 level, ADAPT_FLOOR)`,
+/// `level` the mean moving RMS before the shift.
+pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64) -> Option<f64> {
+    let e: Vec<f64> = samples
+        .iter()
+        .map(|s| if s.prediction_error.is_finite() { s.prediction_error } else { 0.0 })
+        .collect();
+    let mut mov = vec![0.0; e.len()];
+    let mut acc = 0.0;
+    for i in 0..e.len() {
+        acc += e[i] * e[i];
+        if i >= ADAPT_WINDOW {
+            acc -= e[i - ADAPT_WINDOW] * e[i - ADAPT_WINDOW];
+        }
+        mov[i] = (acc.max(0.0) / (i + 1).min(ADAPT_WINDOW) as f64).sqrt();
+    }
+    let k_shift = samples.iter().position(|s| s.t >= shift_at)?;
+    let level =
+        finite_mean(samples[..k_shift].iter().zip(&mov).filter(|(s, _)| s.t >= settle_s).map(|(_, m)| *m));
+    let threshold = (2.0 * if level.is_finite() { level } else { 0.0 }).max(ADAPT_FLOOR);
+    // the last sample above the threshold; the adaptation is complete at the next one
+    match (k_shift..samples.len()).rev().find(|&k| mov[k] > threshold) {
+        None => Some(0.0),
+        Some(k) if k + 1 < samples.len() => Some(samples[k + 1].t - shift_at),
+        Some(_) => None,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn summarize(
+    cfg: &SimConfig,
+    track: &Track,
+    v_ref: f64,
+    samples: &[Sample],
+    weights: &[f64],
+    nw: usize,
+    reports: &[StepReport],
+    diverged: bool,
+) -> Summary {
+    let shift_at = cfg.shift.map_or(cfg.duration, |s| s.at);
+    let end = samples.last().map_or(0.0, |s| s.t);
+    let all: Vec<&Sample> = samples.iter().collect();
+    let pre: Vec<&Sample> = samples.iter().filter(|s| s.t >= cfg.settle_s && s.t < shift_at).collect();
+    let post: Vec<&Sample> = samples.iter().filter(|s| s.t >= shift_at).collect();
+    let window = |w: &[&Sample], from: f64, to: f64| Window {
+        from_s: from,
+        to_s: to,
+        samples: w.len(),
+        rmse: rmse(w, v_ref),
+    };
+    let half_width = track.width().map(|w| 0.5 * w);
+    let off_track_steps =
+        half_width.map_or(0, |h| samples.iter().filter(|s| !(s.cross_track.abs() <= h)).count());
+    let max_abs = samples.iter().map(|s| s.cross_track.abs()).fold(0.0, f64::max);
+    let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
+    let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
+    let weights_at =
+        |k: usize| (nw > 0 && weights.len() >= (k + 1) * nw).then(|| weights[k * nw..(k + 1) * nw].to_vec());
+    let k_pre = samples.iter().rposition(|s| s.t < shift_at);
+    let verdict = if diverged {
+        Verdict::Diverged
+    } else if off_track_steps > 0 {
+        Verdict::LeftTrack
+    } else {
+        Verdict::Completed
+    };
+    Summary {
+        verdict,
+        steps: samples.len(),
+        // set by the caller, which tracks the arc length
+        progress_m: 0.0,
+        laps: 0.0,
+        failures: samples.iter().filter(|s| s.status != crate::sqp::SolveStatus::Solved).count(),
+        fallbacks: samples.iter().filter(|s| s.fallback).count(),
+        rmse: rmse(&all, v_ref),
+        pre_shift: window(&pre, cfg.settle_s, shift_at),
+        post_shift: window(&post, shift_at, end),
+        shift_at_s: cfg.shift.map(|s| s.at),
+        off_track_steps,
+        max_abs_cross_track_m: max_abs,
+        out_of_box_fraction: samples.iter().filter(|s| !s.in_box).count() as f64
+            / samples.len().max(1) as f64,
+        adaptation_time_s: cfg.shift.and_then(|s| adaptation_time(samples, s.at, cfg.settle_s)),
+        prediction_error_pre: finite_mean(pre.iter().map(|s| s.prediction_error)),
+        prediction_error_post: finite_mean(post.iter().map(|s| s.prediction_error)),
+        weights_pre_shift: k_pre.and_then(weights_at),
+        weights_final: samples.len().checked_sub(1).and_then(weights_at),
+        governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),
+        solve_ms: Percentiles::of(&solve),
+        iterations: Percentiles::of(&iters),
+        breakdown_ms: Breakdown::mean_ms(reports.iter().map(|r| &r.info)),
+    }
+}
+
+/// The samples as CSV (header first); `weights` as in [`Run`], one column per weight.
+pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize) -> String {
+    use std::fmt::Write;
     let mut s = String::from(
-        "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback\n",
+        "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
+         governor,prediction_error,shifted,in_box",
     );
-    for m in samples {
-        use std::fmt::Write;
-        let status = m.status.as_str();
-        let _ = writeln!(
+    for i in 0..n_weights {
+        let _ = write!(s, ",w{i}");
+    }
+    s.push('\n');
+    for (k, m) in samples.iter().enumerate() {
+        let _ = write!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{},{},{},{}",
             m.t,
             m.x[0],
             m.x[1],
@@ -209,9 +531,19 @@ pub fn to_csv(samples: &[Sample]) -> String {
             m.cross_track,
             m.solve_ms,
             m.iterations,
-            status,
-            m.fallback
+            m.status.as_str(),
+            m.fallback,
+            m.governor.as_str(),
+            m.prediction_error,
+            m.shifted,
+            m.in_box,
         );
+        if n_weights > 0 {
+            for w in &weights[k * n_weights..(k + 1) * n_weights] {
+                let _ = write!(s, ",{w}");
+            }
+        }
+        s.push('\n');
     }
     s
 }

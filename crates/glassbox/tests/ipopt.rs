@@ -25,7 +25,7 @@ mod with_ipopt {
     use glassbox::sim::{self, SimConfig};
     use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
     use glassbox::track::Track;
-    use glassbox::vehicle::{CarParams, Integrator, Regime};
+    use glassbox::vehicle::{CarParams, Regime};
 
     const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
@@ -36,14 +36,10 @@ mod with_ipopt {
         let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
         let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
         let mut ctrl = Controller::new(ocp, sqp, MpcSettings::default());
-        let cfg = SimConfig {
-            car: car.clone(),
-            regime: Regime::NOMINAL,
-            integrator: Integrator::Rkf45,
-            duration,
-            v0: 0.75,
-        };
-        let rec = sim::run(&cfg, &track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {}).samples;
+        let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, 0.75);
+        let rec =
+            sim::run(&cfg, &track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_, _| {})
+                .samples;
         (Ocp::physics(car, OcpSettings::default()).unwrap(), track, rec)
     }
 

@@ -30,14 +30,8 @@ fn lap(track: &Track) -> sim::Run {
 }
 
 fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> sim::Run {
-    let cfg = SimConfig {
-        car: CarParams::orca(),
-        regime: Regime::NOMINAL,
-        integrator: Integrator::Rkf45,
-        duration: 13.0,
-        v0: 0.75,
-    };
-    sim::run(&cfg, track, &mut ctrl, |_| NOMINAL.to_vec(), |_, _| {})
+    let cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 13.0, 0.75);
+    sim::run(&cfg, track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_, _| {})
 }
 
 #[test]
@@ -47,7 +41,7 @@ fn rti_drives_a_lap_of_the_builtin_track() {
     assert_eq!(s.failures, 0);
     assert_eq!(s.fallbacks, 0);
     assert!(s.laps >= 1.0, "laps {}", s.laps);
-    assert!(s.rmse.cross_track < 0.05, "cross-track rmse {}", s.rmse.cross_track);
+    assert!(s.rmse.position < 0.05, "cross-track rmse {}", s.rmse.position);
     // the car stays on the track (0.37 m wide)
     let worst = run.samples.iter().map(|m| m.cross_track.abs()).fold(0.0, f64::max);
     assert!(worst < 0.185, "left the track: {worst} m");
@@ -74,7 +68,7 @@ fn rti_with_clarabel_qps_drives_a_lap_like_with_riccati() {
     assert!(b.laps >= 1.0);
     // the same controller up to the QP backends' tolerances (and the Hessian: Clarabel's QPs are
     // Gauss-Newton, Riccati's carry the dynamics' curvature)
-    assert!((a.rmse.cross_track - b.rmse.cross_track).abs() < 5e-3, "{:?} vs {:?}", a.rmse, b.rmse);
+    assert!((a.rmse.position - b.rmse.position).abs() < 5e-3, "{:?} vs {:?}", a.rmse, b.rmse);
 }
 
 #[test]
@@ -164,5 +158,5 @@ fn ethz_lap_with_rti() {
     let run = lap(&track);
     assert_eq!(run.summary.failures, 0);
     assert!(run.summary.laps >= 1.0, "laps {}", run.summary.laps);
-    assert!(run.summary.rmse.cross_track < 0.06, "{}", run.summary.rmse.cross_track);
+    assert!(run.summary.rmse.position < 0.06, "{}", run.summary.rmse.position);
 }

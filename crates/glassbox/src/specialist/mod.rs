@@ -14,6 +14,7 @@ mod gemm;
 pub mod library;
 pub mod mlp;
 pub mod store;
+pub mod tier;
 pub mod train;
 
 pub use mlp::{Dense, Mlp, Normalization};

@@ -1,0 +1,154 @@
+//! The Governor in the loop: from each measured transition `(x_{k-1}, u_{k-1}) -> x_k` it
+//! re-estimates the blend weights (DESIGN 2.4) that are injected into the ensemble OCP as
+//! parameters before the next solve. Nothing is rebuilt when the weights change.
+//!
+//! The specialists' own accelerations `Psi_i(z_{k-1})` come from the ensemble OCP's
+//! `specialist_values` tape (the same graph the solver differentiates), evaluated once per sample
+//! at one point; the Governor then solves its simplex QP over the window. Allocation-free after
+//! construction.
+
+use crate::governor::{Governor, GovernorSettings, UpdateStatus};
+use crate::ocp::{ModelKind, Ocp};
+use crate::specialist::data::OperatingBox;
+use crate::specialist::library;
+use crate::vehicle::{CarParams, NU, NV, NX, NZ};
+use serde::Serialize;
+use sx::{Function, Workspace};
+
+/// What the Governor did with a sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GovernorStatus {
+    /// The weights were re-estimated from the new transition.
+    Updated,
+    /// The transition had a non-finite measurement or prediction: not added to the window, weights
+    /// unchanged.
+    Rejected,
+    /// The weights are frozen (the baseline controller): the specialists are evaluated, not fitted.
+    Frozen,
+    /// No transition yet (first sample), or the model is not an ensemble.
+    Idle,
+}
+
+impl GovernorStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GovernorStatus::Updated => "updated",
+            GovernorStatus::Rejected => "rejected",
+            GovernorStatus::Frozen => "frozen",
+            GovernorStatus::Idle => "idle",
+        }
+    }
+}
+
+/// The Governor's residual scales for `car`: the standard deviations of the nominal model's
+/// accelerations over 2000 uniform samples of the operating box (seed 1), so that `omega'` does not
+/// dominate `vx'` and `vy'`.
+pub fn output_scales(car: &CarParams) -> [f64; NV] {
+    let probe = library::probe_states(&OperatingBox::for_car(car), 2000, 1);
+    library::output_scales(car, &probe)
+}
+
+/// The Governor with the specialists' value tape of an ensemble OCP.
+#[derive(Clone, Debug)]
+pub struct Adaptation {
+    pub governor: Governor,
+    /// When false the weights stay as they are (the `frozen` baseline); the specialists are still
+    /// evaluated so that the prediction error can be reported.
+    pub adapt: bool,
+    values: Function,
+    ws: Workspace,
+    z: [f64; NZ],
+    flat: Vec<f64>,
+    psi: Vec<[f64; NV]>,
+    /// Weights before the last update (those that made the last one-step prediction).
+    w_before: Vec<f64>,
+}
+
+impl Adaptation {
+    /// A Governor for the specialists of the ensemble `ocp`, starting at the weights `initial`.
+    pub fn new(ocp: &Ocp, settings: GovernorSettings, initial: &[f64]) -> Result<Self, crate::Error> {
+        let (ModelKind::Ensemble { .. }, Some(values)) = (&ocp.model, &ocp.specialist_values) else {
+            return Err(crate::Error::Value("the Governor needs an ensemble OCP".into()));
+        };
+        if initial.len() != ocp.np {
+            return Err(crate::Error::Value(format!(
+                "governor: {} initial weights for {} specialists",
+                initial.len(),
+                ocp.np
+            )));
+        }
+        let n = ocp.np;
+        Ok(Adaptation {
+            governor: Governor::new(settings, initial)?,
+            adapt: true,
+            ws: values.workspace(),
+            values: values.clone(),
+            z: [0.0; NZ],
+            flat: vec![0.0; NV * n],
+            psi: vec![[0.0; NV]; n],
+            w_before: initial.to_vec(),
+        })
+    }
+
+    /// The current (smoothed) weights: the OCP's model parameters.
+    pub fn weights(&self) -> &[f64] {
+        self.governor.weights()
+    }
+
+    /// Weights that made the prediction of the last observed transition.
+    pub fn weights_before(&self) -> &[f64] {
+        &self.w_before
+    }
+
+    /// The specialists' accelerations at the last observed `z_{k-1}`.
+    pub fn values(&self) -> &[[f64; NV]] {
+        &self.psi
+    }
+
+    /// Evaluates every specialist at `z` (into [`Adaptation::values`]); false if a value is not
+    /// finite.
+    pub fn eval(&mut self, z: &[f64; NZ]) -> bool {
+        self.z = *z;
+        self.values.eval_full(&self.z, &mut self.flat, &mut self.ws).expect("buffers sized by new()");
+        for (i, p) in self.psi.iter_mut().enumerate() {
+            p.copy_from_slice(&self.flat[NV * i..NV * (i + 1)]);
+        }
+        self.flat.iter().all(|v| v.is_finite())
+    }
+
+    /// The blend `sum_i w_i Psi_i` of the last evaluated values with weights `w`.
+    pub fn blend(&self, w: &[f64]) -> [f64; NV] {
+        let mut a = [0.0; NV];
+        for (p, wi) in self.psi.iter().zip(w) {
+            for d in 0..NV {
+                a[d] += wi * p[d];
+            }
+        }
+        a
+    }
+
+    /// Observes the measured transition `(x_prev, u_prev) -> x`: evaluates the specialists at
+    /// `z_prev` and, when adapting, updates the weights. A non-finite measurement is rejected (not
+    /// added to the window).
+    pub fn observe(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU], x: &[f64; NX]) -> GovernorStatus {
+        self.w_before.copy_from_slice(self.governor.weights());
+        let finite = x_prev.iter().chain(u_prev).chain(x).all(|v| v.is_finite());
+        if !finite {
+            return GovernorStatus::Rejected;
+        }
+        let z = [x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]];
+        let ok = self.eval(&z);
+        if !self.adapt {
+            return GovernorStatus::Frozen;
+        }
+        if !ok {
+            return GovernorStatus::Rejected;
+        }
+        let dv = [x[3] - x_prev[3], x[4] - x_prev[4], x[5] - x_prev[5]];
+        match self.governor.update(&dv, &self.psi) {
+            UpdateStatus::Updated => GovernorStatus::Updated,
+            UpdateStatus::Rejected => GovernorStatus::Rejected,
+        }
+    }
+}

@@ -1,0 +1,153 @@
+//! The four tiers of specialists (DESIGN 2.3, paper Table II) and how a library of each is made.
+//!
+//! * Tier 1 (`1`): the exact model at each regime of a library ([`OdeSpecialist`]): the ceiling.
+//! * Tier 2 (`2`): the same models; the measurements the Governor (and by default the controller)
+//!   see carry Gaussian noise ([`NoiseSpec`], applied by the closed loop).
+//! * Tier 3a (`3a`): the MLPs of an Adam-only library (`models/<car>/adam`).
+//! * Tier 3b (`3b`): the MLPs of a hybrid Adam + L-BFGS library (`models/<car>/hybrid`).
+//!
+//! Tiers 1 and 2 take their regimes from a library's `library.json`, so every tier blends the same
+//! regimes in the same order.
+
+use super::store::{load_library, LibraryManifest};
+use super::train::Protocol;
+use super::{MlpSpecialist, OdeSpecialist, Specialist, SpecialistKind};
+use crate::vehicle::{CarParams, Regime};
+use std::path::Path;
+
+/// A tier of specialists.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+pub enum Tier {
+    #[serde(rename = "1")]
+    Ode,
+    #[serde(rename = "2")]
+    NoisyOde,
+    #[serde(rename = "3a")]
+    Adam,
+    #[serde(rename = "3b")]
+    Hybrid,
+}
+
+/// The tiers, in the paper's order.
+pub const TIERS: [Tier; 4] = [Tier::Ode, Tier::NoisyOde, Tier::Adam, Tier::Hybrid];
+
+impl Tier {
+    /// Parses `1`, `2`, `3a` or `3b`.
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
+        match text.trim() {
+            "1" => Ok(Tier::Ode),
+            "2" => Ok(Tier::NoisyOde),
+            "3a" => Ok(Tier::Adam),
+            "3b" => Ok(Tier::Hybrid),
+            other => Err(crate::Error::Value(format!("unknown tier `{other}` (valid: 1, 2, 3a, 3b)"))),
+        }
+    }
+
+    /// `1`, `2`, `3a` or `3b`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Tier::Ode => "1",
+            Tier::NoisyOde => "2",
+            Tier::Adam => "3a",
+            Tier::Hybrid => "3b",
+        }
+    }
+
+    /// The shipped library of this tier: `adam` for 3a, `hybrid` otherwise (tiers 1 and 2 take its
+    /// regimes).
+    pub fn default_library(self) -> &'static str {
+        match self {
+            Tier::Adam => "adam",
+            _ => "hybrid",
+        }
+    }
+
+    /// Whether the tier's measurements are noisy by default.
+    pub fn noisy(self) -> bool {
+        self == Tier::NoisyOde
+    }
+}
+
+/// A library of specialists ready for the ensemble OCP and the Governor.
+pub struct SpecialistSet {
+    pub tier: Tier,
+    /// The library it was made from, as given.
+    pub library: String,
+    pub regimes: Vec<Regime>,
+    pub specialists: Vec<Box<dyn Specialist + Send + Sync>>,
+}
+
+impl SpecialistSet {
+    /// The specialists as trait objects (the form [`crate::ocp::Ocp::ensemble`] takes).
+    pub fn refs(&self) -> Vec<&dyn Specialist> {
+        self.specialists.iter().map(|s| s.as_ref() as &dyn Specialist).collect()
+    }
+
+    /// Index of the specialist whose regime is `r`, if any.
+    pub fn position(&self, r: &Regime) -> Option<usize> {
+        self.regimes.iter().position(|q| q == r)
+    }
+}
+
+/// Smallest library an ensemble is made of.
+pub const MIN_SPECIALISTS: usize = 2;
+
+/// Loads the library in `dir` for `car` and makes the specialists of `tier` from it. Errors name
+/// the folder: missing, not a library, trained for another car, fewer than [`MIN_SPECIALISTS`]
+/// specialists, or of the wrong protocol for the tier (an Adam library for 3b, and vice versa).
+pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSet, crate::Error> {
+    if !dir.is_dir() {
+        return Err(crate::Error::invalid(dir, "library folder not found (it should hold library.json)"));
+    }
+    let (lib, mlps): (LibraryManifest, _) = load_library(dir)?;
+    let path = dir.join("library.json");
+    // the orca-dd car shares the orca library's regimes only if trained for it
+    if lib.car != car.name {
+        return Err(crate::Error::invalid(
+            &path,
+            format!("library trained for car `{}`, not `{}`", lib.car, car.name),
+        ));
+    }
+    if lib.specialists.len() < MIN_SPECIALISTS {
+        return Err(crate::Error::invalid(
+            &path,
+            format!("{} specialist(s): an ensemble needs at least {MIN_SPECIALISTS}", lib.specialists.len()),
+        ));
+    }
+    let wanted = match tier {
+        Tier::Adam => Some(Protocol::Adam),
+        Tier::Hybrid => Some(Protocol::Hybrid),
+        _ => None,
+    };
+    if let Some(p) = wanted {
+        if lib.protocol != p {
+            return Err(crate::Error::invalid(
+                &path,
+                format!(
+                    "a {:?} library cannot serve tier {} (it needs {p:?} specialists)",
+                    lib.protocol,
+                    tier.name()
+                ),
+            ));
+        }
+    }
+    let regimes: Vec<Regime> = lib.specialists.iter().map(|e| e.regime).collect();
+    let specialists: Vec<Box<dyn Specialist + Send + Sync>> = match tier {
+        Tier::Ode | Tier::NoisyOde => regimes
+            .iter()
+            .map(|r| {
+                Box::new(OdeSpecialist { car: car.clone(), regime: *r }) as Box<dyn Specialist + Send + Sync>
+            })
+            .collect(),
+        Tier::Adam | Tier::Hybrid => {
+            let kind = if tier == Tier::Adam { SpecialistKind::MlpAdam } else { SpecialistKind::MlpHybrid };
+            mlps.into_iter()
+                .map(|(m, mlp)| {
+                    Box::new(MlpSpecialist { mlp, regime: m.regime, kind })
+                        as Box<dyn Specialist + Send + Sync>
+                })
+                .collect()
+        }
+    };
+    Ok(SpecialistSet { tier, library: dir.display().to_string(), regimes, specialists })
+}
