@@ -216,7 +216,7 @@ fn solve_stats(
     model: &str,
 ) -> Result<SolveBench, String> {
     let ocp = match set {
-        Some(s) => Ocp::ensemble(car.clone(), &s.refs(), OcpSettings::default()),
+        Some(s) => spec.ensemble_ocp(car.clone(), &s.refs()),
         None => Ocp::physics(car.clone(), OcpSettings::default()),
     }
     .map_err(|e| e.to_string())?;

@@ -76,7 +76,6 @@ pub struct Args {
 
 /// Everything `simulate` checks before any work: car, track, library, settings, solver.
 pub struct Prepared {
-    pub car: CarParams,
     pub track: Track,
     pub settings: ScenarioSettings,
     pub plant: Plant,
@@ -157,7 +156,7 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
         None
     };
     let plant = Plant::new(car.clone(), set, solver).map_err(strip)?;
-    Ok(Prepared { car, track, settings: s, plant })
+    Ok(Prepared { track, settings: s, plant })
 }
 
 /// The library's message without its generic "invalid value: " prefix.

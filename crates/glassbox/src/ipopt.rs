@@ -126,7 +126,8 @@ struct Data {
     reference: Vec<[f64; 2]>,
     model: Vec<f64>,
     eval: StageEval,
-    hess: StageHessEval,
+    /// The stage Hessian's buffers (exact Hessian only).
+    hess: Option<StageHessEval>,
     /// Unpacked `x_0..x_H`, `u_0..u_{H-1}`.
     x: Vec<f64>,
     u: Vec<f64>,
@@ -304,7 +305,21 @@ impl Ipopt {
             reference: vec![[0.0; 2]; h],
             model: vec![0.0; ocp.np],
             eval: StageEval::new(ocp),
-            hess: StageHessEval::new(ocp),
+            hess: if settings.exact_hessian {
+                if ocp.hessian != crate::ocp::HessianTape::Full {
+                    return Err(crate::Error::Value(
+                        "IPOPT's exact Hessian needs the OCP's full stage Hessian (Ocp::ensemble_with_hessian)".into(),
+                    ));
+                }
+                Some(StageHessEval::new(ocp).ok_or_else(|| {
+                    crate::Error::Value(
+                        "IPOPT's exact Hessian needs the OCP's stage Hessian (Ocp::ensemble_with_hessian)"
+                            .into(),
+                    )
+                })?)
+            } else {
+                None
+            },
             x: vec![0.0; (h + 1) * NX],
             u: vec![0.0; h * NU],
             jac_rows: jr,
@@ -682,12 +697,14 @@ extern "C" fn eval_h(
     let ocp = d.ocp;
     // SAFETY: as in `Data::ocp`.
     let ocp = unsafe { &*ocp };
-    d.hess.eval(ocp, (&d.x, &d.u, &d.model), lam, NX, -1.0, h);
+    let Some(he) = d.hess.as_mut() else { return 0 };
+    he.eval(ocp, (&d.x, &d.u, &d.model), lam, NX, -1.0, h);
+    let he = &*he;
     let var = |k: usize, a: usize| if a < NX { off_x(k) + a } else { off_u(k) + a - NX };
     for k in 0..h {
         for a in 0..NX + NU {
             for b in 0..=a {
-                let val = d.hess.get(a, b, k);
+                let val = he.get(a, b, k);
                 if k == 0 && (a < NX || b < NX) {
                     continue; // x_0 is fixed
                 }

@@ -78,6 +78,26 @@ impl SolverSpec {
         SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None }
     }
 
+    /// Whether the solver uses the OCP's stage Lagrangian Hessian (IPOPT's exact Hessian; the
+    /// native solvers use it when the OCP has it, Gauss-Newton otherwise).
+    pub fn needs_hessian(&self) -> bool {
+        self.solver == "ipopt"
+    }
+
+    /// The ensemble OCP of `specialists` as this solver needs it (with the Hessian tape or not).
+    pub fn ensemble_ocp(
+        &self,
+        car: crate::vehicle::CarParams,
+        specialists: &[&dyn crate::specialist::Specialist],
+    ) -> Result<Ocp, crate::Error> {
+        let settings = crate::ocp::OcpSettings::default();
+        if self.needs_hessian() {
+            Ocp::ensemble_with_hessian(car, specialists, settings)
+        } else {
+            Ocp::ensemble(car, specialists, settings)
+        }
+    }
+
     /// Checks the names without building anything.
     pub fn validate(&self) -> Result<(), crate::Error> {
         match self.solver.as_str() {

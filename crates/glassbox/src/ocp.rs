@@ -105,6 +105,22 @@ impl ModelKind {
     }
 }
 
+/// What the stage Hessian tape holds: the curvature `d^2 (lambda' F) / d(x, u)^2` of the whole
+/// dynamics, of its kinematic rows only, or nothing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HessianTape {
+    /// Every row: the exact Lagrangian Hessian (IPOPT's exact mode needs it).
+    Full,
+    /// The kinematic rows `X, Y, psi` only (a structured Gauss-Newton: the specialists' curvature is
+    /// dropped, that of the heading kept). The positions the cost weighs depend on the heading
+    /// through `cos psi`, `sin psi`: without that curvature the SQP converges linearly (10
+    /// iterations median, 30 at the limit on a lap, against 5); with it as fast as with the full
+    /// Hessian, for a tape 100x cheaper than the full one through 8 MLPs.
+    Kinematic,
+    None,
+}
+
 /// Most specialists an ensemble OCP takes (one tape gate each).
 pub const MAX_SPECIALISTS: usize = 64;
 
@@ -124,8 +140,13 @@ pub struct Ocp {
     /// `[x, u, p] -> F` (for line searches).
     pub stage_value: Function,
     /// `[x, u, p, lambda] -> lower triangle of d^2 (lambda' F) / d(x, u)^2` (36 entries, row by
-    /// row): the dynamics' share of the exact Lagrangian Hessian.
-    pub stage_hessian: Function,
+    /// row): the dynamics' share of the exact Lagrangian Hessian. Always built for the physics
+    /// model; for an ensemble only on request ([`Ocp::ensemble_with_hessian`]): through 8 MLPs it
+    /// costs 3.4x the `F, A, B` tape per evaluation and most of the build time, and the native
+    /// solvers use the Gauss-Newton Hessian there (exact for the least-squares cost).
+    pub stage_hessian: Option<Function>,
+    /// What [`Ocp::stage_hessian`] holds.
+    pub hessian: HessianTape,
     /// Ensemble only: `z -> [Psi_0(z), ..., Psi_{N-1}(z)]` (`3 N` outputs, specialist-major), the
     /// specialists' own accelerations for the Governor (not gated: it needs every one).
     pub specialist_values: Option<Function>,
@@ -164,7 +185,8 @@ impl Ocp {
         let ts = settings.ts;
         let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (stage, stage_value, stage_hessian, mut build) = compile_stage(&g, &x, &u, &p, &next, &[])?;
+        let (stage, stage_value, stage_hessian, mut build) =
+            compile_stage(&g, &x, &u, &p, &next, &[], HessianTape::Full)?;
         build.graph_ms = graph_ms;
         Ok(Ocp {
             settings,
@@ -174,6 +196,7 @@ impl Ocp {
             stage,
             stage_value,
             stage_hessian,
+            hessian: HessianTape::Full,
             specialist_values: None,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
             build,
@@ -182,11 +205,31 @@ impl Ocp {
     }
 
     /// The ensemble OCP for `car` with the blend of `specialists` (at least 1, at most
-    /// [`MAX_SPECIALISTS`]); the parameters are their weights, in this order.
+    /// [`MAX_SPECIALISTS`]); the parameters are their weights, in this order. Its stage Hessian
+    /// holds the kinematic rows' curvature ([`HessianTape::Kinematic`]).
     pub fn ensemble(
         car: CarParams,
         specialists: &[&dyn Specialist],
         settings: OcpSettings,
+    ) -> Result<Self, crate::Error> {
+        Self::ensemble_with(car, specialists, settings, HessianTape::Kinematic)
+    }
+
+    /// [`Ocp::ensemble`] with the full stage Lagrangian Hessian (IPOPT's exact Hessian).
+    pub fn ensemble_with_hessian(
+        car: CarParams,
+        specialists: &[&dyn Specialist],
+        settings: OcpSettings,
+    ) -> Result<Self, crate::Error> {
+        Self::ensemble_with(car, specialists, settings, HessianTape::Full)
+    }
+
+    /// The ensemble OCP with the given stage Hessian tape.
+    pub fn ensemble_with(
+        car: CarParams,
+        specialists: &[&dyn Specialist],
+        settings: OcpSettings,
+        hessian: HessianTape,
     ) -> Result<Self, crate::Error> {
         settings.validate()?;
         let n = specialists.len();
@@ -218,7 +261,8 @@ impl Ocp {
         let ts = settings.ts;
         let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (stage, stage_value, stage_hessian, mut build) = compile_stage(&g, &x, &u, &w, &next, &gates)?;
+        let (stage, stage_value, stage_hessian, mut build) =
+            compile_stage(&g, &x, &u, &w, &next, &gates, hessian)?;
         build.graph_ms = graph_ms;
         let tc = Instant::now();
         let values = Function::compile("specialist_values", &g, &z, &psi_all)
@@ -233,6 +277,7 @@ impl Ocp {
             stage,
             stage_value,
             stage_hessian,
+            hessian,
             specialist_values: Some(values),
             build_ms: start.elapsed().as_secs_f64() * 1e3,
             build,
@@ -271,8 +316,8 @@ impl Ocp {
 /// Number of entries of the stage Hessian's lower triangle.
 pub const STAGE_HESS: usize = (NX + NU) * (NX + NU + 1) / 2;
 
-/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian,
-/// every tape with the `gates`; returns their derivative and compile times.
+/// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian
+/// of the rows `hessian` says, every tape with the `gates`; returns their derivative and compile times.
 pub(crate) fn compile_stage(
     g: &Graph,
     x: &[Sx],
@@ -280,7 +325,8 @@ pub(crate) fn compile_stage(
     p: &[Sx],
     next: &[Sx],
     gates: &[Gate],
-) -> Result<(Function, Function, Function, BuildTimes), crate::Error> {
+    hessian: HessianTape,
+) -> Result<(Function, Function, Option<Function>, BuildTimes), crate::Error> {
     let mut times = BuildTimes::default();
     let t0 = Instant::now();
     let mut xu = x.to_vec();
@@ -299,22 +345,30 @@ pub(crate) fn compile_stage(
     }
     let mut inputs = xu.clone();
     inputs.extend_from_slice(p);
-    let lam = g.symbols("lambda", NX);
-    let hess = g.lagrangian_hessian(Sx::ZERO, Sx::ZERO, next, &lam, &xu);
     let mut lower = Vec::with_capacity(STAGE_HESS);
-    for i in 0..NX + NU {
-        for j in 0..=i {
-            lower.push(hess.get(i, j));
-        }
-    }
     let mut hin = inputs.clone();
-    hin.extend_from_slice(&lam);
+    if hessian != HessianTape::None {
+        let lam = g.symbols("lambda", NX);
+        // the kinematic rows X, Y, psi only: the tape's multipliers of the others are unused
+        let rows = if hessian == HessianTape::Full { NX } else { 3 };
+        let hess = g.lagrangian_hessian(Sx::ZERO, Sx::ZERO, &next[..rows], &lam[..rows], &xu);
+        for i in 0..NX + NU {
+            for j in 0..=i {
+                lower.push(hess.get(i, j));
+            }
+        }
+        hin.extend_from_slice(&lam);
+    }
     times.derivatives_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     let err = |e: sx::SxError| crate::Error::Value(format!("compiling the stage function: {e}"));
     let stage = Function::compile_gated("stage", g, &inputs, &outs, gates).map_err(err)?;
     let value = Function::compile_gated("stage_value", g, &inputs, next, gates).map_err(err)?;
-    let hessian = Function::compile_gated("stage_hessian", g, &hin, &lower, gates).map_err(err)?;
+    let hessian = if hessian != HessianTape::None {
+        Some(Function::compile_gated("stage_hessian", g, &hin, &lower, gates).map_err(err)?)
+    } else {
+        None
+    };
     times.compile_ms = t1.elapsed().as_secs_f64() * 1e3;
     Ok((stage, value, hessian, times))
 }
@@ -326,6 +380,10 @@ pub struct StageEval {
     pub values: Vec<f64>,
     ws: Workspace,
     ws_value: Workspace,
+    /// One stage's inputs and `F`, and the scalar workspace of `stage_value` ([`StageEval::value_one`]).
+    in_one: Vec<f64>,
+    out_one: [f64; NX],
+    ws_one: Workspace,
 }
 
 impl StageEval {
@@ -336,7 +394,21 @@ impl StageEval {
             values: vec![0.0; NX * LANES],
             ws: ocp.stage.lane_workspace(),
             ws_value: ocp.stage_value.lane_workspace(),
+            in_one: vec![0.0; ocp.stage_value.n_inputs()],
+            out_one: [0.0; NX],
+            ws_one: ocp.stage_value.workspace(),
         }
+    }
+
+    /// `F(x, u; p)` of one stage (a scalar evaluation: a warm start's last stage, a rollout).
+    pub fn value_one(&mut self, ocp: &Ocp, x: &[f64], u: &[f64], p: &[f64]) -> [f64; NX] {
+        self.in_one[..NX].copy_from_slice(&x[..NX]);
+        self.in_one[NX..NX + NU].copy_from_slice(&u[..NU]);
+        self.in_one[NX + NU..].copy_from_slice(p);
+        ocp.stage_value
+            .eval(&self.in_one, &mut self.out_one, &mut self.ws_one)
+            .expect("buffers sized by new()");
+        self.out_one
     }
 
     /// Loads stage `k`'s `(x_k, u_k)` and the parameters into lane `k`; unused lanes repeat the last
@@ -390,12 +462,14 @@ pub struct StageHessEval {
 }
 
 impl StageHessEval {
-    pub fn new(ocp: &Ocp) -> Self {
-        StageHessEval {
-            inputs: vec![0.0; ocp.stage_hessian.n_inputs() * LANES],
+    /// Buffers for `ocp`'s stage Hessian; `None` when the OCP was built without it.
+    pub fn new(ocp: &Ocp) -> Option<Self> {
+        let f = ocp.stage_hessian.as_ref()?;
+        Some(StageHessEval {
+            inputs: vec![0.0; f.n_inputs() * LANES],
             outputs: vec![0.0; STAGE_HESS * LANES],
-            ws: ocp.stage_hessian.lane_workspace(),
-        }
+            ws: f.lane_workspace(),
+        })
     }
 
     /// Evaluates at stage `k`'s `(x_k, u_k)` with multiplier `lambda_k = sign * lam[k * stride..][..NX]`
@@ -423,7 +497,8 @@ impl StageHessEval {
                 self.inputs[(NX + NU + i) * LANES + l] = *v;
             }
         }
-        ocp.stage_hessian.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by new()");
+        let f = ocp.stage_hessian.as_ref().expect("new() checked that the OCP has its Hessian");
+        f.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by new()");
     }
 
     /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.

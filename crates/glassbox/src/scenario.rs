@@ -221,7 +221,7 @@ impl Plant {
         solver.validate()?;
         let physics = Ocp::physics(car.clone(), OcpSettings::default())?;
         let ensemble = match &set {
-            Some(s) => Some(Ocp::ensemble(car.clone(), &s.refs(), OcpSettings::default())?),
+            Some(s) => Some(solver.ensemble_ocp(car.clone(), &s.refs())?),
             None => None,
         };
         let governor =

@@ -205,7 +205,8 @@ pub struct Sqp<Q: QpSolver> {
     sol: QpSolution,
     qp_solver: Q,
     eval: StageEval,
-    hess: StageHessEval,
+    /// The stage Hessian's buffers (exact-Hessian mode only).
+    hess: Option<StageHessEval>,
     /// The dynamics' curvature goes into the QPs.
     exact: bool,
     /// Multiplier estimates of the dynamics `x_{k+1} = F_k`, `H x NX`, and whether they are set.
@@ -236,9 +237,15 @@ impl<Q: QpSolver> Sqp<Q> {
     /// A solver for `ocp` with the QP backend `qp_solver`.
     pub fn new(ocp: &Ocp, settings: SqpSettings, qp_solver: Q) -> Result<Self, crate::Error> {
         settings.validate()?;
+        let has_tape = ocp.stage_hessian.is_some();
         let exact = match settings.hessian {
-            HessianKind::Auto => qp_solver.accepts_indefinite_hessian(),
+            HessianKind::Auto => qp_solver.accepts_indefinite_hessian() && has_tape,
             HessianKind::GaussNewton => false,
+            HessianKind::Exact if !has_tape => {
+                return Err(crate::Error::Value(
+                    "sqp.hessian = exact needs the OCP's stage Hessian (Ocp::ensemble_with_hessian)".into(),
+                ))
+            }
             HessianKind::Exact if qp_solver.accepts_indefinite_hessian() => true,
             HessianKind::Exact => {
                 return Err(crate::Error::Value(format!(
@@ -274,7 +281,7 @@ impl<Q: QpSolver> Sqp<Q> {
             qp,
             qp_solver,
             eval: StageEval::new(ocp),
-            hess: StageHessEval::new(ocp),
+            hess: if exact { StageHessEval::new(ocp) } else { None },
             exact,
             lam: vec![0.0; h * NX],
             have_lam: false,
@@ -348,11 +355,8 @@ impl<Q: QpSolver> Sqp<Q> {
         self.u[(h - 1) * NU..].copy_from_slice(&ul);
         self.lam.copy_within(NX.., 0);
         // propagate the last state: F(x_{H-1}, u_{H-1})
-        self.eval.load(&self.x, &self.u, model, h);
-        self.eval.eval_value(ocp);
-        for i in 0..NX {
-            self.x[h * NX + i] = self.eval.value(i, h - 1);
-        }
+        let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
+        self.x[h * NX..].copy_from_slice(&last);
     }
 
     /// Rollout of the model from `x0` with constant input `u`.
@@ -362,13 +366,10 @@ impl<Q: QpSolver> Sqp<Q> {
         for k in 0..h {
             self.u[k * NU..(k + 1) * NU].copy_from_slice(u);
         }
-        // one stage at a time through the lanes (H small): stage k's input is x_k
+        // one stage at a time (stage k's input is x_k), scalar evaluations
         for k in 0..h {
-            self.eval.load(&self.x, &self.u, model, h);
-            self.eval.eval_value(ocp);
-            for i in 0..NX {
-                self.x[(k + 1) * NX + i] = self.eval.value(i, k);
-            }
+            let next = self.eval.value_one(ocp, &self.x[k * NX..], &self.u[k * NU..], model);
+            self.x[(k + 1) * NX..(k + 2) * NX].copy_from_slice(&next);
         }
     }
 
@@ -411,7 +412,9 @@ impl<Q: QpSolver> Sqp<Q> {
             let curvature = self.exact && self.have_lam;
             if curvature {
                 let te = Instant::now();
-                self.hess.eval(ocp, (&self.x, &self.u, p.model), &self.lam, NX, 1.0, h);
+                if let Some(he) = &mut self.hess {
+                    he.eval(ocp, (&self.x, &self.u, p.model), &self.lam, NX, 1.0, h);
+                }
                 t.eval_s += te.elapsed().as_secs_f64();
                 self.add_curvature(h);
             }
@@ -568,7 +571,7 @@ impl<Q: QpSolver> Sqp<Q> {
     /// variables, so `1/2 (z - zbar)' H (z - zbar)` adds `-H zbar` to the gradient.
     fn add_curvature(&mut self, h: usize) {
         self.qp.hessian_psd = false;
-        let e = &self.hess;
+        let Some(e) = &self.hess else { return };
         for k in 0..h {
             let xk = &self.x[k * NX..(k + 1) * NX];
             let uk = &self.u[k * NU..(k + 1) * NU];
