@@ -1,0 +1,113 @@
+//! `glassbox simulate` end to end: the JSON a run reports, and bad input (a clear error naming the
+//! thing, a non-zero exit, no panic).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn glassbox(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_glassbox")).args(args).output().expect("the CLI runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("glassbox_simulate_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn a_short_adaptive_run_reports_its_summary() {
+    let out = tmp("run");
+    let (ok, stdout, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "1",
+        "--scenario",
+        "wet",
+        "--duration",
+        "3",
+        "--shift-at",
+        "1.5",
+        "--solver",
+        "rti",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON on stdout");
+    for key in ["pre_shift", "post_shift"] {
+        for m in ["vx", "vy", "position"] {
+            assert!(v[key]["rmse"][m].as_f64().is_some_and(f64::is_finite), "{key}.rmse.{m}: {}", v[key]);
+        }
+    }
+    for key in ["off_track_steps", "max_abs_cross_track_m", "out_of_box_fraction", "failures", "fallbacks"] {
+        assert!(v[key].is_number(), "{key}");
+    }
+    assert_eq!(v["weights_final"].as_array().map(Vec::len), Some(8));
+    let w: f64 = v["weights_final"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).sum();
+    assert!((w - 1.0).abs() < 1e-9, "weights sum to {w}");
+    assert!(v["adaptation_time_s"].is_null() || v["adaptation_time_s"].is_number());
+    for k in ["median", "p95", "max"] {
+        assert!(v["solve_ms"][k].is_number());
+    }
+    let csv = std::fs::read_to_string(out.join("samples.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 151, "header + 150 samples");
+    assert!(csv.lines().next().unwrap().ends_with(",w7"));
+    let svg = std::fs::read_to_string(out.join("report.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("X [m]") && svg.contains("regime shift"));
+    let _ = std::fs::remove_dir_all(out);
+}
+
+/// Each bad input: non-zero exit, no panic, and the message names the offending thing.
+#[test]
+fn bad_input_is_refused_with_a_clear_error() {
+    let one = tmp("one_specialist");
+    std::fs::create_dir_all(&one).unwrap();
+    let src = models().join("orca/hybrid");
+    copy_dir(&src.join("specialist_0"), &one.join("specialist_0"));
+    let mut lib: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(src.join("library.json")).unwrap()).unwrap();
+    lib["specialists"].as_array_mut().unwrap().truncate(1);
+    std::fs::write(one.join("library.json"), lib.to_string()).unwrap();
+    let f1 = models().join("f1tenth/hybrid");
+    let out = tmp("bad_out");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["--library".into(), f1.display().to_string()], "trained for car `f1tenth`, not `orca`"),
+        (vec!["--library".into(), one.display().to_string()], "at least 2"),
+        (vec!["--library".into(), "/nonexistent/library".into()], "/nonexistent/library"),
+        (vec!["--tier".into(), "4".into()], "unknown tier `4`"),
+        (vec!["--scenario".into(), "snow".into()], "unknown scenario `snow`"),
+        (vec!["--controller".into(), "magic".into()], "unknown controller `magic`"),
+        (vec!["--duration".into(), "10".into(), "--shift-at".into(), "100".into()], "--shift-at = 100"),
+        (vec!["--shift-at=-1".into()], "--shift-at = -1"),
+        (vec!["--tier".into(), "3a".into(), "--library".into(), src.display().to_string()], "tier 3a"),
+    ];
+    for (extra, want) in cases {
+        let mut args = vec!["simulate".to_string(), "--out".into(), out.display().to_string()];
+        args.extend(extra.iter().cloned());
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (ok, _, err) = glassbox(&a);
+        assert!(!ok, "{extra:?} was accepted");
+        assert!(!err.contains("panicked"), "{extra:?} panicked: {err}");
+        assert!(err.contains(want), "{extra:?}: expected `{want}` in: {err}");
+    }
+    let _ = std::fs::remove_dir_all(one);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
