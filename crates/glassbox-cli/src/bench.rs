@@ -202,6 +202,20 @@ fn bench_solve(
     out["library"] = serde_json::json!(set.library);
     out["weights"] = serde_json::json!("uniform (every specialist evaluated)");
     out["physics"] = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+    // the ensemble's tapes at the first recorded state (the plan a rollout from it would give)
+    let ocp = spec.ensemble_ocp(car.clone(), &set.refs()).map_err(|e| e.to_string())?;
+    let full = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default())
+        .map_err(|e| e.to_string())?;
+    let h = ocp.horizon();
+    let x: Vec<f64> = (0..=h).flat_map(|k| record[k.min(record.len() - 1)].x).collect();
+    let u: Vec<f64> = (0..h).flat_map(|k| record[k.min(record.len() - 1)].u).collect();
+    let w = vec![1.0 / ocp.np as f64; ocp.np];
+    let mut tapes = glassbox::bench::tape_timings(&ocp, &x, &u, &w, 300);
+    if let Some(t) = glassbox::bench::tape_timings(&full, &x, &u, &w, 100).pop() {
+        tapes.push(glassbox::bench::TapeTiming { name: "stage_hessian (full)".into(), ..t });
+    }
+    out["tapes"] = serde_json::to_value(&tapes).map_err(|e| e.to_string())?;
+    out["full_hessian_build_ms"] = serde_json::json!(full.build_ms);
     print_json(&out)
 }
 

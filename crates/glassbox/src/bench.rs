@@ -646,3 +646,34 @@ pub fn parity(
         per_state,
     }
 }
+
+/// One compiled tape of an OCP: its size and the time of one 16-lane call.
+#[derive(Clone, Debug, Serialize)]
+pub struct TapeTiming {
+    pub name: String,
+    pub instructions: usize,
+    pub registers: usize,
+    pub lane_call: Timing,
+}
+
+/// Times each stage tape of `ocp` (`F, A, B`; `F`; the stage Hessian if built) over 15 stages
+/// at `x`, `u` (`(H + 1) NX` and `H NU` values) with model parameters `p`.
+pub fn tape_timings(ocp: &crate::ocp::Ocp, x: &[f64], u: &[f64], p: &[f64], runs: usize) -> Vec<TapeTiming> {
+    use crate::ocp::{StageEval, StageHessEval};
+    let h = ocp.horizon();
+    let mut ev = StageEval::new(ocp);
+    ev.load(x, u, p, h);
+    let stat = |f: &Function| (f.name().to_string(), f.stats().instructions, f.stats().registers);
+    let mut out = Vec::new();
+    let (name, instructions, registers) = stat(&ocp.stage);
+    out.push(TapeTiming { name, instructions, registers, lane_call: time(runs, || ev.eval(ocp)) });
+    let (name, instructions, registers) = stat(&ocp.stage_value);
+    out.push(TapeTiming { name, instructions, registers, lane_call: time(runs, || ev.eval_value(ocp)) });
+    if let (Some(f), Some(mut he)) = (&ocp.stage_hessian, StageHessEval::new(ocp)) {
+        let lam = vec![0.1; h * crate::vehicle::NX];
+        let (name, instructions, registers) = stat(f);
+        let lane_call = time(runs, || he.eval(ocp, (x, u, p), &lam, crate::vehicle::NX, 1.0, h));
+        out.push(TapeTiming { name, instructions, registers, lane_call });
+    }
+    out
+}

@@ -459,8 +459,8 @@ fn summarize(
         rmse: rmse(w, v_ref),
     };
     let half_width = track.width().map(|w| 0.5 * w);
-    let off_track_steps =
-        half_width.map_or(0, |h| samples.iter().filter(|s| !(s.cross_track.abs() <= h)).count());
+    let off_track_steps = half_width
+        .map_or(0, |h| samples.iter().filter(|s| s.cross_track.is_nan() || s.cross_track.abs() > h).count());
     let max_abs = samples.iter().map(|s| s.cross_track.abs()).fold(0.0, f64::max);
     let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
     let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
