@@ -7,6 +7,7 @@ mod library;
 mod progress;
 mod report;
 mod simulate;
+mod study;
 mod track;
 mod train;
 mod validate;
@@ -18,6 +19,9 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(name = "glassbox", version, about, propagate_version = true)]
 struct Cli {
+    /// No progress bars (they are drawn only when stderr is a terminal anyway).
+    #[arg(long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -44,6 +48,9 @@ enum Command {
     /// Benchmarks that print JSON.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Phase II: the closed-loop plasticity study (adaptive vs frozen over tiers, scenarios and
+    /// seeds), resumable and shardable; `study report DIR`, `study merge --out DIR SHARD...`.
+    Study(study::Args),
 }
 
 /// The error of a command: a message for the user (already naming the file, field or value).
@@ -51,7 +58,9 @@ pub type CmdResult = Result<(), String>;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    progress::set_quiet(cli.quiet);
     let result = match cli.command {
+        Command::Study(a) => study::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Validate(a) => validate::run(a),
         Command::Simulate(a) => simulate::run(a),

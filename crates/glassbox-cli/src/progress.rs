@@ -1,43 +1,52 @@
-//! A one-line progress bar on stderr (redrawn at every 5% and at most twice a second between).
+//! Progress bars on stderr (`indicatif`): drawn only when stderr is a terminal, so redirected
+//! output holds no `\r` frames; `--quiet` hides them everywhere.
 
-use std::cell::Cell;
-use std::io::Write;
-use std::time::Instant;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::sync::atomic::{AtomicBool, Ordering};
 
-pub struct Bar {
-    label: String,
-    total: usize,
-    last_pct: Cell<usize>,
-    last_draw: Cell<Option<Instant>>,
+static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// Hides every progress bar from now on (`--quiet`).
+pub fn set_quiet(quiet: bool) {
+    QUIET.store(quiet, Ordering::Relaxed);
 }
+
+/// A progress bar with a label, a count and an ETA.
+pub struct Bar(ProgressBar);
 
 impl Bar {
     pub fn new(label: &str, total: usize) -> Self {
-        Bar {
-            label: label.into(),
-            total: total.max(1),
-            last_pct: Cell::new(usize::MAX),
-            last_draw: Cell::new(None),
-        }
+        let target = if QUIET.load(Ordering::Relaxed) {
+            ProgressDrawTarget::hidden()
+        } else {
+            ProgressDrawTarget::stderr()
+        };
+        let pb = ProgressBar::with_draw_target(Some(total as u64), target);
+        pb.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:24}] {percent:>3}% {msg} (ETA {eta})")
+                .expect("a valid template")
+                .progress_chars("#> "),
+        );
+        pb.set_prefix(label.to_string());
+        Bar(pb)
     }
 
     /// Shows `done` of the total, with `detail` after the bar.
     pub fn set_with(&self, done: usize, detail: &str) {
-        let pct = 100 * done.min(self.total) / self.total;
-        let stale = self.last_draw.get().is_none_or(|t| t.elapsed().as_secs_f64() >= 0.5);
-        if (pct != self.last_pct.get() && pct.is_multiple_of(5)) || stale {
-            self.last_pct.set(pct);
-            self.last_draw.set(Some(Instant::now()));
-            eprint!("\r{} [{:<20}] {pct:>3}% {detail}   ", self.label, "#".repeat(pct / 5));
-            let _ = std::io::stderr().flush();
-        }
+        self.0.set_position(done as u64);
+        self.0.set_message(detail.to_string());
     }
 
     pub fn set(&self, done: usize) {
-        self.set_with(done, "");
+        self.0.set_position(done as u64);
+    }
+
+    /// One more done.
+    pub fn inc(&self) {
+        self.0.inc(1);
     }
 
     pub fn finish(&self) {
-        eprintln!();
+        self.0.finish_and_clear();
     }
 }

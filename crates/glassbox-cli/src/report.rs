@@ -280,3 +280,207 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
     root.present().map_err(e)?;
     Ok(())
 }
+
+/// Escapes text for HTML.
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+/// Bar chart: post-shift position RMSE per tier, frozen and adaptive side by side, with the 95%
+/// intervals as whiskers, one panel per scenario.
+fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let rows: Vec<&glassbox::study::Row> = table.rows.iter().filter(|r| r.metric == "position").collect();
+    let mut scenarios: Vec<glassbox::scenario::Scenario> = rows.iter().map(|r| r.scenario).collect();
+    scenarios.dedup();
+    let tiers = &table.settings.tiers;
+    let mut svg = String::new();
+    {
+        let w = 420 * scenarios.len().max(1) as u32;
+        let root = SVGBackend::with_string(&mut svg, (w, 360)).into_drawing_area();
+        root.fill(&WHITE).map_err(e)?;
+        let panels = root.split_evenly((1, scenarios.len().max(1)));
+        for (area, sc) in panels.iter().zip(&scenarios) {
+            let here: Vec<&&glassbox::study::Row> = rows.iter().filter(|r| r.scenario == *sc).collect();
+            let top = here
+                .iter()
+                .flat_map(|r| {
+                    [r.post_frozen.ci95[1], r.post_adaptive.ci95[1], r.post_frozen.mean, r.post_adaptive.mean]
+                })
+                .filter(|v| v.is_finite())
+                .fold(1e-3, f64::max)
+                * 1.15;
+            let n = tiers.len() as f64;
+            let labels: Vec<String> = tiers.iter().map(|t| format!("tier {}", t.name())).collect();
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{}: post-shift position RMSE", sc.name()), ("sans-serif", 15))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(55)
+                .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_labels(tiers.len())
+                .x_label_formatter(&|x| {
+                    let i = x.round();
+                    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                        labels[i as usize].clone()
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_desc("RMSE [m]")
+                .draw()
+                .map_err(e)?;
+            for (k, (name, colour)) in
+                [("frozen (B)", RUN_COLOURS[1]), ("adaptive (A)", RUN_COLOURS[0])].iter().enumerate()
+            {
+                let off = if k == 0 { -0.2 } else { 0.2 };
+                let bars: Vec<(f64, glassbox::study::Estimate)> = here
+                    .iter()
+                    .filter_map(|r| {
+                        let i = tiers.iter().position(|t| *t == r.tier)? as f64;
+                        Some((i + off, if k == 0 { r.post_frozen } else { r.post_adaptive }))
+                    })
+                    .collect();
+                let c = *colour;
+                chart
+                    .draw_series(
+                        bars.iter().map(|(x, est)| {
+                            Rectangle::new([(x - 0.17, 0.0), (x + 0.17, est.mean)], c.filled())
+                        }),
+                    )
+                    .map_err(e)?
+                    .label(*name)
+                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], c.filled()));
+                chart
+                    .draw_series(bars.iter().map(|(x, est)| {
+                        PathElement::new(vec![(*x, est.ci95[0]), (*x, est.ci95[1])], BLACK.stroke_width(2))
+                    }))
+                    .map_err(e)?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 12))
+                .draw()
+                .map_err(e)?;
+        }
+        root.present().map_err(e)?;
+    }
+    Ok(svg)
+}
+
+/// The study report: one self-contained XHTML page (inline SVG, no network): the table, the bar
+/// chart, and for the first seed of every tier x scenario the adaptive and frozen runs' figure.
+pub fn study_html(
+    table: &glassbox::study::Table,
+    records: &[glassbox::study::RunRecord],
+    track: Option<&Track>,
+) -> String {
+    use glassbox::scenario::ControllerKind;
+    use std::fmt::Write;
+    let st = &table.settings;
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        "<!DOCTYPE html>\n<html xmlns=\"http://www.w3.org/1999/xhtml\" lang=\"en\">\n<head>\n<meta charset=\"utf-8\"/>\n<title>glassbox study: {}</title>\n<style>body {{ font-family: sans-serif; margin: 2em; }} table {{ border-collapse: collapse; }} td, th {{ border: 1px solid #bbb; padding: 3px 8px; text-align: right; }} th {{ background: #eee; }} figure {{ margin: 1em 0; }}</style>\n</head>\n<body>\n",
+        esc(&st.track)
+    );
+    let _ = writeln!(
+        h,
+        "<h1>Phase II: closed-loop plasticity</h1>\n<p>Car {}, track {}, tiers {}, scenarios {}, {} seed(s) where the configuration is random, solver {}, v_ref {} m/s, shift at {} s of {} s; {} runs.</p>",
+        esc(&st.car),
+        esc(&st.track),
+        st.tiers.iter().map(|t| t.name()).collect::<Vec<_>>().join(", "),
+        st.scenarios.iter().map(|s| s.name()).collect::<Vec<_>>().join(", "),
+        st.seeds,
+        esc(&st.solver),
+        st.v_ref,
+        st.shift_at,
+        st.duration,
+        table.runs
+    );
+    let _ = writeln!(h, "<h2>Table</h2>\n<p>Post-shift RMSE: B frozen, A adaptive, (no shift) from the nominal scenario, 95% bootstrap intervals in brackets; mitigation standardised to the Tier 1 pre-shift value; Wilcoxon signed-rank p-value of the paired differences.</p>");
+    let _ = writeln!(h, "<table>\n<tr><th>scenario</th><th>tier</th><th>metric</th><th>Post B</th><th>Post A</th><th>Mitigation %</th><th>p</th></tr>");
+    for r in &table.rows {
+        let f = |e: &glassbox::study::Estimate, ns: &Option<glassbox::study::Estimate>| {
+            let mut s = if e.ci95[0] == e.ci95[1] {
+                format!("{:.4}", e.mean)
+            } else {
+                format!("{:.4} [{:.4}, {:.4}]", e.mean, e.ci95[0], e.ci95[1])
+            };
+            if let Some(n) = ns {
+                let _ = write!(s, " ({:.4})", n.mean);
+            }
+            s
+        };
+        let _ = writeln!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:+.1}</td><td>{}</td></tr>",
+            r.scenario.name(),
+            r.tier.name(),
+            r.metric,
+            f(&r.post_frozen, &r.noshift_frozen),
+            f(&r.post_adaptive, &r.noshift_adaptive),
+            r.mitigation_pct,
+            r.p_value.map_or("deterministic".into(), |p| format!("{p:.2e}"))
+        );
+    }
+    let _ = writeln!(h, "</table>");
+    if !table.references.is_empty() {
+        let _ = writeln!(h, "<h2>References</h2>\n<table>\n<tr><th>scenario</th><th>controller</th><th>vx</th><th>vy</th><th>position</th><th>off-track steps</th></tr>");
+        for r in &table.references {
+            let _ = writeln!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td></tr>",
+                r.scenario.name(),
+                r.controller.name(),
+                r.post[0],
+                r.post[1],
+                r.post[2],
+                r.off_track_steps
+            );
+        }
+        let _ = writeln!(h, "</table>");
+    }
+    let _ = writeln!(h, "<h2>Post-shift position RMSE</h2>\n<figure>");
+    match bar_chart(table) {
+        Ok(svg) => h.push_str(&svg),
+        Err(e) => {
+            let _ = write!(h, "<p>chart failed: {}</p>", esc(&e));
+        }
+    }
+    let _ = writeln!(h, "</figure>");
+    if let Some(track) = track {
+        let _ = writeln!(h, "<h2>Runs (first seed)</h2>");
+        for &sc in &st.scenarios {
+            for &tier in &st.tiers {
+                let find = |c| {
+                    records.iter().find(|r| {
+                        r.key.tier == Some(tier)
+                            && r.key.scenario == sc
+                            && r.key.controller == c
+                            && r.trace.is_some()
+                    })
+                };
+                let (Some(a), Some(f)) = (find(ControllerKind::Adaptive), find(ControllerKind::Frozen))
+                else {
+                    continue;
+                };
+                let (Some(ra), Some(rf)) = (a.as_run(), f.as_run()) else { continue };
+                let title =
+                    format!("{}, tier {}, seed {}: adaptive vs frozen", sc.name(), tier.name(), a.key.seed);
+                let _ = writeln!(h, "<h3>{}</h3>\n<figure>", esc(&title));
+                h.push_str(&run_figure(track, &[("adaptive", &ra), ("frozen", &rf)], &title));
+                let _ = writeln!(h, "</figure>");
+            }
+        }
+    }
+    h.push_str("</body>\n</html>\n");
+    h
+}

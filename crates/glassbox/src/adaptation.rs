@@ -16,7 +16,7 @@ use serde::Serialize;
 use sx::{Function, Workspace};
 
 /// What the Governor did with a sample.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GovernorStatus {
     /// The weights were re-estimated from the new transition.

@@ -18,6 +18,7 @@
 //! * [`governor`]: the Governor, blend weights on the simplex from recent transitions;
 //! * [`adaptation`]: the Governor in the loop, its weights injected into the ensemble OCP;
 //! * [`scenario`]: the adaptive closed loop as an experiment (scenario, tier, controller);
+//! * [`study`]: Phase II, the closed-loop plasticity study: plan, runs, statistics, the table;
 //! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
 //! * [`rng`]: a small deterministic random number generator;
@@ -42,6 +43,7 @@ pub mod sim;
 mod simd;
 pub mod specialist;
 pub mod sqp;
+pub mod study;
 pub mod svg;
 pub mod track;
 pub mod vehicle;

@@ -30,7 +30,7 @@ use crate::vehicle::{CarParams, Integrator, Regime};
 use serde::Serialize;
 
 /// Which controller drives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ControllerKind {
     Adaptive,
@@ -68,7 +68,7 @@ impl ControllerKind {
 }
 
 /// The plant's regime shift.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Scenario {
     Wet,

@@ -20,14 +20,17 @@ use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
 use serde::Serialize;
 
 /// One logged sample (true state; the measurement may differ when it is noisy).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Sample {
+    #[serde(deserialize_with = "f64_or_nan")]
     pub t: f64,
     pub x: [f64; NX],
     pub u: [f64; NU],
     pub reference: [f64; 2],
     /// Cross-track error of the true position, m (positive to the left).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub cross_track: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub solve_ms: f64,
     pub iterations: usize,
     pub status: crate::sqp::SolveStatus,
@@ -35,6 +38,7 @@ pub struct Sample {
     pub governor: GovernorStatus,
     /// One-step prediction error of the controller's model, normalised (see [`prediction_error`]);
     /// NaN at the first sample.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub prediction_error: f64,
     /// The plant runs at the regime after the shift.
     pub shifted: bool,
@@ -43,28 +47,33 @@ pub struct Sample {
 }
 
 /// RMSE of `vx - v_ref`, `vy` and the cross-track position error over a window.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct Rmse {
     /// Of `vx - v_ref`, m/s.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub vx: f64,
     /// Of `vy`, m/s.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub vy: f64,
     /// Of the cross-track error, m.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub position: f64,
 }
 
 /// The metrics of one window (before or after the shift).
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct Window {
     /// Start and end time, s.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub from_s: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub to_s: f64,
     pub samples: usize,
     pub rmse: Rmse,
 }
 
 /// How a run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// The car stayed on the track for the whole run.
@@ -76,12 +85,14 @@ pub enum Verdict {
 }
 
 /// Summary statistics of a run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
     pub verdict: Verdict,
     pub steps: usize,
     /// Arc length driven along the centre line, m.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub progress_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub laps: f64,
     /// Solves whose status is not `solved`.
     pub failures: usize,
@@ -96,15 +107,19 @@ pub struct Summary {
     pub shift_at_s: Option<f64>,
     /// Samples with |cross-track| beyond the track's half-width (0 when the width is unknown).
     pub off_track_steps: usize,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub max_abs_cross_track_m: f64,
     /// Share of samples whose `z` lies outside the specialists' training box.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub out_of_box_fraction: f64,
     /// Seconds after the shift from which the model's one-step prediction error (RMS over the
     /// Governor's window) stays within twice its pre-shift level (at least [`ADAPT_FLOOR`]);
     /// `null` if it never does.
     pub adaptation_time_s: Option<f64>,
     /// Mean normalised one-step prediction error before and after the shift.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub prediction_error_pre: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub prediction_error_post: f64,
     /// Blend weights at the last sample before the shift and at the end (ensemble only).
     pub weights_pre_shift: Option<Vec<f64>>,
@@ -117,10 +132,13 @@ pub struct Summary {
     pub breakdown_ms: Breakdown,
 }
 
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct Percentiles {
+    #[serde(deserialize_with = "f64_or_nan")]
     pub median: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub p95: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub max: f64,
 }
 
@@ -137,10 +155,13 @@ impl Percentiles {
     }
 }
 
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct Breakdown {
+    #[serde(deserialize_with = "f64_or_nan")]
     pub eval: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub qp: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub other: f64,
 }
 
@@ -237,6 +258,13 @@ pub enum ModelSource {
     Oracle,
     /// The blend weights of the Governor (adapting, or frozen when `adapt` is false).
     Ensemble(Box<Adaptation>),
+}
+
+/// Reads a float written by `serde_json`, which writes NaN and infinities as `null`: `null`
+/// reads back as NaN.
+fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    use serde::Deserialize;
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Where a run starts: on the centre line at `s = 0`, aligned with it, at speed `v0`.
@@ -409,7 +437,9 @@ pub const ADAPT_FLOOR: f64 = 1e-3;
 
 /// The adaptation time: seconds after the shift from which the moving RMS (over
 /// [`ADAPT_WINDOW`] samples) of the prediction error stays within `max(2 level, ADAPT_FLOOR)`,
-/// `level` the mean moving RMS before the shift.
+/// `level` the mean moving RMS before the shift, for the rest of the run. `None` if it never does,
+/// or only in the last quarter of the post-shift window (a wrong model predicts well on a straight
+/// at constant speed: the end of a run alone does not show it adapted).
 pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64) -> Option<f64> {
     let e: Vec<f64> = samples
         .iter()
@@ -428,12 +458,13 @@ pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64) -> Opti
     let level =
         finite_mean(samples[..k_shift].iter().zip(&mov).filter(|(s, _)| s.t >= settle_s).map(|(_, m)| *m));
     let threshold = (2.0 * if level.is_finite() { level } else { 0.0 }).max(ADAPT_FLOOR);
-    // the last sample above the threshold; the adaptation is complete at the next one
-    match (k_shift..samples.len()).rev().find(|&k| mov[k] > threshold) {
-        None => Some(0.0),
-        Some(k) if k + 1 < samples.len() => Some(samples[k + 1].t - shift_at),
-        Some(_) => None,
-    }
+    let k_end = samples.len();
+    // the sample after the last one above the threshold
+    let k = match (k_shift..k_end).rev().find(|&k| mov[k] > threshold) {
+        None => k_shift,
+        Some(k) => k + 1,
+    };
+    (k < k_end && 4 * (k - k_shift) < 3 * (k_end - k_shift)).then(|| samples[k].t - shift_at)
 }
 
 #[allow(clippy::too_many_arguments)]

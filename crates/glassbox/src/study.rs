@@ -1,0 +1,588 @@
+//! Phase II: the closed-loop plasticity study (DESIGN 2.7, the paper's bottom table).
+//!
+//! Every (tier, scenario, seed) is driven by the adaptive and the frozen controller on the same
+//! seed (paired); the physics and oracle controllers run once per scenario as references. Seeds
+//! drive the randomness only: Tier 2's measurement noise, and optionally measurement noise on
+//! every tier and a jitter of the shift time. A configuration with no randomness is run once and
+//! reported as deterministic (a zero-width interval).
+//!
+//! Metrics per run: the post-shift RMSE of `vx - v_ref`, `vy` and the cross-track position. With
+//! `pre_base` the Tier 1 frozen controller's pre-shift value of the same scenario (the paper's
+//! standardisation), the degradation of a controller is `delta = 100 (post - pre_base) / |pre_base|`
+//! and the mitigation `100 (delta_frozen - delta_adaptive) / |delta_frozen|`. Means carry 95%
+//! percentile-bootstrap intervals (1000 resamples, seeded); adaptive and frozen are compared by a
+//! Wilcoxon signed-rank test on the paired differences, with the matched-pairs rank-biserial
+//! correlation as effect size.
+//!
+//! This module plans and runs single experiments and analyses their results; the CLI owns the
+//! files (one atomic JSON per run, resumable), the threads and the report.
+
+use crate::mpc::SolverSpec;
+use crate::rng::Rng;
+use crate::scenario::{ControllerKind, Plant, Scenario, ScenarioSettings};
+use crate::sim::{Run, Sample, Summary};
+use crate::specialist::tier::Tier;
+use crate::specialist::{NoiseSpec, NoiseTarget};
+use crate::track::Track;
+use serde::{Deserialize, Serialize};
+
+/// Version of the run records and of the study configuration.
+pub const STUDY_VERSION: u32 = 1;
+
+/// The configuration of a study: what every run of it shares.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudySettings {
+    pub version: u32,
+    pub car: String,
+    /// The track as given (`builtin` or a path) and a hash of its centre line.
+    pub track: String,
+    pub track_hash: String,
+    pub tiers: Vec<Tier>,
+    pub scenarios: Vec<Scenario>,
+    /// Seeds `1..=seeds` for the configurations with randomness.
+    pub seeds: u64,
+    pub solver: String,
+    pub qp: String,
+    /// Measurement noise on every tier (Tier 2 has 0.05 by default).
+    pub measurement_noise: Option<f64>,
+    /// The shift time is jittered uniformly by +- this, s, per seed.
+    pub shift_jitter: f64,
+    /// The library folder of each tier, as given (hashes of their `library.json` in
+    /// `library_hashes`).
+    pub libraries: Vec<(Tier, String)>,
+    pub library_hashes: Vec<(Tier, String)>,
+    /// The shared scenario settings (v_ref, shift time, duration, warm-up).
+    pub v_ref: f64,
+    pub shift_at: f64,
+    pub duration: f64,
+}
+
+impl StudySettings {
+    /// Checks the values; the error names the setting.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        let v = |m: String| Err(crate::Error::Value(m));
+        if self.tiers.is_empty() {
+            return v("--tiers: at least one tier".into());
+        }
+        if self.scenarios.is_empty() {
+            return v("--scenarios: at least one scenario".into());
+        }
+        if self.seeds == 0 || self.seeds > 100_000 {
+            return v(format!("--seeds {} must be in 1..=100000", self.seeds));
+        }
+        if !(self.shift_jitter.is_finite() && self.shift_jitter >= 0.0 && self.shift_jitter < self.shift_at) {
+            return v(format!("--shift-jitter {} must be in [0, {}) s", self.shift_jitter, self.shift_at));
+        }
+        if let Some(s) = self.measurement_noise {
+            if !(s.is_finite() && (0.0..=10.0).contains(&s)) {
+                return v(format!("--measurement-noise {s} must be in [0, 10]"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether runs of `tier` differ between seeds.
+    pub fn random(&self, tier: Option<Tier>) -> bool {
+        let noisy = match tier {
+            Some(t) => t.noisy() || self.measurement_noise.is_some_and(|s| s > 0.0),
+            None => false,
+        };
+        noisy || self.shift_jitter > 0.0
+    }
+
+    /// The seeds a configuration runs with.
+    pub fn seeds_of(&self, tier: Option<Tier>) -> Vec<u64> {
+        if self.random(tier) {
+            (1..=self.seeds).collect()
+        } else {
+            vec![1]
+        }
+    }
+
+    /// Every run of the study, in a fixed order: per scenario the physics and oracle references,
+    /// then per tier and seed the adaptive and the frozen controller.
+    pub fn plan(&self) -> Vec<RunKey> {
+        let mut out = Vec::new();
+        for &scenario in &self.scenarios {
+            for controller in [ControllerKind::Physics, ControllerKind::Oracle] {
+                out.push(RunKey { tier: None, scenario, controller, seed: 1 });
+            }
+            for &tier in &self.tiers {
+                for seed in self.seeds_of(Some(tier)) {
+                    for controller in [ControllerKind::Adaptive, ControllerKind::Frozen] {
+                        out.push(RunKey { tier: Some(tier), scenario, controller, seed });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The first difference between two configurations, named (`None` if equal).
+    pub fn difference(&self, other: &StudySettings) -> Option<String> {
+        let a = serde_json::to_value(self).ok()?;
+        let b = serde_json::to_value(other).ok()?;
+        let (a, b) = (a.as_object()?, b.as_object()?);
+        a.iter()
+            .find(|(k, va)| b.get(*k) != Some(va))
+            .map(|(k, va)| format!("{k}: {va} vs {}", b.get(k).map_or("missing".into(), |v| v.to_string())))
+    }
+}
+
+/// One run of a study.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct RunKey {
+    /// `None` for the physics and oracle references.
+    pub tier: Option<Tier>,
+    pub scenario: Scenario,
+    pub controller: ControllerKind,
+    pub seed: u64,
+}
+
+impl RunKey {
+    /// A stable name: `wet-3b-adaptive-s1`, `wet-ref-oracle-s1`.
+    pub fn name(&self) -> String {
+        format!(
+            "{}-{}-{}-s{}",
+            self.scenario.name(),
+            self.tier.map_or("ref", Tier::name),
+            self.controller.name(),
+            self.seed
+        )
+    }
+
+    /// FNV-1a hash of the study configuration and this key (the run file's name).
+    pub fn hash(&self, settings: &StudySettings) -> String {
+        let text = serde_json::to_string(&(settings, self)).expect("serialisable");
+        crate::specialist::store::fnv_hex(text.as_bytes())
+    }
+}
+
+/// The samples a figure needs (kept for the first seed only, every second sample).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Trace {
+    pub samples: Vec<Sample>,
+    pub weights: Vec<f64>,
+    pub n_weights: usize,
+}
+
+/// The stored result of one run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub version: u32,
+    pub key: RunKey,
+    /// [`RunKey::hash`] of the study configuration and the key.
+    pub hash: String,
+    pub summary: Summary,
+    pub trace: Option<Trace>,
+}
+
+impl RunRecord {
+    /// The run as [`Run`] (for figures), if it kept its trace.
+    pub fn as_run(&self) -> Option<Run> {
+        let t = self.trace.as_ref()?;
+        Some(Run {
+            samples: t.samples.clone(),
+            weights: t.weights.clone(),
+            n_weights: t.n_weights,
+            summary: self.summary.clone(),
+        })
+    }
+}
+
+/// The scenario settings of a run.
+pub fn scenario_settings(
+    settings: &StudySettings,
+    key: &RunKey,
+    car: &crate::vehicle::CarParams,
+    track: &Track,
+) -> ScenarioSettings {
+    let mut s = ScenarioSettings::defaults(car, track);
+    s.scenario = key.scenario;
+    s.controller = key.controller;
+    s.tier = key.tier.unwrap_or(Tier::Ode);
+    s.seed = key.seed;
+    s.v_ref = settings.v_ref;
+    s.shift_at = settings.shift_at;
+    s.duration = settings.duration;
+    if settings.shift_jitter > 0.0 {
+        let mut rng = Rng::new(key.seed ^ 0x5b1f_7e11_0c3a_9d27);
+        s.shift_at += settings.shift_jitter * (2.0 * rng.uniform() - 1.0);
+    }
+    s.noise = match (key.tier, settings.measurement_noise) {
+        (None, _) => Some(NoiseSpec { sigma: 0.0, target: NoiseTarget::GovernorAndController }),
+        (Some(_), Some(sigma)) => Some(NoiseSpec { sigma, target: NoiseTarget::GovernorAndController }),
+        (Some(t), None) if t.noisy() => {
+            Some(NoiseSpec { target: NoiseTarget::GovernorAndController, ..NoiseSpec::default() })
+        }
+        _ => None,
+    };
+    s
+}
+
+/// Runs one experiment of the study with the plant of its tier (`plant.set` the tier's
+/// specialists; the references use any plant). Keeps the trace when `keep_trace`.
+pub fn execute(
+    settings: &StudySettings,
+    plant: &Plant,
+    track: &Track,
+    key: &RunKey,
+    keep_trace: bool,
+) -> Result<RunRecord, crate::Error> {
+    let s = scenario_settings(settings, key, &plant.car, track);
+    let initial = if key.controller.uses_ensemble() { Some(plant.nominal_weights(&s, track)?) } else { None };
+    let run = plant.run(&s, track, initial.as_deref(), |_, _| {})?;
+    // every second sample is enough for the figures (and halves the report)
+    let trace = keep_trace.then(|| {
+        let nw = run.n_weights;
+        let keep = |k: &usize| k.is_multiple_of(2);
+        Trace {
+            samples: run
+                .samples
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| keep(k))
+                .map(|(_, s)| s.clone())
+                .collect(),
+            weights: (0..run.samples.len())
+                .filter(keep)
+                .flat_map(|k| run.weights[k * nw..(k + 1) * nw].to_vec())
+                .collect(),
+            n_weights: nw,
+        }
+    });
+    Ok(RunRecord { version: STUDY_VERSION, key: *key, hash: key.hash(settings), summary: run.summary, trace })
+}
+
+/// The solver of a study.
+pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
+    SolverSpec::new(&settings.solver, &settings.qp)
+}
+
+// ---- statistics --------------------------------------------------------------------------------
+
+/// Arithmetic mean (NaN for no values).
+pub fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// The 95% percentile-bootstrap interval of the mean of `v`: `resamples` resamples with
+/// replacement from a generator seeded with `seed`; the 2.5% and 97.5% quantiles of the resampled
+/// means (linear interpolation between order statistics). One value: a zero-width interval.
+pub fn bootstrap_ci(v: &[f64], resamples: usize, seed: u64) -> [f64; 2] {
+    if v.len() <= 1 {
+        let m = mean(v);
+        return [m, m];
+    }
+    let mut rng = Rng::new(seed);
+    let n = v.len();
+    let mut means: Vec<f64> = (0..resamples)
+        .map(|_| (0..n).map(|_| v[((rng.uniform() * n as f64) as usize).min(n - 1)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    [quantile(&means, 0.025), quantile(&means, 0.975)]
+}
+
+/// The `q` quantile of sorted values (linear interpolation, the "type 7" definition).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let h = (sorted.len() - 1) as f64 * q;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+/// Wilcoxon signed-rank test of paired differences `d` (two-sided): zero differences dropped,
+/// ties given mean ranks, the normal approximation with continuity and tie correction. Returns
+/// the p-value and the matched-pairs rank-biserial correlation `(W+ - W-) / (W+ + W-)`; `None`
+/// when no difference is non-zero.
+pub fn wilcoxon_signed_rank(d: &[f64]) -> Option<(f64, f64)> {
+    let mut nz: Vec<f64> = d.iter().copied().filter(|x| *x != 0.0 && x.is_finite()).collect();
+    if nz.is_empty() {
+        return None;
+    }
+    nz.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    let n = nz.len();
+    let mut ranks = vec![0.0; n];
+    let mut tie_term = 0.0;
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && nz[j + 1].abs() == nz[i].abs() {
+            j += 1;
+        }
+        let r = 0.5 * ((i + 1) + (j + 1)) as f64;
+        for rk in &mut ranks[i..=j] {
+            *rk = r;
+        }
+        let t = (j - i + 1) as f64;
+        tie_term += t * t * t - t;
+        i = j + 1;
+    }
+    let w_plus: f64 = nz.iter().zip(&ranks).filter(|(x, _)| **x > 0.0).map(|(_, r)| r).sum();
+    let total = n as f64 * (n as f64 + 1.0) / 2.0;
+    let w_minus = total - w_plus;
+    let mean_w = total / 2.0;
+    let var = n as f64 * (n as f64 + 1.0) * (2.0 * n as f64 + 1.0) / 24.0 - tie_term / 48.0;
+    let p = if var <= 0.0 {
+        1.0
+    } else {
+        let z = ((w_plus - mean_w).abs() - 0.5).max(0.0) / var.sqrt();
+        (2.0 * normal_sf(z)).min(1.0)
+    };
+    Some((p, (w_plus - w_minus) / total))
+}
+
+/// Upper tail of the standard normal distribution, `P(Z > z)` (W. J. Cody's erfc rational
+/// approximation via `0.5 erfc(z / sqrt 2)`, relative error below 1e-7 here).
+pub fn normal_sf(z: f64) -> f64 {
+    0.5 * erfc(z / std::f64::consts::SQRT_2)
+}
+
+/// Complementary error function (Numerical Recipes' `erfcc`, fractional error < 1.2e-7).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t
+        * (-z * z - 1.26551223
+            + t * (1.00002368
+                + t * (0.37409196
+                    + t * (0.09678418
+                        + t * (-0.18628806
+                            + t * (0.27886807
+                                + t * (-1.13520398
+                                    + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))))
+            .exp();
+    if x >= 0.0 {
+        r
+    } else {
+        2.0 - r
+    }
+}
+
+// ---- the table ---------------------------------------------------------------------------------
+
+/// A mean with its 95% interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub mean: f64,
+    pub ci95: [f64; 2],
+    pub n: usize,
+}
+
+impl Estimate {
+    pub fn of(v: &[f64], seed: u64) -> Self {
+        Estimate { mean: mean(v), ci95: bootstrap_ci(v, 1000, seed), n: v.len() }
+    }
+}
+
+/// One row of the table: a scenario, a tier, a metric.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    pub scenario: Scenario,
+    pub tier: Tier,
+    /// `vx`, `vy` or `position`.
+    pub metric: String,
+    pub pre_base: f64,
+    pub post_frozen: Estimate,
+    pub post_adaptive: Estimate,
+    /// The nominal scenario's post-shift-window values (no shift), when it is in the study.
+    pub noshift_frozen: Option<Estimate>,
+    pub noshift_adaptive: Option<Estimate>,
+    pub delta_frozen_pct: f64,
+    pub delta_adaptive_pct: f64,
+    pub mitigation_pct: f64,
+    /// Wilcoxon signed-rank p-value of adaptive vs frozen (`null` when deterministic).
+    pub p_value: Option<f64>,
+    /// Matched-pairs rank-biserial correlation of adaptive - frozen (negative: adaptive lower).
+    pub effect_size: Option<f64>,
+}
+
+/// A reference controller's post-shift RMSE in one scenario.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reference {
+    pub scenario: Scenario,
+    pub controller: ControllerKind,
+    pub post: [f64; 3],
+    pub off_track_steps: usize,
+}
+
+/// The analysed study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Table {
+    pub version: u32,
+    pub settings: StudySettings,
+    pub runs: usize,
+    pub rows: Vec<Row>,
+    pub references: Vec<Reference>,
+    /// Runs that left the track or diverged, by name.
+    pub incidents: Vec<String>,
+}
+
+pub const METRICS: [&str; 3] = ["vx", "vy", "position"];
+
+fn metric(s: &Summary, m: usize, post: bool) -> f64 {
+    let w = if post { &s.post_shift } else { &s.pre_shift };
+    [w.rmse.vx, w.rmse.vy, w.rmse.position][m]
+}
+
+/// Analyses the records of a study (any order; every planned run must be there).
+pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table, crate::Error> {
+    let find = |k: &RunKey| records.iter().find(|r| r.key == *k);
+    let mut missing = Vec::new();
+    for k in settings.plan() {
+        if find(&k).is_none() {
+            missing.push(k.name());
+        }
+    }
+    if !missing.is_empty() {
+        return Err(crate::Error::Value(format!(
+            "{} of {} runs are missing (first: {}); run the study (or merge its shards) first",
+            missing.len(),
+            settings.plan().len(),
+            missing[0]
+        )));
+    }
+    let series = |tier: Tier, sc: Scenario, c: ControllerKind, m: usize, post: bool| -> Vec<f64> {
+        settings
+            .seeds_of(Some(tier))
+            .iter()
+            .filter_map(|&seed| find(&RunKey { tier: Some(tier), scenario: sc, controller: c, seed }))
+            .map(|r| metric(&r.summary, m, post))
+            .collect()
+    };
+    let mut rows = Vec::new();
+    let shifted: Vec<Scenario> =
+        settings.scenarios.iter().copied().filter(|s| *s != Scenario::Nominal).collect();
+    let row_scenarios = if shifted.is_empty() { settings.scenarios.clone() } else { shifted };
+    let has_nominal = settings.scenarios.contains(&Scenario::Nominal);
+    let mut seed = 0u64;
+    for &sc in &row_scenarios {
+        for &tier in &settings.tiers {
+            for (m, name) in METRICS.iter().enumerate() {
+                seed += 1;
+                let base_tier = if settings.tiers.contains(&Tier::Ode) { Tier::Ode } else { tier };
+                let pre_base = mean(&series(base_tier, sc, ControllerKind::Frozen, m, false));
+                let pf = series(tier, sc, ControllerKind::Frozen, m, true);
+                let pa = series(tier, sc, ControllerKind::Adaptive, m, true);
+                let (post_frozen, post_adaptive) =
+                    (Estimate::of(&pf, 1000 + seed), Estimate::of(&pa, 2000 + seed));
+                let delta = |post: f64| 100.0 * (post - pre_base) / pre_base.abs();
+                let (df, da) = (delta(post_frozen.mean), delta(post_adaptive.mean));
+                let noshift = |c| {
+                    has_nominal
+                        .then(|| Estimate::of(&series(tier, Scenario::Nominal, c, m, true), 3000 + seed))
+                };
+                let test = if settings.random(Some(tier)) {
+                    let d: Vec<f64> = pa.iter().zip(&pf).map(|(a, f)| a - f).collect();
+                    wilcoxon_signed_rank(&d)
+                } else {
+                    None
+                };
+                rows.push(Row {
+                    scenario: sc,
+                    tier,
+                    metric: (*name).into(),
+                    pre_base,
+                    post_frozen,
+                    post_adaptive,
+                    noshift_frozen: noshift(ControllerKind::Frozen),
+                    noshift_adaptive: noshift(ControllerKind::Adaptive),
+                    delta_frozen_pct: df,
+                    delta_adaptive_pct: da,
+                    mitigation_pct: 100.0 * (df - da) / df.abs(),
+                    p_value: test.map(|t| t.0),
+                    effect_size: test.map(|t| t.1),
+                });
+            }
+        }
+    }
+    let mut references = Vec::new();
+    for &sc in &settings.scenarios {
+        for c in [ControllerKind::Physics, ControllerKind::Oracle] {
+            if let Some(r) = find(&RunKey { tier: None, scenario: sc, controller: c, seed: 1 }) {
+                references.push(Reference {
+                    scenario: sc,
+                    controller: c,
+                    post: [0, 1, 2].map(|m| metric(&r.summary, m, true)),
+                    off_track_steps: r.summary.off_track_steps,
+                });
+            }
+        }
+    }
+    let mut incidents: Vec<String> = settings
+        .plan()
+        .iter()
+        .filter_map(&find)
+        .filter(|r| r.summary.verdict != crate::sim::Verdict::Completed)
+        .map(|r| {
+            format!(
+                "{} ({:?}, {} off-track steps)",
+                r.key.name(),
+                r.summary.verdict,
+                r.summary.off_track_steps
+            )
+        })
+        .collect();
+    incidents.sort();
+    Ok(Table {
+        version: STUDY_VERSION,
+        settings: settings.clone(),
+        runs: settings.plan().len(),
+        rows,
+        references,
+        incidents,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bootstrap_interval_matches_a_direct_computation() {
+        let v = [1.0, 2.0, 4.0, 8.0, 16.0];
+        let ci = bootstrap_ci(&v, 1000, 42);
+        // the same resamples drawn directly
+        let mut rng = Rng::new(42);
+        let mut means: Vec<f64> = (0..1000)
+            .map(|_| {
+                let mut s = 0.0;
+                for _ in 0..5 {
+                    s += v[((rng.uniform() * 5.0) as usize).min(4)];
+                }
+                s / 5.0
+            })
+            .collect();
+        means.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let h = 999.0 * p;
+            let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+            means[lo] + (h - lo as f64) * (means[hi] - means[lo])
+        };
+        assert_eq!(ci, [q(0.025), q(0.975)]);
+        // and it brackets the mean, inside the sample's range
+        assert!(ci[0] < 6.2 && 6.2 < ci[1] && ci[0] >= 1.0 && ci[1] <= 16.0, "{ci:?}");
+        assert_eq!(bootstrap_ci(&[3.0], 1000, 1), [3.0, 3.0]);
+    }
+
+    #[test]
+    fn wilcoxon_matches_known_values() {
+        // all 10 differences positive, distinct: W+ = 55, z = (55 - 27.5 - 0.5) / sqrt(96.25)
+        let d: Vec<f64> = (1..=10).map(f64::from).collect();
+        let (p, r) = wilcoxon_signed_rank(&d).unwrap();
+        let z: f64 = 27.0 / 96.25f64.sqrt();
+        assert!((p - 2.0 * normal_sf(z)).abs() < 1e-15);
+        assert!((p - 0.005922).abs() < 2e-5, "p = {p}"); // scipy: wilcoxon(..., method='approx', correction=True)
+        assert_eq!(r, 1.0);
+        // symmetric differences: no evidence
+        let (p, r) = wilcoxon_signed_rank(&[-3.0, -2.0, -1.0, 1.0, 2.0, 3.0]).unwrap();
+        assert!(p > 0.9 && r == 0.0, "{p} {r}");
+        assert!(wilcoxon_signed_rank(&[0.0, 0.0]).is_none());
+        // the normal tail against known values
+        assert!((normal_sf(1.959964) - 0.025).abs() < 1e-7);
+        assert!((normal_sf(0.0) - 0.5).abs() < 1e-7);
+    }
+}
