@@ -1,6 +1,7 @@
 //! `glassbox`: the command-line front end. The library never prints; this binary formats output,
 //! writes files and reports errors.
 
+mod audit;
 mod bench;
 mod demo;
 mod library;
@@ -51,6 +52,9 @@ enum Command {
     /// Phase II: the closed-loop plasticity study (adaptive vs frozen over tiers, scenarios and
     /// seeds), resumable and shardable; `study report DIR`, `study merge --out DIR SHARD...`.
     Study(study::Args),
+    /// Which specialist made which entry of the Jacobian: at a point, at a sample of a recorded
+    /// run, or the ensemble graph's statistics and export.
+    Audit(audit::Args),
 }
 
 /// The error of a command: a message for the user (already naming the file, field or value).
@@ -61,6 +65,7 @@ fn main() -> ExitCode {
     progress::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Study(a) => study::run(a),
+        Command::Audit(a) => audit::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Validate(a) => validate::run(a),
         Command::Simulate(a) => simulate::run(a),

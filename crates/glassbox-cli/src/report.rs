@@ -448,6 +448,13 @@ pub fn study_html(
         }
         let _ = writeln!(h, "</table>");
     }
+    if !table.incidents.is_empty() {
+        let _ = writeln!(h, "<h2>Runs that left the track</h2>\n<ul>");
+        for i in &table.incidents {
+            let _ = writeln!(h, "<li>{}</li>", esc(i));
+        }
+        let _ = writeln!(h, "</ul>");
+    }
     let _ = writeln!(h, "<h2>Post-shift position RMSE</h2>\n<figure>");
     match bar_chart(table) {
         Ok(svg) => h.push_str(&svg),

@@ -215,6 +215,18 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.shift_at
     );
     write_outputs(&a.out, &p.track, &[(controller.name(), &run)], &title)?;
+    // what `glassbox audit --run` needs to re-evaluate a sample
+    let cfg = serde_json::json!({
+        "car": a.car,
+        "track": a.track,
+        "controller": controller.name(),
+        "tier": p.settings.tier.name(),
+        "library": p.plant.set.as_ref().map(|s| s.library.clone()),
+        "scenario": p.settings.scenario.name(),
+        "solver": p.plant.solver,
+        "settings": p.settings,
+    });
+    write_file(&a.out.join("run.json"), &serde_json::to_string_pretty(&cfg).map_err(|e| e.to_string())?)?;
     if a.json {
         print_json(&run.summary)?;
     } else {

@@ -67,7 +67,8 @@ struct RunArgs {
     /// Seeds of the configurations with randomness (1..=N).
     #[arg(long, default_value_t = 100)]
     seeds: u64,
-    /// sqp (converged) or rti (one QP per sample).
+    /// rti (one QP per sample; the full study in ~4 min here) or sqp (converged; with Tier 2's
+    /// noisy measurements its solves take many iterations, and the study hours).
     #[arg(long, default_value = "rti")]
     solver: String,
     /// QP backend: riccati or clarabel.
@@ -442,7 +443,10 @@ pub fn markdown(t: &Table) -> String {
         );
     }
     if !t.incidents.is_empty() {
-        let _ = writeln!(s, "\nRuns that left the track or diverged: {}", t.incidents.join(", "));
+        let _ = writeln!(s, "\nRuns that left the track or diverged:\n");
+        for i in &t.incidents {
+            let _ = writeln!(s, "* {i}");
+        }
     }
     s
 }

@@ -111,3 +111,82 @@ fn copy_dir(from: &Path, to: &Path) {
         std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
 }
+
+/// `glassbox audit` on a library point and on a recorded run's sample, and its bad input.
+#[test]
+fn audit_a_point_and_a_run_and_refuse_bad_input() {
+    let lib = models().join("orca/hybrid");
+    let lib = lib.to_str().unwrap();
+    let (ok, stdout, err) = glassbox(&["audit", "--library", lib, "--z", "1.2,0.05,1.5,0.3,0.1", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["contributions"].as_array().unwrap().len(), 8);
+    assert_eq!(v["jacobian"].as_array().unwrap().len(), 3);
+    assert_eq!(v["specialist_values"].as_array().unwrap().len(), 8);
+    assert!(v["max_rel_sum_error"].as_f64().unwrap() <= 1e-12);
+    // a run, then one of its samples
+    let out = tmp("audit_run");
+    let o = out.to_str().unwrap();
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "1",
+        "--duration",
+        "2",
+        "--shift-at",
+        "1",
+        "--solver",
+        "rti",
+        "--out",
+        o,
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let (ok, stdout, err) = glassbox(&["audit", "--run", o, "--step", "50", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["step"], 50);
+    assert!(
+        v["stage_jacobian"]["a"].as_array().unwrap().len() == 6
+            && v["largest_contributions"].as_array().unwrap().len() == 10
+    );
+    let empty = tmp("audit_empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    std::fs::copy(out.join("run.json"), empty.join("run.json")).unwrap();
+    std::fs::write(empty.join("samples.csv"), "t,x\n").unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--library", lib, "--z", "1,2,3"], "3 values, expected 5"),
+        (vec!["--library", lib, "--z", "1,2,x,4,5"], "entry 2 `x` is not a finite number"),
+        (
+            vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "0.5,0.5,0,0,0,0,0,0.5"],
+            "not on the simplex (refused",
+        ),
+        (vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "1,1"], "2 values for 8 specialists"),
+        (vec!["--run", o, "--step", "100000"], "--step 100000 is beyond the run (100 samples"),
+        (vec!["--run", empty.to_str().unwrap(), "--step", "0"], "holds no samples"),
+        (vec!["--run", "/nonexistent/run", "--step", "0"], "/nonexistent/run"),
+    ];
+    for (args, want) in cases {
+        let mut a = vec!["audit"];
+        a.extend_from_slice(&args);
+        let (ok, _, err) = glassbox(&a);
+        assert!(
+            !ok && !err.contains("panicked") && err.contains(want),
+            "{args:?}: expected `{want}` in {err}"
+        );
+    }
+    let (ok, _, err) = glassbox(&[
+        "audit",
+        "--library",
+        lib,
+        "--z",
+        "1,0,0,0.2,0",
+        "--weights",
+        "1,1,1,1,1,1,1,1",
+        "--normalize",
+        "--json",
+    ]);
+    assert!(ok && err.contains("normalised"), "{err}");
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(empty);
+}

@@ -18,6 +18,7 @@
 //! * [`governor`]: the Governor, blend weights on the simplex from recent transitions;
 //! * [`adaptation`]: the Governor in the loop, its weights injected into the ensemble OCP;
 //! * [`scenario`]: the adaptive closed loop as an experiment (scenario, tier, controller);
+//! * [`audit`]: which specialist made which entry of the Jacobian the solver used;
 //! * [`study`]: Phase II, the closed-loop plasticity study: plan, runs, statistics, the table;
 //! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
 //! * [`specialist`]: specialist models (the MLP, generic over the scalar);
@@ -28,6 +29,7 @@
 //! The library never prints.
 
 pub mod adaptation;
+pub mod audit;
 pub mod bench;
 pub mod error;
 pub mod governor;

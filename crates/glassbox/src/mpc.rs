@@ -21,6 +21,10 @@ pub trait NmpcSolver {
     fn reset(&mut self);
     /// `sqp/clarabel`, `rti/clarabel`, `ipopt/exact`, ...
     fn name(&self) -> String;
+    /// Stage 0's `(x_0, u_0)` of the last linearisation, if the solver has one.
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        None
+    }
 }
 
 impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
@@ -38,6 +42,9 @@ impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
     }
     fn name(&self) -> String {
         (**self).name()
+    }
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        (**self).linearization()
     }
 }
 
@@ -57,6 +64,9 @@ impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
     fn name(&self) -> String {
         let mode = if self.settings.mode == crate::sqp::Mode::Rti { "rti" } else { "sqp" };
         format!("{mode}/{}", self.qp_name())
+    }
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        Some(Sqp::linearization(self))
     }
 }
 use crate::track::Track;
@@ -172,6 +182,8 @@ pub struct StepReport {
     pub cross_track: f64,
     /// The first reference point.
     pub reference: [f64; 2],
+    /// Stage 0's point of the solver's last linearisation (NaN when it has none).
+    pub linearization: ([f64; NX], [f64; NU]),
 }
 
 /// An MPC controller around an NMPC solver.
@@ -266,6 +278,16 @@ impl<S: NmpcSolver> Controller<S> {
             self.sqp.shift(&self.ocp, model);
         }
         self.u_prev = u;
-        StepReport { u, status: info.status, fallback, info, s, cross_track, reference: self.reference[0] }
+        let linearization = self.sqp.linearization().unwrap_or(([f64::NAN; NX], [f64::NAN; NU]));
+        StepReport {
+            u,
+            status: info.status,
+            fallback,
+            info,
+            s,
+            cross_track,
+            reference: self.reference[0],
+            linearization,
+        }
     }
 }

@@ -121,6 +121,62 @@ pub enum HessianTape {
     None,
 }
 
+/// The ensemble stage model on a graph: `F(x, u; w) = x + Ts [kinematics(x); sum_i w_i Psi_i(z)]`
+/// with each specialist in its scope `specialist[i]`. What [`Ocp::ensemble`] compiles, and what
+/// the audit differentiates and exports.
+pub struct EnsembleGraph {
+    pub x: Vec<Sx>,
+    pub u: Vec<Sx>,
+    /// The weights (symbols `w_0..`).
+    pub w: Vec<Sx>,
+    /// `z = (vx, vy, omega, D, delta)`, views of `x` and `u`.
+    pub z: [Sx; NZ],
+    /// `F`, 6 outputs.
+    pub next: Vec<Sx>,
+    /// Each specialist's accelerations.
+    pub psi: Vec<[Sx; NV]>,
+    /// One gate per specialist.
+    pub gates: Vec<Gate>,
+}
+
+impl EnsembleGraph {
+    /// Builds the stage model of `specialists` on `g` with sample time `ts`.
+    pub fn build(g: &Graph, specialists: &[&dyn Specialist], ts: f64) -> Self {
+        let n = specialists.len();
+        let x = g.symbols("x", NX);
+        let u = g.symbols("u", NU);
+        let w = g.symbols("w", n);
+        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
+        let z: [Sx; NZ] = [x[3], x[4], x[5], u[0], u[1]];
+        let mut acc = [Sx::ZERO; NV];
+        let mut psi = Vec::with_capacity(n);
+        let mut gates = Vec::with_capacity(n);
+        for (i, s) in specialists.iter().enumerate() {
+            let scope = format!("specialist[{i}]");
+            let p = g.scope(&scope, || s.eval_sx(g, &z));
+            for d in 0..NV {
+                acc[d] += w[i] * p[d];
+            }
+            psi.push(p);
+            gates.push(Gate { scope, weight: w[i] });
+        }
+        let f = vehicle::kinematics_with(&xs, acc);
+        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
+        EnsembleGraph { x, u, w, z, next, psi, gates }
+    }
+
+    /// The blended accelerations `sum_i w_i Psi_i(z)` (rows 3..6 of `f`).
+    pub fn blend(&self) -> [Sx; NV] {
+        let mut acc = [Sx::ZERO; NV];
+        for (p, wi) in self.psi.iter().zip(&self.w) {
+            for d in 0..NV {
+                acc[d] += *wi * p[d];
+            }
+        }
+        acc
+    }
+}
+
 /// Most specialists an ensemble OCP takes (one tape gate each).
 pub const MAX_SPECIALISTS: usize = 64;
 
@@ -240,26 +296,9 @@ impl Ocp {
         }
         let start = Instant::now();
         let g = Graph::with_capacity(1 << 18);
-        let x = g.symbols("x", NX);
-        let u = g.symbols("u", NU);
-        let w = g.symbols("w", n);
-        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
-        let z: [Sx; NZ] = [x[3], x[4], x[5], u[0], u[1]];
-        let mut acc = [Sx::ZERO; NV];
-        let mut psi_all = Vec::with_capacity(NV * n);
-        let mut gates = Vec::with_capacity(n);
-        for (i, s) in specialists.iter().enumerate() {
-            let scope = format!("specialist[{i}]");
-            let psi = g.scope(&scope, || s.eval_sx(&g, &z));
-            for d in 0..NV {
-                acc[d] += w[i] * psi[d];
-            }
-            psi_all.extend_from_slice(&psi);
-            gates.push(Gate { scope, weight: w[i] });
-        }
-        let f = vehicle::kinematics_with(&xs, acc);
-        let ts = settings.ts;
-        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
+        let EnsembleGraph { x, u, w, z, next, psi, gates } =
+            EnsembleGraph::build(&g, specialists, settings.ts);
+        let psi_all: Vec<Sx> = psi.iter().flatten().copied().collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
         let (stage, stage_value, stage_hessian, mut build) =
             compile_stage(&g, &x, &u, &w, &next, &gates, hessian)?;

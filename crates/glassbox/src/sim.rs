@@ -44,6 +44,13 @@ pub struct Sample {
     pub shifted: bool,
     /// `z = (vx, vy, omega, D, delta)` is inside the specialists' training box.
     pub in_box: bool,
+    /// Stage 0's `(x_0, u_0)` at the solver's last linearisation: where the `A_0`, `B_0` it used
+    /// were evaluated (NaN for solvers without one); with the weights, what `glassbox audit --run`
+    /// re-evaluates.
+    #[serde(deserialize_with = "array_or_nan")]
+    pub lin_x: [f64; NX],
+    #[serde(deserialize_with = "array_or_nan")]
+    pub lin_u: [f64; NU],
 }
 
 /// RMSE of `vx - v_ref`, `vy` and the cross-track position error over a window.
@@ -267,6 +274,16 @@ fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
+/// [`f64_or_nan`] for an array.
+fn array_or_nan<'de, D: serde::Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+    use serde::Deserialize;
+    let v = Vec::<Option<f64>>::deserialize(d)?;
+    if v.len() != N {
+        return Err(serde::de::Error::invalid_length(v.len(), &"the array's length"));
+    }
+    Ok(std::array::from_fn(|i| v[i].unwrap_or(f64::NAN)))
+}
+
 /// Where a run starts: on the centre line at `s = 0`, aligned with it, at speed `v0`.
 pub fn start_state(track: &Track, v0: f64) -> [f64; NX] {
     let p = track.position(0.0);
@@ -393,6 +410,8 @@ pub fn run<S: NmpcSolver>(
             prediction_error: pred,
             shifted: cfg.shift.is_some_and(|s| t >= s.at),
             in_box: bx.contains(&z, 0.0),
+            lin_x: rep.linearization.0,
+            lin_u: rep.linearization.1,
         });
         reports.push(rep);
         let u = rep.u;
@@ -538,7 +557,7 @@ pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize) -> String {
     use std::fmt::Write;
     let mut s = String::from(
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
-         governor,prediction_error,shifted,in_box",
+         governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta",
     );
     for i in 0..n_weights {
         let _ = write!(s, ",w{i}");
@@ -569,6 +588,9 @@ pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize) -> String {
             m.shifted,
             m.in_box,
         );
+        for v in m.lin_x.iter().chain(&m.lin_u) {
+            let _ = write!(s, ",{v}");
+        }
         if n_weights > 0 {
             for w in &weights[k * n_weights..(k + 1) * n_weights] {
                 let _ = write!(s, ",{w}");

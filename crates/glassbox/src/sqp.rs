@@ -222,6 +222,8 @@ pub struct Sqp<Q: QpSolver> {
     /// Defects `F(x_k, u_k) - x_{k+1}` at the iterate.
     defect: Vec<f64>,
     initialized: bool,
+    /// Stage 0's point of the last linearisation (the `A_0`, `B_0` of the last QP).
+    lin0: ([f64; NX], [f64; NU]),
     mu: f64,
     /// Merits of the last accepted iterates (non-monotone line search).
     merits: [f64; 3],
@@ -292,6 +294,7 @@ impl<Q: QpSolver> Sqp<Q> {
             ut: vec![0.0; h * NU],
             defect: vec![0.0; h * NX],
             initialized: false,
+            lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             mu: 1.0,
             merits: [f64::NEG_INFINITY; 3],
             sol_soc: QpSolution::new(dims),
@@ -325,6 +328,12 @@ impl<Q: QpSolver> Sqp<Q> {
     /// The QP backend, mutable (e.g. to take what a recording backend kept).
     pub fn qp_solver_mut(&mut self) -> &mut Q {
         &mut self.qp_solver
+    }
+
+    /// Stage 0's `(x_0, u_0)` at the last linearisation: the point of the `A_0`, `B_0` in the
+    /// last QP (for the audit of a closed-loop run).
+    pub fn linearization(&self) -> ([f64; NX], [f64; NU]) {
+        self.lin0
     }
 
     /// The current plan: states `x_0..x_H`, inputs `u_0..u_{H-1}`.
@@ -405,6 +414,8 @@ impl<Q: QpSolver> Sqp<Q> {
             info.iterations = it + 1;
             // linearise at the iterate
             let te = Instant::now();
+            self.lin0.0.copy_from_slice(&self.x[..NX]);
+            self.lin0.1.copy_from_slice(&self.u[..NU]);
             self.eval.load(&self.x, &self.u, p.model, h);
             self.eval.eval(ocp);
             t.eval_s += te.elapsed().as_secs_f64();

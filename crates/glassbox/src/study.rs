@@ -417,7 +417,7 @@ pub struct Table {
     pub runs: usize,
     pub rows: Vec<Row>,
     pub references: Vec<Reference>,
-    /// Runs that left the track or diverged, by name.
+    /// Per configuration, how many of its runs left the track or diverged.
     pub incidents: Vec<String>,
 }
 
@@ -512,21 +512,24 @@ pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table,
             }
         }
     }
-    let mut incidents: Vec<String> = settings
-        .plan()
+    // runs that did not complete, counted per configuration
+    type Config = (Scenario, Option<Tier>, ControllerKind);
+    let mut bad: std::collections::BTreeMap<Config, (usize, usize)> = Default::default();
+    for r in settings.plan().iter().filter_map(&find) {
+        let e = bad.entry((r.key.scenario, r.key.tier, r.key.controller)).or_default();
+        e.1 += 1;
+        if r.summary.verdict != crate::sim::Verdict::Completed {
+            e.0 += 1;
+        }
+    }
+    let incidents = bad
         .iter()
-        .filter_map(&find)
-        .filter(|r| r.summary.verdict != crate::sim::Verdict::Completed)
-        .map(|r| {
-            format!(
-                "{} ({:?}, {} off-track steps)",
-                r.key.name(),
-                r.summary.verdict,
-                r.summary.off_track_steps
-            )
+        .filter(|(_, (n, _))| *n > 0)
+        .map(|((sc, t, c), (n, of))| {
+            let tier = t.map_or("reference".to_string(), |t| format!("tier {}", t.name()));
+            format!("{} {tier} {}: {n} of {of} run(s) left the track or diverged", sc.name(), c.name())
         })
         .collect();
-    incidents.sort();
     Ok(Table {
         version: STUDY_VERSION,
         settings: settings.clone(),

@@ -1,0 +1,275 @@
+//! `glassbox audit`: which specialist made which entry of the Jacobian (docs/audit.md).
+
+use crate::simulate::strip;
+use crate::{print_json, write_file, CmdResult};
+use glassbox::audit::{check_weights, Auditor};
+use glassbox::ocp::EnsembleGraph;
+use glassbox::specialist::tier::{self, Tier};
+use glassbox::vehicle::{CarParams, NU, NX, NZ};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Specialist library (with --z, or --graph).
+    #[arg(long)]
+    library: Option<PathBuf>,
+    /// Tier of the library's specialists: 1 (exact models at its regimes), 3a or 3b (its MLPs;
+    /// default: by the library's protocol).
+    #[arg(long)]
+    tier: Option<String>,
+    /// The car (default: the library's).
+    #[arg(long)]
+    car: Option<String>,
+    /// The point `vx,vy,omega,D,delta`.
+    #[arg(long, allow_hyphen_values = true)]
+    z: Option<String>,
+    /// Blend weights `w0,..,w7` (default: uniform); must lie on the simplex.
+    #[arg(long)]
+    weights: Option<String>,
+    /// Divide weights that do not sum to 1 by their sum instead of refusing them.
+    #[arg(long)]
+    normalize: bool,
+    /// A closed-loop run folder written by `glassbox simulate` (with --step).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Sample index of the run (0-based).
+    #[arg(long)]
+    step: Option<usize>,
+    /// Per-scope statistics of the ensemble stage graph and its Jacobian's sparsity pattern.
+    #[arg(long)]
+    graph: bool,
+    /// With --graph: write the stage graph as versioned JSON (`.json`) or Graphviz (`.dot`).
+    #[arg(long)]
+    export: Option<PathBuf>,
+    /// Print JSON (the only output format).
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_floats(text: &str, what: &str) -> Result<Vec<f64>, String> {
+    text.split(',')
+        .enumerate()
+        .map(|(i, s)| {
+            s.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{what}: entry {i} `{}` is not a finite number", s.trim()))
+        })
+        .collect()
+}
+
+/// The library's specialists for `tier` (default: by its protocol) and its car.
+fn load(
+    dir: &Path,
+    tier: Option<&str>,
+    car: Option<&str>,
+) -> Result<(CarParams, tier::SpecialistSet), String> {
+    let path = dir.join("library.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("--library: {}: {e}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| format!("--library: {}: not valid JSON: {e}", path.display()))?;
+    let car_name = car
+        .map(str::to_string)
+        .or_else(|| v["car"].as_str().map(str::to_string))
+        .unwrap_or_else(|| "orca".into());
+    let car = CarParams::by_name(&car_name).map_err(|e| e.to_string())?;
+    let tier = match tier {
+        Some(t) => Tier::parse(t).map_err(|e| format!("--tier: {}", strip(e)))?,
+        None if v["protocol"] == "adam" => Tier::Adam,
+        None => Tier::Hybrid,
+    };
+    let set = tier::load_tier(&car, tier, dir).map_err(|e| format!("--library: {e}"))?;
+    Ok((car, set))
+}
+
+pub fn run(a: Args) -> CmdResult {
+    if let Some(run) = &a.run {
+        return audit_run(run, a.step);
+    }
+    let dir = a
+        .library
+        .as_deref()
+        .ok_or("audit needs --library DIR (with --z or --graph) or --run DIR --step K")?;
+    let (car, set) = load(dir, a.tier.as_deref(), a.car.as_deref())?;
+    let n = set.specialists.len();
+    if a.graph {
+        return audit_graph(car, &set, a.export.as_deref());
+    }
+    let z = a.z.as_deref().ok_or("audit --library needs --z vx,vy,omega,D,delta (or --graph)")?;
+    let z = parse_floats(z, "--z")?;
+    if z.len() != NZ {
+        return Err(format!("--z: {} values, expected 5 (vx,vy,omega,D,delta)", z.len()));
+    }
+    let z: [f64; NZ] = std::array::from_fn(|i| z[i]);
+    let (w, normalised) = match &a.weights {
+        Some(t) => check_weights(&parse_floats(t, "--weights")?, n, a.normalize).map_err(strip)?,
+        None => (vec![1.0 / n as f64; n], false),
+    };
+    if normalised {
+        eprintln!("note: --weights did not sum to 1 and were normalised");
+    }
+    let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
+    let audit = auditor.at(&z, &w);
+    let mut out = serde_json::to_value(&audit).map_err(|e| e.to_string())?;
+    out["weights_normalized"] = serde_json::json!(normalised);
+    out["library"] = serde_json::json!(set.library);
+    out["regimes"] = serde_json::to_value(&set.regimes).map_err(|e| e.to_string())?;
+    out["rows"] = serde_json::json!(["vx'", "vy'", "omega'"]);
+    out["columns"] = serde_json::json!(["vx", "vy", "omega", "D", "delta"]);
+    print_json(&out)
+}
+
+/// Reads `samples.csv` of a run folder: the header and the row of `step`.
+fn read_sample(dir: &Path, step: usize) -> Result<(Vec<String>, Vec<f64>, usize), String> {
+    let path = dir.join("samples.csv");
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| format!("--run: {}: {e} (not a run folder?)", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .ok_or(format!("--run: {}: empty", path.display()))?
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+    if rows.is_empty() {
+        return Err(format!("--run: {} holds no samples", path.display()));
+    }
+    let line = rows.get(step).ok_or(format!(
+        "--step {step} is beyond the run ({} samples, 0..={})",
+        rows.len(),
+        rows.len() - 1
+    ))?;
+    let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
+    if values.len() != header.len() {
+        return Err(format!(
+            "--run: {} line {}: {} fields, the header has {}",
+            path.display(),
+            step + 2,
+            values.len(),
+            header.len()
+        ));
+    }
+    Ok((header, values, rows.len()))
+}
+
+fn audit_run(dir: &Path, step: Option<usize>) -> CmdResult {
+    let step = step.ok_or("audit --run needs --step K")?;
+    let cfg_path = dir.join("run.json");
+    let text = std::fs::read_to_string(&cfg_path)
+        .map_err(|e| format!("--run: {}: {e} (written by glassbox simulate)", cfg_path.display()))?;
+    let cfg: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("--run: {}: {e}", cfg_path.display()))?;
+    let library = cfg["library"].as_str().ok_or(format!(
+        "--run: {}: the run has no specialist library (a physics controller?)",
+        cfg_path.display()
+    ))?;
+    let (car, set) = load(Path::new(library), cfg["tier"].as_str(), cfg["car"].as_str())?;
+    let (header, v, samples) = read_sample(dir, step)?;
+    let col = |name: &str| {
+        header.iter().position(|h| h == name).ok_or(format!("--run: samples.csv has no column `{name}`"))
+    };
+    let n = set.specialists.len();
+    let mut w = Vec::with_capacity(n);
+    for i in 0..n {
+        w.push(v[col(&format!("w{i}"))?]);
+    }
+    let names = ["lin_x", "lin_y", "lin_psi", "lin_vx", "lin_vy", "lin_omega", "lin_D", "lin_delta"];
+    let mut lin = [0.0; NX + NU];
+    for (k, name) in names.iter().enumerate() {
+        lin[k] = v[col(name)?];
+    }
+    if lin.iter().any(|x| !x.is_finite()) {
+        return Err(format!("--step {step}: the solver recorded no linearisation point at this sample"));
+    }
+    let x: [f64; NX] = std::array::from_fn(|i| lin[i]);
+    let u: [f64; NU] = [lin[NX], lin[NX + 1]];
+    let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
+    let audit = auditor.at(&[x[3], x[4], x[5], u[0], u[1]], &w);
+    let stage = auditor.stage_jacobian(&x, &u, &w);
+    // the largest contributions to the blend's Jacobian
+    let mut top: Vec<(f64, usize, usize, usize)> = Vec::new();
+    for (i, m) in audit.contributions.iter().enumerate() {
+        for r in 0..3 {
+            for c in 0..NZ {
+                top.push((m[r][c].abs(), i, r, c));
+            }
+        }
+    }
+    top.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let rows = ["vx'", "vy'", "omega'"];
+    let cols = ["vx", "vy", "omega", "D", "delta"];
+    let largest: Vec<serde_json::Value> = top
+        .iter()
+        .take(10)
+        .map(|&(_, i, r, c)| serde_json::json!({ "specialist": i, "entry": format!("d{}/d{}", rows[r], cols[c]), "contribution": audit.contributions[i][r][c], "of": audit.jacobian[r][c] }))
+        .collect();
+    let t = v[col("t")?];
+    let mut out = serde_json::to_value(&audit).map_err(|e| e.to_string())?;
+    out["run"] = serde_json::json!(dir.display().to_string());
+    out["step"] = serde_json::json!(step);
+    out["samples"] = serde_json::json!(samples);
+    out["t"] = serde_json::json!(t);
+    out["stage_jacobian"] = serde_json::to_value(&stage).map_err(|e| e.to_string())?;
+    out["largest_contributions"] = serde_json::json!(largest);
+    print_json(&out)
+}
+
+fn audit_graph(car: CarParams, set: &tier::SpecialistSet, export: Option<&Path>) -> CmdResult {
+    let refs = set.refs();
+    let n = refs.len();
+    let g = sx::Graph::with_capacity(1 << 18);
+    let eg = EnsembleGraph::build(&g, &refs, 0.02);
+    let stats = sx::export::stats(&g, &eg.next);
+    let mut per_scope: std::collections::BTreeMap<String, usize> = Default::default();
+    for (scope, k) in &stats.scopes {
+        let top = scope.split('/').next().unwrap_or("").to_string();
+        *per_scope.entry(if top.is_empty() { "(blend and kinematics)".into() } else { top }).or_default() +=
+            k;
+    }
+    let mut xu = eg.x.clone();
+    xu.extend_from_slice(&eg.u);
+    let sparsity = g.jacobian_sparsity(&eg.next, &xu);
+    let ocp =
+        glassbox::ocp::Ocp::ensemble(car, &refs, glassbox::ocp::OcpSettings::default()).map_err(strip)?;
+    let st = ocp.stage.stats();
+    // evaluation time share: the stage tape with every specialist, and with each one switched off
+    let h = ocp.horizon();
+    let xs: Vec<f64> = (0..=h).flat_map(|k| [0.05 * k as f64, 0.0, 0.1, 1.0, 0.05, 1.0]).collect();
+    let us: Vec<f64> = (0..h).flat_map(|_| [0.3, 0.1]).collect();
+    let mut ev = glassbox::ocp::StageEval::new(&ocp);
+    let uniform = vec![1.0 / n as f64; n];
+    ev.load(&xs, &us, &uniform, h);
+    let all = glassbox::bench::time(200, || ev.eval(&ocp)).median_us;
+    let mut shares = Vec::new();
+    for i in 0..n {
+        let mut w = uniform.clone();
+        w[i] = 0.0;
+        ev.load(&xs, &us, &w, h);
+        let without = glassbox::bench::time(200, || ev.eval(&ocp)).median_us;
+        shares.push(serde_json::json!({ "scope": format!("specialist[{i}]"), "nodes": per_scope.get(&format!("specialist[{i}]")), "tape_instructions_gated": st.gates.get(i).map(|g| g.1), "time_share": (all - without) / all }));
+    }
+    let mut exported = None;
+    if let Some(path) = export {
+        let text = match path.extension().and_then(|e| e.to_str()) {
+            Some("json") => sx::export::to_json(&g, &eg.next),
+            Some("dot") => sx::export::to_dot(&g, &eg.next),
+            _ => return Err(format!("--export {}: the file must end in .json or .dot", path.display())),
+        };
+        write_file(path, &text)?;
+        exported = Some(path.display().to_string());
+    }
+    let names: Vec<String> =
+        eg.x.iter().chain(&eg.u).map(|s| g.symbol_name(*s).unwrap_or_default()).collect();
+    print_json(&serde_json::json!({
+        "library": set.library,
+        "graph": { "nodes": stats.nodes, "depth": stats.depth, "symbols": stats.symbols, "constants": stats.constants, "ops": stats.ops },
+        "content_hash": format!("{:016x}", sx::export::content_hash(&g, &eg.next)),
+        "per_scope_nodes": per_scope,
+        "stage_tape": { "instructions": st.instructions, "registers": st.registers, "lane_call_us": all },
+        "specialists": shares,
+        "stage_jacobian_sparsity": { "rows": sparsity.nrow, "columns": names, "nonzeros": sparsity.nnz(), "density": sparsity.density(), "pattern": sparsity.triplets() },
+        "exported": exported,
+    }))
+}
