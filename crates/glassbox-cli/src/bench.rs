@@ -9,7 +9,7 @@ use glassbox::qp::riccati::RiccatiQp;
 use glassbox::sim::{self, Breakdown, ModelSource, Percentiles, SimConfig};
 use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::track::Track;
-use glassbox::vehicle::{CarParams, Regime};
+use glassbox::vehicle::{CarParams, Regime, NU, NX};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -78,6 +78,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Phase I: the paper's top table (build, solve time with CI, slowdown, Jacobian density,
+    /// time split, adaptation latency) for each car, model and solver, in one process.
+    Phase1(Phase1Args),
     /// NMPC solve time over a recorded closed-loop sequence of states.
     Solve {
         #[command(flatten)]
@@ -136,6 +139,7 @@ pub fn run(cmd: Command) -> CmdResult {
             bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
         }
         Command::Qp { run, solver, reps, json: _ } => bench_qp(&run, &solver, reps),
+        Command::Phase1(a) => phase1(a),
     }
 }
 
@@ -320,4 +324,284 @@ fn bench_parity(
         out.per_state.clear();
     }
     print_json(&out)
+}
+
+/// Arguments of `bench phase1`.
+#[derive(clap::Args)]
+pub struct Phase1Args {
+    /// Cars, comma separated: orca, f1tenth.
+    #[arg(long, default_value = "orca,f1tenth")]
+    cars: String,
+    /// Solvers, comma separated: ipopt (feature `ipopt`), sqp, rti (default: those built in).
+    #[arg(long)]
+    solvers: Option<String>,
+    /// Hybrid library of orca (default: models/orca/hybrid).
+    #[arg(long)]
+    library_orca: Option<std::path::PathBuf>,
+    /// Hybrid library of f1tenth (default: models/f1tenth/hybrid).
+    #[arg(long)]
+    library_f1tenth: Option<std::path::PathBuf>,
+    /// Track of the recorded runs (`builtin`, or e.g. data/ethz); f1tenth scales it by 4.3.
+    #[arg(long, default_value = "builtin")]
+    track: String,
+    /// Seconds of closed loop recorded per car (50 states a second; at least 500 states).
+    #[arg(long, default_value_t = 13.0)]
+    duration: f64,
+    /// Also write the paper's top table, our numbers beside the paper's, as Markdown.
+    #[arg(long)]
+    markdown: Option<std::path::PathBuf>,
+    /// Print JSON (the only output format of benchmarks).
+    #[arg(long)]
+    json: bool,
+}
+
+/// The paper's top table (solve with CasADi SX + IPOPT): (car, model) -> (build ms, solve ms,
+/// CI, slowdown, density %).
+const PAPER: [(&str, &str, f64, f64, [f64; 2], f64, f64); 4] = [
+    ("f1tenth", "physics", 265.0, 7.38, [7.20, 7.56], 1.0, 3.54),
+    ("f1tenth", "ensemble", 10521.0, 535.0, [518.0, 552.0], 72.5, 3.64),
+    ("orca", "physics", 285.0, 5.35, [4.69, 5.82], 1.0, 3.54),
+    ("orca", "ensemble", 10850.0, 545.0, [530.0, 572.0], 101.8, 3.64),
+];
+
+/// `glassbox bench phase1`: the paper's top table (DESIGN 2.8) in one process.
+pub fn phase1(a: Phase1Args) -> CmdResult {
+    use glassbox::specialist::tier::{load_tier, Tier};
+    use glassbox::study::{bootstrap_ci_of, median};
+    let cars: Vec<CarParams> = a
+        .cars
+        .split(',')
+        .map(|c| CarParams::by_name(c.trim()).map_err(|e| format!("--cars: {e}")))
+        .collect::<Result<_, _>>()?;
+    if cars.iter().any(|c| c.name == "orca-dd") {
+        return Err("--cars: orca-dd has no shipped library (valid: orca, f1tenth)".into());
+    }
+    let default_solvers = if cfg!(feature = "ipopt") { "ipopt,sqp,rti" } else { "sqp,rti" };
+    let solvers: Vec<String> =
+        a.solvers.as_deref().unwrap_or(default_solvers).split(',').map(|s| s.trim().to_string()).collect();
+    for s in &solvers {
+        if !matches!(s.as_str(), "ipopt" | "sqp" | "rti") {
+            return Err(format!("--solvers: `{s}` (valid: ipopt, sqp, rti)"));
+        }
+        glassbox::mpc::SolverSpec::new(s, "riccati").validate().map_err(crate::simulate::strip)?;
+    }
+    if !(a.duration.is_finite() && a.duration >= 10.0 && a.duration <= 600.0) {
+        return Err(format!("--duration {} must be in [10, 600] s (at least 500 states)", a.duration));
+    }
+    if let Some(m) = &a.markdown {
+        crate::write_file(m, "").map_err(|e| format!("--markdown: {e}"))?;
+    }
+    // libraries first: a bad one fails before any work
+    let mut sets = Vec::new();
+    for car in &cars {
+        let given = if car.name == "orca" { a.library_orca.clone() } else { a.library_f1tenth.clone() };
+        let dir = given.unwrap_or_else(|| crate::simulate::default_library(&car.name, Tier::Hybrid));
+        sets.push(load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("{} library: {e}", car.name))?);
+    }
+    let mut rows = Vec::new();
+    let mut latency = serde_json::Map::new();
+    for (car, set) in cars.iter().zip(&sets) {
+        let v_ref = glassbox::scenario::default_v_ref(car);
+        let mut tr = Track::load(&a.track).map_err(|e| e.to_string())?;
+        if car.name == "f1tenth" {
+            tr = tr.scaled(4.3);
+        }
+        eprintln!(
+            "{}: recording {} s of closed loop at {v_ref} m/s on {} ...",
+            car.name,
+            a.duration,
+            tr.name()
+        );
+        let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
+        let sqp = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).map_err(|e| e.to_string())?;
+        let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
+        let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
+        let record =
+            sim::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_, _| {}).samples;
+        let mut medians: std::collections::BTreeMap<String, f64> = Default::default();
+        for model in ["physics", "ensemble"] {
+            for solver in &solvers {
+                let spec = glassbox::mpc::SolverSpec::new(solver, "riccati");
+                let t0 = std::time::Instant::now();
+                let ocp = if model == "physics" {
+                    Ocp::physics(car.clone(), OcpSettings::default())
+                } else {
+                    spec.ensemble_ocp(car.clone(), &set.refs())
+                }
+                .map_err(|e| e.to_string())?;
+                let mut s = spec.build(&ocp).map_err(crate::simulate::strip)?;
+                let build_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let params =
+                    if model == "physics" { vec![1.0, 1.0, 1.0] } else { vec![1.0 / ocp.np as f64; ocp.np] };
+                eprintln!("  {model} / {solver}: replaying {} states ...", record.len());
+                let infos = solve_bench(&ocp, &mut s, &tr, &record, v_ref, &params);
+                let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
+                let med = median(&ms);
+                medians.insert(format!("{model}/{solver}"), med);
+                let (ev, la, tot): (f64, f64, f64) = infos.iter().fold((0.0, 0.0, 0.0), |acc, i| {
+                    (acc.0 + i.time.eval_s, acc.1 + i.time.qp_s, acc.2 + i.time.total_s)
+                });
+                let h = ocp.horizon();
+                let (n, m) = (h * (NX + NU), h * NX + h);
+                let declared = h * NX + (h - 1) * NX * NX + h * NX * NU + h + (h - 1);
+                // x_0 is fixed: stage 0 contributes B_0 only
+                let [a_nnz, b_nnz] = ocp.stage_jacobian_nnz;
+                let structural = h * NX + (h - 1) * a_nnz + h * b_nnz + h + (h - 1);
+                let pct = Percentiles::of(&ms);
+                rows.push(serde_json::json!({
+                    "car": car.name, "model": model, "solver": solver, "build_ms": build_ms,
+                    "build": ocp.build,
+                    "solve_ms": { "median": med, "ci95": bootstrap_ci_of(&ms, 1000, 1, median), "p95": pct.p95, "max": pct.max },
+                    "solves": ms.len(),
+                    "status": infos.iter().fold(std::collections::BTreeMap::<String, usize>::new(), |mut m, i| { *m.entry(i.status.as_str().into()).or_default() += 1; m }),
+                    "iterations_median": median(&infos.iter().map(|i| i.iterations as f64).collect::<Vec<_>>()),
+                    "jacobian_density": declared as f64 / (n * m) as f64,
+                    "jacobian_density_structural": structural as f64 / (n * m) as f64,
+                    "stage_jacobian_density": (a_nnz + b_nnz) as f64 / (NX * (NX + NU)) as f64,
+                    "split": { "eval": 100.0 * ev / tot, "linear_algebra": 100.0 * la / tot, "other": 100.0 * (tot - ev - la).max(0.0) / tot },
+                }));
+            }
+        }
+        for r in rows.iter_mut().filter(|r| r["car"] == car.name.as_str()) {
+            let key = format!("{}/{}", r["model"].as_str().unwrap(), r["solver"].as_str().unwrap());
+            let phys = medians[&format!("physics/{}", r["solver"].as_str().unwrap())];
+            r["slowdown"] = serde_json::json!(medians[&key] / phys);
+        }
+        latency.insert(car.name.clone(), adaptation_latency(car, set, &record)?);
+    }
+    let out = serde_json::json!({ "rows": rows, "adaptation_latency_ms": latency, "track": a.track, "paper": "CasADi SX + IPOPT, Table I (top)" });
+    if let Some(m) = &a.markdown {
+        crate::write_file(m, &phase1_markdown(&out))?;
+        eprintln!("wrote {}", m.display());
+    }
+    print_json(&out)
+}
+
+/// Adaptation latency for mu 1.0 -> 1.25, ms: (a) the ensemble's Governor feedback at a
+/// measurement (the simplex QP over the window) and the weights' injection, with its preparation
+/// (the specialists' values at `z_{k-1}`, computed while the plant moves) timed apart;
+/// (b) "JIT": the physics OCP rebuilt with the new mu as a constant (graph, AD, compile, solver
+/// set-up); (c) parametric physics: the regime parameter changed.
+fn adaptation_latency(
+    car: &CarParams,
+    set: &glassbox::specialist::tier::SpecialistSet,
+    record: &[sim::Sample],
+) -> Result<serde_json::Value, String> {
+    use glassbox::adaptation::{output_scales, Adaptation};
+    use glassbox::bench::time;
+    use glassbox::governor::GovernorSettings;
+    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).map_err(|e| e.to_string())?;
+    let n = ocp.np;
+    let gs = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
+    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).map_err(|e| e.to_string())?;
+    // the transitions of the record, the plant at mu = 1.25 from the middle on
+    let grip = Regime::GRIP;
+    let transitions: Vec<([f64; 6], [f64; 2], [f64; 6])> = record
+        .windows(2)
+        .enumerate()
+        .map(|(k, w)| {
+            let r = if k < record.len() / 2 { Regime::NOMINAL } else { grip };
+            let u = w[0].u;
+            let next = glassbox::vehicle::Integrator::Rkf45.step(
+                |s: &[f64; 6]| glassbox::vehicle::derivative(car, &r, s, &u),
+                &w[0].x,
+                0.02,
+            );
+            (w[0].x, u, next)
+        })
+        .collect();
+    for t in &transitions[..20] {
+        gov.observe(&t.0, &t.1, &t.2);
+    }
+    let mut params = vec![0.0; n];
+    let runs = transitions.len().saturating_sub(40).clamp(1, 2000);
+    // preparation (the specialists at z_{k-1}, while the plant moves), then the feedback at the
+    // measurement: the Governor's QP and the injection, timed apart
+    let (mut k, mut prep, mut feed) = (20, Vec::new(), Vec::new());
+    for _ in 0..runs + runs / 10 + 1 {
+        let t = &transitions[k % transitions.len()];
+        let t0 = std::time::Instant::now();
+        gov.prepare(&t.0, &t.1);
+        let t1 = std::time::Instant::now();
+        gov.feedback(&t.2);
+        params.copy_from_slice(gov.weights());
+        let t2 = std::time::Instant::now();
+        prep.push((t1 - t0).as_secs_f64() * 1e6);
+        feed.push((t2 - t1).as_secs_f64() * 1e6);
+        k += 1;
+    }
+    let timing = |v: &mut Vec<f64>| {
+        let v = &mut v[runs / 10 + 1..];
+        v.sort_by(f64::total_cmp);
+        glassbox::bench::Timing {
+            median_us: v[v.len() / 2],
+            min_us: v[0],
+            max_us: v[v.len() - 1],
+            runs: v.len(),
+        }
+    };
+    let (ensemble, preparation) = (timing(&mut feed), timing(&mut prep));
+    let jit = time(10, || {
+        let ocp = Ocp::physics_fixed(car.clone(), grip, OcpSettings::default()).expect("valid settings");
+        let _s = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).expect("valid settings");
+    });
+    let mut regime = [1.0, 1.0, 1.0];
+    let parametric = time(10000, || {
+        regime = std::hint::black_box([grip.mu, grip.mass, grip.drag]);
+    });
+    let _ = regime;
+    Ok(serde_json::json!({
+        "ensemble": ensemble.median_us * 1e-3,
+        "ensemble_timing_us": ensemble,
+        "ensemble_preparation_us": preparation,
+        "jit": jit.median_us * 1e-3,
+        "jit_timing_us": jit,
+        "parametric": parametric.median_us * 1e-3,
+        "jit_over_ensemble": jit.median_us / ensemble.median_us,
+    }))
+}
+
+fn phase1_markdown(out: &serde_json::Value) -> String {
+    use std::fmt::Write;
+    let mut s = String::from("# Phase I: the cost of the white box\n\nOurs (this machine, one process) beside the paper's (CasADi SX + IPOPT). Solve time: median [95% bootstrap CI of the median]; slowdown: ensemble / physics, same solver and states; density: the NLP constraint Jacobian as IPOPT is given it (declared / structural).\n\n| car | model | solver | build ms | solve ms [95% CI] | slowdown | Jacobian density | eval / LA / other % | paper: build ms | paper: solve ms | paper: slowdown | paper: density |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in out["rows"].as_array().into_iter().flatten() {
+        let p = PAPER.iter().find(|p| p.0 == r["car"] && p.1 == r["model"]);
+        let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.1} | {:.3} [{:.3}, {:.3}] | {:.2}x | {:.2}% / {:.2}% | {:.0} / {:.0} / {:.0} | {} | {} | {} | {} |",
+            r["car"].as_str().unwrap_or(""),
+            r["model"].as_str().unwrap_or(""),
+            r["solver"].as_str().unwrap_or(""),
+            f(&r["build_ms"]),
+            f(&r["solve_ms"]["median"]),
+            f(&r["solve_ms"]["ci95"][0]),
+            f(&r["solve_ms"]["ci95"][1]),
+            f(&r["slowdown"]),
+            100.0 * f(&r["jacobian_density"]),
+            100.0 * f(&r["jacobian_density_structural"]),
+            f(&r["split"]["eval"]),
+            f(&r["split"]["linear_algebra"]),
+            f(&r["split"]["other"]),
+            p.map_or("".into(), |p| format!("{:.0}", p.2)),
+            p.map_or("".into(), |p| format!("{} [{}, {}]", p.3, p.4[0], p.4[1])),
+            p.map_or("".into(), |p| format!("{}x", p.5)),
+            p.map_or("".into(), |p| format!("{}%", p.6)),
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nAdaptation latency for mu 1.0 -> 1.25, ms (paper: ensemble 7.30, JIT ~752, parametric ~0.01):\n"
+    );
+    for (car, l) in out["adaptation_latency_ms"].as_object().into_iter().flatten() {
+        let _ = writeln!(
+            s,
+            "* {car}: ensemble (Governor update + injection) {:.4}, JIT rebuild {:.3} ({:.0}x the ensemble's), parametric {:.6}",
+            l["ensemble"].as_f64().unwrap_or(f64::NAN),
+            l["jit"].as_f64().unwrap_or(f64::NAN),
+            l["jit_over_ensemble"].as_f64().unwrap_or(f64::NAN),
+            l["parametric"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    s
 }

@@ -44,7 +44,7 @@ pub struct Args {
     /// Simulated time, s (default: two laps at v_ref).
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Reference speed, m/s (default: 1.0; 4.3 for f1tenth).
+    /// Reference speed, m/s (default: 1.0; 2.5 for f1tenth).
     #[arg(long)]
     pub v_ref: Option<f64>,
     /// Seed of the measurement noise.

@@ -4,8 +4,11 @@
 //!
 //! The specialists' own accelerations `Psi_i(z_{k-1})` come from the ensemble OCP's
 //! `specialist_values` tape (the same graph the solver differentiates), evaluated once per sample
-//! at one point; the Governor then solves its simplex QP over the window. Allocation-free after
-//! construction.
+//! at one point; the Governor then solves its simplex QP over the window. As RTI splits
+//! preparation from feedback, so does the Governor: the specialists are evaluated as soon as
+//! `u_{k-1}` is applied ([`Adaptation::prepare`], while the plant moves), and the measurement
+//! `x_k` only adds the transition and solves the QP ([`Adaptation::feedback`]). Allocation-free
+//! after construction.
 
 use crate::governor::{Governor, GovernorSettings, UpdateStatus};
 use crate::ocp::{ModelKind, Ocp};
@@ -63,6 +66,10 @@ pub struct Adaptation {
     psi: Vec<[f64; NV]>,
     /// Weights before the last update (those that made the last one-step prediction).
     w_before: Vec<f64>,
+    /// The prepared transition's start `x_{k-1}` (velocities used), and whether it is prepared and
+    /// its values finite.
+    x_prev: [f64; NX],
+    prepared: Option<bool>,
 }
 
 impl Adaptation {
@@ -88,6 +95,8 @@ impl Adaptation {
             flat: vec![0.0; NV * n],
             psi: vec![[0.0; NV]; n],
             w_before: initial.to_vec(),
+            x_prev: [0.0; NX],
+            prepared: None,
         })
     }
 
@@ -128,27 +137,40 @@ impl Adaptation {
         a
     }
 
-    /// Observes the measured transition `(x_prev, u_prev) -> x`: evaluates the specialists at
-    /// `z_prev` and, when adapting, updates the weights. A non-finite measurement is rejected (not
-    /// added to the window).
-    pub fn observe(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU], x: &[f64; NX]) -> GovernorStatus {
+    /// Preparation, as soon as `u_prev` is applied at the measured `x_prev`: evaluates every
+    /// specialist at `z_prev` (the expensive part, 8 MLPs at one point) while the plant moves, so
+    /// that the next measurement needs only [`Adaptation::feedback`].
+    pub fn prepare(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU]) {
+        let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
+        self.x_prev = *x_prev;
+        self.prepared = Some(finite && self.eval(&[x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]]));
+    }
+
+    /// Feedback, at the measurement `x` that ends the prepared transition: adds it to the window
+    /// and, when adapting, re-estimates the weights (the simplex QP). A non-finite measurement or
+    /// specialist value is rejected (not added to the window). Without a prepared transition:
+    /// [`GovernorStatus::Idle`].
+    pub fn feedback(&mut self, x: &[f64; NX]) -> GovernorStatus {
         self.w_before.copy_from_slice(self.governor.weights());
-        let finite = x_prev.iter().chain(u_prev).chain(x).all(|v| v.is_finite());
-        if !finite {
+        let Some(ok) = self.prepared.take() else { return GovernorStatus::Idle };
+        if !(ok && x.iter().all(|v| v.is_finite())) {
             return GovernorStatus::Rejected;
         }
-        let z = [x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]];
-        let ok = self.eval(&z);
         if !self.adapt {
             return GovernorStatus::Frozen;
         }
-        if !ok {
-            return GovernorStatus::Rejected;
-        }
-        let dv = [x[3] - x_prev[3], x[4] - x_prev[4], x[5] - x_prev[5]];
+        let p = &self.x_prev;
+        let dv = [x[3] - p[3], x[4] - p[4], x[5] - p[5]];
         match self.governor.update(&dv, &self.psi) {
             UpdateStatus::Updated => GovernorStatus::Updated,
             UpdateStatus::Rejected => GovernorStatus::Rejected,
         }
+    }
+
+    /// Observes the measured transition `(x_prev, u_prev) -> x`: [`Adaptation::prepare`] then
+    /// [`Adaptation::feedback`].
+    pub fn observe(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU], x: &[f64; NX]) -> GovernorStatus {
+        self.prepare(x_prev, u_prev);
+        self.feedback(x)
     }
 }

@@ -206,6 +206,9 @@ pub struct Ocp {
     /// Ensemble only: `z -> [Psi_0(z), ..., Psi_{N-1}(z)]` (`3 N` outputs, specialist-major), the
     /// specialists' own accelerations for the Governor (not gated: it needs every one).
     pub specialist_values: Option<Function>,
+    /// Structural nonzeros of the stage Jacobians `A` (6 x 6) and `B` (6 x 2), from the graph's
+    /// sparsity.
+    pub stage_jacobian_nnz: [usize; 2],
     /// Time to build the graph and compile, ms.
     pub build_ms: f64,
     /// Where the build time went.
@@ -223,6 +226,9 @@ pub struct BuildTimes {
     pub derivatives_ms: f64,
     /// Compilation of the tapes.
     pub compile_ms: f64,
+    /// Structural nonzeros of the stage Jacobian (set by the build, copied to the OCP).
+    #[serde(skip)]
+    pub stage_jacobian_nnz: [usize; 2],
 }
 
 impl Ocp {
@@ -254,6 +260,7 @@ impl Ocp {
             stage_hessian,
             hessian: HessianTape::Full,
             specialist_values: None,
+            stage_jacobian_nnz: build.stage_jacobian_nnz,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
             build,
             graph_nodes: g.len(),
@@ -318,6 +325,46 @@ impl Ocp {
             stage_hessian,
             hessian,
             specialist_values: Some(values),
+            stage_jacobian_nnz: build.stage_jacobian_nnz,
+            build_ms: start.elapsed().as_secs_f64() * 1e3,
+            build,
+            graph_nodes: g.len(),
+        })
+    }
+
+    /// The physics OCP with the regime as constants instead of parameters (`np = 0`): what a
+    /// user of a graph without parameters rebuilds after every regime change (the paper's "JIT"
+    /// baseline of Phase I).
+    pub fn physics_fixed(
+        car: CarParams,
+        regime: Regime,
+        settings: OcpSettings,
+    ) -> Result<Self, crate::Error> {
+        settings.validate()?;
+        let start = Instant::now();
+        let g = Graph::new();
+        let x = g.symbols("x", NX);
+        let u = g.symbols("u", NU);
+        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
+        let us: [Sx; NU] = [u[0], u[1]];
+        let f = g.scope("physics", || vehicle::derivative(&car, &regime.cast(), &xs, &us));
+        let ts = settings.ts;
+        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
+        let graph_ms = start.elapsed().as_secs_f64() * 1e3;
+        let (stage, stage_value, stage_hessian, mut build) =
+            compile_stage(&g, &x, &u, &[], &next, &[], HessianTape::Full)?;
+        build.graph_ms = graph_ms;
+        Ok(Ocp {
+            settings,
+            car,
+            model: ModelKind::Physics,
+            np: 0,
+            stage,
+            stage_value,
+            stage_hessian,
+            hessian: HessianTape::Full,
+            specialist_values: None,
+            stage_jacobian_nnz: build.stage_jacobian_nnz,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
             build,
             graph_nodes: g.len(),
@@ -371,6 +418,7 @@ pub(crate) fn compile_stage(
     let mut xu = x.to_vec();
     xu.extend_from_slice(u);
     let jac = g.jacobian(next, &xu); // 6 x 8: [A | B]
+    times.stage_jacobian_nnz = [g.jacobian_sparsity(next, x).nnz(), g.jacobian_sparsity(next, u).nnz()];
     let mut outs = next.to_vec();
     for i in 0..NX {
         for j in 0..NX {

@@ -12,7 +12,7 @@
 //! `nominal` (no shift) and `grip` (mu 1 -> 1.25). The plant starts at the nominal regime on the
 //! centre line at `v_ref`, and switches at `shift_at`.
 //!
-//! Defaults (docs/closed-loop.md): `v_ref` = 1.0 m/s for the 1:43 car (x4.3 for f1tenth), the
+//! Defaults (docs/closed-loop.md): `v_ref` = 1.0 m/s for the 1:43 car (2.5 m/s for f1tenth), the
 //! shift after one lap at `v_ref` and one more lap after it, so that the pre- and post-shift
 //! windows cover the same track. At 1.5 m/s the physics NMPC that knows `mu = 0.5` spins out in the
 //! 0.2 m hairpins (they need ~11 m/s^2 of lateral acceleration; the wet tyres give ~4.5); at 1.0
@@ -110,11 +110,15 @@ impl Scenario {
     }
 }
 
-/// The reference speed of the scenarios: 1.0 m/s for the 1:43 cars, scaled with the track for
-/// f1tenth (see the module docs).
+/// The reference speed of the scenarios: 1.0 m/s for the 1:43 cars, 2.5 m/s for f1tenth on the
+/// track scaled by 4.3 (docs/closed-loop.md). Lateral acceleration in a hairpin is `v^2 / r`: at
+/// 4.3 x 1.5 = 6.45 m/s the f1tenth car would need 48 m/s^2 in the 0.86 m hairpins, 4.7 times its
+/// tyres' ~10.3 m/s^2, and spins out whatever the model; at 2.5 m/s it needs 7.3 m/s^2 (71% of
+/// its grip, like the 1:43 car's 56% at 1.0 m/s) and stays inside its specialists' box (vx from
+/// 2.15 m/s).
 pub fn default_v_ref(car: &CarParams) -> f64 {
     if car.name == "f1tenth" {
-        4.3
+        2.5
     } else {
         1.0
     }

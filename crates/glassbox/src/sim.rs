@@ -366,7 +366,8 @@ pub fn run<S: NmpcSolver>(
             }
             ModelSource::Ensemble(a) => {
                 if let Some((xp, up)) = &prev {
-                    status = a.observe(xp, up, &x_gov);
+                    // prepared at the end of the last sample (`a.prepare`, below)
+                    status = a.feedback(&x_gov);
                     if status != GovernorStatus::Rejected {
                         let z = [xp[3], xp[4], xp[5], up[0], up[1]];
                         let truth = vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z);
@@ -379,6 +380,10 @@ pub fn run<S: NmpcSolver>(
         };
         let rep = ctrl.step(track, &x_ctrl, params);
         prev = Some((x_gov, rep.u));
+        if let ModelSource::Ensemble(a) = source {
+            // the Governor's preparation: the specialists at z_k while the plant moves
+            a.prepare(&x_gov, &rep.u);
+        }
         // metrics on the true state
         let pr = track.project([x[0], x[1]], s_true);
         s_true = Some(pr.s);

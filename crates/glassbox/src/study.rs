@@ -274,17 +274,44 @@ pub fn mean(v: &[f64]) -> f64 {
 /// replacement from a generator seeded with `seed`; the 2.5% and 97.5% quantiles of the resampled
 /// means (linear interpolation between order statistics). One value: a zero-width interval.
 pub fn bootstrap_ci(v: &[f64], resamples: usize, seed: u64) -> [f64; 2] {
+    bootstrap_ci_of(v, resamples, seed, mean)
+}
+
+/// The 95% percentile-bootstrap interval of the statistic `stat` (e.g. [`median`]) of `v`, as
+/// [`bootstrap_ci`].
+pub fn bootstrap_ci_of(v: &[f64], resamples: usize, seed: u64, stat: impl Fn(&[f64]) -> f64) -> [f64; 2] {
     if v.len() <= 1 {
-        let m = mean(v);
+        let m = stat(v);
         return [m, m];
     }
     let mut rng = Rng::new(seed);
     let n = v.len();
-    let mut means: Vec<f64> = (0..resamples)
-        .map(|_| (0..n).map(|_| v[((rng.uniform() * n as f64) as usize).min(n - 1)]).sum::<f64>() / n as f64)
+    let mut buf = vec![0.0; n];
+    let mut stats: Vec<f64> = (0..resamples)
+        .map(|_| {
+            for b in buf.iter_mut() {
+                *b = v[((rng.uniform() * n as f64) as usize).min(n - 1)];
+            }
+            stat(&buf)
+        })
         .collect();
-    means.sort_by(f64::total_cmp);
-    [quantile(&means, 0.025), quantile(&means, 0.975)]
+    stats.sort_by(f64::total_cmp);
+    [quantile(&stats, 0.025), quantile(&stats, 0.975)]
+}
+
+/// The median (mean of the two middle values for an even count; NaN for none).
+pub fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
 }
 
 /// The `q` quantile of sorted values (linear interpolation, the "type 7" definition).
