@@ -355,9 +355,11 @@ pub struct Phase1Args {
     json: bool,
 }
 
-/// The paper's top table (solve with CasADi SX + IPOPT): (car, model) -> (build ms, solve ms,
-/// CI, slowdown, density %).
-const PAPER: [(&str, &str, f64, f64, [f64; 2], f64, f64); 4] = [
+/// A row of the paper's top table: car, model, build ms, solve ms, its CI, slowdown, density %.
+type PaperRow = (&'static str, &'static str, f64, f64, [f64; 2], f64, f64);
+
+/// The paper's top table (solved with CasADi SX + IPOPT).
+const PAPER: [PaperRow; 4] = [
     ("f1tenth", "physics", 265.0, 7.38, [7.20, 7.56], 1.0, 3.54),
     ("f1tenth", "ensemble", 10521.0, 535.0, [518.0, 552.0], 72.5, 3.64),
     ("orca", "physics", 285.0, 5.35, [4.69, 5.82], 1.0, 3.54),
