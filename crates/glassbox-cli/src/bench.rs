@@ -98,6 +98,10 @@ pub enum Command {
         /// QP backend of sqp/rti: riccati or clarabel.
         #[arg(long, default_value = "riccati")]
         qp: String,
+        /// Write the replayed OCP instances (x0, u_prev, the reference, the model parameters) and
+        /// each one's optimal objective as CSV, so that another stack can re-solve them.
+        #[arg(long)]
+        export_instances: Option<std::path::PathBuf>,
         /// Print JSON (the only output format of benchmarks).
         #[arg(long)]
         json: bool,
@@ -132,8 +136,8 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::bench::governor_bench(runs, seed))
         }
-        Command::Solve { run, model, library, solver, qp, json: _ } => {
-            bench_solve(&run, &model, library.as_deref(), &solver, &qp)
+        Command::Solve { run, model, library, solver, qp, export_instances, json: _ } => {
+            bench_solve(&run, &model, library.as_deref(), &solver, &qp, export_instances.as_deref())
         }
         Command::Parity { run, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
             bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
@@ -177,6 +181,7 @@ fn bench_solve(
     library: Option<&std::path::Path>,
     solver: &str,
     qp: &str,
+    export: Option<&std::path::Path>,
 ) -> CmdResult {
     if model != "physics" && model != "ensemble" {
         return Err(format!("--model `{model}` (valid: physics, ensemble)"));
@@ -196,10 +201,25 @@ fn bench_solve(
     } else {
         None
     };
+    if let Some(path) = export {
+        crate::write_file(path, "").map_err(|e| format!("--export-instances: {e}"))?;
+    }
     let (car, tr, v_ref, record) = record(run)?;
-    let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics")?;
-    let Some(set) = set else { return print_json(&physics) };
-    let ensemble = solve_stats(&car, &tr, v_ref, &record, &spec, Some(&set), "ensemble")?;
+    let mut csv = String::new();
+    let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
+    let write_csv = |csv: &str| -> CmdResult {
+        if let Some(path) = export {
+            crate::write_file(path, &format!("{}{csv}", instances_header(&spec.solver)))?;
+            eprintln!("wrote the instances to {}", path.display());
+        }
+        Ok(())
+    };
+    let Some(set) = set else {
+        write_csv(&csv)?;
+        return print_json(&physics);
+    };
+    let ensemble = solve_stats(&car, &tr, v_ref, &record, &spec, Some(&set), "ensemble", &mut csv)?;
+    write_csv(&csv)?;
     let slowdown = ensemble.solve_ms.median / physics.solve_ms.median;
     let mut out = serde_json::to_value(&ensemble).map_err(|e| e.to_string())?;
     out["slowdown"] = serde_json::json!(slowdown);
@@ -223,7 +243,24 @@ fn bench_solve(
     print_json(&out)
 }
 
-/// Builds the OCP (physics, or the ensemble of `set` with uniform weights) and replays `record`.
+/// The header of the instances CSV: model, index, x0 (6), u_prev (2), the reference (15 points),
+/// up to 8 model parameters (physics: mu, mass, drag; ensemble: the weights), the objective.
+fn instances_header(solver: &str) -> String {
+    use std::fmt::Write;
+    let mut h = String::from("model,index,x0_x,x0_y,x0_psi,x0_vx,x0_vy,x0_omega,u_prev_D,u_prev_delta");
+    for k in 1..=15 {
+        let _ = write!(h, ",ref{k}_x,ref{k}_y");
+    }
+    for i in 0..8 {
+        let _ = write!(h, ",p{i}");
+    }
+    let _ = writeln!(h, ",objective_{solver},status_{solver}");
+    h
+}
+
+/// Builds the OCP (physics, or the ensemble of `set` with uniform weights) and replays `record`;
+/// appends every instance to `csv`.
+#[allow(clippy::too_many_arguments)]
 fn solve_stats(
     car: &CarParams,
     tr: &Track,
@@ -232,6 +269,7 @@ fn solve_stats(
     spec: &glassbox::mpc::SolverSpec,
     set: Option<&glassbox::specialist::tier::SpecialistSet>,
     model: &str,
+    csv: &mut String,
 ) -> Result<SolveBench, String> {
     let ocp = match set {
         Some(s) => spec.ensemble_ocp(car.clone(), &s.refs()),
@@ -242,7 +280,26 @@ fn solve_stats(
     let build_ms = ocp.build_ms;
     let mut sqp = spec.build(&ocp).map_err(crate::simulate::strip)?;
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
-    let infos = solve_bench(&ocp, &mut sqp, tr, record, v_ref, &params);
+    let infos =
+        glassbox::bench::solve_bench_with(&ocp, &mut sqp, tr, record, v_ref, &params, |k, p, info| {
+            use std::fmt::Write;
+            let _ = write!(csv, "{model},{k}");
+            for v in p.x0.iter().chain(p.u_prev) {
+                let _ = write!(csv, ",{v}");
+            }
+            for r in p.reference {
+                let _ = write!(csv, ",{},{}", r[0], r[1]);
+            }
+            for i in 0..8 {
+                match p.model.get(i) {
+                    Some(v) => {
+                        let _ = write!(csv, ",{v}");
+                    }
+                    None => csv.push(','),
+                }
+            }
+            let _ = writeln!(csv, ",{},{}", info.objective, info.status.as_str());
+        });
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
     let breakdown = Breakdown::mean_ms(infos.iter());
     let mut status = std::collections::BTreeMap::new();

@@ -346,17 +346,33 @@ pub fn solve_bench<S: crate::mpc::NmpcSolver>(
     v_ref: f64,
     model: &[f64],
 ) -> Vec<crate::sqp::SolveInfo> {
+    solve_bench_with(ocp, solver, track, record, v_ref, model, |_, _, _| {})
+}
+
+/// [`solve_bench`], with `on_instance(k, parameters, outcome)` after every solve (to export the
+/// replayed OCP instances).
+#[allow(clippy::too_many_arguments)]
+pub fn solve_bench_with<S: crate::mpc::NmpcSolver>(
+    ocp: &crate::ocp::Ocp,
+    solver: &mut S,
+    track: &crate::track::Track,
+    record: &[crate::sim::Sample],
+    v_ref: f64,
+    model: &[f64],
+    mut on_instance: impl FnMut(usize, &crate::sqp::Params<'_>, &crate::sqp::SolveInfo),
+) -> Vec<crate::sqp::SolveInfo> {
     let h = ocp.horizon();
     let mut reference = vec![[0.0; 2]; h];
     let mut infos = Vec::with_capacity(record.len());
     let mut s_guess = None;
     let mut u_prev = [0.0; 2];
-    for m in record {
+    for (k, m) in record.iter().enumerate() {
         let pr = track.project([m.x[0], m.x[1]], s_guess);
         s_guess = Some(pr.s);
         track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
         let p = crate::sqp::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
         let info = solver.solve(ocp, &p);
+        on_instance(k, &p, &info);
         solver.shift(ocp, model);
         infos.push(info);
         u_prev = m.u;
