@@ -125,14 +125,14 @@ pub struct RecordArgs {
 pub fn run(cmd: Command) -> CmdResult {
     match cmd {
         Command::Sx { runs, seed, json: _ } => {
-            if runs == 0 {
-                return Err("--runs must be at least 1".into());
+            if runs == 0 || runs > 1_000_000 {
+                return Err(format!("--runs {runs} must be in 1..=1000000"));
             }
             print_json(&glassbox::bench::sx_bench(runs, seed))
         }
         Command::Governor { runs, seed, json: _ } => {
-            if runs == 0 {
-                return Err("--runs must be at least 1".into());
+            if runs == 0 || runs > 10_000_000 {
+                return Err(format!("--runs {runs} must be in 1..=10000000"));
             }
             print_json(&glassbox::bench::governor_bench(runs, seed))
         }
@@ -154,8 +154,8 @@ fn record(
 ) -> Result<(CarParams, Track, f64, Vec<sim::Sample>), String> {
     let duration = *duration;
     let car = CarParams::by_name(car_name).map_err(|e| e.to_string())?;
-    if !(duration.is_finite() && duration > 0.0) {
-        return Err(format!("--duration {duration} must be positive"));
+    if !(duration.is_finite() && duration > 0.0 && duration <= 600.0) {
+        return Err(format!("--duration {duration} must be finite and in (0, 600] s"));
     }
     let scale = if car.name == "f1tenth" { 4.3 } else { 1.0 };
     let mut tr = Track::load(track).map_err(|e| e.to_string())?;
@@ -325,8 +325,8 @@ fn solve_stats(
 }
 
 fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {
-    if reps == 0 {
-        return Err("--reps must be at least 1".into());
+    if reps == 0 || reps > 1000 {
+        return Err(format!("--reps {reps} must be in 1..=1000"));
     }
     // Gauss-Newton QPs: positive semidefinite, so that Clarabel can solve them too
     let settings = match solver {
@@ -359,6 +359,10 @@ fn bench_parity(
 ) -> CmdResult {
     if every == 0 {
         return Err("--every must be at least 1".into());
+    }
+    // the solvers are checked before the recording
+    for n in names {
+        glassbox::mpc::SolverSpec::new(n, qp).validate().map_err(crate::simulate::strip)?;
     }
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();

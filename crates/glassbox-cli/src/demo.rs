@@ -48,6 +48,7 @@ pub fn run(a: Args) -> CmdResult {
         integrator: "rkf45".into(),
         out: a.out.clone(),
         json: a.json,
+        no_timings: false,
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
     let p = prepare(&args, &controllers)?;
@@ -70,7 +71,7 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.scenario.name(),
         p.settings.shift_at
     );
-    simulate::write_outputs(&a.out, &p.track, &[("adaptive", &adaptive), ("frozen", &frozen)], &title)?;
+    simulate::write_outputs(&a.out, &p.track, &[("adaptive", &adaptive), ("frozen", &frozen)], &title, true)?;
     if a.json {
         return print_json(&serde_json::json!({ "adaptive": adaptive.summary, "frozen": frozen.summary }));
     }

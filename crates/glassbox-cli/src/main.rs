@@ -18,7 +18,7 @@ use std::process::ExitCode;
 
 /// White-box adaptive nonlinear MPC for race cars.
 #[derive(Parser)]
-#[command(name = "glassbox", version, about, propagate_version = true)]
+#[command(name = "glassbox", version, about, propagate_version = true, allow_negative_numbers = true)]
 struct Cli {
     /// No progress bars (they are drawn only when stderr is a terminal anyway).
     #[arg(long, global = true)]
@@ -34,6 +34,7 @@ enum Command {
     /// Re-simulate a recorded trajectory step by step and compare with the record.
     Validate(validate::Args),
     /// Drive a car around a track in closed loop with the NMPC.
+    #[command(allow_negative_numbers = true)]
     Simulate(simulate::Args),
     /// Inspect and plot race tracks.
     #[command(subcommand)]
@@ -51,9 +52,11 @@ enum Command {
     Bench(bench::Command),
     /// Phase II: the closed-loop plasticity study (adaptive vs frozen over tiers, scenarios and
     /// seeds), resumable and shardable; `study report DIR`, `study merge --out DIR SHARD...`.
+    #[command(allow_negative_numbers = true)]
     Study(study::Args),
     /// Which specialist made which entry of the Jacobian: at a point, at a sample of a recorded
     /// run, or the ensemble graph's statistics and export.
+    #[command(allow_negative_numbers = true)]
     Audit(audit::Args),
 }
 
@@ -113,10 +116,17 @@ pub fn nmpc_solver_with(
     spec.build(ocp).map_err(|e| e.to_string().trim_start_matches("invalid value: ").to_string())
 }
 
-/// Writes a file, creating its folder; the error names the path.
+/// Writes a file atomically (a temporary file beside it, then a rename: a reader never sees half
+/// a file), creating its folder; the error names the path.
 pub fn write_file(path: &std::path::Path, contents: &str) -> CmdResult {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
-    std::fs::write(path, contents).map_err(|e| format!("{}: {e}", path.display()))
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, contents).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("{}: {e}", path.display())
+    })
 }

@@ -72,6 +72,10 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
+    /// byte for byte.
+    #[arg(long)]
+    pub no_timings: bool,
 }
 
 /// Everything `simulate` checks before any work: car, track, library, settings, solver.
@@ -129,6 +133,9 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     s.integrator = integrator;
     s.seed = a.seed;
     if let Some(v) = a.v_ref {
+        if !(v.is_finite() && v > 0.0 && v <= 100.0) {
+            return Err(format!("--v-ref = {v} must be in (0, 100] m/s"));
+        }
         s.v_ref = v;
         s.shift_at = glassbox::scenario::lap_time(&track, v);
         s.duration = 2.0 * s.shift_at;
@@ -214,7 +221,7 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.scenario.name(),
         p.settings.shift_at
     );
-    write_outputs(&a.out, &p.track, &[(controller.name(), &run)], &title)?;
+    write_outputs(&a.out, &p.track, &[(controller.name(), &run)], &title, !a.no_timings)?;
     // what `glassbox audit --run` needs to re-evaluate a sample
     let cfg = serde_json::json!({
         "car": a.car,
@@ -228,7 +235,7 @@ pub fn run(a: Args) -> CmdResult {
     });
     write_file(&a.out.join("run.json"), &serde_json::to_string_pretty(&cfg).map_err(|e| e.to_string())?)?;
     if a.json {
-        print_json(&run.summary)?;
+        print_json(&summary_json(&run.summary, !a.no_timings))?;
     } else {
         print_summary(controller.name(), &run.summary);
         println!("wrote {}/{{samples.csv,summary.json,report.svg}}", a.out.display());
@@ -263,16 +270,35 @@ pub fn print_summary(name: &str, s: &sim::Summary) {
     );
 }
 
+/// A summary as JSON; without `timings`, no wall-clock field (`solve_ms`, `breakdown_ms`).
+pub fn summary_json(s: &sim::Summary, timings: bool) -> serde_json::Value {
+    let mut v = serde_json::to_value(s).unwrap_or_default();
+    if !timings {
+        if let Some(o) = v.as_object_mut() {
+            o.remove("solve_ms");
+            o.remove("breakdown_ms");
+        }
+    }
+    v
+}
+
 /// Writes `samples.csv` and `summary.json` of each run (prefixed by its name when there are
-/// several) and `report.svg`.
-pub fn write_outputs(out: &Path, track: &Track, runs: &[(&str, &sim::Run)], title: &str) -> CmdResult {
+/// several) and `report.svg`; without `timings`, no wall-clock values.
+pub fn write_outputs(
+    out: &Path,
+    track: &Track,
+    runs: &[(&str, &sim::Run)],
+    title: &str,
+    timings: bool,
+) -> CmdResult {
     for (name, run) in runs {
         let prefix = if runs.len() > 1 { format!("{name}_") } else { String::new() };
         write_file(
             &out.join(format!("{prefix}samples.csv")),
-            &sim::to_csv(&run.samples, &run.weights, run.n_weights),
+            &sim::to_csv(&run.samples, &run.weights, run.n_weights, timings),
         )?;
-        let json = serde_json::to_string_pretty(&run.summary).map_err(|e| e.to_string())?;
+        let json =
+            serde_json::to_string_pretty(&summary_json(&run.summary, timings)).map_err(|e| e.to_string())?;
         write_file(&out.join(format!("{prefix}summary.json")), &json)?;
     }
     write_file(&out.join("report.svg"), &crate::report::run_figure(track, runs, title))

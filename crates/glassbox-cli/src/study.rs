@@ -186,11 +186,9 @@ fn run_path(dir: &Path, settings: &StudySettings, key: &RunKey) -> PathBuf {
     dir.join("runs").join(format!("{}-{}.json", key.name(), key.hash(settings)))
 }
 
-/// Writes `contents` to `path` atomically (a temporary file in the same folder, then a rename).
+/// Writes `contents` to `path` atomically ([`write_file`] writes a temporary file, then renames).
 fn write_atomic(path: &Path, contents: &str) -> CmdResult {
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    write_file(&tmp, contents)?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+    write_file(path, contents)
 }
 
 /// A stored run, if it is there and valid: `Ok(None)` missing, `Err(why)` corrupted.

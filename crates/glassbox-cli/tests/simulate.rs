@@ -190,3 +190,75 @@ fn audit_a_point_and_a_run_and_refuse_bad_input() {
     let _ = std::fs::remove_dir_all(out);
     let _ = std::fs::remove_dir_all(empty);
 }
+
+/// `--no-timings` leaves the wall-clock fields out: two runs are byte-identical.
+#[test]
+fn two_runs_without_timings_are_byte_identical() {
+    let (a, b) = (tmp("nt_a"), tmp("nt_b"));
+    for d in [&a, &b] {
+        let (ok, _, err) = glassbox(&[
+            "simulate",
+            "--tier",
+            "2",
+            "--duration",
+            "2",
+            "--shift-at",
+            "1",
+            "--solver",
+            "rti",
+            "--seed",
+            "7",
+            "--no-timings",
+            "--quiet",
+            "--out",
+            d.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+    }
+    for f in ["samples.csv", "summary.json"] {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(x == y, "{f} differs between two runs");
+    }
+    let s = std::fs::read_to_string(a.join("summary.json")).unwrap();
+    assert!(!s.contains("solve_ms") && !s.contains("breakdown_ms"));
+    assert!(!std::fs::read_to_string(a.join("samples.csv"))
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap()
+        .contains("solve_ms"));
+    let _ = std::fs::remove_dir_all(a);
+    let _ = std::fs::remove_dir_all(b);
+}
+
+/// Numbers out of range are refused before any work, naming the option and the range.
+#[test]
+fn out_of_range_numbers_are_refused_before_any_work() {
+    let out = tmp("ranges");
+    let o = out.to_str().unwrap();
+    for (args, want) in [
+        (vec!["simulate", "--duration", "-1", "--out", o], "--duration = -1"),
+        (vec!["simulate", "--duration", "1e12", "--out", o], "--duration = 1000000000000"),
+        (vec!["simulate", "--duration", "inf", "--out", o], "in (0, 3600]"),
+        (vec!["simulate", "--integrator", "rk4:0", "--out", o], "sub-steps must be an integer in 1..=1000"),
+        (vec!["simulate", "--integrator", "rk4:1000000000", "--out", o], "1..=1000"),
+        (vec!["simulate", "--v-ref", "1000", "--out", o], "--v-ref = 1000"),
+        (
+            vec!["bench", "governor", "--runs", "18446744073709551615"],
+            "--runs 18446744073709551615 must be in",
+        ),
+        (
+            vec!["data", "generate", "--uniform", "1000000000000", "--out", "/tmp/x.csv"],
+            "--uniform 1000000000000",
+        ),
+        (vec!["data", "generate", "--regime", "mu=1,mu=2", "--out", "/tmp/x.csv"], "given twice"),
+        (vec!["data", "generate", "--regime", "mu=100", "--out", "/tmp/x.csv"], "(0, 10]"),
+    ] {
+        let (ok, _, err) = glassbox(&args);
+        assert!(
+            !ok && !err.contains("panicked") && err.contains(want),
+            "{args:?}: expected `{want}` in {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(out);
+}

@@ -557,21 +557,26 @@ fn summarize(
     }
 }
 
-/// The samples as CSV (header first); `weights` as in [`Run`], one column per weight.
-pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize) -> String {
+/// The samples as CSV (header first); `weights` as in [`Run`], one column per weight. Without
+/// `timings` the wall-clock column `solve_ms` is left out, so that two runs compare byte for byte.
+pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize, timings: bool) -> String {
     use std::fmt::Write;
     let mut s = String::from(
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta",
     );
+    if !timings {
+        s = s.replace(",solve_ms,", ",");
+    }
     for i in 0..n_weights {
         let _ = write!(s, ",w{i}");
     }
     s.push('\n');
     for (k, m) in samples.iter().enumerate() {
+        let solve = if timings { format!("{:.4},", m.solve_ms) } else { String::new() };
         let _ = write!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{:.4},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{solve}{},{},{},{},{},{},{}",
             m.t,
             m.x[0],
             m.x[1],
@@ -584,7 +589,6 @@ pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize) -> String {
             m.reference[0],
             m.reference[1],
             m.cross_track,
-            m.solve_ms,
             m.iterations,
             m.status.as_str(),
             m.fallback,

@@ -208,3 +208,31 @@ fn nan_measurement_is_skipped_by_the_governor_and_survived_by_the_controller() {
     let pr = track.project([x[0], x[1]], None);
     assert!(pr.lateral.abs() < 0.05, "cross-track {}", pr.lateral);
 }
+
+/// A NaN weight in an otherwise valid specialist (its hash updated to match) is refused at load,
+/// naming the tensor.
+#[test]
+fn a_nan_weight_is_refused_at_load() {
+    use glassbox::specialist::store;
+    let src = library("orca", "hybrid").join("specialist_0");
+    let dir = std::env::temp_dir().join(format!("glassbox_nan_weight_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+    }
+    let mpath = dir.join("manifest.json");
+    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&mpath).unwrap()).unwrap();
+    let wpath = dir.join(m["weights"].as_str().unwrap());
+    let mut bytes = std::fs::read(&wpath).unwrap();
+    // the last 8 bytes are the last value of the last tensor in the data section
+    let n = bytes.len();
+    bytes[n - 8..].copy_from_slice(&f64::NAN.to_le_bytes());
+    std::fs::write(&wpath, &bytes).unwrap();
+    m["weights_hash"] = serde_json::json!(store::fnv_hex(&bytes));
+    std::fs::write(&mpath, m.to_string()).unwrap();
+    let e = store::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("non-finite") && e.contains("tensor `layer"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

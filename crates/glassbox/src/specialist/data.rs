@@ -96,7 +96,21 @@ impl DataSettings {
         DataSettings { uniform: 1500, chirps: 4, ..Self::default() }
     }
 
+    /// Most uniform samples and chirp trajectories a data set takes (memory and time scale with
+    /// them: 10^7 samples are ~0.8 GB of `f64`).
+    pub const MAX_UNIFORM: usize = 10_000_000;
+    pub const MAX_CHIRPS: usize = 10_000;
+
     pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.uniform > Self::MAX_UNIFORM || self.chirps > Self::MAX_CHIRPS {
+            return Err(crate::Error::Value(format!(
+                "data: --uniform {} / --chirps {} must be at most {} / {}",
+                self.uniform,
+                self.chirps,
+                Self::MAX_UNIFORM,
+                Self::MAX_CHIRPS
+            )));
+        }
         if self.uniform + self.chirps == 0 {
             return Err(crate::Error::Value("data: uniform and chirps are both 0".into()));
         }

@@ -188,6 +188,12 @@ pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
                     format!("tensor `{name}` has shape {got:?}, the architecture needs {shape:?}"),
                 ));
             }
+            if let Some(i) = vals.iter().position(|v| !v.is_finite()) {
+                return Err(crate::Error::invalid(
+                    &wpath,
+                    format!("tensor `{name}` holds a non-finite value ({}) at index {i}", vals[i]),
+                ));
+            }
             Ok(vals)
         };
         let w = take(format!("layer{k}.weight"), vec![n_out, n_in])?;
@@ -199,6 +205,15 @@ pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
         input: manifest.input_normalization.clone(),
         output: manifest.output_normalization.clone(),
     };
+    for (what, n) in [("input_normalization", &mlp.input), ("output_normalization", &mlp.output)] {
+        let bad_std = n.std.iter().position(|s| !(s.is_finite() && *s > 0.0));
+        if n.mean.iter().any(|m| !m.is_finite()) || bad_std.is_some() {
+            return Err(crate::Error::invalid(
+                &mpath,
+                format!("{what}: means must be finite and standard deviations finite and positive"),
+            ));
+        }
+    }
     Ok((manifest, mlp))
 }
 

@@ -61,21 +61,35 @@ impl Regime<f64> {
     /// Phase I adaptation step: friction 1.0 -> 1.25.
     pub const GRIP: Regime<f64> = Regime { mu: 1.25, mass: 1.0, drag: 1.0 };
 
-    /// Parses `mu=0.5,mass=1.2,drag=1.4` (any subset; missing fields stay nominal).
+    /// Largest scale a regime field takes (a friction of 10 times the nominal tyres' is not a race
+    /// car any more).
+    pub const MAX_SCALE: f64 = 10.0;
+
+    /// Parses `mu=0.5,mass=1.2,drag=1.4` (any subset; missing fields stay nominal). Each value
+    /// must be finite and in `(0, 10]`; a field given twice is refused.
     pub fn parse(text: &str) -> Result<Self, String> {
         let mut r = Self::NOMINAL;
+        let mut seen: Vec<&str> = Vec::new();
         for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (key, value) = part
                 .split_once('=')
                 .ok_or_else(|| format!("regime entry `{part}` is not of the form key=value"))?;
+            let key = key.trim();
             let v: f64 = value
                 .trim()
                 .parse()
                 .map_err(|_| format!("regime value `{value}` for `{key}` is not a number"))?;
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("regime value {key}={value} must be finite and positive"));
+            if !(v.is_finite() && v > 0.0 && v <= Self::MAX_SCALE) {
+                return Err(format!(
+                    "regime value {key}={value} must be finite and in (0, {}]",
+                    Self::MAX_SCALE
+                ));
             }
-            match key.trim() {
+            if seen.contains(&key) {
+                return Err(format!("regime field `{key}` is given twice"));
+            }
+            seen.push(key);
+            match key {
                 "mu" => r.mu = v,
                 "mass" => r.mass = v,
                 "drag" => r.drag = v,
