@@ -57,6 +57,43 @@ fn finite_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
 
+/// A chart with `f64` axes on the SVG backend.
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The series legend of a chart, boxed, at `position`, with labels of `size` px.
+fn legend<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+    size: u32,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", size))
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
+/// A table cell: the mean, its 95% interval where it has width, and the no-shift mean in
+/// parentheses.
+pub fn cell(e: &glassbox::study::Estimate, noshift: Option<&glassbox::study::Estimate>) -> String {
+    let mut s = if e.ci95[0] == e.ci95[1] {
+        format!("{:.4}", e.mean)
+    } else {
+        format!("{:.4} [{:.4}, {:.4}]", e.mean, e.ci95[0], e.ci95[1])
+    };
+    if let Some(n) = noshift {
+        s.push_str(&format!(" ({:.4})", n.mean));
+    }
+    s
+}
+
 /// The path of `run` on `track`, coloured by |cross-track error|, axes in metres.
 fn track_panel(area: &Area<'_>, track: &Track, name: &str, run: &Run, e_max: f64) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
@@ -132,14 +169,7 @@ fn track_panel(area: &Area<'_>, track: &Track, name: &str, run: &Run, e_max: f64
                 PathElement::new(vec![(x, y), (x + 20, y)], error_colour(v, e_max).stroke_width(4))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 12))
-        .draw()
-        .map_err(e)?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
     Ok(())
 }
 
@@ -174,27 +204,11 @@ fn series_panel(
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 12))
-        .draw()
-        .map_err(e)?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
     Ok(())
 }
 
-fn shift_line(
-    chart: &mut ChartContext<
-        '_,
-        SVGBackend<'_>,
-        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
-    >,
-    runs: &[(&str, &Run)],
-    lo: f64,
-    hi: f64,
-) -> Result<(), String> {
+fn shift_line(chart: &mut Chart<'_, '_>, runs: &[(&str, &Run)], lo: f64, hi: f64) -> Result<(), String> {
     if let Some(at) = runs.iter().find_map(|(_, r)| r.summary.shift_at_s) {
         chart
             .draw_series(std::iter::once(PathElement::new(vec![(at, lo), (at, hi)], BLACK.stroke_width(2))))
@@ -228,14 +242,7 @@ fn weights_panel(area: &Area<'_>, name: &str, run: &Run) -> Result<(), String> {
             .label(format!("w{i}"))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 11))
-        .draw()
-        .map_err(e)?;
+    legend(&mut chart, SeriesLabelPosition::UpperRight, 11)?;
     Ok(())
 }
 
@@ -361,14 +368,7 @@ fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
                     }))
                     .map_err(e)?;
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 12))
-                .draw()
-                .map_err(e)?;
+            legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
         }
         root.present().map_err(e)?;
     }
@@ -408,17 +408,7 @@ pub fn study_html(
     let _ = writeln!(h, "<h2>Table</h2>\n<p>Post-shift RMSE: B frozen, A adaptive, (no shift) from the nominal scenario, 95% bootstrap intervals in brackets; mitigation standardised to the Tier 1 pre-shift value; Wilcoxon signed-rank p-value of the paired differences.</p>");
     let _ = writeln!(h, "<table>\n<tr><th>scenario</th><th>tier</th><th>metric</th><th>Post B</th><th>Post A</th><th>Mitigation %</th><th>p</th></tr>");
     for r in &table.rows {
-        let f = |e: &glassbox::study::Estimate, ns: &Option<glassbox::study::Estimate>| {
-            let mut s = if e.ci95[0] == e.ci95[1] {
-                format!("{:.4}", e.mean)
-            } else {
-                format!("{:.4} [{:.4}, {:.4}]", e.mean, e.ci95[0], e.ci95[1])
-            };
-            if let Some(n) = ns {
-                let _ = write!(s, " ({:.4})", n.mean);
-            }
-            s
-        };
+        let f = |e: &glassbox::study::Estimate, ns: &Option<glassbox::study::Estimate>| cell(e, ns.as_ref());
         let _ = writeln!(
             h,
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:+.1}</td><td>{}</td></tr>",

@@ -387,14 +387,6 @@ fn print_table_summary(t: &Table, dir: &Path) {
     println!("wrote {}/{{table.json,table.md,report.html}}", dir.display());
 }
 
-fn est(e: &glassbox::study::Estimate) -> String {
-    if e.ci95[0] == e.ci95[1] {
-        format!("{:.4}", e.mean)
-    } else {
-        format!("{:.4} [{:.4}, {:.4}]", e.mean, e.ci95[0], e.ci95[1])
-    }
-}
-
 /// The paper's bottom table: per scenario and tier, Post B / Post A / Mitigation for vx, vy and
 /// position, the no-shift figures in parentheses.
 pub fn markdown(t: &Table) -> String {
@@ -410,19 +402,14 @@ pub fn markdown(t: &Table) -> String {
     let _ = writeln!(s, "| scenario | tier | metric | Post B | Post A | Mitigation % | p (Wilcoxon) |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for r in &t.rows {
-        let ns = |e: &Option<glassbox::study::Estimate>| {
-            e.as_ref().map_or(String::new(), |e| format!(" ({:.4})", e.mean))
-        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {}{} | {}{} | {:+.1} | {} |",
+            "| {} | {} | {} | {} | {} | {:+.1} | {} |",
             r.scenario.name(),
             r.tier.name(),
             r.metric,
-            est(&r.post_frozen),
-            ns(&r.noshift_frozen),
-            est(&r.post_adaptive),
-            ns(&r.noshift_adaptive),
+            crate::report::cell(&r.post_frozen, r.noshift_frozen.as_ref()),
+            crate::report::cell(&r.post_adaptive, r.noshift_adaptive.as_ref()),
             r.mitigation_pct,
             r.p_value.map_or("deterministic".into(), |p| format!("{p:.2e}"))
         );
