@@ -49,6 +49,7 @@ pub fn run(a: Args) -> CmdResult {
         out: a.out.clone(),
         json: a.json,
         no_timings: false,
+        rho: None,
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
     let p = prepare(&args, &controllers)?;

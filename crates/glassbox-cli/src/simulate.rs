@@ -72,6 +72,10 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// The Governor's proximal weight `rho`, relative to the mean diagonal of its window's Gram
+    /// matrix (it keeps the weights where the window does not excite a direction).
+    #[arg(long)]
+    pub rho: Option<f64>,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -162,7 +166,13 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     } else {
         None
     };
-    let plant = Plant::new(car.clone(), set, solver).map_err(strip)?;
+    let mut plant = Plant::new(car.clone(), set, solver).map_err(strip)?;
+    if let Some(rho) = a.rho {
+        if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
+            return Err(format!("--rho {rho} must be in [0, 1e6]"));
+        }
+        plant.governor.rho = rho;
+    }
     Ok(Prepared { track, settings: s, plant })
 }
 

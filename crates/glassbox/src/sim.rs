@@ -464,7 +464,7 @@ pub const ADAPT_FLOOR: f64 = 1e-3;
 /// `level` the mean moving RMS before the shift, for the rest of the run. `None` if it never does,
 /// or only in the last quarter of the post-shift window (a wrong model predicts well on a straight
 /// at constant speed: the end of a run alone does not show it adapted).
-pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64) -> Option<f64> {
+pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64, ts: f64) -> Option<f64> {
     let e: Vec<f64> = samples
         .iter()
         .map(|s| if s.prediction_error.is_finite() { s.prediction_error } else { 0.0 })
@@ -488,7 +488,7 @@ pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64) -> Opti
         None => k_shift,
         Some(k) => k + 1,
     };
-    (k < k_end && 4 * (k - k_shift) < 3 * (k_end - k_shift)).then(|| samples[k].t - shift_at)
+    (k < k_end && 4 * (k - k_shift) < 3 * (k_end - k_shift)).then(|| (k - k_shift) as f64 * ts)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -503,6 +503,7 @@ fn summarize(
     diverged: bool,
 ) -> Summary {
     let shift_at = cfg.shift.map_or(cfg.duration, |s| s.at);
+    let ts = if samples.len() > 1 { samples[1].t - samples[0].t } else { 0.02 };
     let end = samples.last().map_or(0.0, |s| s.t);
     let all: Vec<&Sample> = samples.iter().collect();
     let pre: Vec<&Sample> = samples.iter().filter(|s| s.t >= cfg.settle_s && s.t < shift_at).collect();
@@ -545,7 +546,7 @@ fn summarize(
         max_abs_cross_track_m: max_abs,
         out_of_box_fraction: samples.iter().filter(|s| !s.in_box).count() as f64
             / samples.len().max(1) as f64,
-        adaptation_time_s: cfg.shift.and_then(|s| adaptation_time(samples, s.at, cfg.settle_s)),
+        adaptation_time_s: cfg.shift.and_then(|s| adaptation_time(samples, s.at, cfg.settle_s, ts)),
         prediction_error_pre: finite_mean(pre.iter().map(|s| s.prediction_error)),
         prediction_error_post: finite_mean(post.iter().map(|s| s.prediction_error)),
         weights_pre_shift: k_pre.and_then(weights_at),
