@@ -57,14 +57,14 @@ pub fn run(a: Args) -> CmdResult {
     if !a.json {
         println!(
             "orca on the built-in track, hybrid specialists ({} of them), {} at {:.1} s of {:.1} s, v_ref {} m/s",
-            p.plant.ensemble.as_ref().map_or(0, |o| o.np),
+            p.experiment.ensemble.as_ref().map_or(0, |o| o.np),
             p.settings.scenario.name(),
             p.settings.shift_at,
             p.settings.duration,
             p.settings.v_ref
         );
     }
-    let w0 = p.plant.nominal_weights(&p.settings, &p.track).map_err(strip)?;
+    let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(strip)?;
     let adaptive = run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive")?;
     let frozen = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen")?;
     let title = format!(

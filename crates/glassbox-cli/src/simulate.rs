@@ -3,7 +3,7 @@
 
 use crate::{print_json, write_file, CmdResult};
 use glassbox::mpc::SolverSpec;
-use glassbox::scenario::{ControllerKind, Plant, Scenario, ScenarioSettings};
+use glassbox::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
 use glassbox::sim;
 use glassbox::specialist::tier::{self, Tier};
 use glassbox::specialist::{NoiseSpec, NoiseTarget};
@@ -63,7 +63,7 @@ pub struct Args {
     /// QP backend of sqp/rti: riccati (structure-exploiting interior point) or clarabel.
     #[arg(long, default_value = "riccati")]
     pub qp: String,
-    /// Plant integrator: rkf45, rk4 (4 sub-steps), rk4:N.
+    /// Experiment integrator: rkf45, rk4 (4 sub-steps), rk4:N.
     #[arg(long, default_value = "rkf45")]
     pub integrator: String,
     /// Output folder (samples.csv, summary.json, report.svg).
@@ -86,7 +86,7 @@ pub struct Args {
 pub struct Prepared {
     pub track: Track,
     pub settings: ScenarioSettings,
-    pub plant: Plant,
+    pub experiment: Experiment,
 }
 
 /// The default library folder `models/<car>/<kind>`: relative to the working directory, else to
@@ -166,14 +166,14 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     } else {
         None
     };
-    let mut plant = Plant::new(car.clone(), set, solver).map_err(strip)?;
+    let mut experiment = Experiment::new(car.clone(), set, solver).map_err(strip)?;
     if let Some(rho) = a.rho {
         if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
             return Err(format!("--rho {rho} must be in [0, 1e6]"));
         }
-        plant.governor.rho = rho;
+        experiment.governor.rho = rho;
     }
-    Ok(Prepared { track, settings: s, plant })
+    Ok(Prepared { track, settings: s, experiment })
 }
 
 /// The library's message without its generic "invalid value: " prefix.
@@ -202,7 +202,7 @@ pub fn run_controller(
     let steps = (s.duration / 0.02).round() as usize;
     let bar = crate::progress::Bar::new(label, steps);
     let run = p
-        .plant
+        .experiment
         .run(&s, &p.track, initial, |k, n| {
             bar.set_with(k, &format!("{:>5.1}/{:.1} s", k as f64 * 0.02, n as f64 * 0.02))
         })
@@ -217,7 +217,7 @@ pub fn run(a: Args) -> CmdResult {
     let p = prepare(&a, &[controller])?;
     check_out(&a.out)?;
     let initial = if controller.uses_ensemble() {
-        Some(p.plant.nominal_weights(&p.settings, &p.track).map_err(strip)?)
+        Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(strip)?)
     } else {
         None
     };
@@ -238,9 +238,9 @@ pub fn run(a: Args) -> CmdResult {
         "track": a.track,
         "controller": controller.name(),
         "tier": p.settings.tier.name(),
-        "library": p.plant.set.as_ref().map(|s| s.library.clone()),
+        "library": p.experiment.set.as_ref().map(|s| s.library.clone()),
         "scenario": p.settings.scenario.name(),
-        "solver": p.plant.solver,
+        "solver": p.experiment.solver,
         "settings": p.settings,
     });
     write_file(&a.out.join("run.json"), &serde_json::to_string_pretty(&cfg).map_err(|e| e.to_string())?)?;

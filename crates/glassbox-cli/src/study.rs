@@ -12,7 +12,7 @@
 
 use crate::simulate::{default_library, strip};
 use crate::{write_file, CmdResult};
-use glassbox::scenario::{lap_time, Plant, Scenario, ScenarioSettings};
+use glassbox::scenario::{lap_time, Experiment, Scenario, ScenarioSettings};
 use glassbox::specialist::tier::{self, Tier};
 use glassbox::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
 use glassbox::track::Track;
@@ -166,20 +166,20 @@ fn libraries(car: &str, tiers: &[Tier], hybrid: Option<&Path>, adam: Option<&Pat
         .collect()
 }
 
-/// The plants: one per tier (its specialists), and one for the references.
-struct Plants {
-    tiers: BTreeMap<Tier, Plant>,
-    reference: Plant,
+/// The experiments: one per tier (its specialists), and one for the references.
+struct Experiments {
+    tiers: BTreeMap<Tier, Experiment>,
+    reference: Experiment,
 }
 
-fn build_plants(settings: &StudySettings, car: &CarParams) -> Result<Plants, String> {
+fn build_experiments(settings: &StudySettings, car: &CarParams) -> Result<Experiments, String> {
     let spec = study::solver_spec(settings);
     let mut tiers = BTreeMap::new();
     for (t, dir) in &settings.libraries {
         let set = tier::load_tier(car, *t, Path::new(dir)).map_err(|e| format!("tier {}: {e}", t.name()))?;
-        tiers.insert(*t, Plant::new(car.clone(), Some(set), spec.clone()).map_err(strip)?);
+        tiers.insert(*t, Experiment::new(car.clone(), Some(set), spec.clone()).map_err(strip)?);
     }
-    Ok(Plants { tiers, reference: Plant::new(car.clone(), None, spec).map_err(strip)? })
+    Ok(Experiments { tiers, reference: Experiment::new(car.clone(), None, spec).map_err(strip)? })
 }
 
 fn run_path(dir: &Path, settings: &StudySettings, key: &RunKey) -> PathBuf {
@@ -274,7 +274,7 @@ fn run_study(a: RunArgs) -> CmdResult {
     crate::simulate::check_out(&a.out)?;
     std::fs::create_dir_all(a.out.join("runs")).map_err(|e| format!("{}: {e}", a.out.display()))?;
     settle_config(&a.out, &settings)?;
-    let plants = build_plants(&settings, &car)?;
+    let experiments = build_experiments(&settings, &car)?;
     // what is left to run
     let plan = settings.plan();
     let mine: Vec<(usize, RunKey)> =
@@ -308,11 +308,11 @@ fn run_study(a: RunArgs) -> CmdResult {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some((_, key)) = todo.get(i) else { break };
-                let plant = match key.tier {
-                    Some(t) => &plants.tiers[&t],
-                    None => &plants.reference,
+                let experiment = match key.tier {
+                    Some(t) => &experiments.tiers[&t],
+                    None => &experiments.reference,
                 };
-                let result = study::execute(&settings, plant, &track, key, key.seed == first_seed)
+                let result = study::execute(&settings, experiment, &track, key, key.seed == first_seed)
                     .map_err(|e| format!("{}: {}", key.name(), strip(e)))
                     .and_then(|r| {
                         let text = serde_json::to_string(&r).map_err(|e| e.to_string())?;

@@ -210,7 +210,7 @@ impl ScenarioSettings {
 
 /// What an experiment builds once and reuses for every run: the physics OCP, and the ensemble
 /// OCP of a specialist set.
-pub struct Plant {
+pub struct Experiment {
     pub car: CarParams,
     pub physics: Ocp,
     pub ensemble: Option<Ocp>,
@@ -219,7 +219,7 @@ pub struct Plant {
     pub governor: GovernorSettings,
 }
 
-impl Plant {
+impl Experiment {
     /// Builds the OCPs (the ensemble one when `set` is given).
     pub fn new(car: CarParams, set: Option<SpecialistSet>, solver: SolverSpec) -> Result<Self, crate::Error> {
         solver.validate()?;
@@ -230,7 +230,7 @@ impl Plant {
         };
         let governor =
             GovernorSettings { scales: adaptation::output_scales(&car), ..GovernorSettings::default() };
-        Ok(Plant { car, physics, ensemble, set, solver, governor })
+        Ok(Experiment { car, physics, ensemble, set, solver, governor })
     }
 
     fn ensemble_ocp(&self) -> Result<&Ocp, crate::Error> {
@@ -274,7 +274,7 @@ impl Plant {
     }
 
     /// Runs one experiment; `initial` are the ensemble's starting (and, frozen, fixed) weights
-    /// (from [`Plant::nominal_weights`]). `on_step` sees every sample.
+    /// (from [`Experiment::nominal_weights`]). `on_step` sees every sample.
     pub fn run(
         &self,
         s: &ScenarioSettings,

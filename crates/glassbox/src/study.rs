@@ -19,7 +19,7 @@
 
 use crate::mpc::SolverSpec;
 use crate::rng::Rng;
-use crate::scenario::{ControllerKind, Plant, Scenario, ScenarioSettings};
+use crate::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
 use crate::sim::{Run, Sample, Summary};
 use crate::specialist::tier::Tier;
 use crate::specialist::{NoiseSpec, NoiseTarget};
@@ -220,18 +220,19 @@ pub fn scenario_settings(
     s
 }
 
-/// Runs one experiment of the study with the plant of its tier (`plant.set` the tier's
+/// Runs one experiment of the study with the experiment of its tier (`experiment.set` the tier's
 /// specialists; the references use any plant). Keeps the trace when `keep_trace`.
 pub fn execute(
     settings: &StudySettings,
-    plant: &Plant,
+    experiment: &Experiment,
     track: &Track,
     key: &RunKey,
     keep_trace: bool,
 ) -> Result<RunRecord, crate::Error> {
-    let s = scenario_settings(settings, key, &plant.car, track);
-    let initial = if key.controller.uses_ensemble() { Some(plant.nominal_weights(&s, track)?) } else { None };
-    let run = plant.run(&s, track, initial.as_deref(), |_, _| {})?;
+    let s = scenario_settings(settings, key, &experiment.car, track);
+    let initial =
+        if key.controller.uses_ensemble() { Some(experiment.nominal_weights(&s, track)?) } else { None };
+    let run = experiment.run(&s, track, initial.as_deref(), |_, _| {})?;
     // every second sample is enough for the figures (and halves the report)
     let trace = keep_trace.then(|| {
         let nw = run.n_weights;

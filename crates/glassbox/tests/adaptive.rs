@@ -6,7 +6,7 @@ use glassbox::governor::GovernorSettings;
 use glassbox::mpc::{Controller, MpcSettings, SolverSpec};
 use glassbox::ocp::{Ocp, OcpSettings, StageEval};
 use glassbox::qp::riccati::RiccatiQp;
-use glassbox::scenario::{ControllerKind, Plant, Scenario, ScenarioSettings};
+use glassbox::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
 use glassbox::sim::start_state;
 use glassbox::specialist::tier::{load_tier, Tier};
 use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
@@ -115,10 +115,10 @@ fn zero_weight_skipping_equals_the_full_evaluation() {
     }
 }
 
-fn tier1_plant() -> Plant {
+fn tier1_experiment() -> Experiment {
     let car = CarParams::orca();
     let set = load_tier(&car, Tier::Ode, &library("orca", "hybrid")).unwrap();
-    Plant::new(car, Some(set), SolverSpec::new("rti", "riccati")).unwrap()
+    Experiment::new(car, Some(set), SolverSpec::new("rti", "riccati")).unwrap()
 }
 
 /// Tier 1, wet shift (RTI): the Governor's blend predicts the wet car's accelerations to 1e-3
@@ -129,16 +129,16 @@ fn tier1_plant() -> Plant {
 /// does not excite the lateral dynamics cannot pin their blend down.
 #[test]
 fn governor_recovers_the_wet_blend_with_tier1() {
-    let plant = tier1_plant();
+    let experiment = tier1_experiment();
     let track = Track::builtin();
-    let mut s = ScenarioSettings::defaults(&plant.car, &track);
+    let mut s = ScenarioSettings::defaults(&experiment.car, &track);
     s.tier = Tier::Ode;
     s.scenario = Scenario::Wet;
     s.shift_at = 6.0;
     s.duration = 12.0;
-    let w0 = plant.nominal_weights(&s, &track).unwrap();
+    let w0 = experiment.nominal_weights(&s, &track).unwrap();
     s.controller = ControllerKind::Adaptive;
-    let run = plant.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
+    let run = experiment.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
     let first = run
         .samples
         .iter()
@@ -157,7 +157,7 @@ fn governor_recovers_the_wet_blend_with_tier1() {
     assert!(first <= 1.1, "back to 1e-3 only {first} s after the shift");
     assert!(end <= 1e-3, "prediction error {end:e} at the end");
     s.controller = ControllerKind::Frozen;
-    let frozen = plant.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
+    let frozen = experiment.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
     let (a, f) = (run.summary.post_shift.rmse.position, frozen.summary.post_shift.rmse.position);
     eprintln!("post-shift position RMSE: adaptive {a:.4} m, frozen {f:.4} m");
     assert!(a < f, "adaptive {a} vs frozen {f}");
@@ -170,15 +170,15 @@ fn governor_recovers_the_wet_blend_with_tier1() {
 /// controller keeps driving on its last plan.
 #[test]
 fn nan_measurement_is_skipped_by_the_governor_and_survived_by_the_controller() {
-    let plant = tier1_plant();
-    let ocp = plant.ensemble.as_ref().unwrap();
+    let experiment = tier1_experiment();
+    let ocp = experiment.ensemble.as_ref().unwrap();
     let track = Track::builtin();
     let n = ocp.np;
-    let gs = GovernorSettings { scales: output_scales(&plant.car), ..GovernorSettings::default() };
+    let gs = GovernorSettings { scales: output_scales(&experiment.car), ..GovernorSettings::default() };
     let mut a = Adaptation::new(ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
     let sqp = Sqp::new(ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
     let mut ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
-    let car = plant.car.clone();
+    let car = experiment.car.clone();
     let mut x = start_state(&track, 1.0);
     let mut prev: Option<([f64; NX], [f64; 2])> = None;
     for k in 0..60 {
