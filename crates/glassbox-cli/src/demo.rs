@@ -50,6 +50,7 @@ pub fn run(a: Args) -> CmdResult {
         json: a.json,
         no_timings: false,
         rho: None,
+        faults: String::new(),
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
     let p = prepare(&args, &controllers)?;

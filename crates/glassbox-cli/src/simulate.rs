@@ -72,6 +72,11 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Faults to inject, e.g. `nan=3@2.0,drop=0.05,fail=0.02,spike=0.01:0.5,delay,specialist-nan=3@1.08`:
+    /// bursts of N NaN/inf measurements every S s, dropped (stale) measurements, solver failures,
+    /// noise spikes (rate:sigma), a one-sample actuator delay, specialist I returning NaN above vx.
+    #[arg(long, default_value = "")]
+    pub faults: String,
     /// The Governor's proximal weight `rho`, relative to the mean diagonal of its window's Gram
     /// matrix (it keeps the weights where the window does not excite a direction).
     #[arg(long)]
@@ -158,11 +163,16 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     } else if tier.noisy() {
         s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
     }
+    s.faults = glassbox::sim::Faults::parse(&a.faults)?;
     s.validate().map_err(strip)?;
     let needs_library = controllers.iter().any(|c| c.uses_ensemble());
     let set = if needs_library {
         let dir = a.library.clone().unwrap_or_else(|| default_library(&car.name, tier));
-        Some(tier::load_tier(&car, tier, &dir).map_err(|e| format!("--library: {e}"))?)
+        let mut set = tier::load_tier(&car, tier, &dir).map_err(|e| format!("--library: {e}"))?;
+        if let Some((i, vx)) = s.faults.specialist_nan {
+            set.inject_nan(i, vx).map_err(strip)?;
+        }
+        Some(set)
     } else {
         None
     };
@@ -269,6 +279,20 @@ pub fn print_summary(name: &str, s: &sim::Summary) {
         println!(
             "  {label} rmse: vx {:.4} m/s  vy {:.4} m/s  position {:.4} m",
             w.rmse.vx, w.rmse.vy, w.rmse.position
+        );
+    }
+    let f = &s.faults;
+    if f.nan_measurements
+        + f.dropped_measurements
+        + f.injected_solver_failures
+        + f.noise_spikes
+        + f.delayed_inputs
+        + f.non_finite_solves
+        > 0
+    {
+        println!(
+            "  faults: {} NaN/inf measurements, {} dropped, {} injected solver failures, {} noise spikes, {} delayed inputs, {} non-finite solves; {} Governor rejections",
+            f.nan_measurements, f.dropped_measurements, f.injected_solver_failures, f.noise_spikes, f.delayed_inputs, f.non_finite_solves, s.governor_rejected
         );
     }
     let adapt = s.adaptation_time_s.map_or("never".to_string(), |t| format!("{t:.2} s"));

@@ -32,6 +32,8 @@ pub mod adaptation;
 pub mod audit;
 pub mod bench;
 pub mod error;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod governor;
 #[cfg(feature = "ipopt")]
 pub mod ipopt;

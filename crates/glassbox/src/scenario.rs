@@ -152,6 +152,8 @@ pub struct ScenarioSettings {
     pub settle_s: f64,
     #[serde(skip)]
     pub integrator: Integrator,
+    /// Faults injected into the run (not into the warm-up).
+    pub faults: crate::sim::Faults,
 }
 
 impl ScenarioSettings {
@@ -171,6 +173,7 @@ impl ScenarioSettings {
             warmup_s: 4.0,
             settle_s: 1.0,
             integrator: Integrator::Rkf45,
+            faults: crate::sim::Faults::default(),
         }
     }
 
@@ -250,6 +253,7 @@ impl Experiment {
             v0: s.v_ref,
             noise,
             settle_s: s.settle_s,
+            faults: s.faults,
         }
     }
 
@@ -264,6 +268,7 @@ impl Experiment {
         }
         let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
+        cfg.faults = crate::sim::Faults::default();
         let adaptation = Adaptation::new(ocp, self.governor.clone(), &uniform)?;
         let solver = self.solver.build(ocp)?;
         let mut ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });

@@ -133,6 +133,8 @@ pub struct Summary {
     pub weights_final: Option<Vec<f64>>,
     /// Governor transitions rejected (non-finite measurements).
     pub governor_rejected: usize,
+    /// The faults injected (all 0 without `--faults`).
+    pub faults: FaultCounts,
     pub solve_ms: Percentiles,
     pub iterations: Percentiles,
     /// Mean time split per solve, ms.
@@ -212,6 +214,107 @@ pub struct MeasurementNoise {
     pub seed: u64,
 }
 
+/// Faults injected into a closed-loop run (`simulate --faults`), each drawn from its own seeded
+/// generator so that the run stays deterministic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct Faults {
+    /// Every `nan_period_s` seconds, `nan_burst` samples whose measurement is NaN (odd bursts)
+    /// or +inf (even bursts); 0: none.
+    pub nan_burst: usize,
+    pub nan_period_s: f64,
+    /// Probability that a sample's measurement is dropped: the previous one is seen again (stale).
+    pub drop_rate: f64,
+    /// Probability that a solve is reported failed (the controller must fall back).
+    pub solver_failure_rate: f64,
+    /// Probability of a measurement noise spike, and its standard deviation in each state's units.
+    pub spike_rate: f64,
+    pub spike_sigma: f64,
+    /// The input computed at sample k is applied at sample k + 1 (one-sample actuator delay).
+    pub actuator_delay: bool,
+    /// A specialist that returns NaN where `vx` exceeds a threshold: `(index, vx)` (applied when
+    /// the specialists are built; see `specialist::FaultySpecialist`).
+    pub specialist_nan: Option<(usize, f64)>,
+    pub seed: u64,
+}
+
+impl Faults {
+    /// Parses `nan=3@2.0,drop=0.05,fail=0.02,spike=0.01:0.5,delay,specialist-nan=3@1.08,seed=1`
+    /// (any subset, comma separated; `none` or empty: no fault). Every value is range checked.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut f = Faults { seed: 1, nan_period_s: 2.0, ..Faults::default() };
+        let rate = |k: &str, v: &str| -> Result<f64, String> {
+            let r: f64 = v.parse().map_err(|_| format!("--faults {k}={v}: not a number"))?;
+            if !(0.0..=1.0).contains(&r) {
+                return Err(format!("--faults {k}={v}: a rate must be in [0, 1]"));
+            }
+            Ok(r)
+        };
+        for part in text.split(',').map(str::trim).filter(|p| !p.is_empty() && *p != "none") {
+            let (k, v) = part.split_once('=').unwrap_or((part, ""));
+            match k {
+                "nan" => {
+                    let (n, p) = v.split_once('@').unwrap_or((v, "2.0"));
+                    f.nan_burst = n.parse().map_err(|_| format!("--faults nan={v}: expected N@PERIOD_S"))?;
+                    f.nan_period_s = p.parse().map_err(|_| format!("--faults nan={v}: expected N@PERIOD_S"))?;
+                    if f.nan_burst > 1000 || !(f.nan_period_s.is_finite() && f.nan_period_s >= 0.1) {
+                        return Err(format!("--faults nan={v}: N in 0..=1000, PERIOD_S >= 0.1"));
+                    }
+                }
+                "drop" => f.drop_rate = rate(k, v)?,
+                "fail" => f.solver_failure_rate = rate(k, v)?,
+                "spike" => {
+                    let (r, sg) = v.split_once(':').unwrap_or((v, "0.5"));
+                    f.spike_rate = rate(k, r)?;
+                    f.spike_sigma = sg.parse().map_err(|_| format!("--faults spike={v}: expected RATE:SIGMA"))?;
+                    if !(f.spike_sigma.is_finite() && (0.0..=100.0).contains(&f.spike_sigma)) {
+                        return Err(format!("--faults spike={v}: SIGMA in [0, 100]"));
+                    }
+                }
+                "delay" => f.actuator_delay = true,
+                "specialist-nan" => {
+                    let (i, vx) = v.split_once('@').ok_or(format!("--faults specialist-nan={v}: expected INDEX@VX"))?;
+                    let i: usize = i.parse().map_err(|_| format!("--faults specialist-nan={v}: INDEX not an integer"))?;
+                    let vx: f64 = vx.parse().map_err(|_| format!("--faults specialist-nan={v}: VX not a number"))?;
+                    if !vx.is_finite() {
+                        return Err(format!("--faults specialist-nan={v}: VX must be finite"));
+                    }
+                    f.specialist_nan = Some((i, vx));
+                }
+                "seed" => f.seed = v.parse().map_err(|_| format!("--faults seed={v}: not an integer"))?,
+                other => {
+                    return Err(format!(
+                        "--faults: unknown fault `{other}` (valid: nan=N@S, drop=P, fail=P, spike=P:SIGMA, delay, specialist-nan=I@VX, seed=N)"
+                    ))
+                }
+            }
+        }
+        Ok(f)
+    }
+
+    /// Whether any fault is on.
+    pub fn any(&self) -> bool {
+        self.nan_burst > 0
+            || self.drop_rate > 0.0
+            || self.solver_failure_rate > 0.0
+            || self.spike_rate > 0.0
+            || self.actuator_delay
+            || self.specialist_nan.is_some()
+    }
+}
+
+/// How many faults a run saw.
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+pub struct FaultCounts {
+    pub nan_measurements: usize,
+    pub dropped_measurements: usize,
+    pub injected_solver_failures: usize,
+    pub noise_spikes: usize,
+    /// Samples whose input was the previous sample's (actuator delay).
+    pub delayed_inputs: usize,
+    /// Solves that ended non-finite (e.g. a specialist's NaN).
+    pub non_finite_solves: usize,
+}
+
 /// Configuration of a run.
 #[derive(Clone, Debug)]
 pub struct SimConfig {
@@ -226,6 +329,8 @@ pub struct SimConfig {
     pub noise: Option<MeasurementNoise>,
     /// The pre-shift window starts here (the start-up is not part of it), s.
     pub settle_s: f64,
+    /// Injected faults (none by default).
+    pub faults: Faults,
 }
 
 impl SimConfig {
@@ -240,6 +345,7 @@ impl SimConfig {
             v0,
             noise: None,
             settle_s: 1.0,
+            faults: Faults::default(),
         }
     }
 
@@ -328,12 +434,17 @@ pub fn run<S: NmpcSolver>(
     let mut reports: Vec<StepReport> = Vec::with_capacity(steps);
     let (mut progress, mut last_s, mut s_true) = (0.0, None::<f64>, None::<f64>);
     let mut prev: Option<([f64; NX], [f64; NU])> = None; // the Governor's last measurement and input
+    let faulty = cfg.faults.any();
+    let mut frng = Rng::new(cfg.faults.seed ^ 0xfa17_5eed);
+    let mut counts = FaultCounts::default();
+    let mut last_meas = (x, x);
+    let mut delayed: Option<[f64; NU]> = None;
     let mut diverged = false;
     for k in 0..steps {
         let t = k as f64 * ts;
         let regime = cfg.regime_at(t);
         // measurements
-        let (x_ctrl, x_gov) = match cfg.noise {
+        let (mut x_ctrl, mut x_gov) = match cfg.noise {
             Some(n) if n.sigma > 0.0 => {
                 let y = add_noise(&x, n.sigma, &mut rng);
                 match n.target {
@@ -343,6 +454,30 @@ pub fn run<S: NmpcSolver>(
             }
             _ => (x, x),
         };
+        if faulty {
+            let f = &cfg.faults;
+            // uniform draws in a fixed order, whichever faults are on
+            let (u_drop, u_spike, u_fail) = (frng.uniform(), frng.uniform(), frng.uniform());
+            let period = (f.nan_period_s / ts).round().max(1.0) as usize;
+            if f.nan_burst > 0 && k >= period && k % period < f.nan_burst {
+                let v = if (k / period) % 2 == 1 { f64::NAN } else { f64::INFINITY };
+                x_ctrl = [v; NX];
+                x_gov = [v; NX];
+                counts.nan_measurements += 1;
+            } else if k > 0 && u_drop < f.drop_rate {
+                (x_ctrl, x_gov) = last_meas;
+                counts.dropped_measurements += 1;
+            } else if u_spike < f.spike_rate {
+                let y = add_noise(&x_ctrl, f.spike_sigma, &mut frng);
+                (x_ctrl, x_gov) = (y, y);
+                counts.noise_spikes += 1;
+            }
+            if u_fail < f.solver_failure_rate {
+                ctrl.inject_failure = true;
+                counts.injected_solver_failures += 1;
+            }
+            last_meas = (x_ctrl, x_gov);
+        }
         // the model source sees the transition and gives the parameters
         let mut status = GovernorStatus::Idle;
         let mut pred = f64::NAN;
@@ -419,7 +554,16 @@ pub fn run<S: NmpcSolver>(
             lin_u: rep.linearization.1,
         });
         reports.push(rep);
-        let u = rep.u;
+        if rep.status == crate::sqp::SolveStatus::NonFinite {
+            counts.non_finite_solves += 1;
+        }
+        // the input that reaches the plant (one sample late with an actuator delay)
+        let u = if cfg.faults.actuator_delay {
+            counts.delayed_inputs += 1;
+            delayed.replace(rep.u).unwrap_or(rep.u)
+        } else {
+            rep.u
+        };
         x = cfg.integrator.step(|x: &[f64; NX]| vehicle::derivative(&cfg.car, &regime, x, &u), &x, ts);
         on_step(k + 1, steps);
         if !x.iter().all(|v| v.is_finite()) {
@@ -428,6 +572,7 @@ pub fn run<S: NmpcSolver>(
         }
     }
     let mut summary = summarize(cfg, track, ctrl.settings.v_ref, &samples, &weights, nw, &reports, diverged);
+    summary.faults = counts;
     summary.progress_m = progress;
     summary.laps = progress / track.length();
     Run { samples, weights, n_weights: nw, summary }
@@ -552,6 +697,7 @@ fn summarize(
         weights_pre_shift: k_pre.and_then(weights_at),
         weights_final: samples.len().checked_sub(1).and_then(weights_at),
         governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),
+        faults: FaultCounts::default(),
         solve_ms: Percentiles::of(&solve),
         iterations: Percentiles::of(&iters),
         breakdown_ms: Breakdown::mean_ms(reports.iter().map(|r| &r.info)),

@@ -21,7 +21,7 @@ pub use mlp::{Dense, Mlp, Normalization};
 
 use crate::vehicle::{self, CarParams, Regime, NV, NZ};
 use serde::{Deserialize, Serialize};
-use sx::{Graph, Sx};
+use sx::{Graph, Scalar, Sx};
 
 /// What a specialist is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -140,6 +140,33 @@ impl Specialist for MlpSpecialist {
     fn eval_sx(&self, g: &Graph, z: &[Sx; NZ]) -> [Sx; NV] {
         let y = self.mlp.forward_sx(g, z);
         [y[0], y[1], y[2]]
+    }
+}
+
+/// A specialist with a fault: it returns NaN wherever `vx > vx_max` (fault injection, `simulate
+/// --faults specialist-nan=I@VX`). On the graph: `Psi + 1e-300 sqrt(vx_max - vx)`, which is the
+/// inner specialist's value to the last bit below the threshold and NaN above it.
+pub struct FaultySpecialist {
+    pub inner: Box<dyn Specialist + Send + Sync>,
+    pub vx_max: f64,
+}
+
+impl Specialist for FaultySpecialist {
+    fn kind(&self) -> SpecialistKind {
+        self.inner.kind()
+    }
+    fn regime(&self) -> Regime {
+        self.inner.regime()
+    }
+    fn eval(&self, z: &[f64; NZ]) -> [f64; NV] {
+        let y = self.inner.eval(z);
+        let poison = 1e-300 * (self.vx_max - z[0]).sqrt();
+        [y[0] + poison, y[1] + poison, y[2] + poison]
+    }
+    fn eval_sx(&self, g: &Graph, z: &[Sx; NZ]) -> [Sx; NV] {
+        let y = self.inner.eval_sx(g, z);
+        let poison = (Sx::from(self.vx_max) - z[0]).sqrt() * 1e-300;
+        [y[0] + poison, y[1] + poison, y[2] + poison]
     }
 }
 

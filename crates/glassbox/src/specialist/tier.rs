@@ -83,6 +83,19 @@ impl SpecialistSet {
         self.specialists.iter().map(|s| s.as_ref() as &dyn Specialist).collect()
     }
 
+    /// Makes specialist `index` return NaN wherever `vx > vx_max` (fault injection).
+    pub fn inject_nan(&mut self, index: usize, vx_max: f64) -> Result<(), crate::Error> {
+        let n = self.specialists.len();
+        if index >= n {
+            return Err(crate::Error::Value(format!(
+                "--faults specialist-nan={index}@..: the library has specialists 0..{n}"
+            )));
+        }
+        let inner = self.specialists.remove(index);
+        self.specialists.insert(index, Box::new(super::FaultySpecialist { inner, vx_max }));
+        Ok(())
+    }
+
     /// Index of the specialist whose regime is `r`, if any.
     pub fn position(&self, r: &Regime) -> Option<usize> {
         self.regimes.iter().position(|q| q == r)
