@@ -262,3 +262,49 @@ fn out_of_range_numbers_are_refused_before_any_work() {
     }
     let _ = std::fs::remove_dir_all(out);
 }
+
+/// Faults in closed loop: the car keeps driving, every fault is counted, and a bad spec is refused.
+#[test]
+fn faults_are_survived_and_counted() {
+    let out = tmp("faults");
+    let (ok, stdout, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "1",
+        "--duration",
+        "4",
+        "--shift-at",
+        "2",
+        "--solver",
+        "rti",
+        "--quiet",
+        "--json",
+        "--faults",
+        "nan=3@1.0,drop=0.1,fail=0.05,spike=0.05:0.02,delay,seed=3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let f = &v["faults"];
+    for k in [
+        "nan_measurements",
+        "dropped_measurements",
+        "injected_solver_failures",
+        "noise_spikes",
+        "delayed_inputs",
+    ] {
+        assert!(f[k].as_u64().unwrap() > 0, "{k}: {f}");
+    }
+    assert_eq!(v["verdict"], "completed", "{v}");
+    assert!(v["fallbacks"].as_u64().unwrap() >= f["nan_measurements"].as_u64().unwrap());
+    for (spec, want) in [
+        ("drop=2", "a rate must be in [0, 1]"),
+        ("boom=1", "unknown fault `boom`"),
+        ("nan=x", "expected N@PERIOD_S"),
+    ] {
+        let (ok, _, err) = glassbox(&["simulate", "--faults", spec, "--out", out.to_str().unwrap()]);
+        assert!(!ok && err.contains(want) && !err.contains("panicked"), "{spec}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(out);
+}
