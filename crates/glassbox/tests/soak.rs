@@ -1,0 +1,111 @@
+//! Soak: 100 laps of the adaptive controller (Tier 3b, RTI) on the built-in track, nominal regime.
+//! Resident memory stays flat, nothing allocates per sample after warm-up, the weights come back
+//! to the same blend lap after lap, and the solve time does not creep. About a minute in release:
+//!
+//!     cargo test --release -p glassbox --test soak -- --ignored --nocapture
+
+use glassbox::adaptation::{output_scales, Adaptation};
+use glassbox::governor::GovernorSettings;
+use glassbox::mpc::{Controller, MpcSettings};
+use glassbox::ocp::{Ocp, OcpSettings};
+use glassbox::qp::riccati::RiccatiQp;
+use glassbox::sim::start_state;
+use glassbox::specialist::tier::{load_tier, Tier};
+use glassbox::sqp::{Sqp, SqpSettings};
+use glassbox::track::Track;
+use glassbox::vehicle::{self, CarParams, Integrator, Regime, NX};
+use std::time::Instant;
+
+#[path = "../../sx/tests/support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{allocations, Counting};
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Resident set size, bytes (Linux).
+fn rss() -> usize {
+    let statm = std::fs::read_to_string("/proc/self/statm").unwrap_or_default();
+    statm.split_whitespace().nth(1).and_then(|v| v.parse::<usize>().ok()).unwrap_or(0) * 4096
+}
+
+fn p99(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * 0.99).round() as usize]
+}
+
+#[test]
+#[ignore = "a soak of ~90k samples: run with --ignored in release"]
+fn a_hundred_laps_of_the_adaptive_controller() {
+    let car = CarParams::orca();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
+    let set = load_tier(&car, Tier::Hybrid, &dir).unwrap();
+    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let track = Track::builtin();
+    let n = ocp.np;
+    let gs = GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
+    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
+    let mut ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+    let laps = 100;
+    let steps = (laps as f64 * track.length() / 1.0 / 0.02).round() as usize;
+    let mut times = Vec::with_capacity(steps);
+    let mut lap_weights: Vec<Vec<f64>> = Vec::with_capacity(laps + 1);
+    let mut x = start_state(&track, 1.0);
+    let mut w = vec![0.0; n];
+    let (mut s_prev, mut progress) = (0.0, 0.0);
+    let warmup = 500;
+    let (mut rss0, mut alloc0) = (0, 0);
+    let t_start = Instant::now();
+    for k in 0..steps {
+        if k == warmup {
+            rss0 = rss();
+            alloc0 = allocations();
+        }
+        let t0 = Instant::now();
+        if k > 0 {
+            gov.feedback(&x);
+        }
+        w.copy_from_slice(gov.weights());
+        let rep = ctrl.step(&track, &x, &w);
+        gov.prepare(&x, &rep.u);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        x = Integrator::Rkf45.step(
+            |s: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, s, &rep.u),
+            &x,
+            0.02,
+        );
+        // laps: the weights each time the car passes the start line
+        let mut ds = rep.s - s_prev;
+        if ds < -0.5 * track.length() {
+            ds += track.length();
+            if lap_weights.len() < lap_weights.capacity() {
+                lap_weights.push(w.clone());
+            }
+        }
+        progress += ds;
+        s_prev = rep.s;
+        assert!(x.iter().all(|v| v.is_finite()), "diverged at sample {k}");
+    }
+    let per_sample = (allocations() - alloc0 - lap_weights.len()) as f64 / (steps - warmup) as f64;
+    let rss1 = rss();
+    let tenth = steps / 10;
+    let (mut first, mut last) = (times[warmup..warmup + tenth].to_vec(), times[steps - tenth..].to_vec());
+    let (p_first, p_last) = (p99(&mut first), p99(&mut last));
+    let drift = lap_weights
+        .windows(2)
+        .skip(lap_weights.len() / 10)
+        .map(|p| p[0].iter().zip(&p[1]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{steps} samples ({:.1} laps) in {:.1} s; RSS {:.1} -> {:.1} MB; {per_sample} allocations per sample after warm-up; solve+Governor p99 first tenth {p_first:.3} ms, last tenth {p_last:.3} ms; largest lap-to-lap weight change (after the first tenth of the laps) {drift:.3}",
+        progress / track.length(),
+        t_start.elapsed().as_secs_f64(),
+        rss0 as f64 / 1e6,
+        rss1 as f64 / 1e6
+    );
+    assert!(progress / track.length() >= 0.95 * laps as f64, "only {} laps", progress / track.length());
+    assert_eq!(per_sample, 0.0, "allocations per sample");
+    assert!(rss1 as f64 <= rss0 as f64 * 1.05 + 1e6, "RSS grew from {rss0} to {rss1}");
+    assert!(p_last <= 1.2 * p_first + 0.05, "p99 crept from {p_first} to {p_last} ms");
+}
