@@ -130,8 +130,11 @@ impl Adaptation {
     pub fn blend(&self, w: &[f64]) -> [f64; NV] {
         let mut a = [0.0; NV];
         for (p, wi) in self.psi.iter().zip(w) {
-            for d in 0..NV {
-                a[d] += wi * p[d];
+            // a weight of exactly 0 drops the term, as the gated tapes do (its value may be NaN)
+            if *wi != 0.0 {
+                for d in 0..NV {
+                    a[d] += wi * p[d];
+                }
             }
         }
         a
@@ -143,7 +146,43 @@ impl Adaptation {
     pub fn prepare(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU]) {
         let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
-        self.prepared = Some(finite && self.eval(&[x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]]));
+        let z = [x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]];
+        let ok = finite && (self.eval(&z) || self.quarantine_evaluated() > 0 && self.usable());
+        self.prepared = Some(ok);
+    }
+
+    /// Takes every specialist whose values at `z` are not finite out of the blend (its weight
+    /// pinned at exactly 0, so the gated tapes skip it and its NaN never reaches the solver);
+    /// returns how many were taken out. A non-finite `z` proves nothing and takes none out.
+    pub fn quarantine_at(&mut self, z: &[f64; NZ]) -> usize {
+        if !z.iter().all(|v| v.is_finite()) || self.eval(z) {
+            return 0;
+        }
+        self.quarantine_evaluated()
+    }
+
+    /// [`Adaptation::quarantine_at`] on the values last evaluated.
+    fn quarantine_evaluated(&mut self) -> usize {
+        let mut k = 0;
+        for i in 0..self.psi.len() {
+            if !self.psi[i].iter().all(|v| v.is_finite())
+                && !self.governor.excluded()[i]
+                && self.governor.exclude(i)
+            {
+                k += 1;
+            }
+        }
+        k
+    }
+
+    /// Whether the values of every specialist still in the blend are finite.
+    fn usable(&self) -> bool {
+        self.psi.iter().zip(self.governor.excluded()).all(|(p, e)| *e || p.iter().all(|v| v.is_finite()))
+    }
+
+    /// Which specialists are out of the blend.
+    pub fn quarantined(&self) -> &[bool] {
+        self.governor.excluded()
     }
 
     /// Feedback, at the measurement `x` that ends the prepared transition: adds it to the window

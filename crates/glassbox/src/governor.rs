@@ -59,6 +59,8 @@ pub struct Governor {
     g: Vec<f64>,
     c: Vec<f64>,
     qp: SimplexQp,
+    /// Specialists taken out of the blend (weight pinned at exactly 0).
+    excluded: Vec<bool>,
 }
 
 impl Governor {
@@ -95,6 +97,7 @@ impl Governor {
             g: vec![0.0; n * n],
             c: vec![0.0; n],
             qp: SimplexQp::new(n),
+            excluded: vec![false; n],
         })
     }
 
@@ -103,11 +106,50 @@ impl Governor {
         &self.weights
     }
 
+    /// Takes specialist `i` out of the blend for good: its weight becomes exactly 0 (the others are
+    /// renormalised), the QP keeps it there, and its values are ignored (they may be NaN). With
+    /// the gated tapes a zero weight also means its graph is not evaluated. Refused (`false`) for
+    /// the last specialist left.
+    pub fn exclude(&mut self, i: usize) -> bool {
+        if i >= self.n || self.excluded[i] || self.excluded.iter().filter(|e| !**e).count() <= 1 {
+            return false;
+        }
+        self.excluded[i] = true;
+        self.qp.set_fixed(i, true);
+        self.weights[i] = 0.0;
+        let sum: f64 = self.weights.iter().sum();
+        let open = self.excluded.iter().filter(|e| !**e).count() as f64;
+        for (k, w) in self.weights.iter_mut().enumerate() {
+            *w = if self.excluded[k] {
+                0.0
+            } else if sum > 0.0 {
+                *w / sum
+            } else {
+                1.0 / open
+            };
+        }
+        // the window's stored values of the excluded specialist no longer count
+        let stride = 3 + 3 * self.n;
+        for row in self.buf.chunks_mut(stride) {
+            row[3 + 3 * i..6 + 3 * i].fill(0.0);
+        }
+        true
+    }
+
+    /// Which specialists are out of the blend.
+    pub fn excluded(&self) -> &[bool] {
+        &self.excluded
+    }
+
     /// Adds the transition with observed velocity change `dv = v_k - v_{k-1}` and the specialists'
     /// accelerations `psi[i] = Psi_i(x_{k-1}, u_{k-1})`, re-estimates and smooths the weights.
     pub fn update(&mut self, dv: &[f64; 3], psi: &[[f64; 3]]) -> UpdateStatus {
         let n = self.n;
-        if psi.len() != n || !dv.iter().chain(psi.iter().flatten()).all(|v| v.is_finite()) {
+        let finite = psi
+            .iter()
+            .enumerate()
+            .all(|(i, p)| self.excluded.get(i) == Some(&true) || p.iter().all(|v| v.is_finite()));
+        if psi.len() != n || !finite || !dv.iter().all(|v| v.is_finite()) {
             return UpdateStatus::Rejected;
         }
         let stride = 3 + 3 * n;
@@ -115,7 +157,7 @@ impl Governor {
         row[..3].copy_from_slice(dv);
         for (i, p) in psi.iter().enumerate() {
             for d in 0..3 {
-                row[3 + 3 * i + d] = self.settings.ts * p[d];
+                row[3 + 3 * i + d] = if self.excluded[i] { 0.0 } else { self.settings.ts * p[d] };
             }
         }
         self.head = (self.head + 1) % self.settings.window;
@@ -168,6 +210,8 @@ pub struct SimplexQp {
     kkt: Vec<f64>,
     rhs: Vec<f64>,
     free: Vec<bool>,
+    /// Variables pinned at 0 (never freed).
+    fixed: Vec<bool>,
     idx: Vec<usize>,
     step: Vec<f64>,
 }
@@ -179,9 +223,15 @@ impl SimplexQp {
             kkt: vec![0.0; (n + 1) * (n + 1)],
             rhs: vec![0.0; n + 1],
             free: vec![true; n],
+            fixed: vec![false; n],
             idx: Vec::with_capacity(n),
             step: vec![0.0; n],
         }
+    }
+
+    /// Pins variable `i` at 0 (`true`) or releases it.
+    pub fn set_fixed(&mut self, i: usize, fixed: bool) {
+        self.fixed[i] = fixed;
     }
 
     /// Solves the equality-constrained problem on the free set: `w_F` and the multiplier `nu` of
@@ -246,11 +296,17 @@ impl SimplexQp {
     pub fn solve(&mut self, g: &[f64], c: &[f64], w: &mut [f64]) -> usize {
         let n = self.n;
         for i in 0..n {
+            if self.fixed[i] {
+                w[i] = 0.0;
+            }
             self.free[i] = w[i] > 0.0;
         }
         if !self.free.iter().any(|&f| f) {
-            w.iter_mut().for_each(|v| *v = 1.0 / n as f64);
-            self.free.iter_mut().for_each(|f| *f = true);
+            let open = self.fixed.iter().filter(|f| !**f).count().max(1);
+            for i in 0..n {
+                self.free[i] = !self.fixed[i];
+                w[i] = if self.fixed[i] { 0.0 } else { 1.0 / open as f64 };
+            }
         }
         let mut cand = std::mem::take(&mut self.step);
         for it in 1..=4 * n + 10 {
@@ -281,7 +337,7 @@ impl SimplexQp {
             // at the free-set optimum: multipliers of the active bounds, mu_i = (G w - c)_i + nu
             let mut worst = (0.0, None);
             for i in 0..n {
-                if !self.free[i] {
+                if !self.free[i] && !self.fixed[i] {
                     let gi: f64 = (0..n).map(|j| g[i * n + j] * w[j]).sum::<f64>() - c[i] + nu;
                     if gi < worst.0 {
                         worst = (gi, Some(i));
@@ -423,5 +479,33 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn an_excluded_specialist_keeps_weight_zero_even_when_the_data_favour_it() {
+        let n = 3;
+        let settings = GovernorSettings { alpha: 1.0, ..GovernorSettings::default() };
+        let mut gov = Governor::new(settings, &[1.0 / 3.0; 3]).unwrap();
+        assert!(gov.exclude(1));
+        assert_eq!(gov.weights()[1], 0.0);
+        assert!((gov.weights().iter().sum::<f64>() - 1.0).abs() < 1e-15);
+        let mut rng = Rng::new(4);
+        for _ in 0..30 {
+            // transitions generated by specialist 1 alone, whose values are also NaN at times
+            let psi: Vec<[f64; 3]> =
+                (0..n).map(|_| [rng.range(-2.0, 2.0), rng.range(-1.0, 1.0), rng.range(-5.0, 5.0)]).collect();
+            let dv = [0.02 * psi[1][0], 0.02 * psi[1][1], 0.02 * psi[1][2]];
+            let mut psi = psi;
+            if rng.uniform() < 0.3 {
+                psi[1] = [f64::NAN; 3];
+            }
+            assert_eq!(gov.update(&dv, &psi), UpdateStatus::Updated);
+            assert_eq!(gov.weights()[1], 0.0);
+            assert!(gov.weights().iter().all(|w| w.is_finite() && *w >= 0.0));
+        }
+        // the last one cannot go
+        assert!(gov.exclude(0));
+        assert!(!gov.exclude(2));
+        assert_eq!(gov.weights(), &[0.0, 0.0, 1.0]);
     }
 }

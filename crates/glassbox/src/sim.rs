@@ -313,6 +313,9 @@ pub struct FaultCounts {
     pub delayed_inputs: usize,
     /// Solves that ended non-finite (e.g. a specialist's NaN).
     pub non_finite_solves: usize,
+    /// Specialists taken out of the blend because they returned NaN (at a measured state or on
+    /// the plan of a failed solve).
+    pub quarantined_specialists: usize,
 }
 
 /// Configuration of a run.
@@ -556,6 +559,14 @@ pub fn run<S: NmpcSolver>(
         reports.push(rep);
         if rep.status == crate::sqp::SolveStatus::NonFinite {
             counts.non_finite_solves += 1;
+            // which specialist made the plan non-finite? it leaves the blend
+            if let ModelSource::Ensemble(a) = source {
+                let (px, pu) = ctrl.sqp.plan();
+                for k in 0..pu.len() / NU {
+                    let z = [px[k * NX + 3], px[k * NX + 4], px[k * NX + 5], pu[k * NU], pu[k * NU + 1]];
+                    a.quarantine_at(&z);
+                }
+            }
         }
         // the input that reaches the plant (one sample late with an actuator delay)
         let u = if cfg.faults.actuator_delay {
@@ -572,6 +583,9 @@ pub fn run<S: NmpcSolver>(
         }
     }
     let mut summary = summarize(cfg, track, ctrl.settings.v_ref, &samples, &weights, nw, &reports, diverged);
+    if let ModelSource::Ensemble(a) = source {
+        counts.quarantined_specialists = a.quarantined().iter().filter(|q| **q).count();
+    }
     summary.faults = counts;
     summary.progress_m = progress;
     summary.laps = progress / track.length();

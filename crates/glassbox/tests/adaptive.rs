@@ -236,3 +236,25 @@ fn a_nan_weight_is_refused_at_load() {
     assert!(e.contains("non-finite") && e.contains("tensor `layer"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A specialist that turns NaN in part of its domain is taken out of the blend: its weight is
+/// exactly 0 from then on, and the car keeps driving (Tier 3b, wet, built-in track).
+#[test]
+fn a_specialist_that_returns_nan_is_quarantined() {
+    let car = CarParams::orca();
+    let mut set = load_tier(&car, Tier::Hybrid, &library("orca", "hybrid")).unwrap();
+    set.inject_nan(1, 1.05).unwrap();
+    let experiment = Experiment::new(car, Some(set), SolverSpec::new("rti", "riccati")).unwrap();
+    let track = Track::builtin();
+    let mut s = ScenarioSettings::defaults(&experiment.car, &track);
+    s.shift_at = 4.0;
+    s.duration = 10.0;
+    s.warmup_s = 0.0;
+    let run = experiment.run(&s, &track, None, |_, _| {}).unwrap();
+    let f = run.summary.faults;
+    eprintln!("{f:?}, fallbacks {}, verdict {:?}", run.summary.fallbacks, run.summary.verdict);
+    assert_eq!(f.quarantined_specialists, 1);
+    assert_eq!(run.summary.verdict, glassbox::sim::Verdict::Completed);
+    assert_eq!(run.summary.weights_final.as_ref().unwrap()[1], 0.0);
+    assert!(run.samples.iter().all(|m| m.u.iter().all(|v| v.is_finite())));
+}
