@@ -142,8 +142,12 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     s.integrator = integrator;
     s.seed = a.seed;
     if let Some(v) = a.v_ref {
-        if !(v.is_finite() && v > 0.0 && v <= 100.0) {
-            return Err(format!("--v-ref = {v} must be in (0, 100] m/s"));
+        let top = car.top_speed();
+        if !(v.is_finite() && v > 0.0 && v <= top) {
+            return Err(format!(
+                "--v-ref = {v} must be in (0, {top:.1}] m/s (the {} car's top speed at full duty)",
+                car.name
+            ));
         }
         s.v_ref = v;
         s.shift_at = glassbox::scenario::lap_time(&track, v);

@@ -243,6 +243,7 @@ fn out_of_range_numbers_are_refused_before_any_work() {
         (vec!["simulate", "--integrator", "rk4:0", "--out", o], "sub-steps must be an integer in 1..=1000"),
         (vec!["simulate", "--integrator", "rk4:1000000000", "--out", o], "1..=1000"),
         (vec!["simulate", "--v-ref", "1000", "--out", o], "--v-ref = 1000"),
+        (vec!["simulate", "--v-ref", "100", "--out", o], "top speed"),
         (
             vec!["bench", "governor", "--runs", "18446744073709551615"],
             "--runs 18446744073709551615 must be in",

@@ -123,6 +123,16 @@ impl CarParams {
     }
 
     /// Looks a parameter set up by name; the error lists the valid names.
+    /// Top speed on the straight at full duty (`D = 1`) and the nominal regime, m/s: where the
+    /// drive force `(Cm1 - Cm2 v)` meets the resistance `Cr0 + Cr2 v^2`.
+    pub fn top_speed(&self) -> f64 {
+        let (a, b, c) = (self.cr2, self.cm2, self.cr0 - self.cm1 * self.limits.duty[1]);
+        if a <= 0.0 {
+            return -c / b;
+        }
+        (-b + (b * b - 4.0 * a * c).sqrt()) / (2.0 * a)
+    }
+
     pub fn by_name(name: &str) -> Result<Self, crate::Error> {
         match name {
             "orca" => Ok(Self::orca()),
