@@ -171,7 +171,7 @@ fn record(
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
     let mut source = ModelSource::Physics(Regime::NOMINAL);
-    let record = sim::run(&cfg, &tr, &mut ctrl, &mut source, |_, _| {}).samples;
+    let record = sim::run(&cfg, &tr, &mut ctrl, &mut source, |_| {}).samples;
     Ok((car, tr, v_ref, record))
 }
 
@@ -480,7 +480,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
         let record =
-            sim::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_, _| {}).samples;
+            sim::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_| {}).samples;
         let mut medians: std::collections::BTreeMap<String, f64> = Default::default();
         for model in ["physics", "ensemble"] {
             for solver in &solvers {

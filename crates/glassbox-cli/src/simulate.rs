@@ -204,21 +204,38 @@ pub fn check_out(out: &Path) -> CmdResult {
     Ok(())
 }
 
-/// Runs one controller of a prepared experiment, with a progress bar.
+/// Runs one controller of a prepared experiment, with a progress bar. With `stream`, the samples
+/// are also written to that CSV as they come (whole lines), so that an interrupted run leaves a
+/// valid, truncated record; the complete file replaces it at the end.
 pub fn run_controller(
     p: &Prepared,
     controller: ControllerKind,
     initial: Option<&[f64]>,
     label: &str,
+    stream: Option<(&Path, bool)>,
 ) -> Result<sim::Run, String> {
+    use std::io::Write;
     let mut s = p.settings.clone();
     s.controller = controller;
     let steps = (s.duration / 0.02).round() as usize;
     let bar = crate::progress::Bar::new(label, steps);
+    let mut file = match stream {
+        Some((path, _)) => Some(std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?),
+        None => None,
+    };
+    let timings = stream.is_none_or(|(_, t)| t);
+    let mut header = false;
     let run = p
         .experiment
-        .run(&s, &p.track, initial, |k, n| {
-            bar.set_with(k, &format!("{:>5.1}/{:.1} s", k as f64 * 0.02, n as f64 * 0.02))
+        .run(&s, &p.track, initial, |st| {
+            bar.set_with(st.done, &format!("{:>5.1}/{:.1} s", st.done as f64 * 0.02, st.total as f64 * 0.02));
+            if let Some(f) = file.as_mut() {
+                if !header {
+                    let _ = f.write_all(sim::csv_header(st.weights.len(), timings).as_bytes());
+                    header = true;
+                }
+                let _ = f.write_all(sim::csv_row(st.sample, st.weights, timings).as_bytes());
+            }
         })
         .map_err(strip)?;
     bar.finish();
@@ -235,7 +252,14 @@ pub fn run(a: Args) -> CmdResult {
     } else {
         None
     };
-    let run = run_controller(&p, controller, initial.as_deref(), controller.name())?;
+    let stream = a.out.join("samples.csv");
+    let run = run_controller(
+        &p,
+        controller,
+        initial.as_deref(),
+        controller.name(),
+        Some((&stream, !a.no_timings)),
+    )?;
     let title = format!(
         "{} on {}: {} controller, tier {}, {} at {:.1} s",
         a.car,

@@ -309,3 +309,46 @@ fn faults_are_survived_and_counted() {
     }
     let _ = std::fs::remove_dir_all(out);
 }
+
+/// A run killed midway leaves a valid, truncated `samples.csv`: the header and whole lines.
+#[test]
+fn an_interrupted_run_leaves_a_valid_truncated_record() {
+    let out = tmp("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_glassbox"))
+        .args([
+            "simulate",
+            "--tier",
+            "1",
+            "--duration",
+            "600",
+            "--shift-at",
+            "300",
+            "--solver",
+            "rti",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let csv = out.join("samples.csv");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(&csv).map_or(0, |s| s.lines().count()) < 50 && t0.elapsed().as_secs() < 120
+    {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let fields = lines.next().unwrap().split(',').count();
+    let rows: Vec<&str> = lines.collect();
+    assert!(rows.len() >= 49, "{} rows", rows.len());
+    assert!(text.ends_with('\n'), "the last line is whole");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r.split(',').count(), fields, "row {i}: {r}");
+    }
+    let _ = std::fs::remove_dir_all(out);
+}

@@ -273,7 +273,7 @@ impl Experiment {
         let solver = self.solver.build(ocp)?;
         let mut ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
         let mut source = ModelSource::Ensemble(Box::new(adaptation));
-        sim::run(&cfg, track, &mut ctrl, &mut source, |_, _| {});
+        sim::run(&cfg, track, &mut ctrl, &mut source, |_| {});
         let ModelSource::Ensemble(a) = source else { unreachable!() };
         Ok(a.weights().to_vec())
     }
@@ -285,7 +285,7 @@ impl Experiment {
         s: &ScenarioSettings,
         track: &Track,
         initial: Option<&[f64]>,
-        on_step: impl FnMut(usize, usize),
+        on_step: impl FnMut(sim::Step<'_>),
     ) -> Result<Run, crate::Error> {
         s.validate()?;
         let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);

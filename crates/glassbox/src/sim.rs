@@ -413,6 +413,16 @@ fn add_noise(x: &[f64; NX], sigma: f64, rng: &mut Rng) -> [f64; NX] {
     std::array::from_fn(|i| x[i] + sigma * rng.normal())
 }
 
+/// What the closed loop reports after every sample (progress, and samples written as they come).
+pub struct Step<'a> {
+    /// Samples done, of `total`.
+    pub done: usize,
+    pub total: usize,
+    /// The sample just taken, and its blend weights (empty without an ensemble).
+    pub sample: &'a Sample,
+    pub weights: &'a [f64],
+}
+
 /// Runs the closed loop; the controller's model parameters come from `source`, and `on_step`
 /// sees every step (progress reporting).
 pub fn run<S: NmpcSolver>(
@@ -420,7 +430,7 @@ pub fn run<S: NmpcSolver>(
     track: &Track,
     ctrl: &mut Controller<S>,
     source: &mut ModelSource,
-    mut on_step: impl FnMut(usize, usize),
+    mut on_step: impl FnMut(Step<'_>),
 ) -> Run {
     let ts = ctrl.ocp.settings.ts;
     let steps = cfg.steps(ts);
@@ -576,7 +586,8 @@ pub fn run<S: NmpcSolver>(
             rep.u
         };
         x = cfg.integrator.step(|x: &[f64; NX]| vehicle::derivative(&cfg.car, &regime, x, &u), &x, ts);
-        on_step(k + 1, steps);
+        let last = samples.last().expect("pushed above");
+        on_step(Step { done: k + 1, total: steps, sample: last, weights: &weights[weights.len() - nw..] });
         if !x.iter().all(|v| v.is_finite()) {
             diverged = true;
             break;
@@ -721,6 +732,15 @@ fn summarize(
 /// The samples as CSV (header first); `weights` as in [`Run`], one column per weight. Without
 /// `timings` the wall-clock column `solve_ms` is left out, so that two runs compare byte for byte.
 pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize, timings: bool) -> String {
+    let mut s = csv_header(n_weights, timings);
+    for (k, m) in samples.iter().enumerate() {
+        s.push_str(&csv_row(m, &weights[k * n_weights..(k + 1) * n_weights], timings));
+    }
+    s
+}
+
+/// The CSV header line (with its newline) of [`to_csv`].
+pub fn csv_header(n_weights: usize, timings: bool) -> String {
     use std::fmt::Write;
     let mut s = String::from(
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
@@ -733,40 +753,40 @@ pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize, timings: bo
         let _ = write!(s, ",w{i}");
     }
     s.push('\n');
-    for (k, m) in samples.iter().enumerate() {
-        let solve = if timings { format!("{:.4},", m.solve_ms) } else { String::new() };
-        let _ = write!(
-            s,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{solve}{},{},{},{},{},{},{}",
-            m.t,
-            m.x[0],
-            m.x[1],
-            m.x[2],
-            m.x[3],
-            m.x[4],
-            m.x[5],
-            m.u[0],
-            m.u[1],
-            m.reference[0],
-            m.reference[1],
-            m.cross_track,
-            m.iterations,
-            m.status.as_str(),
-            m.fallback,
-            m.governor.as_str(),
-            m.prediction_error,
-            m.shifted,
-            m.in_box,
-        );
-        for v in m.lin_x.iter().chain(&m.lin_u) {
-            let _ = write!(s, ",{v}");
-        }
-        if n_weights > 0 {
-            for w in &weights[k * n_weights..(k + 1) * n_weights] {
-                let _ = write!(s, ",{w}");
-            }
-        }
-        s.push('\n');
+    s
+}
+
+/// One CSV line (with its newline) of [`to_csv`]: a sample and its weights.
+pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let solve = if timings { format!("{:.4},", m.solve_ms) } else { String::new() };
+    let _ = write!(
+        s,
+        "{},{},{},{},{},{},{},{},{},{},{},{},{solve}{},{},{},{},{},{},{}",
+        m.t,
+        m.x[0],
+        m.x[1],
+        m.x[2],
+        m.x[3],
+        m.x[4],
+        m.x[5],
+        m.u[0],
+        m.u[1],
+        m.reference[0],
+        m.reference[1],
+        m.cross_track,
+        m.iterations,
+        m.status.as_str(),
+        m.fallback,
+        m.governor.as_str(),
+        m.prediction_error,
+        m.shifted,
+        m.in_box,
+    );
+    for v in m.lin_x.iter().chain(&m.lin_u).chain(weights) {
+        let _ = write!(s, ",{v}");
     }
+    s.push('\n');
     s
 }

@@ -232,7 +232,7 @@ pub fn execute(
     let s = scenario_settings(settings, key, &experiment.car, track);
     let initial =
         if key.controller.uses_ensemble() { Some(experiment.nominal_weights(&s, track)?) } else { None };
-    let run = experiment.run(&s, track, initial.as_deref(), |_, _| {})?;
+    let run = experiment.run(&s, track, initial.as_deref(), |_| {})?;
     // every second sample is enough for the figures (and halves the report)
     let trace = keep_trace.then(|| {
         let nw = run.n_weights;

@@ -138,7 +138,7 @@ fn governor_recovers_the_wet_blend_with_tier1() {
     s.duration = 12.0;
     let w0 = experiment.nominal_weights(&s, &track).unwrap();
     s.controller = ControllerKind::Adaptive;
-    let run = experiment.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
+    let run = experiment.run(&s, &track, Some(&w0), |_| {}).unwrap();
     let first = run
         .samples
         .iter()
@@ -157,7 +157,7 @@ fn governor_recovers_the_wet_blend_with_tier1() {
     assert!(first <= 1.1, "back to 1e-3 only {first} s after the shift");
     assert!(end <= 1e-3, "prediction error {end:e} at the end");
     s.controller = ControllerKind::Frozen;
-    let frozen = experiment.run(&s, &track, Some(&w0), |_, _| {}).unwrap();
+    let frozen = experiment.run(&s, &track, Some(&w0), |_| {}).unwrap();
     let (a, f) = (run.summary.post_shift.rmse.position, frozen.summary.post_shift.rmse.position);
     eprintln!("post-shift position RMSE: adaptive {a:.4} m, frozen {f:.4} m");
     assert!(a < f, "adaptive {a} vs frozen {f}");
@@ -250,7 +250,7 @@ fn a_specialist_that_returns_nan_is_quarantined() {
     s.shift_at = 4.0;
     s.duration = 10.0;
     s.warmup_s = 0.0;
-    let run = experiment.run(&s, &track, None, |_, _| {}).unwrap();
+    let run = experiment.run(&s, &track, None, |_| {}).unwrap();
     let f = run.summary.faults;
     eprintln!("{f:?}, fallbacks {}, verdict {:?}", run.summary.fallbacks, run.summary.verdict);
     assert_eq!(f.quarantined_specialists, 1);

@@ -31,7 +31,7 @@ fn lap(track: &Track) -> sim::Run {
 
 fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> sim::Run {
     let cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 13.0, 0.75);
-    sim::run(&cfg, track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_, _| {})
+    sim::run(&cfg, track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_| {})
 }
 
 #[test]
