@@ -51,8 +51,16 @@ mod with_ipopt {
         // IPOPT to a tight tolerance: the last input has no cost but its rate, and where it sits on
         // its bound (weakly active) an interior point is off by about sqrt(tolerance)
         let mut ipopt = Ipopt::new(&ocp, IpoptSettings { tol: 1e-12, ..IpoptSettings::default() }).unwrap();
-        let out =
-            parity(&ocp, [&mut sqp, &mut ipopt], &track, &states, 1.5, &NOMINAL, (1e-6, 1e-5, 1e-6), |_, _| {});
+        let out = parity(
+            &ocp,
+            [&mut sqp, &mut ipopt],
+            &track,
+            &states,
+            1.5,
+            &NOMINAL,
+            (1e-6, 1e-5, 1e-6),
+            |_, _| {},
+        );
         for s in &out.per_state {
             eprintln!(
                 "state {:>3}: J {:.9e} / {:.9e}  rel {:.1e}  du {:.1e}  {:?} {:?}",
