@@ -316,7 +316,7 @@ fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
                 })
                 .filter(|v| v.is_finite())
                 .fold(1e-3, f64::max)
-                * 1.15;
+                * 1.5; // headroom for the legend above the bars
             let n = tiers.len() as f64;
             let labels: Vec<String> = tiers.iter().map(|t| format!("tier {}", t.name())).collect();
             let mut chart = ChartBuilder::on(area)

@@ -133,7 +133,8 @@ pub struct Summary {
     pub weights_final: Option<Vec<f64>>,
     /// Governor transitions rejected (non-finite measurements).
     pub governor_rejected: usize,
-    /// The faults injected (all 0 without `--faults`).
+    /// The faults injected (all 0 without `--faults`; records written before it existed read as 0).
+    #[serde(default)]
     pub faults: FaultCounts,
     pub solve_ms: Percentiles,
     pub iterations: Percentiles,
