@@ -147,7 +147,12 @@ impl Adaptation {
         let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
         let z = [x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]];
-        let ok = finite && (self.eval(&z) || self.quarantine_evaluated() > 0 && self.usable());
+        // a specialist already quarantined may be NaN here: only those still in the blend count
+        let ok = finite
+            && (self.eval(&z) || {
+                self.quarantine_evaluated();
+                self.usable()
+            });
         self.prepared = Some(ok);
     }
 

@@ -256,5 +256,13 @@ fn a_specialist_that_returns_nan_is_quarantined() {
     assert_eq!(f.quarantined_specialists, 1);
     assert_eq!(run.summary.verdict, glassbox::sim::Verdict::Completed);
     assert_eq!(run.summary.weights_final.as_ref().unwrap()[1], 0.0);
+    // once it is out, its NaN does not make the Governor refuse the transitions where it is NaN
+    let above = run.samples.iter().filter(|m| m.x[3] > 1.05).count();
+    eprintln!(
+        "{above} samples above the NaN threshold, {} transitions rejected",
+        run.summary.governor_rejected
+    );
+    assert!(above > 0, "the run should enter the specialist's NaN region");
+    assert_eq!(run.summary.governor_rejected, 0);
     assert!(run.samples.iter().all(|m| m.u.iter().all(|v| v.is_finite())));
 }
