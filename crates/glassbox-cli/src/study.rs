@@ -186,11 +186,6 @@ fn run_path(dir: &Path, settings: &StudySettings, key: &RunKey) -> PathBuf {
     dir.join("runs").join(format!("{}-{}.json", key.name(), key.hash(settings)))
 }
 
-/// Writes `contents` to `path` atomically ([`write_file`] writes a temporary file, then renames).
-fn write_atomic(path: &Path, contents: &str) -> CmdResult {
-    write_file(path, contents)
-}
-
 /// A stored run, if it is there and valid: `Ok(None)` missing, `Err(why)` corrupted.
 fn read_run(path: &Path, settings: &StudySettings, key: &RunKey) -> Result<Option<RunRecord>, String> {
     let text = match std::fs::read_to_string(path) {
@@ -219,7 +214,7 @@ fn settle_config(dir: &Path, settings: &StudySettings) -> CmdResult {
         }
         return Ok(());
     }
-    write_atomic(&path, &serde_json::to_string_pretty(settings).map_err(|e| e.to_string())?)
+    write_file(&path, &serde_json::to_string_pretty(settings).map_err(|e| e.to_string())?)
 }
 
 fn run_study(a: RunArgs) -> CmdResult {
@@ -316,7 +311,7 @@ fn run_study(a: RunArgs) -> CmdResult {
                     .map_err(|e| format!("{}: {}", key.name(), strip(e)))
                     .and_then(|r| {
                         let text = serde_json::to_string(&r).map_err(|e| e.to_string())?;
-                        write_atomic(&run_path(&a.out, &settings, key), &text)
+                        write_file(&run_path(&a.out, &settings, key), &text)
                     });
                 if let Err(e) = result {
                     errors.lock().expect("no panics while holding it").push(e);
@@ -332,7 +327,7 @@ fn run_study(a: RunArgs) -> CmdResult {
     }
     let wall_s = start.elapsed().as_secs_f64();
     let timing = serde_json::json!({ "wall_s": wall_s, "runs_run": todo.len(), "runs_skipped": skipped, "jobs": jobs, "shard": a.shard });
-    write_atomic(
+    write_file(
         &a.out.join("timing.json"),
         &serde_json::to_string_pretty(&timing).map_err(|e| e.to_string())?,
     )?;
@@ -364,11 +359,11 @@ fn report(dir: &Path) -> Result<Table, String> {
         }
     }
     let table = study::analyse(&settings, &records).map_err(strip)?;
-    write_atomic(&dir.join("table.json"), &serde_json::to_string_pretty(&table).map_err(|e| e.to_string())?)?;
-    write_atomic(&dir.join("table.md"), &markdown(&table))?;
+    write_file(&dir.join("table.json"), &serde_json::to_string_pretty(&table).map_err(|e| e.to_string())?)?;
+    write_file(&dir.join("table.md"), &markdown(&table))?;
     let car = CarParams::by_name(&settings.car).map_err(|e| e.to_string())?;
     let track = load_track(&car, &settings.track).ok();
-    write_atomic(&dir.join("report.html"), &crate::report::study_html(&table, &records, track.as_ref()))?;
+    write_file(&dir.join("report.html"), &crate::report::study_html(&table, &records, track.as_ref()))?;
     Ok(table)
 }
 
@@ -467,7 +462,7 @@ fn merge(out: &Path, shards: &[PathBuf]) -> CmdResult {
             let src = run_path(d, &settings, &key);
             match read_run(&src, &settings, &key) {
                 Ok(Some(r)) => {
-                    write_atomic(&dst, &serde_json::to_string(&r).map_err(|e| e.to_string())?)?;
+                    write_file(&dst, &serde_json::to_string(&r).map_err(|e| e.to_string())?)?;
                     copied += 1;
                     break;
                 }

@@ -234,13 +234,29 @@ pub struct BuildTimes {
 impl Ocp {
     /// The physics OCP for `car`.
     pub fn physics(car: CarParams, settings: OcpSettings) -> Result<Self, crate::Error> {
+        Self::physics_with(car, settings, None)
+    }
+
+    /// The physics OCP with the regime scales as parameters (`fixed = None`, `np = 3`) or as the
+    /// constants `fixed` (`np = 0`).
+    fn physics_with(
+        car: CarParams,
+        settings: OcpSettings,
+        fixed: Option<Regime>,
+    ) -> Result<Self, crate::Error> {
         settings.validate()?;
         let start = Instant::now();
         let g = Graph::new();
         let x = g.symbols("x", NX);
         let u = g.symbols("u", NU);
-        let p = g.symbols("regime", 3);
-        let regime = Regime { mu: p[0], mass: p[1], drag: p[2] };
+        let (p, regime) = match fixed {
+            Some(r) => (Vec::new(), r.cast()),
+            None => {
+                let p = g.symbols("regime", 3);
+                let regime = Regime { mu: p[0], mass: p[1], drag: p[2] };
+                (p, regime)
+            }
+        };
         let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
         let us: [Sx; NU] = [u[0], u[1]];
         let f = g.scope("physics", || vehicle::derivative(&car, &regime, &xs, &us));
@@ -254,7 +270,7 @@ impl Ocp {
             settings,
             car,
             model: ModelKind::Physics,
-            np: 3,
+            np: p.len(),
             stage,
             stage_value,
             stage_hessian,
@@ -340,35 +356,7 @@ impl Ocp {
         regime: Regime,
         settings: OcpSettings,
     ) -> Result<Self, crate::Error> {
-        settings.validate()?;
-        let start = Instant::now();
-        let g = Graph::new();
-        let x = g.symbols("x", NX);
-        let u = g.symbols("u", NU);
-        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
-        let us: [Sx; NU] = [u[0], u[1]];
-        let f = g.scope("physics", || vehicle::derivative(&car, &regime.cast(), &xs, &us));
-        let ts = settings.ts;
-        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
-        let graph_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (stage, stage_value, stage_hessian, mut build) =
-            compile_stage(&g, &x, &u, &[], &next, &[], HessianTape::Full)?;
-        build.graph_ms = graph_ms;
-        Ok(Ocp {
-            settings,
-            car,
-            model: ModelKind::Physics,
-            np: 0,
-            stage,
-            stage_value,
-            stage_hessian,
-            hessian: HessianTape::Full,
-            specialist_values: None,
-            stage_jacobian_nnz: build.stage_jacobian_nnz,
-            build_ms: start.elapsed().as_secs_f64() * 1e3,
-            build,
-            graph_nodes: g.len(),
-        })
+        Self::physics_with(car, settings, Some(regime))
     }
 
     pub fn horizon(&self) -> usize {
