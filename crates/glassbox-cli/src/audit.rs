@@ -3,7 +3,7 @@
 use crate::simulate::strip;
 use crate::{print_json, write_file, CmdResult};
 use glassbox::audit::{check_weights, Auditor};
-use glassbox::ocp::EnsembleGraph;
+use glassbox::control::ocp::EnsembleGraph;
 use glassbox::specialist::tier::{self, Tier};
 use glassbox::vehicle::{CarParams, NU, NX, NZ};
 use std::path::{Path, PathBuf};
@@ -232,22 +232,23 @@ fn audit_graph(car: CarParams, set: &tier::SpecialistSet, export: Option<&Path>)
     xu.extend_from_slice(&eg.u);
     let sparsity = g.jacobian_sparsity(&eg.next, &xu);
     let ocp =
-        glassbox::ocp::Ocp::ensemble(car, &refs, glassbox::ocp::OcpSettings::default()).map_err(strip)?;
+        glassbox::control::ocp::Ocp::ensemble(car, &refs, glassbox::control::ocp::OcpSettings::default())
+            .map_err(strip)?;
     let st = ocp.stage.stats();
     // evaluation time share: the stage tape with every specialist, and with each one switched off
     let h = ocp.horizon();
     let xs: Vec<f64> = (0..=h).flat_map(|k| [0.05 * k as f64, 0.0, 0.1, 1.0, 0.05, 1.0]).collect();
     let us: Vec<f64> = (0..h).flat_map(|_| [0.3, 0.1]).collect();
-    let mut ev = glassbox::ocp::StageEval::new(&ocp);
+    let mut ev = glassbox::control::ocp::StageEval::new(&ocp);
     let uniform = vec![1.0 / n as f64; n];
     ev.load(&xs, &us, &uniform, h);
-    let all = glassbox::bench::time(200, || ev.eval(&ocp)).median_us;
+    let all = glassbox::experiments::bench::time(200, || ev.eval(&ocp)).median_us;
     let mut shares = Vec::new();
     for i in 0..n {
         let mut w = uniform.clone();
         w[i] = 0.0;
         ev.load(&xs, &us, &w, h);
-        let without = glassbox::bench::time(200, || ev.eval(&ocp)).median_us;
+        let without = glassbox::experiments::bench::time(200, || ev.eval(&ocp)).median_us;
         shares.push(serde_json::json!({ "scope": format!("specialist[{i}]"), "nodes": per_scope.get(&format!("specialist[{i}]")), "tape_instructions_gated": st.gates.get(i).map(|g| g.1), "time_share": (all - without) / all }));
     }
     let mut exported = None;

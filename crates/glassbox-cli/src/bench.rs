@@ -1,13 +1,14 @@
 //! `glassbox bench ...`: benchmarks that print JSON.
 
 use crate::{print_json, CmdResult};
-use glassbox::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
-use glassbox::mpc::{Controller, MpcSettings, NmpcSolver};
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::clarabel::ClarabelQp;
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::sim::{self, Breakdown, ModelSource, Percentiles, SimConfig};
-use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::solver::NmpcSolver;
+use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
+use glassbox::experiments::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
+use glassbox::simulation::{self, Breakdown, ModelSource, Percentiles, SimConfig};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime, NU, NX};
 
@@ -128,13 +129,13 @@ pub fn run(cmd: Command) -> CmdResult {
             if runs == 0 || runs > 1_000_000 {
                 return Err(format!("--runs {runs} must be in 1..=1000000"));
             }
-            print_json(&glassbox::bench::sx_bench(runs, seed))
+            print_json(&glassbox::experiments::bench::sx_bench(runs, seed))
         }
         Command::Governor { runs, seed, json: _ } => {
             if runs == 0 || runs > 10_000_000 {
                 return Err(format!("--runs {runs} must be in 1..=10000000"));
             }
-            print_json(&glassbox::bench::governor_bench(runs, seed))
+            print_json(&glassbox::experiments::bench::governor_bench(runs, seed))
         }
         Command::Solve { run, model, library, solver, qp, export_instances, json: _ } => {
             bench_solve(&run, &model, library.as_deref(), &solver, &qp, export_instances.as_deref())
@@ -151,7 +152,7 @@ pub fn run(cmd: Command) -> CmdResult {
 /// replay: the car, track, reference speed and samples.
 fn record(
     RecordArgs { car: car_name, track, duration }: &RecordArgs,
-) -> Result<(CarParams, Track, f64, Vec<sim::Sample>), String> {
+) -> Result<(CarParams, Track, f64, Vec<simulation::Sample>), String> {
     let duration = *duration;
     let car = CarParams::by_name(car_name).map_err(|e| e.to_string())?;
     if !(duration.is_finite() && duration > 0.0 && duration <= 600.0) {
@@ -171,7 +172,7 @@ fn record(
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
     let mut source = ModelSource::Physics(Regime::NOMINAL);
-    let record = sim::run(&cfg, &tr, &mut ctrl, &mut source, |_| {}).samples;
+    let record = simulation::run(&cfg, &tr, &mut ctrl, &mut source, |_| {}).samples;
     Ok((car, tr, v_ref, record))
 }
 
@@ -186,7 +187,7 @@ fn bench_solve(
     if model != "physics" && model != "ensemble" {
         return Err(format!("--model `{model}` (valid: physics, ensemble)"));
     }
-    let spec = glassbox::mpc::SolverSpec::new(solver, qp);
+    let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
     spec.validate().map_err(crate::simulate::strip)?;
     let car = CarParams::by_name(&run.car).map_err(|e| e.to_string())?;
     // the library is loaded (and checked) before the recording
@@ -234,9 +235,9 @@ fn bench_solve(
     let x: Vec<f64> = (0..=h).flat_map(|k| record[k.min(record.len() - 1)].x).collect();
     let u: Vec<f64> = (0..h).flat_map(|k| record[k.min(record.len() - 1)].u).collect();
     let w = vec![1.0 / ocp.np as f64; ocp.np];
-    let mut tapes = glassbox::bench::tape_timings(&ocp, &x, &u, &w, 300);
-    if let Some(t) = glassbox::bench::tape_timings(&full, &x, &u, &w, 100).pop() {
-        tapes.push(glassbox::bench::TapeTiming { name: "stage_hessian (full)".into(), ..t });
+    let mut tapes = glassbox::experiments::bench::tape_timings(&ocp, &x, &u, &w, 300);
+    if let Some(t) = glassbox::experiments::bench::tape_timings(&full, &x, &u, &w, 100).pop() {
+        tapes.push(glassbox::experiments::bench::TapeTiming { name: "stage_hessian (full)".into(), ..t });
     }
     out["tapes"] = serde_json::to_value(&tapes).map_err(|e| e.to_string())?;
     out["full_hessian_build_ms"] = serde_json::json!(full.build_ms);
@@ -265,8 +266,8 @@ fn solve_stats(
     car: &CarParams,
     tr: &Track,
     v_ref: f64,
-    record: &[sim::Sample],
-    spec: &glassbox::mpc::SolverSpec,
+    record: &[simulation::Sample],
+    spec: &glassbox::control::factory::SolverSpec,
     set: Option<&glassbox::specialist::tier::SpecialistSet>,
     model: &str,
     csv: &mut String,
@@ -280,8 +281,14 @@ fn solve_stats(
     let build_ms = ocp.build_ms;
     let mut sqp = spec.build(&ocp).map_err(crate::simulate::strip)?;
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
-    let infos =
-        glassbox::bench::solve_bench_with(&ocp, &mut sqp, tr, record, v_ref, &params, |k, p, info| {
+    let infos = glassbox::experiments::bench::solve_bench_with(
+        &ocp,
+        &mut sqp,
+        tr,
+        record,
+        v_ref,
+        &params,
+        |k, p, info| {
             use std::fmt::Write;
             let _ = write!(csv, "{model},{k}");
             for v in p.x0.iter().chain(p.u_prev) {
@@ -299,7 +306,8 @@ fn solve_stats(
                 }
             }
             let _ = writeln!(csv, ",{},{}", info.objective, info.status.as_str());
-        });
+        },
+    );
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
     let breakdown = Breakdown::mean_ms(infos.iter());
     let mut status = std::collections::BTreeMap::new();
@@ -362,7 +370,7 @@ fn bench_parity(
     }
     // the solvers are checked before the recording
     for n in names {
-        glassbox::mpc::SolverSpec::new(n, qp).validate().map_err(crate::simulate::strip)?;
+        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::simulate::strip)?;
     }
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();
@@ -370,7 +378,7 @@ fn bench_parity(
     let mut a = crate::nmpc_solver_with(names[0], qp, Some(ipopt_tol), &ocp)?;
     let mut b = crate::nmpc_solver_with(names[1], qp, Some(ipopt_tol), &ocp)?;
     let bar = crate::progress::Bar::new(&format!("{} vs {}", names[0], names[1]), record.len());
-    let mut out = glassbox::bench::parity(
+    let mut out = glassbox::experiments::bench::parity(
         &ocp,
         [&mut a, &mut b],
         &tr,
@@ -429,8 +437,8 @@ const PAPER: [PaperRow; 4] = [
 
 /// `glassbox bench phase1`: the paper's top table (DESIGN 2.8) in one process.
 pub fn phase1(a: Phase1Args) -> CmdResult {
+    use glassbox::experiments::study::{bootstrap_ci_of, median};
     use glassbox::specialist::tier::{load_tier, Tier};
-    use glassbox::study::{bootstrap_ci_of, median};
     let cars: Vec<CarParams> = a
         .cars
         .split(',')
@@ -446,7 +454,9 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         if !matches!(s.as_str(), "ipopt" | "sqp" | "rti") {
             return Err(format!("--solvers: `{s}` (valid: ipopt, sqp, rti)"));
         }
-        glassbox::mpc::SolverSpec::new(s, "riccati").validate().map_err(crate::simulate::strip)?;
+        glassbox::control::factory::SolverSpec::new(s, "riccati")
+            .validate()
+            .map_err(crate::simulate::strip)?;
     }
     if !(a.duration.is_finite() && a.duration >= 10.0 && a.duration <= 600.0) {
         return Err(format!("--duration {} must be in [10, 600] s (at least 500 states)", a.duration));
@@ -464,7 +474,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     let mut rows = Vec::new();
     let mut latency = serde_json::Map::new();
     for (car, set) in cars.iter().zip(&sets) {
-        let v_ref = glassbox::scenario::default_v_ref(car);
+        let v_ref = glassbox::experiments::scenario::default_v_ref(car);
         let mut tr = Track::load(&a.track).map_err(|e| e.to_string())?;
         if car.name == "f1tenth" {
             tr = tr.scaled(4.3);
@@ -480,11 +490,11 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
         let record =
-            sim::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_| {}).samples;
+            simulation::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_| {}).samples;
         let mut medians: std::collections::BTreeMap<String, f64> = Default::default();
         for model in ["physics", "ensemble"] {
             for solver in &solvers {
-                let spec = glassbox::mpc::SolverSpec::new(solver, "riccati");
+                let spec = glassbox::control::factory::SolverSpec::new(solver, "riccati");
                 let t0 = std::time::Instant::now();
                 let ocp = if model == "physics" {
                     Ocp::physics(car.clone(), OcpSettings::default())
@@ -548,11 +558,11 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
 fn adaptation_latency(
     car: &CarParams,
     set: &glassbox::specialist::tier::SpecialistSet,
-    record: &[sim::Sample],
+    record: &[simulation::Sample],
 ) -> Result<serde_json::Value, String> {
+    use glassbox::adaptation::governor::GovernorSettings;
     use glassbox::adaptation::{output_scales, Adaptation};
-    use glassbox::bench::time;
-    use glassbox::governor::GovernorSettings;
+    use glassbox::experiments::bench::time;
     let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).map_err(|e| e.to_string())?;
     let n = ocp.np;
     let gs = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
@@ -596,7 +606,7 @@ fn adaptation_latency(
     let timing = |v: &mut Vec<f64>| {
         let v = &mut v[runs / 10 + 1..];
         v.sort_by(f64::total_cmp);
-        glassbox::bench::Timing {
+        glassbox::experiments::bench::Timing {
             median_us: v[v.len() / 2],
             min_us: v[0],
             max_us: v[v.len() - 1],

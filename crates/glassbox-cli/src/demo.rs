@@ -6,7 +6,7 @@
 
 use crate::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
 use crate::{print_json, CmdResult};
-use glassbox::scenario::ControllerKind;
+use glassbox::experiments::scenario::ControllerKind;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

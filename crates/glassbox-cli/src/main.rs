@@ -100,8 +100,8 @@ pub fn print_json<T: serde::Serialize>(value: &T) -> CmdResult {
 pub fn nmpc_solver(
     name: &str,
     qp: &str,
-    ocp: &glassbox::ocp::Ocp,
-) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
+    ocp: &glassbox::control::ocp::Ocp,
+) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
     nmpc_solver_with(name, qp, None, ocp)
 }
 
@@ -110,9 +110,9 @@ pub fn nmpc_solver_with(
     name: &str,
     qp: &str,
     ipopt_tol: Option<f64>,
-    ocp: &glassbox::ocp::Ocp,
-) -> Result<Box<dyn glassbox::mpc::NmpcSolver>, String> {
-    let spec = glassbox::mpc::SolverSpec { solver: name.into(), qp: qp.into(), ipopt_tol };
+    ocp: &glassbox::control::ocp::Ocp,
+) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
+    let spec = glassbox::control::factory::SolverSpec { solver: name.into(), qp: qp.into(), ipopt_tol };
     spec.build(ocp).map_err(|e| e.to_string().trim_start_matches("invalid value: ").to_string())
 }
 

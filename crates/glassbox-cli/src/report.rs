@@ -4,7 +4,7 @@
 //! [`run_figure`]: for each run the path on the track coloured by the cross-track error, and below
 //! the time series of the cross-track error, the speed and the blend weights, the shift marked.
 
-use glassbox::sim::Run;
+use glassbox::simulation::Run;
 use glassbox::track::Track;
 use plotters::prelude::*;
 
@@ -82,7 +82,10 @@ fn legend<'a, 'b: 'a>(
 
 /// A table cell: the mean, its 95% interval where it has width, and the no-shift mean in
 /// parentheses.
-pub fn cell(e: &glassbox::study::Estimate, noshift: Option<&glassbox::study::Estimate>) -> String {
+pub fn cell(
+    e: &glassbox::experiments::study::Estimate,
+    noshift: Option<&glassbox::experiments::study::Estimate>,
+) -> String {
     let mut s = if e.ci95[0] == e.ci95[1] {
         format!("{:.4}", e.mean)
     } else {
@@ -179,7 +182,7 @@ fn series_panel(
     runs: &[(&str, &Run)],
     y_desc: &str,
     caption: &str,
-    f: &dyn Fn(&glassbox::sim::Sample) -> f64,
+    f: &dyn Fn(&glassbox::simulation::Sample) -> f64,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let t_end = runs.iter().filter_map(|(_, r)| r.samples.last().map(|s| s.t)).fold(0.02, f64::max);
@@ -295,10 +298,12 @@ fn esc(s: &str) -> String {
 
 /// Bar chart: post-shift position RMSE per tier, frozen and adaptive side by side, with the 95%
 /// intervals as whiskers, one panel per scenario.
-fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
+fn bar_chart(table: &glassbox::experiments::study::Table) -> Result<String, String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
-    let rows: Vec<&glassbox::study::Row> = table.rows.iter().filter(|r| r.metric == "position").collect();
-    let mut scenarios: Vec<glassbox::scenario::Scenario> = rows.iter().map(|r| r.scenario).collect();
+    let rows: Vec<&glassbox::experiments::study::Row> =
+        table.rows.iter().filter(|r| r.metric == "position").collect();
+    let mut scenarios: Vec<glassbox::experiments::scenario::Scenario> =
+        rows.iter().map(|r| r.scenario).collect();
     scenarios.dedup();
     let tiers = &table.settings.tiers;
     let mut svg = String::new();
@@ -308,7 +313,8 @@ fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
         root.fill(&WHITE).map_err(e)?;
         let panels = root.split_evenly((1, scenarios.len().max(1)));
         for (area, sc) in panels.iter().zip(&scenarios) {
-            let here: Vec<&&glassbox::study::Row> = rows.iter().filter(|r| r.scenario == *sc).collect();
+            let here: Vec<&&glassbox::experiments::study::Row> =
+                rows.iter().filter(|r| r.scenario == *sc).collect();
             let top = here
                 .iter()
                 .flat_map(|r| {
@@ -345,7 +351,7 @@ fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
                 [("frozen (B)", RUN_COLOURS[1]), ("adaptive (A)", RUN_COLOURS[0])].iter().enumerate()
             {
                 let off = if k == 0 { -0.2 } else { 0.2 };
-                let bars: Vec<(f64, glassbox::study::Estimate)> = here
+                let bars: Vec<(f64, glassbox::experiments::study::Estimate)> = here
                     .iter()
                     .filter_map(|r| {
                         let i = tiers.iter().position(|t| *t == r.tier)? as f64;
@@ -378,11 +384,11 @@ fn bar_chart(table: &glassbox::study::Table) -> Result<String, String> {
 /// The study report: one self-contained XHTML page (inline SVG, no network): the table, the bar
 /// chart, and for the first seed of every tier x scenario the adaptive and frozen runs' figure.
 pub fn study_html(
-    table: &glassbox::study::Table,
-    records: &[glassbox::study::RunRecord],
+    table: &glassbox::experiments::study::Table,
+    records: &[glassbox::experiments::study::RunRecord],
     track: Option<&Track>,
 ) -> String {
-    use glassbox::scenario::ControllerKind;
+    use glassbox::experiments::scenario::ControllerKind;
     use std::fmt::Write;
     let st = &table.settings;
     let mut h = String::new();
@@ -408,7 +414,8 @@ pub fn study_html(
     let _ = writeln!(h, "<h2>Table</h2>\n<p>Post-shift RMSE: B frozen, A adaptive, (no shift) from the nominal scenario, 95% bootstrap intervals in brackets; mitigation standardised to the Tier 1 pre-shift value; Wilcoxon signed-rank p-value of the paired differences.</p>");
     let _ = writeln!(h, "<table>\n<tr><th>scenario</th><th>tier</th><th>metric</th><th>Post B</th><th>Post A</th><th>Mitigation %</th><th>p</th></tr>");
     for r in &table.rows {
-        let f = |e: &glassbox::study::Estimate, ns: &Option<glassbox::study::Estimate>| cell(e, ns.as_ref());
+        let f = |e: &glassbox::experiments::study::Estimate,
+                 ns: &Option<glassbox::experiments::study::Estimate>| cell(e, ns.as_ref());
         let _ = writeln!(
             h,
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:+.1}</td><td>{}</td></tr>",

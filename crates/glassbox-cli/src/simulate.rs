@@ -2,9 +2,9 @@
 //! report writer `glassbox demo` shares.
 
 use crate::{print_json, write_file, CmdResult};
-use glassbox::mpc::SolverSpec;
-use glassbox::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
-use glassbox::sim;
+use glassbox::control::factory::SolverSpec;
+use glassbox::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
+use glassbox::simulation;
 use glassbox::specialist::tier::{self, Tier};
 use glassbox::specialist::{NoiseSpec, NoiseTarget};
 use glassbox::track::Track;
@@ -150,7 +150,7 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
             ));
         }
         s.v_ref = v;
-        s.shift_at = glassbox::scenario::lap_time(&track, v);
+        s.shift_at = glassbox::experiments::scenario::lap_time(&track, v);
         s.duration = 2.0 * s.shift_at;
     }
     if let Some(d) = a.duration {
@@ -167,7 +167,7 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     } else if tier.noisy() {
         s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
     }
-    s.faults = glassbox::sim::Faults::parse(&a.faults)?;
+    s.faults = glassbox::simulation::Faults::parse(&a.faults)?;
     s.validate().map_err(strip)?;
     let needs_library = controllers.iter().any(|c| c.uses_ensemble());
     let set = if needs_library {
@@ -213,7 +213,7 @@ pub fn run_controller(
     initial: Option<&[f64]>,
     label: &str,
     stream: Option<(&Path, bool)>,
-) -> Result<sim::Run, String> {
+) -> Result<simulation::Run, String> {
     use std::io::Write;
     let mut s = p.settings.clone();
     s.controller = controller;
@@ -231,10 +231,10 @@ pub fn run_controller(
             bar.set_with(st.done, &format!("{:>5.1}/{:.1} s", st.done as f64 * 0.02, st.total as f64 * 0.02));
             if let Some(f) = file.as_mut() {
                 if !header {
-                    let _ = f.write_all(sim::csv_header(st.weights.len(), timings).as_bytes());
+                    let _ = f.write_all(simulation::csv_header(st.weights.len(), timings).as_bytes());
                     header = true;
                 }
-                let _ = f.write_all(sim::csv_row(st.sample, st.weights, timings).as_bytes());
+                let _ = f.write_all(simulation::csv_row(st.sample, st.weights, timings).as_bytes());
             }
         })
         .map_err(strip)?;
@@ -288,7 +288,7 @@ pub fn run(a: Args) -> CmdResult {
         print_summary(controller.name(), &run.summary);
         println!("wrote {}/{{samples.csv,summary.json,report.svg}}", a.out.display());
     }
-    if run.summary.verdict == sim::Verdict::Diverged {
+    if run.summary.verdict == simulation::Verdict::Diverged {
         return Err(format!(
             "the run diverged at t = {:.2} s (non-finite state)",
             run.summary.steps as f64 * 0.02
@@ -298,7 +298,7 @@ pub fn run(a: Args) -> CmdResult {
 }
 
 /// Prints a summary for a person.
-pub fn print_summary(name: &str, s: &sim::Summary) {
+pub fn print_summary(name: &str, s: &simulation::Summary) {
     println!(
         "{name}: {:?}, {} steps, {:.2} laps, failures {}, fallbacks {}, off-track steps {}, max |cross-track| {:.3} m",
         s.verdict, s.steps, s.laps, s.failures, s.fallbacks, s.off_track_steps, s.max_abs_cross_track_m
@@ -333,7 +333,7 @@ pub fn print_summary(name: &str, s: &sim::Summary) {
 }
 
 /// A summary as JSON; without `timings`, no wall-clock field (`solve_ms`, `breakdown_ms`).
-pub fn summary_json(s: &sim::Summary, timings: bool) -> serde_json::Value {
+pub fn summary_json(s: &simulation::Summary, timings: bool) -> serde_json::Value {
     let mut v = serde_json::to_value(s).unwrap_or_default();
     if !timings {
         if let Some(o) = v.as_object_mut() {
@@ -349,7 +349,7 @@ pub fn summary_json(s: &sim::Summary, timings: bool) -> serde_json::Value {
 pub fn write_outputs(
     out: &Path,
     track: &Track,
-    runs: &[(&str, &sim::Run)],
+    runs: &[(&str, &simulation::Run)],
     title: &str,
     timings: bool,
 ) -> CmdResult {
@@ -357,7 +357,7 @@ pub fn write_outputs(
         let prefix = if runs.len() > 1 { format!("{name}_") } else { String::new() };
         write_file(
             &out.join(format!("{prefix}samples.csv")),
-            &sim::to_csv(&run.samples, &run.weights, run.n_weights, timings),
+            &simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings),
         )?;
         let json =
             serde_json::to_string_pretty(&summary_json(&run.summary, timings)).map_err(|e| e.to_string())?;

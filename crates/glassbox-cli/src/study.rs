@@ -12,9 +12,9 @@
 
 use crate::simulate::{default_library, strip};
 use crate::{write_file, CmdResult};
-use glassbox::scenario::{lap_time, Experiment, Scenario, ScenarioSettings};
+use glassbox::experiments::scenario::{lap_time, Experiment, Scenario, ScenarioSettings};
+use glassbox::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
 use glassbox::specialist::tier::{self, Tier};
-use glassbox::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
 use glassbox::track::Track;
 use glassbox::vehicle::CarParams;
 use std::collections::BTreeMap;
@@ -227,7 +227,7 @@ fn run_study(a: RunArgs) -> CmdResult {
     if jobs == 0 || jobs > 1024 {
         return Err(format!("--jobs {jobs} must be in 1..=1024"));
     }
-    let spec = glassbox::mpc::SolverSpec::new(&a.solver, &a.qp);
+    let spec = glassbox::control::factory::SolverSpec::new(&a.solver, &a.qp);
     if !matches!(a.solver.as_str(), "sqp" | "rti") {
         return Err(format!("--solver `{}` (valid: sqp, rti)", a.solver));
     }

@@ -1,8 +1,8 @@
 //! `glassbox track info|plot`.
 
 use crate::{print_json, write_file, CmdResult};
-use glassbox::svg;
 use glassbox::track::Track;
+use glassbox::util::svg;
 use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]

@@ -1,7 +1,7 @@
 //! `glassbox validate`: re-simulate a recorded trajectory.
 
 use crate::{print_json, CmdResult};
-use glassbox::reference::{validate, Trajectory};
+use glassbox::simulation::reference::{validate, Trajectory};
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 use std::path::PathBuf;
 

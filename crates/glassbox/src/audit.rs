@@ -8,7 +8,7 @@
 //! of a closed-loop run it also re-evaluates the OCP's own stage tape at the solver's
 //! linearisation point, giving the `A_0`, `B_0` the solver used, bit for bit.
 
-use crate::ocp::{EnsembleGraph, Ocp, OcpSettings, StageEval};
+use crate::control::ocp::{EnsembleGraph, Ocp, OcpSettings, StageEval};
 use crate::specialist::Specialist;
 use crate::vehicle::{CarParams, NU, NV, NX, NZ};
 use serde::Serialize;

@@ -70,7 +70,7 @@ pub fn track_csv(data: &[u8]) {
 pub fn reference_csv(data: &[u8]) {
     let p = scratch("reference").join("run.csv");
     write(&p, data);
-    let _ = crate::reference::Trajectory::load(&p);
+    let _ = crate::simulation::reference::Trajectory::load(&p);
 }
 
 /// A safetensors file.

@@ -5,51 +5,33 @@
 //! an explicit symbolic graph ([`sx`]), so every derivative the solver uses can be traced to the
 //! specialists that make it up.
 //!
-//! Modules:
+//! The layers, bottom up (dependencies flow one way, from experiments down to the model):
 //! * [`vehicle`]: the dynamic single-track model (generic over [`sx::Scalar`]), parameter sets,
-//!   regimes and integrators;
-//! * [`track`]: race tracks, their smooth arc-length parametrisation, projection and the NMPC
-//!   reference;
-//! * [`ocp`]: the NMPC's optimal control problem, built once on the graph;
-//! * [`qp`]: OCP-QPs in stage form and their solvers ([`qp::clarabel`]);
-//! * [`sqp`]: the native SQP (Gauss-Newton) and RTI; `ipopt` (feature `ipopt`): IPOPT by FFI;
-//! * [`mpc`]: the controller (reference, warm start, fallback) and the [`mpc::NmpcSolver`] trait;
-//! * [`sim`]: synchronous closed-loop simulation;
-//! * [`governor`]: the Governor, blend weights on the simplex from recent transitions;
-//! * [`adaptation`]: the Governor in the loop, its weights injected into the ensemble OCP;
-//! * [`scenario`]: the adaptive closed loop as an experiment (scenario, tier, controller);
+//!   regimes and integrators; [`track`]: race tracks, projection and the NMPC reference;
+//! * [`specialist`]: the specialist models (trait, ODE and MLP specialists, store, tiers) and their
+//!   training;
+//! * [`control`]: the OCP on the graph, its QPs, the solver interface and backends (SQP, RTI,
+//!   IPOPT), the solver factory and the controller;
+//! * [`adaptation`]: the Governor and the Governor in the loop;
+//! * [`simulation`]: the closed loop (plant, measurements, faults, metrics, the record) and
+//!   recorded trajectories;
+//! * [`experiments`]: scenarios, the Phase II study, benchmark routines;
 //! * [`audit`]: which specialist made which entry of the Jacobian the solver used;
-//! * [`study`]: Phase II, the closed-loop plasticity study: plan, runs, statistics, the table;
-//! * [`reference`](mod@reference): recorded closed-loop trajectories and their re-simulation;
-//! * [`specialist`]: specialist models (the MLP, generic over the scalar);
-//! * [`rng`]: a small deterministic random number generator;
-//! * [`bench`](mod@bench): benchmark routines (the CLI prints their results);
-//! * [`svg`]: minimal SVG figures (the library writes strings; the CLI writes files).
+//! * [`util`]: random numbers, SIMD dispatch, minimal SVG.
 //!
 //! The library never prints.
 
 pub mod adaptation;
 pub mod audit;
-pub mod bench;
+pub mod control;
 pub mod error;
+pub mod experiments;
 #[doc(hidden)]
 pub mod fuzzing;
-pub mod governor;
-#[cfg(feature = "ipopt")]
-pub mod ipopt;
-pub mod mpc;
-pub mod ocp;
-pub mod qp;
-pub mod reference;
-pub mod rng;
-pub mod scenario;
-pub mod sim;
-mod simd;
+pub mod simulation;
 pub mod specialist;
-pub mod sqp;
-pub mod study;
-pub mod svg;
 pub mod track;
+pub mod util;
 pub mod vehicle;
 
 pub use error::{Error, Result};

@@ -1,15 +1,16 @@
 //! The adaptive white-box ensemble NMPC: the ensemble OCP against the physics OCP, the sparse
 //! ensemble, the Governor in the loop after a regime shift, and non-finite measurements.
 
+use glassbox::adaptation::governor::GovernorSettings;
 use glassbox::adaptation::{output_scales, Adaptation, GovernorStatus};
-use glassbox::governor::GovernorSettings;
-use glassbox::mpc::{Controller, MpcSettings, SolverSpec};
-use glassbox::ocp::{Ocp, OcpSettings, StageEval};
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
-use glassbox::sim::start_state;
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::factory::SolverSpec;
+use glassbox::control::ocp::{Ocp, OcpSettings, StageEval};
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
+use glassbox::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
+use glassbox::simulation::start_state;
 use glassbox::specialist::tier::{load_tier, Tier};
-use glassbox::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::{self, CarParams, Integrator, Regime, NX};
 use std::path::PathBuf;
@@ -40,7 +41,7 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
         let mut ce = Controller::new(ens, se, MpcSettings { v_ref: 1.0 });
         let (mut xp, mut xe) = (start_state(&track, 1.0), start_state(&track, 1.0));
         let mut worst: f64 = 0.0;
-        let steps = if settings.mode == glassbox::sqp::Mode::Rti { 900 } else { 400 };
+        let steps = if settings.mode == glassbox::control::sqp::Mode::Rti { 900 } else { 400 };
         for k in 0..steps {
             let rp = cp.step(&track, &xp, &[1.0, 1.0, 1.0]);
             let re = ce.step(&track, &xe, &onehot);
@@ -71,7 +72,7 @@ fn zero_weight_skipping_equals_the_full_evaluation() {
     let set = load_tier(&car, Tier::Hybrid, &library("orca", "hybrid")).unwrap();
     let ocp = Ocp::ensemble(car, &set.refs(), OcpSettings::default()).unwrap();
     let mut ev = StageEval::new(&ocp);
-    let mut rng = glassbox::rng::Rng::new(7);
+    let mut rng = glassbox::util::rng::Rng::new(7);
     let x: Vec<f64> = (0..16)
         .flat_map(|_| {
             [
@@ -254,7 +255,7 @@ fn a_specialist_that_returns_nan_is_quarantined() {
     let f = run.summary.faults;
     eprintln!("{f:?}, fallbacks {}, verdict {:?}", run.summary.fallbacks, run.summary.verdict);
     assert_eq!(f.quarantined_specialists, 1);
-    assert_eq!(run.summary.verdict, glassbox::sim::Verdict::Completed);
+    assert_eq!(run.summary.verdict, glassbox::simulation::Verdict::Completed);
     assert_eq!(run.summary.weights_final.as_ref().unwrap()[1], 0.0);
     // once it is out, its NaN does not make the Governor refuse the transitions where it is NaN
     let above = run.samples.iter().filter(|m| m.x[3] > 1.05).count();

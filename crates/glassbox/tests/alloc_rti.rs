@@ -3,12 +3,13 @@
 //! timers, once per QP); with it the QP backend is wrapped and its allocations counted apart:
 //! everything else in a solve must allocate nothing.
 
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::clarabel::ClarabelQp;
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
-use glassbox::sim::start_state;
-use glassbox::sqp::{Params, Sqp, SqpSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
+use glassbox::control::solver::Params;
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::start_state;
 use glassbox::track::Track;
 use glassbox::vehicle::CarParams;
 use std::cell::Cell;
@@ -100,9 +101,9 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
 /// the warm-started ensemble solve, the shift) allocates nothing, with RTI and with SQP.
 #[test]
 fn the_adaptive_step_does_not_allocate() {
+    use glassbox::adaptation::governor::GovernorSettings;
     use glassbox::adaptation::{output_scales, Adaptation, GovernorStatus};
-    use glassbox::governor::GovernorSettings;
-    use glassbox::mpc::{Controller, MpcSettings};
+    use glassbox::control::controller::{Controller, MpcSettings};
     use glassbox::specialist::tier::{load_tier, Tier};
     use glassbox::vehicle::{self, Integrator, Regime, NX};
     let car = CarParams::orca();

@@ -3,14 +3,14 @@
 //! (through sx's importer and through an independent interpreter of the JSON written here).
 
 use glassbox::audit::{check_weights, Auditor};
-use glassbox::mpc::{Controller, MpcSettings};
-use glassbox::ocp::{EnsembleGraph, OcpSettings};
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::rng::Rng;
-use glassbox::sim::start_state;
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{EnsembleGraph, OcpSettings};
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::start_state;
 use glassbox::specialist::tier::{load_tier, Tier};
-use glassbox::sqp::{Sqp, SqpSettings};
 use glassbox::track::Track;
+use glassbox::util::rng::Rng;
 use glassbox::vehicle::{self, CarParams, Integrator, Regime, NX};
 use serde_json::Value;
 use std::path::PathBuf;
@@ -91,7 +91,8 @@ fn the_audit_of_a_sample_reproduces_the_solvers_jacobian() {
     let mut auditor = Auditor::new(car.clone(), &set.refs()).unwrap();
     let track = Track::builtin();
     for settings in [SqpSettings::rti(), SqpSettings::default()] {
-        let ocp = glassbox::ocp::Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+        let ocp =
+            glassbox::control::ocp::Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
         let sqp = Sqp::new(&ocp, settings, RiccatiQp::default()).unwrap();
         let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 });
         let mut x = start_state(&track, 1.0);

@@ -1,7 +1,9 @@
 //! The benchmark ensemble: the compiled tape of 8 blended MLPs agrees with the MLPs evaluated in
 //! f64 and with the hand-written dense forward-mode baseline.
 
-use glassbox::bench::{dense_ensemble, ensemble_tape, stage_points, DenseScratch, N_SPECIALISTS, STAGES};
+use glassbox::experiments::bench::{
+    dense_ensemble, ensemble_tape, stage_points, DenseScratch, N_SPECIALISTS, STAGES,
+};
 use sx::LANES;
 
 #[test]

@@ -17,28 +17,36 @@ fn ipopt_tests_need_the_feature() {
 
 #[cfg(feature = "ipopt")]
 mod with_ipopt {
-    use glassbox::bench::parity;
-    use glassbox::ipopt::{Ipopt, IpoptSettings};
-    use glassbox::mpc::{Controller, MpcSettings, NmpcSolver};
-    use glassbox::ocp::{Ocp, OcpSettings};
-    use glassbox::qp::riccati::RiccatiQp;
-    use glassbox::sim::{self, SimConfig};
-    use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
+    use glassbox::control::controller::{Controller, MpcSettings};
+    use glassbox::control::ipopt::{Ipopt, IpoptSettings};
+    use glassbox::control::ocp::{Ocp, OcpSettings};
+    use glassbox::control::qp::riccati::RiccatiQp;
+    use glassbox::control::solver::NmpcSolver;
+    use glassbox::control::solver::{Params, SolveStatus};
+    use glassbox::control::sqp::{Sqp, SqpSettings};
+    use glassbox::experiments::bench::parity;
+    use glassbox::simulation::{self, SimConfig};
     use glassbox::track::Track;
     use glassbox::vehicle::{CarParams, Regime};
 
     const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
     /// A closed-loop record (RTI) of `duration` seconds on the built-in track, through a hairpin.
-    fn record(duration: f64) -> (Ocp, Track, Vec<sim::Sample>) {
+    fn record(duration: f64) -> (Ocp, Track, Vec<simulation::Sample>) {
         let track = Track::builtin();
         let car = CarParams::orca();
         let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
         let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
         let mut ctrl = Controller::new(ocp, sqp, MpcSettings::default());
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, 0.75);
-        let rec = sim::run(&cfg, &track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_| {})
-            .samples;
+        let rec = simulation::run(
+            &cfg,
+            &track,
+            &mut ctrl,
+            &mut simulation::ModelSource::Physics(Regime::NOMINAL),
+            |_| {},
+        )
+        .samples;
         (Ocp::physics(car, OcpSettings::default()).unwrap(), track, rec)
     }
 

@@ -1,13 +1,14 @@
 //! The controller in closed loop: it drives the car around the track, falls back to the previous
 //! plan on a failed solve, rejects non-finite measurements, and reports an infeasible QP.
 
-use glassbox::mpc::{Controller, MpcSettings};
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::clarabel::ClarabelQp;
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::qp::{QpSolver, QpStatus};
-use glassbox::sim::{self, start_state, SimConfig};
-use glassbox::sqp::{Params, SolveStatus, Sqp, SqpSettings};
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::qp::{QpSolver, QpStatus};
+use glassbox::control::solver::{Params, SolveStatus};
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::{self, start_state, SimConfig};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 
@@ -25,13 +26,13 @@ fn controller_with<Q: QpSolver>(settings: SqpSettings, qp: Q) -> Controller<Sqp<
 const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
 /// 13 s of closed loop with RTI on `track`, from 0.75 m/s.
-fn lap(track: &Track) -> sim::Run {
+fn lap(track: &Track) -> simulation::Run {
     lap_with(track, controller(SqpSettings::rti()))
 }
 
-fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> sim::Run {
+fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> simulation::Run {
     let cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 13.0, 0.75);
-    sim::run(&cfg, track, &mut ctrl, &mut sim::ModelSource::Physics(Regime::NOMINAL), |_| {})
+    simulation::run(&cfg, track, &mut ctrl, &mut simulation::ModelSource::Physics(Regime::NOMINAL), |_| {})
 }
 
 #[test]

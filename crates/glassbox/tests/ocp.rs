@@ -1,7 +1,7 @@
 //! The OCP's stage function: values equal one explicit-Euler step of the generic model, and the
 //! Jacobians match central differences.
 
-use glassbox::ocp::{Ocp, OcpSettings, StageEval};
+use glassbox::control::ocp::{Ocp, OcpSettings, StageEval};
 use glassbox::vehicle::{self, CarParams, Regime, NU, NX};
 
 #[test]

@@ -1,6 +1,6 @@
 //! Re-simulation of BayesRace's recorded closed-loop run (shared/data/reference).
 
-use glassbox::reference::{validate, Trajectory};
+use glassbox::simulation::reference::{validate, Trajectory};
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 use std::path::PathBuf;
 

@@ -2,15 +2,15 @@
 //! several sizes with active bounds and general constraints, QPs recorded in closed loop, and
 //! infeasible QPs.
 
-use glassbox::mpc::{Controller, MpcSettings};
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::clarabel::{ClarabelQp, ClarabelSettings};
-use glassbox::qp::riccati::{RiccatiQp, RiccatiSettings};
-use glassbox::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
-use glassbox::rng::Rng;
-use glassbox::sim::start_state;
-use glassbox::sqp::{Sqp, SqpSettings};
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use glassbox::control::qp::riccati::{RiccatiQp, RiccatiSettings};
+use glassbox::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::start_state;
 use glassbox::track::Track;
+use glassbox::util::rng::Rng;
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 
 /// A random strictly convex OCP-QP that is feasible by construction (bounds around a rolled-out

@@ -4,14 +4,14 @@
 //!
 //!     cargo test --release -p glassbox --test soak -- --ignored --nocapture
 
+use glassbox::adaptation::governor::GovernorSettings;
 use glassbox::adaptation::{output_scales, Adaptation};
-use glassbox::governor::GovernorSettings;
-use glassbox::mpc::{Controller, MpcSettings};
-use glassbox::ocp::{Ocp, OcpSettings};
-use glassbox::qp::riccati::RiccatiQp;
-use glassbox::sim::start_state;
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::start_state;
 use glassbox::specialist::tier::{load_tier, Tier};
-use glassbox::sqp::{Sqp, SqpSettings};
 use glassbox::track::Track;
 use glassbox::vehicle::{self, CarParams, Integrator, Regime, NX};
 use std::time::Instant;

@@ -1,7 +1,7 @@
 //! Tier-1 specialists of a greedily selected library and the Governor: from 20 noise-free
 //! transitions at each scenario regime the Governor's blend reproduces the regime's accelerations.
 
-use glassbox::governor::{Governor, GovernorSettings};
+use glassbox::adaptation::governor::{Governor, GovernorSettings};
 use glassbox::specialist::data::{self, DataSettings, OperatingBox};
 use glassbox::specialist::library;
 use glassbox::specialist::{OdeSpecialist, Specialist};

@@ -2,7 +2,7 @@
 //! "chirp" trajectories of the ground truth (frequency-swept steering and throttle) that reach
 //! high-slip states; labels are the exact accelerations. Deterministic from a seed.
 
-use crate::rng::Rng;
+use crate::util::rng::Rng;
 use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
 use serde::{Deserialize, Serialize};
 

@@ -103,7 +103,7 @@ fn edge_columns(r: usize, (c_from, n, k): (usize, usize, usize), a: Strided<'_>,
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use crate::util::rng::Rng;
 
     /// Against the plain triple loop in the same summation order: equal bits, over sizes that
     /// hit every tile edge, with A plain and transposed.

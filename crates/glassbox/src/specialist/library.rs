@@ -13,8 +13,8 @@
 //! `r` over all candidates after each pick.
 
 use super::data::OperatingBox;
-use crate::governor::{add_observation, SimplexQp};
-use crate::rng::Rng;
+use crate::adaptation::governor::{add_observation, SimplexQp};
+use crate::util::rng::Rng;
 use crate::vehicle::{self, CarParams, Regime, NV, NZ};
 use serde::Serialize;
 

@@ -5,7 +5,7 @@
 //! inputs and outputs (`norm(z) = (z - mean) / std`, `denorm(y) = y std + mean`), statistics
 //! stored with the weights.
 
-use crate::rng::Rng;
+use crate::util::rng::Rng;
 use serde::{Deserialize, Serialize};
 use sx::{Graph, Scalar, Sx};
 

@@ -78,7 +78,7 @@ pub struct SpecialistSet {
 }
 
 impl SpecialistSet {
-    /// The specialists as trait objects (the form [`crate::ocp::Ocp::ensemble`] takes).
+    /// The specialists as trait objects (the form [`crate::control::ocp::Ocp::ensemble`] takes).
     pub fn refs(&self) -> Vec<&dyn Specialist> {
         self.specialists.iter().map(|s| s.as_ref() as &dyn Specialist).collect()
     }

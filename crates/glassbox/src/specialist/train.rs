@@ -11,8 +11,8 @@
 use super::data::Dataset;
 use super::gemm::{gemm_acc, Strided};
 use super::mlp::{Dense, Mlp, Normalization};
-use crate::qp::riccati::dot;
-use crate::rng::Rng;
+use crate::control::qp::riccati::dot;
+use crate::util::rng::Rng;
 use crate::vehicle::{NV, NZ};
 use serde::{Deserialize, Serialize};
 
@@ -190,13 +190,13 @@ impl Shape {
 /// activations (for the backward pass); the last are the normalised outputs.
 fn forward(shape: &Shape, theta: &[f64], x: &[f64], rows: usize, acts: &mut Vec<Vec<f64>>) {
     let n_layers = shape.sizes.len() - 1;
-    crate::simd::with_avx2(|| forward_impl(shape, theta, x, rows, acts, 0..n_layers))
+    crate::util::simd::with_avx2(|| forward_impl(shape, theta, x, rows, acts, 0..n_layers))
 }
 
 /// Accumulates into `grad` the gradient of `sum(dy . y)` for the batch of the last
 /// [`forward`] (`dy`: the loss's derivative with respect to the normalised outputs).
 fn backward(shape: &Shape, theta: &[f64], acts: &[Vec<f64>], rows: usize, dy: &[f64], grad: &mut [f64]) {
-    crate::simd::with_avx2(|| backward_impl(shape, theta, acts, rows, dy, grad))
+    crate::util::simd::with_avx2(|| backward_impl(shape, theta, acts, rows, dy, grad))
 }
 
 /// The layers `range` of a forward pass: `acts[l + 1]` from `acts[l]` (`acts[0] = x` when the
@@ -378,7 +378,7 @@ impl Problem<'_> {
             }
         };
         let gram = |a: &[f64], nr: usize, out: &mut [f64]| {
-            crate::simd::with_avx2(|| gemm_acc((k, k, nr), Strided::transposed(a, k), a, out))
+            crate::util::simd::with_avx2(|| gemm_acc((k, k, nr), Strided::transposed(a, k), a, out))
         };
         let (mut g, mut rhs) = (vec![0.0; k * k], vec![0.0; k * NV]);
         // the hidden layers once per block, kept for the loss and gradient that follow
@@ -386,13 +386,15 @@ impl Problem<'_> {
         for (b, r0) in (0..rows).step_by(ROW_BLOCK).enumerate() {
             let nr = ROW_BLOCK.min(rows - r0);
             let xb = &x[r0 * NZ..(r0 + nr) * NZ];
-            crate::simd::with_avx2(|| {
+            crate::util::simd::with_avx2(|| {
                 forward_impl(&self.shape, theta, xb, nr, &mut stash[b], 0..n_layers - 1)
             });
             features(&stash[b], nr, &mut phi);
             gram(&phi, nr, &mut g);
             let tb = &t[r0 * NV..(r0 + nr) * NV];
-            crate::simd::with_avx2(|| gemm_acc((k, NV, nr), Strided::transposed(&phi, k), tb, &mut rhs));
+            crate::util::simd::with_avx2(|| {
+                gemm_acc((k, NV, nr), Strided::transposed(&phi, k), tb, &mut rhs)
+            });
         }
         let data_scale = 1.0 / (rows * NV) as f64;
         // the physics term's Grams for M_d = +1 (psi = phi_m - phi) and -1 (psi = phi_m + phi)
@@ -470,7 +472,7 @@ impl Problem<'_> {
         for (b, r0) in (0..rows).step_by(ROW_BLOCK).enumerate() {
             let nr = ROW_BLOCK.min(rows - r0);
             let acts = &mut stash[b];
-            crate::simd::with_avx2(|| {
+            crate::util::simd::with_avx2(|| {
                 forward_impl(&self.shape, theta, &[], nr, acts, n_layers - 1..n_layers)
             });
             data_term(&acts[n_layers], &t[r0 * NV..(r0 + nr) * NV], scale, &mut loss, &mut dy);
@@ -504,7 +506,7 @@ fn data_term(y: &[f64], t: &[f64], scale: f64, loss: &mut f64, dy: &mut Vec<f64>
 /// Solves `A x = b` in place for a symmetric positive definite `A` (`n x n`, row-major; its
 /// lower triangle is overwritten by the Cholesky factor). `false` when a pivot is not positive.
 fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
-    use crate::qp::riccati::{chol_solve, cholesky};
+    use crate::control::qp::riccati::{chol_solve, cholesky};
     cholesky(a, n) && {
         chol_solve(a, n, b);
         true

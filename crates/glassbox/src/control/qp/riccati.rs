@@ -756,7 +756,7 @@ impl Workspace {
     }
 }
 
-/// [`Workspace::solve_with`] compiled for AVX2 when the CPU has it ([`crate::simd`]).
+/// [`Workspace::solve_with`] compiled for AVX2 when the CPU has it ([`crate::util::simd`]).
 #[inline(always)]
 fn solve_simd<D: StageDims>(
     ws: &mut Workspace,
@@ -766,7 +766,7 @@ fn solve_simd<D: StageDims>(
     sol: &mut QpSolution,
     info: &mut RiccatiInfo,
 ) -> QpStatus {
-    crate::simd::with_avx2(|| ws.solve_with(d, settings, qp, sol, info))
+    crate::util::simd::with_avx2(|| ws.solve_with(d, settings, qp, sol, info))
 }
 
 /// State and input sizes of the stages: compile-time constants ([`Fixed`]) let the compiler
@@ -1034,7 +1034,7 @@ mod tests {
     #[test]
     fn fixed_and_dynamic_paths_agree_bit_for_bit() {
         let dims = Dims { n: 6, nx: 8, nu: 2, ng: 1 };
-        let mut rng = crate::rng::Rng::new(11);
+        let mut rng = crate::util::rng::Rng::new(11);
         let mut qp = OcpQp::new(dims);
         for (i, v) in qp.a.iter_mut().enumerate() {
             // sparse like the NMPC's: some structural zeros

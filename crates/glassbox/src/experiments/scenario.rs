@@ -18,11 +18,12 @@
 //! 0.2 m hairpins (they need ~11 m/s^2 of lateral acceleration; the wet tyres give ~4.5); at 1.0
 //! m/s it holds both tracks in every scenario.
 
+use crate::adaptation::governor::GovernorSettings;
 use crate::adaptation::{self, Adaptation};
-use crate::governor::GovernorSettings;
-use crate::mpc::{Controller, MpcSettings, SolverSpec};
-use crate::ocp::{Ocp, OcpSettings};
-use crate::sim::{self, MeasurementNoise, ModelSource, Run, Shift, SimConfig};
+use crate::control::controller::{Controller, MpcSettings};
+use crate::control::factory::SolverSpec;
+use crate::control::ocp::{Ocp, OcpSettings};
+use crate::simulation::{self, MeasurementNoise, ModelSource, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
 use crate::track::Track;
@@ -153,7 +154,7 @@ pub struct ScenarioSettings {
     #[serde(skip)]
     pub integrator: Integrator,
     /// Faults injected into the run (not into the warm-up).
-    pub faults: crate::sim::Faults,
+    pub faults: crate::simulation::Faults,
 }
 
 impl ScenarioSettings {
@@ -173,7 +174,7 @@ impl ScenarioSettings {
             warmup_s: 4.0,
             settle_s: 1.0,
             integrator: Integrator::Rkf45,
-            faults: crate::sim::Faults::default(),
+            faults: crate::simulation::Faults::default(),
         }
     }
 
@@ -268,12 +269,12 @@ impl Experiment {
         }
         let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
-        cfg.faults = crate::sim::Faults::default();
+        cfg.faults = crate::simulation::Faults::default();
         let adaptation = Adaptation::new(ocp, self.governor.clone(), &uniform)?;
         let solver = self.solver.build(ocp)?;
         let mut ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
         let mut source = ModelSource::Ensemble(Box::new(adaptation));
-        sim::run(&cfg, track, &mut ctrl, &mut source, |_| {});
+        simulation::run(&cfg, track, &mut ctrl, &mut source, |_| {});
         let ModelSource::Ensemble(a) = source else { unreachable!() };
         Ok(a.weights().to_vec())
     }
@@ -285,7 +286,7 @@ impl Experiment {
         s: &ScenarioSettings,
         track: &Track,
         initial: Option<&[f64]>,
-        on_step: impl FnMut(sim::Step<'_>),
+        on_step: impl FnMut(simulation::Step<'_>),
     ) -> Result<Run, crate::Error> {
         s.validate()?;
         let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
@@ -299,7 +300,7 @@ impl Experiment {
                 } else {
                     ModelSource::Oracle
                 };
-                Ok(sim::run(&cfg, track, &mut ctrl, &mut source, on_step))
+                Ok(simulation::run(&cfg, track, &mut ctrl, &mut source, on_step))
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -316,7 +317,7 @@ impl Experiment {
                 let solver = self.solver.build(ocp)?;
                 let mut ctrl = Controller::new(ocp.clone(), solver, mpc);
                 let mut source = ModelSource::Ensemble(Box::new(adaptation));
-                Ok(sim::run(&cfg, track, &mut ctrl, &mut source, on_step))
+                Ok(simulation::run(&cfg, track, &mut ctrl, &mut source, on_step))
             }
         }
     }

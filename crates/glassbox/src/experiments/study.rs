@@ -17,13 +17,13 @@
 //! This module plans and runs single experiments and analyses their results; the CLI owns the
 //! files (one atomic JSON per run, resumable), the threads and the report.
 
-use crate::mpc::SolverSpec;
-use crate::rng::Rng;
-use crate::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
-use crate::sim::{Run, Sample, Summary};
+use crate::control::factory::SolverSpec;
+use crate::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
+use crate::simulation::{Run, Sample, Summary};
 use crate::specialist::tier::Tier;
 use crate::specialist::{NoiseSpec, NoiseTarget};
 use crate::track::Track;
+use crate::util::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 /// Version of the run records and of the study configuration.
@@ -546,7 +546,7 @@ pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table,
     for r in settings.plan().iter().filter_map(&find) {
         let e = bad.entry((r.key.scenario, r.key.tier, r.key.controller)).or_default();
         e.1 += 1;
-        if r.summary.verdict != crate::sim::Verdict::Completed {
+        if r.summary.verdict != crate::simulation::Verdict::Completed {
             e.0 += 1;
         }
     }

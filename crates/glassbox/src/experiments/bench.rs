@@ -324,43 +324,43 @@ pub struct SolveBench {
     pub qp: String,
     pub track: String,
     pub build_ms: f64,
-    pub build: crate::ocp::BuildTimes,
+    pub build: crate::control::ocp::BuildTimes,
     pub solves: usize,
-    pub solve_ms: crate::sim::Percentiles,
+    pub solve_ms: crate::simulation::Percentiles,
     pub solve_min_ms: f64,
-    pub iterations: crate::sim::Percentiles,
-    pub qp_iterations: crate::sim::Percentiles,
+    pub iterations: crate::simulation::Percentiles,
+    pub qp_iterations: crate::simulation::Percentiles,
     /// Mean time per solve, ms.
-    pub breakdown: crate::sim::Breakdown,
+    pub breakdown: crate::simulation::Breakdown,
     /// Solves by status.
     pub status: std::collections::BTreeMap<String, usize>,
 }
 
 /// Replays a recorded closed-loop sequence of `(state, previous input)` through a fresh solver,
 /// warm started and shifted as in closed loop, and times every solve.
-pub fn solve_bench<S: crate::mpc::NmpcSolver>(
-    ocp: &crate::ocp::Ocp,
+pub fn solve_bench<S: crate::control::solver::NmpcSolver>(
+    ocp: &crate::control::ocp::Ocp,
     solver: &mut S,
     track: &crate::track::Track,
-    record: &[crate::sim::Sample],
+    record: &[crate::simulation::Sample],
     v_ref: f64,
     model: &[f64],
-) -> Vec<crate::sqp::SolveInfo> {
+) -> Vec<crate::control::solver::SolveInfo> {
     solve_bench_with(ocp, solver, track, record, v_ref, model, |_, _, _| {})
 }
 
 /// [`solve_bench`], with `on_instance(k, parameters, outcome)` after every solve (to export the
 /// replayed OCP instances).
 #[allow(clippy::too_many_arguments)]
-pub fn solve_bench_with<S: crate::mpc::NmpcSolver>(
-    ocp: &crate::ocp::Ocp,
+pub fn solve_bench_with<S: crate::control::solver::NmpcSolver>(
+    ocp: &crate::control::ocp::Ocp,
     solver: &mut S,
     track: &crate::track::Track,
-    record: &[crate::sim::Sample],
+    record: &[crate::simulation::Sample],
     v_ref: f64,
     model: &[f64],
-    mut on_instance: impl FnMut(usize, &crate::sqp::Params<'_>, &crate::sqp::SolveInfo),
-) -> Vec<crate::sqp::SolveInfo> {
+    mut on_instance: impl FnMut(usize, &crate::control::solver::Params<'_>, &crate::control::solver::SolveInfo),
+) -> Vec<crate::control::solver::SolveInfo> {
     let h = ocp.horizon();
     let mut reference = vec![[0.0; 2]; h];
     let mut infos = Vec::with_capacity(record.len());
@@ -370,7 +370,7 @@ pub fn solve_bench_with<S: crate::mpc::NmpcSolver>(
         let pr = track.project([m.x[0], m.x[1]], s_guess);
         s_guess = Some(pr.s);
         track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
-        let p = crate::sqp::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
+        let p = crate::control::solver::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
         let info = solver.solve(ocp, &p);
         on_instance(k, &p, &info);
         solver.shift(ocp, model);
@@ -393,9 +393,9 @@ pub struct GovernorBench {
 
 /// Times Governor updates with 8 specialists over a full window of random transitions.
 pub fn governor_bench(runs: usize, seed: u64) -> GovernorBench {
-    use crate::governor::{Governor, GovernorSettings, SimplexQp};
+    use crate::adaptation::governor::{Governor, GovernorSettings, SimplexQp};
     let n = N_SPECIALISTS;
-    let mut rng = crate::rng::Rng::new(seed);
+    let mut rng = crate::util::rng::Rng::new(seed);
     let settings = GovernorSettings::default();
     let mut gov = Governor::new(settings.clone(), &vec![1.0 / n as f64; n]).expect("valid settings");
     let transitions: Vec<([f64; 3], Vec<[f64; 3]>)> = (0..settings.window + runs + runs / 10 + 1)
@@ -445,11 +445,15 @@ pub fn governor_bench(runs: usize, seed: u64) -> GovernorBench {
 /// NMPC's QPs for [`qp_bench`].
 pub struct RecordingQp<Q> {
     pub inner: Q,
-    pub qps: Vec<crate::qp::OcpQp>,
+    pub qps: Vec<crate::control::qp::OcpQp>,
 }
 
-impl<Q: crate::qp::QpSolver> crate::qp::QpSolver for RecordingQp<Q> {
-    fn solve(&mut self, qp: &crate::qp::OcpQp, sol: &mut crate::qp::QpSolution) -> crate::qp::QpStatus {
+impl<Q: crate::control::qp::QpSolver> crate::control::qp::QpSolver for RecordingQp<Q> {
+    fn solve(
+        &mut self,
+        qp: &crate::control::qp::OcpQp,
+        sol: &mut crate::control::qp::QpSolution,
+    ) -> crate::control::qp::QpStatus {
         self.qps.push(qp.clone());
         self.inner.solve(qp, sol)
     }
@@ -467,7 +471,7 @@ pub struct QpBackendBench {
     pub name: String,
     /// Time per QP solve, over all QPs and repetitions.
     pub time: Timing,
-    pub iterations: crate::sim::Percentiles,
+    pub iterations: crate::simulation::Percentiles,
     pub max_iterations: usize,
     /// QPs not solved.
     pub failures: usize,
@@ -491,11 +495,11 @@ pub struct QpBench {
 
 /// Solves every QP in `qps` with each backend, `reps` times (one timing per solve).
 pub fn qp_bench(
-    qps: &[crate::qp::OcpQp],
-    backends: &mut [&mut dyn crate::qp::QpSolver],
+    qps: &[crate::control::qp::OcpQp],
+    backends: &mut [&mut dyn crate::control::qp::QpSolver],
     reps: usize,
 ) -> QpBench {
-    use crate::qp::{QpSolution, QpStatus};
+    use crate::control::qp::{QpSolution, QpStatus};
     let dims = qps[0].dims;
     let inequalities = qps[0]
         .u_lb
@@ -540,7 +544,7 @@ pub fn qp_bench(
         out.push(QpBackendBench {
             name: b.name().into(),
             time,
-            iterations: crate::sim::Percentiles::of(&iters),
+            iterations: crate::simulation::Percentiles::of(&iters),
             max_iterations,
             failures,
         });
@@ -581,7 +585,7 @@ pub struct ParityState {
     pub objective_rel_diff: f64,
     /// Largest difference of any planned input.
     pub input_diff: f64,
-    pub status: [crate::sqp::SolveStatus; 2],
+    pub status: [crate::control::solver::SolveStatus; 2],
     pub iterations: [usize; 2],
     /// Both plans' inputs `u_0..u_{H-1}`.
     pub inputs: [Vec<f64>; 2],
@@ -607,10 +611,10 @@ pub struct ParityBench {
 /// shifted previous plan as in closed loop, and compares their optima state by state.
 #[allow(clippy::too_many_arguments)]
 pub fn parity(
-    ocp: &crate::ocp::Ocp,
-    solvers: [&mut dyn crate::mpc::NmpcSolver; 2],
+    ocp: &crate::control::ocp::Ocp,
+    solvers: [&mut dyn crate::control::solver::NmpcSolver; 2],
     track: &crate::track::Track,
-    record: &[crate::sim::Sample],
+    record: &[crate::simulation::Sample],
     v_ref: f64,
     model: &[f64],
     (objective_rel_tol, input_tol, objective_floor): (f64, f64, f64),
@@ -626,7 +630,7 @@ pub fn parity(
         let pr = track.project([m.x[0], m.x[1]], s_guess);
         s_guess = Some(pr.s);
         track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
-        let p = crate::sqp::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
+        let p = crate::control::solver::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
         let ia = a.solve(ocp, &p);
         let ib = b.solve(ocp, &p);
         let input_diff = a.plan().1.iter().zip(b.plan().1).fold(0.0f64, |d, (x, y)| d.max((x - y).abs()));
@@ -646,7 +650,7 @@ pub fn parity(
         on_state(index + 1, record.len());
     }
     let ok = |s: &ParityState| {
-        s.status.iter().all(|st| *st == crate::sqp::SolveStatus::Solved)
+        s.status.iter().all(|st| *st == crate::control::solver::SolveStatus::Solved)
             && s.objective_rel_diff <= objective_rel_tol
             && s.input_diff <= input_tol
     };
@@ -674,8 +678,14 @@ pub struct TapeTiming {
 
 /// Times each stage tape of `ocp` (`F, A, B`; `F`; the stage Hessian if built) over 15 stages
 /// at `x`, `u` (`(H + 1) NX` and `H NU` values) with model parameters `p`.
-pub fn tape_timings(ocp: &crate::ocp::Ocp, x: &[f64], u: &[f64], p: &[f64], runs: usize) -> Vec<TapeTiming> {
-    use crate::ocp::{StageEval, StageHessEval};
+pub fn tape_timings(
+    ocp: &crate::control::ocp::Ocp,
+    x: &[f64],
+    u: &[f64],
+    p: &[f64],
+    runs: usize,
+) -> Vec<TapeTiming> {
+    use crate::control::ocp::{StageEval, StageHessEval};
     let h = ocp.horizon();
     let mut ev = StageEval::new(ocp);
     ev.load(x, u, p, h);

@@ -8,9 +8,8 @@
 //! Derivatives come from the graph: the stage tape for `F`, `A`, `B`, and either the exact
 //! Lagrangian Hessian (the cost's plus `-sum_k lambda_k' d^2 F_k`) or IPOPT's limited memory.
 
-use crate::mpc::NmpcSolver;
-use crate::ocp::{Ocp, StageEval, StageHessEval};
-use crate::sqp::{Params, SolveInfo, SolveStatus};
+use crate::control::ocp::{Ocp, StageEval, StageHessEval};
+use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
 use crate::vehicle::{NU, NX};
 use std::collections::HashMap;
 use std::ffi::{c_char, c_int, c_void, CString};
@@ -306,7 +305,7 @@ impl Ipopt {
             model: vec![0.0; ocp.np],
             eval: StageEval::new(ocp),
             hess: if settings.exact_hessian {
-                if ocp.hessian != crate::ocp::HessianTape::Full {
+                if ocp.hessian != crate::control::ocp::HessianTape::Full {
                     return Err(crate::Error::Value(
                         "IPOPT's exact Hessian needs the OCP's full stage Hessian (Ocp::ensemble_with_hessian)".into(),
                     ));

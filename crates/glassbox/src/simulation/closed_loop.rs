@@ -11,11 +11,12 @@
 //! specialists' training box, and the model's one-step prediction error.
 
 use crate::adaptation::{Adaptation, GovernorStatus};
-use crate::mpc::{Controller, NmpcSolver, StepReport};
-use crate::rng::Rng;
+use crate::control::controller::{Controller, StepReport};
+use crate::control::solver::NmpcSolver;
 use crate::specialist::data::OperatingBox;
 use crate::specialist::NoiseTarget;
 use crate::track::Track;
+use crate::util::rng::Rng;
 use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
 use serde::Serialize;
 
@@ -33,7 +34,7 @@ pub struct Sample {
     #[serde(deserialize_with = "f64_or_nan")]
     pub solve_ms: f64,
     pub iterations: usize,
-    pub status: crate::sqp::SolveStatus,
+    pub status: crate::control::solver::SolveStatus,
     pub fallback: bool,
     pub governor: GovernorStatus,
     /// One-step prediction error of the controller's model, normalised (see [`prediction_error`]);
@@ -177,7 +178,7 @@ pub struct Breakdown {
 
 impl Breakdown {
     /// The mean time split of some solves, ms.
-    pub fn mean_ms<'a>(infos: impl ExactSizeIterator<Item = &'a crate::sqp::SolveInfo>) -> Self {
+    pub fn mean_ms<'a>(infos: impl ExactSizeIterator<Item = &'a crate::control::solver::SolveInfo>) -> Self {
         let n = infos.len().max(1) as f64;
         let mut bd = Breakdown::default();
         for i in infos {
@@ -568,7 +569,7 @@ pub fn run<S: NmpcSolver>(
             lin_u: rep.linearization.1,
         });
         reports.push(rep);
-        if rep.status == crate::sqp::SolveStatus::NonFinite {
+        if rep.status == crate::control::solver::SolveStatus::NonFinite {
             counts.non_finite_solves += 1;
             // which specialist made the plan non-finite? it leaves the blend
             if let ModelSource::Ensemble(a) = source {
@@ -707,7 +708,7 @@ fn summarize(
         // set by the caller, which tracks the arc length
         progress_m: 0.0,
         laps: 0.0,
-        failures: samples.iter().filter(|s| s.status != crate::sqp::SolveStatus::Solved).count(),
+        failures: samples.iter().filter(|s| s.status != crate::control::solver::SolveStatus::Solved).count(),
         fallbacks: samples.iter().filter(|s| s.fallback).count(),
         rmse: rmse(&all, v_ref),
         pre_shift: window(&pre, cfg.settle_s, shift_at),

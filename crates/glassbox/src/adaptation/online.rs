@@ -10,8 +10,8 @@
 //! `x_k` only adds the transition and solves the QP ([`Adaptation::feedback`]). Allocation-free
 //! after construction.
 
-use crate::governor::{Governor, GovernorSettings, UpdateStatus};
-use crate::ocp::{ModelKind, Ocp};
+use crate::adaptation::governor::{Governor, GovernorSettings, UpdateStatus};
+use crate::control::ocp::{ModelKind, Ocp};
 use crate::specialist::data::OperatingBox;
 use crate::specialist::library;
 use crate::vehicle::{CarParams, NU, NV, NX, NZ};

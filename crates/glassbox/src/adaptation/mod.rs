@@ -1,0 +1,7 @@
+//! Adaptation: the Governor (blend weights on the simplex from recent transitions) and the
+//! Governor in the loop, its weights injected into the ensemble OCP as parameters.
+
+pub mod governor;
+mod online;
+
+pub use online::{output_scales, Adaptation, GovernorStatus};

@@ -1,0 +1,88 @@
+//! The solver choice by name and its factory: above every backend, so that no backend knows
+//! another (CasADi's plugins behind a factory).
+
+use crate::control::ocp::Ocp;
+use crate::control::solver::NmpcSolver;
+use crate::control::sqp::Sqp;
+use serde::Serialize;
+
+/// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
+/// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SolverSpec {
+    pub solver: String,
+    pub qp: String,
+    /// IPOPT's tolerance (`None`: its default).
+    pub ipopt_tol: Option<f64>,
+}
+
+impl SolverSpec {
+    pub fn new(solver: &str, qp: &str) -> Self {
+        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None }
+    }
+
+    /// Whether the solver uses the OCP's stage Lagrangian Hessian (IPOPT's exact Hessian; the
+    /// native solvers use it when the OCP has it, Gauss-Newton otherwise).
+    pub fn needs_hessian(&self) -> bool {
+        self.solver == "ipopt"
+    }
+
+    /// The ensemble OCP of `specialists` as this solver needs it (with the Hessian tape or not).
+    pub fn ensemble_ocp(
+        &self,
+        car: crate::vehicle::CarParams,
+        specialists: &[&dyn crate::specialist::Specialist],
+    ) -> Result<Ocp, crate::Error> {
+        let settings = crate::control::ocp::OcpSettings::default();
+        if self.needs_hessian() {
+            Ocp::ensemble_with_hessian(car, specialists, settings)
+        } else {
+            Ocp::ensemble(car, specialists, settings)
+        }
+    }
+
+    /// Checks the names without building anything.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        match self.solver.as_str() {
+            "sqp" | "rti" => match self.qp.as_str() {
+                "riccati" | "clarabel" => Ok(()),
+                other => Err(crate::Error::Value(format!("--qp `{other}` (valid: riccati, clarabel)"))),
+            },
+            #[cfg(feature = "ipopt")]
+            "ipopt" | "ipopt-lbfgs" => Ok(()),
+            #[cfg(not(feature = "ipopt"))]
+            "ipopt" | "ipopt-lbfgs" => Err(crate::Error::Value(
+                "--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
+                    .into(),
+            )),
+            other => {
+                Err(crate::Error::Value(format!("--solver `{other}` (valid: sqp, rti, ipopt, ipopt-lbfgs)")))
+            }
+        }
+    }
+
+    /// Builds the solver for `ocp`.
+    pub fn build(&self, ocp: &Ocp) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+        use crate::control::qp::clarabel::ClarabelQp;
+        use crate::control::qp::riccati::RiccatiQp;
+        use crate::control::sqp::SqpSettings;
+        self.validate()?;
+        let settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        match (self.solver.as_str(), self.qp.as_str()) {
+            ("sqp" | "rti", "riccati") => Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?)),
+            ("sqp" | "rti", _) => Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?)),
+            #[cfg(feature = "ipopt")]
+            (name, _) => {
+                let defaults = crate::control::ipopt::IpoptSettings::default();
+                let settings = crate::control::ipopt::IpoptSettings {
+                    exact_hessian: name == "ipopt",
+                    tol: self.ipopt_tol.unwrap_or(defaults.tol),
+                    ..defaults
+                };
+                Ok(Box::new(crate::control::ipopt::Ipopt::new(ocp, settings)?))
+            }
+            #[cfg(not(feature = "ipopt"))]
+            _ => unreachable!("validated"),
+        }
+    }
+}

@@ -1,0 +1,149 @@
+//! The NMPC solver interface, shared by every backend: the parameters of one solve, its outcome
+//! (a status and a time split), and the [`NmpcSolver`] trait the controller drives.
+//!
+//! One status set for all solvers, as acados has: the native SQP/RTI ([`super::sqp`]) and IPOPT
+//! (`super::ipopt`, feature `ipopt`) depend on this module only, never on each other.
+
+use crate::control::ocp::Ocp;
+use crate::control::qp::QpStatus;
+use crate::vehicle::{NU, NX};
+use serde::Serialize;
+
+/// How a solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    Solved,
+    MaxIterations,
+    QpFailure,
+    NonFinite,
+    /// A parameter (initial state, previous input, reference, model parameter) was not finite.
+    InvalidInput,
+    /// An external NLP solver (IPOPT) failed: infeasible, restoration failure, ...
+    SolverFailure,
+}
+
+impl SolveStatus {
+    /// The name used in JSON and CSV output (`solved`, `max_iterations`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SolveStatus::Solved => "solved",
+            SolveStatus::MaxIterations => "max_iterations",
+            SolveStatus::QpFailure => "qp_failure",
+            SolveStatus::NonFinite => "non_finite",
+            SolveStatus::InvalidInput => "invalid_input",
+            SolveStatus::SolverFailure => "solver_failure",
+        }
+    }
+}
+
+/// Where the time of a solve went, seconds.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct TimeSplit {
+    /// Function and derivative evaluation (the tape).
+    pub eval_s: f64,
+    /// QP solves.
+    pub qp_s: f64,
+    /// Everything else (QP assembly, line search bookkeeping).
+    pub other_s: f64,
+    pub total_s: f64,
+}
+
+impl std::ops::AddAssign for TimeSplit {
+    fn add_assign(&mut self, o: Self) {
+        self.eval_s += o.eval_s;
+        self.qp_s += o.qp_s;
+        self.other_s += o.other_s;
+        self.total_s += o.total_s;
+    }
+}
+
+/// Outcome of one solve.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct SolveInfo {
+    pub status: SolveStatus,
+    pub iterations: usize,
+    pub qp_iterations: usize,
+    pub qp_status: QpStatus,
+    pub kkt: f64,
+    pub objective: f64,
+    pub time: TimeSplit,
+    /// Iterations whose QP used the exact Hessian.
+    pub exact_hessian_iterations: usize,
+    /// Full steps accepted after a second-order correction.
+    pub second_order_corrections: usize,
+}
+
+impl SolveInfo {
+    /// A solve that has not iterated yet (status `solved` until it says otherwise).
+    pub fn start() -> Self {
+        SolveInfo {
+            status: SolveStatus::Solved,
+            iterations: 0,
+            qp_iterations: 0,
+            qp_status: QpStatus::Solved,
+            kkt: f64::INFINITY,
+            objective: f64::NAN,
+            time: TimeSplit::default(),
+            exact_hessian_iterations: 0,
+            second_order_corrections: 0,
+        }
+    }
+}
+
+/// The parameters of one solve.
+#[derive(Clone, Debug)]
+pub struct Params<'a> {
+    pub x0: &'a [f64; NX],
+    pub u_prev: &'a [f64; NU],
+    /// `r_1..r_H`.
+    pub reference: &'a [[f64; 2]],
+    /// Model parameters (regime scales or weights).
+    pub model: &'a [f64],
+}
+
+impl Params<'_> {
+    /// Whether every parameter is finite and the reference covers the horizon `h`.
+    pub fn is_valid(&self, h: usize) -> bool {
+        self.x0.iter().chain(self.u_prev).chain(self.model).all(|v| v.is_finite())
+            && self.reference.len() >= h
+            && self.reference[..h].iter().all(|r| r[0].is_finite() && r[1].is_finite())
+    }
+}
+
+/// What the controller needs of an NMPC solver: solve warm started from its plan, expose and shift
+/// the plan, forget it.
+pub trait NmpcSolver {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo;
+    /// States `x_0..x_H`, inputs `u_0..u_{H-1}`.
+    fn plan(&self) -> (&[f64], &[f64]);
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]);
+    fn reset(&mut self);
+    /// `sqp/clarabel`, `rti/clarabel`, `ipopt/exact`, ...
+    fn name(&self) -> String;
+    /// Stage 0's `(x_0, u_0)` of the last linearisation, if the solver has one.
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        None
+    }
+}
+
+impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
+        (**self).solve(ocp, p)
+    }
+    fn plan(&self) -> (&[f64], &[f64]) {
+        (**self).plan()
+    }
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        (**self).shift(ocp, model)
+    }
+    fn reset(&mut self) {
+        (**self).reset()
+    }
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        (**self).linearization()
+    }
+}

@@ -1,0 +1,6 @@
+//! Experiments built on the closed loop: scenarios (the adaptive closed loop as an experiment),
+//! the Phase II study, and benchmark routines.
+
+pub mod bench;
+pub mod scenario;
+pub mod study;
