@@ -8,7 +8,7 @@ use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::NmpcSolver;
 use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::experiments::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
-use glassbox::simulation::{self, Breakdown, ModelSource, Percentiles, SimConfig};
+use glassbox::simulation::{self, Breakdown, Driver, Percentiles, SimConfig};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime, NU, NX};
 
@@ -167,12 +167,12 @@ fn record(
     // record a closed-loop run with RTI
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).map_err(|e| e.to_string())?;
-    let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
+    let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
     // start at v_ref: a slow start's first samples are far outside the specialists' box
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
-    let mut source = ModelSource::Physics(Regime::NOMINAL);
-    let record = simulation::run(&cfg, &tr, &mut ctrl, &mut source, |_| {}).samples;
+    let mut driver = Driver::Physics(ctrl, Regime::NOMINAL);
+    let record = simulation::run(&cfg, &tr, &mut driver, |_| {}).samples;
     Ok((car, tr, v_ref, record))
 }
 
@@ -487,10 +487,9 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         );
         let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
         let sqp = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).map_err(|e| e.to_string())?;
-        let mut ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
+        let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
-        let record =
-            simulation::run(&cfg, &tr, &mut ctrl, &mut ModelSource::Physics(Regime::NOMINAL), |_| {}).samples;
+        let record = simulation::run(&cfg, &tr, &mut Driver::Physics(ctrl, Regime::NOMINAL), |_| {}).samples;
         let mut medians: std::collections::BTreeMap<String, f64> = Default::default();
         for model in ["physics", "ensemble"] {
             for solver in &solvers {

@@ -22,6 +22,10 @@ pub enum Error {
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
 
+    /// Two things that must agree in size do not.
+    #[error("{what}: expected {expected}, found {found}")]
+    Mismatch { what: String, expected: usize, found: usize },
+
     #[error("invalid value: {0}")]
     Value(String),
 }

@@ -97,12 +97,13 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
     }
 }
 
-/// The adaptive step (the Governor's update from the measured transition, the weights injected,
-/// the warm-started ensemble solve, the shift) allocates nothing, with RTI and with SQP.
+/// The adaptive step ([`AdaptiveMpc::step`]: the Governor's update from the measured transition,
+/// the weights injected, the warm-started ensemble solve, the shift, the next preparation)
+/// allocates nothing, with RTI and with SQP.
 #[test]
 fn the_adaptive_step_does_not_allocate() {
     use glassbox::adaptation::governor::GovernorSettings;
-    use glassbox::adaptation::{output_scales, Adaptation, GovernorStatus};
+    use glassbox::adaptation::{output_scales, Adaptation, AdaptiveMpc, GovernorStatus};
     use glassbox::control::controller::{Controller, MpcSettings};
     use glassbox::specialist::tier::{load_tier, Tier};
     use glassbox::vehicle::{self, Integrator, Regime, NX};
@@ -114,31 +115,27 @@ fn the_adaptive_step_does_not_allocate() {
     for settings in [SqpSettings::rti(), SqpSettings::default()] {
         let n = ocp.np;
         let gs = GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
-        let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
+        let gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
         let sqp = Sqp::new(&ocp, settings.clone(), RiccatiQp::default()).unwrap();
-        let mut ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+        let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+        let mut mpc = AdaptiveMpc::new(ctrl, gov).unwrap();
         let mut x = start_state(&track, 1.0);
-        let mut prev: Option<([f64; NX], [f64; 2])> = None;
-        let mut w = vec![0.0; n];
-        let mut step = |x: &mut [f64; NX], prev: &mut Option<([f64; NX], [f64; 2])>, w: &mut Vec<f64>| {
-            if let Some((xp, up)) = prev {
-                assert_eq!(gov.observe(xp, up, x), GovernorStatus::Updated);
-            }
-            w.copy_from_slice(gov.weights());
-            let rep = ctrl.step(&track, x, w);
-            *prev = Some((*x, rep.u));
+        let mut step = |x: &mut [f64; NX], k: usize| {
+            let st = mpc.step(&track, x);
+            let expected = if k == 0 { GovernorStatus::Idle } else { GovernorStatus::Updated };
+            assert_eq!(st.governor, expected, "sample {k}");
             *x = Integrator::Rkf45.step(
-                |s: &[f64; NX]| vehicle::derivative(&car, &Regime::WET, s, &rep.u),
+                |s: &[f64; NX]| vehicle::derivative(&car, &Regime::WET, s, &st.report.u),
                 x,
                 0.02,
             );
         };
-        for _ in 0..3 {
-            step(&mut x, &mut prev, &mut w);
+        for k in 0..3 {
+            step(&mut x, k);
         }
         let before = allocations();
-        for _ in 0..10 {
-            step(&mut x, &mut prev, &mut w);
+        for k in 3..13 {
+            step(&mut x, k);
         }
         let n = allocations() - before;
         eprintln!("{:?}: {n} allocations in 10 adaptive steps", settings.mode);

@@ -37,16 +37,11 @@ mod with_ipopt {
         let car = CarParams::orca();
         let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
         let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-        let mut ctrl = Controller::new(ocp, sqp, MpcSettings::default());
+        let ctrl = Controller::new(ocp, sqp, MpcSettings::default());
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, 0.75);
-        let rec = simulation::run(
-            &cfg,
-            &track,
-            &mut ctrl,
-            &mut simulation::ModelSource::Physics(Regime::NOMINAL),
-            |_| {},
-        )
-        .samples;
+        let rec =
+            simulation::run(&cfg, &track, &mut simulation::Driver::Physics(ctrl, Regime::NOMINAL), |_| {})
+                .samples;
         (Ocp::physics(car, OcpSettings::default()).unwrap(), track, rec)
     }
 

@@ -30,9 +30,9 @@ fn lap(track: &Track) -> simulation::Run {
     lap_with(track, controller(SqpSettings::rti()))
 }
 
-fn lap_with<Q: QpSolver>(track: &Track, mut ctrl: Controller<Sqp<Q>>) -> simulation::Run {
+fn lap_with<Q: QpSolver>(track: &Track, ctrl: Controller<Sqp<Q>>) -> simulation::Run {
     let cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 13.0, 0.75);
-    simulation::run(&cfg, track, &mut ctrl, &mut simulation::ModelSource::Physics(Regime::NOMINAL), |_| {})
+    simulation::run(&cfg, track, &mut simulation::Driver::Physics(ctrl, Regime::NOMINAL), |_| {})
 }
 
 #[test]

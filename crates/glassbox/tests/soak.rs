@@ -5,7 +5,7 @@
 //!     cargo test --release -p glassbox --test soak -- --ignored --nocapture
 
 use glassbox::adaptation::governor::GovernorSettings;
-use glassbox::adaptation::{output_scales, Adaptation};
+use glassbox::adaptation::{output_scales, Adaptation, AdaptiveMpc};
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
@@ -44,9 +44,10 @@ fn a_hundred_laps_of_the_adaptive_controller() {
     let track = Track::builtin();
     let n = ocp.np;
     let gs = GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
-    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
+    let gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-    let mut ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+    let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+    let mut mpc = AdaptiveMpc::new(ctrl, gov).unwrap();
     let laps = 100;
     let steps = (laps as f64 * track.length() / 1.0 / 0.02).round() as usize;
     let mut times = Vec::with_capacity(steps);
@@ -63,12 +64,8 @@ fn a_hundred_laps_of_the_adaptive_controller() {
             alloc0 = allocations();
         }
         let t0 = Instant::now();
-        if k > 0 {
-            gov.feedback(&x);
-        }
-        w.copy_from_slice(gov.weights());
-        let rep = ctrl.step(&track, &x, &w);
-        gov.prepare(&x, &rep.u);
+        let rep = mpc.step(&track, &x).report;
+        w.copy_from_slice(mpc.weights());
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         x = Integrator::Rkf45.step(
             |s: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, s, &rep.u),

@@ -19,11 +19,11 @@
 //! m/s it holds both tracks in every scenario.
 
 use crate::adaptation::governor::GovernorSettings;
-use crate::adaptation::{self, Adaptation};
+use crate::adaptation::{self, Adaptation, AdaptiveMpc};
 use crate::control::controller::{Controller, MpcSettings};
 use crate::control::factory::SolverSpec;
 use crate::control::ocp::{Ocp, OcpSettings};
-use crate::simulation::{self, MeasurementNoise, ModelSource, Run, Shift, SimConfig};
+use crate::simulation::{self, Driver, MeasurementNoise, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
 use crate::track::Track;
@@ -272,11 +272,11 @@ impl Experiment {
         cfg.faults = crate::simulation::Faults::default();
         let adaptation = Adaptation::new(ocp, self.governor.clone(), &uniform)?;
         let solver = self.solver.build(ocp)?;
-        let mut ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
-        let mut source = ModelSource::Ensemble(Box::new(adaptation));
-        simulation::run(&cfg, track, &mut ctrl, &mut source, |_| {});
-        let ModelSource::Ensemble(a) = source else { unreachable!() };
-        Ok(a.weights().to_vec())
+        let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
+        let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+        simulation::run(&cfg, track, &mut driver, |_| {});
+        let Driver::Adaptive(m) = driver else { unreachable!() };
+        Ok(m.weights().to_vec())
     }
 
     /// Runs one experiment; `initial` are the ensemble's starting (and, frozen, fixed) weights
@@ -294,13 +294,13 @@ impl Experiment {
         match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
                 let solver = self.solver.build(&self.physics)?;
-                let mut ctrl = Controller::new(self.physics.clone(), solver, mpc);
-                let mut source = if s.controller == ControllerKind::Physics {
-                    ModelSource::Physics(Regime::NOMINAL)
+                let ctrl = Controller::new(self.physics.clone(), solver, mpc);
+                let mut driver = if s.controller == ControllerKind::Physics {
+                    Driver::Physics(ctrl, Regime::NOMINAL)
                 } else {
-                    ModelSource::Oracle
+                    Driver::Oracle(ctrl)
                 };
-                Ok(simulation::run(&cfg, track, &mut ctrl, &mut source, on_step))
+                Ok(simulation::run(&cfg, track, &mut driver, on_step))
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -315,9 +315,9 @@ impl Experiment {
                 let mut adaptation = Adaptation::new(ocp, self.governor.clone(), w0)?;
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
                 let solver = self.solver.build(ocp)?;
-                let mut ctrl = Controller::new(ocp.clone(), solver, mpc);
-                let mut source = ModelSource::Ensemble(Box::new(adaptation));
-                Ok(simulation::run(&cfg, track, &mut ctrl, &mut source, on_step))
+                let ctrl = Controller::new(ocp.clone(), solver, mpc);
+                let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+                Ok(simulation::run(&cfg, track, &mut driver, on_step))
             }
         }
     }

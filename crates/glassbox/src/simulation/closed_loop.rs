@@ -10,14 +10,14 @@
 //! before and after the shift, the steps off the track, the share of samples outside the
 //! specialists' training box, and the model's one-step prediction error.
 
-use crate::adaptation::{Adaptation, GovernorStatus};
+use crate::adaptation::{AdaptiveMpc, GovernorStatus};
 use crate::control::controller::{Controller, StepReport};
 use crate::control::solver::NmpcSolver;
 use crate::specialist::data::OperatingBox;
 use crate::specialist::NoiseTarget;
 use crate::track::Track;
 use crate::util::rng::Rng;
-use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX, NZ};
+use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX};
 use serde::Serialize;
 
 /// One logged sample (true state; the measurement may differ when it is noisy).
@@ -368,14 +368,33 @@ impl SimConfig {
     }
 }
 
-/// Where the controller's model parameters come from.
-pub enum ModelSource {
+/// Who drives the simulated car: a physics NMPC (at a fixed regime, or the oracle at the plant's
+/// true one), or the adaptive ensemble NMPC.
+pub enum Driver<S: NmpcSolver> {
     /// The physics model at a fixed regime.
-    Physics(Regime),
+    Physics(Controller<S>, Regime),
     /// The physics model at the plant's true regime (switched at the shift): the oracle.
-    Oracle,
-    /// The blend weights of the Governor (adapting, or frozen when `adapt` is false).
-    Ensemble(Box<Adaptation>),
+    Oracle(Controller<S>),
+    /// The ensemble with the Governor (adapting, or frozen when `adaptation.adapt` is false).
+    Adaptive(Box<AdaptiveMpc<S>>),
+}
+
+impl<S: NmpcSolver> Driver<S> {
+    /// The NMPC controller.
+    pub fn controller(&self) -> &Controller<S> {
+        match self {
+            Driver::Physics(c, _) | Driver::Oracle(c) => c,
+            Driver::Adaptive(m) => &m.controller,
+        }
+    }
+
+    /// The NMPC controller, mutably.
+    pub fn controller_mut(&mut self) -> &mut Controller<S> {
+        match self {
+            Driver::Physics(c, _) | Driver::Oracle(c) => c,
+            Driver::Adaptive(m) => &mut m.controller,
+        }
+    }
 }
 
 /// Reads a float written by `serde_json`, which writes NaN and infinities as `null`: `null`
@@ -425,19 +444,19 @@ pub struct Step<'a> {
     pub weights: &'a [f64],
 }
 
-/// Runs the closed loop; the controller's model parameters come from `source`, and `on_step`
-/// sees every step (progress reporting).
+/// Runs the closed loop with `driver` at the wheel; `on_step` sees every step (progress
+/// reporting, samples written as they come).
 pub fn run<S: NmpcSolver>(
     cfg: &SimConfig,
     track: &Track,
-    ctrl: &mut Controller<S>,
-    source: &mut ModelSource,
+    driver: &mut Driver<S>,
     mut on_step: impl FnMut(Step<'_>),
 ) -> Run {
-    let ts = ctrl.ocp.settings.ts;
+    let ts = driver.controller().ocp.settings.ts;
+    let v_ref = driver.controller().settings.v_ref;
     let steps = cfg.steps(ts);
-    let nw = match source {
-        ModelSource::Ensemble(a) => a.weights().len(),
+    let nw = match driver {
+        Driver::Adaptive(m) => m.weights().len(),
         _ => 0,
     };
     let scales = crate::adaptation::output_scales(&cfg.car);
@@ -488,52 +507,44 @@ pub fn run<S: NmpcSolver>(
                 counts.noise_spikes += 1;
             }
             if u_fail < f.solver_failure_rate {
-                ctrl.inject_failure = true;
+                driver.controller_mut().inject_failure = true;
                 counts.injected_solver_failures += 1;
             }
             last_meas = (x_ctrl, x_gov);
         }
-        // the model source sees the transition and gives the parameters
+        // the driver sees the measurement, solves and applies
         let mut status = GovernorStatus::Idle;
         let mut pred = f64::NAN;
-        let phys: [f64; 3];
-        let params: &[f64] = match source {
-            ModelSource::Physics(r) => {
-                phys = [r.mu, r.mass, r.drag];
-                if let Some((xp, up)) = &prev {
-                    let z = [xp[3], xp[4], xp[5], up[0], up[1]];
-                    let truth = vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z);
+        let truth = |prev: &Option<([f64; NX], [f64; NU])>| {
+            prev.map(|(xp, up)| {
+                let z = vehicle::dynamic_input(&xp, &up);
+                (z, vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z))
+            })
+        };
+        let rep = match driver {
+            Driver::Physics(ctrl, r) => {
+                if let Some((z, truth)) = truth(&prev) {
                     pred = prediction_error(&vehicle::accelerations(&cfg.car, r, &z), &truth, &scales);
                 }
-                &phys
+                ctrl.step(track, &x_ctrl, &[r.mu, r.mass, r.drag])
             }
-            ModelSource::Oracle => {
-                phys = [regime.mu, regime.mass, regime.drag];
+            Driver::Oracle(ctrl) => {
                 if prev.is_some() {
                     pred = 0.0;
                 }
-                &phys
+                ctrl.step(track, &x_ctrl, &[regime.mu, regime.mass, regime.drag])
             }
-            ModelSource::Ensemble(a) => {
-                if let Some((xp, up)) = &prev {
-                    // prepared at the end of the last sample (`a.prepare`, below)
-                    status = a.feedback(&x_gov);
-                    if status != GovernorStatus::Rejected {
-                        let z = [xp[3], xp[4], xp[5], up[0], up[1]];
-                        let truth = vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z);
-                        pred = prediction_error(&a.blend(a.weights_before()), &truth, &scales);
-                    }
+            Driver::Adaptive(m) => {
+                let st = m.step_with(track, &x_ctrl, &x_gov);
+                status = st.governor;
+                if let (Some(p), Some((_, truth))) = (st.predicted, truth(&prev)) {
+                    pred = prediction_error(&p, &truth, &scales);
                 }
-                weights.extend_from_slice(a.weights());
-                a.weights()
+                weights.extend_from_slice(m.weights());
+                st.report
             }
         };
-        let rep = ctrl.step(track, &x_ctrl, params);
         prev = Some((x_gov, rep.u));
-        if let ModelSource::Ensemble(a) = source {
-            // the Governor's preparation: the specialists at z_k while the plant moves
-            a.prepare(&x_gov, &rep.u);
-        }
         // metrics on the true state
         let pr = track.project([x[0], x[1]], s_true);
         s_true = Some(pr.s);
@@ -550,7 +561,7 @@ pub fn run<S: NmpcSolver>(
             }
         }
         last_s = Some(pr.s);
-        let z: [f64; NZ] = [x[3], x[4], x[5], rep.u[0], rep.u[1]];
+        let z = vehicle::dynamic_input(&x, &rep.u);
         samples.push(Sample {
             t,
             x,
@@ -571,14 +582,6 @@ pub fn run<S: NmpcSolver>(
         reports.push(rep);
         if rep.status == crate::control::solver::SolveStatus::NonFinite {
             counts.non_finite_solves += 1;
-            // which specialist made the plan non-finite? it leaves the blend
-            if let ModelSource::Ensemble(a) = source {
-                let (px, pu) = ctrl.sqp.plan();
-                for k in 0..pu.len() / NU {
-                    let z = [px[k * NX + 3], px[k * NX + 4], px[k * NX + 5], pu[k * NU], pu[k * NU + 1]];
-                    a.quarantine_at(&z);
-                }
-            }
         }
         // the input that reaches the plant (one sample late with an actuator delay)
         let u = if cfg.faults.actuator_delay {
@@ -595,9 +598,9 @@ pub fn run<S: NmpcSolver>(
             break;
         }
     }
-    let mut summary = summarize(cfg, track, ctrl.settings.v_ref, &samples, &weights, nw, &reports, diverged);
-    if let ModelSource::Ensemble(a) = source {
-        counts.quarantined_specialists = a.quarantined().iter().filter(|q| **q).count();
+    let mut summary = summarize(cfg, track, v_ref, &samples, &weights, nw, &reports, diverged);
+    if let Driver::Adaptive(m) = driver {
+        counts.quarantined_specialists = m.adaptation.quarantined().iter().filter(|q| **q).count();
     }
     summary.faults = counts;
     summary.progress_m = progress;

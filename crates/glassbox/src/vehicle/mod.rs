@@ -39,6 +39,12 @@ pub const NV: usize = 3;
 /// Length of a specialist input `z = (vx, vy, omega, D, delta)`.
 pub const NZ: usize = 5;
 
+/// The specialists' input `z = (vx, vy, omega, D, delta)` of a state and an input: the
+/// accelerations do not depend on `X, Y, psi`.
+pub fn dynamic_input<S: Copy>(x: &[S; NX], u: &[S; NU]) -> [S; NZ] {
+    [x[3], x[4], x[5], u[0], u[1]]
+}
+
 /// A regime: multiplicative scales of the nominal parameters.
 ///
 /// `mu` scales the peak tyre forces (`Df`, `Dr`, and the vertical shifts `Svf`, `Svr`), `mass` scales

@@ -1,0 +1,101 @@
+//! The adaptive ensemble NMPC: the whole control law of one sample in one type.
+//!
+//! Per sample `k`, with the measurement `x_k`:
+//! 1. **feedback** of the Governor: the transition `(x_{k-1}, u_{k-1}) -> x_k`, prepared at the
+//!    end of the last sample, enters the window and the simplex QP re-estimates the weights `w_k`;
+//! 2. **solve**: the weights are injected into the ensemble OCP as parameters (nothing is rebuilt)
+//!    and the controller solves warm started from its shifted plan, falling back to the last good
+//!    plan when the solve fails;
+//! 3. **quarantine**: if the solve ended non-finite, every specialist that is NaN somewhere on the
+//!    plan leaves the blend (its weight pinned at exactly 0, so the gated tapes skip it);
+//! 4. **preparation** of the next feedback: the specialists are evaluated at
+//!    `z_k = (vx, vy, omega, D, delta)_k` as soon as `u_k` is applied, while the plant moves.
+//!
+//! The simulator, the tests, the soak and the benches all drive the car through
+//! [`AdaptiveMpc::step`]; nothing allocates in it after construction.
+
+use crate::adaptation::{Adaptation, GovernorStatus};
+use crate::control::controller::{Controller, StepReport};
+use crate::control::solver::{NmpcSolver, SolveStatus};
+use crate::track::Track;
+use crate::vehicle::{self, NU, NV, NX};
+
+/// What one adaptive step did.
+#[derive(Clone, Copy, Debug)]
+pub struct AdaptiveStep {
+    /// The controller's step: the input applied, the solve's status and info, the reference.
+    pub report: StepReport,
+    /// What the Governor did with the transition that ended at this measurement.
+    pub governor: GovernorStatus,
+    /// The blend's accelerations `sum_i w_i Psi_i(z_{k-1})` with the weights that were in force
+    /// over that transition (before this sample's update): the model's one-step prediction, to
+    /// compare with the plant's. `None` at the first sample and for a rejected transition.
+    pub predicted: Option<[f64; NV]>,
+    /// Specialists taken out of the blend at this sample (NaN on the plan of a non-finite solve).
+    pub quarantined: usize,
+}
+
+/// The adaptive ensemble NMPC: a controller on the ensemble OCP and the Governor that sets its
+/// weights.
+pub struct AdaptiveMpc<S: NmpcSolver> {
+    /// The NMPC controller (its OCP is an ensemble OCP).
+    pub controller: Controller<S>,
+    /// The Governor in the loop, with the specialists' value tape of the same OCP.
+    pub adaptation: Adaptation,
+}
+
+impl<S: NmpcSolver> AdaptiveMpc<S> {
+    /// Joins a controller on an ensemble OCP and a Governor for the same specialists.
+    pub fn new(controller: Controller<S>, adaptation: Adaptation) -> Result<Self, crate::Error> {
+        let (np, nw) = (controller.ocp.np, adaptation.weights().len());
+        if np != nw {
+            return Err(crate::Error::Mismatch {
+                what: "adaptive MPC: the Governor's weights and the OCP's model parameters".into(),
+                expected: np,
+                found: nw,
+            });
+        }
+        Ok(AdaptiveMpc { controller, adaptation })
+    }
+
+    /// The blend weights in force (those of the last solve).
+    pub fn weights(&self) -> &[f64] {
+        self.adaptation.weights()
+    }
+
+    /// One sample with the measurement `x` (the Governor and the controller see the same one).
+    pub fn step(&mut self, track: &Track, x: &[f64; NX]) -> AdaptiveStep {
+        self.step_with(track, x, x)
+    }
+
+    /// One sample where the controller sees `x_ctrl` and the Governor `x_gov` (e.g. a noise-free
+    /// state for the controller and a noisy one for the Governor, Tier 2's `governor` target).
+    pub fn step_with(&mut self, track: &Track, x_ctrl: &[f64; NX], x_gov: &[f64; NX]) -> AdaptiveStep {
+        let a = &mut self.adaptation;
+        let governor = a.feedback(x_gov);
+        let predicted = matches!(governor, GovernorStatus::Updated | GovernorStatus::Frozen)
+            .then(|| a.blend(a.weights_before()));
+        let report = self.controller.step(track, x_ctrl, self.adaptation.weights());
+        self.prepare(x_gov, &report.u);
+        let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
+        AdaptiveStep { report, governor, predicted, quarantined }
+    }
+
+    /// The Governor's preparation for the transition that starts at `x` with `u` applied.
+    fn prepare(&mut self, x: &[f64; NX], u: &[f64; NU]) {
+        self.adaptation.prepare(x, u);
+    }
+
+    /// Takes out of the blend every specialist that is not finite somewhere on the controller's
+    /// current plan; returns how many.
+    fn quarantine_plan(&mut self) -> usize {
+        let (px, pu) = self.controller.sqp.plan();
+        let mut n = 0;
+        for k in 0..pu.len() / NU {
+            let x: &[f64; NX] = px[k * NX..(k + 1) * NX].try_into().expect("NX states per stage");
+            let u: &[f64; NU] = pu[k * NU..(k + 1) * NU].try_into().expect("NU inputs per stage");
+            n += self.adaptation.quarantine_at(&vehicle::dynamic_input(x, u));
+        }
+        n
+    }
+}
