@@ -1,7 +1,23 @@
-//! Simulation: the synchronous closed loop (plant, measurements, faults, metrics, the record) and
-//! recorded reference trajectories.
+//! Simulation: the synchronous closed loop and what it records.
+//!
+//! * [`plant`]: the ground-truth car, its regime shift and its measurement;
+//! * [`faults`]: faults injected into a run;
+//! * [`closed_loop`]: the loop itself, with a [`Driver`] at the wheel;
+//! * [`metrics`]: the summary of a run (RMSE before and after the shift, off-track steps, ...);
+//! * [`record`]: the per-sample record, its CSV writer and reader;
+//! * [`reference`](mod@reference): recorded trajectories (BayesRace) and their re-simulation.
 
-mod closed_loop;
+pub mod closed_loop;
+pub mod faults;
+pub mod metrics;
+pub mod plant;
+pub mod record;
 pub mod reference;
 
-pub use closed_loop::*;
+pub use closed_loop::{run, Driver, Run, Step};
+pub use faults::{FaultCounts, Faults};
+pub use metrics::{
+    adaptation_time, prediction_error, Breakdown, Percentiles, Rmse, Summary, Verdict, Window, ADAPT_FLOOR,
+};
+pub use plant::{start_state, MeasurementNoise, Shift, SimConfig};
+pub use record::{csv_header, csv_row, to_csv, Sample};

@@ -1,0 +1,285 @@
+//! What a run measured: the RMSE of `vx - v_ref`, of `vy` and of the cross-track position error
+//! before and after the shift, the steps off the track, the share of samples outside the
+//! specialists' training box, the model's one-step prediction error and the adaptation time.
+
+use super::faults::FaultCounts;
+use super::plant::SimConfig;
+use super::record::{f64_or_nan, Sample};
+use crate::adaptation::GovernorStatus;
+use crate::control::controller::StepReport;
+use crate::track::Track;
+use crate::vehicle::NV;
+use serde::Serialize;
+
+/// RMSE of `vx - v_ref`, `vy` and the cross-track position error over a window.
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+pub struct Rmse {
+    /// Of `vx - v_ref`, m/s.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub vx: f64,
+    /// Of `vy`, m/s.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub vy: f64,
+    /// Of the cross-track error, m.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub position: f64,
+}
+
+/// The metrics of one window (before or after the shift).
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+pub struct Window {
+    /// Start and end time, s.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub from_s: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub to_s: f64,
+    pub samples: usize,
+    pub rmse: Rmse,
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The car stayed on the track for the whole run.
+    Completed,
+    /// The car left the track (|cross-track| beyond the half-width) at least once.
+    LeftTrack,
+    /// The state became non-finite: the run was stopped there.
+    Diverged,
+}
+
+/// Summary statistics of a run.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct Summary {
+    pub verdict: Verdict,
+    pub steps: usize,
+    /// Arc length driven along the centre line, m.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub progress_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub laps: f64,
+    /// Solves whose status is not `solved`.
+    pub failures: usize,
+    /// Samples whose input came from the last good plan.
+    pub fallbacks: usize,
+    /// Over the whole run.
+    pub rmse: Rmse,
+    /// From `settle_s` to the shift, and from the shift to the end.
+    pub pre_shift: Window,
+    pub post_shift: Window,
+    /// Time of the shift, s (`null` without one).
+    pub shift_at_s: Option<f64>,
+    /// Samples with |cross-track| beyond the track's half-width (0 when the width is unknown).
+    pub off_track_steps: usize,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub max_abs_cross_track_m: f64,
+    /// Share of samples whose `z` lies outside the specialists' training box.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub out_of_box_fraction: f64,
+    /// Seconds after the shift from which the model's one-step prediction error (RMS over the
+    /// Governor's window) stays within twice its pre-shift level (at least [`ADAPT_FLOOR`]);
+    /// `null` if it never does.
+    pub adaptation_time_s: Option<f64>,
+    /// Mean normalised one-step prediction error before and after the shift.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub prediction_error_pre: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub prediction_error_post: f64,
+    /// Blend weights at the last sample before the shift and at the end (ensemble only).
+    pub weights_pre_shift: Option<Vec<f64>>,
+    pub weights_final: Option<Vec<f64>>,
+    /// Governor transitions rejected (non-finite measurements).
+    pub governor_rejected: usize,
+    /// The faults injected (all 0 without `--faults`; records written before it existed read as 0).
+    #[serde(default)]
+    pub faults: FaultCounts,
+    pub solve_ms: Percentiles,
+    pub iterations: Percentiles,
+    /// Mean time split per solve, ms.
+    pub breakdown_ms: Breakdown,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+pub struct Percentiles {
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub median: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub p95: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Of a sample (sorted internally).
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Percentiles::default();
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Percentiles { median: at(0.5), p95: at(0.95), max: v[v.len() - 1] }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+pub struct Breakdown {
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub eval: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub qp: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub other: f64,
+}
+
+impl Breakdown {
+    /// The mean time split of some solves, ms.
+    pub fn mean_ms<'a>(infos: impl ExactSizeIterator<Item = &'a crate::control::solver::SolveInfo>) -> Self {
+        let n = infos.len().max(1) as f64;
+        let mut bd = Breakdown::default();
+        for i in infos {
+            bd.eval += i.time.eval_s * 1e3 / n;
+            bd.qp += i.time.qp_s * 1e3 / n;
+            bd.other += i.time.other_s * 1e3 / n;
+        }
+        bd
+    }
+}
+
+/// One-step prediction error of a model's accelerations `a` against the plant's true
+/// accelerations `truth` at the same `z`, normalised as the specialists' validation RMSE: the RMS
+/// over `(vx', vy', omega')` of `(a - truth) / scale` with the Governor's output scales (the
+/// discretisation is the same for both and drops out; a relative error would blow up where the
+/// true accelerations vanish, on straights at constant speed).
+pub fn prediction_error(a: &[f64; NV], truth: &[f64; NV], scales: &[f64; NV]) -> f64 {
+    let e: f64 = (0..NV).map(|d| ((a[d] - truth[d]) / scales[d]).powi(2)).sum();
+    (e / NV as f64).sqrt()
+}
+
+/// RMSE of a window of samples.
+fn rmse(samples: &[&Sample], v_ref: f64) -> Rmse {
+    let n = samples.len().max(1) as f64;
+    let rms = |f: &dyn Fn(&Sample) -> f64| (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
+    Rmse { vx: rms(&|s| s.x[3] - v_ref), vy: rms(&|s| s.x[4]), position: rms(&|s| s.cross_track) }
+}
+
+/// Mean of the finite values.
+fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+/// Samples in the Governor's window (the adaptation time's moving RMS).
+const ADAPT_WINDOW: usize = 20;
+
+/// The prediction error counts as recovered below this, whatever its pre-shift level.
+pub const ADAPT_FLOOR: f64 = 1e-3;
+
+/// The adaptation time: seconds after the shift from which the moving RMS (over
+/// [`ADAPT_WINDOW`] samples) of the prediction error stays within `max(2 level, ADAPT_FLOOR)`,
+/// `level` the mean moving RMS before the shift, for the rest of the run. `None` if it never does,
+/// or only in the last quarter of the post-shift window (a wrong model predicts well on a straight
+/// at constant speed: the end of a run alone does not show it adapted).
+pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64, ts: f64) -> Option<f64> {
+    let e: Vec<f64> = samples
+        .iter()
+        .map(|s| if s.prediction_error.is_finite() { s.prediction_error } else { 0.0 })
+        .collect();
+    let mut mov = vec![0.0; e.len()];
+    let mut acc = 0.0;
+    for i in 0..e.len() {
+        acc += e[i] * e[i];
+        if i >= ADAPT_WINDOW {
+            acc -= e[i - ADAPT_WINDOW] * e[i - ADAPT_WINDOW];
+        }
+        mov[i] = (acc.max(0.0) / (i + 1).min(ADAPT_WINDOW) as f64).sqrt();
+    }
+    let k_shift = samples.iter().position(|s| s.t >= shift_at)?;
+    let level =
+        finite_mean(samples[..k_shift].iter().zip(&mov).filter(|(s, _)| s.t >= settle_s).map(|(_, m)| *m));
+    let threshold = (2.0 * if level.is_finite() { level } else { 0.0 }).max(ADAPT_FLOOR);
+    let k_end = samples.len();
+    // the sample after the last one above the threshold
+    let k = match (k_shift..k_end).rev().find(|&k| mov[k] > threshold) {
+        None => k_shift,
+        Some(k) => k + 1,
+    };
+    (k < k_end && 4 * (k - k_shift) < 3 * (k_end - k_shift)).then(|| (k - k_shift) as f64 * ts)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn summarize(
+    cfg: &SimConfig,
+    track: &Track,
+    v_ref: f64,
+    samples: &[Sample],
+    weights: &[f64],
+    nw: usize,
+    reports: &[StepReport],
+    diverged: bool,
+) -> Summary {
+    let shift_at = cfg.shift.map_or(cfg.duration, |s| s.at);
+    let ts = if samples.len() > 1 { samples[1].t - samples[0].t } else { 0.02 };
+    let end = samples.last().map_or(0.0, |s| s.t);
+    let all: Vec<&Sample> = samples.iter().collect();
+    let pre: Vec<&Sample> = samples.iter().filter(|s| s.t >= cfg.settle_s && s.t < shift_at).collect();
+    let post: Vec<&Sample> = samples.iter().filter(|s| s.t >= shift_at).collect();
+    let window = |w: &[&Sample], from: f64, to: f64| Window {
+        from_s: from,
+        to_s: to,
+        samples: w.len(),
+        rmse: rmse(w, v_ref),
+    };
+    let half_width = track.width().map(|w| 0.5 * w);
+    let off_track_steps = half_width
+        .map_or(0, |h| samples.iter().filter(|s| s.cross_track.is_nan() || s.cross_track.abs() > h).count());
+    let max_abs = samples.iter().map(|s| s.cross_track.abs()).fold(0.0, f64::max);
+    let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
+    let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
+    let weights_at =
+        |k: usize| (nw > 0 && weights.len() >= (k + 1) * nw).then(|| weights[k * nw..(k + 1) * nw].to_vec());
+    let k_pre = samples.iter().rposition(|s| s.t < shift_at);
+    let verdict = if diverged {
+        Verdict::Diverged
+    } else if off_track_steps > 0 {
+        Verdict::LeftTrack
+    } else {
+        Verdict::Completed
+    };
+    Summary {
+        verdict,
+        steps: samples.len(),
+        // set by the caller, which tracks the arc length
+        progress_m: 0.0,
+        laps: 0.0,
+        failures: samples.iter().filter(|s| s.status != crate::control::solver::SolveStatus::Solved).count(),
+        fallbacks: samples.iter().filter(|s| s.fallback).count(),
+        rmse: rmse(&all, v_ref),
+        pre_shift: window(&pre, cfg.settle_s, shift_at),
+        post_shift: window(&post, shift_at, end),
+        shift_at_s: cfg.shift.map(|s| s.at),
+        off_track_steps,
+        max_abs_cross_track_m: max_abs,
+        out_of_box_fraction: samples.iter().filter(|s| !s.in_box).count() as f64
+            / samples.len().max(1) as f64,
+        adaptation_time_s: cfg.shift.and_then(|s| adaptation_time(samples, s.at, cfg.settle_s, ts)),
+        prediction_error_pre: finite_mean(pre.iter().map(|s| s.prediction_error)),
+        prediction_error_post: finite_mean(post.iter().map(|s| s.prediction_error)),
+        weights_pre_shift: k_pre.and_then(weights_at),
+        weights_final: samples.len().checked_sub(1).and_then(weights_at),
+        governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),
+        faults: FaultCounts::default(),
+        solve_ms: Percentiles::of(&solve),
+        iterations: Percentiles::of(&iters),
+        breakdown_ms: Breakdown::mean_ms(reports.iter().map(|r| &r.info)),
+    }
+}

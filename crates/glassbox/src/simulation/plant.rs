@@ -1,0 +1,85 @@
+//! The simulated plant: the ground-truth single-track model at the plant's regime (which may
+//! switch once, [`Shift`]), integrated over each sample with the input held, and its measurement
+//! (Gaussian noise, [`MeasurementNoise`]).
+
+use super::faults::Faults;
+use crate::specialist::NoiseTarget;
+use crate::track::Track;
+use crate::util::rng::Rng;
+use crate::vehicle::{CarParams, Integrator, Regime, NX};
+use serde::Serialize;
+
+/// A regime shift of the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Shift {
+    /// Time of the shift, s.
+    pub at: f64,
+    /// The regime from then on.
+    pub regime: Regime,
+}
+
+/// Gaussian measurement noise on the state, standard deviation `sigma` in each state's units.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MeasurementNoise {
+    pub sigma: f64,
+    pub target: NoiseTarget,
+    pub seed: u64,
+}
+
+/// Configuration of a run.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    pub car: CarParams,
+    /// The plant's regime (before the shift).
+    pub regime: Regime,
+    pub shift: Option<Shift>,
+    pub integrator: Integrator,
+    pub duration: f64,
+    /// Initial forward speed, m/s.
+    pub v0: f64,
+    pub noise: Option<MeasurementNoise>,
+    /// The pre-shift window starts here (the start-up is not part of it), s.
+    pub settle_s: f64,
+    /// Injected faults (none by default).
+    pub faults: Faults,
+}
+
+impl SimConfig {
+    /// A run at a constant regime, noise-free, with RKF45.
+    pub fn steady(car: CarParams, regime: Regime, duration: f64, v0: f64) -> Self {
+        SimConfig {
+            car,
+            regime,
+            shift: None,
+            integrator: Integrator::Rkf45,
+            duration,
+            v0,
+            noise: None,
+            settle_s: 1.0,
+            faults: Faults::default(),
+        }
+    }
+
+    /// The plant's regime at time `t`.
+    pub fn regime_at(&self, t: f64) -> Regime {
+        match self.shift {
+            Some(s) if t >= s.at => s.regime,
+            _ => self.regime,
+        }
+    }
+
+    /// Number of samples of the run.
+    pub fn steps(&self, ts: f64) -> usize {
+        (self.duration / ts).round() as usize
+    }
+}
+
+/// Where a run starts: on the centre line at `s = 0`, aligned with it, at speed `v0`.
+pub fn start_state(track: &Track, v0: f64) -> [f64; NX] {
+    let p = track.position(0.0);
+    [p[0], p[1], track.heading(0.0), v0, 0.0, 0.0]
+}
+
+pub(crate) fn add_noise(x: &[f64; NX], sigma: f64, rng: &mut Rng) -> [f64; NX] {
+    std::array::from_fn(|i| x[i] + sigma * rng.normal())
+}

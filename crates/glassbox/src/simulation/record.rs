@@ -1,0 +1,122 @@
+//! The record of a run: one [`Sample`] per control step, written as CSV (`samples.csv`) as the
+//! run goes, and read back (`glassbox audit --run`). Writer and reader live here together so that
+//! they cannot drift apart.
+
+use crate::adaptation::GovernorStatus;
+use crate::vehicle::{NU, NX};
+use serde::Serialize;
+
+/// One logged sample (true state; the measurement may differ when it is noisy).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct Sample {
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub t: f64,
+    pub x: [f64; NX],
+    pub u: [f64; NU],
+    pub reference: [f64; 2],
+    /// Cross-track error of the true position, m (positive to the left).
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub cross_track: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub solve_ms: f64,
+    pub iterations: usize,
+    pub status: crate::control::solver::SolveStatus,
+    pub fallback: bool,
+    pub governor: GovernorStatus,
+    /// One-step prediction error of the controller's model, normalised (see [`prediction_error`]);
+    /// NaN at the first sample.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub prediction_error: f64,
+    /// The plant runs at the regime after the shift.
+    pub shifted: bool,
+    /// `z = (vx, vy, omega, D, delta)` is inside the specialists' training box.
+    pub in_box: bool,
+    /// Stage 0's `(x_0, u_0)` at the solver's last linearisation: where the `A_0`, `B_0` it used
+    /// were evaluated (NaN for solvers without one); with the weights, what `glassbox audit --run`
+    /// re-evaluates.
+    #[serde(deserialize_with = "array_or_nan")]
+    pub lin_x: [f64; NX],
+    #[serde(deserialize_with = "array_or_nan")]
+    pub lin_u: [f64; NU],
+}
+
+/// Reads a float written by `serde_json`, which writes NaN and infinities as `null`: `null`
+/// reads back as NaN.
+pub(crate) fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    use serde::Deserialize;
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// [`f64_or_nan`] for an array.
+pub(crate) fn array_or_nan<'de, D: serde::Deserializer<'de>, const N: usize>(
+    d: D,
+) -> Result<[f64; N], D::Error> {
+    use serde::Deserialize;
+    let v = Vec::<Option<f64>>::deserialize(d)?;
+    if v.len() != N {
+        return Err(serde::de::Error::invalid_length(v.len(), &"the array's length"));
+    }
+    Ok(std::array::from_fn(|i| v[i].unwrap_or(f64::NAN)))
+}
+
+/// The samples as CSV (header first); `weights` as in [`Run`], one column per weight. Without
+/// `timings` the wall-clock column `solve_ms` is left out, so that two runs compare byte for byte.
+pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize, timings: bool) -> String {
+    let mut s = csv_header(n_weights, timings);
+    for (k, m) in samples.iter().enumerate() {
+        s.push_str(&csv_row(m, &weights[k * n_weights..(k + 1) * n_weights], timings));
+    }
+    s
+}
+
+/// The CSV header line (with its newline) of [`to_csv`].
+pub fn csv_header(n_weights: usize, timings: bool) -> String {
+    use std::fmt::Write;
+    let mut s = String::from(
+        "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
+         governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta",
+    );
+    if !timings {
+        s = s.replace(",solve_ms,", ",");
+    }
+    for i in 0..n_weights {
+        let _ = write!(s, ",w{i}");
+    }
+    s.push('\n');
+    s
+}
+
+/// One CSV line (with its newline) of [`to_csv`]: a sample and its weights.
+pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let solve = if timings { format!("{:.4},", m.solve_ms) } else { String::new() };
+    let _ = write!(
+        s,
+        "{},{},{},{},{},{},{},{},{},{},{},{},{solve}{},{},{},{},{},{},{}",
+        m.t,
+        m.x[0],
+        m.x[1],
+        m.x[2],
+        m.x[3],
+        m.x[4],
+        m.x[5],
+        m.u[0],
+        m.u[1],
+        m.reference[0],
+        m.reference[1],
+        m.cross_track,
+        m.iterations,
+        m.status.as_str(),
+        m.fallback,
+        m.governor.as_str(),
+        m.prediction_error,
+        m.shifted,
+        m.in_box,
+    );
+    for v in m.lin_x.iter().chain(&m.lin_u).chain(weights) {
+        let _ = write!(s, ",{v}");
+    }
+    s.push('\n');
+    s
+}
