@@ -186,7 +186,7 @@ fn audit_run(dir: &Path, step: Option<usize>) -> CmdResult {
     let x: [f64; NX] = std::array::from_fn(|i| lin[i]);
     let u: [f64; NU] = [lin[NX], lin[NX + 1]];
     let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
-    let audit = auditor.at(&[x[3], x[4], x[5], u[0], u[1]], &w);
+    let audit = auditor.at(&glassbox::vehicle::dynamic_input(&x, &u), &w);
     let stage = auditor.stage_jacobian(&x, &u, &w);
     // the largest contributions to the blend's Jacobian
     let mut top: Vec<(f64, usize, usize, usize)> = Vec::new();

@@ -158,7 +158,7 @@ fn record(
     if !(duration.is_finite() && duration > 0.0 && duration <= 600.0) {
         return Err(format!("--duration {duration} must be finite and in (0, 600] s"));
     }
-    let scale = if car.name == "f1tenth" { 4.3 } else { 1.0 };
+    let scale = car.track_scale();
     let mut tr = Track::load(track).map_err(|e| e.to_string())?;
     if scale != 1.0 {
         tr = tr.scaled(scale);
@@ -437,8 +437,8 @@ const PAPER: [PaperRow; 4] = [
 
 /// `glassbox bench phase1`: the paper's top table (DESIGN 2.8) in one process.
 pub fn phase1(a: Phase1Args) -> CmdResult {
-    use glassbox::experiments::study::{bootstrap_ci_of, median};
     use glassbox::specialist::tier::{load_tier, Tier};
+    use glassbox::util::stats::{bootstrap_ci_of, median};
     let cars: Vec<CarParams> = a
         .cars
         .split(',')
@@ -476,8 +476,8 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     for (car, set) in cars.iter().zip(&sets) {
         let v_ref = glassbox::experiments::scenario::default_v_ref(car);
         let mut tr = Track::load(&a.track).map_err(|e| e.to_string())?;
-        if car.name == "f1tenth" {
-            tr = tr.scaled(4.3);
+        if car.track_scale() != 1.0 {
+            tr = tr.scaled(car.track_scale());
         }
         eprintln!(
             "{}: recording {} s of closed loop at {v_ref} m/s on {} ...",
@@ -602,16 +602,7 @@ fn adaptation_latency(
         feed.push((t2 - t1).as_secs_f64() * 1e6);
         k += 1;
     }
-    let timing = |v: &mut Vec<f64>| {
-        let v = &mut v[runs / 10 + 1..];
-        v.sort_by(f64::total_cmp);
-        glassbox::experiments::bench::Timing {
-            median_us: v[v.len() / 2],
-            min_us: v[0],
-            max_us: v[v.len() - 1],
-            runs: v.len(),
-        }
-    };
+    let timing = |v: &mut Vec<f64>| glassbox::experiments::bench::Timing::of(&v[runs / 10 + 1..]);
     let (ensemble, preparation) = (timing(&mut feed), timing(&mut prep));
     let jit = time(10, || {
         let ocp = Ocp::physics_fixed(car.clone(), grip, OcpSettings::default()).expect("valid settings");

@@ -128,7 +128,7 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     };
     let solver = SolverSpec::new(&a.solver, &a.qp);
     solver.validate().map_err(strip)?;
-    let scale = a.track_scale.unwrap_or(if car.name == "f1tenth" { 4.3 } else { 1.0 });
+    let scale = a.track_scale.unwrap_or(car.track_scale());
     if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
         return Err(format!("--track-scale {scale} must be in (0, 1000]"));
     }

@@ -147,7 +147,7 @@ fn hash_file(path: &Path) -> Result<String, String> {
 
 fn load_track(car: &CarParams, source: &str) -> Result<Track, String> {
     let t = Track::load(source).map_err(|e| e.to_string())?;
-    Ok(if car.name == "f1tenth" { t.scaled(4.3) } else { t })
+    Ok(if car.track_scale() != 1.0 { t.scaled(car.track_scale()) } else { t })
 }
 
 fn track_hash(t: &Track) -> String {

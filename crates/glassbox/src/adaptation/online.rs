@@ -146,7 +146,7 @@ impl Adaptation {
     pub fn prepare(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU]) {
         let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
-        let z = [x_prev[3], x_prev[4], x_prev[5], u_prev[0], u_prev[1]];
+        let z = crate::vehicle::dynamic_input(x_prev, u_prev);
         // a specialist already quarantined may be NaN here: only those still in the blend count
         let ok = finite
             && (self.eval(&z) || {

@@ -635,19 +635,6 @@ fn merit(eval: &mut StageEval, ocp: &Ocp, p: &Params<'_>, mu: f64, x: &[f64], u:
     ocp.cost(x, u, p.u_prev, p.reference) + mu * c1
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn status_names_match_the_json_names() {
-        use SolveStatus::*;
-        for s in [Solved, MaxIterations, QpFailure, NonFinite, InvalidInput, SolverFailure] {
-            assert_eq!(serde_json::to_value(s).unwrap(), serde_json::Value::from(s.as_str()));
-        }
-    }
-}
-
 impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
     fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
         Sqp::solve(self, ocp, p)
@@ -667,5 +654,18 @@ impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
     }
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         Some(Sqp::linearization(self))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_names_match_the_json_names() {
+        use SolveStatus::*;
+        for s in [Solved, MaxIterations, QpFailure, NonFinite, InvalidInput, SolverFailure] {
+            assert_eq!(serde_json::to_value(s).unwrap(), serde_json::Value::from(s.as_str()));
+        }
     }
 }

@@ -22,15 +22,23 @@ pub fn time(runs: usize, mut f: impl FnMut()) -> Timing {
     for _ in 0..runs / 10 + 1 {
         f();
     }
-    let mut t: Vec<f64> = (0..runs.max(1))
+    let t: Vec<f64> = (0..runs.max(1))
         .map(|_| {
             let s = Instant::now();
             f();
             s.elapsed().as_secs_f64() * 1e6
         })
         .collect();
-    t.sort_by(f64::total_cmp);
-    Timing { median_us: t[t.len() / 2], min_us: t[0], max_us: t[t.len() - 1], runs: t.len() }
+    Timing::of(&t)
+}
+
+impl Timing {
+    /// Median, min and max of timings in microseconds (NaN for none).
+    pub fn of(us: &[f64]) -> Self {
+        let min_us = us.iter().copied().fold(f64::INFINITY, f64::min);
+        let max_us = us.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Timing { median_us: crate::util::stats::median(us), min_us, max_us, runs: us.len() }
+    }
 }
 
 /// Architecture of the benchmark ensemble: 5 -> 64 -> 64 -> 64 -> 3, tanh.
@@ -533,13 +541,7 @@ pub fn qp_bench(
                 }
             }
         }
-        times.sort_by(f64::total_cmp);
-        let time = Timing {
-            median_us: times[times.len() / 2],
-            min_us: times[0],
-            max_us: times[times.len() - 1],
-            runs: times.len(),
-        };
+        let time = Timing::of(&times);
         let max_iterations = iters.iter().copied().fold(0.0, f64::max) as usize;
         out.push(QpBackendBench {
             name: b.name().into(),

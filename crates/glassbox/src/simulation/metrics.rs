@@ -116,10 +116,8 @@ impl Percentiles {
         if values.is_empty() {
             return Percentiles::default();
         }
-        let mut v = values.to_vec();
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-        Percentiles { median: at(0.5), p95: at(0.95), max: v[v.len() - 1] }
+        let (median, p95, max) = crate::util::stats::percentiles(values);
+        Percentiles { median, p95, max }
     }
 }
 

@@ -23,7 +23,7 @@ pub struct OperatingBox {
 
 impl OperatingBox {
     pub fn for_car(car: &CarParams) -> Self {
-        let s = if car.name == "f1tenth" { 4.3 } else { 1.0 };
+        let s = car.track_scale();
         let l = car.limits;
         OperatingBox {
             vx: [0.5 * s, 2.2 * s],
@@ -207,7 +207,7 @@ pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSet
                 (mid_d + amp_d * (phase + ph_d).sin()).clamp(bx.duty[0], bx.duty[1]),
                 (amp_s * (phase + ph_s).sin()).clamp(bx.steer[0], bx.steer[1]),
             ];
-            let z = [x[3], x[4], x[5], u[0], u[1]];
+            let z = vehicle::dynamic_input(&x, &u);
             if !bx.contains(&z, s.chirp_margin) {
                 break;
             }

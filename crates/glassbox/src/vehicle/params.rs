@@ -122,6 +122,17 @@ impl CarParams {
         }
     }
 
+    /// The car's size relative to the 1:43 tracks and operating box: 1 for the 1:43 cars, 4.3
+    /// for f1tenth (1:10), whose runs use the ETHZ track scaled by 4.3 and whose specialists are
+    /// trained on the 1:43 box with its speeds scaled by 4.3.
+    pub fn track_scale(&self) -> f64 {
+        if self.name == "f1tenth" {
+            4.3
+        } else {
+            1.0
+        }
+    }
+
     /// Looks a parameter set up by name; the error lists the valid names.
     /// Top speed on the straight at full duty (`D = 1`) and the nominal regime, m/s: where the
     /// drive force `(Cm1 - Cm2 v)` meets the resistance `Cr0 + Cr2 v^2`.

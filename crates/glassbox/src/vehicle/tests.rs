@@ -80,7 +80,7 @@ fn regime_scales_act_on_the_documented_parameters() {
     let car = CarParams::orca();
     let x = [0.0, 0.0, 0.0, 1.2, 0.03, 1.0];
     let u = [0.6, 0.12];
-    let z = [x[3], x[4], x[5], u[0], u[1]];
+    let z = crate::vehicle::dynamic_input(&x, &u);
     let nominal = accelerations(&car, &Regime::NOMINAL, &z);
     // doubling mass and inertia halves the force-driven part of every acceleration
     let heavy = accelerations(&car, &Regime { mu: 1.0, mass: 2.0, drag: 1.0 }, &z);
