@@ -1,17 +1,11 @@
 //! `glassbox`: the command-line front end. The library never prints; this binary formats output,
 //! writes files and reports errors.
 
-mod audit;
-mod bench;
-mod demo;
-mod library;
+mod commands;
 mod progress;
-mod report;
-mod simulate;
-mod study;
-mod track;
-mod train;
-mod validate;
+mod render;
+
+use commands::{audit, bench, demo, library, simulate, study, track, train, validate};
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

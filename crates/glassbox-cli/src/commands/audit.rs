@@ -1,6 +1,6 @@
 //! `glassbox audit`: which specialist made which entry of the Jacobian (docs/audit.md).
 
-use crate::simulate::strip;
+use crate::commands::simulate::strip;
 use crate::{print_json, write_file, CmdResult};
 use glassbox::audit::{check_weights, Auditor};
 use glassbox::control::ocp::EnsembleGraph;

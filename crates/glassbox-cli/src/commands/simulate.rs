@@ -363,5 +363,5 @@ pub fn write_outputs(
             serde_json::to_string_pretty(&summary_json(&run.summary, timings)).map_err(|e| e.to_string())?;
         write_file(&out.join(format!("{prefix}summary.json")), &json)?;
     }
-    write_file(&out.join("report.svg"), &crate::report::run_figure(track, runs, title))
+    write_file(&out.join("report.svg"), &crate::render::report::run_figure(track, runs, title))
 }

@@ -61,9 +61,9 @@ pub enum LibraryCommand {
         #[arg(long)]
         from_library: Option<PathBuf>,
         #[command(flatten)]
-        data: crate::train::DataArgs,
+        data: crate::commands::train::DataArgs,
         #[command(flatten)]
-        lbfgs: crate::train::LbfgsArgs,
+        lbfgs: crate::commands::train::LbfgsArgs,
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {
@@ -127,7 +127,7 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
     let settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
-    settings.validate().map_err(crate::simulate::strip)?;
+    settings.validate().map_err(crate::commands::simulate::strip)?;
     let bx = OperatingBox::for_car(&car);
     let split = data::generate(&car, &regime, &bx, &settings);
     let stem = out.with_extension("");
@@ -163,7 +163,7 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
         LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, data, lbfgs } => {
-            return crate::train::run_build(
+            return crate::commands::train::run_build(
                 &car,
                 &protocol,
                 &out,
@@ -172,11 +172,11 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
                 (&data, &lbfgs),
             )
         }
-        LibraryCommand::Info { library, json: _ } => return crate::train::run_info(&library),
+        LibraryCommand::Info { library, json: _ } => return crate::commands::train::run_info(&library),
         LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
-            return crate::train::run_verify(&library, specialist, from_library.as_deref())
+            return crate::commands::train::run_verify(&library, specialist, from_library.as_deref())
         }
-        LibraryCommand::Errors { library, slip, json: _ } => return crate::train::run_errors(&library, slip),
+        LibraryCommand::Errors { library, slip, json: _ } => return crate::commands::train::run_errors(&library, slip),
     };
     let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
     if size == 0 || probes == 0 {

@@ -4,7 +4,7 @@
 //! fixed at their nominal estimate) drive the same scenario; both post-shift RMSEs are printed and
 //! the report goes to `out/demo`.
 
-use crate::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
+use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
 use crate::{print_json, CmdResult};
 use glassbox::experiments::scenario::ControllerKind;
 use std::path::PathBuf;

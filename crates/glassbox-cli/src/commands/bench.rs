@@ -188,12 +188,12 @@ fn bench_solve(
         return Err(format!("--model `{model}` (valid: physics, ensemble)"));
     }
     let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
-    spec.validate().map_err(crate::simulate::strip)?;
+    spec.validate().map_err(crate::commands::simulate::strip)?;
     let car = CarParams::by_name(&run.car).map_err(|e| e.to_string())?;
     // the library is loaded (and checked) before the recording
     let set = if model == "ensemble" {
         let dir = library.map(|d| d.to_path_buf()).unwrap_or_else(|| {
-            crate::simulate::default_library(&car.name, glassbox::specialist::tier::Tier::Hybrid)
+            crate::commands::simulate::default_library(&car.name, glassbox::specialist::tier::Tier::Hybrid)
         });
         Some(
             glassbox::specialist::tier::load_tier(&car, glassbox::specialist::tier::Tier::Hybrid, &dir)
@@ -279,7 +279,7 @@ fn solve_stats(
     .map_err(|e| e.to_string())?;
     let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let build_ms = ocp.build_ms;
-    let mut sqp = spec.build(&ocp).map_err(crate::simulate::strip)?;
+    let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
     let infos = glassbox::experiments::bench::solve_bench_with(
         &ocp,
@@ -370,7 +370,7 @@ fn bench_parity(
     }
     // the solvers are checked before the recording
     for n in names {
-        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::simulate::strip)?;
+        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::commands::simulate::strip)?;
     }
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();
@@ -456,7 +456,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         }
         glassbox::control::factory::SolverSpec::new(s, "riccati")
             .validate()
-            .map_err(crate::simulate::strip)?;
+            .map_err(crate::commands::simulate::strip)?;
     }
     if !(a.duration.is_finite() && a.duration >= 10.0 && a.duration <= 600.0) {
         return Err(format!("--duration {} must be in [10, 600] s (at least 500 states)", a.duration));
@@ -468,7 +468,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     let mut sets = Vec::new();
     for car in &cars {
         let given = if car.name == "orca" { a.library_orca.clone() } else { a.library_f1tenth.clone() };
-        let dir = given.unwrap_or_else(|| crate::simulate::default_library(&car.name, Tier::Hybrid));
+        let dir = given.unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
         sets.push(load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("{} library: {e}", car.name))?);
     }
     let mut rows = Vec::new();
@@ -501,7 +501,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
                     spec.ensemble_ocp(car.clone(), &set.refs())
                 }
                 .map_err(|e| e.to_string())?;
-                let mut s = spec.build(&ocp).map_err(crate::simulate::strip)?;
+                let mut s = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
                 let build_ms = t0.elapsed().as_secs_f64() * 1e3;
                 let params =
                     if model == "physics" { vec![1.0, 1.0, 1.0] } else { vec![1.0 / ocp.np as f64; ocp.np] };

@@ -10,7 +10,7 @@
 //!   `table.json` holds no wall-clock value, so it is the same bytes whatever `--jobs` is;
 //! * `timing.json`: wall time, runs run and skipped, jobs.
 
-use crate::simulate::{default_library, strip};
+use crate::commands::simulate::{default_library, strip};
 use crate::{write_file, CmdResult};
 use glassbox::experiments::scenario::{lap_time, Experiment, Scenario, ScenarioSettings};
 use glassbox::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
@@ -266,7 +266,7 @@ fn run_study(a: RunArgs) -> CmdResult {
     probe.shift_at = settings.shift_at;
     probe.duration = settings.duration;
     probe.validate().map_err(strip)?;
-    crate::simulate::check_out(&a.out)?;
+    crate::commands::simulate::check_out(&a.out)?;
     std::fs::create_dir_all(a.out.join("runs")).map_err(|e| format!("{}: {e}", a.out.display()))?;
     settle_config(&a.out, &settings)?;
     let experiments = build_experiments(&settings, &car)?;
@@ -363,7 +363,7 @@ fn report(dir: &Path) -> Result<Table, String> {
     write_file(&dir.join("table.md"), &markdown(&table))?;
     let car = CarParams::by_name(&settings.car).map_err(|e| e.to_string())?;
     let track = load_track(&car, &settings.track).ok();
-    write_file(&dir.join("report.html"), &crate::report::study_html(&table, &records, track.as_ref()))?;
+    write_file(&dir.join("report.html"), &crate::render::report::study_html(&table, &records, track.as_ref()))?;
     Ok(table)
 }
 
@@ -403,8 +403,8 @@ pub fn markdown(t: &Table) -> String {
             r.scenario.name(),
             r.tier.name(),
             r.metric,
-            crate::report::cell(&r.post_frozen, r.noshift_frozen.as_ref()),
-            crate::report::cell(&r.post_adaptive, r.noshift_adaptive.as_ref()),
+            crate::render::report::cell(&r.post_frozen, r.noshift_frozen.as_ref()),
+            crate::render::report::cell(&r.post_adaptive, r.noshift_adaptive.as_ref()),
             r.mitigation_pct,
             r.p_value.map_or("deterministic".into(), |p| format!("{p:.2e}"))
         );
