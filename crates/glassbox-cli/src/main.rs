@@ -1,6 +1,7 @@
 //! `glassbox`: the command-line front end. The library never prints; this binary formats output,
 //! writes files and reports errors.
 
+mod args;
 mod commands;
 mod progress;
 mod render;
@@ -107,7 +108,7 @@ pub fn nmpc_solver_with(
     ocp: &glassbox::control::ocp::Ocp,
 ) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
     let spec = glassbox::control::factory::SolverSpec { solver: name.into(), qp: qp.into(), ipopt_tol };
-    spec.build(ocp).map_err(|e| e.to_string().trim_start_matches("invalid value: ").to_string())
+    spec.build(ocp).map_err(args::user_error)
 }
 
 /// Writes a file atomically (a temporary file beside it, then a rename: a reader never sees half

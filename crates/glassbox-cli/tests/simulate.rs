@@ -159,9 +159,9 @@ fn audit_a_point_and_a_run_and_refuse_bad_input() {
         (vec!["--library", lib, "--z", "1,2,x,4,5"], "entry 2 `x` is not a finite number"),
         (
             vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "0.5,0.5,0,0,0,0,0,0.5"],
-            "not on the simplex (refused",
+            "expected weights on the simplex",
         ),
-        (vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "1,1"], "2 values for 8 specialists"),
+        (vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "1,1"], "--weights: 2 values, expected 8"),
         (vec!["--run", o, "--step", "100000"], "--step 100000 is beyond the run (100 samples"),
         (vec!["--run", empty.to_str().unwrap(), "--step", "0"], "holds no samples"),
         (vec!["--run", "/nonexistent/run", "--step", "0"], "/nonexistent/run"),
@@ -250,7 +250,7 @@ fn out_of_range_numbers_are_refused_before_any_work() {
         ),
         (
             vec!["data", "generate", "--uniform", "1000000000000", "--out", "/tmp/x.csv"],
-            "--uniform 1000000000000",
+            "--uniform = 1000000000000",
         ),
         (vec!["data", "generate", "--regime", "mu=1,mu=2", "--out", "/tmp/x.csv"], "given twice"),
         (vec!["data", "generate", "--regime", "mu=100", "--out", "/tmp/x.csv"], "(0, 10]"),
@@ -300,9 +300,9 @@ fn faults_are_survived_and_counted() {
     assert_eq!(v["verdict"], "completed", "{v}");
     assert!(v["fallbacks"].as_u64().unwrap() >= f["nan_measurements"].as_u64().unwrap());
     for (spec, want) in [
-        ("drop=2", "a rate must be in [0, 1]"),
+        ("drop=2", "--faults = drop=2: expected a rate in [0, 1]"),
         ("boom=1", "unknown fault `boom`"),
-        ("nan=x", "expected N@PERIOD_S"),
+        ("nan=x", "N@PERIOD_S"),
     ] {
         let (ok, _, err) = glassbox(&["simulate", "--faults", spec, "--out", out.to_str().unwrap()]);
         assert!(!ok && err.contains(want) && !err.contains("panicked"), "{spec}: {err}");

@@ -168,7 +168,7 @@ fn bad_study_input_is_refused() {
     for (args, want) in [
         (vec!["--tiers", "5"], "unknown tier `5`"),
         (vec!["--scenarios", "ice"], "unknown scenario `ice`"),
-        (vec!["--seeds", "0"], "--seeds 0"),
+        (vec!["--seeds", "0"], "--seeds = 0"),
         (vec!["--shard", "3/2"], "--shard `3/2`"),
         (vec!["--shard", "0/0"], "--shard `0/0`"),
         (vec!["--solver", "ipopt"], "--solver `ipopt`"),

@@ -73,7 +73,7 @@ impl Auditor {
         let mut inputs: Vec<Sx> = eg.z.to_vec();
         inputs.extend_from_slice(&eg.w);
         let f = Function::compile("audit", &g, &inputs, &outs)
-            .map_err(|e| crate::Error::Value(format!("compiling the audit tape: {e}")))?;
+            .map_err(crate::Error::compile("the audit tape"))?;
         Ok(Auditor {
             eval: StageEval::new(&ocp),
             ws: f.workspace(),
@@ -160,21 +160,25 @@ impl Auditor {
 /// refused.
 pub fn check_weights(w: &[f64], n: usize, normalise: bool) -> Result<(Vec<f64>, bool), crate::Error> {
     if w.len() != n {
-        return Err(crate::Error::Value(format!("--weights: {} values for {n} specialists", w.len())));
+        return Err(crate::Error::Mismatch {
+            what: "audit.weights (one per specialist)".into(),
+            expected: n,
+            found: w.len(),
+        });
     }
     if let Some((i, v)) = w.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
-        return Err(crate::Error::Value(format!(
-            "--weights: w{i} = {v} is not a finite non-negative number"
-        )));
+        return Err(crate::Error::setting(format!("audit.weights[{i}]"), v, "a finite non-negative number"));
     }
     let sum: f64 = w.iter().sum();
     if (sum - 1.0).abs() <= 1e-9 {
         return Ok((w.to_vec(), false));
     }
     if !normalise || sum <= 0.0 {
-        return Err(crate::Error::Value(format!(
-            "--weights sum to {sum}, not 1: they are not on the simplex (refused; --normalize divides them by their sum)"
-        )));
+        return Err(crate::Error::setting(
+            "audit.weights",
+            format!("a sum of {sum}"),
+            "weights on the simplex, summing to 1 (or normalised: audit.normalize divides them by their sum)",
+        ));
     }
     Ok((w.iter().map(|v| v / sum).collect(), true))
 }

@@ -226,9 +226,17 @@ fn the_exported_stage_graph_re_evaluates_to_the_same_values() {
 #[test]
 fn weights_off_the_simplex_are_refused_or_normalised() {
     assert!(check_weights(&[0.5, 0.5], 2, false).unwrap() == (vec![0.5, 0.5], false));
-    let e = check_weights(&[0.5, 0.6], 2, false).unwrap_err().to_string();
-    assert!(e.contains("sum to 1.1") && e.contains("refused"), "{e}");
+    let e = check_weights(&[0.5, 0.6], 2, false).unwrap_err();
+    assert!(
+        matches!(&e, glassbox::Error::Setting { field, value, .. } if field == "audit.weights" && value.contains("1.1")),
+        "{e}"
+    );
     assert_eq!(check_weights(&[1.0, 3.0], 2, true).unwrap(), (vec![0.25, 0.75], true));
-    assert!(check_weights(&[-0.5, 1.5], 2, true).unwrap_err().to_string().contains("w0 = -0.5"));
-    assert!(check_weights(&[1.0], 2, true).unwrap_err().to_string().contains("1 values for 2"));
+    let e = check_weights(&[-0.5, 1.5], 2, true).unwrap_err();
+    assert!(
+        matches!(&e, glassbox::Error::Setting { field, value, .. } if field == "audit.weights[0]" && value == "-0.5"),
+        "{e}"
+    );
+    let e = check_weights(&[1.0], 2, true).unwrap_err();
+    assert!(matches!(e, glassbox::Error::Mismatch { expected: 2, found: 1, .. }), "{e}");
 }

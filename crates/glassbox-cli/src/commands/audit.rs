@@ -73,7 +73,7 @@ fn load(
         .map(str::to_string)
         .or_else(|| v["car"].as_str().map(str::to_string))
         .unwrap_or_else(|| "orca".into());
-    let car = CarParams::by_name(&car_name).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&car_name).map_err(crate::args::user_error)?;
     let tier = match tier {
         Some(t) => Tier::parse(t).map_err(|e| format!("--tier: {}", strip(e)))?,
         None if v["protocol"] == "adam" => Tier::Adam,

@@ -154,19 +154,19 @@ fn record(
     RecordArgs { car: car_name, track, duration }: &RecordArgs,
 ) -> Result<(CarParams, Track, f64, Vec<simulation::Sample>), String> {
     let duration = *duration;
-    let car = CarParams::by_name(car_name).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(car_name).map_err(crate::args::user_error)?;
     if !(duration.is_finite() && duration > 0.0 && duration <= 600.0) {
         return Err(format!("--duration {duration} must be finite and in (0, 600] s"));
     }
     let scale = car.track_scale();
-    let mut tr = Track::load(track).map_err(|e| e.to_string())?;
+    let mut tr = Track::load(track).map_err(crate::args::user_error)?;
     if scale != 1.0 {
         tr = tr.scaled(scale);
     }
     let v_ref = 1.5 * scale;
     // record a closed-loop run with RTI
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).map_err(|e| e.to_string())?;
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(crate::args::user_error)?;
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).map_err(crate::args::user_error)?;
     let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
     // start at v_ref: a slow start's first samples are far outside the specialists' box
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
@@ -189,7 +189,7 @@ fn bench_solve(
     }
     let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
     spec.validate().map_err(crate::commands::simulate::strip)?;
-    let car = CarParams::by_name(&run.car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
     let set = if model == "ensemble" {
         let dir = library.map(|d| d.to_path_buf()).unwrap_or_else(|| {
@@ -228,9 +228,9 @@ fn bench_solve(
     out["weights"] = serde_json::json!("uniform (every specialist evaluated)");
     out["physics"] = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
     // the ensemble's tapes at the first recorded state (the plan a rollout from it would give)
-    let ocp = spec.ensemble_ocp(car.clone(), &set.refs()).map_err(|e| e.to_string())?;
+    let ocp = spec.ensemble_ocp(car.clone(), &set.refs()).map_err(crate::args::user_error)?;
     let full = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default())
-        .map_err(|e| e.to_string())?;
+        .map_err(crate::args::user_error)?;
     let h = ocp.horizon();
     let x: Vec<f64> = (0..=h).flat_map(|k| record[k.min(record.len() - 1)].x).collect();
     let u: Vec<f64> = (0..h).flat_map(|k| record[k.min(record.len() - 1)].u).collect();
@@ -276,7 +276,7 @@ fn solve_stats(
         Some(s) => spec.ensemble_ocp(car.clone(), &s.refs()),
         None => Ocp::physics(car.clone(), OcpSettings::default()),
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(crate::args::user_error)?;
     let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let build_ms = ocp.build_ms;
     let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
@@ -343,9 +343,9 @@ fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {
         other => return Err(format!("--solver `{other}` (valid: rti, sqp)")),
     };
     let (car, tr, v_ref, record) = record(run)?;
-    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
+    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(crate::args::user_error)?;
     let rec = RecordingQp { inner: RiccatiQp::default(), qps: Vec::new() };
-    let mut sqp = Sqp::new(&ocp, settings, rec).map_err(|e| e.to_string())?;
+    let mut sqp = Sqp::new(&ocp, settings, rec).map_err(crate::args::user_error)?;
     eprintln!("recording the QPs of {} states ({solver}) ...", record.len());
     solve_bench(&ocp, &mut sqp, &tr, &record, v_ref, &[1.0, 1.0, 1.0]);
     let qps = std::mem::take(&mut sqp.qp_solver_mut().qps);
@@ -370,11 +370,13 @@ fn bench_parity(
     }
     // the solvers are checked before the recording
     for n in names {
-        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::commands::simulate::strip)?;
+        glassbox::control::factory::SolverSpec::new(n, qp)
+            .validate()
+            .map_err(crate::commands::simulate::strip)?;
     }
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();
-    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(|e| e.to_string())?;
+    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(crate::args::user_error)?;
     let mut a = crate::nmpc_solver_with(names[0], qp, Some(ipopt_tol), &ocp)?;
     let mut b = crate::nmpc_solver_with(names[1], qp, Some(ipopt_tol), &ocp)?;
     let bar = crate::progress::Bar::new(&format!("{} vs {}", names[0], names[1]), record.len());
@@ -468,14 +470,15 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     let mut sets = Vec::new();
     for car in &cars {
         let given = if car.name == "orca" { a.library_orca.clone() } else { a.library_f1tenth.clone() };
-        let dir = given.unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
+        let dir =
+            given.unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
         sets.push(load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("{} library: {e}", car.name))?);
     }
     let mut rows = Vec::new();
     let mut latency = serde_json::Map::new();
     for (car, set) in cars.iter().zip(&sets) {
         let v_ref = glassbox::experiments::scenario::default_v_ref(car);
-        let mut tr = Track::load(&a.track).map_err(|e| e.to_string())?;
+        let mut tr = Track::load(&a.track).map_err(crate::args::user_error)?;
         if car.track_scale() != 1.0 {
             tr = tr.scaled(car.track_scale());
         }
@@ -485,8 +488,9 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
             a.duration,
             tr.name()
         );
-        let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(|e| e.to_string())?;
-        let sqp = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).map_err(|e| e.to_string())?;
+        let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(crate::args::user_error)?;
+        let sqp =
+            Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).map_err(crate::args::user_error)?;
         let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
         let record = simulation::run(&cfg, &tr, &mut Driver::Physics(ctrl, Regime::NOMINAL), |_| {}).samples;
@@ -500,7 +504,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
                 } else {
                     spec.ensemble_ocp(car.clone(), &set.refs())
                 }
-                .map_err(|e| e.to_string())?;
+                .map_err(crate::args::user_error)?;
                 let mut s = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
                 let build_ms = t0.elapsed().as_secs_f64() * 1e3;
                 let params =
@@ -562,10 +566,11 @@ fn adaptation_latency(
     use glassbox::adaptation::governor::GovernorSettings;
     use glassbox::adaptation::{output_scales, Adaptation};
     use glassbox::experiments::bench::time;
-    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).map_err(|e| e.to_string())?;
+    let ocp =
+        Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
     let n = ocp.np;
     let gs = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
-    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).map_err(|e| e.to_string())?;
+    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).map_err(crate::args::user_error)?;
     // the transitions of the record, the plant at mu = 1.25 from the middle on
     let grip = Regime::GRIP;
     let transitions: Vec<([f64; 6], [f64; 2], [f64; 6])> = record

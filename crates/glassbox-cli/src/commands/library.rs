@@ -124,7 +124,7 @@ pub enum LibraryCommand {
 
 pub fn run_data(cmd: DataCommand) -> CmdResult {
     let DataCommand::Generate { car, regime, out, seed, uniform, chirps, chirp_margin, json } = cmd;
-    let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
     let settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
     settings.validate().map_err(crate::commands::simulate::strip)?;
@@ -176,9 +176,11 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
             return crate::commands::train::run_verify(&library, specialist, from_library.as_deref())
         }
-        LibraryCommand::Errors { library, slip, json: _ } => return crate::commands::train::run_errors(&library, slip),
+        LibraryCommand::Errors { library, slip, json: _ } => {
+            return crate::commands::train::run_errors(&library, slip)
+        }
     };
-    let car = CarParams::by_name(&car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
     if size == 0 || probes == 0 {
         return Err("--size and --probes must be at least 1".into());
     }

@@ -167,7 +167,7 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     } else if tier.noisy() {
         s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
     }
-    s.faults = glassbox::simulation::Faults::parse(&a.faults)?;
+    s.faults = glassbox::simulation::Faults::parse(&a.faults).map_err(strip)?;
     s.validate().map_err(strip)?;
     let needs_library = controllers.iter().any(|c| c.uses_ensemble());
     let set = if needs_library {
@@ -190,9 +190,9 @@ pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, Str
     Ok(Prepared { track, settings: s, experiment })
 }
 
-/// The library's message without its generic "invalid value: " prefix.
+/// A library error as the user reads it (see [`crate::args::user_error`]).
 pub fn strip(e: glassbox::Error) -> String {
-    e.to_string().trim_start_matches("invalid value: ").to_string()
+    crate::args::user_error(e)
 }
 
 /// Creates `out` and checks it is writable, before any work.

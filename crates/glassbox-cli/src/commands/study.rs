@@ -146,7 +146,7 @@ fn hash_file(path: &Path) -> Result<String, String> {
 }
 
 fn load_track(car: &CarParams, source: &str) -> Result<Track, String> {
-    let t = Track::load(source).map_err(|e| e.to_string())?;
+    let t = Track::load(source).map_err(crate::args::user_error)?;
     Ok(if car.track_scale() != 1.0 { t.scaled(car.track_scale()) } else { t })
 }
 
@@ -219,7 +219,7 @@ fn settle_config(dir: &Path, settings: &StudySettings) -> CmdResult {
 
 fn run_study(a: RunArgs) -> CmdResult {
     let start = Instant::now();
-    let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&a.car).map_err(crate::args::user_error)?;
     let tiers = parse_list(&a.tiers, "--tiers", Tier::parse)?;
     let scenarios = parse_list(&a.scenarios, "--scenarios", Scenario::parse)?;
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
@@ -361,9 +361,12 @@ fn report(dir: &Path) -> Result<Table, String> {
     let table = study::analyse(&settings, &records).map_err(strip)?;
     write_file(&dir.join("table.json"), &serde_json::to_string_pretty(&table).map_err(|e| e.to_string())?)?;
     write_file(&dir.join("table.md"), &markdown(&table))?;
-    let car = CarParams::by_name(&settings.car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&settings.car).map_err(crate::args::user_error)?;
     let track = load_track(&car, &settings.track).ok();
-    write_file(&dir.join("report.html"), &crate::render::report::study_html(&table, &records, track.as_ref()))?;
+    write_file(
+        &dir.join("report.html"),
+        &crate::render::report::study_html(&table, &records, track.as_ref()),
+    )?;
     Ok(table)
 }
 

@@ -30,7 +30,7 @@ pub enum Command {
 pub fn run(cmd: Command) -> CmdResult {
     match cmd {
         Command::Info { track, json } => {
-            let t = Track::load(&track).map_err(|e| e.to_string())?;
+            let t = Track::load(&track).map_err(crate::args::user_error)?;
             let info = t.info();
             if json {
                 print_json(&info)
@@ -51,7 +51,7 @@ pub fn run(cmd: Command) -> CmdResult {
             }
         }
         Command::Plot { track, out } => {
-            let t = Track::load(&track).map_err(|e| e.to_string())?;
+            let t = Track::load(&track).map_err(crate::args::user_error)?;
             let title = format!("{}: {:.2} m", t.name(), t.length());
             write_file(&out, &svg::track_figure(&t, &[], &title, 800.0))?;
             eprintln!("wrote {}", out.display());

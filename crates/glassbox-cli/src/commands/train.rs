@@ -134,7 +134,7 @@ fn train_one(
 ) -> Result<(Manifest, Mlp), String> {
     let warm = match start {
         Some(dir) => {
-            let (m, mlp) = store::load(dir).map_err(|e| e.to_string())?;
+            let (m, mlp) = store::load(dir).map_err(crate::args::user_error)?;
             let same = same_data(&m, car, regime, ds)
                 && m.training.protocol == Protocol::Adam
                 && m.training.same_adam_phase(ts);
@@ -189,7 +189,7 @@ fn train_one(
             }
         }
     })
-    .map_err(|e| e.to_string())?;
+    .map_err(crate::args::user_error)?;
     bar.finish();
     let mut manifest = Manifest {
         format: store::MANIFEST_FORMAT.into(),
@@ -206,7 +206,7 @@ fn train_one(
         weights_hash: String::new(),
         command: command.into(),
     };
-    store::save(dir, &mlp, &mut manifest).map_err(|e| e.to_string())?;
+    store::save(dir, &mlp, &mut manifest).map_err(crate::args::user_error)?;
     Ok((manifest, mlp))
 }
 
@@ -216,7 +216,7 @@ fn command_line() -> String {
 }
 
 pub fn run_train(a: TrainArgs) -> CmdResult {
-    let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&a.car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
     a.data.apply(&mut ds)?;
@@ -254,7 +254,7 @@ pub fn run_build(
     from_library: Option<&Path>,
     (data, lbfgs): (&DataArgs, &LbfgsArgs),
 ) -> CmdResult {
-    let car = CarParams::by_name(car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(car).map_err(crate::args::user_error)?;
     let protocol = protocol(protocol_name)?;
     if from_library.is_some() && protocol != Protocol::Hybrid {
         return Err("--from-library: only a hybrid library starts from an adam library".into());
@@ -262,7 +262,7 @@ pub fn run_build(
     let (mut ds, mut ts) = settings(protocol, quick, seed);
     data.apply(&mut ds)?;
     lbfgs.apply(&mut ts);
-    ts.validate().map_err(|e| e.to_string())?;
+    ts.validate().map_err(crate::args::user_error)?;
     let bx = OperatingBox::for_car(&car);
     let probe = library::probe_states(&bx, 2000, seed);
     let scales = library::output_scales(&car, &probe);
@@ -331,7 +331,7 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
     if !(slip.is_finite() && slip >= 0.0) {
         return Err(format!("--slip {slip}: must be a finite angle >= 0 (rad)"));
     }
-    let (lib, specialists) = store::load_library(dir).map_err(|e| e.to_string())?;
+    let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
     let bar = Bar::new("errors", specialists.len());
     let mut out = Vec::with_capacity(specialists.len());
     for (k, (m, mlp)) in specialists.iter().enumerate() {
@@ -349,7 +349,7 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
 /// `library verify`: retrains specialists from their manifests into a scratch folder and compares
 /// the weights' hash with the manifest's.
 pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>) -> CmdResult {
-    let (lib, specialists) = store::load_library(dir).map_err(|e| e.to_string())?;
+    let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
     if let Some(k) = only.filter(|&k| k >= specialists.len()) {
         return Err(format!("--specialist {k}: {} has {} specialists", dir.display(), specialists.len()));
     }
@@ -407,7 +407,7 @@ pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>) 
 }
 
 pub fn run_info(dir: &Path) -> CmdResult {
-    let (lib, _) = store::load_library(dir).map_err(|e| e.to_string())?;
+    let (lib, _) = store::load_library(dir).map_err(crate::args::user_error)?;
     print_json(&serde_json::json!({
         "car": lib.car,
         "protocol": lib.protocol,

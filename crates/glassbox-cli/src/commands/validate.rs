@@ -25,10 +25,10 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CmdResult {
-    let car = CarParams::by_name(&a.car).map_err(|e| e.to_string())?;
+    let car = CarParams::by_name(&a.car).map_err(crate::args::user_error)?;
     let integrator = Integrator::parse(&a.integrator).map_err(|e| format!("--integrator: {e}"))?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
-    let traj = Trajectory::load(&a.reference).map_err(|e| e.to_string())?;
+    let traj = Trajectory::load(&a.reference).map_err(crate::args::user_error)?;
     let v = validate(&traj, &car, &regime, integrator);
     if a.json {
         return print_json(&v);

@@ -69,21 +69,27 @@ impl Governor {
         let n = initial.len();
         let sum: f64 = initial.iter().sum();
         if n == 0 || initial.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || (sum - 1.0).abs() > 1e-9 {
-            return Err(crate::Error::Value(format!(
-                "governor: initial weights {initial:?} are not on the simplex"
-            )));
+            return Err(crate::Error::setting(
+                "governor.initial",
+                format!("{initial:?}"),
+                "weights on the simplex",
+            ));
         }
-        if settings.window == 0 || !(settings.alpha > 0.0 && settings.alpha <= 1.0) {
-            return Err(crate::Error::Value(format!(
-                "governor: window {} must be >= 1 and alpha {} in (0, 1]",
-                settings.window, settings.alpha
-            )));
+        if settings.window == 0 {
+            return Err(crate::Error::setting("governor.window", 0, "at least 1 transition"));
+        }
+        if !(settings.alpha > 0.0 && settings.alpha <= 1.0) {
+            return Err(crate::Error::setting("governor.alpha", settings.alpha, "in (0, 1]"));
+        }
+        if !(settings.rho.is_finite() && settings.rho >= 0.0) {
+            return Err(crate::Error::setting("governor.rho", settings.rho, "finite and >= 0"));
         }
         if settings.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(crate::Error::Value(format!(
-                "governor: scales {:?} must be positive",
-                settings.scales
-            )));
+            return Err(crate::Error::setting(
+                "governor.scales",
+                format!("{:?}", settings.scales),
+                "finite and positive",
+            ));
         }
         let stride = 3 + 3 * n;
         Ok(Governor {

@@ -76,14 +76,14 @@ impl Adaptation {
     /// A Governor for the specialists of the ensemble `ocp`, starting at the weights `initial`.
     pub fn new(ocp: &Ocp, settings: GovernorSettings, initial: &[f64]) -> Result<Self, crate::Error> {
         let (ModelKind::Ensemble { .. }, Some(values)) = (&ocp.model, &ocp.specialist_values) else {
-            return Err(crate::Error::Value("the Governor needs an ensemble OCP".into()));
+            return Err(crate::Error::Unsupported("the Governor needs an ensemble OCP".into()));
         };
         if initial.len() != ocp.np {
-            return Err(crate::Error::Value(format!(
-                "governor: {} initial weights for {} specialists",
-                initial.len(),
-                ocp.np
-            )));
+            return Err(crate::Error::Mismatch {
+                what: "governor.initial: one weight per specialist".into(),
+                expected: ocp.np,
+                found: initial.len(),
+            });
         }
         let n = ocp.np;
         Ok(Adaptation {

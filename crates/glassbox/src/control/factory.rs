@@ -46,17 +46,17 @@ impl SolverSpec {
         match self.solver.as_str() {
             "sqp" | "rti" => match self.qp.as_str() {
                 "riccati" | "clarabel" => Ok(()),
-                other => Err(crate::Error::Value(format!("--qp `{other}` (valid: riccati, clarabel)"))),
+                other => Err(crate::Error::unknown("QP backend", other, "riccati, clarabel")),
             },
             #[cfg(feature = "ipopt")]
             "ipopt" | "ipopt-lbfgs" => Ok(()),
             #[cfg(not(feature = "ipopt"))]
-            "ipopt" | "ipopt-lbfgs" => Err(crate::Error::Value(
-                "--solver ipopt needs the `ipopt` feature: cargo run --release --features ipopt -- ..."
+            "ipopt" | "ipopt-lbfgs" => Err(crate::Error::Unsupported(
+                "the IPOPT solver needs the cargo feature `ipopt`: cargo run --release --features ipopt -- ..."
                     .into(),
             )),
             other => {
-                Err(crate::Error::Value(format!("--solver `{other}` (valid: sqp, rti, ipopt, ipopt-lbfgs)")))
+                Err(crate::Error::unknown("solver", other, "sqp, rti, ipopt, ipopt-lbfgs"))
             }
         }
     }

@@ -306,12 +306,12 @@ impl Ipopt {
             eval: StageEval::new(ocp),
             hess: if settings.exact_hessian {
                 if ocp.hessian != crate::control::ocp::HessianTape::Full {
-                    return Err(crate::Error::Value(
+                    return Err(crate::Error::Unsupported(
                         "IPOPT's exact Hessian needs the OCP's full stage Hessian (Ocp::ensemble_with_hessian)".into(),
                     ));
                 }
                 Some(StageHessEval::new(ocp).ok_or_else(|| {
-                    crate::Error::Value(
+                    crate::Error::Unsupported(
                         "IPOPT's exact Hessian needs the OCP's stage Hessian (Ocp::ensemble_with_hessian)"
                             .into(),
                     )
@@ -351,7 +351,7 @@ impl Ipopt {
             )
         };
         if problem.is_null() {
-            return Err(crate::Error::Value("IPOPT refused the problem definition".into()));
+            return Err(crate::Error::Failed("IPOPT refused the problem definition".into()));
         }
         // SAFETY: live problem, `extern "C"` callback.
         unsafe { SetIntermediateCallback(problem, intermediate) };

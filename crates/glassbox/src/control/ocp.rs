@@ -61,13 +61,13 @@ impl OcpSettings {
 
     /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
-        let bad = |f: &str, v: f64| crate::Error::Value(format!("ocp.{f} = {v} must be finite and positive"));
+        let bad = |f: &str, v: f64| crate::Error::setting(format!("ocp.{f}"), v, "finite and positive");
         if self.horizon == 0 || self.horizon >= LANES {
-            return Err(crate::Error::Value(format!(
-                "ocp.horizon = {} must be in 1..={} (the stages are one {LANES}-lane evaluation)",
+            return Err(crate::Error::setting(
+                "ocp.horizon",
                 self.horizon,
-                LANES - 1
-            )));
+                format!("in 1..={} (the stages are one {LANES}-lane evaluation)", LANES - 1),
+            ));
         }
         for (f, v) in [("ts", self.ts), ("q_pos", self.q_pos), ("p_terminal", self.p_terminal)] {
             if !(v.is_finite() && v > 0.0) {
@@ -313,9 +313,11 @@ impl Ocp {
         settings.validate()?;
         let n = specialists.len();
         if n == 0 || n > MAX_SPECIALISTS {
-            return Err(crate::Error::Value(format!(
-                "an ensemble OCP takes 1 to {MAX_SPECIALISTS} specialists, not {n}"
-            )));
+            return Err(crate::Error::setting(
+                "ocp.specialists",
+                n,
+                format!("1 to {MAX_SPECIALISTS} specialists"),
+            ));
         }
         let start = Instant::now();
         let g = Graph::with_capacity(1 << 18);
@@ -328,7 +330,7 @@ impl Ocp {
         build.graph_ms = graph_ms;
         let tc = Instant::now();
         let values = Function::compile("specialist_values", &g, &z, &psi_all)
-            .map_err(|e| crate::Error::Value(format!("compiling the specialists' values: {e}")))?;
+            .map_err(crate::Error::compile("the specialists' values"))?;
         build.compile_ms += tc.elapsed().as_secs_f64() * 1e3;
         let specialists = specialists.iter().map(|s| (s.kind(), s.regime())).collect();
         Ok(Ocp {
@@ -436,7 +438,7 @@ pub(crate) fn compile_stage(
     }
     times.derivatives_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
-    let err = |e: sx::SxError| crate::Error::Value(format!("compiling the stage function: {e}"));
+    let err = |e: sx::SxError| crate::Error::Compile { what: "the stage function".into(), source: e };
     let stage = Function::compile_gated("stage", g, &inputs, &outs, gates).map_err(err)?;
     let value = Function::compile_gated("stage_value", g, &inputs, next, gates).map_err(err)?;
     let hessian = if hessian != HessianTape::None {

@@ -85,13 +85,13 @@ impl SqpSettings {
 
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.max_iter == 0 {
-            return Err(crate::Error::Value("sqp.max_iter must be at least 1".into()));
+            return Err(crate::Error::setting("sqp.max_iter", 0, "at least 1"));
         }
         if !(self.prox.is_finite() && self.prox >= 0.0) {
-            return Err(crate::Error::Value(format!("sqp.prox = {} must be finite and >= 0", self.prox)));
+            return Err(crate::Error::setting("sqp.prox", self.prox, "finite and >= 0"));
         }
         if !(self.tol.is_finite() && self.tol > 0.0) {
-            return Err(crate::Error::Value(format!("sqp.tol = {} must be finite and positive", self.tol)));
+            return Err(crate::Error::setting("sqp.tol", self.tol, "finite and positive"));
         }
         Ok(())
     }
@@ -143,16 +143,22 @@ impl<Q: QpSolver> Sqp<Q> {
             HessianKind::Auto => qp_solver.accepts_indefinite_hessian() && has_tape,
             HessianKind::GaussNewton => false,
             HessianKind::Exact if !has_tape => {
-                return Err(crate::Error::Value(
-                    "sqp.hessian = exact needs the OCP's stage Hessian (Ocp::ensemble_with_hessian)".into(),
+                return Err(crate::Error::setting(
+                    "sqp.hessian",
+                    "exact",
+                    "an OCP with a stage Hessian (Ocp::ensemble_with_hessian)",
                 ))
             }
             HessianKind::Exact if qp_solver.accepts_indefinite_hessian() => true,
             HessianKind::Exact => {
-                return Err(crate::Error::Value(format!(
-                "sqp.hessian = exact needs a QP backend that accepts indefinite Hessians (riccati), not {}",
-                qp_solver.name()
-            )))
+                return Err(crate::Error::setting(
+                    "sqp.hessian",
+                    "exact",
+                    format!(
+                        "a QP backend that accepts indefinite Hessians (riccati), not {}",
+                        qp_solver.name()
+                    ),
+                ))
             }
         };
         let h = ocp.horizon();

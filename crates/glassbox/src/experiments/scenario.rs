@@ -47,9 +47,7 @@ impl ControllerKind {
             "frozen" => Ok(Self::Frozen),
             "physics" => Ok(Self::Physics),
             "oracle" => Ok(Self::Oracle),
-            other => Err(crate::Error::Value(format!(
-                "unknown controller `{other}` (valid: adaptive, frozen, physics, oracle)"
-            ))),
+            other => Err(crate::Error::unknown("controller", other, "adaptive, frozen, physics, oracle")),
         }
     }
 
@@ -85,9 +83,7 @@ impl Scenario {
             "fleet" => Ok(Self::Fleet),
             "nominal" => Ok(Self::Nominal),
             "grip" => Ok(Self::Grip),
-            other => Err(crate::Error::Value(format!(
-                "unknown scenario `{other}` (valid: wet, fleet, nominal, grip)"
-            ))),
+            other => Err(crate::Error::unknown("scenario", other, "wet, fleet, nominal, grip")),
         }
     }
 
@@ -180,24 +176,26 @@ impl ScenarioSettings {
 
     /// Checks every value; the error names the setting.
     pub fn validate(&self) -> Result<(), crate::Error> {
-        let bad = |what: &str, v: f64, range: &str| {
-            Err(crate::Error::Value(format!("{what} = {v} must be {range}")))
-        };
+        let bad = |field: &str, v: f64, range: &str| Err(crate::Error::setting(field, v, range));
         if !(self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0) {
-            return bad("--duration", self.duration, "in (0, 3600] s");
+            return bad("scenario.duration", self.duration, "in (0, 3600] s");
         }
         if !(self.shift_at.is_finite() && self.shift_at > 0.0 && self.shift_at < self.duration) {
-            return bad("--shift-at", self.shift_at, &format!("inside the run, in (0, {}) s", self.duration));
+            return bad(
+                "scenario.shift_at",
+                self.shift_at,
+                &format!("inside the run, in (0, {}) s", self.duration),
+            );
         }
         if !(self.v_ref.is_finite() && self.v_ref > 0.0 && self.v_ref <= 100.0) {
-            return bad("--v-ref", self.v_ref, "in (0, 100] m/s");
+            return bad("scenario.v_ref", self.v_ref, "in (0, 100] m/s");
         }
         if !(self.warmup_s.is_finite() && self.warmup_s >= 0.0 && self.warmup_s <= 600.0) {
-            return bad("warm-up", self.warmup_s, "in [0, 600] s");
+            return bad("scenario.warmup_s", self.warmup_s, "in [0, 600] s");
         }
         if let Some(n) = self.noise {
             if !(n.sigma.is_finite() && n.sigma >= 0.0 && n.sigma <= 10.0) {
-                return bad("--noise-sigma", n.sigma, "in [0, 10]");
+                return bad("scenario.noise.sigma", n.sigma, "in [0, 10]");
             }
         }
         Ok(())
@@ -240,7 +238,7 @@ impl Experiment {
     fn ensemble_ocp(&self) -> Result<&Ocp, crate::Error> {
         self.ensemble
             .as_ref()
-            .ok_or_else(|| crate::Error::Value("this controller needs a specialist library".into()))
+            .ok_or_else(|| crate::Error::Unsupported("this controller needs a specialist library".into()))
     }
 
     fn config(&self, s: &ScenarioSettings, regime_after: Regime, duration: f64, seed: u64) -> SimConfig {

@@ -61,22 +61,27 @@ pub struct StudySettings {
 impl StudySettings {
     /// Checks the values; the error names the setting.
     pub fn validate(&self) -> Result<(), crate::Error> {
-        let v = |m: String| Err(crate::Error::Value(m));
+        let v =
+            |field: &str, value: String, expected: String| Err(crate::Error::setting(field, value, expected));
         if self.tiers.is_empty() {
-            return v("--tiers: at least one tier".into());
+            return v("study.tiers", "none".into(), "at least one tier".into());
         }
         if self.scenarios.is_empty() {
-            return v("--scenarios: at least one scenario".into());
+            return v("study.scenarios", "none".into(), "at least one scenario".into());
         }
         if self.seeds == 0 || self.seeds > 100_000 {
-            return v(format!("--seeds {} must be in 1..=100000", self.seeds));
+            return v("study.seeds", self.seeds.to_string(), "in 1..=100000".into());
         }
         if !(self.shift_jitter.is_finite() && self.shift_jitter >= 0.0 && self.shift_jitter < self.shift_at) {
-            return v(format!("--shift-jitter {} must be in [0, {}) s", self.shift_jitter, self.shift_at));
+            return v(
+                "study.shift_jitter",
+                self.shift_jitter.to_string(),
+                format!("in [0, {}) s", self.shift_at),
+            );
         }
         if let Some(s) = self.measurement_noise {
             if !(s.is_finite() && (0.0..=10.0).contains(&s)) {
-                return v(format!("--measurement-noise {s} must be in [0, 10]"));
+                return v("study.measurement_noise", s.to_string(), "in [0, 10]".into());
             }
         }
         Ok(())
@@ -337,7 +342,7 @@ pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table,
         }
     }
     if !missing.is_empty() {
-        return Err(crate::Error::Value(format!(
+        return Err(crate::Error::Failed(format!(
             "{} of {} runs are missing (first: {}); run the study (or merge its shards) first",
             missing.len(),
             settings.plan().len(),

@@ -31,12 +31,13 @@ pub struct Faults {
 impl Faults {
     /// Parses `nan=3@2.0,drop=0.05,fail=0.02,spike=0.01:0.5,delay,specialist-nan=3@1.08,seed=1`
     /// (any subset, comma separated; `none` or empty: no fault). Every value is range checked.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
         let mut f = Faults { seed: 1, nan_period_s: 2.0, ..Faults::default() };
-        let rate = |k: &str, v: &str| -> Result<f64, String> {
-            let r: f64 = v.parse().map_err(|_| format!("--faults {k}={v}: not a number"))?;
+        let rate = |k: &str, v: &str| -> Result<f64, crate::Error> {
+            let r: f64 =
+                v.parse().map_err(|_| crate::Error::setting("faults", format!("{k}={v}"), "a number"))?;
             if !(0.0..=1.0).contains(&r) {
-                return Err(format!("--faults {k}={v}: a rate must be in [0, 1]"));
+                return Err(crate::Error::setting("faults", format!("{k}={v}"), "a rate in [0, 1]"));
             }
             Ok(r)
         };
@@ -45,10 +46,18 @@ impl Faults {
             match k {
                 "nan" => {
                     let (n, p) = v.split_once('@').unwrap_or((v, "2.0"));
-                    f.nan_burst = n.parse().map_err(|_| format!("--faults nan={v}: expected N@PERIOD_S"))?;
-                    f.nan_period_s = p.parse().map_err(|_| format!("--faults nan={v}: expected N@PERIOD_S"))?;
+                    f.nan_burst = n
+                        .parse()
+                        .map_err(|_| crate::Error::setting("faults", format!("nan={v}"), "N@PERIOD_S"))?;
+                    f.nan_period_s = p
+                        .parse()
+                        .map_err(|_| crate::Error::setting("faults", format!("nan={v}"), "N@PERIOD_S"))?;
                     if f.nan_burst > 1000 || !(f.nan_period_s.is_finite() && f.nan_period_s >= 0.1) {
-                        return Err(format!("--faults nan={v}: N in 0..=1000, PERIOD_S >= 0.1"));
+                        return Err(crate::Error::setting(
+                            "faults",
+                            format!("nan={v}"),
+                            "N in 0..=1000, PERIOD_S >= 0.1",
+                        ));
                     }
                 }
                 "drop" => f.drop_rate = rate(k, v)?,
@@ -56,25 +65,49 @@ impl Faults {
                 "spike" => {
                     let (r, sg) = v.split_once(':').unwrap_or((v, "0.5"));
                     f.spike_rate = rate(k, r)?;
-                    f.spike_sigma = sg.parse().map_err(|_| format!("--faults spike={v}: expected RATE:SIGMA"))?;
+                    f.spike_sigma = sg
+                        .parse()
+                        .map_err(|_| crate::Error::setting("faults", format!("spike={v}"), "RATE:SIGMA"))?;
                     if !(f.spike_sigma.is_finite() && (0.0..=100.0).contains(&f.spike_sigma)) {
-                        return Err(format!("--faults spike={v}: SIGMA in [0, 100]"));
+                        return Err(crate::Error::setting(
+                            "faults",
+                            format!("spike={v}"),
+                            "SIGMA in [0, 100]",
+                        ));
                     }
                 }
                 "delay" => f.actuator_delay = true,
                 "specialist-nan" => {
-                    let (i, vx) = v.split_once('@').ok_or(format!("--faults specialist-nan={v}: expected INDEX@VX"))?;
-                    let i: usize = i.parse().map_err(|_| format!("--faults specialist-nan={v}: INDEX not an integer"))?;
-                    let vx: f64 = vx.parse().map_err(|_| format!("--faults specialist-nan={v}: VX not a number"))?;
+                    let (i, vx) = v.split_once('@').ok_or(crate::Error::setting(
+                        "faults",
+                        format!("specialist-nan={v}"),
+                        "INDEX@VX",
+                    ))?;
+                    let i: usize = i.parse().map_err(|_| {
+                        crate::Error::setting("faults", format!("specialist-nan={v}"), "an integer INDEX")
+                    })?;
+                    let vx: f64 = vx.parse().map_err(|_| {
+                        crate::Error::setting("faults", format!("specialist-nan={v}"), "a number VX")
+                    })?;
                     if !vx.is_finite() {
-                        return Err(format!("--faults specialist-nan={v}: VX must be finite"));
+                        return Err(crate::Error::setting(
+                            "faults",
+                            format!("specialist-nan={v}"),
+                            "a finite VX",
+                        ));
                     }
                     f.specialist_nan = Some((i, vx));
                 }
-                "seed" => f.seed = v.parse().map_err(|_| format!("--faults seed={v}: not an integer"))?,
+                "seed" => {
+                    f.seed = v
+                        .parse()
+                        .map_err(|_| crate::Error::setting("faults", format!("seed={v}"), "an integer"))?
+                }
                 other => {
-                    return Err(format!(
-                        "--faults: unknown fault `{other}` (valid: nan=N@S, drop=P, fail=P, spike=P:SIGMA, delay, specialist-nan=I@VX, seed=N)"
+                    return Err(crate::Error::unknown(
+                        "fault",
+                        other,
+                        "nan=N@S, drop=P, fail=P, spike=P:SIGMA, delay, specialist-nan=I@VX, seed=N",
                     ))
                 }
             }

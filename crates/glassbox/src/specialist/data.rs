@@ -103,35 +103,36 @@ impl DataSettings {
 
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.uniform > Self::MAX_UNIFORM || self.chirps > Self::MAX_CHIRPS {
-            return Err(crate::Error::Value(format!(
-                "data: --uniform {} / --chirps {} must be at most {} / {}",
-                self.uniform,
-                self.chirps,
-                Self::MAX_UNIFORM,
-                Self::MAX_CHIRPS
-            )));
+            let (field, value, max) = if self.uniform > Self::MAX_UNIFORM {
+                ("data.uniform", self.uniform, Self::MAX_UNIFORM)
+            } else {
+                ("data.chirps", self.chirps, Self::MAX_CHIRPS)
+            };
+            return Err(crate::Error::setting(field, value, format!("at most {max}")));
         }
         if self.uniform + self.chirps == 0 {
-            return Err(crate::Error::Value("data: uniform and chirps are both 0".into()));
+            return Err(crate::Error::setting("data.uniform", 0, "at least 1 sample when data.chirps is 0"));
         }
         if !(self.validation_fraction > 0.0 && self.validation_fraction < 1.0) {
-            return Err(crate::Error::Value(format!(
-                "data.validation_fraction = {} must be in (0, 1)",
-                self.validation_fraction
-            )));
+            return Err(crate::Error::setting(
+                "data.validation_fraction",
+                self.validation_fraction,
+                "in (0, 1)",
+            ));
         }
         let chirp_ok = self.chirp_seconds.is_finite()
             && self.chirp_seconds > 0.0
             && self.chirp_hz[0] > 0.0
             && self.chirp_hz[1] >= self.chirp_hz[0];
         if !chirp_ok {
-            return Err(crate::Error::Value("data: chirp_seconds and chirp_hz must be positive".into()));
+            return Err(crate::Error::setting(
+                "data.chirp_seconds, data.chirp_hz",
+                format!("{}, {:?}", self.chirp_seconds, self.chirp_hz),
+                "positive and finite, chirp_hz increasing",
+            ));
         }
         if !(self.chirp_margin.is_finite() && self.chirp_margin >= 0.0) {
-            return Err(crate::Error::Value(format!(
-                "data.chirp_margin = {} must be finite and >= 0",
-                self.chirp_margin
-            )));
+            return Err(crate::Error::setting("data.chirp_margin", self.chirp_margin, "finite and >= 0"));
         }
         Ok(())
     }

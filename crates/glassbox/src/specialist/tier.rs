@@ -39,7 +39,7 @@ impl Tier {
             "2" => Ok(Tier::NoisyOde),
             "3a" => Ok(Tier::Adam),
             "3b" => Ok(Tier::Hybrid),
-            other => Err(crate::Error::Value(format!("unknown tier `{other}` (valid: 1, 2, 3a, 3b)"))),
+            other => Err(crate::Error::unknown("tier", other, "1, 2, 3a, 3b")),
         }
     }
 
@@ -87,9 +87,11 @@ impl SpecialistSet {
     pub fn inject_nan(&mut self, index: usize, vx_max: f64) -> Result<(), crate::Error> {
         let n = self.specialists.len();
         if index >= n {
-            return Err(crate::Error::Value(format!(
-                "--faults specialist-nan={index}@..: the library has specialists 0..{n}"
-            )));
+            return Err(crate::Error::setting(
+                "faults.specialist_nan",
+                index,
+                format!("a specialist index in 0..{n}"),
+            ));
         }
         let inner = self.specialists.remove(index);
         self.specialists.insert(index, Box::new(super::FaultySpecialist { inner, vx_max }));

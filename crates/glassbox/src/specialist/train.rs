@@ -124,18 +124,28 @@ impl TrainSettings {
     }
 
     pub fn validate(&self) -> Result<(), crate::Error> {
-        let bad = |m: String| Err(crate::Error::Value(m));
+        let bad =
+            |field: &str, value: String, expected: &str| Err(crate::Error::setting(field, value, expected));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(format!("train.hidden = {:?} needs at least one non-empty layer", self.hidden));
+            return bad("train.hidden", format!("{:?}", self.hidden), "at least one layer, none empty");
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) || self.batch == 0 || self.max_epochs == 0 {
-            return bad("train.lr, batch and max_epochs must be positive".into());
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("train.lr", self.lr.to_string(), "finite and positive");
         }
-        if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) || self.lbfgs_memory == 0 {
-            return bad("train.phy_weight must be >= 0 and lbfgs_memory >= 1".into());
+        if self.batch == 0 {
+            return bad("train.batch", "0".into(), "at least 1");
+        }
+        if self.max_epochs == 0 {
+            return bad("train.max_epochs", "0".into(), "at least 1");
+        }
+        if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) {
+            return bad("train.phy_weight", self.phy_weight.to_string(), "finite and >= 0");
+        }
+        if self.lbfgs_memory == 0 {
+            return bad("train.lbfgs_memory", "0".into(), "at least 1");
         }
         if !(self.lbfgs_ridge.is_finite() && self.lbfgs_ridge >= 0.0) {
-            return bad(format!("train.lbfgs_ridge = {} must be finite and >= 0", self.lbfgs_ridge));
+            return bad("train.lbfgs_ridge", self.lbfgs_ridge.to_string(), "finite and >= 0");
         }
         Ok(())
     }
@@ -553,7 +563,7 @@ pub fn train_from(
 ) -> Result<(Mlp, TrainReport), crate::Error> {
     s.validate()?;
     if train.is_empty() || validation.is_empty() {
-        return Err(crate::Error::Value("train: the training and validation sets must not be empty".into()));
+        return Err(crate::Error::Failed("train: the training and validation sets must not be empty".into()));
     }
     let input = Normalization::of(&train.z);
     let output = Normalization::of(&train.y);
@@ -595,7 +605,7 @@ pub fn train_from(
     if let Some((mlp, report)) = start {
         let sizes = mlp.sizes();
         if sizes != shape.sizes || mlp.input != input || mlp.output != output {
-            return Err(crate::Error::Value(format!(
+            return Err(crate::Error::Failed(format!(
                 "train: the starting network ({sizes:?}) does not match this data and architecture ({:?}) \
                  or its normalisation differs",
                 shape.sizes
@@ -629,7 +639,7 @@ pub fn train_from(
         let val = problem.mse(&theta, &xv, &tv, validation.len());
         progress(Progress::Adam { epoch: epochs, max_epochs: s.max_epochs, val_loss: val });
         if !val.is_finite() {
-            return Err(crate::Error::Value(format!("train: validation loss is {val} at epoch {epochs}")));
+            return Err(crate::Error::Failed(format!("train: validation loss is {val} at epoch {epochs}")));
         }
         if val < best_val {
             (best_val, best, since) = (val, theta.clone(), 0);

@@ -149,7 +149,7 @@ impl CarParams {
             "orca" => Ok(Self::orca()),
             "orca-dd" => Ok(Self::orca_dd()),
             "f1tenth" => Ok(Self::f1tenth()),
-            other => Err(crate::Error::UnknownCar { name: other.to_string(), valid: CAR_NAMES.join(", ") }),
+            other => Err(crate::Error::unknown("car", other, CAR_NAMES.join(", "))),
         }
     }
 }

@@ -72,17 +72,17 @@ impl Default for RiccatiSettings {
 impl RiccatiSettings {
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.max_iter == 0 {
-            return Err(crate::Error::Value("riccati.max_iter must be at least 1".into()));
+            return Err(crate::Error::setting("riccati.max_iter", 0, "at least 1"));
         }
         for (name, v) in
             [("tol", self.tol), ("tol_comp", self.tol_comp), ("warm_start_mu", self.warm_start_mu)]
         {
             if !(v.is_finite() && v > 0.0) {
-                return Err(crate::Error::Value(format!("riccati.{name} = {v} must be finite and positive")));
+                return Err(crate::Error::setting(format!("riccati.{name}"), v, "finite and positive"));
             }
         }
         if !(self.tau > 0.0 && self.tau < 1.0) {
-            return Err(crate::Error::Value(format!("riccati.tau = {} must be in (0, 1)", self.tau)));
+            return Err(crate::Error::setting("riccati.tau", self.tau, "in (0, 1)"));
         }
         Ok(())
     }

@@ -1,0 +1,78 @@
+//! What the command line shares between subcommands: the table that maps the library's setting
+//! names to this tool's flags, and the conversion of library errors into messages that name the
+//! flag the user typed.
+
+/// The library's name of a setting (`glassbox::Error::Setting::field`) and the flag that sets it.
+/// A field not in the table is shown as the library names it.
+pub const FLAGS: &[(&str, &str)] = &[
+    ("scenario.duration", "--duration"),
+    ("scenario.shift_at", "--shift-at"),
+    ("scenario.v_ref", "--v-ref"),
+    ("scenario.noise.sigma", "--noise-sigma"),
+    ("faults", "--faults"),
+    ("faults.specialist_nan", "--faults specialist-nan"),
+    ("governor.rho", "--rho"),
+    ("audit.weights", "--weights"),
+    ("audit.normalize", "--normalize"),
+    ("study.tiers", "--tiers"),
+    ("study.scenarios", "--scenarios"),
+    ("study.seeds", "--seeds"),
+    ("study.shift_jitter", "--shift-jitter"),
+    ("study.measurement_noise", "--measurement-noise"),
+    ("data.uniform", "--uniform"),
+    ("data.chirps", "--chirps"),
+    ("data.chirp_margin", "--chirp-margin"),
+    ("train.max_epochs", "--max-epochs"),
+    ("train.lbfgs_memory", "--lbfgs-memory"),
+    ("train.lbfgs_ridge", "--lbfgs-ridge"),
+];
+
+/// The flag of a library setting, if the command line has one.
+pub fn flag_of(field: &str) -> Option<&'static str> {
+    if let Some((_, f)) = FLAGS.iter().find(|(k, _)| *k == field) {
+        return Some(f);
+    }
+    // indexed fields: `audit.weights[3]` is set by `--weights`
+    let base = field.split('[').next()?;
+    FLAGS.iter().find(|(k, _)| *k == base).map(|(_, f)| *f)
+}
+
+/// A library error as the user should read it: a setting named by its flag.
+pub fn user_error(e: glassbox::Error) -> String {
+    use glassbox::Error;
+    match &e {
+        Error::Setting { field, value, expected } => match flag_of(field) {
+            Some(flag) => format!("{flag} = {value}: expected {expected}"),
+            None => e.to_string(),
+        },
+        Error::Mismatch { what, expected, found } => match what.split(' ').next().and_then(flag_of) {
+            Some(flag) => format!("{flag}: {found} values, expected {expected}"),
+            None => e.to_string(),
+        },
+        _ => e.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_are_shown_by_their_flag() {
+        let e = glassbox::Error::setting("scenario.duration", -1.0, "in (0, 3600] s");
+        assert_eq!(user_error(e), "--duration = -1: expected in (0, 3600] s");
+        let e = glassbox::Error::setting("audit.weights[2]", f64::NAN, "a finite non-negative number");
+        assert!(user_error(e).starts_with("--weights = NaN"));
+        let e = glassbox::Error::setting("sqp.tol", 0.0, "finite and positive");
+        assert_eq!(user_error(e), "sqp.tol = 0: expected finite and positive");
+        let e = glassbox::Error::unknown("solver", "foo", "sqp, rti");
+        assert_eq!(user_error(e), "unknown solver `foo` (valid: sqp, rti)");
+    }
+
+    #[test]
+    fn every_flag_in_the_table_is_a_flag() {
+        for (field, flag) in FLAGS {
+            assert!(flag.starts_with("--"), "{field} -> {flag}");
+        }
+    }
+}
