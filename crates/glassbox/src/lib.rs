@@ -8,8 +8,8 @@
 //! The layers, bottom up (dependencies flow one way, from experiments down to the model):
 //! * [`vehicle`]: the dynamic single-track model (generic over [`sx::Scalar`]), parameter sets,
 //!   regimes and integrators; [`track`]: race tracks, projection and the NMPC reference;
-//! * [`specialist`]: the specialist models (trait, ODE and MLP specialists, store, tiers) and their
-//!   training;
+//! * [`specialist`]: the specialist models (trait, ODE and MLP specialists, the operating box, the
+//!   store and its provenance, tiers); [`training`]: data, trainer, library selection, diagnostics;
 //! * [`control`]: the OCP on the graph, its QPs, the solver interface and backends (SQP, RTI,
 //!   IPOPT), the solver factory and the controller;
 //! * [`adaptation`]: the Governor and the Governor in the loop;
@@ -17,7 +17,7 @@
 //!   recorded trajectories;
 //! * [`experiments`]: scenarios, the Phase II study, benchmark routines;
 //! * [`audit`]: which specialist made which entry of the Jacobian the solver used;
-//! * [`util`]: random numbers, SIMD dispatch, minimal SVG.
+//! * [`util`]: random numbers, SIMD dispatch, statistics, a dot product.
 //!
 //! The library never prints.
 
@@ -31,6 +31,7 @@ pub mod fuzzing;
 pub mod simulation;
 pub mod specialist;
 pub mod track;
+pub mod training;
 pub mod util;
 pub mod vehicle;
 

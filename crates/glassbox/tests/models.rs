@@ -3,9 +3,9 @@
 //! generated data, the hybrid specialist beats the Adam-only one of the same regime, and the
 //! graph evaluation of a network equals its `f64` evaluation.
 
-use glassbox::specialist::data::{self, OperatingBox};
 use glassbox::specialist::store;
-use glassbox::specialist::train::Protocol;
+use glassbox::training::data::{self, OperatingBox};
+use glassbox::training::train::Protocol;
 use glassbox::vehicle::{CarParams, NV, NZ};
 use std::path::PathBuf;
 

@@ -2,18 +2,18 @@
 //! transitions at each scenario regime the Governor's blend reproduces the regime's accelerations.
 
 use glassbox::adaptation::governor::{Governor, GovernorSettings};
-use glassbox::specialist::data::{self, DataSettings, OperatingBox};
-use glassbox::specialist::library;
 use glassbox::specialist::{OdeSpecialist, Specialist};
+use glassbox::training::data::{self, DataSettings, OperatingBox};
+use glassbox::training::selection;
 use glassbox::vehicle::{self, CarParams, Regime, NV};
 
 #[test]
 fn governor_fits_the_scenarios_with_the_selected_ode_library() {
     for car in [CarParams::orca(), CarParams::f1tenth()] {
         let bx = OperatingBox::for_car(&car);
-        let probe = library::probe_states(&bx, 1000, 1);
-        let scales = library::output_scales(&car, &probe);
-        let sel = library::select(&car, &library::candidate_grid(), &probe, &scales, 8);
+        let probe = selection::probe_states(&bx, 1000, 1);
+        let scales = selection::output_scales(&car, &probe);
+        let sel = selection::select(&car, &selection::candidate_grid(), &probe, &scales, 8);
         let specialists: Vec<OdeSpecialist> =
             sel.regimes.iter().map(|r| OdeSpecialist { car: car.clone(), regime: *r }).collect();
         for scenario in [Regime::WET, Regime::FLEET, Regime::GRIP] {

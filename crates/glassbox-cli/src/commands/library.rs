@@ -1,8 +1,8 @@
 //! `glassbox data generate` and `glassbox library select`.
 
 use crate::{print_json, write_file, CmdResult};
-use glassbox::specialist::data::{self, DataSettings, OperatingBox};
-use glassbox::specialist::library;
+use glassbox::training::data::{self, DataSettings, OperatingBox};
+use glassbox::training::selection;
 use glassbox::vehicle::{CarParams, Regime};
 use std::path::PathBuf;
 
@@ -185,10 +185,10 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         return Err("--size and --probes must be at least 1".into());
     }
     let bx = OperatingBox::for_car(&car);
-    let probe = library::probe_states(&bx, probes, seed);
-    let scales = library::output_scales(&car, &probe);
-    let candidates = library::candidate_grid();
-    let sel = library::select(&car, &candidates, &probe, &scales, size);
+    let probe = selection::probe_states(&bx, probes, seed);
+    let scales = selection::output_scales(&car, &probe);
+    let candidates = selection::candidate_grid();
+    let sel = selection::select(&car, &candidates, &probe, &scales, size);
     print_json(&serde_json::json!({
         "car": car.name,
         "candidates": candidates.len(),

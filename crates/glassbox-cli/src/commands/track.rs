@@ -2,7 +2,6 @@
 
 use crate::{print_json, write_file, CmdResult};
 use glassbox::track::Track;
-use glassbox::util::svg;
 use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]
@@ -53,7 +52,7 @@ pub fn run(cmd: Command) -> CmdResult {
         Command::Plot { track, out } => {
             let t = Track::load(&track).map_err(crate::args::user_error)?;
             let title = format!("{}: {:.2} m", t.name(), t.length());
-            write_file(&out, &svg::track_figure(&t, &[], &title, 800.0))?;
+            write_file(&out, &crate::render::report::track_figure(&t, &title))?;
             eprintln!("wrote {}", out.display());
             Ok(())
         }

@@ -3,10 +3,11 @@
 
 use crate::progress::Bar;
 use crate::{print_json, CmdResult};
-use glassbox::specialist::data::{self, DataSettings, OperatingBox};
 use glassbox::specialist::store::{self, LibraryEntry, LibraryManifest, Manifest};
-use glassbox::specialist::train::{self, Progress, Protocol, TrainSettings};
-use glassbox::specialist::{library, Mlp};
+use glassbox::specialist::Mlp;
+use glassbox::training::data::{self, DataSettings, OperatingBox};
+use glassbox::training::selection;
+use glassbox::training::train::{self, Progress, Protocol, TrainSettings};
 use glassbox::vehicle::{CarParams, Regime};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -264,9 +265,9 @@ pub fn run_build(
     lbfgs.apply(&mut ts);
     ts.validate().map_err(crate::args::user_error)?;
     let bx = OperatingBox::for_car(&car);
-    let probe = library::probe_states(&bx, 2000, seed);
-    let scales = library::output_scales(&car, &probe);
-    let sel = library::select(&car, &library::candidate_grid(), &probe, &scales, size);
+    let probe = selection::probe_states(&bx, 2000, seed);
+    let scales = selection::output_scales(&car, &probe);
+    let sel = selection::select(&car, &selection::candidate_grid(), &probe, &scales, size);
     let command = command_line();
     let started = std::time::Instant::now();
     let mut entries = Vec::new();
@@ -339,7 +340,7 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
         let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
         let bx = OperatingBox::for_car(&car);
         let split = data::generate(&car, &m.regime, &bx, &m.data);
-        let b = glassbox::specialist::errors::breakdown(mlp, &split.validation, &bx, slip);
+        let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
         out.push(serde_json::json!({ "regime": m.regime, "errors": b }));
     }
     bar.finish();

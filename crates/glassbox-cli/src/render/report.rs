@@ -97,8 +97,15 @@ pub fn cell(
     s
 }
 
-/// The path of `run` on `track`, coloured by |cross-track error|, axes in metres.
-fn track_panel(area: &Area<'_>, track: &Track, name: &str, run: &Run, e_max: f64) -> Result<(), String> {
+/// The track (centre line grey, borders black), axes in metres, and, with a run, its path
+/// coloured by |cross-track error| and the shift marked.
+fn track_panel(
+    area: &Area<'_>,
+    track: &Track,
+    caption: &str,
+    run: Option<&Run>,
+    e_max: f64,
+) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let n = 8 * track.points().len();
     let centre: Vec<(f64, f64)> = (0..=n)
@@ -119,11 +126,6 @@ fn track_panel(area: &Area<'_>, track: &Track, name: &str, run: &Run, e_max: f64
     let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let (hx, hy) = (0.5 * scale * pw, 0.5 * scale * ph);
-    let s = &run.summary;
-    let caption = format!(
-        "{name}: post-shift position RMSE {:.4} m, max |e| {:.3} m",
-        s.post_shift.rmse.position, s.max_abs_cross_track_m
-    );
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 15))
         .margin(8)
@@ -144,6 +146,8 @@ fn track_panel(area: &Area<'_>, track: &Track, name: &str, run: &Run, e_max: f64
             chart.draw_series(LineSeries::new(line, &BLACK)).map_err(e)?;
         }
     }
+    let Some(run) = run else { return Ok(()) };
+    let s = &run.summary;
     let segs = run.samples.windows(2).filter(|w| w[0].x[0].is_finite() && w[1].x[0].is_finite());
     chart
         .draw_series(segs.map(|w| {
@@ -253,6 +257,23 @@ fn weights_panel(area: &Area<'_>, name: &str, run: &Run) -> Result<(), String> {
 pub fn run_figure(track: &Track, runs: &[(&str, &Run)], title: &str) -> String {
     let mut svg = String::new();
     let result = draw(&mut svg, track, runs, title);
+    svg_or_error(svg, result)
+}
+
+/// The track alone (`glassbox track plot`): centre line and borders, axes in metres.
+pub fn track_figure(track: &Track, title: &str) -> String {
+    let mut svg = String::new();
+    let result = (|| {
+        let root = SVGBackend::with_string(&mut svg, (800, 800)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        track_panel(&root, track, title, None, 0.0)?;
+        root.present().map_err(|e| e.to_string())
+    })();
+    svg_or_error(svg, result)
+}
+
+/// The figure, or a one-line SVG that says why it failed.
+fn svg_or_error(svg: String, result: Result<(), String>) -> String {
     match result {
         Ok(()) => svg,
         Err(e) => format!(
@@ -279,7 +300,11 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
         .fold(1e-3, f64::max);
     let panels = upper.split_evenly((1, runs.len().max(1)));
     for (area, (name, run)) in panels.iter().zip(runs) {
-        track_panel(area, track, name, run, e_max)?;
+        let caption = format!(
+            "{name}: post-shift position RMSE {:.4} m, max |e| {:.3} m",
+            run.summary.post_shift.rmse.position, run.summary.max_abs_cross_track_m
+        );
+        track_panel(area, track, &caption, Some(run), e_max)?;
     }
     let rows = lower.split_evenly((n_series, 1));
     series_panel(&rows[0], runs, "cross-track [m]", "cross-track position error", &|s| s.cross_track)?;

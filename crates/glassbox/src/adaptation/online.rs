@@ -12,8 +12,8 @@
 
 use crate::adaptation::governor::{Governor, GovernorSettings, UpdateStatus};
 use crate::control::ocp::{ModelKind, Ocp};
-use crate::specialist::data::OperatingBox;
-use crate::specialist::library;
+use crate::specialist::operating_box;
+use crate::specialist::OperatingBox;
 use crate::vehicle::{CarParams, NU, NV, NX, NZ};
 use serde::Serialize;
 use sx::{Function, Workspace};
@@ -48,8 +48,8 @@ impl GovernorStatus {
 /// accelerations over 2000 uniform samples of the operating box (seed 1), so that `omega'` does not
 /// dominate `vx'` and `vy'`.
 pub fn output_scales(car: &CarParams) -> [f64; NV] {
-    let probe = library::probe_states(&OperatingBox::for_car(car), 2000, 1);
-    library::output_scales(car, &probe)
+    let probe = operating_box::probe_states(&OperatingBox::for_car(car), 2000, 1);
+    operating_box::output_scales(car, &probe)
 }
 
 /// The Governor with the specialists' value tape of an ensemble OCP.

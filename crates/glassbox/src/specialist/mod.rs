@@ -8,16 +8,14 @@
 //! Adam then L-BFGS (Tier 3b). Every specialist evaluates on `f64` and builds its graph on
 //! [`sx`], so the blended model stays one traceable expression.
 
-pub mod data;
-pub mod errors;
-mod gemm;
-pub mod library;
 pub mod mlp;
+pub mod operating_box;
+pub mod provenance;
 pub mod store;
 pub mod tier;
-pub mod train;
 
 pub use mlp::{Dense, Mlp, Normalization};
+pub use operating_box::OperatingBox;
 
 use crate::vehicle::{self, CarParams, Regime, NV, NZ};
 use serde::{Deserialize, Serialize};

@@ -4,9 +4,8 @@
 //! validation RMSE) that carries the FNV-1a hash of the weights file. Loading checks the format,
 //! the version, the tensor shapes and the hash, and names the file in every error.
 
-use super::data::DataSettings;
 use super::mlp::{Dense, Mlp, Normalization};
-use super::train::{TrainReport, TrainSettings};
+use super::provenance::{DataSettings, Protocol, TrainReport, TrainSettings};
 use crate::vehicle::Regime;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -220,7 +219,7 @@ pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::specialist::train::{Protocol, TrainReport};
+    use crate::training::train::{Protocol, TrainReport};
 
     fn sample() -> (Mlp, Manifest) {
         let mlp = Mlp::random(&[5, 8, 3], 4);
@@ -312,7 +311,7 @@ pub struct LibraryManifest {
     pub format: String,
     pub version: u32,
     pub car: String,
-    pub protocol: super::train::Protocol,
+    pub protocol: Protocol,
     pub command: String,
     pub specialists: Vec<LibraryEntry>,
 }

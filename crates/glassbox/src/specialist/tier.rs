@@ -9,8 +9,8 @@
 //! Tiers 1 and 2 take their regimes from a library's `library.json`, so every tier blends the same
 //! regimes in the same order.
 
+use super::provenance::Protocol;
 use super::store::{load_library, LibraryManifest};
-use super::train::Protocol;
 use super::{MlpSpecialist, OdeSpecialist, Specialist, SpecialistKind};
 use crate::vehicle::{CarParams, Regime};
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! Small utilities with no domain knowledge: a deterministic random number generator, SIMD
-//! dispatch, statistics, minimal SVG.
+//! dispatch, statistics, a dot product.
 
+pub(crate) mod linalg;
 pub mod rng;
 pub(crate) mod simd;
 pub mod stats;
-pub mod svg;

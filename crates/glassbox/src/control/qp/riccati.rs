@@ -25,6 +25,7 @@
 //! All memory is allocated when the solver is built (or when the QP's dimensions change).
 
 use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use crate::util::linalg::dot;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the Riccati interior-point method.
@@ -878,16 +879,6 @@ impl StageDims for Dynamic {
 /// Largest input and state dimensions (stack scratch of the recursion).
 const MAX_NU: usize = 16;
 const MAX_NX: usize = 64;
-
-/// `a . b`, summed left to right.
-#[inline(always)]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut s = 0.0;
-    for (x, y) in a.iter().zip(b) {
-        s += x * y;
-    }
-    s
-}
 
 /// `y += A' x` for row-major `A` (l x m), by contiguous rows, skipping zeros of `x`.
 #[inline(always)]

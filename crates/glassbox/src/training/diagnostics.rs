@@ -5,8 +5,9 @@
 //! Errors are in normalised output units, `(Psi(z) - y) / std_y` with the output statistics of
 //! the specialist, the units of [`TrainReport::val_rmse_normalized`](super::train::TrainReport).
 
-use super::data::{Dataset, OperatingBox};
-use super::mlp::Mlp;
+use super::data::Dataset;
+use crate::specialist::mlp::Mlp;
+use crate::specialist::OperatingBox;
 use crate::vehicle::NV;
 use serde::Serialize;
 
@@ -83,8 +84,8 @@ pub fn breakdown(mlp: &Mlp, data: &Dataset, bx: &OperatingBox, slip_threshold: f
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::specialist::data::{generate, DataSettings};
-    use crate::specialist::train::{train, TrainSettings};
+    use crate::training::data::{generate, DataSettings};
+    use crate::training::train::{train, TrainSettings};
     use crate::vehicle::{CarParams, Regime};
 
     /// The breakdown's total is the training report's validation RMSE, its regions partition the

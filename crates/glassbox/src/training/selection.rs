@@ -12,9 +12,8 @@
 //! with `S` the inverse output scales (the Governor's scaling). The coverage curve is the worst
 //! `r` over all candidates after each pick.
 
-use super::data::OperatingBox;
 use crate::adaptation::governor::{add_observation, SimplexQp};
-use crate::util::rng::Rng;
+pub use crate::specialist::operating_box::{output_scales, probe_states};
 use crate::vehicle::{self, CarParams, Regime, NV, NZ};
 use serde::Serialize;
 
@@ -30,19 +29,6 @@ pub fn candidate_grid() -> Vec<Regime> {
         }
     }
     out
-}
-
-/// Probe states: uniform samples of the operating box.
-pub fn probe_states(bx: &OperatingBox, n: usize, seed: u64) -> Vec<[f64; NZ]> {
-    let mut rng = Rng::new(seed);
-    (0..n).map(|_| bx.sample(&mut rng)).collect()
-}
-
-/// Standard deviations of the nominal model's outputs over `probe` (the residual scales).
-pub fn output_scales(car: &CarParams, probe: &[[f64; NZ]]) -> [f64; NV] {
-    let ys: Vec<[f64; NV]> = probe.iter().map(|z| vehicle::accelerations(car, &Regime::NOMINAL, z)).collect();
-    let std = super::Normalization::of(&ys).std;
-    std::array::from_fn(|d| std[d])
 }
 
 /// The best simplex blend of `library` (vector fields on the probe states, scaled) for `target`:
@@ -135,6 +121,7 @@ pub fn select(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::specialist::OperatingBox;
 
     #[test]
     fn fit_recovers_a_blend_and_greedy_coverage_decreases() {

@@ -10,169 +10,17 @@
 
 use super::data::Dataset;
 use super::gemm::{gemm_acc, Strided};
-use super::mlp::{Dense, Mlp, Normalization};
-use crate::control::qp::riccati::dot;
+use crate::specialist::mlp::{Dense, Mlp, Normalization};
+pub use crate::specialist::provenance::{Protocol, TrainReport, TrainSettings};
+use crate::util::linalg::dot;
 use crate::util::rng::Rng;
 use crate::vehicle::{NV, NZ};
-use serde::{Deserialize, Serialize};
-
-/// Adam only, or Adam then L-BFGS.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Protocol {
-    Adam,
-    Hybrid,
-}
-
-/// Training settings (the paper's values by default).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainSettings {
-    pub protocol: Protocol,
-    pub hidden: Vec<usize>,
-    pub lr: f64,
-    pub batch: usize,
-    pub max_epochs: usize,
-    /// Early stopping: epochs without a better validation loss.
-    pub patience: usize,
-    /// `lambda_phy`.
-    pub phy_weight: f64,
-    /// Collocation states per physics evaluation (taken from the training inputs).
-    pub collocation: usize,
-    pub lbfgs_iterations: usize,
-    pub lbfgs_memory: usize,
-    /// L-BFGS over the hidden layers only, the linear output layer eliminated by solving its
-    /// least-squares problem exactly at every evaluation (variable projection). Absent in
-    /// manifests written before it existed, which trained all layers jointly (`false`).
-    #[serde(default)]
-    pub lbfgs_projection: bool,
-    /// Early stopping of L-BFGS on the validation set: stop after this many iterations without a
-    /// better validation loss and keep the best weights. `None` (and manifests written before
-    /// it existed): run all iterations and keep the last.
-    #[serde(default)]
-    pub lbfgs_patience: Option<usize>,
-    /// Ridge on the projected output layer, relative to the mean diagonal of its Gram matrix.
-    #[serde(default = "default_ridge")]
-    pub lbfgs_ridge: f64,
-    pub seed: u64,
-}
-
-impl Default for TrainSettings {
-    fn default() -> Self {
-        TrainSettings {
-            protocol: Protocol::Hybrid,
-            hidden: vec![64, 64, 64],
-            lr: 1e-3,
-            batch: 256,
-            max_epochs: 300,
-            patience: 25,
-            phy_weight: 0.1,
-            collocation: 256,
-            lbfgs_iterations: 1000,
-            lbfgs_memory: 300,
-            lbfgs_projection: true,
-            lbfgs_patience: Some(100),
-            lbfgs_ridge: default_ridge(),
-            seed: 1,
-        }
-    }
-}
-
-fn default_ridge() -> f64 {
-    1e-14
-}
-
-impl TrainSettings {
-    /// Seconds, for tests and `--quick`.
-    pub fn quick() -> Self {
-        TrainSettings {
-            hidden: vec![16, 16],
-            max_epochs: 30,
-            patience: 10,
-            lbfgs_iterations: 150,
-            collocation: 64,
-            ..Self::default()
-        }
-    }
-
-    /// Whether `other` runs the same Adam phase (so its Adam result can start this training).
-    pub fn same_adam_phase(&self, other: &TrainSettings) -> bool {
-        (&self.hidden, self.lr, self.batch, self.max_epochs, self.patience)
-            == (&other.hidden, other.lr, other.batch, other.max_epochs, other.patience)
-            && (self.phy_weight, self.collocation, self.seed)
-                == (other.phy_weight, other.collocation, other.seed)
-    }
-
-    /// Whether `other` trains the same network: the same Adam phase, and for `hybrid` the same
-    /// L-BFGS phase (the L-BFGS fields do not matter to an Adam-only training).
-    pub fn same_training(&self, other: &TrainSettings) -> bool {
-        self.protocol == other.protocol
-            && self.same_adam_phase(other)
-            && (self.protocol == Protocol::Adam
-                || (
-                    self.lbfgs_iterations,
-                    self.lbfgs_memory,
-                    self.lbfgs_projection,
-                    self.lbfgs_patience,
-                    self.lbfgs_ridge,
-                ) == (
-                    other.lbfgs_iterations,
-                    other.lbfgs_memory,
-                    other.lbfgs_projection,
-                    other.lbfgs_patience,
-                    other.lbfgs_ridge,
-                ))
-    }
-
-    pub fn validate(&self) -> Result<(), crate::Error> {
-        let bad =
-            |field: &str, value: String, expected: &str| Err(crate::Error::setting(field, value, expected));
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("train.hidden", format!("{:?}", self.hidden), "at least one layer, none empty");
-        }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("train.lr", self.lr.to_string(), "finite and positive");
-        }
-        if self.batch == 0 {
-            return bad("train.batch", "0".into(), "at least 1");
-        }
-        if self.max_epochs == 0 {
-            return bad("train.max_epochs", "0".into(), "at least 1");
-        }
-        if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) {
-            return bad("train.phy_weight", self.phy_weight.to_string(), "finite and >= 0");
-        }
-        if self.lbfgs_memory == 0 {
-            return bad("train.lbfgs_memory", "0".into(), "at least 1");
-        }
-        if !(self.lbfgs_ridge.is_finite() && self.lbfgs_ridge >= 0.0) {
-            return bad("train.lbfgs_ridge", self.lbfgs_ridge.to_string(), "finite and >= 0");
-        }
-        Ok(())
-    }
-}
 
 /// Where training stands (for a progress bar).
 #[derive(Clone, Copy, Debug)]
 pub enum Progress {
     Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
     Lbfgs { iteration: usize, max_iterations: usize, loss: f64, val_loss: f64 },
-}
-
-/// What a training run did.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct TrainReport {
-    pub protocol: Protocol,
-    pub adam_epochs: usize,
-    pub adam_best_val_loss: f64,
-    pub lbfgs_iterations: usize,
-    /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights,
-    /// with the output layer projected under variable projection).
-    #[serde(default)]
-    pub lbfgs_best_iteration: usize,
-    pub final_train_loss: f64,
-    /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
-    pub val_rmse_normalized: f64,
-    pub val_rmse_physical: [f64; NV],
 }
 
 /// The network's shapes and the flat parameter layout.
@@ -883,7 +731,7 @@ fn update(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::specialist::data::{generate, DataSettings, OperatingBox};
+    use crate::training::data::{generate, DataSettings, OperatingBox};
     use crate::vehicle::{CarParams, Regime};
 
     fn problem_for<'a>(

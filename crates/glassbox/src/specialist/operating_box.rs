@@ -1,0 +1,67 @@
+//! The specialists' operating box: the range of `z = (vx, vy, omega, D, delta)` they are trained
+//! on and trusted in, its probe states, and the output scales that make the three accelerations
+//! comparable.
+
+use crate::util::rng::Rng;
+use crate::vehicle::{self, CarParams, Regime, NV, NZ};
+use serde::{Deserialize, Serialize};
+
+/// Ranges of the dynamic states; the inputs span their limits.
+///
+/// orca: closed-loop runs of the physics NMPC at 1.5 m/s on the ETHZ and built-in tracks stay
+/// within `vx` 0.75..1.6 m/s, `|vy|` <= 0.24 m/s, `|omega|` <= 5.3 rad/s (measured with
+/// `glassbox simulate`); the box adds margin on each side. f1tenth: the same box with the speeds
+/// scaled by the track scale 4.3 (the yaw rate is scale-free).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OperatingBox {
+    pub vx: [f64; 2],
+    pub vy: [f64; 2],
+    pub omega: [f64; 2],
+    pub duty: [f64; 2],
+    pub steer: [f64; 2],
+}
+
+impl OperatingBox {
+    pub fn for_car(car: &CarParams) -> Self {
+        let s = car.track_scale();
+        let l = car.limits;
+        OperatingBox {
+            vx: [0.5 * s, 2.2 * s],
+            vy: [-0.4 * s, 0.4 * s],
+            omega: [-7.0, 7.0],
+            duty: l.duty,
+            steer: [-l.steer, l.steer],
+        }
+    }
+
+    fn ranges(&self) -> [[f64; 2]; NZ] {
+        [self.vx, self.vy, self.omega, self.duty, self.steer]
+    }
+
+    /// A uniform sample of `z`.
+    pub fn sample(&self, rng: &mut Rng) -> [f64; NZ] {
+        let r = self.ranges();
+        std::array::from_fn(|i| rng.range(r[i][0], r[i][1]))
+    }
+
+    /// Whether `z` is inside the box widened by `margin` (a fraction of each range).
+    pub fn contains(&self, z: &[f64; NZ], margin: f64) -> bool {
+        self.ranges().iter().zip(z).all(|(r, v)| {
+            let w = margin * (r[1] - r[0]);
+            *v >= r[0] - w && *v <= r[1] + w
+        })
+    }
+}
+
+/// Probe states: uniform samples of the operating box.
+pub fn probe_states(bx: &OperatingBox, n: usize, seed: u64) -> Vec<[f64; NZ]> {
+    let mut rng = Rng::new(seed);
+    (0..n).map(|_| bx.sample(&mut rng)).collect()
+}
+
+/// Standard deviations of the nominal model's outputs over `probe` (the residual scales).
+pub fn output_scales(car: &CarParams, probe: &[[f64; NZ]]) -> [f64; NV] {
+    let ys: Vec<[f64; NV]> = probe.iter().map(|z| vehicle::accelerations(car, &Regime::NOMINAL, z)).collect();
+    let std = super::mlp::Normalization::of(&ys).std;
+    std::array::from_fn(|d| std[d])
+}

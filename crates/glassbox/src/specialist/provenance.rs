@@ -1,0 +1,243 @@
+//! How a specialist was made, as its manifest records it: the data and training settings and the
+//! training report. The settings are plain data with defaults and validation; the algorithms that
+//! use them are in [`crate::training`].
+
+use crate::vehicle::NV;
+use serde::{Deserialize, Serialize};
+
+/// How much data, and from which seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataSettings {
+    /// Uniform samples over the box.
+    pub uniform: usize,
+    /// Chirp trajectories, each `chirp_seconds` long at `Ts = 0.02 s`.
+    pub chirps: usize,
+    pub chirp_seconds: f64,
+    /// Chirp frequency sweep, Hz.
+    pub chirp_hz: [f64; 2],
+    /// Share of the samples held out for validation.
+    pub validation_fraction: f64,
+    /// A chirp trajectory is kept while it stays inside the box widened by this fraction of each
+    /// range (0: inside the box). Absent in manifests written before it existed: 0.5.
+    #[serde(default = "default_chirp_margin")]
+    pub chirp_margin: f64,
+    pub seed: u64,
+}
+
+fn default_chirp_margin() -> f64 {
+    0.5
+}
+
+impl Default for DataSettings {
+    fn default() -> Self {
+        DataSettings {
+            uniform: 20_000,
+            chirps: 40,
+            chirp_seconds: 5.0,
+            chirp_hz: [0.2, 3.0],
+            validation_fraction: 0.2,
+            chirp_margin: default_chirp_margin(),
+            seed: 1,
+        }
+    }
+}
+
+impl DataSettings {
+    /// A small set for tests and `--quick` runs.
+    pub fn quick() -> Self {
+        DataSettings { uniform: 1500, chirps: 4, ..Self::default() }
+    }
+
+    /// Most uniform samples and chirp trajectories a data set takes (memory and time scale with
+    /// them: 10^7 samples are ~0.8 GB of `f64`).
+    pub const MAX_UNIFORM: usize = 10_000_000;
+    pub const MAX_CHIRPS: usize = 10_000;
+
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.uniform > Self::MAX_UNIFORM || self.chirps > Self::MAX_CHIRPS {
+            let (field, value, max) = if self.uniform > Self::MAX_UNIFORM {
+                ("data.uniform", self.uniform, Self::MAX_UNIFORM)
+            } else {
+                ("data.chirps", self.chirps, Self::MAX_CHIRPS)
+            };
+            return Err(crate::Error::setting(field, value, format!("at most {max}")));
+        }
+        if self.uniform + self.chirps == 0 {
+            return Err(crate::Error::setting("data.uniform", 0, "at least 1 sample when data.chirps is 0"));
+        }
+        if !(self.validation_fraction > 0.0 && self.validation_fraction < 1.0) {
+            return Err(crate::Error::setting(
+                "data.validation_fraction",
+                self.validation_fraction,
+                "in (0, 1)",
+            ));
+        }
+        let chirp_ok = self.chirp_seconds.is_finite()
+            && self.chirp_seconds > 0.0
+            && self.chirp_hz[0] > 0.0
+            && self.chirp_hz[1] >= self.chirp_hz[0];
+        if !chirp_ok {
+            return Err(crate::Error::setting(
+                "data.chirp_seconds, data.chirp_hz",
+                format!("{}, {:?}", self.chirp_seconds, self.chirp_hz),
+                "positive and finite, chirp_hz increasing",
+            ));
+        }
+        if !(self.chirp_margin.is_finite() && self.chirp_margin >= 0.0) {
+            return Err(crate::Error::setting("data.chirp_margin", self.chirp_margin, "finite and >= 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Adam only, or Adam then L-BFGS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    Adam,
+    Hybrid,
+}
+
+/// Training settings (the paper's values by default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainSettings {
+    pub protocol: Protocol,
+    pub hidden: Vec<usize>,
+    pub lr: f64,
+    pub batch: usize,
+    pub max_epochs: usize,
+    /// Early stopping: epochs without a better validation loss.
+    pub patience: usize,
+    /// `lambda_phy`.
+    pub phy_weight: f64,
+    /// Collocation states per physics evaluation (taken from the training inputs).
+    pub collocation: usize,
+    pub lbfgs_iterations: usize,
+    pub lbfgs_memory: usize,
+    /// L-BFGS over the hidden layers only, the linear output layer eliminated by solving its
+    /// least-squares problem exactly at every evaluation (variable projection). Absent in
+    /// manifests written before it existed, which trained all layers jointly (`false`).
+    #[serde(default)]
+    pub lbfgs_projection: bool,
+    /// Early stopping of L-BFGS on the validation set: stop after this many iterations without a
+    /// better validation loss and keep the best weights. `None` (and manifests written before
+    /// it existed): run all iterations and keep the last.
+    #[serde(default)]
+    pub lbfgs_patience: Option<usize>,
+    /// Ridge on the projected output layer, relative to the mean diagonal of its Gram matrix.
+    #[serde(default = "default_ridge")]
+    pub lbfgs_ridge: f64,
+    pub seed: u64,
+}
+
+impl Default for TrainSettings {
+    fn default() -> Self {
+        TrainSettings {
+            protocol: Protocol::Hybrid,
+            hidden: vec![64, 64, 64],
+            lr: 1e-3,
+            batch: 256,
+            max_epochs: 300,
+            patience: 25,
+            phy_weight: 0.1,
+            collocation: 256,
+            lbfgs_iterations: 1000,
+            lbfgs_memory: 300,
+            lbfgs_projection: true,
+            lbfgs_patience: Some(100),
+            lbfgs_ridge: default_ridge(),
+            seed: 1,
+        }
+    }
+}
+
+fn default_ridge() -> f64 {
+    1e-14
+}
+
+impl TrainSettings {
+    /// Seconds, for tests and `--quick`.
+    pub fn quick() -> Self {
+        TrainSettings {
+            hidden: vec![16, 16],
+            max_epochs: 30,
+            patience: 10,
+            lbfgs_iterations: 150,
+            collocation: 64,
+            ..Self::default()
+        }
+    }
+
+    /// Whether `other` runs the same Adam phase (so its Adam result can start this training).
+    pub fn same_adam_phase(&self, other: &TrainSettings) -> bool {
+        (&self.hidden, self.lr, self.batch, self.max_epochs, self.patience)
+            == (&other.hidden, other.lr, other.batch, other.max_epochs, other.patience)
+            && (self.phy_weight, self.collocation, self.seed)
+                == (other.phy_weight, other.collocation, other.seed)
+    }
+
+    /// Whether `other` trains the same network: the same Adam phase, and for `hybrid` the same
+    /// L-BFGS phase (the L-BFGS fields do not matter to an Adam-only training).
+    pub fn same_training(&self, other: &TrainSettings) -> bool {
+        self.protocol == other.protocol
+            && self.same_adam_phase(other)
+            && (self.protocol == Protocol::Adam
+                || (
+                    self.lbfgs_iterations,
+                    self.lbfgs_memory,
+                    self.lbfgs_projection,
+                    self.lbfgs_patience,
+                    self.lbfgs_ridge,
+                ) == (
+                    other.lbfgs_iterations,
+                    other.lbfgs_memory,
+                    other.lbfgs_projection,
+                    other.lbfgs_patience,
+                    other.lbfgs_ridge,
+                ))
+    }
+
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        let bad =
+            |field: &str, value: String, expected: &str| Err(crate::Error::setting(field, value, expected));
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("train.hidden", format!("{:?}", self.hidden), "at least one layer, none empty");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("train.lr", self.lr.to_string(), "finite and positive");
+        }
+        if self.batch == 0 {
+            return bad("train.batch", "0".into(), "at least 1");
+        }
+        if self.max_epochs == 0 {
+            return bad("train.max_epochs", "0".into(), "at least 1");
+        }
+        if !(self.phy_weight.is_finite() && self.phy_weight >= 0.0) {
+            return bad("train.phy_weight", self.phy_weight.to_string(), "finite and >= 0");
+        }
+        if self.lbfgs_memory == 0 {
+            return bad("train.lbfgs_memory", "0".into(), "at least 1");
+        }
+        if !(self.lbfgs_ridge.is_finite() && self.lbfgs_ridge >= 0.0) {
+            return bad("train.lbfgs_ridge", self.lbfgs_ridge.to_string(), "finite and >= 0");
+        }
+        Ok(())
+    }
+}
+
+/// What a training run did.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainReport {
+    pub protocol: Protocol,
+    pub adam_epochs: usize,
+    pub adam_best_val_loss: f64,
+    pub lbfgs_iterations: usize,
+    /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights,
+    /// with the output layer projected under variable projection).
+    #[serde(default)]
+    pub lbfgs_best_iteration: usize,
+    pub final_train_loss: f64,
+    /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
+    pub val_rmse_normalized: f64,
+    pub val_rmse_physical: [f64; NV],
+}
