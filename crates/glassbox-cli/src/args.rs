@@ -5,6 +5,9 @@
 /// The library's name of a setting (`glassbox::Error::Setting::field`) and the flag that sets it.
 /// A field not in the table is shown as the library names it.
 pub const FLAGS: &[(&str, &str)] = &[
+    ("experiment.integrator", "--integrator"),
+    ("experiment.track_scale", "--track-scale"),
+    ("audit.step", "--step"),
     ("scenario.duration", "--duration"),
     ("scenario.shift_at", "--shift-at"),
     ("scenario.v_ref", "--v-ref"),

@@ -89,6 +89,13 @@ pub fn print_json<T: serde::Serialize>(value: &T) -> CmdResult {
     Ok(())
 }
 
+/// A serialisable value as the text of a JSON file: pretty, ending with a newline.
+pub fn json_text<T: serde::Serialize>(value: &T) -> Result<String, String> {
+    let mut s = serde_json::to_string_pretty(value).map_err(|e| format!("cannot serialise output: {e}"))?;
+    s.push('\n');
+    Ok(s)
+}
+
 /// The NMPC solver named on the command line: `sqp`, `rti` (native, with the QP backend `qp`:
 /// `riccati` or `clarabel`) or `ipopt` (exact Hessian; `ipopt-lbfgs` for limited memory), the
 /// latter with the `ipopt` feature.

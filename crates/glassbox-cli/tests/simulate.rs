@@ -162,7 +162,10 @@ fn audit_a_point_and_a_run_and_refuse_bad_input() {
             "expected weights on the simplex",
         ),
         (vec!["--library", lib, "--z", "1,0,0,0.2,0", "--weights", "1,1"], "--weights: 2 values, expected 8"),
-        (vec!["--run", o, "--step", "100000"], "--step 100000 is beyond the run (100 samples"),
+        (
+            vec!["--run", o, "--step", "100000"],
+            "--step = 100000: expected a sample of the run: 0..=99 (100 samples)",
+        ),
         (vec!["--run", empty.to_str().unwrap(), "--step", "0"], "holds no samples"),
         (vec!["--run", "/nonexistent/run", "--step", "0"], "/nonexistent/run"),
     ];

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Specialist library (with --z, or --graph).
+    /// Specialist library (with --z, or --graph; with --run it replaces the run's recorded one).
     #[arg(long)]
     library: Option<PathBuf>,
     /// Tier of the library's specialists: 1 (exact models at its regimes), 3a or 3b (its MLPs;
@@ -35,6 +35,9 @@ pub struct Args {
     /// Sample index of the run (0-based).
     #[arg(long)]
     step: Option<usize>,
+    /// Which run of the folder (`adaptive` or `frozen` in a demo folder; default: the only one).
+    #[arg(long)]
+    name: Option<String>,
     /// Per-scope statistics of the ensemble stage graph and its Jacobian's sparsity pattern.
     #[arg(long)]
     graph: bool,
@@ -85,7 +88,7 @@ fn load(
 
 pub fn run(a: Args) -> CmdResult {
     if let Some(run) = &a.run {
-        return audit_run(run, a.step);
+        return audit_run(run, a.name.as_deref(), a.step, a.library.as_deref());
     }
     let dir = a
         .library
@@ -120,56 +123,38 @@ pub fn run(a: Args) -> CmdResult {
     print_json(&out)
 }
 
-/// Reads `samples.csv` of a run folder: the header and the row of `step`.
-fn read_sample(dir: &Path, step: usize) -> Result<(Vec<String>, Vec<f64>, usize), String> {
-    let path = dir.join("samples.csv");
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("--run: {}: {e} (not a run folder?)", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .ok_or(format!("--run: {}: empty", path.display()))?
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
-    if rows.is_empty() {
-        return Err(format!("--run: {} holds no samples", path.display()));
-    }
-    let line = rows.get(step).ok_or(format!(
-        "--step {step} is beyond the run ({} samples, 0..={})",
-        rows.len(),
-        rows.len() - 1
-    ))?;
-    let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
-    if values.len() != header.len() {
+fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Option<&Path>) -> CmdResult {
+    use glassbox::experiments::scenario::RunManifest;
+    let step = step.ok_or("audit --run needs --step K")?;
+    let manifest = RunManifest::load(dir)
+        .map_err(|e| format!("--run: {} (written by glassbox simulate or demo)", strip(e)))?;
+    let entry = manifest.entry(name).map_err(|e| format!("--name: {}", strip(e)))?;
+    if !entry.spec.controller.uses_ensemble() {
         return Err(format!(
-            "--run: {} line {}: {} fields, the header has {}",
-            path.display(),
-            step + 2,
-            values.len(),
-            header.len()
+            "--run: run `{}` drove the {} controller: it has no specialist blend to audit",
+            entry.name,
+            entry.spec.controller.name()
         ));
     }
-    Ok((header, values, rows.len()))
-}
-
-fn audit_run(dir: &Path, step: Option<usize>) -> CmdResult {
-    let step = step.ok_or("audit --run needs --step K")?;
-    let cfg_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&cfg_path)
-        .map_err(|e| format!("--run: {}: {e} (written by glassbox simulate)", cfg_path.display()))?;
-    let cfg: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| format!("--run: {}: {e}", cfg_path.display()))?;
-    let library = cfg["library"].as_str().ok_or(format!(
-        "--run: {}: the run has no specialist library (a physics controller?)",
-        cfg_path.display()
-    ))?;
-    let (car, set) = load(Path::new(library), cfg["tier"].as_str(), cfg["car"].as_str())?;
-    let (header, v, samples) = read_sample(dir, step)?;
-    let col = |name: &str| {
-        header.iter().position(|h| h == name).ok_or(format!("--run: samples.csv has no column `{name}`"))
+    let recorded = entry.spec.library.as_deref().ok_or("--run: run.json names no specialist library")?;
+    // --library overrides the recorded one (e.g. a moved repository); say so when they differ
+    let library = match library {
+        Some(l) if l != recorded => {
+            eprintln!("note: --library {} replaces the run's library {}", l.display(), recorded.display());
+            l
+        }
+        _ => recorded,
     };
+    let (car, set) = load(library, Some(entry.spec.tier.name()), Some(&entry.spec.car))?;
+    let path = dir.join(&entry.samples);
+    let (header, v, samples) = glassbox::simulation::record::read_row(&path, step).map_err(strip)?;
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .ok_or(format!("--run: {} has no column `{name}`", path.display()))
+    };
+
     let n = set.specialists.len();
     let mut w = Vec::with_capacity(n);
     for i in 0..n {
@@ -208,6 +193,7 @@ fn audit_run(dir: &Path, step: Option<usize>) -> CmdResult {
     let t = v[col("t")?];
     let mut out = serde_json::to_value(&audit).map_err(|e| e.to_string())?;
     out["run"] = serde_json::json!(dir.display().to_string());
+    out["name"] = serde_json::json!(entry.name);
     out["step"] = serde_json::json!(step);
     out["samples"] = serde_json::json!(samples);
     out["t"] = serde_json::json!(t);

@@ -6,7 +6,8 @@
 
 use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
 use crate::{print_json, CmdResult};
-use glassbox::experiments::scenario::ControllerKind;
+use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
+use glassbox::specialist::tier::Tier;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -29,31 +30,16 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CmdResult {
-    let args = simulate::Args {
-        car: "orca".into(),
-        track: "builtin".into(),
-        track_scale: None,
-        controller: "adaptive".into(),
-        tier: "3b".into(),
-        library: None,
-        scenario: a.scenario,
-        shift_at: None,
-        duration: None,
-        v_ref: None,
-        seed: 1,
-        noise_sigma: None,
-        noise_target: "both".into(),
+    let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
+    let spec = ExperimentSpec {
+        scenario,
         solver: a.solver,
         qp: a.qp,
-        integrator: "rkf45".into(),
-        out: a.out.clone(),
-        json: a.json,
-        no_timings: false,
-        rho: None,
-        faults: String::new(),
+        library: Some(simulate::default_library("orca", Tier::Hybrid)),
+        ..ExperimentSpec::default()
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
-    let p = prepare(&args, &controllers)?;
+    let p = prepare(&spec, &controllers)?;
     check_out(&a.out)?;
     if !a.json {
         println!(
@@ -74,7 +60,8 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.scenario.name(),
         p.settings.shift_at
     );
-    simulate::write_outputs(&a.out, &p.track, &[("adaptive", &adaptive), ("frozen", &frozen)], &title, true)?;
+    let runs = [("adaptive", &adaptive, Some(&w0[..])), ("frozen", &frozen, Some(&w0[..]))];
+    simulate::write_outputs(&a.out, &p, &runs, &title, true)?;
     if a.json {
         return print_json(&serde_json::json!({ "adaptive": adaptive.summary, "frozen": frozen.summary }));
     }
@@ -85,6 +72,6 @@ pub fn run(a: Args) -> CmdResult {
         "post-shift position RMSE: adaptive {pa:.4} m, frozen {pf:.4} m ({:+.1} %)",
         100.0 * (pa - pf) / pf
     );
-    println!("wrote {}/{{report.svg,adaptive_*,frozen_*}}", a.out.display());
+    println!("wrote {}/{{report.svg,run.json,adaptive_*,frozen_*}}", a.out.display());
     Ok(())
 }

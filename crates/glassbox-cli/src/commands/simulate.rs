@@ -2,13 +2,12 @@
 //! report writer `glassbox demo` shares.
 
 use crate::{print_json, write_file, CmdResult};
-use glassbox::control::factory::SolverSpec;
-use glassbox::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
+use glassbox::experiments::scenario::{
+    ControllerKind, ExperimentSpec, Prepared, RunEntry, RunManifest, Scenario, RUN_MANIFEST_VERSION,
+};
 use glassbox::simulation;
-use glassbox::specialist::tier::{self, Tier};
-use glassbox::specialist::{NoiseSpec, NoiseTarget};
-use glassbox::track::Track;
-use glassbox::vehicle::{CarParams, Integrator};
+use glassbox::specialist::tier::Tier;
+use glassbox::specialist::NoiseTarget;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone)]
@@ -87,13 +86,6 @@ pub struct Args {
     pub no_timings: bool,
 }
 
-/// Everything `simulate` checks before any work: car, track, library, settings, solver.
-pub struct Prepared {
-    pub track: Track,
-    pub settings: ScenarioSettings,
-    pub experiment: Experiment,
-}
-
 /// The default library folder `models/<car>/<kind>`: relative to the working directory, else to
 /// the repository this binary was built from.
 pub fn default_library(car: &str, tier: Tier) -> PathBuf {
@@ -109,85 +101,54 @@ pub fn default_library(car: &str, tier: Tier) -> PathBuf {
     }
 }
 
-/// Parses and checks the arguments, loads the track and the library, and builds the OCPs.
-pub fn prepare(a: &Args, controllers: &[ControllerKind]) -> Result<Prepared, String> {
-    let e = |e: glassbox::Error| e.to_string();
-    let car = CarParams::by_name(&a.car).map_err(e)?;
-    let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
-    let tier = Tier::parse(&a.tier).map_err(|e| format!("--tier: {}", strip(e)))?;
-    let integrator = Integrator::parse(&a.integrator).map_err(|e| format!("--integrator: {e}"))?;
-    if a.integrator == "euler" {
-        return Err(
-            "--integrator: the plant needs rkf45 or rk4 (euler is the controller's discretisation)".into()
-        );
+impl Args {
+    /// The experiment these flags describe (names parsed; the library defaulted to
+    /// `models/<car>/<tier>`).
+    pub fn spec(&self) -> Result<ExperimentSpec, String> {
+        let scenario = Scenario::parse(&self.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
+        let tier = Tier::parse(&self.tier).map_err(|e| format!("--tier: {}", strip(e)))?;
+        let controller =
+            ControllerKind::parse(&self.controller).map_err(|e| format!("--controller: {}", strip(e)))?;
+        let noise_target = match self.noise_target.as_str() {
+            "governor" => NoiseTarget::Governor,
+            "both" => NoiseTarget::GovernorAndController,
+            other => return Err(format!("--noise-target `{other}` (valid: governor, both)")),
+        };
+        Ok(ExperimentSpec {
+            car: self.car.clone(),
+            track: self.track.clone(),
+            track_scale: self.track_scale,
+            controller,
+            tier,
+            library: Some(self.library.clone().unwrap_or_else(|| default_library(&self.car, tier))),
+            scenario,
+            shift_at: self.shift_at,
+            duration: self.duration,
+            v_ref: self.v_ref,
+            seed: self.seed,
+            noise_sigma: self.noise_sigma,
+            noise_target,
+            solver: self.solver.clone(),
+            qp: self.qp.clone(),
+            integrator: self.integrator.clone(),
+            faults: self.faults.clone(),
+            rho: self.rho,
+        })
     }
-    let target = match a.noise_target.as_str() {
-        "governor" => NoiseTarget::Governor,
-        "both" => NoiseTarget::GovernorAndController,
-        other => return Err(format!("--noise-target `{other}` (valid: governor, both)")),
-    };
-    let solver = SolverSpec::new(&a.solver, &a.qp);
-    solver.validate().map_err(strip)?;
-    let scale = a.track_scale.unwrap_or(car.track_scale());
-    if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
-        return Err(format!("--track-scale {scale} must be in (0, 1000]"));
-    }
-    let mut track = Track::load(&a.track).map_err(e)?;
-    if scale != 1.0 {
-        track = track.scaled(scale);
-    }
-    let mut s = ScenarioSettings::defaults(&car, &track);
-    s.scenario = scenario;
-    s.tier = tier;
-    s.integrator = integrator;
-    s.seed = a.seed;
-    if let Some(v) = a.v_ref {
-        let top = car.top_speed();
-        if !(v.is_finite() && v > 0.0 && v <= top) {
-            return Err(format!(
-                "--v-ref = {v} must be in (0, {top:.1}] m/s (the {} car's top speed at full duty)",
-                car.name
-            ));
+}
+
+/// Checks the experiment, loads the track and the library, and builds the OCPs; errors name the
+/// flag.
+pub fn prepare(spec: &ExperimentSpec, controllers: &[ControllerKind]) -> Result<Prepared, String> {
+    spec.prepare(controllers).map_err(|e| match e {
+        e
+        @ (glassbox::Error::Io { .. } | glassbox::Error::Invalid { .. } | glassbox::Error::Parse { .. })
+            if spec.library.as_ref().is_some_and(|l| e.to_string().contains(&*l.to_string_lossy())) =>
+        {
+            format!("--library: {e}")
         }
-        s.v_ref = v;
-        s.shift_at = glassbox::experiments::scenario::lap_time(&track, v);
-        s.duration = 2.0 * s.shift_at;
-    }
-    if let Some(d) = a.duration {
-        s.duration = d;
-        if a.shift_at.is_none() {
-            s.shift_at = s.shift_at.min(0.5 * d);
-        }
-    }
-    if let Some(t) = a.shift_at {
-        s.shift_at = t;
-    }
-    if let Some(sigma) = a.noise_sigma {
-        s.noise = Some(NoiseSpec { sigma, target });
-    } else if tier.noisy() {
-        s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
-    }
-    s.faults = glassbox::simulation::Faults::parse(&a.faults).map_err(strip)?;
-    s.validate().map_err(strip)?;
-    let needs_library = controllers.iter().any(|c| c.uses_ensemble());
-    let set = if needs_library {
-        let dir = a.library.clone().unwrap_or_else(|| default_library(&car.name, tier));
-        let mut set = tier::load_tier(&car, tier, &dir).map_err(|e| format!("--library: {e}"))?;
-        if let Some((i, vx)) = s.faults.specialist_nan {
-            set.inject_nan(i, vx).map_err(strip)?;
-        }
-        Some(set)
-    } else {
-        None
-    };
-    let mut experiment = Experiment::new(car.clone(), set, solver).map_err(strip)?;
-    if let Some(rho) = a.rho {
-        if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
-            return Err(format!("--rho {rho} must be in [0, 1e6]"));
-        }
-        experiment.governor.rho = rho;
-    }
-    Ok(Prepared { track, settings: s, experiment })
+        e => strip(e),
+    })
 }
 
 /// A library error as the user reads it (see [`crate::args::user_error`]).
@@ -243,9 +204,9 @@ pub fn run_controller(
 }
 
 pub fn run(a: Args) -> CmdResult {
-    let controller =
-        ControllerKind::parse(&a.controller).map_err(|e| format!("--controller: {}", strip(e)))?;
-    let p = prepare(&a, &[controller])?;
+    let spec = a.spec()?;
+    let controller = spec.controller;
+    let p = prepare(&spec, &[controller])?;
     check_out(&a.out)?;
     let initial = if controller.uses_ensemble() {
         Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(strip)?)
@@ -269,19 +230,7 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.scenario.name(),
         p.settings.shift_at
     );
-    write_outputs(&a.out, &p.track, &[(controller.name(), &run)], &title, !a.no_timings)?;
-    // what `glassbox audit --run` needs to re-evaluate a sample
-    let cfg = serde_json::json!({
-        "car": a.car,
-        "track": a.track,
-        "controller": controller.name(),
-        "tier": p.settings.tier.name(),
-        "library": p.experiment.set.as_ref().map(|s| s.library.clone()),
-        "scenario": p.settings.scenario.name(),
-        "solver": p.experiment.solver,
-        "settings": p.settings,
-    });
-    write_file(&a.out.join("run.json"), &serde_json::to_string_pretty(&cfg).map_err(|e| e.to_string())?)?;
+    write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
     if a.json {
         print_json(&summary_json(&run.summary, !a.no_timings))?;
     } else {
@@ -345,23 +294,34 @@ pub fn summary_json(s: &simulation::Summary, timings: bool) -> serde_json::Value
 }
 
 /// Writes `samples.csv` and `summary.json` of each run (prefixed by its name when there are
-/// several) and `report.svg`; without `timings`, no wall-clock values.
+/// several), `report.svg`, and `run.json` (the folder's manifest: each run's spec and initial
+/// weights, what `glassbox audit --run` re-evaluates); without `timings`, no wall-clock values.
 pub fn write_outputs(
     out: &Path,
-    track: &Track,
-    runs: &[(&str, &simulation::Run)],
+    p: &Prepared,
+    runs: &[(&str, &simulation::Run, Option<&[f64]>)],
     title: &str,
     timings: bool,
 ) -> CmdResult {
-    for (name, run) in runs {
+    let mut manifest = RunManifest { version: RUN_MANIFEST_VERSION, runs: Vec::new() };
+    for (name, run, initial) in runs {
         let prefix = if runs.len() > 1 { format!("{name}_") } else { String::new() };
+        let (samples, summary) = (format!("{prefix}samples.csv"), format!("{prefix}summary.json"));
         write_file(
-            &out.join(format!("{prefix}samples.csv")),
+            &out.join(&samples),
             &simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings),
         )?;
-        let json =
-            serde_json::to_string_pretty(&summary_json(&run.summary, timings)).map_err(|e| e.to_string())?;
-        write_file(&out.join(format!("{prefix}summary.json")), &json)?;
+        write_file(&out.join(&summary), &crate::json_text(&summary_json(&run.summary, timings))?)?;
+        let controller = ControllerKind::parse(name).unwrap_or(p.spec.controller);
+        manifest.runs.push(RunEntry {
+            name: name.to_string(),
+            samples,
+            summary,
+            spec: ExperimentSpec { controller, ..p.spec.clone() },
+            initial_weights: initial.map(<[f64]>::to_vec),
+        });
     }
-    write_file(&out.join("report.svg"), &crate::render::report::run_figure(track, runs, title))
+    let figures: Vec<(&str, &simulation::Run)> = runs.iter().map(|(n, r, _)| (*n, *r)).collect();
+    write_file(&out.join("report.svg"), &crate::render::report::run_figure(&p.track, &figures, title))?;
+    write_file(&out.join("run.json"), &crate::json_text(&manifest)?)
 }

@@ -320,3 +320,254 @@ impl Experiment {
         }
     }
 }
+
+/// One closed-loop experiment as a user describes it, by the same names and defaults as
+/// `glassbox simulate`: what [`ExperimentSpec::prepare`] turns into a track, settings and the
+/// built OCPs. Serialised, with every default resolved ([`Prepared::spec`]), it is the run's
+/// `run.json`: enough to redo or audit the run from any folder.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentSpec {
+    /// Parameter set: `orca`, `orca-dd` or `f1tenth`.
+    pub car: String,
+    /// A track folder or file, or `builtin` ([`Track::load`]).
+    pub track: String,
+    /// Scale of the track; `None`: [`CarParams::track_scale`].
+    pub track_scale: Option<f64>,
+    /// Who drives.
+    pub controller: ControllerKind,
+    /// The specialists of the ensemble.
+    pub tier: Tier,
+    /// The specialist library folder (needed by the ensemble controllers; tiers 1 and 2 take its
+    /// regimes).
+    pub library: Option<std::path::PathBuf>,
+    /// The plant's regime shift.
+    pub scenario: Scenario,
+    /// Time of the shift, s; `None`: one lap at `v_ref` (at most half the duration).
+    pub shift_at: Option<f64>,
+    /// Simulated time, s; `None`: two laps at `v_ref`.
+    pub duration: Option<f64>,
+    /// Reference speed, m/s; `None`: [`default_v_ref`].
+    pub v_ref: Option<f64>,
+    /// Seeds the measurement noise.
+    pub seed: u64,
+    /// Measurement noise for any tier; `None`: the tier's (0.05 for tier 2, none otherwise).
+    pub noise_sigma: Option<f64>,
+    /// Who sees the noisy measurement.
+    pub noise_target: crate::specialist::NoiseTarget,
+    /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
+    pub solver: String,
+    /// QP backend of `sqp`/`rti`: `riccati` or `clarabel`.
+    pub qp: String,
+    /// The plant's integrator: `rkf45`, `rk4` or `rk4:N`.
+    pub integrator: String,
+    /// Faults to inject ([`crate::simulation::Faults::parse`]); empty: none.
+    pub faults: String,
+    /// The Governor's proximal weight; `None`: [`GovernorSettings::default`].
+    pub rho: Option<f64>,
+}
+
+impl Default for ExperimentSpec {
+    fn default() -> Self {
+        ExperimentSpec {
+            car: "orca".into(),
+            track: "builtin".into(),
+            track_scale: None,
+            controller: ControllerKind::Adaptive,
+            tier: Tier::Hybrid,
+            library: None,
+            scenario: Scenario::Wet,
+            shift_at: None,
+            duration: None,
+            v_ref: None,
+            seed: 1,
+            noise_sigma: None,
+            noise_target: crate::specialist::NoiseTarget::GovernorAndController,
+            solver: "sqp".into(),
+            qp: "riccati".into(),
+            integrator: "rkf45".into(),
+            faults: String::new(),
+            rho: None,
+        }
+    }
+}
+
+/// An experiment ready to run: the loaded track, the checked settings, the built OCPs, and the
+/// spec with every default resolved.
+pub struct Prepared {
+    /// The track, scaled.
+    pub track: Track,
+    /// The run's settings.
+    pub settings: ScenarioSettings,
+    /// The OCPs and the specialists.
+    pub experiment: Experiment,
+    /// What was asked for, defaults resolved (the library path absolute): `run.json`.
+    pub spec: ExperimentSpec,
+}
+
+impl ExperimentSpec {
+    /// Checks everything before any work, loads the track and (when one of `controllers` drives
+    /// the ensemble) the library, and builds the OCPs. Errors name the field.
+    pub fn prepare(&self, controllers: &[ControllerKind]) -> Result<Prepared, crate::Error> {
+        use crate::specialist::{tier, NoiseSpec};
+        let car = CarParams::by_name(&self.car)?;
+        let integrator = Integrator::parse(&self.integrator)
+            .map_err(|e| crate::Error::setting("experiment.integrator", &self.integrator, e))?;
+        if integrator == Integrator::Euler {
+            return Err(crate::Error::setting(
+                "experiment.integrator",
+                &self.integrator,
+                "rkf45 or rk4 (euler is the controller's discretisation, not a plant)",
+            ));
+        }
+        let solver = SolverSpec::new(&self.solver, &self.qp);
+        solver.validate()?;
+        let scale = self.track_scale.unwrap_or(car.track_scale());
+        if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
+            return Err(crate::Error::setting("experiment.track_scale", scale, "in (0, 1000]"));
+        }
+        let mut track = Track::load(&self.track)?;
+        if scale != 1.0 {
+            track = track.scaled(scale);
+        }
+        let mut s = ScenarioSettings::defaults(&car, &track);
+        s.scenario = self.scenario;
+        s.controller = self.controller;
+        s.tier = self.tier;
+        s.integrator = integrator;
+        s.seed = self.seed;
+        if let Some(v) = self.v_ref {
+            let top = car.top_speed();
+            if !(v.is_finite() && v > 0.0 && v <= top) {
+                return Err(crate::Error::setting(
+                    "scenario.v_ref",
+                    v,
+                    format!("in (0, {top:.1}] m/s (the {} car's top speed at full duty)", car.name),
+                ));
+            }
+            s.v_ref = v;
+            s.shift_at = lap_time(&track, v);
+            s.duration = 2.0 * s.shift_at;
+        }
+        if let Some(d) = self.duration {
+            s.duration = d;
+            if self.shift_at.is_none() {
+                s.shift_at = s.shift_at.min(0.5 * d);
+            }
+        }
+        if let Some(t) = self.shift_at {
+            s.shift_at = t;
+        }
+        let target = self.noise_target;
+        if let Some(sigma) = self.noise_sigma {
+            s.noise = Some(NoiseSpec { sigma, target });
+        } else if self.tier.noisy() {
+            s.noise = Some(NoiseSpec { target, ..NoiseSpec::default() });
+        }
+        s.faults = crate::simulation::Faults::parse(&self.faults)?;
+        s.validate()?;
+        if let Some(rho) = self.rho {
+            if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
+                return Err(crate::Error::setting("governor.rho", rho, "in [0, 1e6]"));
+            }
+        }
+        let needs_library = controllers.iter().chain([&self.controller]).any(|c| c.uses_ensemble());
+        let (set, library) = if needs_library {
+            let dir = self.library.as_ref().ok_or_else(|| {
+                crate::Error::Unsupported(format!(
+                    "the {} controller needs a specialist library (experiment.library)",
+                    self.controller.name()
+                ))
+            })?;
+            let mut set = tier::load_tier(&car, self.tier, dir)?;
+            if let Some((i, vx)) = s.faults.specialist_nan {
+                set.inject_nan(i, vx)?;
+            }
+            let abs = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
+            (Some(set), Some(abs))
+        } else {
+            (None, None)
+        };
+        let mut experiment = Experiment::new(car.clone(), set, solver)?;
+        if let Some(rho) = self.rho {
+            experiment.governor.rho = rho;
+        }
+        let track_path = if self.track == "builtin" {
+            self.track.clone()
+        } else {
+            std::fs::canonicalize(&self.track).map_or(self.track.clone(), |p| p.display().to_string())
+        };
+        let spec = ExperimentSpec {
+            track: track_path,
+            track_scale: Some(scale),
+            library,
+            shift_at: Some(s.shift_at),
+            duration: Some(s.duration),
+            v_ref: Some(s.v_ref),
+            noise_sigma: s.noise.map(|n| n.sigma),
+            rho: Some(experiment.governor.rho),
+            ..self.clone()
+        };
+        Ok(Prepared { track, settings: s, experiment, spec })
+    }
+}
+
+/// The version of [`RunManifest`]'s format.
+pub const RUN_MANIFEST_VERSION: u32 = 1;
+
+/// `run.json`: what a run folder holds and how each run in it was made, so that the folder
+/// describes itself (`glassbox audit --run` reads it from anywhere).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct RunManifest {
+    /// [`RUN_MANIFEST_VERSION`].
+    pub version: u32,
+    /// The runs, in the order they were made.
+    pub runs: Vec<RunEntry>,
+}
+
+/// One run of a [`RunManifest`].
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct RunEntry {
+    /// The run's name (its controller: `adaptive`, `frozen`, ...).
+    pub name: String,
+    /// Its samples and summary, relative to the folder.
+    pub samples: String,
+    pub summary: String,
+    /// How it was made, every default resolved.
+    pub spec: ExperimentSpec,
+    /// The initial (and, frozen, fixed) blend weights; `None` for the physics controllers.
+    pub initial_weights: Option<Vec<f64>>,
+}
+
+impl RunManifest {
+    /// Reads `dir/run.json`; the error names the file.
+    pub fn load(dir: &std::path::Path) -> Result<Self, crate::Error> {
+        let path = dir.join("run.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| crate::Error::io(&path, e))?;
+        let m: RunManifest =
+            serde_json::from_str(&text).map_err(|e| crate::Error::invalid(&path, e.to_string()))?;
+        if m.version != RUN_MANIFEST_VERSION {
+            return Err(crate::Error::invalid(
+                &path,
+                format!("format version {}, this glassbox reads {RUN_MANIFEST_VERSION}", m.version),
+            ));
+        }
+        Ok(m)
+    }
+
+    /// The run called `name`, or the only one when `name` is `None`.
+    pub fn entry(&self, name: Option<&str>) -> Result<&RunEntry, crate::Error> {
+        let names = || self.runs.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(", ");
+        match name {
+            Some(n) => {
+                self.runs.iter().find(|r| r.name == n).ok_or_else(|| crate::Error::unknown("run", n, names()))
+            }
+            None if self.runs.len() == 1 => Ok(&self.runs[0]),
+            None => Err(crate::Error::Unsupported(format!(
+                "the folder holds {} runs ({}): name one (audit.run_name)",
+                self.runs.len(),
+                names()
+            ))),
+        }
+    }
+}

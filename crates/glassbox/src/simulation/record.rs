@@ -120,3 +120,38 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     s.push('\n');
     s
 }
+
+/// One row of a samples CSV written by [`to_csv`]: the header, the values of row `step` (from 0;
+/// `nan` and unparsable fields read as NaN), and how many rows the file has. Errors name the
+/// file and line.
+pub fn read_row(path: &std::path::Path, step: usize) -> crate::Result<(Vec<String>, Vec<f64>, usize)> {
+    let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .ok_or_else(|| crate::Error::invalid(path, "empty: no header"))?
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+    if rows.is_empty() {
+        return Err(crate::Error::invalid(path, "holds no samples"));
+    }
+    let line = rows.get(step).ok_or_else(|| {
+        crate::Error::setting(
+            "audit.step",
+            step,
+            format!("a sample of the run: 0..={} ({} samples)", rows.len() - 1, rows.len()),
+        )
+    })?;
+    let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
+    if values.len() != header.len() {
+        return Err(crate::Error::parse(
+            path,
+            step + 2,
+            values.len().min(header.len()) + 1,
+            format!("{} fields, the header has {}", values.len(), header.len()),
+        ));
+    }
+    Ok((header, values, rows.len()))
+}
