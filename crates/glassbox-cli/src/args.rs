@@ -7,6 +7,7 @@
 pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.integrator", "--integrator"),
     ("experiment.track_scale", "--track-scale"),
+    ("experiment.track_width", "--track-width"),
     ("audit.step", "--step"),
     ("scenario.duration", "--duration"),
     ("scenario.shift_at", "--shift-at"),
@@ -27,6 +28,8 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("data.chirp_margin", "--chirp-margin"),
     ("train.max_epochs", "--max-epochs"),
     ("train.lbfgs_memory", "--lbfgs-memory"),
+    ("train.lbfgs_iterations", "--lbfgs-iterations"),
+    ("train.lbfgs_patience", "--lbfgs-patience"),
     ("train.lbfgs_ridge", "--lbfgs-ridge"),
 ];
 
@@ -56,6 +59,28 @@ pub fn user_error(e: glassbox::Error) -> String {
     }
 }
 
+/// A comma-separated list of `flag`: every entry parsed, none empty, none twice (a repeated
+/// entry would silently double rows of a table).
+pub fn parse_list<T: PartialEq>(
+    text: &str,
+    flag: &str,
+    parse: impl Fn(&str) -> Result<T, String>,
+) -> Result<Vec<T>, String> {
+    let mut items: Vec<T> = Vec::new();
+    for (i, entry) in text.split(',').enumerate() {
+        let entry = entry.trim();
+        if entry.is_empty() {
+            return Err(format!("{flag} `{text}`: entry {} is empty", i + 1));
+        }
+        let item = parse(entry).map_err(|e| format!("{flag}: {e}"))?;
+        if items.contains(&item) {
+            return Err(format!("{flag} `{text}`: `{entry}` is given twice"));
+        }
+        items.push(item);
+    }
+    Ok(items)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -70,6 +95,16 @@ mod tests {
         assert_eq!(user_error(e), "sqp.tol = 0: expected finite and positive");
         let e = glassbox::Error::unknown("solver", "foo", "sqp, rti");
         assert_eq!(user_error(e), "unknown solver `foo` (valid: sqp, rti)");
+    }
+
+    #[test]
+    fn lists_refuse_empty_and_repeated_entries() {
+        let p = |s: &str| s.parse::<u32>().map_err(|e| e.to_string());
+        assert_eq!(parse_list("1, 2,3", "--n", p).unwrap(), vec![1, 2, 3]);
+        assert!(parse_list("1,,1", "--n", p).unwrap_err().contains("entry 2 is empty"));
+        assert!(parse_list("1,2,1", "--n", p).unwrap_err().contains("`1` is given twice"));
+        assert!(parse_list("", "--n", p).unwrap_err().contains("entry 1 is empty"));
+        assert!(parse_list("1,x", "--n", p).unwrap_err().starts_with("--n: "));
     }
 
     #[test]

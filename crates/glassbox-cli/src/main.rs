@@ -58,7 +58,27 @@ enum Command {
 /// The error of a command: a message for the user (already naming the file, field or value).
 pub type CmdResult = Result<(), String>;
 
+/// A closed stdout (`glassbox ... | head`) ends the command quietly with status 0, as `cat` or
+/// `ls` do: `println!` panics on a broken pipe, and this hook turns exactly that panic into an
+/// exit; every other panic is reported as usual.
+fn exit_quietly_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let msg = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.contains("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
+    exit_quietly_on_broken_pipe();
     let cli = Cli::parse();
     progress::set_quiet(cli.quiet);
     let result = match cli.command {

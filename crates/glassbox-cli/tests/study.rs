@@ -194,7 +194,7 @@ fn bad_study_input_is_refused() {
             "--duration",
             "2",
             "--shift-at",
-            "1",
+            "1.5",
             "--shard",
             "1/4",
             "--quiet",
@@ -218,7 +218,7 @@ fn bad_study_input_is_refused() {
         "--duration",
         "2",
         "--shift-at",
-        "1",
+        "1.5",
         "--quiet",
     ]);
     assert!(!ok && err.contains("another configuration") && err.contains("seeds"), "{err}");

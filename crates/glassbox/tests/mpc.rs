@@ -23,6 +23,9 @@ fn controller_with<Q: QpSolver>(settings: SqpSettings, qp: Q) -> Controller<Sqp<
     Controller::new(ocp, sqp, MpcSettings::default())
 }
 
+#[path = "support/data.rs"]
+mod support;
+
 const NOMINAL: [f64; 3] = [1.0, 1.0, 1.0];
 
 /// 13 s of closed loop with RTI on `track`, from 0.75 m/s.
@@ -151,10 +154,7 @@ fn infeasible_rate_limit<Q: QpSolver>(qp: Q) {
 
 #[test]
 fn ethz_lap_with_rti() {
-    let Some(dir) = std::env::var_os("GLASSBOX_DATA") else {
-        eprintln!("skipped: GLASSBOX_DATA is not set (point it at shared/data)");
-        return;
-    };
+    let Some(dir) = support::data_dir() else { return };
     let track = Track::load(std::path::Path::new(&dir).join("ethz").to_str().unwrap()).unwrap();
     let run = lap(&track);
     assert_eq!(run.summary.failures, 0);

@@ -4,12 +4,11 @@ use glassbox::simulation::reference::{validate, Trajectory};
 use glassbox::vehicle::{CarParams, Integrator, Regime};
 use std::path::PathBuf;
 
+#[path = "support/data.rs"]
+mod support;
+
 fn reference_file() -> Option<PathBuf> {
-    let Some(dir) = std::env::var_os("GLASSBOX_DATA") else {
-        eprintln!("skipped: GLASSBOX_DATA is not set (point it at shared/data)");
-        return None;
-    };
-    Some(PathBuf::from(dir).join("reference/orca_nmpc_ethz_nocons.csv"))
+    Some(support::data_dir()?.join("reference/orca_nmpc_ethz_nocons.csv"))
 }
 
 #[test]

@@ -112,10 +112,18 @@ pub fn run(a: Args) -> CmdResult {
     if normalised {
         eprintln!("note: --weights did not sum to 1 and were normalised");
     }
+    // the specialists are trained on their operating box: outside it the blend extrapolates
+    let inside = glassbox::specialist::OperatingBox::for_car(&car).contains(&z, 0.0);
+    if !inside {
+        eprintln!(
+            "warning: --z lies outside the specialists' operating box: their values there are extrapolations"
+        );
+    }
     let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
     let audit = auditor.at(&z, &w);
     let mut out = serde_json::to_value(&audit).map_err(|e| e.to_string())?;
     out["weights_normalized"] = serde_json::json!(normalised);
+    out["inside_operating_box"] = serde_json::json!(inside);
     out["library"] = serde_json::json!(set.library);
     out["regimes"] = serde_json::to_value(&set.regimes).map_err(|e| e.to_string())?;
     out["rows"] = serde_json::json!(["vx'", "vy'", "omega'"]);

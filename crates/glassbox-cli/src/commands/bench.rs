@@ -327,7 +327,7 @@ fn solve_stats(
         solve_min_ms: ms.iter().copied().fold(f64::INFINITY, f64::min),
         iterations: Percentiles::of(&infos.iter().map(|i| i.iterations as f64).collect::<Vec<_>>()),
         qp_iterations: Percentiles::of(&infos.iter().map(|i| i.qp_iterations as f64).collect::<Vec<_>>()),
-        breakdown,
+        breakdown_ms: breakdown,
         status,
     })
 }
@@ -441,17 +441,16 @@ const PAPER: [PaperRow; 4] = [
 pub fn phase1(a: Phase1Args) -> CmdResult {
     use glassbox::specialist::tier::{load_tier, Tier};
     use glassbox::util::stats::{bootstrap_ci_of, median};
-    let cars: Vec<CarParams> = a
-        .cars
-        .split(',')
-        .map(|c| CarParams::by_name(c.trim()).map_err(|e| format!("--cars: {e}")))
-        .collect::<Result<_, _>>()?;
+    let cars: Vec<CarParams> =
+        crate::args::parse_list(&a.cars, "--cars", |c| CarParams::by_name(c).map_err(|e| e.to_string()))?;
     if cars.iter().any(|c| c.name == "orca-dd") {
         return Err("--cars: orca-dd has no shipped library (valid: orca, f1tenth)".into());
     }
     let default_solvers = if cfg!(feature = "ipopt") { "ipopt,sqp,rti" } else { "sqp,rti" };
     let solvers: Vec<String> =
-        a.solvers.as_deref().unwrap_or(default_solvers).split(',').map(|s| s.trim().to_string()).collect();
+        crate::args::parse_list(a.solvers.as_deref().unwrap_or(default_solvers), "--solvers", |s| {
+            Ok(s.to_string())
+        })?;
     for s in &solvers {
         if !matches!(s.as_str(), "ipopt" | "sqp" | "rti") {
             return Err(format!("--solvers: `{s}` (valid: ipopt, sqp, rti)"));

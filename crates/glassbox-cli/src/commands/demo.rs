@@ -4,7 +4,9 @@
 //! fixed at their nominal estimate) drive the same scenario; both post-shift RMSEs are printed and
 //! the report goes to `out/demo`.
 
-use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, strip};
+use crate::commands::simulate::{
+    self, check_out, prepare, print_summary, run_controller, strip, warn_summary,
+};
 use crate::{print_json, CmdResult};
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
 use glassbox::specialist::tier::Tier;
@@ -62,6 +64,8 @@ pub fn run(a: Args) -> CmdResult {
     );
     let runs = [("adaptive", &adaptive, Some(&w0[..])), ("frozen", &frozen, Some(&w0[..]))];
     simulate::write_outputs(&a.out, &p, &runs, &title, true)?;
+    warn_summary("adaptive", &adaptive.summary);
+    warn_summary("frozen", &frozen.summary);
     if a.json {
         return print_json(&serde_json::json!({ "adaptive": adaptive.summary, "frozen": frozen.summary }));
     }

@@ -17,8 +17,10 @@ pub enum DataCommand {
         /// e.g. `mu=0.5,mass=1.2,drag=1.4` (missing fields nominal).
         #[arg(long, default_value = "")]
         regime: String,
+        /// Output CSV of the training set (the validation set goes to `<stem>.validation.csv`).
         #[arg(long)]
         out: PathBuf,
+        /// Seed of the samples and the chirps.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Uniform samples over the operating box.
@@ -67,6 +69,7 @@ pub enum LibraryCommand {
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {
+        /// The library folder (library.json and one folder per specialist).
         #[arg(long)]
         library: PathBuf,
         /// Print JSON (the only output format).
@@ -77,6 +80,7 @@ pub enum LibraryCommand {
     /// and check that the weights come out bit for bit: the manifest's hash. Exits non-zero when
     /// any differs. Takes as long as the training did (minutes to an hour per specialist).
     Verify {
+        /// The library folder (library.json and one folder per specialist).
         #[arg(long)]
         library: PathBuf,
         /// Only this specialist (its index in library.json).
@@ -94,6 +98,7 @@ pub enum LibraryCommand {
     /// outside the operating box, low or high slip angle) with its share of the squared error.
     /// Regenerates each specialist's validation set from its manifest.
     Errors {
+        /// The library folder (library.json and one folder per specialist).
         #[arg(long)]
         library: PathBuf,
         /// Slip angle |atan2(vy, vx)| (rad) that separates low from high slip.
@@ -114,6 +119,7 @@ pub enum LibraryCommand {
         /// Probe states (uniform over the operating box).
         #[arg(long, default_value_t = 2000)]
         probes: usize,
+        /// Seed of the probe states.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Print JSON (the only output format).
@@ -181,8 +187,12 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         }
     };
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
-    if size == 0 || probes == 0 {
-        return Err("--size and --probes must be at least 1".into());
+    let candidates = selection::candidate_grid().len();
+    if !(1..=candidates).contains(&size) {
+        return Err(format!("--size {size} must be in 1..={candidates} (the candidate grid's regimes)"));
+    }
+    if !(1..=1_000_000).contains(&probes) {
+        return Err(format!("--probes {probes} must be in 1..=1000000"));
     }
     let bx = OperatingBox::for_car(&car);
     let probe = selection::probe_states(&bx, probes, seed);

@@ -21,6 +21,10 @@ pub struct Args {
     /// Scale the track (default: 4.3 for f1tenth, the 1:10 car on a 1:43 track; 1 otherwise).
     #[arg(long)]
     pub track_scale: Option<f64>,
+    /// Width of the track in m, for a track whose files give none (a centre line without borders
+    /// or width column; such a track is refused otherwise: off-track detection needs the width).
+    #[arg(long)]
+    pub track_width: Option<f64>,
     /// adaptive (Governor on), frozen (weights fixed at their nominal estimate), physics (the
     /// physics model at the nominal regime) or oracle (the physics model at the true regime).
     #[arg(long, default_value = "adaptive")]
@@ -118,6 +122,7 @@ impl Args {
             car: self.car.clone(),
             track: self.track.clone(),
             track_scale: self.track_scale,
+            track_width: self.track_width,
             controller,
             tier,
             library: Some(self.library.clone().unwrap_or_else(|| default_library(&self.car, tier))),
@@ -231,6 +236,7 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.shift_at
     );
     write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
+    warn_summary(controller.name(), &run.summary);
     if a.json {
         print_json(&summary_json(&run.summary, !a.no_timings))?;
     } else {
@@ -249,13 +255,19 @@ pub fn run(a: Args) -> CmdResult {
 /// Prints a summary for a person.
 pub fn print_summary(name: &str, s: &simulation::Summary) {
     println!(
-        "{name}: {:?}, {} steps, {:.2} laps, failures {}, fallbacks {}, off-track steps {}, max |cross-track| {:.3} m",
-        s.verdict, s.steps, s.laps, s.failures, s.fallbacks, s.off_track_steps, s.max_abs_cross_track_m
+        "{name}: {}, {} steps, {:.2} laps, failures {}, fallbacks {}, off-track steps {}, max |cross-track| {:.3} m",
+        s.verdict.as_str(),
+        s.steps,
+        s.laps,
+        s.failures,
+        s.fallbacks,
+        s.off_track_steps,
+        s.max_abs_cross_track_m
     );
     for (w, label) in [(&s.pre_shift, "pre-shift "), (&s.post_shift, "post-shift")] {
         println!(
-            "  {label} rmse: vx {:.4} m/s  vy {:.4} m/s  position {:.4} m",
-            w.rmse.vx, w.rmse.vy, w.rmse.position
+            "  {label} rmse: vx - v_ref {:.4} m/s  vy {:.4} m/s  position {:.4} m ({} samples)",
+            w.rmse.vx, w.rmse.vy, w.rmse.position, w.samples
         );
     }
     let f = &s.faults;
@@ -279,6 +291,13 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
         s.solve_ms.median,
         s.solve_ms.p95
     );
+}
+
+/// The summary's warnings on stderr, whatever the output format.
+pub fn warn_summary(name: &str, s: &simulation::Summary) {
+    for w in &s.warnings {
+        eprintln!("warning: {name}: {w}");
+    }
 }
 
 /// A summary as JSON; without `timings`, no wall-clock field (`solve_ms`, `breakdown_ms`).

@@ -12,7 +12,7 @@
 
 use crate::commands::simulate::{default_library, strip};
 use crate::{write_file, CmdResult};
-use glassbox::experiments::scenario::{lap_time, Experiment, Scenario, ScenarioSettings};
+use glassbox::experiments::scenario::{run_times, Experiment, Scenario, ScenarioSettings};
 use glassbox::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
 use glassbox::specialist::tier::{self, Tier};
 use glassbox::track::Track;
@@ -111,22 +111,12 @@ pub fn run(a: Args) -> CmdResult {
     }
 }
 
-fn parse_list<T>(
+fn parse_list<T: PartialEq>(
     text: &str,
     what: &str,
     parse: impl Fn(&str) -> Result<T, glassbox::Error>,
 ) -> Result<Vec<T>, String> {
-    let items: Result<Vec<T>, String> = text
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| parse(s).map_err(|e| format!("{what}: {}", strip(e))))
-        .collect();
-    let items = items?;
-    if items.is_empty() {
-        return Err(format!("{what}: empty list"));
-    }
-    Ok(items)
+    crate::args::parse_list(text, what, |s| parse(s).map_err(strip))
 }
 
 /// `I/N` with `1 <= I <= N`.
@@ -257,8 +247,8 @@ fn run_study(a: RunArgs) -> CmdResult {
         libraries: libs.iter().map(|(t, d)| (*t, d.display().to_string())).collect(),
         library_hashes,
         v_ref: defaults.v_ref,
-        shift_at: a.shift_at.unwrap_or(lap_time(&track, defaults.v_ref)),
-        duration: a.duration.unwrap_or(2.0 * lap_time(&track, defaults.v_ref)),
+        shift_at: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).0,
+        duration: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).1,
     };
     settings.validate().map_err(strip)?;
     // the scenario settings' own checks (duration, shift inside the run)

@@ -45,6 +45,7 @@ pub struct TrainArgs {
     /// Write the training curve as CSV (`phase,step,loss,seconds`).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Print the training report as JSON.
     #[arg(long)]
     pub json: bool,
 }
@@ -83,7 +84,7 @@ pub struct DataArgs {
 impl DataArgs {
     fn apply(&self, ds: &mut DataSettings) -> Result<(), String> {
         ds.chirp_margin = self.chirp_margin.unwrap_or(ds.chirp_margin);
-        ds.validate().map_err(|e| format!("--chirp-margin: {e}"))
+        ds.validate().map_err(crate::args::user_error)
     }
 }
 
@@ -223,6 +224,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     a.data.apply(&mut ds)?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     a.lbfgs.apply(&mut ts);
+    ts.validate().map_err(crate::args::user_error)?;
     let (m, _) = train_one(
         &car,
         &regime,

@@ -339,7 +339,7 @@ pub struct SolveBench {
     pub iterations: crate::simulation::Percentiles,
     pub qp_iterations: crate::simulation::Percentiles,
     /// Mean time per solve, ms.
-    pub breakdown: crate::simulation::Breakdown,
+    pub breakdown_ms: crate::simulation::Breakdown,
     /// Solves by status.
     pub status: std::collections::BTreeMap<String, usize>,
 }

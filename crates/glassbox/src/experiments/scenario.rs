@@ -127,6 +127,24 @@ pub fn lap_time(track: &Track, v_ref: f64) -> f64 {
     (track.length() / v_ref * 10.0).round() / 10.0
 }
 
+/// The shift time and duration of a run on `track` at `v_ref`, from what was given: the duration
+/// defaults to two laps, the shift to one lap, but at most halfway between the settle time
+/// ([`ScenarioSettings::settle_s`], where the pre-shift window starts) and the end, so that a short
+/// run keeps both windows. `simulate` and `study` both resolve their times here.
+pub fn run_times(
+    track: &Track,
+    v_ref: f64,
+    settle_s: f64,
+    shift_at: Option<f64>,
+    duration: Option<f64>,
+) -> (f64, f64) {
+    let lap = lap_time(track, v_ref);
+    let duration = duration.unwrap_or(2.0 * lap);
+    let halfway = settle_s + 0.5 * (duration - settle_s);
+    let shift_at = shift_at.unwrap_or(if lap <= halfway { lap } else { (halfway * 50.0).round() / 50.0 });
+    (shift_at, duration)
+}
+
 /// Settings of one closed-loop experiment.
 #[derive(Clone, Debug, Serialize)]
 pub struct ScenarioSettings {
@@ -185,6 +203,26 @@ impl ScenarioSettings {
                 "scenario.shift_at",
                 self.shift_at,
                 &format!("inside the run, in (0, {}) s", self.duration),
+            );
+        }
+        // both windows must hold samples: the pre-shift one runs from settle_s to the shift
+        let ts = crate::control::ocp::OcpSettings::default().ts;
+        if self.shift_at < self.settle_s + ts {
+            return bad(
+                "scenario.shift_at",
+                self.shift_at,
+                &format!(
+                    "at least {:.2} s: the pre-shift window starts at {} s (after the start-up) and must hold a sample",
+                    self.settle_s + ts,
+                    self.settle_s
+                ),
+            );
+        }
+        if self.duration < self.shift_at + ts {
+            return bad(
+                "scenario.duration",
+                self.duration,
+                &format!("at least {:.2} s: the post-shift window must hold a sample", self.shift_at + ts),
             );
         }
         if !(self.v_ref.is_finite() && self.v_ref > 0.0 && self.v_ref <= 100.0) {
@@ -334,6 +372,10 @@ pub struct ExperimentSpec {
     pub track: String,
     /// Scale of the track; `None`: [`CarParams::track_scale`].
     pub track_scale: Option<f64>,
+    /// Width of the track, m (after scaling), for a track whose files give none (a centre line
+    /// without borders); `None`: the track's own, and a track without one is refused (off-track
+    /// detection needs it).
+    pub track_width: Option<f64>,
     /// Who drives.
     pub controller: ControllerKind,
     /// The specialists of the ensemble.
@@ -373,6 +415,7 @@ impl Default for ExperimentSpec {
             car: "orca".into(),
             track: "builtin".into(),
             track_scale: None,
+            track_width: None,
             controller: ControllerKind::Adaptive,
             tier: Tier::Hybrid,
             library: None,
@@ -430,6 +473,26 @@ impl ExperimentSpec {
         if scale != 1.0 {
             track = track.scaled(scale);
         }
+        match (self.track_width, track.width()) {
+            (Some(w), _) => {
+                if !(w.is_finite() && w > 0.0 && w <= 100.0) {
+                    return Err(crate::Error::setting("experiment.track_width", w, "in (0, 100] m"));
+                }
+                track = track.with_uniform_width(w)?;
+            }
+            (None, Some(_)) => {}
+            (None, None) => {
+                return Err(crate::Error::setting(
+                    "experiment.track_width",
+                    "none",
+                    format!(
+                        "the track's width in m: `{}` has no borders and no width column, and off-track \
+                         detection needs one",
+                        self.track
+                    ),
+                ))
+            }
+        }
         let mut s = ScenarioSettings::defaults(&car, &track);
         s.scenario = self.scenario;
         s.controller = self.controller;
@@ -446,18 +509,8 @@ impl ExperimentSpec {
                 ));
             }
             s.v_ref = v;
-            s.shift_at = lap_time(&track, v);
-            s.duration = 2.0 * s.shift_at;
         }
-        if let Some(d) = self.duration {
-            s.duration = d;
-            if self.shift_at.is_none() {
-                s.shift_at = s.shift_at.min(0.5 * d);
-            }
-        }
-        if let Some(t) = self.shift_at {
-            s.shift_at = t;
-        }
+        (s.shift_at, s.duration) = run_times(&track, s.v_ref, s.settle_s, self.shift_at, self.duration);
         let target = self.noise_target;
         if let Some(sigma) = self.noise_sigma {
             s.noise = Some(NoiseSpec { sigma, target });
@@ -500,6 +553,7 @@ impl ExperimentSpec {
         let spec = ExperimentSpec {
             track: track_path,
             track_scale: Some(scale),
+            track_width: track.width(),
             library,
             shift_at: Some(s.shift_at),
             duration: Some(s.duration),

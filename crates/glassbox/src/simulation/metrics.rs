@@ -49,6 +49,17 @@ pub enum Verdict {
     Diverged,
 }
 
+impl Verdict {
+    /// The name used in JSON and in the CLI's text (`completed`, `left_track`, `diverged`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Verdict::Completed => "completed",
+            Verdict::LeftTrack => "left_track",
+            Verdict::Diverged => "diverged",
+        }
+    }
+}
+
 /// Summary statistics of a run.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
@@ -70,8 +81,15 @@ pub struct Summary {
     pub post_shift: Window,
     /// Time of the shift, s (`null` without one).
     pub shift_at_s: Option<f64>,
-    /// Samples with |cross-track| beyond the track's half-width (0 when the width is unknown).
+    /// Samples with |cross-track| beyond the track's half-width (0 when the width is unknown: see
+    /// `track_half_width_m` and `warnings`).
     pub off_track_steps: usize,
+    /// The half-width the off-track check used, m (`null`: the track has no width, no check).
+    #[serde(default)]
+    pub track_half_width_m: Option<f64>,
+    /// What the reader of the numbers must know (no off-track check, an empty window, ...).
+    #[serde(default)]
+    pub warnings: Vec<String>,
     #[serde(deserialize_with = "f64_or_nan")]
     pub max_abs_cross_track_m: f64,
     /// Share of samples whose `z` lies outside the specialists' training box.
@@ -155,9 +173,12 @@ pub fn prediction_error(a: &[f64; NV], truth: &[f64; NV], scales: &[f64; NV]) ->
     (e / NV as f64).sqrt()
 }
 
-/// RMSE of a window of samples.
+/// RMSE of a window of samples (NaN, written `null`, for an empty window).
 fn rmse(samples: &[&Sample], v_ref: f64) -> Rmse {
-    let n = samples.len().max(1) as f64;
+    if samples.is_empty() {
+        return Rmse { vx: f64::NAN, vy: f64::NAN, position: f64::NAN };
+    }
+    let n = samples.len() as f64;
     let rms = |f: &dyn Fn(&Sample) -> f64| (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
     Rmse { vx: rms(&|s| s.x[3] - v_ref), vy: rms(&|s| s.x[4]), position: rms(&|s| s.cross_track) }
 }
@@ -266,6 +287,22 @@ pub(crate) fn summarize(
         post_shift: window(&post, shift_at, end),
         shift_at_s: cfg.shift.map(|s| s.at),
         off_track_steps,
+        track_half_width_m: half_width,
+        warnings: {
+            let mut w = Vec::new();
+            if half_width.is_none() {
+                w.push(format!(
+                    "the track `{}` has no width: off-track steps were not counted (0 means unknown)",
+                    track.name()
+                ));
+            }
+            for (name, win) in [("pre-shift", &pre), ("post-shift", &post)] {
+                if win.is_empty() {
+                    w.push(format!("the {name} window holds no samples: its RMSE is null"));
+                }
+            }
+            w
+        },
         max_abs_cross_track_m: max_abs,
         out_of_box_fraction: samples.iter().filter(|s| !s.in_box).count() as f64
             / samples.len().max(1) as f64,

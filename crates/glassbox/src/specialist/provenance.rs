@@ -218,6 +218,27 @@ impl TrainSettings {
         if self.lbfgs_memory == 0 {
             return bad("train.lbfgs_memory", "0".into(), "at least 1");
         }
+        // upper bounds, so that a typo fails at once instead of allocating or running for days
+        let caps: [(&str, usize, usize); 7] = [
+            ("train.hidden (widest layer)", self.hidden.iter().copied().max().unwrap_or(0), 4096),
+            ("train.batch", self.batch, 1_000_000),
+            ("train.max_epochs", self.max_epochs, 1_000_000),
+            ("train.patience", self.patience, 1_000_000),
+            ("train.collocation", self.collocation, 10_000_000),
+            ("train.lbfgs_iterations", self.lbfgs_iterations, 10_000_000),
+            ("train.lbfgs_memory", self.lbfgs_memory, 10_000),
+        ];
+        for (field, v, max) in caps {
+            if v > max {
+                return bad(field, v.to_string(), &format!("at most {max}"));
+            }
+        }
+        if self.lbfgs_patience.is_some_and(|p| p > 10_000_000) {
+            return bad("train.lbfgs_patience", format!("{:?}", self.lbfgs_patience), "at most 10000000");
+        }
+        if self.hidden.len() > 64 {
+            return bad("train.hidden", format!("{} layers", self.hidden.len()), "at most 64 layers");
+        }
         if !(self.lbfgs_ridge.is_finite() && self.lbfgs_ridge >= 0.0) {
             return bad("train.lbfgs_ridge", self.lbfgs_ridge.to_string(), "finite and >= 0");
         }

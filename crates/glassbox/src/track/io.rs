@@ -55,6 +55,18 @@ fn load_ethz(centre_path: &Path) -> Result<Track> {
     let name = stem.to_string();
     let sibling = |suffix: &str| centre_path.with_file_name(format!("{stem}_{suffix}.txt"));
     let (inner, outer) = (sibling("inner"), sibling("outer"));
+    // one border without the other is a broken track folder, not a track without borders
+    for (have, missing) in [(&inner, &outer), (&outer, &inner)] {
+        if have.exists() && !missing.exists() {
+            return Err(Error::invalid(
+                missing,
+                format!(
+                    "missing (or unreadable), while {} exists: a track needs both borders or none",
+                    have.display()
+                ),
+            ));
+        }
+    }
     let borders = if inner.exists() && outer.exists() {
         let mut b = Vec::new();
         for p in [&inner, &outer] {
@@ -203,6 +215,25 @@ fn validate(path: &Path, mut pts: Vec<[f64; 2]>, rows: bool) -> Result<Vec<[f64;
             // positions: CSV rows are not known after filtering, so name the point; ETHZ: field i+1
             return Err(if rows { Error::invalid(path, msg) } else { Error::parse(path, 1, i + 1, msg) });
         }
+    }
+    // a closed curve that encloses (almost) no area doubles back on itself: no track
+    let n = pts.len();
+    let (mut area2, mut perimeter) = (0.0, 0.0);
+    for i in 0..n {
+        let (p, q) = (pts[i], pts[(i + 1) % n]);
+        area2 += p[0] * q[1] - q[0] * p[1];
+        perimeter += (q[0] - p[0]).hypot(q[1] - p[1]);
+    }
+    let enclosed = 0.5 * area2.abs() > 1e-4 * perimeter * perimeter;
+    if !enclosed {
+        return Err(Error::invalid(
+            path,
+            format!(
+                "degenerate centre line: it encloses an area of {:.3e} m^2 for a length of {perimeter:.3} m \
+                 (it doubles back on itself or is not finite)",
+                0.5 * area2.abs()
+            ),
+        ));
     }
     Ok(pts)
 }

@@ -80,6 +80,16 @@ impl Track {
         Track { name, points, centre, borders: Some([left, right]), width: Some(width) }
     }
 
+    /// The same centre line with borders at a constant `width` (m), replacing any it has: for a
+    /// track whose files give no width. `width` must be finite and positive.
+    pub fn with_uniform_width(&self, width: f64) -> crate::Result<Self> {
+        if !(width.is_finite() && width > 0.0) {
+            return Err(crate::Error::setting("track.width", width, "finite and positive, m"));
+        }
+        let widths = vec![width; self.points.len()];
+        Ok(Self::with_width(self.name.clone(), self.points.clone(), &widths))
+    }
+
     /// Loads a track: `builtin`, a folder holding one `<name>_center.txt` (ETHZ format, borders from
     /// `<name>_inner.txt` and `<name>_outer.txt` if present), such a `_center.txt` file, or a `.csv`
     /// file of `x,y[,width]` rows (optional header).

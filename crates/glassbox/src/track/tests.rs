@@ -7,15 +7,9 @@ fn circ(a: f64, b: f64, l: f64) -> f64 {
     d.min(l - d)
 }
 
-fn data_dir() -> Option<PathBuf> {
-    match std::env::var_os("GLASSBOX_DATA") {
-        Some(d) => Some(PathBuf::from(d)),
-        None => {
-            eprintln!("skipped: GLASSBOX_DATA is not set (point it at shared/data)");
-            None
-        }
-    }
-}
+#[path = "../../tests/support/data.rs"]
+mod support;
+use support::data_dir;
 
 fn check_projection_inverts_parametrisation(track: &Track) {
     let l = track.length();
@@ -165,6 +159,23 @@ fn malformed_tracks_are_rejected_with_positions() {
     assert!(e.contains(":2:3:") && e.contains("not finite"), "{e}");
     let e = load_err("j.txt", "0,0\n");
     assert!(e.contains("unknown track format"), "{e}");
+    // a centre line that doubles back on itself encloses no area
+    let e = load_err("k.csv", "0,0\n1,0\n2,0\n3,0\n");
+    assert!(e.contains("degenerate centre line"), "{e}");
+}
+
+#[test]
+fn a_track_folder_with_one_border_is_refused() {
+    let dir = std::env::temp_dir().join(format!("glassbox_one_border_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("t_center.txt"), "0,1,1,0\n0,0,1,1\n").unwrap();
+    std::fs::write(dir.join("t_inner.txt"), "0.1,0.9,0.9,0.1\n0.1,0.1,0.9,0.9\n").unwrap();
+    let e = Track::load(dir.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("t_outer.txt") && e.contains("missing"), "{e}");
+    // without either border it loads, and has no width
+    std::fs::remove_file(dir.join("t_inner.txt")).unwrap();
+    assert_eq!(Track::load(dir.to_str().unwrap()).unwrap().width(), None);
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]

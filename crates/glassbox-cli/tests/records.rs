@@ -1,0 +1,196 @@
+//! Records a user can trust: each defect found by trying the tool as a new user would, with the
+//! behaviour that replaced it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn glassbox_in(dir: Option<&Path>, args: &[&str]) -> (bool, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_glassbox"));
+    if let Some(d) = dir {
+        c.current_dir(d);
+    }
+    let out = c.args(args).output().expect("the CLI runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn glassbox(args: &[&str]) -> (bool, String, String) {
+    glassbox_in(None, args)
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("glassbox_records_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A short run (tier 1, RTI) into `out` with extra flags.
+fn short_run(out: &Path, extra: &[&str]) -> (bool, String, String) {
+    let o = out.to_str().unwrap();
+    let mut a = vec!["simulate", "--tier", "1", "--duration", "2", "--solver", "rti", "--quiet", "--out", o];
+    a.extend_from_slice(extra);
+    glassbox(&a)
+}
+
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    let lib = repo().join("models/orca/hybrid");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_glassbox"))
+        .args(["library", "info", "--library", lib.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // the reader goes away before the command writes (as `| head -0` or `| true` do)
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "status {:?}: {err}", out.status);
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn run_json_describes_the_run_and_audit_reads_it_from_anywhere() {
+    let out = tmp("manifest");
+    let (ok, _, err) = short_run(&out, &["--controller", "frozen", "--rho", "0.01", "--integrator", "rk4:8"]);
+    assert!(ok, "{err}");
+    let text = std::fs::read_to_string(out.join("run.json")).unwrap();
+    assert!(text.ends_with('\n'), "run.json does not end with a newline");
+    assert!(std::fs::read_to_string(out.join("summary.json")).unwrap().ends_with('\n'));
+    let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(m["version"], 1);
+    let spec = &m["runs"][0]["spec"];
+    assert_eq!(spec["controller"], "frozen", "{spec}");
+    assert_eq!(spec["integrator"], "rk4:8");
+    assert_eq!(spec["rho"], 0.01);
+    assert_eq!(spec["track_scale"], 1.0);
+    assert_eq!(spec["shift_at"], 1.5, "the default shift of a 2 s run: halfway after the settle time");
+    let library = PathBuf::from(spec["library"].as_str().unwrap());
+    assert!(library.is_absolute() && library.join("library.json").exists(), "{library:?}");
+    assert_eq!(m["runs"][0]["initial_weights"].as_array().unwrap().len(), 8);
+    // audit --run works from another working directory
+    let elsewhere = std::env::temp_dir();
+    let (ok, stdout, err) =
+        glassbox_in(Some(&elsewhere), &["audit", "--run", out.to_str().unwrap(), "--step", "40", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["name"], "frozen");
+    // and --library with --run is not ignored
+    let (ok, _, err) =
+        glassbox(&["audit", "--run", out.to_str().unwrap(), "--step", "40", "--library", "/nonexistent/lib"]);
+    assert!(!ok && err.contains("/nonexistent/lib"), "{err}");
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn a_track_without_width_is_refused_unless_given_one() {
+    let dir = tmp("no_borders");
+    std::fs::create_dir_all(&dir).unwrap();
+    let ethz = repo().join("data/ethz/ethz_center.txt");
+    std::fs::copy(&ethz, dir.join("ethz_center.txt")).unwrap();
+    let out = tmp("no_borders_out");
+    let (ok, _, err) = short_run(&out, &["--track", dir.to_str().unwrap()]);
+    assert!(!ok && err.contains("--track-width") && err.contains("no borders"), "{err}");
+    let (ok, stdout, err) =
+        short_run(&out, &["--track", dir.to_str().unwrap(), "--track-width", "0.37", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert!((v["track_half_width_m"].as_f64().unwrap() - 0.185).abs() < 1e-12, "{v}");
+    assert_eq!(v["warnings"].as_array().unwrap().len(), 0, "{v}");
+    // one border without the other is a broken folder, named
+    std::fs::copy(repo().join("data/ethz/ethz_inner.txt"), dir.join("ethz_inner.txt")).unwrap();
+    let (ok, _, err) = short_run(&out, &["--track", dir.to_str().unwrap()]);
+    assert!(!ok && err.contains("ethz_outer.txt") && err.contains("missing"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn short_runs_keep_both_windows_or_are_refused() {
+    let out = tmp("short");
+    let (ok, stdout, err) = short_run(&out, &["--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    for w in ["pre_shift", "post_shift"] {
+        assert!(v[w]["samples"].as_u64().unwrap() > 0, "{w}: {v}");
+        assert!(v[w]["rmse"]["position"].as_f64().unwrap() > 0.0, "{w}: {v}");
+    }
+    let (ok, _, err) = short_run(&out, &["--shift-at", "1"]);
+    assert!(!ok && err.contains("--shift-at = 1") && err.contains("pre-shift window"), "{err}");
+    let (ok, _, err) = short_run(&out, &["--shift-at", "1.99"]);
+    assert!(!ok && err.contains("post-shift window"), "{err}");
+    // the study resolves a short run's shift as simulate does
+    let study = tmp("short_study");
+    let (ok, _, err) = glassbox(&[
+        "study",
+        "--tiers",
+        "1",
+        "--scenarios",
+        "wet",
+        "--seeds",
+        "1",
+        "--duration",
+        "2",
+        "--quiet",
+        "--out",
+        study.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(study.join("study.json")).unwrap()).unwrap();
+    assert_eq!(s["shift_at"], 1.5, "{s}");
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(study);
+}
+
+#[test]
+fn repeated_or_empty_list_entries_are_refused() {
+    let out = tmp("lists");
+    let o = out.to_str().unwrap();
+    for (flag, list, want) in [
+        ("--scenarios", "wet,wet", "`wet` is given twice"),
+        ("--tiers", "1,,1", "entry 2 is empty"),
+    ] {
+        let (ok, _, err) = glassbox(&["study", flag, list, "--out", o]);
+        assert!(!ok && err.contains(want), "{flag} {list}: {err}");
+    }
+    let (ok, _, err) = glassbox(&["bench", "phase1", "--cars", "orca,orca"]);
+    assert!(!ok && err.contains("given twice"), "{err}");
+}
+
+#[test]
+fn numeric_options_are_bounded_before_any_work() {
+    for (args, want) in [
+        (vec!["library", "select", "--probes", "1000000000000000"], "--probes 1000000000000000 must be in"),
+        (vec!["library", "select", "--size", "0"], "--size 0 must be in"),
+        (
+            vec!["train", "--out", "/tmp/glassbox_never", "--max-epochs", "10000000000"],
+            "--max-epochs = 10000000000",
+        ),
+        (
+            vec!["train", "--out", "/tmp/glassbox_never", "--lbfgs-memory", "100000000"],
+            "--lbfgs-memory = 100000000",
+        ),
+    ] {
+        let (ok, _, err) = glassbox(&args);
+        assert!(!ok && !err.contains("panicked") && err.contains(want), "{args:?}: {err}");
+    }
+    assert!(!Path::new("/tmp/glassbox_never").exists());
+}
+
+#[test]
+fn text_and_json_use_the_same_names() {
+    let out = tmp("names");
+    let (ok, stdout, err) = short_run(&out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("adaptive: completed,"), "{stdout}");
+    assert!(stdout.contains("rmse: vx - v_ref"), "{stdout}");
+    let _ = std::fs::remove_dir_all(out);
+}
