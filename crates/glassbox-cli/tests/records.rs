@@ -154,10 +154,9 @@ fn short_runs_keep_both_windows_or_are_refused() {
 fn repeated_or_empty_list_entries_are_refused() {
     let out = tmp("lists");
     let o = out.to_str().unwrap();
-    for (flag, list, want) in [
-        ("--scenarios", "wet,wet", "`wet` is given twice"),
-        ("--tiers", "1,,1", "entry 2 is empty"),
-    ] {
+    for (flag, list, want) in
+        [("--scenarios", "wet,wet", "`wet` is given twice"), ("--tiers", "1,,1", "entry 2 is empty")]
+    {
         let (ok, _, err) = glassbox(&["study", flag, list, "--out", o]);
         assert!(!ok && err.contains(want), "{flag} {list}: {err}");
     }

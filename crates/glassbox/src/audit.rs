@@ -17,7 +17,9 @@ use sx::{Function, Graph, Sx, Workspace};
 /// The audit of the blend at one point.
 #[derive(Clone, Debug, Serialize)]
 pub struct Audit {
+    /// The point `z = (vx, vy, omega, D, delta)`.
     pub z: [f64; NZ],
+    /// The blend weights.
     pub weights: Vec<f64>,
     /// `sum_i w_i Psi_i(z)`.
     pub value: [f64; NV],
@@ -37,14 +39,19 @@ pub struct Audit {
 /// OCP's stage tape at a point.
 #[derive(Clone, Debug, Serialize)]
 pub struct StageJacobian {
+    /// Stage state `x`.
     pub x: [f64; NX],
+    /// Stage input `u`.
     pub u: [f64; NU],
+    /// `A = dF/dx` of the discretised stage, `x_{k+1} = F(x_k, u_k)`.
     pub a: [[f64; NX]; NX],
+    /// `B = dF/du` of the discretised stage.
     pub b: [[f64; NU]; NX],
 }
 
 /// Audits blends of one library.
 pub struct Auditor {
+    /// The ensemble OCP whose tapes are audited.
     pub ocp: Ocp,
     n: usize,
     /// `[z, w] -> [a (3), da/dz (15), Psi_i (3 n), dPsi_i/dz (15 n)]`.
@@ -56,6 +63,7 @@ pub struct Auditor {
 }
 
 impl Auditor {
+    /// Builds the ensemble graph of `specialists` and its audit tapes.
     pub fn new(car: CarParams, specialists: &[&dyn Specialist]) -> Result<Self, crate::Error> {
         let ocp = Ocp::ensemble(car, specialists, OcpSettings::default())?;
         let g = Graph::new();
@@ -90,6 +98,7 @@ impl Auditor {
         self.n
     }
 
+    /// Whether no specialist contributes.
     pub fn is_empty(&self) -> bool {
         self.n == 0
     }

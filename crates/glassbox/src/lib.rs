@@ -20,6 +20,37 @@
 //! * [`util`]: random numbers, SIMD dispatch, statistics, a dot product.
 //!
 //! The library never prints.
+//!
+//! # Driving a car with the adaptive ensemble NMPC
+//!
+//! ```no_run
+//! use glassbox::prelude::*;
+//!
+//! # fn main() -> glassbox::Result<()> {
+//! let car = CarParams::orca();
+//! let track = Track::builtin();
+//! // the 8 hybrid MLP specialists, blended on one graph; the weights are the OCP's parameters
+//! let set = load_tier(&car, Tier::Hybrid, "models/orca/hybrid".as_ref())?;
+//! let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default())?;
+//! let solver = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default())?;
+//! let governor = Adaptation::uniform(&ocp, &car)?;
+//! let controller = Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 });
+//! let mut mpc = AdaptiveMpc::new(controller, governor)?;
+//! let mut x = start_state(&track, 1.0);
+//! for _ in 0..500 {
+//!     let step = mpc.step(&track, &x); // Governor feedback, solve, preparation
+//!     let u = step.report.u;
+//!     x = Integrator::Rkf45.step(|s| vehicle::derivative(&car, &Regime::WET, s, &u), &x, 0.02);
+//! }
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! `examples/adaptive_lap.rs` drives a whole wet lap this way and prints what the Governor
+//! learned; [`experiments::scenario::ExperimentSpec`] runs the same experiments as
+//! `glassbox simulate`.
+
+#![warn(missing_docs)]
 
 pub mod adaptation;
 pub mod audit;
@@ -36,3 +67,24 @@ pub mod util;
 pub mod vehicle;
 
 pub use error::{Error, Result};
+
+/// What a library user needs to drive a car: the model, the track, the specialists, the OCP and
+/// its solvers, the controller, the Governor and the adaptive MPC, the simulator.
+pub mod prelude {
+    pub use crate::adaptation::governor::GovernorSettings;
+    pub use crate::adaptation::{output_scales, Adaptation, AdaptiveMpc, AdaptiveStep, GovernorStatus};
+    pub use crate::control::controller::{Controller, MpcSettings, StepReport};
+    pub use crate::control::factory::SolverSpec;
+    pub use crate::control::ocp::{Ocp, OcpSettings};
+    pub use crate::control::qp::clarabel::ClarabelQp;
+    pub use crate::control::qp::riccati::RiccatiQp;
+    pub use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
+    pub use crate::control::sqp::{Sqp, SqpSettings};
+    pub use crate::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
+    pub use crate::simulation::{run, start_state, Driver, Run, SimConfig, Summary};
+    pub use crate::specialist::tier::{load_tier, SpecialistSet, Tier};
+    pub use crate::specialist::{OperatingBox, Specialist};
+    pub use crate::track::Track;
+    pub use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NX};
+    pub use crate::{Error, Result};
+}

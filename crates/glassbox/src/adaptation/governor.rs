@@ -27,6 +27,7 @@ pub struct GovernorSettings {
     pub rho: f64,
     /// Per-state output scales of `(vx', vy', omega')` (residuals are divided by them).
     pub scales: [f64; 3],
+    /// Sample time, s.
     pub ts: f64,
 }
 
@@ -48,6 +49,7 @@ pub enum UpdateStatus {
 /// The Governor: a window of transitions, the simplex QP and the smoothed weights.
 #[derive(Clone, Debug)]
 pub struct Governor {
+    /// The settings it was built with.
     pub settings: GovernorSettings,
     n: usize,
     /// Ring buffer, per transition: observed `dv` (3), then `Ts Psi_i` (3 per specialist).
@@ -223,6 +225,7 @@ pub struct SimplexQp {
 }
 
 impl SimplexQp {
+    /// A QP for `n` weights, its buffers sized once.
     pub fn new(n: usize) -> Self {
         SimplexQp {
             n,

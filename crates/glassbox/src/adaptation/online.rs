@@ -34,6 +34,7 @@ pub enum GovernorStatus {
 }
 
 impl GovernorStatus {
+    /// The name used in CSV and JSON (`updated`, `rejected`, ...).
     pub fn as_str(self) -> &'static str {
         match self {
             GovernorStatus::Updated => "updated",
@@ -55,6 +56,7 @@ pub fn output_scales(car: &CarParams) -> [f64; NV] {
 /// The Governor with the specialists' value tape of an ensemble OCP.
 #[derive(Clone, Debug)]
 pub struct Adaptation {
+    /// The simplex QP over the window, with its smoothing.
     pub governor: Governor,
     /// When false the weights stay as they are (the `frozen` baseline); the specialists are still
     /// evaluated so that the prediction error can be reported.
@@ -98,6 +100,14 @@ impl Adaptation {
             x_prev: [0.0; NX],
             prepared: None,
         })
+    }
+
+    /// A Governor for the ensemble `ocp` of `car` with the default settings (the paper's window,
+    /// EMA and proximal weight) and the car's residual scales ([`output_scales`]), starting from
+    /// uniform weights.
+    pub fn uniform(ocp: &Ocp, car: &CarParams) -> Result<Self, crate::Error> {
+        let settings = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
+        Self::new(ocp, settings, &vec![1.0 / ocp.np.max(1) as f64; ocp.np])
     }
 
     /// The current (smoothed) weights: the OCP's model parameters.

@@ -31,9 +31,11 @@ impl Default for MpcSettings {
 pub struct StepReport {
     /// The input applied.
     pub u: [f64; NU],
+    /// How the solve ended.
     pub status: SolveStatus,
     /// The input came from the last good plan, not from this sample's solve.
     pub fallback: bool,
+    /// Iterations, objective and time split of the solve.
     pub info: SolveInfo,
     /// Arc length of the car's projection.
     pub s: f64,
@@ -47,8 +49,11 @@ pub struct StepReport {
 
 /// An MPC controller around an NMPC solver.
 pub struct Controller<S: NmpcSolver> {
+    /// The OCP, built once.
     pub ocp: Ocp,
+    /// The NMPC solver with its warm start.
     pub sqp: S,
+    /// Reference speed and other settings.
     pub settings: MpcSettings,
     reference: Vec<[f64; 2]>,
     u_prev: [f64; NU],
@@ -62,6 +67,7 @@ pub struct Controller<S: NmpcSolver> {
 }
 
 impl<S: NmpcSolver> Controller<S> {
+    /// A controller on `ocp` solved by `sqp`.
     pub fn new(ocp: Ocp, sqp: S, settings: MpcSettings) -> Self {
         let h = ocp.horizon();
         Controller {

@@ -10,13 +10,16 @@ use serde::Serialize;
 /// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SolverSpec {
+    /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
     pub solver: String,
+    /// QP backend of `sqp`/`rti`: `riccati` or `clarabel`.
     pub qp: String,
     /// IPOPT's tolerance (`None`: its default).
     pub ipopt_tol: Option<f64>,
 }
 
 impl SolverSpec {
+    /// A solver by name, IPOPT at its default tolerance.
     pub fn new(solver: &str, qp: &str) -> Self {
         SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None }
     }

@@ -33,7 +33,9 @@ use sx::{Function, Gate, Graph, Sx, Workspace, LANES};
 /// Settings of the OCP (the paper's values by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OcpSettings {
+    /// Shooting stages `H` (at most 15: one 16-lane evaluation).
     pub horizon: usize,
+    /// Sample time `Ts`, s.
     pub ts: f64,
     /// Position weight `Q = q_pos I`.
     pub q_pos: f64,
@@ -118,6 +120,7 @@ pub enum HessianTape {
     /// iterations median, 30 at the limit on a lap, against 5); with it as fast as with the full
     /// Hessian, for a tape 100x cheaper than the full one through 8 MLPs.
     Kinematic,
+    /// No stage Hessian tape (Gauss-Newton only).
     None,
 }
 
@@ -125,7 +128,9 @@ pub enum HessianTape {
 /// with each specialist in its scope `specialist[i]`. What [`Ocp::ensemble`] compiles, and what
 /// the audit differentiates and exports.
 pub struct EnsembleGraph {
+    /// The stage state `x` (6 symbols).
     pub x: Vec<Sx>,
+    /// The stage input `u` (2 symbols).
     pub u: Vec<Sx>,
     /// The weights (symbols `w_0..`).
     pub w: Vec<Sx>,
@@ -186,8 +191,11 @@ pub const STAGE_OUT: usize = NX + NX * NX + NX * NU;
 /// The OCP: settings, car, and the compiled stage functions.
 #[derive(Clone)]
 pub struct Ocp {
+    /// Horizon, sample time and weights.
     pub settings: OcpSettings,
+    /// The car whose kinematics the OCP shares.
     pub car: CarParams,
+    /// Physics (regime parameters) or ensemble (weights).
     pub model: ModelKind,
     /// Number of model parameters.
     pub np: usize,
@@ -361,6 +369,7 @@ impl Ocp {
         Self::physics_with(car, settings, Some(regime))
     }
 
+    /// Number of shooting stages `H`.
     pub fn horizon(&self) -> usize {
         self.settings.horizon
     }
@@ -452,8 +461,11 @@ pub(crate) fn compile_stage(
 
 /// Buffers for lane-batched stage evaluation (allocated once).
 pub struct StageEval {
+    /// Packed stage inputs of the 16 lanes.
     pub inputs: Vec<f64>,
+    /// Packed outputs (`F`, `A`, `B` per lane).
     pub outputs: Vec<f64>,
+    /// The tape's work registers.
     pub values: Vec<f64>,
     ws: Workspace,
     ws_value: Workspace,
@@ -464,6 +476,7 @@ pub struct StageEval {
 }
 
 impl StageEval {
+    /// Buffers for the stage tape of `ocp`.
     pub fn new(ocp: &Ocp) -> Self {
         StageEval {
             inputs: vec![0.0; ocp.stage.n_inputs() * LANES],

@@ -13,9 +13,13 @@ use serde::Serialize;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SolveStatus {
+    /// Converged to the KKT tolerance (RTI: its one QP solved).
     Solved,
+    /// The iteration limit was reached; the iterate is returned.
     MaxIterations,
+    /// A QP failed; the plan is not usable.
     QpFailure,
+    /// The iterate became non-finite.
     NonFinite,
     /// A parameter (initial state, previous input, reference, model parameter) was not finite.
     InvalidInput,
@@ -46,6 +50,7 @@ pub struct TimeSplit {
     pub qp_s: f64,
     /// Everything else (QP assembly, line search bookkeeping).
     pub other_s: f64,
+    /// The whole solve.
     pub total_s: f64,
 }
 
@@ -61,12 +66,19 @@ impl std::ops::AddAssign for TimeSplit {
 /// Outcome of one solve.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct SolveInfo {
+    /// How the solve ended.
     pub status: SolveStatus,
+    /// SQP iterations (1 for RTI).
     pub iterations: usize,
+    /// Interior-point iterations of all QPs.
     pub qp_iterations: usize,
+    /// The last QP's status.
     pub qp_status: QpStatus,
+    /// KKT residual at the returned iterate.
     pub kkt: f64,
+    /// NLP objective at the returned iterate.
     pub objective: f64,
+    /// Where the time went.
     pub time: TimeSplit,
     /// Iterations whose QP used the exact Hessian.
     pub exact_hessian_iterations: usize,
@@ -94,7 +106,9 @@ impl SolveInfo {
 /// The parameters of one solve.
 #[derive(Clone, Debug)]
 pub struct Params<'a> {
+    /// The measured initial state.
     pub x0: &'a [f64; NX],
+    /// The input applied at the previous sample (for the rate cost and limit).
     pub u_prev: &'a [f64; NU],
     /// `r_1..r_H`.
     pub reference: &'a [[f64; 2]],
@@ -114,10 +128,13 @@ impl Params<'_> {
 /// What the controller needs of an NMPC solver: solve warm started from its plan, expose and shift
 /// the plan, forget it.
 pub trait NmpcSolver {
+    /// Solves warm started from the current plan.
     fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo;
     /// States `x_0..x_H`, inputs `u_0..u_{H-1}`.
     fn plan(&self) -> (&[f64], &[f64]);
+    /// Shifts the plan one sample ahead (warm start of the next solve).
     fn shift(&mut self, ocp: &Ocp, model: &[f64]);
+    /// Forgets the plan (the next solve starts cold).
     fn reset(&mut self);
     /// `sqp/clarabel`, `rti/clarabel`, `ipopt/exact`, ...
     fn name(&self) -> String;

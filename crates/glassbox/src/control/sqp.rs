@@ -29,7 +29,9 @@ pub const NXA: usize = NX + NU;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
+    /// Iterate to the KKT tolerance.
     Sqp,
+    /// One QP per sample (real-time iteration).
     Rti,
 }
 
@@ -39,6 +41,7 @@ pub enum Mode {
 pub enum HessianKind {
     /// `Exact` when the QP backend accepts indefinite Hessians, `GaussNewton` otherwise.
     Auto,
+    /// Gauss-Newton: the cost's Hessian only.
     GaussNewton,
     /// Gauss-Newton plus the dynamics' curvature at the current multipliers.
     Exact,
@@ -47,6 +50,7 @@ pub enum HessianKind {
 /// Settings of the native solver.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SqpSettings {
+    /// Converged or RTI.
     pub mode: Mode,
     /// Iteration limit of `Sqp` (RTI does one).
     pub max_iter: usize,
@@ -79,10 +83,12 @@ impl Default for SqpSettings {
 }
 
 impl SqpSettings {
+    /// The RTI settings (one QP per sample).
     pub fn rti() -> Self {
         SqpSettings { mode: Mode::Rti, ..Self::default() }
     }
 
+    /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.max_iter == 0 {
             return Err(crate::Error::setting("sqp.max_iter", 0, "at least 1"));
@@ -99,6 +105,7 @@ impl SqpSettings {
 
 /// The native SQP/RTI solver: workspace allocated once per OCP.
 pub struct Sqp<Q: QpSolver> {
+    /// The settings it was built with.
     pub settings: SqpSettings,
     qp: OcpQp,
     sol: QpSolution,

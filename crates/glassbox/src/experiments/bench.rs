@@ -11,9 +11,13 @@ use sx::{Function, Gate, Graph, Sx, LANES};
 /// Median, min and max of repeated timings, microseconds.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Timing {
+    /// Median time per call, us.
     pub median_us: f64,
+    /// Fastest call, us.
     pub min_us: f64,
+    /// Slowest call, us.
     pub max_us: f64,
+    /// Timed calls.
     pub runs: usize,
 }
 
@@ -51,10 +55,15 @@ pub const STAGES: usize = 15;
 /// The ensemble `y = sum_i w_i Psi_i(z)` with its Jacobian `dy/dz`, compiled with one gate per
 /// specialist.
 pub struct EnsembleTape {
+    /// The compiled tape.
     pub function: Function,
+    /// The networks.
     pub mlps: Vec<Mlp>,
+    /// Build time, ms.
     pub build_ms: f64,
+    /// Where the build time went.
     pub breakdown: BuildBreakdown,
+    /// Nodes of the graph.
     pub graph_nodes: usize,
 }
 
@@ -202,12 +211,19 @@ fn dense_ensemble_impl<const FUSED: bool>(
 /// Results of `glassbox bench sx`.
 #[derive(Clone, Debug, Serialize)]
 pub struct SxBench {
+    /// Build time of the ensemble tape, ms.
     pub build_ms: f64,
+    /// Where the build time went.
     pub build_breakdown: BuildBreakdown,
+    /// Nodes of the graph.
     pub graph_nodes: usize,
+    /// Tape instructions.
     pub instructions: usize,
+    /// Work registers after reuse.
     pub registers: usize,
+    /// Gated segments (one per specialist).
     pub segments: usize,
+    /// Whether the FMA/AVX2 kernel ran.
     pub fma: bool,
     /// Value + Jacobian at 15 stages in one lane-batched call.
     pub lanes: Timing,
@@ -217,8 +233,11 @@ pub struct SxBench {
     pub sparse_2_of_8: Timing,
     /// Hand-written dense forward mode, 15 stages.
     pub dense_baseline: Timing,
+    /// Lane-batched tape time over hand-written dense code.
     pub ratio_lanes_to_dense: f64,
+    /// Scalar tape time over hand-written dense code.
     pub ratio_scalar_to_dense: f64,
+    /// Gated (sparse) over dense lane time.
     pub ratio_sparse_to_lanes: f64,
     /// Largest difference between the tape and the dense baseline over all outputs and stages.
     pub max_abs_diff_vs_dense: f64,
@@ -326,17 +345,29 @@ pub fn sx_bench(runs: usize, seed: u64) -> SxBench {
 /// Results of `glassbox bench solve`.
 #[derive(Clone, Debug, Serialize)]
 pub struct SolveBench {
+    /// The car.
     pub car: String,
+    /// `physics` or `ensemble`.
     pub model: String,
+    /// The solver.
     pub solver: String,
+    /// The QP backend.
     pub qp: String,
+    /// The track of the recorded states.
     pub track: String,
+    /// OCP build time, ms.
     pub build_ms: f64,
+    /// Where the build time went.
     pub build: crate::control::ocp::BuildTimes,
+    /// Solves timed.
     pub solves: usize,
+    /// Solve time, ms.
     pub solve_ms: crate::simulation::Percentiles,
+    /// Fastest solve, ms.
     pub solve_min_ms: f64,
+    /// SQP iterations.
     pub iterations: crate::simulation::Percentiles,
+    /// Interior-point iterations.
     pub qp_iterations: crate::simulation::Percentiles,
     /// Mean time per solve, ms.
     pub breakdown_ms: crate::simulation::Breakdown,
@@ -391,7 +422,9 @@ pub fn solve_bench_with<S: crate::control::solver::NmpcSolver>(
 /// Results of `glassbox bench governor`.
 #[derive(Clone, Debug, Serialize)]
 pub struct GovernorBench {
+    /// Specialists in the QP.
     pub specialists: usize,
+    /// Transitions in the window.
     pub window: usize,
     /// One full update: window bookkeeping, normal equations, simplex QP, smoothing.
     pub update_us: Timing,
@@ -452,7 +485,9 @@ pub fn governor_bench(runs: usize, seed: u64) -> GovernorBench {
 /// A QP backend that keeps a copy of every QP it solves (with the inner backend): records the
 /// NMPC's QPs for [`qp_bench`].
 pub struct RecordingQp<Q> {
+    /// The backend that solves.
     pub inner: Q,
+    /// Every QP it was given.
     pub qps: Vec<crate::control::qp::OcpQp>,
 }
 
@@ -476,10 +511,13 @@ impl<Q: crate::control::qp::QpSolver> crate::control::qp::QpSolver for Recording
 /// One QP backend over a set of QPs.
 #[derive(Clone, Debug, Serialize)]
 pub struct QpBackendBench {
+    /// The backend.
     pub name: String,
     /// Time per QP solve, over all QPs and repetitions.
     pub time: Timing,
+    /// Interior-point iterations.
     pub iterations: crate::simulation::Percentiles,
+    /// Most iterations of one QP.
     pub max_iterations: usize,
     /// QPs not solved.
     pub failures: usize,
@@ -488,10 +526,13 @@ pub struct QpBackendBench {
 /// Results of `glassbox bench qp`.
 #[derive(Clone, Debug, Serialize)]
 pub struct QpBench {
+    /// QPs replayed.
     pub qps: usize,
+    /// `[stages, nx, nu, ng]`.
     pub dims: [usize; 4],
     /// Inequality sides with a finite bound, per QP.
     pub inequalities: usize,
+    /// One entry per backend.
     pub backends: Vec<QpBackendBench>,
     /// Median time of each backend over the first one's.
     pub ratio_to_first: Vec<f64>,
@@ -581,13 +622,17 @@ pub fn qp_bench(
 /// One state of [`parity`].
 #[derive(Clone, Debug, Serialize)]
 pub struct ParityState {
+    /// Index of the state in the record.
     pub index: usize,
+    /// Each solver's objective.
     pub objective: [f64; 2],
     /// `|J_a - J_b| / max(|J_b|, floor)`.
     pub objective_rel_diff: f64,
     /// Largest difference of any planned input.
     pub input_diff: f64,
+    /// Each solver's status.
     pub status: [crate::control::solver::SolveStatus; 2],
+    /// Each solver's iterations.
     pub iterations: [usize; 2],
     /// Both plans' inputs `u_0..u_{H-1}`.
     pub inputs: [Vec<f64>; 2],
@@ -596,16 +641,23 @@ pub struct ParityState {
 /// Results of `glassbox bench parity`: two NMPC solvers on the same closed-loop states.
 #[derive(Clone, Debug, Serialize)]
 pub struct ParityBench {
+    /// The two solvers compared.
     pub solvers: [String; 2],
+    /// States compared.
     pub states: usize,
     /// Objective floor of the relative difference (objectives near zero are compared absolutely).
     pub objective_floor: f64,
     /// States where both solved and agree within `objective_rel_tol` and `input_tol`.
     pub agreeing: usize,
+    /// Objective tolerance, relative.
     pub objective_rel_tol: f64,
+    /// Input tolerance.
     pub input_tol: f64,
+    /// Largest relative objective difference.
     pub max_objective_rel_diff: f64,
+    /// Largest difference of the first input.
     pub max_input_diff: f64,
+    /// Each state's comparison (with `--per-state`).
     pub per_state: Vec<ParityState>,
 }
 
@@ -672,9 +724,13 @@ pub fn parity(
 /// One compiled tape of an OCP: its size and the time of one 16-lane call.
 #[derive(Clone, Debug, Serialize)]
 pub struct TapeTiming {
+    /// The tape's name.
     pub name: String,
+    /// Instructions.
     pub instructions: usize,
+    /// Work registers.
     pub registers: usize,
+    /// Time of one 16-lane call.
     pub lane_call: Timing,
 }
 

@@ -34,13 +34,18 @@ use serde::Serialize;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ControllerKind {
+    /// The ensemble with the Governor on.
     Adaptive,
+    /// The ensemble with the weights frozen at their nominal estimate.
     Frozen,
+    /// The physics model at the nominal regime.
     Physics,
+    /// The physics model at the plant's true regime.
     Oracle,
 }
 
 impl ControllerKind {
+    /// Parses `adaptive`, `frozen`, `physics` or `oracle`.
     pub fn parse(text: &str) -> Result<Self, crate::Error> {
         match text.trim() {
             "adaptive" => Ok(Self::Adaptive),
@@ -51,6 +56,7 @@ impl ControllerKind {
         }
     }
 
+    /// The name used in files and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Self::Adaptive => "adaptive",
@@ -70,13 +76,18 @@ impl ControllerKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Scenario {
+    /// Friction 1 -> 0.5.
     Wet,
+    /// Friction 0.5, mass 1.2, drag 1.4.
     Fleet,
+    /// No shift.
     Nominal,
+    /// Friction 1 -> 1.25.
     Grip,
 }
 
 impl Scenario {
+    /// Parses `wet`, `fleet`, `nominal` or `grip`.
     pub fn parse(text: &str) -> Result<Self, crate::Error> {
         match text.trim() {
             "wet" => Ok(Self::Wet),
@@ -87,6 +98,7 @@ impl Scenario {
         }
     }
 
+    /// The name used in files and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Self::Wet => "wet",
@@ -148,12 +160,17 @@ pub fn run_times(
 /// Settings of one closed-loop experiment.
 #[derive(Clone, Debug, Serialize)]
 pub struct ScenarioSettings {
+    /// The plant's regime shift.
     pub scenario: Scenario,
+    /// Who drives.
     pub controller: ControllerKind,
+    /// The specialists of the ensemble.
     pub tier: Tier,
+    /// Reference speed, m/s.
     pub v_ref: f64,
     /// Time of the regime shift, s (in `(0, duration)`).
     pub shift_at: f64,
+    /// Simulated time, s.
     pub duration: f64,
     /// Seeds the measurement noise (and nothing else).
     pub seed: u64,
@@ -166,6 +183,7 @@ pub struct ScenarioSettings {
     /// The pre-shift window starts here, s.
     pub settle_s: f64,
     #[serde(skip)]
+    /// The plant's integrator.
     pub integrator: Integrator,
     /// Faults injected into the run (not into the warm-up).
     pub faults: crate::simulation::Faults,
@@ -251,11 +269,17 @@ impl ScenarioSettings {
 /// What an experiment builds once and reuses for every run: the physics OCP, and the ensemble
 /// OCP of a specialist set.
 pub struct Experiment {
+    /// The car.
     pub car: CarParams,
+    /// The physics OCP (regime as parameters).
     pub physics: Ocp,
+    /// The ensemble OCP of `set`.
     pub ensemble: Option<Ocp>,
+    /// The specialists.
     pub set: Option<SpecialistSet>,
+    /// The solver every run uses.
     pub solver: SolverSpec,
+    /// The Governor's settings (the car's output scales).
     pub governor: GovernorSettings,
 }
 
@@ -586,6 +610,7 @@ pub struct RunEntry {
     pub name: String,
     /// Its samples and summary, relative to the folder.
     pub samples: String,
+    /// Its summary file, relative to the folder.
     pub summary: String,
     /// How it was made, every default resolved.
     pub spec: ExperimentSpec,

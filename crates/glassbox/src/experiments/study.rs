@@ -33,16 +33,23 @@ pub const STUDY_VERSION: u32 = 1;
 /// The configuration of a study: what every run of it shares.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudySettings {
+    /// [`STUDY_VERSION`].
     pub version: u32,
+    /// The car.
     pub car: String,
     /// The track as given (`builtin` or a path) and a hash of its centre line.
     pub track: String,
+    /// Content hash of the track.
     pub track_hash: String,
+    /// The tiers.
     pub tiers: Vec<Tier>,
+    /// The scenarios.
     pub scenarios: Vec<Scenario>,
     /// Seeds `1..=seeds` for the configurations with randomness.
     pub seeds: u64,
+    /// The solver.
     pub solver: String,
+    /// The QP backend.
     pub qp: String,
     /// Measurement noise on every tier (Tier 2 has 0.05 by default).
     pub measurement_noise: Option<f64>,
@@ -51,10 +58,13 @@ pub struct StudySettings {
     /// The library folder of each tier, as given (hashes of their `library.json` in
     /// `library_hashes`).
     pub libraries: Vec<(Tier, String)>,
+    /// Content hash of each tier's library.
     pub library_hashes: Vec<(Tier, String)>,
     /// The shared scenario settings (v_ref, shift time, duration, warm-up).
     pub v_ref: f64,
+    /// Shift time, s.
     pub shift_at: f64,
+    /// Simulated time, s.
     pub duration: f64,
 }
 
@@ -140,8 +150,11 @@ impl StudySettings {
 pub struct RunKey {
     /// `None` for the physics and oracle references.
     pub tier: Option<Tier>,
+    /// The scenario.
     pub scenario: Scenario,
+    /// The controller.
     pub controller: ControllerKind,
+    /// The noise seed.
     pub seed: u64,
 }
 
@@ -167,19 +180,26 @@ impl RunKey {
 /// The samples a figure needs (kept for the first seed only, every second sample).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Trace {
+    /// One sample per control step.
     pub samples: Vec<Sample>,
+    /// Blend weights per sample.
     pub weights: Vec<f64>,
+    /// Weights per sample.
     pub n_weights: usize,
 }
 
 /// The stored result of one run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunRecord {
+    /// [`STUDY_VERSION`].
     pub version: u32,
+    /// Which run.
     pub key: RunKey,
     /// [`RunKey::hash`] of the study configuration and the key.
     pub hash: String,
+    /// Its metrics.
     pub summary: Summary,
+    /// Its samples (kept for the figures of seed 1).
     pub trace: Option<Trace>,
 }
 
@@ -271,12 +291,16 @@ pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
 /// A mean with its 95% interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Estimate {
+    /// Mean.
     pub mean: f64,
+    /// 95% bootstrap interval of the mean.
     pub ci95: [f64; 2],
+    /// Values.
     pub n: usize,
 }
 
 impl Estimate {
+    /// Mean and 95% bootstrap interval of `v` (1000 resamples, seeded).
     pub fn of(v: &[f64], seed: u64) -> Self {
         Estimate { mean: mean(v), ci95: bootstrap_ci(v, 1000, seed), n: v.len() }
     }
@@ -285,18 +309,27 @@ impl Estimate {
 /// One row of the table: a scenario, a tier, a metric.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Row {
+    /// The scenario.
     pub scenario: Scenario,
+    /// The tier.
     pub tier: Tier,
     /// `vx`, `vy` or `position`.
     pub metric: String,
+    /// Tier 1 frozen pre-shift value of the metric, the degradation's base.
     pub pre_base: f64,
+    /// Frozen post-shift value.
     pub post_frozen: Estimate,
+    /// Adaptive post-shift value.
     pub post_adaptive: Estimate,
     /// The nominal scenario's post-shift-window values (no shift), when it is in the study.
     pub noshift_frozen: Option<Estimate>,
+    /// Adaptive post-shift value in the no-shift scenario, if run.
     pub noshift_adaptive: Option<Estimate>,
+    /// Degradation of the frozen controller, %.
     pub delta_frozen_pct: f64,
+    /// Degradation of the adaptive controller, %.
     pub delta_adaptive_pct: f64,
+    /// Mitigation: how much of the frozen degradation adaptation removes, %.
     pub mitigation_pct: f64,
     /// Wilcoxon signed-rank p-value of adaptive vs frozen (`null` when deterministic).
     pub p_value: Option<f64>,
@@ -307,24 +340,34 @@ pub struct Row {
 /// A reference controller's post-shift RMSE in one scenario.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
+    /// The scenario.
     pub scenario: Scenario,
+    /// The controller.
     pub controller: ControllerKind,
+    /// Post-shift RMSE of `vx - v_ref`, `vy` and position.
     pub post: [f64; 3],
+    /// Steps off the track.
     pub off_track_steps: usize,
 }
 
 /// The analysed study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Table {
+    /// [`STUDY_VERSION`].
     pub version: u32,
+    /// The study's settings.
     pub settings: StudySettings,
+    /// Runs analysed.
     pub runs: usize,
+    /// One row per tier, scenario and metric.
     pub rows: Vec<Row>,
+    /// The physics and oracle reference runs.
     pub references: Vec<Reference>,
     /// Per configuration, how many of its runs left the track or diverged.
     pub incidents: Vec<String>,
 }
 
+/// The metrics of the table, in the order of [`super::study::Row`].
 pub const METRICS: [&str; 3] = ["vx", "vy", "position"];
 
 fn metric(s: &Summary, m: usize, post: bool) -> f64 {

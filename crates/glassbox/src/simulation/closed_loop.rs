@@ -2,7 +2,8 @@
 //!
 //! The plant is the ground-truth single-track model at the plant's regime, integrated with RKF45
 //! (or RK4 with sub-steps) over each sample with the input held. The regime may switch once
-//! ([`Shift`]); measurements may carry Gaussian noise ([`MeasurementNoise`]).
+//! ([`Shift`](super::Shift)); measurements may carry Gaussian noise
+//! ([`MeasurementNoise`](super::MeasurementNoise)).
 //!
 //! Every sample: measure (with noise and faults), let the [`Driver`] act on the measurement (the
 //! adaptive one through [`AdaptiveMpc::step_with`]: Governor feedback, solve, preparation), apply,
@@ -23,10 +24,13 @@ use crate::vehicle::{self, Regime, NU, NX};
 
 /// A closed-loop run.
 pub struct Run {
+    /// One sample per control step.
     pub samples: Vec<Sample>,
     /// Blend weights per sample (`samples.len() x n_weights`, row-major; empty for physics).
     pub weights: Vec<f64>,
+    /// Blend weights per sample (0 without an ensemble).
     pub n_weights: usize,
+    /// The run's metrics.
     pub summary: Summary,
 }
 
@@ -63,9 +67,11 @@ impl<S: NmpcSolver> Driver<S> {
 pub struct Step<'a> {
     /// Samples done, of `total`.
     pub done: usize,
+    /// Samples in the run.
     pub total: usize,
     /// The sample just taken, and its blend weights (empty without an ensemble).
     pub sample: &'a Sample,
+    /// The blend weights of that sample (empty without an ensemble).
     pub weights: &'a [f64],
 }
 

@@ -12,6 +12,7 @@ pub struct Faults {
     /// Every `nan_period_s` seconds, `nan_burst` samples whose measurement is NaN (odd bursts)
     /// or +inf (even bursts); 0: none.
     pub nan_burst: usize,
+    /// Period of the NaN bursts, s.
     pub nan_period_s: f64,
     /// Probability that a sample's measurement is dropped: the previous one is seen again (stale).
     pub drop_rate: f64,
@@ -19,12 +20,14 @@ pub struct Faults {
     pub solver_failure_rate: f64,
     /// Probability of a measurement noise spike, and its standard deviation in each state's units.
     pub spike_rate: f64,
+    /// Standard deviation of a noise spike, in each state's units.
     pub spike_sigma: f64,
     /// The input computed at sample k is applied at sample k + 1 (one-sample actuator delay).
     pub actuator_delay: bool,
     /// A specialist that returns NaN where `vx` exceeds a threshold: `(index, vx)` (applied when
     /// the specialists are built; see `specialist::FaultySpecialist`).
     pub specialist_nan: Option<(usize, f64)>,
+    /// Seed of the fault draws.
     pub seed: u64,
 }
 
@@ -129,9 +132,13 @@ impl Faults {
 /// How many faults a run saw.
 #[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 pub struct FaultCounts {
+    /// Samples whose measurement was NaN or infinite.
     pub nan_measurements: usize,
+    /// Samples whose measurement was dropped (the previous one seen again).
     pub dropped_measurements: usize,
+    /// Solves reported failed by injection.
     pub injected_solver_failures: usize,
+    /// Samples with a noise spike.
     pub noise_spikes: usize,
     /// Samples whose input was the previous sample's (actuator delay).
     pub delayed_inputs: usize,

@@ -32,8 +32,11 @@ pub struct Window {
     #[serde(deserialize_with = "f64_or_nan")]
     pub from_s: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// End time, s.
     pub to_s: f64,
+    /// Samples in the window.
     pub samples: usize,
+    /// RMSE over the window.
     pub rmse: Rmse,
 }
 
@@ -63,12 +66,15 @@ impl Verdict {
 /// Summary statistics of a run.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
+    /// How the run ended.
     pub verdict: Verdict,
+    /// Samples taken.
     pub steps: usize,
     /// Arc length driven along the centre line, m.
     #[serde(deserialize_with = "f64_or_nan")]
     pub progress_m: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Laps driven (progress over the track's length).
     pub laps: f64,
     /// Solves whose status is not `solved`.
     pub failures: usize,
@@ -76,8 +82,9 @@ pub struct Summary {
     pub fallbacks: usize,
     /// Over the whole run.
     pub rmse: Rmse,
-    /// From `settle_s` to the shift, and from the shift to the end.
+    /// From `settle_s` to the shift.
     pub pre_shift: Window,
+    /// From the shift to the end.
     pub post_shift: Window,
     /// Time of the shift, s (`null` without one).
     pub shift_at_s: Option<f64>,
@@ -91,6 +98,7 @@ pub struct Summary {
     #[serde(default)]
     pub warnings: Vec<String>,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Largest |cross-track| error, m.
     pub max_abs_cross_track_m: f64,
     /// Share of samples whose `z` lies outside the specialists' training box.
     #[serde(deserialize_with = "f64_or_nan")]
@@ -103,28 +111,36 @@ pub struct Summary {
     #[serde(deserialize_with = "f64_or_nan")]
     pub prediction_error_pre: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Mean normalised one-step prediction error after the shift.
     pub prediction_error_post: f64,
     /// Blend weights at the last sample before the shift and at the end (ensemble only).
     pub weights_pre_shift: Option<Vec<f64>>,
+    /// Blend weights at the end (ensemble only).
     pub weights_final: Option<Vec<f64>>,
     /// Governor transitions rejected (non-finite measurements).
     pub governor_rejected: usize,
     /// The faults injected (all 0 without `--faults`; records written before it existed read as 0).
     #[serde(default)]
     pub faults: FaultCounts,
+    /// Solve time per sample, ms.
     pub solve_ms: Percentiles,
+    /// SQP iterations per sample.
     pub iterations: Percentiles,
     /// Mean time split per solve, ms.
     pub breakdown_ms: Breakdown,
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+/// Median, 95th percentile and maximum of a sample.
 pub struct Percentiles {
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Median ([`crate::util::stats::median`]).
     pub median: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// 95th percentile.
     pub p95: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Maximum.
     pub max: f64,
 }
 
@@ -140,12 +156,16 @@ impl Percentiles {
 }
 
 #[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
+/// Mean time split of a solve, ms.
 pub struct Breakdown {
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Function and derivative evaluation.
     pub eval: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// QP solves.
     pub qp: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Everything else.
     pub other: f64,
 }
 
@@ -204,7 +224,7 @@ const ADAPT_WINDOW: usize = 20;
 pub const ADAPT_FLOOR: f64 = 1e-3;
 
 /// The adaptation time: seconds after the shift from which the moving RMS (over
-/// [`ADAPT_WINDOW`] samples) of the prediction error stays within `max(2 level, ADAPT_FLOOR)`,
+/// `ADAPT_WINDOW` = 20 samples) of the prediction error stays within `max(2 level, ADAPT_FLOOR)`,
 /// `level` the mean moving RMS before the shift, for the rest of the run. `None` if it never does,
 /// or only in the last quarter of the post-shift window (a wrong model predicts well on a straight
 /// at constant speed: the end of a run alone does not show it adapted).

@@ -21,22 +21,30 @@ pub struct Shift {
 /// Gaussian measurement noise on the state, standard deviation `sigma` in each state's units.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct MeasurementNoise {
+    /// Standard deviation, in each state's units.
     pub sigma: f64,
+    /// Who sees the noisy measurement.
     pub target: NoiseTarget,
+    /// Seed of the noise.
     pub seed: u64,
 }
 
 /// Configuration of a run.
 #[derive(Clone, Debug)]
 pub struct SimConfig {
+    /// The car.
     pub car: CarParams,
     /// The plant's regime (before the shift).
     pub regime: Regime,
+    /// The regime shift, if any.
     pub shift: Option<Shift>,
+    /// The plant's integrator.
     pub integrator: Integrator,
+    /// Simulated time, s.
     pub duration: f64,
     /// Initial forward speed, m/s.
     pub v0: f64,
+    /// Measurement noise, if any.
     pub noise: Option<MeasurementNoise>,
     /// The pre-shift window starts here (the start-up is not part of it), s.
     pub settle_s: f64,

@@ -10,20 +10,29 @@ use serde::Serialize;
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Sample {
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Time, s.
     pub t: f64,
+    /// The true state `(X, Y, psi, vx, vy, omega)`.
     pub x: [f64; NX],
+    /// The input applied `(D, delta)`.
     pub u: [f64; NU],
+    /// The first reference point.
     pub reference: [f64; 2],
     /// Cross-track error of the true position, m (positive to the left).
     #[serde(deserialize_with = "f64_or_nan")]
     pub cross_track: f64,
     #[serde(deserialize_with = "f64_or_nan")]
+    /// Wall-clock solve time, ms.
     pub solve_ms: f64,
+    /// SQP iterations.
     pub iterations: usize,
+    /// How the solve ended.
     pub status: crate::control::solver::SolveStatus,
+    /// The input came from the last good plan.
     pub fallback: bool,
+    /// What the Governor did.
     pub governor: GovernorStatus,
-    /// One-step prediction error of the controller's model, normalised (see [`prediction_error`]);
+    /// One-step prediction error of the controller's model, normalised (see [`super::prediction_error`]);
     /// NaN at the first sample.
     #[serde(deserialize_with = "f64_or_nan")]
     pub prediction_error: f64,
@@ -37,6 +46,7 @@ pub struct Sample {
     #[serde(deserialize_with = "array_or_nan")]
     pub lin_x: [f64; NX],
     #[serde(deserialize_with = "array_or_nan")]
+    /// Stage 0's input at the solver's last linearisation.
     pub lin_u: [f64; NU],
 }
 
@@ -59,7 +69,7 @@ pub(crate) fn array_or_nan<'de, D: serde::Deserializer<'de>, const N: usize>(
     Ok(std::array::from_fn(|i| v[i].unwrap_or(f64::NAN)))
 }
 
-/// The samples as CSV (header first); `weights` as in [`Run`], one column per weight. Without
+/// The samples as CSV (header first); `weights` as in [`super::Run`], one column per weight. Without
 /// `timings` the wall-clock column `solve_ms` is left out, so that two runs compare byte for byte.
 pub fn to_csv(samples: &[Sample], weights: &[f64], n_weights: usize, timings: bool) -> String {
     let mut s = csv_header(n_weights, timings);

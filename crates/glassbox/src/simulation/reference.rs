@@ -16,7 +16,9 @@ pub const HEADER: [&str; 9] = ["t", "x", "y", "psi", "vx", "vy", "omega", "D", "
 /// A recorded trajectory.
 #[derive(Clone, Debug, Default)]
 pub struct Trajectory {
+    /// Times, s.
     pub t: Vec<f64>,
+    /// Recorded states.
     pub x: Vec<[f64; NX]>,
     /// Inputs; `u.len()` is `x.len()` or `x.len() - 1` (no input after the last state).
     pub u: Vec<[f64; NU]>,
@@ -96,8 +98,11 @@ impl Trajectory {
 /// Result of re-simulating a trajectory.
 #[derive(Clone, Debug, Serialize)]
 pub struct Validation {
+    /// Steps compared.
     pub steps: usize,
+    /// Largest absolute error over all states.
     pub max_abs_error: f64,
+    /// Largest absolute error per state.
     pub max_abs_error_per_state: [f64; NX],
 }
 

@@ -12,9 +12,13 @@ use sx::{Graph, Scalar, Sx};
 /// A dense layer `y = W x + b`, `W` row-major (`out x in`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Dense {
+    /// Inputs.
     pub n_in: usize,
+    /// Outputs.
     pub n_out: usize,
+    /// Weights, row-major `n_out x n_in`.
     pub w: Vec<f64>,
+    /// Biases.
     pub b: Vec<f64>,
 }
 
@@ -30,7 +34,9 @@ impl Dense {
 /// Z-score statistics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Normalization {
+    /// Per-component mean.
     pub mean: Vec<f64>,
+    /// Per-component standard deviation.
     pub std: Vec<f64>,
 }
 
@@ -55,8 +61,11 @@ impl Normalization {
 /// A tanh MLP with normalised inputs and outputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mlp {
+    /// The layers, input first.
     pub layers: Vec<Dense>,
+    /// Normalisation of the inputs.
     pub input: Normalization,
+    /// Normalisation of the outputs.
     pub output: Normalization,
 }
 
@@ -82,10 +91,12 @@ impl Mlp {
         }
     }
 
+    /// Number of inputs.
     pub fn n_in(&self) -> usize {
         self.layers.first().map_or(0, |l| l.n_in)
     }
 
+    /// Number of outputs.
     pub fn n_out(&self) -> usize {
         self.layers.last().map_or(0, |l| l.n_out)
     }

@@ -37,6 +37,7 @@ pub enum SpecialistKind {
 
 /// A model of the accelerations of one regime.
 pub trait Specialist {
+    /// Which kind it is (ODE, noisy ODE, MLP).
     fn kind(&self) -> SpecialistKind;
     /// The regime it was made for.
     fn regime(&self) -> Regime;
@@ -49,7 +50,9 @@ pub trait Specialist {
 /// Tier 1: the exact single-track model at a regime.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OdeSpecialist {
+    /// The car.
     pub car: CarParams,
+    /// The regime it models.
     pub regime: Regime,
 }
 
@@ -82,7 +85,9 @@ pub enum NoiseTarget {
 /// paper's 0.05), on the states the target sees.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseSpec {
+    /// Standard deviation, in each state's units.
     pub sigma: f64,
+    /// Who sees the noisy measurement.
     pub target: NoiseTarget,
 }
 
@@ -96,7 +101,9 @@ impl Default for NoiseSpec {
 /// ([`NoiseSpec`]), applied by the caller.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NoisyOdeSpecialist {
+    /// The exact model.
     pub ode: OdeSpecialist,
+    /// The noise of its measurements.
     pub noise: NoiseSpec,
 }
 
@@ -118,7 +125,9 @@ impl Specialist for NoisyOdeSpecialist {
 /// Tier 3: a trained MLP (`5 -> 64 -> 64 -> 64 -> 3`, tanh, Z-scored inputs and outputs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct MlpSpecialist {
+    /// The network.
     pub mlp: Mlp,
+    /// The regime it was trained on.
     pub regime: Regime,
     /// [`SpecialistKind::MlpAdam`] or [`SpecialistKind::MlpHybrid`].
     pub kind: SpecialistKind,
@@ -145,7 +154,9 @@ impl Specialist for MlpSpecialist {
 /// --faults specialist-nan=I@VX`). On the graph: `Psi + 1e-300 sqrt(vx_max - vx)`, which is the
 /// inner specialist's value to the last bit below the threshold and NaN above it.
 pub struct FaultySpecialist {
+    /// The specialist it wraps.
     pub inner: Box<dyn Specialist + Send + Sync>,
+    /// Above this `vx` it returns NaN.
     pub vx_max: f64,
 }
 

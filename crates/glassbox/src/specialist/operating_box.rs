@@ -14,14 +14,20 @@ use serde::{Deserialize, Serialize};
 /// scaled by the track scale 4.3 (the yaw rate is scale-free).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OperatingBox {
+    /// `vx` range, m/s.
     pub vx: [f64; 2],
+    /// `vy` range, m/s.
     pub vy: [f64; 2],
+    /// `omega` range, rad/s.
     pub omega: [f64; 2],
+    /// Duty-cycle range.
     pub duty: [f64; 2],
+    /// Steering range, rad.
     pub steer: [f64; 2],
 }
 
 impl OperatingBox {
+    /// The box of `car` (the 1:43 box scaled by [`CarParams::track_scale`]).
     pub fn for_car(car: &CarParams) -> Self {
         let s = car.track_scale();
         let l = car.limits;

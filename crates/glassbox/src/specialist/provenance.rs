@@ -12,6 +12,7 @@ pub struct DataSettings {
     pub uniform: usize,
     /// Chirp trajectories, each `chirp_seconds` long at `Ts = 0.02 s`.
     pub chirps: usize,
+    /// Length of a chirp trajectory, s.
     pub chirp_seconds: f64,
     /// Chirp frequency sweep, Hz.
     pub chirp_hz: [f64; 2],
@@ -21,6 +22,7 @@ pub struct DataSettings {
     /// range (0: inside the box). Absent in manifests written before it existed: 0.5.
     #[serde(default = "default_chirp_margin")]
     pub chirp_margin: f64,
+    /// Seed of the samples and chirps.
     pub seed: u64,
 }
 
@@ -51,8 +53,10 @@ impl DataSettings {
     /// Most uniform samples and chirp trajectories a data set takes (memory and time scale with
     /// them: 10^7 samples are ~0.8 GB of `f64`).
     pub const MAX_UNIFORM: usize = 10_000_000;
+    /// Most chirp trajectories.
     pub const MAX_CHIRPS: usize = 10_000;
 
+    /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.uniform > Self::MAX_UNIFORM || self.chirps > Self::MAX_CHIRPS {
             let (field, value, max) = if self.uniform > Self::MAX_UNIFORM {
@@ -94,17 +98,24 @@ impl DataSettings {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Protocol {
+    /// Adam only (Tier 3a).
     Adam,
+    /// Adam, then L-BFGS from the best Adam weights (Tier 3b).
     Hybrid,
 }
 
 /// Training settings (the paper's values by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainSettings {
+    /// Adam only or hybrid.
     pub protocol: Protocol,
+    /// Hidden layer widths.
     pub hidden: Vec<usize>,
+    /// Adam's learning rate.
     pub lr: f64,
+    /// Minibatch size.
     pub batch: usize,
+    /// Adam epoch limit.
     pub max_epochs: usize,
     /// Early stopping: epochs without a better validation loss.
     pub patience: usize,
@@ -112,7 +123,9 @@ pub struct TrainSettings {
     pub phy_weight: f64,
     /// Collocation states per physics evaluation (taken from the training inputs).
     pub collocation: usize,
+    /// L-BFGS iteration limit.
     pub lbfgs_iterations: usize,
+    /// L-BFGS memory (pairs kept).
     pub lbfgs_memory: usize,
     /// L-BFGS over the hidden layers only, the linear output layer eliminated by solving its
     /// least-squares problem exactly at every evaluation (variable projection). Absent in
@@ -127,6 +140,7 @@ pub struct TrainSettings {
     /// Ridge on the projected output layer, relative to the mean diagonal of its Gram matrix.
     #[serde(default = "default_ridge")]
     pub lbfgs_ridge: f64,
+    /// Seed of the initialisation and the batches.
     pub seed: u64,
 }
 
@@ -197,6 +211,7 @@ impl TrainSettings {
                 ))
     }
 
+    /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         let bad =
             |field: &str, value: String, expected: &str| Err(crate::Error::setting(field, value, expected));
@@ -249,16 +264,22 @@ impl TrainSettings {
 /// What a training run did.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainReport {
+    /// Adam only or hybrid.
     pub protocol: Protocol,
+    /// Adam epochs run.
     pub adam_epochs: usize,
+    /// Best validation loss of the Adam phase.
     pub adam_best_val_loss: f64,
+    /// L-BFGS iterations run.
     pub lbfgs_iterations: usize,
     /// The L-BFGS iteration whose weights were kept (the best on validation; 0: the Adam weights,
     /// with the output layer projected under variable projection).
     #[serde(default)]
     pub lbfgs_best_iteration: usize,
+    /// Training loss at the end.
     pub final_train_loss: f64,
     /// Validation RMSE of the normalised outputs (all three), and per output in physical units.
     pub val_rmse_normalized: f64,
+    /// Validation RMSE per output in physical units.
     pub val_rmse_physical: [f64; NV],
 }

@@ -13,21 +13,31 @@ use std::path::Path;
 
 /// Format name and version of a specialist manifest.
 pub const MANIFEST_FORMAT: &str = "glassbox-specialist";
+/// The version of [`Manifest`]'s format.
 pub const MANIFEST_VERSION: u32 = 1;
 
 /// The manifest of one trained specialist.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Manifest {
+    /// `glassbox-specialist`.
     pub format: String,
+    /// [`MANIFEST_VERSION`].
     pub version: u32,
+    /// The car it was trained for.
     pub car: String,
+    /// The regime it models.
     pub regime: Regime,
     /// Layer sizes, input first (`[5, 64, 64, 64, 3]`); hidden activations tanh.
     pub architecture: Vec<usize>,
+    /// Normalisation of the inputs.
     pub input_normalization: Normalization,
+    /// Normalisation of the outputs.
     pub output_normalization: Normalization,
+    /// How the data were made.
     pub data: DataSettings,
+    /// How it was trained.
     pub training: TrainSettings,
+    /// What training did.
     pub report: TrainReport,
     /// The weights file, relative to the manifest.
     pub weights: String,
@@ -291,6 +301,7 @@ mod tests {
 
 /// Format name and version of a library manifest (`library.json`).
 pub const LIBRARY_FORMAT: &str = "glassbox-library";
+/// The version of [`LibraryManifest`]'s format.
 pub const LIBRARY_VERSION: u32 = 1;
 
 /// One specialist of a library.
@@ -298,8 +309,11 @@ pub const LIBRARY_VERSION: u32 = 1;
 pub struct LibraryEntry {
     /// Folder of the specialist, relative to the library.
     pub dir: String,
+    /// The specialist's regime.
     pub regime: Regime,
+    /// Its validation RMSE (normalised outputs).
     pub val_rmse_normalized: f64,
+    /// Its validation RMSE per output, physical units.
     pub val_rmse_physical: [f64; 3],
     /// The specialist's weights hash (as in its manifest).
     pub hash: String,
@@ -308,11 +322,17 @@ pub struct LibraryEntry {
 /// `library.json`: the specialists of a library, in selection order.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LibraryManifest {
+    /// `glassbox-library`.
     pub format: String,
+    /// [`LIBRARY_VERSION`].
     pub version: u32,
+    /// The car.
     pub car: String,
+    /// Adam only or hybrid.
     pub protocol: Protocol,
+    /// The command that built it.
     pub command: String,
+    /// The specialists, in order.
     pub specialists: Vec<LibraryEntry>,
 }
 

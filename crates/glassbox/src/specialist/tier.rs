@@ -2,7 +2,7 @@
 //!
 //! * Tier 1 (`1`): the exact model at each regime of a library ([`OdeSpecialist`]): the ceiling.
 //! * Tier 2 (`2`): the same models; the measurements the Governor (and by default the controller)
-//!   see carry Gaussian noise ([`NoiseSpec`], applied by the closed loop).
+//!   see carry Gaussian noise ([`NoiseSpec`](super::NoiseSpec), applied by the closed loop).
 //! * Tier 3a (`3a`): the MLPs of an Adam-only library (`models/<car>/adam`).
 //! * Tier 3b (`3b`): the MLPs of a hybrid Adam + L-BFGS library (`models/<car>/hybrid`).
 //!
@@ -19,12 +19,16 @@ use std::path::Path;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Tier {
     #[serde(rename = "1")]
+    /// Tier 1: the exact model at each regime.
     Ode,
     #[serde(rename = "2")]
+    /// Tier 2: the exact models with noisy measurements.
     NoisyOde,
     #[serde(rename = "3a")]
+    /// Tier 3a: Adam-only MLPs.
     Adam,
     #[serde(rename = "3b")]
+    /// Tier 3b: hybrid (Adam, then L-BFGS) MLPs.
     Hybrid,
 }
 
@@ -70,10 +74,13 @@ impl Tier {
 
 /// A library of specialists ready for the ensemble OCP and the Governor.
 pub struct SpecialistSet {
+    /// The tier.
     pub tier: Tier,
     /// The library it was made from, as given.
     pub library: String,
+    /// The specialists' regimes, in order.
     pub regimes: Vec<Regime>,
+    /// The specialists.
     pub specialists: Vec<Box<dyn Specialist + Send + Sync>>,
 }
 

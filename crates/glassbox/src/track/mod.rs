@@ -38,18 +38,26 @@ pub struct Projection {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Direction {
+    /// Counter-clockwise.
     CounterClockwise,
+    /// Clockwise.
     Clockwise,
 }
 
 /// Summary figures of a track.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrackInfo {
+    /// The track's name.
     pub name: String,
+    /// Centre-line points.
     pub points: usize,
+    /// Length of the centre line, m.
     pub length_m: f64,
+    /// Mean width, m (`null` without borders).
     pub width_m: Option<f64>,
+    /// Smallest radius of curvature, m.
     pub min_radius_m: f64,
+    /// Driving direction.
     pub direction: Direction,
 }
 
@@ -114,6 +122,7 @@ impl Track {
         Self::from_parts(format!("{}x{factor}", self.name), sc(&self.points), borders)
     }
 
+    /// The track's name.
     pub fn name(&self) -> &str {
         &self.name
     }

@@ -11,15 +11,19 @@ pub use crate::specialist::OperatingBox;
 /// Inputs `z` and exact labels `(vx', vy', omega')`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Dataset {
+    /// Inputs `z`.
     pub z: Vec<[f64; NZ]>,
+    /// Labels `(vx', vy', omega')`.
     pub y: Vec<[f64; NV]>,
 }
 
 impl Dataset {
+    /// Number of samples.
     pub fn len(&self) -> usize {
         self.z.len()
     }
 
+    /// Whether there is no sample.
     pub fn is_empty(&self) -> bool {
         self.z.is_empty()
     }
@@ -39,7 +43,9 @@ impl Dataset {
 /// Training and validation sets of one regime.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Split {
+    /// The training set.
     pub train: Dataset,
+    /// The validation set.
     pub validation: Dataset,
     /// How many samples came from chirp trajectories (before the split).
     pub chirp_samples: usize,

@@ -18,6 +18,7 @@ pub struct RegionError {
     pub inside_box: bool,
     /// `|atan2(vy, vx)|` above the slip threshold.
     pub high_slip: bool,
+    /// Samples in the region.
     pub samples: usize,
     /// RMSE over the region's samples and the three outputs (0 for an empty region).
     pub rmse_normalized: f64,
@@ -28,6 +29,7 @@ pub struct RegionError {
 /// A specialist's error on a data set.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ErrorBreakdown {
+    /// Validation samples.
     pub samples: usize,
     /// RMSE over all samples and outputs.
     pub rmse_normalized: f64,

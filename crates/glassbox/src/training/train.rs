@@ -19,8 +19,26 @@ use crate::vehicle::{NV, NZ};
 /// Where training stands (for a progress bar).
 #[derive(Clone, Copy, Debug)]
 pub enum Progress {
-    Adam { epoch: usize, max_epochs: usize, val_loss: f64 },
-    Lbfgs { iteration: usize, max_iterations: usize, loss: f64, val_loss: f64 },
+    /// In the Adam phase.
+    Adam {
+        /// Epochs done.
+        epoch: usize,
+        /// The epoch limit.
+        max_epochs: usize,
+        /// Validation loss of the last epoch.
+        val_loss: f64,
+    },
+    /// In the L-BFGS phase.
+    Lbfgs {
+        /// Iterations done.
+        iteration: usize,
+        /// The iteration limit.
+        max_iterations: usize,
+        /// Training loss.
+        loss: f64,
+        /// Validation loss.
+        val_loss: f64,
+    },
 }
 
 /// The network's shapes and the flat parameter layout.

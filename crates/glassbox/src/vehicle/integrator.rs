@@ -16,7 +16,11 @@ pub enum Integrator {
     /// `x + h f(x)`.
     Euler,
     /// Classical 4th-order Runge-Kutta over `substeps` equal sub-steps of `h / substeps`.
-    Rk4 { substeps: usize },
+    /// Classical RK4 with `substeps` steps per sample.
+    Rk4 {
+        /// Steps per sample.
+        substeps: usize,
+    },
     /// One Fehlberg step, 5th-order solution.
     Rkf45,
 }

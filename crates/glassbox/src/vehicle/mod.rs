@@ -52,8 +52,11 @@ pub fn dynamic_input<S: Copy>(x: &[S; NX], u: &[S; NU]) -> [S; NZ] {
 /// the physics NMPC can take the regime as a symbolic parameter.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Regime<S = f64> {
+    /// Friction scale (of `Df`, `Dr`, `Svf`, `Svr`).
     pub mu: S,
+    /// Mass scale (of `m` and `Iz`).
     pub mass: S,
+    /// Drag scale (of `Cr2`).
     pub drag: S,
 }
 

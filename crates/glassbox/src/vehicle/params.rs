@@ -15,11 +15,17 @@ pub enum TireModel {
 /// Pacejka coefficients of one axle. `e`, `sh`, `sv` are used by [`TireModel::Full`] only.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Tire {
+    /// Stiffness factor `B`.
     pub b: f64,
+    /// Shape factor `C`.
     pub c: f64,
+    /// Peak factor `D`, N.
     pub d: f64,
+    /// Curvature factor `E`.
     pub e: f64,
+    /// Horizontal shift `Sh`, rad.
     pub sh: f64,
+    /// Vertical shift `Sv`, N.
     pub sv: f64,
 }
 
@@ -43,18 +49,31 @@ pub struct InputLimits {
 /// The constants of one car (SI units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CarParams {
+    /// The set's name (`orca`, `orca-dd`, `f1tenth`).
     pub name: String,
+    /// Mass, kg.
     pub m: f64,
+    /// Yaw inertia, kg m^2.
     pub iz: f64,
+    /// Distance from the centre of gravity to the front axle, m.
     pub lf: f64,
+    /// Distance from the centre of gravity to the rear axle, m.
     pub lr: f64,
+    /// Simplified or full Pacejka.
     pub tire_model: TireModel,
+    /// Front tyre.
     pub front: Tire,
+    /// Rear tyre.
     pub rear: Tire,
+    /// Drivetrain gain `Cm1`, N.
     pub cm1: f64,
+    /// Drivetrain speed loss `Cm2`, kg/s.
     pub cm2: f64,
+    /// Rolling resistance `Cr0`, N.
     pub cr0: f64,
+    /// Drag `Cr2`, kg/m.
     pub cr2: f64,
+    /// Input limits.
     pub limits: InputLimits,
 }
 
@@ -144,6 +163,7 @@ impl CarParams {
         (-b + (b * b - 4.0 * a * c).sqrt()) / (2.0 * a)
     }
 
+    /// The parameter set called `name` (valid: [`CAR_NAMES`]).
     pub fn by_name(name: &str) -> Result<Self, crate::Error> {
         match name {
             "orca" => Ok(Self::orca()),

@@ -12,9 +12,13 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, S
 /// Clarabel settings used for OCP-QPs.
 #[derive(Clone, Debug)]
 pub struct ClarabelSettings {
+    /// Interior-point iteration limit.
     pub max_iter: u32,
+    /// Absolute duality-gap tolerance.
     pub tol_gap_abs: f64,
+    /// Relative duality-gap tolerance.
     pub tol_gap_rel: f64,
+    /// Feasibility tolerance.
     pub tol_feas: f64,
 }
 
@@ -265,6 +269,7 @@ pub struct ClarabelQp {
 }
 
 impl ClarabelQp {
+    /// A backend with these settings (the solver is built at the first QP).
     pub fn new(settings: ClarabelSettings) -> Self {
         ClarabelQp { settings, built: None }
     }

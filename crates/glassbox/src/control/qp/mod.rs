@@ -24,7 +24,9 @@ use serde::Serialize;
 pub struct Dims {
     /// Horizon (number of stages with inputs).
     pub n: usize,
+    /// State dimension per stage.
     pub nx: usize,
+    /// Input dimension per stage.
     pub nu: usize,
     /// General constraints per stage.
     pub ng: usize,
@@ -33,7 +35,9 @@ pub struct Dims {
 /// An OCP-QP in stage form (see the module docs).
 #[derive(Clone, Debug)]
 pub struct OcpQp {
+    /// Dimensions.
     pub dims: Dims,
+    /// The initial state (fixed).
     pub x0: Vec<f64>,
     /// `A_k` (nx x nx), `k = 0..N-1`.
     pub a: Vec<f64>,
@@ -51,15 +55,21 @@ pub struct OcpQp {
     pub q: Vec<f64>,
     /// `r_k` (nu).
     pub r: Vec<f64>,
+    /// Input lower bounds, stage-major.
     pub u_lb: Vec<f64>,
+    /// Input upper bounds, stage-major.
     pub u_ub: Vec<f64>,
     /// State bounds, `k = 0..N` (stage 0 unused).
     pub x_lb: Vec<f64>,
+    /// State upper bounds, stage-major.
     pub x_ub: Vec<f64>,
     /// `C_k` (ng x nx), `D_k` (ng x nu), bounds (ng), `k = 0..N-1`.
     pub cg: Vec<f64>,
+    /// Coefficients of the general constraints on the inputs, stage-major.
     pub dg: Vec<f64>,
+    /// General constraints' lower bounds.
     pub g_lb: Vec<f64>,
+    /// General constraints' upper bounds.
     pub g_ub: Vec<f64>,
     /// The caller guarantees every stage Hessian `[Q_k S_k'; S_k R_k]` is positive semidefinite
     /// (a Gauss-Newton Hessian): a backend may then skip its convexity check. `false` (check)
@@ -158,9 +168,13 @@ impl OcpQp {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum QpStatus {
+    /// Optimal to the tolerance.
     Solved,
+    /// The iteration limit was reached.
     MaxIterations,
+    /// The QP has no feasible point.
     Infeasible,
+    /// A NaN or infinity appeared.
     NonFinite,
     /// The Hessian is not positive definite on the dynamics (the QP has no unique minimiser).
     NonConvex,
@@ -177,12 +191,16 @@ pub struct QpSolution {
     pub u: Vec<f64>,
     /// Dynamics multipliers, `N x nx`.
     pub pi: Vec<f64>,
+    /// The QP objective at the solution.
     pub objective: f64,
+    /// Interior-point iterations.
     pub iterations: usize,
+    /// How the solve ended.
     pub status: QpStatus,
 }
 
 impl QpSolution {
+    /// A zero solution of the dimensions `d`.
     pub fn new(d: Dims) -> Self {
         QpSolution {
             x: vec![0.0; (d.n + 1) * d.nx],

@@ -31,6 +31,7 @@ use serde::{Deserialize, Serialize};
 /// Settings of the Riccati interior-point method.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RiccatiSettings {
+    /// Interior-point iteration limit.
     pub max_iter: usize,
     /// Tolerance on the stationarity, equality and inequality residuals, relative to
     /// `1 + |data|_inf` of the corresponding right-hand side.
@@ -71,6 +72,7 @@ impl Default for RiccatiSettings {
 }
 
 impl RiccatiSettings {
+    /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.max_iter == 0 {
             return Err(crate::Error::setting("riccati.max_iter", 0, "at least 1"));
@@ -92,6 +94,7 @@ impl RiccatiSettings {
 /// Residuals at the end of the last solve.
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct RiccatiInfo {
+    /// Interior-point iterations of the last solve.
     pub iterations: usize,
     /// `|H z + g + E' pi + G' lambda|_inf`.
     pub res_stat: f64,
@@ -125,12 +128,14 @@ struct Row {
 /// The Riccati interior-point OCP-QP solver (see the module docs).
 #[derive(Default)]
 pub struct RiccatiQp {
+    /// Tolerances and iteration limit.
     pub settings: RiccatiSettings,
     info: RiccatiInfo,
     ws: Option<Workspace>,
 }
 
 impl RiccatiQp {
+    /// A solver with checked settings.
     pub fn new(settings: RiccatiSettings) -> Result<Self, crate::Error> {
         settings.validate()?;
         Ok(RiccatiQp { settings, info: RiccatiInfo::default(), ws: None })
