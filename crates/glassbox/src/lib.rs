@@ -57,7 +57,7 @@ pub mod audit;
 pub mod control;
 pub mod error;
 pub mod experiments;
-#[doc(hidden)]
+#[cfg(feature = "fuzzing")]
 pub mod fuzzing;
 pub mod simulation;
 pub mod specialist;

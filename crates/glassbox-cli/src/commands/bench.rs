@@ -10,7 +10,7 @@ use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
 use glassbox::experiments::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
 use glassbox::simulation::{self, Breakdown, Driver, Percentiles, SimConfig};
 use glassbox::track::Track;
-use glassbox::vehicle::{CarParams, Regime, NU, NX};
+use glassbox::vehicle::{CarParams, Regime};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -426,21 +426,10 @@ pub struct Phase1Args {
     json: bool,
 }
 
-/// A row of the paper's top table: car, model, build ms, solve ms, its CI, slowdown, density %.
-type PaperRow = (&'static str, &'static str, f64, f64, [f64; 2], f64, f64);
-
-/// The paper's top table (solved with CasADi SX + IPOPT).
-const PAPER: [PaperRow; 4] = [
-    ("f1tenth", "physics", 265.0, 7.38, [7.20, 7.56], 1.0, 3.54),
-    ("f1tenth", "ensemble", 10521.0, 535.0, [518.0, 552.0], 72.5, 3.64),
-    ("orca", "physics", 285.0, 5.35, [4.69, 5.82], 1.0, 3.54),
-    ("orca", "ensemble", 10850.0, 545.0, [530.0, 572.0], 101.8, 3.64),
-];
-
 /// `glassbox bench phase1`: the paper's top table (DESIGN 2.8) in one process.
 pub fn phase1(a: Phase1Args) -> CmdResult {
+    use glassbox::experiments::phase1;
     use glassbox::specialist::tier::{load_tier, Tier};
-    use glassbox::util::stats::{bootstrap_ci_of, median};
     let cars: Vec<CarParams> =
         crate::args::parse_list(&a.cars, "--cars", |c| CarParams::by_name(c).map_err(|e| e.to_string()))?;
     if cars.iter().any(|c| c.name == "orca-dd") {
@@ -451,17 +440,11 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
         crate::args::parse_list(a.solvers.as_deref().unwrap_or(default_solvers), "--solvers", |s| {
             Ok(s.to_string())
         })?;
-    for s in &solvers {
-        if !matches!(s.as_str(), "ipopt" | "sqp" | "rti") {
-            return Err(format!("--solvers: `{s}` (valid: ipopt, sqp, rti)"));
-        }
-        glassbox::control::factory::SolverSpec::new(s, "riccati")
-            .validate()
-            .map_err(crate::commands::simulate::strip)?;
-    }
-    if !(a.duration.is_finite() && a.duration >= 10.0 && a.duration <= 600.0) {
-        return Err(format!("--duration {} must be in [10, 600] s (at least 500 states)", a.duration));
-    }
+    let settings = phase1::Phase1Settings { solvers, track: a.track.clone(), duration: a.duration };
+    settings.validate().map_err(|e| match e {
+        e @ glassbox::Error::UnknownName { .. } => format!("--solvers: {e}"),
+        e => crate::args::user_error(e),
+    })?;
     if let Some(m) = &a.markdown {
         crate::write_file(m, "").map_err(|e| format!("--markdown: {e}"))?;
     }
@@ -473,78 +456,9 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
             given.unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
         sets.push(load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("{} library: {e}", car.name))?);
     }
-    let mut rows = Vec::new();
-    let mut latency = serde_json::Map::new();
-    for (car, set) in cars.iter().zip(&sets) {
-        let v_ref = glassbox::experiments::scenario::default_v_ref(car);
-        let mut tr = Track::load(&a.track).map_err(crate::args::user_error)?;
-        if car.track_scale() != 1.0 {
-            tr = tr.scaled(car.track_scale());
-        }
-        eprintln!(
-            "{}: recording {} s of closed loop at {v_ref} m/s on {} ...",
-            car.name,
-            a.duration,
-            tr.name()
-        );
-        let ocp = Ocp::physics(car.clone(), OcpSettings::default()).map_err(crate::args::user_error)?;
-        let sqp =
-            Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).map_err(crate::args::user_error)?;
-        let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
-        let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, a.duration, v_ref);
-        let record = simulation::run(&cfg, &tr, &mut Driver::Physics(ctrl, Regime::NOMINAL), |_| {}).samples;
-        let mut medians: std::collections::BTreeMap<String, f64> = Default::default();
-        for model in ["physics", "ensemble"] {
-            for solver in &solvers {
-                let spec = glassbox::control::factory::SolverSpec::new(solver, "riccati");
-                let t0 = std::time::Instant::now();
-                let ocp = if model == "physics" {
-                    Ocp::physics(car.clone(), OcpSettings::default())
-                } else {
-                    spec.ensemble_ocp(car.clone(), &set.refs())
-                }
-                .map_err(crate::args::user_error)?;
-                let mut s = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
-                let build_ms = t0.elapsed().as_secs_f64() * 1e3;
-                let params =
-                    if model == "physics" { vec![1.0, 1.0, 1.0] } else { vec![1.0 / ocp.np as f64; ocp.np] };
-                eprintln!("  {model} / {solver}: replaying {} states ...", record.len());
-                let infos = solve_bench(&ocp, &mut s, &tr, &record, v_ref, &params);
-                let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
-                let med = median(&ms);
-                medians.insert(format!("{model}/{solver}"), med);
-                let (ev, la, tot): (f64, f64, f64) = infos.iter().fold((0.0, 0.0, 0.0), |acc, i| {
-                    (acc.0 + i.time.eval_s, acc.1 + i.time.qp_s, acc.2 + i.time.total_s)
-                });
-                let h = ocp.horizon();
-                let (n, m) = (h * (NX + NU), h * NX + h);
-                let declared = h * NX + (h - 1) * NX * NX + h * NX * NU + h + (h - 1);
-                // x_0 is fixed: stage 0 contributes B_0 only
-                let [a_nnz, b_nnz] = ocp.stage_jacobian_nnz;
-                let structural = h * NX + (h - 1) * a_nnz + h * b_nnz + h + (h - 1);
-                let pct = Percentiles::of(&ms);
-                rows.push(serde_json::json!({
-                    "car": car.name, "model": model, "solver": solver, "build_ms": build_ms,
-                    "build": ocp.build,
-                    "solve_ms": { "median": med, "ci95": bootstrap_ci_of(&ms, 1000, 1, median), "p95": pct.p95, "max": pct.max },
-                    "solves": ms.len(),
-                    "status": infos.iter().fold(std::collections::BTreeMap::<String, usize>::new(), |mut m, i| { *m.entry(i.status.as_str().into()).or_default() += 1; m }),
-                    "iterations_median": median(&infos.iter().map(|i| i.iterations as f64).collect::<Vec<_>>()),
-                    "jacobian_density": declared as f64 / (n * m) as f64,
-                    "jacobian_density_structural": structural as f64 / (n * m) as f64,
-                    "stage_jacobian_density": (a_nnz + b_nnz) as f64 / (NX * (NX + NU)) as f64,
-                    "split": { "eval": 100.0 * ev / tot, "linear_algebra": 100.0 * la / tot, "other": 100.0 * (tot - ev - la).max(0.0) / tot },
-                }));
-            }
-        }
-        for r in rows.iter_mut().filter(|r| r["car"] == car.name.as_str()) {
-            let key = format!("{}/{}", r["model"].as_str().unwrap(), r["solver"].as_str().unwrap());
-            let phys = medians[&format!("physics/{}", r["solver"].as_str().unwrap())];
-            r["slowdown"] = serde_json::json!(medians[&key] / phys);
-        }
-        latency.insert(car.name.clone(), adaptation_latency(car, set, &record)?);
-    }
-    let out = serde_json::json!({ "rows": rows, "adaptation_latency_ms": latency, "track": a.track, "paper": "CasADi SX + IPOPT, Table I (top)" });
+    let out =
+        phase1::phase1(&settings, &cars.into_iter().zip(sets).collect::<Vec<_>>(), |m| eprintln!("{m}"))
+            .map_err(crate::args::user_error)?;
     if let Some(m) = &a.markdown {
         crate::write_file(m, &phase1_markdown(&out))?;
         eprintln!("wrote {}", m.display());
@@ -552,122 +466,43 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     print_json(&out)
 }
 
-/// Adaptation latency for mu 1.0 -> 1.25, ms: (a) the ensemble's Governor feedback at a
-/// measurement (the simplex QP over the window) and the weights' injection, with its preparation
-/// (the specialists' values at `z_{k-1}`, computed while the plant moves) timed apart;
-/// (b) "JIT": the physics OCP rebuilt with the new mu as a constant (graph, AD, compile, solver
-/// set-up); (c) parametric physics: the regime parameter changed.
-fn adaptation_latency(
-    car: &CarParams,
-    set: &glassbox::specialist::tier::SpecialistSet,
-    record: &[simulation::Sample],
-) -> Result<serde_json::Value, String> {
-    use glassbox::adaptation::governor::GovernorSettings;
-    use glassbox::adaptation::{output_scales, Adaptation};
-    use glassbox::experiments::bench::time;
-    let ocp =
-        Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
-    let n = ocp.np;
-    let gs = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
-    let mut gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).map_err(crate::args::user_error)?;
-    // the transitions of the record, the plant at mu = 1.25 from the middle on
-    let grip = Regime::GRIP;
-    let transitions: Vec<([f64; 6], [f64; 2], [f64; 6])> = record
-        .windows(2)
-        .enumerate()
-        .map(|(k, w)| {
-            let r = if k < record.len() / 2 { Regime::NOMINAL } else { grip };
-            let u = w[0].u;
-            let next = glassbox::vehicle::Integrator::Rkf45.step(
-                |s: &[f64; 6]| glassbox::vehicle::derivative(car, &r, s, &u),
-                &w[0].x,
-                0.02,
-            );
-            (w[0].x, u, next)
-        })
-        .collect();
-    for t in &transitions[..20] {
-        gov.observe(&t.0, &t.1, &t.2);
-    }
-    let mut params = vec![0.0; n];
-    let runs = transitions.len().saturating_sub(40).clamp(1, 2000);
-    // preparation (the specialists at z_{k-1}, while the plant moves), then the feedback at the
-    // measurement: the Governor's QP and the injection, timed apart
-    let (mut k, mut prep, mut feed) = (20, Vec::new(), Vec::new());
-    for _ in 0..runs + runs / 10 + 1 {
-        let t = &transitions[k % transitions.len()];
-        let t0 = std::time::Instant::now();
-        gov.prepare(&t.0, &t.1);
-        let t1 = std::time::Instant::now();
-        gov.feedback(&t.2);
-        params.copy_from_slice(gov.weights());
-        let t2 = std::time::Instant::now();
-        prep.push((t1 - t0).as_secs_f64() * 1e6);
-        feed.push((t2 - t1).as_secs_f64() * 1e6);
-        k += 1;
-    }
-    let timing = |v: &mut Vec<f64>| glassbox::experiments::bench::Timing::of(&v[runs / 10 + 1..]);
-    let (ensemble, preparation) = (timing(&mut feed), timing(&mut prep));
-    let jit = time(10, || {
-        let ocp = Ocp::physics_fixed(car.clone(), grip, OcpSettings::default()).expect("valid settings");
-        let _s = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default()).expect("valid settings");
-    });
-    let mut regime = [1.0, 1.0, 1.0];
-    let parametric = time(10000, || {
-        regime = std::hint::black_box([grip.mu, grip.mass, grip.drag]);
-    });
-    let _ = regime;
-    Ok(serde_json::json!({
-        "ensemble": ensemble.median_us * 1e-3,
-        "ensemble_timing_us": ensemble,
-        "ensemble_preparation_us": preparation,
-        "jit": jit.median_us * 1e-3,
-        "jit_timing_us": jit,
-        "parametric": parametric.median_us * 1e-3,
-        "jit_over_ensemble": jit.median_us / ensemble.median_us,
-    }))
-}
-
-fn phase1_markdown(out: &serde_json::Value) -> String {
+fn phase1_markdown(out: &glassbox::experiments::phase1::Phase1) -> String {
+    use glassbox::experiments::phase1::PAPER;
     use std::fmt::Write;
     let mut s = String::from("# Phase I: the cost of the white box\n\nOurs (this machine, one process) beside the paper's (CasADi SX + IPOPT). Solve time: median [95% bootstrap CI of the median]; slowdown: ensemble / physics, same solver and states; density: the NLP constraint Jacobian as IPOPT is given it (declared / structural).\n\n| car | model | solver | build ms | solve ms [95% CI] | slowdown | Jacobian density | eval / LA / other % | paper: build ms | paper: solve ms | paper: slowdown | paper: density |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-    for r in out["rows"].as_array().into_iter().flatten() {
-        let p = PAPER.iter().find(|p| p.0 == r["car"] && p.1 == r["model"]);
-        let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    for r in &out.rows {
+        let p = PAPER.iter().find(|p| p.car == r.car && p.model == r.model);
         let _ = writeln!(
             s,
             "| {} | {} | {} | {:.1} | {:.3} [{:.3}, {:.3}] | {:.2}x | {:.2}% / {:.2}% | {:.0} / {:.0} / {:.0} | {} | {} | {} | {} |",
-            r["car"].as_str().unwrap_or(""),
-            r["model"].as_str().unwrap_or(""),
-            r["solver"].as_str().unwrap_or(""),
-            f(&r["build_ms"]),
-            f(&r["solve_ms"]["median"]),
-            f(&r["solve_ms"]["ci95"][0]),
-            f(&r["solve_ms"]["ci95"][1]),
-            f(&r["slowdown"]),
-            100.0 * f(&r["jacobian_density"]),
-            100.0 * f(&r["jacobian_density_structural"]),
-            f(&r["split"]["eval"]),
-            f(&r["split"]["linear_algebra"]),
-            f(&r["split"]["other"]),
-            p.map_or("".into(), |p| format!("{:.0}", p.2)),
-            p.map_or("".into(), |p| format!("{} [{}, {}]", p.3, p.4[0], p.4[1])),
-            p.map_or("".into(), |p| format!("{}x", p.5)),
-            p.map_or("".into(), |p| format!("{}%", p.6)),
+            r.car,
+            r.model,
+            r.solver,
+            r.build_ms,
+            r.solve_ms.median,
+            r.solve_ms.ci95[0],
+            r.solve_ms.ci95[1],
+            r.slowdown,
+            100.0 * r.jacobian_density,
+            100.0 * r.jacobian_density_structural,
+            r.split.eval,
+            r.split.linear_algebra,
+            r.split.other,
+            p.map_or("".into(), |p| format!("{:.0}", p.build_ms)),
+            p.map_or("".into(), |p| format!("{} [{}, {}]", p.solve_ms, p.solve_ci95[0], p.solve_ci95[1])),
+            p.map_or("".into(), |p| format!("{}x", p.slowdown)),
+            p.map_or("".into(), |p| format!("{}%", p.density_pct)),
         );
     }
     let _ = writeln!(
         s,
         "\nAdaptation latency for mu 1.0 -> 1.25, ms (paper: ensemble 7.30, JIT ~752, parametric ~0.01):\n"
     );
-    for (car, l) in out["adaptation_latency_ms"].as_object().into_iter().flatten() {
+    for (car, l) in &out.adaptation_latency_ms {
         let _ = writeln!(
             s,
             "* {car}: ensemble (Governor update + injection) {:.4}, JIT rebuild {:.3} ({:.0}x the ensemble's), parametric {:.6}",
-            l["ensemble"].as_f64().unwrap_or(f64::NAN),
-            l["jit"].as_f64().unwrap_or(f64::NAN),
-            l["jit_over_ensemble"].as_f64().unwrap_or(f64::NAN),
-            l["parametric"].as_f64().unwrap_or(f64::NAN)
+            l.ensemble, l.jit, l.jit_over_ensemble, l.parametric
         );
     }
     s

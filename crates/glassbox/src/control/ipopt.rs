@@ -106,7 +106,9 @@ extern "C" {
 pub struct IpoptSettings {
     /// Exact Lagrangian Hessian from the graph (else limited memory).
     pub exact_hessian: bool,
+    /// IPOPT's convergence tolerance (`tol`).
     pub tol: f64,
+    /// IPOPT's iteration limit (`max_iter`).
     pub max_iter: i32,
 }
 
@@ -251,6 +253,7 @@ fn structure(h: usize) -> (Triplets, Triplets, HashMap<(usize, usize), usize>) {
 /// IPOPT as an NMPC solver. Solves are serialised process-wide: the sequential MUMPS behind
 /// IPOPT keeps global state.
 pub struct Ipopt {
+    /// The settings it was built with.
     pub settings: IpoptSettings,
     problem: *mut c_void,
     data: Box<Data>,
@@ -277,6 +280,8 @@ fn cstr(s: &str) -> CString {
 }
 
 impl Ipopt {
+    /// The NLP of `ocp` handed to IPOPT (its Jacobian and, with `exact_hessian`, Hessian
+    /// structure from the graph).
     pub fn new(ocp: &Ocp, settings: IpoptSettings) -> Result<Self, crate::Error> {
         let h = ocp.horizon();
         let n = h * (NX + NU);

@@ -400,22 +400,14 @@ pub fn solve_bench_with<S: crate::control::solver::NmpcSolver>(
     model: &[f64],
     mut on_instance: impl FnMut(usize, &crate::control::solver::Params<'_>, &crate::control::solver::SolveInfo),
 ) -> Vec<crate::control::solver::SolveInfo> {
-    let h = ocp.horizon();
-    let mut reference = vec![[0.0; 2]; h];
     let mut infos = Vec::with_capacity(record.len());
-    let mut s_guess = None;
-    let mut u_prev = [0.0; 2];
-    for (k, m) in record.iter().enumerate() {
-        let pr = track.project([m.x[0], m.x[1]], s_guess);
-        s_guess = Some(pr.s);
-        track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
-        let p = crate::control::solver::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
-        let info = solver.solve(ocp, &p);
-        on_instance(k, &p, &info);
+    let shape = (v_ref, ocp.settings.ts, ocp.horizon());
+    crate::simulation::replay::replay(track, record, shape, model, |k, p| {
+        let info = solver.solve(ocp, p);
+        on_instance(k, p, &info);
         solver.shift(ocp, model);
         infos.push(info);
-        u_prev = m.u;
-    }
+    });
     infos
 }
 
@@ -675,18 +667,11 @@ pub fn parity(
     mut on_state: impl FnMut(usize, usize),
 ) -> ParityBench {
     let [a, b] = solvers;
-    let h = ocp.horizon();
-    let mut reference = vec![[0.0; 2]; h];
-    let mut s_guess = None;
-    let mut u_prev = [0.0; 2];
     let mut per_state = Vec::with_capacity(record.len());
-    for (index, m) in record.iter().enumerate() {
-        let pr = track.project([m.x[0], m.x[1]], s_guess);
-        s_guess = Some(pr.s);
-        track.reference_into(pr.s, v_ref, ocp.settings.ts, &mut reference);
-        let p = crate::control::solver::Params { x0: &m.x, u_prev: &u_prev, reference: &reference, model };
-        let ia = a.solve(ocp, &p);
-        let ib = b.solve(ocp, &p);
+    let shape = (v_ref, ocp.settings.ts, ocp.horizon());
+    crate::simulation::replay::replay(track, record, shape, model, |index, p| {
+        let ia = a.solve(ocp, p);
+        let ib = b.solve(ocp, p);
         let input_diff = a.plan().1.iter().zip(b.plan().1).fold(0.0f64, |d, (x, y)| d.max((x - y).abs()));
         let rel = (ia.objective - ib.objective).abs() / ib.objective.abs().max(objective_floor);
         per_state.push(ParityState {
@@ -700,9 +685,8 @@ pub fn parity(
         });
         a.shift(ocp, model);
         b.shift(ocp, model);
-        u_prev = m.u;
         on_state(index + 1, record.len());
-    }
+    });
     let ok = |s: &ParityState| {
         s.status.iter().all(|st| *st == crate::control::solver::SolveStatus::Solved)
             && s.objective_rel_diff <= objective_rel_tol

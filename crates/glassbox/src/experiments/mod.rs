@@ -2,5 +2,6 @@
 //! the Phase II study, and benchmark routines.
 
 pub mod bench;
+pub mod phase1;
 pub mod scenario;
 pub mod study;

@@ -5,7 +5,8 @@
 //! * [`closed_loop`]: the loop itself, with a [`Driver`] at the wheel;
 //! * [`metrics`]: the summary of a run (RMSE before and after the shift, off-track steps, ...);
 //! * [`record`]: the per-sample record, its CSV writer and reader;
-//! * [`reference`](mod@reference): recorded trajectories (BayesRace) and their re-simulation.
+//! * [`reference`](mod@reference): recorded trajectories (BayesRace) and their re-simulation;
+//! * [`replay`]: the OCP instances of a recorded run, for timing and comparing solvers.
 
 pub mod closed_loop;
 pub mod faults;
@@ -13,6 +14,7 @@ pub mod metrics;
 pub mod plant;
 pub mod record;
 pub mod reference;
+pub mod replay;
 
 pub use closed_loop::{run, Driver, Run, Step};
 pub use faults::{FaultCounts, Faults};
