@@ -122,7 +122,8 @@ fn the_adaptive_step_does_not_allocate() {
         let mut x = start_state(&track, 1.0);
         let mut step = |x: &mut [f64; NX], k: usize| {
             let st = mpc.step(&track, x);
-            let expected = if k == 0 { GovernorStatus::Idle } else { GovernorStatus::Updated };
+            // the consistent Governor closes a transition one sample later (in the preparation)
+            let expected = if k < 2 { GovernorStatus::Idle } else { GovernorStatus::Updated };
             assert_eq!(st.governor, expected, "sample {k}");
             *x = Integrator::Rkf45.step(
                 |s: &[f64; NX]| vehicle::derivative(&car, &Regime::WET, s, &st.report.u),

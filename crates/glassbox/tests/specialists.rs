@@ -24,7 +24,8 @@ fn governor_fits_the_scenarios_with_the_selected_ode_library() {
                 data::generate(&car, &scenario, &bx, &DataSettings { validation_fraction: 0.01, ..s });
             let zs: Vec<_> = split.train.z.iter().take(20).copied().collect();
             assert_eq!(zs.len(), 20);
-            let settings = GovernorSettings { alpha: 1.0, scales, ..GovernorSettings::default() };
+            // the library's convex hull: the dense fit (no support limit)
+            let settings = GovernorSettings { alpha: 1.0, scales, ..GovernorSettings::paper() };
             let n = specialists.len();
             let mut gov = Governor::new(settings.clone(), &vec![1.0 / n as f64; n]).unwrap();
             for z in &zs {

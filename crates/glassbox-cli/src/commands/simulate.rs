@@ -81,9 +81,14 @@ pub struct Args {
     #[arg(long, default_value = "")]
     pub faults: String,
     /// The Governor's proximal weight `rho`, relative to the mean diagonal of its window's Gram
-    /// matrix (it keeps the weights where the window does not excite a direction).
+    /// matrix (it keeps the weights where the window does not excite a direction; default: 1e-2
+    /// for the consistent Governor, 1e-6 for the paper's).
     #[arg(long)]
     pub rho: Option<f64>,
+    /// The Governor: consistent (trapezoidal regression, proximal to the previous weights, at most
+    /// 3 specialists, docs/closed-loop.md) or paper (the paper's: Euler, dense weights).
+    #[arg(long, default_value = "consistent")]
+    pub governor: String,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -138,6 +143,8 @@ impl Args {
             integrator: self.integrator.clone(),
             faults: self.faults.clone(),
             rho: self.rho,
+            governor: glassbox::adaptation::governor::GovernorKind::parse(&self.governor)
+                .map_err(|e| format!("--governor: {}", strip(e)))?,
         })
     }
 }

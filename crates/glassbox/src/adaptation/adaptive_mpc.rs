@@ -9,7 +9,9 @@
 //! 3. **quarantine**: if the solve ended non-finite, every specialist that is NaN somewhere on the
 //!    plan leaves the blend (its weight pinned at exactly 0, so the gated tapes skip it);
 //! 4. **preparation** of the next feedback: the specialists are evaluated at
-//!    `z_k = (vx, vy, omega, D, delta)_k` as soon as `u_k` is applied, while the plant moves.
+//!    `z_k = (vx, vy, omega, D, delta)_k` as soon as `u_k` is applied, while the plant moves (the
+//!    consistent Governor also closes the transition that ended at `x_k` here, with the end-point
+//!    values `Psi_i(x_k, u_{k-1})`, and updates the weights: its feedback costs nothing).
 //!
 //! The simulator, the tests, the soak and the benches all drive the car through
 //! [`AdaptiveMpc::step`]; nothing allocates in it after construction.
@@ -42,6 +44,25 @@ pub struct AdaptiveMpc<S: NmpcSolver> {
     pub controller: Controller<S>,
     /// The Governor in the loop, with the specialists' value tape of the same OCP.
     pub adaptation: Adaptation,
+    /// The weights of the last solve, and the specialists' regimes (from the OCP).
+    solved_with: Vec<f64>,
+    regimes: Vec<crate::vehicle::Regime>,
+}
+
+/// The regime a blend implies: `sum_i w_i theta_i` of the specialists' regimes `(mu, mass, drag)`,
+/// and the effective grip `sum_i w_i mu_i / mass_i` (what the lateral accelerations scale with, so
+/// what the data determine best).
+pub fn implied_regime(w: &[f64], regimes: &[crate::vehicle::Regime]) -> ([f64; 3], f64) {
+    let (mut r, mut grip) = ([0.0; 3], 0.0);
+    for (w, g) in w.iter().zip(regimes) {
+        if *w != 0.0 {
+            r[0] += w * g.mu;
+            r[1] += w * g.mass;
+            r[2] += w * g.drag;
+            grip += w * g.mu / g.mass;
+        }
+    }
+    (r, grip)
 }
 
 impl<S: NmpcSolver> AdaptiveMpc<S> {
@@ -55,12 +76,30 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
                 found: nw,
             });
         }
-        Ok(AdaptiveMpc { controller, adaptation })
+        let regimes = match &controller.ocp.model {
+            crate::control::ocp::ModelKind::Ensemble { specialists } => {
+                specialists.iter().map(|s| s.1).collect()
+            }
+            crate::control::ocp::ModelKind::Physics => Vec::new(),
+        };
+        let solved_with = adaptation.weights().to_vec();
+        Ok(AdaptiveMpc { controller, adaptation, solved_with, regimes })
     }
 
-    /// The blend weights in force (those of the last solve).
+    /// The blend weights of the last solve (the consistent Governor updates its estimate in the
+    /// preparation after the solve: [`Adaptation::weights`] is already the next one's).
     pub fn weights(&self) -> &[f64] {
-        self.adaptation.weights()
+        &self.solved_with
+    }
+
+    /// The specialists' regimes, in weight order.
+    pub fn regimes(&self) -> &[crate::vehicle::Regime] {
+        &self.regimes
+    }
+
+    /// The regime the last solve's blend implies ([`implied_regime`]).
+    pub fn implied_regime(&self) -> ([f64; 3], f64) {
+        implied_regime(&self.solved_with, &self.regimes)
     }
 
     /// One sample with the measurement `x` (the Governor and the controller see the same one).
@@ -75,9 +114,12 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
         let governor = a.feedback(x_gov);
         let predicted = matches!(governor, GovernorStatus::Updated | GovernorStatus::Frozen)
             .then(|| a.blend(a.weights_before()));
-        let report = self.controller.step(track, x_ctrl, self.adaptation.weights());
-        self.prepare(x_gov, &report.u);
+        self.solved_with.copy_from_slice(self.adaptation.weights());
+        let report = self.controller.step(track, x_ctrl, &self.solved_with);
+        // quarantine first: it evaluates the specialists on the plan, and the preparation's values
+        // must be the last ones evaluated
         let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
+        self.prepare(x_gov, &report.u);
         AdaptiveStep { report, governor, predicted, quarantined }
     }
 

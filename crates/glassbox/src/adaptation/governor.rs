@@ -15,6 +15,51 @@
 //! The QP has `N` (8) variables; it is solved exactly by a primal active-set method on the simplex
 //! (equality-constrained KKT solves on the free set, blocking-step ratio test, dropping the most
 //! negative multiplier), allocation-free after construction.
+//!
+//! Two Governors ([`GovernorKind`]):
+//! * `paper`: the paper's, as above with the Euler prediction `Ts Psi_i(z_{k-1})`, `rho = 1e-6`
+//!   and dense weights (kept for the fidelity comparison);
+//! * `consistent` (the default): the prediction is the trapezoidal average
+//!   `Ts/2 (Psi_i(x_{k-1}, u_{k-1}) + Psi_i(x_k, u_{k-1}))`, second order in `Ts` like the plant's
+//!   integrator and still linear in `w` ([`super::Adaptation`] evaluates the end point in the
+//!   preparation phase, so the transition ending at `x_k` enters the window one sample later, off
+//!   the critical path); among the blends the window cannot tell apart it picks the one nearest
+//!   to the previous weights (`rho = 1e-2`), and after the smoothing it keeps at most `support`
+//!   specialists and zeroes weights below `threshold` (renormalised), so that the blend is sparse
+//!   with exact zeros and the gated tapes skip the others. The measurements behind each choice
+//!   are in docs/closed-loop.md ("The consistent Governor").
+
+/// Which Governor (see the module docs).
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum GovernorKind {
+    /// The paper's: Euler regression, tiny proximal term, dense weights.
+    Paper,
+    /// Trapezoidal regression, proximal to the previous weights, sparse support.
+    #[default]
+    Consistent,
+}
+
+impl GovernorKind {
+    /// Parses `paper` or `consistent`.
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
+        match text.trim() {
+            "paper" => Ok(Self::Paper),
+            "consistent" => Ok(Self::Consistent),
+            other => Err(crate::Error::unknown("governor", other, "consistent, paper")),
+        }
+    }
+
+    /// The name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Consistent => "consistent",
+        }
+    }
+}
 
 /// Settings of the Governor (the paper's values by default).
 #[derive(Clone, Debug, PartialEq)]
@@ -29,11 +74,80 @@ pub struct GovernorSettings {
     pub scales: [f64; 3],
     /// Sample time, s.
     pub ts: f64,
+    /// Which regression (the paper's Euler, or the consistent trapezoidal one).
+    pub kind: GovernorKind,
+    /// Most specialists kept in the blend after the smoothing (the largest weights).
+    pub support: usize,
+    /// Weights below this are set to exactly 0 after the smoothing (the rest renormalised).
+    pub threshold: f64,
 }
 
 impl Default for GovernorSettings {
+    /// The consistent Governor.
     fn default() -> Self {
-        GovernorSettings { window: 20, alpha: 0.1, rho: 1e-6, scales: [1.0; 3], ts: 0.02 }
+        GovernorSettings {
+            window: 20,
+            alpha: 0.1,
+            rho: 1e-2,
+            scales: [1.0; 3],
+            ts: 0.02,
+            kind: GovernorKind::Consistent,
+            support: 3,
+            threshold: 0.02,
+        }
+    }
+}
+
+impl GovernorSettings {
+    /// The paper's Governor: Euler regression, `rho = 1e-6`, dense weights.
+    pub fn paper() -> Self {
+        GovernorSettings {
+            rho: 1e-6,
+            kind: GovernorKind::Paper,
+            support: usize::MAX,
+            threshold: 0.0,
+            ..Self::default()
+        }
+    }
+
+    /// The settings of `kind` (its defaults), with `scales`.
+    pub fn of(kind: GovernorKind, scales: [f64; 3]) -> Self {
+        let base = if kind == GovernorKind::Paper { Self::paper() } else { Self::default() };
+        GovernorSettings { scales, ..base }
+    }
+
+    /// Checks the settings for `n` specialists; the error names the field.
+    pub fn validate(&self, n: usize) -> Result<(), crate::Error> {
+        if self.window == 0 || self.window > 100_000 {
+            return Err(crate::Error::setting("governor.window", self.window, "in 1..=100000 transitions"));
+        }
+        if !(self.alpha > 0.0 && self.alpha <= 1.0) {
+            return Err(crate::Error::setting("governor.alpha", self.alpha, "in (0, 1]"));
+        }
+        if !(self.rho.is_finite() && self.rho >= 0.0) {
+            return Err(crate::Error::setting("governor.rho", self.rho, "finite and >= 0"));
+        }
+        if self.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(crate::Error::setting(
+                "governor.scales",
+                format!("{:?}", self.scales),
+                "finite and positive",
+            ));
+        }
+        if self.support == 0 || (self.support != usize::MAX && self.support > n) {
+            return Err(crate::Error::setting(
+                "governor.support",
+                self.support,
+                format!("in 1..={n} (the library's specialists)"),
+            ));
+        }
+        if !(self.threshold.is_finite() && (0.0..0.5).contains(&self.threshold)) {
+            return Err(crate::Error::setting("governor.threshold", self.threshold, "in [0, 0.5)"));
+        }
+        if !(self.ts.is_finite() && self.ts > 0.0) {
+            return Err(crate::Error::setting("governor.ts", self.ts, "finite and positive, s"));
+        }
+        Ok(())
     }
 }
 
@@ -77,22 +191,7 @@ impl Governor {
                 "weights on the simplex",
             ));
         }
-        if settings.window == 0 {
-            return Err(crate::Error::setting("governor.window", 0, "at least 1 transition"));
-        }
-        if !(settings.alpha > 0.0 && settings.alpha <= 1.0) {
-            return Err(crate::Error::setting("governor.alpha", settings.alpha, "in (0, 1]"));
-        }
-        if !(settings.rho.is_finite() && settings.rho >= 0.0) {
-            return Err(crate::Error::setting("governor.rho", settings.rho, "finite and >= 0"));
-        }
-        if settings.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(crate::Error::setting(
-                "governor.scales",
-                format!("{:?}", settings.scales),
-                "finite and positive",
-            ));
-        }
+        settings.validate(n)?;
         let stride = 3 + 3 * n;
         Ok(Governor {
             buf: vec![0.0; settings.window * stride],
@@ -192,8 +291,127 @@ impl Governor {
         for (w, wn) in self.weights.iter_mut().zip(&self.w_new) {
             *w = a * wn + (1.0 - a) * *w;
         }
+        sparsify(&mut self.weights, self.settings.support, self.settings.threshold);
         UpdateStatus::Updated
     }
+
+    /// Specialists with a non-zero weight.
+    pub fn active(&self) -> usize {
+        self.weights.iter().filter(|w| **w != 0.0).count()
+    }
+
+    /// How much the window excites the blend: the numerical rank of the scaled prediction
+    /// differences `Ts (Psi_i - Psi_j)` over the window (directions the data can tell apart, of
+    /// `n - 1`), and the ratio of the largest to the smallest eigenvalue of their Gram matrix
+    /// kept in that rank (1 for one direction; infinite for none).
+    pub fn excitation(&self) -> (usize, f64) {
+        // Gram of the data in the simplex's tangent space: G - (row and column means) ...
+        let n = self.n;
+        if self.len == 0 || n < 2 {
+            return (0, f64::INFINITY);
+        }
+        // P = I - 11'/n projects onto the tangent space; eigenvalues of P G P by Jacobi
+        let mut m = vec![0.0; n * n];
+        let (rmean, tmean): (Vec<f64>, f64) = {
+            let r: Vec<f64> =
+                (0..n).map(|i| (0..n).map(|j| self.g_data(i, j)).sum::<f64>() / n as f64).collect();
+            let t = r.iter().sum::<f64>() / n as f64;
+            (r, t)
+        };
+        for i in 0..n {
+            for j in 0..n {
+                m[i * n + j] = self.g_data(i, j) - rmean[i] - rmean[j] + tmean;
+            }
+        }
+        let ev = symmetric_eigenvalues(&mut m, n);
+        let top = ev.iter().copied().fold(0.0, f64::max);
+        if top <= 0.0 {
+            return (0, f64::INFINITY);
+        }
+        let kept: Vec<f64> = ev.into_iter().filter(|e| *e > 1e-9 * top).collect();
+        let low = kept.iter().copied().fold(f64::INFINITY, f64::min);
+        (kept.len(), top / low)
+    }
+
+    /// The data part of the normal matrix (without the proximal term) at `(i, j)`.
+    fn g_data(&self, i: usize, j: usize) -> f64 {
+        let stride = 3 + 3 * self.n;
+        let mut s = 0.0;
+        for k in 0..self.len {
+            let r = &self.buf[k * stride..(k + 1) * stride];
+            for d in 0..3 {
+                s +=
+                    r[3 + 3 * i + d] * r[3 + 3 * j + d] / (self.settings.scales[d] * self.settings.scales[d]);
+            }
+        }
+        s
+    }
+}
+
+/// Keeps the `support` largest weights, zeroes those below `threshold`, and renormalises the rest
+/// to the simplex (the largest weight always stays). Exact zeros stay zero.
+pub fn sparsify(w: &mut [f64], support: usize, threshold: f64) {
+    let n = w.len();
+    if support >= n && threshold <= 0.0 {
+        return;
+    }
+    // the support-th largest weight, by a partial selection on a small copy (n <= 64)
+    let mut order = [0usize; 64];
+    let k = n.min(64);
+    for (i, o) in order.iter_mut().enumerate().take(k) {
+        *o = i;
+    }
+    order[..k].sort_by(|a, b| w[*b].total_cmp(&w[*a]).then(a.cmp(b)));
+    let keep = support.min(n);
+    for (rank, &i) in order[..k].iter().enumerate() {
+        if rank >= keep || (rank > 0 && w[i] < threshold) {
+            w[i] = 0.0;
+        }
+    }
+    let sum: f64 = w.iter().sum();
+    if sum > 0.0 {
+        for v in w.iter_mut() {
+            *v /= sum;
+        }
+    }
+}
+
+/// Eigenvalues of the symmetric `n x n` matrix `a` (row-major, destroyed) by cyclic Jacobi.
+fn symmetric_eigenvalues(a: &mut [f64], n: usize) -> Vec<f64> {
+    for _sweep in 0..50 {
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |j| *j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i * n + j].powi(2))
+            .sum();
+        let diag: f64 = (0..n).map(|i| a[i * n + i].powi(2)).sum();
+        if off <= 1e-30 * diag.max(1e-300) {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = a[p * n + q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                let sign = if theta >= 0.0 { 1.0 } else { -1.0 };
+                let t = sign / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let (akp, akq) = (a[k * n + p], a[k * n + q]);
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for k in 0..n {
+                    let (apk, aqk) = (a[p * n + k], a[q * n + k]);
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+            }
+        }
+    }
+    (0..n).map(|i| a[i * n + i]).collect()
 }
 
 /// Adds one scaled scalar observation `t ~ sum_i w_i p_i` (weight `s2`) to the normal equations
@@ -438,11 +656,71 @@ mod tests {
     }
 
     #[test]
+    fn sparse_weights_keep_their_zeros_without_excitation() {
+        // the consistent Governor from a sparse blend: smoothing and sparsifying keep the zeros
+        let start = [0.0, 0.6, 0.0, 0.4];
+        let mut gov = Governor::new(GovernorSettings::default(), &start).unwrap();
+        for _ in 0..200 {
+            let psi = vec![[0.7, 0.0, 0.0]; 4];
+            assert_eq!(gov.update(&[0.02 * 0.7, 0.0, 0.0], &psi), UpdateStatus::Updated);
+        }
+        assert_eq!(gov.weights()[0], 0.0);
+        assert_eq!(gov.weights()[2], 0.0);
+        assert!((gov.weights()[1] - 0.6).abs() < 1e-9, "{:?}", gov.weights());
+        assert_eq!(gov.active(), 2);
+    }
+
+    #[test]
+    fn sparsify_keeps_the_support_and_renormalises() {
+        let mut w = [0.05, 0.5, 0.01, 0.3, 0.14];
+        sparsify(&mut w, 3, 0.02);
+        assert_eq!(w[0], 0.0);
+        assert_eq!(w[2], 0.0);
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+        assert!((w[1] - 0.5 / 0.94).abs() < 1e-15, "{w:?}");
+        // below the threshold everywhere but the largest: one-hot
+        let mut w = [0.01, 0.98, 0.01];
+        sparsify(&mut w, 3, 0.02);
+        assert_eq!(w, [0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn excitation_counts_the_directions_the_window_separates() {
+        let settings = GovernorSettings { support: 3, ..GovernorSettings::default() };
+        let mut gov = Governor::new(settings, &[1.0, 0.0, 0.0]).unwrap();
+        assert_eq!(gov.excitation().0, 0);
+        // identical predictions: nothing separates them
+        gov.update(&[0.0; 3], &[[1.0, 0.0, 0.0]; 3]);
+        assert_eq!(gov.excitation().0, 0);
+        // specialist 2 differs in one component: one direction
+        gov.update(&[0.0; 3], &[[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]);
+        assert_eq!(gov.excitation().0, 1);
+        // all three differ independently: the full tangent space (n - 1 = 2)
+        gov.update(&[0.0; 3], &[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0]]);
+        let (rank, cond) = gov.excitation();
+        assert_eq!(rank, 2);
+        assert!(cond.is_finite() && cond >= 1.0);
+    }
+
+    #[test]
+    fn jacobi_finds_the_eigenvalues_of_a_known_matrix() {
+        // eigenvalues of [[2,1,0],[1,2,0],[0,0,5]]: 1, 3, 5
+        let mut a = [2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 5.0];
+        let mut ev = symmetric_eigenvalues(&mut a, 3);
+        ev.sort_by(f64::total_cmp);
+        for (e, want) in ev.iter().zip([1.0, 3.0, 5.0]) {
+            assert!((e - want).abs() < 1e-12, "{ev:?}");
+        }
+    }
+
+    #[test]
     fn unexciting_windows_keep_the_weights() {
         // every specialist predicts the same (straight driving): the data cannot tell them apart
         let n = 4;
         let start = [0.1, 0.2, 0.3, 0.4];
-        let mut gov = Governor::new(GovernorSettings::default(), &start).unwrap();
+        // a dense start: no support limit or threshold (the paper's Governor, rho as the default's)
+        let mut gov =
+            Governor::new(GovernorSettings { rho: 1e-2, ..GovernorSettings::paper() }, &start).unwrap();
         for _ in 0..200 {
             let psi = vec![[0.7, 0.0, 0.0]; n];
             assert_eq!(gov.update(&[0.02 * 0.7, 0.0, 0.0], &psi), UpdateStatus::Updated);

@@ -5,5 +5,5 @@ mod adaptive_mpc;
 pub mod governor;
 mod online;
 
-pub use adaptive_mpc::{AdaptiveMpc, AdaptiveStep};
+pub use adaptive_mpc::{implied_regime, AdaptiveMpc, AdaptiveStep};
 pub use online::{output_scales, Adaptation, GovernorStatus};

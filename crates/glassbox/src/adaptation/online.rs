@@ -10,7 +10,7 @@
 //! `x_k` only adds the transition and solves the QP ([`Adaptation::feedback`]). Allocation-free
 //! after construction.
 
-use crate::adaptation::governor::{Governor, GovernorSettings, UpdateStatus};
+use crate::adaptation::governor::{Governor, GovernorKind, GovernorSettings, UpdateStatus};
 use crate::control::ocp::{ModelKind, Ocp};
 use crate::specialist::operating_box;
 use crate::specialist::OperatingBox;
@@ -72,6 +72,13 @@ pub struct Adaptation {
     /// its values finite.
     x_prev: [f64; NX],
     prepared: Option<bool>,
+    /// Consistent Governor: the open transition's start input, the end-point values
+    /// `Psi_i(x_k, u_{k-1})`, their trapezoidal average, and what the update made in the last
+    /// preparation did (reported at the next feedback).
+    u_prev: [f64; NU],
+    psi_end: Vec<[f64; NV]>,
+    psi_avg: Vec<[f64; NV]>,
+    pending: Option<GovernorStatus>,
 }
 
 impl Adaptation {
@@ -99,6 +106,10 @@ impl Adaptation {
             w_before: initial.to_vec(),
             x_prev: [0.0; NX],
             prepared: None,
+            u_prev: [0.0; NU],
+            psi_end: vec![[0.0; NV]; n],
+            psi_avg: vec![[0.0; NV]; n],
+            pending: None,
         })
     }
 
@@ -154,6 +165,9 @@ impl Adaptation {
     /// specialist at `z_prev` (the expensive part, 8 MLPs at one point) while the plant moves, so
     /// that the next measurement needs only [`Adaptation::feedback`].
     pub fn prepare(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU]) {
+        if self.governor.settings.kind == GovernorKind::Consistent {
+            self.pending = Some(self.close_transition(x_prev));
+        }
         let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
         let z = crate::vehicle::dynamic_input(x_prev, u_prev);
@@ -164,6 +178,44 @@ impl Adaptation {
                 self.usable()
             });
         self.prepared = Some(ok);
+        self.u_prev = *u_prev;
+    }
+
+    /// Consistent Governor, in the preparation at `x = x_k`: closes the open transition
+    /// `(x_{k-1}, u_{k-1}) -> x_k` with the end-point values `Psi_i(x_k, u_{k-1})` and, when
+    /// adapting, updates the weights from the trapezoidal prediction.
+    fn close_transition(&mut self, x: &[f64; NX]) -> GovernorStatus {
+        self.w_before.copy_from_slice(self.governor.weights());
+        let Some(ok) = self.prepared else { return GovernorStatus::Idle };
+        if !(ok && x.iter().all(|v| v.is_finite())) {
+            return GovernorStatus::Rejected;
+        }
+        let z = crate::vehicle::dynamic_input(x, &self.u_prev);
+        // the start values stay in `psi` (the prediction error is taken on them): park them
+        self.psi_avg.copy_from_slice(&self.psi);
+        let end_ok = self.eval(&z) || {
+            self.quarantine_evaluated();
+            self.usable()
+        };
+        self.psi_end.copy_from_slice(&self.psi);
+        self.psi.copy_from_slice(&self.psi_avg);
+        if !end_ok {
+            return GovernorStatus::Rejected;
+        }
+        if !self.adapt {
+            return GovernorStatus::Frozen;
+        }
+        for ((avg, a), b) in self.psi_avg.iter_mut().zip(&self.psi).zip(&self.psi_end) {
+            for d in 0..NV {
+                avg[d] = 0.5 * (a[d] + b[d]);
+            }
+        }
+        let p = &self.x_prev;
+        let dv = [x[3] - p[3], x[4] - p[4], x[5] - p[5]];
+        match self.governor.update(&dv, &self.psi_avg) {
+            UpdateStatus::Updated => GovernorStatus::Updated,
+            UpdateStatus::Rejected => GovernorStatus::Rejected,
+        }
     }
 
     /// Takes every specialist whose values at `z` are not finite out of the blend (its weight
@@ -205,6 +257,11 @@ impl Adaptation {
     /// specialist value is rejected (not added to the window). Without a prepared transition:
     /// [`GovernorStatus::Idle`].
     pub fn feedback(&mut self, x: &[f64; NX]) -> GovernorStatus {
+        if self.governor.settings.kind == GovernorKind::Consistent {
+            // the weights were updated in the last preparation; the measurement closes the next
+            // transition in the next preparation
+            return self.pending.take().unwrap_or(GovernorStatus::Idle);
+        }
         self.w_before.copy_from_slice(self.governor.weights());
         let Some(ok) = self.prepared.take() else { return GovernorStatus::Idle };
         if !(ok && x.iter().all(|v| v.is_finite())) {
@@ -221,10 +278,17 @@ impl Adaptation {
         }
     }
 
-    /// Observes the measured transition `(x_prev, u_prev) -> x`: [`Adaptation::prepare`] then
-    /// [`Adaptation::feedback`].
+    /// Observes the measured transition `(x_prev, u_prev) -> x` at once (preparation and feedback
+    /// in one call, for offline use: the consistent Governor then evaluates the end point here).
     pub fn observe(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU], x: &[f64; NX]) -> GovernorStatus {
         self.prepare(x_prev, u_prev);
+        if self.governor.settings.kind == GovernorKind::Consistent {
+            self.pending = None;
+            let st = self.close_transition(x);
+            // closed: the next preparation opens a new transition and closes none
+            self.prepared = None;
+            return st;
+        }
         self.feedback(x)
     }
 }

@@ -18,7 +18,7 @@
 //! 0.2 m hairpins (they need ~11 m/s^2 of lateral acceleration; the wet tyres give ~4.5); at 1.0
 //! m/s it holds both tracks in every scenario.
 
-use crate::adaptation::governor::GovernorSettings;
+use crate::adaptation::governor::{GovernorKind, GovernorSettings};
 use crate::adaptation::{self, Adaptation, AdaptiveMpc};
 use crate::control::controller::{Controller, MpcSettings};
 use crate::control::factory::SolverSpec;
@@ -318,19 +318,33 @@ impl Experiment {
         }
     }
 
+    /// Where the Governor starts before the warm-up: the paper's Governor at uniform weights; the
+    /// consistent one at the library's nominal specialist (the car starts on a nominal track, so
+    /// the blend starts at the model of that regime and moves only when the data say so), uniform
+    /// when the library has none.
+    pub fn prior_weights(&self) -> Result<Vec<f64>, crate::Error> {
+        let ocp = self.ensemble_ocp()?;
+        let n = ocp.np;
+        let nominal =
+            self.set.as_ref().and_then(|set| set.regimes.iter().position(|r| *r == Regime::NOMINAL));
+        Ok(match (self.governor.kind, nominal) {
+            (GovernorKind::Consistent, Some(i)) => (0..n).map(|k| if k == i { 1.0 } else { 0.0 }).collect(),
+            _ => vec![1.0 / n as f64; n],
+        })
+    }
+
     /// The Governor's estimate on nominal driving: the adaptive controller, from uniform weights,
     /// drives the nominal plant for `warmup_s`; its final weights. (With `warmup_s = 0`: uniform.)
     pub fn nominal_weights(&self, s: &ScenarioSettings, track: &Track) -> Result<Vec<f64>, crate::Error> {
         let ocp = self.ensemble_ocp()?;
-        let n = ocp.np;
-        let uniform = vec![1.0 / n as f64; n];
+        let prior = self.prior_weights()?;
         if s.warmup_s == 0.0 {
-            return Ok(uniform);
+            return Ok(prior);
         }
         let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
-        let adaptation = Adaptation::new(ocp, self.governor.clone(), &uniform)?;
+        let adaptation = Adaptation::new(ocp, self.governor.clone(), &prior)?;
         let solver = self.solver.build(ocp)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
         let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
@@ -429,8 +443,10 @@ pub struct ExperimentSpec {
     pub integrator: String,
     /// Faults to inject ([`crate::simulation::Faults::parse`]); empty: none.
     pub faults: String,
-    /// The Governor's proximal weight; `None`: [`GovernorSettings::default`].
+    /// The Governor's proximal weight; `None`: the default of `governor`.
     pub rho: Option<f64>,
+    /// Which Governor: the consistent one (default) or the paper's.
+    pub governor: GovernorKind,
 }
 
 impl Default for ExperimentSpec {
@@ -455,6 +471,7 @@ impl Default for ExperimentSpec {
             integrator: "rkf45".into(),
             faults: String::new(),
             rho: None,
+            governor: GovernorKind::Consistent,
         }
     }
 }
@@ -566,6 +583,7 @@ impl ExperimentSpec {
             (None, None)
         };
         let mut experiment = Experiment::new(car.clone(), set, solver)?;
+        experiment.governor = GovernorSettings::of(self.governor, experiment.governor.scales);
         if let Some(rho) = self.rho {
             experiment.governor.rho = rho;
         }

@@ -152,18 +152,19 @@ pub fn run<S: NmpcSolver>(
                 (z, vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z))
             })
         };
-        let rep = match driver {
+        let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
+        let (rep, (belief, belief_grip), active) = match driver {
             Driver::Physics(ctrl, r) => {
                 if let Some((z, truth)) = truth(&prev) {
                     pred = prediction_error(&vehicle::accelerations(&cfg.car, r, &z), &truth, &scales);
                 }
-                ctrl.step(track, &x_ctrl, &[r.mu, r.mass, r.drag])
+                (ctrl.step(track, &x_ctrl, &[r.mu, r.mass, r.drag]), fixed(r), 0)
             }
             Driver::Oracle(ctrl) => {
                 if prev.is_some() {
                     pred = 0.0;
                 }
-                ctrl.step(track, &x_ctrl, &[regime.mu, regime.mass, regime.drag])
+                (ctrl.step(track, &x_ctrl, &[regime.mu, regime.mass, regime.drag]), fixed(&regime), 0)
             }
             Driver::Adaptive(m) => {
                 let st = m.step_with(track, &x_ctrl, &x_gov);
@@ -172,7 +173,8 @@ pub fn run<S: NmpcSolver>(
                     pred = prediction_error(&p, &truth, &scales);
                 }
                 weights.extend_from_slice(m.weights());
-                st.report
+                let active = m.weights().iter().filter(|w| **w != 0.0).count();
+                (st.report, m.implied_regime(), active)
             }
         };
         prev = Some((x_gov, rep.u));
@@ -209,6 +211,10 @@ pub fn run<S: NmpcSolver>(
             in_box: bx.contains(&z, 0.0),
             lin_x: rep.linearization.0,
             lin_u: rep.linearization.1,
+            belief,
+            belief_grip,
+            truth: [regime.mu, regime.mass, regime.drag],
+            active,
         });
         reports.push(rep);
         if rep.status == crate::control::solver::SolveStatus::NonFinite {

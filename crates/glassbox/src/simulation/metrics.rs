@@ -97,6 +97,28 @@ pub struct Summary {
     /// What the reader of the numbers must know (no off-track check, an empty window, ...).
     #[serde(default)]
     pub warnings: Vec<String>,
+    /// The regime the controller's model implies (`sum_i w_i theta_i`: mu, mass, drag, then the
+    /// effective grip `sum_i w_i mu_i / mass_i`), mean over the pre- and the post-shift window.
+    #[serde(default)]
+    pub belief_pre: Option<[f64; 4]>,
+    /// The same after the shift.
+    #[serde(default)]
+    pub belief_post: Option<[f64; 4]>,
+    /// The largest |implied mu - true mu| from the settle time to the shift.
+    #[serde(default)]
+    pub belief_mu_max_error_pre: Option<f64>,
+    /// The largest |implied mu - true mu| from `mu_adaptation_time_s` on (`null` if it never
+    /// adapts).
+    #[serde(default)]
+    pub belief_mu_max_error_post: Option<f64>,
+    /// Seconds after the shift from which the implied mu stays within 0.05 of the plant's, on a
+    /// moving median over 0.2 s (a corner spike shorter than 0.1 s does not reset it); `null` if
+    /// it never does.
+    #[serde(default)]
+    pub mu_adaptation_time_s: Option<f64>,
+    /// Mean number of specialists with a non-zero weight per solve (ensemble only).
+    #[serde(default)]
+    pub active_specialists_mean: Option<f64>,
     #[serde(deserialize_with = "f64_or_nan")]
     /// Largest |cross-track| error, m.
     pub max_abs_cross_track_m: f64,
@@ -217,6 +239,69 @@ fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
+/// The implied mu counts as adapted within this of the plant's.
+pub const MU_TOLERANCE: f64 = 0.05;
+
+/// Mean belief `(mu, mass, drag, grip)` over a window (`None` when empty or not finite).
+fn belief_mean(w: &[&Sample]) -> Option<[f64; 4]> {
+    if w.is_empty() {
+        return None;
+    }
+    let mut m = [0.0; 4];
+    for s in w {
+        for (d, v) in s.belief.iter().chain([&s.belief_grip]).enumerate() {
+            m[d] += v / w.len() as f64;
+        }
+    }
+    m.iter().all(|v| v.is_finite()).then_some(m)
+}
+
+/// Median of the implied mu minus the true one over the 10 samples (0.2 s) ending at each sample.
+fn mu_error_median(samples: &[Sample]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(samples.len());
+    let mut buf: Vec<f64> = Vec::with_capacity(10);
+    for k in 0..samples.len() {
+        buf.clear();
+        buf.extend(samples[k.saturating_sub(9)..=k].iter().map(|s| s.belief[0] - s.truth[0]));
+        out.push(crate::util::stats::median(&buf));
+    }
+    out
+}
+
+/// Seconds after the shift from which the moving median of `implied mu - true mu` stays within
+/// `tol` to the end of the run.
+pub fn mu_adaptation_time(samples: &[Sample], shift_at: f64, tol: f64) -> Option<f64> {
+    let k_shift = samples.iter().position(|s| s.t >= shift_at)?;
+    if !samples[k_shift].belief[0].is_finite() {
+        return None;
+    }
+    let med = mu_error_median(samples);
+    let k = match (k_shift..samples.len()).rev().find(|&k| !(med[k].abs() <= tol)) {
+        None => k_shift,
+        Some(k) => k + 1,
+    };
+    (k < samples.len()).then(|| samples[k].t - samples[k_shift].t)
+}
+
+/// The largest |implied mu - true mu| before the shift (from `settle_s`) and after it (from the
+/// moment the implied mu has adapted), raw samples.
+fn belief_mu_max_error(samples: &[Sample], settle_s: f64, shift_at: Option<f64>) -> Option<[f64; 2]> {
+    if samples.first().is_none_or(|s| !s.belief[0].is_finite()) {
+        return None;
+    }
+    let err = |s: &Sample| (s.belief[0] - s.truth[0]).abs();
+    let end = shift_at.unwrap_or(f64::INFINITY);
+    let pre = samples.iter().filter(|s| s.t >= settle_s && s.t < end).map(err).fold(0.0, f64::max);
+    let post = match shift_at {
+        Some(at) => match mu_adaptation_time(samples, at, MU_TOLERANCE) {
+            Some(dt) => samples.iter().filter(|s| s.t >= at + dt - 1e-9).map(err).fold(0.0, f64::max),
+            None => f64::NAN,
+        },
+        None => 0.0,
+    };
+    Some([pre, post])
+}
+
 /// Samples in the Governor's window (the adaptation time's moving RMS).
 const ADAPT_WINDOW: usize = 20;
 
@@ -331,6 +416,16 @@ pub(crate) fn summarize(
         prediction_error_post: finite_mean(post.iter().map(|s| s.prediction_error)),
         weights_pre_shift: k_pre.and_then(weights_at),
         weights_final: samples.len().checked_sub(1).and_then(weights_at),
+        belief_pre: belief_mean(&pre),
+        belief_post: belief_mean(&post),
+        mu_adaptation_time_s: cfg.shift.and_then(|sh| mu_adaptation_time(samples, sh.at, MU_TOLERANCE)),
+        belief_mu_max_error_pre: belief_mu_max_error(samples, cfg.settle_s, cfg.shift.map(|s| s.at))
+            .map(|e| e[0]),
+        belief_mu_max_error_post: belief_mu_max_error(samples, cfg.settle_s, cfg.shift.map(|s| s.at))
+            .map(|e| e[1])
+            .filter(|e| e.is_finite()),
+        active_specialists_mean: (nw > 0)
+            .then(|| samples.iter().map(|s| s.active as f64).sum::<f64>() / samples.len().max(1) as f64),
         governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),
         faults: FaultCounts::default(),
         solve_ms: Percentiles::of(&solve),

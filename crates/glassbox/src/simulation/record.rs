@@ -48,6 +48,29 @@ pub struct Sample {
     #[serde(deserialize_with = "array_or_nan")]
     /// Stage 0's input at the solver's last linearisation.
     pub lin_u: [f64; NU],
+    /// The regime the controller's model implies, `(mu, mass, drag)`: `sum_i w_i theta_i` over the
+    /// specialists' regimes for the ensemble, its fixed regime for the physics controller, the
+    /// truth for the oracle (NaN in records written before it existed).
+    #[serde(default = "nan3", deserialize_with = "array_or_nan")]
+    pub belief: [f64; 3],
+    /// The effective grip the data determine, `sum_i w_i mu_i / mass_i` (the lateral forces scale
+    /// with it; `mu / mass` of the physics controllers).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub belief_grip: f64,
+    /// The plant's true regime `(mu, mass, drag)`.
+    #[serde(default = "nan3", deserialize_with = "array_or_nan")]
+    pub truth: [f64; 3],
+    /// Specialists with a non-zero weight in this sample's solve (0 for the physics controllers).
+    #[serde(default)]
+    pub active: usize,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+fn nan3() -> [f64; 3] {
+    [f64::NAN; 3]
 }
 
 /// Reads a float written by `serde_json`, which writes NaN and infinities as `null`: `null`
@@ -84,7 +107,8 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
     use std::fmt::Write;
     let mut s = String::from(
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
-         governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta",
+         governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
+         belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -124,7 +148,11 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
         m.shifted,
         m.in_box,
     );
-    for v in m.lin_x.iter().chain(&m.lin_u).chain(weights) {
+    for v in m.lin_x.iter().chain(&m.lin_u).chain(&m.belief).chain([&m.belief_grip]).chain(&m.truth) {
+        let _ = write!(s, ",{v}");
+    }
+    let _ = write!(s, ",{}", m.active);
+    for v in weights {
         let _ = write!(s, ",{v}");
     }
     s.push('\n');
