@@ -276,7 +276,8 @@ pub fn mu_adaptation_time(samples: &[Sample], shift_at: f64, tol: f64) -> Option
         return None;
     }
     let med = mu_error_median(samples);
-    let k = match (k_shift..samples.len()).rev().find(|&k| !(med[k].abs() <= tol)) {
+    let within = |k: usize| med[k].abs() <= tol; // false for NaN
+    let k = match (k_shift..samples.len()).rev().find(|&k| !within(k)) {
         None => k_shift,
         Some(k) => k + 1,
     };
