@@ -83,6 +83,9 @@ struct RunArgs {
     /// Measurement noise on every tier (standard deviation in each state's units; off by default).
     #[arg(long)]
     measurement_noise: Option<f64>,
+    /// The Governor: consistent (default) or paper (the paper's, for the fidelity comparison).
+    #[arg(long, default_value = "consistent")]
+    governor: String,
     /// Jitter of the shift time, +- S seconds, per seed (off by default).
     #[arg(long, default_value_t = 0.0)]
     shift_jitter: f64,
@@ -167,7 +170,10 @@ fn build_experiments(settings: &StudySettings, car: &CarParams) -> Result<Experi
     let mut tiers = BTreeMap::new();
     for (t, dir) in &settings.libraries {
         let set = tier::load_tier(car, *t, Path::new(dir)).map_err(|e| format!("tier {}: {e}", t.name()))?;
-        tiers.insert(*t, Experiment::new(car.clone(), Some(set), spec.clone()).map_err(strip)?);
+        let mut e = Experiment::new(car.clone(), Some(set), spec.clone()).map_err(strip)?;
+        e.governor =
+            glassbox::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
+        tiers.insert(*t, e);
     }
     Ok(Experiments { tiers, reference: Experiment::new(car.clone(), None, spec).map_err(strip)? })
 }
@@ -243,6 +249,8 @@ fn run_study(a: RunArgs) -> CmdResult {
         solver: a.solver.clone(),
         qp: a.qp.clone(),
         measurement_noise: a.measurement_noise,
+        governor: glassbox::adaptation::governor::GovernorKind::parse(&a.governor)
+            .map_err(|e| format!("--governor: {}", strip(e)))?,
         shift_jitter: a.shift_jitter,
         libraries: libs.iter().map(|(t, d)| (*t, d.display().to_string())).collect(),
         library_hashes,
@@ -384,8 +392,8 @@ pub fn markdown(t: &Table) -> String {
     let _ = writeln!(s, "# Phase II: closed-loop plasticity ({}, {}, {} runs)\n", st.car, st.track, t.runs);
     let _ = writeln!(
         s,
-        "RMSE after the shift; B = frozen (baseline), A = adaptive; (no shift) from the nominal scenario; 95% bootstrap CI in brackets where seeds vary; mitigation standardised to the Tier 1 pre-shift value. Solver {}, v_ref {} m/s, shift at {} s of {} s.\n",
-        st.solver, st.v_ref, st.shift_at, st.duration
+        "RMSE after the shift; B = frozen (baseline), A = adaptive; (no shift) from the nominal scenario; 95% bootstrap CI in brackets where seeds vary; mitigation standardised to the Tier 1 pre-shift value. Solver {}, Governor {}, v_ref {} m/s, shift at {} s of {} s.\n",
+        st.solver, st.governor.name(), st.v_ref, st.shift_at, st.duration
     );
     let _ = writeln!(s, "| scenario | tier | metric | Post B | Post A | Mitigation % | p (Wilcoxon) |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");

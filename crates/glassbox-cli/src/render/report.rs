@@ -1,8 +1,10 @@
 //! Figures of closed-loop runs (SVG, drawn with `plotters`' SVG backend: no fonts or system
 //! libraries, text is left to the viewer).
 //!
-//! [`run_figure`]: for each run the path on the track coloured by the cross-track error, and below
-//! the time series of the cross-track error, the speed and the blend weights, the shift marked.
+//! [`run_figure`]: first the regime each run's model implies against the plant's, then for each
+//! run the path on the track coloured by the cross-track error, and below the time series of the
+//! cross-track error, the speed and the adaptive runs' blend weights (stacked, labelled by
+//! regime), the shift marked.
 
 use glassbox::simulation::Run;
 use glassbox::track::Track;
@@ -226,31 +228,141 @@ fn shift_line(chart: &mut Chart<'_, '_>, runs: &[(&str, &Run)], lo: f64, hi: f64
     Ok(())
 }
 
-/// The blend weights of `run` over time.
+/// The regime each run's model implies (`sum_i w_i theta_i`: mu, mass, drag) against the plant's,
+/// the shift marked: what the Governor learned, the first thing to look at.
+fn belief_panel(area: &Area<'_>, runs: &[(&str, &Run)]) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let t_end = runs.iter().filter_map(|(_, r)| r.samples.last().map(|s| s.t)).fold(0.02, f64::max);
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 230);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption("implied regime sum_i w_i theta_i against the plant's", ("sans-serif", 15))
+        .margin(6)
+        .x_label_area_size(28)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..t_end, 0.3..1.6)
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("t [s]").y_desc("scale").light_line_style(WHITE).draw().map_err(e)?;
+    let names = ["mu", "mass", "drag"];
+    let mut entries: Vec<(String, ShapeStyle)> = Vec::new();
+    for (d, name) in names.iter().enumerate() {
+        // the plant: black (mu), grey (mass), light grey (drag)
+        let g = [0u8, 110, 170][d];
+        let style = RGBColor(g, g, g).stroke_width(if d == 0 { 3 } else { 2 });
+        chart.draw_series(LineSeries::new(run_points(runs, |s| s.truth[d]), style)).map_err(e)?;
+        entries.push((format!("plant: {name}"), style));
+    }
+    for (i, (run_name, run)) in runs.iter().enumerate() {
+        let c = RUN_COLOURS[i % RUN_COLOURS.len()];
+        for (d, name) in names.iter().enumerate() {
+            let style = c.mix([1.0, 0.6, 0.35][d]).stroke_width(if d == 0 { 2 } else { 1 });
+            chart
+                .draw_series(LineSeries::new(
+                    run.samples.iter().map(|s| (s.t, s.belief[d])).filter(|p| p.1.is_finite()),
+                    style,
+                ))
+                .map_err(e)?;
+            entries.push((format!("{run_name}: {name}"), style));
+        }
+    }
+    if let Some(at) = runs.iter().find_map(|(_, r)| r.summary.shift_at_s) {
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(at, 0.3), (at, 1.6)], BLACK.stroke_width(1))))
+            .map_err(e)?;
+        entries.push((format!("regime shift ({at:.1} s)"), BLACK.stroke_width(1)));
+    }
+    key_column(&key, &entries)
+}
+
+/// The samples' `f` of the first run (the plant is the same in every run of a figure).
+fn run_points(runs: &[(&str, &Run)], f: impl Fn(&glassbox::simulation::Sample) -> f64) -> Vec<(f64, f64)> {
+    runs.first().map_or(Vec::new(), |(_, r)| {
+        r.samples.iter().map(|s| (s.t, f(s))).filter(|p| p.1.is_finite()).collect()
+    })
+}
+
+/// A legend drawn beside a chart, outside the data: one line per entry.
+fn key_column(area: &Area<'_>, entries: &[(String, ShapeStyle)]) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    for (k, (label, style)) in entries.iter().enumerate() {
+        let y = 30 + 17 * k as i32;
+        area.draw(&PathElement::new(vec![(6, y), (30, y)], *style)).map_err(e)?;
+        area.draw(&Text::new(label.clone(), (36, y - 7), ("sans-serif", 12))).map_err(e)?;
+    }
+    Ok(())
+}
+
+/// The blend weights of `run` over time, stacked (they sum to 1), each specialist labelled by its
+/// regime and coloured by its friction (blue: wet 0.5, green: 1, orange: 1.25), the legend beside
+/// the chart.
 fn weights_panel(area: &Area<'_>, name: &str, run: &Run) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let nw = run.n_weights;
     let t_end = run.samples.last().map_or(0.02, |s| s.t.max(0.02));
-    let mut chart = ChartBuilder::on(area)
-        .caption(format!("{name}: blend weights of the {nw} specialists"), ("sans-serif", 14))
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 230);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(format!("{name}: blend weights of the {nw} specialists, stacked"), ("sans-serif", 14))
         .margin(6)
         .x_label_area_size(28)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..t_end, 0.0..1.0)
         .map_err(e)?;
     chart.configure_mesh().x_desc("t [s]").y_desc("weight").light_line_style(WHITE).draw().map_err(e)?;
-    shift_line(&mut chart, &[(name, run)], 0.0, 1.0)?;
-    for i in 0..nw {
-        let c = WEIGHT_COLOURS[i % WEIGHT_COLOURS.len()];
-        let pts = run.samples.iter().enumerate().map(|(k, s)| (s.t, run.weights[k * nw + i]));
-        chart
-            .draw_series(LineSeries::new(pts, c.stroke_width(2)))
-            .map_err(e)?
-            .label(format!("w{i}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    // stack in the order of friction, then mass: specialists of one grip sit together
+    let mut order: Vec<usize> = (0..nw).collect();
+    let regime = |i: usize| run.regimes.get(i).copied();
+    order.sort_by(|&a, &b| match (regime(a), regime(b)) {
+        (Some(x), Some(y)) => {
+            (x.mu, x.mass, x.drag).partial_cmp(&(y.mu, y.mass, y.drag)).unwrap_or(a.cmp(&b))
+        }
+        _ => a.cmp(&b),
+    });
+    let mut entries = Vec::new();
+    let n = run.samples.len();
+    let mut lower = vec![0.0; n];
+    for (rank, &i) in order.iter().enumerate() {
+        let colour = match regime(i) {
+            Some(r) => {
+                // hue by friction, shade by position within that friction
+                let base = if r.mu < 0.75 {
+                    RGBColor(31, 119, 180)
+                } else if r.mu < 1.1 {
+                    RGBColor(44, 160, 44)
+                } else {
+                    RGBColor(255, 127, 14)
+                };
+                let same = order[..rank]
+                    .iter()
+                    .filter(|&&j| regime(j).is_some_and(|q| (q.mu - r.mu).abs() < 1e-9))
+                    .count();
+                base.mix(1.0 - 0.22 * same as f64)
+            }
+            None => WEIGHT_COLOURS[i % WEIGHT_COLOURS.len()].mix(1.0),
+        };
+        let upper: Vec<f64> = (0..n).map(|k| lower[k] + run.weights[k * nw + i]).collect();
+        if upper.iter().zip(&lower).any(|(u, l)| u > l) {
+            let pts: Vec<(f64, f64)> = run
+                .samples
+                .iter()
+                .zip(&upper)
+                .map(|(s, u)| (s.t, *u))
+                .chain(run.samples.iter().zip(&lower).rev().map(|(s, l)| (s.t, *l)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(pts, colour.filled()))).map_err(e)?;
+        }
+        let label = match regime(i) {
+            Some(r) => format!("w{i}: mu {}, mass {}, drag {}", r.mu, r.mass, r.drag),
+            None => format!("w{i}"),
+        };
+        entries.push((label, colour.stroke_width(6)));
+        lower = upper;
     }
-    legend(&mut chart, SeriesLabelPosition::UpperRight, 11)?;
-    Ok(())
+    if let Some(at) = run.summary.shift_at_s {
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(at, 0.0), (at, 1.0)], BLACK.stroke_width(2))))
+            .map_err(e)?;
+        entries.push((format!("regime shift ({at:.1} s)"), BLACK.stroke_width(2)));
+    }
+    key_column(&key, &entries)
 }
 
 /// The report figure of one or more runs on the same track (module docs).
@@ -284,14 +396,23 @@ fn svg_or_error(svg: String, result: Result<(), String>) -> String {
 }
 
 fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> Result<(), String> {
-    let ensembles: Vec<&(&str, &Run)> = runs.iter().filter(|(_, r)| r.n_weights > 0).collect();
+    // a frozen run's weights are flat: it needs no weights panel
+    let ensembles: Vec<&(&str, &Run)> = runs
+        .iter()
+        .filter(|(_, r)| {
+            r.n_weights > 0
+                && r.samples.iter().any(|s| s.governor != glassbox::adaptation::GovernorStatus::Frozen)
+        })
+        .collect();
     let n_series = 2 + ensembles.len();
-    let (w, top, row) = (1200u32, 520u32, 230u32);
-    let h = top + row * n_series as u32 + 40;
+    let (w, belief_h, top, row) = (1200u32, 280u32, 520u32, 230u32);
+    let h = belief_h + top + row * n_series as u32 + 40;
     let root = SVGBackend::with_string(svg, (w, h)).into_drawing_area();
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, ("sans-serif", 20)).map_err(e)?;
+    let (first, root) = root.split_vertically(belief_h);
+    belief_panel(&first, runs)?;
     let (upper, lower) = root.split_vertically(top);
     let e_max = runs
         .iter()

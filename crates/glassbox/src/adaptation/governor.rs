@@ -291,7 +291,7 @@ impl Governor {
         for (w, wn) in self.weights.iter_mut().zip(&self.w_new) {
             *w = a * wn + (1.0 - a) * *w;
         }
-        sparsify(&mut self.weights, self.settings.support, self.settings.threshold);
+        sparsify(&mut self.weights, &self.w_new, self.settings.support, self.settings.threshold);
         UpdateStatus::Updated
     }
 
@@ -348,9 +348,11 @@ impl Governor {
     }
 }
 
-/// Keeps the `support` largest weights, zeroes those below `threshold`, and renormalises the rest
-/// to the simplex (the largest weight always stays). Exact zeros stay zero.
-pub fn sparsify(w: &mut [f64], support: usize, threshold: f64) {
+/// Keeps the `support` largest smoothed weights `w`, zeroes those below `threshold` that the QP's
+/// solution `wanted` does not hold at `threshold` or more (a specialist entering the blend is kept
+/// while the smoothing ramps it up; one leaving it is cut once it decays below the threshold), and
+/// renormalises the rest to the simplex (the largest weight always stays). Exact zeros stay zero.
+pub fn sparsify(w: &mut [f64], wanted: &[f64], support: usize, threshold: f64) {
     let n = w.len();
     if support >= n && threshold <= 0.0 {
         return;
@@ -364,7 +366,8 @@ pub fn sparsify(w: &mut [f64], support: usize, threshold: f64) {
     order[..k].sort_by(|a, b| w[*b].total_cmp(&w[*a]).then(a.cmp(b)));
     let keep = support.min(n);
     for (rank, &i) in order[..k].iter().enumerate() {
-        if rank >= keep || (rank > 0 && w[i] < threshold) {
+        let fading = w[i] < threshold && wanted.get(i).is_none_or(|v| *v < threshold);
+        if rank >= keep || (rank > 0 && fading) {
             w[i] = 0.0;
         }
     }
@@ -673,15 +676,19 @@ mod tests {
     #[test]
     fn sparsify_keeps_the_support_and_renormalises() {
         let mut w = [0.05, 0.5, 0.01, 0.3, 0.14];
-        sparsify(&mut w, 3, 0.02);
+        sparsify(&mut w, &[0.0; 5], 3, 0.02);
         assert_eq!(w[0], 0.0);
         assert_eq!(w[2], 0.0);
         assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-15);
         assert!((w[1] - 0.5 / 0.94).abs() < 1e-15, "{w:?}");
         // below the threshold everywhere but the largest: one-hot
         let mut w = [0.01, 0.98, 0.01];
-        sparsify(&mut w, 3, 0.02);
+        sparsify(&mut w, &[0.0, 1.0, 0.0], 3, 0.02);
         assert_eq!(w, [0.0, 1.0, 0.0]);
+        // a weight the QP wants stays while the smoothing ramps it up
+        let mut w = [0.01, 0.99, 0.0];
+        sparsify(&mut w, &[0.1, 0.9, 0.0], 3, 0.02);
+        assert!(w[0] > 0.0 && w[2] == 0.0, "{w:?}");
     }
 
     #[test]

@@ -53,6 +53,9 @@ pub struct StudySettings {
     pub qp: String,
     /// Measurement noise on every tier (Tier 2 has 0.05 by default).
     pub measurement_noise: Option<f64>,
+    /// Which Governor (studies written before it existed: the paper's).
+    #[serde(default = "paper_governor")]
+    pub governor: crate::adaptation::governor::GovernorKind,
     /// The shift time is jittered uniformly by +- this, s, per seed.
     pub shift_jitter: f64,
     /// The library folder of each tier, as given (hashes of their `library.json` in
@@ -66,6 +69,10 @@ pub struct StudySettings {
     pub shift_at: f64,
     /// Simulated time, s.
     pub duration: f64,
+}
+
+fn paper_governor() -> crate::adaptation::governor::GovernorKind {
+    crate::adaptation::governor::GovernorKind::Paper
 }
 
 impl StudySettings {
@@ -212,6 +219,7 @@ impl RunRecord {
             weights: t.weights.clone(),
             n_weights: t.n_weights,
             summary: self.summary.clone(),
+            regimes: Vec::new(),
         })
     }
 }

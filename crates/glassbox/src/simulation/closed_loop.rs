@@ -32,6 +32,8 @@ pub struct Run {
     pub n_weights: usize,
     /// The run's metrics.
     pub summary: Summary,
+    /// The specialists' regimes, in weight order (empty without an ensemble).
+    pub regimes: Vec<Regime>,
 }
 
 /// Who drives the simulated car: a physics NMPC (at a fixed regime, or the oracle at the plant's
@@ -242,5 +244,9 @@ pub fn run<S: NmpcSolver>(
     summary.faults = counts;
     summary.progress_m = progress;
     summary.laps = progress / track.length();
-    Run { samples, weights, n_weights: nw, summary }
+    let regimes = match driver {
+        Driver::Adaptive(m) => m.regimes().to_vec(),
+        _ => Vec::new(),
+    };
+    Run { samples, weights, n_weights: nw, summary, regimes }
 }
