@@ -9,6 +9,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.track_scale", "--track-scale"),
     ("experiment.track_width", "--track-width"),
     ("audit.step", "--step"),
+    ("audit.run_name", "--name"),
     ("scenario.duration", "--duration"),
     ("scenario.shift_at", "--shift-at"),
     ("scenario.v_ref", "--v-ref"),

@@ -136,7 +136,10 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
     let step = step.ok_or("audit --run needs --step K")?;
     let manifest = RunManifest::load(dir)
         .map_err(|e| format!("--run: {} (written by glassbox simulate or demo)", strip(e)))?;
-    let entry = manifest.entry(name).map_err(|e| format!("--name: {}", strip(e)))?;
+    let entry = manifest.entry(name).map_err(|e| match e {
+        e @ glassbox::Error::UnknownName { .. } => format!("--name: {e}"),
+        e => strip(e),
+    })?;
     if !entry.spec.controller.uses_ensemble() {
         return Err(format!(
             "--run: run `{}` drove the {} controller: it has no specialist blend to audit",
@@ -206,6 +209,18 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
     out["samples"] = serde_json::json!(samples);
     out["t"] = serde_json::json!(t);
     out["stage_jacobian"] = serde_json::to_value(&stage).map_err(|e| e.to_string())?;
+    // what the blend implies at this sample, against the plant (runs recorded before: absent)
+    let value = |name: &str| col(name).ok().map(|c| v[c]);
+    if let (Some(mu), Some(mass), Some(drag)) =
+        (value("belief_mu"), value("belief_mass"), value("belief_drag"))
+    {
+        let (rmu, rmass, rdrag) = (value("true_mu"), value("true_mass"), value("true_drag"));
+        out["implied_regime"] = serde_json::json!({
+            "mu": mu, "mass": mass, "drag": drag, "grip_mu_over_mass": value("belief_grip"),
+            "plant": { "mu": rmu, "mass": rmass, "drag": rdrag },
+            "active_specialists": value("active"),
+        });
+    }
     out["largest_contributions"] = serde_json::json!(largest);
     print_json(&out)
 }

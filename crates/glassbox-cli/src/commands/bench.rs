@@ -103,6 +103,11 @@ pub enum Command {
         /// each one's optimal objective as CSV, so that another stack can re-solve them.
         #[arg(long)]
         export_instances: Option<std::path::PathBuf>,
+        /// With `--model ensemble`: replay the states of this recorded adaptive run (a `simulate`
+        /// folder, its only run or `adaptive` of a demo folder) with its own blend weights, beside
+        /// uniform weights (the worst case) and physics on the same states.
+        #[arg(long)]
+        weights_from: Option<std::path::PathBuf>,
         /// Print JSON (the only output format of benchmarks).
         #[arg(long)]
         json: bool,
@@ -137,8 +142,16 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::experiments::bench::governor_bench(runs, seed))
         }
-        Command::Solve { run, model, library, solver, qp, export_instances, json: _ } => {
-            bench_solve(&run, &model, library.as_deref(), &solver, &qp, export_instances.as_deref())
+        Command::Solve { run, model, library, solver, qp, export_instances, weights_from, json: _ } => {
+            bench_solve(
+                &run,
+                &model,
+                library.as_deref(),
+                &solver,
+                &qp,
+                export_instances.as_deref(),
+                weights_from.as_deref(),
+            )
         }
         Command::Parity { run, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
             bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
@@ -183,10 +196,42 @@ fn bench_solve(
     solver: &str,
     qp: &str,
     export: Option<&std::path::Path>,
+    weights_from: Option<&std::path::Path>,
 ) -> CmdResult {
     if model != "physics" && model != "ensemble" {
         return Err(format!("--model `{model}` (valid: physics, ensemble)"));
     }
+    // a recorded adaptive run: its states and its weights (read before any work)
+    let recorded = match weights_from {
+        None => None,
+        Some(_) if model != "ensemble" => return Err("--weights-from needs --model ensemble".into()),
+        Some(dir) => {
+            use glassbox::experiments::scenario::RunManifest;
+            let m = RunManifest::load(dir)
+                .map_err(|e| format!("--weights-from: {}", crate::args::user_error(e)))?;
+            let entry = match m.entry(None) {
+                Ok(e) => e,
+                Err(_) => m
+                    .entry(Some("adaptive"))
+                    .map_err(|e| format!("--weights-from: {}", crate::args::user_error(e)))?,
+            };
+            if entry.spec.car != run.car {
+                return Err(format!(
+                    "--weights-from: the run drove `{}`, not `{}` (--car)",
+                    entry.spec.car, run.car
+                ));
+            }
+            let (samples, weights) = glassbox::simulation::record::read_samples(&dir.join(&entry.samples))
+                .map_err(|e| format!("--weights-from: {}", crate::args::user_error(e)))?;
+            if weights.first().is_none_or(|w| w.is_empty()) {
+                return Err(format!(
+                    "--weights-from: run `{}` has no blend weights (a physics controller?)",
+                    entry.name
+                ));
+            }
+            Some((entry.spec.clone(), samples, weights))
+        }
+    };
     let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
     spec.validate().map_err(crate::commands::simulate::strip)?;
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
@@ -205,7 +250,18 @@ fn bench_solve(
     if let Some(path) = export {
         crate::write_file(path, "").map_err(|e| format!("--export-instances: {e}"))?;
     }
-    let (car, tr, v_ref, record) = record(run)?;
+    let (car, tr, v_ref, record) = match &recorded {
+        None => record(run)?,
+        Some((spec, samples, _)) => {
+            let mut tr = Track::load(&spec.track)
+                .map_err(|e| format!("--weights-from: {}", crate::args::user_error(e)))?;
+            let scale = spec.track_scale.unwrap_or(car.track_scale());
+            if scale != 1.0 {
+                tr = tr.scaled(scale);
+            }
+            (car.clone(), tr, spec.v_ref.unwrap_or(1.0), samples.clone())
+        }
+    };
     let mut csv = String::new();
     let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
     let write_csv = |csv: &str| -> CmdResult {
@@ -227,6 +283,33 @@ fn bench_solve(
     out["library"] = serde_json::json!(set.library);
     out["weights"] = serde_json::json!("uniform (every specialist evaluated)");
     out["physics"] = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+    if let Some((_, _, weights)) = &recorded {
+        let flat: Vec<f64> = weights.iter().flatten().copied().collect();
+        let n = weights[0].len();
+        let active = weights.iter().map(|w| w.iter().filter(|v| **v != 0.0).count() as f64).sum::<f64>()
+            / weights.len() as f64;
+        let ocp = ocp_of(&car, &spec, &set)?;
+        let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
+        eprintln!("replaying {} states with {} (ensemble, the run's weights) ...", record.len(), spec.solver);
+        let infos = glassbox::experiments::bench::solve_bench_models(
+            &ocp,
+            &mut sqp,
+            &tr,
+            &record,
+            v_ref,
+            glassbox::simulation::replay::Models::PerSample { values: &flat, n },
+            |_, _, _| {},
+        );
+        let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
+        let pct = Percentiles::of(&ms);
+        out["recorded_weights"] = serde_json::json!({
+            "run": weights_from.map(|d| d.display().to_string()),
+            "active_specialists_mean": active,
+            "solve_ms": pct,
+            "slowdown": pct.median / physics.solve_ms.median,
+            "breakdown_ms": Breakdown::mean_ms(infos.iter()),
+        });
+    }
     // the ensemble's tapes at the first recorded state (the plan a rollout from it would give)
     let ocp = spec.ensemble_ocp(car.clone(), &set.refs()).map_err(crate::args::user_error)?;
     let full = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default())
@@ -242,6 +325,15 @@ fn bench_solve(
     out["tapes"] = serde_json::to_value(&tapes).map_err(|e| e.to_string())?;
     out["full_hessian_build_ms"] = serde_json::json!(full.build_ms);
     print_json(&out)
+}
+
+/// The ensemble OCP of `set` as `spec` needs it.
+fn ocp_of(
+    car: &CarParams,
+    spec: &glassbox::control::factory::SolverSpec,
+    set: &glassbox::specialist::tier::SpecialistSet,
+) -> Result<Ocp, String> {
+    spec.ensemble_ocp(car.clone(), &set.refs()).map_err(crate::args::user_error)
 }
 
 /// The header of the instances CSV: model, index, x0 (6), u_prev (2), the reference (15 points),

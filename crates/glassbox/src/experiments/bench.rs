@@ -398,14 +398,36 @@ pub fn solve_bench_with<S: crate::control::solver::NmpcSolver>(
     record: &[crate::simulation::Sample],
     v_ref: f64,
     model: &[f64],
+    on_instance: impl FnMut(usize, &crate::control::solver::Params<'_>, &crate::control::solver::SolveInfo),
+) -> Vec<crate::control::solver::SolveInfo> {
+    solve_bench_models(
+        ocp,
+        solver,
+        track,
+        record,
+        v_ref,
+        crate::simulation::replay::Models::Fixed(model),
+        on_instance,
+    )
+}
+
+/// [`solve_bench_with`] with per-sample model parameters (e.g. a recorded adaptive run's weights:
+/// its sparse blends skip the specialists whose weight is 0).
+pub fn solve_bench_models<S: crate::control::solver::NmpcSolver>(
+    ocp: &crate::control::ocp::Ocp,
+    solver: &mut S,
+    track: &crate::track::Track,
+    record: &[crate::simulation::Sample],
+    v_ref: f64,
+    models: crate::simulation::replay::Models<'_>,
     mut on_instance: impl FnMut(usize, &crate::control::solver::Params<'_>, &crate::control::solver::SolveInfo),
 ) -> Vec<crate::control::solver::SolveInfo> {
     let mut infos = Vec::with_capacity(record.len());
     let shape = (v_ref, ocp.settings.ts, ocp.horizon());
-    crate::simulation::replay::replay(track, record, shape, model, |k, p| {
+    crate::simulation::replay::replay_models(track, record, shape, models, |k, p| {
         let info = solver.solve(ocp, p);
         on_instance(k, p, &info);
-        solver.shift(ocp, model);
+        solver.shift(ocp, p.model);
         infos.push(info);
     });
     infos

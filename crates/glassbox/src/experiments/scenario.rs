@@ -660,11 +660,11 @@ impl RunManifest {
                 self.runs.iter().find(|r| r.name == n).ok_or_else(|| crate::Error::unknown("run", n, names()))
             }
             None if self.runs.len() == 1 => Ok(&self.runs[0]),
-            None => Err(crate::Error::Unsupported(format!(
-                "the folder holds {} runs ({}): name one (audit.run_name)",
-                self.runs.len(),
-                names()
-            ))),
+            None => Err(crate::Error::setting(
+                "audit.run_name",
+                "none",
+                format!("one of the folder's {} runs: {}", self.runs.len(), names()),
+            )),
         }
     }
 }

@@ -65,6 +65,65 @@ pub struct Sample {
     pub active: usize,
 }
 
+impl Sample {
+    /// A sample that holds only a state and an input (the rest NaN or empty): what a replay
+    /// needs of a record read back from its CSV.
+    pub fn at(t: f64, x: [f64; NX], u: [f64; NU]) -> Self {
+        Sample {
+            t,
+            x,
+            u,
+            reference: [f64::NAN; 2],
+            cross_track: f64::NAN,
+            solve_ms: f64::NAN,
+            iterations: 0,
+            status: crate::control::solver::SolveStatus::Solved,
+            fallback: false,
+            governor: GovernorStatus::Idle,
+            prediction_error: f64::NAN,
+            shifted: false,
+            in_box: true,
+            lin_x: [f64::NAN; NX],
+            lin_u: [f64::NAN; NU],
+            belief: nan3(),
+            belief_grip: f64::NAN,
+            truth: nan3(),
+            active: 0,
+        }
+    }
+}
+
+/// A run's samples read back from its CSV: each row's state, input and blend weights (`w0..`;
+/// empty for a physics run). Errors name the file and line.
+pub fn read_samples(path: &std::path::Path) -> crate::Result<(Vec<Sample>, Vec<Vec<f64>>)> {
+    let (header, rows) = read_table(path)?;
+    let n = rows.len();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| crate::Error::invalid(path, format!("no column `{name}`")))
+    };
+    let xs = ["x", "y", "psi", "vx", "vy", "omega"].map(col);
+    let us = ["D", "delta"].map(col);
+    let t = col("t")?;
+    let wcols: Vec<usize> = (0..).map_while(|i| header.iter().position(|h| *h == format!("w{i}"))).collect();
+    let (mut samples, mut weights) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for v in &rows {
+        let mut x = [0.0; NX];
+        for (i, c) in xs.iter().enumerate() {
+            x[i] = v[*c.as_ref().map_err(|e| crate::Error::invalid(path, e.to_string()))?];
+        }
+        let mut u = [0.0; NU];
+        for (i, c) in us.iter().enumerate() {
+            u[i] = v[*c.as_ref().map_err(|e| crate::Error::invalid(path, e.to_string()))?];
+        }
+        samples.push(Sample::at(v[t], x, u));
+        weights.push(wcols.iter().map(|c| v[*c]).collect());
+    }
+    Ok((samples, weights))
+}
+
 fn nan() -> f64 {
     f64::NAN
 }
@@ -159,10 +218,9 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     s
 }
 
-/// One row of a samples CSV written by [`to_csv`]: the header, the values of row `step` (from 0;
-/// `nan` and unparsable fields read as NaN), and how many rows the file has. Errors name the
-/// file and line.
-pub fn read_row(path: &std::path::Path, step: usize) -> crate::Result<(Vec<String>, Vec<f64>, usize)> {
+/// A samples CSV written by [`to_csv`]: its header and every row's values (`nan` and unparsable
+/// fields read as NaN). Errors name the file and line.
+pub fn read_table(path: &std::path::Path) -> crate::Result<(Vec<String>, Vec<Vec<f64>>)> {
     let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
     let mut lines = text.lines();
     let header: Vec<String> = lines
@@ -171,25 +229,36 @@ pub fn read_row(path: &std::path::Path, step: usize) -> crate::Result<(Vec<Strin
         .split(',')
         .map(str::to_string)
         .collect();
-    let rows: Vec<&str> = lines.filter(|l| !l.trim().is_empty()).collect();
+    let mut rows = Vec::new();
+    for (k, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
+        let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
+        if values.len() != header.len() {
+            return Err(crate::Error::parse(
+                path,
+                k + 2,
+                values.len().min(header.len()) + 1,
+                format!("{} fields, the header has {}", values.len(), header.len()),
+            ));
+        }
+        rows.push(values);
+    }
     if rows.is_empty() {
         return Err(crate::Error::invalid(path, "holds no samples"));
     }
-    let line = rows.get(step).ok_or_else(|| {
-        crate::Error::setting(
+    Ok((header, rows))
+}
+
+/// One row of a samples CSV written by [`to_csv`]: the header, the values of row `step` (from 0),
+/// and how many rows the file has.
+pub fn read_row(path: &std::path::Path, step: usize) -> crate::Result<(Vec<String>, Vec<f64>, usize)> {
+    let (header, mut rows) = read_table(path)?;
+    let n = rows.len();
+    if step >= n {
+        return Err(crate::Error::setting(
             "audit.step",
             step,
-            format!("a sample of the run: 0..={} ({} samples)", rows.len() - 1, rows.len()),
-        )
-    })?;
-    let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
-    if values.len() != header.len() {
-        return Err(crate::Error::parse(
-            path,
-            step + 2,
-            values.len().min(header.len()) + 1,
-            format!("{} fields, the header has {}", values.len(), header.len()),
+            format!("a sample of the run: 0..={} ({n} samples)", n - 1),
         ));
     }
-    Ok((header, values, rows.len()))
+    Ok((header, rows.swap_remove(step), n))
 }
