@@ -348,10 +348,15 @@ impl Governor {
     }
 }
 
+/// A specialist enters the blend when the QP's solution gives it `ENTER` times the threshold (a
+/// hysteresis: a weak, noisy pull does not add a specialist; docs/closed-loop.md).
+pub const ENTER: f64 = 10.0;
+
 /// Keeps the `support` largest smoothed weights `w`, zeroes those below `threshold` that the QP's
-/// solution `wanted` does not hold at `threshold` or more (a specialist entering the blend is kept
-/// while the smoothing ramps it up; one leaving it is cut once it decays below the threshold), and
-/// renormalises the rest to the simplex (the largest weight always stays). Exact zeros stay zero.
+/// solution `wanted` does not hold at [`ENTER`] times the threshold (a specialist entering the
+/// blend is kept while the smoothing ramps it up; one leaving it is cut once it decays below the
+/// threshold), and renormalises the rest to the simplex (the largest weight always stays). Exact
+/// zeros stay zero.
 pub fn sparsify(w: &mut [f64], wanted: &[f64], support: usize, threshold: f64) {
     let n = w.len();
     if support >= n && threshold <= 0.0 {
@@ -366,7 +371,7 @@ pub fn sparsify(w: &mut [f64], wanted: &[f64], support: usize, threshold: f64) {
     order[..k].sort_by(|a, b| w[*b].total_cmp(&w[*a]).then(a.cmp(b)));
     let keep = support.min(n);
     for (rank, &i) in order[..k].iter().enumerate() {
-        let fading = w[i] < threshold && wanted.get(i).is_none_or(|v| *v < threshold);
+        let fading = w[i] < threshold && wanted.get(i).is_none_or(|v| *v < ENTER * threshold);
         if rank >= keep || (rank > 0 && fading) {
             w[i] = 0.0;
         }
@@ -689,6 +694,10 @@ mod tests {
         let mut w = [0.01, 0.99, 0.0];
         sparsify(&mut w, &[0.1, 0.9, 0.0], 3, 0.02);
         assert!(w[0] > 0.0 && w[2] == 0.0, "{w:?}");
+        // a weak pull (below ENTER times the threshold) does not
+        let mut w = [0.005, 0.995, 0.0];
+        sparsify(&mut w, &[0.05, 0.95, 0.0], 3, 0.02);
+        assert_eq!(w, [0.0, 1.0, 0.0]);
     }
 
     #[test]
