@@ -395,21 +395,7 @@ pub fn markdown(t: &Table) -> String {
         "RMSE after the shift; B = frozen (baseline), A = adaptive; (no shift) from the nominal scenario; 95% bootstrap CI in brackets where seeds vary; mitigation standardised to the Tier 1 pre-shift value. Solver {}, Governor {}, v_ref {} m/s, shift at {} s of {} s.\n",
         st.solver, st.governor.name(), st.v_ref, st.shift_at, st.duration
     );
-    let _ = writeln!(s, "| scenario | tier | metric | Post B | Post A | Mitigation % | p (Wilcoxon) |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
-    for r in &t.rows {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {:+.1} | {} |",
-            r.scenario.name(),
-            r.tier.name(),
-            r.metric,
-            crate::render::report::cell(&r.post_frozen, r.noshift_frozen.as_ref()),
-            crate::render::report::cell(&r.post_adaptive, r.noshift_adaptive.as_ref()),
-            r.mitigation_pct,
-            r.p_value.map_or("deterministic".into(), |p| format!("{p:.2e}"))
-        );
-    }
+    s.push_str(&crate::render::table::study_table(t).markdown());
     let _ = writeln!(s, "\nReferences (post-shift RMSE vx, vy, position; off-track steps):\n");
     for r in &t.references {
         let _ = writeln!(

@@ -438,7 +438,7 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
 }
 
 /// Escapes text for HTML.
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
@@ -558,38 +558,10 @@ pub fn study_html(
         table.runs
     );
     let _ = writeln!(h, "<h2>Table</h2>\n<p>Post-shift RMSE: B frozen, A adaptive, (no shift) from the nominal scenario, 95% bootstrap intervals in brackets; mitigation standardised to the Tier 1 pre-shift value; Wilcoxon signed-rank p-value of the paired differences.</p>");
-    let _ = writeln!(h, "<table>\n<tr><th>scenario</th><th>tier</th><th>metric</th><th>Post B</th><th>Post A</th><th>Mitigation %</th><th>p</th></tr>");
-    for r in &table.rows {
-        let f = |e: &glassbox::experiments::study::Estimate,
-                 ns: &Option<glassbox::experiments::study::Estimate>| cell(e, ns.as_ref());
-        let _ = writeln!(
-            h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:+.1}</td><td>{}</td></tr>",
-            r.scenario.name(),
-            r.tier.name(),
-            r.metric,
-            f(&r.post_frozen, &r.noshift_frozen),
-            f(&r.post_adaptive, &r.noshift_adaptive),
-            r.mitigation_pct,
-            r.p_value.map_or("deterministic".into(), |p| format!("{p:.2e}"))
-        );
-    }
-    let _ = writeln!(h, "</table>");
+    h.push_str(&super::table::study_table(table).html());
     if !table.references.is_empty() {
-        let _ = writeln!(h, "<h2>References</h2>\n<table>\n<tr><th>scenario</th><th>controller</th><th>vx</th><th>vy</th><th>position</th><th>off-track steps</th></tr>");
-        for r in &table.references {
-            let _ = writeln!(
-                h,
-                "<tr><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td></tr>",
-                r.scenario.name(),
-                r.controller.name(),
-                r.post[0],
-                r.post[1],
-                r.post[2],
-                r.off_track_steps
-            );
-        }
-        let _ = writeln!(h, "</table>");
+        let _ = writeln!(h, "<h2>References</h2>");
+        h.push_str(&super::table::references_table(table).html());
     }
     if !table.incidents.is_empty() {
         let _ = writeln!(h, "<h2>Runs that left the track</h2>\n<ul>");

@@ -691,12 +691,12 @@ mod tests {
         sparsify(&mut w, &[0.0, 1.0, 0.0], 3, 0.02);
         assert_eq!(w, [0.0, 1.0, 0.0]);
         // a weight the QP wants stays while the smoothing ramps it up
-        let mut w = [0.01, 0.99, 0.0];
-        sparsify(&mut w, &[0.1, 0.9, 0.0], 3, 0.02);
+        let mut w = [0.03 * 0.1, 0.997, 0.0];
+        sparsify(&mut w, &[ENTER * 0.02, 1.0 - ENTER * 0.02, 0.0], 3, 0.02);
         assert!(w[0] > 0.0 && w[2] == 0.0, "{w:?}");
         // a weak pull (below ENTER times the threshold) does not
         let mut w = [0.005, 0.995, 0.0];
-        sparsify(&mut w, &[0.05, 0.95, 0.0], 3, 0.02);
+        sparsify(&mut w, &[0.5 * ENTER * 0.02, 0.9, 0.0], 3, 0.02);
         assert_eq!(w, [0.0, 1.0, 0.0]);
     }
 
