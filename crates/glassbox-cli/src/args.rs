@@ -17,6 +17,8 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("faults", "--faults"),
     ("faults.specialist_nan", "--faults specialist-nan"),
     ("governor.rho", "--rho"),
+    ("governor.support", "--support"),
+    ("governor.threshold", "--threshold"),
     ("audit.weights", "--weights"),
     ("audit.normalize", "--normalize"),
     ("study.tiers", "--tiers"),

@@ -185,6 +185,24 @@ fn numeric_options_are_bounded_before_any_work() {
 }
 
 #[test]
+fn bad_governor_settings_are_refused_before_any_work() {
+    let out = tmp("governor_settings");
+    for (flag, value, want) in [
+        ("--support", "0", "--support = 0: expected in 1..=8"),
+        ("--support", "9", "--support = 9"),
+        ("--threshold", "-0.1", "--threshold = -0.1"),
+        ("--threshold", "NaN", "--threshold = NaN"),
+        ("--rho", "-1", "--rho = -1"),
+        ("--rho", "inf", "--rho = inf"),
+        ("--governor", "best", "unknown governor `best`"),
+    ] {
+        let (ok, _, err) = short_run(&out, &[flag, value]);
+        assert!(!ok && err.contains(want) && !err.contains("panicked"), "{flag} {value}: {err}");
+        assert!(!out.join("samples.csv").exists(), "{flag} {value} wrote samples");
+    }
+}
+
+#[test]
 fn text_and_json_use_the_same_names() {
     let out = tmp("names");
     let (ok, stdout, err) = short_run(&out, &[]);

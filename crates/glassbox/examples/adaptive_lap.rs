@@ -13,7 +13,7 @@ fn main() -> glassbox::Result<()> {
     let set = load_tier(&car, Tier::Hybrid, &library)?;
     let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default())?;
     let solver = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default())?;
-    let governor = Adaptation::uniform(&ocp, &car)?;
+    let governor = Adaptation::for_ocp(&ocp, &car)?;
     let mut mpc = AdaptiveMpc::new(Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 }), governor)?;
 
     let (ts, lap_s) = (0.02, track.length() / 1.0);

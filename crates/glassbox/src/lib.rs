@@ -33,7 +33,7 @@
 //! let set = load_tier(&car, Tier::Hybrid, "models/orca/hybrid".as_ref())?;
 //! let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default())?;
 //! let solver = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default())?;
-//! let governor = Adaptation::uniform(&ocp, &car)?;
+//! let governor = Adaptation::for_ocp(&ocp, &car)?;
 //! let controller = Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 });
 //! let mut mpc = AdaptiveMpc::new(controller, governor)?;
 //! let mut x = start_state(&track, 1.0);

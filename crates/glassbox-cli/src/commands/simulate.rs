@@ -89,6 +89,13 @@ pub struct Args {
     /// 3 specialists, docs/closed-loop.md) or paper (the paper's: Euler, dense weights).
     #[arg(long, default_value = "consistent")]
     pub governor: String,
+    /// The Governor's support limit: most specialists in the blend (default: 3; all for the
+    /// paper's Governor).
+    #[arg(long)]
+    pub support: Option<usize>,
+    /// The Governor's threshold: weights below it are set to 0 (default: 0.02; 0 for the paper's).
+    #[arg(long)]
+    pub threshold: Option<f64>,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -145,6 +152,8 @@ impl Args {
             rho: self.rho,
             governor: glassbox::adaptation::governor::GovernorKind::parse(&self.governor)
                 .map_err(|e| format!("--governor: {}", strip(e)))?,
+            support: self.support,
+            threshold: self.threshold,
         })
     }
 }

@@ -113,12 +113,23 @@ impl Adaptation {
         })
     }
 
-    /// A Governor for the ensemble `ocp` of `car` with the default settings (the paper's window,
-    /// EMA and proximal weight) and the car's residual scales ([`output_scales`]), starting from
-    /// uniform weights.
-    pub fn uniform(ocp: &Ocp, car: &CarParams) -> Result<Self, crate::Error> {
+    /// The default (consistent) Governor for the ensemble `ocp` of `car`, with the car's residual
+    /// scales ([`output_scales`]), starting at the library's nominal specialist (the regime
+    /// `(1, 1, 1)`; uniform weights if the library has none).
+    pub fn for_ocp(ocp: &Ocp, car: &CarParams) -> Result<Self, crate::Error> {
         let settings = GovernorSettings { scales: output_scales(car), ..GovernorSettings::default() };
-        Self::new(ocp, settings, &vec![1.0 / ocp.np.max(1) as f64; ocp.np])
+        let n = ocp.np.max(1);
+        let nominal = match &ocp.model {
+            ModelKind::Ensemble { specialists } => {
+                specialists.iter().position(|s| s.1 == crate::vehicle::Regime::NOMINAL)
+            }
+            ModelKind::Physics => None,
+        };
+        let initial: Vec<f64> = match nominal {
+            Some(i) => (0..ocp.np).map(|k| if k == i { 1.0 } else { 0.0 }).collect(),
+            None => vec![1.0 / n as f64; ocp.np],
+        };
+        Self::new(ocp, settings, &initial)
     }
 
     /// The current (smoothed) weights: the OCP's model parameters.

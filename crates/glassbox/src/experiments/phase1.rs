@@ -7,6 +7,7 @@
 //! Governor's feedback and injection (its preparation timed apart), the "JIT" rebuild of the
 //! physics OCP with the new constant, and the parametric change.
 
+use crate::adaptation::governor::{GovernorKind, GovernorSettings};
 use crate::adaptation::Adaptation;
 use crate::control::controller::{Controller, MpcSettings};
 use crate::control::factory::SolverSpec;
@@ -315,7 +316,10 @@ pub fn adaptation_latency(
     record: &[Sample],
 ) -> Result<Latency, crate::Error> {
     let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default())?;
-    let mut gov = Adaptation::uniform(&ocp, car)?;
+    // the paper's Governor at uniform weights: the paper's configuration (the consistent one
+    // updates in its preparation and its feedback costs nothing)
+    let settings = GovernorSettings::of(GovernorKind::Paper, crate::adaptation::output_scales(car));
+    let mut gov = Adaptation::new(&ocp, settings, &vec![1.0 / ocp.np as f64; ocp.np])?;
     let grip = Regime::GRIP;
     let transitions: Vec<([f64; NX], [f64; NU], [f64; NX])> = record
         .windows(2)

@@ -447,6 +447,10 @@ pub struct ExperimentSpec {
     pub rho: Option<f64>,
     /// Which Governor: the consistent one (default) or the paper's.
     pub governor: GovernorKind,
+    /// Most specialists in the blend; `None`: the Governor's default (3; all for the paper's).
+    pub support: Option<usize>,
+    /// Weights below this are zeroed; `None`: the Governor's default (0.02; 0 for the paper's).
+    pub threshold: Option<f64>,
 }
 
 impl Default for ExperimentSpec {
@@ -472,6 +476,8 @@ impl Default for ExperimentSpec {
             faults: String::new(),
             rho: None,
             governor: GovernorKind::Consistent,
+            support: None,
+            threshold: None,
         }
     }
 }
@@ -584,6 +590,15 @@ impl ExperimentSpec {
         };
         let mut experiment = Experiment::new(car.clone(), set, solver)?;
         experiment.governor = GovernorSettings::of(self.governor, experiment.governor.scales);
+        if let Some(k) = self.support {
+            experiment.governor.support = k;
+        }
+        if let Some(t) = self.threshold {
+            experiment.governor.threshold = t;
+        }
+        if let Some(set) = &experiment.set {
+            experiment.governor.validate(set.specialists.len())?;
+        }
         if let Some(rho) = self.rho {
             experiment.governor.rho = rho;
         }
