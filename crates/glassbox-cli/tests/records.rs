@@ -203,6 +203,24 @@ fn bad_governor_settings_are_refused_before_any_work() {
 }
 
 #[test]
+fn the_report_shows_the_implied_regime_first_and_no_weights_of_a_frozen_run() {
+    for (controller, weights_panel) in [("adaptive", true), ("frozen", false)] {
+        let out = tmp(&format!("figure_{controller}"));
+        let (ok, _, err) = short_run(&out, &["--controller", controller]);
+        assert!(ok, "{err}");
+        let svg = std::fs::read_to_string(out.join("report.svg")).unwrap();
+        let implied = svg.find("implied regime").expect("an implied-regime panel");
+        let track = svg.find("post-shift position RMSE").expect("a track panel");
+        assert!(implied < track, "the implied regime is not the first panel");
+        assert_eq!(svg.contains("blend weights"), weights_panel, "{controller}");
+        if weights_panel {
+            assert!(svg.contains("w0: mu 1, mass 1, drag 1"), "weights labelled by regime");
+        }
+        let _ = std::fs::remove_dir_all(out);
+    }
+}
+
+#[test]
 fn text_and_json_use_the_same_names() {
     let out = tmp("names");
     let (ok, stdout, err) = short_run(&out, &[]);

@@ -401,7 +401,7 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
         .iter()
         .filter(|(_, r)| {
             r.n_weights > 0
-                && r.samples.iter().any(|s| s.governor != glassbox::adaptation::GovernorStatus::Frozen)
+                && r.samples.iter().any(|s| s.governor == glassbox::adaptation::GovernorStatus::Updated)
         })
         .collect();
     let n_series = 2 + ensembles.len();
