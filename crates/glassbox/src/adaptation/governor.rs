@@ -29,6 +29,10 @@
 //!   with exact zeros and the gated tapes skip the others. The measurements behind each choice
 //!   are in docs/closed-loop.md ("The consistent Governor").
 
+/// A direction of the simplex counts as excited when its eigenvalue of the window's Gram matrix
+/// is above this fraction of the largest: the data determine it to ~0.1% of the best one.
+pub const EXCITATION_CUTOFF: f64 = 1e-6;
+
 /// Which Governor (see the module docs).
 #[derive(
     Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
@@ -300,7 +304,8 @@ impl Governor {
         self.weights.iter().filter(|w| **w != 0.0).count()
     }
 
-    /// How much the window excites the blend: the numerical rank of the scaled prediction
+    /// How much the window excites the blend: the numerical rank (eigenvalues above
+    /// [`EXCITATION_CUTOFF`] times the largest) of the scaled prediction
     /// differences `Ts (Psi_i - Psi_j)` over the window (directions the data can tell apart, of
     /// `n - 1`), and the ratio of the largest to the smallest eigenvalue of their Gram matrix
     /// kept in that rank (1 for one direction; infinite for none).
@@ -328,7 +333,7 @@ impl Governor {
         if top <= 0.0 {
             return (0, f64::INFINITY);
         }
-        let kept: Vec<f64> = ev.into_iter().filter(|e| *e > 1e-9 * top).collect();
+        let kept: Vec<f64> = ev.into_iter().filter(|e| *e > EXCITATION_CUTOFF * top).collect();
         let low = kept.iter().copied().fold(f64::INFINITY, f64::min);
         (kept.len(), top / low)
     }

@@ -155,6 +155,7 @@ pub fn run<S: NmpcSolver>(
             })
         };
         let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
+        let mut excitation = (0, f64::NAN);
         let (rep, (belief, belief_grip), active) = match driver {
             Driver::Physics(ctrl, r) => {
                 if let Some((z, truth)) = truth(&prev) {
@@ -176,6 +177,7 @@ pub fn run<S: NmpcSolver>(
                 }
                 weights.extend_from_slice(m.weights());
                 let active = m.weights().iter().filter(|w| **w != 0.0).count();
+                excitation = m.adaptation.governor.excitation();
                 (st.report, m.implied_regime(), active)
             }
         };
@@ -217,6 +219,8 @@ pub fn run<S: NmpcSolver>(
             belief_grip,
             truth: [regime.mu, regime.mass, regime.drag],
             active,
+            excitation_rank: excitation.0,
+            excitation_cond: excitation.1,
         });
         reports.push(rep);
         if rep.status == crate::control::solver::SolveStatus::NonFinite {

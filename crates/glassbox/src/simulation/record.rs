@@ -63,6 +63,14 @@ pub struct Sample {
     /// Specialists with a non-zero weight in this sample's solve (0 for the physics controllers).
     #[serde(default)]
     pub active: usize,
+    /// The Governor's window at this sample: how many directions of the simplex its data tell
+    /// apart (of `n - 1`), and the conditioning of those ([`crate::adaptation::governor::Governor::excitation`];
+    /// 0 and NaN without an ensemble).
+    #[serde(default)]
+    pub excitation_rank: usize,
+    /// See `excitation_rank`.
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub excitation_cond: f64,
 }
 
 impl Sample {
@@ -89,6 +97,8 @@ impl Sample {
             belief_grip: f64::NAN,
             truth: nan3(),
             active: 0,
+            excitation_rank: 0,
+            excitation_cond: f64::NAN,
         }
     }
 }
@@ -167,7 +177,8 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
     let mut s = String::from(
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
-         belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active",
+         belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active,\
+         excitation_rank,excitation_cond",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -210,7 +221,7 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     for v in m.lin_x.iter().chain(&m.lin_u).chain(&m.belief).chain([&m.belief_grip]).chain(&m.truth) {
         let _ = write!(s, ",{v}");
     }
-    let _ = write!(s, ",{}", m.active);
+    let _ = write!(s, ",{},{},{}", m.active, m.excitation_rank, m.excitation_cond);
     for v in weights {
         let _ = write!(s, ",{v}");
     }
