@@ -501,8 +501,12 @@ impl ExperimentSpec {
     pub fn prepare(&self, controllers: &[ControllerKind]) -> Result<Prepared, crate::Error> {
         use crate::specialist::{tier, NoiseSpec};
         let car = CarParams::by_name(&self.car)?;
-        let integrator = Integrator::parse(&self.integrator)
-            .map_err(|e| crate::Error::setting("experiment.integrator", &self.integrator, e))?;
+        let integrator = Integrator::parse(&self.integrator).map_err(|e| match e {
+            crate::Error::Setting { value, expected, .. } => {
+                crate::Error::setting("experiment.integrator", value, expected)
+            }
+            other => other,
+        })?;
         if integrator == Integrator::Euler {
             return Err(crate::Error::setting(
                 "experiment.integrator",

@@ -31,17 +31,19 @@ impl Integrator {
     pub const MAX_SUBSTEPS: usize = 1000;
 
     /// Parses `euler`, `rk4` (4 sub-steps), `rk4:N` (`1 <= N <= 1000`) or `rkf45`.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
         match text {
             "euler" => Ok(Integrator::Euler),
             "rk4" => Ok(Integrator::Rk4 { substeps: 4 }),
             "rkf45" => Ok(Integrator::Rkf45),
             t => match t.strip_prefix("rk4:").map(str::parse::<usize>) {
                 Some(Ok(n)) if (1..=Self::MAX_SUBSTEPS).contains(&n) => Ok(Integrator::Rk4 { substeps: n }),
-                Some(_) => {
-                    Err(format!("`{t}`: the RK4 sub-steps must be an integer in 1..={}", Self::MAX_SUBSTEPS))
-                }
-                None => Err(format!("unknown integrator `{t}` (valid: euler, rk4, rk4:N, rkf45)")),
+                Some(_) => Err(crate::Error::setting(
+                    "integrator",
+                    t,
+                    format!("rk4:N with the sub-steps N an integer in 1..={}", Self::MAX_SUBSTEPS),
+                )),
+                None => Err(crate::Error::unknown("integrator", t, "euler, rk4, rk4:N, rkf45")),
             },
         }
     }

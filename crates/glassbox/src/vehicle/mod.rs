@@ -76,33 +76,26 @@ impl Regime<f64> {
 
     /// Parses `mu=0.5,mass=1.2,drag=1.4` (any subset; missing fields stay nominal). Each value
     /// must be finite and in `(0, 10]`; a field given twice is refused.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
+        let bad = |part: &str, expected: String| crate::Error::setting("regime", part, expected);
         let mut r = Self::NOMINAL;
         let mut seen: Vec<&str> = Vec::new();
         for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            let (key, value) = part
-                .split_once('=')
-                .ok_or_else(|| format!("regime entry `{part}` is not of the form key=value"))?;
+            let (key, value) = part.split_once('=').ok_or_else(|| bad(part, "key=value".into()))?;
             let key = key.trim();
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|_| format!("regime value `{value}` for `{key}` is not a number"))?;
+            let v: f64 = value.trim().parse().map_err(|_| bad(part, format!("a number for `{key}`")))?;
             if !(v.is_finite() && v > 0.0 && v <= Self::MAX_SCALE) {
-                return Err(format!(
-                    "regime value {key}={value} must be finite and in (0, {}]",
-                    Self::MAX_SCALE
-                ));
+                return Err(bad(part, format!("a finite value in (0, {}]", Self::MAX_SCALE)));
             }
             if seen.contains(&key) {
-                return Err(format!("regime field `{key}` is given twice"));
+                return Err(bad(part, format!("each field once: `{key}` is given twice")));
             }
             seen.push(key);
             match key {
                 "mu" => r.mu = v,
                 "mass" => r.mass = v,
                 "drag" => r.drag = v,
-                other => return Err(format!("unknown regime field `{other}` (valid: mu, mass, drag)")),
+                other => return Err(crate::Error::unknown("regime field", other, "mu, mass, drag")),
             }
         }
         Ok(r)

@@ -153,12 +153,12 @@ fn rk4_substeps_equal_repeated_steps() {
 fn parsing_names_and_regimes() {
     let err = CarParams::by_name("orka").unwrap_err().to_string();
     assert!(err.contains("orka") && err.contains("orca, orca-dd, f1tenth"), "{err}");
-    assert_eq!(Integrator::parse("rk4:8"), Ok(Integrator::Rk4 { substeps: 8 }));
-    assert!(Integrator::parse("rk5").unwrap_err().contains("rk5"));
+    assert_eq!(Integrator::parse("rk4:8").unwrap(), Integrator::Rk4 { substeps: 8 });
+    assert!(Integrator::parse("rk5").unwrap_err().to_string().contains("rk5"));
     let r = Regime::parse("mu=0.5, drag=1.4").unwrap();
     assert_eq!(r, Regime { mu: 0.5, mass: 1.0, drag: 1.4 });
-    assert!(Regime::parse("mu=abc").unwrap_err().contains("abc"));
-    assert!(Regime::parse("grip=2").unwrap_err().contains("grip"));
+    assert!(Regime::parse("mu=abc").unwrap_err().to_string().contains("abc"));
+    assert!(Regime::parse("grip=2").unwrap_err().to_string().contains("grip"));
     assert!(Regime::parse("mu=nan").is_err());
 }
 
