@@ -243,7 +243,10 @@ fn out_of_range_numbers_are_refused_before_any_work() {
         (vec!["simulate", "--duration", "-1", "--out", o], "--duration = -1"),
         (vec!["simulate", "--duration", "1e12", "--out", o], "--duration = 1000000000000"),
         (vec!["simulate", "--duration", "inf", "--out", o], "in (0, 3600]"),
-        (vec!["simulate", "--integrator", "rk4:0", "--out", o], "--integrator = rk4:0: expected rk4:N with the sub-steps N an integer in 1..=1000"),
+        (
+            vec!["simulate", "--integrator", "rk4:0", "--out", o],
+            "--integrator = rk4:0: expected rk4:N with the sub-steps N an integer in 1..=1000",
+        ),
         (vec!["simulate", "--integrator", "rk4:1000000000", "--out", o], "1..=1000"),
         (vec!["simulate", "--v-ref", "1000", "--out", o], "--v-ref = 1000"),
         (vec!["simulate", "--v-ref", "100", "--out", o], "top speed"),

@@ -373,13 +373,13 @@ fn solve_stats(
     let build_ms = ocp.build_ms;
     let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
-    let infos = glassbox::experiments::bench::solve_bench_with(
+    let infos = glassbox::experiments::bench::solve_bench_models(
         &ocp,
         &mut sqp,
         tr,
         record,
         v_ref,
-        &params,
+        glassbox::simulation::replay::Models::Fixed(&params),
         |k, p, info| {
             use std::fmt::Write;
             let _ = write!(csv, "{model},{k}");

@@ -385,34 +385,13 @@ pub fn solve_bench<S: crate::control::solver::NmpcSolver>(
     v_ref: f64,
     model: &[f64],
 ) -> Vec<crate::control::solver::SolveInfo> {
-    solve_bench_with(ocp, solver, track, record, v_ref, model, |_, _, _| {})
+    let models = crate::simulation::replay::Models::Fixed(model);
+    solve_bench_models(ocp, solver, track, record, v_ref, models, |_, _, _| {})
 }
 
-/// [`solve_bench`], with `on_instance(k, parameters, outcome)` after every solve (to export the
-/// replayed OCP instances).
-#[allow(clippy::too_many_arguments)]
-pub fn solve_bench_with<S: crate::control::solver::NmpcSolver>(
-    ocp: &crate::control::ocp::Ocp,
-    solver: &mut S,
-    track: &crate::track::Track,
-    record: &[crate::simulation::Sample],
-    v_ref: f64,
-    model: &[f64],
-    on_instance: impl FnMut(usize, &crate::control::solver::Params<'_>, &crate::control::solver::SolveInfo),
-) -> Vec<crate::control::solver::SolveInfo> {
-    solve_bench_models(
-        ocp,
-        solver,
-        track,
-        record,
-        v_ref,
-        crate::simulation::replay::Models::Fixed(model),
-        on_instance,
-    )
-}
-
-/// [`solve_bench_with`] with per-sample model parameters (e.g. a recorded adaptive run's weights:
-/// its sparse blends skip the specialists whose weight is 0).
+/// [`solve_bench`] with per-sample model parameters (fixed ones, or e.g. a recorded adaptive run's
+/// weights: its sparse blends skip the specialists whose weight is 0), and `on_instance(k,
+/// parameters, outcome)` after every solve (to export the replayed OCP instances).
 pub fn solve_bench_models<S: crate::control::solver::NmpcSolver>(
     ocp: &crate::control::ocp::Ocp,
     solver: &mut S,
