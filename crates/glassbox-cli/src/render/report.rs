@@ -545,13 +545,14 @@ pub fn study_html(
     );
     let _ = writeln!(
         h,
-        "<h1>Phase II: closed-loop plasticity</h1>\n<p>Car {}, track {}, tiers {}, scenarios {}, {} seed(s) where the configuration is random, solver {}, v_ref {} m/s, shift at {} s of {} s; {} runs.</p>",
+        "<h1>Phase II: closed-loop plasticity</h1>\n<p>Car {}, track {}, tiers {}, scenarios {}, {} seed(s) where the configuration is random, solver {}, Governor {}, v_ref {} m/s, shift at {} s of {} s; {} runs.</p>",
         esc(&st.car),
         esc(&st.track),
         st.tiers.iter().map(|t| t.name()).collect::<Vec<_>>().join(", "),
         st.scenarios.iter().map(|s| s.name()).collect::<Vec<_>>().join(", "),
         st.seeds,
         esc(&st.solver),
+        st.governor.name(),
         st.v_ref,
         st.shift_at,
         st.duration,

@@ -193,6 +193,9 @@ pub struct Trace {
     pub weights: Vec<f64>,
     /// Weights per sample.
     pub n_weights: usize,
+    /// The specialists' regimes, in weight order (records written before: empty).
+    #[serde(default)]
+    pub regimes: Vec<crate::vehicle::Regime>,
 }
 
 /// The stored result of one run.
@@ -219,7 +222,7 @@ impl RunRecord {
             weights: t.weights.clone(),
             n_weights: t.n_weights,
             summary: self.summary.clone(),
-            regimes: Vec::new(),
+            regimes: t.regimes.clone(),
         })
     }
 }
@@ -283,6 +286,7 @@ pub fn execute(
                 .filter(keep)
                 .flat_map(|k| run.weights[k * nw..(k + 1) * nw].to_vec())
                 .collect(),
+            regimes: run.regimes.clone(),
             n_weights: nw,
         }
     });
