@@ -7,8 +7,11 @@
 //! at one point; the Governor then solves its simplex QP over the window. As RTI splits
 //! preparation from feedback, so does the Governor: the specialists are evaluated as soon as
 //! `u_{k-1}` is applied ([`Adaptation::prepare`], while the plant moves), and the measurement
-//! `x_k` only adds the transition and solves the QP ([`Adaptation::feedback`]). Allocation-free
-//! after construction.
+//! `x_k` only adds the transition and solves the QP ([`Adaptation::feedback`]) — for the paper's
+//! Governor. The consistent Governor needs the end point `Psi_i(x_k, u_{k-1})` too: the
+//! preparation after the solve of sample `k` evaluates it, closes the transition and solves the
+//! QP, and the feedback only reports what that did (the transition enters one sample later; see
+//! [`super::governor`]). Allocation-free after construction.
 
 use crate::adaptation::governor::{Governor, GovernorKind, GovernorSettings, UpdateStatus};
 use crate::control::ocp::{ModelKind, Ocp};
