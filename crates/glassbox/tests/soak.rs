@@ -4,8 +4,7 @@
 //!
 //!     cargo test --release -p glassbox --test soak -- --ignored --nocapture
 
-use glassbox::adaptation::governor::GovernorSettings;
-use glassbox::adaptation::{output_scales, Adaptation, AdaptiveMpc};
+use glassbox::adaptation::{Adaptation, AdaptiveMpc};
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
@@ -43,8 +42,7 @@ fn a_hundred_laps_of_the_adaptive_controller() {
     let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
     let track = Track::builtin();
     let n = ocp.np;
-    let gs = GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
-    let gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
+    let gov = Adaptation::for_ocp(&ocp, &car).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
     let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
     let mut mpc = AdaptiveMpc::new(ctrl, gov).unwrap();
