@@ -1,6 +1,6 @@
 //! `glassbox audit`: which specialist made which entry of the Jacobian (docs/audit.md).
 
-use crate::commands::simulate::strip;
+use crate::args::user_error;
 use crate::{print_json, write_file, CmdResult};
 use glassbox::audit::{check_weights, Auditor};
 use glassbox::control::ocp::EnsembleGraph;
@@ -78,7 +78,7 @@ fn load(
         .unwrap_or_else(|| "orca".into());
     let car = CarParams::by_name(&car_name).map_err(crate::args::user_error)?;
     let tier = match tier {
-        Some(t) => Tier::parse(t).map_err(|e| format!("--tier: {}", strip(e)))?,
+        Some(t) => Tier::parse(t).map_err(|e| format!("--tier: {}", user_error(e)))?,
         None if v["protocol"] == "adam" => Tier::Adam,
         None => Tier::Hybrid,
     };
@@ -106,7 +106,7 @@ pub fn run(a: Args) -> CmdResult {
     }
     let z: [f64; NZ] = std::array::from_fn(|i| z[i]);
     let (w, normalised) = match &a.weights {
-        Some(t) => check_weights(&parse_floats(t, "--weights")?, n, a.normalize).map_err(strip)?,
+        Some(t) => check_weights(&parse_floats(t, "--weights")?, n, a.normalize).map_err(user_error)?,
         None => (vec![1.0 / n as f64; n], false),
     };
     if normalised {
@@ -119,7 +119,7 @@ pub fn run(a: Args) -> CmdResult {
             "warning: --z lies outside the specialists' operating box: their values there are extrapolations"
         );
     }
-    let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
+    let mut auditor = Auditor::new(car, &set.refs()).map_err(user_error)?;
     let audit = auditor.at(&z, &w);
     let mut out = serde_json::to_value(&audit).map_err(|e| e.to_string())?;
     out["weights_normalized"] = serde_json::json!(normalised);
@@ -135,10 +135,10 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
     use glassbox::experiments::scenario::RunManifest;
     let step = step.ok_or("audit --run needs --step K")?;
     let manifest = RunManifest::load(dir)
-        .map_err(|e| format!("--run: {} (written by glassbox simulate or demo)", strip(e)))?;
+        .map_err(|e| format!("--run: {} (written by glassbox simulate or demo)", user_error(e)))?;
     let entry = manifest.entry(name).map_err(|e| match e {
         e @ glassbox::Error::UnknownName { .. } => format!("--name: {e}"),
-        e => strip(e),
+        e => user_error(e),
     })?;
     if !entry.spec.controller.uses_ensemble() {
         return Err(format!(
@@ -158,7 +158,7 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
     };
     let (car, set) = load(library, Some(entry.spec.tier.name()), Some(&entry.spec.car))?;
     let path = dir.join(&entry.samples);
-    let (header, v, samples) = glassbox::simulation::record::read_row(&path, step).map_err(strip)?;
+    let (header, v, samples) = glassbox::simulation::record::read_row(&path, step).map_err(user_error)?;
     let col = |name: &str| {
         header
             .iter()
@@ -181,7 +181,7 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
     }
     let x: [f64; NX] = std::array::from_fn(|i| lin[i]);
     let u: [f64; NU] = [lin[NX], lin[NX + 1]];
-    let mut auditor = Auditor::new(car, &set.refs()).map_err(strip)?;
+    let mut auditor = Auditor::new(car, &set.refs()).map_err(user_error)?;
     let audit = auditor.at(&glassbox::vehicle::dynamic_input(&x, &u), &w);
     let stage = auditor.stage_jacobian(&x, &u, &w);
     // the largest contributions to the blend's Jacobian
@@ -242,7 +242,7 @@ fn audit_graph(car: CarParams, set: &tier::SpecialistSet, export: Option<&Path>)
     let sparsity = g.jacobian_sparsity(&eg.next, &xu);
     let ocp =
         glassbox::control::ocp::Ocp::ensemble(car, &refs, glassbox::control::ocp::OcpSettings::default())
-            .map_err(strip)?;
+            .map_err(user_error)?;
     let st = ocp.stage.stats();
     // evaluation time share: the stage tape with every specialist, and with each one switched off
     let h = ocp.horizon();

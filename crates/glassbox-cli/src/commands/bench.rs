@@ -233,7 +233,7 @@ fn bench_solve(
         }
     };
     let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
-    spec.validate().map_err(crate::commands::simulate::strip)?;
+    spec.validate().map_err(crate::args::user_error)?;
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
     let set = if model == "ensemble" {
@@ -289,7 +289,7 @@ fn bench_solve(
         let active = weights.iter().map(|w| w.iter().filter(|v| **v != 0.0).count() as f64).sum::<f64>()
             / weights.len() as f64;
         let ocp = ocp_of(&car, &spec, &set)?;
-        let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
+        let mut sqp = spec.build(&ocp).map_err(crate::args::user_error)?;
         eprintln!("replaying {} states with {} (ensemble, the run's weights) ...", record.len(), spec.solver);
         let infos = glassbox::experiments::bench::solve_bench_models(
             &ocp,
@@ -371,7 +371,7 @@ fn solve_stats(
     .map_err(crate::args::user_error)?;
     let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let build_ms = ocp.build_ms;
-    let mut sqp = spec.build(&ocp).map_err(crate::commands::simulate::strip)?;
+    let mut sqp = spec.build(&ocp).map_err(crate::args::user_error)?;
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
     let infos = glassbox::experiments::bench::solve_bench_models(
         &ocp,
@@ -462,9 +462,7 @@ fn bench_parity(
     }
     // the solvers are checked before the recording
     for n in names {
-        glassbox::control::factory::SolverSpec::new(n, qp)
-            .validate()
-            .map_err(crate::commands::simulate::strip)?;
+        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::args::user_error)?;
     }
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();

@@ -4,9 +4,8 @@
 //! fixed at their nominal estimate) drive the same scenario; both post-shift RMSEs are printed and
 //! the report goes to `out/demo`.
 
-use crate::commands::simulate::{
-    self, check_out, prepare, print_summary, run_controller, strip, warn_summary,
-};
+use crate::args::user_error;
+use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, warn_summary};
 use crate::{print_json, CmdResult};
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
 use glassbox::specialist::tier::Tier;
@@ -32,7 +31,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CmdResult {
-    let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
+    let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", user_error(e)))?;
     let spec = ExperimentSpec {
         scenario,
         solver: a.solver,
@@ -53,7 +52,7 @@ pub fn run(a: Args) -> CmdResult {
             p.settings.v_ref
         );
     }
-    let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(strip)?;
+    let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(user_error)?;
     let (sa, sf) = (a.out.join("adaptive_samples.csv"), a.out.join("frozen_samples.csv"));
     let adaptive = run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive", Some((&sa, true)))?;
     let frozen = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen", Some((&sf, true)))?;

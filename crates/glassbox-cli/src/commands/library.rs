@@ -133,7 +133,7 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
     let settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
-    settings.validate().map_err(crate::commands::simulate::strip)?;
+    settings.validate().map_err(crate::args::user_error)?;
     let bx = OperatingBox::for_car(&car);
     let split = data::generate(&car, &regime, &bx, &settings);
     let stem = out.with_extension("");

@@ -1,6 +1,7 @@
 //! `glassbox simulate`: one closed-loop experiment (scenario x tier x controller), and the
 //! report writer `glassbox demo` shares.
 
+use crate::args::user_error;
 use crate::{print_json, write_file, CmdResult};
 use glassbox::experiments::scenario::{
     ControllerKind, ExperimentSpec, Prepared, RunEntry, RunManifest, Scenario, RUN_MANIFEST_VERSION,
@@ -121,10 +122,11 @@ impl Args {
     /// The experiment these flags describe (names parsed; the library defaulted to
     /// `models/<car>/<tier>`).
     pub fn spec(&self) -> Result<ExperimentSpec, String> {
-        let scenario = Scenario::parse(&self.scenario).map_err(|e| format!("--scenario: {}", strip(e)))?;
-        let tier = Tier::parse(&self.tier).map_err(|e| format!("--tier: {}", strip(e)))?;
-        let controller =
-            ControllerKind::parse(&self.controller).map_err(|e| format!("--controller: {}", strip(e)))?;
+        let scenario =
+            Scenario::parse(&self.scenario).map_err(|e| format!("--scenario: {}", user_error(e)))?;
+        let tier = Tier::parse(&self.tier).map_err(|e| format!("--tier: {}", user_error(e)))?;
+        let controller = ControllerKind::parse(&self.controller)
+            .map_err(|e| format!("--controller: {}", user_error(e)))?;
         let noise_target = match self.noise_target.as_str() {
             "governor" => NoiseTarget::Governor,
             "both" => NoiseTarget::GovernorAndController,
@@ -151,7 +153,7 @@ impl Args {
             faults: self.faults.clone(),
             rho: self.rho,
             governor: glassbox::adaptation::governor::GovernorKind::parse(&self.governor)
-                .map_err(|e| format!("--governor: {}", strip(e)))?,
+                .map_err(|e| format!("--governor: {}", user_error(e)))?,
             support: self.support,
             threshold: self.threshold,
         })
@@ -168,13 +170,8 @@ pub fn prepare(spec: &ExperimentSpec, controllers: &[ControllerKind]) -> Result<
         {
             format!("--library: {e}")
         }
-        e => strip(e),
+        e => user_error(e),
     })
-}
-
-/// A library error as the user reads it (see [`crate::args::user_error`]).
-pub fn strip(e: glassbox::Error) -> String {
-    crate::args::user_error(e)
 }
 
 /// Creates `out` and checks it is writable, before any work.
@@ -219,7 +216,7 @@ pub fn run_controller(
                 let _ = f.write_all(simulation::csv_row(st.sample, st.weights, timings).as_bytes());
             }
         })
-        .map_err(strip)?;
+        .map_err(user_error)?;
     bar.finish();
     Ok(run)
 }
@@ -230,7 +227,7 @@ pub fn run(a: Args) -> CmdResult {
     let p = prepare(&spec, &[controller])?;
     check_out(&a.out)?;
     let initial = if controller.uses_ensemble() {
-        Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(strip)?)
+        Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(user_error)?)
     } else {
         None
     };

@@ -10,7 +10,8 @@
 //!   `table.json` holds no wall-clock value, so it is the same bytes whatever `--jobs` is;
 //! * `timing.json`: wall time, runs run and skipped, jobs.
 
-use crate::commands::simulate::{default_library, strip};
+use crate::args::user_error;
+use crate::commands::simulate::default_library;
 use crate::{write_file, CmdResult};
 use glassbox::experiments::scenario::{run_times, Experiment, Scenario, ScenarioSettings};
 use glassbox::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
@@ -119,7 +120,7 @@ fn parse_list<T: PartialEq>(
     what: &str,
     parse: impl Fn(&str) -> Result<T, glassbox::Error>,
 ) -> Result<Vec<T>, String> {
-    crate::args::parse_list(text, what, |s| parse(s).map_err(strip))
+    crate::args::parse_list(text, what, |s| parse(s).map_err(user_error))
 }
 
 /// `I/N` with `1 <= I <= N`.
@@ -170,12 +171,12 @@ fn build_experiments(settings: &StudySettings, car: &CarParams) -> Result<Experi
     let mut tiers = BTreeMap::new();
     for (t, dir) in &settings.libraries {
         let set = tier::load_tier(car, *t, Path::new(dir)).map_err(|e| format!("tier {}: {e}", t.name()))?;
-        let mut e = Experiment::new(car.clone(), Some(set), spec.clone()).map_err(strip)?;
+        let mut e = Experiment::new(car.clone(), Some(set), spec.clone()).map_err(user_error)?;
         e.governor =
             glassbox::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
         tiers.insert(*t, e);
     }
-    Ok(Experiments { tiers, reference: Experiment::new(car.clone(), None, spec).map_err(strip)? })
+    Ok(Experiments { tiers, reference: Experiment::new(car.clone(), None, spec).map_err(user_error)? })
 }
 
 fn run_path(dir: &Path, settings: &StudySettings, key: &RunKey) -> PathBuf {
@@ -227,7 +228,7 @@ fn run_study(a: RunArgs) -> CmdResult {
     if !matches!(a.solver.as_str(), "sqp" | "rti") {
         return Err(format!("--solver `{}` (valid: sqp, rti)", a.solver));
     }
-    spec.validate().map_err(strip)?;
+    spec.validate().map_err(user_error)?;
     let track = load_track(&car, &a.track)?;
     let defaults = ScenarioSettings::defaults(&car, &track);
     let libs = libraries(&car.name, &tiers, a.library_hybrid.as_deref(), a.library_adam.as_deref());
@@ -250,7 +251,7 @@ fn run_study(a: RunArgs) -> CmdResult {
         qp: a.qp.clone(),
         measurement_noise: a.measurement_noise,
         governor: glassbox::adaptation::governor::GovernorKind::parse(&a.governor)
-            .map_err(|e| format!("--governor: {}", strip(e)))?,
+            .map_err(|e| format!("--governor: {}", user_error(e)))?,
         shift_jitter: a.shift_jitter,
         libraries: libs.iter().map(|(t, d)| (*t, d.display().to_string())).collect(),
         library_hashes,
@@ -258,12 +259,12 @@ fn run_study(a: RunArgs) -> CmdResult {
         shift_at: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).0,
         duration: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).1,
     };
-    settings.validate().map_err(strip)?;
+    settings.validate().map_err(user_error)?;
     // the scenario settings' own checks (duration, shift inside the run)
     let mut probe = defaults.clone();
     probe.shift_at = settings.shift_at;
     probe.duration = settings.duration;
-    probe.validate().map_err(strip)?;
+    probe.validate().map_err(user_error)?;
     crate::commands::simulate::check_out(&a.out)?;
     std::fs::create_dir_all(a.out.join("runs")).map_err(|e| format!("{}: {e}", a.out.display()))?;
     settle_config(&a.out, &settings)?;
@@ -306,7 +307,7 @@ fn run_study(a: RunArgs) -> CmdResult {
                     None => &experiments.reference,
                 };
                 let result = study::execute(&settings, experiment, &track, key, key.seed == first_seed)
-                    .map_err(|e| format!("{}: {}", key.name(), strip(e)))
+                    .map_err(|e| format!("{}: {}", key.name(), user_error(e)))
                     .and_then(|r| {
                         let text = serde_json::to_string(&r).map_err(|e| e.to_string())?;
                         write_file(&run_path(&a.out, &settings, key), &text)
@@ -356,7 +357,7 @@ fn report(dir: &Path) -> Result<Table, String> {
             Err(why) => return Err(format!("{}: {why}; rerun the study to redo it", p.display())),
         }
     }
-    let table = study::analyse(&settings, &records).map_err(strip)?;
+    let table = study::analyse(&settings, &records).map_err(user_error)?;
     write_file(&dir.join("table.json"), &serde_json::to_string_pretty(&table).map_err(|e| e.to_string())?)?;
     write_file(&dir.join("table.md"), &markdown(&table))?;
     let car = CarParams::by_name(&settings.car).map_err(crate::args::user_error)?;

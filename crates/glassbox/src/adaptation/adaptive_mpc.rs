@@ -119,13 +119,8 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
         // quarantine first: it evaluates the specialists on the plan, and the preparation's values
         // must be the last ones evaluated
         let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
-        self.prepare(x_gov, &report.u);
+        self.adaptation.prepare(x_gov, &report.u);
         AdaptiveStep { report, governor, predicted, quarantined }
-    }
-
-    /// The Governor's preparation for the transition that starts at `x` with `u` applied.
-    fn prepare(&mut self, x: &[f64; NX], u: &[f64; NU]) {
-        self.adaptation.prepare(x, u);
     }
 
     /// Takes out of the blend every specialist that is not finite somewhere on the controller's

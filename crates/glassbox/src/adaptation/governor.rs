@@ -310,22 +310,18 @@ impl Governor {
     /// `n - 1`), and the ratio of the largest to the smallest eigenvalue of their Gram matrix
     /// kept in that rank (1 for one direction; infinite for none).
     pub fn excitation(&self) -> (usize, f64) {
-        // Gram of the data in the simplex's tangent space: G - (row and column means) ...
         let n = self.n;
         if self.len == 0 || n < 2 {
             return (0, f64::INFINITY);
         }
-        // P = I - 11'/n projects onto the tangent space; eigenvalues of P G P by Jacobi
-        let mut m = vec![0.0; n * n];
-        let (rmean, tmean): (Vec<f64>, f64) = {
-            let r: Vec<f64> =
-                (0..n).map(|i| (0..n).map(|j| self.g_data(i, j)).sum::<f64>() / n as f64).collect();
-            let t = r.iter().sum::<f64>() / n as f64;
-            (r, t)
-        };
+        // the data's Gram matrix G, once; P = I - 11'/n projects onto the simplex's tangent space:
+        // P G P = G - (row means) - (column means) + (grand mean); its eigenvalues by Jacobi
+        let mut m: Vec<f64> = (0..n * n).map(|k| self.g_data(k / n, k % n)).collect();
+        let rmean: Vec<f64> = (0..n).map(|i| m[i * n..(i + 1) * n].iter().sum::<f64>() / n as f64).collect();
+        let tmean = rmean.iter().sum::<f64>() / n as f64;
         for i in 0..n {
             for j in 0..n {
-                m[i * n + j] = self.g_data(i, j) - rmean[i] - rmean[j] + tmean;
+                m[i * n + j] += tmean - rmean[i] - rmean[j];
             }
         }
         let ev = symmetric_eigenvalues(&mut m, n);

@@ -285,20 +285,24 @@ pub fn mu_adaptation_time(samples: &[Sample], shift_at: f64, tol: f64) -> Option
 }
 
 /// The largest |implied mu - true mu| before the shift (from `settle_s`) and after it (from the
-/// moment the implied mu has adapted), raw samples.
-fn belief_mu_max_error(samples: &[Sample], settle_s: f64, shift_at: Option<f64>) -> Option<[f64; 2]> {
+/// moment the implied mu has adapted, `shift_at + adapted`; NaN if it never did), raw samples.
+/// `None` for a run without a belief.
+fn belief_mu_max_error(
+    samples: &[Sample],
+    settle_s: f64,
+    shift_at: Option<f64>,
+    adapted: Option<f64>,
+) -> Option<[f64; 2]> {
     if samples.first().is_none_or(|s| !s.belief[0].is_finite()) {
         return None;
     }
     let err = |s: &Sample| (s.belief[0] - s.truth[0]).abs();
     let end = shift_at.unwrap_or(f64::INFINITY);
     let pre = samples.iter().filter(|s| s.t >= settle_s && s.t < end).map(err).fold(0.0, f64::max);
-    let post = match shift_at {
-        Some(at) => match mu_adaptation_time(samples, at, MU_TOLERANCE) {
-            Some(dt) => samples.iter().filter(|s| s.t >= at + dt - 1e-9).map(err).fold(0.0, f64::max),
-            None => f64::NAN,
-        },
-        None => 0.0,
+    let post = match (shift_at, adapted) {
+        (Some(at), Some(dt)) => samples.iter().filter(|s| s.t >= at + dt - 1e-9).map(err).fold(0.0, f64::max),
+        (Some(_), None) => f64::NAN,
+        (None, _) => 0.0,
     };
     Some([pre, post])
 }
@@ -380,6 +384,8 @@ pub(crate) fn summarize(
     } else {
         Verdict::Completed
     };
+    let mu_adapted = cfg.shift.and_then(|sh| mu_adaptation_time(samples, sh.at, MU_TOLERANCE));
+    let mu_max_error = belief_mu_max_error(samples, cfg.settle_s, cfg.shift.map(|s| s.at), mu_adapted);
     Summary {
         verdict,
         steps: samples.len(),
@@ -419,12 +425,9 @@ pub(crate) fn summarize(
         weights_final: samples.len().checked_sub(1).and_then(weights_at),
         belief_pre: belief_mean(&pre),
         belief_post: belief_mean(&post),
-        mu_adaptation_time_s: cfg.shift.and_then(|sh| mu_adaptation_time(samples, sh.at, MU_TOLERANCE)),
-        belief_mu_max_error_pre: belief_mu_max_error(samples, cfg.settle_s, cfg.shift.map(|s| s.at))
-            .map(|e| e[0]),
-        belief_mu_max_error_post: belief_mu_max_error(samples, cfg.settle_s, cfg.shift.map(|s| s.at))
-            .map(|e| e[1])
-            .filter(|e| e.is_finite()),
+        mu_adaptation_time_s: mu_adapted,
+        belief_mu_max_error_pre: mu_max_error.map(|e| e[0]),
+        belief_mu_max_error_post: mu_max_error.map(|e| e[1]).filter(|e| e.is_finite()),
         active_specialists_mean: (nw > 0)
             .then(|| samples.iter().map(|s| s.active as f64).sum::<f64>() / samples.len().max(1) as f64),
         governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),

@@ -114,21 +114,16 @@ pub fn read_samples(path: &std::path::Path) -> crate::Result<(Vec<Sample>, Vec<V
             .position(|h| h == name)
             .ok_or_else(|| crate::Error::invalid(path, format!("no column `{name}`")))
     };
-    let xs = ["x", "y", "psi", "vx", "vy", "omega"].map(col);
-    let us = ["D", "delta"].map(col);
+    let mut xs = [0; NX];
+    for (c, name) in xs.iter_mut().zip(["x", "y", "psi", "vx", "vy", "omega"]) {
+        *c = col(name)?;
+    }
+    let us = [col("D")?, col("delta")?];
     let t = col("t")?;
     let wcols: Vec<usize> = (0..).map_while(|i| header.iter().position(|h| *h == format!("w{i}"))).collect();
     let (mut samples, mut weights) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for v in &rows {
-        let mut x = [0.0; NX];
-        for (i, c) in xs.iter().enumerate() {
-            x[i] = v[*c.as_ref().map_err(|e| crate::Error::invalid(path, e.to_string()))?];
-        }
-        let mut u = [0.0; NU];
-        for (i, c) in us.iter().enumerate() {
-            u[i] = v[*c.as_ref().map_err(|e| crate::Error::invalid(path, e.to_string()))?];
-        }
-        samples.push(Sample::at(v[t], x, u));
+        samples.push(Sample::at(v[t], xs.map(|c| v[c]), us.map(|c| v[c])));
         weights.push(wcols.iter().map(|c| v[*c]).collect());
     }
     Ok((samples, weights))
