@@ -134,7 +134,10 @@ pub fn nmpc_solver_with(
     ipopt_tol: Option<f64>,
     ocp: &glassbox::control::ocp::Ocp,
 ) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
-    let spec = glassbox::control::factory::SolverSpec { solver: name.into(), qp: qp.into(), ipopt_tol };
+    let spec = glassbox::control::factory::SolverSpec {
+        ipopt_tol,
+        ..glassbox::control::factory::SolverSpec::new(name, qp)
+    };
     spec.build(ocp).map_err(args::user_error)
 }
 

@@ -66,6 +66,13 @@ pub enum Command {
         a: String,
         #[arg(long, default_value = "ipopt")]
         b: String,
+        /// physics, or ensemble (the hybrid library's specialists, uniform weights; the OCP with
+        /// its full stage Hessian, IPOPT's exact one).
+        #[arg(long, default_value = "physics")]
+        model: String,
+        /// Specialist library of `--model ensemble` (default: models/<car>/hybrid).
+        #[arg(long)]
+        library: Option<std::path::PathBuf>,
         /// QP backend of native solvers.
         #[arg(long, default_value = "riccati")]
         qp: String,
@@ -153,8 +160,8 @@ pub fn run(cmd: Command) -> CmdResult {
                 weights_from.as_deref(),
             )
         }
-        Command::Parity { run, every, a, b, qp, ipopt_tol, per_state, json: _ } => {
-            bench_parity(&run, every, [&a, &b], (&qp, ipopt_tol), per_state)
+        Command::Parity { run, every, a, b, model, library, qp, ipopt_tol, per_state, json: _ } => {
+            bench_parity(&run, every, [&a, &b], (&model, library.as_deref()), (&qp, ipopt_tol), per_state)
         }
         Command::Qp { run, solver, reps, json: _ } => bench_qp(&run, &solver, reps),
         Command::Phase1(a) => phase1(a),
@@ -236,17 +243,7 @@ fn bench_solve(
     spec.validate().map_err(crate::args::user_error)?;
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
-    let set = if model == "ensemble" {
-        let dir = library.map(|d| d.to_path_buf()).unwrap_or_else(|| {
-            crate::commands::simulate::default_library(&car.name, glassbox::specialist::tier::Tier::Hybrid)
-        });
-        Some(
-            glassbox::specialist::tier::load_tier(&car, glassbox::specialist::tier::Tier::Hybrid, &dir)
-                .map_err(|e| format!("--library: {e}"))?,
-        )
-    } else {
-        None
-    };
+    let set = if model == "ensemble" { Some(hybrid_library(&car, library)?) } else { None };
     if let Some(path) = export {
         crate::write_file(path, "").map_err(|e| format!("--export-instances: {e}"))?;
     }
@@ -454,19 +451,33 @@ fn bench_parity(
     run: &RecordArgs,
     every: usize,
     names: [&str; 2],
+    (model, library): (&str, Option<&std::path::Path>),
     (qp, ipopt_tol): (&str, f64),
     per_state: bool,
 ) -> CmdResult {
     if every == 0 {
         return Err("--every must be at least 1".into());
     }
-    // the solvers are checked before the recording
+    if model != "physics" && model != "ensemble" {
+        return Err(format!("--model `{model}` (valid: physics, ensemble)"));
+    }
+    if library.is_some() && model != "ensemble" {
+        return Err("--library needs --model ensemble".into());
+    }
+    // the solvers and the library are checked before the recording
     for n in names {
         glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::args::user_error)?;
     }
+    let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
+    let set = if model == "ensemble" { Some(hybrid_library(&car, library)?) } else { None };
     let (car, tr, v_ref, record) = record(run)?;
     let record: Vec<_> = record.into_iter().step_by(every).collect();
-    let ocp = Ocp::physics(car, OcpSettings::default()).map_err(crate::args::user_error)?;
+    let ocp = match &set {
+        Some(s) => Ocp::ensemble_with_hessian(car, &s.refs(), OcpSettings::default()),
+        None => Ocp::physics(car, OcpSettings::default()),
+    }
+    .map_err(crate::args::user_error)?;
+    let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let mut a = crate::nmpc_solver_with(names[0], qp, Some(ipopt_tol), &ocp)?;
     let mut b = crate::nmpc_solver_with(names[1], qp, Some(ipopt_tol), &ocp)?;
     let bar = crate::progress::Bar::new(&format!("{} vs {}", names[0], names[1]), record.len());
@@ -476,7 +487,7 @@ fn bench_parity(
         &tr,
         &record,
         v_ref,
-        &[1.0, 1.0, 1.0],
+        &params,
         (1e-6, 1e-5, 1e-6),
         |i, _| bar.set(i),
     );
@@ -485,6 +496,18 @@ fn bench_parity(
         out.per_state.clear();
     }
     print_json(&out)
+}
+
+/// The hybrid library of `car`: `library`, or the default one.
+fn hybrid_library(
+    car: &CarParams,
+    library: Option<&std::path::Path>,
+) -> Result<glassbox::specialist::tier::SpecialistSet, String> {
+    use glassbox::specialist::tier::{load_tier, Tier};
+    let dir = library
+        .map(|d| d.to_path_buf())
+        .unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
+    load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("--library: {e}"))
 }
 
 /// Arguments of `bench phase1`.

@@ -97,6 +97,18 @@ pub struct Args {
     /// The Governor's threshold: weights below it are set to 0 (default: 0.02; 0 for the paper's).
     #[arg(long)]
     pub threshold: Option<f64>,
+    /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
+    /// paper's protocol), measured (after the solve's own wall time; not reproducible) or a
+    /// latency in ms (e.g. 20). A controller still busy at a sample starts no new solve.
+    #[arg(long, default_value = "none")]
+    pub latency: String,
+    /// Predict the state forward by the latency with the controller's own model before solving.
+    #[arg(long)]
+    pub delay_compensation: bool,
+    /// Wall-time budget of each solve in ms: the SQP returns its current iterate when it runs out
+    /// (status `deadline`). Default: the sample time (20 ms) under a latency, none without.
+    #[arg(long)]
+    pub deadline_ms: Option<f64>,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -156,6 +168,9 @@ impl Args {
                 .map_err(|e| format!("--governor: {}", user_error(e)))?,
             support: self.support,
             threshold: self.threshold,
+            latency: self.latency.clone(),
+            delay_compensation: self.delay_compensation,
+            deadline_ms: self.deadline_ms,
         })
     }
 }

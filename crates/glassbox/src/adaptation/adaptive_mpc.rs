@@ -110,17 +110,39 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
     /// One sample where the controller sees `x_ctrl` and the Governor `x_gov` (e.g. a noise-free
     /// state for the controller and a noisy one for the Governor, Tier 2's `governor` target).
     pub fn step_with(&mut self, track: &Track, x_ctrl: &[f64; NX], x_gov: &[f64; NX]) -> AdaptiveStep {
+        let (governor, predicted) = self.feedback(x_gov);
+        let (report, quarantined) = self.solve(track, x_ctrl);
+        self.prepare(x_gov, &report.u);
+        AdaptiveStep { report, governor, predicted, quarantined }
+    }
+
+    /// Step 1 alone: the Governor's feedback on the measurement `x_gov`, and the blend's one-step
+    /// prediction of the transition that ended there (see [`AdaptiveStep::predicted`]). With a
+    /// latency the Governor runs every sample and the solver only when it is free
+    /// ([`crate::simulation::Latency`]).
+    pub fn feedback(&mut self, x_gov: &[f64; NX]) -> (GovernorStatus, Option<[f64; NV]>) {
         let a = &mut self.adaptation;
         let governor = a.feedback(x_gov);
         let predicted = matches!(governor, GovernorStatus::Updated | GovernorStatus::Frozen)
             .then(|| a.blend(a.weights_before()));
+        (governor, predicted)
+    }
+
+    /// Steps 2 and 3: the solve from `x_ctrl` with the Governor's current weights, and the
+    /// quarantine of a non-finite plan's specialists; returns the report and how many left.
+    pub fn solve(&mut self, track: &Track, x_ctrl: &[f64; NX]) -> (StepReport, usize) {
         self.solved_with.copy_from_slice(self.adaptation.weights());
         let report = self.controller.step(track, x_ctrl, &self.solved_with);
         // quarantine first: it evaluates the specialists on the plan, and the preparation's values
         // must be the last ones evaluated
         let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
-        self.adaptation.prepare(x_gov, &report.u);
-        AdaptiveStep { report, governor, predicted, quarantined }
+        (report, quarantined)
+    }
+
+    /// Step 4: the Governor's preparation of the transition that starts at `x_gov` under the
+    /// input `u` (the one applied over the coming sample).
+    pub fn prepare(&mut self, x_gov: &[f64; NX], u: &[f64; NU]) {
+        self.adaptation.prepare(x_gov, u);
     }
 
     /// Takes out of the blend every specialist that is not finite somewhere on the controller's

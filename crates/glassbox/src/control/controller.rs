@@ -7,7 +7,7 @@
 //! input), the controller applies the next input of the last good plan, shifted by one sample per
 //! failure (the last input is held once the plan is used up), and says so.
 
-use crate::control::ocp::Ocp;
+use crate::control::ocp::{Ocp, StageEval};
 use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
 use crate::track::Track;
 use crate::vehicle::{NU, NX};
@@ -64,6 +64,8 @@ pub struct Controller<S: NmpcSolver> {
     has_good: bool,
     /// When set, the next solve fails (for testing the fallback).
     pub inject_failure: bool,
+    /// The stage model's buffers for [`Controller::predict`].
+    predictor: StageEval,
 }
 
 impl<S: NmpcSolver> Controller<S> {
@@ -71,7 +73,6 @@ impl<S: NmpcSolver> Controller<S> {
     pub fn new(ocp: Ocp, sqp: S, settings: MpcSettings) -> Self {
         let h = ocp.horizon();
         Controller {
-            ocp,
             sqp,
             settings,
             reference: vec![[0.0; 2]; h],
@@ -81,6 +82,8 @@ impl<S: NmpcSolver> Controller<S> {
             good_age: 0,
             has_good: false,
             inject_failure: false,
+            predictor: StageEval::new(&ocp),
+            ocp,
         }
     }
 
@@ -97,6 +100,25 @@ impl<S: NmpcSolver> Controller<S> {
     /// The reference of the last sample, `r_1..r_H`.
     pub fn reference(&self) -> &[[f64; 2]] {
         &self.reference
+    }
+
+    /// The state `dt` seconds after `x` with the input `u` held, by the controller's own model
+    /// with parameters `model` (delay compensation): Euler steps of at most one sample,
+    /// `x <- x + (h / Ts) (F(x, u) - x)`, the OCP's own discretisation (`F(x, u) = x + Ts f(x, u)`),
+    /// so that `dt = Ts` is exactly one stage of the plan.
+    pub fn predict(&mut self, x: &[f64; NX], u: &[f64; NU], model: &[f64], dt: f64) -> [f64; NX] {
+        let ts = self.ocp.settings.ts;
+        let mut x = *x;
+        let mut left = dt;
+        while left > 1e-12 * ts {
+            let h = left.min(ts);
+            let next = self.predictor.value_one(&self.ocp, &x, u, model);
+            for i in 0..NX {
+                x[i] += h / ts * (next[i] - x[i]);
+            }
+            left -= h;
+        }
+        x
     }
 
     /// One control step for measurement `x` with model parameters `model`.
@@ -119,7 +141,7 @@ impl<S: NmpcSolver> Controller<S> {
             self.inject_failure = false;
             info.status = SolveStatus::QpFailure;
         }
-        let usable = matches!(info.status, SolveStatus::Solved | SolveStatus::MaxIterations);
+        let usable = info.status.usable();
         let (u, fallback) = if usable {
             let (_, plan_u) = self.sqp.plan();
             self.good_u.copy_from_slice(plan_u);

@@ -16,18 +16,24 @@ pub struct SolverSpec {
     pub qp: String,
     /// IPOPT's tolerance (`None`: its default).
     pub ipopt_tol: Option<f64>,
+    /// Wall-time budget of a native solve, s ([`SqpSettings::deadline_s`]; `None`: none).
+    ///
+    /// [`SqpSettings::deadline_s`]: crate::control::sqp::SqpSettings::deadline_s
+    pub deadline_s: Option<f64>,
 }
 
 impl SolverSpec {
     /// A solver by name, IPOPT at its default tolerance.
     pub fn new(solver: &str, qp: &str) -> Self {
-        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None }
+        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None, deadline_s: None }
     }
 
-    /// Whether the solver uses the OCP's stage Lagrangian Hessian (IPOPT's exact Hessian; the
-    /// native solvers use it when the OCP has it, Gauss-Newton otherwise).
+    /// Whether the solver wants the ensemble OCP's full stage Lagrangian Hessian: IPOPT's exact
+    /// Hessian, and the converged SQP, which takes it after
+    /// [`SqpSettings::full_hessian_after`](crate::control::sqp::SqpSettings::full_hessian_after)
+    /// iterations with the kinematic one (RTI does one iteration: it never would).
     pub fn needs_hessian(&self) -> bool {
-        self.solver == "ipopt"
+        self.solver == "ipopt" || self.solver == "sqp"
     }
 
     /// The ensemble OCP of `specialists` as this solver needs it (with the Hessian tape or not).
@@ -70,7 +76,8 @@ impl SolverSpec {
         use crate::control::qp::riccati::RiccatiQp;
         use crate::control::sqp::SqpSettings;
         self.validate()?;
-        let settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        let mut settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        settings.deadline_s = self.deadline_s;
         match (self.solver.as_str(), self.qp.as_str()) {
             ("sqp" | "rti", "riccati") => Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?)),
             ("sqp" | "rti", _) => Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?)),

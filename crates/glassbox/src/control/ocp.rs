@@ -211,6 +211,11 @@ pub struct Ocp {
     pub stage_hessian: Option<Function>,
     /// What [`Ocp::stage_hessian`] holds.
     pub hessian: HessianTape,
+    /// An ensemble with the full tape also carries the kinematic rows' tape
+    /// ([`HessianTape::Kinematic`], 100x cheaper): the SQP starts with it and takes the full one
+    /// only when a solve has not converged after a few iterations
+    /// ([`crate::control::sqp::SqpSettings::full_hessian_after`]).
+    pub kinematic_hessian: Option<Function>,
     /// Ensemble only: `z -> [Psi_0(z), ..., Psi_{N-1}(z)]` (`3 N` outputs, specialist-major), the
     /// specialists' own accelerations for the Governor (not gated: it needs every one).
     pub specialist_values: Option<Function>,
@@ -271,8 +276,8 @@ impl Ocp {
         let ts = settings.ts;
         let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (stage, stage_value, stage_hessian, mut build) =
-            compile_stage(&g, &x, &u, &p, &next, &[], HessianTape::Full)?;
+        let ([stage, stage_value], [stage_hessian, _], mut build) =
+            compile_stage(&g, &x, &u, &p, &next, &[], HessianTape::Full, false)?;
         build.graph_ms = graph_ms;
         Ok(Ocp {
             settings,
@@ -283,6 +288,7 @@ impl Ocp {
             stage_value,
             stage_hessian,
             hessian: HessianTape::Full,
+            kinematic_hessian: None,
             specialist_values: None,
             stage_jacobian_nnz: build.stage_jacobian_nnz,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
@@ -333,8 +339,8 @@ impl Ocp {
             EnsembleGraph::build(&g, specialists, settings.ts);
         let psi_all: Vec<Sx> = psi.iter().flatten().copied().collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (stage, stage_value, stage_hessian, mut build) =
-            compile_stage(&g, &x, &u, &w, &next, &gates, hessian)?;
+        let ([stage, stage_value], [stage_hessian, kinematic_hessian], mut build) =
+            compile_stage(&g, &x, &u, &w, &next, &gates, hessian, hessian == HessianTape::Full)?;
         build.graph_ms = graph_ms;
         let tc = Instant::now();
         let values = Function::compile("specialist_values", &g, &z, &psi_all)
@@ -350,6 +356,7 @@ impl Ocp {
             stage_value,
             stage_hessian,
             hessian,
+            kinematic_hessian,
             specialist_values: Some(values),
             stage_jacobian_nnz: build.stage_jacobian_nnz,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
@@ -401,8 +408,14 @@ impl Ocp {
 /// Number of entries of the stage Hessian's lower triangle.
 pub const STAGE_HESS: usize = (NX + NU) * (NX + NU + 1) / 2;
 
+/// The stage tapes of [`compile_stage`]: `[stage, stage_value]`, `[stage_hessian,
+/// kinematic_hessian]` and the derivative and compile times.
+type StageTapes = ([Function; 2], [Option<Function>; 2], BuildTimes);
+
 /// Compiles `[x, u, p] -> [F, dF/dx, dF/du]`, `[x, u, p] -> F` and the stage Lagrangian Hessian
-/// of the rows `hessian` says, every tape with the `gates`; returns their derivative and compile times.
+/// of the rows `hessian` says (and, with `also_kinematic`, the kinematic rows' one beside it),
+/// every tape with the `gates`; returns them with their derivative and compile times.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn compile_stage(
     g: &Graph,
     x: &[Sx],
@@ -411,7 +424,8 @@ pub(crate) fn compile_stage(
     next: &[Sx],
     gates: &[Gate],
     hessian: HessianTape,
-) -> Result<(Function, Function, Option<Function>, BuildTimes), crate::Error> {
+    also_kinematic: bool,
+) -> Result<StageTapes, crate::Error> {
     let mut times = BuildTimes::default();
     let t0 = Instant::now();
     let mut xu = x.to_vec();
@@ -431,32 +445,39 @@ pub(crate) fn compile_stage(
     }
     let mut inputs = xu.clone();
     inputs.extend_from_slice(p);
-    let mut lower = Vec::with_capacity(STAGE_HESS);
     let mut hin = inputs.clone();
-    if hessian != HessianTape::None {
-        let lam = g.symbols("lambda", NX);
-        // the kinematic rows X, Y, psi only: the tape's multipliers of the others are unused
-        let rows = if hessian == HessianTape::Full { NX } else { 3 };
+    let lam = g.symbols("lambda", NX);
+    hin.extend_from_slice(&lam);
+    // the lower triangle of d^2 (lambda' F) / d(x, u)^2 over the first `rows` rows (the tape's
+    // multipliers of the others are unused)
+    let lower = |rows: usize| {
         let hess = g.lagrangian_hessian(Sx::ZERO, Sx::ZERO, &next[..rows], &lam[..rows], &xu);
+        let mut lower = Vec::with_capacity(STAGE_HESS);
         for i in 0..NX + NU {
             for j in 0..=i {
                 lower.push(hess.get(i, j));
             }
         }
-        hin.extend_from_slice(&lam);
-    }
+        lower
+    };
+    let full = match hessian {
+        HessianTape::Full => Some(lower(NX)),
+        HessianTape::Kinematic => Some(lower(3)),
+        HessianTape::None => None,
+    };
+    let kinematic = (also_kinematic && hessian == HessianTape::Full).then(|| lower(3));
     times.derivatives_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
     let err = |e: sx::SxError| crate::Error::Compile { what: "the stage function".into(), source: e };
     let stage = Function::compile_gated("stage", g, &inputs, &outs, gates).map_err(err)?;
     let value = Function::compile_gated("stage_value", g, &inputs, next, gates).map_err(err)?;
-    let hessian = if hessian != HessianTape::None {
-        Some(Function::compile_gated("stage_hessian", g, &hin, &lower, gates).map_err(err)?)
-    } else {
-        None
+    let tape = |name: &str, lower: Option<Vec<Sx>>| -> Result<Option<Function>, crate::Error> {
+        lower.map(|l| Function::compile_gated(name, g, &hin, &l, gates).map_err(err)).transpose()
     };
+    let hessian = tape("stage_hessian", full)?;
+    let kinematic = tape("kinematic_hessian", kinematic)?;
     times.compile_ms = t1.elapsed().as_secs_f64() * 1e3;
-    Ok((stage, value, hessian, times))
+    Ok(([stage, value], [hessian, kinematic], times))
 }
 
 /// Buffers for lane-batched stage evaluation (allocated once).
@@ -554,19 +575,38 @@ pub struct StageHessEval {
 impl StageHessEval {
     /// Buffers for `ocp`'s stage Hessian; `None` when the OCP was built without it.
     pub fn new(ocp: &Ocp) -> Option<Self> {
-        let f = ocp.stage_hessian.as_ref()?;
-        Some(StageHessEval {
+        ocp.stage_hessian.as_ref().map(Self::for_tape)
+    }
+
+    /// Buffers for the stage Hessian tape `f` (the OCP's, or its kinematic one).
+    pub fn for_tape(f: &Function) -> Self {
+        StageHessEval {
             inputs: vec![0.0; f.n_inputs() * LANES],
             outputs: vec![0.0; STAGE_HESS * LANES],
             ws: f.lane_workspace(),
-        })
+        }
     }
 
-    /// Evaluates at stage `k`'s `(x_k, u_k)` with multiplier `lambda_k = sign * lam[k * stride..][..NX]`
-    /// for every stage `k < stages` (unused lanes repeat the last stage).
+    /// Evaluates `ocp`'s stage Hessian at stage `k`'s `(x_k, u_k)` with multiplier `lambda_k =
+    /// sign * lam[k * stride..][..NX]` for every stage `k < stages` (unused lanes repeat the last
+    /// stage).
     pub fn eval(
         &mut self,
         ocp: &Ocp,
+        point: (&[f64], &[f64], &[f64]),
+        lam: &[f64],
+        stride: usize,
+        sign: f64,
+        stages: usize,
+    ) {
+        let f = ocp.stage_hessian.as_ref().expect("new() checked that the OCP has its Hessian");
+        self.eval_tape(f, point, lam, stride, sign, stages);
+    }
+
+    /// [`StageHessEval::eval`] of the tape `f` (the one these buffers were made for).
+    pub fn eval_tape(
+        &mut self,
+        f: &Function,
         (x, u, p): (&[f64], &[f64], &[f64]),
         lam: &[f64],
         stride: usize,
@@ -587,8 +627,7 @@ impl StageHessEval {
                 self.inputs[(NX + NU + i) * LANES + l] = *v;
             }
         }
-        let f = ocp.stage_hessian.as_ref().expect("new() checked that the OCP has its Hessian");
-        f.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by new()");
+        f.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by for_tape()");
     }
 
     /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.

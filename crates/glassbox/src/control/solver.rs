@@ -17,6 +17,8 @@ pub enum SolveStatus {
     Solved,
     /// The iteration limit was reached; the iterate is returned.
     MaxIterations,
+    /// The solve's time budget ran out (`SqpSettings::deadline_s`); the iterate is returned.
+    Deadline,
     /// A QP failed; the plan is not usable.
     QpFailure,
     /// The iterate became non-finite.
@@ -28,11 +30,18 @@ pub enum SolveStatus {
 }
 
 impl SolveStatus {
+    /// Whether the plan is usable (converged, or stopped early at a feasible iterate: the
+    /// iteration limit or the deadline); otherwise the controller falls back.
+    pub fn usable(self) -> bool {
+        matches!(self, SolveStatus::Solved | SolveStatus::MaxIterations | SolveStatus::Deadline)
+    }
+
     /// The name used in JSON and CSV output (`solved`, `max_iterations`, ...).
     pub fn as_str(self) -> &'static str {
         match self {
             SolveStatus::Solved => "solved",
             SolveStatus::MaxIterations => "max_iterations",
+            SolveStatus::Deadline => "deadline",
             SolveStatus::QpFailure => "qp_failure",
             SolveStatus::NonFinite => "non_finite",
             SolveStatus::InvalidInput => "invalid_input",
@@ -84,6 +93,8 @@ pub struct SolveInfo {
     pub exact_hessian_iterations: usize,
     /// Full steps accepted after a second-order correction.
     pub second_order_corrections: usize,
+    /// Iterations that took the full stage Hessian after the kinematic one (an OCP with both).
+    pub full_hessian_iterations: usize,
 }
 
 impl SolveInfo {
@@ -99,6 +110,7 @@ impl SolveInfo {
             time: TimeSplit::default(),
             exact_hessian_iterations: 0,
             second_order_corrections: 0,
+            full_hessian_iterations: 0,
         }
     }
 }

@@ -22,6 +22,11 @@ use crate::vehicle::{NU, NX};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+/// Regularisations of a non-convex exact-Hessian QP (proximal weight times 10 each, from at
+/// least `1e-4`) before the iteration falls back to Gauss-Newton.
+const REGULARISATIONS: usize = 10;
+const REG_FLOOR: f64 = 1e-6;
+
 /// QP state dimension: the car's state and the previous input.
 pub const NXA: usize = NX + NU;
 
@@ -67,6 +72,22 @@ pub struct SqpSettings {
     pub prox: f64,
     /// Gauss-Newton or exact Hessian (see the module docs).
     pub hessian: HessianKind,
+    /// With an OCP that carries both stage Hessian tapes (an ensemble with the full tape, see
+    /// [`crate::control::ocp::Ocp::kinematic_hessian`]): iterations with the kinematic rows'
+    /// curvature only before the full Hessian is taken. Most solves converge within them at a
+    /// hundredth of the tape cost; far from the reference the specialists' curvature matters and
+    /// the structured Hessian only converges linearly.
+    pub full_hessian_after: usize,
+    /// Convergence in a flat valley: a feasible iterate whose step predicts a first-order
+    /// decrease `|grad J . d|` below `decrease_tol (1 + |J|)` has converged in objective even if
+    /// the step itself is still above `tol`.
+    pub decrease_tol: f64,
+    /// Wall-time budget of one solve, s (`None`: none). Before each iteration after the first the
+    /// solver checks that the slowest iteration so far still fits in what is left; if not it
+    /// returns the current iterate with [`SolveStatus::Deadline`]. The iterate is a convex
+    /// combination of QP solutions and the warm start, so it satisfies the input bounds and the
+    /// steering-rate limit; the first iteration always runs (a sample is never lost).
+    pub deadline_s: Option<f64>,
 }
 
 impl Default for SqpSettings {
@@ -78,6 +99,9 @@ impl Default for SqpSettings {
             min_step: 1e-4,
             prox: 1e-3,
             hessian: HessianKind::Auto,
+            full_hessian_after: 5,
+            decrease_tol: 1e-9,
+            deadline_s: None,
         }
     }
 }
@@ -99,6 +123,14 @@ impl SqpSettings {
         if !(self.tol.is_finite() && self.tol > 0.0) {
             return Err(crate::Error::setting("sqp.tol", self.tol, "finite and positive"));
         }
+        if !(self.decrease_tol.is_finite() && self.decrease_tol >= 0.0) {
+            return Err(crate::Error::setting("sqp.decrease_tol", self.decrease_tol, "finite and >= 0"));
+        }
+        if let Some(d) = self.deadline_s {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(crate::Error::setting("sqp.deadline_s", d, "finite and positive (seconds)"));
+            }
+        }
         Ok(())
     }
 }
@@ -111,8 +143,10 @@ pub struct Sqp<Q: QpSolver> {
     sol: QpSolution,
     qp_solver: Q,
     eval: StageEval,
-    /// The stage Hessian's buffers (exact-Hessian mode only).
+    /// The stage Hessian's buffers (exact-Hessian mode only), and those of the kinematic tape
+    /// the first iterations use when the OCP has both.
     hess: Option<StageHessEval>,
+    hess_kin: Option<StageHessEval>,
     /// The dynamics' curvature goes into the QPs.
     exact: bool,
     /// Multiplier estimates of the dynamics `x_{k+1} = F_k`, `H x NX`, and whether they are set.
@@ -139,6 +173,8 @@ pub struct Sqp<Q: QpSolver> {
     soc_qp_s: f64,
     soc_qp_iterations: usize,
     soc_accepted: usize,
+    /// The last line search's `grad J . d` and `J` (the predicted first-order decrease).
+    last_decrease: (f64, f64),
 }
 
 impl<Q: QpSolver> Sqp<Q> {
@@ -196,6 +232,10 @@ impl<Q: QpSolver> Sqp<Q> {
             qp_solver,
             eval: StageEval::new(ocp),
             hess: if exact { StageHessEval::new(ocp) } else { None },
+            hess_kin: match (&ocp.kinematic_hessian, exact) {
+                (Some(f), true) => Some(StageHessEval::for_tape(f)),
+                _ => None,
+            },
             exact,
             lam: vec![0.0; h * NX],
             have_lam: false,
@@ -214,6 +254,7 @@ impl<Q: QpSolver> Sqp<Q> {
             soc_qp_s: 0.0,
             soc_qp_iterations: 0,
             soc_accepted: 0,
+            last_decrease: (0.0, 0.0),
         })
     }
 
@@ -322,7 +363,15 @@ impl<Q: QpSolver> Sqp<Q> {
         self.mu = 1e-3;
         self.merits = [f64::NEG_INFINITY; 3];
         self.soc_accepted = 0;
+        let mut slowest = 0.0f64;
         for it in 0..max_iter {
+            let t_it = Instant::now();
+            if let Some(d) = self.settings.deadline_s {
+                if it > 0 && start.elapsed().as_secs_f64() + slowest > d {
+                    status = SolveStatus::Deadline;
+                    break;
+                }
+            }
             info.iterations = it + 1;
             // linearise at the iterate
             let te = Instant::now();
@@ -333,19 +382,45 @@ impl<Q: QpSolver> Sqp<Q> {
             t.eval_s += te.elapsed().as_secs_f64();
             self.fill_dynamics(ocp, p.reference, h, prox);
             let curvature = self.exact && self.have_lam;
+            let mut full_tape = false;
             if curvature {
                 let te = Instant::now();
-                if let Some(he) = &mut self.hess {
-                    he.eval(ocp, (&self.x, &self.u, p.model), &self.lam, NX, 1.0, h);
+                let point = (&self.x[..], &self.u[..], p.model);
+                let full = match (&mut self.hess_kin, &ocp.kinematic_hessian) {
+                    (Some(he), Some(f)) if it < self.settings.full_hessian_after => {
+                        he.eval_tape(f, point, &self.lam, NX, 1.0, h);
+                        false
+                    }
+                    _ => {
+                        if let Some(he) = &mut self.hess {
+                            he.eval(ocp, point, &self.lam, NX, 1.0, h);
+                        }
+                        true
+                    }
+                };
+                if full && self.hess_kin.is_some() {
+                    info.full_hessian_iterations += 1;
                 }
                 t.eval_s += te.elapsed().as_secs_f64();
-                self.add_curvature(h);
+                full_tape = full;
+                self.add_curvature(h, full);
             }
             let tq = Instant::now();
             let mut qs = self.qp_solver.solve(&self.qp, &mut self.sol);
             info.qp_iterations += self.sol.iterations;
+            // not convex with the curvature: regularise it (the proximal weight is delta I on
+            // the Hessian, as IPOPT's inertia correction), then fall back to Gauss-Newton
+            let mut tries = 0;
+            while curvature && qs == QpStatus::NonConvex && tries < REGULARISATIONS {
+                tries += 1;
+                prox = (prox * 3.0).max(REG_FLOOR);
+                self.fill_dynamics(ocp, p.reference, h, prox);
+                self.add_curvature(h, full_tape);
+                qs = self.qp_solver.solve(&self.qp, &mut self.sol);
+                info.qp_iterations += self.sol.iterations;
+            }
             if curvature && qs != QpStatus::Solved && qs != QpStatus::Infeasible {
-                // not convex with the curvature: this iteration is Gauss-Newton
+                // this iteration is Gauss-Newton
                 self.fill_dynamics(ocp, p.reference, h, prox);
                 qs = self.qp_solver.solve(&self.qp, &mut self.sol);
                 info.qp_iterations += self.sol.iterations;
@@ -418,10 +493,17 @@ impl<Q: QpSolver> Sqp<Q> {
                 status = SolveStatus::Solved;
                 break;
             }
-            if info.kkt <= self.settings.tol {
+            // converged: the step is below the tolerance, or (a flat valley, where the step
+            // converges slowly but the objective has) the step is feasible and the first-order
+            // decrease it predicts is below `decrease_tol` relative to the objective
+            let (gd, j) = self.last_decrease;
+            let flat =
+                infeas <= self.settings.tol && gd.abs() <= self.settings.decrease_tol * (1.0 + j.abs());
+            if info.kkt <= self.settings.tol || flat {
                 status = SolveStatus::Solved;
                 break;
             }
+            slowest = slowest.max(t_it.elapsed().as_secs_f64());
         }
         if !(self.x.iter().chain(&self.u).all(|v| v.is_finite())) {
             status = SolveStatus::NonFinite;
@@ -492,9 +574,9 @@ impl<Q: QpSolver> Sqp<Q> {
     /// Adds the dynamics' curvature `d^2 (lam_k' F_k)` (in `self.hess`) to the QP's stage
     /// Hessians, with the linear terms that centre it at the iterate: the QP is written in the
     /// variables, so `1/2 (z - zbar)' H (z - zbar)` adds `-H zbar` to the gradient.
-    fn add_curvature(&mut self, h: usize) {
+    fn add_curvature(&mut self, h: usize, full: bool) {
         self.qp.hessian_psd = false;
-        let Some(e) = &self.hess else { return };
+        let Some(e) = (if full { &self.hess } else { &self.hess_kin }) else { return };
         for k in 0..h {
             let xk = &self.x[k * NX..(k + 1) * NX];
             let uk = &self.u[k * NU..(k + 1) * NU];
@@ -558,6 +640,7 @@ impl<Q: QpSolver> Sqp<Q> {
             }
         }
         let dphi = (jqp - j0 - half_dhd) - self.mu * l1(&self.defect);
+        self.last_decrease = (jqp - j0 - half_dhd, j0);
         let mut alpha = 1.0;
         loop {
             for k in 0..h {
@@ -677,7 +760,7 @@ mod tests {
     #[test]
     fn status_names_match_the_json_names() {
         use SolveStatus::*;
-        for s in [Solved, MaxIterations, QpFailure, NonFinite, InvalidInput, SolverFailure] {
+        for s in [Solved, MaxIterations, Deadline, QpFailure, NonFinite, InvalidInput, SolverFailure] {
             assert_eq!(serde_json::to_value(s).unwrap(), serde_json::Value::from(s.as_str()));
         }
     }

@@ -648,6 +648,11 @@ pub struct ParityBench {
     pub input_tol: f64,
     /// Largest relative objective difference.
     pub max_objective_rel_diff: f64,
+    /// States where both solved and the first solver's objective is within `objective_rel_tol`
+    /// of the second's or below it (the first found an optimum at least as good).
+    pub first_not_worse: usize,
+    /// States where a solver did not end `solved`, per solver.
+    pub unsolved: [usize; 2],
     /// Largest difference of the first input.
     pub max_input_diff: f64,
     /// Each state's comparison (with `--per-state`).
@@ -701,6 +706,17 @@ pub fn parity(
         objective_rel_tol,
         input_tol,
         max_objective_rel_diff: per_state.iter().map(|s| s.objective_rel_diff).fold(0.0, f64::max),
+        first_not_worse: per_state
+            .iter()
+            .filter(|s| {
+                let solved = s.status.iter().all(|st| *st == crate::control::solver::SolveStatus::Solved);
+                let excess = (s.objective[0] - s.objective[1]) / s.objective[1].abs().max(objective_floor);
+                solved && excess <= objective_rel_tol
+            })
+            .count(),
+        unsolved: [0, 1].map(|i| {
+            per_state.iter().filter(|s| s.status[i] != crate::control::solver::SolveStatus::Solved).count()
+        }),
         max_input_diff: per_state.iter().map(|s| s.input_diff).fold(0.0, f64::max),
         per_state,
     }

@@ -187,6 +187,8 @@ pub struct ScenarioSettings {
     pub integrator: Integrator,
     /// Faults injected into the run (not into the warm-up).
     pub faults: crate::simulation::Faults,
+    /// Latency and delay compensation of the run (not of the warm-up, which is synchronous).
+    pub real_time: crate::simulation::RealTime,
 }
 
 impl ScenarioSettings {
@@ -207,6 +209,7 @@ impl ScenarioSettings {
             settle_s: 1.0,
             integrator: Integrator::Rkf45,
             faults: crate::simulation::Faults::default(),
+            real_time: crate::simulation::RealTime::default(),
         }
     }
 
@@ -315,6 +318,7 @@ impl Experiment {
             noise,
             settle_s: s.settle_s,
             faults: s.faults,
+            real_time: s.real_time,
         }
     }
 
@@ -344,8 +348,10 @@ impl Experiment {
         let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
+        cfg.real_time = crate::simulation::RealTime::default();
         let adaptation = Adaptation::new(ocp, self.governor.clone(), &prior)?;
-        let solver = self.solver.build(ocp)?;
+        // synchronous and without a deadline: the warm-up is reproducible
+        let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build(ocp)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
         let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
         simulation::run(&cfg, track, &mut driver, |_| {});
@@ -365,6 +371,13 @@ impl Experiment {
         s.validate()?;
         let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
         let mpc = MpcSettings { v_ref: s.v_ref };
+        let deadline_ms = self.solver.deadline_s.map(|d| d * 1e3);
+        let with_deadline = |mut run: Run| {
+            if let Some(rt) = &mut run.summary.real_time {
+                rt.deadline_ms = deadline_ms;
+            }
+            run
+        };
         match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
                 let solver = self.solver.build(&self.physics)?;
@@ -374,7 +387,7 @@ impl Experiment {
                 } else {
                     Driver::Oracle(ctrl)
                 };
-                Ok(simulation::run(&cfg, track, &mut driver, on_step))
+                Ok(with_deadline(simulation::run(&cfg, track, &mut driver, on_step)))
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -391,7 +404,7 @@ impl Experiment {
                 let solver = self.solver.build(ocp)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
                 let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
-                Ok(simulation::run(&cfg, track, &mut driver, on_step))
+                Ok(with_deadline(simulation::run(&cfg, track, &mut driver, on_step)))
             }
         }
     }
@@ -451,6 +464,13 @@ pub struct ExperimentSpec {
     pub support: Option<usize>,
     /// Weights below this are zeroed; `None`: the Governor's default (0.02; 0 for the paper's).
     pub threshold: Option<f64>,
+    /// When the input reaches the plant: `none` (synchronous, the paper's protocol), `measured`
+    /// (the solve's wall time) or a latency in ms ([`crate::simulation::real_time`]).
+    pub latency: String,
+    /// Solve from the state predicted at the time the input will be applied.
+    pub delay_compensation: bool,
+    /// Wall-time budget of each solve, ms; `None`: the sample time under a latency, none without.
+    pub deadline_ms: Option<f64>,
 }
 
 impl Default for ExperimentSpec {
@@ -478,6 +498,9 @@ impl Default for ExperimentSpec {
             governor: GovernorKind::Consistent,
             support: None,
             threshold: None,
+            latency: "none".into(),
+            delay_compensation: false,
+            deadline_ms: None,
         }
     }
 }
@@ -514,7 +537,7 @@ impl ExperimentSpec {
                 "rkf45 or rk4 (euler is the controller's discretisation, not a plant)",
             ));
         }
-        let solver = SolverSpec::new(&self.solver, &self.qp);
+        let mut solver = SolverSpec::new(&self.solver, &self.qp);
         solver.validate()?;
         let scale = self.track_scale.unwrap_or(car.track_scale());
         if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
@@ -570,6 +593,36 @@ impl ExperimentSpec {
         }
         s.faults = crate::simulation::Faults::parse(&self.faults)?;
         s.validate()?;
+        let latency = crate::simulation::Latency::parse(&self.latency, "experiment.latency", s.duration)?;
+        s.real_time = crate::simulation::RealTime { latency, delay_compensation: self.delay_compensation };
+        if self.delay_compensation && latency == crate::simulation::Latency::None {
+            return Err(crate::Error::setting(
+                "experiment.delay_compensation",
+                true,
+                "a latency to compensate (experiment.latency: measured or ms)",
+            ));
+        }
+        let ts = OcpSettings::default().ts;
+        let native = matches!(self.solver.as_str(), "sqp" | "rti");
+        let deadline_ms = match (self.deadline_ms, latency) {
+            (Some(d), _) => {
+                if !(d.is_finite() && d > 0.0 && d <= 1e6) {
+                    return Err(crate::Error::setting("experiment.deadline_ms", d, "finite, in (0, 1e6] ms"));
+                }
+                Some(d)
+            }
+            (None, crate::simulation::Latency::None) => None,
+            (None, _) if native => Some(ts * 1e3),
+            (None, _) => None,
+        };
+        if let (Some(d), false) = (deadline_ms, native) {
+            return Err(crate::Error::setting(
+                "experiment.deadline_ms",
+                d,
+                "none with IPOPT (the deadline is the native SQP's)",
+            ));
+        }
+        solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
         if let Some(rho) = self.rho {
             if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
                 return Err(crate::Error::setting("governor.rho", rho, "in [0, 1e6]"));
@@ -621,6 +674,7 @@ impl ExperimentSpec {
             v_ref: Some(s.v_ref),
             noise_sigma: s.noise.map(|n| n.sigma),
             rho: Some(experiment.governor.rho),
+            deadline_ms,
             ..self.clone()
         };
         Ok(Prepared { track, settings: s, experiment, spec })

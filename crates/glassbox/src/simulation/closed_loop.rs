@@ -12,6 +12,7 @@
 use super::faults::FaultCounts;
 use super::metrics::{prediction_error, summarize, Summary};
 use super::plant::{add_noise, start_state, SimConfig};
+use super::real_time::{Latency, RealTimeSummary};
 use super::record::Sample;
 use crate::adaptation::{AdaptiveMpc, GovernorStatus};
 use crate::control::controller::{Controller, StepReport};
@@ -107,6 +108,16 @@ pub fn run<S: NmpcSolver>(
     let mut last_meas = (x, x);
     let mut delayed: Option<[f64; NU]> = None;
     let mut diverged = false;
+    // real time: the input at the plant, the one on its way and when it arrives, when the
+    // controller is free again, the last solve's latency and report
+    let rt = cfg.real_time;
+    let synchronous = rt.latency == Latency::None;
+    let mut u_plant = driver.controller().u_prev();
+    let mut pending: Option<(f64, [f64; NU])> = None;
+    let mut busy_until = f64::NEG_INFINITY;
+    let mut last_latency = 0.0;
+    let mut last_report: Option<StepReport> = None;
+    let mut busy = 0;
     for k in 0..steps {
         let t = k as f64 * ts;
         let regime = cfg.regime_at(t);
@@ -145,7 +156,7 @@ pub fn run<S: NmpcSolver>(
             }
             last_meas = (x_ctrl, x_gov);
         }
-        // the driver sees the measurement, solves and applies
+        // the driver sees the measurement, solves (when it is free) and applies
         let mut status = GovernorStatus::Idle;
         let mut pred = f64::NAN;
         let truth = |prev: &Option<([f64; NX], [f64; NU])>| {
@@ -156,32 +167,110 @@ pub fn run<S: NmpcSolver>(
         };
         let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
         let mut excitation = (0, f64::NAN);
-        let (rep, (belief, belief_grip), active) = match driver {
+        let free = synchronous || busy_until <= t + 1e-9 * ts;
+        // what the controller solves from: the measurement, or (delay compensation) its
+        // prediction at the time the input will reach the plant, under the input in force until then
+        let horizon = match rt.latency {
+            Latency::Fixed(l) => l,
+            Latency::Measured => last_latency,
+            Latency::None => 0.0,
+        };
+        let compensate = rt.delay_compensation && horizon > 0.0 && x_ctrl.iter().all(|v| v.is_finite());
+        let started = std::time::Instant::now();
+        let (solved, (belief, belief_grip), active) = match driver {
             Driver::Physics(ctrl, r) => {
                 if let Some((z, truth)) = truth(&prev) {
                     pred = prediction_error(&vehicle::accelerations(&cfg.car, r, &z), &truth, &scales);
                 }
-                (ctrl.step(track, &x_ctrl, &[r.mu, r.mass, r.drag]), fixed(r), 0)
+                let p = [r.mu, r.mass, r.drag];
+                let rep = free.then(|| {
+                    let x0 = if compensate { ctrl.predict(&x_ctrl, &u_plant, &p, horizon) } else { x_ctrl };
+                    ctrl.step(track, &x0, &p)
+                });
+                (rep, fixed(r), 0)
             }
             Driver::Oracle(ctrl) => {
                 if prev.is_some() {
                     pred = 0.0;
                 }
-                (ctrl.step(track, &x_ctrl, &[regime.mu, regime.mass, regime.drag]), fixed(&regime), 0)
+                let p = [regime.mu, regime.mass, regime.drag];
+                let rep = free.then(|| {
+                    let x0 = if compensate { ctrl.predict(&x_ctrl, &u_plant, &p, horizon) } else { x_ctrl };
+                    ctrl.step(track, &x0, &p)
+                });
+                (rep, fixed(&regime), 0)
             }
             Driver::Adaptive(m) => {
-                let st = m.step_with(track, &x_ctrl, &x_gov);
-                status = st.governor;
-                if let (Some(p), Some((_, truth))) = (st.predicted, truth(&prev)) {
+                // the Governor runs at every sample; the solver when it is free
+                let (governor, predicted) = m.feedback(&x_gov);
+                status = governor;
+                if let (Some(p), Some((_, truth))) = (predicted, truth(&prev)) {
                     pred = prediction_error(&p, &truth, &scales);
                 }
+                let rep = free.then(|| {
+                    let x0 = if compensate {
+                        let w = m.adaptation.weights().to_vec();
+                        m.controller.predict(&x_ctrl, &u_plant, &w, horizon)
+                    } else {
+                        x_ctrl
+                    };
+                    m.solve(track, &x0).0
+                });
                 weights.extend_from_slice(m.weights());
                 let active = m.weights().iter().filter(|w| **w != 0.0).count();
-                excitation = m.adaptation.governor.excitation();
-                (st.report, m.implied_regime(), active)
+                (rep, m.implied_regime(), active)
             }
         };
-        prev = Some((x_gov, rep.u));
+        // when this sample's input reaches the plant
+        let latency = match (solved.is_some(), rt.latency) {
+            (false, _) => f64::NAN,
+            (true, Latency::None) => 0.0,
+            (true, Latency::Fixed(l)) => l,
+            (true, Latency::Measured) => started.elapsed().as_secs_f64(),
+        };
+        let rep = match solved {
+            Some(r) => {
+                // the input that is sent (one sample late with an actuator-delay fault)
+                let u = if cfg.faults.actuator_delay {
+                    counts.delayed_inputs += 1;
+                    delayed.replace(r.u).unwrap_or(r.u)
+                } else {
+                    r.u
+                };
+                if latency > 0.0 {
+                    pending = Some((t + latency, u));
+                    busy_until = t + latency;
+                    last_latency = latency;
+                } else {
+                    u_plant = u;
+                }
+                last_report = Some(r);
+                r
+            }
+            None => {
+                busy += 1;
+                let mut r = last_report.expect("the controller is free at the first sample");
+                r.info = crate::control::solver::SolveInfo::start();
+                r.u = u_plant;
+                r
+            }
+        };
+        // the inputs over [t, t + Ts): the held one until the pending one arrives
+        let switch =
+            pending.filter(|(ta, _)| *ta < t + ts * (1.0 - 1e-9)).map(|(ta, u)| ((ta - t).max(0.0), u));
+        let u_gov = if synchronous {
+            rep.u
+        } else {
+            match switch {
+                Some((tau, un)) => std::array::from_fn(|i| (tau * u_plant[i] + (ts - tau) * un[i]) / ts),
+                None => u_plant,
+            }
+        };
+        if let Driver::Adaptive(m) = driver {
+            m.prepare(&x_gov, &u_gov);
+            excitation = m.adaptation.governor.excitation();
+        }
+        prev = Some((x_gov, u_gov));
         // metrics on the true state
         let pr = track.project([x[0], x[1]], s_true);
         s_true = Some(pr.s);
@@ -199,10 +288,11 @@ pub fn run<S: NmpcSolver>(
         }
         last_s = Some(pr.s);
         let z = vehicle::dynamic_input(&x, &rep.u);
+        let u_end = switch.map_or(u_plant, |(_, un)| un);
         samples.push(Sample {
             t,
             x,
-            u: rep.u,
+            u: if synchronous { rep.u } else { u_end },
             reference: rep.reference,
             cross_track: pr.lateral,
             solve_ms: rep.info.time.total_s * 1e3,
@@ -221,19 +311,31 @@ pub fn run<S: NmpcSolver>(
             active,
             excitation_rank: excitation.0,
             excitation_cond: excitation.1,
+            latency_ms: latency * 1e3,
         });
-        reports.push(rep);
-        if rep.status == crate::control::solver::SolveStatus::NonFinite {
-            counts.non_finite_solves += 1;
+        if solved.is_some() {
+            reports.push(rep);
+            if rep.status == crate::control::solver::SolveStatus::NonFinite {
+                counts.non_finite_solves += 1;
+            }
         }
-        // the input that reaches the plant (one sample late with an actuator delay)
-        let u = if cfg.faults.actuator_delay {
-            counts.delayed_inputs += 1;
-            delayed.replace(rep.u).unwrap_or(rep.u)
+        // the plant moves over the sample: the held input, then the new one when it arrives
+        let f = |u: [f64; NU]| move |x: &[f64; NX]| vehicle::derivative(&cfg.car, &regime, x, &u);
+        if synchronous {
+            x = cfg.integrator.step(f(u_plant), &x, ts);
         } else {
-            rep.u
-        };
-        x = cfg.integrator.step(|x: &[f64; NX]| vehicle::derivative(&cfg.car, &regime, x, &u), &x, ts);
+            match switch {
+                Some((tau, un)) => {
+                    if tau > 0.0 {
+                        x = cfg.integrator.step(f(u_plant), &x, tau);
+                    }
+                    u_plant = un;
+                    pending = None;
+                    x = cfg.integrator.step(f(u_plant), &x, ts - tau);
+                }
+                None => x = cfg.integrator.step(f(u_plant), &x, ts),
+            }
+        }
         let last = samples.last().expect("pushed above");
         on_step(Step { done: k + 1, total: steps, sample: last, weights: &weights[weights.len() - nw..] });
         if !x.iter().all(|v| v.is_finite()) {
@@ -246,6 +348,7 @@ pub fn run<S: NmpcSolver>(
         counts.quarantined_specialists = m.adaptation.quarantined().iter().filter(|q| **q).count();
     }
     summary.faults = counts;
+    summary.real_time = real_time_summary(&samples, &reports, rt, busy);
     summary.progress_m = progress;
     summary.laps = progress / track.length();
     let regimes = match driver {
@@ -253,4 +356,27 @@ pub fn run<S: NmpcSolver>(
         _ => Vec::new(),
     };
     Run { samples, weights, n_weights: nw, summary, regimes }
+}
+
+/// The run's real-time summary from its samples and solve reports.
+fn real_time_summary(
+    samples: &[Sample],
+    reports: &[StepReport],
+    rt: super::real_time::RealTime,
+    busy: usize,
+) -> Option<RealTimeSummary> {
+    let lat: Vec<f64> = samples.iter().map(|s| s.latency_ms).filter(|l| l.is_finite()).collect();
+    let deadline_hits =
+        reports.iter().filter(|r| r.status == crate::control::solver::SolveStatus::Deadline).count();
+    Some(RealTimeSummary {
+        latency: rt.latency.name(),
+        delay_compensation: rt.delay_compensation,
+        deadline_ms: None,
+        solves: reports.len(),
+        busy_samples: busy,
+        max_latency_ms: lat.iter().copied().fold(0.0, f64::max),
+        mean_latency_ms: lat.iter().sum::<f64>() / lat.len().max(1) as f64,
+        deadline_hits,
+        reproducible: rt.latency.reproducible() && deadline_hits == 0,
+    })
 }

@@ -76,8 +76,16 @@ pub struct Summary {
     #[serde(deserialize_with = "f64_or_nan")]
     /// Laps driven (progress over the track's length).
     pub laps: f64,
-    /// Solves whose status is not `solved`.
+    /// Solves whose plan was not usable (a QP failure, a non-finite iterate, invalid input, an
+    /// external solver's failure): the controller fell back to its last good plan.
     pub failures: usize,
+    /// Solves by status (`solved`, `max_iterations`, `deadline`, ...): `max_iterations` and
+    /// `deadline` return a usable plan that did not reach the tolerance.
+    #[serde(default)]
+    pub solve_status: std::collections::BTreeMap<String, usize>,
+    /// Latency, delay compensation and the deadline ([`super::real_time`]).
+    #[serde(default)]
+    pub real_time: Option<super::real_time::RealTimeSummary>,
     /// Samples whose input came from the last good plan.
     pub fallbacks: usize,
     /// Over the whole run.
@@ -372,8 +380,10 @@ pub(crate) fn summarize(
     let off_track_steps = half_width
         .map_or(0, |h| samples.iter().filter(|s| s.cross_track.is_nan() || s.cross_track.abs() > h).count());
     let max_abs = samples.iter().map(|s| s.cross_track.abs()).fold(0.0, f64::max);
-    let solve: Vec<f64> = samples.iter().map(|s| s.solve_ms).collect();
-    let iters: Vec<f64> = samples.iter().map(|s| s.iterations as f64).collect();
+    // over the solves (under a latency the controller may be busy at a sample and start none)
+    let solved = || samples.iter().filter(|s| !s.latency_ms.is_nan());
+    let solve: Vec<f64> = solved().map(|s| s.solve_ms).collect();
+    let iters: Vec<f64> = solved().map(|s| s.iterations as f64).collect();
     let weights_at =
         |k: usize| (nw > 0 && weights.len() >= (k + 1) * nw).then(|| weights[k * nw..(k + 1) * nw].to_vec());
     let k_pre = samples.iter().rposition(|s| s.t < shift_at);
@@ -392,7 +402,15 @@ pub(crate) fn summarize(
         // set by the caller, which tracks the arc length
         progress_m: 0.0,
         laps: 0.0,
-        failures: samples.iter().filter(|s| s.status != crate::control::solver::SolveStatus::Solved).count(),
+        failures: reports.iter().filter(|r| !r.status.usable()).count(),
+        solve_status: {
+            let mut m = std::collections::BTreeMap::new();
+            for r in reports {
+                *m.entry(r.status.as_str().to_string()).or_insert(0) += 1;
+            }
+            m
+        },
+        real_time: None,
         fallbacks: samples.iter().filter(|s| s.fallback).count(),
         rmse: rmse(&all, v_ref),
         pre_shift: window(&pre, cfg.settle_s, shift_at),

@@ -3,6 +3,7 @@
 //! * [`plant`]: the ground-truth car, its regime shift and its measurement;
 //! * [`faults`]: faults injected into a run;
 //! * [`closed_loop`]: the loop itself, with a [`Driver`] at the wheel;
+//! * [`real_time`]: a plant that does not wait (latency, delay compensation);
 //! * [`metrics`]: the summary of a run (RMSE before and after the shift, off-track steps, ...);
 //! * [`record`]: the per-sample record, its CSV writer and reader;
 //! * [`reference`](mod@reference): recorded trajectories (BayesRace) and their re-simulation;
@@ -12,6 +13,7 @@ pub mod closed_loop;
 pub mod faults;
 pub mod metrics;
 pub mod plant;
+pub mod real_time;
 pub mod record;
 pub mod reference;
 pub mod replay;
@@ -22,4 +24,5 @@ pub use metrics::{
     adaptation_time, prediction_error, Breakdown, Percentiles, Rmse, Summary, Verdict, Window, ADAPT_FLOOR,
 };
 pub use plant::{start_state, MeasurementNoise, Shift, SimConfig};
+pub use real_time::{Latency, RealTime, RealTimeSummary};
 pub use record::{csv_header, csv_row, to_csv, Sample};

@@ -50,6 +50,8 @@ pub struct SimConfig {
     pub settle_s: f64,
     /// Injected faults (none by default).
     pub faults: Faults,
+    /// Latency and delay compensation (synchronous by default).
+    pub real_time: super::real_time::RealTime,
 }
 
 impl SimConfig {
@@ -65,6 +67,7 @@ impl SimConfig {
             noise: None,
             settle_s: 1.0,
             faults: Faults::default(),
+            real_time: Default::default(),
         }
     }
 

@@ -71,6 +71,11 @@ pub struct Sample {
     /// See `excitation_rank`.
     #[serde(default = "nan", deserialize_with = "f64_or_nan")]
     pub excitation_cond: f64,
+    /// When the input computed at this sample reached the plant, ms after the measurement (0:
+    /// synchronous; NaN: the controller was still busy with an earlier solve and started none,
+    /// [`super::real_time`]).
+    #[serde(default, deserialize_with = "f64_or_nan")]
+    pub latency_ms: f64,
 }
 
 impl Sample {
@@ -99,6 +104,7 @@ impl Sample {
             active: 0,
             excitation_rank: 0,
             excitation_cond: f64::NAN,
+            latency_ms: f64::NAN,
         }
     }
 }
@@ -173,7 +179,7 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
          belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active,\
-         excitation_rank,excitation_cond",
+         excitation_rank,excitation_cond,latency_ms",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -216,7 +222,7 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     for v in m.lin_x.iter().chain(&m.lin_u).chain(&m.belief).chain([&m.belief_grip]).chain(&m.truth) {
         let _ = write!(s, ",{v}");
     }
-    let _ = write!(s, ",{},{},{}", m.active, m.excitation_rank, m.excitation_cond);
+    let _ = write!(s, ",{},{},{},{}", m.active, m.excitation_rank, m.excitation_cond, m.latency_ms);
     for v in weights {
         let _ = write!(s, ",{v}");
     }
