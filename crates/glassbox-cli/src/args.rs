@@ -28,6 +28,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("study.tiers", "--tiers"),
     ("study.scenarios", "--scenarios"),
     ("study.seeds", "--seeds"),
+    ("study.estimator", "--estimator"),
     ("study.shift_jitter", "--shift-jitter"),
     ("study.measurement_noise", "--measurement-noise"),
     ("data.uniform", "--uniform"),

@@ -56,6 +56,7 @@ pub mod adaptation;
 pub mod audit;
 pub mod control;
 pub mod error;
+pub mod estimation;
 pub mod experiments;
 #[cfg(feature = "fuzzing")]
 pub mod fuzzing;

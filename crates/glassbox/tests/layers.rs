@@ -12,7 +12,7 @@ const LAYERS: &[&[&str]] = &[
     &["track"],
     &["specialist"],
     &["control"],
-    &["adaptation"],
+    &["adaptation", "estimation"],
     &["training", "simulation"],
     &["audit", "experiments"],
     &["fuzzing"],

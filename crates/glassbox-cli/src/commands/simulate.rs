@@ -109,6 +109,11 @@ pub struct Args {
     /// (status `deadline`). Default: the sample time (20 ms) under a latency, none without.
     #[arg(long)]
     pub deadline_ms: Option<f64>,
+    /// State estimator between the sensors and the controller: none (the controller sees the
+    /// measurement, the paper's Tier 2) or ekf (an extended Kalman filter on the controller's own
+    /// model, measurement noise from the tier; the Governor still regresses on the raw measurement).
+    #[arg(long, default_value = "none")]
+    pub estimator: String,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -171,6 +176,7 @@ impl Args {
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,
+            estimator: self.estimator.clone(),
         })
     }
 }

@@ -87,6 +87,10 @@ struct RunArgs {
     /// The Governor: consistent (default) or paper (the paper's, for the fidelity comparison).
     #[arg(long, default_value = "consistent")]
     governor: String,
+    /// State estimator of every run: none (the paper's Tier 2: the controller sees the noisy
+    /// measurement) or ekf (see `simulate --estimator`).
+    #[arg(long, default_value = "none")]
+    estimator: String,
     /// Jitter of the shift time, +- S seconds, per seed (off by default).
     #[arg(long, default_value_t = 0.0)]
     shift_jitter: f64,
@@ -258,6 +262,7 @@ fn run_study(a: RunArgs) -> CmdResult {
         v_ref: defaults.v_ref,
         shift_at: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).0,
         duration: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).1,
+        estimator: a.estimator.clone(),
     };
     settings.validate().map_err(user_error)?;
     // the scenario settings' own checks (duration, shift inside the run)

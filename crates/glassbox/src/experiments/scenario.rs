@@ -189,6 +189,8 @@ pub struct ScenarioSettings {
     pub faults: crate::simulation::Faults,
     /// Latency and delay compensation of the run (not of the warm-up, which is synchronous).
     pub real_time: crate::simulation::RealTime,
+    /// The state estimator between the sensors and the controller (`None`: raw measurements).
+    pub estimator: Option<crate::estimation::EkfSettings>,
 }
 
 impl ScenarioSettings {
@@ -210,6 +212,7 @@ impl ScenarioSettings {
             integrator: Integrator::Rkf45,
             faults: crate::simulation::Faults::default(),
             real_time: crate::simulation::RealTime::default(),
+            estimator: None,
         }
     }
 
@@ -319,6 +322,7 @@ impl Experiment {
             settle_s: s.settle_s,
             faults: s.faults,
             real_time: s.real_time,
+            estimator: s.estimator,
         }
     }
 
@@ -471,6 +475,9 @@ pub struct ExperimentSpec {
     pub delay_compensation: bool,
     /// Wall-time budget of each solve, ms; `None`: the sample time under a latency, none without.
     pub deadline_ms: Option<f64>,
+    /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2) or
+    /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier).
+    pub estimator: String,
 }
 
 impl Default for ExperimentSpec {
@@ -501,6 +508,7 @@ impl Default for ExperimentSpec {
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
+            estimator: "none".into(),
         }
     }
 }
@@ -623,6 +631,21 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
+        s.estimator = match self.estimator.as_str() {
+            "none" => None,
+            "ekf" => {
+                // what the controller's sensors carry: the tier's noise unless only the Governor's
+                // measurement is noisy
+                let sigma = s
+                    .noise_spec()
+                    .filter(|n| n.target == crate::specialist::NoiseTarget::GovernorAndController)
+                    .map_or(0.0, |n| n.sigma);
+                let e = crate::estimation::EkfSettings::with_measurement_sigma(sigma);
+                e.validate()?;
+                Some(e)
+            }
+            other => return Err(crate::Error::unknown("estimator", other, "none, ekf")),
+        };
         if let Some(rho) = self.rho {
             if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
                 return Err(crate::Error::setting("governor.rho", rho, "in [0, 1e6]"));

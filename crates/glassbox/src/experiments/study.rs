@@ -69,6 +69,18 @@ pub struct StudySettings {
     pub shift_at: f64,
     /// Simulated time, s.
     pub duration: f64,
+    /// The state estimator of every run: `none` (the paper's Tier 2) or `ekf` (left out of the
+    /// configuration when `none`, so that earlier studies keep their hashes).
+    #[serde(default = "no_estimator", skip_serializing_if = "is_no_estimator")]
+    pub estimator: String,
+}
+
+fn no_estimator() -> String {
+    "none".into()
+}
+
+fn is_no_estimator(e: &str) -> bool {
+    e == "none"
 }
 
 fn paper_governor() -> crate::adaptation::governor::GovernorKind {
@@ -100,6 +112,9 @@ impl StudySettings {
             if !(s.is_finite() && (0.0..=10.0).contains(&s)) {
                 return v("study.measurement_noise", s.to_string(), "in [0, 10]".into());
             }
+        }
+        if !matches!(self.estimator.as_str(), "none" | "ekf") {
+            return v("study.estimator", self.estimator.clone(), "none or ekf".into());
         }
         Ok(())
     }
@@ -254,6 +269,10 @@ pub fn scenario_settings(
         }
         _ => None,
     };
+    if settings.estimator == "ekf" {
+        let sigma = s.noise.map_or(0.0, |n| n.sigma);
+        s.estimator = Some(crate::estimation::EkfSettings::with_measurement_sigma(sigma));
+    }
     s
 }
 

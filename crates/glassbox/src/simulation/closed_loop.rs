@@ -118,6 +118,9 @@ pub fn run<S: NmpcSolver>(
     let mut last_latency = 0.0;
     let mut last_report: Option<StepReport> = None;
     let mut busy = 0;
+    let mut ekf = cfg.estimator.map(|s| crate::estimation::Ekf::new(&driver.controller().ocp, s));
+    let mut model = vec![0.0; driver.controller().ocp.np];
+    let mut estimation = EstimationErrors::default();
     for k in 0..steps {
         let t = k as f64 * ts;
         let regime = cfg.regime_at(t);
@@ -156,6 +159,26 @@ pub fn run<S: NmpcSolver>(
             }
             last_meas = (x_ctrl, x_gov);
         }
+        // the estimator: predict over the last sample with the controller's model, correct by the
+        // measurement; the controller solves from the estimate
+        if let Some(f) = &mut ekf {
+            let u_last = prev.map_or(u_plant, |(_, u)| u);
+            match &*driver {
+                Driver::Physics(_, r) => model.copy_from_slice(&[r.mu, r.mass, r.drag]),
+                Driver::Oracle(_) => {
+                    let r = cfg.regime_at(t - ts);
+                    model.copy_from_slice(&[r.mu, r.mass, r.drag]);
+                }
+                Driver::Adaptive(m) => model.copy_from_slice(m.weights()),
+            }
+            f.step(&driver.controller().ocp, &u_last, &model, &x_ctrl);
+            let est = *f.estimate();
+            if est.iter().all(|v| v.is_finite()) {
+                x_ctrl = est;
+                let e: [f64; NX] = std::array::from_fn(|i| est[i] - x[i]);
+                estimation.add(&e, crate::estimation::nees(&est, f.covariance(), &x));
+            }
+        }
         // the driver sees the measurement, solves (when it is free) and applies
         let mut status = GovernorStatus::Idle;
         let mut pred = f64::NAN;
@@ -167,6 +190,13 @@ pub fn run<S: NmpcSolver>(
         };
         let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
         let mut excitation = (0, f64::NAN);
+        // an input due by now has reached the plant (a latency that is a multiple of Ts)
+        if let Some((ta, un)) = pending {
+            if ta <= t + 1e-9 * ts {
+                u_plant = un;
+                pending = None;
+            }
+        }
         let free = synchronous || busy_until <= t + 1e-9 * ts;
         // what the controller solves from: the measurement, or (delay compensation) its
         // prediction at the time the input will reach the plant, under the input in force until then
@@ -312,6 +342,7 @@ pub fn run<S: NmpcSolver>(
             excitation_rank: excitation.0,
             excitation_cond: excitation.1,
             latency_ms: latency * 1e3,
+            estimate: ekf.as_ref().map_or([f64::NAN; NX], |f| *f.estimate()),
         });
         if solved.is_some() {
             reports.push(rep);
@@ -349,6 +380,7 @@ pub fn run<S: NmpcSolver>(
     }
     summary.faults = counts;
     summary.real_time = real_time_summary(&samples, &reports, rt, busy);
+    summary.estimation = ekf.is_some().then(|| estimation.summary());
     summary.progress_m = progress;
     summary.laps = progress / track.length();
     let regimes = match driver {
@@ -379,4 +411,34 @@ fn real_time_summary(
         deadline_hits,
         reproducible: rt.latency.reproducible() && deadline_hits == 0,
     })
+}
+
+/// Running sums of the estimator's errors against the truth.
+#[derive(Default)]
+struct EstimationErrors {
+    n: usize,
+    sq: [f64; NX],
+    nees: f64,
+}
+
+impl EstimationErrors {
+    fn add(&mut self, e: &[f64; NX], nees: f64) {
+        self.n += 1;
+        for i in 0..NX {
+            self.sq[i] += e[i] * e[i];
+        }
+        self.nees += nees;
+    }
+
+    fn summary(&self) -> super::metrics::EstimationSummary {
+        let n = self.n.max(1) as f64;
+        let rmse = self.sq.map(|s| (s / n).sqrt());
+        super::metrics::EstimationSummary {
+            estimator: "ekf".into(),
+            samples: self.n,
+            position_rmse_m: ((self.sq[0] + self.sq[1]) / n).sqrt(),
+            state_rmse: rmse,
+            nees_mean: self.nees / n,
+        }
+    }
 }

@@ -63,6 +63,24 @@ impl Verdict {
     }
 }
 
+/// How well the state estimator tracked the truth over a run.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct EstimationSummary {
+    /// `ekf`.
+    pub estimator: String,
+    /// Samples with an estimate.
+    pub samples: usize,
+    /// RMS of the estimate's position error, m.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub position_rmse_m: f64,
+    /// RMS error per state `(X, Y, psi, vx, vy, omega)`.
+    #[serde(deserialize_with = "crate::simulation::record::array_or_nan")]
+    pub state_rmse: [f64; 6],
+    /// Mean normalised estimation error squared (6 for a consistent filter).
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub nees_mean: f64,
+}
+
 /// Summary statistics of a run.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
@@ -86,6 +104,9 @@ pub struct Summary {
     /// Latency, delay compensation and the deadline ([`super::real_time`]).
     #[serde(default)]
     pub real_time: Option<super::real_time::RealTimeSummary>,
+    /// The state estimator's error against the truth (`null` without one).
+    #[serde(default)]
+    pub estimation: Option<EstimationSummary>,
     /// Samples whose input came from the last good plan.
     pub fallbacks: usize,
     /// Over the whole run.
@@ -411,6 +432,7 @@ pub(crate) fn summarize(
             m
         },
         real_time: None,
+        estimation: None,
         fallbacks: samples.iter().filter(|s| s.fallback).count(),
         rmse: rmse(&all, v_ref),
         pre_shift: window(&pre, cfg.settle_s, shift_at),

@@ -52,6 +52,10 @@ pub struct SimConfig {
     pub faults: Faults,
     /// Latency and delay compensation (synchronous by default).
     pub real_time: super::real_time::RealTime,
+    /// A state estimator between the sensors and the controller (`None`: the controller sees the
+    /// measurement, the paper's protocol). The Governor regresses on the raw measurement either
+    /// way (docs/closed-loop.md).
+    pub estimator: Option<crate::estimation::EkfSettings>,
 }
 
 impl SimConfig {
@@ -68,6 +72,7 @@ impl SimConfig {
             settle_s: 1.0,
             faults: Faults::default(),
             real_time: Default::default(),
+            estimator: None,
         }
     }
 

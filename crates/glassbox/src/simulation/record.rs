@@ -76,6 +76,9 @@ pub struct Sample {
     /// [`super::real_time`]).
     #[serde(default, deserialize_with = "f64_or_nan")]
     pub latency_ms: f64,
+    /// The state estimator's estimate, which the controller solved from (NaN without one).
+    #[serde(default = "nan6", deserialize_with = "array_or_nan")]
+    pub estimate: [f64; NX],
 }
 
 impl Sample {
@@ -105,6 +108,7 @@ impl Sample {
             excitation_rank: 0,
             excitation_cond: f64::NAN,
             latency_ms: f64::NAN,
+            estimate: [f64::NAN; NX],
         }
     }
 }
@@ -143,6 +147,10 @@ fn nan3() -> [f64; 3] {
     [f64::NAN; 3]
 }
 
+fn nan6() -> [f64; NX] {
+    [f64::NAN; NX]
+}
+
 /// Reads a float written by `serde_json`, which writes NaN and infinities as `null`: `null`
 /// reads back as NaN.
 pub(crate) fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -179,7 +187,7 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
          belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active,\
-         excitation_rank,excitation_cond,latency_ms",
+         excitation_rank,excitation_cond,latency_ms,est_x,est_y,est_psi,est_vx,est_vy,est_omega",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -223,6 +231,9 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
         let _ = write!(s, ",{v}");
     }
     let _ = write!(s, ",{},{},{},{}", m.active, m.excitation_rank, m.excitation_cond, m.latency_ms);
+    for v in &m.estimate {
+        let _ = write!(s, ",{v}");
+    }
     for v in weights {
         let _ = write!(s, ",{v}");
     }
