@@ -6,7 +6,7 @@
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
-use glassbox::control::solver::{NmpcSolver, Params, SolveStatus};
+use glassbox::control::solver::{Params, SolveStatus};
 use glassbox::control::sqp::{Sqp, SqpSettings};
 use glassbox::estimation::{nees, Ekf, EkfSettings};
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec};
