@@ -299,9 +299,15 @@ fn bench_solve(
         );
         let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
         let pct = Percentiles::of(&ms);
+        let mut status = std::collections::BTreeMap::new();
+        for i in &infos {
+            *status.entry(i.status.as_str()).or_insert(0usize) += 1;
+        }
         out["recorded_weights"] = serde_json::json!({
             "run": weights_from.map(|d| d.display().to_string()),
             "active_specialists_mean": active,
+            "status": status,
+            "iterations": Percentiles::of(&infos.iter().map(|i| i.iterations as f64).collect::<Vec<_>>()),
             "solve_ms": pct,
             "slowdown": pct.median / physics.solve_ms.median,
             "breakdown_ms": Breakdown::mean_ms(infos.iter()),

@@ -13,7 +13,15 @@
 //!
 //! Convergence: at a fixed point of the iteration the QP's optimality conditions are the NLP's, so
 //! the reported KKT residual is `max(|input step|_inf, |defects|_inf)` at the iterate (the states
-//! follow from the inputs through the dynamics).
+//! follow from the inputs through the dynamics). In a flat valley, where the step converges slowly
+//! and the objective has, a feasible iterate whose predicted first-order decrease is below
+//! `decrease_tol` relative to the objective has converged too.
+//!
+//! Globalisation (converged mode): an l1-merit backtracking line search (non-monotone, with a
+//! second-order correction), the adaptive proximal weight, and a box trust region on the inputs:
+//! after a shortened step the QP's input bounds are intersected with `u +- r range` at half the
+//! step that was cut, widened again after full steps that reach it. A solve ends at the KKT
+//! tolerance, the iteration limit, or its deadline.
 
 use crate::control::ocp::{Ocp, StageEval, StageHessEval};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
@@ -94,7 +102,7 @@ impl Default for SqpSettings {
     fn default() -> Self {
         SqpSettings {
             mode: Mode::Sqp,
-            max_iter: 30,
+            max_iter: 50,
             tol: 1e-6,
             min_step: 1e-4,
             prox: 1e-3,
@@ -360,6 +368,8 @@ impl<Q: QpSolver> Sqp<Q> {
         let mut status = SolveStatus::MaxIterations;
         let mut prox = self.settings.prox;
         let mut last_step = f64::INFINITY;
+        let mut last_alpha = 1.0;
+        let mut radius = 1.0;
         self.mu = 1e-3;
         self.merits = [f64::NEG_INFINITY; 3];
         self.soc_accepted = 0;
@@ -405,9 +415,19 @@ impl<Q: QpSolver> Sqp<Q> {
                 full_tape = full;
                 self.add_curvature(h, full);
             }
+            if self.settings.mode == Mode::Sqp {
+                self.trust_region(ocp, h, radius);
+            }
             let tq = Instant::now();
             let mut qs = self.qp_solver.solve(&self.qp, &mut self.sol);
             info.qp_iterations += self.sol.iterations;
+            if qs == QpStatus::Infeasible && radius < 1.0 {
+                // the trust region cut the feasible set off (an iterate off the rate limit)
+                radius = 1.0;
+                self.trust_region(ocp, h, radius);
+                qs = self.qp_solver.solve(&self.qp, &mut self.sol);
+                info.qp_iterations += self.sol.iterations;
+            }
             // not convex with the curvature: regularise it (the proximal weight is delta I on
             // the Hessian, as IPOPT's inertia correction), then fall back to Gauss-Newton
             let mut tries = 0;
@@ -466,12 +486,32 @@ impl<Q: QpSolver> Sqp<Q> {
             // not contract
             let contracted = step <= 0.7 * last_step || (curvature && alpha == 1.0);
             prox = if alpha == 1.0 && contracted {
-                // with the exact Hessian the proximal term only regularises: let it vanish fast
-                (prox / if curvature { 10.0 } else { 3.0 }).max(1e-9)
+                // with the exact Hessian the proximal term only regularises: let it vanish fast,
+                // but not right after a shortened step (the model was not trusted there)
+                let div = if last_alpha < 1.0 {
+                    2.0
+                } else if curvature {
+                    10.0
+                } else {
+                    3.0
+                };
+                (prox / div).max(1e-9)
             } else {
                 (prox * 4.0).clamp(1e-7, 1e3)
             };
             last_step = step;
+            last_alpha = alpha;
+            // the input trust region: shrink to half the step that was cut, widen after a full
+            // step that reached it
+            let lim = ocp.limits();
+            let scaled = ustep_scaled(&self.sol.u, &self.u, &lim);
+            radius = if alpha < 1.0 {
+                (0.5 * scaled).max(1e-3)
+            } else if scaled >= 0.9 * radius {
+                (2.0 * radius).min(1.0)
+            } else {
+                radius
+            };
             for k in 0..h {
                 for i in 0..NX {
                     let v = &mut self.lam[k * NX + i];
@@ -515,6 +555,22 @@ impl<Q: QpSolver> Sqp<Q> {
         t.other_s = (t.total_s - t.eval_s - t.qp_s).max(0.0);
         info.time = t;
         info
+    }
+
+    /// The QP's input bounds: the car's limits intersected with the trust region `u +- radius *
+    /// range` (`radius = 1` leaves the limits as they are).
+    fn trust_region(&mut self, ocp: &Ocp, h: usize, radius: f64) {
+        let lim = ocp.limits();
+        let lo = [lim.duty[0], -lim.steer];
+        let hi = [lim.duty[1], lim.steer];
+        for k in 0..h {
+            for i in 0..NU {
+                let j = k * NU + i;
+                let r = radius * (hi[i] - lo[i]);
+                self.qp.u_lb[j] = if radius >= 1.0 { lo[i] } else { lo[i].max(self.u[j] - r) };
+                self.qp.u_ub[j] = if radius >= 1.0 { hi[i] } else { hi[i].min(self.u[j] + r) };
+            }
+        }
     }
 
     /// Writes `A_k`, `B_k`, `b_k` of the augmented QP from the stage evaluation, the defects, and
@@ -714,6 +770,12 @@ impl<Q: QpSolver> Sqp<Q> {
             false
         }
     }
+}
+
+/// The largest input step `|u_qp - u|` relative to each input's range.
+fn ustep_scaled(uq: &[f64], u: &[f64], lim: &crate::vehicle::InputLimits) -> f64 {
+    let range = [lim.duty[1] - lim.duty[0], 2.0 * lim.steer];
+    uq.iter().zip(u).enumerate().fold(0.0f64, |m, (j, (a, b))| m.max((a - b).abs() / range[j % NU]))
 }
 
 /// The l1 merit `J(x, u) + mu |F(x_k, u_k) - x_{k+1}|_1` of a trial point (its defects stay in

@@ -1,13 +1,17 @@
-//! Synchronous closed-loop simulation: the plant waits for the controller.
+//! Closed-loop simulation: synchronous by default (the plant waits for the controller, the paper's
+//! protocol), or with a latency ([`super::real_time`]: the plant moves on while the controller
+//! computes).
 //!
 //! The plant is the ground-truth single-track model at the plant's regime, integrated with RKF45
 //! (or RK4 with sub-steps) over each sample with the input held. The regime may switch once
 //! ([`Shift`](super::Shift)); measurements may carry Gaussian noise
 //! ([`MeasurementNoise`](super::MeasurementNoise)).
 //!
-//! Every sample: measure (with noise and faults), let the [`Driver`] act on the measurement (the
-//! adaptive one through [`AdaptiveMpc::step_with`]: Governor feedback, solve, preparation), apply,
-//! integrate. The metrics are taken on the true state ([`super::metrics`]).
+//! Every sample: measure (with noise and faults), filter (with an estimator,
+//! [`crate::estimation`]), let the [`Driver`] act on the estimate (the adaptive one through
+//! [`AdaptiveMpc`]'s feedback, solve and preparation, the solve only when the controller is free),
+//! apply (at once, or when the latency has passed), integrate. The metrics are taken on the true
+//! state ([`super::metrics`]).
 
 use super::faults::FaultCounts;
 use super::metrics::{prediction_error, summarize, Summary};
@@ -239,8 +243,8 @@ pub fn run<S: NmpcSolver>(
                 }
                 let rep = free.then(|| {
                     let x0 = if compensate {
-                        let w = m.adaptation.weights().to_vec();
-                        m.controller.predict(&x_ctrl, &u_plant, &w, horizon)
+                        model.copy_from_slice(m.adaptation.weights());
+                        m.controller.predict(&x_ctrl, &u_plant, &model, horizon)
                     } else {
                         x_ctrl
                     };
