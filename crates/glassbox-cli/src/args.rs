@@ -12,6 +12,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.delay_compensation", "--delay-compensation"),
     ("experiment.deadline_ms", "--deadline-ms"),
     ("experiment.estimator", "--estimator"),
+    ("experiment.governor_input", "--governor-input"),
     ("audit.step", "--step"),
     ("audit.run_name", "--name"),
     ("scenario.duration", "--duration"),

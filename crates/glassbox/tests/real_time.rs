@@ -210,6 +210,8 @@ fn bad_latencies_and_deadlines_are_refused_before_any_work() {
     assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.delay_compensation"));
     let spec = ExperimentSpec { estimator: "ukf".into(), ..base.clone() };
     assert!(spec.prepare(&[]).err().unwrap().to_string().contains("ukf"));
+    let spec = ExperimentSpec { governor_input: "filtered".into(), ..base.clone() };
+    assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.governor_input"));
     // and good ones pass
     let spec = ExperimentSpec { latency: "measured".into(), estimator: "ekf".into(), ..base };
     let p = spec.prepare(&[]).unwrap();

@@ -114,6 +114,11 @@ pub struct Args {
     /// model, measurement noise from the tier; the Governor still regresses on the raw measurement).
     #[arg(long, default_value = "none")]
     pub estimator: String,
+    /// With --estimator ekf, what the Governor regresses on: raw (the measurement: noisy, but
+    /// independent of the blend) or filtered (the estimate: smooth, but partly the blend's own
+    /// prediction); docs/real-time.md.
+    #[arg(long, default_value = "raw")]
+    pub governor_input: String,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -177,6 +182,7 @@ impl Args {
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,
             estimator: self.estimator.clone(),
+            governor_input: self.governor_input.clone(),
         })
     }
 }
@@ -325,6 +331,27 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
         s.solve_ms.median,
         s.solve_ms.p95
     );
+    let statuses: Vec<String> = s.solve_status.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    println!("  solves: {} ({} unusable: fell back)", statuses.join(", "), s.failures);
+    if let Some(rt) = s.real_time.as_ref().filter(|rt| rt.latency != "none") {
+        let deadline = rt.deadline_ms.map_or("none".to_string(), |d| format!("{d} ms"));
+        println!(
+            "  real time: latency {}{}, deadline {deadline} ({} hits), {} solves, {} busy samples, largest latency {:.2} ms{}",
+            rt.latency,
+            if rt.delay_compensation { " compensated" } else { "" },
+            rt.deadline_hits,
+            rt.solves,
+            rt.busy_samples,
+            rt.max_latency_ms,
+            if rt.reproducible { "" } else { "; not reproducible (wall-clock timing)" }
+        );
+    }
+    if let Some(e) = &s.estimation {
+        println!(
+            "  estimator {}: position error RMSE {:.4} m, mean NEES {:.2} (6 if consistent)",
+            e.estimator, e.position_rmse_m, e.nees_mean
+        );
+    }
 }
 
 /// The summary's warnings on stderr, whatever the output format.

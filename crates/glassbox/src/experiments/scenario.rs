@@ -191,6 +191,8 @@ pub struct ScenarioSettings {
     pub real_time: crate::simulation::RealTime,
     /// The state estimator between the sensors and the controller (`None`: raw measurements).
     pub estimator: Option<crate::estimation::EkfSettings>,
+    /// With an estimator: the Governor regresses on the estimate, not the raw measurement.
+    pub governor_on_estimate: bool,
 }
 
 impl ScenarioSettings {
@@ -213,6 +215,7 @@ impl ScenarioSettings {
             faults: crate::simulation::Faults::default(),
             real_time: crate::simulation::RealTime::default(),
             estimator: None,
+            governor_on_estimate: false,
         }
     }
 
@@ -323,6 +326,7 @@ impl Experiment {
             faults: s.faults,
             real_time: s.real_time,
             estimator: s.estimator,
+            governor_on_estimate: s.governor_on_estimate,
         }
     }
 
@@ -478,6 +482,9 @@ pub struct ExperimentSpec {
     /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2) or
     /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier).
     pub estimator: String,
+    /// What the Governor regresses on with an estimator: `raw` (the measurement; default) or
+    /// `filtered` (the estimate).
+    pub governor_input: String,
 }
 
 impl Default for ExperimentSpec {
@@ -509,6 +516,7 @@ impl Default for ExperimentSpec {
             delay_compensation: false,
             deadline_ms: None,
             estimator: "none".into(),
+            governor_input: "raw".into(),
         }
     }
 }
@@ -645,6 +653,18 @@ impl ExperimentSpec {
                 Some(e)
             }
             other => return Err(crate::Error::unknown("estimator", other, "none, ekf")),
+        };
+        s.governor_on_estimate = match (self.governor_input.as_str(), s.estimator.is_some()) {
+            ("raw", _) => false,
+            ("filtered", true) => true,
+            ("filtered", false) => {
+                return Err(crate::Error::setting(
+                    "experiment.governor_input",
+                    "filtered",
+                    "an estimator to filter (experiment.estimator: ekf)",
+                ))
+            }
+            (other, _) => return Err(crate::Error::unknown("governor input", other, "raw, filtered")),
         };
         if let Some(rho) = self.rho {
             if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {

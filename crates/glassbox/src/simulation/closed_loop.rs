@@ -179,6 +179,9 @@ pub fn run<S: NmpcSolver>(
             let est = *f.estimate();
             if est.iter().all(|v| v.is_finite()) {
                 x_ctrl = est;
+                if cfg.governor_on_estimate {
+                    x_gov = est;
+                }
                 let e: [f64; NX] = std::array::from_fn(|i| est[i] - x[i]);
                 estimation.add(&e, crate::estimation::nees(&est, f.covariance(), &x));
             }

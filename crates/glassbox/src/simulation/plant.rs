@@ -56,6 +56,8 @@ pub struct SimConfig {
     /// measurement, the paper's protocol). The Governor regresses on the raw measurement either
     /// way (docs/closed-loop.md).
     pub estimator: Option<crate::estimation::EkfSettings>,
+    /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
+    pub governor_on_estimate: bool,
 }
 
 impl SimConfig {
@@ -73,6 +75,7 @@ impl SimConfig {
             faults: Faults::default(),
             real_time: Default::default(),
             estimator: None,
+            governor_on_estimate: false,
         }
     }
 
