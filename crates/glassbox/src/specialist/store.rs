@@ -2,7 +2,9 @@
 //! `layer{k}.weight` (`out x in`) and `layer{k}.bias`), described by a versioned JSON manifest
 //! (car, regime, normalisation, architecture, protocol, seed, data and training settings,
 //! validation RMSE) that carries the FNV-1a hash of the weights file. Loading checks the format,
-//! the version, the tensor shapes and the hash, and names the file in every error.
+//! the version, the tensor shapes and the hash, and names the file in every error. Reading goes
+//! through the `safetensors` crate (so any valid file, e.g. one written by PyTorch, is read);
+//! writing is [`to_safetensors`]'s, for the reason its doc gives.
 
 use super::mlp::{Dense, Mlp, Normalization};
 use super::provenance::{DataSettings, Protocol, TrainReport, TrainSettings};
@@ -64,7 +66,14 @@ struct TensorInfo {
     data_offsets: [usize; 2],
 }
 
-/// The MLP's layers as safetensors bytes.
+/// The MLP's layers as safetensors bytes: the header's tensors by name, the data in layer order
+/// (`layer0.weight`, `layer0.bias`, `layer1.weight`, ...).
+///
+/// Written here rather than by `safetensors::serialize`, which lays the data out by name
+/// (`layer0.bias` first): its files are valid and equal tensor for tensor, but not byte for byte,
+/// and every shipped library's manifest records the FNV-1a hash of its weights' bytes, which
+/// `glassbox library verify` compares after retraining (`tests` below: the crate reads these
+/// files, and its own bytes differ).
 pub fn to_safetensors(mlp: &Mlp) -> Vec<u8> {
     let mut header = BTreeMap::new();
     let mut data: Vec<u8> = Vec::new();
@@ -94,43 +103,31 @@ pub fn to_safetensors(mlp: &Mlp) -> Vec<u8> {
 /// Tensors by name: shape and values.
 pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f64>)>;
 
-/// Reads the tensors of a safetensors file (`path` names it in errors).
+/// Reads the tensors of a safetensors file with the `safetensors` crate (`path` names it in
+/// errors); every tensor must be `F64`.
 pub fn read_safetensors(path: &Path, bytes: &[u8]) -> crate::Result<Tensors> {
     let bad = |m: String| crate::Error::invalid(path, m);
-    if bytes.len() < 8 {
-        return Err(bad(format!("truncated: {} bytes, no header length", bytes.len())));
-    }
-    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
-    if n > bytes.len() - 8 {
-        return Err(bad(format!("truncated: header of {n} bytes, file has {}", bytes.len())));
-    }
-    let header: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&bytes[8..8 + n])
-        .map_err(|e| bad(format!("header is not valid JSON: {e}")))?;
-    let data = &bytes[8 + n..];
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| {
+        use safetensors::SafeTensorError as E;
+        bad(match e {
+            E::HeaderTooSmall => format!("truncated: {} bytes, no header length", bytes.len()),
+            E::InvalidHeaderLength | E::MetadataIncompleteBuffer => {
+                format!("truncated: the header or the data runs past the file's {} bytes", bytes.len())
+            }
+            E::InvalidHeaderDeserialization | E::InvalidHeader | E::InvalidHeaderStart => {
+                format!("header is not valid safetensors JSON ({e:?})")
+            }
+            e => format!("not a valid safetensors file ({e:?})"),
+        })
+    })?;
     let mut out = BTreeMap::new();
-    for (name, v) in header {
-        if name == "__metadata__" {
-            continue;
-        }
-        let t: TensorInfo =
-            serde_json::from_value(v).map_err(|e| bad(format!("tensor `{name}`: malformed entry: {e}")))?;
-        if t.dtype != "F64" {
-            return Err(bad(format!("tensor `{name}`: dtype {} (expected F64)", t.dtype)));
-        }
-        let [b, e] = t.data_offsets;
-        let count: usize = t.shape.iter().product();
-        if b > e || e > data.len() {
-            return Err(bad(format!(
-                "tensor `{name}`: data {b}..{e} beyond the {} data bytes (truncated?)",
-                data.len()
-            )));
-        }
-        if e - b != 8 * count {
-            return Err(bad(format!("tensor `{name}`: {} bytes for shape {:?}", e - b, t.shape)));
+    for (name, t) in st.tensors() {
+        if t.dtype() != safetensors::Dtype::F64 {
+            return Err(bad(format!("tensor `{name}`: dtype {:?} (expected F64)", t.dtype())));
         }
         let vals =
-            data[b..e].chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
-        out.insert(name, (t.shape, vals));
+            t.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect();
+        out.insert(name, (t.shape().to_vec(), vals));
     }
     Ok(out)
 }
@@ -230,6 +227,37 @@ pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
 mod tests {
     use super::*;
     use crate::training::train::{Protocol, TrainReport};
+
+    #[test]
+    fn the_crate_reads_our_files_and_writes_the_same_tensors_in_another_byte_order() {
+        let (mlp, _) = sample();
+        let ours = to_safetensors(&mlp);
+        let read = read_safetensors(Path::new("ours.safetensors"), &ours).unwrap();
+        assert_eq!(read.len(), 2 * mlp.layers.len());
+        for (k, l) in mlp.layers.iter().enumerate() {
+            assert_eq!(read[&format!("layer{k}.weight")], (vec![l.n_out, l.n_in], l.w.clone()));
+            assert_eq!(read[&format!("layer{k}.bias")], (vec![l.n_out], l.b.clone()));
+        }
+        // the crate's own writer: the same tensors, other bytes (why ours writes)
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = read
+            .iter()
+            .map(|(n, (shape, v))| {
+                (n.clone(), shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect())
+            })
+            .collect();
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+            .iter()
+            .map(|(n, shape, b)| {
+                (
+                    n.clone(),
+                    safetensors::tensor::TensorView::new(safetensors::Dtype::F64, shape.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        let theirs = safetensors::serialize(views, &None).unwrap();
+        assert_eq!(read_safetensors(Path::new("theirs.safetensors"), &theirs).unwrap(), read);
+        assert_ne!(theirs, ours);
+    }
 
     fn sample() -> (Mlp, Manifest) {
         let mlp = Mlp::random(&[5, 8, 3], 4);
