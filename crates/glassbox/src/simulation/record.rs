@@ -245,25 +245,21 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
 /// fields read as NaN). Errors name the file and line.
 pub fn read_table(path: &std::path::Path) -> crate::Result<(Vec<String>, Vec<Vec<f64>>)> {
     let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .ok_or_else(|| crate::Error::invalid(path, "empty: no header"))?
-        .split(',')
-        .map(str::to_string)
-        .collect();
+    let mut records = crate::util::table::records(&text)
+        .map_err(|(line, m)| crate::Error::parse(path, line, 1, m))?
+        .into_iter();
+    let (_, header) = records.next().ok_or_else(|| crate::Error::invalid(path, "empty: no header"))?;
     let mut rows = Vec::new();
-    for (k, line) in lines.filter(|l| !l.trim().is_empty()).enumerate() {
-        let values: Vec<f64> = line.split(',').map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect();
-        if values.len() != header.len() {
+    for (line, fields) in records {
+        if fields.len() != header.len() {
             return Err(crate::Error::parse(
                 path,
-                k + 2,
-                values.len().min(header.len()) + 1,
-                format!("{} fields, the header has {}", values.len(), header.len()),
+                line,
+                fields.len().min(header.len()) + 1,
+                format!("{} fields, the header has {}", fields.len(), header.len()),
             ));
         }
-        rows.push(values);
+        rows.push(fields.iter().map(|s| s.parse::<f64>().unwrap_or(f64::NAN)).collect());
     }
     if rows.is_empty() {
         return Err(crate::Error::invalid(path, "holds no samples"));

@@ -28,21 +28,22 @@ impl Trajectory {
     /// Reads a trajectory CSV; errors name the file, line and column.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-        let (_, header) = lines.next().ok_or_else(|| Error::invalid(path, "empty file"))?;
-        let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+        let mut records = crate::util::table::records(&text)
+            .map_err(|(line, m)| Error::parse(path, line, 1, m))?
+            .into_iter();
+        let (hl, cols) = records.next().ok_or_else(|| Error::invalid(path, "empty file"))?;
         if cols != HEADER {
             return Err(Error::parse(
                 path,
+                hl,
                 1,
-                1,
-                format!("header must be `{}`, found `{header}`", HEADER.join(",")),
+                format!("header must be `{}`, found `{}`", HEADER.join(","), cols.join(",")),
             ));
         }
-        let rows: Vec<(usize, &str)> = lines.map(|(i, l)| (i + 1, l)).collect();
+        let rows: Vec<(usize, Vec<String>)> = records.collect();
         let mut tr = Trajectory::default();
-        for (k, &(ln, line)) in rows.iter().enumerate() {
-            let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        for (k, (ln, f)) in rows.iter().enumerate() {
+            let ln = *ln;
             if f.len() != HEADER.len() {
                 return Err(Error::parse(
                     path,

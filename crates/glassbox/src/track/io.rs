@@ -106,10 +106,14 @@ fn parse_field(path: &Path, line: usize, field: usize, text: &str) -> Result<f64
     Ok(v)
 }
 
-fn read_two_lines(path: &Path) -> Result<Vec<[f64; 2]>> {
+/// The records of a comma-separated file (the `csv` crate; blank and `#` lines skipped).
+fn read_records(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
     let text = read_text(path)?;
-    let lines: Vec<(usize, &str)> =
-        text.lines().enumerate().map(|(i, l)| (i + 1, l)).filter(|(_, l)| !l.trim().is_empty()).collect();
+    crate::util::table::records(&text).map_err(|(line, m)| Error::parse(path, line, 1, m))
+}
+
+fn read_two_lines(path: &Path) -> Result<Vec<[f64; 2]>> {
+    let lines = read_records(path)?;
     if lines.len() != 2 {
         return Err(Error::invalid(
             path,
@@ -117,13 +121,13 @@ fn read_two_lines(path: &Path) -> Result<Vec<[f64; 2]>> {
         ));
     }
     let mut rows = Vec::with_capacity(2);
-    for &(ln, l) in &lines {
-        let vals = l
-            .split(',')
+    for (ln, fields) in &lines {
+        let vals = fields
+            .iter()
             .enumerate()
-            .map(|(j, f)| parse_field(path, ln, j + 1, f))
+            .map(|(j, f)| parse_field(path, *ln, j + 1, f))
             .collect::<Result<Vec<f64>>>()?;
-        rows.push((ln, vals));
+        rows.push((*ln, vals));
     }
     if rows[0].1.len() != rows[1].1.len() {
         return Err(Error::parse(
@@ -144,21 +148,19 @@ fn read_two_lines(path: &Path) -> Result<Vec<[f64; 2]>> {
 
 /// CSV of `x,y` or `x,y,width` rows, with an optional header line.
 fn load_csv(path: &Path) -> Result<Track> {
-    let text = read_text(path)?;
     let mut pts = Vec::new();
     let mut widths = Vec::new();
     let mut ncols = None;
-    for (i, line) in text.lines().enumerate() {
-        let ln = i + 1;
-        let l = line.trim();
-        if l.is_empty() || l.starts_with('#') {
-            continue;
-        }
-        let fields: Vec<&str> = l.split(',').collect();
-        if ncols.is_none() && fields[0].trim().parse::<f64>().is_err() {
-            let header: Vec<String> = fields.iter().map(|f| f.trim().to_lowercase()).collect();
+    for (ln, fields) in read_records(path)? {
+        if ncols.is_none() && fields[0].parse::<f64>().is_err() {
+            let header: Vec<String> = fields.iter().map(|f| f.to_lowercase()).collect();
             if header != ["x", "y"] && header != ["x", "y", "width"] {
-                return Err(Error::parse(path, ln, 1, format!("header `{l}` is not `x,y` or `x,y,width`")));
+                return Err(Error::parse(
+                    path,
+                    ln,
+                    1,
+                    format!("header `{}` is not `x,y` or `x,y,width`", fields.join(",")),
+                ));
             }
             ncols = Some(header.len());
             continue;
@@ -172,11 +174,11 @@ fn load_csv(path: &Path) -> Result<Track> {
                 format!("row has {} fields, expected {} (x,y or x,y,width)", fields.len(), n.clamp(2, 3)),
             ));
         }
-        let x = parse_field(path, ln, 1, fields[0])?;
-        let y = parse_field(path, ln, 2, fields[1])?;
+        let x = parse_field(path, ln, 1, &fields[0])?;
+        let y = parse_field(path, ln, 2, &fields[1])?;
         pts.push([x, y]);
         if n == 3 {
-            let w = parse_field(path, ln, 3, fields[2])?;
+            let w = parse_field(path, ln, 3, &fields[2])?;
             if w <= 0.0 {
                 return Err(Error::parse(path, ln, 3, format!("width {w} must be positive")));
             }

@@ -1,7 +1,8 @@
 //! Small utilities with no domain knowledge: a deterministic random number generator, SIMD
-//! dispatch, statistics, a dot product.
+//! dispatch, statistics, a dot product, comma-separated records (the `csv` crate).
 
 pub(crate) mod linalg;
 pub mod rng;
 pub(crate) mod simd;
 pub mod stats;
+pub(crate) mod table;
