@@ -87,7 +87,7 @@ pub struct SqpSettings {
     /// the structured Hessian only converges linearly.
     pub full_hessian_after: usize,
     /// Convergence in a flat valley: a feasible iterate whose step predicts a first-order
-    /// decrease `|grad J . d|` below `decrease_tol (1 + |J|)` has converged in objective even if
+    /// decrease `|grad J . d|` below `decrease_tol max(|J|, 1e-6)` has converged in objective even if
     /// the step itself is still above `tol`.
     pub decrease_tol: f64,
     /// Wall-time budget of one solve, s (`None`: none). Before each iteration after the first the
@@ -108,7 +108,7 @@ impl Default for SqpSettings {
             prox: 1e-3,
             hessian: HessianKind::Auto,
             full_hessian_after: 5,
-            decrease_tol: 1e-9,
+            decrease_tol: 1e-7,
             deadline_s: None,
         }
     }
@@ -535,10 +535,12 @@ impl<Q: QpSolver> Sqp<Q> {
             }
             // converged: the step is below the tolerance, or (a flat valley, where the step
             // converges slowly but the objective has) the step is feasible and the first-order
-            // decrease it predicts is below `decrease_tol` relative to the objective
+            // decrease it predicts is below `decrease_tol` relative to the objective (relative
+            // down to 1e-6: a car on its reference has an objective near 0, where 1 + |J| would
+            // make the test absolute and stop it short)
             let (gd, j) = self.last_decrease;
             let flat =
-                infeas <= self.settings.tol && gd.abs() <= self.settings.decrease_tol * (1.0 + j.abs());
+                infeas <= self.settings.tol && gd.abs() <= self.settings.decrease_tol * j.abs().max(1e-6);
             if info.kkt <= self.settings.tol || flat {
                 status = SolveStatus::Solved;
                 break;
