@@ -5,8 +5,12 @@
 //! and only the curvature of the dynamics, `sum_k d^2 (pi_k' F_k)`, is dropped. With a QP backend
 //! that accepts indefinite Hessians (the Riccati recursion: it needs only the reduced Hessian
 //! positive definite) that curvature is added from the stage Lagrangian-Hessian tape at the
-//! current multipliers (exact Hessian, locally quadratic convergence); if a QP is then not convex,
-//! the iteration falls back to Gauss-Newton. Each iteration linearises the shooting constraints at the
+//! current multipliers (exact Hessian, locally quadratic convergence). An ensemble OCP with both
+//! tapes gives the kinematic rows' curvature for the first
+//! [`SqpSettings::full_hessian_after`] iterations and the full one after. If a QP is then not
+//! convex, the proximal weight is raised (a `delta I`, as IPOPT's inertia correction) up to
+//! 10 times before the iteration falls back to Gauss-Newton. Each iteration
+//! linearises the shooting constraints at the
 //! iterate, `x_{k+1} = F_k + A_k (x_k - xbar_k) + B_k (u_k - ubar_k)`, and solves the QP in the
 //! variables themselves. The QP's state is augmented with the previous input, `[x_k, u_{k-1}]`, so
 //! that the input-rate cost and the steering-rate limit are stage-wise (OCP-QP form).
@@ -30,9 +34,10 @@ use crate::vehicle::{NU, NX};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
-/// Regularisations of a non-convex exact-Hessian QP (proximal weight times 10 each, from at
-/// least `1e-4`) before the iteration falls back to Gauss-Newton.
+/// Regularisations of a non-convex exact-Hessian QP (the proximal weight times 3 each, from at
+/// least [`REG_FLOOR`]) before the iteration falls back to Gauss-Newton.
 const REGULARISATIONS: usize = 10;
+/// The smallest proximal weight a regularisation starts from.
 const REG_FLOOR: f64 = 1e-6;
 
 /// QP state dimension: the car's state and the previous input.
