@@ -217,3 +217,45 @@ fn bad_latencies_and_deadlines_are_refused_before_any_work() {
     let p = spec.prepare(&[]).unwrap();
     assert_eq!(p.spec.deadline_ms, Some(20.0));
 }
+
+/// A physics run on the built-in track with noisy sensors (sigma 0.05 in every state, the
+/// controller's too) and, optionally, the EKF and faults.
+fn noisy_run(ekf: bool, faults: &str) -> simulation::Run {
+    let car = CarParams::orca();
+    let track = Track::builtin();
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
+    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 }), Regime::NOMINAL);
+    let mut cfg = SimConfig::steady(car, Regime::NOMINAL, 8.0, 1.0);
+    cfg.noise = Some(glassbox::simulation::MeasurementNoise {
+        sigma: 0.05,
+        target: glassbox::specialist::NoiseTarget::GovernorAndController,
+        seed: 5,
+    });
+    cfg.faults = glassbox::simulation::Faults::parse(faults).unwrap();
+    cfg.estimator = ekf.then(|| EkfSettings::with_measurement_sigma(0.05));
+    simulation::run(&cfg, &track, &mut driver, |_| {})
+}
+
+#[test]
+fn in_closed_loop_the_ekf_beats_the_raw_measurement_and_carries_the_car_through_nan_bursts() {
+    let raw = noisy_run(false, "");
+    let filtered = noisy_run(true, "");
+    assert!(raw.summary.estimation.is_none());
+    let e = filtered.summary.estimation.as_ref().expect("an estimator ran");
+    // the raw position error is 0.05 sqrt(2) = 0.071 m; the filter's must be well below
+    assert!(e.position_rmse_m < 0.03, "estimate position RMSE {}", e.position_rmse_m);
+    assert!(e.nees_mean > 1.0 && e.nees_mean < 30.0, "mean NEES {}", e.nees_mean);
+    let rms = |r: &simulation::Run| r.summary.rmse.position;
+    assert!(rms(&filtered) < rms(&raw), "tracking: filtered {} raw {}", rms(&filtered), rms(&raw));
+    // bursts of NaN measurements: without the filter the controller falls back at each, with it
+    // the filter predicts and the controller keeps solving
+    let nan = "nan=3@2.0";
+    let without = noisy_run(false, nan);
+    let with = noisy_run(true, nan);
+    assert!(without.summary.faults.nan_measurements > 0);
+    assert_eq!(with.summary.faults.nan_measurements, without.summary.faults.nan_measurements);
+    assert!(without.summary.fallbacks > 0);
+    assert_eq!(with.summary.fallbacks, 0);
+    assert!(with.samples.iter().all(|s| s.estimate.iter().all(|v| v.is_finite())));
+}
