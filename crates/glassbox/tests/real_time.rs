@@ -15,15 +15,18 @@ use glassbox::track::Track;
 use glassbox::util::rng::Rng;
 use glassbox::vehicle::{CarParams, Regime, NX};
 
-fn physics_run(real_time: RealTime) -> simulation::Run {
-    let car = CarParams::orca();
-    let track = Track::builtin();
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+/// `cfg` on the built-in track, driven by the physics RTI controller at the nominal regime.
+fn run_physics(cfg: &SimConfig) -> simulation::Run {
+    let ocp = Ocp::physics(cfg.car.clone(), OcpSettings::default()).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
     let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 }), Regime::NOMINAL);
-    let mut cfg = SimConfig::steady(car, Regime::WET, 6.0, 1.0);
+    simulation::run(cfg, &Track::builtin(), &mut driver, |_| {})
+}
+
+fn physics_run(real_time: RealTime) -> simulation::Run {
+    let mut cfg = SimConfig::steady(CarParams::orca(), Regime::WET, 6.0, 1.0);
     cfg.real_time = real_time;
-    simulation::run(&cfg, &track, &mut driver, |_| {})
+    run_physics(&cfg)
 }
 
 #[test]
@@ -221,12 +224,7 @@ fn bad_latencies_and_deadlines_are_refused_before_any_work() {
 /// A physics run on the built-in track with noisy sensors (sigma 0.05 in every state, the
 /// controller's too) and, optionally, the EKF and faults.
 fn noisy_run(ekf: bool, faults: &str) -> simulation::Run {
-    let car = CarParams::orca();
-    let track = Track::builtin();
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 }), Regime::NOMINAL);
-    let mut cfg = SimConfig::steady(car, Regime::NOMINAL, 8.0, 1.0);
+    let mut cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 8.0, 1.0);
     cfg.noise = Some(glassbox::simulation::MeasurementNoise {
         sigma: 0.05,
         target: glassbox::specialist::NoiseTarget::GovernorAndController,
@@ -234,7 +232,7 @@ fn noisy_run(ekf: bool, faults: &str) -> simulation::Run {
     });
     cfg.faults = glassbox::simulation::Faults::parse(faults).unwrap();
     cfg.estimator = ekf.then(|| EkfSettings::with_measurement_sigma(0.05));
-    simulation::run(&cfg, &track, &mut driver, |_| {})
+    run_physics(&cfg)
 }
 
 #[test]

@@ -154,6 +154,10 @@ pub trait NmpcSolver {
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         None
     }
+    /// The wall-time budget of a solve, s, if the solver has one.
+    fn deadline_s(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
@@ -174,5 +178,8 @@ impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
     }
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         (**self).linearization()
+    }
+    fn deadline_s(&self) -> Option<f64> {
+        (**self).deadline_s()
     }
 }

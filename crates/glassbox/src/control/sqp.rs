@@ -222,16 +222,15 @@ impl<Q: QpSolver> Sqp<Q> {
         let mut qp = OcpQp::new(dims);
         let s = &ocp.settings;
         let lim = ocp.limits();
+        let (lo, hi) = input_box(&lim);
         // the cost blocks (Q, S, R, q, r) are written by `fill_dynamics` at every iteration
         for k in 0..h {
             for i in 0..NU {
                 // the augmented state copies the input
                 qp.b[k * NXA * NU + (NX + i) * NU + i] = 1.0;
+                qp.u_lb[k * NU + i] = lo[i];
+                qp.u_ub[k * NU + i] = hi[i];
             }
-            qp.u_lb[k * NU] = lim.duty[0];
-            qp.u_ub[k * NU] = lim.duty[1];
-            qp.u_lb[k * NU + 1] = -lim.steer;
-            qp.u_ub[k * NU + 1] = lim.steer;
             // steering rate: delta_k - delta_{k-1}
             qp.cg[k * NXA + NX + 1] = -1.0;
             qp.dg[k * NU + 1] = 1.0;
@@ -567,9 +566,7 @@ impl<Q: QpSolver> Sqp<Q> {
     /// The QP's input bounds: the car's limits intersected with the trust region `u +- radius *
     /// range` (`radius = 1` leaves the limits as they are).
     fn trust_region(&mut self, ocp: &Ocp, h: usize, radius: f64) {
-        let lim = ocp.limits();
-        let lo = [lim.duty[0], -lim.steer];
-        let hi = [lim.duty[1], lim.steer];
+        let (lo, hi) = input_box(&ocp.limits());
         for k in 0..h {
             for i in 0..NU {
                 let j = k * NU + i;
@@ -779,10 +776,18 @@ impl<Q: QpSolver> Sqp<Q> {
     }
 }
 
+/// The input box `(lower, upper)` of `(D, delta)`: the duty range and the steering limit.
+fn input_box(lim: &crate::vehicle::InputLimits) -> ([f64; NU], [f64; NU]) {
+    ([lim.duty[0], -lim.steer], [lim.duty[1], lim.steer])
+}
+
 /// The largest input step `|u_qp - u|` relative to each input's range.
 fn ustep_scaled(uq: &[f64], u: &[f64], lim: &crate::vehicle::InputLimits) -> f64 {
-    let range = [lim.duty[1] - lim.duty[0], 2.0 * lim.steer];
-    uq.iter().zip(u).enumerate().fold(0.0f64, |m, (j, (a, b))| m.max((a - b).abs() / range[j % NU]))
+    let (lo, hi) = input_box(lim);
+    uq.iter()
+        .zip(u)
+        .enumerate()
+        .fold(0.0f64, |m, (j, (a, b))| m.max((a - b).abs() / (hi[j % NU] - lo[j % NU])))
 }
 
 /// The l1 merit `J(x, u) + mu |F(x_k, u_k) - x_{k+1}|_1` of a trial point (its defects stay in
@@ -819,6 +824,9 @@ impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
     }
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         Some(Sqp::linearization(self))
+    }
+    fn deadline_s(&self) -> Option<f64> {
+        self.settings.deadline_s
     }
 }
 

@@ -266,6 +266,16 @@ impl ScenarioSettings {
         Ok(())
     }
 
+    /// The EKF for the controller's sensors: the noise in effect, unless only the Governor's
+    /// measurement is noisy.
+    pub fn ekf(&self) -> crate::estimation::EkfSettings {
+        let sigma = self
+            .noise_spec()
+            .filter(|n| n.target == crate::specialist::NoiseTarget::GovernorAndController)
+            .map_or(0.0, |n| n.sigma);
+        crate::estimation::EkfSettings::with_measurement_sigma(sigma)
+    }
+
     /// The measurement noise in effect.
     pub fn noise_spec(&self) -> Option<NoiseSpec> {
         self.noise.or(self.tier.noisy().then_some(NoiseSpec {
@@ -379,13 +389,6 @@ impl Experiment {
         s.validate()?;
         let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
         let mpc = MpcSettings { v_ref: s.v_ref };
-        let deadline_ms = self.solver.deadline_s.map(|d| d * 1e3);
-        let with_deadline = |mut run: Run| {
-            if let Some(rt) = &mut run.summary.real_time {
-                rt.deadline_ms = deadline_ms;
-            }
-            run
-        };
         match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
                 let solver = self.solver.build(&self.physics)?;
@@ -395,7 +398,7 @@ impl Experiment {
                 } else {
                     Driver::Oracle(ctrl)
                 };
-                Ok(with_deadline(simulation::run(&cfg, track, &mut driver, on_step)))
+                Ok(simulation::run(&cfg, track, &mut driver, on_step))
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -412,7 +415,7 @@ impl Experiment {
                 let solver = self.solver.build(ocp)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
                 let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
-                Ok(with_deadline(simulation::run(&cfg, track, &mut driver, on_step)))
+                Ok(simulation::run(&cfg, track, &mut driver, on_step))
             }
         }
     }
@@ -642,13 +645,7 @@ impl ExperimentSpec {
         s.estimator = match self.estimator.as_str() {
             "none" => None,
             "ekf" => {
-                // what the controller's sensors carry: the tier's noise unless only the Governor's
-                // measurement is noisy
-                let sigma = s
-                    .noise_spec()
-                    .filter(|n| n.target == crate::specialist::NoiseTarget::GovernorAndController)
-                    .map_or(0.0, |n| n.sigma);
-                let e = crate::estimation::EkfSettings::with_measurement_sigma(sigma);
+                let e = s.ekf();
                 e.validate()?;
                 Some(e)
             }

@@ -270,8 +270,7 @@ pub fn scenario_settings(
         _ => None,
     };
     if settings.estimator == "ekf" {
-        let sigma = s.noise.map_or(0.0, |n| n.sigma);
-        s.estimator = Some(crate::estimation::EkfSettings::with_measurement_sigma(sigma));
+        s.estimator = Some(s.ekf());
     }
     s
 }

@@ -121,7 +121,6 @@ pub fn run<S: NmpcSolver>(
     let mut busy_until = f64::NEG_INFINITY;
     let mut last_latency = 0.0;
     let mut last_report: Option<StepReport> = None;
-    let mut busy = 0;
     let mut ekf = cfg.estimator.map(|s| crate::estimation::Ekf::new(&driver.controller().ocp, s));
     let mut model = vec![0.0; driver.controller().ocp.np];
     let mut estimation = EstimationErrors::default();
@@ -213,29 +212,25 @@ pub fn run<S: NmpcSolver>(
             Latency::None => 0.0,
         };
         let compensate = rt.delay_compensation && horizon > 0.0 && x_ctrl.iter().all(|v| v.is_finite());
+        let physics_step = |ctrl: &mut Controller<S>, r: &Regime| {
+            let p = [r.mu, r.mass, r.drag];
+            let x0 = if compensate { ctrl.predict(&x_ctrl, &u_plant, &p, horizon) } else { x_ctrl };
+            ctrl.step(track, &x0, &p)
+        };
         let started = std::time::Instant::now();
         let (solved, (belief, belief_grip), active) = match driver {
+            // the physics controllers at a regime: solve (from the prediction when compensating)
             Driver::Physics(ctrl, r) => {
                 if let Some((z, truth)) = truth(&prev) {
                     pred = prediction_error(&vehicle::accelerations(&cfg.car, r, &z), &truth, &scales);
                 }
-                let p = [r.mu, r.mass, r.drag];
-                let rep = free.then(|| {
-                    let x0 = if compensate { ctrl.predict(&x_ctrl, &u_plant, &p, horizon) } else { x_ctrl };
-                    ctrl.step(track, &x0, &p)
-                });
-                (rep, fixed(r), 0)
+                (free.then(|| physics_step(ctrl, r)), fixed(r), 0)
             }
             Driver::Oracle(ctrl) => {
                 if prev.is_some() {
                     pred = 0.0;
                 }
-                let p = [regime.mu, regime.mass, regime.drag];
-                let rep = free.then(|| {
-                    let x0 = if compensate { ctrl.predict(&x_ctrl, &u_plant, &p, horizon) } else { x_ctrl };
-                    ctrl.step(track, &x0, &p)
-                });
-                (rep, fixed(&regime), 0)
+                (free.then(|| physics_step(ctrl, &regime)), fixed(&regime), 0)
             }
             Driver::Adaptive(m) => {
                 // the Governor runs at every sample; the solver when it is free
@@ -285,7 +280,6 @@ pub fn run<S: NmpcSolver>(
                 r
             }
             None => {
-                busy += 1;
                 let mut r = last_report.expect("the controller is free at the first sample");
                 r.info = crate::control::solver::SolveInfo::start();
                 r.u = u_plant;
@@ -386,7 +380,7 @@ pub fn run<S: NmpcSolver>(
         counts.quarantined_specialists = m.adaptation.quarantined().iter().filter(|q| **q).count();
     }
     summary.faults = counts;
-    summary.real_time = real_time_summary(&samples, &reports, rt, busy);
+    summary.real_time = Some(real_time_summary(&samples, &reports, rt, driver.controller().sqp.deadline_s()));
     summary.estimation = ekf.is_some().then(|| estimation.summary());
     summary.progress_m = progress;
     summary.laps = progress / track.length();
@@ -397,27 +391,28 @@ pub fn run<S: NmpcSolver>(
     Run { samples, weights, n_weights: nw, summary, regimes }
 }
 
-/// The run's real-time summary from its samples and solve reports.
+/// The run's real-time summary from its samples, its solve reports (one per sample at which the
+/// controller was free) and the solver's deadline.
 fn real_time_summary(
     samples: &[Sample],
     reports: &[StepReport],
     rt: super::real_time::RealTime,
-    busy: usize,
-) -> Option<RealTimeSummary> {
+    deadline_s: Option<f64>,
+) -> RealTimeSummary {
     let lat: Vec<f64> = samples.iter().map(|s| s.latency_ms).filter(|l| l.is_finite()).collect();
     let deadline_hits =
         reports.iter().filter(|r| r.status == crate::control::solver::SolveStatus::Deadline).count();
-    Some(RealTimeSummary {
+    RealTimeSummary {
         latency: rt.latency.name(),
         delay_compensation: rt.delay_compensation,
-        deadline_ms: None,
+        deadline_ms: deadline_s.map(|d| d * 1e3),
         solves: reports.len(),
-        busy_samples: busy,
+        busy_samples: samples.len() - reports.len(),
         max_latency_ms: lat.iter().copied().fold(0.0, f64::max),
         mean_latency_ms: lat.iter().sum::<f64>() / lat.len().max(1) as f64,
         deadline_hits,
         reproducible: rt.latency.reproducible() && deadline_hits == 0,
-    })
+    }
 }
 
 /// Running sums of the estimator's errors against the truth.
