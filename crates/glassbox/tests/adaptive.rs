@@ -32,7 +32,14 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
     let mut onehot = vec![0.0; set.regimes.len()];
     onehot[k0] = 1.0;
     for settings in [SqpSettings::rti(), SqpSettings::default()] {
-        let settings = SqpSettings { hessian: HessianKind::Exact, full_hessian_after: 0, ..settings };
+        // the full tape at every iteration: the same steps as the physics OCP's
+        let settings = SqpSettings {
+            hessian: HessianKind::Exact,
+            full_hessian_after: 0,
+            curvature_refresh: 1,
+            carry_curvature: false,
+            ..settings
+        };
         let phys = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
         let ens = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
         let sp = Sqp::new(&phys, settings.clone(), RiccatiQp::default()).unwrap();

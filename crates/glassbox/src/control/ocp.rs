@@ -630,6 +630,12 @@ impl StageHessEval {
         f.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by for_tape()");
     }
 
+    /// Packed lower-triangle entry `idx` (`< STAGE_HESS`) of stage `k`'s Hessian.
+    #[inline]
+    pub fn packed(&self, idx: usize, k: usize) -> f64 {
+        self.outputs[idx * LANES + k]
+    }
+
     /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.
     #[inline]
     pub fn get(&self, a: usize, b: usize, k: usize) -> f64 {

@@ -93,7 +93,9 @@ pub struct SolveInfo {
     pub exact_hessian_iterations: usize,
     /// Full steps accepted after a second-order correction.
     pub second_order_corrections: usize,
-    /// Iterations that took the full stage Hessian after the kinematic one (an OCP with both).
+    /// Iterations that evaluated the full stage Hessian tape (an OCP with both tapes; the others
+    /// take the kinematic rows' curvature, with the specialists' share kept from the last
+    /// evaluation, see [`crate::control::sqp::SqpSettings::curvature_refresh`]).
     pub full_hessian_iterations: usize,
 }
 

@@ -7,7 +7,12 @@
 //! positive definite) that curvature is added from the stage Lagrangian-Hessian tape at the
 //! current multipliers (exact Hessian, locally quadratic convergence). An ensemble OCP with both
 //! tapes gives the kinematic rows' curvature for the first
-//! [`SqpSettings::full_hessian_after`] iterations and the full one after. If a QP is then not
+//! [`SqpSettings::full_hessian_after`] iterations and the full one after; the full tape (3-4x the
+//! cost of `F, A, B` through 8 MLPs) is evaluated only every
+//! [`SqpSettings::curvature_refresh`]-th iteration, and its specialists' share `H_full - H_kin`
+//! is kept in between and carried, shifted by a stage, into the next sample's solve
+//! ([`SqpSettings::carry_curvature`]), where it joins the kinematic rows' curvature from the
+//! first iteration: `H = H_kin(z) + (H_full - H_kin)(z_last, lambda_last)`. If a QP is then not
 //! convex, the proximal weight is raised (a `delta I`, as IPOPT's inertia correction) up to
 //! 10 times before the iteration falls back to Gauss-Newton. Each iteration
 //! linearises the shooting constraints at the
@@ -27,12 +32,24 @@
 //! step that was cut, widened again after full steps that reach it. A solve ends at the KKT
 //! tolerance, the iteration limit, or its deadline.
 
-use crate::control::ocp::{Ocp, StageEval, StageHessEval};
+use crate::control::ocp::{Ocp, StageEval, StageHessEval, STAGE_HESS};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus, TimeSplit};
 use crate::vehicle::{NU, NX};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+
+/// Which stage curvature an iteration's QP carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Curvature {
+    /// The kinematic rows' (or, without that tape, the full one).
+    Kinematic,
+    /// The full tape's, evaluated at this iterate.
+    Full,
+    /// The kinematic rows' at this iterate plus the specialists' share kept from the last full
+    /// evaluation.
+    Lagged,
+}
 
 /// Regularisations of a non-convex exact-Hessian QP (the proximal weight times 3 each, from at
 /// least [`REG_FLOOR`]) before the iteration falls back to Gauss-Newton.
@@ -91,6 +108,17 @@ pub struct SqpSettings {
     /// hundredth of the tape cost; far from the reference the specialists' curvature matters and
     /// the structured Hessian only converges linearly.
     pub full_hessian_after: usize,
+    /// After [`SqpSettings::full_hessian_after`]: the specialists' share of the curvature (the
+    /// full tape minus the kinematic one) is evaluated at every `curvature_refresh`-th iteration
+    /// and kept for those in between, where only the kinematic rows' curvature is re-evaluated at
+    /// the iterate (1: the full tape at every iteration). The Hessian only shapes the steps, not
+    /// the fixed point: the solution is the same, and the full tape costs 3-4x the `F, A, B` one.
+    pub curvature_refresh: usize,
+    /// Keep the specialists' share of the curvature from one solve to the next, shifted by a stage
+    /// as the plan and the multipliers are ([`Sqp::shift`]), and use it with the kinematic rows'
+    /// curvature in the first iterations too: consecutive samples of a corner need the same
+    /// curvature, and they converge in the iterations they spent on the kinematic Hessian.
+    pub carry_curvature: bool,
     /// Convergence in a flat valley: a feasible iterate whose step predicts a first-order
     /// decrease `|grad J . d|` below `decrease_tol max(|J|, 1e-6)` has converged in objective even if
     /// the step itself is still above `tol`.
@@ -113,6 +141,8 @@ impl Default for SqpSettings {
             prox: 1e-3,
             hessian: HessianKind::Auto,
             full_hessian_after: 5,
+            curvature_refresh: 3,
+            carry_curvature: true,
             decrease_tol: 1e-7,
             deadline_s: None,
         }
@@ -129,6 +159,9 @@ impl SqpSettings {
     pub fn validate(&self) -> Result<(), crate::Error> {
         if self.max_iter == 0 {
             return Err(crate::Error::setting("sqp.max_iter", 0, "at least 1"));
+        }
+        if self.curvature_refresh == 0 {
+            return Err(crate::Error::setting("sqp.curvature_refresh", 0, "at least 1 (1: every iteration)"));
         }
         if !(self.prox.is_finite() && self.prox >= 0.0) {
             return Err(crate::Error::setting("sqp.prox", self.prox, "finite and >= 0"));
@@ -160,6 +193,10 @@ pub struct Sqp<Q: QpSolver> {
     /// the first iterations use when the OCP has both.
     hess: Option<StageHessEval>,
     hess_kin: Option<StageHessEval>,
+    /// The specialists' share of the curvature at the last full-tape evaluation (full minus
+    /// kinematic, packed lower triangles, stage-major), kept between refreshes.
+    spec_curv: Vec<f64>,
+    have_spec: bool,
     /// The dynamics' curvature goes into the QPs.
     exact: bool,
     /// Multiplier estimates of the dynamics `x_{k+1} = F_k`, `H x NX`, and whether they are set.
@@ -248,6 +285,8 @@ impl<Q: QpSolver> Sqp<Q> {
                 (Some(f), true) => Some(StageHessEval::for_tape(f)),
                 _ => None,
             },
+            spec_curv: vec![0.0; h * STAGE_HESS],
+            have_spec: false,
             exact,
             lam: vec![0.0; h * NX],
             have_lam: false,
@@ -317,6 +356,7 @@ impl<Q: QpSolver> Sqp<Q> {
     pub fn reset(&mut self) {
         self.initialized = false;
         self.have_lam = false;
+        self.have_spec = false;
     }
 
     /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
@@ -328,6 +368,7 @@ impl<Q: QpSolver> Sqp<Q> {
         let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
         self.u[(h - 1) * NU..].copy_from_slice(&ul);
         self.lam.copy_within(NX.., 0);
+        self.spec_curv.copy_within(STAGE_HESS.., 0);
         // propagate the last state: F(x_{H-1}, u_{H-1})
         let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
         self.x[h * NX..].copy_from_slice(&last);
@@ -377,6 +418,9 @@ impl<Q: QpSolver> Sqp<Q> {
         self.mu = 1e-3;
         self.merits = [f64::NEG_INFINITY; 3];
         self.soc_accepted = 0;
+        if !self.settings.carry_curvature {
+            self.have_spec = false;
+        }
         let mut slowest = 0.0f64;
         for it in 0..max_iter {
             let t_it = Instant::now();
@@ -396,28 +440,45 @@ impl<Q: QpSolver> Sqp<Q> {
             t.eval_s += te.elapsed().as_secs_f64();
             self.fill_dynamics(ocp, p.reference, h, prox);
             let curvature = self.exact && self.have_lam;
-            let mut full_tape = false;
+            let mut curv = Curvature::Kinematic;
             if curvature {
                 let te = Instant::now();
                 let point = (&self.x[..], &self.u[..], p.model);
-                let full = match (&mut self.hess_kin, &ocp.kinematic_hessian) {
-                    (Some(he), Some(f)) if it < self.settings.full_hessian_after => {
+                let after = self.settings.full_hessian_after;
+                curv = match (&mut self.hess_kin, &ocp.kinematic_hessian, &mut self.hess) {
+                    (Some(he), Some(f), _) if it < after => {
                         he.eval_tape(f, point, &self.lam, NX, 1.0, h);
-                        false
-                    }
-                    _ => {
-                        if let Some(he) = &mut self.hess {
-                            he.eval(ocp, point, &self.lam, NX, 1.0, h);
+                        if self.have_spec && self.settings.carry_curvature {
+                            Curvature::Lagged
+                        } else {
+                            Curvature::Kinematic
                         }
-                        true
                     }
+                    (Some(he), Some(f), Some(hf)) => {
+                        he.eval_tape(f, point, &self.lam, NX, 1.0, h);
+                        if !self.have_spec || (it - after).is_multiple_of(self.settings.curvature_refresh) {
+                            hf.eval(ocp, point, &self.lam, NX, 1.0, h);
+                            for k in 0..h {
+                                for idx in 0..STAGE_HESS {
+                                    self.spec_curv[k * STAGE_HESS + idx] =
+                                        hf.packed(idx, k) - he.packed(idx, k);
+                                }
+                            }
+                            info.full_hessian_iterations += 1;
+                            self.have_spec = true;
+                            Curvature::Full
+                        } else {
+                            Curvature::Lagged
+                        }
+                    }
+                    (_, _, Some(hf)) => {
+                        hf.eval(ocp, point, &self.lam, NX, 1.0, h);
+                        Curvature::Full
+                    }
+                    _ => Curvature::Kinematic,
                 };
-                if full && self.hess_kin.is_some() {
-                    info.full_hessian_iterations += 1;
-                }
                 t.eval_s += te.elapsed().as_secs_f64();
-                full_tape = full;
-                self.add_curvature(h, full);
+                self.add_curvature(h, curv);
             }
             if self.settings.mode == Mode::Sqp {
                 self.trust_region(ocp, h, radius);
@@ -439,7 +500,7 @@ impl<Q: QpSolver> Sqp<Q> {
                 tries += 1;
                 prox = (prox * 3.0).max(REG_FLOOR);
                 self.fill_dynamics(ocp, p.reference, h, prox);
-                self.add_curvature(h, full_tape);
+                self.add_curvature(h, curv);
                 qs = self.qp_solver.solve(&self.qp, &mut self.sol);
                 info.qp_iterations += self.sol.iterations;
             }
@@ -634,9 +695,19 @@ impl<Q: QpSolver> Sqp<Q> {
     /// Adds the dynamics' curvature `d^2 (lam_k' F_k)` (in `self.hess`) to the QP's stage
     /// Hessians, with the linear terms that centre it at the iterate: the QP is written in the
     /// variables, so `1/2 (z - zbar)' H (z - zbar)` adds `-H zbar` to the gradient.
-    fn add_curvature(&mut self, h: usize, full: bool) {
+    fn add_curvature(&mut self, h: usize, curv: Curvature) {
         self.qp.hessian_psd = false;
-        let Some(e) = (if full { &self.hess } else { &self.hess_kin }) else { return };
+        let (Some(e), spec) = (match curv {
+            Curvature::Full => (self.hess.as_ref(), None),
+            Curvature::Kinematic => (self.hess_kin.as_ref().or(self.hess.as_ref()), None),
+            Curvature::Lagged => (self.hess_kin.as_ref(), Some(&self.spec_curv)),
+        }) else {
+            return;
+        };
+        let tri = |a: usize, b: usize| if a >= b { a * (a + 1) / 2 + b } else { b * (b + 1) / 2 + a };
+        let get = |i: usize, j: usize, k: usize| {
+            e.get(i, j, k) + spec.map_or(0.0, |s| s[k * STAGE_HESS + tri(i, j)])
+        };
         for k in 0..h {
             let xk = &self.x[k * NX..(k + 1) * NX];
             let uk = &self.u[k * NU..(k + 1) * NU];
@@ -644,7 +715,7 @@ impl<Q: QpSolver> Sqp<Q> {
             for i in 0..NX + NU {
                 let mut g = 0.0;
                 for j in 0..NX + NU {
-                    g += e.get(i, j, k) * zbar(j);
+                    g += get(i, j, k) * zbar(j);
                 }
                 if i < NX {
                     if k > 0 {
@@ -656,15 +727,15 @@ impl<Q: QpSolver> Sqp<Q> {
             }
             for i in 0..NX {
                 for j in 0..NX {
-                    self.qp.q_mat[k * NXA * NXA + i * NXA + j] += e.get(i, j, k);
+                    self.qp.q_mat[k * NXA * NXA + i * NXA + j] += get(i, j, k);
                 }
             }
             for i in 0..NU {
                 for j in 0..NX {
-                    self.qp.s_mat[k * NU * NXA + i * NXA + j] += e.get(NX + i, j, k);
+                    self.qp.s_mat[k * NU * NXA + i * NXA + j] += get(NX + i, j, k);
                 }
                 for j in 0..NU {
-                    self.qp.r_mat[k * NU * NU + i * NU + j] += e.get(NX + i, NX + j, k);
+                    self.qp.r_mat[k * NU * NU + i * NU + j] += get(NX + i, NX + j, k);
                 }
             }
         }

@@ -1,0 +1,58 @@
+//! The converged SQP on the ensemble with the full stage Hessian: keeping the specialists' share of
+//! the curvature between refreshes and carrying it to the next sample changes how the solver gets
+//! to the solution, not the solution.
+
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::solver::{SolveInfo, SolveStatus};
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::simulation::{self, replay, Driver, SimConfig};
+use glassbox::specialist::tier::{load_tier, Tier};
+use glassbox::track::Track;
+use glassbox::vehicle::{CarParams, Regime};
+use std::path::PathBuf;
+
+/// The bench's states (`bench solve`: the physics controller at 1.5 m/s on the built-in track),
+/// replayed through the ensemble SQP with uniform weights, with the curvature kept and carried
+/// (the defaults) and with the full tape at every iteration after the kinematic ones: both solve
+/// every state to the same objective (1e-6 relative), and the first needs fewer full tapes.
+#[test]
+fn kept_and_carried_curvature_reaches_the_same_solutions_with_fewer_full_tapes() {
+    let car = CarParams::orca();
+    let track = Track::builtin();
+    let v_ref = 1.5;
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
+    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, 6.0, v_ref);
+    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
+    let record = simulation::run(&cfg, &track, &mut driver, |_| {}).samples;
+
+    let library = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
+    let set = load_tier(&car, Tier::Hybrid, &library).unwrap();
+    let ocp = Ocp::ensemble_with_hessian(car, &set.refs(), OcpSettings::default()).unwrap();
+    let w = vec![1.0 / set.regimes.len() as f64; set.regimes.len()];
+    let every = SqpSettings { curvature_refresh: 1, carry_curvature: false, ..SqpSettings::default() };
+    let mut runs: Vec<Vec<SolveInfo>> = Vec::new();
+    for settings in [SqpSettings::default(), every] {
+        let mut sqp = Sqp::new(&ocp, settings, RiccatiQp::default()).unwrap();
+        let mut infos = Vec::new();
+        let shape = (v_ref, ocp.settings.ts, ocp.horizon());
+        replay::replay_models(&track, &record, shape, replay::Models::Fixed(&w), |_, p| {
+            infos.push(sqp.solve(&ocp, p));
+            sqp.shift(&ocp, p.model);
+        });
+        runs.push(infos);
+    }
+    let full = |r: &[SolveInfo]| r.iter().map(|i| i.full_hessian_iterations).sum::<usize>();
+    for (k, (a, b)) in runs[0].iter().zip(&runs[1]).enumerate() {
+        assert_eq!(a.status, SolveStatus::Solved, "state {k}, kept curvature: {:?}", a.status);
+        assert_eq!(b.status, SolveStatus::Solved, "state {k}, full tape every iteration: {:?}", b.status);
+        let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1e-6);
+        assert!(rel <= 1e-6, "state {k}: objectives {} and {} differ by {rel:.1e}", a.objective, b.objective);
+    }
+    let (kept, each) = (full(&runs[0]), full(&runs[1]));
+    eprintln!("{} states: full tapes {kept} kept and carried, {each} at every iteration", record.len());
+    assert!(each > 0, "no state needed the full Hessian: the test does not exercise it");
+    assert!(kept < each, "kept and carried curvature took {kept} full tapes, every iteration {each}");
+}
