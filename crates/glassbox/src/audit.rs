@@ -103,6 +103,23 @@ impl Auditor {
         self.n == 0
     }
 
+    /// Every specialist's own value `Psi_i(z)` and Jacobian `dPsi_i/dz` (rows `vx', vy', omega'`,
+    /// columns `vx, vy, omega, D, delta`), unweighted, from the audit tape.
+    pub fn specialists_at(&mut self, z: &[f64; NZ]) -> (Vec<[f64; NV]>, Vec<[[f64; NZ]; NV]>) {
+        let n = self.n;
+        self.input[..NZ].copy_from_slice(z);
+        self.input[NZ..].fill(1.0 / n as f64);
+        self.f.eval_full(&self.input, &mut self.output, &mut self.ws).expect("sized by new()");
+        let o = &self.output;
+        let vals_off = NV + NV * NZ;
+        let jac_off = vals_off + NV * n;
+        let values = (0..n).map(|i| std::array::from_fn(|d| o[vals_off + NV * i + d])).collect();
+        let jacobians = (0..n)
+            .map(|i| std::array::from_fn(|r| std::array::from_fn(|c| o[jac_off + NV * NZ * i + r * NZ + c])))
+            .collect();
+        (values, jacobians)
+    }
+
     /// The audit at `z` with weights `w` (`len()` of them).
     pub fn at(&mut self, z: &[f64; NZ], w: &[f64]) -> Audit {
         let n = self.n;

@@ -1,0 +1,295 @@
+"""glassbox from Python: the white-box adaptive NMPC's library, solver and experiments.
+
+Every number comes from the Rust crate, computed as the ``glassbox`` CLI computes it; this module
+shapes the results into numpy arrays and dicts. Solves and simulations release the GIL.
+
+    import glassbox
+    lib = glassbox.Library.load(glassbox.default_library_path())
+    values, jac = lib.evaluate([[1.0, 0.0, 0.0, 0.3, 0.05]])      # (1, 8, 3), (1, 8, 3, 5)
+    summary, samples = glassbox.simulate(scenario="wet", controller="adaptive")
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _glassbox
+from ._glassbox import __version__, default_library_path
+
+__all__ = [
+    "Library",
+    "Track",
+    "Nmpc",
+    "SolveResult",
+    "Plant",
+    "simulate",
+    "default_library_path",
+    "STATE",
+    "INPUT",
+    "Z",
+    "__version__",
+]
+
+#: State names, in order: position, heading, body velocities, yaw rate.
+STATE = ("x", "y", "psi", "vx", "vy", "omega")
+#: Input names: drive command and steering angle.
+INPUT = ("D", "delta")
+#: A specialist's inputs ``z``.
+Z = ("vx", "vy", "omega", "D", "delta")
+
+
+def _f64(a: Any, name: str) -> np.ndarray:
+    """A C-contiguous float64 array, or a ValueError naming the argument."""
+    try:
+        arr = np.asarray(a)
+    except Exception as e:  # pragma: no cover - numpy's own message is clear enough
+        raise ValueError(f"{name}: {e}") from None
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name}: expected a float64 array, got dtype {arr.dtype}")
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+class Library:
+    """A specialist library: frozen regime specialists, their regimes, values and Jacobians."""
+
+    def __init__(self, native: _glassbox.Library):
+        self._lib = native
+
+    @staticmethod
+    def load(path: str | "os.PathLike[str]", car: str = "orca", tier: str = "3b") -> "Library":
+        """Loads a library folder (``library.json``, manifests, weights) as ``tier``'s specialists.
+
+        ``tier``: ``1`` (the exact models at the library's regimes), ``3a`` or ``3b`` (its MLPs).
+        Raises ``FileNotFoundError`` for a missing folder, ``ValueError`` for a malformed one.
+        """
+        return Library(_glassbox.Library.load(str(path), car, tier))
+
+    @property
+    def path(self) -> str:
+        return str(self._lib.path)
+
+    @property
+    def tier(self) -> str:
+        return self._lib.tier
+
+    @property
+    def regimes(self) -> list[dict[str, float]]:
+        """Each specialist's regime, in weight order: ``{"mu", "mass", "drag"}`` scales."""
+        return [{"mu": m, "mass": ms, "drag": d} for (m, ms, d) in self._lib.regimes]
+
+    def __len__(self) -> int:
+        return len(self._lib)
+
+    def __repr__(self) -> str:
+        return repr(self._lib)
+
+    def evaluate(self, z: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Every specialist's accelerations ``(vx', vy', omega')`` and their Jacobian in ``z``.
+
+        ``z``: shape ``(n, 5)`` (or ``(5,)``), columns :data:`Z`. Returns ``values`` of shape
+        ``(n, N, 3)`` and ``jacobians`` of shape ``(n, N, 3, 5)`` (``N`` specialists), from the
+        same graph the solver differentiates.
+        """
+        arr = _f64(z, "Z")
+        single = arr.ndim == 1
+        if single:
+            arr = arr.reshape(1, -1)
+        v, j, n = self._lib._evaluate(arr)
+        rows = arr.shape[0]
+        values = np.asarray(v, dtype=np.float64).reshape(rows, n, 3)
+        jac = np.asarray(j, dtype=np.float64).reshape(rows, n, 3, 5)
+        return (values[0], jac[0]) if single else (values, jac)
+
+
+class Track:
+    """A track: centre line, width, length, and the NMPC's reference along it."""
+
+    def __init__(self, native: _glassbox.Track):
+        self._track = native
+
+    @staticmethod
+    def load(path: str | "os.PathLike[str]") -> "Track":
+        """``builtin``, a folder with ``<name>_center.txt`` (ETHZ), such a file, or a CSV ``x,y[,width]``."""
+        return Track(_glassbox.Track.load(str(path)))
+
+    @staticmethod
+    def builtin() -> "Track":
+        """The built-in 1:43 circuit (17.85 m, no data files needed)."""
+        return Track(_glassbox.Track.builtin())
+
+    @property
+    def name(self) -> str:
+        return self._track.name
+
+    @property
+    def length(self) -> float:
+        return self._track.length
+
+    @property
+    def width(self) -> float | None:
+        return self._track.width
+
+    @property
+    def points(self) -> np.ndarray:
+        """The centre points as read, shape ``(n, 2)``."""
+        return np.asarray(self._track._points(), dtype=np.float64).reshape(-1, 2)
+
+    def position(self, s: float) -> np.ndarray:
+        """The centre-line point at arc length ``s`` (periodic)."""
+        return np.asarray(self._track.position(float(s)))
+
+    def project(self, x: float, y: float) -> float:
+        """Arc length of the centre-line point nearest to ``(x, y)``."""
+        return self._track.project(float(x), float(y))
+
+    def reference(self, s: float, v_ref: float, horizon: int = 15, ts: float = 0.02) -> np.ndarray:
+        """The ``horizon`` reference points ``r_1..r_H`` from arc length ``s`` at ``v_ref``, ``(H, 2)``."""
+        r = self._track._reference(float(s), float(v_ref), int(horizon), float(ts))
+        return np.asarray(r, dtype=np.float64).reshape(-1, 2)
+
+    def __repr__(self) -> str:
+        return repr(self._track)
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One NMPC solve: the input to apply, the plan, and how the solve went."""
+
+    #: The first planned input ``(D, delta)``.
+    u: np.ndarray
+    #: Planned states ``x_0..x_H``, shape ``(H + 1, 6)``.
+    x_plan: np.ndarray
+    #: Planned inputs ``u_0..u_{H-1}``, shape ``(H, 2)``.
+    u_plan: np.ndarray
+    #: ``solved``, ``max_iterations``, ``deadline``, ``qp_failure``, ``non_finite``, ...
+    status: str
+    iterations: int
+    #: Wall time of the solve, s.
+    time_s: float
+    objective: float
+    kkt: float
+
+    @property
+    def usable(self) -> bool:
+        """Whether the plan can be applied (solved, or stopped at an iteration or time limit)."""
+        return self.status in ("solved", "max_iterations", "deadline")
+
+
+class Nmpc:
+    """The NMPC: the OCP (physics, or the ensemble of a library) and its native solver.
+
+    ``model``: ``physics`` (parameters: the regime scales ``(mu, mass, drag)``) or ``ensemble``
+    (parameters: the blend weights of ``library``'s specialists, on the simplex). ``solver``:
+    ``sqp`` (converged) or ``rti`` (one QP per call); ``qp``: ``riccati`` or ``clarabel``.
+    The workspace is allocated once; each :meth:`solve` is warm started from the last plan.
+    """
+
+    def __init__(
+        self,
+        car: str = "orca",
+        model: str = "physics",
+        library: Library | None = None,
+        solver: str = "sqp",
+        qp: str = "riccati",
+    ):
+        native = library._lib if library is not None else None
+        self._nmpc = _glassbox.Nmpc(car, model, native, solver, qp)
+
+    @property
+    def horizon(self) -> int:
+        return self._nmpc.horizon
+
+    @property
+    def n_params(self) -> int:
+        return self._nmpc.n_params
+
+    @property
+    def model(self) -> str:
+        return self._nmpc.model
+
+    def solve(self, x0: Any, u_prev: Any, reference: Any, params: Any = None) -> SolveResult:
+        """Solves from state ``x0`` (6) with the previous input ``u_prev`` (2) along ``reference``
+        (``(H, 2)``, e.g. :meth:`Track.reference`). ``params``: the regime ``(mu, mass, drag)``
+        for physics (default nominal), the weights for an ensemble (default uniform)."""
+        if params is None:
+            n = self.n_params
+            params = np.ones(n) if self.model == "physics" else np.full(n, 1.0 / n)
+        u, xp, up, status, iterations, time_s, objective, kkt = self._nmpc._solve(
+            _f64(x0, "x0"), _f64(u_prev, "u_prev"), _f64(reference, "reference"), _f64(params, "params")
+        )
+        return SolveResult(
+            u=np.asarray(u),
+            x_plan=np.asarray(xp).reshape(-1, 6),
+            u_plan=np.asarray(up).reshape(-1, 2),
+            status=status,
+            iterations=iterations,
+            time_s=time_s,
+            objective=objective,
+            kkt=kkt,
+        )
+
+    def reset(self) -> None:
+        """Forgets the warm start."""
+        self._nmpc.reset()
+
+
+class Plant:
+    """The plant: the single-track model at a regime ``(mu, mass, drag)``, integrated over each
+    sample by RKF45 (the plant ``simulate`` drives)."""
+
+    def __init__(self, car: str = "orca", regime: tuple[float, float, float] = (1.0, 1.0, 1.0), ts: float = 0.02):
+        self._plant = _glassbox.Plant(car, tuple(float(v) for v in regime), float(ts))
+
+    def step(self, x: Any, u: Any) -> np.ndarray:
+        """The state one sample after ``x`` under the input ``u``, held over the sample."""
+        return np.asarray(self._plant._step(_f64(x, "x"), _f64(u, "u")))
+
+
+_TEXT_COLUMNS = {"status", "governor"}
+_BOOL_COLUMNS = {"fallback", "shifted", "in_box"}
+
+
+def _columns(text: str) -> dict[str, np.ndarray]:
+    rows = list(csv.reader(io.StringIO(text)))
+    header, body = rows[0], rows[1:]
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(header):
+        col = [r[i] for r in body]
+        if name in _TEXT_COLUMNS:
+            out[name] = np.asarray(col, dtype=object)
+        elif name in _BOOL_COLUMNS:
+            out[name] = np.asarray([c == "true" for c in col], dtype=bool)
+        else:
+            out[name] = np.asarray([float(c) for c in col], dtype=np.float64)
+    return out
+
+
+def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """One closed-loop experiment, as ``glassbox simulate`` runs it.
+
+    The options are the CLI's flags with underscores (``car``, ``track``, ``controller``, ``tier``,
+    ``library``, ``scenario``, ``shift_at``, ``duration``, ``v_ref``, ``seed``, ``noise_sigma``,
+    ``solver``, ``qp``, ``governor``, ``rho``, ``support``, ``threshold``, ``latency``,
+    ``deadline_ms``, ``estimator``, ...), with the same defaults; an unknown name is a
+    ``ValueError``. ``tier`` takes ``"1"``, ``"2"``, ``"3a"``, ``"3b"``. Returns the summary (the
+    CLI's ``summary.json`` as a dict) and the samples (``samples.csv``'s columns as arrays,
+    pandas-friendly: ``pandas.DataFrame(samples)``). ``timings=False`` leaves out the wall-clock
+    fields, as ``--no-timings``.
+    """
+    opts = dict(options)
+    if "tier" in opts:
+        opts["tier"] = str(opts["tier"])
+    if "library" in opts and opts["library"] is not None:
+        opts["library"] = str(opts["library"])
+    if "track" in opts:
+        opts["track"] = str(opts["track"])
+    if "noise_target" in opts:
+        opts["noise_target"] = {"both": "governor_and_controller"}.get(opts["noise_target"], opts["noise_target"])
+    summary, samples = _glassbox._simulate(json.dumps(opts), timings)
+    return json.loads(summary), _columns(samples)

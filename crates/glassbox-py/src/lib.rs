@@ -1,0 +1,525 @@
+//! `glassbox._glassbox`: the native half of the Python package.
+//!
+//! Thin by design: every number is computed by the `glassbox` crate, as the CLI computes it. This
+//! module converts arrays at the edge (the buffer protocol in, flat lists out; the Python half,
+//! `python/glassbox/__init__.py`, shapes them into numpy arrays), maps the library's errors to
+//! Python exceptions that name the argument or field, and releases the GIL while it solves or
+//! simulates. It reads numpy arrays through the buffer protocol (CPython >= 3.11's limited API)
+//! rather than the `numpy` crate: one dependency less to build, and the format check (`float64`,
+//! C-contiguous) gives the clear error the package promises.
+
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::solver::{NmpcSolver, Params};
+use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::experiments::scenario::ExperimentSpec;
+use glassbox::specialist::tier::{load_tier, SpecialistSet, Tier};
+use glassbox::vehicle::{CarParams, NU, NV, NX, NZ};
+use pyo3::buffer::PyBuffer;
+use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// A library error as the Python exception a user expects: a missing file or folder is
+/// `FileNotFoundError`, a bad value or malformed file `ValueError`, anything else `RuntimeError`.
+fn to_py(e: glassbox::Error) -> PyErr {
+    use glassbox::Error as E;
+    let text = e.to_string();
+    match e {
+        E::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(text)
+        }
+        E::Invalid { ref message, .. } if message.contains("not found") => PyFileNotFoundError::new_err(text),
+        E::Setting { .. }
+        | E::UnknownName { .. }
+        | E::Mismatch { .. }
+        | E::Parse { .. }
+        | E::Invalid { .. }
+        | E::Unsupported(_) => PyValueError::new_err(text),
+        _ => PyRuntimeError::new_err(text),
+    }
+}
+
+/// Reads a float64 array argument `name` of `shape` (`None`: any length on that axis) into a
+/// vector, with an error naming the argument for a wrong dtype, shape or a non-contiguous array.
+fn read_array(
+    arg: &Bound<'_, PyAny>,
+    name: &str,
+    shape: &[Option<usize>],
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let buf: PyBuffer<f64> = PyBuffer::get(arg).map_err(|_| {
+        let dtype = arg
+            .getattr("dtype")
+            .map(|d| d.to_string())
+            .unwrap_or_else(|_| arg.get_type().name().map(|n| n.to_string()).unwrap_or_default());
+        PyValueError::new_err(format!(
+            "{name}: expected a float64 array (numpy.asarray(..., dtype=float)), got {dtype}"
+        ))
+    })?;
+    let got = buf.shape().to_vec();
+    let fits = got.len() == shape.len() && got.iter().zip(shape).all(|(g, s)| s.is_none_or(|s| s == *g));
+    if !fits {
+        let want: Vec<String> = shape.iter().map(|s| s.map_or("n".to_string(), |v| v.to_string())).collect();
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected shape ({}), got {got:?}",
+            want.join(", ")
+        )));
+    }
+    if !buf.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a C-contiguous array (numpy.ascontiguousarray)"
+        )));
+    }
+    let v = buf.to_vec(arg.py())?;
+    Ok((v, got))
+}
+
+/// A vector argument of length `n`, finite.
+fn read_vector(arg: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
+    let (v, _) = read_array(arg, name, &[Some(n)])?;
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(format!("{name}[{i}] = {}: expected a finite value", v[i])));
+    }
+    Ok(v)
+}
+
+fn parse_tier(tier: &str) -> PyResult<Tier> {
+    Tier::parse(tier).map_err(|e| PyValueError::new_err(format!("tier: {e}")))
+}
+
+fn car(name: &str) -> PyResult<CarParams> {
+    CarParams::by_name(name).map_err(|e| PyValueError::new_err(format!("car: {e}")))
+}
+
+/// A specialist library: the 8 frozen regime specialists, their regimes, and their values and
+/// Jacobians at points `z = (vx, vy, omega, D, delta)`.
+#[pyclass(module = "glassbox._glassbox", frozen)]
+struct Library {
+    set: SpecialistSet,
+    auditor: std::sync::Mutex<glassbox::audit::Auditor>,
+    path: PathBuf,
+}
+
+#[pymethods]
+impl Library {
+    /// Loads the library folder `path` (its `library.json`, manifests and weights) as `tier`'s
+    /// specialists for `car`.
+    #[staticmethod]
+    #[pyo3(signature = (path, car = "orca", tier = "3b"))]
+    fn load(path: PathBuf, car: &str, tier: &str) -> PyResult<Self> {
+        let params = self::car(car)?;
+        let tier = parse_tier(tier)?;
+        if !path.is_dir() {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "path: {}: library folder not found (it should hold library.json)",
+                path.display()
+            )));
+        }
+        let set = load_tier(&params, tier, &path).map_err(to_py)?;
+        let auditor = glassbox::audit::Auditor::new(params, &set.refs()).map_err(to_py)?;
+        Ok(Library { set, auditor: std::sync::Mutex::new(auditor), path })
+    }
+
+    /// The folder it was loaded from.
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.path.clone()
+    }
+
+    /// The tier's name (`1`, `2`, `3a`, `3b`).
+    #[getter]
+    fn tier(&self) -> &'static str {
+        self.set.tier.name()
+    }
+
+    /// Each specialist's regime as `(mu, mass, drag)` scales, in weight order.
+    #[getter]
+    fn regimes(&self) -> Vec<(f64, f64, f64)> {
+        self.set.regimes.iter().map(|r| (r.mu, r.mass, r.drag)).collect()
+    }
+
+    fn __len__(&self) -> usize {
+        self.set.regimes.len()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Library('{}', tier={}, specialists={})",
+            self.path.display(),
+            self.set.tier.name(),
+            self.set.regimes.len()
+        )
+    }
+
+    /// `_evaluate(Z)` for `Z` of shape `(n, 5)`: flat values `(n, N, 3)` and Jacobians
+    /// `(n, N, 3, 5)`, from the audit's tape (the graph the solver differentiates).
+    fn _evaluate(&self, py: Python<'_>, z: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, Vec<f64>, usize)> {
+        let (z, shape) = read_array(z, "Z", &[None, Some(NZ)])?;
+        if let Some(i) = z.iter().position(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "Z[{}, {}] = {}: expected finite values",
+                i / NZ,
+                i % NZ,
+                z[i]
+            )));
+        }
+        let n = self.set.regimes.len();
+        let rows = shape[0];
+        let auditor = &self.auditor;
+        py.allow_threads(|| {
+            let mut a = auditor.lock().unwrap_or_else(|p| p.into_inner());
+            let mut values = Vec::with_capacity(rows * n * NV);
+            let mut jac = Vec::with_capacity(rows * n * NV * NZ);
+            for r in 0..rows {
+                let zi: [f64; NZ] = std::array::from_fn(|c| z[r * NZ + c]);
+                let (v, j) = a.specialists_at(&zi);
+                values.extend(v.iter().flatten());
+                jac.extend(j.iter().flatten().flatten());
+            }
+            Ok((values, jac, n))
+        })
+    }
+}
+
+/// A track: its centre line, width and length.
+#[pyclass(module = "glassbox._glassbox", frozen)]
+struct Track {
+    track: glassbox::track::Track,
+}
+
+#[pymethods]
+impl Track {
+    /// Loads `builtin`, a folder with `<name>_center.txt` (ETHZ format), such a file, or a CSV of
+    /// `x,y[,width]` rows.
+    #[staticmethod]
+    fn load(path: &str) -> PyResult<Self> {
+        if path != "builtin" && !Path::new(path).exists() {
+            return Err(PyFileNotFoundError::new_err(format!("path: {path}: no such file or folder")));
+        }
+        Ok(Track { track: glassbox::track::Track::load(path).map_err(to_py)? })
+    }
+
+    /// The built-in 1:43 circuit (no data files needed).
+    #[staticmethod]
+    fn builtin() -> Self {
+        Track { track: glassbox::track::Track::builtin() }
+    }
+
+    #[getter]
+    fn name(&self) -> String {
+        self.track.name().to_string()
+    }
+
+    /// Length of the closed centre line, m.
+    #[getter]
+    fn length(&self) -> f64 {
+        self.track.length()
+    }
+
+    /// Mean width between the borders, m (`None` when the files give none).
+    #[getter]
+    fn width(&self) -> Option<f64> {
+        self.track.width()
+    }
+
+    /// The centre points as read, flat `(x, y)` pairs.
+    fn _points(&self) -> Vec<f64> {
+        self.track.points().iter().flatten().copied().collect()
+    }
+
+    /// The reference the NMPC tracks from arc length `s` at speed `v_ref`: `horizon` points, flat.
+    #[pyo3(signature = (s, v_ref, horizon = 15, ts = 0.02))]
+    fn _reference(&self, s: f64, v_ref: f64, horizon: usize, ts: f64) -> PyResult<Vec<f64>> {
+        if !(s.is_finite() && v_ref.is_finite() && v_ref > 0.0 && ts.is_finite() && ts > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "s = {s}, v_ref = {v_ref}, ts = {ts}: expected finite values, v_ref and ts positive"
+            )));
+        }
+        let mut r = vec![[0.0; 2]; horizon];
+        self.track.reference_into(s, v_ref, ts, &mut r);
+        Ok(r.into_iter().flatten().collect())
+    }
+
+    /// The centre-line point at arc length `s` (periodic).
+    fn position(&self, s: f64) -> (f64, f64) {
+        let p = self.track.position(s);
+        (p[0], p[1])
+    }
+
+    /// Arc length of the centre-line point nearest to `(x, y)`.
+    fn project(&self, x: f64, y: f64) -> f64 {
+        self.track.project([x, y], None).s
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Track('{}', length={:.3} m)", self.track.name(), self.track.length())
+    }
+}
+
+/// The NMPC: an OCP (physics or the ensemble of a library) and its solver, allocated once.
+#[pyclass(module = "glassbox._glassbox")]
+struct Nmpc {
+    ocp: Ocp,
+    /// The native solver (SQP or RTI on either QP backend).
+    solver: Box<dyn NmpcSolver + Send + Sync>,
+    np: usize,
+    model: String,
+}
+
+#[pymethods]
+impl Nmpc {
+    /// `model`: `physics` (parameters: the regime scales `(mu, mass, drag)`) or `ensemble` (the
+    /// blend of `library`'s specialists; parameters: their weights). `solver`: `sqp` or `rti`;
+    /// `qp`: `riccati` or `clarabel`.
+    #[new]
+    #[pyo3(signature = (car = "orca", model = "physics", library = None, solver = "sqp", qp = "riccati"))]
+    fn new(car: &str, model: &str, library: Option<&Library>, solver: &str, qp: &str) -> PyResult<Self> {
+        let params = self::car(car)?;
+        let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
+        if solver != "sqp" && solver != "rti" {
+            return Err(PyValueError::new_err(format!(
+                "solver: `{solver}` (valid from Python: sqp, rti; IPOPT is the CLI's `ipopt` feature)"
+            )));
+        }
+        spec.validate().map_err(|e| PyValueError::new_err(format!("qp: {e}")))?;
+        let ocp = match (model, library) {
+            ("physics", _) => Ocp::physics(params, OcpSettings::default()).map_err(to_py)?,
+            ("ensemble", Some(lib)) => spec.ensemble_ocp(params, &lib.set.refs()).map_err(to_py)?,
+            ("ensemble", None) => {
+                return Err(PyValueError::new_err("library: model `ensemble` needs a Library"))
+            }
+            (other, _) => {
+                return Err(PyValueError::new_err(format!("model: `{other}` (valid: physics, ensemble)")))
+            }
+        };
+        let settings = if solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        let solver = match qp {
+            "riccati" => Box::new(Sqp::new(&ocp, settings, RiccatiQp::default()).map_err(to_py)?)
+                as Box<dyn NmpcSolver + Send + Sync>,
+            _ => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
+        };
+        Ok(Nmpc { np: ocp.np, model: model.to_string(), ocp, solver })
+    }
+
+    /// Shooting stages `H`.
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.ocp.horizon()
+    }
+
+    /// Model parameters the solve takes (3 for physics, the number of specialists for an
+    /// ensemble).
+    #[getter]
+    fn n_params(&self) -> usize {
+        self.np
+    }
+
+    /// `physics` or `ensemble`.
+    #[getter]
+    fn model(&self) -> String {
+        self.model.clone()
+    }
+
+    /// One solve, warm started from the last plan; the GIL is released while it runs.
+    /// Returns `(u, x_plan, u_plan, status, iterations, time_s, objective, kkt)`.
+    #[allow(clippy::type_complexity)]
+    fn _solve(
+        &mut self,
+        py: Python<'_>,
+        x0: &Bound<'_, PyAny>,
+        u_prev: &Bound<'_, PyAny>,
+        reference: &Bound<'_, PyAny>,
+        params: &Bound<'_, PyAny>,
+    ) -> PyResult<([f64; 2], Vec<f64>, Vec<f64>, &'static str, usize, f64, f64, f64)> {
+        let h = self.ocp.horizon();
+        let x0: [f64; NX] = read_vector(x0, "x0", NX)?.try_into().expect("sized");
+        let u_prev: [f64; NU] = read_vector(u_prev, "u_prev", NU)?.try_into().expect("sized");
+        let (r, _) = read_array(reference, "reference", &[Some(h), Some(2)])?;
+        if let Some(i) = r.iter().position(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "reference[{}, {}] = {}: expected finite values",
+                i / 2,
+                i % 2,
+                r[i]
+            )));
+        }
+        let name = if self.model == "physics" { "regime" } else { "weights" };
+        let p = read_vector(params, name, self.np)?;
+        if self.model == "ensemble" {
+            let sum: f64 = p.iter().sum();
+            if p.iter().any(|w| *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
+                return Err(PyValueError::new_err(format!(
+                    "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum} and min {}",
+                    p.iter().cloned().fold(f64::INFINITY, f64::min)
+                )));
+            }
+        }
+        let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let (ocp, solver) = (&self.ocp, &mut self.solver);
+        let out = py.allow_threads(move || {
+            let s = solver.as_mut();
+            let info = s.solve(ocp, &Params { x0: &x0, u_prev: &u_prev, reference: &reference, model: &p });
+            let (xp, up) = s.plan();
+            let (xp, up) = (xp.to_vec(), up.to_vec());
+            s.shift(ocp, &p);
+            (info, xp, up)
+        });
+        let (info, xp, up) = out;
+        Ok((
+            [up[0], up[1]],
+            xp,
+            up,
+            info.status.as_str(),
+            info.iterations,
+            info.time.total_s,
+            info.objective,
+            info.kkt,
+        ))
+    }
+
+    /// The binding benchmark's Rust side: `runs` solves of the same instance timed inside Rust
+    /// (each warm started and shifted as `_solve` does), seconds per solve.
+    fn _time_solves(
+        &mut self,
+        py: Python<'_>,
+        x0: &Bound<'_, PyAny>,
+        u_prev: &Bound<'_, PyAny>,
+        reference: &Bound<'_, PyAny>,
+        params: &Bound<'_, PyAny>,
+        runs: usize,
+    ) -> PyResult<Vec<f64>> {
+        let h = self.ocp.horizon();
+        let x0: [f64; NX] = read_vector(x0, "x0", NX)?.try_into().expect("sized");
+        let u_prev: [f64; NU] = read_vector(u_prev, "u_prev", NU)?.try_into().expect("sized");
+        let (r, _) = read_array(reference, "reference", &[Some(h), Some(2)])?;
+        let p = read_vector(params, "params", self.np)?;
+        let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let (ocp, solver) = (&self.ocp, &mut self.solver);
+        Ok(py.allow_threads(move || {
+            let s = solver.as_mut();
+            (0..runs)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    let params = Params { x0: &x0, u_prev: &u_prev, reference: &reference, model: &p };
+                    let _info = s.solve(ocp, &params);
+                    let (xp, up) = s.plan();
+                    let _plan = (xp.to_vec(), up.to_vec());
+                    s.shift(ocp, &p);
+                    t.elapsed().as_secs_f64()
+                })
+                .collect()
+        }))
+    }
+
+    /// Forgets the warm start.
+    fn reset(&mut self) {
+        self.solver.reset();
+    }
+}
+
+/// The plant: the single-track model at a regime, integrated over a sample by the experiments'
+/// RKF45 (what `simulate` drives).
+#[pyclass(module = "glassbox._glassbox", frozen)]
+struct Plant {
+    car: CarParams,
+    regime: glassbox::vehicle::Regime,
+    ts: f64,
+}
+
+#[pymethods]
+impl Plant {
+    /// `regime`: the `(mu, mass, drag)` scales (nominal `(1, 1, 1)`; wet `(0.5, 1, 1)`).
+    #[new]
+    #[pyo3(signature = (car = "orca", regime = (1.0, 1.0, 1.0), ts = 0.02))]
+    fn new(car: &str, regime: (f64, f64, f64), ts: f64) -> PyResult<Self> {
+        let (mu, mass, drag) = regime;
+        if ![mu, mass, drag].iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "regime: {regime:?}: expected finite positive scales"
+            )));
+        }
+        if !(ts.is_finite() && ts > 0.0) {
+            return Err(PyValueError::new_err(format!("ts = {ts}: expected a finite positive sample time")));
+        }
+        Ok(Plant { car: self::car(car)?, regime: glassbox::vehicle::Regime { mu, mass, drag }, ts })
+    }
+
+    /// The state one sample after `x` (6) under the input `u` (2), held.
+    fn _step(&self, x: &Bound<'_, PyAny>, u: &Bound<'_, PyAny>) -> PyResult<[f64; NX]> {
+        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+        let u: [f64; NU] = read_vector(u, "u", NU)?.try_into().expect("sized");
+        let (car, regime) = (&self.car, &self.regime);
+        Ok(glassbox::vehicle::Integrator::Rkf45.step(
+            |s| glassbox::vehicle::derivative(car, regime, s, &u),
+            &x,
+            self.ts,
+        ))
+    }
+}
+
+/// `_simulate(options_json)`: one closed-loop experiment as `glassbox simulate` runs it, the
+/// options the CLI's (its `ExperimentSpec`, unknown names refused). Returns the summary as JSON
+/// and the samples as CSV text (the CLI's formatters), with or without the wall-clock fields.
+#[pyfunction]
+#[pyo3(signature = (options_json, timings = true))]
+fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
+    let mut spec: ExperimentSpec =
+        serde_json::from_str(options_json).map_err(|e| PyValueError::new_err(format!("options: {e}")))?;
+    if spec.library.is_none() {
+        spec.library = Some(default_library(&spec.car, spec.tier));
+    }
+    py.allow_threads(move || {
+        let controller = spec.controller;
+        let p = spec.prepare(&[controller]).map_err(to_py)?;
+        let initial = if controller.uses_ensemble() {
+            Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(to_py)?)
+        } else {
+            None
+        };
+        let mut s = p.settings.clone();
+        s.controller = controller;
+        let run = p.experiment.run(&s, &p.track, initial.as_deref(), |_| {}).map_err(to_py)?;
+        let mut v = serde_json::to_value(&run.summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        if !timings {
+            if let Some(o) = v.as_object_mut() {
+                o.remove("solve_ms");
+                o.remove("breakdown_ms");
+            }
+        }
+        let csv = glassbox::simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings);
+        Ok((v.to_string(), csv))
+    })
+}
+
+/// `models/<car>/<tier's library>` of the repository this package was built from, else relative
+/// to the working directory (as the CLI's default).
+fn default_library(car: &str, tier: Tier) -> PathBuf {
+    let rel = Path::new("models").join(car).join(tier.default_library());
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
+    if rel.is_dir() || !repo.is_dir() {
+        rel
+    } else {
+        repo
+    }
+}
+
+/// The default library folder of `car` and `tier` (`models/<car>/hybrid` for 3b).
+#[pyfunction]
+#[pyo3(signature = (car = "orca", tier = "3b"))]
+fn default_library_path(car: &str, tier: &str) -> PyResult<PathBuf> {
+    self::car(car)?;
+    Ok(default_library(car, parse_tier(tier)?))
+}
+
+#[pymodule]
+fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Library>()?;
+    m.add_class::<Track>()?;
+    m.add_class::<Nmpc>()?;
+    m.add_class::<Plant>()?;
+    m.add_function(wrap_pyfunction!(_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(default_library_path, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

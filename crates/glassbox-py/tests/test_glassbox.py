@@ -1,0 +1,151 @@
+"""The Python package against the Rust CLI: the same numbers, bit for bit, and clear errors.
+
+The CLI binary is `GLASSBOX_BIN`, else the repository's `target/release/glassbox` or
+`target/debug/glassbox` (CI builds it before running these tests).
+"""
+
+import json
+import os
+import pathlib
+import subprocess
+import tempfile
+
+import numpy as np
+import pytest
+
+import glassbox
+
+REPO = pathlib.Path(__file__).resolve().parents[3]
+LIBRARY = REPO / "models" / "orca" / "hybrid"
+
+
+def cli() -> pathlib.Path:
+    if "GLASSBOX_BIN" in os.environ:
+        return pathlib.Path(os.environ["GLASSBOX_BIN"])
+    for profile in ("release", "debug"):
+        p = REPO / "target" / profile / "glassbox"
+        if p.exists():
+            return p
+    pytest.fail("no glassbox CLI binary: build it (cargo build --release) or set GLASSBOX_BIN")
+
+
+def run_cli(*args: str) -> str:
+    out = subprocess.run([str(cli()), *args], cwd=REPO, capture_output=True, text=True, check=True)
+    return out.stdout
+
+
+def test_simulate_equals_the_cli_number_for_number():
+    opts = dict(duration=3.0, shift_at=1.5, controller="adaptive", tier="3b", solver="rti", scenario="wet")
+    summary, samples = glassbox.simulate(timings=False, library=LIBRARY, **opts)
+    with tempfile.TemporaryDirectory() as out:
+        text = run_cli(
+            "simulate", "--duration", "3", "--shift-at", "1.5", "--controller", "adaptive", "--tier", "3b",
+            "--solver", "rti", "--scenario", "wet", "--library", str(LIBRARY),
+            "--no-timings", "--json", "--out", out,
+        )
+        want = json.loads(text)
+        csv_text = (pathlib.Path(out) / "samples.csv").read_text()
+    assert summary == want
+    cols = glassbox._columns(csv_text)
+    assert list(cols) == list(samples)
+    for name, col in cols.items():
+        got = samples[name]
+        if col.dtype == np.float64:
+            # NaN where the CLI wrote NaN, every other value bit for bit
+            assert np.array_equal(got.view(np.uint64), col.view(np.uint64)), name
+        else:
+            assert np.array_equal(got, col), name
+    assert summary["verdict"] == "completed"
+    assert samples["x"].shape == (150,)
+
+
+def test_library_evaluate_equals_the_audit_bit_for_bit():
+    lib = glassbox.Library.load(LIBRARY)
+    assert len(lib) == 8
+    assert lib.regimes[0] == {"mu": 1.0, "mass": 1.0, "drag": 1.0}
+    rng = np.random.default_rng(3)
+    z = np.column_stack(
+        [rng.uniform(0.6, 2.0, 5), rng.uniform(-0.2, 0.2, 5), rng.uniform(-3, 3, 5),
+         rng.uniform(-0.1, 1.0, 5), rng.uniform(-0.3, 0.3, 5)]
+    )
+    values, jac = lib.evaluate(z)
+    assert values.shape == (5, 8, 3) and jac.shape == (5, 8, 3, 5)
+    for k in range(len(z)):
+        point = ",".join(repr(float(v)) for v in z[k])
+        audit = json.loads(run_cli("audit", "--library", str(LIBRARY), "--z", point, "--json"))
+        want_v = np.asarray(audit["specialist_values"])
+        assert np.array_equal(values[k].view(np.uint64), want_v.view(np.uint64))
+        # the audit's contributions are w_i dPsi_i/dz at the uniform weights 1/8 (exact scaling)
+        want_c = np.asarray(audit["contributions"])
+        assert np.array_equal((0.125 * jac[k]).view(np.uint64), want_c.view(np.uint64))
+
+
+def test_the_jacobian_matches_finite_differences():
+    lib = glassbox.Library.load(LIBRARY)
+    z = np.array([1.2, 0.05, 0.4, 0.3, 0.08])
+    _, jac = lib.evaluate(z)
+    h = 1e-6
+    for c in range(5):
+        dz = np.zeros(5)
+        dz[c] = h
+        (vp, _), (vm, _) = lib.evaluate(z + dz), lib.evaluate(z - dz)
+        fd = (vp - vm) / (2 * h)
+        scale = np.maximum(1.0, np.abs(jac[:, :, c]))
+        assert np.all(np.abs(fd - jac[:, :, c]) <= 1e-5 * scale), c
+
+
+def test_nmpc_drives_along_the_track_on_its_own_model():
+    track = glassbox.Track.builtin()
+    lib = glassbox.Library.load(LIBRARY)
+    nmpc = glassbox.Nmpc(model="ensemble", library=lib, solver="rti")
+    p0 = track.points[0]
+    p1 = track.points[1]
+    psi = float(np.arctan2(p1[1] - p0[1], p1[0] - p0[0]))
+    x = np.array([p0[0], p0[1], psi, 1.0, 0.0, 0.0])
+    u_prev = np.zeros(2)
+    w = np.zeros(8)
+    w[0] = 1.0
+    s0 = track.project(x[0], x[1])
+    for _ in range(250):
+        s = track.project(x[0], x[1])
+        res = nmpc.solve(x, u_prev, track.reference(s, 1.0), w)
+        assert res.usable, res.status
+        assert res.x_plan.shape == (16, 6) and res.u_plan.shape == (15, 2)
+        assert -0.1 <= res.u[0] <= 1.0 and abs(res.u[1]) <= 0.35
+        x, u_prev = res.x_plan[1].copy(), res.u
+    travelled = (track.project(x[0], x[1]) - s0) % track.length
+    assert 4.0 <= travelled <= 6.0  # 5 s at 1 m/s
+
+
+def test_bad_input_raises_clear_exceptions():
+    lib = glassbox.Library.load(LIBRARY)
+    nmpc = glassbox.Nmpc(model="ensemble", library=lib, solver="rti")
+    track = glassbox.Track.builtin()
+    x0 = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    ref = track.reference(0.0, 1.0)
+    with pytest.raises(ValueError, match="x0: expected shape"):
+        nmpc.solve(x0[:3], [0, 0], ref)
+    with pytest.raises(ValueError, match=r"x0\[3\] = NaN"):
+        nmpc.solve(np.array([0, 0, 0, np.nan, 0, 0]), [0, 0], ref)
+    with pytest.raises(ValueError, match="reference: expected shape"):
+        nmpc.solve(x0, [0, 0], ref[:5])
+    with pytest.raises(ValueError, match="weights: expected a point of the simplex"):
+        nmpc.solve(x0, [0, 0], ref, np.ones(8))
+    with pytest.raises(ValueError, match="x0: expected a float64 array"):
+        nmpc.solve(np.array(["a"] * 6), [0, 0], ref)
+    with pytest.raises(ValueError, match="Z: expected shape"):
+        lib.evaluate(np.zeros((3, 4)))
+    with pytest.raises(FileNotFoundError, match="library folder not found"):
+        glassbox.Library.load("/no/such/library")
+    with pytest.raises(FileNotFoundError):
+        glassbox.Track.load("/no/such/track.csv")
+    with pytest.raises(ValueError, match="unknown field `speed`"):
+        glassbox.simulate(speed=3.0)
+    with pytest.raises(ValueError, match="model"):
+        glassbox.Nmpc(model="neural")
+    with pytest.raises(ValueError, match="library"):
+        glassbox.Nmpc(model="ensemble")
+    with pytest.raises(ValueError, match="tier"):
+        glassbox.Library.load(LIBRARY, tier="9")
+    with pytest.raises(ValueError, match="duration"):
+        glassbox.simulate(duration=-1.0)
