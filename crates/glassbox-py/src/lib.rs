@@ -267,6 +267,51 @@ struct Nmpc {
     model: String,
 }
 
+/// One solve's arguments, read and checked.
+struct Instance {
+    x0: [f64; NX],
+    u_prev: [f64; NU],
+    reference: Vec<[f64; 2]>,
+    p: Vec<f64>,
+}
+
+impl Nmpc {
+    /// Reads `_solve`'s arguments; the errors name the argument.
+    fn instance(
+        &self,
+        x0: &Bound<'_, PyAny>,
+        u_prev: &Bound<'_, PyAny>,
+        reference: &Bound<'_, PyAny>,
+        params: &Bound<'_, PyAny>,
+    ) -> PyResult<Instance> {
+        let h = self.ocp.horizon();
+        let x0: [f64; NX] = read_vector(x0, "x0", NX)?.try_into().expect("sized");
+        let u_prev: [f64; NU] = read_vector(u_prev, "u_prev", NU)?.try_into().expect("sized");
+        let (r, _) = read_array(reference, "reference", &[Some(h), Some(2)])?;
+        if let Some(i) = r.iter().position(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "reference[{}, {}] = {}: expected finite values",
+                i / 2,
+                i % 2,
+                r[i]
+            )));
+        }
+        let name = if self.model == "physics" { "regime" } else { "weights" };
+        let p = read_vector(params, name, self.np)?;
+        if self.model == "ensemble" {
+            let sum: f64 = p.iter().sum();
+            if p.iter().any(|w| *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
+                return Err(PyValueError::new_err(format!(
+                    "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum} and min {}",
+                    p.iter().cloned().fold(f64::INFINITY, f64::min)
+                )));
+            }
+        }
+        let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
+        Ok(Instance { x0, u_prev, reference, p })
+    }
+}
+
 #[pymethods]
 impl Nmpc {
     /// `model`: `physics` (parameters: the regime scales `(mu, mass, drag)`) or `ensemble` (the
@@ -332,30 +377,7 @@ impl Nmpc {
         reference: &Bound<'_, PyAny>,
         params: &Bound<'_, PyAny>,
     ) -> PyResult<([f64; 2], Vec<f64>, Vec<f64>, &'static str, usize, f64, f64, f64)> {
-        let h = self.ocp.horizon();
-        let x0: [f64; NX] = read_vector(x0, "x0", NX)?.try_into().expect("sized");
-        let u_prev: [f64; NU] = read_vector(u_prev, "u_prev", NU)?.try_into().expect("sized");
-        let (r, _) = read_array(reference, "reference", &[Some(h), Some(2)])?;
-        if let Some(i) = r.iter().position(|v| !v.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "reference[{}, {}] = {}: expected finite values",
-                i / 2,
-                i % 2,
-                r[i]
-            )));
-        }
-        let name = if self.model == "physics" { "regime" } else { "weights" };
-        let p = read_vector(params, name, self.np)?;
-        if self.model == "ensemble" {
-            let sum: f64 = p.iter().sum();
-            if p.iter().any(|w| *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
-                return Err(PyValueError::new_err(format!(
-                    "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum} and min {}",
-                    p.iter().cloned().fold(f64::INFINITY, f64::min)
-                )));
-            }
-        }
-        let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let Instance { x0, u_prev, reference, p } = self.instance(x0, u_prev, reference, params)?;
         let (ocp, solver) = (&self.ocp, &mut self.solver);
         let out = py.allow_threads(move || {
             let s = solver.as_mut();
@@ -389,12 +411,7 @@ impl Nmpc {
         params: &Bound<'_, PyAny>,
         runs: usize,
     ) -> PyResult<Vec<f64>> {
-        let h = self.ocp.horizon();
-        let x0: [f64; NX] = read_vector(x0, "x0", NX)?.try_into().expect("sized");
-        let u_prev: [f64; NU] = read_vector(u_prev, "u_prev", NU)?.try_into().expect("sized");
-        let (r, _) = read_array(reference, "reference", &[Some(h), Some(2)])?;
-        let p = read_vector(params, "params", self.np)?;
-        let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let Instance { x0, u_prev, reference, p } = self.instance(x0, u_prev, reference, params)?;
         let (ocp, solver) = (&self.ocp, &mut self.solver);
         Ok(py.allow_threads(move || {
             let s = solver.as_mut();
