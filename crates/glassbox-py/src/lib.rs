@@ -509,6 +509,100 @@ fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(Str
     })
 }
 
+/// `_save_library(path, car, networks_json, source, overwrite)`: writes a library of networks
+/// brought from elsewhere (`glassbox.specialists.save`). Each network in the JSON list:
+/// `{"regime": [mu, mass, drag], "layers": [{"weight": [[...]], "bias": [...]}, ...],
+/// "activations": [...], "input_mean", "input_std", "output_mean", "output_std"}`. Returns the
+/// number of specialists written.
+#[pyfunction]
+#[pyo3(signature = (path, car, networks_json, source, overwrite = false))]
+fn _save_library(
+    py: Python<'_>,
+    path: PathBuf,
+    car: &str,
+    networks_json: &str,
+    source: &str,
+    overwrite: bool,
+) -> PyResult<usize> {
+    use glassbox::specialist::mlp::{Activation, Dense, Mlp, Normalization};
+    self::car(car)?;
+    let nets: Vec<serde_json::Value> =
+        serde_json::from_str(networks_json).map_err(|e| PyValueError::new_err(format!("networks: {e}")))?;
+    let field = |k: usize, v: &serde_json::Value, name: &str| -> PyResult<Vec<f64>> {
+        let arr = v.get(name).and_then(|a| a.as_array()).ok_or_else(|| {
+            PyValueError::new_err(format!("networks[{k}].{name}: missing or not a list of numbers"))
+        })?;
+        arr.iter()
+            .map(|x| {
+                x.as_f64().ok_or_else(|| {
+                    PyValueError::new_err(format!("networks[{k}].{name}: {x} is not a finite number"))
+                })
+            })
+            .collect()
+    };
+    let mut specialists = Vec::with_capacity(nets.len());
+    for (k, v) in nets.iter().enumerate() {
+        let r = field(k, v, "regime")?;
+        if r.len() != 3 {
+            return Err(PyValueError::new_err(format!(
+                "networks[{k}].regime: expected (mu, mass, drag), got {r:?}"
+            )));
+        }
+        let layers_v = v
+            .get("layers")
+            .and_then(|l| l.as_array())
+            .ok_or_else(|| PyValueError::new_err(format!("networks[{k}].layers: missing or not a list")))?;
+        let mut layers = Vec::with_capacity(layers_v.len());
+        for (i, l) in layers_v.iter().enumerate() {
+            let rows = l.get("weight").and_then(|w| w.as_array()).ok_or_else(|| {
+                PyValueError::new_err(format!("networks[{k}].layers[{i}].weight: missing or not a matrix"))
+            })?;
+            let n_out = rows.len();
+            let mut w = Vec::new();
+            let mut n_in = None;
+            for row in rows {
+                let row: Vec<f64> =
+                    row.as_array().map(|r| r.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default();
+                if *n_in.get_or_insert(row.len()) != row.len() || row.is_empty() {
+                    return Err(PyValueError::new_err(format!(
+                        "networks[{k}].layers[{i}].weight: rows of unequal length or not numbers"
+                    )));
+                }
+                w.extend(row);
+            }
+            let b = field(k, l, "bias")?;
+            layers.push(Dense { n_in: n_in.unwrap_or(0), n_out, w, b });
+        }
+        let activations = match v.get("activations").and_then(|a| a.as_array()) {
+            None => Vec::new(),
+            Some(a) => a
+                .iter()
+                .map(|x| {
+                    Activation::parse(x.as_str().unwrap_or(""))
+                        .map_err(|e| PyValueError::new_err(format!("networks[{k}].activations: {e}")))
+                })
+                .collect::<PyResult<Vec<_>>>()?,
+        };
+        let input = Normalization { mean: field(k, v, "input_mean")?, std: field(k, v, "input_std")? };
+        let output = Normalization { mean: field(k, v, "output_mean")?, std: field(k, v, "output_std")? };
+        let regime = glassbox::vehicle::Regime { mu: r[0], mass: r[1], drag: r[2] };
+        specialists.push((regime, Mlp { layers, activations, input, output }));
+    }
+    let command = format!("glassbox.specialists.save (from {source})");
+    py.allow_threads(|| {
+        glassbox::specialist::store::save_external_library(
+            &path,
+            car,
+            &specialists,
+            source,
+            &command,
+            overwrite,
+        )
+        .map(|lib| lib.specialists.len())
+        .map_err(to_py)
+    })
+}
+
 /// `models/<car>/<tier's library>` of the repository this package was built from, else relative
 /// to the working directory (as the CLI's default).
 fn default_library(car: &str, tier: Tier) -> PathBuf {
@@ -536,6 +630,7 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Nmpc>()?;
     m.add_class::<Plant>()?;
     m.add_function(wrap_pyfunction!(_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(_save_library, m)?)?;
     m.add_function(wrap_pyfunction!(default_library_path, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

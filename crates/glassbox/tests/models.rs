@@ -30,17 +30,23 @@ fn shipped_libraries_reproduce_their_reports() {
         assert_eq!(hybrid_specialists.len(), 8);
         for ((ma, _), (mh, _)) in adam_specialists.iter().zip(&hybrid_specialists) {
             assert_eq!(ma.regime, mh.regime);
+            let (ra, rh) = (ma.report.as_ref().expect("trained"), mh.report.as_ref().expect("trained"));
             assert!(
-                mh.report.val_rmse_normalized < ma.report.val_rmse_normalized,
+                rh.val_rmse_normalized < ra.val_rmse_normalized,
                 "{car_name} {:?}: hybrid {} not below adam {}",
                 mh.regime,
-                mh.report.val_rmse_normalized,
-                ma.report.val_rmse_normalized
+                rh.val_rmse_normalized,
+                ra.val_rmse_normalized
             );
         }
         // the first specialist of each: its validation RMSE from regenerated data
         for (m, mlp) in [&adam_specialists[0], &hybrid_specialists[0]] {
-            let split = data::generate(&car, &m.regime, &OperatingBox::for_car(&car), &m.data);
+            let split = data::generate(
+                &car,
+                &m.regime,
+                &OperatingBox::for_car(&car),
+                m.data.as_ref().expect("trained"),
+            );
             let mut se = 0.0;
             for (z, y) in split.validation.z.iter().zip(&split.validation.y) {
                 let p = mlp.forward(z);
@@ -49,11 +55,11 @@ fn shipped_libraries_reproduce_their_reports() {
                 }
             }
             let rmse = (se / (split.validation.len() * NV) as f64).sqrt();
-            let want = m.report.val_rmse_normalized;
+            let want = m.report.as_ref().expect("trained").val_rmse_normalized;
             assert!(
                 (rmse - want).abs() <= 1e-6 * want,
                 "{car_name} {:?}: RMSE {rmse} vs manifest {want}",
-                m.training.protocol
+                m.training.as_ref().expect("trained").protocol
             );
             // graph and f64 agree
             let g = sx::Graph::new();

@@ -119,9 +119,25 @@ fn settings(protocol: Protocol, quick: bool, seed: u64) -> (DataSettings, TrainS
     (DataSettings { seed, ..d }, TrainSettings { protocol, seed, ..t })
 }
 
+/// The training report of a specialist the trainer made.
+fn trained_report(m: &Manifest) -> Result<&glassbox::specialist::provenance::TrainReport, String> {
+    m.report
+        .as_ref()
+        .ok_or_else(|| format!("specialist of regime {:?}: its manifest has no training report", m.regime))
+}
+
+/// The error for a specialist brought from elsewhere where a training record is needed.
+fn no_record(dir: &Path, k: usize, m: &Manifest) -> String {
+    format!(
+        "{}: specialist {k} came from {} and has no training record (data and training settings) to redo",
+        dir.display(),
+        m.source.as_deref().unwrap_or("elsewhere")
+    )
+}
+
 /// Whether the specialist of `m` was trained on the data of this car, regime and data settings.
 fn same_data(m: &Manifest, car: &CarParams, regime: &Regime, ds: &DataSettings) -> bool {
-    m.car == car.name && m.regime == *regime && m.data == *ds
+    m.car == car.name && m.regime == *regime && m.data.as_ref() == Some(ds)
 }
 
 /// Generates the data of `regime`, trains, and saves into `dir`.
@@ -138,16 +154,16 @@ fn train_one(
         Some(dir) => {
             let (m, mlp) = store::load(dir).map_err(crate::args::user_error)?;
             let same = same_data(&m, car, regime, ds)
-                && m.training.protocol == Protocol::Adam
-                && m.training.same_adam_phase(ts);
-            if !same {
+                && m.training.as_ref().is_some_and(|t| t.protocol == Protocol::Adam && t.same_adam_phase(ts));
+            let report = m.report.clone().filter(|_| same);
+            let Some(report) = report else {
                 return Err(format!(
                     "{}: not an Adam-only training of this car, regime, data and settings; it cannot \
                      start this one",
                     dir.display()
                 ));
-            }
-            Some((mlp, m.report))
+            };
+            Some((mlp, report))
         }
         None => None,
     };
@@ -201,9 +217,11 @@ fn train_one(
         architecture: mlp.sizes(),
         input_normalization: mlp.input.clone(),
         output_normalization: mlp.output.clone(),
-        data: ds.clone(),
-        training: ts.clone(),
-        report,
+        data: Some(ds.clone()),
+        training: Some(ts.clone()),
+        report: Some(report),
+        activations: Vec::new(),
+        source: None,
         weights: "weights.safetensors".into(),
         weights_hash: String::new(),
         command: command.into(),
@@ -234,13 +252,14 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
         &command_line(),
         (a.log.as_deref(), a.from.as_deref()),
     )?;
+    let report = trained_report(&m)?;
     if a.json {
-        print_json(&m.report)
+        print_json(report)
     } else {
         println!(
             "validation RMSE {:.3e} (normalised), {:?} (physical) -> {}",
-            m.report.val_rmse_normalized,
-            m.report.val_rmse_physical,
+            report.val_rmse_normalized,
+            report.val_rmse_physical,
             a.out.display()
         );
         Ok(())
@@ -276,9 +295,9 @@ pub fn run_build(
     for (i, regime) in sel.regimes.iter().enumerate() {
         let name = format!("specialist_{i}");
         let dir = out.join(&name);
-        let done = store::load(&dir)
-            .ok()
-            .filter(|(m, _)| same_data(m, &car, regime, &ds) && m.training.same_training(&ts));
+        let done = store::load(&dir).ok().filter(|(m, _)| {
+            same_data(m, &car, regime, &ds) && m.training.as_ref().is_some_and(|t| t.same_training(&ts))
+        });
         let (m, _) = match done {
             Some(x) => {
                 eprintln!("{name}: already trained ({:?}), kept", regime);
@@ -298,7 +317,7 @@ pub fn run_build(
                 )?;
                 eprintln!(
                     "{name}: validation RMSE {:.3e} (normalised), trained in {:.0} s ({:.1} min so far)",
-                    trained.0.report.val_rmse_normalized,
+                    trained_report(&trained.0)?.val_rmse_normalized,
                     t0.elapsed().as_secs_f64(),
                     started.elapsed().as_secs_f64() / 60.0
                 );
@@ -308,8 +327,8 @@ pub fn run_build(
         entries.push(LibraryEntry {
             dir: name,
             regime: *regime,
-            val_rmse_normalized: m.report.val_rmse_normalized,
-            val_rmse_physical: m.report.val_rmse_physical,
+            val_rmse_normalized: Some(trained_report(&m)?.val_rmse_normalized),
+            val_rmse_physical: Some(trained_report(&m)?.val_rmse_physical),
             hash: m.weights_hash.clone(),
         });
         // the library manifest after every specialist: a partial library is readable
@@ -341,7 +360,8 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
         bar.set_with(k, &format!("specialist {k}: generating its validation set"));
         let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
         let bx = OperatingBox::for_car(&car);
-        let split = data::generate(&car, &m.regime, &bx, &m.data);
+        let ds = m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?;
+        let split = data::generate(&car, &m.regime, &bx, ds);
         let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
         out.push(serde_json::json!({ "regime": m.regime, "errors": b }));
     }
@@ -371,7 +391,10 @@ pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>) 
         let trained = train_one(
             &car,
             &m.regime,
-            (&m.data, &m.training),
+            (
+                m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?,
+                m.training.as_ref().ok_or_else(|| no_record(dir, k, m))?,
+            ),
             &tmp,
             &label,
             &m.command,

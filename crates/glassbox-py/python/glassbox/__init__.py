@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _glassbox
+from . import _glassbox, specialists
 from ._glassbox import __version__, default_library_path
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "Plant",
     "simulate",
     "default_library_path",
+    "specialists",
     "STATE",
     "INPUT",
     "Z",

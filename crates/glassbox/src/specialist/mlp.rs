@@ -1,9 +1,10 @@
 //! The multilayer perceptron, defined once over [`Scalar`]: `f64` for training and inference, the
 //! symbolic [`Sx`] to place a frozen network into the graph.
 //!
-//! `y = denorm(W_L tanh(... tanh(W_1 norm(z) + b_1) ...) + b_L)` with Z-score normalisation of
+//! `y = denorm(W_L s_{L-1}(... s_1(W_1 norm(z) + b_1) ...) + b_L)` with Z-score normalisation of
 //! inputs and outputs (`norm(z) = (z - mean) / std`, `denorm(y) = y std + mean`), statistics
-//! stored with the weights.
+//! stored with the weights, and a hidden activation `s_k` per layer ([`Activation`]; tanh, what
+//! the trainer makes, unless the network was brought from elsewhere).
 
 use crate::util::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -58,11 +59,76 @@ impl Normalization {
     }
 }
 
-/// A tanh MLP with normalised inputs and outputs.
+/// A hidden layer's activation, on the graph as on `f64` (the same formula in both):
+///
+/// * `tanh`;
+/// * `relu(x) = (x + |x|) / 2` (exact: `x` or `0`);
+/// * `softplus(x) = relu(x) + ln(1 + exp(-|x|))` (stable for large `|x|`; PyTorch's default
+///   `threshold = 20` returns `x` above 20, within 2.1e-9 of this);
+/// * `gelu(x) = x (1 + tanh(sqrt(2 / pi) (x + 0.044715 x^3))) / 2`, the tanh form (PyTorch's
+///   `nn.GELU(approximate="tanh")`; the erf form is not an operation of the graph).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// `tanh(x)`.
+    Tanh,
+    /// `max(x, 0)`.
+    Relu,
+    /// `ln(1 + exp(x))`.
+    Softplus,
+    /// The tanh approximation of `x Phi(x)`.
+    Gelu,
+}
+
+impl Activation {
+    /// Every activation, by name.
+    pub const ALL: [Activation; 4] =
+        [Activation::Tanh, Activation::Relu, Activation::Softplus, Activation::Gelu];
+
+    /// The name in manifests.
+    pub fn name(self) -> &'static str {
+        match self {
+            Activation::Tanh => "tanh",
+            Activation::Relu => "relu",
+            Activation::Softplus => "softplus",
+            Activation::Gelu => "gelu",
+        }
+    }
+
+    /// Parses a name; the error lists the valid ones.
+    pub fn parse(name: &str) -> Result<Self, crate::Error> {
+        Self::ALL.into_iter().find(|a| a.name() == name).ok_or_else(|| crate::Error::UnknownName {
+            what: "activation".into(),
+            name: name.to_string(),
+            valid: "tanh, relu, softplus, gelu".into(),
+        })
+    }
+
+    /// `s(x)`.
+    #[inline]
+    pub fn apply<S: Scalar>(self, x: S) -> S {
+        let relu = |x: S| (x + x.abs()) * 0.5;
+        match self {
+            Activation::Tanh => x.tanh(),
+            Activation::Relu => relu(x),
+            Activation::Softplus => relu(x) + (S::cst(1.0) + (-x.abs()).exp()).ln(),
+            Activation::Gelu => {
+                let inner = (x + x * x * x * 0.044715) * (2.0 / std::f64::consts::PI).sqrt();
+                x * (S::cst(1.0) + inner.tanh()) * 0.5
+            }
+        }
+    }
+}
+
+/// An MLP with normalised inputs and outputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mlp {
     /// The layers, input first.
     pub layers: Vec<Dense>,
+    /// The activation after each hidden layer (one fewer than the layers); empty: tanh after
+    /// every one (what the trainer makes).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub activations: Vec<Activation>,
     /// Normalisation of the inputs.
     pub input: Normalization,
     /// Normalisation of the outputs.
@@ -86,6 +152,7 @@ impl Mlp {
             .collect();
         Mlp {
             layers,
+            activations: Vec::new(),
             input: Normalization::identity(sizes[0]),
             output: Normalization::identity(*sizes.last().unwrap_or(&0)),
         }
@@ -111,11 +178,17 @@ impl Mlp {
         z.iter().zip(self.input.mean.iter().zip(&self.input.std)).map(|(x, (m, s))| (*x - *m) / *s).collect()
     }
 
-    /// Layer `k` including its activation (tanh for hidden layers, identity for the last).
+    /// The activation after hidden layer `k`.
+    pub fn activation(&self, k: usize) -> Activation {
+        self.activations.get(k).copied().unwrap_or(Activation::Tanh)
+    }
+
+    /// Layer `k` including its activation (hidden layers; identity for the last).
     fn layer<S: Scalar>(&self, k: usize, h: &[S]) -> Vec<S> {
         let y = self.layers[k].apply(h);
         if k + 1 < self.layers.len() {
-            y.into_iter().map(Scalar::tanh).collect()
+            let a = self.activation(k);
+            y.into_iter().map(|v| a.apply(v)).collect()
         } else {
             y
         }
@@ -146,5 +219,71 @@ impl Mlp {
             h = g.scope(&format!("layer[{k}]"), || self.layer(k, &h));
         }
         g.scope("output_norm", || self.denormalize(h))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// For each activation, on random 5 -> 32 -> 32 -> 3 networks at random points (several
+    /// seeds): the compiled graph equals the `f64` forward pass, and the graph's Jacobian equals
+    /// central differences of it (tolerance scaled by the entry).
+    #[test]
+    fn every_activation_on_the_graph_equals_f64_and_its_jacobian_finite_differences() {
+        for a in Activation::ALL {
+            for seed in 0..3u64 {
+                let mut mlp = Mlp::random(&[5, 32, 32, 3], 10 + seed);
+                mlp.activations = vec![a, a];
+                mlp.input =
+                    Normalization { mean: vec![1.0, 0.0, 0.0, 0.3, 0.0], std: vec![0.5, 0.2, 2.0, 0.4, 0.2] };
+                mlp.output = Normalization { mean: vec![0.1, -0.2, 0.3], std: vec![2.0, 3.0, 20.0] };
+                let g = Graph::new();
+                let z = g.symbols("z", 5);
+                let y = mlp.forward_sx(&g, &z);
+                let mut outs = y.clone();
+                outs.extend(g.jacobian(&y, &z).entries);
+                let f = sx::Function::compile("mlp", &g, &z, &outs).unwrap();
+                let mut ws = f.workspace();
+                let mut rng = Rng::new(seed);
+                for _ in 0..20 {
+                    let p: Vec<f64> = (0..5)
+                        .map(|i| mlp.input.mean[i] + 3.0 * mlp.input.std[i] * rng.range(-1.0, 1.0))
+                        .collect();
+                    let mut o = vec![0.0; outs.len()];
+                    f.eval(&p, &mut o, &mut ws).unwrap();
+                    let want = mlp.forward(&p);
+                    for i in 0..3 {
+                        let tol = 1e-13 * (1.0 + want[i].abs());
+                        assert!((o[i] - want[i]).abs() <= tol, "{a:?}: output {i}: {} vs {}", o[i], want[i]);
+                    }
+                    for c in 0..5 {
+                        let h = 1e-6 * mlp.input.std[c];
+                        let (mut zp, mut zm) = (p.clone(), p.clone());
+                        zp[c] += h;
+                        zm[c] -= h;
+                        let (yp, ym) = (mlp.forward(&zp), mlp.forward(&zm));
+                        for r in 0..3 {
+                            let fd = (yp[r] - ym[r]) / (2.0 * h);
+                            let jac = o[3 + r * 5 + c];
+                            // relu's kink: a difference across it is not the one-sided slope
+                            let tol =
+                                1e-5 * (1.0 + jac.abs()) * if a == Activation::Relu { 1e3 } else { 1.0 };
+                            assert!((fd - jac).abs() <= tol, "{a:?} d{r}/dz{c}: {jac} vs {fd}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn activation_names_round_trip_and_an_unknown_one_is_named() {
+        for a in Activation::ALL {
+            assert_eq!(Activation::parse(a.name()).unwrap(), a);
+            assert_eq!(serde_json::to_value(a).unwrap(), serde_json::Value::from(a.name()));
+        }
+        let e = Activation::parse("swish").unwrap_err().to_string();
+        assert!(e.contains("swish") && e.contains("gelu"), "{e}");
     }
 }

@@ -102,6 +102,9 @@ pub enum Protocol {
     Adam,
     /// Adam, then L-BFGS from the best Adam weights (Tier 3b).
     Hybrid,
+    /// Brought from elsewhere (numpy, PyTorch: `glassbox.specialists.save`): no training record
+    /// here; such a library serves either MLP tier (3a, 3b).
+    External,
 }
 
 /// Training settings (the paper's values by default).

@@ -6,7 +6,7 @@
 //! through the `safetensors` crate (so any valid file, e.g. one written by PyTorch, is read);
 //! writing is [`to_safetensors`]'s, for the reason its doc gives.
 
-use super::mlp::{Dense, Mlp, Normalization};
+use super::mlp::{Activation, Dense, Mlp, Normalization};
 use super::provenance::{DataSettings, Protocol, TrainReport, TrainSettings};
 use crate::vehicle::Regime;
 use serde::{Deserialize, Serialize};
@@ -29,18 +29,29 @@ pub struct Manifest {
     pub car: String,
     /// The regime it models.
     pub regime: Regime,
-    /// Layer sizes, input first (`[5, 64, 64, 64, 3]`); hidden activations tanh.
+    /// Layer sizes, input first (`[5, 64, 64, 64, 3]`).
     pub architecture: Vec<usize>,
+    /// The activation after each hidden layer; absent: tanh after every one (what the trainer
+    /// makes).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub activations: Vec<Activation>,
     /// Normalisation of the inputs.
     pub input_normalization: Normalization,
     /// Normalisation of the outputs.
     pub output_normalization: Normalization,
-    /// How the data were made.
-    pub data: DataSettings,
-    /// How it was trained.
-    pub training: TrainSettings,
-    /// What training did.
-    pub report: TrainReport,
+    /// How the data were made (absent for a network brought from elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<DataSettings>,
+    /// How it was trained (absent for a network brought from elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<TrainSettings>,
+    /// What training did (absent for a network brought from elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<TrainReport>,
+    /// Where a network brought from elsewhere came from (`numpy`, `torch`; absent when the
+    /// trainer made it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     /// The weights file, relative to the manifest.
     pub weights: String,
     /// FNV-1a 64 of the weights file, hex.
@@ -206,8 +217,19 @@ pub fn load(dir: &Path) -> crate::Result<(Manifest, Mlp)> {
         let b = take(format!("layer{k}.bias"), vec![n_out])?;
         layers.push(Dense { n_in, n_out, w, b });
     }
+    let hidden = layers.len() - 1;
+    if !manifest.activations.is_empty() && manifest.activations.len() != hidden {
+        return Err(crate::Error::invalid(
+            &mpath,
+            format!(
+                "activations: {} given, the architecture {sizes:?} has {hidden} hidden layer(s)",
+                manifest.activations.len()
+            ),
+        ));
+    }
     let mlp = Mlp {
         layers,
+        activations: manifest.activations.clone(),
         input: manifest.input_normalization.clone(),
         output: manifest.output_normalization.clone(),
     };
@@ -267,11 +289,13 @@ mod tests {
             car: "orca".into(),
             regime: Regime::WET,
             architecture: vec![5, 8, 3],
+            activations: Vec::new(),
             input_normalization: mlp.input.clone(),
             output_normalization: mlp.output.clone(),
-            data: DataSettings::quick(),
-            training: TrainSettings::quick(),
-            report: TrainReport {
+            data: Some(DataSettings::quick()),
+            training: Some(TrainSettings::quick()),
+            source: None,
+            report: Some(TrainReport {
                 protocol: Protocol::Hybrid,
                 adam_epochs: 1,
                 adam_best_val_loss: 0.1,
@@ -280,12 +304,56 @@ mod tests {
                 final_train_loss: 0.1,
                 val_rmse_normalized: 0.1,
                 val_rmse_physical: [0.1; 3],
-            },
+            }),
             weights: "weights.safetensors".into(),
             weights_hash: String::new(),
             command: "test".into(),
         };
         (mlp, manifest)
+    }
+
+    /// A library of networks brought from elsewhere: written with their activations and no
+    /// training record, loaded as tier 3b, evaluated as the networks themselves; a network with
+    /// the wrong number of activations is refused before anything is written.
+    #[test]
+    fn an_external_library_round_trips_and_bad_networks_are_refused() {
+        use crate::specialist::mlp::Activation;
+        use crate::specialist::tier::{load_tier, Tier};
+        use crate::vehicle::CarParams;
+        let dir = std::env::temp_dir().join(format!("glassbox-external-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let nets: Vec<(Regime, Mlp)> =
+            [(Regime::NOMINAL, Activation::Gelu), (Regime::WET, Activation::Softplus)]
+                .into_iter()
+                .enumerate()
+                .map(|(k, (r, a))| {
+                    let mut m = Mlp::random(&[5, 16, 16, 3], k as u64);
+                    m.activations = vec![a, Activation::Relu];
+                    (r, m)
+                })
+                .collect();
+        let lib = save_external_library(&dir, "orca", &nets, "numpy", "test", false).unwrap();
+        assert_eq!(lib.protocol, Protocol::External);
+        let (m0, _) = load(&dir.join("specialist_0")).unwrap();
+        assert!(m0.report.is_none() && m0.data.is_none() && m0.source.as_deref() == Some("numpy"));
+        let set = load_tier(&CarParams::orca(), Tier::Hybrid, &dir).unwrap();
+        let z = [1.1, 0.05, -0.4, 0.3, 0.1];
+        for (s, (r, m)) in set.specialists.iter().zip(&nets) {
+            assert_eq!(s.regime(), *r);
+            let want = m.forward(&z);
+            assert_eq!(s.eval(&z).to_vec(), want);
+        }
+        assert!(save_external_library(&dir, "orca", &nets, "numpy", "test", false)
+            .unwrap_err()
+            .to_string()
+            .contains("already"));
+        let mut bad = nets.clone();
+        bad[1].1.activations = vec![Activation::Tanh];
+        let other = dir.join("bad");
+        let e = save_external_library(&other, "orca", &bad, "numpy", "test", false).unwrap_err().to_string();
+        assert!(e.contains("specialist 1") && e.contains("activations"), "{e}");
+        assert!(!other.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -339,10 +407,12 @@ pub struct LibraryEntry {
     pub dir: String,
     /// The specialist's regime.
     pub regime: Regime,
-    /// Its validation RMSE (normalised outputs).
-    pub val_rmse_normalized: f64,
-    /// Its validation RMSE per output, physical units.
-    pub val_rmse_physical: [f64; 3],
+    /// Its validation RMSE (normalised outputs; absent for a network brought from elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_rmse_normalized: Option<f64>,
+    /// Its validation RMSE per output, physical units (absent likewise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_rmse_physical: Option<[f64; 3]>,
     /// The specialist's weights hash (as in its manifest).
     pub hash: String,
 }
@@ -397,4 +467,141 @@ pub fn load_library(dir: &Path) -> crate::Result<(LibraryManifest, Vec<(Manifest
         specialists.push((m, mlp));
     }
     Ok((lib, specialists))
+}
+
+/// Checks a network brought from elsewhere: `z` (5) in, accelerations (3) out, layers that chain,
+/// weights and normalisation finite (standard deviations positive), one activation per hidden
+/// layer or none. The error names the network (`specialist {k}`) and the field.
+pub fn check_external(k: usize, mlp: &Mlp) -> crate::Result<()> {
+    use crate::vehicle::{NV, NZ};
+    let bad = |field: String, value: String, expected: &str| {
+        crate::Error::setting(format!("specialist {k}: {field}"), value, expected)
+    };
+    if mlp.layers.is_empty() {
+        return Err(bad("layers".into(), "0".into(), "at least one layer"));
+    }
+    if mlp.n_in() != NZ || mlp.n_out() != NV {
+        return Err(bad(
+            "architecture".into(),
+            format!("{:?}", mlp.sizes()),
+            "5 inputs (vx, vy, omega, D, delta) and 3 outputs (vx', vy', omega')",
+        ));
+    }
+    for (i, l) in mlp.layers.iter().enumerate() {
+        if i > 0 && l.n_in != mlp.layers[i - 1].n_out {
+            return Err(bad(
+                format!("layer {i}"),
+                format!("{} inputs", l.n_in),
+                "the previous layer's outputs",
+            ));
+        }
+        if l.w.len() != l.n_in * l.n_out || l.b.len() != l.n_out {
+            return Err(bad(
+                format!("layer {i}"),
+                format!("{} weights, {} biases", l.w.len(), l.b.len()),
+                "out x in weights and out biases",
+            ));
+        }
+        if let Some(j) = l.w.iter().chain(&l.b).position(|v| !v.is_finite()) {
+            return Err(bad(
+                format!("layer {i}"),
+                format!("non-finite value at {j}"),
+                "finite weights and biases",
+            ));
+        }
+    }
+    if !mlp.activations.is_empty() && mlp.activations.len() + 1 != mlp.layers.len() {
+        return Err(bad(
+            "activations".into(),
+            format!("{}", mlp.activations.len()),
+            "one per hidden layer (the layers less one)",
+        ));
+    }
+    for (what, n, len) in [("input_normalization", &mlp.input, NZ), ("output_normalization", &mlp.output, NV)]
+    {
+        let ok = n.mean.len() == len
+            && n.std.len() == len
+            && n.mean.iter().all(|m| m.is_finite())
+            && n.std.iter().all(|s| s.is_finite() && *s > 0.0);
+        if !ok {
+            return Err(bad(
+                what.into(),
+                format!("mean {:?}, std {:?}", n.mean, n.std),
+                "finite means and positive finite standard deviations, one per component",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Writes a library of networks brought from elsewhere into `dir`: `specialist_{i}/` (manifest
+/// with the regime, architecture, activations and normalisation; the weights as safetensors,
+/// hashed) and `library.json` with protocol `external`. `source` says where they came from
+/// (`numpy`, `torch`). Everything is checked before anything is written ([`check_external`]);
+/// an existing library in `dir` is replaced only with `overwrite`.
+pub fn save_external_library(
+    dir: &Path,
+    car: &str,
+    specialists: &[(Regime, Mlp)],
+    source: &str,
+    command: &str,
+    overwrite: bool,
+) -> crate::Result<LibraryManifest> {
+    if specialists.is_empty() {
+        return Err(crate::Error::setting("specialists", 0, "at least one network"));
+    }
+    for (k, (r, mlp)) in specialists.iter().enumerate() {
+        if ![r.mu, r.mass, r.drag].iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(crate::Error::setting(
+                format!("specialist {k}: regime"),
+                format!("{r:?}"),
+                "finite positive (mu, mass, drag) scales",
+            ));
+        }
+        check_external(k, mlp)?;
+    }
+    let path = dir.join("library.json");
+    if path.exists() && !overwrite {
+        return Err(crate::Error::invalid(&path, "a library is already here (pass overwrite to replace it)"));
+    }
+    let mut entries = Vec::with_capacity(specialists.len());
+    for (k, (regime, mlp)) in specialists.iter().enumerate() {
+        let name = format!("specialist_{k}");
+        let mut manifest = Manifest {
+            format: MANIFEST_FORMAT.into(),
+            version: MANIFEST_VERSION,
+            car: car.into(),
+            regime: *regime,
+            architecture: mlp.sizes(),
+            activations: mlp.activations.clone(),
+            input_normalization: mlp.input.clone(),
+            output_normalization: mlp.output.clone(),
+            data: None,
+            training: None,
+            report: None,
+            source: Some(source.into()),
+            weights: "weights.safetensors".into(),
+            weights_hash: String::new(),
+            command: command.into(),
+        };
+        save(&dir.join(&name), mlp, &mut manifest)?;
+        entries.push(LibraryEntry {
+            dir: name,
+            regime: *regime,
+            val_rmse_normalized: None,
+            val_rmse_physical: None,
+            hash: manifest.weights_hash,
+        });
+    }
+    let lib = LibraryManifest {
+        format: LIBRARY_FORMAT.into(),
+        version: LIBRARY_VERSION,
+        car: car.into(),
+        protocol: Protocol::External,
+        command: command.into(),
+        specialists: entries,
+    };
+    let json = serde_json::to_string_pretty(&lib).expect("serialisable library manifest");
+    std::fs::write(&path, json).map_err(|e| crate::Error::io(&path, e))?;
+    Ok(lib)
 }

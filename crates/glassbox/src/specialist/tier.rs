@@ -142,7 +142,8 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
         _ => None,
     };
     if let Some(p) = wanted {
-        if lib.protocol != p {
+        // networks brought from elsewhere serve either MLP tier
+        if lib.protocol != p && lib.protocol != Protocol::External {
             return Err(crate::Error::invalid(
                 &path,
                 format!(

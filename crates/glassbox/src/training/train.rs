@@ -404,7 +404,7 @@ fn to_mlp(shape: &Shape, theta: &[f64], input: Normalization, output: Normalizat
             b: theta[off + n_in * n_out..off + n_in * n_out + n_out].to_vec(),
         })
         .collect();
-    Mlp { layers, input, output }
+    Mlp { layers, activations: Vec::new(), input, output }
 }
 
 /// Trains a specialist on `train`, early-stopping and reporting on `validation`.
