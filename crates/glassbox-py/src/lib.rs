@@ -429,6 +429,26 @@ impl Nmpc {
         }))
     }
 
+    /// The OCP's stage at `(x, u)` with parameters `params`, from the tape the solver
+    /// evaluates: `F` (6), `A = dF/dx` (36, row-major) and `B = dF/du` (12, row-major).
+    fn _stage(
+        &self,
+        x: &Bound<'_, PyAny>,
+        u: &Bound<'_, PyAny>,
+        params: &Bound<'_, PyAny>,
+    ) -> PyResult<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        let mut input = read_vector(x, "x", NX)?;
+        input.extend(read_vector(u, "u", NU)?);
+        input.extend(read_vector(params, "params", self.np)?);
+        let f = &self.ocp.stage;
+        let mut out = vec![0.0; f.n_outputs()];
+        f.eval_full(&input, &mut out, &mut f.workspace())
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let b = out.split_off(NX + NX * NX);
+        let a = out.split_off(NX);
+        Ok((out, a, b))
+    }
+
     /// Forgets the warm start.
     fn reset(&mut self) {
         self.solver.reset();

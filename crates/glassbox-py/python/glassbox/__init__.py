@@ -21,6 +21,7 @@ import numpy as np
 
 from . import _glassbox, specialists
 from ._glassbox import __version__, default_library_path
+from .casadi_export import to_casadi
 
 __all__ = [
     "Library",
@@ -31,6 +32,7 @@ __all__ = [
     "simulate",
     "default_library_path",
     "specialists",
+    "to_casadi",
     "STATE",
     "INPUT",
     "Z",
@@ -234,6 +236,15 @@ class Nmpc:
             objective=objective,
             kkt=kkt,
         )
+
+    def stage(self, x: Any, u: Any, params: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The discretised stage ``F(x, u; params)`` (6) and its Jacobians ``A = dF/dx`` (6 x 6)
+        and ``B = dF/du`` (6 x 2), from the tape the solver evaluates."""
+        if params is None:
+            n = self.n_params
+            params = np.ones(n) if self.model == "physics" else np.full(n, 1.0 / n)
+        f, a, b = self._nmpc._stage(_f64(x, "x"), _f64(u, "u"), _f64(params, "params"))
+        return np.asarray(f), np.asarray(a).reshape(6, 6), np.asarray(b).reshape(6, 2)
 
     def reset(self) -> None:
         """Forgets the warm start."""
