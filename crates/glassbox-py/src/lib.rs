@@ -143,6 +143,23 @@ impl Library {
         self.set.regimes.len()
     }
 
+    /// The audit of the blend `weights` at `z` as JSON (what `glassbox audit --z` prints: the
+    /// blend's value and Jacobian, each specialist's value and contribution `w_i dPsi_i/dz`, and
+    /// the relative error of their sum).
+    fn _audit(&self, z: &Bound<'_, PyAny>, weights: &Bound<'_, PyAny>) -> PyResult<String> {
+        let z: [f64; NZ] = read_vector(z, "z", NZ)?.try_into().expect("sized");
+        let n = self.set.regimes.len();
+        let w = read_vector(weights, "weights", n)?;
+        let sum: f64 = w.iter().sum();
+        if w.iter().any(|v| *v < 0.0) || (sum - 1.0).abs() > 1e-9 {
+            return Err(PyValueError::new_err(format!(
+                "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum}"
+            )));
+        }
+        let audit = self.auditor.lock().unwrap_or_else(|p| p.into_inner()).at(&z, &w);
+        serde_json::to_string(&audit).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Library('{}', tier={}, specialists={})",
@@ -455,6 +472,110 @@ impl Nmpc {
     }
 }
 
+/// The adaptive ensemble NMPC (`AdaptiveMpc`): the Governor and the controller of one sample,
+/// with the feedback / solve / preparation split.
+#[pyclass(module = "glassbox._glassbox")]
+struct AdaptiveMpc {
+    mpc: glassbox::adaptation::AdaptiveMpc<Box<dyn NmpcSolver + Send + Sync>>,
+    track: glassbox::track::Track,
+}
+
+/// What `step` and `solve` return: `(u, status, fallback, iterations, time_s, cross_track, s)`.
+type StepTuple = ([f64; 2], &'static str, bool, usize, f64, f64, f64);
+
+fn step_tuple(r: &glassbox::control::controller::StepReport) -> StepTuple {
+    (r.u, r.status.as_str(), r.fallback, r.info.iterations, r.info.time.total_s, r.cross_track, r.s)
+}
+
+#[pymethods]
+impl AdaptiveMpc {
+    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold` override its defaults.
+    #[new]
+    #[pyo3(signature = (library, track, car = "orca", solver = "rti", qp = "riccati", v_ref = 1.0,
+                        governor = "consistent", rho = None, support = None, threshold = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        library: &Library,
+        track: &Track,
+        car: &str,
+        solver: &str,
+        qp: &str,
+        v_ref: f64,
+        governor: &str,
+        rho: Option<f64>,
+        support: Option<usize>,
+        threshold: Option<f64>,
+    ) -> PyResult<Self> {
+        use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
+        let params = self::car(car)?;
+        if !(v_ref.is_finite() && v_ref > 0.0) {
+            return Err(PyValueError::new_err(format!("v_ref = {v_ref}: expected a finite positive speed")));
+        }
+        let nmpc = Nmpc::new(car, "ensemble", Some(library), solver, qp)?;
+        let kind =
+            GovernorKind::parse(governor).map_err(|e| PyValueError::new_err(format!("governor: {e}")))?;
+        let mut settings = GovernorSettings::of(kind, glassbox::adaptation::output_scales(&params));
+        settings.rho = rho.unwrap_or(settings.rho);
+        settings.support = support.unwrap_or(settings.support);
+        settings.threshold = threshold.unwrap_or(settings.threshold);
+        let defaults = glassbox::adaptation::Adaptation::for_ocp(&nmpc.ocp, &params).map_err(to_py)?;
+        let initial = defaults.weights().to_vec();
+        let adaptation =
+            glassbox::adaptation::Adaptation::new(&nmpc.ocp, settings, &initial).map_err(to_py)?;
+        let controller = glassbox::control::controller::Controller::new(
+            nmpc.ocp,
+            nmpc.solver,
+            glassbox::control::controller::MpcSettings { v_ref },
+        );
+        let mpc = glassbox::adaptation::AdaptiveMpc::new(controller, adaptation).map_err(to_py)?;
+        Ok(AdaptiveMpc { mpc, track: track.track.clone() })
+    }
+
+    /// One sample with the measurement `x`: feedback, solve, preparation; the GIL is released.
+    fn _step(&mut self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<(StepTuple, &'static str)> {
+        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+        let (mpc, track) = (&mut self.mpc, &self.track);
+        Ok(py.allow_threads(move || {
+            let st = mpc.step(track, &x);
+            (step_tuple(&st.report), st.governor.as_str())
+        }))
+    }
+
+    /// The Governor's feedback on the measurement `x` (step 1); returns its status.
+    fn feedback(&mut self, x: &Bound<'_, PyAny>) -> PyResult<&'static str> {
+        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+        Ok(self.mpc.feedback(&x).0.as_str())
+    }
+
+    /// The solve from `x` with the Governor's weights (steps 2, 3); the GIL is released.
+    fn _solve(&mut self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<StepTuple> {
+        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+        let (mpc, track) = (&mut self.mpc, &self.track);
+        Ok(py.allow_threads(move || step_tuple(&mpc.solve(track, &x).0)))
+    }
+
+    /// The preparation of the next feedback (step 4): the transition from `x` under `u`.
+    fn prepare(&mut self, x: &Bound<'_, PyAny>, u: &Bound<'_, PyAny>) -> PyResult<()> {
+        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+        let u: [f64; NU] = read_vector(u, "u", NU)?.try_into().expect("sized");
+        self.mpc.prepare(&x, &u);
+        Ok(())
+    }
+
+    /// The blend weights in force (the Governor's current estimate).
+    #[getter]
+    fn weights(&self) -> Vec<f64> {
+        self.mpc.adaptation.weights().to_vec()
+    }
+
+    /// The regime the last solve's blend implies: `((mu, mass, drag), grip = sum w mu / mass)`.
+    #[getter]
+    fn implied_regime(&self) -> ((f64, f64, f64), f64) {
+        let (r, g) = self.mpc.implied_regime();
+        ((r[0], r[1], r[2]), g)
+    }
+}
+
 /// The plant: the single-track model at a regime, integrated over a sample by the experiments'
 /// RKF45 (what `simulate` drives).
 #[pyclass(module = "glassbox._glassbox", frozen)]
@@ -649,6 +770,7 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Track>()?;
     m.add_class::<Nmpc>()?;
     m.add_class::<Plant>()?;
+    m.add_class::<AdaptiveMpc>()?;
     m.add_function(wrap_pyfunction!(_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(_save_library, m)?)?;
     m.add_function(wrap_pyfunction!(default_library_path, m)?)?;

@@ -149,3 +149,35 @@ def test_bad_input_raises_clear_exceptions():
         glassbox.Library.load(LIBRARY, tier="9")
     with pytest.raises(ValueError, match="duration"):
         glassbox.simulate(duration=-1.0)
+
+
+def test_the_adaptive_mpc_in_a_python_loop_is_simulate_bit_for_bit():
+    # the CLI's closed loop, written out in Python: measurement, Governor, solve, plant
+    summary, smp = glassbox.simulate(controller="adaptive", solver="rti", scenario="wet", duration=4.0,
+                                     shift_at=2.0, library=LIBRARY, timings=False)
+    x = np.array([smp[c][0] for c in glassbox.STATE])
+    mpc = glassbox.AdaptiveMpc(glassbox.Library.load(LIBRARY), glassbox.Track.builtin(), solver="rti")
+    dry, wet = glassbox.Plant(regime=(1.0, 1.0, 1.0)), glassbox.Plant(regime=(0.5, 1.0, 1.0))
+    for k, t in enumerate(smp["t"]):
+        want = np.array([smp[c][k] for c in glassbox.STATE])
+        assert np.array_equal(x, want), k
+        step = mpc.step(x)
+        assert step.u[0] == smp["D"][k] and step.u[1] == smp["delta"][k] and step.governor == smp["governor"][k]
+        x = (dry if t < 2.0 - 1e-9 else wet).step(x, step.u)
+    w = mpc.weights
+    assert w.shape == (8,) and abs(w.sum() - 1.0) < 1e-12 and np.count_nonzero(w) <= 3
+    assert mpc.implied_regime["mu"] < 0.9  # the blend has moved towards the wet specialists
+
+
+def test_library_audit_equals_the_cli():
+    lib = glassbox.Library.load(LIBRARY)
+    z = [1.1, 0.05, 0.3, 0.3, 0.05]
+    w = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0])
+    got = lib.audit(z, w)
+    want = json.loads(run_cli("audit", "--library", str(LIBRARY), "--z", ",".join(map(str, z)),
+                              "--weights", ",".join(map(str, w)), "--json"))
+    for key in ("value", "jacobian", "contributions", "specialist_values", "max_rel_sum_error"):
+        assert got[key] == want[key], key
+    assert got["max_rel_sum_error"] < 1e-12
+    with pytest.raises(ValueError, match="simplex"):
+        lib.audit(z, np.ones(8))

@@ -28,6 +28,8 @@ __all__ = [
     "Track",
     "Nmpc",
     "SolveResult",
+    "AdaptiveMpc",
+    "Step",
     "Plant",
     "simulate",
     "default_library_path",
@@ -108,6 +110,16 @@ class Library:
         values = np.asarray(v, dtype=np.float64).reshape(rows, n, 3)
         jac = np.asarray(j, dtype=np.float64).reshape(rows, n, 3, 5)
         return (values[0], jac[0]) if single else (values, jac)
+
+
+    def audit(self, z: Any, weights: Any = None) -> dict[str, Any]:
+        """Which specialist made which entry of the blend's Jacobian at ``z`` (5) with
+        ``weights`` (default uniform), as ``glassbox audit --z`` prints it: ``value``,
+        ``jacobian`` (3 x 5), ``specialist_values``, ``contributions`` (``w_i dPsi_i/dz``) and
+        ``max_rel_sum_error`` (how exactly the contributions sum to the blend's entries)."""
+        n = len(self)
+        w = np.full(n, 1.0 / n) if weights is None else weights
+        return json.loads(self._lib._audit(_f64(z, "z"), _f64(w, "weights")))
 
 
 class Track:
@@ -249,6 +261,85 @@ class Nmpc:
     def reset(self) -> None:
         """Forgets the warm start."""
         self._nmpc.reset()
+
+
+@dataclass(frozen=True)
+class Step:
+    """One sample of the adaptive NMPC."""
+
+    #: The input applied ``(D, delta)``.
+    u: np.ndarray
+    status: str
+    #: The input came from the last good plan (the solve failed).
+    fallback: bool
+    iterations: int
+    time_s: float
+    #: Cross-track error, m (positive to the left), and the arc length of the car's projection.
+    cross_track: float
+    s: float
+    #: What the Governor did at this sample (``updated``, ``frozen``, ``rejected``, ...; ``None``
+    #: for :meth:`AdaptiveMpc.solve` alone).
+    governor: str | None = None
+
+
+def _step(t: tuple, governor: str | None = None) -> Step:
+    u, status, fallback, iterations, time_s, cross_track, s = t
+    return Step(np.asarray(u), status, fallback, iterations, time_s, cross_track, s, governor)
+
+
+class AdaptiveMpc:
+    """The adaptive ensemble NMPC of one library on one track: per sample the Governor's feedback
+    on the measurement, the solve with the blend it estimates, and the preparation of the next
+    feedback (:meth:`step` does all three; :meth:`feedback`, :meth:`solve`, :meth:`prepare` split
+    them, as a real-time loop does). ``governor``: ``consistent`` (the default) or ``paper``.
+    """
+
+    def __init__(
+        self,
+        library: Library,
+        track: Track,
+        car: str = "orca",
+        solver: str = "rti",
+        qp: str = "riccati",
+        v_ref: float = 1.0,
+        governor: str = "consistent",
+        rho: float | None = None,
+        support: int | None = None,
+        threshold: float | None = None,
+    ):
+        self._regimes = library.regimes
+        self._mpc = _glassbox.AdaptiveMpc(
+            library._lib, track._track, car, solver, qp, float(v_ref), governor, rho, support, threshold
+        )
+
+    def step(self, x: Any) -> Step:
+        """One sample with the measurement ``x`` (6)."""
+        t, governor = self._mpc._step(_f64(x, "x"))
+        return _step(t, governor)
+
+    def feedback(self, x: Any) -> str:
+        """The Governor's update on the transition that ended at ``x``; returns its status."""
+        return self._mpc.feedback(_f64(x, "x"))
+
+    def solve(self, x: Any) -> Step:
+        """The solve from ``x`` with the Governor's current weights."""
+        return _step(self._mpc._solve(_f64(x, "x")))
+
+    def prepare(self, x: Any, u: Any) -> None:
+        """Prepares the next feedback: the transition that starts at ``x`` under ``u``."""
+        self._mpc.prepare(_f64(x, "x"), _f64(u, "u"))
+
+    @property
+    def weights(self) -> np.ndarray:
+        """The blend weights in force, one per specialist (exact zeros for those left out)."""
+        return np.asarray(self._mpc.weights)
+
+    @property
+    def implied_regime(self) -> dict[str, float]:
+        """The regime the last solve's blend implies: ``sum_i w_i theta_i`` for ``mu``, ``mass``,
+        ``drag``, and the effective grip ``sum_i w_i mu_i / mass_i``."""
+        (mu, mass, drag), grip = self._mpc.implied_regime
+        return {"mu": mu, "mass": mass, "drag": drag, "grip": grip}
 
 
 class Plant:
