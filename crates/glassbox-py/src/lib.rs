@@ -19,6 +19,7 @@ use glassbox::vehicle::{CarParams, NU, NV, NX, NZ};
 use pyo3::buffer::PyBuffer;
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyBytes;
 use std::path::{Path, PathBuf};
 
 /// A library error as the Python exception a user expects: a missing file or folder is
@@ -73,6 +74,12 @@ fn read_array(
     }
     let v = buf.to_vec(arg.py())?;
     Ok((v, got))
+}
+
+/// `v` as the bytes of its native-endian `f64`s (for `numpy.frombuffer`).
+fn f64_bytes(py: Python<'_>, v: &[f64]) -> Py<PyBytes> {
+    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_ne_bytes()).collect();
+    PyBytes::new(py, &bytes).unbind()
 }
 
 /// A vector argument of length `n`, finite.
@@ -393,7 +400,7 @@ impl Nmpc {
         u_prev: &Bound<'_, PyAny>,
         reference: &Bound<'_, PyAny>,
         params: &Bound<'_, PyAny>,
-    ) -> PyResult<([f64; 2], Vec<f64>, Vec<f64>, &'static str, usize, f64, f64, f64)> {
+    ) -> PyResult<([f64; 2], Py<PyBytes>, Py<PyBytes>, &'static str, usize, f64, f64, f64)> {
         let Instance { x0, u_prev, reference, p } = self.instance(x0, u_prev, reference, params)?;
         let (ocp, solver) = (&self.ocp, &mut self.solver);
         let out = py.allow_threads(move || {
@@ -405,10 +412,11 @@ impl Nmpc {
             (info, xp, up)
         });
         let (info, xp, up) = out;
+        // the plan as the bytes of its f64s: numpy.frombuffer reads them without a list
         Ok((
             [up[0], up[1]],
-            xp,
-            up,
+            f64_bytes(py, &xp),
+            f64_bytes(py, &up),
             info.status.as_str(),
             info.iterations,
             info.time.total_s,

@@ -15,7 +15,7 @@ import csv
 import io
 import json
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -51,6 +51,8 @@ Z = ("vx", "vy", "omega", "D", "delta")
 
 def _f64(a: Any, name: str) -> np.ndarray:
     """A C-contiguous float64 array, or a ValueError naming the argument."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a
     try:
         arr = np.asarray(a)
     except Exception as e:  # pragma: no cover - numpy's own message is clear enough
@@ -172,13 +174,13 @@ class Track:
         return repr(self._track)
 
 
-@dataclass(frozen=True)
-class SolveResult:
-    """One NMPC solve: the input to apply, the plan, and how the solve went."""
+class SolveResult(NamedTuple):
+    """One NMPC solve: the input to apply, the plan, and how the solve went (a named tuple: cheap
+    to make at every sample)."""
 
     #: The first planned input ``(D, delta)``.
     u: np.ndarray
-    #: Planned states ``x_0..x_H``, shape ``(H + 1, 6)``.
+    #: Planned states ``x_0..x_H``, shape ``(H + 1, 6)`` (read-only views; ``.copy()`` to edit).
     x_plan: np.ndarray
     #: Planned inputs ``u_0..u_{H-1}``, shape ``(H, 2)``.
     u_plan: np.ndarray
@@ -239,9 +241,9 @@ class Nmpc:
             _f64(x0, "x0"), _f64(u_prev, "u_prev"), _f64(reference, "reference"), _f64(params, "params")
         )
         return SolveResult(
-            u=np.asarray(u),
-            x_plan=np.asarray(xp).reshape(-1, 6),
-            u_plan=np.asarray(up).reshape(-1, 2),
+            u=np.array(u),
+            x_plan=np.frombuffer(xp, dtype=np.float64).reshape(-1, 6),
+            u_plan=np.frombuffer(up, dtype=np.float64).reshape(-1, 2),
             status=status,
             iterations=iterations,
             time_s=time_s,
