@@ -1,7 +1,6 @@
 """The ensemble handed to CasADi: the exported stage graph as a casadi.Function equals glassbox's
 stage tape, values and Jacobians, at 100 random points and blends."""
 
-import pathlib
 import subprocess
 
 import numpy as np

@@ -12,6 +12,7 @@ shapes the results into numpy arrays and dicts. Solves and simulations release t
 from __future__ import annotations
 
 import csv
+import os
 import io
 import json
 from dataclasses import dataclass
@@ -69,7 +70,7 @@ class Library:
         self._lib = native
 
     @staticmethod
-    def load(path: str | "os.PathLike[str]", car: str = "orca", tier: str = "3b") -> "Library":
+    def load(path: str | os.PathLike[str], car: str = "orca", tier: str = "3b") -> "Library":
         """Loads a library folder (``library.json``, manifests, weights) as ``tier``'s specialists.
 
         ``tier``: ``1`` (the exact models at the library's regimes), ``3a`` or ``3b`` (its MLPs).
@@ -131,7 +132,7 @@ class Track:
         self._track = native
 
     @staticmethod
-    def load(path: str | "os.PathLike[str]") -> "Track":
+    def load(path: str | os.PathLike[str]) -> "Track":
         """``builtin``, a folder with ``<name>_center.txt`` (ETHZ), such a file, or a CSV ``x,y[,width]``."""
         return Track(_glassbox.Track.load(str(path)))
 
