@@ -805,7 +805,8 @@ fn schedule(dag: &Dag, outs: &[Opnd]) -> Vec<u32> {
             if self.done[root as usize] {
                 return;
             }
-            let mut stack: Vec<(u32, u8)> = vec![(root, 0)];
+            // (the operand index is a u32: a `DotK` can have up to `MAX_DOT` operands)
+            let mut stack: Vec<(u32, u32)> = vec![(root, 0)];
             while let Some(top) = stack.last_mut() {
                 let (i, k) = (top.0, top.1);
                 let ops = dag.ops(i as usize);

@@ -437,3 +437,37 @@ fn reverse_sweeps_through_dense_layers_stay_linear_in_size() {
         }
     }
 }
+
+/// A linear combination of more than 255 terms (a wide layer's output: 300 tanh units, each with
+/// a bias, in a gated scope as an ensemble's specialist) compiles and evaluates to its sum. The
+/// gated scheduler walked a `DotK`'s operands with a `u8` index, which wrapped past 255 and never
+/// finished (a user's 5 -> 300 -> 3 MLP hung the OCP's build).
+#[test]
+fn a_gated_dot_product_of_300_terms_compiles_and_evaluates() {
+    let g = Graph::new();
+    let x = g.symbols("x", 2);
+    let w = g.symbols("w", 2);
+    let n = 300;
+    let wide = |s: f64| {
+        let terms: Vec<Sx> =
+            (0..n).map(|i| (x[0] * (0.01 * i as f64) + x[1] * s + 0.1 * i as f64).tanh()).collect();
+        let coefs: Vec<f64> = (0..n).map(|i| 1.0 / (1 + i) as f64).collect();
+        Sx::dot(&terms, &coefs) + 0.5
+    };
+    let a = g.scope("a", || wide(0.3));
+    let b = g.scope("b", || wide(-0.4));
+    let y = w[0] * a + w[1] * b;
+    let gates = [Gate { scope: "a".into(), weight: w[0] }, Gate { scope: "b".into(), weight: w[1] }];
+    let f = Function::compile_gated("wide", &g, &[x[0], x[1], w[0], w[1]], &[y], &gates).unwrap();
+    let p = [0.7, -0.2, 0.25, 0.75];
+    let mut out = [0.0];
+    f.eval(&p, &mut out, &mut f.workspace()).unwrap();
+    let direct = |s: f64| {
+        (0..n)
+            .map(|i| (p[0] * (0.01 * i as f64) + p[1] * s + 0.1 * i as f64).tanh() / (1 + i) as f64)
+            .sum::<f64>()
+            + 0.5
+    };
+    let want = p[2] * direct(0.3) + p[3] * direct(-0.4);
+    assert!((out[0] - want).abs() <= 1e-12 * want.abs().max(1.0), "{} vs {want}", out[0]);
+}
