@@ -76,6 +76,18 @@ fn read_array(
     Ok((v, got))
 }
 
+/// Blend weights on the simplex (each >= 0, sum 1 within 1e-9), or a `ValueError` naming them.
+fn check_simplex(w: &[f64]) -> PyResult<()> {
+    let sum: f64 = w.iter().sum();
+    if w.iter().any(|v| *v < 0.0) || (sum - 1.0).abs() > 1e-9 {
+        return Err(PyValueError::new_err(format!(
+            "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum} and min {}",
+            w.iter().cloned().fold(f64::INFINITY, f64::min)
+        )));
+    }
+    Ok(())
+}
+
 /// `v` as the bytes of its native-endian `f64`s (for `numpy.frombuffer`).
 fn f64_bytes(py: Python<'_>, v: &[f64]) -> Py<PyBytes> {
     let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_ne_bytes()).collect();
@@ -157,12 +169,7 @@ impl Library {
         let z: [f64; NZ] = read_vector(z, "z", NZ)?.try_into().expect("sized");
         let n = self.set.regimes.len();
         let w = read_vector(weights, "weights", n)?;
-        let sum: f64 = w.iter().sum();
-        if w.iter().any(|v| *v < 0.0) || (sum - 1.0).abs() > 1e-9 {
-            return Err(PyValueError::new_err(format!(
-                "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum}"
-            )));
-        }
+        check_simplex(&w)?;
         let audit = self.auditor.lock().unwrap_or_else(|p| p.into_inner()).at(&z, &w);
         serde_json::to_string(&audit).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
@@ -291,6 +298,21 @@ struct Nmpc {
     model: String,
 }
 
+/// One solve warm started from the plan, the plan copied out, then shifted for the next call:
+/// `_solve`'s work, and what the binding benchmark times inside Rust.
+fn solve_and_shift(
+    ocp: &Ocp,
+    s: &mut (dyn NmpcSolver + Send + Sync),
+    i: &Instance,
+) -> (glassbox::control::solver::SolveInfo, Vec<f64>, Vec<f64>) {
+    let params = Params { x0: &i.x0, u_prev: &i.u_prev, reference: &i.reference, model: &i.p };
+    let info = s.solve(ocp, &params);
+    let (xp, up) = s.plan();
+    let (xp, up) = (xp.to_vec(), up.to_vec());
+    s.shift(ocp, &i.p);
+    (info, xp, up)
+}
+
 /// One solve's arguments, read and checked.
 struct Instance {
     x0: [f64; NX],
@@ -323,13 +345,7 @@ impl Nmpc {
         let name = if self.model == "physics" { "regime" } else { "weights" };
         let p = read_vector(params, name, self.np)?;
         if self.model == "ensemble" {
-            let sum: f64 = p.iter().sum();
-            if p.iter().any(|w| *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
-                return Err(PyValueError::new_err(format!(
-                    "weights: expected a point of the simplex (each >= 0, sum 1), got sum {sum} and min {}",
-                    p.iter().cloned().fold(f64::INFINITY, f64::min)
-                )));
-            }
+            check_simplex(&p)?;
         }
         let reference: Vec<[f64; 2]> = r.chunks(2).map(|c| [c[0], c[1]]).collect();
         Ok(Instance { x0, u_prev, reference, p })
@@ -401,17 +417,9 @@ impl Nmpc {
         reference: &Bound<'_, PyAny>,
         params: &Bound<'_, PyAny>,
     ) -> PyResult<([f64; 2], Py<PyBytes>, Py<PyBytes>, &'static str, usize, f64, f64, f64)> {
-        let Instance { x0, u_prev, reference, p } = self.instance(x0, u_prev, reference, params)?;
+        let inst = self.instance(x0, u_prev, reference, params)?;
         let (ocp, solver) = (&self.ocp, &mut self.solver);
-        let out = py.allow_threads(move || {
-            let s = solver.as_mut();
-            let info = s.solve(ocp, &Params { x0: &x0, u_prev: &u_prev, reference: &reference, model: &p });
-            let (xp, up) = s.plan();
-            let (xp, up) = (xp.to_vec(), up.to_vec());
-            s.shift(ocp, &p);
-            (info, xp, up)
-        });
-        let (info, xp, up) = out;
+        let (info, xp, up) = py.allow_threads(move || solve_and_shift(ocp, solver.as_mut(), &inst));
         // the plan as the bytes of its f64s: numpy.frombuffer reads them without a list
         Ok((
             [up[0], up[1]],
@@ -436,18 +444,14 @@ impl Nmpc {
         params: &Bound<'_, PyAny>,
         runs: usize,
     ) -> PyResult<Vec<f64>> {
-        let Instance { x0, u_prev, reference, p } = self.instance(x0, u_prev, reference, params)?;
+        let inst = self.instance(x0, u_prev, reference, params)?;
         let (ocp, solver) = (&self.ocp, &mut self.solver);
         Ok(py.allow_threads(move || {
             let s = solver.as_mut();
             (0..runs)
                 .map(|_| {
                     let t = std::time::Instant::now();
-                    let params = Params { x0: &x0, u_prev: &u_prev, reference: &reference, model: &p };
-                    let _info = s.solve(ocp, &params);
-                    let (xp, up) = s.plan();
-                    let _plan = (xp.to_vec(), up.to_vec());
-                    s.shift(ocp, &p);
+                    let _ = solve_and_shift(ocp, s, &inst);
                     t.elapsed().as_secs_f64()
                 })
                 .collect()

@@ -106,11 +106,15 @@ impl Auditor {
     /// Every specialist's own value `Psi_i(z)` and Jacobian `dPsi_i/dz` (rows `vx', vy', omega'`,
     /// columns `vx, vy, omega, D, delta`), unweighted, from the audit tape.
     pub fn specialists_at(&mut self, z: &[f64; NZ]) -> (Vec<[f64; NV]>, Vec<[[f64; NZ]; NV]>) {
-        let n = self.n;
         self.input[..NZ].copy_from_slice(z);
-        self.input[NZ..].fill(1.0 / n as f64);
+        self.input[NZ..].fill(1.0 / self.n as f64);
         self.f.eval_full(&self.input, &mut self.output, &mut self.ws).expect("sized by new()");
-        let o = &self.output;
+        self.specialist_blocks()
+    }
+
+    /// The specialists' values and Jacobians in the last evaluation's outputs.
+    fn specialist_blocks(&self) -> (Vec<[f64; NV]>, Vec<[[f64; NZ]; NV]>) {
+        let (n, o) = (self.n, &self.output);
         let vals_off = NV + NV * NZ;
         let jac_off = vals_off + NV * n;
         let values = (0..n).map(|i| std::array::from_fn(|d| o[vals_off + NV * i + d])).collect();
@@ -122,25 +126,17 @@ impl Auditor {
 
     /// The audit at `z` with weights `w` (`len()` of them).
     pub fn at(&mut self, z: &[f64; NZ], w: &[f64]) -> Audit {
-        let n = self.n;
         self.input[..NZ].copy_from_slice(z);
         self.input[NZ..].copy_from_slice(w);
         self.f.eval_full(&self.input, &mut self.output, &mut self.ws).expect("sized by new()");
         let o = &self.output;
-        let mat = |off: usize| -> [[f64; NZ]; NV] {
-            std::array::from_fn(|r| std::array::from_fn(|c| o[off + r * NZ + c]))
-        };
         let value = [o[0], o[1], o[2]];
-        let jacobian = mat(NV);
-        let vals_off = NV + NV * NZ;
-        let specialist_values: Vec<[f64; NV]> =
-            (0..n).map(|i| std::array::from_fn(|d| o[vals_off + NV * i + d])).collect();
-        let jac_off = vals_off + NV * n;
-        let contributions: Vec<[[f64; NZ]; NV]> = (0..n)
-            .map(|i| {
-                let j = mat(jac_off + NV * NZ * i);
-                std::array::from_fn(|r| std::array::from_fn(|c| w[i] * j[r][c]))
-            })
+        let jacobian: [[f64; NZ]; NV] = std::array::from_fn(|r| std::array::from_fn(|c| o[NV + r * NZ + c]));
+        let (specialist_values, jacobians) = self.specialist_blocks();
+        let contributions: Vec<[[f64; NZ]; NV]> = jacobians
+            .iter()
+            .zip(w)
+            .map(|(j, wi)| std::array::from_fn(|r| std::array::from_fn(|c| wi * j[r][c])))
             .collect();
         let mut err: f64 = 0.0;
         for r in 0..NV {

@@ -639,7 +639,14 @@ impl StageHessEval {
     /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.
     #[inline]
     pub fn get(&self, a: usize, b: usize, k: usize) -> f64 {
-        let (a, b) = if a >= b { (a, b) } else { (b, a) };
-        self.outputs[(a * (a + 1) / 2 + b) * LANES + k]
+        self.packed(hessian_index(a, b), k)
     }
+}
+
+/// Index of entry `(a, b)` (either order) in a stage Hessian's packed lower triangle (row by row,
+/// [`STAGE_HESS`] entries).
+#[inline]
+pub fn hessian_index(a: usize, b: usize) -> usize {
+    let (a, b) = if a >= b { (a, b) } else { (b, a) };
+    a * (a + 1) / 2 + b
 }

@@ -32,7 +32,7 @@
 //! step that was cut, widened again after full steps that reach it. A solve ends at the KKT
 //! tolerance, the iteration limit, or its deadline.
 
-use crate::control::ocp::{Ocp, StageEval, StageHessEval, STAGE_HESS};
+use crate::control::ocp::{hessian_index, Ocp, StageEval, StageHessEval, STAGE_HESS};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus, TimeSplit};
 use crate::vehicle::{NU, NX};
@@ -704,9 +704,8 @@ impl<Q: QpSolver> Sqp<Q> {
         }) else {
             return;
         };
-        let tri = |a: usize, b: usize| if a >= b { a * (a + 1) / 2 + b } else { b * (b + 1) / 2 + a };
         let get = |i: usize, j: usize, k: usize| {
-            e.get(i, j, k) + spec.map_or(0.0, |s| s[k * STAGE_HESS + tri(i, j)])
+            e.get(i, j, k) + spec.map_or(0.0, |s| s[k * STAGE_HESS + hessian_index(i, j)])
         };
         for k in 0..h {
             let xk = &self.x[k * NX..(k + 1) * NX];
