@@ -8,9 +8,8 @@ import argparse
 import json
 import time
 
-import numpy as np
-
 import glassbox
+import numpy as np
 
 
 def stats(seconds):

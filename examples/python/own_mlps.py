@@ -10,9 +10,8 @@ PyTorch `nn.Sequential` of Linear and Tanh / ReLU / Softplus / GELU(approximate=
 
 import pathlib
 
-import numpy as np
-
 import glassbox
+import numpy as np
 from glassbox.specialists import Network, forward, save
 
 out = pathlib.Path("out/python")
@@ -41,15 +40,21 @@ library = out / "own_library"
 save(library, networks, [tuple(r.values()) for r in exact.regimes], overwrite=True)
 print(f"wrote {library}/library.json and 8 specialists")
 
-summary, samples = glassbox.simulate(library=library, tier="3b", controller="adaptive", solver="rti",
-                                     scenario="nominal", timings=False)
-print(f"nominal: {summary['verdict']}, {summary['laps']:.2f} laps, off-track steps {summary['off_track_steps']}, "
-      f"position RMSE {summary['post_shift']['rmse']['position']:.4f} m")
-summary, samples = glassbox.simulate(library=library, tier="3b", controller="adaptive", solver="rti",
-                                     scenario="wet", timings=False)
-print(f"wet: {summary['verdict']}, off-track steps {summary['off_track_steps']}, post-shift position RMSE "
-      f"{summary['post_shift']['rmse']['position']:.4f} m, implied mu after the shift "
-      f"{summary['belief_post'][0]:.2f} (mean; the plant's 0.5)")
+summary, samples = glassbox.simulate(
+    library=library, tier="3b", controller="adaptive", solver="rti", scenario="nominal", timings=False
+)
+print(
+    f"nominal: {summary['verdict']}, {summary['laps']:.2f} laps, off-track steps {summary['off_track_steps']}, "
+    f"position RMSE {summary['post_shift']['rmse']['position']:.4f} m"
+)
+summary, samples = glassbox.simulate(
+    library=library, tier="3b", controller="adaptive", solver="rti", scenario="wet", timings=False
+)
+print(
+    f"wet: {summary['verdict']}, off-track steps {summary['off_track_steps']}, post-shift position RMSE "
+    f"{summary['post_shift']['rmse']['position']:.4f} m, implied mu after the shift "
+    f"{summary['belief_post'][0]:.2f} (mean; the plant's 0.5)"
+)
 
 try:
     import matplotlib

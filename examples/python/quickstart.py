@@ -11,9 +11,8 @@ Governor included, exactly as the CLI does.
 
 import pathlib
 
-import numpy as np
-
 import glassbox
+import numpy as np
 
 track = glassbox.Track.builtin()
 library = glassbox.Library.load(glassbox.default_library_path())  # models/orca/hybrid, 8 MLPs
@@ -42,8 +41,10 @@ for k in range(steps):
 
 errors = np.asarray(errors)
 half = steps // 2
-print(f"{steps} samples; position error RMSE dry {np.sqrt(np.mean(errors[:half] ** 2)):.4f} m, "
-      f"wet {np.sqrt(np.mean(errors[half:] ** 2)):.4f} m (the blend stays nominal: no Governor here)")
+print(
+    f"{steps} samples; position error RMSE dry {np.sqrt(np.mean(errors[:half] ** 2)):.4f} m, "
+    f"wet {np.sqrt(np.mean(errors[half:] ** 2)):.4f} m (the blend stays nominal: no Governor here)"
+)
 print("the adaptive loop re-blends the specialists in the wet: glassbox.simulate(controller='adaptive')")
 print(f"solve time median {1e3 * np.median(times):.3f} ms, max {1e3 * np.max(times):.2f} ms")
 

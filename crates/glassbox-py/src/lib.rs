@@ -19,7 +19,6 @@ use glassbox::vehicle::{CarParams, NU, NV, NX, NZ};
 use pyo3::buffer::PyBuffer;
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyBytes;
 use std::path::{Path, PathBuf};
 
 /// A library error as the Python exception a user expects: a missing file or folder is
@@ -43,21 +42,18 @@ fn to_py(e: glassbox::Error) -> PyErr {
 }
 
 /// Reads a float64 array argument `name` of `shape` (`None`: any length on that axis) into a
-/// vector, with an error naming the argument for a wrong dtype, shape or a non-contiguous array.
+/// vector, with an error naming the argument for a wrong dtype or shape. A C-contiguous float64
+/// array is read through the buffer protocol; anything else numeric (a list, an int array, a
+/// strided view) is converted by `numpy.ascontiguousarray` first, so the Python side need not.
 fn read_array(
     arg: &Bound<'_, PyAny>,
     name: &str,
     shape: &[Option<usize>],
 ) -> PyResult<(Vec<f64>, Vec<usize>)> {
-    let buf: PyBuffer<f64> = PyBuffer::get(arg).map_err(|_| {
-        let dtype = arg
-            .getattr("dtype")
-            .map(|d| d.to_string())
-            .unwrap_or_else(|_| arg.get_type().name().map(|n| n.to_string()).unwrap_or_default());
-        PyValueError::new_err(format!(
-            "{name}: expected a float64 array (numpy.asarray(..., dtype=float)), got {dtype}"
-        ))
-    })?;
+    let buf: PyBuffer<f64> = match PyBuffer::get(arg) {
+        Ok(b) if b.is_c_contiguous() => b,
+        _ => return read_array(&as_float64(arg, name)?, name, shape),
+    };
     let got = buf.shape().to_vec();
     let fits = got.len() == shape.len() && got.iter().zip(shape).all(|(g, s)| s.is_none_or(|s| s == *g));
     if !fits {
@@ -67,13 +63,35 @@ fn read_array(
             want.join(", ")
         )));
     }
-    if !buf.is_c_contiguous() {
-        return Err(PyValueError::new_err(format!(
-            "{name}: expected a C-contiguous array (numpy.ascontiguousarray)"
-        )));
-    }
     let v = buf.to_vec(arg.py())?;
     Ok((v, got))
+}
+
+/// `arg` as a C-contiguous float64 numpy array, if it is numeric (float, int or unsigned dtype;
+/// not bool, complex, strings or objects), else a `ValueError` naming the argument.
+fn as_float64<'py>(arg: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+    let np = arg.py().import("numpy")?;
+    let bad = |what: String| {
+        PyValueError::new_err(format!(
+            "{name}: expected a float64 array (numpy.asarray(..., dtype=float)), got {what}"
+        ))
+    };
+    let arr = np.call_method1("asarray", (arg,)).map_err(|e| bad(e.to_string()))?;
+    let dtype = arr.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "f" | "i" | "u") {
+        return Err(bad(format!("dtype {dtype}")));
+    }
+    let f64_dtype = np.getattr("float64")?;
+    np.call_method1("ascontiguousarray", (arr, f64_dtype))
+}
+
+/// Writes `v` into the float64 array `out` of exactly its length (the caller made it).
+fn write_array(py: Python<'_>, out: &Bound<'_, PyAny>, name: &str, v: &[f64]) -> PyResult<()> {
+    let buf: PyBuffer<f64> = PyBuffer::get(out)
+        .map_err(|_| PyValueError::new_err(format!("{name}: expected a writable float64 array")))?;
+    buf.copy_from_slice(py, v)
+        .map_err(|e| PyValueError::new_err(format!("{name}: expected {} writable float64s: {e}", v.len())))
 }
 
 /// Blend weights on the simplex (each >= 0, sum 1 within 1e-9), or a `ValueError` naming them.
@@ -86,12 +104,6 @@ fn check_simplex(w: &[f64]) -> PyResult<()> {
         )));
     }
     Ok(())
-}
-
-/// `v` as the bytes of its native-endian `f64`s (for `numpy.frombuffer`).
-fn f64_bytes(py: Python<'_>, v: &[f64]) -> Py<PyBytes> {
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_ne_bytes()).collect();
-    PyBytes::new(py, &bytes).unbind()
 }
 
 /// A vector argument of length `n`, finite.
@@ -296,21 +308,27 @@ struct Nmpc {
     solver: Box<dyn NmpcSolver + Send + Sync>,
     np: usize,
     model: String,
+    /// The last solve's plan, states `(H + 1) x 6` and inputs `H x 2` (allocated once).
+    xp: Vec<f64>,
+    up: Vec<f64>,
 }
 
-/// One solve warm started from the plan, the plan copied out, then shifted for the next call:
-/// `_solve`'s work, and what the binding benchmark times inside Rust.
+/// One solve warm started from the plan, the plan copied into `xp` and `up`, then shifted for the
+/// next call: `_solve`'s work, and what the binding benchmark times inside Rust.
 fn solve_and_shift(
     ocp: &Ocp,
     s: &mut (dyn NmpcSolver + Send + Sync),
     i: &Instance,
-) -> (glassbox::control::solver::SolveInfo, Vec<f64>, Vec<f64>) {
+    xp: &mut [f64],
+    up: &mut [f64],
+) -> glassbox::control::solver::SolveInfo {
     let params = Params { x0: &i.x0, u_prev: &i.u_prev, reference: &i.reference, model: &i.p };
     let info = s.solve(ocp, &params);
-    let (xp, up) = s.plan();
-    let (xp, up) = (xp.to_vec(), up.to_vec());
+    let (x, u) = s.plan();
+    xp.copy_from_slice(x);
+    up.copy_from_slice(u);
     s.shift(ocp, &i.p);
-    (info, xp, up)
+    info
 }
 
 /// One solve's arguments, read and checked.
@@ -384,7 +402,15 @@ impl Nmpc {
                 as Box<dyn NmpcSolver + Send + Sync>,
             _ => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
         };
-        Ok(Nmpc { np: ocp.np, model: model.to_string(), ocp, solver })
+        let h = ocp.horizon();
+        Ok(Nmpc {
+            np: ocp.np,
+            model: model.to_string(),
+            ocp,
+            solver,
+            xp: vec![0.0; (h + 1) * NX],
+            up: vec![0.0; h * NU],
+        })
     }
 
     /// Shooting stages `H`.
@@ -406,9 +432,10 @@ impl Nmpc {
         self.model.clone()
     }
 
-    /// One solve, warm started from the last plan; the GIL is released while it runs.
-    /// Returns `(u, x_plan, u_plan, status, iterations, time_s, objective, kkt)`.
-    #[allow(clippy::type_complexity)]
+    /// One solve, warm started from the last plan; the GIL is released while it runs. The plan
+    /// is written into `x_plan` (`(H + 1) x 6`) and `u_plan` (`H x 2`), float64 arrays the caller
+    /// made. Returns `(status, iterations, time_s, objective, kkt)`.
+    #[allow(clippy::too_many_arguments)]
     fn _solve(
         &mut self,
         py: Python<'_>,
@@ -416,25 +443,19 @@ impl Nmpc {
         u_prev: &Bound<'_, PyAny>,
         reference: &Bound<'_, PyAny>,
         params: &Bound<'_, PyAny>,
-    ) -> PyResult<([f64; 2], Py<PyBytes>, Py<PyBytes>, &'static str, usize, f64, f64, f64)> {
+        x_plan: &Bound<'_, PyAny>,
+        u_plan: &Bound<'_, PyAny>,
+    ) -> PyResult<(&'static str, usize, f64, f64, f64)> {
         let inst = self.instance(x0, u_prev, reference, params)?;
-        let (ocp, solver) = (&self.ocp, &mut self.solver);
-        let (info, xp, up) = py.allow_threads(move || solve_and_shift(ocp, solver.as_mut(), &inst));
-        // the plan as the bytes of its f64s: numpy.frombuffer reads them without a list
-        Ok((
-            [up[0], up[1]],
-            f64_bytes(py, &xp),
-            f64_bytes(py, &up),
-            info.status.as_str(),
-            info.iterations,
-            info.time.total_s,
-            info.objective,
-            info.kkt,
-        ))
+        let Nmpc { ocp, solver, xp, up, .. } = self;
+        let info = py.allow_threads(|| solve_and_shift(ocp, solver.as_mut(), &inst, xp, up));
+        write_array(py, x_plan, "x_plan", &self.xp)?;
+        write_array(py, u_plan, "u_plan", &self.up)?;
+        Ok((info.status.as_str(), info.iterations, info.time.total_s, info.objective, info.kkt))
     }
 
     /// The binding benchmark's Rust side: `runs` solves of the same instance timed inside Rust
-    /// (each warm started and shifted as `_solve` does), seconds per solve.
+    /// (each warm started, its plan copied out and shifted as `_solve` does), seconds per solve.
     fn _time_solves(
         &mut self,
         py: Python<'_>,
@@ -445,13 +466,13 @@ impl Nmpc {
         runs: usize,
     ) -> PyResult<Vec<f64>> {
         let inst = self.instance(x0, u_prev, reference, params)?;
-        let (ocp, solver) = (&self.ocp, &mut self.solver);
-        Ok(py.allow_threads(move || {
+        let Nmpc { ocp, solver, xp, up, .. } = self;
+        Ok(py.allow_threads(|| {
             let s = solver.as_mut();
             (0..runs)
                 .map(|_| {
                     let t = std::time::Instant::now();
-                    let _ = solve_and_shift(ocp, s, &inst);
+                    let _ = solve_and_shift(ocp, s, &inst, xp, up);
                     t.elapsed().as_secs_f64()
                 })
                 .collect()

@@ -10,10 +10,9 @@ import pathlib
 import subprocess
 import tempfile
 
+import glassbox
 import numpy as np
 import pytest
-
-import glassbox
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
 LIBRARY = REPO / "models" / "orca" / "hybrid"
@@ -39,9 +38,25 @@ def test_simulate_equals_the_cli_number_for_number():
     summary, samples = glassbox.simulate(timings=False, library=LIBRARY, **opts)
     with tempfile.TemporaryDirectory() as out:
         text = run_cli(
-            "simulate", "--duration", "3", "--shift-at", "1.5", "--controller", "adaptive", "--tier", "3b",
-            "--solver", "rti", "--scenario", "wet", "--library", str(LIBRARY),
-            "--no-timings", "--json", "--out", out,
+            "simulate",
+            "--duration",
+            "3",
+            "--shift-at",
+            "1.5",
+            "--controller",
+            "adaptive",
+            "--tier",
+            "3b",
+            "--solver",
+            "rti",
+            "--scenario",
+            "wet",
+            "--library",
+            str(LIBRARY),
+            "--no-timings",
+            "--json",
+            "--out",
+            out,
         )
         want = json.loads(text)
         csv_text = (pathlib.Path(out) / "samples.csv").read_text()
@@ -65,8 +80,13 @@ def test_library_evaluate_equals_the_audit_bit_for_bit():
     assert lib.regimes[0] == {"mu": 1.0, "mass": 1.0, "drag": 1.0}
     rng = np.random.default_rng(3)
     z = np.column_stack(
-        [rng.uniform(0.6, 2.0, 5), rng.uniform(-0.2, 0.2, 5), rng.uniform(-3, 3, 5),
-         rng.uniform(-0.1, 1.0, 5), rng.uniform(-0.3, 0.3, 5)]
+        [
+            rng.uniform(0.6, 2.0, 5),
+            rng.uniform(-0.2, 0.2, 5),
+            rng.uniform(-3, 3, 5),
+            rng.uniform(-0.1, 1.0, 5),
+            rng.uniform(-0.3, 0.3, 5),
+        ]
     )
     values, jac = lib.evaluate(z)
     assert values.shape == (5, 8, 3) and jac.shape == (5, 8, 3, 5)
@@ -151,10 +171,33 @@ def test_bad_input_raises_clear_exceptions():
         glassbox.simulate(duration=-1.0)
 
 
+def test_solve_reads_lists_ints_and_strided_views_as_the_same_float64_arrays():
+    track = glassbox.Track.builtin()
+    ref = track.reference(0.0, 1.0)
+    p0 = track.points[0]
+    x0 = np.array([round(p0[0]), round(p0[1]), 0.0, 1.0, 0.0, 0.0])
+    wide = np.zeros((ref.shape[0], 4))
+    wide[:, ::2] = ref  # a strided (non-contiguous) view of the same numbers
+    results = []
+    for x, u, r in [
+        (x0, np.zeros(2), ref),
+        (x0.tolist(), [0, 0], ref.tolist()),
+        (x0.astype(np.int64), np.zeros(2, dtype=np.int32), wide[:, ::2]),
+    ]:
+        nmpc = glassbox.Nmpc(model="physics", solver="rti")
+        results.append(nmpc.solve(x, u, r))
+    for res in results[1:]:
+        assert np.array_equal(res.x_plan, results[0].x_plan) and np.array_equal(res.u, results[0].u)
+    assert results[0].x_plan.flags.writeable and not np.shares_memory(results[0].u, results[0].u_plan)
+    with pytest.raises(ValueError, match="u_prev: expected a float64 array.*bool"):
+        glassbox.Nmpc(model="physics", solver="rti").solve(x0, np.zeros(2, dtype=bool), ref)
+
+
 def test_the_adaptive_mpc_in_a_python_loop_is_simulate_bit_for_bit():
     # the CLI's closed loop, written out in Python: measurement, Governor, solve, plant
-    summary, smp = glassbox.simulate(controller="adaptive", solver="rti", scenario="wet", duration=4.0,
-                                     shift_at=2.0, library=LIBRARY, timings=False)
+    summary, smp = glassbox.simulate(
+        controller="adaptive", solver="rti", scenario="wet", duration=4.0, shift_at=2.0, library=LIBRARY, timings=False
+    )
     x = np.array([smp[c][0] for c in glassbox.STATE])
     mpc = glassbox.AdaptiveMpc(glassbox.Library.load(LIBRARY), glassbox.Track.builtin(), solver="rti")
     dry, wet = glassbox.Plant(regime=(1.0, 1.0, 1.0)), glassbox.Plant(regime=(0.5, 1.0, 1.0))
@@ -174,8 +217,18 @@ def test_library_audit_equals_the_cli():
     z = [1.1, 0.05, 0.3, 0.3, 0.05]
     w = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0])
     got = lib.audit(z, w)
-    want = json.loads(run_cli("audit", "--library", str(LIBRARY), "--z", ",".join(map(str, z)),
-                              "--weights", ",".join(map(str, w)), "--json"))
+    want = json.loads(
+        run_cli(
+            "audit",
+            "--library",
+            str(LIBRARY),
+            "--z",
+            ",".join(map(str, z)),
+            "--weights",
+            ",".join(map(str, w)),
+            "--json",
+        )
+    )
     for key in ("value", "jacobian", "contributions", "specialist_values", "max_rel_sum_error"):
         assert got[key] == want[key], key
     assert got["max_rel_sum_error"] < 1e-12

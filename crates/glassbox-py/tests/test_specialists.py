@@ -4,10 +4,9 @@ numpy's forward pass, a library of them driving the closed loop, and clear error
 import json
 import pathlib
 
+import glassbox
 import numpy as np
 import pytest
-
-import glassbox
 from glassbox.specialists import ACTIVATIONS, Network, forward, save
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
@@ -16,12 +15,16 @@ REGIMES = [(1.0, 1.0, 1.0), (0.5, 1.0, 1.0)]
 
 
 def random_net(rng, activation, sizes=(5, 32, 32, 3)):
-    ws = [rng.normal(0, 1 / np.sqrt(a), (b, a)) for a, b in zip(sizes[:-1], sizes[1:])]
+    ws = [rng.normal(0, 1 / np.sqrt(a), (b, a)) for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
     bs = [rng.normal(0, 0.3, b) for b in sizes[1:]]
     return Network(
-        ws, bs, [activation] * (len(sizes) - 2),
-        input_mean=np.array([1.0, 0.0, 0.0, 0.3, 0.0]), input_std=np.array([0.5, 0.2, 2.0, 0.4, 0.2]),
-        output_mean=np.array([0.1, -0.2, 0.3]), output_std=np.array([2.0, 3.0, 20.0]),
+        ws,
+        bs,
+        [activation] * (len(sizes) - 2),
+        input_mean=np.array([1.0, 0.0, 0.0, 0.3, 0.0]),
+        input_std=np.array([0.5, 0.2, 2.0, 0.4, 0.2]),
+        output_mean=np.array([0.1, -0.2, 0.3]),
+        output_std=np.array([2.0, 3.0, 20.0]),
     )
 
 
@@ -49,8 +52,15 @@ def test_the_weights_file_is_read_by_the_safetensors_package(tmp_path):
     net = random_net(np.random.default_rng(5), "gelu")
     save(tmp_path, [net, net], REGIMES)
     tensors = st.load_file(str(tmp_path / "specialist_1" / "weights.safetensors"))
-    assert sorted(tensors) == ["layer0.bias", "layer0.weight", "layer1.bias", "layer1.weight", "layer2.bias", "layer2.weight"]
-    for k, (w, b) in enumerate(zip(net.weights, net.biases)):
+    assert sorted(tensors) == [
+        "layer0.bias",
+        "layer0.weight",
+        "layer1.bias",
+        "layer1.weight",
+        "layer2.bias",
+        "layer2.weight",
+    ]
+    for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
         assert tensors[f"layer{k}.weight"].dtype == np.float64
         assert np.array_equal(tensors[f"layer{k}.weight"], w) and np.array_equal(tensors[f"layer{k}.bias"], b)
 
@@ -78,8 +88,9 @@ def test_a_library_of_fitted_mlps_drives_the_adaptive_loop(tmp_path):
     # (a rough fit: normalised RMSE ~0.16 against the shipped library's 4e-4; it keeps the nominal
     # track on every seed tried, the wet one on half of them)
     quick_library(tmp_path, np.random.default_rng(0))
-    summary, samples = glassbox.simulate(library=tmp_path, tier="3b", controller="adaptive", solver="rti",
-                                         scenario="nominal", timings=False)
+    summary, samples = glassbox.simulate(
+        library=tmp_path, tier="3b", controller="adaptive", solver="rti", scenario="nominal", timings=False
+    )
     assert summary["verdict"] == "completed" and summary["off_track_steps"] == 0
     assert summary["laps"] >= 1.9
     assert summary["post_shift"]["rmse"]["position"] < 0.03

@@ -12,9 +12,9 @@ shapes the results into numpy arrays and dicts. Solves and simulations release t
 from __future__ import annotations
 
 import csv
-import os
 import io
 import json
+import os
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -70,7 +70,7 @@ class Library:
         self._lib = native
 
     @staticmethod
-    def load(path: str | os.PathLike[str], car: str = "orca", tier: str = "3b") -> "Library":
+    def load(path: str | os.PathLike[str], car: str = "orca", tier: str = "3b") -> Library:
         """Loads a library folder (``library.json``, manifests, weights) as ``tier``'s specialists.
 
         ``tier``: ``1`` (the exact models at the library's regimes), ``3a`` or ``3b`` (its MLPs).
@@ -114,7 +114,6 @@ class Library:
         jac = np.asarray(j, dtype=np.float64).reshape(rows, n, 3, 5)
         return (values[0], jac[0]) if single else (values, jac)
 
-
     def audit(self, z: Any, weights: Any = None) -> dict[str, Any]:
         """Which specialist made which entry of the blend's Jacobian at ``z`` (5) with
         ``weights`` (default uniform), as ``glassbox audit --z`` prints it: ``value``,
@@ -122,7 +121,7 @@ class Library:
         ``max_rel_sum_error`` (how exactly the contributions sum to the blend's entries)."""
         n = len(self)
         w = np.full(n, 1.0 / n) if weights is None else weights
-        return json.loads(self._lib._audit(_f64(z, "z"), _f64(w, "weights")))
+        return json.loads(self._lib._audit(z, w))
 
 
 class Track:
@@ -132,12 +131,12 @@ class Track:
         self._track = native
 
     @staticmethod
-    def load(path: str | os.PathLike[str]) -> "Track":
+    def load(path: str | os.PathLike[str]) -> Track:
         """``builtin``, a folder with ``<name>_center.txt`` (ETHZ), such a file, or a CSV ``x,y[,width]``."""
         return Track(_glassbox.Track.load(str(path)))
 
     @staticmethod
-    def builtin() -> "Track":
+    def builtin() -> Track:
         """The built-in 1:43 circuit (17.85 m, no data files needed)."""
         return Track(_glassbox.Track.builtin())
 
@@ -181,7 +180,7 @@ class SolveResult(NamedTuple):
 
     #: The first planned input ``(D, delta)``.
     u: np.ndarray
-    #: Planned states ``x_0..x_H``, shape ``(H + 1, 6)`` (read-only views; ``.copy()`` to edit).
+    #: Planned states ``x_0..x_H``, shape ``(H + 1, 6)`` (fresh arrays at every solve).
     x_plan: np.ndarray
     #: Planned inputs ``u_0..u_{H-1}``, shape ``(H, 2)``.
     u_plan: np.ndarray
@@ -218,6 +217,7 @@ class Nmpc:
     ):
         native = library._lib if library is not None else None
         self._nmpc = _glassbox.Nmpc(car, model, native, solver, qp)
+        self._horizon = self._nmpc.horizon
 
     @property
     def horizon(self) -> int:
@@ -238,19 +238,11 @@ class Nmpc:
         if params is None:
             n = self.n_params
             params = np.ones(n) if self.model == "physics" else np.full(n, 1.0 / n)
-        u, xp, up, status, iterations, time_s, objective, kkt = self._nmpc._solve(
-            _f64(x0, "x0"), _f64(u_prev, "u_prev"), _f64(reference, "reference"), _f64(params, "params")
-        )
-        return SolveResult(
-            u=np.array(u),
-            x_plan=np.frombuffer(xp, dtype=np.float64).reshape(-1, 6),
-            u_plan=np.frombuffer(up, dtype=np.float64).reshape(-1, 2),
-            status=status,
-            iterations=iterations,
-            time_s=time_s,
-            objective=objective,
-            kkt=kkt,
-        )
+        h = self._horizon
+        xp, up = np.empty((h + 1, 6)), np.empty((h, 2))
+        # the arguments go to Rust as given: it reads float64 arrays directly and converts the rest
+        status, iterations, time_s, objective, kkt = self._nmpc._solve(x0, u_prev, reference, params, xp, up)
+        return SolveResult(up[0].copy(), xp, up, status, iterations, time_s, objective, kkt)
 
     def stage(self, x: Any, u: Any, params: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The discretised stage ``F(x, u; params)`` (6) and its Jacobians ``A = dF/dx`` (6 x 6)
@@ -258,7 +250,7 @@ class Nmpc:
         if params is None:
             n = self.n_params
             params = np.ones(n) if self.model == "physics" else np.full(n, 1.0 / n)
-        f, a, b = self._nmpc._stage(_f64(x, "x"), _f64(u, "u"), _f64(params, "params"))
+        f, a, b = self._nmpc._stage(x, u, params)
         return np.asarray(f), np.asarray(a).reshape(6, 6), np.asarray(b).reshape(6, 2)
 
     def reset(self) -> None:
@@ -317,20 +309,20 @@ class AdaptiveMpc:
 
     def step(self, x: Any) -> Step:
         """One sample with the measurement ``x`` (6)."""
-        t, governor = self._mpc._step(_f64(x, "x"))
+        t, governor = self._mpc._step(x)
         return _step(t, governor)
 
     def feedback(self, x: Any) -> str:
         """The Governor's update on the transition that ended at ``x``; returns its status."""
-        return self._mpc.feedback(_f64(x, "x"))
+        return self._mpc.feedback(x)
 
     def solve(self, x: Any) -> Step:
         """The solve from ``x`` with the Governor's current weights."""
-        return _step(self._mpc._solve(_f64(x, "x")))
+        return _step(self._mpc._solve(x))
 
     def prepare(self, x: Any, u: Any) -> None:
         """Prepares the next feedback: the transition that starts at ``x`` under ``u``."""
-        self._mpc.prepare(_f64(x, "x"), _f64(u, "u"))
+        self._mpc.prepare(x, u)
 
     @property
     def weights(self) -> np.ndarray:
@@ -354,7 +346,7 @@ class Plant:
 
     def step(self, x: Any, u: Any) -> np.ndarray:
         """The state one sample after ``x`` under the input ``u``, held over the sample."""
-        return np.asarray(self._plant._step(_f64(x, "x"), _f64(u, "u")))
+        return np.asarray(self._plant._step(x, u))
 
 
 _TEXT_COLUMNS = {"status", "governor"}

@@ -53,21 +53,31 @@ class Nmpc:
     @property
     def model(self) -> str: ...
     def _solve(
-        self, x0: Any, u_prev: Any, reference: Any, params: Any
-    ) -> tuple[tuple[float, float], bytes, bytes, str, int, float, float, float]: ...
+        self, x0: Any, u_prev: Any, reference: Any, params: Any, x_plan: Any, u_plan: Any
+    ) -> tuple[str, int, float, float, float]: ...
     def _stage(self, x: Any, u: Any, params: Any) -> tuple[list[float], list[float], list[float]]: ...
     def reset(self) -> None: ...
 
 class Plant:
-    def __init__(self, car: str = "orca", regime: tuple[float, float, float] = (1.0, 1.0, 1.0), ts: float = 0.02) -> None: ...
+    def __init__(
+        self, car: str = "orca", regime: tuple[float, float, float] = (1.0, 1.0, 1.0), ts: float = 0.02
+    ) -> None: ...
     def _step(self, x: Any, u: Any) -> tuple[float, float, float, float, float, float]: ...
 
 def _save_library(path: str, car: str, networks_json: str, source: str, overwrite: bool = False) -> int: ...
 
 class AdaptiveMpc:
     def __init__(
-        self, library: Library, track: Track, car: str = "orca", solver: str = "rti", qp: str = "riccati",
-        v_ref: float = 1.0, governor: str = "consistent", rho: float | None = None, support: int | None = None,
+        self,
+        library: Library,
+        track: Track,
+        car: str = "orca",
+        solver: str = "rti",
+        qp: str = "riccati",
+        v_ref: float = 1.0,
+        governor: str = "consistent",
+        rho: float | None = None,
+        support: int | None = None,
         threshold: float | None = None,
     ) -> None: ...
     def _step(self, x: Any) -> tuple[tuple[Any, ...], str]: ...

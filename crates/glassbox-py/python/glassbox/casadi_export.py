@@ -46,7 +46,7 @@ def to_casadi(graph: Any, name: str = "glassbox_stage"):
         raise ValueError(f"graph: version {doc.get('version')!r}; this reader knows 1 and 2")
     nodes = doc["nodes"]
     families: dict[str, int] = {}
-    for k, n in enumerate(nodes):
+    for n in nodes:
         if n["op"] == "symbol":
             m = _SYMBOL.match(n["name"])
             base, i = (m.group(1), int(m.group(2))) if m else (n["name"], 0)
@@ -54,13 +54,24 @@ def to_casadi(graph: Any, name: str = "glassbox_stage"):
     order = [b for b in _ORDER if b in families] + sorted(b for b in families if b not in _ORDER)
     syms = {b: casadi.SX.sym(b, families[b]) for b in order}
     un = {
-        "neg": lambda a: -a, "sin": casadi.sin, "cos": casadi.cos, "tan": casadi.tan, "atan": casadi.atan,
-        "tanh": casadi.tanh, "exp": casadi.exp, "ln": casadi.log, "sqrt": casadi.sqrt, "abs": casadi.fabs,
+        "neg": lambda a: -a,
+        "sin": casadi.sin,
+        "cos": casadi.cos,
+        "tan": casadi.tan,
+        "atan": casadi.atan,
+        "tanh": casadi.tanh,
+        "exp": casadi.exp,
+        "ln": casadi.log,
+        "sqrt": casadi.sqrt,
+        "abs": casadi.fabs,
         "sign": casadi.sign,
     }
     bi = {
-        "add": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
-        "div": lambda a, b: a / b, "atan2": casadi.atan2,
+        "add": lambda a, b: a + b,
+        "sub": lambda a, b: a - b,
+        "mul": lambda a, b: a * b,
+        "div": lambda a, b: a / b,
+        "atan2": casadi.atan2,
     }
     vals: list[Any] = []
     for k, n in enumerate(nodes):
@@ -73,7 +84,7 @@ def to_casadi(graph: Any, name: str = "glassbox_stage"):
             v = syms[base][i]
         elif op == "lin":
             v = casadi.SX(0.0)
-            for a, c in zip(n["args"], n["coefs"]):
+            for a, c in zip(n["args"], n["coefs"], strict=True):
                 v = v + _num(c) * vals[a]
         elif op == "powi":
             a, e = n["args"]

@@ -22,8 +22,9 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class Network:
             if a not in ACTIVATIONS:
                 raise ValueError(f"{name}.activations: unknown activation `{a}` (valid: {', '.join(ACTIVATIONS)})")
         n_in = 5
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             w, b = np.asarray(w), np.asarray(b)
             if w.ndim != 2 or w.shape[1] != n_in or b.shape != (w.shape[0],):
                 raise ValueError(
@@ -96,7 +97,7 @@ def forward(net: Network, z: Any) -> np.ndarray:
     z = np.asarray(z, dtype=np.float64)
     h = (z - np.asarray(net.input_mean)) / np.asarray(net.input_std)
     last = len(net.weights) - 1
-    for k, (w, b) in enumerate(zip(net.weights, net.biases)):
+    for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
         h = h @ np.asarray(w, dtype=np.float64).T + np.asarray(b, dtype=np.float64)
         if k < last:
             h = _act(net.activations[k], h)
@@ -114,7 +115,11 @@ def from_torch(module: Any, input_mean=None, input_std=None, output_mean=None, o
     for i, m in enumerate(module):
         if isinstance(m, nn.Linear):
             weights.append(m.weight.detach().to(torch.float64).cpu().numpy().copy())
-            b = m.bias.detach().to(torch.float64).cpu().numpy().copy() if m.bias is not None else np.zeros(m.out_features)
+            b = (
+                m.bias.detach().to(torch.float64).cpu().numpy().copy()
+                if m.bias is not None
+                else np.zeros(m.out_features)
+            )
             biases.append(b)
         elif isinstance(m, nn.Tanh):
             acts.append("tanh")
@@ -131,8 +136,12 @@ def from_torch(module: Any, input_mean=None, input_std=None, output_mean=None, o
         else:
             raise ValueError(f"module[{i}]: {type(m).__name__} (valid: Linear, Tanh, ReLU, Softplus, GELU)")
     net = Network(weights, biases, acts)
-    for attr, v in (("input_mean", input_mean), ("input_std", input_std),
-                    ("output_mean", output_mean), ("output_std", output_std)):
+    for attr, v in (
+        ("input_mean", input_mean),
+        ("input_std", input_std),
+        ("output_mean", output_mean),
+        ("output_std", output_std),
+    ):
         if v is not None:
             setattr(net, attr, np.asarray(v, dtype=np.float64))
     return net
@@ -157,28 +166,37 @@ def save(
     if len(networks) == 0:
         raise ValueError("networks: at least one")
     specs, sources = [], set()
-    for k, (net, reg) in enumerate(zip(networks, regimes)):
+    for k, (net, reg) in enumerate(zip(networks, regimes, strict=True)):
         if _is_torch_module(net):
             net, src = from_torch(net), "torch"
         elif isinstance(net, Network):
             src = "numpy"
         else:
-            raise ValueError(f"networks[{k}]: a glassbox.specialists.Network or a torch nn.Sequential, not {type(net).__name__}")
+            raise ValueError(
+                f"networks[{k}]: a glassbox.specialists.Network or a torch nn.Sequential, not {type(net).__name__}"
+            )
         net.check(f"networks[{k}]")
         sources.add(src)
         r = (reg["mu"], reg["mass"], reg["drag"]) if isinstance(reg, dict) else tuple(reg)
         if len(r) != 3 or not all(math.isfinite(float(v)) and float(v) > 0 for v in r):
             raise ValueError(f"regimes[{k}]: {reg!r}; expected positive finite (mu, mass, drag)")
-        specs.append({
-            "regime": [float(v) for v in r],
-            "layers": [{"weight": np.asarray(w, dtype=np.float64).tolist(), "bias": np.asarray(b, dtype=np.float64).tolist()}
-                       for w, b in zip(net.weights, net.biases)],
-            "activations": list(net.activations),
-            "input_mean": np.asarray(net.input_mean, dtype=np.float64).tolist(),
-            "input_std": np.asarray(net.input_std, dtype=np.float64).tolist(),
-            "output_mean": np.asarray(net.output_mean, dtype=np.float64).tolist(),
-            "output_std": np.asarray(net.output_std, dtype=np.float64).tolist(),
-        })
+        specs.append(
+            {
+                "regime": [float(v) for v in r],
+                "layers": [
+                    {
+                        "weight": np.asarray(w, dtype=np.float64).tolist(),
+                        "bias": np.asarray(b, dtype=np.float64).tolist(),
+                    }
+                    for w, b in zip(net.weights, net.biases, strict=True)
+                ],
+                "activations": list(net.activations),
+                "input_mean": np.asarray(net.input_mean, dtype=np.float64).tolist(),
+                "input_std": np.asarray(net.input_std, dtype=np.float64).tolist(),
+                "output_mean": np.asarray(net.output_mean, dtype=np.float64).tolist(),
+                "output_std": np.asarray(net.output_std, dtype=np.float64).tolist(),
+            }
+        )
     source = "+".join(sorted(sources))
     _glassbox._save_library(str(path), car, json.dumps(specs), source, overwrite)
     return str(path)
