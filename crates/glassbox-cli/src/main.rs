@@ -144,14 +144,5 @@ pub fn nmpc_solver_with(
 /// Writes a file atomically (a temporary file beside it, then a rename: a reader never sees half
 /// a file), creating its folder; the error names the path.
 pub fn write_file(path: &std::path::Path, contents: &str) -> CmdResult {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    }
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, contents).map_err(|e| format!("{}: {e}", path.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("{}: {e}", path.display())
-    })
+    glassbox::util::fs::write_atomic(path, contents.as_bytes()).map_err(|e| e.to_string())
 }

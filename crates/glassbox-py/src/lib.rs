@@ -649,37 +649,91 @@ impl Plant {
     }
 }
 
+/// Keyword options (a JSON object) as the spec `T`; a `ValueError` that names the option whose
+/// value does not fit (each option is tried alone against the defaults to find it).
+fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
+    serde_json::from_str(json).map_err(|e| {
+        let culprit =
+            serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(json).ok().and_then(|m| {
+                m.into_iter().find(|(k, v)| {
+                    let one = serde_json::Value::Object([(k.clone(), v.clone())].into_iter().collect());
+                    serde_json::from_value::<T>(one).is_err()
+                })
+            });
+        match culprit {
+            Some((k, v)) if !e.to_string().starts_with("unknown field") => PyValueError::new_err(format!(
+                "{k} = {v}: {}",
+                e.to_string().split(" at line").next().unwrap_or("")
+            )),
+            _ => PyValueError::new_err(format!("options: {e}")),
+        }
+    })
+}
+
 /// `_simulate(options_json)`: one closed-loop experiment as `glassbox simulate` runs it, the
 /// options the CLI's (its `ExperimentSpec`, unknown names refused). Returns the summary as JSON
 /// and the samples as CSV text (the CLI's formatters), with or without the wall-clock fields.
 #[pyfunction]
 #[pyo3(signature = (options_json, timings = true))]
 fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
-    let mut spec: ExperimentSpec =
-        serde_json::from_str(options_json).map_err(|e| PyValueError::new_err(format!("options: {e}")))?;
+    let mut spec: ExperimentSpec = parse_options(options_json)?;
     if spec.library.is_none() {
         spec.library = Some(default_library(&spec.car, spec.tier));
     }
     py.allow_threads(move || {
-        let controller = spec.controller;
-        let p = spec.prepare(&[controller]).map_err(to_py)?;
-        let initial = if controller.uses_ensemble() {
-            Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(to_py)?)
-        } else {
-            None
-        };
-        let mut s = p.settings.clone();
-        s.controller = controller;
-        let run = p.experiment.run(&s, &p.track, initial.as_deref(), |_| {}).map_err(to_py)?;
-        let mut v = serde_json::to_value(&run.summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        if !timings {
-            if let Some(o) = v.as_object_mut() {
-                o.remove("solve_ms");
-                o.remove("breakdown_ms");
-            }
-        }
+        let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
+        let (run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
         let csv = glassbox::simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings);
-        Ok((v.to_string(), csv))
+        Ok((run.summary.to_json(timings).to_string(), csv))
+    })
+}
+
+/// `_study(options_json, out, jobs, shard, progress)`: the Phase II study as `glassbox study`
+/// runs it (the options its `StudySpec`, unknown names refused) into the folder `out`: resumable,
+/// on `jobs` threads, `shard` `(i, n)` or all. `progress(done, total)` is called after each run
+/// (with the GIL; the runs go on without it). Returns `table.json`'s text, or `None` for a shard.
+#[pyfunction]
+#[pyo3(signature = (options_json, out, jobs, shard = None, progress = None))]
+fn _study(
+    py: Python<'_>,
+    options_json: &str,
+    out: PathBuf,
+    jobs: usize,
+    shard: Option<(usize, usize)>,
+    progress: Option<PyObject>,
+) -> PyResult<Option<String>> {
+    use glassbox::experiments::study_folder::{StudyFolder, StudySpec};
+    let mut spec: StudySpec = parse_options(options_json)?;
+    spec.library_hybrid.get_or_insert_with(|| default_library(&spec.car, Tier::Hybrid));
+    spec.library_adam.get_or_insert_with(|| default_library(&spec.car, Tier::Adam));
+    py.allow_threads(|| {
+        let start = std::time::Instant::now();
+        let (settings, _) = spec.settings().map_err(to_py)?;
+        let folder = StudyFolder::create(&out, &settings).map_err(to_py)?;
+        let pending = folder.pending(shard).map_err(to_py)?;
+        let total = pending.todo.len();
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let report = |_: &_| {
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if let Some(cb) = &progress {
+                // a failing callback must not stop the study: its error is printed by Python
+                Python::with_gil(|py| {
+                    if let Err(e) = cb.call1(py, (k, total)) {
+                        e.print(py);
+                    }
+                });
+            }
+        };
+        folder.run(&pending.todo, jobs, report).map_err(to_py)?;
+        let shard_text = shard.map(|(i, n)| format!("{i}/{n}"));
+        folder
+            .write_timing(start.elapsed().as_secs_f64(), &pending, jobs, shard_text.as_deref())
+            .map_err(to_py)?;
+        if shard.is_some() {
+            return Ok(None);
+        }
+        let (table, _) = folder.analyse().map_err(to_py)?;
+        Ok(Some(serde_json::to_string(&table).map_err(|e| PyRuntimeError::new_err(e.to_string()))?))
     })
 }
 
@@ -777,16 +831,8 @@ fn _save_library(
     })
 }
 
-/// `models/<car>/<tier's library>` of the repository this package was built from, else relative
-/// to the working directory (as the CLI's default).
 fn default_library(car: &str, tier: Tier) -> PathBuf {
-    let rel = Path::new("models").join(car).join(tier.default_library());
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
-    if rel.is_dir() || !repo.is_dir() {
-        rel
-    } else {
-        repo
-    }
+    glassbox::specialist::tier::default_library_dir(car, tier)
 }
 
 /// The default library folder of `car` and `tier` (`models/<car>/hybrid` for 3b).
@@ -805,6 +851,7 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Plant>()?;
     m.add_class::<AdaptiveMpc>()?;
     m.add_function(wrap_pyfunction!(_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(_study, m)?)?;
     m.add_function(wrap_pyfunction!(_save_library, m)?)?;
     m.add_function(wrap_pyfunction!(default_library_path, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -234,3 +234,57 @@ def test_library_audit_equals_the_cli():
     assert got["max_rel_sum_error"] < 1e-12
     with pytest.raises(ValueError, match="simplex"):
         lib.audit(z, np.ones(8))
+
+
+def test_study_equals_the_cli_and_resumes(tmp_path):
+    opts = ["--tiers", "1,3b", "--scenarios", "wet", "--seeds", "1", "--duration", "2", "--shift-at", "1.5"]
+    run_cli("study", "--out", str(tmp_path / "cli"), "--library-hybrid", str(LIBRARY), *opts)
+    seen = []
+    table = glassbox.study(
+        out=tmp_path / "py",
+        tiers="1,3b",
+        scenarios=["wet"],
+        seeds=1,
+        duration=2.0,
+        shift_at=1.5,
+        library_hybrid=LIBRARY,
+        jobs=2,
+        progress=lambda done, total: seen.append((done, total)),
+    )
+    want = json.loads((tmp_path / "cli" / "table.json").read_text())
+    assert table == want
+    assert (tmp_path / "py" / "table.json").read_text() == (tmp_path / "cli" / "table.json").read_text()
+    # 2 references + 2 tiers x (adaptive, frozen)
+    assert sorted(seen) == [(k, 6) for k in range(1, 7)]
+    rows = [r for r in table["rows"] if r["metric"] == "position"]
+    assert {r["tier"] for r in rows} == {"1", "3b"}
+    # a rerun into the same folder skips every run and gives the same table
+    seen.clear()
+    again = glassbox.study(
+        out=tmp_path / "py",
+        tiers="1,3b",
+        scenarios="wet",
+        seeds=1,
+        duration=2.0,
+        shift_at=1.5,
+        library_hybrid=LIBRARY,
+        progress=lambda d, t: seen.append((d, t)),
+    )
+    assert again == table and seen == []
+    # another configuration into that folder is refused, naming the difference
+    with pytest.raises(ValueError, match="another configuration.*seeds"):
+        glassbox.study(
+            out=tmp_path / "py",
+            tiers="1,3b",
+            scenarios="wet",
+            seeds=2,
+            duration=2.0,
+            shift_at=1.5,
+            library_hybrid=LIBRARY,
+        )
+    with pytest.raises(ValueError, match="unknown field `speed`"):
+        glassbox.study(out=tmp_path / "bad", speed=2.0)
+    with pytest.raises(ValueError, match="tiers"):
+        glassbox.study(out=tmp_path / "bad", tiers="5")
+    with pytest.raises(ValueError, match="study.shard"):
+        glassbox.study(out=tmp_path / "bad", tiers="1", scenarios="wet", seeds=1, shard=(3, 2))

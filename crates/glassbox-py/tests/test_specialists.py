@@ -121,3 +121,55 @@ def test_bad_networks_are_refused_before_anything_is_written(tmp_path):
         save(tmp_path / "f", [good], REGIMES[:1])
     save(tmp_path / "f", [good, good], REGIMES, overwrite=True)
     assert len(glassbox.Library.load(tmp_path / "f")) == 2
+
+
+@pytest.mark.parametrize("activation", ACTIVATIONS)
+def test_a_torch_sequential_saved_evaluates_equal_to_torch(tmp_path, activation):
+    # runs where torch is importable (it is not a dependency; CI skips it)
+    torch = pytest.importorskip("torch")
+    from glassbox.specialists import from_torch
+    from torch import nn
+
+    make = {
+        "tanh": nn.Tanh,
+        "relu": nn.ReLU,
+        "softplus": nn.Softplus,
+        "gelu": lambda: nn.GELU(approximate="tanh"),
+    }[activation]
+    torch.manual_seed(ACTIVATIONS.index(activation))
+    modules = [
+        nn.Sequential(nn.Linear(5, 32), make(), nn.Linear(32, 32), make(), nn.Linear(32, 3)).double() for _ in REGIMES
+    ]
+    save(tmp_path, modules, REGIMES)
+    lib = glassbox.Library.load(tmp_path, tier="3b")
+    rng = np.random.default_rng(7)
+    z = rng.uniform(-3, 3, (200, 5))
+    values, _ = lib.evaluate(z)
+    for i, m in enumerate(modules):
+        with torch.no_grad():
+            want = m(torch.from_numpy(z)).numpy()
+        err = np.max(np.abs(values[:, i, :] - want) / (1.0 + np.abs(want)))
+        assert err <= 1e-12, (activation, i, err)
+    # a float32 module is read as float64 (its weights exactly), and normalisation can be given
+    m32 = nn.Sequential(nn.Linear(5, 8), make(), nn.Linear(8, 3))
+    net = from_torch(m32, input_std=np.full(5, 2.0), output_mean=np.array([1.0, 2.0, 3.0]))
+    assert net.weights[0].dtype == np.float64
+    assert np.array_equal(net.weights[0], m32[0].weight.detach().numpy().astype(np.float64))
+    assert np.array_equal(net.input_std, np.full(5, 2.0))
+    manifest = json.loads((tmp_path / "specialist_0" / "manifest.json").read_text())
+    assert manifest["source"] == "torch" and manifest["activations"] == [activation, activation]
+
+
+def test_torch_modules_glassbox_cannot_represent_are_refused(tmp_path):
+    pytest.importorskip("torch")
+    from torch import nn
+
+    for module, want in [
+        (nn.Sequential(nn.Linear(5, 8), nn.GELU(), nn.Linear(8, 3)), "approximate='tanh'"),
+        (nn.Sequential(nn.Linear(5, 8), nn.Softplus(beta=2.0), nn.Linear(8, 3)), "beta"),
+        (nn.Sequential(nn.Linear(5, 8), nn.Dropout(0.1), nn.Linear(8, 3)), r"module\[1\]: Dropout"),
+        (nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 3)), r"networks\[0\]"),
+    ]:
+        with pytest.raises(ValueError, match=want):
+            save(tmp_path / "lib", [module], [(1.0, 1.0, 1.0)])
+    assert not (tmp_path / "lib").exists()

@@ -54,8 +54,9 @@ pub fn run(a: Args) -> CmdResult {
     }
     let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(user_error)?;
     let (sa, sf) = (a.out.join("adaptive_samples.csv"), a.out.join("frozen_samples.csv"));
-    let adaptive = run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive", Some((&sa, true)))?;
-    let frozen = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen", Some((&sf, true)))?;
+    let (adaptive, _) =
+        run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive", Some((&sa, true)))?;
+    let (frozen, _) = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen", Some((&sf, true)))?;
     let title = format!(
         "glassbox demo: {} shift at {:.1} s, adaptive vs frozen (orca, built-in track, tier 3b)",
         p.settings.scenario.name(),

@@ -125,19 +125,9 @@ pub struct Args {
     pub no_timings: bool,
 }
 
-/// The default library folder `models/<car>/<kind>`: relative to the working directory, else to
-/// the repository this binary was built from.
+/// `models/<car>/<tier>` ([`glassbox::specialist::tier::default_library_dir`]).
 pub fn default_library(car: &str, tier: Tier) -> PathBuf {
-    let rel = Path::new("models").join(car).join(tier.default_library());
-    if rel.is_dir() {
-        return rel;
-    }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
-    if repo.is_dir() {
-        repo
-    } else {
-        rel
-    }
+    glassbox::specialist::tier::default_library_dir(car, tier)
 }
 
 impl Args {
@@ -203,11 +193,7 @@ pub fn prepare(spec: &ExperimentSpec, controllers: &[ControllerKind]) -> Result<
 
 /// Creates `out` and checks it is writable, before any work.
 pub fn check_out(out: &Path) -> CmdResult {
-    std::fs::create_dir_all(out).map_err(|e| format!("--out {}: {e}", out.display()))?;
-    let probe = out.join(".glassbox-write-test");
-    std::fs::write(&probe, b"").map_err(|e| format!("--out {}: not writable: {e}", out.display()))?;
-    let _ = std::fs::remove_file(probe);
-    Ok(())
+    glassbox::util::fs::writable_dir(out).map_err(|e| format!("--out {e}"))
 }
 
 /// Runs one controller of a prepared experiment, with a progress bar. With `stream`, the samples
@@ -219,11 +205,9 @@ pub fn run_controller(
     initial: Option<&[f64]>,
     label: &str,
     stream: Option<(&Path, bool)>,
-) -> Result<simulation::Run, String> {
+) -> Result<(simulation::Run, Option<Vec<f64>>), String> {
     use std::io::Write;
-    let mut s = p.settings.clone();
-    s.controller = controller;
-    let steps = (s.duration / 0.02).round() as usize;
+    let steps = (p.settings.duration / 0.02).round() as usize;
     let bar = crate::progress::Bar::new(label, steps);
     let mut file = match stream {
         Some((path, _)) => Some(std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?),
@@ -231,9 +215,8 @@ pub fn run_controller(
     };
     let timings = stream.is_none_or(|(_, t)| t);
     let mut header = false;
-    let run = p
-        .experiment
-        .run(&s, &p.track, initial, |st| {
+    let (run, initial) = p
+        .run(controller, initial, |st| {
             bar.set_with(st.done, &format!("{:>5.1}/{:.1} s", st.done as f64 * 0.02, st.total as f64 * 0.02));
             if let Some(f) = file.as_mut() {
                 if !header {
@@ -245,7 +228,7 @@ pub fn run_controller(
         })
         .map_err(user_error)?;
     bar.finish();
-    Ok(run)
+    Ok((run, initial))
 }
 
 pub fn run(a: Args) -> CmdResult {
@@ -253,19 +236,9 @@ pub fn run(a: Args) -> CmdResult {
     let controller = spec.controller;
     let p = prepare(&spec, &[controller])?;
     check_out(&a.out)?;
-    let initial = if controller.uses_ensemble() {
-        Some(p.experiment.nominal_weights(&p.settings, &p.track).map_err(user_error)?)
-    } else {
-        None
-    };
     let stream = a.out.join("samples.csv");
-    let run = run_controller(
-        &p,
-        controller,
-        initial.as_deref(),
-        controller.name(),
-        Some((&stream, !a.no_timings)),
-    )?;
+    let (run, initial) =
+        run_controller(&p, controller, None, controller.name(), Some((&stream, !a.no_timings)))?;
     let title = format!(
         "{} on {}: {} controller, tier {}, {} at {:.1} s",
         a.car,
@@ -363,14 +336,7 @@ pub fn warn_summary(name: &str, s: &simulation::Summary) {
 
 /// A summary as JSON; without `timings`, no wall-clock field (`solve_ms`, `breakdown_ms`).
 pub fn summary_json(s: &simulation::Summary, timings: bool) -> serde_json::Value {
-    let mut v = serde_json::to_value(s).unwrap_or_default();
-    if !timings {
-        if let Some(o) = v.as_object_mut() {
-            o.remove("solve_ms");
-            o.remove("breakdown_ms");
-        }
-    }
-    v
+    s.to_json(timings)
 }
 
 /// Writes `samples.csv` and `summary.json` of each run (prefixed by its name when there are

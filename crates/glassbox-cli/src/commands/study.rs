@@ -1,27 +1,15 @@
-//! `glassbox study`: Phase II in one command (docs/study.md).
-//!
-//! Files of a study folder:
-//! * `study.json`: the configuration ([`StudySettings`]); a rerun with another configuration into
-//!   the same folder is refused, naming the difference;
-//! * `runs/<name>-<hash>.json`: one finished run each, written atomically (temporary file and
-//!   rename), keyed by the hash of the configuration and the run; a rerun skips them, and a file
-//!   that does not parse or does not match is reported by name and rerun;
-//! * `table.json`, `table.md`, `report.html`: the analysis (`study report DIR` redoes it);
-//!   `table.json` holds no wall-clock value, so it is the same bytes whatever `--jobs` is;
-//! * `timing.json`: wall time, runs run and skipped, jobs.
+//! `glassbox study`: Phase II in one command (docs/study.md). The folder, its resumable runs and
+//! the table are the library's ([`glassbox::experiments::study_folder`]); this module adds the
+//! flags, the progress bar, `table.md` and `report.html`.
 
 use crate::args::user_error;
-use crate::commands::simulate::default_library;
 use crate::{write_file, CmdResult};
-use glassbox::experiments::scenario::{run_times, Experiment, Scenario, ScenarioSettings};
-use glassbox::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
-use glassbox::specialist::tier::{self, Tier};
-use glassbox::track::Track;
+use glassbox::experiments::scenario::Scenario;
+use glassbox::experiments::study::{RunRecord, Table};
+use glassbox::experiments::study_folder::{load_track, StudyFolder, StudySpec};
+use glassbox::specialist::tier::Tier;
 use glassbox::vehicle::CarParams;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -138,204 +126,56 @@ fn parse_shard(text: &str) -> Result<(usize, usize), String> {
     Ok((i, n))
 }
 
-fn hash_file(path: &Path) -> Result<String, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(glassbox::specialist::store::fnv_hex(&bytes))
-}
-
-fn load_track(car: &CarParams, source: &str) -> Result<Track, String> {
-    let t = Track::load(source).map_err(crate::args::user_error)?;
-    Ok(if car.track_scale() != 1.0 { t.scaled(car.track_scale()) } else { t })
-}
-
-fn track_hash(t: &Track) -> String {
-    let text: String = t.points().iter().map(|p| format!("{:.17e},{:.17e};", p[0], p[1])).collect();
-    glassbox::specialist::store::fnv_hex(text.as_bytes())
-}
-
-/// The library folder of each tier.
-fn libraries(car: &str, tiers: &[Tier], hybrid: Option<&Path>, adam: Option<&Path>) -> Vec<(Tier, PathBuf)> {
-    tiers
-        .iter()
-        .map(|&t| {
-            let given = if t == Tier::Adam { adam } else { hybrid };
-            (t, given.map(Path::to_path_buf).unwrap_or_else(|| default_library(car, t)))
-        })
-        .collect()
-}
-
-/// The experiments: one per tier (its specialists), and one for the references.
-struct Experiments {
-    tiers: BTreeMap<Tier, Experiment>,
-    reference: Experiment,
-}
-
-fn build_experiments(settings: &StudySettings, car: &CarParams) -> Result<Experiments, String> {
-    let spec = study::solver_spec(settings);
-    let mut tiers = BTreeMap::new();
-    for (t, dir) in &settings.libraries {
-        let set = tier::load_tier(car, *t, Path::new(dir)).map_err(|e| format!("tier {}: {e}", t.name()))?;
-        let mut e = Experiment::new(car.clone(), Some(set), spec.clone()).map_err(user_error)?;
-        e.governor =
-            glassbox::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
-        tiers.insert(*t, e);
-    }
-    Ok(Experiments { tiers, reference: Experiment::new(car.clone(), None, spec).map_err(user_error)? })
-}
-
-fn run_path(dir: &Path, settings: &StudySettings, key: &RunKey) -> PathBuf {
-    dir.join("runs").join(format!("{}-{}.json", key.name(), key.hash(settings)))
-}
-
-/// A stored run, if it is there and valid: `Ok(None)` missing, `Err(why)` corrupted.
-fn read_run(path: &Path, settings: &StudySettings, key: &RunKey) -> Result<Option<RunRecord>, String> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e.to_string()),
-    };
-    let r: RunRecord = serde_json::from_str(&text).map_err(|e| format!("not a run record: {e}"))?;
-    if r.version != STUDY_VERSION || r.key != *key || r.hash != key.hash(settings) {
-        return Err("its key, hash or version does not match this study".into());
-    }
-    Ok(Some(r))
-}
-
-/// Writes or checks `study.json`.
-fn settle_config(dir: &Path, settings: &StudySettings) -> CmdResult {
-    let path = dir.join("study.json");
-    if let Ok(text) = std::fs::read_to_string(&path) {
-        let old: StudySettings = serde_json::from_str(&text)
-            .map_err(|e| format!("{}: not a study configuration: {e}", path.display()))?;
-        if let Some(d) = old.difference(settings) {
-            return Err(format!(
-                "{} holds a study of another configuration ({d}); use another --out",
-                path.display()
-            ));
-        }
-        return Ok(());
-    }
-    write_file(&path, &serde_json::to_string_pretty(settings).map_err(|e| e.to_string())?)
-}
-
 fn run_study(a: RunArgs) -> CmdResult {
     let start = Instant::now();
-    let car = CarParams::by_name(&a.car).map_err(crate::args::user_error)?;
-    let tiers = parse_list(&a.tiers, "--tiers", Tier::parse)?;
-    let scenarios = parse_list(&a.scenarios, "--scenarios", Scenario::parse)?;
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     if jobs == 0 || jobs > 1024 {
         return Err(format!("--jobs {jobs} must be in 1..=1024"));
     }
-    let spec = glassbox::control::factory::SolverSpec::new(&a.solver, &a.qp);
     if !matches!(a.solver.as_str(), "sqp" | "rti") {
         return Err(format!("--solver `{}` (valid: sqp, rti)", a.solver));
     }
-    spec.validate().map_err(user_error)?;
-    let track = load_track(&car, &a.track)?;
-    let defaults = ScenarioSettings::defaults(&car, &track);
-    let libs = libraries(&car.name, &tiers, a.library_hybrid.as_deref(), a.library_adam.as_deref());
-    let mut library_hashes = Vec::new();
-    for (t, dir) in &libs {
-        library_hashes.push((
-            *t,
-            hash_file(&dir.join("library.json")).map_err(|e| format!("tier {} library: {e}", t.name()))?,
-        ));
-    }
-    let settings = StudySettings {
-        version: STUDY_VERSION,
-        car: car.name.clone(),
+    let spec = StudySpec {
+        car: a.car.clone(),
         track: a.track.clone(),
-        track_hash: track_hash(&track),
-        tiers,
-        scenarios,
+        tiers: parse_list(&a.tiers, "--tiers", Tier::parse)?,
+        scenarios: parse_list(&a.scenarios, "--scenarios", Scenario::parse)?,
         seeds: a.seeds,
         solver: a.solver.clone(),
         qp: a.qp.clone(),
         measurement_noise: a.measurement_noise,
         governor: glassbox::adaptation::governor::GovernorKind::parse(&a.governor)
             .map_err(|e| format!("--governor: {}", user_error(e)))?,
-        shift_jitter: a.shift_jitter,
-        libraries: libs.iter().map(|(t, d)| (*t, d.display().to_string())).collect(),
-        library_hashes,
-        v_ref: defaults.v_ref,
-        shift_at: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).0,
-        duration: run_times(&track, defaults.v_ref, defaults.settle_s, a.shift_at, a.duration).1,
         estimator: a.estimator.clone(),
+        shift_jitter: a.shift_jitter,
+        library_hybrid: a.library_hybrid.clone(),
+        library_adam: a.library_adam.clone(),
+        shift_at: a.shift_at,
+        duration: a.duration,
     };
-    settings.validate().map_err(user_error)?;
-    // the scenario settings' own checks (duration, shift inside the run)
-    let mut probe = defaults.clone();
-    probe.shift_at = settings.shift_at;
-    probe.duration = settings.duration;
-    probe.validate().map_err(user_error)?;
+    let (settings, _) = spec.settings().map_err(user_error)?;
     crate::commands::simulate::check_out(&a.out)?;
-    std::fs::create_dir_all(a.out.join("runs")).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    settle_config(&a.out, &settings)?;
-    let experiments = build_experiments(&settings, &car)?;
-    // what is left to run
-    let plan = settings.plan();
-    let mine: Vec<(usize, RunKey)> =
-        plan.iter().copied().enumerate().filter(|(i, _)| shard.is_none_or(|(k, n)| i % n == k - 1)).collect();
-    let mut todo = Vec::new();
-    for (i, key) in &mine {
-        let path = run_path(&a.out, &settings, key);
-        match read_run(&path, &settings, key) {
-            Ok(Some(_)) => {}
-            Ok(None) => todo.push((*i, *key)),
-            Err(why) => {
-                eprintln!("note: {} is corrupted ({why}): running it again", path.display());
-                todo.push((*i, *key));
-            }
-        }
+    let folder = StudyFolder::create(&a.out, &settings).map_err(user_error)?;
+    let pending = folder.pending(shard).map_err(user_error)?;
+    for (path, why) in &pending.corrupted {
+        eprintln!("note: {} is corrupted ({why}): running it again", path.display());
     }
-    let skipped = mine.len() - todo.len();
     eprintln!(
-        "study: {} runs in the plan{}, {} to run, {skipped} already done, {jobs} jobs -> {}",
-        plan.len(),
-        shard.map_or(String::new(), |(k, n)| format!(" ({} in shard {k}/{n})", mine.len())),
-        todo.len(),
+        "study: {} runs in the plan{}, {} to run, {} already done, {jobs} jobs -> {}",
+        pending.planned,
+        shard.map_or(String::new(), |(k, n)| format!(" ({} in shard {k}/{n})", pending.mine)),
+        pending.todo.len(),
+        pending.skipped(),
         a.out.display()
     );
-    let bar = crate::progress::Bar::new("study", todo.len());
-    let next = AtomicUsize::new(0);
-    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
-    let first_seed = 1;
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.min(todo.len().max(1)) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some((_, key)) = todo.get(i) else { break };
-                let experiment = match key.tier {
-                    Some(t) => &experiments.tiers[&t],
-                    None => &experiments.reference,
-                };
-                let result = study::execute(&settings, experiment, &track, key, key.seed == first_seed)
-                    .map_err(|e| format!("{}: {}", key.name(), user_error(e)))
-                    .and_then(|r| {
-                        let text = serde_json::to_string(&r).map_err(|e| e.to_string())?;
-                        write_file(&run_path(&a.out, &settings, key), &text)
-                    });
-                if let Err(e) = result {
-                    errors.lock().expect("no panics while holding it").push(e);
-                }
-                bar.inc();
-            });
-        }
-    });
+    let bar = crate::progress::Bar::new("study", pending.todo.len());
+    let result = folder.run(&pending.todo, jobs, |_| bar.inc());
     bar.finish();
-    let errors = errors.into_inner().expect("threads joined");
-    if !errors.is_empty() {
-        return Err(format!("{} runs failed; first: {}", errors.len(), errors[0]));
-    }
+    result.map_err(user_error)?;
     let wall_s = start.elapsed().as_secs_f64();
-    let timing = serde_json::json!({ "wall_s": wall_s, "runs_run": todo.len(), "runs_skipped": skipped, "jobs": jobs, "shard": a.shard });
-    write_file(
-        &a.out.join("timing.json"),
-        &serde_json::to_string_pretty(&timing).map_err(|e| e.to_string())?,
-    )?;
-    eprintln!("study: {} runs in {wall_s:.1} s", todo.len());
+    folder.write_timing(wall_s, &pending, jobs, a.shard.as_deref()).map_err(user_error)?;
+    eprintln!("study: {} runs in {wall_s:.1} s", pending.todo.len());
     if shard.is_some() {
         eprintln!("shard done; combine the shards with `glassbox study merge --out DIR SHARD...`");
         return Ok(());
@@ -348,30 +188,22 @@ fn run_study(a: RunArgs) -> CmdResult {
 /// Reads every run of the study in `dir`, analyses, and writes table.json, table.md and
 /// report.html.
 fn report(dir: &Path) -> Result<Table, String> {
-    let path = dir.join("study.json");
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("{}: {e} (not a study folder?)", path.display()))?;
-    let settings: StudySettings = serde_json::from_str(&text)
-        .map_err(|e| format!("{}: not a study configuration: {e}", path.display()))?;
-    let mut records = Vec::new();
-    for key in settings.plan() {
-        let p = run_path(dir, &settings, &key);
-        match read_run(&p, &settings, &key) {
-            Ok(Some(r)) => records.push(r),
-            Ok(None) => {}
-            Err(why) => return Err(format!("{}: {why}; rerun the study to redo it", p.display())),
-        }
-    }
-    let table = study::analyse(&settings, &records).map_err(user_error)?;
-    write_file(&dir.join("table.json"), &serde_json::to_string_pretty(&table).map_err(|e| e.to_string())?)?;
-    write_file(&dir.join("table.md"), &markdown(&table))?;
-    let car = CarParams::by_name(&settings.car).map_err(crate::args::user_error)?;
-    let track = load_track(&car, &settings.track).ok();
-    write_file(
-        &dir.join("report.html"),
-        &crate::render::report::study_html(&table, &records, track.as_ref()),
-    )?;
+    let folder = StudyFolder::open(dir).map_err(|e| format!("{} (not a study folder?)", user_error(e)))?;
+    let (table, records) = folder.analyse().map_err(user_error)?;
+    write_report(dir, folder.settings(), &table, &records)?;
     Ok(table)
+}
+
+/// `table.md` and `report.html` of an analysed study.
+fn write_report(
+    dir: &Path,
+    settings: &glassbox::experiments::study::StudySettings,
+    table: &Table,
+    records: &[RunRecord],
+) -> CmdResult {
+    write_file(&dir.join("table.md"), &markdown(table))?;
+    let track = CarParams::by_name(&settings.car).ok().and_then(|car| load_track(&car, &settings.track).ok());
+    write_file(&dir.join("report.html"), &crate::render::report::study_html(table, records, track.as_ref()))
 }
 
 fn print_table_summary(t: &Table, dir: &Path) {
@@ -426,41 +258,36 @@ pub fn markdown(t: &Table) -> String {
 
 /// `study merge`: the shards' run files into `out`, after checking their configurations agree.
 fn merge(out: &Path, shards: &[PathBuf]) -> CmdResult {
-    let mut settings: Option<(PathBuf, StudySettings)> = None;
+    let mut first: Option<StudyFolder> = None;
+    let mut folders = Vec::new();
     for d in shards {
-        let p = d.join("study.json");
-        let text =
-            std::fs::read_to_string(&p).map_err(|e| format!("{}: {e} (not a study folder?)", p.display()))?;
-        let s: StudySettings = serde_json::from_str(&text)
-            .map_err(|e| format!("{}: not a study configuration: {e}", p.display()))?;
-        if let Some((first, s0)) = &settings {
-            if let Some(diff) = s0.difference(&s) {
+        let f = StudyFolder::open(d).map_err(|e| format!("{} (not a study folder?)", user_error(e)))?;
+        if let Some(f0) = &first {
+            if let Some(diff) = f0.settings().difference(f.settings()) {
                 return Err(format!(
                     "{} and {} are studies of different configurations ({diff}); refusing to merge",
-                    first.display(),
+                    f0.dir().display(),
                     d.display()
                 ));
             }
         } else {
-            settings = Some((d.clone(), s));
+            first = Some(f.clone());
         }
+        folders.push(f);
     }
-    let (_, settings) = settings.ok_or("no shards given")?;
-    std::fs::create_dir_all(out.join("runs")).map_err(|e| format!("{}: {e}", out.display()))?;
-    settle_config(out, &settings)?;
+    let settings = first.ok_or("no shards given")?.settings().clone();
+    let merged = StudyFolder::create(out, &settings).map_err(user_error)?;
     let mut copied = 0;
     for key in settings.plan() {
-        let dst = run_path(out, &settings, &key);
-        for d in shards {
-            let src = run_path(d, &settings, &key);
-            match read_run(&src, &settings, &key) {
+        for f in &folders {
+            match f.read_run(&key) {
                 Ok(Some(r)) => {
-                    write_file(&dst, &serde_json::to_string(&r).map_err(|e| e.to_string())?)?;
+                    merged.write_run(&r).map_err(user_error)?;
                     copied += 1;
                     break;
                 }
                 Ok(None) => {}
-                Err(why) => return Err(format!("{}: {why}; rerun that shard", src.display())),
+                Err(why) => return Err(format!("{}: {why}; rerun that shard", f.run_path(&key).display())),
             }
         }
     }

@@ -33,6 +33,7 @@ __all__ = [
     "Step",
     "Plant",
     "simulate",
+    "study",
     "default_library_path",
     "specialists",
     "to_casadi",
@@ -391,3 +392,48 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
         opts["noise_target"] = {"both": "governor_and_controller"}.get(opts["noise_target"], opts["noise_target"])
     summary, samples = _glassbox._simulate(json.dumps(opts), timings)
     return json.loads(summary), _columns(samples)
+
+
+def _names(v: Any) -> list[str]:
+    """``"1,3b"``, ``["1", "3b"]`` or ``[1, "3b"]`` as ``["1", "3b"]``."""
+    if isinstance(v, str):
+        return [t.strip() for t in v.split(",")]
+    return [str(t) for t in v]
+
+
+def study(
+    *,
+    out: str | os.PathLike[str] = "out/study",
+    jobs: int | None = None,
+    shard: tuple[int, int] | None = None,
+    progress: Any = None,
+    **options: Any,
+) -> dict[str, Any] | None:
+    """The Phase II study, as ``glassbox study`` runs it, into the folder ``out``.
+
+    The options are the CLI's flags with underscores and the same defaults (``car``, ``track``,
+    ``tiers``, ``scenarios``, ``seeds``, ``solver``, ``qp``, ``measurement_noise``,
+    ``governor``, ``estimator``, ``shift_jitter``, ``library_hybrid``, ``library_adam``,
+    ``shift_at``, ``duration``); ``tiers`` and ``scenarios`` take a list or a comma-separated
+    string. The folder is resumable exactly as the CLI's (runs already there are skipped; the
+    CLI's ``glassbox study report DIR`` renders its table.md and report.html). ``jobs``: parallel
+    runs (default: the cores; the results do not depend on it). ``shard``: ``(i, n)`` runs every
+    n-th run from the i-th only (then nothing is analysed: returns ``None``). ``progress``:
+    called as ``progress(done, total)`` after each run. Returns ``table.json`` as a dict: its
+    ``rows`` (one per scenario x tier x metric: ``post_frozen``, ``post_adaptive``,
+    ``mitigation_pct``, ...) are ``pandas.DataFrame(table["rows"])``-ready. The GIL is released
+    while the runs go.
+    """
+    opts = dict(options)
+    for key in ("tiers", "scenarios"):
+        if key in opts:
+            opts[key] = _names(opts[key])
+    for key in ("track", "library_hybrid", "library_adam"):
+        if opts.get(key) is not None:
+            opts[key] = str(opts[key])
+    if jobs is None:
+        jobs = os.cpu_count() or 1
+    if shard is not None:
+        shard = (int(shard[0]), int(shard[1]))
+    table = _glassbox._study(json.dumps(opts), os.fspath(out), int(jobs), shard, progress)
+    return None if table is None else json.loads(table)

@@ -7,6 +7,9 @@ __version__: str
 
 def default_library_path(car: str = "orca", tier: str = "3b") -> os.PathLike[str]: ...
 def _simulate(options_json: str, timings: bool = True) -> tuple[str, str]: ...
+def _study(
+    options_json: str, out: str, jobs: int, shard: tuple[int, int] | None = None, progress: Any = None
+) -> str | None: ...
 
 class Library:
     @staticmethod

@@ -537,6 +537,29 @@ pub struct Prepared {
     pub spec: ExperimentSpec,
 }
 
+impl Prepared {
+    /// Runs `controller` as `glassbox simulate` does: an ensemble controller starts from
+    /// `initial`, by default the Governor's estimate on nominal driving
+    /// ([`Experiment::nominal_weights`]). Returns the run and the initial weights it used;
+    /// `on_step` sees every sample.
+    pub fn run(
+        &self,
+        controller: ControllerKind,
+        initial: Option<&[f64]>,
+        on_step: impl FnMut(simulation::Step<'_>),
+    ) -> Result<(Run, Option<Vec<f64>>), crate::Error> {
+        let initial = match (controller.uses_ensemble(), initial) {
+            (false, _) => None,
+            (true, Some(w)) => Some(w.to_vec()),
+            (true, None) => Some(self.experiment.nominal_weights(&self.settings, &self.track)?),
+        };
+        let mut s = self.settings.clone();
+        s.controller = controller;
+        let run = self.experiment.run(&s, &self.track, initial.as_deref(), on_step)?;
+        Ok((run, initial))
+    }
+}
+
 impl ExperimentSpec {
     /// Checks everything before any work, loads the track and (when one of `controllers` drives
     /// the ensemble) the library, and builds the OCPs. Errors name the field.

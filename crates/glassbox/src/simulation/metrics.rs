@@ -181,6 +181,21 @@ pub struct Summary {
     pub breakdown_ms: Breakdown,
 }
 
+impl Summary {
+    /// The summary as `summary.json` holds it; without `timings`, the wall-clock fields
+    /// (`solve_ms`, `breakdown_ms`) left out, so that the rest is reproducible bit for bit.
+    pub fn to_json(&self, timings: bool) -> serde_json::Value {
+        let mut v = serde_json::to_value(self).expect("serialisable");
+        if !timings {
+            if let Some(o) = v.as_object_mut() {
+                o.remove("solve_ms");
+                o.remove("breakdown_ms");
+            }
+        }
+        v
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, Serialize, serde::Deserialize)]
 /// Median, 95th percentile and maximum of a sample.
 pub struct Percentiles {

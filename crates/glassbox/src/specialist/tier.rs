@@ -32,6 +32,23 @@ pub enum Tier {
     Hybrid,
 }
 
+/// The shipped library folder of `car` and `tier`: `models/<car>/<tier's library>` relative to
+/// the working directory when it is there, else in the repository this crate was built from (so
+/// that an installed CLI or Python package finds the shipped libraries), else the relative path
+/// (for the error to name).
+pub fn default_library_dir(car: &str, tier: Tier) -> std::path::PathBuf {
+    let rel = Path::new("models").join(car).join(tier.default_library());
+    if rel.is_dir() {
+        return rel;
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
+    if repo.is_dir() {
+        repo
+    } else {
+        rel
+    }
+}
+
 /// The tiers, in the paper's order.
 pub const TIERS: [Tier; 4] = [Tier::Ode, Tier::NoisyOde, Tier::Adam, Tier::Hybrid];
 

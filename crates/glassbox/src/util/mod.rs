@@ -1,6 +1,8 @@
 //! Small utilities with no domain knowledge: a deterministic random number generator, SIMD
-//! dispatch, statistics, a dot product, comma-separated records (the `csv` crate).
+//! dispatch, statistics, a dot product, comma-separated records (the `csv` crate), atomic file
+//! writes.
 
+pub mod fs;
 pub(crate) mod linalg;
 pub mod rng;
 pub(crate) mod simd;
