@@ -24,6 +24,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.rho", "--rho"),
     ("governor.support", "--support"),
     ("governor.threshold", "--threshold"),
+    ("governor.span", "--governor-span"),
     ("audit.weights", "--weights"),
     ("audit.normalize", "--normalize"),
     ("study.tiers", "--tiers"),

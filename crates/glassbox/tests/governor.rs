@@ -161,6 +161,7 @@ fn nonsensical_governor_settings_are_refused() {
     let ok = GovernorSettings::default();
     for (s, field) in [
         (GovernorSettings { support: 0, ..ok.clone() }, "governor.support"),
+        (GovernorSettings { span: 0, ..ok.clone() }, "governor.span"),
         (GovernorSettings { support: 9, ..ok.clone() }, "governor.support"),
         (GovernorSettings { rho: -1.0, ..ok.clone() }, "governor.rho"),
         (GovernorSettings { rho: f64::NAN, ..ok.clone() }, "governor.rho"),
@@ -209,4 +210,64 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
             std::fs::copy(&p, &q).unwrap();
         }
     }
+}
+
+/// On noisy measurements (Tier 2's sigma 0.05 in every state) of the nominal plant, one-step
+/// rows bias the blend towards low grip (the specialists are evaluated at noisy states: the
+/// errors-in-variables bias, docs/closed-loop.md); rows that span 10 samples average the noise out
+/// of the predictions. The mean implied grip `sum w mu / mass` over the last 20 s of a 30 s
+/// exciting drive, per span, averaged over 3 noise seeds.
+#[test]
+fn a_longer_span_removes_most_of_the_noise_bias() {
+    let car = CarParams::orca();
+    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
+    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let n = ocp.np;
+    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
+    let grip_error = |span: usize, seed: u64| {
+        let mut rng = Rng::new(seed);
+        let mut prior = vec![0.0; n];
+        prior[nominal] = 1.0;
+        let settings = GovernorSettings { scales: output_scales(&car), span, ..GovernorSettings::default() };
+        let mut gov = Adaptation::new(&ocp, settings, &prior).unwrap();
+        let measure = |x: &[f64; NX], rng: &mut Rng| -> [f64; NX] {
+            std::array::from_fn(|j| x[j] + 0.05 * rng.normal())
+        };
+        let mut x = [0.0, 0.0, 0.0, 1.2, 0.0, 0.0];
+        let mut y = measure(&x, &mut rng);
+        let mut duty: f64 = 0.3;
+        let (mut sum, mut count) = (0.0, 0);
+        for step in 0..1500 {
+            let t = step as f64 * 0.02;
+            duty = (duty + 0.02 * rng.normal()).clamp(0.1, 0.5);
+            let steer = 0.2 * (2.0 * std::f64::consts::PI * (0.3 + 0.2 * (0.1 * t).sin()) * t).sin();
+            let u = [duty, steer];
+            let next = Integrator::Rk4 { substeps: 4 }.step(
+                |s: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, s, &u),
+                &x,
+                0.02,
+            );
+            let y_next = measure(&next, &mut rng);
+            assert_eq!(gov.observe(&y, &u, &y_next), GovernorStatus::Updated);
+            (x, y) = (next, y_next);
+            if !(0.6..2.0).contains(&x[3]) {
+                x[3] = 1.2;
+            }
+            if step >= 500 {
+                sum += implied_regime(gov.weights(), &set.regimes).1;
+                count += 1;
+            }
+        }
+        (sum / count as f64 - 1.0).abs()
+    };
+    let (mut one, mut ten) = (0.0, 0.0);
+    for seed in 1..=3 {
+        let (e1, e10) = (grip_error(1, seed), grip_error(10, seed));
+        eprintln!("seed {seed}: implied grip error, span 1 {e1:.3}, span 10 {e10:.3}");
+        one += e1 / 3.0;
+        ten += e10 / 3.0;
+    }
+    // measured: 0.21 (span 1) against 0.08 (span 10), mean of the 3 seeds
+    assert!(ten <= 0.1, "span 10: the implied grip is off by {ten:.3} on average");
+    assert!(one > 2.0 * ten, "span 1 ({one:.3}) is not clearly worse than span 10 ({ten:.3})");
 }

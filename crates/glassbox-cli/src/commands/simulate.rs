@@ -97,6 +97,11 @@ pub struct Args {
     /// The Governor's threshold: weights below it are set to 0 (default: 0.02; 0 for the paper's).
     #[arg(long)]
     pub threshold: Option<f64>,
+    /// Samples per Governor regression row: the velocity change over M samples against the sum
+    /// of the M one-step predictions (default 1; with noisy measurements 10 removes most of the
+    /// noise's bias, docs/closed-loop.md).
+    #[arg(long)]
+    pub governor_span: Option<usize>,
     /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
     /// paper's protocol), measured (after the solve's own wall time; not reproducible) or a
     /// latency in ms (e.g. 20). A controller still busy at a sample starts no new solve.
@@ -168,6 +173,7 @@ impl Args {
                 .map_err(|e| format!("--governor: {}", user_error(e)))?,
             support: self.support,
             threshold: self.threshold,
+            governor_span: self.governor_span,
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,

@@ -84,6 +84,11 @@ pub struct GovernorSettings {
     pub support: usize,
     /// Weights below this are set to exactly 0 after the smoothing (the rest renormalised).
     pub threshold: f64,
+    /// Transitions per regression row `m`: each row is the velocity change over `m` samples,
+    /// `x_k - x_{k-m}`, against the sum of the `m` one-step predictions (1: one-step rows). With
+    /// noisy measurements a longer span averages the noise out of the predictions (the
+    /// errors-in-variables bias; docs/closed-loop.md).
+    pub span: usize,
 }
 
 impl Default for GovernorSettings {
@@ -98,6 +103,7 @@ impl Default for GovernorSettings {
             kind: GovernorKind::Consistent,
             support: 3,
             threshold: 0.02,
+            span: 1,
         }
     }
 }
@@ -151,6 +157,9 @@ impl GovernorSettings {
         if !(self.ts.is_finite() && self.ts > 0.0) {
             return Err(crate::Error::setting("governor.ts", self.ts, "finite and positive, s"));
         }
+        if self.span == 0 || self.span > 1000 {
+            return Err(crate::Error::setting("governor.span", self.span, "in 1..=1000 transitions"));
+        }
         Ok(())
     }
 }
@@ -170,12 +179,18 @@ pub struct Governor {
     /// The settings it was built with.
     pub settings: GovernorSettings,
     n: usize,
-    /// Ring buffer, per transition: observed `dv` (3), then `Ts Psi_i` (3 per specialist).
+    /// Ring buffer of the last `W + m - 1` transitions, per transition: observed `dv` (3), then
+    /// `Ts Psi_i` (3 per specialist).
     buf: Vec<f64>,
+    cap: usize,
     len: usize,
     head: usize,
+    /// One regression row (the sum of `m` transitions).
+    row: Vec<f64>,
     weights: Vec<f64>,
     w_new: Vec<f64>,
+    /// The data's normal matrix (without the proximal term) and right-hand side.
+    g_data: Vec<f64>,
     g: Vec<f64>,
     c: Vec<f64>,
     qp: SimplexQp,
@@ -197,14 +212,18 @@ impl Governor {
         }
         settings.validate(n)?;
         let stride = 3 + 3 * n;
+        let cap = settings.window + settings.span - 1;
         Ok(Governor {
-            buf: vec![0.0; settings.window * stride],
+            buf: vec![0.0; cap * stride],
             settings,
             n,
+            cap,
             len: 0,
             head: 0,
+            row: vec![0.0; stride],
             weights: initial.to_vec(),
             w_new: initial.to_vec(),
+            g_data: vec![0.0; n * n],
             g: vec![0.0; n * n],
             c: vec![0.0; n],
             qp: SimplexQp::new(n),
@@ -271,18 +290,9 @@ impl Governor {
                 row[3 + 3 * i + d] = if self.excluded[i] { 0.0 } else { self.settings.ts * p[d] };
             }
         }
-        self.head = (self.head + 1) % self.settings.window;
-        self.len = (self.len + 1).min(self.settings.window);
-        // normal equations of the scaled residuals, plus the proximal term
-        self.g.fill(0.0);
-        self.c.fill(0.0);
-        for k in 0..self.len {
-            let r = &self.buf[k * stride..(k + 1) * stride];
-            for d in 0..3 {
-                let s2 = 1.0 / (self.settings.scales[d] * self.settings.scales[d]);
-                add_observation((&mut self.g, &mut self.c), |i| r[3 + 3 * i + d], r[d], s2);
-            }
-        }
+        self.head = (self.head + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+        self.normal_equations();
         let mean_diag = (0..n).map(|i| self.g[i * n + i]).sum::<f64>() / n as f64;
         let rho = self.settings.rho * mean_diag.max(1e-300);
         for i in 0..n {
@@ -334,18 +344,44 @@ impl Governor {
         (kept.len(), top / low)
     }
 
-    /// The data part of the normal matrix (without the proximal term) at `(i, j)`.
-    fn g_data(&self, i: usize, j: usize) -> f64 {
-        let stride = 3 + 3 * self.n;
-        let mut s = 0.0;
-        for k in 0..self.len {
-            let r = &self.buf[k * stride..(k + 1) * stride];
+    /// The normal equations of the window's scaled residuals into `g_data`, `c`, and `g` (a copy
+    /// of `g_data`, the proximal term added by the caller). With span 1 every stored transition
+    /// is a row, in storage order; with span `m` the rows are the sums of `m` consecutive
+    /// transitions, oldest first (`len - m + 1` rows, at most `W`; fewer transitions than `m`:
+    /// one row of them all).
+    fn normal_equations(&mut self) {
+        let n = self.n;
+        let stride = 3 + 3 * n;
+        self.g.fill(0.0);
+        self.c.fill(0.0);
+        let span = self.settings.span.min(self.len);
+        let rows = self.len + 1 - span;
+        for k in 0..rows {
+            let r: &[f64] = if self.settings.span == 1 {
+                &self.buf[k * stride..(k + 1) * stride]
+            } else {
+                // chronological: transition t of the len stored is at (head - len + t) mod cap
+                let start = (self.head + self.cap - self.len + k) % self.cap;
+                self.row.fill(0.0);
+                for t in 0..span {
+                    let at = (start + t) % self.cap;
+                    for (acc, v) in self.row.iter_mut().zip(&self.buf[at * stride..(at + 1) * stride]) {
+                        *acc += v;
+                    }
+                }
+                &self.row
+            };
             for d in 0..3 {
-                s +=
-                    r[3 + 3 * i + d] * r[3 + 3 * j + d] / (self.settings.scales[d] * self.settings.scales[d]);
+                let s2 = 1.0 / (self.settings.scales[d] * self.settings.scales[d]);
+                add_observation((&mut self.g, &mut self.c), |i| r[3 + 3 * i + d], r[d], s2);
             }
         }
-        s
+        self.g_data.copy_from_slice(&self.g);
+    }
+
+    /// The data part of the normal matrix (without the proximal term) at `(i, j)`.
+    fn g_data(&self, i: usize, j: usize) -> f64 {
+        self.g_data[i * self.n + j]
     }
 }
 

@@ -475,6 +475,8 @@ pub struct ExperimentSpec {
     pub support: Option<usize>,
     /// Weights below this are zeroed; `None`: the Governor's default (0.02; 0 for the paper's).
     pub threshold: Option<f64>,
+    /// Samples per Governor regression row ([`GovernorSettings::span`]); `None`: 1.
+    pub governor_span: Option<usize>,
     /// When the input reaches the plant: `none` (synchronous, the paper's protocol), `measured`
     /// (the solve's wall time) or a latency in ms ([`crate::simulation::real_time`]).
     pub latency: String,
@@ -515,6 +517,7 @@ impl Default for ExperimentSpec {
             governor: GovernorKind::Consistent,
             support: None,
             threshold: None,
+            governor_span: None,
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
@@ -715,6 +718,9 @@ impl ExperimentSpec {
         }
         if let Some(t) = self.threshold {
             experiment.governor.threshold = t;
+        }
+        if let Some(m) = self.governor_span {
+            experiment.governor.span = m;
         }
         if let Some(set) = &experiment.set {
             experiment.governor.validate(set.specialists.len())?;
