@@ -56,3 +56,50 @@ fn kept_and_carried_curvature_reaches_the_same_solutions_with_fewer_full_tapes()
     assert!(each > 0, "no state needed the full Hessian: the test does not exercise it");
     assert!(kept < each, "kept and carried curvature took {kept} full tapes, every iteration {each}");
 }
+
+/// The line search's full-step trial point evaluated with the `F, A, B` tape and, once accepted,
+/// reused as the next linearisation (`reuse_trial`): the same iterates as evaluating `F` alone
+/// there and the tape again at the next iteration (the same iterations, merit evaluations and
+/// objectives to 1e-12), with one stage-tape evaluation fewer per accepted full step.
+#[test]
+fn reusing_the_trial_point_gives_the_same_iterates() {
+    let car = CarParams::orca();
+    let track = Track::builtin();
+    let v_ref = 1.5;
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
+    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, 4.0, v_ref);
+    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
+    let record = simulation::run(&cfg, &track, &mut driver, |_| {}).samples;
+    let library = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
+    let set = load_tier(&car, Tier::Hybrid, &library).unwrap();
+    let ocp = Ocp::ensemble_with_hessian(car, &set.refs(), OcpSettings::default()).unwrap();
+    let w = vec![1.0 / set.regimes.len() as f64; set.regimes.len()];
+    let mut runs: Vec<Vec<SolveInfo>> = Vec::new();
+    for reuse_trial in [true, false] {
+        let mut sqp =
+            Sqp::new(&ocp, SqpSettings { reuse_trial, ..SqpSettings::default() }, RiccatiQp::default())
+                .unwrap();
+        let mut infos = Vec::new();
+        let shape = (v_ref, ocp.settings.ts, ocp.horizon());
+        replay::replay_models(&track, &record, shape, replay::Models::Fixed(&w), |_, p| {
+            infos.push(sqp.solve(&ocp, p));
+            sqp.shift(&ocp, p.model);
+        });
+        runs.push(infos);
+    }
+    let mut multi = 0;
+    for (k, (a, b)) in runs[0].iter().zip(&runs[1]).enumerate() {
+        assert_eq!((a.status, a.iterations), (b.status, b.iterations), "state {k}");
+        assert_eq!(a.merit_evaluations, b.merit_evaluations, "state {k}");
+        let rel = (a.objective - b.objective).abs() / b.objective.abs().max(1e-6);
+        assert!(
+            rel <= 1e-12,
+            "state {k}: objectives {} and {} differ by {rel:.1e}",
+            a.objective,
+            b.objective
+        );
+        multi += usize::from(a.iterations > 1);
+    }
+    assert!(multi > 100, "only {multi} solves took more than one iteration: nothing was reused");
+}

@@ -544,6 +544,12 @@ impl StageEval {
         ocp.stage.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("buffers sized by new()");
     }
 
+    /// `F`, `A`, `B` at all loaded stages, and `F` also where [`StageEval::value`] reads it.
+    pub fn eval_with_value(&mut self, ocp: &Ocp) {
+        self.eval(ocp);
+        self.values.copy_from_slice(&self.outputs[..NX * LANES]);
+    }
+
     /// `F` only.
     pub fn eval_value(&mut self, ocp: &Ocp) {
         ocp.stage_value

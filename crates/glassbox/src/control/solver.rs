@@ -97,6 +97,9 @@ pub struct SolveInfo {
     /// take the kinematic rows' curvature, with the specialists' share kept from the last
     /// evaluation, see [`crate::control::sqp::SqpSettings::curvature_refresh`]).
     pub full_hessian_iterations: usize,
+    /// Trial points the line search evaluated (the merit at each), second-order corrections
+    /// included.
+    pub merit_evaluations: usize,
 }
 
 impl SolveInfo {
@@ -113,6 +116,7 @@ impl SolveInfo {
             exact_hessian_iterations: 0,
             second_order_corrections: 0,
             full_hessian_iterations: 0,
+            merit_evaluations: 0,
         }
     }
 }

@@ -129,6 +129,17 @@ pub struct SqpSettings {
     /// combination of QP solutions and the warm start, so it satisfies the input bounds and the
     /// steering-rate limit; the first iteration always runs (a sample is never lost).
     pub deadline_s: Option<f64>,
+    /// The line search evaluates the full step's trial point with the `F, A, B` tape instead of
+    /// `F` alone; when the full step is accepted (most iterations), the next iteration linearises
+    /// there without evaluating again. It saves one `F` evaluation per accepted full step and
+    /// costs the difference for a rejected one and for the last iteration's (the iterates are the
+    /// same; `F` from the two tapes can differ in the last bits).
+    #[serde(default = "yes")]
+    pub reuse_trial: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Default for SqpSettings {
@@ -145,6 +156,7 @@ impl Default for SqpSettings {
             carry_curvature: true,
             decrease_tol: 1e-7,
             deadline_s: None,
+            reuse_trial: true,
         }
     }
 }
@@ -217,6 +229,10 @@ pub struct Sqp<Q: QpSolver> {
     mu: f64,
     /// Merits of the last accepted iterates (non-monotone line search).
     merits: [f64; 3],
+    /// `eval` holds `F, A, B` at the current iterate (the line search's accepted full step).
+    linearised: bool,
+    /// Merit evaluations of this solve.
+    merit_evaluations: usize,
     /// Second-order correction: its QP solution, the defects it shifts by, and its counters.
     sol_soc: QpSolution,
     soc_shift: Vec<f64>,
@@ -300,6 +316,8 @@ impl<Q: QpSolver> Sqp<Q> {
             lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             mu: 1.0,
             merits: [f64::NEG_INFINITY; 3],
+            linearised: false,
+            merit_evaluations: 0,
             sol_soc: QpSolution::new(dims),
             soc_shift: vec![0.0; h * NX],
             soc_qp_s: 0.0,
@@ -418,6 +436,7 @@ impl<Q: QpSolver> Sqp<Q> {
         self.mu = 1e-3;
         self.merits = [f64::NEG_INFINITY; 3];
         self.soc_accepted = 0;
+        self.merit_evaluations = 0;
         if !self.settings.carry_curvature {
             self.have_spec = false;
         }
@@ -435,8 +454,11 @@ impl<Q: QpSolver> Sqp<Q> {
             let te = Instant::now();
             self.lin0.0.copy_from_slice(&self.x[..NX]);
             self.lin0.1.copy_from_slice(&self.u[..NU]);
-            self.eval.load(&self.x, &self.u, p.model, h);
-            self.eval.eval(ocp);
+            if !(it > 0 && self.linearised) {
+                self.eval.load(&self.x, &self.u, p.model, h);
+                self.eval.eval(ocp);
+            }
+            self.linearised = false;
             t.eval_s += te.elapsed().as_secs_f64();
             self.fill_dynamics(ocp, p.reference, h, prox);
             let curvature = self.exact && self.have_lam;
@@ -617,6 +639,7 @@ impl<Q: QpSolver> Sqp<Q> {
         }
         info.status = status;
         info.second_order_corrections = self.soc_accepted;
+        info.merit_evaluations = self.merit_evaluations;
         info.objective = ocp.cost(&self.x, &self.u, p.u_prev, p.reference);
         t.total_s = start.elapsed().as_secs_f64();
         t.other_s = (t.total_s - t.eval_s - t.qp_s).max(0.0);
@@ -786,7 +809,9 @@ impl<Q: QpSolver> Sqp<Q> {
                     self.xt[(k + 1) * NX + i] = xi + alpha * (self.sol.x[(k + 1) * NXA + i] - xi);
                 }
             }
-            let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.ut);
+            let full = alpha == 1.0 && self.settings.reuse_trial;
+            self.merit_evaluations += 1;
+            let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.ut, full);
             // (a relative 1e-12 allowance for rounding once the merit has converged)
             let noise = 1e-12 * (1.0 + phi0.abs());
             if (phi.is_finite() && phi <= phi_ref + 1e-4 * alpha * dphi + noise)
@@ -794,6 +819,8 @@ impl<Q: QpSolver> Sqp<Q> {
             {
                 self.merits.rotate_right(1);
                 self.merits[0] = phi0;
+                // the trial point is the next iterate (x + 1 (x_qp - x), as the update computes it)
+                self.linearised = full;
                 return alpha;
             }
             if alpha == 1.0 && self.second_order_correction(ocp, p, h, phi_ref + 1e-4 * dphi + noise) {
@@ -835,7 +862,8 @@ impl<Q: QpSolver> Sqp<Q> {
             self.xt[(k + 1) * NX..(k + 2) * NX]
                 .copy_from_slice(&self.sol_soc.x[(k + 1) * NXA..(k + 1) * NXA + NX]);
         }
-        let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.sol_soc.u);
+        self.merit_evaluations += 1;
+        let phi = merit(&mut self.eval, ocp, p, self.mu, &self.xt, &self.sol_soc.u, false);
         if phi.is_finite() && phi <= accept {
             std::mem::swap(&mut self.sol, &mut self.sol_soc);
             self.soc_accepted += 1;
@@ -861,11 +889,16 @@ fn ustep_scaled(uq: &[f64], u: &[f64], lim: &crate::vehicle::InputLimits) -> f64
 }
 
 /// The l1 merit `J(x, u) + mu |F(x_k, u_k) - x_{k+1}|_1` of a trial point (its defects stay in
-/// `eval`'s values).
-fn merit(eval: &mut StageEval, ocp: &Ocp, p: &Params<'_>, mu: f64, x: &[f64], u: &[f64]) -> f64 {
+/// `eval`'s values). With `full`, `F` comes from the `F, A, B` tape, whose outputs then hold the
+/// linearisation at the trial point.
+fn merit(eval: &mut StageEval, ocp: &Ocp, p: &Params<'_>, mu: f64, x: &[f64], u: &[f64], full: bool) -> f64 {
     let h = ocp.horizon();
     eval.load(x, u, p.model, h);
-    eval.eval_value(ocp);
+    if full {
+        eval.eval_with_value(ocp);
+    } else {
+        eval.eval_value(ocp);
+    }
     let mut c1 = 0.0;
     for k in 0..h {
         for i in 0..NX {
