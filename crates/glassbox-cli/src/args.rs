@@ -25,6 +25,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.support", "--support"),
     ("governor.threshold", "--threshold"),
     ("governor.span", "--governor-span"),
+    ("ocp.horizon", "--horizon"),
     ("audit.weights", "--weights"),
     ("audit.normalize", "--normalize"),
     ("study.tiers", "--tiers"),

@@ -31,7 +31,13 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
     let k0 = set.position(&Regime::NOMINAL).expect("the library holds the nominal regime");
     let mut onehot = vec![0.0; set.regimes.len()];
     onehot[k0] = 1.0;
-    for settings in [SqpSettings::rti(), SqpSettings::default()] {
+    // horizon 15: one lane-batched call per tape; 40: three chunks of 16 lanes
+    for (settings, horizon) in [
+        (SqpSettings::rti(), 15),
+        (SqpSettings::default(), 15),
+        (SqpSettings::rti(), 40),
+        (SqpSettings::default(), 40),
+    ] {
         // the full tape at every iteration: the same steps as the physics OCP's
         let settings = SqpSettings {
             hessian: HessianKind::Exact,
@@ -40,15 +46,22 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
             carry_curvature: false,
             ..settings
         };
-        let phys = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-        let ens = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+        let os = OcpSettings { horizon, ..OcpSettings::default() };
+        let phys = Ocp::physics(car.clone(), os.clone()).unwrap();
+        let ens = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), os).unwrap();
         let sp = Sqp::new(&phys, settings.clone(), RiccatiQp::default()).unwrap();
         let se = Sqp::new(&ens, settings.clone(), RiccatiQp::default()).unwrap();
         let mut cp = Controller::new(phys, sp, MpcSettings { v_ref: 1.0 });
         let mut ce = Controller::new(ens, se, MpcSettings { v_ref: 1.0 });
         let (mut xp, mut xe) = (start_state(&track, 1.0), start_state(&track, 1.0));
         let mut worst: f64 = 0.0;
-        let steps = if settings.mode == glassbox::control::sqp::Mode::Rti { 900 } else { 400 };
+        let rti = settings.mode == glassbox::control::sqp::Mode::Rti;
+        let steps = match (rti, horizon) {
+            (true, 15) => 900,
+            (false, 15) => 400,
+            (true, _) => 300,
+            (false, _) => 150,
+        };
         for k in 0..steps {
             let rp = cp.step(&track, &xp, &[1.0, 1.0, 1.0]);
             let re = ce.step(&track, &xe, &onehot);
@@ -56,7 +69,7 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
             let d =
                 cp.sqp.plan().1.iter().zip(ce.sqp.plan().1).fold(0.0f64, |d, (a, b)| d.max((a - b).abs()));
             worst = worst.max(d);
-            assert!(d <= 1e-9, "{:?} sample {k}: planned inputs differ by {d:e}", settings.mode);
+            assert!(d <= 1e-9, "{:?} H {horizon} sample {k}: planned inputs differ by {d:e}", settings.mode);
             let f = |x: &[f64; NX], u: [f64; 2]| {
                 Integrator::Rkf45.step(
                     |s: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, s, &u),
@@ -67,7 +80,10 @@ fn one_hot_tier1_ensemble_drives_the_physics_lap() {
             xp = f(&xp, rp.u);
             xe = f(&xe, re.u);
         }
-        eprintln!("{:?}: {steps} samples, largest planned-input difference {worst:.2e}", settings.mode);
+        eprintln!(
+            "{:?} H {horizon}: {steps} samples, largest planned-input difference {worst:.2e}",
+            settings.mode
+        );
     }
 }
 

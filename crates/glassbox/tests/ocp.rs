@@ -6,8 +6,9 @@ use glassbox::vehicle::{self, CarParams, Regime, NU, NX};
 
 #[test]
 fn stage_function_and_jacobians_match_the_model() {
-    for car in [CarParams::orca(), CarParams::f1tenth()] {
-        let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    // 15 stages are one lane-batched call; 37 are three chunks of 16 lanes, the last one partial
+    for (car, horizon) in [(CarParams::orca(), 15), (CarParams::f1tenth(), 15), (CarParams::orca(), 37)] {
+        let ocp = Ocp::physics(car.clone(), OcpSettings { horizon, ..OcpSettings::default() }).unwrap();
         let h = ocp.horizon();
         let mut ev = StageEval::new(&ocp);
         let scale = if car.name == "orca" { 1.0 } else { 4.0 };
@@ -28,6 +29,9 @@ fn stage_function_and_jacobians_match_the_model() {
         let regime = Regime { mu: 0.8, mass: 1.1, drag: 1.3 };
         let p = [regime.mu, regime.mass, regime.drag];
         ev.load(&x, &u, &p, h);
+        ev.eval_value(&ocp);
+        let values: Vec<f64> =
+            (0..h).flat_map(|k| (0..NX).map(move |i| (i, k))).map(|(i, k)| ev.value(i, k)).collect();
         ev.eval(&ocp);
         let ts = ocp.settings.ts;
         let step = |xk: &[f64], uk: &[f64]| -> [f64; NX] {
@@ -41,7 +45,13 @@ fn stage_function_and_jacobians_match_the_model() {
             for i in 0..NX {
                 assert!(
                     (ev.out(i, k) - f[i]).abs() <= 1e-13 * (1.0 + f[i].abs()),
-                    "{} F[{i}] stage {k}",
+                    "{} F[{i}] stage {k} of {h}",
+                    car.name
+                );
+                let v = values[k * NX + i];
+                assert!(
+                    (v - f[i]).abs() <= 1e-13 * (1.0 + f[i].abs()),
+                    "{} value F[{i}] stage {k} of {h}",
                     car.name
                 );
             }
@@ -69,4 +79,21 @@ fn stage_function_and_jacobians_match_the_model() {
             }
         }
     }
+}
+
+#[test]
+fn a_horizon_of_zero_or_above_the_bound_is_refused() {
+    use glassbox::control::ocp::MAX_HORIZON;
+    for horizon in [0, MAX_HORIZON + 1] {
+        let err = Ocp::physics(CarParams::orca(), OcpSettings { horizon, ..OcpSettings::default() })
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("ocp.horizon"), "{err}");
+        let spec =
+            glassbox::experiments::scenario::ExperimentSpec { horizon: Some(horizon), ..Default::default() };
+        let err = spec.prepare(&[]).err().expect("refused");
+        assert!(err.to_string().contains(&format!("ocp.horizon = {horizon}")), "{err}");
+    }
+    assert!(Ocp::physics(CarParams::orca(), OcpSettings { horizon: MAX_HORIZON, ..OcpSettings::default() })
+        .is_ok());
 }

@@ -102,6 +102,10 @@ pub struct Args {
     /// noise's bias, docs/closed-loop.md).
     #[arg(long)]
     pub governor_span: Option<usize>,
+    /// Shooting stages of the NMPC (default 15, the paper's; at most 200: the stages are
+    /// evaluated 16 at a time).
+    #[arg(long)]
+    pub horizon: Option<usize>,
     /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
     /// paper's protocol), measured (after the solve's own wall time; not reproducible) or a
     /// latency in ms (e.g. 20). A controller still busy at a sample starts no new solve.
@@ -174,6 +178,7 @@ impl Args {
             support: self.support,
             threshold: self.threshold,
             governor_span: self.governor_span,
+            horizon: self.horizon,
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,

@@ -42,7 +42,16 @@ impl SolverSpec {
         car: crate::vehicle::CarParams,
         specialists: &[&dyn crate::specialist::Specialist],
     ) -> Result<Ocp, crate::Error> {
-        let settings = crate::control::ocp::OcpSettings::default();
+        self.ensemble_ocp_with(car, specialists, crate::control::ocp::OcpSettings::default())
+    }
+
+    /// [`SolverSpec::ensemble_ocp`] with OCP settings `settings`.
+    pub fn ensemble_ocp_with(
+        &self,
+        car: crate::vehicle::CarParams,
+        specialists: &[&dyn crate::specialist::Specialist],
+        settings: crate::control::ocp::OcpSettings,
+    ) -> Result<Ocp, crate::Error> {
         if self.needs_hessian() {
             Ocp::ensemble_with_hessian(car, specialists, settings)
         } else {

@@ -30,10 +30,13 @@ use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use sx::{Function, Gate, Graph, Sx, Workspace, LANES};
 
+/// The longest horizon an OCP takes (its stages are evaluated in chunks of [`LANES`]).
+pub const MAX_HORIZON: usize = 200;
+
 /// Settings of the OCP (the paper's values by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OcpSettings {
-    /// Shooting stages `H` (at most 15: one 16-lane evaluation).
+    /// Shooting stages `H` (at most [`MAX_HORIZON`]; up to 16 are one lane-batched evaluation).
     pub horizon: usize,
     /// Sample time `Ts`, s.
     pub ts: f64,
@@ -64,11 +67,11 @@ impl OcpSettings {
     /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         let bad = |f: &str, v: f64| crate::Error::setting(format!("ocp.{f}"), v, "finite and positive");
-        if self.horizon == 0 || self.horizon >= LANES {
+        if self.horizon == 0 || self.horizon > MAX_HORIZON {
             return Err(crate::Error::setting(
                 "ocp.horizon",
                 self.horizon,
-                format!("in 1..={} (the stages are one {LANES}-lane evaluation)", LANES - 1),
+                format!("in 1..={MAX_HORIZON} stages"),
             ));
         }
         for (f, v) in [("ts", self.ts), ("q_pos", self.q_pos), ("p_terminal", self.p_terminal)] {
@@ -482,12 +485,16 @@ pub(crate) fn compile_stage(
 
 /// Buffers for lane-batched stage evaluation (allocated once).
 pub struct StageEval {
-    /// Packed stage inputs of the 16 lanes.
+    /// Packed stage inputs: per chunk of [`LANES`] stages, input-major over the lanes.
     pub inputs: Vec<f64>,
-    /// Packed outputs (`F`, `A`, `B` per lane).
+    /// Packed outputs (`F`, `A`, `B` per lane), per chunk.
     pub outputs: Vec<f64>,
-    /// The tape's work registers.
+    /// `F` per lane, per chunk ([`StageEval::eval_value`]).
     pub values: Vec<f64>,
+    /// Chunks of [`LANES`] stages: `ceil(H / LANES)`.
+    chunks: usize,
+    /// Outputs of the stage tape.
+    n_out: usize,
     ws: Workspace,
     ws_value: Workspace,
     /// One stage's inputs and `F`, and the scalar workspace of `stage_value` ([`StageEval::value_one`]).
@@ -497,12 +504,16 @@ pub struct StageEval {
 }
 
 impl StageEval {
-    /// Buffers for the stage tape of `ocp`.
+    /// Buffers for the stage tape of `ocp`: its stages in chunks of [`LANES`] lanes, one
+    /// lane-batched call per chunk.
     pub fn new(ocp: &Ocp) -> Self {
+        let chunks = ocp.horizon().div_ceil(LANES);
         StageEval {
-            inputs: vec![0.0; ocp.stage.n_inputs() * LANES],
-            outputs: vec![0.0; ocp.stage.n_outputs() * LANES],
-            values: vec![0.0; NX * LANES],
+            inputs: vec![0.0; chunks * ocp.stage.n_inputs() * LANES],
+            outputs: vec![0.0; chunks * ocp.stage.n_outputs() * LANES],
+            values: vec![0.0; chunks * NX * LANES],
+            chunks,
+            n_out: ocp.stage.n_outputs(),
             ws: ocp.stage.lane_workspace(),
             ws_value: ocp.stage_value.lane_workspace(),
             in_one: vec![0.0; ocp.stage_value.n_inputs()],
@@ -522,51 +533,75 @@ impl StageEval {
         self.out_one
     }
 
-    /// Loads stage `k`'s `(x_k, u_k)` and the parameters into lane `k`; unused lanes repeat the last
-    /// stage.
+    /// Loads stage `k`'s `(x_k, u_k)` and the parameters into lane `k % LANES` of chunk `k /
+    /// LANES`; unused lanes repeat the last stage.
     pub fn load(&mut self, x: &[f64], u: &[f64], p: &[f64], stages: usize) {
-        for l in 0..LANES {
-            let k = l.min(stages - 1);
-            for i in 0..NX {
-                self.inputs[i * LANES + l] = x[k * NX + i];
-            }
-            for i in 0..NU {
-                self.inputs[(NX + i) * LANES + l] = u[k * NU + i];
-            }
-            for (i, v) in p.iter().enumerate() {
-                self.inputs[(NX + NU + i) * LANES + l] = *v;
+        let n_in = NX + NU + p.len();
+        for c in 0..self.chunks {
+            let inputs = &mut self.inputs[c * n_in * LANES..(c + 1) * n_in * LANES];
+            for l in 0..LANES {
+                let k = (c * LANES + l).min(stages - 1);
+                for i in 0..NX {
+                    inputs[i * LANES + l] = x[k * NX + i];
+                }
+                for i in 0..NU {
+                    inputs[(NX + i) * LANES + l] = u[k * NU + i];
+                }
+                for (i, v) in p.iter().enumerate() {
+                    inputs[(NX + NU + i) * LANES + l] = *v;
+                }
             }
         }
     }
 
     /// `F`, `A`, `B` at all loaded stages.
     pub fn eval(&mut self, ocp: &Ocp) {
-        ocp.stage.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("buffers sized by new()");
+        let (n_in, n_out) = (ocp.stage.n_inputs() * LANES, ocp.stage.n_outputs() * LANES);
+        for c in 0..self.chunks {
+            ocp.stage
+                .eval_lanes(
+                    &self.inputs[c * n_in..(c + 1) * n_in],
+                    &mut self.outputs[c * n_out..(c + 1) * n_out],
+                    &mut self.ws,
+                )
+                .expect("buffers sized by new()");
+        }
     }
 
     /// `F`, `A`, `B` at all loaded stages, and `F` also where [`StageEval::value`] reads it.
     pub fn eval_with_value(&mut self, ocp: &Ocp) {
         self.eval(ocp);
-        self.values.copy_from_slice(&self.outputs[..NX * LANES]);
+        let n_out = ocp.stage.n_outputs() * LANES;
+        for c in 0..self.chunks {
+            self.values[c * NX * LANES..(c + 1) * NX * LANES]
+                .copy_from_slice(&self.outputs[c * n_out..c * n_out + NX * LANES]);
+        }
     }
 
     /// `F` only.
     pub fn eval_value(&mut self, ocp: &Ocp) {
-        ocp.stage_value
-            .eval_lanes(&self.inputs, &mut self.values, &mut self.ws_value)
-            .expect("buffers sized by new()");
+        let n_in = ocp.stage_value.n_inputs() * LANES;
+        for c in 0..self.chunks {
+            ocp.stage_value
+                .eval_lanes(
+                    &self.inputs[c * n_in..(c + 1) * n_in],
+                    &mut self.values[c * NX * LANES..(c + 1) * NX * LANES],
+                    &mut self.ws_value,
+                )
+                .expect("buffers sized by new()");
+        }
     }
 
     /// Output `o` of stage `k` from [`StageEval::eval`].
     #[inline]
     pub fn out(&self, o: usize, k: usize) -> f64 {
-        self.outputs[o * LANES + k]
+        self.outputs[((k / LANES) * self.n_out + o) * LANES + k % LANES]
     }
 
     /// `F_i` of stage `k` from [`StageEval::eval_value`].
     #[inline]
     pub fn value(&self, i: usize, k: usize) -> f64 {
-        self.values[i * LANES + k]
+        self.values[(k / LANES) * NX * LANES + i * LANES + k % LANES]
     }
 }
 
@@ -575,20 +610,25 @@ impl StageEval {
 pub struct StageHessEval {
     inputs: Vec<f64>,
     outputs: Vec<f64>,
+    /// Chunks of [`LANES`] stages.
+    chunks: usize,
     ws: Workspace,
 }
 
 impl StageHessEval {
     /// Buffers for `ocp`'s stage Hessian; `None` when the OCP was built without it.
     pub fn new(ocp: &Ocp) -> Option<Self> {
-        ocp.stage_hessian.as_ref().map(Self::for_tape)
+        ocp.stage_hessian.as_ref().map(|f| Self::for_tape(f, ocp.horizon()))
     }
 
-    /// Buffers for the stage Hessian tape `f` (the OCP's, or its kinematic one).
-    pub fn for_tape(f: &Function) -> Self {
+    /// Buffers for the stage Hessian tape `f` (the OCP's, or its kinematic one) over `horizon`
+    /// stages.
+    pub fn for_tape(f: &Function, horizon: usize) -> Self {
+        let chunks = horizon.div_ceil(LANES);
         StageHessEval {
-            inputs: vec![0.0; f.n_inputs() * LANES],
-            outputs: vec![0.0; STAGE_HESS * LANES],
+            inputs: vec![0.0; chunks * f.n_inputs() * LANES],
+            outputs: vec![0.0; chunks * STAGE_HESS * LANES],
+            chunks,
             ws: f.lane_workspace(),
         }
     }
@@ -620,26 +660,35 @@ impl StageHessEval {
         stages: usize,
     ) {
         let nin = NX + NU + p.len();
-        for l in 0..LANES {
-            let k = l.min(stages - 1);
-            for i in 0..NX {
-                self.inputs[i * LANES + l] = x[k * NX + i];
-                self.inputs[(nin + i) * LANES + l] = sign * lam[k * stride + i];
+        let n_in = f.n_inputs() * LANES;
+        for c in 0..self.chunks {
+            let inputs = &mut self.inputs[c * n_in..(c + 1) * n_in];
+            for l in 0..LANES {
+                let k = (c * LANES + l).min(stages - 1);
+                for i in 0..NX {
+                    inputs[i * LANES + l] = x[k * NX + i];
+                    inputs[(nin + i) * LANES + l] = sign * lam[k * stride + i];
+                }
+                for i in 0..NU {
+                    inputs[(NX + i) * LANES + l] = u[k * NU + i];
+                }
+                for (i, v) in p.iter().enumerate() {
+                    inputs[(NX + NU + i) * LANES + l] = *v;
+                }
             }
-            for i in 0..NU {
-                self.inputs[(NX + i) * LANES + l] = u[k * NU + i];
-            }
-            for (i, v) in p.iter().enumerate() {
-                self.inputs[(NX + NU + i) * LANES + l] = *v;
-            }
+            f.eval_lanes(
+                &self.inputs[c * n_in..(c + 1) * n_in],
+                &mut self.outputs[c * STAGE_HESS * LANES..(c + 1) * STAGE_HESS * LANES],
+                &mut self.ws,
+            )
+            .expect("sized by for_tape()");
         }
-        f.eval_lanes(&self.inputs, &mut self.outputs, &mut self.ws).expect("sized by for_tape()");
     }
 
     /// Packed lower-triangle entry `idx` (`< STAGE_HESS`) of stage `k`'s Hessian.
     #[inline]
     pub fn packed(&self, idx: usize, k: usize) -> f64 {
-        self.outputs[idx * LANES + k]
+        self.outputs[(k / LANES) * STAGE_HESS * LANES + idx * LANES + k % LANES]
     }
 
     /// Entry `(a, b)` (either order) of stage `k`'s Hessian, `a, b < NX + NU` over `(x, u)`.

@@ -298,7 +298,7 @@ impl<Q: QpSolver> Sqp<Q> {
             eval: StageEval::new(ocp),
             hess: if exact { StageHessEval::new(ocp) } else { None },
             hess_kin: match (&ocp.kinematic_hessian, exact) {
-                (Some(f), true) => Some(StageHessEval::for_tape(f)),
+                (Some(f), true) => Some(StageHessEval::for_tape(f, ocp.horizon())),
                 _ => None,
             },
             spec_curv: vec![0.0; h * STAGE_HESS],

@@ -303,12 +303,22 @@ pub struct Experiment {
 }
 
 impl Experiment {
-    /// Builds the OCPs (the ensemble one when `set` is given).
+    /// Builds the OCPs (the ensemble one when `set` is given) with the default OCP settings.
     pub fn new(car: CarParams, set: Option<SpecialistSet>, solver: SolverSpec) -> Result<Self, crate::Error> {
+        Self::with_ocp(car, set, solver, OcpSettings::default())
+    }
+
+    /// [`Experiment::new`] with OCP settings `ocp` (e.g. another horizon).
+    pub fn with_ocp(
+        car: CarParams,
+        set: Option<SpecialistSet>,
+        solver: SolverSpec,
+        ocp: OcpSettings,
+    ) -> Result<Self, crate::Error> {
         solver.validate()?;
-        let physics = Ocp::physics(car.clone(), OcpSettings::default())?;
+        let physics = Ocp::physics(car.clone(), ocp.clone())?;
         let ensemble = match &set {
-            Some(s) => Some(solver.ensemble_ocp(car.clone(), &s.refs())?),
+            Some(s) => Some(solver.ensemble_ocp_with(car.clone(), &s.refs(), ocp)?),
             None => None,
         };
         let governor =
@@ -477,6 +487,8 @@ pub struct ExperimentSpec {
     pub threshold: Option<f64>,
     /// Samples per Governor regression row ([`GovernorSettings::span`]); `None`: 1.
     pub governor_span: Option<usize>,
+    /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
+    pub horizon: Option<usize>,
     /// When the input reaches the plant: `none` (synchronous, the paper's protocol), `measured`
     /// (the solve's wall time) or a latency in ms ([`crate::simulation::real_time`]).
     pub latency: String,
@@ -518,6 +530,7 @@ impl Default for ExperimentSpec {
             support: None,
             threshold: None,
             governor_span: None,
+            horizon: None,
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
@@ -569,6 +582,11 @@ impl ExperimentSpec {
     pub fn prepare(&self, controllers: &[ControllerKind]) -> Result<Prepared, crate::Error> {
         use crate::specialist::{tier, NoiseSpec};
         let car = CarParams::by_name(&self.car)?;
+        let ocp_settings = OcpSettings {
+            horizon: self.horizon.unwrap_or(OcpSettings::default().horizon),
+            ..OcpSettings::default()
+        };
+        ocp_settings.validate()?;
         let integrator = Integrator::parse(&self.integrator).map_err(|e| match e {
             crate::Error::Setting { value, expected, .. } => {
                 crate::Error::setting("experiment.integrator", value, expected)
@@ -711,7 +729,7 @@ impl ExperimentSpec {
         } else {
             (None, None)
         };
-        let mut experiment = Experiment::new(car.clone(), set, solver)?;
+        let mut experiment = Experiment::with_ocp(car.clone(), set, solver, ocp_settings)?;
         experiment.governor = GovernorSettings::of(self.governor, experiment.governor.scales);
         if let Some(k) = self.support {
             experiment.governor.support = k;
