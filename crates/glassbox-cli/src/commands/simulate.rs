@@ -288,6 +288,15 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
         s.off_track_steps,
         s.max_abs_cross_track_m
     );
+    if !s.lap_times_s.is_empty() {
+        let laps: Vec<String> = s.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
+        println!(
+            "  lap times {} s; speed mean {:.2} m/s, top {:.2} m/s",
+            laps.join(", "),
+            s.speed_mean_mps.unwrap_or(f64::NAN),
+            s.speed_max_mps.unwrap_or(f64::NAN)
+        );
+    }
     for (w, label) in [(&s.pre_shift, "pre-shift "), (&s.post_shift, "post-shift")] {
         println!(
             "  {label} rmse: vx - v_ref {:.4} m/s  vy {:.4} m/s  position {:.4} m ({} samples)",

@@ -105,6 +105,8 @@ pub fn run<S: NmpcSolver>(
     let mut weights = Vec::with_capacity(steps * nw);
     let mut reports: Vec<StepReport> = Vec::with_capacity(steps);
     let (mut progress, mut last_s, mut s_true) = (0.0, None::<f64>, None::<f64>);
+    // the progress at every sample, for the lap times
+    let mut progress_at: Vec<f64> = Vec::with_capacity(steps);
     let mut prev: Option<([f64; NX], [f64; NU])> = None; // the Governor's last measurement and input
     let faulty = cfg.faults.any();
     let mut frng = Rng::new(cfg.faults.seed ^ 0xfa17_5eed);
@@ -318,6 +320,7 @@ pub fn run<S: NmpcSolver>(
             }
         }
         last_s = Some(pr.s);
+        progress_at.push(progress);
         let z = vehicle::dynamic_input(&x, &rep.u);
         let u_end = switch.map_or(u_plant, |(_, un)| un);
         samples.push(Sample {
@@ -384,6 +387,9 @@ pub fn run<S: NmpcSolver>(
     summary.estimation = ekf.is_some().then(|| estimation.summary());
     summary.progress_m = progress;
     summary.laps = progress / track.length();
+    let times: Vec<f64> = samples.iter().map(|s| s.t).collect();
+    summary.lap_times_s =
+        super::metrics::lap_times(&times[..progress_at.len()], &progress_at, track.length());
     let regimes = match driver {
         Driver::Adaptive(m) => m.regimes().to_vec(),
         _ => Vec::new(),

@@ -133,6 +133,20 @@ pub struct Summary {
     /// The same after the shift.
     #[serde(default)]
     pub belief_post: Option<[f64; 4]>,
+    /// Each completed lap's time, s: lap `j` ends when the progress along the centre line first
+    /// reaches `(j + 1)` track lengths ([`lap_times`]); a run shorter than a lap has none.
+    #[serde(default)]
+    pub lap_times_s: Vec<f64>,
+    /// Mean and largest speed `sqrt(vx^2 + vy^2)` of the car over the run, m/s.
+    #[serde(default)]
+    pub speed_mean_mps: Option<f64>,
+    /// See `speed_mean_mps`.
+    #[serde(default)]
+    pub speed_max_mps: Option<f64>,
+    /// How far the car got beyond the track's half-width at its worst, m (0 on the track; `null`
+    /// when the track has no width).
+    #[serde(default)]
+    pub boundary_violation_max_m: Option<f64>,
     /// The largest |implied mu - true mu| from the settle time to the shift.
     #[serde(default)]
     pub belief_mu_max_error_pre: Option<f64>,
@@ -389,6 +403,35 @@ pub fn adaptation_time(samples: &[Sample], shift_at: f64, settle_s: f64, ts: f64
     (k < k_end && 4 * (k - k_shift) < 3 * (k_end - k_shift)).then(|| (k - k_shift) as f64 * ts)
 }
 
+/// The car's speed `sqrt(vx^2 + vy^2)` at a sample.
+fn speed(s: &Sample) -> f64 {
+    s.x[3].hypot(s.x[4])
+}
+
+/// Lap times from a run's cumulative progress along the centre line (`progress[k]` at time
+/// `t[k]`, from 0 at the start): lap `j` ends at the first time the progress reaches `(j + 1)
+/// length`, interpolated linearly between the two samples around it, and lasts from the end of
+/// lap `j - 1` (the first from `t[0]`). Driving backwards and forwards over the line counts once.
+pub fn lap_times(t: &[f64], progress: &[f64], length: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    if !(length.is_finite() && length > 0.0) || t.len() != progress.len() || t.is_empty() {
+        return out;
+    }
+    let mut start = t[0];
+    let mut target = length;
+    for k in 1..t.len() {
+        while progress[k] >= target && progress[k - 1] < target {
+            let frac = (target - progress[k - 1]) / (progress[k] - progress[k - 1]);
+            let end = t[k - 1] + frac * (t[k] - t[k - 1]);
+            out.push(end - start);
+            start = end;
+            target += length;
+        }
+        // a lap crossed before the sample (a jump over several lengths) is caught by the loop
+    }
+    out
+}
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn summarize(
     cfg: &SimConfig,
@@ -471,6 +514,11 @@ pub(crate) fn summarize(
             w
         },
         max_abs_cross_track_m: max_abs,
+        // set by the caller, which tracks the arc length
+        lap_times_s: Vec::new(),
+        speed_mean_mps: Some(finite_mean(samples.iter().map(speed))).filter(|v| v.is_finite()),
+        speed_max_mps: samples.iter().map(speed).filter(|v| v.is_finite()).reduce(f64::max),
+        boundary_violation_max_m: half_width.map(|h| (max_abs - h).max(0.0)),
         out_of_box_fraction: samples.iter().filter(|s| !s.in_box).count() as f64
             / samples.len().max(1) as f64,
         adaptation_time_s: cfg.shift.and_then(|s| adaptation_time(samples, s.at, cfg.settle_s, ts)),
