@@ -240,17 +240,10 @@ def test_study_equals_the_cli_and_resumes(tmp_path):
     opts = ["--tiers", "1,3b", "--scenarios", "wet", "--seeds", "1", "--duration", "2", "--shift-at", "1.5"]
     run_cli("study", "--out", str(tmp_path / "cli"), "--library-hybrid", str(LIBRARY), *opts)
     seen = []
-    table = glassbox.study(
-        out=tmp_path / "py",
-        tiers="1,3b",
-        scenarios=["wet"],
-        seeds=1,
-        duration=2.0,
-        shift_at=1.5,
-        library_hybrid=LIBRARY,
-        jobs=2,
-        progress=lambda done, total: seen.append((done, total)),
-    )
+    # the same options as the CLI's, the lists given both ways
+    opts = dict(tiers="1,3b", seeds=1, duration=2.0, shift_at=1.5, library_hybrid=LIBRARY)
+    progress = lambda done, total: seen.append((done, total))  # noqa: E731
+    table = glassbox.study(out=tmp_path / "py", scenarios=["wet"], jobs=2, progress=progress, **opts)
     want = json.loads((tmp_path / "cli" / "table.json").read_text())
     assert table == want
     assert (tmp_path / "py" / "table.json").read_text() == (tmp_path / "cli" / "table.json").read_text()
@@ -260,28 +253,11 @@ def test_study_equals_the_cli_and_resumes(tmp_path):
     assert {r["tier"] for r in rows} == {"1", "3b"}
     # a rerun into the same folder skips every run and gives the same table
     seen.clear()
-    again = glassbox.study(
-        out=tmp_path / "py",
-        tiers="1,3b",
-        scenarios="wet",
-        seeds=1,
-        duration=2.0,
-        shift_at=1.5,
-        library_hybrid=LIBRARY,
-        progress=lambda d, t: seen.append((d, t)),
-    )
+    again = glassbox.study(out=tmp_path / "py", scenarios="wet", progress=progress, **opts)
     assert again == table and seen == []
     # another configuration into that folder is refused, naming the difference
     with pytest.raises(ValueError, match="another configuration.*seeds"):
-        glassbox.study(
-            out=tmp_path / "py",
-            tiers="1,3b",
-            scenarios="wet",
-            seeds=2,
-            duration=2.0,
-            shift_at=1.5,
-            library_hybrid=LIBRARY,
-        )
+        glassbox.study(out=tmp_path / "py", scenarios="wet", **{**opts, "seeds": 2})
     with pytest.raises(ValueError, match="unknown field `speed`"):
         glassbox.study(out=tmp_path / "bad", speed=2.0)
     with pytest.raises(ValueError, match="tiers"):

@@ -13,6 +13,44 @@ use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime};
 use std::path::PathBuf;
 
+/// The bench's states: the physics controller with RTI at 1.5 m/s on the built-in track, for
+/// `duration` s.
+fn bench_states(car: &CarParams, track: &Track, duration: f64) -> Vec<glassbox::simulation::Sample> {
+    let v_ref = 1.5;
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
+    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
+    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
+    simulation::run(&cfg, track, &mut driver, |_| {}).samples
+}
+
+/// The ensemble OCP with the full stage Hessian (the hybrid library) and uniform weights.
+fn ensemble(car: &CarParams) -> (Ocp, Vec<f64>) {
+    let library = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
+    let set = load_tier(car, Tier::Hybrid, &library).unwrap();
+    let ocp = Ocp::ensemble_with_hessian(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let w = vec![1.0 / set.regimes.len() as f64; set.regimes.len()];
+    (ocp, w)
+}
+
+/// Every state solved by a fresh SQP of `settings`, warm started and shifted as in closed loop.
+fn replay_with(
+    ocp: &Ocp,
+    w: &[f64],
+    track: &Track,
+    record: &[glassbox::simulation::Sample],
+    settings: SqpSettings,
+) -> Vec<SolveInfo> {
+    let mut sqp = Sqp::new(ocp, settings, RiccatiQp::default()).unwrap();
+    let mut infos = Vec::new();
+    let shape = (1.5, ocp.settings.ts, ocp.horizon());
+    replay::replay_models(track, record, shape, replay::Models::Fixed(w), |_, p| {
+        infos.push(sqp.solve(ocp, p));
+        sqp.shift(ocp, p.model);
+    });
+    infos
+}
+
 /// The bench's states (`bench solve`: the physics controller at 1.5 m/s on the built-in track),
 /// replayed through the ensemble SQP with uniform weights, with the curvature kept and carried
 /// (the defaults) and with the full tape at every iteration after the kinematic ones: both solve
@@ -21,29 +59,13 @@ use std::path::PathBuf;
 fn kept_and_carried_curvature_reaches_the_same_solutions_with_fewer_full_tapes() {
     let car = CarParams::orca();
     let track = Track::builtin();
-    let v_ref = 1.5;
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, 6.0, v_ref);
-    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
-    let record = simulation::run(&cfg, &track, &mut driver, |_| {}).samples;
-
-    let library = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
-    let set = load_tier(&car, Tier::Hybrid, &library).unwrap();
-    let ocp = Ocp::ensemble_with_hessian(car, &set.refs(), OcpSettings::default()).unwrap();
-    let w = vec![1.0 / set.regimes.len() as f64; set.regimes.len()];
+    let record = bench_states(&car, &track, 6.0);
+    let (ocp, w) = ensemble(&car);
     let every = SqpSettings { curvature_refresh: 1, carry_curvature: false, ..SqpSettings::default() };
-    let mut runs: Vec<Vec<SolveInfo>> = Vec::new();
-    for settings in [SqpSettings::default(), every] {
-        let mut sqp = Sqp::new(&ocp, settings, RiccatiQp::default()).unwrap();
-        let mut infos = Vec::new();
-        let shape = (v_ref, ocp.settings.ts, ocp.horizon());
-        replay::replay_models(&track, &record, shape, replay::Models::Fixed(&w), |_, p| {
-            infos.push(sqp.solve(&ocp, p));
-            sqp.shift(&ocp, p.model);
-        });
-        runs.push(infos);
-    }
+    let runs: Vec<Vec<SolveInfo>> = [SqpSettings::default(), every]
+        .into_iter()
+        .map(|s| replay_with(&ocp, &w, &track, &record, s))
+        .collect();
     let full = |r: &[SolveInfo]| r.iter().map(|i| i.full_hessian_iterations).sum::<usize>();
     for (k, (a, b)) in runs[0].iter().zip(&runs[1]).enumerate() {
         assert_eq!(a.status, SolveStatus::Solved, "state {k}, kept curvature: {:?}", a.status);
@@ -65,29 +87,14 @@ fn kept_and_carried_curvature_reaches_the_same_solutions_with_fewer_full_tapes()
 fn reusing_the_trial_point_gives_the_same_iterates() {
     let car = CarParams::orca();
     let track = Track::builtin();
-    let v_ref = 1.5;
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-    let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-    let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, 4.0, v_ref);
-    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
-    let record = simulation::run(&cfg, &track, &mut driver, |_| {}).samples;
-    let library = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
-    let set = load_tier(&car, Tier::Hybrid, &library).unwrap();
-    let ocp = Ocp::ensemble_with_hessian(car, &set.refs(), OcpSettings::default()).unwrap();
-    let w = vec![1.0 / set.regimes.len() as f64; set.regimes.len()];
-    let mut runs: Vec<Vec<SolveInfo>> = Vec::new();
-    for reuse_trial in [true, false] {
-        let mut sqp =
-            Sqp::new(&ocp, SqpSettings { reuse_trial, ..SqpSettings::default() }, RiccatiQp::default())
-                .unwrap();
-        let mut infos = Vec::new();
-        let shape = (v_ref, ocp.settings.ts, ocp.horizon());
-        replay::replay_models(&track, &record, shape, replay::Models::Fixed(&w), |_, p| {
-            infos.push(sqp.solve(&ocp, p));
-            sqp.shift(&ocp, p.model);
-        });
-        runs.push(infos);
-    }
+    let record = bench_states(&car, &track, 4.0);
+    let (ocp, w) = ensemble(&car);
+    let runs: Vec<Vec<SolveInfo>> = [true, false]
+        .into_iter()
+        .map(|reuse_trial| {
+            replay_with(&ocp, &w, &track, &record, SqpSettings { reuse_trial, ..SqpSettings::default() })
+        })
+        .collect();
     let mut multi = 0;
     for (k, (a, b)) in runs[0].iter().zip(&runs[1]).enumerate() {
         assert_eq!((a.status, a.iterations), (b.status, b.iterations), "state {k}");
