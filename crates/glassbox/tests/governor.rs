@@ -271,3 +271,18 @@ fn a_longer_span_removes_most_of_the_noise_bias() {
     assert!(ten <= 0.1, "span 10: the implied grip is off by {ten:.3} on average");
     assert!(one > 2.0 * ten, "span 1 ({one:.3}) is not clearly worse than span 10 ({ten:.3})");
 }
+
+/// On noisy measurements the consistent Governor's default smoothing and proximal weight become
+/// the slower pair; anything set by hand, and the paper's Governor, stay as they are.
+#[test]
+fn noisy_measurements_slow_only_the_default_consistent_governor() {
+    let d = GovernorSettings::default();
+    let noisy = d.on_noisy_measurements();
+    assert_eq!((noisy.alpha, noisy.rho), (0.1, 1e-2));
+    assert_eq!(GovernorSettings { alpha: d.alpha, rho: d.rho, ..noisy.clone() }, d);
+    let hand = GovernorSettings { rho: 0.5, ..d.clone() };
+    assert_eq!(hand.on_noisy_measurements(), hand);
+    let paper = GovernorSettings::paper();
+    assert_eq!(paper.on_noisy_measurements(), paper);
+    assert_eq!((paper.alpha, paper.rho), (0.1, 1e-6));
+}

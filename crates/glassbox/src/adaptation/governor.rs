@@ -24,10 +24,11 @@
 //!   integrator and still linear in `w` ([`super::Adaptation`] evaluates the end point in the
 //!   preparation phase, so the transition ending at `x_k` enters the window one sample later, off
 //!   the critical path); among the blends the window cannot tell apart it picks the one nearest
-//!   to the previous weights (`rho = 1e-2`), and after the smoothing it keeps at most `support`
-//!   specialists and zeroes weights below `threshold` (renormalised), so that the blend is sparse
-//!   with exact zeros and the gated tapes skip the others. The measurements behind each choice
-//!   are in docs/closed-loop.md ("The consistent Governor").
+//!   to the previous weights (`rho = 1e-1`), smooths with `alpha = 0.2` (the paper: 0.1), and
+//!   after the smoothing it keeps at most `support` specialists and zeroes weights below
+//!   `threshold` (renormalised), so that the blend is sparse with exact zeros and the gated tapes
+//!   skip the others. The measurements behind each choice are in docs/closed-loop.md ("The
+//!   Governor in the loop").
 
 /// A direction of the simplex counts as excited when its eigenvalue of the window's Gram matrix
 /// is above this fraction of the largest: the data determine it to ~0.1% of the best one.
@@ -96,8 +97,8 @@ impl Default for GovernorSettings {
     fn default() -> Self {
         GovernorSettings {
             window: 20,
-            alpha: 0.1,
-            rho: 1e-2,
+            alpha: 0.2,
+            rho: 1e-1,
             scales: [1.0; 3],
             ts: 0.02,
             kind: GovernorKind::Consistent,
@@ -109,14 +110,29 @@ impl Default for GovernorSettings {
 }
 
 impl GovernorSettings {
-    /// The paper's Governor: Euler regression, `rho = 1e-6`, dense weights.
+    /// The paper's Governor: Euler regression, `alpha = 0.1`, `rho = 1e-6`, dense weights.
     pub fn paper() -> Self {
         GovernorSettings {
+            alpha: 0.1,
             rho: 1e-6,
             kind: GovernorKind::Paper,
             support: usize::MAX,
             threshold: 0.0,
             ..Self::default()
+        }
+    }
+
+    /// The settings for noisy measurements (Tier 2, `--measurement-noise`): the consistent
+    /// Governor with its default smoothing and proximal weight smooths more slowly there (alpha
+    /// 0.1, rho 1e-2): with the EKF on ETHZ, 100 seeds, the faster pair (alpha 0.2, rho 1e-1) lost
+    /// the fleet track in 11 runs, this one in 5 (docs/closed-loop.md). Settings changed from
+    /// the defaults, and the paper's Governor, are kept as they are.
+    pub fn on_noisy_measurements(&self) -> Self {
+        let d = Self::default();
+        if self.kind == GovernorKind::Consistent && self.alpha == d.alpha && self.rho == d.rho {
+            GovernorSettings { alpha: 0.1, rho: 1e-2, ..self.clone() }
+        } else {
+            self.clone()
         }
     }
 

@@ -303,6 +303,16 @@ pub struct Experiment {
 }
 
 impl Experiment {
+    /// The Governor of a run with settings `s`: [`Experiment::governor`], for noisy measurements
+    /// [`GovernorSettings::on_noisy_measurements`].
+    pub fn governor_for(&self, s: &ScenarioSettings) -> GovernorSettings {
+        if s.noise_spec().is_some_and(|n| n.sigma > 0.0) {
+            self.governor.on_noisy_measurements()
+        } else {
+            self.governor.clone()
+        }
+    }
+
     /// Builds the OCPs (the ensemble one when `set` is given) with the default OCP settings.
     pub fn new(car: CarParams, set: Option<SpecialistSet>, solver: SolverSpec) -> Result<Self, crate::Error> {
         Self::with_ocp(car, set, solver, OcpSettings::default())
@@ -377,7 +387,7 @@ impl Experiment {
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
         cfg.real_time = crate::simulation::RealTime::default();
-        let adaptation = Adaptation::new(ocp, self.governor.clone(), &prior)?;
+        let adaptation = Adaptation::new(ocp, self.governor_for(s), &prior)?;
         // synchronous and without a deadline: the warm-up is reproducible
         let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build(ocp)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
@@ -420,7 +430,7 @@ impl Experiment {
                         &owned
                     }
                 };
-                let mut adaptation = Adaptation::new(ocp, self.governor.clone(), w0)?;
+                let mut adaptation = Adaptation::new(ocp, self.governor_for(s), w0)?;
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
                 let solver = self.solver.build(ocp)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
