@@ -855,5 +855,9 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(_save_library, m)?)?;
     m.add_function(wrap_pyfunction!(default_library_path, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // the hidden activations a user MLP may use, from the enum the Rust side evaluates
+    let activations: Vec<&str> =
+        glassbox::specialist::mlp::Activation::ALL.iter().map(|a| a.name()).collect();
+    m.add("ACTIVATIONS", pyo3::types::PyTuple::new(m.py(), activations)?)?;
     Ok(())
 }

@@ -4,6 +4,7 @@ import os
 from typing import Any
 
 __version__: str
+ACTIVATIONS: tuple[str, ...]
 
 def default_library_path(car: str = "orca", tier: str = "3b") -> os.PathLike[str]: ...
 def _simulate(options_json: str, timings: bool = True) -> tuple[str, str]: ...

@@ -32,8 +32,9 @@ from . import _glassbox
 
 __all__ = ["ACTIVATIONS", "Network", "forward", "from_torch", "save"]
 
-#: The hidden activations a specialist may use.
-ACTIVATIONS = ("tanh", "relu", "softplus", "gelu")
+#: The hidden activations a specialist may use (the Rust crate's list: ``forward`` below and
+#: ``from_torch`` implement each, tested per activation).
+ACTIVATIONS: tuple[str, ...] = _glassbox.ACTIVATIONS
 
 
 @dataclass

@@ -100,7 +100,7 @@ impl Activation {
         Self::ALL.into_iter().find(|a| a.name() == name).ok_or_else(|| crate::Error::UnknownName {
             what: "activation".into(),
             name: name.to_string(),
-            valid: "tanh, relu, softplus, gelu".into(),
+            valid: Self::ALL.map(Self::name).join(", "),
         })
     }
 
