@@ -678,7 +678,7 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
     let mut spec: ExperimentSpec = parse_options(options_json)?;
     if spec.library.is_none() {
-        spec.library = Some(default_library(&spec.car, spec.tier));
+        spec.library = Some(glassbox::specialist::tier::default_library_dir(&spec.car, spec.tier));
     }
     py.allow_threads(move || {
         let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
@@ -703,9 +703,7 @@ fn _study(
     progress: Option<PyObject>,
 ) -> PyResult<Option<String>> {
     use glassbox::experiments::study_folder::{StudyFolder, StudySpec};
-    let mut spec: StudySpec = parse_options(options_json)?;
-    spec.library_hybrid.get_or_insert_with(|| default_library(&spec.car, Tier::Hybrid));
-    spec.library_adam.get_or_insert_with(|| default_library(&spec.car, Tier::Adam));
+    let spec: StudySpec = parse_options(options_json)?;
     py.allow_threads(|| {
         let start = std::time::Instant::now();
         let (settings, _) = spec.settings().map_err(to_py)?;
@@ -831,16 +829,12 @@ fn _save_library(
     })
 }
 
-fn default_library(car: &str, tier: Tier) -> PathBuf {
-    glassbox::specialist::tier::default_library_dir(car, tier)
-}
-
 /// The default library folder of `car` and `tier` (`models/<car>/hybrid` for 3b).
 #[pyfunction]
 #[pyo3(signature = (car = "orca", tier = "3b"))]
 fn default_library_path(car: &str, tier: &str) -> PyResult<PathBuf> {
     self::car(car)?;
-    Ok(default_library(car, parse_tier(tier)?))
+    Ok(glassbox::specialist::tier::default_library_dir(car, parse_tier(tier)?))
 }
 
 #[pymodule]

@@ -512,7 +512,7 @@ fn hybrid_library(
     use glassbox::specialist::tier::{load_tier, Tier};
     let dir = library
         .map(|d| d.to_path_buf())
-        .unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
+        .unwrap_or_else(|| glassbox::specialist::tier::default_library_dir(&car.name, Tier::Hybrid));
     load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("--library: {e}"))
 }
 
@@ -572,7 +572,7 @@ pub fn phase1(a: Phase1Args) -> CmdResult {
     for car in &cars {
         let given = if car.name == "orca" { a.library_orca.clone() } else { a.library_f1tenth.clone() };
         let dir =
-            given.unwrap_or_else(|| crate::commands::simulate::default_library(&car.name, Tier::Hybrid));
+            given.unwrap_or_else(|| glassbox::specialist::tier::default_library_dir(&car.name, Tier::Hybrid));
         sets.push(load_tier(car, Tier::Hybrid, &dir).map_err(|e| format!("{} library: {e}", car.name))?);
     }
     let out =

@@ -36,7 +36,7 @@ pub fn run(a: Args) -> CmdResult {
         scenario,
         solver: a.solver,
         qp: a.qp,
-        library: Some(simulate::default_library("orca", Tier::Hybrid)),
+        library: Some(glassbox::specialist::tier::default_library_dir("orca", Tier::Hybrid)),
         ..ExperimentSpec::default()
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];

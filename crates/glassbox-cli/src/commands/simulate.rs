@@ -7,7 +7,7 @@ use glassbox::experiments::scenario::{
     ControllerKind, ExperimentSpec, Prepared, RunEntry, RunManifest, Scenario, RUN_MANIFEST_VERSION,
 };
 use glassbox::simulation;
-use glassbox::specialist::tier::Tier;
+use glassbox::specialist::tier::{default_library_dir, Tier};
 use glassbox::specialist::NoiseTarget;
 use std::path::{Path, PathBuf};
 
@@ -134,11 +134,6 @@ pub struct Args {
     pub no_timings: bool,
 }
 
-/// `models/<car>/<tier>` ([`glassbox::specialist::tier::default_library_dir`]).
-pub fn default_library(car: &str, tier: Tier) -> PathBuf {
-    glassbox::specialist::tier::default_library_dir(car, tier)
-}
-
 impl Args {
     /// The experiment these flags describe (names parsed; the library defaulted to
     /// `models/<car>/<tier>`).
@@ -160,7 +155,7 @@ impl Args {
             track_width: self.track_width,
             controller,
             tier,
-            library: Some(self.library.clone().unwrap_or_else(|| default_library(&self.car, tier))),
+            library: Some(self.library.clone().unwrap_or_else(|| default_library_dir(&self.car, tier))),
             scenario,
             shift_at: self.shift_at,
             duration: self.duration,
@@ -262,7 +257,7 @@ pub fn run(a: Args) -> CmdResult {
     write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
     warn_summary(controller.name(), &run.summary);
     if a.json {
-        print_json(&summary_json(&run.summary, !a.no_timings))?;
+        print_json(&run.summary.to_json(!a.no_timings))?;
     } else {
         print_summary(controller.name(), &run.summary);
         println!("wrote {}/{{samples.csv,summary.json,report.svg}}", a.out.display());
@@ -354,11 +349,6 @@ pub fn warn_summary(name: &str, s: &simulation::Summary) {
     }
 }
 
-/// A summary as JSON; without `timings`, no wall-clock field (`solve_ms`, `breakdown_ms`).
-pub fn summary_json(s: &simulation::Summary, timings: bool) -> serde_json::Value {
-    s.to_json(timings)
-}
-
 /// Writes `samples.csv` and `summary.json` of each run (prefixed by its name when there are
 /// several), `report.svg`, and `run.json` (the folder's manifest: each run's spec and initial
 /// weights, what `glassbox audit --run` re-evaluates); without `timings`, no wall-clock values.
@@ -377,7 +367,7 @@ pub fn write_outputs(
             &out.join(&samples),
             &simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings),
         )?;
-        write_file(&out.join(&summary), &crate::json_text(&summary_json(&run.summary, timings))?)?;
+        write_file(&out.join(&summary), &crate::json_text(&run.summary.to_json(timings))?)?;
         let controller = ControllerKind::parse(name).unwrap_or(p.spec.controller);
         manifest.runs.push(RunEntry {
             name: name.to_string(),

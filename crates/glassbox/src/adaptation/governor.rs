@@ -342,7 +342,7 @@ impl Governor {
         }
         // the data's Gram matrix G, once; P = I - 11'/n projects onto the simplex's tangent space:
         // P G P = G - (row means) - (column means) + (grand mean); its eigenvalues by Jacobi
-        let mut m: Vec<f64> = (0..n * n).map(|k| self.g_data(k / n, k % n)).collect();
+        let mut m = self.g_data.clone();
         let rmean: Vec<f64> = (0..n).map(|i| m[i * n..(i + 1) * n].iter().sum::<f64>() / n as f64).collect();
         let tmean = rmean.iter().sum::<f64>() / n as f64;
         for i in 0..n {
@@ -393,11 +393,6 @@ impl Governor {
             }
         }
         self.g_data.copy_from_slice(&self.g);
-    }
-
-    /// The data part of the normal matrix (without the proximal term) at `(i, j)`.
-    fn g_data(&self, i: usize, j: usize) -> f64 {
-        self.g_data[i * self.n + j]
     }
 }
 

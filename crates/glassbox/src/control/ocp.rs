@@ -491,8 +491,6 @@ pub struct StageEval {
     pub outputs: Vec<f64>,
     /// `F` per lane, per chunk ([`StageEval::eval_value`]).
     pub values: Vec<f64>,
-    /// Chunks of [`LANES`] stages: `ceil(H / LANES)`.
-    chunks: usize,
     /// Outputs of the stage tape.
     n_out: usize,
     ws: Workspace,
@@ -512,7 +510,6 @@ impl StageEval {
             inputs: vec![0.0; chunks * ocp.stage.n_inputs() * LANES],
             outputs: vec![0.0; chunks * ocp.stage.n_outputs() * LANES],
             values: vec![0.0; chunks * NX * LANES],
-            chunks,
             n_out: ocp.stage.n_outputs(),
             ws: ocp.stage.lane_workspace(),
             ws_value: ocp.stage_value.lane_workspace(),
@@ -536,60 +533,25 @@ impl StageEval {
     /// Loads stage `k`'s `(x_k, u_k)` and the parameters into lane `k % LANES` of chunk `k /
     /// LANES`; unused lanes repeat the last stage.
     pub fn load(&mut self, x: &[f64], u: &[f64], p: &[f64], stages: usize) {
-        let n_in = NX + NU + p.len();
-        for c in 0..self.chunks {
-            let inputs = &mut self.inputs[c * n_in * LANES..(c + 1) * n_in * LANES];
-            for l in 0..LANES {
-                let k = (c * LANES + l).min(stages - 1);
-                for i in 0..NX {
-                    inputs[i * LANES + l] = x[k * NX + i];
-                }
-                for i in 0..NU {
-                    inputs[(NX + i) * LANES + l] = u[k * NU + i];
-                }
-                for (i, v) in p.iter().enumerate() {
-                    inputs[(NX + NU + i) * LANES + l] = *v;
-                }
-            }
-        }
+        pack_stages(&mut self.inputs, NX + NU + p.len(), (x, u, p), stages);
     }
 
     /// `F`, `A`, `B` at all loaded stages.
     pub fn eval(&mut self, ocp: &Ocp) {
-        let (n_in, n_out) = (ocp.stage.n_inputs() * LANES, ocp.stage.n_outputs() * LANES);
-        for c in 0..self.chunks {
-            ocp.stage
-                .eval_lanes(
-                    &self.inputs[c * n_in..(c + 1) * n_in],
-                    &mut self.outputs[c * n_out..(c + 1) * n_out],
-                    &mut self.ws,
-                )
-                .expect("buffers sized by new()");
-        }
+        eval_chunks(&ocp.stage, &self.inputs, &mut self.outputs, &mut self.ws);
     }
 
     /// `F`, `A`, `B` at all loaded stages, and `F` also where [`StageEval::value`] reads it.
     pub fn eval_with_value(&mut self, ocp: &Ocp) {
         self.eval(ocp);
-        let n_out = ocp.stage.n_outputs() * LANES;
-        for c in 0..self.chunks {
-            self.values[c * NX * LANES..(c + 1) * NX * LANES]
-                .copy_from_slice(&self.outputs[c * n_out..c * n_out + NX * LANES]);
+        for (v, o) in self.values.chunks_mut(NX * LANES).zip(self.outputs.chunks(self.n_out * LANES)) {
+            v.copy_from_slice(&o[..NX * LANES]);
         }
     }
 
     /// `F` only.
     pub fn eval_value(&mut self, ocp: &Ocp) {
-        let n_in = ocp.stage_value.n_inputs() * LANES;
-        for c in 0..self.chunks {
-            ocp.stage_value
-                .eval_lanes(
-                    &self.inputs[c * n_in..(c + 1) * n_in],
-                    &mut self.values[c * NX * LANES..(c + 1) * NX * LANES],
-                    &mut self.ws_value,
-                )
-                .expect("buffers sized by new()");
-        }
+        eval_chunks(&ocp.stage_value, &self.inputs, &mut self.values, &mut self.ws_value);
     }
 
     /// Output `o` of stage `k` from [`StageEval::eval`].
@@ -610,8 +572,6 @@ impl StageEval {
 pub struct StageHessEval {
     inputs: Vec<f64>,
     outputs: Vec<f64>,
-    /// Chunks of [`LANES`] stages.
-    chunks: usize,
     ws: Workspace,
 }
 
@@ -628,7 +588,6 @@ impl StageHessEval {
         StageHessEval {
             inputs: vec![0.0; chunks * f.n_inputs() * LANES],
             outputs: vec![0.0; chunks * STAGE_HESS * LANES],
-            chunks,
             ws: f.lane_workspace(),
         }
     }
@@ -660,29 +619,18 @@ impl StageHessEval {
         stages: usize,
     ) {
         let nin = NX + NU + p.len();
-        let n_in = f.n_inputs() * LANES;
-        for c in 0..self.chunks {
-            let inputs = &mut self.inputs[c * n_in..(c + 1) * n_in];
+        let n_in = f.n_inputs();
+        pack_stages(&mut self.inputs, n_in, (x, u, p), stages);
+        // the multipliers follow the stage inputs and the parameters
+        for (c, inputs) in self.inputs.chunks_mut(n_in * LANES).enumerate() {
             for l in 0..LANES {
                 let k = (c * LANES + l).min(stages - 1);
                 for i in 0..NX {
-                    inputs[i * LANES + l] = x[k * NX + i];
                     inputs[(nin + i) * LANES + l] = sign * lam[k * stride + i];
                 }
-                for i in 0..NU {
-                    inputs[(NX + i) * LANES + l] = u[k * NU + i];
-                }
-                for (i, v) in p.iter().enumerate() {
-                    inputs[(NX + NU + i) * LANES + l] = *v;
-                }
             }
-            f.eval_lanes(
-                &self.inputs[c * n_in..(c + 1) * n_in],
-                &mut self.outputs[c * STAGE_HESS * LANES..(c + 1) * STAGE_HESS * LANES],
-                &mut self.ws,
-            )
-            .expect("sized by for_tape()");
         }
+        eval_chunks(f, &self.inputs, &mut self.outputs, &mut self.ws);
     }
 
     /// Packed lower-triangle entry `idx` (`< STAGE_HESS`) of stage `k`'s Hessian.
@@ -695,6 +643,35 @@ impl StageHessEval {
     #[inline]
     pub fn get(&self, a: usize, b: usize, k: usize) -> f64 {
         self.packed(hessian_index(a, b), k)
+    }
+}
+
+/// Packs stage `k`'s `(x_k, u_k)` and the parameters `p` into lane `k % LANES` of chunk `k /
+/// LANES` of `inputs` (`n_in` inputs per lane, input-major within a chunk, the stage inputs
+/// first); the lanes after the last stage repeat it.
+fn pack_stages(inputs: &mut [f64], n_in: usize, (x, u, p): (&[f64], &[f64], &[f64]), stages: usize) {
+    for (c, inputs) in inputs.chunks_mut(n_in * LANES).enumerate() {
+        for l in 0..LANES {
+            let k = (c * LANES + l).min(stages - 1);
+            for i in 0..NX {
+                inputs[i * LANES + l] = x[k * NX + i];
+            }
+            for i in 0..NU {
+                inputs[(NX + i) * LANES + l] = u[k * NU + i];
+            }
+            for (i, v) in p.iter().enumerate() {
+                inputs[(NX + NU + i) * LANES + l] = *v;
+            }
+        }
+    }
+}
+
+/// Evaluates the tape `f` on every chunk of [`LANES`] lanes of `inputs` into `outputs` (both
+/// sized for the same number of chunks).
+fn eval_chunks(f: &Function, inputs: &[f64], outputs: &mut [f64], ws: &mut Workspace) {
+    let (n_in, n_out) = (f.n_inputs() * LANES, f.n_outputs() * LANES);
+    for (i, o) in inputs.chunks(n_in).zip(outputs.chunks_mut(n_out)) {
+        f.eval_lanes(i, o, ws).expect("buffers sized for the tape's chunks");
     }
 }
 

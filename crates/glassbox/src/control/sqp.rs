@@ -437,6 +437,8 @@ impl<Q: QpSolver> Sqp<Q> {
         self.merits = [f64::NEG_INFINITY; 3];
         self.soc_accepted = 0;
         self.merit_evaluations = 0;
+        // a linearisation left by the last solve is not at this solve's (new) first state
+        self.linearised = false;
         if !self.settings.carry_curvature {
             self.have_spec = false;
         }
@@ -454,7 +456,7 @@ impl<Q: QpSolver> Sqp<Q> {
             let te = Instant::now();
             self.lin0.0.copy_from_slice(&self.x[..NX]);
             self.lin0.1.copy_from_slice(&self.u[..NU]);
-            if !(it > 0 && self.linearised) {
+            if !self.linearised {
                 self.eval.load(&self.x, &self.u, p.model, h);
                 self.eval.eval(ocp);
             }
