@@ -102,10 +102,25 @@ pub struct Args {
     /// noise's bias, docs/closed-loop.md).
     #[arg(long)]
     pub governor_span: Option<usize>,
+    /// Transitions in the Governor's sliding window (default 20).
+    #[arg(long)]
+    pub governor_window: Option<usize>,
     /// Shooting stages of the NMPC (default 15, the paper's; at most 200: the stages are
     /// evaluated 16 at a time).
     #[arg(long)]
     pub horizon: Option<usize>,
+    /// What the NMPC optimises: track (follow the centre line at --v-ref, the paper's protocol)
+    /// or race (maximise progress within the track and tyre limits; the shift comes when the
+    /// first lap is completed; --v-ref is the start speed). docs/racing.md.
+    #[arg(long, default_value = "track")]
+    pub objective: String,
+    /// Racing: distance kept from each border, m (default 0.05).
+    #[arg(long)]
+    pub race_margin: Option<f64>,
+    /// Racing: the MPCC's settings as JSON (any of q_contour, q_lag, q_terminal, q_progress, r,
+    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations; the rest default).
+    #[arg(long)]
+    pub race_config: Option<PathBuf>,
     /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
     /// paper's protocol), measured (after the solve's own wall time; not reproducible) or a
     /// latency in ms (e.g. 20). A controller still busy at a sample starts no new solve.
@@ -135,6 +150,25 @@ pub struct Args {
 }
 
 impl Args {
+    /// The racing settings of `--race-config` and `--race-margin` (`None`: neither given).
+    fn race_settings(&self) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
+        let mut race = match &self.race_config {
+            None => None,
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| format!("--race-config {}: {e}", path.display()))?;
+                Some(
+                    serde_json::from_str::<glassbox::control::mpcc::MpccSettings>(&text)
+                        .map_err(|e| format!("--race-config {}: {e}", path.display()))?,
+                )
+            }
+        };
+        if let Some(m) = self.race_margin {
+            race.get_or_insert_with(Default::default).margin = m;
+        }
+        Ok(race)
+    }
+
     /// The experiment these flags describe (names parsed; the library defaulted to
     /// `models/<car>/<tier>`).
     pub fn spec(&self) -> Result<ExperimentSpec, String> {
@@ -173,7 +207,11 @@ impl Args {
             support: self.support,
             threshold: self.threshold,
             governor_span: self.governor_span,
+            governor_window: self.governor_window,
             horizon: self.horizon,
+            objective: glassbox::control::mpcc::Objective::parse(&self.objective)
+                .map_err(|e| format!("--objective: {}", user_error(e)))?,
+            race: self.race_settings()?,
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,

@@ -1,9 +1,11 @@
 //! The solver choice by name and its factory: above every backend, so that no backend knows
 //! another (CasADi's plugins behind a factory).
 
+use crate::control::mpcc::{Mpcc, MpccSettings, Objective};
 use crate::control::ocp::Ocp;
 use crate::control::solver::NmpcSolver;
 use crate::control::sqp::Sqp;
+use crate::track::Track;
 use serde::Serialize;
 
 /// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
@@ -20,12 +22,15 @@ pub struct SolverSpec {
     ///
     /// [`SqpSettings::deadline_s`]: crate::control::sqp::SqpSettings::deadline_s
     pub deadline_s: Option<f64>,
+    /// The racing objective's settings ([`crate::control::mpcc`]); `None`: the tracking OCP (the
+    /// paper's). A racing solver needs the track: [`SolverSpec::build_on`].
+    pub race: Option<MpccSettings>,
 }
 
 impl SolverSpec {
     /// A solver by name, IPOPT at its default tolerance.
     pub fn new(solver: &str, qp: &str) -> Self {
-        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None, deadline_s: None }
+        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None, deadline_s: None, race: None }
     }
 
     /// Whether the solver wants the ensemble OCP's full stage Lagrangian Hessian: IPOPT's exact
@@ -79,12 +84,54 @@ impl SolverSpec {
         }
     }
 
-    /// Builds the solver for `ocp`.
+    /// The objective this solver optimises.
+    pub fn objective(&self) -> Objective {
+        if self.race.is_some() {
+            Objective::Race
+        } else {
+            Objective::Track
+        }
+    }
+
+    /// Builds the solver for `ocp` driving on `track`: the racing MPCC when [`SolverSpec::race`]
+    /// is set (`rti` or `sqp`), else the tracking solver ([`SolverSpec::build`]).
+    pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+        use crate::control::qp::clarabel::ClarabelQp;
+        use crate::control::qp::riccati::RiccatiQp;
+        let Some(race) = &self.race else { return self.build(ocp) };
+        self.validate()?;
+        let rti = match self.solver.as_str() {
+            "rti" => true,
+            "sqp" => false,
+            other => {
+                return Err(crate::Error::setting(
+                    "solver",
+                    other,
+                    "rti or sqp with the race objective (IPOPT solves the tracking OCP only)",
+                ))
+            }
+        };
+        Ok(match self.qp.as_str() {
+            "riccati" => {
+                let qp = RiccatiQp::new(crate::control::mpcc::race_qp_settings())?;
+                Box::new(Mpcc::new(ocp, track, race.clone(), rti, qp)?)
+            }
+            _ => Box::new(Mpcc::new(ocp, track, race.clone(), rti, ClarabelQp::default())?),
+        })
+    }
+
+    /// Builds the tracking solver for `ocp` (a racing spec is refused: it needs the track,
+    /// [`SolverSpec::build_on`]).
     pub fn build(&self, ocp: &Ocp) -> Result<Box<dyn NmpcSolver>, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
         use crate::control::qp::riccati::RiccatiQp;
         use crate::control::sqp::SqpSettings;
         self.validate()?;
+        if self.race.is_some() {
+            return Err(crate::Error::Unsupported(
+                "the race objective's solver needs the track: SolverSpec::build_on".into(),
+            ));
+        }
         let mut settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
         settings.deadline_s = self.deadline_s;
         match (self.solver.as_str(), self.qp.as_str()) {

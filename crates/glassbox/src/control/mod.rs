@@ -5,6 +5,8 @@
 //! * [`solver`]: the [`NmpcSolver`](solver::NmpcSolver) trait, one status set and time split for
 //!   every backend;
 //! * [`sqp`]: the native SQP (converged) and RTI; `ipopt` (feature `ipopt`): IPOPT by FFI;
+//! * [`mpcc`]: racing, a contouring OCP with progress, track and friction limits, on the same tapes
+//!   and QP backends;
 //! * [`factory`]: the solver chosen by name, built above both backends;
 //! * [`controller`]: reference, warm start and fallback around a solver.
 
@@ -12,6 +14,7 @@ pub mod controller;
 pub mod factory;
 #[cfg(feature = "ipopt")]
 pub mod ipopt;
+pub mod mpcc;
 pub mod ocp;
 pub mod qp;
 pub mod solver;

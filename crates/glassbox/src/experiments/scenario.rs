@@ -357,6 +357,7 @@ impl Experiment {
             real_time: s.real_time,
             estimator: s.estimator,
             governor_on_estimate: s.governor_on_estimate,
+            shift_after_lap: self.solver.race.is_some(),
         }
     }
 
@@ -389,7 +390,7 @@ impl Experiment {
         cfg.real_time = crate::simulation::RealTime::default();
         let adaptation = Adaptation::new(ocp, self.governor_for(s), &prior)?;
         // synchronous and without a deadline: the warm-up is reproducible
-        let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build(ocp)?;
+        let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build_on(ocp, track)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
         let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
         simulation::run(&cfg, track, &mut driver, |_| {});
@@ -411,7 +412,7 @@ impl Experiment {
         let mpc = MpcSettings { v_ref: s.v_ref };
         match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
-                let solver = self.solver.build(&self.physics)?;
+                let solver = self.solver.build_on(&self.physics, track)?;
                 let ctrl = Controller::new(self.physics.clone(), solver, mpc);
                 let mut driver = if s.controller == ControllerKind::Physics {
                     Driver::Physics(ctrl, Regime::NOMINAL)
@@ -432,7 +433,7 @@ impl Experiment {
                 };
                 let mut adaptation = Adaptation::new(ocp, self.governor_for(s), w0)?;
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
-                let solver = self.solver.build(ocp)?;
+                let solver = self.solver.build_on(ocp, track)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
                 let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
                 Ok(simulation::run(&cfg, track, &mut driver, on_step))
@@ -497,8 +498,16 @@ pub struct ExperimentSpec {
     pub threshold: Option<f64>,
     /// Samples per Governor regression row ([`GovernorSettings::span`]); `None`: 1.
     pub governor_span: Option<usize>,
+    /// Transitions in the Governor's window ([`GovernorSettings::window`]); `None`: 20.
+    pub governor_window: Option<usize>,
     /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
     pub horizon: Option<usize>,
+    /// What the NMPC optimises: `track` (the centre line at `v_ref`, the paper's protocol) or
+    /// `race` (progress within the track and tyre limits, [`crate::control::mpcc`]; the shift
+    /// comes when the first lap is completed).
+    pub objective: crate::control::mpcc::Objective,
+    /// Racing: the MPCC's settings (weights, margin, friction use); `None`: the defaults.
+    pub race: Option<crate::control::mpcc::MpccSettings>,
     /// When the input reaches the plant: `none` (synchronous, the paper's protocol), `measured`
     /// (the solve's wall time) or a latency in ms ([`crate::simulation::real_time`]).
     pub latency: String,
@@ -540,7 +549,10 @@ impl Default for ExperimentSpec {
             support: None,
             threshold: None,
             governor_span: None,
+            governor_window: None,
             horizon: None,
+            objective: crate::control::mpcc::Objective::Track,
+            race: None,
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
@@ -592,10 +604,12 @@ impl ExperimentSpec {
     pub fn prepare(&self, controllers: &[ControllerKind]) -> Result<Prepared, crate::Error> {
         use crate::specialist::{tier, NoiseSpec};
         let car = CarParams::by_name(&self.car)?;
-        let ocp_settings = OcpSettings {
-            horizon: self.horizon.unwrap_or(OcpSettings::default().horizon),
-            ..OcpSettings::default()
+        let default_horizon = match self.objective {
+            crate::control::mpcc::Objective::Track => OcpSettings::default().horizon,
+            crate::control::mpcc::Objective::Race => crate::control::mpcc::RACE_HORIZON,
         };
+        let ocp_settings =
+            OcpSettings { horizon: self.horizon.unwrap_or(default_horizon), ..OcpSettings::default() };
         ocp_settings.validate()?;
         let integrator = Integrator::parse(&self.integrator).map_err(|e| match e {
             crate::Error::Setting { value, expected, .. } => {
@@ -639,6 +653,17 @@ impl ExperimentSpec {
                     ),
                 ))
             }
+        }
+        if self.objective == crate::control::mpcc::Objective::Race {
+            let race = self.race.clone().unwrap_or_default();
+            race.validate(&track)?;
+            solver.race = Some(race);
+        } else if self.race.is_some() {
+            return Err(crate::Error::setting(
+                "experiment.race",
+                "settings",
+                "none with the track objective (experiment.objective: race)",
+            ));
         }
         let mut s = ScenarioSettings::defaults(&car, &track);
         s.scenario = self.scenario;
@@ -750,6 +775,9 @@ impl ExperimentSpec {
         if let Some(m) = self.governor_span {
             experiment.governor.span = m;
         }
+        if let Some(w) = self.governor_window {
+            experiment.governor.window = w;
+        }
         if let Some(set) = &experiment.set {
             experiment.governor.validate(set.specialists.len())?;
         }
@@ -771,6 +799,7 @@ impl ExperimentSpec {
             v_ref: Some(s.v_ref),
             noise_sigma: s.noise.map(|n| n.sigma),
             rho: Some(experiment.governor.rho),
+            race: experiment.solver.race.clone(),
             deadline_ms,
             ..self.clone()
         };

@@ -125,10 +125,15 @@ pub fn run<S: NmpcSolver>(
     let mut last_report: Option<StepReport> = None;
     let mut ekf = cfg.estimator.map(|s| crate::estimation::Ekf::new(&driver.controller().ocp, s));
     let mut model = vec![0.0; driver.controller().ocp.np];
+    // the shift in force: at its time, or (racing) when the first lap is completed
+    let mut shift = match cfg.shift {
+        Some(sh) if cfg.shift_after_lap => Some(super::Shift { at: f64::INFINITY, ..sh }),
+        other => other,
+    };
     let mut estimation = EstimationErrors::default();
     for k in 0..steps {
         let t = k as f64 * ts;
-        let regime = cfg.regime_at(t);
+        let regime = cfg.regime_with(shift, t);
         // measurements
         let (mut x_ctrl, mut x_gov) = match cfg.noise {
             Some(n) if n.sigma > 0.0 => {
@@ -171,7 +176,7 @@ pub fn run<S: NmpcSolver>(
             match &*driver {
                 Driver::Physics(_, r) => model.copy_from_slice(&[r.mu, r.mass, r.drag]),
                 Driver::Oracle(_) => {
-                    let r = cfg.regime_at(t - ts);
+                    let r = cfg.regime_with(shift, t - ts);
                     model.copy_from_slice(&[r.mu, r.mass, r.drag]);
                 }
                 Driver::Adaptive(m) => model.copy_from_slice(m.weights()),
@@ -193,7 +198,7 @@ pub fn run<S: NmpcSolver>(
         let truth = |prev: &Option<([f64; NX], [f64; NU])>| {
             prev.map(|(xp, up)| {
                 let z = vehicle::dynamic_input(&xp, &up);
-                (z, vehicle::accelerations(&cfg.car, &cfg.regime_at(t - ts), &z))
+                (z, vehicle::accelerations(&cfg.car, &cfg.regime_with(shift, t - ts), &z))
             })
         };
         let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
@@ -321,6 +326,11 @@ pub fn run<S: NmpcSolver>(
         }
         last_s = Some(pr.s);
         progress_at.push(progress);
+        if let Some(sh) = &mut shift {
+            if sh.at == f64::INFINITY && progress >= track.length() {
+                sh.at = t + ts;
+            }
+        }
         let z = vehicle::dynamic_input(&x, &rep.u);
         let u_end = switch.map_or(u_plant, |(_, un)| un);
         samples.push(Sample {
@@ -335,7 +345,7 @@ pub fn run<S: NmpcSolver>(
             fallback: rep.fallback,
             governor: status,
             prediction_error: pred,
-            shifted: cfg.shift.is_some_and(|s| t >= s.at),
+            shifted: shift.is_some_and(|s| t >= s.at),
             in_box: bx.contains(&z, 0.0),
             lin_x: rep.linearization.0,
             lin_u: rep.linearization.1,
@@ -378,6 +388,14 @@ pub fn run<S: NmpcSolver>(
             break;
         }
     }
+    // the summary's windows around the shift that came (none: no lap was completed)
+    let resolved;
+    let cfg = if cfg.shift_after_lap {
+        resolved = SimConfig { shift: shift.filter(|s| s.at.is_finite()), ..cfg.clone() };
+        &resolved
+    } else {
+        cfg
+    };
     let mut summary = summarize(cfg, track, v_ref, &samples, &weights, nw, &reports, diverged);
     if let Driver::Adaptive(m) = driver {
         counts.quarantined_specialists = m.adaptation.quarantined().iter().filter(|q| **q).count();

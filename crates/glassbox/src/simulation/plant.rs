@@ -58,6 +58,10 @@ pub struct SimConfig {
     pub estimator: Option<crate::estimation::EkfSettings>,
     /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
     pub governor_on_estimate: bool,
+    /// The shift comes when the car completes its first lap (the first sample whose progress
+    /// reaches the track's length), not at [`Shift::at`]: racing, where the lap time depends on
+    /// the controller. The summary reports the time it came at; none when no lap was completed.
+    pub shift_after_lap: bool,
 }
 
 impl SimConfig {
@@ -76,12 +80,18 @@ impl SimConfig {
             real_time: Default::default(),
             estimator: None,
             governor_on_estimate: false,
+            shift_after_lap: false,
         }
     }
 
     /// The plant's regime at time `t`.
     pub fn regime_at(&self, t: f64) -> Regime {
-        match self.shift {
+        self.regime_with(self.shift, t)
+    }
+
+    /// The plant's regime at time `t` with the shift `shift` (the one a run resolved).
+    pub fn regime_with(&self, shift: Option<Shift>, t: f64) -> Regime {
+        match shift {
             Some(s) if t >= s.at => s.regime,
             _ => self.regime,
         }

@@ -163,6 +163,18 @@ impl QpSolver for RiccatiQp {
         true
     }
 
+    fn shift_warm_start(&mut self) {
+        if let Some(ws) = self.ws.as_mut() {
+            let Dims { n, nx, nu, .. } = ws.dims;
+            if n >= 2 {
+                ws.x.copy_within(nx.., 0);
+                ws.x.copy_within((n - 1) * nx..n * nx, n * nx);
+                ws.u.copy_within(nu.., 0);
+                ws.u.copy_within((n - 2) * nu..(n - 1) * nu, (n - 1) * nu);
+            }
+        }
+    }
+
     fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
         if self.ws.as_ref().is_none_or(|w| w.dims != qp.dims) {
             self.ws = Some(Workspace::new(qp.dims));
@@ -172,6 +184,8 @@ impl QpSolver for RiccatiQp {
         let status = match (qp.dims.nx, qp.dims.nu) {
             // the NMPC's augmented QP, and small shapes, unrolled by the compiler
             (8, 2) => solve_simd(ws, Fixed::<8, 2>, set, qp, sol, info),
+            // the racing QP (crate::control::mpcc)
+            (10, 5) => solve_simd(ws, Fixed::<10, 5>, set, qp, sol, info),
             (6, 2) => solve_simd(ws, Fixed::<6, 2>, set, qp, sol, info),
             (nx, nu) => solve_simd(ws, Dynamic { nx, nu }, set, qp, sol, info),
         };

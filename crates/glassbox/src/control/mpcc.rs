@@ -1,0 +1,684 @@
+//! Racing: model predictive contouring control (MPCC, Liniger, Domahidi & Morari 2015) on the same
+//! stage tapes and QP backends as the tracking NMPC.
+//!
+//! The tracking OCP ([`super::ocp`]) follows a reference that moves along the centre line at a
+//! fixed speed. The racing OCP lets the solver choose the speed: a progress state `theta` (arc
+//! length of the point the car is said to be at) advances with a virtual input `v`,
+//! `theta_{k+1} = theta_k + Ts v_k`, and the cost rewards progress while it keeps the car near
+//! `c(theta)`:
+//!
+//! ```text
+//! J = sum_{k=1}^{H} ( q_c e_c,k^2 + q_l e_l,k^2 ) (x q_terminal at k = H)
+//!   + sum_{k=0}^{H-1} ( -q_v v_k + ||(D, delta, v)_k - (D, delta, v)_{k-1}||^2_R + l1' s_k + l2 |s_k|^2 )
+//! e_c = sin phi (X - X_c) - cos phi (Y - Y_c),  e_l = -cos phi (X - X_c) - sin phi (Y - Y_c)
+//! ```
+//!
+//! with `c(theta) = (X_c, Y_c)` and `phi(theta)` the centre line's point and heading. The lag error
+//! `e_l` is weighted heavily, so that `theta` stays the car's projection; the contouring error
+//! `e_c` lightly: the car may use the track's width, which two soft half-spaces per stage bound,
+//! taken at the previous plan's progress `theta_bar_{k+1}` and shrunk by a margin,
+//!
+//! ```text
+//! -(w/2 - margin) - s_t <= n(theta_bar)' (p_{k+1} - c(theta_bar)) <= (w/2 - margin) + s_t,
+//! ```
+//!
+//! and a tyre-friction limit on the lateral acceleration the plan relies on,
+//! `|vx omega|_{k+1} <= a_max + s_f` with `a_max = friction_use (mu / mass) (D_f + D_r) / m`, the
+//! grip `mu / mass` of the controller's own model: the physics model's regime, or the blend's
+//! implied grip `sum_i w_i mu_i / mass_i` (with the ensemble the plan believes in the grip the
+//! Governor has estimated: that is where adaptation pays). Both are soft with exact L1 penalties:
+//! the slacks `s = (s_t, s_f) >= 0` are inputs of the QP, so a measurement outside the track never
+//! makes it infeasible.
+//!
+//! Each sample linearises around the shifted previous plan (Gauss-Newton on the errors, the stage
+//! tape's `F, A, B` for the dynamics) and solves one QP (RTI); the `sqp` mode repeats that with
+//! full steps until the step is small. The QP's augmented state is `(x, D_prev, delta_prev,
+//! theta, v_prev)` (10), its input `(D, delta, v, s_t, s_f)` (5), its general constraints the
+//! steering rate, the two half-spaces and the two sides of the friction limit (5 per stage).
+
+use crate::control::ocp::{ModelKind, Ocp, StageEval};
+use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
+use crate::track::Track;
+use crate::vehicle::{NU, NX};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Augmented QP state: `x` (6), `(D, delta)_prev` (2), `theta`, `v_prev`.
+pub const NXR: usize = NX + NU + 2;
+/// QP input: `(D, delta)`, `v`, the track slack `s_t`, the friction slack `s_f`.
+pub const NUR: usize = NU + 3;
+/// General constraints per stage: steering rate, two half-spaces, two friction sides.
+pub const NGR: usize = 5;
+const THETA: usize = NX + NU;
+const VPREV: usize = NX + NU + 1;
+const V: usize = NU;
+const ST: usize = NU + 1;
+const SF: usize = NU + 2;
+
+/// What the NMPC optimises: the paper's centre-line tracking at a fixed speed, or racing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// Follow the centre line at `v_ref` ([`super::ocp`], the paper's protocol).
+    #[default]
+    Track,
+    /// Maximise progress within the track and tyre limits (this module).
+    Race,
+}
+
+impl Objective {
+    /// Parses `track` or `race`.
+    pub fn parse(text: &str) -> Result<Self, crate::Error> {
+        match text.trim() {
+            "track" => Ok(Objective::Track),
+            "race" => Ok(Objective::Race),
+            other => Err(crate::Error::unknown("objective", other, "track, race")),
+        }
+    }
+
+    /// `track` or `race`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Track => "track",
+            Objective::Race => "race",
+        }
+    }
+}
+
+/// The racing OCP's horizon by default: 40 stages (0.8 s), Liniger's; with 15 (0.3 s) the ORCA
+/// car cannot see a hairpin early enough to brake for it and leaves the ETHZ track (docs/racing.md).
+pub const RACE_HORIZON: usize = 40;
+
+/// Settings of the racing OCP (the horizon and sample time are the [`Ocp`]'s).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpccSettings {
+    /// Contouring weight `q_c`, 1/m^2.
+    pub q_contour: f64,
+    /// Lag weight `q_l`, 1/m^2.
+    pub q_lag: f64,
+    /// Factor on the errors' weights at the last stage.
+    pub q_terminal: f64,
+    /// Reward on progress `q_v` per stage, s/m.
+    pub q_progress: f64,
+    /// Input-rate weights of `(D, delta, v)`.
+    pub r: [f64; 3],
+    /// Distance kept from each border, m (the half-spaces are shrunk by it).
+    pub margin: f64,
+    /// Share of the tyres' peak lateral force the plan may use.
+    pub friction_use: f64,
+    /// L1 weights of the slacks `(s_t per m, s_f per m/s^2)`: exact penalties above the
+    /// constraints' multipliers.
+    pub slack_l1: [f64; 2],
+    /// Quadratic weight of the slacks (keeps the QP strictly convex).
+    pub slack_l2: f64,
+    /// Largest progress speed `v`, m/s.
+    pub v_max: f64,
+    /// Full-step iterations on a cold start (no plan to start from).
+    pub cold_iterations: usize,
+}
+
+impl Default for MpccSettings {
+    fn default() -> Self {
+        MpccSettings {
+            q_contour: 0.1,
+            q_lag: 1000.0,
+            q_terminal: 10.0,
+            q_progress: 4.0,
+            r: [0.1, 1.0, 0.01],
+            margin: 0.03,
+            friction_use: 0.95,
+            slack_l1: [1000.0, 10.0],
+            slack_l2: 1.0,
+            v_max: 6.0,
+            cold_iterations: 5,
+        }
+    }
+}
+
+impl MpccSettings {
+    /// Checks the settings against `track` (the margin must leave some width); the error names
+    /// the field.
+    pub fn validate(&self, track: &Track) -> Result<(), crate::Error> {
+        let positive = |f: &str, v: f64| -> Result<(), crate::Error> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(crate::Error::setting(format!("race.{f}"), v, "finite and positive"))
+            }
+        };
+        positive("q_contour", self.q_contour)?;
+        positive("q_lag", self.q_lag)?;
+        positive("q_terminal", self.q_terminal)?;
+        positive("v_max", self.v_max)?;
+        positive("slack_l2", self.slack_l2)?;
+        if !(self.q_progress.is_finite() && self.q_progress >= 0.0) {
+            return Err(crate::Error::setting("race.q_progress", self.q_progress, "finite and >= 0"));
+        }
+        for (i, v) in self.r.iter().enumerate() {
+            positive(&format!("r[{i}]"), *v)?;
+        }
+        for (i, v) in self.slack_l1.iter().enumerate() {
+            positive(&format!("slack_l1[{i}]"), *v)?;
+        }
+        if !(self.friction_use.is_finite() && self.friction_use > 0.0 && self.friction_use <= 1.0) {
+            return Err(crate::Error::setting("race.friction_use", self.friction_use, "in (0, 1]"));
+        }
+        let Some(width) = track.width() else {
+            return Err(crate::Error::setting(
+                "race.track",
+                track.name(),
+                "a track with a width (racing keeps the car between its borders)",
+            ));
+        };
+        let half = 0.5 * width;
+        if !(self.margin.is_finite() && self.margin >= 0.0 && self.margin < half) {
+            return Err(crate::Error::setting(
+                "race.margin",
+                self.margin,
+                format!("in [0, {half:.3}) m (the track's half-width)"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The Riccati interior point's settings for the racing QPs: tolerances 1e-6 (the tracking QPs'
+/// 1e-9 and 1e-12 cost the racing QP's L1 slacks 42 iterations on average, half of them at the
+/// limit), and a cold start: the warm start keeps the previous primal point but resets the
+/// multipliers, and the slacks' bounds carry multipliers near their L1 weights (1000), far from
+/// the reset; cold, 20 iterations on average on a wet ETHZ race (docs/racing.md).
+pub fn race_qp_settings() -> crate::control::qp::riccati::RiccatiSettings {
+    crate::control::qp::riccati::RiccatiSettings {
+        tol: 1e-6,
+        tol_comp: 1e-6,
+        warm_start: false,
+        ..Default::default()
+    }
+}
+
+/// The centre line at `theta` as the contouring cost needs it: point, unit tangent, curvature and
+/// the parametrisation's speed `|c'(theta)|`.
+#[derive(Clone, Copy, Debug)]
+pub struct CentrePoint {
+    /// `c(theta)`.
+    pub point: [f64; 2],
+    /// Unit tangent `(cos phi, sin phi)`.
+    pub tangent: [f64; 2],
+    /// Signed curvature, 1/m.
+    pub curvature: f64,
+    /// `|c'(theta)|` (1 for an exact arc-length parametrisation).
+    pub speed: f64,
+}
+
+impl CentrePoint {
+    /// The centre line of `track` at `theta`.
+    pub fn at(track: &Track, theta: f64) -> Self {
+        let (p, d1, d2) = track.centre().eval(theta);
+        let speed = d1[0].hypot(d1[1]);
+        let tangent = [d1[0] / speed, d1[1] / speed];
+        let curvature = (d1[0] * d2[1] - d1[1] * d2[0]) / (speed * speed * speed);
+        CentrePoint { point: p, tangent, curvature, speed }
+    }
+
+    /// Contouring and lag errors `(e_c, e_l)` of the position `p`.
+    pub fn errors(&self, p: [f64; 2]) -> (f64, f64) {
+        let (dx, dy) = (p[0] - self.point[0], p[1] - self.point[1]);
+        let [c, s] = self.tangent;
+        (s * dx - c * dy, -c * dx - s * dy)
+    }
+
+    /// Gradients of `(e_c, e_l)` with respect to `(X, Y, theta)` at the position `p`:
+    /// `de_c/dtheta = -kappa |c'| e_l`, `de_l/dtheta = |c'| (1 + kappa e_c)`.
+    pub fn gradients(&self, p: [f64; 2]) -> ([f64; 3], [f64; 3]) {
+        let (ec, el) = self.errors(p);
+        let [c, s] = self.tangent;
+        let k = self.curvature * self.speed;
+        ([s, -c, -k * el], [-c, -s, self.speed + k * ec])
+    }
+}
+
+/// Largest lateral acceleration the plan may use with the model parameters `model` of `ocp`:
+/// `friction_use (mu / mass) (D_f + D_r) / m` with the grip of the physics model's regime or the
+/// blend's `sum_i w_i mu_i / mass_i`.
+pub fn lateral_limit(ocp: &Ocp, model: &[f64], friction_use: f64) -> f64 {
+    let grip = match &ocp.model {
+        ModelKind::Physics if model.len() >= 2 => model[0] / model[1],
+        ModelKind::Physics => 1.0,
+        ModelKind::Ensemble { specialists } => {
+            specialists.iter().zip(model).map(|((_, r), w)| w * r.mu / r.mass).sum()
+        }
+    };
+    let car = &ocp.car;
+    friction_use * grip * (car.front.d + car.rear.d) / car.m
+}
+
+/// The racing NMPC: the MPCC above, one QP per sample (RTI) or full steps to convergence.
+pub struct Mpcc<Q: QpSolver> {
+    /// The settings it was built with.
+    pub settings: MpccSettings,
+    track: Track,
+    half_width: f64,
+    /// Iteration limit of a warm solve (1: RTI) and the step tolerance that ends it.
+    max_iter: usize,
+    step_tol: f64,
+    qp: OcpQp,
+    sol: QpSolution,
+    qp_solver: Q,
+    eval: StageEval,
+    /// The plan: states `x_0..x_H`, inputs `u_0..u_{H-1}`, progress `theta_0..theta_H`, progress
+    /// speeds `v_0..v_{H-1}`.
+    x: Vec<f64>,
+    u: Vec<f64>,
+    theta: Vec<f64>,
+    v: Vec<f64>,
+    /// The previous sample's progress speed (the rate cost's `v_{-1}`).
+    v_prev: f64,
+    initialized: bool,
+    lin0: ([f64; NX], [f64; NU]),
+    /// The largest slacks `(s_t, s_f)` of the last solve.
+    last_slack: [f64; 2],
+}
+
+impl<Q: QpSolver> Mpcc<Q> {
+    /// The racing solver for `ocp` on `track`: `rti` (one QP per sample) when `rti`, else full
+    /// steps until the largest input step is below 1e-4 of its range or 20 iterations.
+    pub fn new(
+        ocp: &Ocp,
+        track: &Track,
+        settings: MpccSettings,
+        rti: bool,
+        qp_solver: Q,
+    ) -> Result<Self, crate::Error> {
+        settings.validate(track)?;
+        let h = ocp.horizon();
+        let dims = Dims { n: h, nx: NXR, nu: NUR, ng: NGR };
+        let mut qp = OcpQp::new(dims);
+        let lim = ocp.limits();
+        let ts = ocp.settings.ts;
+        for k in 0..h {
+            let b = &mut qp.b[k * NXR * NUR..(k + 1) * NXR * NUR];
+            // the augmented state copies the inputs and integrates the progress
+            b[NX * NUR] = 1.0;
+            b[(NX + 1) * NUR + 1] = 1.0;
+            b[THETA * NUR + V] = ts;
+            b[VPREV * NUR + V] = 1.0;
+            qp.a[k * NXR * NXR + THETA * NXR + THETA] = 1.0;
+            let (lo, hi) = (&mut qp.u_lb[k * NUR..(k + 1) * NUR], &mut qp.u_ub[k * NUR..(k + 1) * NUR]);
+            lo[..3].copy_from_slice(&[lim.duty[0], -lim.steer, 0.0]);
+            hi[..3].copy_from_slice(&[lim.duty[1], lim.steer, settings.v_max]);
+            lo[ST] = 0.0;
+            lo[SF] = 0.0;
+            // the steering rate: delta_k - delta_{k-1}
+            let g = k * NGR;
+            qp.cg[g * NXR + NX + 1] = -1.0;
+            qp.dg[g * NUR + 1] = 1.0;
+            qp.g_lb[g] = -lim.steer_rate * ts;
+            qp.g_ub[g] = lim.steer_rate * ts;
+            // the slacks' signs in the soft rows: upper sides minus, lower sides plus
+            qp.dg[(g + 1) * NUR + ST] = -1.0;
+            qp.dg[(g + 2) * NUR + ST] = 1.0;
+            qp.dg[(g + 3) * NUR + SF] = -1.0;
+            qp.dg[(g + 4) * NUR + SF] = 1.0;
+            // the constant part of the cost: rates, progress reward, slacks
+            let s = &settings;
+            let q = &mut qp.q_mat[k * NXR * NXR..(k + 1) * NXR * NXR];
+            q[NX * NXR + NX] = 2.0 * s.r[0];
+            q[(NX + 1) * NXR + NX + 1] = 2.0 * s.r[1];
+            q[VPREV * NXR + VPREV] = 2.0 * s.r[2];
+            let sm = &mut qp.s_mat[k * NUR * NXR..(k + 1) * NUR * NXR];
+            sm[NX] = -2.0 * s.r[0];
+            sm[NXR + NX + 1] = -2.0 * s.r[1];
+            sm[V * NXR + VPREV] = -2.0 * s.r[2];
+            let rm = &mut qp.r_mat[k * NUR * NUR..(k + 1) * NUR * NUR];
+            rm[0] = 2.0 * s.r[0];
+            rm[NUR + 1] = 2.0 * s.r[1];
+            rm[V * NUR + V] = 2.0 * s.r[2];
+            rm[ST * NUR + ST] = 2.0 * s.slack_l2;
+            rm[SF * NUR + SF] = 2.0 * s.slack_l2;
+            let r = &mut qp.r[k * NUR..(k + 1) * NUR];
+            r[V] = -s.q_progress;
+            r[ST] = s.slack_l1[0];
+            r[SF] = s.slack_l1[1];
+        }
+        qp.hessian_psd = true;
+        let half_width = 0.5 * track.width().expect("validate() checked the width");
+        Ok(Mpcc {
+            settings,
+            track: track.clone(),
+            half_width,
+            max_iter: if rti { 1 } else { 20 },
+            step_tol: 1e-4,
+            sol: QpSolution::new(dims),
+            qp,
+            qp_solver,
+            eval: StageEval::new(ocp),
+            x: vec![0.0; (h + 1) * NX],
+            u: vec![0.0; h * NU],
+            theta: vec![0.0; h + 1],
+            v: vec![0.0; h],
+            v_prev: 0.0,
+            initialized: false,
+            lin0: ([f64::NAN; NX], [f64::NAN; NU]),
+            last_slack: [0.0; 2],
+        })
+    }
+
+    /// The plan's progress `theta_0..theta_H` and progress speeds `v_0..v_{H-1}`.
+    pub fn progress(&self) -> (&[f64], &[f64]) {
+        (&self.theta, &self.v)
+    }
+
+    /// The largest slacks `(s_t, s_f)` of the last solve: m beyond the shrunk track, m/s^2 beyond
+    /// the friction limit.
+    pub fn slack(&self) -> [f64; 2] {
+        self.last_slack
+    }
+
+    /// The QP of the last iteration.
+    pub fn qp(&self) -> &OcpQp {
+        &self.qp
+    }
+
+    /// A cold start: the centre line ahead of the car's projection at its speed, the input that
+    /// was applied last.
+    fn cold_start(&mut self, ocp: &Ocp, x0: &[f64; NX], u_prev: &[f64; NU]) {
+        let h = ocp.horizon();
+        let ts = ocp.settings.ts;
+        let s0 = self.track.project([x0[0], x0[1]], None).s;
+        let speed = x0[3].max(0.5);
+        self.x[..NX].copy_from_slice(x0);
+        for k in 0..=h {
+            self.theta[k] = s0 + k as f64 * ts * speed;
+            if k > 0 {
+                let c = CentrePoint::at(&self.track, self.theta[k]);
+                let psi = x0[2] + wrap_angle(c.tangent[1].atan2(c.tangent[0]) - x0[2]);
+                self.x[k * NX..(k + 1) * NX].copy_from_slice(&[c.point[0], c.point[1], psi, speed, 0.0, 0.0]);
+            }
+        }
+        for k in 0..h {
+            self.u[k * NU..(k + 1) * NU].copy_from_slice(u_prev);
+            self.v[k] = speed;
+        }
+        self.v_prev = speed;
+        self.initialized = true;
+    }
+
+    /// Fills the QP at the current plan for the parameters `p`, from the stage tape's outputs.
+    fn fill(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64) {
+        let h = ocp.horizon();
+        let s = &self.settings;
+        let hw = self.half_width - s.margin;
+        // the initial augmented state
+        self.qp.x0[..NX].copy_from_slice(p.x0);
+        self.qp.x0[NX..NX + NU].copy_from_slice(p.u_prev);
+        self.qp.x0[THETA] = self.theta[0];
+        self.qp.x0[VPREV] = self.v_prev;
+        for k in 0..h {
+            // dynamics rows 0..NX: A, B and c = F - A x - B u at the plan
+            let a = &mut self.qp.a[k * NXR * NXR..(k + 1) * NXR * NXR];
+            let b = &mut self.qp.b[k * NXR * NUR..(k + 1) * NXR * NUR];
+            let (xk, uk) = (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]);
+            for i in 0..NX {
+                let mut c = self.eval.out(i, k);
+                for j in 0..NX {
+                    let aij = self.eval.out(NX + i * NX + j, k);
+                    a[i * NXR + j] = aij;
+                    c -= aij * xk[j];
+                }
+                for j in 0..NU {
+                    let bij = self.eval.out(NX + NX * NX + i * NU + j, k);
+                    b[i * NUR + j] = bij;
+                    c -= bij * uk[j];
+                }
+                self.qp.c[k * NXR + i] = c;
+            }
+            // the next position and lateral acceleration as rows over (x_k, u_k): p = (row 0, row 1),
+            // vx omega ~ omega_bar vx + vx_bar omega - vx_bar omega_bar
+            let xn = &self.x[(k + 1) * NX..(k + 2) * NX];
+            let cp = CentrePoint::at(&self.track, self.theta[k + 1]);
+            let n = [-cp.tangent[1], cp.tangent[0]];
+            let (vx, om) = (xn[3], xn[5]);
+            let rows = [(1, [n[0], n[1], 0.0, 0.0]), (3, [0.0, 0.0, om, vx])];
+            let g0 = k * NGR;
+            for (r0, wts) in rows {
+                // weights on the next state's X, Y, vx, omega
+                let idx = [0usize, 1, 3, 5];
+                let (mut cst, cg, dg) = (0.0, &mut self.qp.cg, &mut self.qp.dg);
+                for side in 0..2 {
+                    let g = g0 + r0 + side;
+                    for j in 0..NXR {
+                        cg[g * NXR + j] = idx.iter().zip(wts).map(|(i, w)| w * a[i * NXR + j]).sum();
+                    }
+                    for j in 0..NU {
+                        dg[g * NUR + j] = idx.iter().zip(wts).map(|(i, w)| w * b[i * NUR + j]).sum();
+                    }
+                }
+                for (i, w) in idx.iter().zip(wts) {
+                    cst += w * self.qp.c[k * NXR + i];
+                }
+                let (lo, hi) = if r0 == 1 {
+                    let centre = n[0] * cp.point[0] + n[1] * cp.point[1];
+                    (centre - hw - cst, centre + hw - cst)
+                } else {
+                    (-a_max + vx * om - cst, a_max + vx * om - cst)
+                };
+                self.qp.g_ub[g0 + r0] = hi;
+                self.qp.g_lb[g0 + r0] = f64::NEG_INFINITY;
+                self.qp.g_lb[g0 + r0 + 1] = lo;
+                self.qp.g_ub[g0 + r0 + 1] = f64::INFINITY;
+            }
+        }
+        // the contouring and lag errors, Gauss-Newton at the plan's (X, Y, theta)
+        for k in 1..=h {
+            let q = &mut self.qp.q_mat[k * NXR * NXR..(k + 1) * NXR * NXR];
+            let ql = &mut self.qp.q[k * NXR..(k + 1) * NXR];
+            let f = if k == h { s.q_terminal } else { 1.0 };
+            let pos = [self.x[k * NX], self.x[k * NX + 1]];
+            let cp = CentrePoint::at(&self.track, self.theta[k]);
+            let (ec, el) = cp.errors(pos);
+            let (gc, gl) = cp.gradients(pos);
+            let z = [pos[0], pos[1], self.theta[k]];
+            let idx = [0usize, 1, THETA];
+            for &i in &idx {
+                ql[i] = 0.0;
+                for &j in &idx {
+                    q[i * NXR + j] = 0.0;
+                }
+            }
+            for (e, g, w) in [(ec, gc, f * s.q_contour), (el, gl, f * s.q_lag)] {
+                let c0 = e - (0..3).map(|i| g[i] * z[i]).sum::<f64>();
+                for a in 0..3 {
+                    ql[idx[a]] += 2.0 * w * c0 * g[a];
+                    for bb in 0..3 {
+                        q[idx[a] * NXR + idx[bb]] += 2.0 * w * g[a] * g[bb];
+                    }
+                }
+            }
+        }
+    }
+
+    /// One linearisation and QP; returns the QP's status and the largest input step relative to
+    /// the input ranges.
+    fn iterate(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64, info: &mut SolveInfo) -> (QpStatus, f64) {
+        let h = ocp.horizon();
+        let t0 = Instant::now();
+        self.x[..NX].copy_from_slice(p.x0);
+        self.eval.load(&self.x, &self.u, p.model, h);
+        self.eval.eval(ocp);
+        info.time.eval_s += t0.elapsed().as_secs_f64();
+        self.lin0 = (*p.x0, [self.u[0], self.u[1]]);
+        self.fill(ocp, p, a_max);
+        let t1 = Instant::now();
+        let status = self.qp_solver.solve(&self.qp, &mut self.sol);
+        info.time.qp_s += t1.elapsed().as_secs_f64();
+        info.qp_iterations += self.sol.iterations;
+        info.qp_status = status;
+        info.iterations += 1;
+        if !matches!(status, QpStatus::Solved | QpStatus::MaxIterations) {
+            return (status, f64::INFINITY);
+        }
+        let lim = ocp.limits();
+        let range = [lim.duty[1] - lim.duty[0], 2.0 * lim.steer];
+        let mut step = 0.0f64;
+        let mut slack = [0.0f64; 2];
+        for k in 0..h {
+            let uq = &self.sol.u[k * NUR..(k + 1) * NUR];
+            for i in 0..NU {
+                step = step.max((uq[i] - self.u[k * NU + i]).abs() / range[i]);
+                self.u[k * NU + i] = uq[i];
+            }
+            self.v[k] = uq[V];
+            slack[0] = slack[0].max(uq[ST]);
+            slack[1] = slack[1].max(uq[SF]);
+            let xq = &self.sol.x[(k + 1) * NXR..(k + 2) * NXR];
+            self.x[(k + 1) * NX..(k + 2) * NX].copy_from_slice(&xq[..NX]);
+            self.theta[k + 1] = xq[THETA];
+        }
+        self.last_slack = slack;
+        info.objective = self.sol.objective;
+        (status, step)
+    }
+}
+
+/// `a` wrapped to `(-pi, pi]`.
+fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let w = (a + PI).rem_euclid(TAU) - PI;
+    if w <= -PI {
+        w + TAU
+    } else {
+        w
+    }
+}
+
+impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
+    fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
+        let start = Instant::now();
+        let mut info = SolveInfo::start();
+        let finite = p.x0.iter().chain(p.u_prev).chain(p.model).all(|v| v.is_finite());
+        if !finite {
+            info.status = SolveStatus::InvalidInput;
+            info.time.total_s = start.elapsed().as_secs_f64();
+            return info;
+        }
+        let cold = !self.initialized;
+        if cold {
+            self.cold_start(ocp, p.x0, p.u_prev);
+        }
+        // the progress starts at the car's projection, unwrapped to the plan's lap
+        let len = self.track.length();
+        if self.theta[0] >= len {
+            self.theta.iter_mut().for_each(|t| *t -= len);
+        }
+        let s0 = self.track.project([p.x0[0], p.x0[1]], Some(self.theta[0])).s;
+        self.theta[0] += wrap_signed(s0 - self.theta[0], len);
+        let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
+        let iterations = if cold { self.settings.cold_iterations.max(self.max_iter) } else { self.max_iter };
+        let mut status = SolveStatus::MaxIterations;
+        for _ in 0..iterations {
+            let (qs, step) = self.iterate(ocp, p, a_max, &mut info);
+            if !matches!(qs, QpStatus::Solved | QpStatus::MaxIterations) {
+                status =
+                    if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
+                break;
+            }
+            if iterations == 1 || step <= self.step_tol {
+                status = SolveStatus::Solved;
+                break;
+            }
+        }
+        if status.usable() && !self.x.iter().chain(&self.u).chain(&self.theta).all(|v| v.is_finite()) {
+            status = SolveStatus::NonFinite;
+        }
+        info.status = status;
+        info.kkt = f64::NAN;
+        info.slack = self.last_slack[0].max(self.last_slack[1]);
+        let t = start.elapsed().as_secs_f64();
+        info.time.other_s = t - info.time.eval_s - info.time.qp_s;
+        info.time.total_s = t;
+        info
+    }
+
+    fn plan(&self) -> (&[f64], &[f64]) {
+        (&self.x, &self.u)
+    }
+
+    fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        let h = ocp.horizon();
+        let ts = ocp.settings.ts;
+        self.v_prev = self.v[0];
+        self.x.copy_within(NX.., 0);
+        self.u.copy_within(NU.., 0);
+        self.theta.copy_within(1.., 0);
+        self.v.copy_within(1.., 0);
+        let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
+        self.u[(h - 1) * NU..].copy_from_slice(&ul);
+        self.v[h - 1] = self.v[h - 2];
+        let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
+        self.x[h * NX..].copy_from_slice(&last);
+        self.theta[h] = self.theta[h - 1] + ts * self.v[h - 1];
+        self.qp_solver.shift_warm_start();
+    }
+
+    fn reset(&mut self) {
+        self.initialized = false;
+    }
+
+    fn name(&self) -> String {
+        let mode = if self.max_iter == 1 { "rti" } else { "sqp" };
+        format!("race-{mode}/{}", self.qp_solver.name())
+    }
+
+    fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
+        Some(self.lin0)
+    }
+}
+
+/// `d` reduced to `(-len/2, len/2]` (a difference of arc lengths on a closed track).
+fn wrap_signed(d: f64, len: f64) -> f64 {
+    let w = (d + 0.5 * len).rem_euclid(len) - 0.5 * len;
+    if w <= -0.5 * len {
+        w + len
+    } else {
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contouring_gradients_match_finite_differences() {
+        let track = Track::builtin();
+        let mut rng = crate::util::rng::Rng::new(7);
+        for _ in 0..200 {
+            let theta = rng.uniform() * track.length();
+            let c = CentrePoint::at(&track, theta);
+            let p = [c.point[0] + 0.2 * (rng.uniform() - 0.5), c.point[1] + 0.2 * (rng.uniform() - 0.5)];
+            let (gc, gl) = c.gradients(p);
+            let e = |z: [f64; 3]| CentrePoint::at(&track, z[2]).errors([z[0], z[1]]);
+            let z = [p[0], p[1], theta];
+            for i in 0..3 {
+                let h = 1e-6;
+                let (mut zp, mut zm) = (z, z);
+                zp[i] += h;
+                zm[i] -= h;
+                let (ecp, elp) = e(zp);
+                let (ecm, elm) = e(zm);
+                let (dc, dl) = ((ecp - ecm) / (2.0 * h), (elp - elm) / (2.0 * h));
+                assert!((dc - gc[i]).abs() < 1e-5 * (1.0 + dc.abs()), "de_c/dz{i}: {dc} vs {}", gc[i]);
+                assert!((dl - gl[i]).abs() < 1e-5 * (1.0 + dl.abs()), "de_l/dz{i}: {dl} vs {}", gl[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn wrapping() {
+        assert_eq!(wrap_signed(17.0, 17.8), 17.0 - 17.8);
+        assert!((wrap_signed(-0.3, 17.8) + 0.3).abs() < 1e-12);
+        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+    }
+}
