@@ -30,7 +30,7 @@ enum Command {
     Validate(validate::Args),
     /// Drive a car around a track in closed loop with the NMPC.
     #[command(allow_negative_numbers = true)]
-    Simulate(simulate::Args),
+    Simulate(Box<simulate::Args>),
     /// Inspect and plot race tracks.
     #[command(subcommand)]
     Track(track::Command),
@@ -86,7 +86,7 @@ fn main() -> ExitCode {
         Command::Audit(a) => audit::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Validate(a) => validate::run(a),
-        Command::Simulate(a) => simulate::run(a),
+        Command::Simulate(a) => simulate::run(*a),
         Command::Track(c) => track::run(c),
         Command::Bench(c) => bench::run(c),
         Command::Data(c) => library::run_data(c),

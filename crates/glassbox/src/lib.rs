@@ -76,6 +76,7 @@ pub mod prelude {
     pub use crate::adaptation::{output_scales, Adaptation, AdaptiveMpc, AdaptiveStep, GovernorStatus};
     pub use crate::control::controller::{Controller, MpcSettings, StepReport};
     pub use crate::control::factory::SolverSpec;
+    pub use crate::control::mpcc::{Mpcc, MpccSettings, Objective};
     pub use crate::control::ocp::{Ocp, OcpSettings};
     pub use crate::control::qp::clarabel::ClarabelQp;
     pub use crate::control::qp::riccati::RiccatiQp;

@@ -16,10 +16,11 @@
 //! with `c(theta) = (X_c, Y_c)` and `phi(theta)` the centre line's point and heading. The lag error
 //! `e_l` is weighted heavily, so that `theta` stays the car's projection; the contouring error
 //! `e_c` lightly: the car may use the track's width, which two soft half-spaces per stage bound,
-//! taken at the previous plan's progress `theta_bar_{k+1}` and shrunk by a margin,
+//! taken at the centre-line point nearest the previous plan's position `p_bar_{k+1}` and shrunk
+//! by a margin,
 //!
 //! ```text
-//! -(w/2 - margin) - s_t <= n(theta_bar)' (p_{k+1} - c(theta_bar)) <= (w/2 - margin) + s_t,
+//! -(w/2 - margin) - s_t <= n(s_bar)' (p_{k+1} - c(s_bar)) <= (w/2 - margin) + s_t,
 //! ```
 //!
 //! and a tyre-friction limit on the lateral acceleration the plan relies on,
@@ -381,6 +382,16 @@ impl<Q: QpSolver> Mpcc<Q> {
         &self.qp
     }
 
+    /// The last QP's solution (augmented states and inputs, [`NXR`] and [`NUR`] per stage).
+    pub fn qp_solution(&self) -> &QpSolution {
+        &self.sol
+    }
+
+    /// The half-width the half-spaces are built from (the track's), m.
+    pub fn half_width(&self) -> f64 {
+        self.half_width
+    }
+
     /// A cold start: the centre line ahead of the car's projection at its speed, the input that
     /// was applied last.
     fn cold_start(&mut self, ocp: &Ocp, x0: &[f64; NX], u_prev: &[f64; NU]) {
@@ -437,7 +448,10 @@ impl<Q: QpSolver> Mpcc<Q> {
             // the next position and lateral acceleration as rows over (x_k, u_k): p = (row 0, row 1),
             // vx omega ~ omega_bar vx + vx_bar omega - vx_bar omega_bar
             let xn = &self.x[(k + 1) * NX..(k + 2) * NX];
-            let cp = CentrePoint::at(&self.track, self.theta[k + 1]);
+            // the half-spaces at the centre-line point nearest the planned position (in a hairpin
+            // the plan's own progress can be centimetres away from it)
+            let near = self.track.project([xn[0], xn[1]], Some(self.theta[k + 1])).s;
+            let cp = CentrePoint::at(&self.track, near);
             let n = [-cp.tangent[1], cp.tangent[0]];
             let (vx, om) = (xn[3], xn[5]);
             let rows = [(1, [n[0], n[1], 0.0, 0.0]), (3, [0.0, 0.0, om, vx])];
@@ -677,8 +691,10 @@ mod tests {
 
     #[test]
     fn wrapping() {
-        assert_eq!(wrap_signed(17.0, 17.8), 17.0 - 17.8);
+        assert!((wrap_signed(17.0, 17.8) - (17.0 - 17.8)).abs() < 1e-12);
         assert!((wrap_signed(-0.3, 17.8) + 0.3).abs() < 1e-12);
-        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        let pi = std::f64::consts::PI;
+        assert!((wrap_angle(2.5 * pi) - 0.5 * pi).abs() < 1e-12);
+        assert!((wrap_angle(-0.75 * pi) + 0.75 * pi).abs() < 1e-12);
     }
 }

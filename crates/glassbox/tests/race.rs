@@ -1,0 +1,221 @@
+//! The racing objective (MPCC): its QPs keep the track and friction constraints with zero slack
+//! where they can, a start outside the track is recovered through the slacks instead of a QP
+//! failure, a lap on the ETHZ track is raced faster than tracking drives it, and bad settings are
+//! refused by name.
+
+#[path = "support/data.rs"]
+mod support;
+
+use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::mpcc::{self, Mpcc, MpccSettings, NGR, NUR, NXR};
+use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::control::qp::riccati::RiccatiQp;
+use glassbox::control::solver::NmpcSolver;
+use glassbox::track::Track;
+use glassbox::vehicle::{self, CarParams, Integrator, Regime, NX};
+
+fn ethz() -> Option<Track> {
+    let dir = support::data_dir()?;
+    Some(Track::load(dir.join("ethz").to_str().unwrap()).unwrap())
+}
+
+fn racer(track: &Track) -> Controller<Mpcc<RiccatiQp>> {
+    let ocp =
+        Ocp::physics(CarParams::orca(), OcpSettings { horizon: mpcc::RACE_HORIZON, ..Default::default() })
+            .unwrap();
+    let qp = RiccatiQp::new(mpcc::race_qp_settings()).unwrap();
+    let solver = Mpcc::new(&ocp, track, MpccSettings::default(), true, qp).unwrap();
+    Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 })
+}
+
+/// Drives the nominal plant for `steps` samples from `x`; calls `check` after every solve.
+fn drive(
+    track: &Track,
+    ctrl: &mut Controller<Mpcc<RiccatiQp>>,
+    mut x: [f64; NX],
+    steps: usize,
+    mut check: impl FnMut(usize, &Controller<Mpcc<RiccatiQp>>, &[f64; NX]),
+) -> [f64; NX] {
+    let car = CarParams::orca();
+    let model = [1.0, 1.0, 1.0];
+    for k in 0..steps {
+        let rep = ctrl.step(track, &x, &model);
+        assert!(rep.status.usable(), "sample {k}: {:?}", rep.status);
+        check(k, ctrl, &x);
+        let u = rep.u;
+        x = Integrator::Rkf45.step(
+            |x: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, x, &u),
+            &x,
+            0.02,
+        );
+    }
+    x
+}
+
+/// The largest violation of the QP's general constraints and input bounds at its solution.
+fn qp_violation(ctrl: &Controller<Mpcc<RiccatiQp>>) -> f64 {
+    let (qp, sol) = (ctrl.sqp.qp(), ctrl.sqp.qp_solution());
+    let mut worst = 0.0f64;
+    for k in 0..qp.dims.n {
+        let (xk, uk) = (&sol.x[k * NXR..(k + 1) * NXR], &sol.u[k * NUR..(k + 1) * NUR]);
+        for g in k * NGR..(k + 1) * NGR {
+            let v: f64 = (0..NXR).map(|j| qp.cg[g * NXR + j] * xk[j]).sum::<f64>()
+                + (0..NUR).map(|j| qp.dg[g * NUR + j] * uk[j]).sum::<f64>();
+            worst = worst.max(qp.g_lb[g] - v).max(v - qp.g_ub[g]);
+        }
+        for i in 0..NUR {
+            worst = worst.max(qp.u_lb[k * NUR + i] - uk[i]).max(uk[i] - qp.u_ub[k * NUR + i]);
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_plan_keeps_the_track_and_the_friction_limit_with_zero_slack() {
+    let Some(track) = ethz() else { return };
+    let mut ctrl = racer(&track);
+    let x0 = glassbox::simulation::start_state(&track, 1.0);
+    let a_max = mpcc::lateral_limit(&ctrl.ocp, &[1.0, 1.0, 1.0], MpccSettings::default().friction_use);
+    let hw = ctrl.sqp.half_width() - MpccSettings::default().margin;
+    let (mut slack_free, mut start_slack) = (0, 0.0f64);
+    drive(&track, &mut ctrl, x0, 250, |k, c, _| {
+        let viol = qp_violation(c);
+        assert!(viol <= 1e-5, "sample {k}: the QP solution violates its constraints by {viol}");
+        let [st, sf] = c.sqp.slack();
+        if (10..30).contains(&k) {
+            start_slack = start_slack.max(st).max(sf);
+        }
+        // (after the cold start's transient: its first linearisation is the centre line's, and
+        // the planned accelerations exceed the limit by up to 9% in the first 8 samples)
+        if k >= 10 && st <= 1e-6 && sf <= 1e-6 {
+            slack_free += 1;
+            // then the plan itself is inside: the linearised half-spaces at the planned points
+            // and the planned lateral accelerations within the limit (to the linearisation's
+            // error, which the next sample's relinearisation removes)
+            let (px, _) = c.sqp.plan();
+            let (theta, _) = c.sqp.progress();
+            // the near stages, where the linearisation at the shifted plan is tight
+            const NEAR: usize = 5;
+            for j in 1..theta.len() {
+                let lat = track.project([px[j * NX], px[j * NX + 1]], Some(theta[j])).lateral;
+                // to the linearisation's error (the far stages are linearised at the rough end of
+                // the shifted plan, the last one at an extrapolated guess, and may lie centimetres
+                // out in a hairpin: later samples pull them in)
+                assert!(
+                    j > NEAR || lat.abs() <= hw + 2e-3,
+                    "sample {k}, stage {j}: lateral {lat} beyond {hw}"
+                );
+                let a = px[j * NX + 3] * px[j * NX + 5];
+                // (vx omega is linearised at the shifted plan: the far stages, where the plan moves
+                // most between samples, overshoot the limit by up to 50% in a few samples)
+                assert!(
+                    j > NEAR || a.abs() <= 1.02 * a_max,
+                    "sample {k}, stage {j}: lateral acceleration {a} beyond {a_max}"
+                );
+            }
+        }
+    });
+    // accelerating out of the start on the centre line the constraints are feasible: no slack;
+    // in the corners at racing speed the car runs into the margin (the plant integrates what the
+    // plan predicts by Euler steps, centimetres apart at 3 m/s) and the first stages take some
+    // (measured: 160 of 250 solves without, the rest up to 3 cm in the first stage)
+    assert!(start_slack <= 1e-6, "slack {start_slack} in the first 0.6 s");
+    assert!(slack_free >= 125, "only {slack_free} of 250 solves without slack");
+}
+
+#[test]
+fn a_start_outside_the_track_is_recovered_through_the_slack() {
+    let Some(track) = ethz() else { return };
+    let mut ctrl = racer(&track);
+    let mut x0 = glassbox::simulation::start_state(&track, 1.0);
+    // 0.3 m to the right of the centre line (the outside of the first corner): beyond the border
+    let psi = x0[2];
+    x0[0] += 0.3 * psi.sin();
+    x0[1] -= 0.3 * psi.cos();
+    let lat0 = track.project([x0[0], x0[1]], None).lateral;
+    assert!(lat0 < -0.2, "starts at {lat0}");
+    let mut first_slack = 0.0;
+    let x = drive(&track, &mut ctrl, x0, 100, |k, c, _| {
+        if k == 0 {
+            first_slack = c.sqp.slack()[0];
+        }
+        assert!(qp_violation(c) <= 1e-5);
+    });
+    assert!(first_slack > 0.05, "the first plan starts outside: slack {first_slack}");
+    let lat = track.project([x[0], x[1]], None).lateral;
+    assert!(lat.abs() < 0.5 * track.width().unwrap(), "after 2 s the car is back on the track: {lat}");
+    assert!(ctrl.sqp.slack()[0] <= 1e-6, "and plans without slack: {:?}", ctrl.sqp.slack());
+}
+
+#[test]
+fn a_raced_lap_is_faster_than_the_tracking_lap_and_keeps_the_track() {
+    use glassbox::prelude::*;
+    let Some(dir) = support::data_dir() else { return };
+    let track = dir.join("ethz").display().to_string();
+    let base = ExperimentSpec {
+        controller: ControllerKind::Oracle,
+        scenario: Scenario::Nominal,
+        solver: "rti".into(),
+        track,
+        duration: Some(10.0),
+        ..Default::default()
+    };
+    let race = ExperimentSpec { objective: glassbox::control::mpcc::Objective::Race, ..base.clone() };
+    let p = race.prepare(&[ControllerKind::Oracle]).unwrap();
+    assert_eq!(p.experiment.physics.horizon(), mpcc::RACE_HORIZON);
+    let (run, _) = p.run(ControllerKind::Oracle, None, |_| {}).unwrap();
+    let s = &run.summary;
+    assert_eq!(s.lap_times_s.len(), 1, "{:?}", s.lap_times_s);
+    // tracking drives the 17.8 m lap at 1 m/s; racing, from a 1 m/s start, in under 8 s
+    assert!(s.lap_times_s[0] < 8.0, "lap {:?}", s.lap_times_s);
+    assert_eq!(s.off_track_steps, 0);
+    assert_eq!(s.boundary_violation_max_m, Some(0.0));
+    assert!(s.speed_max_mps.unwrap() > 2.5);
+}
+
+#[test]
+fn bad_racing_settings_are_refused_by_name() {
+    use glassbox::prelude::*;
+    let track = Track::builtin();
+    let bad = |s: MpccSettings, field: &str| {
+        let e = s.validate(&track).unwrap_err().to_string();
+        assert!(e.contains(field), "`{e}` should name {field}");
+    };
+    bad(MpccSettings { margin: -0.01, ..Default::default() }, "race.margin");
+    bad(MpccSettings { margin: 0.2, ..Default::default() }, "race.margin");
+    bad(MpccSettings { margin: f64::NAN, ..Default::default() }, "race.margin");
+    bad(MpccSettings { q_progress: -1.0, ..Default::default() }, "race.q_progress");
+    bad(MpccSettings { friction_use: 1.5, ..Default::default() }, "race.friction_use");
+    bad(MpccSettings { slack_l1: [0.0, 10.0], ..Default::default() }, "race.slack_l1[0]");
+    bad(MpccSettings { v_max: f64::INFINITY, ..Default::default() }, "race.v_max");
+    // through the experiment: a margin wider than the half-width, a horizon out of range, race
+    // settings without the race objective
+    let race = ExperimentSpec {
+        controller: ControllerKind::Oracle,
+        objective: glassbox::control::mpcc::Objective::Race,
+        ..Default::default()
+    };
+    let err = |s: ExperimentSpec| s.prepare(&[ControllerKind::Oracle]).err().expect("refused").to_string();
+    let e = err(ExperimentSpec {
+        race: Some(MpccSettings { margin: 0.3, ..Default::default() }),
+        ..race.clone()
+    });
+    assert!(e.contains("race.margin") && e.contains("half-width"), "{e}");
+    for h in [0, 201] {
+        let e = err(ExperimentSpec { horizon: Some(h), ..race.clone() });
+        assert!(e.contains("ocp.horizon"), "{e}");
+    }
+    let e = err(ExperimentSpec {
+        objective: glassbox::control::mpcc::Objective::Track,
+        race: Some(MpccSettings::default()),
+        ..race.clone()
+    });
+    assert!(e.contains("experiment.race"), "{e}");
+    // IPOPT solves the tracking OCP only
+    let spec = SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::new("ipopt", "riccati") };
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    assert!(spec.build_on(&ocp, &track).is_err());
+    assert!(SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::new("rti", "riccati") }
+        .build(&ocp)
+        .is_err());
+}
