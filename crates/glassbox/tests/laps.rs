@@ -49,6 +49,22 @@ fn lap_times_of_synthetic_progress() {
 }
 
 #[test]
+fn racing_laps_split_at_the_shift() {
+    use glassbox::simulation::RaceSummary;
+    // the shift comes with the second sample after the line is crossed at 7.5 s
+    let r = RaceSummary::of(&[7.5, 10.0, 10.2], Some(7.54), 0.02, &[]);
+    assert_eq!((r.laps_pre_shift_s, r.laps_post_shift_s.clone()), (vec![7.5], vec![10.0, 10.2]));
+    assert!((r.lap_post_shift_mean_s.unwrap() - 10.1).abs() < 1e-12);
+    // a shift in the middle of lap 2: lap 2 is neither wholly before nor after; it counts before
+    let r = RaceSummary::of(&[7.5, 10.0, 10.2], Some(12.0), 0.02, &[]);
+    assert_eq!((r.laps_pre_shift_s, r.laps_post_shift_s), (vec![7.5, 10.0], vec![10.2]));
+    // no shift (the first lap never completed) and no laps
+    let r = RaceSummary::of(&[7.5], None, 0.02, &[]);
+    assert!(r.laps_post_shift_s.is_empty() && r.lap_post_shift_mean_s.is_none());
+    assert_eq!((r.slack_solves, r.track_slack_max_m), (0, 0.0));
+}
+
+#[test]
 fn a_closed_loop_lap_takes_the_length_over_the_speed() {
     use glassbox::prelude::*;
     let spec =
@@ -64,4 +80,6 @@ fn a_closed_loop_lap_takes_the_length_over_the_speed() {
     let want = p.track.length() / mean;
     assert!((s.lap_times_s[0] - want).abs() <= 0.02 * want, "lap {} against {want}", s.lap_times_s[0]);
     assert_eq!(s.boundary_violation_max_m, Some(0.0));
+    // the tracking objective has no racing metrics (and summary.json no `race` field)
+    assert!(s.race.is_none() && !serde_json::to_string(s).unwrap().contains("\"race\""));
 }

@@ -171,6 +171,10 @@ fn a_raced_lap_is_faster_than_the_tracking_lap_and_keeps_the_track() {
     assert_eq!(s.off_track_steps, 0);
     assert_eq!(s.boundary_violation_max_m, Some(0.0));
     assert!(s.speed_max_mps.unwrap() > 2.5);
+    // no shift in a nominal race: every lap before it
+    let race = s.race.as_ref().expect("racing metrics");
+    assert_eq!(race.laps_pre_shift_s, s.lap_times_s);
+    assert!(race.track_slack_max_m >= 0.0 && race.slack_solves <= s.steps);
 }
 
 #[test]

@@ -330,7 +330,25 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
             s.speed_max_mps.unwrap_or(f64::NAN)
         );
     }
-    for (w, label) in [(&s.pre_shift, "pre-shift "), (&s.post_shift, "post-shift")] {
+    if let Some(r) = &s.race {
+        let post: Vec<String> = r.laps_post_shift_s.iter().map(|t| format!("{t:.2}")).collect();
+        println!(
+            "  race: shift at {}, laps after it {} s (mean {}); slack in {} solves (track {:.3} m, friction {:.2} m/s^2 at most)",
+            s.shift_at_s.map_or("none (no lap completed)".into(), |t| format!("{t:.2} s")),
+            if post.is_empty() { "none".into() } else { post.join(", ") },
+            r.lap_post_shift_mean_s.map_or("-".into(), |t| format!("{t:.2} s")),
+            r.slack_solves,
+            r.track_slack_max_m,
+            r.friction_slack_max_mps2
+        );
+    }
+    // (the centre-line RMSEs measure tracking: a racer leaves the centre line on purpose)
+    let windows = if s.race.is_some() {
+        &[][..]
+    } else {
+        &[(&s.pre_shift, "pre-shift "), (&s.post_shift, "post-shift")][..]
+    };
+    for (w, label) in windows {
         println!(
             "  {label} rmse: vx - v_ref {:.4} m/s  vy {:.4} m/s  position {:.4} m ({} samples)",
             w.rmse.vx, w.rmse.vy, w.rmse.position, w.samples

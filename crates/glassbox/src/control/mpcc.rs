@@ -128,7 +128,7 @@ impl Default for MpccSettings {
             q_terminal: 10.0,
             q_progress: 4.0,
             r: [0.1, 1.0, 0.01],
-            margin: 0.03,
+            margin: 0.05,
             friction_use: 0.95,
             slack_l1: [1000.0, 10.0],
             slack_l2: 1.0,
@@ -608,7 +608,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         }
         info.status = status;
         info.kkt = f64::NAN;
-        info.slack = self.last_slack[0].max(self.last_slack[1]);
+        info.slack = self.last_slack;
         let t = start.elapsed().as_secs_f64();
         info.time.other_s = t - info.time.eval_s - info.time.qp_s;
         info.time.total_s = t;
@@ -633,7 +633,6 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
         self.x[h * NX..].copy_from_slice(&last);
         self.theta[h] = self.theta[h - 1] + ts * self.v[h - 1];
-        self.qp_solver.shift_warm_start();
     }
 
     fn reset(&mut self) {

@@ -100,9 +100,10 @@ pub struct SolveInfo {
     /// Trial points the line search evaluated (the merit at each), second-order corrections
     /// included.
     pub merit_evaluations: usize,
-    /// The largest slack of the soft constraints in the returned plan (the racing OCP's track and
-    /// friction limits, [`crate::control::mpcc`]; 0 for the tracking OCP, which has none).
-    pub slack: f64,
+    /// The largest slacks of the soft constraints in the returned plan: the racing OCP's track
+    /// (m beyond the shrunk border) and friction limit (m/s^2), [`crate::control::mpcc`]; 0 for
+    /// the tracking OCP, which has none.
+    pub slack: [f64; 2],
 }
 
 impl SolveInfo {
@@ -120,7 +121,7 @@ impl SolveInfo {
             second_order_corrections: 0,
             full_hessian_iterations: 0,
             merit_evaluations: 0,
-            slack: 0.0,
+            slack: [0.0; 2],
         }
     }
 }

@@ -357,7 +357,7 @@ impl Experiment {
             real_time: s.real_time,
             estimator: s.estimator,
             governor_on_estimate: s.governor_on_estimate,
-            shift_after_lap: self.solver.race.is_some(),
+            objective: self.solver.objective(),
         }
     }
 

@@ -20,6 +20,7 @@ use super::real_time::{Latency, RealTimeSummary};
 use super::record::Sample;
 use crate::adaptation::{AdaptiveMpc, GovernorStatus};
 use crate::control::controller::{Controller, StepReport};
+use crate::control::mpcc::Objective;
 use crate::control::solver::NmpcSolver;
 use crate::specialist::NoiseTarget;
 use crate::specialist::OperatingBox;
@@ -127,7 +128,7 @@ pub fn run<S: NmpcSolver>(
     let mut model = vec![0.0; driver.controller().ocp.np];
     // the shift in force: at its time, or (racing) when the first lap is completed
     let mut shift = match cfg.shift {
-        Some(sh) if cfg.shift_after_lap => Some(super::Shift { at: f64::INFINITY, ..sh }),
+        Some(sh) if cfg.objective == Objective::Race => Some(super::Shift { at: f64::INFINITY, ..sh }),
         other => other,
     };
     let mut estimation = EstimationErrors::default();
@@ -390,7 +391,7 @@ pub fn run<S: NmpcSolver>(
     }
     // the summary's windows around the shift that came (none: no lap was completed)
     let resolved;
-    let cfg = if cfg.shift_after_lap {
+    let cfg = if cfg.objective == Objective::Race {
         resolved = SimConfig { shift: shift.filter(|s| s.at.is_finite()), ..cfg.clone() };
         &resolved
     } else {
@@ -408,6 +409,10 @@ pub fn run<S: NmpcSolver>(
     let times: Vec<f64> = samples.iter().map(|s| s.t).collect();
     summary.lap_times_s =
         super::metrics::lap_times(&times[..progress_at.len()], &progress_at, track.length());
+    if cfg.objective == Objective::Race {
+        summary.race =
+            Some(super::metrics::RaceSummary::of(&summary.lap_times_s, summary.shift_at_s, ts, &reports));
+    }
     let regimes = match driver {
         Driver::Adaptive(m) => m.regimes().to_vec(),
         _ => Vec::new(),

@@ -193,6 +193,52 @@ pub struct Summary {
     pub iterations: Percentiles,
     /// Mean time split per solve, ms.
     pub breakdown_ms: Breakdown,
+    /// The racing metrics (`null`, and left out, for the tracking objective).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub race: Option<RaceSummary>,
+}
+
+/// The racing metrics of a run ([`crate::control::mpcc::Objective::Race`]).
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct RaceSummary {
+    /// The laps that ended before the shift (the first from the start line at the start speed), s.
+    pub laps_pre_shift_s: Vec<f64>,
+    /// The laps that started at or after the shift, s.
+    pub laps_post_shift_s: Vec<f64>,
+    /// Mean of `laps_post_shift_s` (`null` without a full lap after the shift).
+    pub lap_post_shift_mean_s: Option<f64>,
+    /// Solves whose plan used a slack (above 1e-6: track in m, friction in m/s^2).
+    pub slack_solves: usize,
+    /// Largest track slack of a plan, m beyond the border shrunk by the margin.
+    pub track_slack_max_m: f64,
+    /// Largest friction slack of a plan, m/s^2 beyond the lateral-acceleration limit.
+    pub friction_slack_max_mps2: f64,
+}
+
+impl RaceSummary {
+    /// The racing metrics from the run's lap times, its shift time, its sample time and the
+    /// solves' reports. A lap counts as post-shift when it started at most 2.5 samples before
+    /// the shift (the shift comes with the sample after the one that crossed the line, at most
+    /// two samples after the interpolated crossing).
+    pub fn of(lap_times: &[f64], shift_at: Option<f64>, ts: f64, reports: &[StepReport]) -> Self {
+        let (mut pre, mut post, mut start) = (Vec::new(), Vec::new(), 0.0);
+        for &lap in lap_times {
+            match shift_at {
+                Some(s) if start >= s - 2.5 * ts => post.push(lap),
+                _ => pre.push(lap),
+            }
+            start += lap;
+        }
+        let slack = |i: usize| reports.iter().map(|r| r.info.slack[i]).fold(0.0, f64::max);
+        RaceSummary {
+            lap_post_shift_mean_s: (!post.is_empty()).then(|| post.iter().sum::<f64>() / post.len() as f64),
+            laps_pre_shift_s: pre,
+            laps_post_shift_s: post,
+            slack_solves: reports.iter().filter(|r| r.info.slack.iter().any(|s| *s > 1e-6)).count(),
+            track_slack_max_m: slack(0),
+            friction_slack_max_mps2: slack(1),
+        }
+    }
 }
 
 impl Summary {
@@ -538,5 +584,6 @@ pub(crate) fn summarize(
         solve_ms: Percentiles::of(&solve),
         iterations: Percentiles::of(&iters),
         breakdown_ms: Breakdown::mean_ms(reports.iter().map(|r| &r.info)),
+        race: None,
     }
 }

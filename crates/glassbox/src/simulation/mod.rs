@@ -21,8 +21,8 @@ pub mod replay;
 pub use closed_loop::{run, Driver, Run, Step};
 pub use faults::{FaultCounts, Faults};
 pub use metrics::{
-    adaptation_time, lap_times, prediction_error, Breakdown, Percentiles, Rmse, Summary, Verdict, Window,
-    ADAPT_FLOOR,
+    adaptation_time, lap_times, prediction_error, Breakdown, Percentiles, RaceSummary, Rmse, Summary,
+    Verdict, Window, ADAPT_FLOOR,
 };
 pub use plant::{start_state, MeasurementNoise, Shift, SimConfig};
 pub use real_time::{Latency, RealTime, RealTimeSummary};

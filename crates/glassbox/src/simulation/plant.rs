@@ -58,10 +58,14 @@ pub struct SimConfig {
     pub estimator: Option<crate::estimation::EkfSettings>,
     /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
     pub governor_on_estimate: bool,
-    /// The shift comes when the car completes its first lap (the first sample whose progress
-    /// reaches the track's length), not at [`Shift::at`]: racing, where the lap time depends on
-    /// the controller. The summary reports the time it came at; none when no lap was completed.
-    pub shift_after_lap: bool,
+    /// What the controller optimises. Racing ([`Objective::Race`]): the shift comes when the car
+    /// completes its first lap (the first sample whose progress reaches the track's length), not
+    /// at [`Shift::at`], since the lap time depends on the controller (the summary reports the
+    /// time it came at; none when no lap was completed), and the summary carries the racing
+    /// metrics ([`super::metrics::RaceSummary`]).
+    ///
+    /// [`Objective::Race`]: crate::control::mpcc::Objective::Race
+    pub objective: crate::control::mpcc::Objective,
 }
 
 impl SimConfig {
@@ -80,7 +84,7 @@ impl SimConfig {
             real_time: Default::default(),
             estimator: None,
             governor_on_estimate: false,
-            shift_after_lap: false,
+            objective: Default::default(),
         }
     }
 

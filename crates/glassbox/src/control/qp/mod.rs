@@ -225,8 +225,4 @@ pub trait QpSolver {
     fn accepts_indefinite_hessian(&self) -> bool {
         false
     }
-    /// Shifts a kept warm start one stage ahead (`z_k <- z_{k+1}`, the last stage repeated), for
-    /// a receding-horizon sequence of QPs in absolute variables; a backend without a primal warm
-    /// start ignores it.
-    fn shift_warm_start(&mut self) {}
 }

@@ -163,18 +163,6 @@ impl QpSolver for RiccatiQp {
         true
     }
 
-    fn shift_warm_start(&mut self) {
-        if let Some(ws) = self.ws.as_mut() {
-            let Dims { n, nx, nu, .. } = ws.dims;
-            if n >= 2 {
-                ws.x.copy_within(nx.., 0);
-                ws.x.copy_within((n - 1) * nx..n * nx, n * nx);
-                ws.u.copy_within(nu.., 0);
-                ws.u.copy_within((n - 2) * nu..(n - 1) * nu, (n - 1) * nu);
-            }
-        }
-    }
-
     fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
         if self.ws.as_ref().is_none_or(|w| w.dims != qp.dims) {
             self.ws = Some(Workspace::new(qp.dims));
