@@ -18,6 +18,7 @@
 //! files (one atomic JSON per run, resumable), the threads and the report.
 
 use crate::control::factory::SolverSpec;
+use crate::control::mpcc::Objective;
 use crate::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
 use crate::simulation::{Run, Sample, Summary};
 use crate::specialist::tier::Tier;
@@ -73,6 +74,18 @@ pub struct StudySettings {
     /// configuration when `none`, so that earlier studies keep their hashes).
     #[serde(default = "no_estimator", skip_serializing_if = "is_no_estimator")]
     pub estimator: String,
+    /// What the controllers optimise: `track` (the paper's protocol; left out of the
+    /// configuration, so that earlier studies keep their hashes) or `race` (every run races
+    /// with the MPCC's default settings at [`RACE_HORIZON`] stages, the shift after the first
+    /// lap; the table adds lap times, [`Table::race`]).
+    ///
+    /// [`RACE_HORIZON`]: crate::control::mpcc::RACE_HORIZON
+    #[serde(default, skip_serializing_if = "is_track")]
+    pub objective: Objective,
+}
+
+fn is_track(o: &Objective) -> bool {
+    *o == Objective::Track
 }
 
 fn no_estimator() -> String {
@@ -313,7 +326,17 @@ pub fn execute(
 
 /// The solver of a study.
 pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
-    SolverSpec::new(&settings.solver, &settings.qp)
+    let race = (settings.objective == Objective::Race).then(crate::control::mpcc::MpccSettings::default);
+    SolverSpec { race, ..SolverSpec::new(&settings.solver, &settings.qp) }
+}
+
+/// The OCP settings of a study: the paper's, or the racing horizon.
+pub fn ocp_settings(settings: &StudySettings) -> crate::control::ocp::OcpSettings {
+    let mut ocp = crate::control::ocp::OcpSettings::default();
+    if settings.objective == Objective::Race {
+        ocp.horizon = crate::control::mpcc::RACE_HORIZON;
+    }
+    ocp
 }
 
 // ---- the table ---------------------------------------------------------------------------------
@@ -395,6 +418,37 @@ pub struct Table {
     pub references: Vec<Reference>,
     /// Per configuration, how many of its runs left the track or diverged.
     pub incidents: Vec<String>,
+    /// Racing (`objective: race`): lap times and limits per scenario, tier and controller
+    /// (empty, and left out, for the tracking objective).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub race: Vec<RaceRow>,
+}
+
+/// One configuration of a racing study, over its seeds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RaceRow {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The tier (`None`: the physics and oracle references).
+    pub tier: Option<Tier>,
+    /// The controller.
+    pub controller: ControllerKind,
+    /// Mean time of the laps before the shift (the first from the standing start), s.
+    pub lap_pre_s: Option<f64>,
+    /// Mean time of the laps after the shift, s (`null`: none completed).
+    pub lap_post_s: Option<f64>,
+    /// Mean number of laps completed after the shift.
+    pub laps_post: f64,
+    /// Mean samples beyond the track's half-width.
+    pub off_track_steps: f64,
+    /// The deepest excursion beyond the half-width over the seeds, m.
+    pub boundary_violation_max_m: f64,
+    /// Mean share of the solves that used a slack.
+    pub slack_share: f64,
+    /// Runs that left the track or diverged, of `runs`.
+    pub incidents: usize,
+    /// Runs of the configuration.
+    pub runs: usize,
 }
 
 /// The metrics of the table, in the order of [`super::study::Row`].
@@ -507,6 +561,7 @@ pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table,
             format!("{} {tier} {}: {n} of {of} run(s) left the track or diverged", sc.name(), c.name())
         })
         .collect();
+    let race = if settings.objective == Objective::Race { race_rows(settings, records) } else { Vec::new() };
     Ok(Table {
         version: STUDY_VERSION,
         settings: settings.clone(),
@@ -514,7 +569,55 @@ pub fn analyse(settings: &StudySettings, records: &[RunRecord]) -> Result<Table,
         rows,
         references,
         incidents,
+        race,
     })
+}
+
+/// The racing rows of a study, one per configuration in the plan's order.
+fn race_rows(settings: &StudySettings, records: &[RunRecord]) -> Vec<RaceRow> {
+    let mut configs: Vec<(Scenario, Option<Tier>, ControllerKind)> = Vec::new();
+    for k in settings.plan() {
+        if !configs.contains(&(k.scenario, k.tier, k.controller)) {
+            configs.push((k.scenario, k.tier, k.controller));
+        }
+    }
+    let mean_of = |v: &[f64]| (!v.is_empty()).then(|| mean(v));
+    configs
+        .into_iter()
+        .map(|(scenario, tier, controller)| {
+            let runs: Vec<&Summary> = records
+                .iter()
+                .filter(|r| (r.key.scenario, r.key.tier, r.key.controller) == (scenario, tier, controller))
+                .map(|r| &r.summary)
+                .collect();
+            let n = runs.len().max(1) as f64;
+            let race = |s: &Summary| s.race.clone();
+            let pre: Vec<f64> =
+                runs.iter().filter_map(|s| race(s)).flat_map(|r| r.laps_pre_shift_s).collect();
+            let post: Vec<f64> =
+                runs.iter().filter_map(|s| race(s)).flat_map(|r| r.laps_post_shift_s).collect();
+            RaceRow {
+                scenario,
+                tier,
+                controller,
+                lap_pre_s: mean_of(&pre),
+                lap_post_s: mean_of(&post),
+                laps_post: post.len() as f64 / n,
+                off_track_steps: runs.iter().map(|s| s.off_track_steps as f64).sum::<f64>() / n,
+                boundary_violation_max_m: runs
+                    .iter()
+                    .filter_map(|s| s.boundary_violation_max_m)
+                    .fold(0.0, f64::max),
+                slack_share: runs
+                    .iter()
+                    .filter_map(|s| race(s).map(|r| r.slack_solves as f64 / s.steps.max(1) as f64))
+                    .sum::<f64>()
+                    / n,
+                incidents: runs.iter().filter(|s| s.verdict != crate::simulation::Verdict::Completed).count(),
+                runs: runs.len(),
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -62,6 +62,8 @@ pub struct StudySpec {
     pub shift_at: Option<f64>,
     /// Simulated time per run, s; `None`: two laps at v_ref.
     pub duration: Option<f64>,
+    /// `track` (the paper's protocol) or `race` ([`StudySettings::objective`]).
+    pub objective: crate::control::mpcc::Objective,
 }
 
 impl Default for StudySpec {
@@ -82,6 +84,7 @@ impl Default for StudySpec {
             library_adam: None,
             shift_at: None,
             duration: None,
+            objective: Default::default(),
         }
     }
 }
@@ -144,6 +147,7 @@ impl StudySpec {
             shift_at,
             duration,
             estimator: self.estimator.clone(),
+            objective: self.objective,
         };
         settings.validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
@@ -391,12 +395,13 @@ impl Experiments {
         let mut tiers = BTreeMap::new();
         for (t, dir) in &settings.libraries {
             let set = tier::load_tier(&car, *t, Path::new(dir))?;
-            let mut e = Experiment::new(car.clone(), Some(set), spec.clone())?;
+            let mut e =
+                Experiment::with_ocp(car.clone(), Some(set), spec.clone(), study::ocp_settings(settings))?;
             e.governor =
                 crate::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
             tiers.insert(*t, e);
         }
-        let reference = Experiment::new(car.clone(), None, spec)?;
+        let reference = Experiment::with_ocp(car.clone(), None, spec, study::ocp_settings(settings))?;
         Ok(Experiments { car, tiers, reference })
     }
 }
