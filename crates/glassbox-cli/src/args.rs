@@ -6,6 +6,8 @@
 /// A field not in the table is shown as the library names it.
 pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.integrator", "--integrator"),
+    ("experiment.solver", "--solver"),
+    ("experiment.race", "--race-config"),
     ("experiment.track_scale", "--track-scale"),
     ("experiment.track_width", "--track-width"),
     ("experiment.latency", "--latency"),

@@ -24,7 +24,7 @@ fn racer(track: &Track) -> Controller<Mpcc<RiccatiQp>> {
         Ocp::physics(CarParams::orca(), OcpSettings { horizon: mpcc::RACE_HORIZON, ..Default::default() })
             .unwrap();
     let qp = RiccatiQp::new(mpcc::race_qp_settings()).unwrap();
-    let solver = Mpcc::new(&ocp, track, MpccSettings::default(), true, qp).unwrap();
+    let solver = Mpcc::new(&ocp, track, MpccSettings::default(), qp).unwrap();
     Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 })
 }
 

@@ -86,6 +86,37 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Racing in closed loop: the solve times of the adaptive ensemble racer and of the physics
+    /// racer (the oracle) on the same track and scenario, alternated in one process.
+    Race {
+        /// orca or f1tenth.
+        #[arg(long, default_value = "orca")]
+        car: String,
+        /// Track (`builtin`, a folder or file); f1tenth scales it by 4.3.
+        #[arg(long, default_value = "builtin")]
+        track: String,
+        /// Tier of the ensemble racer.
+        #[arg(long, default_value = "3b")]
+        tier: String,
+        /// Scenario: wet, fleet, nominal or grip.
+        #[arg(long, default_value = "wet")]
+        scenario: String,
+        /// rti or sqp.
+        #[arg(long, default_value = "rti")]
+        solver: String,
+        /// Shooting stages (default: the racing horizon, 40).
+        #[arg(long)]
+        horizon: Option<usize>,
+        /// Seconds per race.
+        #[arg(long, default_value_t = 20.0)]
+        duration: f64,
+        /// Races per controller, alternated (the machine is shared: medians over all).
+        #[arg(long, default_value_t = 2)]
+        reps: usize,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
     /// Phase I: the paper's top table (build, solve time with CI, slowdown, Jacobian density,
     /// time split, adaptation latency) for each car, model and solver, in one process.
     Phase1(Phase1Args),
@@ -164,8 +195,95 @@ pub fn run(cmd: Command) -> CmdResult {
             bench_parity(&run, every, [&a, &b], (&model, library.as_deref()), (&qp, ipopt_tol), per_state)
         }
         Command::Qp { run, solver, reps, json: _ } => bench_qp(&run, &solver, reps),
+        Command::Race { car, track, tier, scenario, solver, horizon, duration, reps, json: _ } => {
+            bench_race(&car, &track, &tier, &scenario, &solver, horizon, duration, reps)
+        }
         Command::Phase1(a) => phase1(a),
     }
+}
+
+/// `bench race`: both racers alternated `reps` times, every solve's wall time collected.
+#[allow(clippy::too_many_arguments)]
+fn bench_race(
+    car: &str,
+    track: &str,
+    tier: &str,
+    scenario: &str,
+    solver: &str,
+    horizon: Option<usize>,
+    duration: f64,
+    reps: usize,
+) -> CmdResult {
+    use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
+    use glassbox::specialist::tier::{default_library_dir, Tier};
+    if reps == 0 || reps > 100 {
+        return Err(format!("--reps {reps} must be in 1..=100"));
+    }
+    let tier = Tier::parse(tier).map_err(|e| format!("--tier: {}", crate::args::user_error(e)))?;
+    let spec = ExperimentSpec {
+        car: car.into(),
+        track: track.into(),
+        tier,
+        library: Some(default_library_dir(car, tier)),
+        scenario: Scenario::parse(scenario).map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
+        solver: solver.into(),
+        horizon,
+        duration: Some(duration),
+        objective: glassbox::control::mpcc::Objective::Race,
+        ..Default::default()
+    };
+    let kinds = [ControllerKind::Oracle, ControllerKind::Adaptive];
+    let p = crate::commands::simulate::prepare(&spec, &kinds)?;
+    let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(crate::args::user_error)?;
+    let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut summaries = Vec::new();
+    for rep in 0..reps {
+        for (i, kind) in kinds.iter().enumerate() {
+            eprintln!("race {} of {reps}: {} ...", rep + 1, kind.name());
+            let initial = kind.uses_ensemble().then_some(&w0[..]);
+            let (run, _) = p
+                .run(*kind, initial, |s| {
+                    if s.sample.latency_ms.is_finite() {
+                        times[i].push(s.sample.solve_ms);
+                    }
+                })
+                .map_err(crate::args::user_error)?;
+            if rep == 0 {
+                summaries.push(run.summary);
+            }
+        }
+    }
+    let stats = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let q = |p: f64| s[((p * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)];
+        serde_json::json!({ "median": q(0.5), "p95": q(0.95), "p99": q(0.99), "min": s[0], "max": s[s.len() - 1], "solves": s.len() })
+    };
+    let race = |s: &simulation::Summary| {
+        serde_json::json!({
+            "lap_times_s": s.lap_times_s,
+            "off_track_steps": s.off_track_steps,
+            "verdict": s.verdict.as_str(),
+            "active_specialists_mean": s.active_specialists_mean,
+        })
+    };
+    let (ph, en) = (stats(&times[0]), stats(&times[1]));
+    let ratio = en["median"].as_f64().unwrap_or(f64::NAN) / ph["median"].as_f64().unwrap_or(f64::NAN);
+    print_json(&serde_json::json!({
+        "bench": "race",
+        "car": car,
+        "track": p.track.name(),
+        "tier": tier.name(),
+        "scenario": scenario,
+        "solver": solver,
+        "horizon": p.experiment.physics.horizon(),
+        "reps": reps,
+        "physics_solve_ms": ph,
+        "ensemble_solve_ms": en,
+        "ratio_median": ratio,
+        "physics": race(&summaries[0]),
+        "ensemble": race(&summaries[1]),
+    }))
 }
 
 /// A closed-loop run of the physics controller (RTI, Riccati QPs) at the nominal regime, for

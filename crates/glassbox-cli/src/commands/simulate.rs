@@ -61,9 +61,10 @@ pub struct Args {
     /// Who sees the noisy measurement: governor, or both (the Governor and the controller).
     #[arg(long, default_value = "both")]
     pub noise_target: String,
-    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
-    #[arg(long, default_value = "sqp")]
-    pub solver: String,
+    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`); default
+    /// sqp, and rti with `--objective race` (the only solver that races).
+    #[arg(long)]
+    pub solver: Option<String>,
     /// QP backend of sqp/rti: riccati (structure-exploiting interior point) or clarabel.
     #[arg(long, default_value = "riccati")]
     pub qp: String,
@@ -197,7 +198,9 @@ impl Args {
             seed: self.seed,
             noise_sigma: self.noise_sigma,
             noise_target,
-            solver: self.solver.clone(),
+            solver: self.solver.clone().unwrap_or_else(|| {
+                if self.objective == "race" { "rti" } else { "sqp" }.to_string()
+            }),
             qp: self.qp.clone(),
             integrator: self.integrator.clone(),
             faults: self.faults.clone(),

@@ -94,29 +94,26 @@ impl SolverSpec {
     }
 
     /// Builds the solver for `ocp` driving on `track`: the racing MPCC when [`SolverSpec::race`]
-    /// is set (`rti` or `sqp`), else the tracking solver ([`SolverSpec::build`]).
+    /// is set (`rti` only), else the tracking solver ([`SolverSpec::build`]).
     pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<Box<dyn NmpcSolver>, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
         use crate::control::qp::riccati::RiccatiQp;
         let Some(race) = &self.race else { return self.build(ocp) };
         self.validate()?;
-        let rti = match self.solver.as_str() {
-            "rti" => true,
-            "sqp" => false,
-            other => {
-                return Err(crate::Error::setting(
-                    "solver",
-                    other,
-                    "rti or sqp with the race objective (IPOPT solves the tracking OCP only)",
-                ))
-            }
-        };
+        if self.solver != "rti" {
+            return Err(crate::Error::setting(
+                "experiment.solver",
+                &self.solver,
+                "rti with the race objective (one QP per sample: the converged SQP and IPOPT solve the \
+                 tracking OCP only, docs/racing.md)",
+            ));
+        }
         Ok(match self.qp.as_str() {
             "riccati" => {
                 let qp = RiccatiQp::new(crate::control::mpcc::race_qp_settings())?;
-                Box::new(Mpcc::new(ocp, track, race.clone(), rti, qp)?)
+                Box::new(Mpcc::new(ocp, track, race.clone(), qp)?)
             }
-            _ => Box::new(Mpcc::new(ocp, track, race.clone(), rti, ClarabelQp::default())?),
+            _ => Box::new(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?),
         })
     }
 

@@ -32,8 +32,11 @@
 //! makes it infeasible.
 //!
 //! Each sample linearises around the shifted previous plan (Gauss-Newton on the errors, the stage
-//! tape's `F, A, B` for the dynamics) and solves one QP (RTI); the `sqp` mode repeats that with
-//! full steps until the step is small. The QP's augmented state is `(x, D_prev, delta_prev,
+//! tape's `F, A, B` for the dynamics) and solves one QP (RTI). There is no converged mode: full
+//! steps repeated at one sample do not settle (on a wet ETHZ race, 20 of them still change the
+//! inputs by 60-100% of their range: the plan's inputs sit on their bounds and flip between
+//! linearisations), and the tracking SQP's merit line search is not this OCP's. The QP's
+//! augmented state is `(x, D_prev, delta_prev,
 //! theta, v_prev)` (10), its input `(D, delta, v, s_t, s_f)` (5), its general constraints the
 //! steering rate, the two half-spaces and the two sides of the friction limit (5 per stage).
 
@@ -255,15 +258,12 @@ pub fn lateral_limit(ocp: &Ocp, model: &[f64], friction_use: f64) -> f64 {
     friction_use * grip * (car.front.d + car.rear.d) / car.m
 }
 
-/// The racing NMPC: the MPCC above, one QP per sample (RTI) or full steps to convergence.
+/// The racing NMPC: the MPCC above, one QP per sample (RTI).
 pub struct Mpcc<Q: QpSolver> {
     /// The settings it was built with.
     pub settings: MpccSettings,
     track: Track,
     half_width: f64,
-    /// Iteration limit of a warm solve (1: RTI) and the step tolerance that ends it.
-    max_iter: usize,
-    step_tol: f64,
     qp: OcpQp,
     sol: QpSolution,
     qp_solver: Q,
@@ -283,15 +283,8 @@ pub struct Mpcc<Q: QpSolver> {
 }
 
 impl<Q: QpSolver> Mpcc<Q> {
-    /// The racing solver for `ocp` on `track`: `rti` (one QP per sample) when `rti`, else full
-    /// steps until the largest input step is below 1e-4 of its range or 20 iterations.
-    pub fn new(
-        ocp: &Ocp,
-        track: &Track,
-        settings: MpccSettings,
-        rti: bool,
-        qp_solver: Q,
-    ) -> Result<Self, crate::Error> {
+    /// The racing solver for `ocp` on `track` with the QP backend `qp_solver`.
+    pub fn new(ocp: &Ocp, track: &Track, settings: MpccSettings, qp_solver: Q) -> Result<Self, crate::Error> {
         settings.validate(track)?;
         let h = ocp.horizon();
         let dims = Dims { n: h, nx: NXR, nu: NUR, ng: NGR };
@@ -349,8 +342,6 @@ impl<Q: QpSolver> Mpcc<Q> {
             settings,
             track: track.clone(),
             half_width,
-            max_iter: if rti { 1 } else { 20 },
-            step_tol: 1e-4,
             sol: QpSolution::new(dims),
             qp,
             qp_solver,
@@ -513,9 +504,8 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
     }
 
-    /// One linearisation and QP; returns the QP's status and the largest input step relative to
-    /// the input ranges.
-    fn iterate(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64, info: &mut SolveInfo) -> (QpStatus, f64) {
+    /// One linearisation and QP, its solution the new plan; returns the QP's status.
+    fn iterate(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64, info: &mut SolveInfo) -> QpStatus {
         let h = ocp.horizon();
         let t0 = Instant::now();
         self.x[..NX].copy_from_slice(p.x0);
@@ -531,18 +521,12 @@ impl<Q: QpSolver> Mpcc<Q> {
         info.qp_status = status;
         info.iterations += 1;
         if !matches!(status, QpStatus::Solved | QpStatus::MaxIterations) {
-            return (status, f64::INFINITY);
+            return status;
         }
-        let lim = ocp.limits();
-        let range = [lim.duty[1] - lim.duty[0], 2.0 * lim.steer];
-        let mut step = 0.0f64;
         let mut slack = [0.0f64; 2];
         for k in 0..h {
             let uq = &self.sol.u[k * NUR..(k + 1) * NUR];
-            for i in 0..NU {
-                step = step.max((uq[i] - self.u[k * NU + i]).abs() / range[i]);
-                self.u[k * NU + i] = uq[i];
-            }
+            self.u[k * NU..(k + 1) * NU].copy_from_slice(&uq[..NU]);
             self.v[k] = uq[V];
             slack[0] = slack[0].max(uq[ST]);
             slack[1] = slack[1].max(uq[SF]);
@@ -552,7 +536,7 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
         self.last_slack = slack;
         info.objective = self.sol.objective;
-        (status, step)
+        status
     }
 }
 
@@ -589,17 +573,14 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         let s0 = self.track.project([p.x0[0], p.x0[1]], Some(self.theta[0])).s;
         self.theta[0] += wrap_signed(s0 - self.theta[0], len);
         let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
-        let iterations = if cold { self.settings.cold_iterations.max(self.max_iter) } else { self.max_iter };
-        let mut status = SolveStatus::MaxIterations;
+        // a cold start relinearises a few times at the same sample (the first linearisation is
+        // the centre line's)
+        let iterations = if cold { self.settings.cold_iterations.max(1) } else { 1 };
+        let mut status = SolveStatus::Solved;
         for _ in 0..iterations {
-            let (qs, step) = self.iterate(ocp, p, a_max, &mut info);
+            let qs = self.iterate(ocp, p, a_max, &mut info);
             if !matches!(qs, QpStatus::Solved | QpStatus::MaxIterations) {
-                status =
-                    if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
-                break;
-            }
-            if iterations == 1 || step <= self.step_tol {
-                status = SolveStatus::Solved;
+                status = if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
                 break;
             }
         }
@@ -640,8 +621,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
     }
 
     fn name(&self) -> String {
-        let mode = if self.max_iter == 1 { "rti" } else { "sqp" };
-        format!("race-{mode}/{}", self.qp_solver.name())
+        format!("race-rti/{}", self.qp_solver.name())
     }
 
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
