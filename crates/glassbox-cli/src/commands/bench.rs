@@ -225,7 +225,8 @@ fn bench_race(
         track: track.into(),
         tier,
         library: Some(default_library_dir(car, tier)),
-        scenario: Scenario::parse(scenario).map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
+        scenario: Scenario::parse(scenario)
+            .map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
         solver: solver.into(),
         horizon,
         duration: Some(duration),

@@ -198,9 +198,10 @@ impl Args {
             seed: self.seed,
             noise_sigma: self.noise_sigma,
             noise_target,
-            solver: self.solver.clone().unwrap_or_else(|| {
-                if self.objective == "race" { "rti" } else { "sqp" }.to_string()
-            }),
+            solver: self
+                .solver
+                .clone()
+                .unwrap_or_else(|| if self.objective == "race" { "rti" } else { "sqp" }.to_string()),
             qp: self.qp.clone(),
             integrator: self.integrator.clone(),
             faults: self.faults.clone(),

@@ -580,7 +580,8 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         for _ in 0..iterations {
             let qs = self.iterate(ocp, p, a_max, &mut info);
             if !matches!(qs, QpStatus::Solved | QpStatus::MaxIterations) {
-                status = if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
+                status =
+                    if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
                 break;
             }
         }
