@@ -74,6 +74,20 @@ def test_simulate_equals_the_cli_number_for_number():
     assert samples["x"].shape == (150,)
 
 
+def test_race_from_python():
+    # the racing objective: rti by default, the racing metrics in the summary, settings by name
+    summary, samples = glassbox.simulate(
+        timings=False, objective="race", controller="oracle", scenario="nominal", duration=9.0
+    )
+    assert summary["race"]["laps_pre_shift_s"] == summary["lap_times_s"]
+    assert len(summary["lap_times_s"]) == 1 and summary["lap_times_s"][0] < 8.0
+    assert summary["off_track_steps"] == 0 and np.max(samples["vx"]) > 2.5
+    with pytest.raises(ValueError, match="race.margin"):
+        glassbox.simulate(objective="race", controller="oracle", race={"margin": 0.5}, duration=1.0)
+    with pytest.raises(ValueError, match="rti with the race objective"):
+        glassbox.simulate(objective="race", controller="oracle", solver="sqp", duration=1.0)
+
+
 def test_library_evaluate_equals_the_audit_bit_for_bit():
     lib = glassbox.Library.load(LIBRARY)
     assert len(lib) == 8

@@ -287,14 +287,18 @@ pub fn run(a: Args) -> CmdResult {
     let stream = a.out.join("samples.csv");
     let (run, initial) =
         run_controller(&p, controller, None, controller.name(), Some((&stream, !a.no_timings)))?;
+    let when = match (p.experiment.solver.race.is_some(), run.summary.shift_at_s) {
+        (false, _) => format!("at {:.1} s", p.settings.shift_at),
+        (true, Some(t)) => format!("after the first lap ({t:.1} s), racing"),
+        (true, None) => "after the first lap (not completed), racing".into(),
+    };
     let title = format!(
-        "{} on {}: {} controller, tier {}, {} at {:.1} s",
+        "{} on {}: {} controller, tier {}, {} {when}",
         a.car,
         p.track.name(),
         controller.name(),
         p.settings.tier.name(),
         p.settings.scenario.name(),
-        p.settings.shift_at
     );
     write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
     warn_summary(controller.name(), &run.summary);

@@ -2,7 +2,8 @@
 //! libraries, text is left to the viewer).
 //!
 //! [`run_figure`]: first the regime each run's model implies against the plant's, then for each
-//! run the path on the track coloured by the cross-track error, and below the time series of the
+//! run the path on the track coloured by the cross-track error (a race: by the speed, the lap
+//! times in the caption), and below the time series of the
 //! cross-track error, the speed and the adaptive runs' blend weights (stacked, labelled by
 //! regime), the shift marked.
 
@@ -101,13 +102,44 @@ pub fn cell(
 
 /// The track (centre line grey, borders black), axes in metres, and, with a run, its path
 /// coloured by |cross-track error| and the shift marked.
+/// What colours a run's path: the |cross-track| error (tracking) or the speed (racing), with the
+/// top of the colour scale.
+#[derive(Clone, Copy)]
+enum PathColour {
+    CrossTrack(f64),
+    Speed(f64),
+}
+
+impl PathColour {
+    fn value(self, s: &glassbox::simulation::Sample) -> f64 {
+        match self {
+            PathColour::CrossTrack(_) => s.cross_track.abs(),
+            PathColour::Speed(_) => s.x[3].hypot(s.x[4]),
+        }
+    }
+
+    fn max(self) -> f64 {
+        match self {
+            PathColour::CrossTrack(m) | PathColour::Speed(m) => m,
+        }
+    }
+
+    fn label(self, v: f64) -> String {
+        match self {
+            PathColour::CrossTrack(_) => format!("|cross-track| {v:.3} m"),
+            PathColour::Speed(_) => format!("speed {v:.2} m/s"),
+        }
+    }
+}
+
 fn track_panel(
     area: &Area<'_>,
     track: &Track,
     caption: &str,
     run: Option<&Run>,
-    e_max: f64,
+    colour: PathColour,
 ) -> Result<(), String> {
+    let e_max = colour.max();
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let n = 8 * track.points().len();
     let centre: Vec<(f64, f64)> = (0..=n)
@@ -153,7 +185,7 @@ fn track_panel(
     let segs = run.samples.windows(2).filter(|w| w[0].x[0].is_finite() && w[1].x[0].is_finite());
     chart
         .draw_series(segs.map(|w| {
-            let c = error_colour(w[0].cross_track.abs(), e_max);
+            let c = error_colour(colour.value(&w[0]), e_max);
             PathElement::new(vec![(w[0].x[0], w[0].x[1]), (w[1].x[0], w[1].x[1])], c.stroke_width(3))
         }))
         .map_err(e)?;
@@ -172,7 +204,7 @@ fn track_panel(
         chart
             .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
             .map_err(e)?
-            .label(format!("|cross-track| {v:.3} m"))
+            .label(colour.label(v))
             .legend(move |(x, y)| {
                 let _ = i;
                 PathElement::new(vec![(x, y), (x + 20, y)], error_colour(v, e_max).stroke_width(4))
@@ -378,7 +410,7 @@ pub fn track_figure(track: &Track, title: &str) -> String {
     let result = (|| {
         let root = SVGBackend::with_string(&mut svg, (800, 800)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        track_panel(&root, track, title, None, 0.0)?;
+        track_panel(&root, track, title, None, PathColour::CrossTrack(0.0))?;
         root.present().map_err(|e| e.to_string())
     })();
     svg_or_error(svg, result)
@@ -414,18 +446,33 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
     let (first, root) = root.split_vertically(belief_h);
     belief_panel(&first, runs)?;
     let (upper, lower) = root.split_vertically(top);
-    let e_max = runs
-        .iter()
-        .flat_map(|(_, r)| r.samples.iter().map(|s| s.cross_track.abs()))
-        .filter(|v| v.is_finite())
-        .fold(1e-3, f64::max);
+    let racing = runs.iter().any(|(_, r)| r.summary.race.is_some());
+    let top_of = |f: &dyn Fn(&glassbox::simulation::Sample) -> f64| {
+        runs.iter().flat_map(|(_, r)| r.samples.iter().map(f)).filter(|v| v.is_finite()).fold(1e-3, f64::max)
+    };
+    let colour = if racing {
+        PathColour::Speed(top_of(&|s| s.x[3].hypot(s.x[4])))
+    } else {
+        PathColour::CrossTrack(top_of(&|s| s.cross_track.abs()))
+    };
     let panels = upper.split_evenly((1, runs.len().max(1)));
     for (area, (name, run)) in panels.iter().zip(runs) {
-        let caption = format!(
-            "{name}: post-shift position RMSE {:.4} m, max |e| {:.3} m",
-            run.summary.post_shift.rmse.position, run.summary.max_abs_cross_track_m
-        );
-        track_panel(area, track, &caption, Some(run), e_max)?;
+        let s = &run.summary;
+        let caption = if racing {
+            let laps: Vec<String> = s.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
+            format!(
+                "{name}: laps {} s, top {:.2} m/s, {} off-track samples",
+                if laps.is_empty() { "none".into() } else { laps.join(", ") },
+                s.speed_max_mps.unwrap_or(f64::NAN),
+                s.off_track_steps
+            )
+        } else {
+            format!(
+                "{name}: post-shift position RMSE {:.4} m, max |e| {:.3} m",
+                s.post_shift.rmse.position, s.max_abs_cross_track_m
+            )
+        };
+        track_panel(area, track, &caption, Some(run), colour)?;
     }
     let rows = lower.split_evenly((n_series, 1));
     series_panel(&rows[0], runs, "cross-track [m]", "cross-track position error", &|s| s.cross_track)?;

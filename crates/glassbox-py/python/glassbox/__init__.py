@@ -375,13 +375,17 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
     The options are the CLI's flags with underscores (``car``, ``track``, ``controller``, ``tier``,
     ``library``, ``scenario``, ``shift_at``, ``duration``, ``v_ref``, ``seed``, ``noise_sigma``,
     ``solver``, ``qp``, ``governor``, ``rho``, ``support``, ``threshold``, ``latency``,
-    ``deadline_ms``, ``estimator``, ...), with the same defaults; an unknown name is a
+    ``deadline_ms``, ``estimator``, ``objective``, ``race``, ...), with the same defaults (with
+    ``objective="race"`` the solver defaults to ``"rti"``, the only one that races; ``race`` takes
+    the racing settings as a dict, e.g. ``{"margin": 0.05}``, docs/racing.md); an unknown name is a
     ``ValueError``. ``tier`` takes ``"1"``, ``"2"``, ``"3a"``, ``"3b"``. Returns the summary (the
     CLI's ``summary.json`` as a dict) and the samples (``samples.csv``'s columns as arrays,
     pandas-friendly: ``pandas.DataFrame(samples)``). ``timings=False`` leaves out the wall-clock
     fields, as ``--no-timings``.
     """
     opts = dict(options)
+    if opts.get("objective") == "race" and "solver" not in opts:
+        opts["solver"] = "rti"
     if "tier" in opts:
         opts["tier"] = str(opts["tier"])
     if "library" in opts and opts["library"] is not None:
