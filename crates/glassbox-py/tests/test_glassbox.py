@@ -83,9 +83,9 @@ def test_race_from_python():
     assert len(summary["lap_times_s"]) == 1 and summary["lap_times_s"][0] < 8.0
     assert summary["off_track_steps"] == 0 and np.max(samples["vx"]) > 2.5
     with pytest.raises(ValueError, match="race.margin"):
-        glassbox.simulate(objective="race", controller="oracle", race={"margin": 0.5}, duration=1.0)
+        glassbox.simulate(objective="race", controller="oracle", race={"margin": 0.5}, duration=5.0)
     with pytest.raises(ValueError, match="rti with the race objective"):
-        glassbox.simulate(objective="race", controller="oracle", solver="sqp", duration=1.0)
+        glassbox.simulate(objective="race", controller="oracle", solver="sqp", duration=5.0)
 
 
 def test_library_evaluate_equals_the_audit_bit_for_bit():
