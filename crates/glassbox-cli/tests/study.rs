@@ -226,3 +226,39 @@ fn bad_study_input_is_refused() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn a_racing_study_tabulates_lap_times() {
+    let out = tmp("race");
+    let dir = out.to_str().unwrap();
+    let args =
+        ["study", "--out", dir, "--tiers", "1", "--scenarios", "wet", "--seeds", "1", "--duration", "18"];
+    let (ok, stdout, err) = glassbox(&[&args[..], &["--objective", "race", "--quiet"]].concat());
+    assert!(ok, "{err}");
+    assert!(stdout.contains("| lap before, s |"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&table(&out)).unwrap();
+    assert_eq!(v["settings"]["objective"], "race");
+    let race = v["race"].as_array().expect("a racing table");
+    assert_eq!(race.len(), 4, "physics, oracle, tier 1 adaptive and frozen");
+    for r in race {
+        // the first lap (dry, from the 1 m/s start) under 8 s, one wet lap after the shift
+        let (pre, post) = (r["lap_pre_s"].as_f64().unwrap(), r["lap_post_s"].as_f64());
+        assert!(pre < 8.0, "{r}");
+        if r["controller"] == "oracle" || r["controller"] == "adaptive" {
+            assert!(post.is_some_and(|p| p > pre), "the wet lap is slower: {r}");
+        }
+    }
+    let off =
+        |c: &str| race.iter().find(|r| r["controller"] == c).unwrap()["off_track_steps"].as_f64().unwrap();
+    // the oracle keeps the track; the adaptive car slides out for a few samples at the shift (5
+    // here, docs/racing.md), the frozen one loses it for hundreds
+    assert_eq!(off("oracle"), 0.0);
+    assert!(off("adaptive") < 20.0 && off("frozen") > 100.0, "{race:?}");
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("Racing (objective race"), "{md}");
+    // a tracking study's configuration has no objective (earlier studies keep their hashes), and
+    // racing refuses the converged SQP before any work
+    let (ok, _, err) =
+        glassbox(&[&args[..], &["--objective", "race", "--solver", "sqp", "--quiet"]].concat());
+    assert!(!ok && err.contains("rti with the race objective"), "{err}");
+}

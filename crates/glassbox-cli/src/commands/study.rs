@@ -225,29 +225,10 @@ fn print_table_summary(t: &Table, dir: &Path) {
             r.p_value.map_or(String::new(), |p| format!(", p = {p:.2e}"))
         );
     }
-    for r in &t.race {
-        println!("{}", race_line(r));
+    if !t.race.is_empty() {
+        print!("{}", crate::render::table::race_table(t).markdown());
     }
     println!("wrote {}/{{table.json,table.md,report.html}}", dir.display());
-}
-
-/// One racing configuration in a line: lap times before and after the shift, limits.
-fn race_line(r: &glassbox::experiments::study::RaceRow) -> String {
-    let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2} s"));
-    format!(
-        "{:>7} {:>9} {:>8}: lap {} before the shift, {} after ({:.1} laps); off-track steps {:.1}, deepest {:.3} m; slack in {:.0} % of solves; {} of {} runs left the track",
-        r.scenario.name(),
-        r.tier.map_or("reference".to_string(), |t| format!("tier {}", t.name())),
-        r.controller.name(),
-        s(r.lap_pre_s),
-        s(r.lap_post_s),
-        r.laps_post,
-        r.off_track_steps,
-        r.boundary_violation_max_m,
-        100.0 * r.slack_share,
-        r.incidents,
-        r.runs
-    )
 }
 
 /// The paper's bottom table: per scenario and tier, Post B / Post A / Mitigation for vx, vy and
@@ -281,26 +262,7 @@ pub fn markdown(t: &Table) -> String {
             s,
             "\nRacing (objective race; the RMSEs above measure distance from the centre line, which a racer leaves on purpose): mean lap times before and after the shift (the first lap from the standing start at v_ref), off-track steps, deepest excursion beyond the half-width, share of solves whose plan used a slack.\n"
         );
-        let _ = writeln!(s, "| scenario | tier | controller | lap before, s | lap after, s | laps after | off-track steps | deepest, m | slack | left the track |");
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
-        let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
-        for r in &t.race {
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.0} % | {} of {} |",
-                r.scenario.name(),
-                r.tier.map_or("-".to_string(), |t| t.name().to_string()),
-                r.controller.name(),
-                f(r.lap_pre_s),
-                f(r.lap_post_s),
-                r.laps_post,
-                r.off_track_steps,
-                r.boundary_violation_max_m,
-                100.0 * r.slack_share,
-                r.incidents,
-                r.runs
-            );
-        }
+        s.push_str(&crate::render::table::race_table(t).markdown());
     }
     if !t.incidents.is_empty() {
         let _ = writeln!(s, "\nRuns that left the track or diverged:\n");

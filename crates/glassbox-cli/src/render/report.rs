@@ -611,6 +611,10 @@ pub fn study_html(
         let _ = writeln!(h, "<h2>References</h2>");
         h.push_str(&super::table::references_table(table).html());
     }
+    if !table.race.is_empty() {
+        let _ = writeln!(h, "<h2>Racing</h2>\n<p>Mean lap times before and after the shift (the first lap from the standing start), off-track samples, the deepest excursion beyond the half-width, the share of solves whose plan used a slack (docs/racing.md).</p>");
+        h.push_str(&super::table::race_table(table).html());
+    }
     if !table.incidents.is_empty() {
         let _ = writeln!(h, "<h2>Runs that left the track</h2>\n<ul>");
         for i in &table.incidents {

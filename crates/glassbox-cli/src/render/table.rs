@@ -96,3 +96,42 @@ mod tests {
         );
     }
 }
+
+/// A racing study's table: per scenario, tier and controller, the laps before and after the shift,
+/// off-track samples, the deepest excursion and the slack share.
+pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
+    let header = [
+        "scenario",
+        "tier",
+        "controller",
+        "lap before, s",
+        "lap after, s",
+        "laps after",
+        "off-track steps",
+        "deepest, m",
+        "slack",
+        "left the track",
+    ];
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    TextTable {
+        header: header.iter().map(|h| h.to_string()).collect(),
+        rows: t
+            .race
+            .iter()
+            .map(|r| {
+                vec![
+                    r.scenario.name().to_string(),
+                    r.tier.map_or("-".to_string(), |t| t.name().to_string()),
+                    r.controller.name().to_string(),
+                    f(r.lap_pre_s),
+                    f(r.lap_post_s),
+                    format!("{:.1}", r.laps_post),
+                    format!("{:.1}", r.off_track_steps),
+                    format!("{:.3}", r.boundary_violation_max_m),
+                    format!("{:.0} %", 100.0 * r.slack_share),
+                    format!("{} of {}", r.incidents, r.runs),
+                ]
+            })
+            .collect(),
+    }
+}
