@@ -81,22 +81,6 @@ pub fn references_table(t: &glassbox::experiments::study::Table) -> TextTable {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn markdown_and_html_hold_the_same_cells() {
-        let t =
-            TextTable { header: vec!["a".into(), "b".into()], rows: vec![vec!["1".into(), "<2>".into()]] };
-        assert_eq!(t.markdown(), "| a | b |\n|---|---|\n| 1 | <2> |\n");
-        assert_eq!(
-            t.html(),
-            "<table>\n<tr><th>a</th><th>b</th></tr>\n<tr><td>1</td><td>&lt;2&gt;</td></tr>\n</table>\n"
-        );
-    }
-}
-
 /// A racing study's table: per scenario, tier and controller, the laps before and after the shift,
 /// off-track samples, the deepest excursion and the slack share.
 pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
@@ -133,5 +117,21 @@ pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
                 ]
             })
             .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markdown_and_html_hold_the_same_cells() {
+        let t =
+            TextTable { header: vec!["a".into(), "b".into()], rows: vec![vec!["1".into(), "<2>".into()]] };
+        assert_eq!(t.markdown(), "| a | b |\n|---|---|\n| 1 | <2> |\n");
+        assert_eq!(
+            t.html(),
+            "<table>\n<tr><th>a</th><th>b</th></tr>\n<tr><td>1</td><td>&lt;2&gt;</td></tr>\n</table>\n"
+        );
     }
 }
