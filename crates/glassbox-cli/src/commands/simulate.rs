@@ -115,11 +115,13 @@ pub struct Args {
     /// first lap is completed; --v-ref is the start speed). docs/racing.md.
     #[arg(long, default_value = "track")]
     pub objective: String,
-    /// Racing: distance kept from each border, m (default 0.05).
+    /// Racing: distance kept from each border, m (default 0.05, scaled with the track: 0.215 for
+    /// f1tenth).
     #[arg(long)]
     pub race_margin: Option<f64>,
     /// Racing: the MPCC's settings as JSON (any of q_contour, q_lag, q_terminal, q_progress, r,
-    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations; the rest default).
+    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations; the rest the car's
+    /// defaults).
     #[arg(long)]
     pub race_config: Option<PathBuf>,
     /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
@@ -151,23 +153,33 @@ pub struct Args {
 }
 
 impl Args {
-    /// The racing settings of `--race-config` and `--race-margin` (`None`: neither given).
+    /// The racing settings of `--race-config` (its fields over the car's defaults) and
+    /// `--race-margin` (`None`: neither given, the car's defaults).
     fn race_settings(&self) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
-        let mut race = match &self.race_config {
-            None => None,
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| format!("--race-config {}: {e}", path.display()))?;
-                Some(
-                    serde_json::from_str::<glassbox::control::mpcc::MpccSettings>(&text)
-                        .map_err(|e| format!("--race-config {}: {e}", path.display()))?,
-                )
-            }
-        };
-        if let Some(m) = self.race_margin {
-            race.get_or_insert_with(Default::default).margin = m;
+        use glassbox::control::mpcc::MpccSettings;
+        if self.race_config.is_none() && self.race_margin.is_none() {
+            return Ok(None);
         }
-        Ok(race)
+        let car = glassbox::vehicle::CarParams::by_name(&self.car)
+            .map_err(|e| format!("--car: {}", user_error(e)))?;
+        let mut race = MpccSettings::for_car(&car);
+        if let Some(path) = &self.race_config {
+            let bad = |e: &dyn std::fmt::Display| format!("--race-config {}: {e}", path.display());
+            let text = std::fs::read_to_string(path).map_err(|e| bad(&e))?;
+            let given: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(&e))?;
+            let serde_json::Value::Object(given) = given else {
+                return Err(bad(&"expected a JSON object of racing settings"));
+            };
+            let mut merged = serde_json::to_value(&race).expect("serialisable");
+            for (k, v) in given {
+                merged[k] = v;
+            }
+            race = serde_json::from_value(merged).map_err(|e| bad(&e))?;
+        }
+        if let Some(m) = self.race_margin {
+            race.margin = m;
+        }
+        Ok(Some(race))
     }
 
     /// The experiment these flags describe (names parsed; the library defaulted to

@@ -142,6 +142,17 @@ impl Default for MpccSettings {
 }
 
 impl MpccSettings {
+    /// The defaults for `car`: the margin and the progress speed's bound scale with the car's
+    /// track ([`CarParams::track_scale`]: 0.215 m and 25.8 m/s for f1tenth on the ETHZ track
+    /// scaled by 4.3); the weights are the ORCA car's.
+    ///
+    /// [`CarParams::track_scale`]: crate::vehicle::CarParams::track_scale
+    pub fn for_car(car: &crate::vehicle::CarParams) -> Self {
+        let d = Self::default();
+        let s = car.track_scale();
+        MpccSettings { margin: d.margin * s, v_max: d.v_max * s, ..d }
+    }
+
     /// Checks the settings against `track` (the margin must leave some width); the error names
     /// the field.
     pub fn validate(&self, track: &Track) -> Result<(), crate::Error> {
@@ -520,8 +531,17 @@ impl<Q: QpSolver> Mpcc<Q> {
         info.qp_iterations += self.sol.iterations;
         info.qp_status = status;
         info.iterations += 1;
-        if !matches!(status, QpStatus::Solved | QpStatus::MaxIterations) {
-            return status;
+        // a QP stopped at its iteration limit is a plan only if its slacks are plausible: the
+        // interior point's iterate can be far from feasible (slacks of metres, measured on
+        // f1tenth), and then the controller falls back to the last good plan instead
+        let plausible = |sol: &QpSolution| {
+            (0..h).all(|k| {
+                let u = &sol.u[k * NUR..(k + 1) * NUR];
+                u[ST] <= self.half_width && u[SF] <= a_max && u.iter().all(|v| v.is_finite())
+            })
+        };
+        if !(status == QpStatus::Solved || status == QpStatus::MaxIterations && plausible(&self.sol)) {
+            return if status == QpStatus::MaxIterations { QpStatus::Failed } else { status };
         }
         let mut slack = [0.0f64; 2];
         for k in 0..h {

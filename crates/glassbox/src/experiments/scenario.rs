@@ -506,7 +506,8 @@ pub struct ExperimentSpec {
     /// `race` (progress within the track and tyre limits, [`crate::control::mpcc`]; the shift
     /// comes when the first lap is completed).
     pub objective: crate::control::mpcc::Objective,
-    /// Racing: the MPCC's settings (weights, margin, friction use); `None`: the defaults.
+    /// Racing: the MPCC's settings (weights, margin, friction use); `None`: the car's defaults
+    /// ([`MpccSettings::for_car`](crate::control::mpcc::MpccSettings::for_car)).
     pub race: Option<crate::control::mpcc::MpccSettings>,
     /// When the input reaches the plant: `none` (synchronous, the paper's protocol), `measured`
     /// (the solve's wall time) or a latency in ms ([`crate::simulation::real_time`]).
@@ -655,7 +656,7 @@ impl ExperimentSpec {
             }
         }
         if self.objective == crate::control::mpcc::Objective::Race {
-            let race = self.race.clone().unwrap_or_default();
+            let race = self.race.clone().unwrap_or_else(|| crate::control::mpcc::MpccSettings::for_car(&car));
             race.validate(&track)?;
             solver.race = Some(race);
         } else if self.race.is_some() {

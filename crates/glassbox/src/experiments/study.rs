@@ -326,7 +326,12 @@ pub fn execute(
 
 /// The solver of a study.
 pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
-    let race = (settings.objective == Objective::Race).then(crate::control::mpcc::MpccSettings::default);
+    let race = match crate::vehicle::CarParams::by_name(&settings.car) {
+        Ok(car) if settings.objective == Objective::Race => {
+            Some(crate::control::mpcc::MpccSettings::for_car(&car))
+        }
+        _ => None,
+    };
     SolverSpec { race, ..SolverSpec::new(&settings.solver, &settings.qp) }
 }
 
