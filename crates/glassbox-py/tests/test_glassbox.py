@@ -88,6 +88,15 @@ def test_race_from_python():
         glassbox.simulate(objective="race", controller="oracle", solver="sqp", duration=5.0)
 
 
+def test_racing_study_from_python(tmp_path):
+    table = glassbox.study(
+        out=tmp_path / "race", tiers="1", scenarios="nominal", seeds=1, duration=9.0, objective="race", jobs=2
+    )
+    race = table["race"]
+    assert [r["controller"] for r in race] == ["physics", "oracle", "adaptive", "frozen"]
+    assert all(r["lap_pre_s"] < 8.0 and r["off_track_steps"] == 0 for r in race)
+
+
 def test_library_evaluate_equals_the_audit_bit_for_bit():
     lib = glassbox.Library.load(LIBRARY)
     assert len(lib) == 8

@@ -192,6 +192,12 @@ fn bad_racing_settings_are_refused_by_name() {
     bad(MpccSettings { friction_use: 1.5, ..Default::default() }, "race.friction_use");
     bad(MpccSettings { slack_l1: [0.0, 10.0], ..Default::default() }, "race.slack_l1[0]");
     bad(MpccSettings { v_max: f64::INFINITY, ..Default::default() }, "race.v_max");
+    // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
+    // ORCA car's
+    let f1 = CarParams::by_name("f1tenth").unwrap();
+    let (s, big) = (MpccSettings::for_car(&f1), track.scaled(f1.track_scale()));
+    assert!((s.margin - 0.05 * 4.3).abs() < 1e-12 && s.validate(&big).is_ok());
+    assert_eq!(MpccSettings::for_car(&CarParams::orca()), MpccSettings::default());
     // through the experiment: a margin wider than the half-width, a horizon out of range, race
     // settings without the race objective
     let race = ExperimentSpec {
