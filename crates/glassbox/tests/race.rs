@@ -192,6 +192,7 @@ fn bad_racing_settings_are_refused_by_name() {
     bad(MpccSettings { friction_use: 1.5, ..Default::default() }, "race.friction_use");
     bad(MpccSettings { slack_l1: [0.0, 10.0], ..Default::default() }, "race.slack_l1[0]");
     bad(MpccSettings { v_max: f64::INFINITY, ..Default::default() }, "race.v_max");
+    bad(MpccSettings { cold_iterations: 0, ..Default::default() }, "race.cold_iterations");
     // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
     // ORCA car's
     let f1 = CarParams::by_name("f1tenth").unwrap();

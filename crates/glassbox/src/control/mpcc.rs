@@ -35,10 +35,14 @@
 //! tape's `F, A, B` for the dynamics) and solves one QP (RTI). There is no converged mode: full
 //! steps repeated at one sample do not settle (on a wet ETHZ race, 20 of them still change the
 //! inputs by 60-100% of their range: the plan's inputs sit on their bounds and flip between
-//! linearisations), and the tracking SQP's merit line search is not this OCP's. The QP's
-//! augmented state is `(x, D_prev, delta_prev,
-//! theta, v_prev)` (10), its input `(D, delta, v, s_t, s_f)` (5), its general constraints the
-//! steering rate, the two half-spaces and the two sides of the friction limit (5 per stage).
+//! linearisations), and the tracking SQP's merit line search is not this OCP's. A QP that stops
+//! at its iteration limit is a plan only if its slacks are plausible; otherwise the controller
+//! falls back to the last good plan.
+//!
+//! The QP's augmented state is `(x, D_prev, delta_prev, theta, v_prev)` (10), its input `(D,
+//! delta, v, s_t, s_f)` (5), its general constraints the steering rate, the two half-spaces and
+//! the two sides of the friction limit (5 per stage). Measurements and the settings' choice:
+//! docs/racing.md.
 
 use crate::control::ocp::{ModelKind, Ocp, StageEval};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
@@ -176,6 +180,9 @@ impl MpccSettings {
         }
         for (i, v) in self.slack_l1.iter().enumerate() {
             positive(&format!("slack_l1[{i}]"), *v)?;
+        }
+        if self.cold_iterations == 0 || self.cold_iterations > 100 {
+            return Err(crate::Error::setting("race.cold_iterations", self.cold_iterations, "in 1..=100"));
         }
         if !(self.friction_use.is_finite() && self.friction_use > 0.0 && self.friction_use <= 1.0) {
             return Err(crate::Error::setting("race.friction_use", self.friction_use, "in (0, 1]"));
@@ -595,7 +602,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
         // a cold start relinearises a few times at the same sample (the first linearisation is
         // the centre line's)
-        let iterations = if cold { self.settings.cold_iterations.max(1) } else { 1 };
+        let iterations = if cold { self.settings.cold_iterations } else { 1 };
         let mut status = SolveStatus::Solved;
         for _ in 0..iterations {
             let qs = self.iterate(ocp, p, a_max, &mut info);
