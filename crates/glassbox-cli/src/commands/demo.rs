@@ -2,11 +2,13 @@
 //! built-in circuit with the hybrid specialist library; after one lap the track turns wet
 //! (friction 1 -> 0.5). The adaptive controller (Governor on) and the frozen baseline (weights
 //! fixed at their nominal estimate) drive the same scenario; both post-shift RMSEs are printed and
-//! the report goes to `out/demo`.
+//! the report goes to `out/demo`. With `--objective race` both race instead (docs/racing.md): the
+//! shift after the first lap, the lap times printed, the path on the report coloured by speed.
 
 use crate::args::user_error;
 use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, warn_summary};
 use crate::{print_json, CmdResult};
+use glassbox::control::mpcc::Objective;
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
 use glassbox::specialist::tier::Tier;
 use std::path::PathBuf;
@@ -16,9 +18,14 @@ pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
-    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`).
-    #[arg(long, default_value = "sqp")]
-    solver: String,
+    /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`); default
+    /// sqp, rti when racing.
+    #[arg(long)]
+    solver: Option<String>,
+    /// track (the centre line at 1 m/s, the paper's protocol) or race (progress within the track
+    /// and tyre limits).
+    #[arg(long, default_value = "track")]
+    objective: String,
     /// QP backend of sqp/rti: riccati or clarabel.
     #[arg(long, default_value = "riccati")]
     qp: String,
@@ -32,9 +39,14 @@ pub struct Args {
 
 pub fn run(a: Args) -> CmdResult {
     let scenario = Scenario::parse(&a.scenario).map_err(|e| format!("--scenario: {}", user_error(e)))?;
+    let objective = Objective::parse(&a.objective).map_err(|e| format!("--objective: {}", user_error(e)))?;
     let spec = ExperimentSpec {
         scenario,
-        solver: a.solver,
+        solver: a
+            .solver
+            .clone()
+            .unwrap_or_else(|| if objective == Objective::Race { "rti" } else { "sqp" }.into()),
+        objective,
         qp: a.qp,
         library: Some(glassbox::specialist::tier::default_library_dir("orca", Tier::Hybrid)),
         ..ExperimentSpec::default()
@@ -43,25 +55,39 @@ pub fn run(a: Args) -> CmdResult {
     let p = prepare(&spec, &controllers)?;
     check_out(&a.out)?;
     if !a.json {
-        println!(
-            "orca on the built-in track, hybrid specialists ({} of them), {} at {:.1} s of {:.1} s, v_ref {} m/s",
-            p.experiment.ensemble.as_ref().map_or(0, |o| o.np),
-            p.settings.scenario.name(),
-            p.settings.shift_at,
-            p.settings.duration,
-            p.settings.v_ref
-        );
+        let n = p.experiment.ensemble.as_ref().map_or(0, |o| o.np);
+        if objective == Objective::Race {
+            println!(
+                "orca on the built-in track, hybrid specialists ({n} of them), racing for {:.1} s, {} after the first lap",
+                p.settings.duration,
+                p.settings.scenario.name()
+            );
+        } else {
+            println!(
+                "orca on the built-in track, hybrid specialists ({n} of them), {} at {:.1} s of {:.1} s, v_ref {} m/s",
+                p.settings.scenario.name(),
+                p.settings.shift_at,
+                p.settings.duration,
+                p.settings.v_ref
+            );
+        }
     }
     let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(user_error)?;
     let (sa, sf) = (a.out.join("adaptive_samples.csv"), a.out.join("frozen_samples.csv"));
     let (adaptive, _) =
         run_controller(&p, ControllerKind::Adaptive, Some(&w0), "adaptive", Some((&sa, true)))?;
     let (frozen, _) = run_controller(&p, ControllerKind::Frozen, Some(&w0), "frozen", Some((&sf, true)))?;
-    let title = format!(
-        "glassbox demo: {} shift at {:.1} s, adaptive vs frozen (orca, built-in track, tier 3b)",
-        p.settings.scenario.name(),
-        p.settings.shift_at
-    );
+    let title = match (objective, adaptive.summary.shift_at_s) {
+        (Objective::Race, Some(t)) => format!(
+            "glassbox demo: racing, {} shift after the first lap ({t:.1} s), adaptive vs frozen (orca, built-in track, tier 3b)",
+            p.settings.scenario.name()
+        ),
+        _ => format!(
+            "glassbox demo: {} shift at {:.1} s, adaptive vs frozen (orca, built-in track, tier 3b)",
+            p.settings.scenario.name(),
+            p.settings.shift_at
+        ),
+    };
     let runs = [("adaptive", &adaptive, Some(&w0[..])), ("frozen", &frozen, Some(&w0[..]))];
     simulate::write_outputs(&a.out, &p, &runs, &title, true)?;
     warn_summary("adaptive", &adaptive.summary);
@@ -71,11 +97,24 @@ pub fn run(a: Args) -> CmdResult {
     }
     print_summary("adaptive", &adaptive.summary);
     print_summary("frozen", &frozen.summary);
-    let (pa, pf) = (adaptive.summary.post_shift.rmse.position, frozen.summary.post_shift.rmse.position);
-    println!(
-        "post-shift position RMSE: adaptive {pa:.4} m, frozen {pf:.4} m ({:+.1} %)",
-        100.0 * (pa - pf) / pf
-    );
+    if let (Some(ra), Some(rf)) = (&adaptive.summary.race, &frozen.summary.race) {
+        let lap = |r: &glassbox::simulation::RaceSummary| {
+            r.lap_post_shift_mean_s.map_or("-".into(), |t| format!("{t:.2} s"))
+        };
+        println!(
+            "lap after the shift: adaptive {} ({} off-track samples), frozen {} ({} off-track samples)",
+            lap(ra),
+            adaptive.summary.off_track_steps,
+            lap(rf),
+            frozen.summary.off_track_steps
+        );
+    } else {
+        let (pa, pf) = (adaptive.summary.post_shift.rmse.position, frozen.summary.post_shift.rmse.position);
+        println!(
+            "post-shift position RMSE: adaptive {pa:.4} m, frozen {pf:.4} m ({:+.1} %)",
+            100.0 * (pa - pf) / pf
+        );
+    }
     println!("wrote {}/{{report.svg,run.json,adaptive_*,frozen_*}}", a.out.display());
     Ok(())
 }
