@@ -213,8 +213,10 @@ fn bad_latencies_and_deadlines_are_refused_before_any_work() {
     assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.delay_compensation"));
     let spec = ExperimentSpec { estimator: "ukf".into(), ..base.clone() };
     assert!(spec.prepare(&[]).err().unwrap().to_string().contains("ukf"));
-    let spec = ExperimentSpec { governor_input: "filtered".into(), ..base.clone() };
-    assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.governor_input"));
+    for input in ["filtered", "regressors"] {
+        let spec = ExperimentSpec { governor_input: input.into(), ..base.clone() };
+        assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.governor_input"));
+    }
     // and good ones pass
     let spec = ExperimentSpec { latency: "measured".into(), estimator: "ekf".into(), ..base };
     let p = spec.prepare(&[]).unwrap();
@@ -256,4 +258,34 @@ fn in_closed_loop_the_ekf_beats_the_raw_measurement_and_carries_the_car_through_
     assert!(without.summary.fallbacks > 0);
     assert_eq!(with.summary.fallbacks, 0);
     assert!(with.samples.iter().all(|s| s.estimate.iter().all(|v| v.is_finite())));
+}
+
+#[test]
+fn regressors_at_the_estimate_remove_the_noise_bias_of_the_fitted_grip() {
+    // Tier 2 (sigma 0.05 on every state) on the nominal plant, the EKF in the loop: regressed on
+    // the raw measurement the Governor's effective grip sum_i w_i mu_i / mass_i shrinks (errors in
+    // the regressors Psi_i(z) bias least squares toward a weaker response: 0.84, 0.72 measured);
+    // with the specialists evaluated at the estimate and the velocity changes raw, it is unbiased
+    // (0.98, 1.00)
+    use glassbox::prelude::*;
+    let grip = |input: &str| {
+        let spec = ExperimentSpec {
+            tier: Tier::NoisyOde,
+            scenario: Scenario::Nominal,
+            solver: "rti".into(),
+            estimator: "ekf".into(),
+            governor_input: input.into(),
+            duration: Some(20.0),
+            library: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid")),
+            ..Default::default()
+        };
+        let p = spec.prepare(&[ControllerKind::Adaptive]).unwrap();
+        let (run, _) = p.run(ControllerKind::Adaptive, None, |_| {}).unwrap();
+        let s = &run.summary;
+        assert_eq!(s.off_track_steps, 0, "{input}");
+        [s.belief_pre.unwrap()[3], s.belief_post.unwrap()[3]]
+    };
+    let (raw, reg) = (grip("raw"), grip("regressors"));
+    assert!(reg.iter().all(|g| (g - 1.0).abs() < 0.05), "regressors at the estimate: {reg:?}");
+    assert!(raw.iter().all(|g| *g < 0.9), "raw: {raw:?}");
 }

@@ -142,8 +142,9 @@ pub struct Args {
     #[arg(long, default_value = "none")]
     pub estimator: String,
     /// With --estimator ekf, what the Governor regresses on: raw (the measurement: noisy, but
-    /// independent of the blend) or filtered (the estimate: smooth, but partly the blend's own
-    /// prediction); docs/real-time.md.
+    /// independent of the blend), filtered (the estimate: smooth, but partly the blend's own
+    /// prediction) or regressors (the specialists at the estimate, the velocity changes raw: the
+    /// noise no longer shrinks the fitted grip); docs/real-time.md.
     #[arg(long, default_value = "raw")]
     pub governor_input: String,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare

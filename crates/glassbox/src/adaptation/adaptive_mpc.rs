@@ -145,6 +145,12 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
         self.adaptation.prepare(x_gov, u);
     }
 
+    /// Step 4 with the specialists evaluated at `x_reg` (a state estimate) and the velocity
+    /// changes from the measurement `x_gov` ([`Adaptation::prepare_with`]).
+    pub fn prepare_with(&mut self, x_gov: &[f64; NX], x_reg: &[f64; NX], u: &[f64; NU]) {
+        self.adaptation.prepare_with(x_gov, x_reg, u);
+    }
+
     /// Takes out of the blend every specialist that is not finite somewhere on the controller's
     /// current plan; returns how many.
     fn quarantine_plan(&mut self) -> usize {

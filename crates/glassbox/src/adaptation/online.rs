@@ -179,12 +179,20 @@ impl Adaptation {
     /// specialist at `z_prev` (the expensive part, 8 MLPs at one point) while the plant moves, so
     /// that the next measurement needs only [`Adaptation::feedback`].
     pub fn prepare(&mut self, x_prev: &[f64; NX], u_prev: &[f64; NU]) {
+        self.prepare_with(x_prev, x_prev, u_prev);
+    }
+
+    /// [`Adaptation::prepare`] with the specialists evaluated at the state `x_reg` (e.g. a state
+    /// estimate) while the velocity changes are taken between the measurements `x_prev`: noise in
+    /// the regressors `Psi_i(z)` biases a least-squares fit (errors in variables: the fitted grip
+    /// shrinks), noise in the velocity change does not.
+    pub fn prepare_with(&mut self, x_prev: &[f64; NX], x_reg: &[f64; NX], u_prev: &[f64; NU]) {
         if self.governor.settings.kind == GovernorKind::Consistent {
-            self.pending = Some(self.close_transition(x_prev));
+            self.pending = Some(self.close_transition(x_prev, x_reg));
         }
-        let finite = x_prev.iter().chain(u_prev).all(|v| v.is_finite());
+        let finite = x_prev.iter().chain(x_reg).chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
-        let z = crate::vehicle::dynamic_input(x_prev, u_prev);
+        let z = crate::vehicle::dynamic_input(x_reg, u_prev);
         // a specialist already quarantined may be NaN here: only those still in the blend count
         let ok = finite
             && (self.eval(&z) || {
@@ -196,15 +204,16 @@ impl Adaptation {
     }
 
     /// Consistent Governor, in the preparation at `x = x_k`: closes the open transition
-    /// `(x_{k-1}, u_{k-1}) -> x_k` with the end-point values `Psi_i(x_k, u_{k-1})` and, when
-    /// adapting, updates the weights from the trapezoidal prediction.
-    fn close_transition(&mut self, x: &[f64; NX]) -> GovernorStatus {
+    /// `(x_{k-1}, u_{k-1}) -> x_k` with the end-point values `Psi_i(x_reg, u_{k-1})` (`x_reg`:
+    /// `x_k` or its estimate, [`Adaptation::prepare_with`]) and, when adapting, updates the
+    /// weights from the trapezoidal prediction.
+    fn close_transition(&mut self, x: &[f64; NX], x_reg: &[f64; NX]) -> GovernorStatus {
         self.w_before.copy_from_slice(self.governor.weights());
         let Some(ok) = self.prepared else { return GovernorStatus::Idle };
-        if !(ok && x.iter().all(|v| v.is_finite())) {
+        if !(ok && x.iter().chain(x_reg).all(|v| v.is_finite())) {
             return GovernorStatus::Rejected;
         }
-        let z = crate::vehicle::dynamic_input(x, &self.u_prev);
+        let z = crate::vehicle::dynamic_input(x_reg, &self.u_prev);
         // the start values stay in `psi` (the prediction error is taken on them): park them
         self.psi_avg.copy_from_slice(&self.psi);
         let end_ok = self.eval(&z) || {
@@ -298,7 +307,7 @@ impl Adaptation {
         self.prepare(x_prev, u_prev);
         if self.governor.settings.kind == GovernorKind::Consistent {
             self.pending = None;
-            let st = self.close_transition(x);
+            let st = self.close_transition(x, x);
             // closed: the next preparation opens a new transition and closes none
             self.prepared = None;
             return st;

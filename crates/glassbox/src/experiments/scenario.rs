@@ -193,6 +193,8 @@ pub struct ScenarioSettings {
     pub estimator: Option<crate::estimation::EkfSettings>,
     /// With an estimator: the Governor regresses on the estimate, not the raw measurement.
     pub governor_on_estimate: bool,
+    /// With an estimator: the Governor's regressors at the estimate, its velocity changes raw.
+    pub governor_regressors_on_estimate: bool,
 }
 
 impl ScenarioSettings {
@@ -216,6 +218,7 @@ impl ScenarioSettings {
             real_time: crate::simulation::RealTime::default(),
             estimator: None,
             governor_on_estimate: false,
+            governor_regressors_on_estimate: false,
         }
     }
 
@@ -357,6 +360,7 @@ impl Experiment {
             real_time: s.real_time,
             estimator: s.estimator,
             governor_on_estimate: s.governor_on_estimate,
+            governor_regressors_on_estimate: s.governor_regressors_on_estimate,
             objective: self.solver.objective(),
         }
     }
@@ -519,8 +523,9 @@ pub struct ExperimentSpec {
     /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2) or
     /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier).
     pub estimator: String,
-    /// What the Governor regresses on with an estimator: `raw` (the measurement; default) or
-    /// `filtered` (the estimate).
+    /// What the Governor regresses on with an estimator: `raw` (the measurement; default),
+    /// `filtered` (the estimate), or `regressors` (the specialists evaluated at the estimate, the
+    /// velocity changes from the measurement: no errors-in-variables bias, docs/real-time.md).
     pub governor_input: String,
 }
 
@@ -731,18 +736,22 @@ impl ExperimentSpec {
             }
             other => return Err(crate::Error::unknown("estimator", other, "none, ekf")),
         };
-        s.governor_on_estimate = match (self.governor_input.as_str(), s.estimator.is_some()) {
-            ("raw", _) => false,
-            ("filtered", true) => true,
-            ("filtered", false) => {
-                return Err(crate::Error::setting(
-                    "experiment.governor_input",
-                    "filtered",
-                    "an estimator to filter (experiment.estimator: ekf)",
-                ))
-            }
-            (other, _) => return Err(crate::Error::unknown("governor input", other, "raw, filtered")),
-        };
+        (s.governor_on_estimate, s.governor_regressors_on_estimate) =
+            match (self.governor_input.as_str(), s.estimator.is_some()) {
+                ("raw", _) => (false, false),
+                ("filtered", true) => (true, false),
+                ("regressors", true) => (false, true),
+                (name @ ("filtered" | "regressors"), false) => {
+                    return Err(crate::Error::setting(
+                        "experiment.governor_input",
+                        name,
+                        "an estimator to filter (experiment.estimator: ekf)",
+                    ))
+                }
+                (other, _) => {
+                    return Err(crate::Error::unknown("governor input", other, "raw, filtered, regressors"))
+                }
+            };
         if let Some(rho) = self.rho {
             if !(rho.is_finite() && (0.0..=1e6).contains(&rho)) {
                 return Err(crate::Error::setting("governor.rho", rho, "in [0, 1e6]"));

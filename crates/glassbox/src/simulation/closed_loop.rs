@@ -132,6 +132,8 @@ pub fn run<S: NmpcSolver>(
         other => other,
     };
     let mut estimation = EstimationErrors::default();
+    // the estimate the Governor's regressors are evaluated at, this sample (see SimConfig)
+    let mut x_reg: Option<[f64; NX]> = None;
     for k in 0..steps {
         let t = k as f64 * ts;
         let regime = cfg.regime_with(shift, t);
@@ -186,6 +188,7 @@ pub fn run<S: NmpcSolver>(
             let est = *f.estimate();
             if est.iter().all(|v| v.is_finite()) {
                 x_ctrl = est;
+                x_reg = cfg.governor_regressors_on_estimate.then_some(est);
                 if cfg.governor_on_estimate {
                     x_gov = est;
                 }
@@ -306,7 +309,10 @@ pub fn run<S: NmpcSolver>(
             }
         };
         if let Driver::Adaptive(m) = driver {
-            m.prepare(&x_gov, &u_gov);
+            match x_reg.take() {
+                Some(xr) => m.prepare_with(&x_gov, &xr, &u_gov),
+                None => m.prepare(&x_gov, &u_gov),
+            }
             excitation = m.adaptation.governor.excitation();
         }
         prev = Some((x_gov, u_gov));

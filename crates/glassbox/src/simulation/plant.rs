@@ -58,6 +58,9 @@ pub struct SimConfig {
     pub estimator: Option<crate::estimation::EkfSettings>,
     /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
     pub governor_on_estimate: bool,
+    /// With an estimator: the Governor evaluates the specialists at the estimate and takes the
+    /// velocity changes from the raw measurement ([`crate::adaptation::Adaptation::prepare_with`]).
+    pub governor_regressors_on_estimate: bool,
     /// What the controller optimises. Racing ([`Objective::Race`]): the shift comes when the car
     /// completes its first lap (the first sample whose progress reaches the track's length), not
     /// at [`Shift::at`], since the lap time depends on the controller (the summary reports the
@@ -84,6 +87,7 @@ impl SimConfig {
             real_time: Default::default(),
             estimator: None,
             governor_on_estimate: false,
+            governor_regressors_on_estimate: false,
             objective: Default::default(),
         }
     }
