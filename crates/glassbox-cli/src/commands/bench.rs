@@ -257,7 +257,7 @@ fn bench_race(
     let stats = |v: &[f64]| {
         let mut s = v.to_vec();
         s.sort_by(f64::total_cmp);
-        let q = |p: f64| s[((p * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)];
+        let q = |p: f64| glassbox::util::stats::quantile(&s, p);
         serde_json::json!({ "median": q(0.5), "p95": q(0.95), "p99": q(0.99), "min": s[0], "max": s[s.len() - 1], "solves": s.len() })
     };
     let race = |s: &simulation::Summary| {

@@ -42,10 +42,7 @@ pub fn run(a: Args) -> CmdResult {
     let objective = Objective::parse(&a.objective).map_err(|e| format!("--objective: {}", user_error(e)))?;
     let spec = ExperimentSpec {
         scenario,
-        solver: a
-            .solver
-            .clone()
-            .unwrap_or_else(|| if objective == Objective::Race { "rti" } else { "sqp" }.into()),
+        solver: a.solver.clone().unwrap_or_else(|| objective.default_solver().into()),
         objective,
         qp: a.qp,
         library: Some(glassbox::specialist::tier::default_library_dir("orca", Tier::Hybrid)),

@@ -191,6 +191,8 @@ impl Args {
         let tier = Tier::parse(&self.tier).map_err(|e| format!("--tier: {}", user_error(e)))?;
         let controller = ControllerKind::parse(&self.controller)
             .map_err(|e| format!("--controller: {}", user_error(e)))?;
+        let objective = glassbox::control::mpcc::Objective::parse(&self.objective)
+            .map_err(|e| format!("--objective: {}", user_error(e)))?;
         let noise_target = match self.noise_target.as_str() {
             "governor" => NoiseTarget::Governor,
             "both" => NoiseTarget::GovernorAndController,
@@ -211,10 +213,7 @@ impl Args {
             seed: self.seed,
             noise_sigma: self.noise_sigma,
             noise_target,
-            solver: self
-                .solver
-                .clone()
-                .unwrap_or_else(|| if self.objective == "race" { "rti" } else { "sqp" }.to_string()),
+            solver: self.solver.clone().unwrap_or_else(|| objective.default_solver().into()),
             qp: self.qp.clone(),
             integrator: self.integrator.clone(),
             faults: self.faults.clone(),
@@ -226,8 +225,7 @@ impl Args {
             governor_span: self.governor_span,
             governor_window: self.governor_window,
             horizon: self.horizon,
-            objective: glassbox::control::mpcc::Objective::parse(&self.objective)
-                .map_err(|e| format!("--objective: {}", user_error(e)))?,
+            objective,
             race: self.race_settings()?,
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,

@@ -49,20 +49,11 @@ pub struct AdaptiveMpc<S: NmpcSolver> {
     regimes: Vec<crate::vehicle::Regime>,
 }
 
-/// The regime a blend implies: `sum_i w_i theta_i` of the specialists' regimes `(mu, mass, drag)`,
-/// and the effective grip `sum_i w_i mu_i / mass_i` (what the lateral accelerations scale with, so
-/// what the data determine best).
+/// The regime a blend implies ([`Regime::implied`](crate::vehicle::Regime::implied)): `sum_i w_i
+/// theta_i` of the specialists' regimes `(mu, mass, drag)`, and the effective grip `sum_i w_i
+/// mu_i / mass_i`.
 pub fn implied_regime(w: &[f64], regimes: &[crate::vehicle::Regime]) -> ([f64; 3], f64) {
-    let (mut r, mut grip) = ([0.0; 3], 0.0);
-    for (w, g) in w.iter().zip(regimes) {
-        if *w != 0.0 {
-            r[0] += w * g.mu;
-            r[1] += w * g.mass;
-            r[2] += w * g.drag;
-            grip += w * g.mu / g.mass;
-        }
-    }
-    (r, grip)
+    crate::vehicle::Regime::implied(w, regimes)
 }
 
 impl<S: NmpcSolver> AdaptiveMpc<S> {

@@ -48,7 +48,7 @@ use crate::control::ocp::{ModelKind, Ocp, StageEval};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
 use crate::track::Track;
-use crate::vehicle::{NU, NX};
+use crate::vehicle::{Regime, NU, NX};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -82,6 +82,15 @@ impl Objective {
             "track" => Ok(Objective::Track),
             "race" => Ok(Objective::Race),
             other => Err(crate::Error::unknown("objective", other, "track, race")),
+        }
+    }
+
+    /// The solver when none is named: the converged SQP for tracking, RTI for racing (the only
+    /// solver that races).
+    pub fn default_solver(self) -> &'static str {
+        match self {
+            Objective::Track => "sqp",
+            Objective::Race => "rti",
         }
     }
 
@@ -268,9 +277,7 @@ pub fn lateral_limit(ocp: &Ocp, model: &[f64], friction_use: f64) -> f64 {
     let grip = match &ocp.model {
         ModelKind::Physics if model.len() >= 2 => model[0] / model[1],
         ModelKind::Physics => 1.0,
-        ModelKind::Ensemble { specialists } => {
-            specialists.iter().zip(model).map(|((_, r), w)| w * r.mu / r.mass).sum()
-        }
+        ModelKind::Ensemble { specialists } => Regime::implied(model, specialists.iter().map(|(_, r)| r)).1,
     };
     let car = &ocp.car;
     friction_use * grip * (car.front.d + car.rear.d) / car.m
@@ -439,21 +446,14 @@ impl<Q: QpSolver> Mpcc<Q> {
             // dynamics rows 0..NX: A, B and c = F - A x - B u at the plan
             let a = &mut self.qp.a[k * NXR * NXR..(k + 1) * NXR * NXR];
             let b = &mut self.qp.b[k * NXR * NUR..(k + 1) * NXR * NUR];
-            let (xk, uk) = (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]);
-            for i in 0..NX {
-                let mut c = self.eval.out(i, k);
-                for j in 0..NX {
-                    let aij = self.eval.out(NX + i * NX + j, k);
-                    a[i * NXR + j] = aij;
-                    c -= aij * xk[j];
-                }
-                for j in 0..NU {
-                    let bij = self.eval.out(NX + NX * NX + i * NU + j, k);
-                    b[i * NUR + j] = bij;
-                    c -= bij * uk[j];
-                }
-                self.qp.c[k * NXR + i] = c;
-            }
+            self.eval.linearize_into(
+                k,
+                (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]),
+                (&mut *a, NXR),
+                (&mut *b, NUR),
+                &mut self.qp.c[k * NXR..k * NXR + NX],
+            );
+            let (a, b) = (&*a, &*b);
             // the next position and lateral acceleration as rows over (x_k, u_k): p = (row 0, row 1),
             // vx omega ~ omega_bar vx + vx_bar omega - vx_bar omega_bar
             let xn = &self.x[(k + 1) * NX..(k + 2) * NX];
@@ -632,15 +632,10 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         let h = ocp.horizon();
         let ts = ocp.settings.ts;
         self.v_prev = self.v[0];
-        self.x.copy_within(NX.., 0);
-        self.u.copy_within(NU.., 0);
+        self.eval.shift_plan(ocp, &mut self.x, &mut self.u, model);
         self.theta.copy_within(1.., 0);
         self.v.copy_within(1.., 0);
-        let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
-        self.u[(h - 1) * NU..].copy_from_slice(&ul);
         self.v[h - 1] = self.v[h - 2];
-        let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
-        self.x[h * NX..].copy_from_slice(&last);
         self.theta[h] = self.theta[h - 1] + ts * self.v[h - 1];
     }
 

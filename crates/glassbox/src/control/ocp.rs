@@ -530,6 +530,19 @@ impl StageEval {
         self.out_one
     }
 
+    /// Shifts a plan (`x_0..x_H`, `u_0..u_{H-1}`) one stage ahead, the warm start of the next
+    /// sample: `x_k <- x_{k+1}`, `u_k <- u_{k+1}`, the last input repeated and the last state
+    /// propagated with it, `x_H = F(x_{H-1}, u_{H-1}; p)`.
+    pub fn shift_plan(&mut self, ocp: &Ocp, x: &mut [f64], u: &mut [f64], p: &[f64]) {
+        let h = ocp.horizon();
+        x.copy_within(NX.., 0);
+        u.copy_within(NU.., 0);
+        let ul = [u[(h - 2) * NU], u[(h - 2) * NU + 1]];
+        u[(h - 1) * NU..].copy_from_slice(&ul);
+        let last = self.value_one(ocp, &x[(h - 1) * NX..], &u[(h - 1) * NU..], p);
+        x[h * NX..].copy_from_slice(&last);
+    }
+
     /// Loads stage `k`'s `(x_k, u_k)` and the parameters into lane `k % LANES` of chunk `k /
     /// LANES`; unused lanes repeat the last stage.
     pub fn load(&mut self, x: &[f64], u: &[f64], p: &[f64], stages: usize) {
@@ -558,6 +571,33 @@ impl StageEval {
     #[inline]
     pub fn out(&self, o: usize, k: usize) -> f64 {
         self.outputs[((k / LANES) * self.n_out + o) * LANES + k % LANES]
+    }
+
+    /// Writes stage `k`'s linearisation at its loaded point `(x_k, u_k)` into a QP's stage blocks
+    /// (row-major, the rows `0..NX` of a possibly augmented state): `A_k` into `a` (`a_cols`
+    /// columns), `B_k` into `b` (`b_cols` columns) and `c_k = F - A_k x_k - B_k u_k` into `c`.
+    pub fn linearize_into(
+        &self,
+        k: usize,
+        (xk, uk): (&[f64], &[f64]),
+        (a, a_cols): (&mut [f64], usize),
+        (b, b_cols): (&mut [f64], usize),
+        c: &mut [f64],
+    ) {
+        for i in 0..NX {
+            let mut ci = self.out(i, k);
+            for j in 0..NX {
+                let aij = self.out(NX + i * NX + j, k);
+                a[i * a_cols + j] = aij;
+                ci -= aij * xk[j];
+            }
+            for j in 0..NU {
+                let bij = self.out(NX + NX * NX + i * NU + j, k);
+                b[i * b_cols + j] = bij;
+                ci -= bij * uk[j];
+            }
+            c[i] = ci;
+        }
     }
 
     /// `F_i` of stage `k` from [`StageEval::eval_value`].

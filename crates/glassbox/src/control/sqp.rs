@@ -380,16 +380,9 @@ impl<Q: QpSolver> Sqp<Q> {
     /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
     /// `x_k <- x_{k+1}`, the last input repeated and the last state propagated with it.
     pub fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
-        let h = ocp.horizon();
-        self.x.copy_within(NX.., 0);
-        self.u.copy_within(NU.., 0);
-        let ul = [self.u[(h - 2) * NU], self.u[(h - 2) * NU + 1]];
-        self.u[(h - 1) * NU..].copy_from_slice(&ul);
+        self.eval.shift_plan(ocp, &mut self.x, &mut self.u, model);
         self.lam.copy_within(NX.., 0);
         self.spec_curv.copy_within(STAGE_HESS.., 0);
-        // propagate the last state: F(x_{H-1}, u_{H-1})
-        let last = self.eval.value_one(ocp, &self.x[(h - 1) * NX..], &self.u[(h - 1) * NU..], model);
-        self.x[h * NX..].copy_from_slice(&last);
     }
 
     /// Rollout of the model from `x0` with constant input `u`.
@@ -697,21 +690,14 @@ impl<Q: QpSolver> Sqp<Q> {
         }
         let e = &self.eval;
         for k in 0..h {
-            let a = &mut self.qp.a[k * NXA * NXA..(k + 1) * NXA * NXA];
-            let b = &mut self.qp.b[k * NXA * NU..(k + 1) * NXA * NU];
+            e.linearize_into(
+                k,
+                (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]),
+                (&mut self.qp.a[k * NXA * NXA..(k + 1) * NXA * NXA], NXA),
+                (&mut self.qp.b[k * NXA * NU..(k + 1) * NXA * NU], NU),
+                &mut self.qp.c[k * NXA..k * NXA + NX],
+            );
             for i in 0..NX {
-                let mut c = e.out(i, k);
-                for j in 0..NX {
-                    let aij = e.out(NX + i * NX + j, k);
-                    a[i * NXA + j] = aij;
-                    c -= aij * self.x[k * NX + j];
-                }
-                for j in 0..NU {
-                    let bij = e.out(NX + NX * NX + i * NU + j, k);
-                    b[i * NU + j] = bij;
-                    c -= bij * self.u[k * NU + j];
-                }
-                self.qp.c[k * NXA + i] = c;
                 self.defect[k * NX + i] = e.out(i, k) - self.x[(k + 1) * NX + i];
             }
         }

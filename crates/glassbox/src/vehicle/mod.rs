@@ -70,6 +70,22 @@ impl Regime<f64> {
     /// Phase I adaptation step: friction 1.0 -> 1.25.
     pub const GRIP: Regime<f64> = Regime { mu: 1.25, mass: 1.0, drag: 1.0 };
 
+    /// The regime a blend with weights `w` over `regimes` implies: `sum_i w_i theta_i` of
+    /// `(mu, mass, drag)`, and the effective grip `sum_i w_i mu_i / mass_i` (what the lateral
+    /// accelerations scale with, so what the data determine best). Zero weights are skipped.
+    pub fn implied<'a>(w: &[f64], regimes: impl IntoIterator<Item = &'a Regime>) -> ([f64; 3], f64) {
+        let (mut r, mut grip) = ([0.0; 3], 0.0);
+        for (w, g) in w.iter().zip(regimes) {
+            if *w != 0.0 {
+                r[0] += w * g.mu;
+                r[1] += w * g.mass;
+                r[2] += w * g.drag;
+                grip += w * g.mu / g.mass;
+            }
+        }
+        (r, grip)
+    }
+
     /// Largest scale a regime field takes (a friction of 10 times the nominal tyres' is not a race
     /// car any more).
     pub const MAX_SCALE: f64 = 10.0;
