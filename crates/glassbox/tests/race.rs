@@ -123,6 +123,49 @@ fn the_plan_keeps_the_track_and_the_friction_limit_with_zero_slack() {
     assert!(slack_free >= 125, "only {slack_free} of 250 solves without slack");
 }
 
+/// The racing QP's cold start from the linearisation point, with multipliers from the cost
+/// gradient, solves the racing QPs to the same solution as the plain cold start (inputs at
+/// mid-bounds, rolled-out states, `mu / s` multipliers) in fewer iterations.
+#[test]
+fn the_racing_cold_start_saves_iterations_and_keeps_the_solution() {
+    use glassbox::control::qp::riccati::RiccatiSettings;
+    use glassbox::control::qp::{QpSolution, QpSolver, QpStatus};
+    let Some(track) = ethz() else { return };
+    let mut ctrl = racer(&track);
+    let x0 = glassbox::simulation::start_state(&track, 1.0);
+    let plain = RiccatiSettings {
+        primal_guess: false,
+        cold_start_mu: 1.0,
+        bound_multipliers_from_gradient: false,
+        ..mpcc::race_qp_settings()
+    };
+    let mut reference = RiccatiQp::new(plain).unwrap();
+    let (mut fast, mut slow, mut worst) = (0usize, 0usize, 0.0f64);
+    drive(&track, &mut ctrl, x0, 200, |k, c, _| {
+        let (qp, sol) = (c.sqp.qp(), c.sqp.qp_solution());
+        let mut other = QpSolution::new(qp.dims);
+        assert_eq!(reference.solve(qp, &mut other), QpStatus::Solved, "sample {k}");
+        fast += sol.iterations;
+        slow += other.iterations;
+        // both stop at the racing tolerance (1e-6 relative): the plans agree to 1e-3 (measured up
+        // to 6e-4 mid-horizon, 1e-3 in the last input, which moves only the flat terminal cost),
+        // the applied input to 1e-3 (measured up to 3e-4: the stationarity tolerance is relative
+        // to the L1 weights of 1000)
+        for (a, b) in sol.x.iter().chain(&sol.u).zip(other.x.iter().chain(&other.u)) {
+            worst = worst.max((a - b).abs());
+        }
+        for j in 0..2 {
+            let (a, b) = (sol.u[j], other.u[j]);
+            assert!((a - b).abs() <= 1e-3, "sample {k}: applied input {j} {a} vs {b}");
+        }
+        let rel = (sol.objective - other.objective).abs() / other.objective.abs().max(1.0);
+        assert!(rel <= 1e-5, "sample {k}: objective {} vs {}", sol.objective, other.objective);
+    });
+    eprintln!("iterations {fast} vs {slow}, largest difference {worst:e}");
+    assert!(worst <= 5e-3, "the plans differ by {worst}");
+    assert!((fast as f64) <= 0.85 * slow as f64, "{fast} iterations against {slow} plain");
+}
+
 #[test]
 fn a_start_outside_the_track_is_recovered_through_the_slack() {
     let Some(track) = ethz() else { return };

@@ -237,6 +237,50 @@ fn settings_are_validated() {
     assert!(RiccatiQp::new(RiccatiSettings { tol: 0.0, ..Default::default() }).is_err());
     assert!(RiccatiQp::new(RiccatiSettings { tau: 1.0, ..Default::default() }).is_err());
     assert!(RiccatiQp::new(RiccatiSettings { max_iter: 0, ..Default::default() }).is_err());
+    for mu in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let Err(err) = RiccatiQp::new(RiccatiSettings { cold_start_mu: mu, ..Default::default() }) else {
+            panic!("cold_start_mu {mu} accepted");
+        };
+        assert!(err.to_string().contains("riccati.cold_start_mu"), "{err}");
+    }
+}
+
+/// The cold-start options change the path, not the solution: from the caller's primal guess
+/// (near the solution, far from it, outside the bounds, or non-finite and then ignored), with
+/// multipliers from the cost gradient and a smaller barrier, every QP converges to Clarabel's
+/// solution.
+#[test]
+fn cold_start_options_give_the_same_solution() {
+    let mut rng = Rng::new(20261222);
+    let settings = RiccatiSettings {
+        warm_start: false,
+        primal_guess: true,
+        cold_start_mu: 0.1,
+        bound_multipliers_from_gradient: true,
+        ..RiccatiSettings::default()
+    };
+    let mut riccati = RiccatiQp::new(settings).unwrap();
+    for n in [5, 15, 50] {
+        for (nx, nu, ng) in [(3, 1, 0), (6, 2, 1)] {
+            let dims = Dims { n, nx, nu, ng };
+            let qp = random_qp(&mut rng, dims);
+            let mut exact = QpSolution::new(dims);
+            assert_eq!(oracle().solve(&qp, &mut exact), QpStatus::Solved);
+            for guess in ["near", "far", "nan"] {
+                let mut a = QpSolution::new(dims);
+                for (g, e) in a.x.iter_mut().chain(a.u.iter_mut()).zip(exact.x.iter().chain(&exact.u)) {
+                    *g = match guess {
+                        "near" => e + 0.01 * rng.normal(),
+                        "far" => e + 3.0 * rng.normal(),
+                        _ => f64::NAN,
+                    };
+                }
+                let what = format!("{dims:?}, guess {guess}");
+                assert_eq!(riccati.solve(&qp, &mut a), QpStatus::Solved, "{what}: {:?}", riccati.info());
+                assert_same(&qp, &a, &exact, &what);
+            }
+        }
+    }
 }
 
 /// The NMPC's own QPs along a closed-loop run (RTI on the built-in track; SQP iterations from a

@@ -237,6 +237,7 @@ fn bench_race(
     let p = crate::commands::simulate::prepare(&spec, &kinds)?;
     let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(crate::args::user_error)?;
     let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut qp_iterations: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut summaries = Vec::new();
     for rep in 0..reps {
         for (i, kind) in kinds.iter().enumerate() {
@@ -246,6 +247,7 @@ fn bench_race(
                 .run(*kind, initial, |s| {
                     if s.sample.latency_ms.is_finite() {
                         times[i].push(s.sample.solve_ms);
+                        qp_iterations[i].push(s.sample.qp_iterations as f64);
                     }
                 })
                 .map_err(crate::args::user_error)?;
@@ -260,8 +262,9 @@ fn bench_race(
         let q = |p: f64| glassbox::util::stats::quantile(&s, p);
         serde_json::json!({ "median": q(0.5), "p95": q(0.95), "p99": q(0.99), "min": s[0], "max": s[s.len() - 1], "solves": s.len() })
     };
-    let race = |s: &simulation::Summary| {
+    let race = |s: &simulation::Summary, qp_iterations: &[f64]| {
         serde_json::json!({
+            "qp_iterations": simulation::Percentiles::of(qp_iterations),
             "lap_times_s": s.lap_times_s,
             "off_track_steps": s.off_track_steps,
             "verdict": s.verdict.as_str(),
@@ -282,8 +285,8 @@ fn bench_race(
         "physics_solve_ms": ph,
         "ensemble_solve_ms": en,
         "ratio_median": ratio,
-        "physics": race(&summaries[0]),
-        "ensemble": race(&summaries[1]),
+        "physics": race(&summaries[0], &qp_iterations[0]),
+        "ensemble": race(&summaries[1], &qp_iterations[1]),
     }))
 }
 

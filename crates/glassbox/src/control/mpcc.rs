@@ -219,12 +219,19 @@ impl MpccSettings {
 /// 1e-9 and 1e-12 cost the racing QP's L1 slacks 42 iterations on average, half of them at the
 /// limit), and a cold start: the warm start keeps the previous primal point but resets the
 /// multipliers, and the slacks' bounds carry multipliers near their L1 weights (1000), far from
-/// the reset; cold, 20 iterations on average on a wet ETHZ race (docs/racing.md).
+/// the reset. The cold start begins at the linearisation point the controller leaves in the
+/// solution (on the linearised track), with the slack bounds' multipliers at their L1 weights
+/// (from the cost gradient) and a complementarity of 0.1: median 14 iterations per QP on a wet
+/// ETHZ race where the plain cold start (inputs at mid-bounds, `1 / s` multipliers) takes 20
+/// (docs/racing.md, "Real time").
 pub fn race_qp_settings() -> crate::control::qp::riccati::RiccatiSettings {
     crate::control::qp::riccati::RiccatiSettings {
         tol: 1e-6,
         tol_comp: 1e-6,
         warm_start: false,
+        primal_guess: true,
+        cold_start_mu: 0.1,
+        bound_multipliers_from_gradient: true,
         ..Default::default()
     }
 }
@@ -522,6 +529,31 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
     }
 
+    /// The linearisation point as the QP's primal guess, where a solver starts from it
+    /// ([`RiccatiSettings::primal_guess`](crate::control::qp::riccati::RiccatiSettings)): the
+    /// plan's states, inputs, progress and virtual speeds, the slacks zero.
+    fn primal_guess(&mut self, h: usize, u_prev: &[f64; NU]) {
+        for k in 0..=h {
+            let xa = &mut self.sol.x[k * NXR..(k + 1) * NXR];
+            xa[..NX].copy_from_slice(&self.x[k * NX..(k + 1) * NX]);
+            if k == 0 {
+                xa[NX..NX + NU].copy_from_slice(u_prev);
+                xa[VPREV] = self.v_prev;
+            } else {
+                xa[NX..NX + NU].copy_from_slice(&self.u[(k - 1) * NU..k * NU]);
+                xa[VPREV] = self.v[k - 1];
+            }
+            xa[THETA] = self.theta[k];
+            if k < h {
+                let ua = &mut self.sol.u[k * NUR..(k + 1) * NUR];
+                ua[..NU].copy_from_slice(&self.u[k * NU..(k + 1) * NU]);
+                ua[V] = self.v[k];
+                ua[ST] = 0.0;
+                ua[SF] = 0.0;
+            }
+        }
+    }
+
     /// One linearisation and QP, its solution the new plan; returns the QP's status.
     fn iterate(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64, info: &mut SolveInfo) -> QpStatus {
         let h = ocp.horizon();
@@ -532,6 +564,7 @@ impl<Q: QpSolver> Mpcc<Q> {
         info.time.eval_s += t0.elapsed().as_secs_f64();
         self.lin0 = (*p.x0, [self.u[0], self.u[1]]);
         self.fill(ocp, p, a_max);
+        self.primal_guess(h, p.u_prev);
         let t1 = Instant::now();
         let status = self.qp_solver.solve(&self.qp, &mut self.sol);
         info.time.qp_s += t1.elapsed().as_secs_f64();

@@ -348,6 +348,7 @@ pub fn run<S: NmpcSolver>(
             cross_track: pr.lateral,
             solve_ms: rep.info.time.total_s * 1e3,
             iterations: rep.info.iterations,
+            qp_iterations: rep.info.qp_iterations,
             status: rep.status,
             fallback: rep.fallback,
             governor: status,

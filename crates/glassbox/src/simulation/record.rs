@@ -26,6 +26,10 @@ pub struct Sample {
     pub solve_ms: f64,
     /// SQP iterations.
     pub iterations: usize,
+    /// Interior-point iterations of the solve's QPs (kept in memory for the benches, not in
+    /// `samples.csv`).
+    #[serde(skip)]
+    pub qp_iterations: usize,
     /// How the solve ended.
     pub status: crate::control::solver::SolveStatus,
     /// The input came from the last good plan.
@@ -93,6 +97,7 @@ impl Sample {
             cross_track: f64::NAN,
             solve_ms: f64::NAN,
             iterations: 0,
+            qp_iterations: 0,
             status: crate::control::solver::SolveStatus::Solved,
             fallback: false,
             governor: GovernorStatus::Idle,

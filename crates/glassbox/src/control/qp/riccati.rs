@@ -55,6 +55,21 @@ pub struct RiccatiSettings {
     /// converging to a saddle point. Costs one factorisation; skipped for QPs marked
     /// [`OcpQp::hessian_psd`].
     pub check_convexity: bool,
+    /// A solve that is not warm-started starts from the primal point the caller left in the
+    /// [`QpSolution`] (`x`, `u`; `x_0` is taken from the data) instead of zero states, inputs at
+    /// mid-bounds and the rolled-out dynamics. The racing controller puts its linearisation
+    /// point there, which lies on the linearised track; alone it saves no iterations there, with
+    /// [`bound_multipliers_from_gradient`](Self::bound_multipliers_from_gradient) it does
+    /// (docs/racing.md, "Real time").
+    pub primal_guess: bool,
+    /// Complementarity `s_i lambda_i` of a cold initial point.
+    pub cold_start_mu: f64,
+    /// Cold multipliers of input-bound rows at least the pressure the cost gradient puts on the
+    /// bound at the initial point, `lambda >= max(0, -sign (r + R u + S x)_j)`, instead of
+    /// `mu / s` alone. An input with a large linear cost (an L1 slack weight of 1000) then starts
+    /// near its multiplier at the solution instead of three orders below it, where the first
+    /// iterations take steps of 1-10 %.
+    pub bound_multipliers_from_gradient: bool,
 }
 
 impl Default for RiccatiSettings {
@@ -67,6 +82,9 @@ impl Default for RiccatiSettings {
             warm_start: true,
             warm_start_mu: 1e-4,
             check_convexity: true,
+            primal_guess: false,
+            cold_start_mu: 1.0,
+            bound_multipliers_from_gradient: false,
         }
     }
 }
@@ -77,9 +95,12 @@ impl RiccatiSettings {
         if self.max_iter == 0 {
             return Err(crate::Error::setting("riccati.max_iter", 0, "at least 1"));
         }
-        for (name, v) in
-            [("tol", self.tol), ("tol_comp", self.tol_comp), ("warm_start_mu", self.warm_start_mu)]
-        {
+        for (name, v) in [
+            ("tol", self.tol),
+            ("tol_comp", self.tol_comp),
+            ("warm_start_mu", self.warm_start_mu),
+            ("cold_start_mu", self.cold_start_mu),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(crate::Error::setting(format!("riccati.{name}"), v, "finite and positive"));
             }
@@ -186,6 +207,8 @@ impl QpSolver for RiccatiQp {
 
 /// Everything the method needs, allocated once per size.
 struct Workspace {
+    /// `x`, `u` hold the caller's primal guess for this solve.
+    given: bool,
     dims: Dims,
     rows: Vec<Row>,
     /// Rows of stage `k` are `rows[row_start[k]..row_start[k + 1]]`, `k = 0..N`.
@@ -233,6 +256,7 @@ impl Workspace {
         let max_rows = 2 * ((n + 1) * nx + n * nu + n * ng);
         let z = |len: usize| vec![0.0; len];
         Workspace {
+            given: false,
             dims,
             rows: Vec::with_capacity(max_rows),
             row_start: vec![0; n + 2],
@@ -358,7 +382,7 @@ impl Workspace {
     fn initial_point<D: StageDims>(&mut self, settings: &RiccatiSettings, qp: &OcpQp, d: D) {
         let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
         let warm = settings.warm_start && self.have_previous;
-        if !warm {
+        if !warm && !self.given {
             self.x.fill(0.0);
             self.u.fill(0.0);
             // inputs at the middle of their finite bounds
@@ -387,7 +411,8 @@ impl Workspace {
         self.pi.fill(0.0);
         // slacks at the row's distance to its bound, kept away from zero; multipliers
         // balanced to a common complementarity
-        let mu0 = if warm { settings.warm_start_mu } else { 1.0 };
+        let mu0 = if warm { settings.warm_start_mu } else { settings.cold_start_mu };
+        let from_gradient = !warm && settings.bound_multipliers_from_gradient;
         for k in 0..=n {
             let xk = &self.x[k * nx..(k + 1) * nx];
             let uk = if k < n { &self.u[k * nu..(k + 1) * nu] } else { &[][..] };
@@ -396,6 +421,14 @@ impl Workspace {
                 let gap = row.h - Self::row_dot(qp, d, k, row, xk, uk);
                 self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
                 self.lam[r] = mu0 / self.s[r];
+                if let (true, Kind::U(j)) = (from_gradient, row.kind) {
+                    // (r + R u + S x)_j: what the bound's multiplier balances at stationarity
+                    let i = k * nu + j;
+                    let g = qp.r[i]
+                        + dot(&qp.r_mat[i * nu..(i + 1) * nu], uk)
+                        + dot(&qp.s_mat[i * nx..(i + 1) * nx], xk);
+                    self.lam[r] = self.lam[r].max(-row.sign * g);
+                }
             }
         }
     }
@@ -686,6 +719,15 @@ impl Workspace {
         if settings.check_convexity && !qp.hessian_psd && !self.factorize(qp, d, false) {
             self.have_previous = false;
             return QpStatus::NonConvex;
+        }
+        self.given = settings.primal_guess
+            && !(settings.warm_start && self.have_previous)
+            && sol.x.len() == self.x.len()
+            && sol.u.len() == self.u.len()
+            && sol.x.iter().chain(&sol.u).all(|v| v.is_finite());
+        if self.given {
+            self.x.copy_from_slice(&sol.x);
+            self.u.copy_from_slice(&sol.u);
         }
         self.initial_point(settings, qp, d);
         let m = self.rows.len();
