@@ -215,19 +215,19 @@ impl MpccSettings {
     }
 }
 
-/// The Riccati interior point's settings for the racing QPs: tolerances 1e-6 (the tracking QPs'
+/// The Riccati interior point's settings for the racing QPs: tolerances 1e-7 (the tracking QPs'
 /// 1e-9 and 1e-12 cost the racing QP's L1 slacks 42 iterations on average, half of them at the
 /// limit), and a cold start: the warm start keeps the previous primal point but resets the
 /// multipliers, and the slacks' bounds carry multipliers near their L1 weights (1000), far from
 /// the reset. The cold start begins at the linearisation point the controller leaves in the
 /// solution (on the linearised track), with the slack bounds' multipliers at their L1 weights
-/// (from the cost gradient) and a complementarity of 0.1: median 14 iterations per QP on a wet
-/// ETHZ race where the plain cold start (inputs at mid-bounds, `1 / s` multipliers) takes 20
-/// (docs/racing.md, "Real time").
+/// (from the cost gradient) and a complementarity of 0.1: median 15 iterations per QP on a wet
+/// ETHZ race where the plain cold start (inputs at mid-bounds, `1 / s` multipliers) took 20 at
+/// the looser 1e-6 (docs/racing.md, "Real time").
 pub fn race_qp_settings() -> crate::control::qp::riccati::RiccatiSettings {
     crate::control::qp::riccati::RiccatiSettings {
-        tol: 1e-6,
-        tol_comp: 1e-6,
+        tol: 1e-7,
+        tol_comp: 1e-7,
         warm_start: false,
         primal_guess: true,
         cold_start_mu: 0.1,
