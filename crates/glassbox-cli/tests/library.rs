@@ -119,3 +119,123 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert!(!ok && err.contains("specialist_0"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// `--operating-box racing` trains on the racing envelope and records it in every manifest: the
+/// library's data reach beyond the tracking box, a tracking library's manifests stay as they were
+/// (no box recorded), a hybrid library starts only from an adam library of the same box, the
+/// closed loop counts the time outside the library's own box, and an unknown box is refused.
+#[test]
+fn a_racing_library_records_its_operating_box() {
+    let root = std::env::temp_dir().join(format!("glassbox_box_test_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let (race, track) = (s(&root.join("race")), s(&root.join("track")));
+    let build = |extra: &[&str]| {
+        let mut args = vec!["library", "build", "--quick", "--size", "2", "--protocol", "adam"];
+        args.extend_from_slice(extra);
+        glassbox(&args)
+    };
+    let (ok, _, err) = build(&["--out", &race, "--operating-box", "racing"]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = build(&["--out", &track]);
+    assert!(ok, "{err}");
+    let manifest = |lib: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(Path::new(lib).join("specialist_0/manifest.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let bx = &manifest(&race)["data"]["operating_box"];
+    assert_eq!(bx["vx"], serde_json::json!([0.5, 3.8]), "{bx}");
+    assert_eq!(bx["vy"], serde_json::json!([-0.9, 0.9]), "{bx}");
+    assert!(manifest(&track)["data"].get("operating_box").is_none(), "a tracking box is not recorded");
+    // the data cover the wider box: generate both and compare the largest speed
+    let csv = |bxname: &str| {
+        let out = s(&root.join(format!("{bxname}.csv")));
+        let (ok, _, err) = glassbox(&[
+            "data",
+            "generate",
+            "--uniform",
+            "2000",
+            "--chirps",
+            "0",
+            "--operating-box",
+            bxname,
+            "--out",
+            &out,
+        ]);
+        assert!(ok, "{err}");
+        let text = std::fs::read_to_string(&out).unwrap();
+        text.lines().skip(1).map(|l| l.split(',').next().unwrap().parse::<f64>().unwrap()).fold(0.0, f64::max)
+    };
+    let (vx_race, vx_track) = (csv("racing"), csv("tracking"));
+    assert!(vx_track <= 2.2 && vx_race > 3.5 && vx_race <= 3.8, "vx up to {vx_track} and {vx_race}");
+    // a hybrid library starts only from an adam library of the same box
+    let hybrid = s(&root.join("hybrid"));
+    let (ok, _, err) = glassbox(&[
+        "library",
+        "build",
+        "--quick",
+        "--size",
+        "2",
+        "--protocol",
+        "hybrid",
+        "--out",
+        &hybrid,
+        "--from-library",
+        &race,
+    ]);
+    assert!(!ok && err.contains("specialist_0"), "{err}");
+    // the closed loop's time outside the box is the library's box's: a 2.6 m/s tracking run is
+    // outside the racing box less often than outside the tracking one
+    let out_of_box = |lib: &str| {
+        let out = s(&root.join("sim"));
+        let (ok, stdout, err) = glassbox(&[
+            "simulate",
+            "--tier",
+            "3a",
+            "--library",
+            lib,
+            "--controller",
+            "frozen",
+            "--v-ref",
+            "2.6",
+            "--duration",
+            "3",
+            "--scenario",
+            "nominal",
+            "--support",
+            "2",
+            "--json",
+            "--quiet",
+            "--out",
+            &out,
+        ]);
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        v["out_of_box_fraction"].as_f64().unwrap()
+    };
+    let (inside_race, inside_track) = (out_of_box(&race), out_of_box(&track));
+    assert!(inside_race < inside_track, "out of the box: racing {inside_race}, tracking {inside_track}");
+    // a library whose specialists were trained on different boxes is refused by name
+    let path = Path::new(&race).join("specialist_1/manifest.json");
+    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["data"].as_object_mut().unwrap().remove("operating_box");
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "3a",
+        "--library",
+        &race,
+        "--duration",
+        "3",
+        "--scenario",
+        "nominal",
+        "--quiet",
+        "--out",
+        &s(&root.join("sim")),
+    ]);
+    assert!(!ok && err.contains("library.json") && err.contains("specialist 1"), "{err}");
+    let (ok, _, err) = build(&["--out", &s(&root.join("bad")), "--operating-box", "wide"]);
+    assert!(!ok && err.contains("--operating-box") && err.contains("racing"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}

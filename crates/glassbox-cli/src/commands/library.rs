@@ -32,6 +32,9 @@ pub enum DataCommand {
         /// Keep chirps while they stay inside the box widened by this fraction of each range.
         #[arg(long, default_value_t = DataSettings::default().chirp_margin)]
         chirp_margin: f64,
+        /// The operating box: tracking or racing (see `library build --help`).
+        #[arg(long, default_value = "tracking")]
+        operating_box: String,
         /// Print a JSON summary.
         #[arg(long)]
         json: bool,
@@ -129,12 +132,15 @@ pub enum LibraryCommand {
 }
 
 pub fn run_data(cmd: DataCommand) -> CmdResult {
-    let DataCommand::Generate { car, regime, out, seed, uniform, chirps, chirp_margin, json } = cmd;
+    let DataCommand::Generate { car, regime, out, seed, uniform, chirps, chirp_margin, operating_box, json } =
+        cmd;
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
-    let settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
+    let bx = OperatingBox::by_name(&operating_box, &car).map_err(|e| format!("--operating-box: {e}"))?;
+    let operating_box = (bx != OperatingBox::for_car(&car)).then_some(bx);
+    let settings =
+        DataSettings { uniform, chirps, chirp_margin, seed, operating_box, ..DataSettings::default() };
     settings.validate().map_err(crate::args::user_error)?;
-    let bx = OperatingBox::for_car(&car);
     let split = data::generate(&car, &regime, &bx, &settings);
     let stem = out.with_extension("");
     let val_path = PathBuf::from(format!("{}.validation.csv", stem.display()));

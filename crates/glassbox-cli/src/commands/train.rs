@@ -79,11 +79,20 @@ pub struct DataArgs {
     /// of each range (default 0.5; 0: inside the box).
     #[arg(long)]
     pub chirp_margin: Option<f64>,
+    /// The operating box the data cover: tracking (the default: vx 0.5-2.2 m/s, |vy| <= 0.4 m/s,
+    /// scaled with the car's track) or racing (vx 0.5-3.8 m/s, |vy| <= 0.9 m/s; docs/racing.md).
+    /// Recorded in the manifests (a tracking box is recorded as absent, as before).
+    #[arg(long)]
+    pub operating_box: Option<String>,
 }
 
 impl DataArgs {
-    fn apply(&self, ds: &mut DataSettings) -> Result<(), String> {
+    fn apply(&self, ds: &mut DataSettings, car: &CarParams) -> Result<(), String> {
         ds.chirp_margin = self.chirp_margin.unwrap_or(ds.chirp_margin);
+        if let Some(name) = &self.operating_box {
+            let bx = OperatingBox::by_name(name, car).map_err(|e| format!("--operating-box: {e}"))?;
+            ds.operating_box = (bx != OperatingBox::for_car(car)).then_some(bx);
+        }
         ds.validate().map_err(crate::args::user_error)
     }
 }
@@ -167,7 +176,7 @@ fn train_one(
         }
         None => None,
     };
-    let bx = OperatingBox::for_car(car);
+    let bx = ds.operating_box(car);
     let split = data::generate(car, regime, &bx, ds);
     // (a warm start skips the Adam phase: the bar counts only L-BFGS then)
     let adam_steps = if warm.is_some() { 0 } else { ts.max_epochs };
@@ -239,7 +248,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let car = CarParams::by_name(&a.car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
-    a.data.apply(&mut ds)?;
+    a.data.apply(&mut ds, &car)?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     a.lbfgs.apply(&mut ts);
     ts.validate().map_err(crate::args::user_error)?;
@@ -282,9 +291,11 @@ pub fn run_build(
         return Err("--from-library: only a hybrid library starts from an adam library".into());
     }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
-    data.apply(&mut ds)?;
+    data.apply(&mut ds, &car)?;
     lbfgs.apply(&mut ts);
     ts.validate().map_err(crate::args::user_error)?;
+    // the regimes are selected on the tracking box whatever box the data cover, so that a racing
+    // library holds the same regimes as the tracking one (the scenarios' among them)
     let bx = OperatingBox::for_car(&car);
     let probe = selection::probe_states(&bx, 2000, seed);
     let scales = selection::output_scales(&car, &probe);
@@ -359,8 +370,8 @@ pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
     for (k, (m, mlp)) in specialists.iter().enumerate() {
         bar.set_with(k, &format!("specialist {k}: generating its validation set"));
         let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let bx = OperatingBox::for_car(&car);
         let ds = m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?;
+        let bx = ds.operating_box(&car);
         let split = data::generate(&car, &m.regime, &bx, ds);
         let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
         out.push(serde_json::json!({ "regime": m.regime, "errors": b }));

@@ -362,6 +362,7 @@ impl Experiment {
             governor_on_estimate: s.governor_on_estimate,
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
             objective: self.solver.objective(),
+            operating_box: self.set.as_ref().map(|set| set.operating_box),
         }
     }
 

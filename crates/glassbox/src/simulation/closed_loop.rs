@@ -99,7 +99,7 @@ pub fn run<S: NmpcSolver>(
         _ => 0,
     };
     let scales = crate::adaptation::output_scales(&cfg.car);
-    let bx = OperatingBox::for_car(&cfg.car);
+    let bx = cfg.operating_box.unwrap_or_else(|| OperatingBox::for_car(&cfg.car));
     let mut rng = Rng::new(cfg.noise.map_or(0, |n| n.seed));
     let mut x = start_state(track, cfg.v0);
     let mut samples = Vec::with_capacity(steps);

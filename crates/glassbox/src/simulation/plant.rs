@@ -69,6 +69,9 @@ pub struct SimConfig {
     ///
     /// [`Objective::Race`]: crate::control::mpcc::Objective::Race
     pub objective: crate::control::mpcc::Objective,
+    /// The specialists' operating box, for the time spent outside it (`None`: the car's
+    /// tracking box, [`crate::specialist::OperatingBox::for_car`]).
+    pub operating_box: Option<crate::specialist::OperatingBox>,
 }
 
 impl SimConfig {
@@ -89,6 +92,7 @@ impl SimConfig {
             governor_on_estimate: false,
             governor_regressors_on_estimate: false,
             objective: Default::default(),
+            operating_box: None,
         }
     }
 

@@ -40,6 +40,39 @@ impl OperatingBox {
         }
     }
 
+    /// The racing envelope of `car` (`--objective race`): what the ETHZ and built-in racing laps
+    /// reach, with margin. Measured on the ORCA car (docs/racing.md): `vx` up to 3.2-3.5 m/s,
+    /// `|vy|` up to 0.70 m/s, `|omega|` within 5.3 rad/s; the box takes `vx` 0.5..3.8, `|vy|` <=
+    /// 0.9 and keeps `|omega|` <= 7 rad/s, scaled like [`for_car`](Self::for_car).
+    pub fn racing(car: &CarParams) -> Self {
+        let s = car.track_scale();
+        OperatingBox { vx: [0.5 * s, 3.8 * s], vy: [-0.9 * s, 0.9 * s], ..Self::for_car(car) }
+    }
+
+    /// A box by name: `tracking` ([`for_car`](Self::for_car)) or `racing` ([`racing`](Self::racing)).
+    pub fn by_name(name: &str, car: &CarParams) -> Result<Self, crate::Error> {
+        match name.trim() {
+            "tracking" => Ok(Self::for_car(car)),
+            "racing" => Ok(Self::racing(car)),
+            other => Err(crate::Error::unknown("operating box", other, "tracking, racing")),
+        }
+    }
+
+    /// Checks that every range is finite and not empty; the error names the range.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        let names = ["vx", "vy", "omega", "duty", "steer"];
+        for (name, r) in names.iter().zip(self.ranges()) {
+            if !(r[0].is_finite() && r[1].is_finite() && r[0] < r[1]) {
+                return Err(crate::Error::setting(
+                    format!("operating_box.{name}"),
+                    format!("{r:?}"),
+                    "finite, lower below upper",
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn ranges(&self) -> [[f64; 2]; NZ] {
         [self.vx, self.vy, self.omega, self.duty, self.steer]
     }

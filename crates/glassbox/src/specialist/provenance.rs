@@ -2,7 +2,8 @@
 //! training report. The settings are plain data with defaults and validation; the algorithms that
 //! use them are in [`crate::training`].
 
-use crate::vehicle::NV;
+use super::operating_box::OperatingBox;
+use crate::vehicle::{CarParams, NV};
 use serde::{Deserialize, Serialize};
 
 /// How much data, and from which seed.
@@ -24,6 +25,10 @@ pub struct DataSettings {
     pub chirp_margin: f64,
     /// Seed of the samples and chirps.
     pub seed: u64,
+    /// The box the uniform samples cover and the chirps stay near. Absent: the car's tracking
+    /// box ([`OperatingBox::for_car`]), what every manifest written before it existed used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operating_box: Option<OperatingBox>,
 }
 
 fn default_chirp_margin() -> f64 {
@@ -40,6 +45,7 @@ impl Default for DataSettings {
             validation_fraction: 0.2,
             chirp_margin: default_chirp_margin(),
             seed: 1,
+            operating_box: None,
         }
     }
 }
@@ -56,8 +62,16 @@ impl DataSettings {
     /// Most chirp trajectories.
     pub const MAX_CHIRPS: usize = 10_000;
 
+    /// The box of these data for `car`: the recorded one, or the car's tracking box.
+    pub fn operating_box(&self, car: &CarParams) -> OperatingBox {
+        self.operating_box.unwrap_or_else(|| OperatingBox::for_car(car))
+    }
+
     /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
+        if let Some(bx) = &self.operating_box {
+            bx.validate()?;
+        }
         if self.uniform > Self::MAX_UNIFORM || self.chirps > Self::MAX_CHIRPS {
             let (field, value, max) = if self.uniform > Self::MAX_UNIFORM {
                 ("data.uniform", self.uniform, Self::MAX_UNIFORM)

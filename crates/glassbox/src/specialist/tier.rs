@@ -99,6 +99,9 @@ pub struct SpecialistSet {
     pub regimes: Vec<Regime>,
     /// The specialists.
     pub specialists: Vec<Box<dyn Specialist + Send + Sync>>,
+    /// The operating box the library's specialists were trained on (their manifests' data
+    /// settings; the car's tracking box where they record none).
+    pub operating_box: super::OperatingBox,
 }
 
 impl SpecialistSet {
@@ -172,6 +175,23 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
         }
     }
     let regimes: Vec<Regime> = lib.specialists.iter().map(|e| e.regime).collect();
+    // one box for the library: the closed loop reports the time spent outside it
+    let boxes: Vec<super::OperatingBox> = mlps
+        .iter()
+        .map(|(m, _)| {
+            m.data.as_ref().map_or_else(|| super::OperatingBox::for_car(car), |d| d.operating_box(car))
+        })
+        .collect();
+    if let Some(k) = boxes.iter().position(|b| *b != boxes[0]) {
+        return Err(crate::Error::invalid(
+            &path,
+            format!(
+                "specialist {k} was trained on another operating box than specialist 0: {:?} against {:?}",
+                boxes[k], boxes[0]
+            ),
+        ));
+    }
+    let operating_box = boxes.first().copied().unwrap_or_else(|| super::OperatingBox::for_car(car));
     let specialists: Vec<Box<dyn Specialist + Send + Sync>> = match tier {
         Tier::Ode | Tier::NoisyOde => regimes
             .iter()
@@ -189,5 +209,5 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
                 .collect()
         }
     };
-    Ok(SpecialistSet { tier, library: dir.display().to_string(), regimes, specialists })
+    Ok(SpecialistSet { tier, library: dir.display().to_string(), regimes, specialists, operating_box })
 }

@@ -143,5 +143,35 @@ mod tests {
         assert!(DataSettings { uniform: 0, chirps: 0, ..DataSettings::quick() }.validate().is_err());
         assert!(DataSettings { chirp_margin: -0.1, ..DataSettings::quick() }.validate().is_err());
         assert!(DataSettings { chirp_margin: f64::NAN, ..DataSettings::quick() }.validate().is_err());
+        let car = CarParams::orca();
+        let bx = OperatingBox::racing(&car);
+        for (name, bad) in [
+            ("operating_box.vx", OperatingBox { vx: [3.0, 1.0], ..bx }),
+            ("operating_box.vy", OperatingBox { vy: [f64::NAN, 0.5], ..bx }),
+            ("operating_box.steer", OperatingBox { steer: [0.0, f64::INFINITY], ..bx }),
+        ] {
+            let e =
+                DataSettings { operating_box: Some(bad), ..DataSettings::quick() }.validate().unwrap_err();
+            assert!(e.to_string().contains(name), "`{e}` should name {name}");
+        }
+        assert!(OperatingBox::by_name("wide", &car).unwrap_err().to_string().contains("racing"));
+    }
+
+    /// A manifest written before the box was recorded reads as the car's tracking box, and a
+    /// recorded box reads back as written.
+    #[test]
+    fn the_operating_box_is_recorded_only_when_it_is_not_the_tracking_one() {
+        let car = CarParams::orca();
+        let old = DataSettings::default();
+        let text = serde_json::to_string(&old).unwrap();
+        assert!(!text.contains("operating_box"), "{text}");
+        let back: DataSettings = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.operating_box(&car), OperatingBox::for_car(&car));
+        let race = DataSettings { operating_box: Some(OperatingBox::racing(&car)), ..old };
+        let back: DataSettings = serde_json::from_str(&serde_json::to_string(&race).unwrap()).unwrap();
+        assert_eq!(back, race);
+        // f1tenth's racing box scales with its track
+        let f1 = CarParams::by_name("f1tenth").unwrap();
+        assert!((OperatingBox::racing(&f1).vx[1] - 3.8 * f1.track_scale()).abs() < 1e-12);
     }
 }
