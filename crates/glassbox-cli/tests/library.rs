@@ -144,7 +144,7 @@ fn a_racing_library_records_its_operating_box() {
         serde_json::from_str(&text).unwrap()
     };
     let bx = &manifest(&race)["data"]["operating_box"];
-    assert_eq!(bx["vx"], serde_json::json!([0.5, 3.8]), "{bx}");
+    assert_eq!(bx["vx"], serde_json::json!([0.15, 3.8]), "{bx}");
     assert_eq!(bx["vy"], serde_json::json!([-0.9, 0.9]), "{bx}");
     assert!(manifest(&track)["data"].get("operating_box").is_none(), "a tracking box is not recorded");
     // the data cover the wider box: generate both and compare the largest speed

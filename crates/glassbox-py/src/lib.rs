@@ -678,7 +678,9 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
     let mut spec: ExperimentSpec = parse_options(options_json)?;
     if spec.library.is_none() {
-        spec.library = Some(glassbox::specialist::tier::default_library_dir(&spec.car, spec.tier));
+        let racing = spec.objective == glassbox::control::mpcc::Objective::Race;
+        spec.library =
+            Some(glassbox::specialist::tier::default_library_dir_for(&spec.car, spec.tier, racing));
     }
     py.allow_threads(move || {
         let p = spec.prepare(&[spec.controller]).map_err(to_py)?;

@@ -215,7 +215,7 @@ fn bench_race(
     reps: usize,
 ) -> CmdResult {
     use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
-    use glassbox::specialist::tier::{default_library_dir, Tier};
+    use glassbox::specialist::tier::{default_library_dir_for, Tier};
     if reps == 0 || reps > 100 {
         return Err(format!("--reps {reps} must be in 1..=100"));
     }
@@ -224,7 +224,7 @@ fn bench_race(
         car: car.into(),
         track: track.into(),
         tier,
-        library: Some(default_library_dir(car, tier)),
+        library: Some(default_library_dir_for(car, tier, true)),
         scenario: Scenario::parse(scenario)
             .map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
         solver: solver.into(),

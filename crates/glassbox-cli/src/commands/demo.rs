@@ -45,7 +45,11 @@ pub fn run(a: Args) -> CmdResult {
         solver: a.solver.clone().unwrap_or_else(|| objective.default_solver().into()),
         objective,
         qp: a.qp,
-        library: Some(glassbox::specialist::tier::default_library_dir("orca", Tier::Hybrid)),
+        library: Some(glassbox::specialist::tier::default_library_dir_for(
+            "orca",
+            Tier::Hybrid,
+            objective == Objective::Race,
+        )),
         ..ExperimentSpec::default()
     };
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];

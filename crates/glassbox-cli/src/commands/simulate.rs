@@ -7,7 +7,7 @@ use glassbox::experiments::scenario::{
     ControllerKind, ExperimentSpec, Prepared, RunEntry, RunManifest, Scenario, RUN_MANIFEST_VERSION,
 };
 use glassbox::simulation;
-use glassbox::specialist::tier::{default_library_dir, Tier};
+use glassbox::specialist::tier::{default_library_dir_for, Tier};
 use glassbox::specialist::NoiseTarget;
 use std::path::{Path, PathBuf};
 
@@ -34,8 +34,9 @@ pub struct Args {
     /// MLPs), 3b (hybrid MLPs).
     #[arg(long, default_value = "3b")]
     pub tier: String,
-    /// Specialist library (default: models/<car>/hybrid, models/<car>/adam for tier 3a; tiers 1 and
-    /// 2 take its regimes).
+    /// Specialist library (default: models/<car>/hybrid, models/<car>/adam for tier 3a, and with
+    /// `--objective race` models/<car>/hybrid-race and adam-race, trained on the racing envelope,
+    /// where shipped; tiers 1 and 2 take its regimes).
     #[arg(long)]
     pub library: Option<PathBuf>,
     /// The plant's regime shift: wet (mu 1 -> 0.5), fleet (mu 0.5, mass 1.2, drag 1.4), nominal
@@ -205,7 +206,13 @@ impl Args {
             track_width: self.track_width,
             controller,
             tier,
-            library: Some(self.library.clone().unwrap_or_else(|| default_library_dir(&self.car, tier))),
+            library: Some(self.library.clone().unwrap_or_else(|| {
+                default_library_dir_for(
+                    &self.car,
+                    tier,
+                    objective == glassbox::control::mpcc::Objective::Race,
+                )
+            })),
             scenario,
             shift_at: self.shift_at,
             duration: self.duration,

@@ -82,10 +82,12 @@ struct RunArgs {
     /// Jitter of the shift time, +- S seconds, per seed (off by default).
     #[arg(long, default_value_t = 0.0)]
     shift_jitter: f64,
-    /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs). Default: models/<car>/hybrid.
+    /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs). Default: models/<car>/hybrid
+    /// (hybrid-race with `--objective race`, where shipped).
     #[arg(long)]
     library_hybrid: Option<PathBuf>,
-    /// Adam library of tier 3a. Default: models/<car>/adam.
+    /// Adam library of tier 3a. Default: models/<car>/adam (adam-race with `--objective race`,
+    /// where shipped).
     #[arg(long)]
     library_adam: Option<PathBuf>,
     /// Time of the shift, s (default: one lap at v_ref).

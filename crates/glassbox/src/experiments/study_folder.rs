@@ -54,9 +54,10 @@ pub struct StudySpec {
     pub estimator: String,
     /// Jitter of the shift time, +- s, per seed.
     pub shift_jitter: f64,
-    /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs); `None`: [`tier::default_library_dir`].
+    /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs); `None`:
+    /// [`tier::default_library_dir_for`] (the racing library with the race objective, where shipped).
     pub library_hybrid: Option<PathBuf>,
-    /// Adam library of tier 3a; `None`: [`tier::default_library_dir`].
+    /// Adam library of tier 3a; `None`: [`tier::default_library_dir_for`].
     pub library_adam: Option<PathBuf>,
     /// Time of the shift, s; `None`: one lap at v_ref.
     pub shift_at: Option<f64>,
@@ -129,7 +130,8 @@ impl StudySpec {
         let mut library_hashes = Vec::new();
         for &t in &self.tiers {
             let given = if t == Tier::Adam { &self.library_adam } else { &self.library_hybrid };
-            let dir = given.clone().unwrap_or_else(|| tier::default_library_dir(&car.name, t));
+            let racing = self.objective == crate::control::mpcc::Objective::Race;
+            let dir = given.clone().unwrap_or_else(|| tier::default_library_dir_for(&car.name, t, racing));
             library_hashes.push((t, hash_file(&dir.join("library.json"))?));
             libraries.push((t, dir.display().to_string()));
         }

@@ -41,12 +41,13 @@ impl OperatingBox {
     }
 
     /// The racing envelope of `car` (`--objective race`): what the ETHZ and built-in racing laps
-    /// reach, with margin. Measured on the ORCA car (docs/racing.md): `vx` up to 3.2-3.5 m/s,
-    /// `|vy|` up to 0.70 m/s, `|omega|` within 5.3 rad/s; the box takes `vx` 0.5..3.8, `|vy|` <=
-    /// 0.9 and keeps `|omega|` <= 7 rad/s, scaled like [`for_car`](Self::for_car).
+    /// reach, with margin. Measured on the ORCA car (docs/racing.md): `vx` up to 3.2-3.5 m/s and
+    /// down to 0.11 m/s where the racer brakes into the ETHZ hairpin, `|vy|` up to 0.70 m/s,
+    /// `|omega|` within 5.3 rad/s; the box takes `vx` 0.15..3.8, `|vy|` <= 0.9 and keeps
+    /// `|omega|` <= 7 rad/s, scaled like [`for_car`](Self::for_car).
     pub fn racing(car: &CarParams) -> Self {
         let s = car.track_scale();
-        OperatingBox { vx: [0.5 * s, 3.8 * s], vy: [-0.9 * s, 0.9 * s], ..Self::for_car(car) }
+        OperatingBox { vx: [0.15 * s, 3.8 * s], vy: [-0.9 * s, 0.9 * s], ..Self::for_car(car) }
     }
 
     /// A box by name: `tracking` ([`for_car`](Self::for_car)) or `racing` ([`racing`](Self::racing)).

@@ -37,15 +37,30 @@ pub enum Tier {
 /// that an installed CLI or Python package finds the shipped libraries), else the relative path
 /// (for the error to name).
 pub fn default_library_dir(car: &str, tier: Tier) -> std::path::PathBuf {
-    let rel = Path::new("models").join(car).join(tier.default_library());
-    if rel.is_dir() {
-        return rel;
+    shipped(&Path::new("models").join(car).join(tier.default_library())).unwrap_or_else(|rel| rel)
+}
+
+/// The library a run of `car` and `tier` takes when none is given: with `racing`, the one trained
+/// on the racing envelope (`models/<car>/<library>-race`, `library build --operating-box
+/// racing`) where it is shipped; otherwise, and for a car without one, [`default_library_dir`].
+pub fn default_library_dir_for(car: &str, tier: Tier, racing: bool) -> std::path::PathBuf {
+    let race = Path::new("models").join(car).join(format!("{}-race", tier.default_library()));
+    match racing.then(|| shipped(&race).ok()).flatten() {
+        Some(dir) => dir,
+        None => default_library_dir(car, tier),
     }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(&rel);
+}
+
+/// `rel` where it is (the working directory, then the repository); `Err(rel)` where it is not.
+fn shipped(rel: &Path) -> Result<std::path::PathBuf, std::path::PathBuf> {
+    if rel.is_dir() {
+        return Ok(rel.to_path_buf());
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel);
     if repo.is_dir() {
-        repo
+        Ok(repo)
     } else {
-        rel
+        Err(rel.to_path_buf())
     }
 }
 
