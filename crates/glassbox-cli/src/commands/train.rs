@@ -80,7 +80,7 @@ pub struct DataArgs {
     #[arg(long)]
     pub chirp_margin: Option<f64>,
     /// The operating box the data cover: tracking (the default: vx 0.5-2.2 m/s, |vy| <= 0.4 m/s,
-    /// scaled with the car's track) or racing (vx 0.5-3.8 m/s, |vy| <= 0.9 m/s; docs/racing.md).
+    /// scaled with the car's track) or racing (vx 0.15-3.8 m/s, |vy| <= 0.9 m/s; docs/racing.md).
     /// Recorded in the manifests (a tracking box is recorded as absent, as before).
     #[arg(long)]
     pub operating_box: Option<String>,
