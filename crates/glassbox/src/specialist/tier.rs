@@ -226,3 +226,31 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
     };
     Ok(SpecialistSet { tier, library: dir.display().to_string(), regimes, specialists, operating_box })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Racing takes `<library>-race` where it is there, the tracking library otherwise; tracking
+    /// always takes the tracking one (a made-up car's folders, relative to the working directory).
+    #[test]
+    fn racing_takes_the_racing_library_where_there_is_one() {
+        let car = format!("test-car-{}", std::process::id());
+        let root = Path::new("models").join(&car);
+        let race = root.join("hybrid-race");
+        std::fs::create_dir_all(&race).unwrap();
+        let got = (
+            default_library_dir_for(&car, Tier::Hybrid, true),
+            default_library_dir_for(&car, Tier::Ode, true),
+            default_library_dir_for(&car, Tier::Hybrid, false),
+            default_library_dir_for(&car, Tier::Adam, true),
+        );
+        let _ = std::fs::remove_dir_all(&root);
+        let _ = std::fs::remove_dir("models");
+        assert_eq!(got.0, race);
+        assert_eq!(got.1, race, "tier 1 takes the hybrid library's regimes");
+        assert_eq!(got.2, root.join("hybrid"));
+        // no adam-race: the tracking adam library
+        assert_eq!(got.3, root.join("adam"));
+    }
+}
