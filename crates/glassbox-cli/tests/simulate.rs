@@ -243,6 +243,11 @@ fn out_of_range_numbers_are_refused_before_any_work() {
         (vec!["simulate", "--duration", "-1", "--out", o], "--duration = -1"),
         (vec!["simulate", "--duration", "1e12", "--out", o], "--duration = 1000000000000"),
         (vec!["simulate", "--duration", "inf", "--out", o], "in (0, 3600]"),
+        // shorter than the start-up: named as the duration, with or without a shift
+        (
+            vec!["simulate", "--duration", "1", "--scenario", "nominal", "--out", o],
+            "--duration = 1: expected at least 1.04 s",
+        ),
         (
             vec!["simulate", "--integrator", "rk4:0", "--out", o],
             "--integrator = rk4:0: expected rk4:N with the sub-steps N an integer in 1..=1000",

@@ -228,6 +228,20 @@ impl ScenarioSettings {
         if !(self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0) {
             return bad("scenario.duration", self.duration, "in (0, 3600] s");
         }
+        // both windows must hold samples: the pre-shift one runs from settle_s to the shift
+        let ts = crate::control::ocp::OcpSettings::default().ts;
+        if self.settle_s.is_finite() && self.duration < self.settle_s + 2.0 * ts {
+            // (named here, not as a shift outside the run: a run this short has no room for one)
+            return bad(
+                "scenario.duration",
+                self.duration,
+                &format!(
+                    "at least {:.2} s: the pre-shift window starts at {} s (after the start-up), and it and the post-shift one must hold a sample",
+                    self.settle_s + 2.0 * ts,
+                    self.settle_s
+                ),
+            );
+        }
         if !(self.shift_at.is_finite() && self.shift_at > 0.0 && self.shift_at < self.duration) {
             return bad(
                 "scenario.shift_at",
@@ -235,8 +249,6 @@ impl ScenarioSettings {
                 &format!("inside the run, in (0, {}) s", self.duration),
             );
         }
-        // both windows must hold samples: the pre-shift one runs from settle_s to the shift
-        let ts = crate::control::ocp::OcpSettings::default().ts;
         if self.shift_at < self.settle_s + ts {
             return bad(
                 "scenario.shift_at",
