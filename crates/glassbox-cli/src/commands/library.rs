@@ -137,9 +137,8 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;
     let regime = Regime::parse(&regime).map_err(|e| format!("--regime: {e}"))?;
     let bx = OperatingBox::by_name(&operating_box, &car).map_err(|e| format!("--operating-box: {e}"))?;
-    let operating_box = (bx != OperatingBox::for_car(&car)).then_some(bx);
-    let settings =
-        DataSettings { uniform, chirps, chirp_margin, seed, operating_box, ..DataSettings::default() };
+    let mut settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
+    settings.set_operating_box(bx, &car);
     settings.validate().map_err(crate::args::user_error)?;
     let split = data::generate(&car, &regime, &bx, &settings);
     let stem = out.with_extension("");

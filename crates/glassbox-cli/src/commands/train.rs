@@ -91,7 +91,7 @@ impl DataArgs {
         ds.chirp_margin = self.chirp_margin.unwrap_or(ds.chirp_margin);
         if let Some(name) = &self.operating_box {
             let bx = OperatingBox::by_name(name, car).map_err(|e| format!("--operating-box: {e}"))?;
-            ds.operating_box = (bx != OperatingBox::for_car(car)).then_some(bx);
+            ds.set_operating_box(bx, car);
         }
         ds.validate().map_err(crate::args::user_error)
     }

@@ -67,6 +67,12 @@ impl DataSettings {
         self.operating_box.unwrap_or_else(|| OperatingBox::for_car(car))
     }
 
+    /// Sets the box of these data for `car`; the tracking box is recorded as absent, as in every
+    /// manifest written before the box was recorded (so their settings compare equal).
+    pub fn set_operating_box(&mut self, bx: OperatingBox, car: &CarParams) {
+        self.operating_box = (bx != OperatingBox::for_car(car)).then_some(bx);
+    }
+
     /// Checks the settings; the error names the field.
     pub fn validate(&self) -> Result<(), crate::Error> {
         if let Some(bx) = &self.operating_box {

@@ -207,8 +207,6 @@ impl QpSolver for RiccatiQp {
 
 /// Everything the method needs, allocated once per size.
 struct Workspace {
-    /// `x`, `u` hold the caller's primal guess for this solve.
-    given: bool,
     dims: Dims,
     rows: Vec<Row>,
     /// Rows of stage `k` are `rows[row_start[k]..row_start[k + 1]]`, `k = 0..N`.
@@ -256,7 +254,6 @@ impl Workspace {
         let max_rows = 2 * ((n + 1) * nx + n * nu + n * ng);
         let z = |len: usize| vec![0.0; len];
         Workspace {
-            given: false,
             dims,
             rows: Vec::with_capacity(max_rows),
             row_start: vec![0; n + 2],
@@ -378,11 +375,13 @@ impl Workspace {
         }
     }
 
+    /// Slacks and multipliers at `x`, `u`: the previous solution (warm), the caller's primal guess
+    /// already in `x`, `u` (`given`), or a cold primal point made here.
     #[inline(always)]
-    fn initial_point<D: StageDims>(&mut self, settings: &RiccatiSettings, qp: &OcpQp, d: D) {
+    fn initial_point<D: StageDims>(&mut self, settings: &RiccatiSettings, qp: &OcpQp, d: D, given: bool) {
         let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
         let warm = settings.warm_start && self.have_previous;
-        if !warm && !self.given {
+        if !warm && !given {
             self.x.fill(0.0);
             self.u.fill(0.0);
             // inputs at the middle of their finite bounds
@@ -720,16 +719,16 @@ impl Workspace {
             self.have_previous = false;
             return QpStatus::NonConvex;
         }
-        self.given = settings.primal_guess
+        let given = settings.primal_guess
             && !(settings.warm_start && self.have_previous)
             && sol.x.len() == self.x.len()
             && sol.u.len() == self.u.len()
             && sol.x.iter().chain(&sol.u).all(|v| v.is_finite());
-        if self.given {
+        if given {
             self.x.copy_from_slice(&sol.x);
             self.u.copy_from_slice(&sol.u);
         }
-        self.initial_point(settings, qp, d);
+        self.initial_point(settings, qp, d, given);
         let m = self.rows.len();
         let mut status = QpStatus::MaxIterations;
         for it in 0..=settings.max_iter {
