@@ -32,6 +32,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("race.margin", "--race-margin"),
     ("audit.weights", "--weights"),
     ("audit.normalize", "--normalize"),
+    ("study.race", "--race-config"),
     ("study.tiers", "--tiers"),
     ("study.scenarios", "--scenarios"),
     ("study.seeds", "--seeds"),

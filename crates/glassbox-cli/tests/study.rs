@@ -261,4 +261,21 @@ fn a_racing_study_tabulates_lap_times() {
     let (ok, _, err) =
         glassbox(&[&args[..], &["--objective", "race", "--solver", "sqp", "--quiet"]].concat());
     assert!(!ok && err.contains("rti with the race objective"), "{err}");
+    // the racing settings are the study's: recorded, and a resume with others is refused
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("study.json")).unwrap()).unwrap();
+    assert_eq!(recorded["race"]["margin"], 0.05, "{recorded}");
+    let (ok, _, err) =
+        glassbox(&[&args[..], &["--objective", "race", "--race-margin", "0.04", "--quiet"]].concat());
+    assert!(!ok && err.contains("another configuration") && err.contains("race"), "{err}");
+    // bad racing settings name their flag, before any work
+    let fresh = tmp("race_bad");
+    let fresh_args =
+        ["study", "--out", fresh.to_str().unwrap(), "--tiers", "1", "--scenarios", "wet", "--seeds", "1"];
+    let (ok, _, err) =
+        glassbox(&[&fresh_args[..], &["--objective", "race", "--race-margin", "0.3", "--quiet"]].concat());
+    assert!(!ok && err.contains("--race-margin") && err.contains("half-width"), "{err}");
+    let (ok, _, err) = glassbox(&[&fresh_args[..], &["--race-margin", "0.04", "--quiet"]].concat());
+    assert!(!ok && err.contains("--race-config") && err.contains("track objective"), "{err}");
+    assert!(!fresh.join("study.json").exists(), "nothing written for a refused study");
 }

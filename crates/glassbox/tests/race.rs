@@ -159,8 +159,9 @@ fn the_racing_cold_start_saves_iterations_and_keeps_the_solution() {
         slow += other.iterations;
         assert_eq!(oracle.solve(qp, &mut exact), QpStatus::Solved, "sample {k}");
         // the interior point stops at the racing tolerance (1e-7 relative to the L1 weights of
-        // 1000): the plan agrees with Clarabel's to 1e-2, the applied input to 1e-3 (measured
-        // 8.6e-3 and 7.6e-4 over 200 samples)
+        // 1000): the plan agrees with Clarabel's to 1e-2, the applied input to 2e-3 (measured
+        // 6.3e-3 and 1.3e-3 over 200 samples with the proximal term, 8.6e-3 and 7.6e-4 without;
+        // the largest at a steering input 1e-3 from its bound)
         // (the plan's first half: at its end the cost is flat in the yaw rate, and the two
         // differ by up to 0.02 rad/s in 3-4)
         let half = qp.dims.n / 2;
@@ -171,7 +172,7 @@ fn the_racing_cold_start_saves_iterations_and_keeps_the_solution() {
         for j in 0..2 {
             let (a, b) = (sol.u[j], exact.u[j]);
             applied = applied.max((a - b).abs());
-            assert!((a - b).abs() <= 1e-3, "sample {k}: applied input {j} {a} vs {b}");
+            assert!((a - b).abs() <= 2e-3, "sample {k}: applied input {j} {a} vs {b}");
         }
         let rel = (sol.objective - exact.objective).abs() / exact.objective.abs().max(1.0);
         assert!(rel <= 1e-6, "sample {k}: objective {} vs {}", sol.objective, exact.objective);
@@ -179,6 +180,125 @@ fn the_racing_cold_start_saves_iterations_and_keeps_the_solution() {
     eprintln!("iterations {fast} vs {slow} plain ({stalled} stopped), largest difference {worst:e}, applied {applied:e}");
     assert!(worst <= 1e-2, "the plans differ by {worst}");
     assert!((fast as f64) <= 0.85 * slow as f64, "{fast} iterations against {slow} plain");
+}
+
+/// The Levenberg-Marquardt term `lambda_j (u_j - u_bar_j)^2` on the racing QP: centred at the
+/// undamped QP's own solution it changes nothing (the iteration's fixed points are the OCP's), and
+/// otherwise it only shortens the step from the linearisation point (a proximal step: in the
+/// `lambda`-weighted norm, never longer than the undamped one). Checked on the QPs of a lap's
+/// first 4 s, each solved by Clarabel.
+#[test]
+fn the_proximal_term_damps_the_step_and_keeps_the_fixed_points() {
+    use glassbox::control::qp::clarabel::{ClarabelQp, ClarabelSettings};
+    use glassbox::control::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
+    let Some(track) = ethz() else { return };
+    let mut ctrl = racer(&track);
+    let lam = MpccSettings::default().proximal;
+    assert!(lam[0] > 0.0 && lam[1] > 0.0, "the default damps D and delta");
+    let x0 = glassbox::simulation::start_state(&track, 1.0);
+    let mut exact = ClarabelQp::new(ClarabelSettings {
+        max_iter: 200,
+        tol_gap_abs: 1e-10,
+        tol_gap_rel: 1e-10,
+        tol_feas: 1e-10,
+    });
+    // the QP with its proximal term centred at `centre` (per stage (D, delta)), or removed
+    let recentre = |qp: &OcpQp, centre: Option<&[f64]>| -> OcpQp {
+        let mut q = qp.clone();
+        for k in 0..q.dims.n {
+            for j in 0..2 {
+                let i = k * NUR + j;
+                match centre {
+                    Some(c) => q.r[i] = -2.0 * lam[j] * c[i],
+                    None => {
+                        q.r[i] = 0.0;
+                        q.r_mat[k * NUR * NUR + j * NUR + j] -= 2.0 * lam[j];
+                    }
+                }
+            }
+        }
+        q
+    };
+    let (mut damped_steps, mut undamped_steps, mut fixed_worst) = (0.0f64, 0.0f64, 0.0f64);
+    drive(&track, &mut ctrl, x0, 200, |k, c, _| {
+        if k < 10 || k % 10 != 0 {
+            return;
+        }
+        let qp = c.sqp.qp();
+        // the linearisation point, from the proximal term's linear part: r = -2 lambda u_bar
+        let u_bar: Vec<f64> = (0..qp.dims.n * NUR)
+            .map(|i| if i % NUR < 2 { -qp.r[i] / (2.0 * lam[i % NUR]) } else { 0.0 })
+            .collect();
+        // ... which is the plan the controller linearised at (its first stage is reported)
+        let (_, u_lin) = c.sqp.linearization().unwrap();
+        assert!((u_bar[0] - u_lin[0]).abs() < 1e-12 && (u_bar[1] - u_lin[1]).abs() < 1e-12, "sample {k}");
+        let mut damped = QpSolution::new(qp.dims);
+        let mut undamped = QpSolution::new(qp.dims);
+        assert_eq!(exact.solve(qp, &mut damped), QpStatus::Solved, "sample {k}");
+        assert_eq!(exact.solve(&recentre(qp, None), &mut undamped), QpStatus::Solved, "sample {k}");
+        // the step from u_bar in the lambda-weighted norm
+        let step = |sol: &QpSolution| -> f64 {
+            (0..qp.dims.n)
+                .flat_map(|k| (0..2).map(move |j| (k, j)))
+                .map(|(k, j)| lam[j] * (sol.u[k * NUR + j] - u_bar[k * NUR + j]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let (sd, su) = (step(&damped), step(&undamped));
+        assert!(sd <= su * (1.0 + 1e-6) + 1e-7, "sample {k}: damped step {sd} longer than undamped {su}");
+        damped_steps += sd;
+        undamped_steps += su;
+        // centred at the undamped solution, the damped QP returns it
+        let mut again = QpSolution::new(qp.dims);
+        assert_eq!(exact.solve(&recentre(qp, Some(&undamped.u)), &mut again), QpStatus::Solved);
+        // (the objectives agree once the dropped constant sum lambda c^2 is added back; the
+        // solutions to Clarabel's own precision at 1e-10, ~1e-4 in the inputs)
+        let constant: f64 = (0..qp.dims.n)
+            .flat_map(|k| (0..2).map(move |j| (k, j)))
+            .map(|(k, j)| lam[j] * undamped.u[k * NUR + j].powi(2))
+            .sum();
+        let rel = (again.objective + constant - undamped.objective).abs() / undamped.objective.abs().max(1.0);
+        assert!(
+            rel <= 1e-8,
+            "sample {k}: objective {} vs {}",
+            again.objective + constant,
+            undamped.objective
+        );
+        for (a, b) in again.u[..2].iter().zip(&undamped.u[..2]) {
+            fixed_worst = fixed_worst.max((a - b).abs());
+        }
+    });
+    eprintln!(
+        "steps: damped {damped_steps:.3}, undamped {undamped_steps:.3}; applied input moved {fixed_worst:e}"
+    );
+    assert!(fixed_worst <= 1e-4, "the proximal term centred at the solution moved it by {fixed_worst}");
+    // and the damping is not idle on a race: the steps are markedly shorter
+    assert!(damped_steps <= 0.8 * undamped_steps, "damped {damped_steps} vs undamped {undamped_steps}");
+}
+
+/// With the proximal term the racing QPs start nearer their solutions: fewer interior-point
+/// iterations over a lap's first 4 s than without it (measured on a wet ETHZ race: median 12
+/// against 15).
+#[test]
+fn the_proximal_term_saves_qp_iterations() {
+    let Some(track) = ethz() else { return };
+    let x0 = glassbox::simulation::start_state(&track, 1.0);
+    let count = |proximal: [f64; 3]| {
+        let ocp = Ocp::physics(
+            CarParams::orca(),
+            OcpSettings { horizon: mpcc::RACE_HORIZON, ..Default::default() },
+        )
+        .unwrap();
+        let qp = RiccatiQp::new(mpcc::race_qp_settings()).unwrap();
+        let solver = Mpcc::new(&ocp, &track, MpccSettings { proximal, ..Default::default() }, qp).unwrap();
+        let mut ctrl = Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 });
+        let mut total = 0usize;
+        drive(&track, &mut ctrl, x0, 200, |_, c, _| total += c.sqp.qp_solution().iterations);
+        total
+    };
+    let (damped, plain) = (count(MpccSettings::default().proximal), count([0.0; 3]));
+    eprintln!("QP iterations over 200 samples: {damped} damped, {plain} undamped");
+    assert!((damped as f64) <= 0.9 * plain as f64, "{damped} iterations against {plain} undamped");
 }
 
 #[test]
@@ -251,6 +371,8 @@ fn bad_racing_settings_are_refused_by_name() {
     bad(MpccSettings { slack_l1: [0.0, 10.0], ..Default::default() }, "race.slack_l1[0]");
     bad(MpccSettings { v_max: f64::INFINITY, ..Default::default() }, "race.v_max");
     bad(MpccSettings { cold_iterations: 0, ..Default::default() }, "race.cold_iterations");
+    bad(MpccSettings { proximal: [3.0, -1.0, 0.0], ..Default::default() }, "race.proximal[1]");
+    bad(MpccSettings { proximal: [f64::NAN, 3.0, 0.0], ..Default::default() }, "race.proximal[0]");
     // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
     // ORCA car's
     let f1 = CarParams::by_name("f1tenth").unwrap();

@@ -121,7 +121,7 @@ pub struct Args {
     #[arg(long)]
     pub race_margin: Option<f64>,
     /// Racing: the MPCC's settings as JSON (any of q_contour, q_lag, q_terminal, q_progress, r,
-    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations; the rest the car's
+    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations, proximal; the rest the car's
     /// defaults).
     #[arg(long)]
     pub race_config: Option<PathBuf>,
@@ -155,33 +155,9 @@ pub struct Args {
 }
 
 impl Args {
-    /// The racing settings of `--race-config` (its fields over the car's defaults) and
-    /// `--race-margin` (`None`: neither given, the car's defaults).
+    /// The racing settings of `--race-config` and `--race-margin` ([`race_settings`]).
     fn race_settings(&self) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
-        use glassbox::control::mpcc::MpccSettings;
-        if self.race_config.is_none() && self.race_margin.is_none() {
-            return Ok(None);
-        }
-        let car = glassbox::vehicle::CarParams::by_name(&self.car)
-            .map_err(|e| format!("--car: {}", user_error(e)))?;
-        let mut race = MpccSettings::for_car(&car);
-        if let Some(path) = &self.race_config {
-            let bad = |e: &dyn std::fmt::Display| format!("--race-config {}: {e}", path.display());
-            let text = std::fs::read_to_string(path).map_err(|e| bad(&e))?;
-            let given: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(&e))?;
-            let serde_json::Value::Object(given) = given else {
-                return Err(bad(&"expected a JSON object of racing settings"));
-            };
-            let mut merged = serde_json::to_value(&race).expect("serialisable");
-            for (k, v) in given {
-                merged[k] = v;
-            }
-            race = serde_json::from_value(merged).map_err(|e| bad(&e))?;
-        }
-        if let Some(m) = self.race_margin {
-            race.margin = m;
-        }
-        Ok(Some(race))
+        race_settings(&self.car, self.race_config.as_deref(), self.race_margin)
     }
 
     /// The experiment these flags describe (names parsed; the library defaulted to
@@ -462,4 +438,36 @@ pub fn write_outputs(
     let figures: Vec<(&str, &simulation::Run)> = runs.iter().map(|(n, r, _)| (*n, *r)).collect();
     write_file(&out.join("report.svg"), &crate::render::report::run_figure(&p.track, &figures, title))?;
     write_file(&out.join("run.json"), &crate::json_text(&manifest)?)
+}
+
+/// The racing settings of `--race-config` (its fields over the car's defaults) and
+/// `--race-margin` (`None`: neither given, the car's defaults).
+pub(crate) fn race_settings(
+    car: &str,
+    config: Option<&Path>,
+    margin: Option<f64>,
+) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
+    use glassbox::control::mpcc::MpccSettings;
+    if config.is_none() && margin.is_none() {
+        return Ok(None);
+    }
+    let car = glassbox::vehicle::CarParams::by_name(car).map_err(|e| format!("--car: {}", user_error(e)))?;
+    let mut race = MpccSettings::for_car(&car);
+    if let Some(path) = config {
+        let bad = |e: &dyn std::fmt::Display| format!("--race-config {}: {e}", path.display());
+        let text = std::fs::read_to_string(path).map_err(|e| bad(&e))?;
+        let given: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(&e))?;
+        let serde_json::Value::Object(given) = given else {
+            return Err(bad(&"expected a JSON object of racing settings"));
+        };
+        let mut merged = serde_json::to_value(&race).expect("serialisable");
+        for (k, v) in given {
+            merged[k] = v;
+        }
+        race = serde_json::from_value(merged).map_err(|e| bad(&e))?;
+    }
+    if let Some(m) = margin {
+        race.margin = m;
+    }
+    Ok(Some(race))
 }

@@ -101,6 +101,14 @@ struct RunArgs {
     /// lap; the table adds lap times and limits).
     #[arg(long, default_value = "track")]
     objective: String,
+    /// Racing: distance kept from each border, m (default 0.05, scaled with the track: 0.215 for
+    /// f1tenth).
+    #[arg(long)]
+    race_margin: Option<f64>,
+    /// Racing: the MPCC's settings as JSON (any of its fields, as for `simulate`; the rest the
+    /// car's defaults).
+    #[arg(long)]
+    race_config: Option<PathBuf>,
     /// The study folder.
     #[arg(long, default_value = "out/study")]
     out: PathBuf,
@@ -162,6 +170,7 @@ fn run_study(a: RunArgs) -> CmdResult {
         duration: a.duration,
         objective: glassbox::control::mpcc::Objective::parse(&a.objective)
             .map_err(|e| format!("--objective: {}", user_error(e)))?,
+        race: crate::commands::simulate::race_settings(&a.car, a.race_config.as_deref(), a.race_margin)?,
     };
     let (settings, _) = spec.settings().map_err(user_error)?;
     crate::commands::simulate::check_out(&a.out)?;

@@ -31,8 +31,15 @@
 //! the slacks `s = (s_t, s_f) >= 0` are inputs of the QP, so a measurement outside the track never
 //! makes it infeasible.
 //!
-//! Each sample linearises around the shifted previous plan (Gauss-Newton on the errors, the stage
-//! tape's `F, A, B` for the dynamics) and solves one QP (RTI). There is no converged mode: full
+//! Each sample linearises around the shifted previous plan `(x_bar, u_bar)` (Gauss-Newton on the
+//! errors, the stage tape's `F, A, B` for the dynamics) and solves one QP (RTI), its cost
+//! augmented by a Levenberg-Marquardt term `sum_k ||(D, delta, v)_k - (D, delta, v)_bar_k||^2_L`
+//! (`L = diag(proximal)`). The term vanishes where the plan is the QP's own solution, so the
+//! iteration's fixed points are the OCP's; away from them it damps the step. Undamped, the plan
+//! moves by most of the inputs' range between samples at the far stages, the next linearisation
+//! point is far from the last and its defects large (yaw rates of 5 rad/s), and the interior
+//! point's first iterations take short steps: with `L = diag(3, 3, 0)` the racing QPs take 12
+//! iterations (median) instead of 15 (docs/racing.md). There is no converged mode: full
 //! steps repeated at one sample do not settle (on a wet ETHZ race, 20 of them still change the
 //! inputs by 60-100% of their range: the plan's inputs sit on their bounds and flip between
 //! linearisations), and the tracking SQP's merit line search is not this OCP's. A QP that stops
@@ -134,6 +141,10 @@ pub struct MpccSettings {
     pub v_max: f64,
     /// Full-step iterations on a cold start (no plan to start from).
     pub cold_iterations: usize,
+    /// Levenberg-Marquardt weights `lambda` on the change of `(D, delta, v)` from the
+    /// linearisation point, `lambda_j (u_j - u_bar_j)^2` per stage: they damp each sample's step
+    /// without moving the iteration's fixed point (docs/racing.md, "Real time").
+    pub proximal: [f64; 3],
 }
 
 impl Default for MpccSettings {
@@ -150,6 +161,7 @@ impl Default for MpccSettings {
             slack_l2: 1.0,
             v_max: 6.0,
             cold_iterations: 5,
+            proximal: [3.0, 3.0, 0.0],
         }
     }
 }
@@ -189,6 +201,11 @@ impl MpccSettings {
         }
         for (i, v) in self.slack_l1.iter().enumerate() {
             positive(&format!("slack_l1[{i}]"), *v)?;
+        }
+        for (i, v) in self.proximal.iter().enumerate() {
+            if !(v.is_finite() && *v >= 0.0) {
+                return Err(crate::Error::setting(format!("race.proximal[{i}]"), *v, "finite and >= 0"));
+            }
         }
         if self.cold_iterations == 0 || self.cold_iterations > 100 {
             return Err(crate::Error::setting("race.cold_iterations", self.cold_iterations, "in 1..=100"));
@@ -358,13 +375,13 @@ impl<Q: QpSolver> Mpcc<Q> {
             sm[NXR + NX + 1] = -2.0 * s.r[1];
             sm[V * NXR + VPREV] = -2.0 * s.r[2];
             let rm = &mut qp.r_mat[k * NUR * NUR..(k + 1) * NUR * NUR];
-            rm[0] = 2.0 * s.r[0];
-            rm[NUR + 1] = 2.0 * s.r[1];
-            rm[V * NUR + V] = 2.0 * s.r[2];
+            rm[0] = 2.0 * (s.r[0] + s.proximal[0]);
+            rm[NUR + 1] = 2.0 * (s.r[1] + s.proximal[1]);
+            rm[V * NUR + V] = 2.0 * (s.r[2] + s.proximal[2]);
             rm[ST * NUR + ST] = 2.0 * s.slack_l2;
             rm[SF * NUR + SF] = 2.0 * s.slack_l2;
+            // (the linear terms of the progress reward and of the proximal term: `fill`)
             let r = &mut qp.r[k * NUR..(k + 1) * NUR];
-            r[V] = -s.q_progress;
             r[ST] = s.slack_l1[0];
             r[SF] = s.slack_l1[1];
         }
@@ -499,6 +516,15 @@ impl<Q: QpSolver> Mpcc<Q> {
                 self.qp.g_lb[g0 + r0 + 1] = lo;
                 self.qp.g_ub[g0 + r0 + 1] = f64::INFINITY;
             }
+        }
+        // the progress reward and the proximal term's centre, the plan's (D, delta, v):
+        // lambda (u - u_bar)^2 = lambda u^2 - 2 lambda u_bar u + const
+        for k in 0..h {
+            let r = &mut self.qp.r[k * NUR..(k + 1) * NUR];
+            let lam = &s.proximal;
+            r[0] = -2.0 * lam[0] * self.u[k * NU];
+            r[1] = -2.0 * lam[1] * self.u[k * NU + 1];
+            r[V] = -s.q_progress - 2.0 * lam[2] * self.v[k];
         }
         // the contouring and lag errors, Gauss-Newton at the plan's (X, Y, theta)
         for k in 1..=h {

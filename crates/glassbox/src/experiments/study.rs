@@ -82,6 +82,11 @@ pub struct StudySettings {
     /// [`RACE_HORIZON`]: crate::control::mpcc::RACE_HORIZON
     #[serde(default, skip_serializing_if = "is_track")]
     pub objective: Objective,
+    /// The racing OCP's settings of every run (the race objective only: the car's defaults
+    /// unless given). Recorded, so that a study folder made before a default changed is not
+    /// resumed with the new one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub race: Option<crate::control::mpcc::MpccSettings>,
 }
 
 fn is_track(o: &Objective) -> bool {
@@ -328,7 +333,7 @@ pub fn execute(
 pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
     let race = match crate::vehicle::CarParams::by_name(&settings.car) {
         Ok(car) if settings.objective == Objective::Race => {
-            Some(crate::control::mpcc::MpccSettings::for_car(&car))
+            Some(settings.race.clone().unwrap_or_else(|| crate::control::mpcc::MpccSettings::for_car(&car)))
         }
         _ => None,
     };

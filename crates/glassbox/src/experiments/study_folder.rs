@@ -65,6 +65,9 @@ pub struct StudySpec {
     pub duration: Option<f64>,
     /// `track` (the paper's protocol) or `race` ([`StudySettings::objective`]).
     pub objective: crate::control::mpcc::Objective,
+    /// The racing OCP's settings (the race objective only); `None`: the car's defaults
+    /// ([`MpccSettings::for_car`](crate::control::mpcc::MpccSettings::for_car)).
+    pub race: Option<crate::control::mpcc::MpccSettings>,
 }
 
 impl Default for StudySpec {
@@ -86,6 +89,7 @@ impl Default for StudySpec {
             shift_at: None,
             duration: None,
             objective: Default::default(),
+            race: None,
         }
     }
 }
@@ -125,12 +129,27 @@ impl StudySpec {
             ));
         }
         let track = load_track(&car, &self.track)?;
+        let racing = self.objective == crate::control::mpcc::Objective::Race;
+        let race = match (&self.race, racing) {
+            (Some(_), false) => {
+                return Err(Error::setting(
+                    "study.race",
+                    "settings",
+                    "none with the track objective (study.objective: race)",
+                ))
+            }
+            (given, true) => {
+                let race = given.clone().unwrap_or_else(|| crate::control::mpcc::MpccSettings::for_car(&car));
+                race.validate(&track)?;
+                Some(race)
+            }
+            (None, false) => None,
+        };
         let defaults = ScenarioSettings::defaults(&car, &track);
         let mut libraries = Vec::new();
         let mut library_hashes = Vec::new();
         for &t in &self.tiers {
             let given = if t == Tier::Adam { &self.library_adam } else { &self.library_hybrid };
-            let racing = self.objective == crate::control::mpcc::Objective::Race;
             let dir = given.clone().unwrap_or_else(|| tier::default_library_dir_for(&car.name, t, racing));
             library_hashes.push((t, hash_file(&dir.join("library.json"))?));
             libraries.push((t, dir.display().to_string()));
@@ -157,6 +176,7 @@ impl StudySpec {
             duration,
             estimator: self.estimator.clone(),
             objective: self.objective,
+            race,
         };
         settings.validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
