@@ -147,6 +147,16 @@ fn a_racing_library_records_its_operating_box() {
     assert_eq!(bx["vx"], serde_json::json!([0.15, 3.8]), "{bx}");
     assert_eq!(bx["vy"], serde_json::json!([-0.9, 0.9]), "{bx}");
     assert!(manifest(&track)["data"].get("operating_box").is_none(), "a tracking box is not recorded");
+    // the audit measures a point against the library's own box: 3 m/s is inside the racing box,
+    // outside the tracking one (and says so)
+    let audit = |lib: &str| {
+        let (ok, out, err) = glassbox(&["audit", "--library", lib, "--z", "3.0,0.1,1.0,0.5,0.05"]);
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        (v["inside_operating_box"].as_bool().unwrap(), err.contains("outside the specialists' operating box"))
+    };
+    assert_eq!(audit(&race), (true, false));
+    assert_eq!(audit(&track), (false, true));
     // the data cover the wider box: generate both and compare the largest speed
     let csv = |bxname: &str| {
         let out = s(&root.join(format!("{bxname}.csv")));

@@ -89,12 +89,15 @@ def test_race_from_python():
 
 
 def test_racing_study_from_python(tmp_path):
-    table = glassbox.study(
-        out=tmp_path / "race", tiers="1", scenarios="nominal", seeds=1, duration=9.0, objective="race", jobs=2
-    )
+    opts = dict(tiers="1", scenarios="nominal", seeds=1, duration=9.0, objective="race", jobs=2)
+    table = glassbox.study(out=tmp_path / "race", race={"margin": 0.06}, **opts)
     race = table["race"]
     assert [r["controller"] for r in race] == ["physics", "oracle", "adaptive", "frozen"]
     assert all(r["lap_pre_s"] < 8.0 and r["off_track_steps"] == 0 for r in race)
+    # the racing settings are the study's, recorded; bad ones name their field
+    assert table["settings"]["race"]["margin"] == 0.06
+    with pytest.raises(ValueError, match="race.margin"):
+        glassbox.study(out=tmp_path / "bad", race={"margin": 0.5}, **opts)
 
 
 def test_library_evaluate_equals_the_audit_bit_for_bit():

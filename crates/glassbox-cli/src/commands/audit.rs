@@ -112,8 +112,9 @@ pub fn run(a: Args) -> CmdResult {
     if normalised {
         eprintln!("note: --weights did not sum to 1 and were normalised");
     }
-    // the specialists are trained on their operating box: outside it the blend extrapolates
-    let inside = glassbox::specialist::OperatingBox::for_car(&car).contains(&z, 0.0);
+    // the specialists are trained on their operating box (the library's own: the tracking box,
+    // or the racing envelope of a racing library): outside it the blend extrapolates
+    let inside = set.operating_box.contains(&z, 0.0);
     if !inside {
         eprintln!(
             "warning: --z lies outside the specialists' operating box: their values there are extrapolations"

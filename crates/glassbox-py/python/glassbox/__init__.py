@@ -418,7 +418,8 @@ def study(
     The options are the CLI's flags with underscores and the same defaults (``car``, ``track``,
     ``tiers``, ``scenarios``, ``seeds``, ``solver``, ``qp``, ``measurement_noise``,
     ``governor``, ``estimator``, ``shift_jitter``, ``library_hybrid``, ``library_adam``,
-    ``shift_at``, ``duration``); ``tiers`` and ``scenarios`` take a list or a comma-separated
+    ``shift_at``, ``duration``, ``objective``, ``race``: the racing settings by name, as for
+    :func:`simulate`); ``tiers`` and ``scenarios`` take a list or a comma-separated
     string. The folder is resumable exactly as the CLI's (runs already there are skipped; the
     CLI's ``glassbox study report DIR`` renders its table.md and report.html). ``jobs``: parallel
     runs (default: the cores; the results do not depend on it). ``shard``: ``(i, n)`` runs every
