@@ -866,17 +866,11 @@ fn riccati_step(nx: usize, nu: usize, s: Step<'_>) -> bool {
     if !cholesky(lk, nu) {
         return false;
     }
-    // K = -R^^{-1} S^, column by column
-    for j in 0..nx {
-        let mut col = [0.0; MAX_NU];
-        for i in 0..nu {
-            col[i] = -st[i * nx + j];
-        }
-        chol_solve(lk, nu, &mut col[..nu]);
-        for i in 0..nu {
-            kk[i * nx + j] = col[i];
-        }
+    // K = -R^^{-1} S^, all columns at once by rows
+    for (k, s) in kk.iter_mut().zip(st.iter()) {
+        *k = -s;
     }
+    chol_solve_rows(lk, nu, kk, nx);
     // P_k = Q~ + A' P A + S^' K, symmetrised
     if let Some(pk) = pk {
         pk.copy_from_slice(qt);
@@ -1064,9 +1058,76 @@ pub(crate) fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
     }
 }
 
+/// Solves `L L' X = B` in place for the `n x m` row-major `B`, with the factor of [`cholesky`]:
+/// the substitutions of [`chol_solve`] on every column at once, as row operations (contiguous,
+/// vectorisable). Each column sees the operations of [`chol_solve`] in the same order: the same
+/// bits.
+#[inline(always)]
+fn chol_solve_rows(l: &[f64], n: usize, b: &mut [f64], m: usize) {
+    for i in 0..n {
+        let (done, rest) = b.split_at_mut(i * m);
+        let bi = &mut rest[..m];
+        for p in 0..i {
+            let lip = l[i * n + p];
+            for (v, bp) in bi.iter_mut().zip(&done[p * m..(p + 1) * m]) {
+                *v -= lip * bp;
+            }
+        }
+        let d = l[i * n + i];
+        for v in bi.iter_mut() {
+            *v /= d;
+        }
+    }
+    for i in (0..n).rev() {
+        let (head, later) = b.split_at_mut((i + 1) * m);
+        let bi = &mut head[i * m..];
+        for p in i + 1..n {
+            let lpi = l[p * n + i];
+            let q = p - i - 1;
+            for (v, bp) in bi.iter_mut().zip(&later[q * m..(q + 1) * m]) {
+                *v -= lpi * bp;
+            }
+        }
+        let d = l[i * n + i];
+        for v in bi.iter_mut() {
+            *v /= d;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The row-wise multi-right-hand-side solve gives the bits of the column-by-column one.
+    #[test]
+    fn row_solves_equal_column_solves_bit_for_bit() {
+        let mut rng = crate::util::rng::Rng::new(11);
+        for n in 1..=6 {
+            for m in [1, 3, 10] {
+                // L L' = A' A + I, well conditioned
+                let a: Vec<f64> = (0..n * n).map(|_| rng.uniform() - 0.5).collect();
+                let mut h = vec![0.0; n * n];
+                for i in 0..n {
+                    for j in 0..n {
+                        h[i * n + j] = (0..n).map(|p| a[p * n + i] * a[p * n + j]).sum::<f64>()
+                            + if i == j { 1.0 } else { 0.0 };
+                    }
+                }
+                assert!(cholesky(&mut h, n));
+                let b: Vec<f64> = (0..n * m).map(|_| rng.uniform() - 0.5).collect();
+                let mut rows = b.clone();
+                chol_solve_rows(&h, n, &mut rows, m);
+                for j in 0..m {
+                    let mut col: Vec<f64> = (0..n).map(|i| b[i * m + j]).collect();
+                    chol_solve(&h, n, &mut col);
+                    for i in 0..n {
+                        assert_eq!(rows[i * m + j].to_bits(), col[i].to_bits(), "n {n} m {m} ({i}, {j})");
+                    }
+                }
+            }
+        }
+    }
 
     /// The code compiled for the compile-time sizes (8, 2) and for run-time sizes gives the same
     /// bits.
