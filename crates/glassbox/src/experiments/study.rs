@@ -76,7 +76,7 @@ pub struct StudySettings {
     pub estimator: String,
     /// What the controllers optimise: `track` (the paper's protocol; left out of the
     /// configuration, so that earlier studies keep their hashes) or `race` (every run races
-    /// with the MPCC's default settings at [`RACE_HORIZON`] stages, the shift after the first
+    /// with the settings [`race`](Self::race) at [`RACE_HORIZON`] stages, the shift after the first
     /// lap; the table adds lap times, [`Table::race`]).
     ///
     /// [`RACE_HORIZON`]: crate::control::mpcc::RACE_HORIZON
