@@ -157,6 +157,20 @@ fn a_racing_library_records_its_operating_box() {
     };
     assert_eq!(audit(&race), (true, false));
     assert_eq!(audit(&track), (false, true));
+    // `library errors --operating-box` evaluates on another box's held-out states: the tracking
+    // library extrapolates on the racing envelope, and a bad name is refused
+    let errors = |lib: &str, bx: &str| -> f64 {
+        let (ok, out, err) =
+            glassbox(&["library", "errors", "--library", lib, "--operating-box", bx, "--quiet"]);
+        assert!(ok, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(v["operating_box"], bx);
+        v["specialists"][0]["errors"]["rmse_normalized"].as_f64().unwrap()
+    };
+    let (own, wide) = (errors(&track, "tracking"), errors(&track, "racing"));
+    assert!(wide > 2.0 * own, "tracking library: {own} on its box, {wide} on the racing one");
+    let (ok, _, err) = glassbox(&["library", "errors", "--library", &track, "--operating-box", "wet"]);
+    assert!(!ok && err.contains("--operating-box") && err.contains("tracking, racing"), "{err}");
     // the data cover the wider box: generate both and compare the largest speed
     let csv = |bxname: &str| {
         let out = s(&root.join(format!("{bxname}.csv")));

@@ -107,6 +107,11 @@ pub enum LibraryCommand {
         /// Slip angle |atan2(vy, vx)| (rad) that separates low from high slip.
         #[arg(long, default_value_t = 0.2)]
         slip: f64,
+        /// Evaluate on the validation set of another operating box, tracking or racing (the
+        /// manifest's data settings otherwise): to compare a tracking and a racing library on
+        /// the same held-out states. Default: each specialist's own box.
+        #[arg(long)]
+        operating_box: Option<String>,
         /// Print JSON (the only output format).
         #[arg(long)]
         json: bool,
@@ -187,8 +192,8 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
             return crate::commands::train::run_verify(&library, specialist, from_library.as_deref())
         }
-        LibraryCommand::Errors { library, slip, json: _ } => {
-            return crate::commands::train::run_errors(&library, slip)
+        LibraryCommand::Errors { library, slip, operating_box, json: _ } => {
+            return crate::commands::train::run_errors(&library, slip, operating_box.as_deref())
         }
     };
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;

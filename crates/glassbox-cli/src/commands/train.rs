@@ -360,24 +360,39 @@ pub fn run_build(
 }
 
 /// `library errors`: each specialist's validation error by output and region.
-pub fn run_errors(dir: &Path, slip: f64) -> CmdResult {
+pub fn run_errors(dir: &Path, slip: f64, operating_box: Option<&str>) -> CmdResult {
     if !(slip.is_finite() && slip >= 0.0) {
         return Err(format!("--slip {slip}: must be a finite angle >= 0 (rad)"));
     }
     let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
+    // the box's name checked before any work (the car's scaling comes per specialist)
+    if let Some(name) = operating_box {
+        glassbox::specialist::OperatingBox::by_name(name, &CarParams::orca())
+            .map_err(|e| format!("--operating-box: {}", crate::args::user_error(e)))?;
+    }
     let bar = Bar::new("errors", specialists.len());
     let mut out = Vec::with_capacity(specialists.len());
     for (k, (m, mlp)) in specialists.iter().enumerate() {
         bar.set_with(k, &format!("specialist {k}: generating its validation set"));
         let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let ds = m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?;
+        let mut ds = m.data.clone().ok_or_else(|| no_record(dir, k, m))?;
+        if let Some(name) = operating_box {
+            let other =
+                glassbox::specialist::OperatingBox::by_name(name, &car).map_err(crate::args::user_error)?;
+            ds.set_operating_box(other, &car);
+        }
         let bx = ds.operating_box(&car);
-        let split = data::generate(&car, &m.regime, &bx, ds);
+        let split = data::generate(&car, &m.regime, &bx, &ds);
         let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
         out.push(serde_json::json!({ "regime": m.regime, "errors": b }));
     }
     bar.finish();
-    print_json(&serde_json::json!({ "car": lib.car, "protocol": lib.protocol, "specialists": out }))
+    print_json(&serde_json::json!({
+        "car": lib.car,
+        "protocol": lib.protocol,
+        "operating_box": operating_box.unwrap_or("own"),
+        "specialists": out,
+    }))
 }
 
 /// `library verify`: retrains specialists from their manifests into a scratch folder and compares
