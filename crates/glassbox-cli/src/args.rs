@@ -33,6 +33,8 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("audit.weights", "--weights"),
     ("audit.normalize", "--normalize"),
     ("study.race", "--race-config"),
+    ("train.hidden", "--hidden"),
+    ("train.hidden (widest layer)", "--hidden"),
     ("study.tiers", "--tiers"),
     ("study.scenarios", "--scenarios"),
     ("study.seeds", "--seeds"),

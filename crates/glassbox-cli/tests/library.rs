@@ -263,3 +263,40 @@ fn a_racing_library_records_its_operating_box() {
     assert!(!ok && err.contains("--operating-box") && err.contains("racing"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn the_network_width_is_a_build_setting_recorded_in_the_manifests() {
+    let root = std::env::temp_dir().join(format!("glassbox_hidden_test_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let out = root.join("lib");
+    let out_s = out.to_str().unwrap();
+    let build = |hidden: &str| {
+        glassbox(&[
+            "library",
+            "build",
+            "--quick",
+            "--size",
+            "2",
+            "--protocol",
+            "adam",
+            "--hidden",
+            hidden,
+            "--out",
+            out_s,
+        ])
+    };
+    // bad widths name the flag, before anything is written
+    for (bad, why) in [("0,8", "none empty"), ("8,x", "not a layer width"), ("5000", "at most 4096")] {
+        let (ok, _, err) = build(bad);
+        assert!(!ok && err.contains("--hidden") && err.contains(why), "{bad}: {err}");
+        assert!(!out.exists(), "nothing written for --hidden {bad}");
+    }
+    let (ok, _, err) = build("12,12");
+    assert!(ok, "{err}");
+    for k in 0..2 {
+        let text = std::fs::read_to_string(out.join(format!("specialist_{k}/manifest.json"))).unwrap();
+        let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(m["training"]["hidden"], serde_json::json!([12, 12]), "{m}");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -68,7 +68,7 @@ pub enum LibraryCommand {
         #[command(flatten)]
         data: crate::commands::train::DataArgs,
         #[command(flatten)]
-        lbfgs: crate::commands::train::LbfgsArgs,
+        lbfgs: crate::commands::train::TrainingArgs,
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {

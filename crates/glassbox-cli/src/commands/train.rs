@@ -37,7 +37,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     pub data: DataArgs,
     #[command(flatten)]
-    pub lbfgs: LbfgsArgs,
+    pub lbfgs: TrainingArgs,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
     /// settings) and skip the Adam phase.
     #[arg(long)]
@@ -50,9 +50,15 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
-/// Overrides of the L-BFGS phase (`glassbox train` and `glassbox library build`).
+/// Overrides of the network and of the L-BFGS phase (`glassbox train` and `glassbox library
+/// build`).
 #[derive(clap::Args, Clone, Debug, Default)]
-pub struct LbfgsArgs {
+pub struct TrainingArgs {
+    /// Hidden layer widths, e.g. `96,96,96` (default: the paper's 64,64,64; `--quick`: smaller).
+    /// Recorded in the manifests; a wider network is more accurate on a wider box and costs the
+    /// ensemble's evaluation time in proportion to its weights.
+    #[arg(long)]
+    pub hidden: Option<String>,
     /// Override the L-BFGS iteration limit.
     #[arg(long)]
     pub lbfgs_iterations: Option<usize>,
@@ -97,8 +103,18 @@ impl DataArgs {
     }
 }
 
-impl LbfgsArgs {
-    fn apply(&self, ts: &mut TrainSettings) {
+impl TrainingArgs {
+    fn apply(&self, ts: &mut TrainSettings) -> Result<(), String> {
+        if let Some(text) = &self.hidden {
+            ts.hidden = text
+                .split(',')
+                .map(|w| {
+                    w.trim().parse::<usize>().map_err(|_| {
+                        format!("--hidden `{text}`: `{}` is not a layer width (e.g. 64,64,64)", w.trim())
+                    })
+                })
+                .collect::<Result<_, _>>()?;
+        }
         ts.lbfgs_iterations = self.lbfgs_iterations.unwrap_or(ts.lbfgs_iterations);
         ts.lbfgs_memory = self.lbfgs_memory.unwrap_or(ts.lbfgs_memory);
         ts.lbfgs_projection &= !self.lbfgs_joint;
@@ -108,6 +124,7 @@ impl LbfgsArgs {
             None => {}
         }
         ts.lbfgs_ridge = self.lbfgs_ridge.unwrap_or(ts.lbfgs_ridge);
+        Ok(())
     }
 }
 
@@ -250,7 +267,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
     a.data.apply(&mut ds, &car)?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
-    a.lbfgs.apply(&mut ts);
+    a.lbfgs.apply(&mut ts)?;
     ts.validate().map_err(crate::args::user_error)?;
     let (m, _) = train_one(
         &car,
@@ -283,7 +300,7 @@ pub fn run_build(
     out: &Path,
     (quick, seed, size): (bool, u64, usize),
     from_library: Option<&Path>,
-    (data, lbfgs): (&DataArgs, &LbfgsArgs),
+    (data, lbfgs): (&DataArgs, &TrainingArgs),
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(crate::args::user_error)?;
     let protocol = protocol(protocol_name)?;
@@ -292,7 +309,7 @@ pub fn run_build(
     }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
     data.apply(&mut ds, &car)?;
-    lbfgs.apply(&mut ts);
+    lbfgs.apply(&mut ts)?;
     ts.validate().map_err(crate::args::user_error)?;
     // the regimes are selected on the tracking box whatever box the data cover, so that a racing
     // library holds the same regimes as the tracking one (the scenarios' among them)
