@@ -298,5 +298,19 @@ fn the_network_width_is_a_build_setting_recorded_in_the_manifests() {
         let m: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!(m["training"]["hidden"], serde_json::json!([12, 12]), "{m}");
     }
+    // the ensemble runs on it (its graphs from the stored sizes); the default support of 3 fits
+    // the 2-specialist library, a support given above its size is refused
+    let sim = root.join("sim");
+    let run = |extra: &[&str]| {
+        let mut args =
+            vec!["simulate", "--tier", "3a", "--library", out_s, "--duration", "2", "--shift-at", "1.5"];
+        args.extend_from_slice(&["--no-timings", "--out", sim.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        glassbox(&args)
+    };
+    let (ok, _, err) = run(&[]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = run(&["--support", "3"]);
+    assert!(!ok && err.contains("--support") && err.contains("1..=2"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -802,7 +802,12 @@ impl ExperimentSpec {
             experiment.governor.window = w;
         }
         if let Some(set) = &experiment.set {
-            experiment.governor.validate(set.specialists.len())?;
+            let n = set.specialists.len();
+            // the default support limit fits a library smaller than it (one given is checked)
+            if self.support.is_none() && experiment.governor.support != usize::MAX {
+                experiment.governor.support = experiment.governor.support.min(n);
+            }
+            experiment.governor.validate(n)?;
         }
         if let Some(rho) = self.rho {
             experiment.governor.rho = rho;
