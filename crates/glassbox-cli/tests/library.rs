@@ -14,6 +14,13 @@ fn glassbox(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `glassbox library build --quick --size 2 EXTRA...` (two small specialists, seconds).
+fn quick_build(extra: &[&str]) -> (bool, String, String) {
+    let mut args = vec!["library", "build", "--quick", "--size", "2"];
+    args.extend_from_slice(extra);
+    glassbox(&args)
+}
+
 fn hashes(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("library.json")).expect("library.json written");
     let v: serde_json::Value = serde_json::from_str(&text).expect("JSON");
@@ -32,9 +39,7 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     let (adam, scratch, warm) = (root.join("adam"), root.join("scratch"), root.join("warm"));
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let build = |extra: &[&str]| {
-        let mut args = vec!["library", "build", "--quick", "--size", "2"];
-        args.extend_from_slice(extra);
-        let (ok, _, err) = glassbox(&args);
+        let (ok, _, err) = quick_build(extra);
         assert!(ok, "library build {extra:?} failed: {err}");
         err
     };
@@ -130,11 +135,7 @@ fn a_racing_library_records_its_operating_box() {
     let _ = std::fs::remove_dir_all(&root);
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let (race, track) = (s(&root.join("race")), s(&root.join("track")));
-    let build = |extra: &[&str]| {
-        let mut args = vec!["library", "build", "--quick", "--size", "2", "--protocol", "adam"];
-        args.extend_from_slice(extra);
-        glassbox(&args)
-    };
+    let build = |extra: &[&str]| quick_build(&[&["--protocol", "adam"], extra].concat());
     let (ok, _, err) = build(&["--out", &race, "--operating-box", "racing"]);
     assert!(ok, "{err}");
     let (ok, _, err) = build(&["--out", &track]);
@@ -194,19 +195,7 @@ fn a_racing_library_records_its_operating_box() {
     assert!(vx_track <= 2.2 && vx_race > 3.5 && vx_race <= 3.8, "vx up to {vx_track} and {vx_race}");
     // a hybrid library starts only from an adam library of the same box
     let hybrid = s(&root.join("hybrid"));
-    let (ok, _, err) = glassbox(&[
-        "library",
-        "build",
-        "--quick",
-        "--size",
-        "2",
-        "--protocol",
-        "hybrid",
-        "--out",
-        &hybrid,
-        "--from-library",
-        &race,
-    ]);
+    let (ok, _, err) = quick_build(&["--protocol", "hybrid", "--out", &hybrid, "--from-library", &race]);
     assert!(!ok && err.contains("specialist_0"), "{err}");
     // the closed loop's time outside the box is the library's box's: a 2.6 m/s tracking run is
     // outside the racing box less often than outside the tracking one
@@ -270,21 +259,7 @@ fn the_network_width_is_a_build_setting_recorded_in_the_manifests() {
     let _ = std::fs::remove_dir_all(&root);
     let out = root.join("lib");
     let out_s = out.to_str().unwrap();
-    let build = |hidden: &str| {
-        glassbox(&[
-            "library",
-            "build",
-            "--quick",
-            "--size",
-            "2",
-            "--protocol",
-            "adam",
-            "--hidden",
-            hidden,
-            "--out",
-            out_s,
-        ])
-    };
+    let build = |hidden: &str| quick_build(&["--protocol", "adam", "--hidden", hidden, "--out", out_s]);
     // bad widths name the flag, before anything is written
     for (bad, why) in [("0,8", "none empty"), ("8,x", "not a layer width"), ("5000", "at most 4096")] {
         let (ok, _, err) = build(bad);

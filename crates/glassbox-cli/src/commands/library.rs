@@ -68,7 +68,7 @@ pub enum LibraryCommand {
         #[command(flatten)]
         data: crate::commands::train::DataArgs,
         #[command(flatten)]
-        lbfgs: crate::commands::train::TrainingArgs,
+        training: crate::commands::train::TrainingArgs,
     },
     /// The specialists of a library with their validation errors (checks every hash).
     Info {
@@ -178,14 +178,14 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, data, lbfgs } => {
+        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, data, training } => {
             return crate::commands::train::run_build(
                 &car,
                 &protocol,
                 &out,
                 (quick, seed, size),
                 from_library.as_deref(),
-                (&data, &lbfgs),
+                (&data, &training),
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::commands::train::run_info(&library),

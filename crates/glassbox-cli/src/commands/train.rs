@@ -37,7 +37,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     pub data: DataArgs,
     #[command(flatten)]
-    pub lbfgs: TrainingArgs,
+    pub training: TrainingArgs,
     /// Start from this specialist's weights (an Adam-only training of the same regime and
     /// settings) and skip the Adam phase.
     #[arg(long)]
@@ -267,7 +267,7 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
     a.data.apply(&mut ds, &car)?;
     ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
-    a.lbfgs.apply(&mut ts)?;
+    a.training.apply(&mut ts)?;
     ts.validate().map_err(crate::args::user_error)?;
     let (m, _) = train_one(
         &car,
@@ -300,7 +300,7 @@ pub fn run_build(
     out: &Path,
     (quick, seed, size): (bool, u64, usize),
     from_library: Option<&Path>,
-    (data, lbfgs): (&DataArgs, &TrainingArgs),
+    (data, training): (&DataArgs, &TrainingArgs),
 ) -> CmdResult {
     let car = CarParams::by_name(car).map_err(crate::args::user_error)?;
     let protocol = protocol(protocol_name)?;
@@ -309,7 +309,7 @@ pub fn run_build(
     }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
     data.apply(&mut ds, &car)?;
-    lbfgs.apply(&mut ts)?;
+    training.apply(&mut ts)?;
     ts.validate().map_err(crate::args::user_error)?;
     // the regimes are selected on the tracking box whatever box the data cover, so that a racing
     // library holds the same regimes as the tracking one (the scenarios' among them)
@@ -382,20 +382,16 @@ pub fn run_errors(dir: &Path, slip: f64, operating_box: Option<&str>) -> CmdResu
         return Err(format!("--slip {slip}: must be a finite angle >= 0 (rad)"));
     }
     let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
-    // the box's name checked before any work (the car's scaling comes per specialist)
-    if let Some(name) = operating_box {
-        glassbox::specialist::OperatingBox::by_name(name, &CarParams::orca())
-            .map_err(|e| format!("--operating-box: {}", crate::args::user_error(e)))?;
-    }
     let bar = Bar::new("errors", specialists.len());
     let mut out = Vec::with_capacity(specialists.len());
     for (k, (m, mlp)) in specialists.iter().enumerate() {
         bar.set_with(k, &format!("specialist {k}: generating its validation set"));
         let car = CarParams::by_name(&m.car).map_err(|e| format!("{}: {e}", dir.display()))?;
         let mut ds = m.data.clone().ok_or_else(|| no_record(dir, k, m))?;
+        // (a bad name fails here at the first specialist, before its data are generated)
         if let Some(name) = operating_box {
-            let other =
-                glassbox::specialist::OperatingBox::by_name(name, &car).map_err(crate::args::user_error)?;
+            let other = glassbox::specialist::OperatingBox::by_name(name, &car)
+                .map_err(|e| format!("--operating-box: {}", crate::args::user_error(e)))?;
             ds.set_operating_box(other, &car);
         }
         let bx = ds.operating_box(&car);
