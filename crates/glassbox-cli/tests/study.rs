@@ -256,11 +256,10 @@ fn a_racing_study_tabulates_lap_times() {
     assert!(off("adaptive") < 20.0 && off("frozen") > 50.0 + 5.0 * off("adaptive"), "{race:?}");
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(md.contains("Racing (objective race"), "{md}");
-    // a tracking study's configuration has no objective (earlier studies keep their hashes), and
-    // racing refuses the converged SQP before any work
+    // the solver is part of the configuration: a resume with the converged racer is refused
     let (ok, _, err) =
         glassbox(&[&args[..], &["--objective", "race", "--solver", "sqp", "--quiet"]].concat());
-    assert!(!ok && err.contains("rti with the race objective"), "{err}");
+    assert!(!ok && err.contains("another configuration"), "{err}");
     // the racing settings are the study's: recorded, and a resume with others is refused
     let recorded: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("study.json")).unwrap()).unwrap();

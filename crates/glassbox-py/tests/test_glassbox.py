@@ -84,8 +84,10 @@ def test_race_from_python():
     assert summary["off_track_steps"] == 0 and np.max(samples["vx"]) > 2.5
     with pytest.raises(ValueError, match="race.margin"):
         glassbox.simulate(objective="race", controller="oracle", race={"margin": 0.5}, duration=5.0)
-    with pytest.raises(ValueError, match="rti with the race objective"):
-        glassbox.simulate(objective="race", controller="oracle", solver="sqp", duration=5.0)
+    with pytest.raises(ValueError, match="race.sqp_max_iterations"):
+        glassbox.simulate(
+            objective="race", controller="oracle", solver="sqp", race={"sqp_max_iterations": 0}, duration=5.0
+        )
 
 
 def test_racing_study_from_python(tmp_path):

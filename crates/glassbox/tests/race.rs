@@ -301,6 +301,75 @@ fn the_proximal_term_saves_qp_iterations() {
     assert!((damped as f64) <= 0.9 * plain as f64, "{damped} iterations against {plain} undamped");
 }
 
+/// Drives `steps` samples of the ETHZ start with the converged racer of `settings` (deadline
+/// `deadline_s`); returns each solve's status and iteration count.
+fn drive_converged(
+    track: &Track,
+    settings: MpccSettings,
+    deadline_s: Option<f64>,
+    steps: usize,
+) -> Vec<(glassbox::control::solver::SolveStatus, usize)> {
+    let ocp =
+        Ocp::physics(CarParams::orca(), OcpSettings { horizon: mpcc::RACE_HORIZON, ..Default::default() })
+            .unwrap();
+    let qp = RiccatiQp::new(mpcc::race_qp_settings()).unwrap();
+    let solver = Mpcc::new(&ocp, track, settings, qp).unwrap().converged(deadline_s).unwrap();
+    assert_eq!(solver.name(), "race-sqp/riccati");
+    let mut ctrl = Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 });
+    let (car, model) = (CarParams::orca(), [1.0, 1.0, 1.0]);
+    let mut x = glassbox::simulation::start_state(track, 1.0);
+    let mut out = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let rep = ctrl.step(track, &x, &model);
+        assert!(rep.status.usable(), "{:?}", rep.status);
+        out.push((rep.status, rep.info.iterations));
+        let u = rep.u;
+        x = Integrator::Rkf45.step(
+            |x: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, x, &u),
+            &x,
+            0.02,
+        );
+    }
+    out
+}
+
+#[test]
+fn the_converged_racer_iterates_until_the_applied_input_settles() {
+    use glassbox::control::solver::SolveStatus;
+    let Some(track) = ethz() else { return };
+    let share = |runs: &[(SolveStatus, usize)]| {
+        // the first solve is the cold start's fixed number of iterations
+        let warm = &runs[1..];
+        warm.iter().filter(|(st, _)| *st == SolveStatus::Solved).count() as f64 / warm.len() as f64
+    };
+    // the defaults: every warm solve stops at the tolerance, after 2 iterations at least (the first
+    // step is from the shifted plan), or at the limit of 4 with its status saying so
+    let runs = drive_converged(&track, MpccSettings::default(), None, 200);
+    assert!(
+        runs[1..].iter().all(|&(st, i)| st == SolveStatus::Solved && (2..=4).contains(&i)
+            || st == SolveStatus::MaxIterations && i == 4),
+        "{runs:?}"
+    );
+    // most samples settle; the rest cycle between two linearisations (the steering at its rate
+    // bounds, docs/racing.md): a longer limit settles more of them, a tighter tolerance fewer
+    let (default, longer) = (
+        share(&runs),
+        share(&drive_converged(
+            &track,
+            MpccSettings { sqp_max_iterations: 20, ..Default::default() },
+            None,
+            200,
+        )),
+    );
+    let tight =
+        share(&drive_converged(&track, MpccSettings { sqp_tol: 1e-4, ..Default::default() }, None, 200));
+    eprintln!("settled: {default:.2} (defaults), {longer:.2} (20 iterations), {tight:.2} (tolerance 1e-4)");
+    assert!(default >= 0.5 && longer > default && tight < default, "{default} {longer} {tight}");
+    // a deadline shorter than one iteration stops every warm solve after its first
+    let runs = drive_converged(&track, MpccSettings::default(), Some(1e-6), 20);
+    assert!(runs[1..].iter().all(|&(st, i)| st == SolveStatus::Deadline && i == 1), "{runs:?}");
+}
+
 #[test]
 fn a_start_outside_the_track_is_recovered_through_the_slack() {
     let Some(track) = ethz() else { return };
@@ -373,6 +442,8 @@ fn bad_racing_settings_are_refused_by_name() {
     bad(MpccSettings { cold_iterations: 0, ..Default::default() }, "race.cold_iterations");
     bad(MpccSettings { proximal: [3.0, -1.0, 0.0], ..Default::default() }, "race.proximal[1]");
     bad(MpccSettings { proximal: [f64::NAN, 3.0, 0.0], ..Default::default() }, "race.proximal[0]");
+    bad(MpccSettings { sqp_max_iterations: 0, ..Default::default() }, "race.sqp_max_iterations");
+    bad(MpccSettings { sqp_tol: -1e-3, ..Default::default() }, "race.sqp_tol");
     // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
     // ORCA car's
     let f1 = CarParams::by_name("f1tenth").unwrap();
@@ -402,6 +473,11 @@ fn bad_racing_settings_are_refused_by_name() {
         ..race.clone()
     });
     assert!(e.contains("experiment.race"), "{e}");
+    // a deadline that is not a positive time
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let qp = RiccatiQp::new(mpcc::race_qp_settings()).unwrap();
+    let e = Mpcc::new(&ocp, &track, MpccSettings::default(), qp).unwrap().converged(Some(0.0)).err();
+    assert!(e.expect("refused").to_string().contains("sqp.deadline_s"));
     // IPOPT solves the tracking OCP only
     let spec = SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::new("ipopt", "riccati") };
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();

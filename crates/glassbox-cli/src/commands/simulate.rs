@@ -63,7 +63,8 @@ pub struct Args {
     #[arg(long, default_value = "both")]
     pub noise_target: String,
     /// sqp (converged), rti (one QP per sample), ipopt or ipopt-lbfgs (feature `ipopt`); default
-    /// sqp, and rti with `--objective race` (the only solver that races).
+    /// sqp, and rti with `--objective race` (sqp races too: damped iterations until the applied
+    /// input settles, docs/racing.md).
     #[arg(long)]
     pub solver: Option<String>,
     /// QP backend of sqp/rti: riccati (structure-exploiting interior point) or clarabel.

@@ -36,9 +36,10 @@ impl SolverSpec {
     /// Whether the solver wants the ensemble OCP's full stage Lagrangian Hessian: IPOPT's exact
     /// Hessian, and the converged SQP, which takes it after
     /// [`SqpSettings::full_hessian_after`](crate::control::sqp::SqpSettings::full_hessian_after)
-    /// iterations with the kinematic one (RTI does one iteration: it never would).
+    /// iterations with the kinematic one (RTI does one iteration: it never would; the racers
+    /// are Gauss-Newton).
     pub fn needs_hessian(&self) -> bool {
-        self.solver == "ipopt" || self.solver == "sqp"
+        self.solver == "ipopt" || self.solver == "sqp" && self.race.is_none()
     }
 
     /// The ensemble OCP of `specialists` as this solver needs it (with the Hessian tape or not).
@@ -94,27 +95,38 @@ impl SolverSpec {
     }
 
     /// Builds the solver for `ocp` driving on `track`: the racing MPCC when [`SolverSpec::race`]
-    /// is set (`rti` only), else the tracking solver ([`SolverSpec::build`]).
+    /// is set (`rti`, or `sqp`: [`Mpcc::converged`]), else the tracking solver ([`SolverSpec::build`]).
     pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<Box<dyn NmpcSolver>, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
         use crate::control::qp::riccati::RiccatiQp;
         let Some(race) = &self.race else { return self.build(ocp) };
         self.validate()?;
-        if self.solver != "rti" {
-            return Err(crate::Error::setting(
-                "experiment.solver",
-                &self.solver,
-                "rti with the race objective (one QP per sample: the converged SQP and IPOPT solve the \
-                 tracking OCP only, docs/racing.md)",
-            ));
+        let converged =
+            match self.solver.as_str() {
+                "rti" => false,
+                "sqp" => true,
+                _ => return Err(crate::Error::setting(
+                    "experiment.solver",
+                    &self.solver,
+                    "rti or sqp with the race objective (IPOPT solves the tracking OCP only, docs/racing.md)",
+                )),
+            };
+        fn racer<Q: crate::control::qp::QpSolver + 'static>(
+            m: Mpcc<Q>,
+            converged: bool,
+            deadline_s: Option<f64>,
+        ) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+            Ok(if converged { Box::new(m.converged(deadline_s)?) } else { Box::new(m) })
         }
-        Ok(match self.qp.as_str() {
+        match self.qp.as_str() {
             "riccati" => {
                 let qp = RiccatiQp::new(crate::control::mpcc::race_qp_settings())?;
-                Box::new(Mpcc::new(ocp, track, race.clone(), qp)?)
+                racer(Mpcc::new(ocp, track, race.clone(), qp)?, converged, self.deadline_s)
             }
-            _ => Box::new(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?),
-        })
+            _ => {
+                racer(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?, converged, self.deadline_s)
+            }
+        }
     }
 
     /// Builds the tracking solver for `ocp` (a racing spec is refused: it needs the track,

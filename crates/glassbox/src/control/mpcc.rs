@@ -145,6 +145,11 @@ pub struct MpccSettings {
     /// linearisation point, `lambda_j (u_j - u_bar_j)^2` per stage: they damp each sample's step
     /// without moving the iteration's fixed point (docs/racing.md, "Real time").
     pub proximal: [f64; 3],
+    /// Most damped iterations per sample of the converged racer (`--solver sqp`); RTI takes one.
+    pub sqp_max_iterations: usize,
+    /// The converged racer stops when an iteration moves the applied input `(D, delta)` by less
+    /// than this share of its range (docs/racing.md, "The converged racer").
+    pub sqp_tol: f64,
 }
 
 impl Default for MpccSettings {
@@ -162,6 +167,8 @@ impl Default for MpccSettings {
             v_max: 6.0,
             cold_iterations: 5,
             proximal: [3.0, 3.0, 0.0],
+            sqp_max_iterations: 4,
+            sqp_tol: 1e-2,
         }
     }
 }
@@ -206,6 +213,16 @@ impl MpccSettings {
             if !(v.is_finite() && *v >= 0.0) {
                 return Err(crate::Error::setting(format!("race.proximal[{i}]"), *v, "finite and >= 0"));
             }
+        }
+        if self.sqp_max_iterations == 0 || self.sqp_max_iterations > 100 {
+            return Err(crate::Error::setting(
+                "race.sqp_max_iterations",
+                self.sqp_max_iterations,
+                "in 1..=100",
+            ));
+        }
+        if !(self.sqp_tol.is_finite() && self.sqp_tol >= 0.0) {
+            return Err(crate::Error::setting("race.sqp_tol", self.sqp_tol, "finite and >= 0"));
         }
         if self.cold_iterations == 0 || self.cold_iterations > 100 {
             return Err(crate::Error::setting("race.cold_iterations", self.cold_iterations, "in 1..=100"));
@@ -307,10 +324,13 @@ pub fn lateral_limit(ocp: &Ocp, model: &[f64], friction_use: f64) -> f64 {
     friction_use * grip * (car.front.d + car.rear.d) / car.m
 }
 
-/// The racing NMPC: the MPCC above, one QP per sample (RTI).
+/// The racing NMPC: the MPCC above, one QP per sample (RTI), or damped iterations at each sample
+/// until the applied input settles ([`Mpcc::converged`]).
 pub struct Mpcc<Q: QpSolver> {
     /// The settings it was built with.
     pub settings: MpccSettings,
+    /// Iterate at each sample ([`Mpcc::converged`]), with this wall-time budget per solve.
+    converged: Option<Option<f64>>,
     track: Track,
     half_width: f64,
     qp: OcpQp,
@@ -374,10 +394,8 @@ impl<Q: QpSolver> Mpcc<Q> {
             sm[NX] = -2.0 * s.r[0];
             sm[NXR + NX + 1] = -2.0 * s.r[1];
             sm[V * NXR + VPREV] = -2.0 * s.r[2];
+            // (the rate weights plus the proximal term on (D, delta, v): `fill`)
             let rm = &mut qp.r_mat[k * NUR * NUR..(k + 1) * NUR * NUR];
-            rm[0] = 2.0 * (s.r[0] + s.proximal[0]);
-            rm[NUR + 1] = 2.0 * (s.r[1] + s.proximal[1]);
-            rm[V * NUR + V] = 2.0 * (s.r[2] + s.proximal[2]);
             rm[ST * NUR + ST] = 2.0 * s.slack_l2;
             rm[SF * NUR + SF] = 2.0 * s.slack_l2;
             // (the linear terms of the progress reward and of the proximal term: `fill`)
@@ -389,6 +407,7 @@ impl<Q: QpSolver> Mpcc<Q> {
         let half_width = 0.5 * track.width().expect("validate() checked the width");
         Ok(Mpcc {
             settings,
+            converged: None,
             track: track.clone(),
             half_width,
             sol: QpSolution::new(dims),
@@ -404,6 +423,23 @@ impl<Q: QpSolver> Mpcc<Q> {
             lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             last_slack: [0.0; 2],
         })
+    }
+
+    /// The converged racer (`--solver sqp`): at each sample it relinearises at its own last
+    /// solution and solves again, at most [`MpccSettings::sqp_max_iterations`] times, until an
+    /// iteration moves the applied input by less than [`MpccSettings::sqp_tol`] of its range (a
+    /// proximal-point iteration: each QP's Levenberg-Marquardt term is centred at the iterate, so
+    /// its fixed points are the OCP's). Before an iteration that would end past `deadline_s`
+    /// (measured by the slowest one so far) it stops with [`SolveStatus::Deadline`] and returns
+    /// the iterate, as the tracking SQP does.
+    pub fn converged(mut self, deadline_s: Option<f64>) -> Result<Self, crate::Error> {
+        if let Some(d) = deadline_s {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(crate::Error::setting("sqp.deadline_s", d, "finite and positive (seconds)"));
+            }
+        }
+        self.converged = Some(deadline_s);
+        Ok(self)
     }
 
     /// The plan's progress `theta_0..theta_H` and progress speeds `v_0..v_{H-1}`.
@@ -517,11 +553,15 @@ impl<Q: QpSolver> Mpcc<Q> {
                 self.qp.g_ub[g0 + r0 + 1] = f64::INFINITY;
             }
         }
-        // the progress reward and the proximal term's centre, the plan's (D, delta, v):
+        // the progress reward and the proximal term centred at the plan's (D, delta, v):
         // lambda (u - u_bar)^2 = lambda u^2 - 2 lambda u_bar u + const
+        let lam = s.proximal;
         for k in 0..h {
+            let rm = &mut self.qp.r_mat[k * NUR * NUR..(k + 1) * NUR * NUR];
+            rm[0] = 2.0 * (s.r[0] + lam[0]);
+            rm[NUR + 1] = 2.0 * (s.r[1] + lam[1]);
+            rm[V * NUR + V] = 2.0 * (s.r[2] + lam[2]);
             let r = &mut self.qp.r[k * NUR..(k + 1) * NUR];
-            let lam = &s.proximal;
             r[0] = -2.0 * lam[0] * self.u[k * NU];
             r[1] = -2.0 * lam[1] * self.u[k * NU + 1];
             r[V] = -s.q_progress - 2.0 * lam[2] * self.v[k];
@@ -660,14 +700,37 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         self.theta[0] += wrap_signed(s0 - self.theta[0], len);
         let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
         // a cold start relinearises a few times at the same sample (the first linearisation is
-        // the centre line's)
-        let iterations = if cold { self.settings.cold_iterations } else { 1 };
-        let mut status = SolveStatus::Solved;
-        for _ in 0..iterations {
+        // the centre line's); the converged racer until the applied input settles
+        let (iterations, settle) = match (cold, self.converged) {
+            (true, _) => (self.settings.cold_iterations, false),
+            (false, None) => (1, false),
+            (false, Some(_)) => (self.settings.sqp_max_iterations, true),
+        };
+        let lim = ocp.limits();
+        let range = [lim.duty[1] - lim.duty[0], 2.0 * lim.steer];
+        let mut status = if settle { SolveStatus::MaxIterations } else { SolveStatus::Solved };
+        let mut slowest = 0.0f64;
+        for it in 0..iterations {
+            if let Some(Some(d)) = self.converged {
+                if it > 0 && start.elapsed().as_secs_f64() + slowest > d {
+                    status = SolveStatus::Deadline;
+                    break;
+                }
+            }
+            let t_it = Instant::now();
+            let before = [self.u[0], self.u[1]];
             let qs = self.iterate(ocp, p, a_max, &mut info);
+            slowest = slowest.max(t_it.elapsed().as_secs_f64());
             if !matches!(qs, QpStatus::Solved | QpStatus::MaxIterations) {
                 status =
                     if qs == QpStatus::NonFinite { SolveStatus::NonFinite } else { SolveStatus::QpFailure };
+                break;
+            }
+            // the first iteration's step is from the shifted plan, not a solution at this sample
+            let step =
+                ((self.u[0] - before[0]) / range[0]).abs().max(((self.u[1] - before[1]) / range[1]).abs());
+            if settle && it > 0 && step <= self.settings.sqp_tol {
+                status = SolveStatus::Solved;
                 break;
             }
         }
@@ -703,11 +766,16 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
     }
 
     fn name(&self) -> String {
-        format!("race-rti/{}", self.qp_solver.name())
+        let mode = if self.converged.is_some() { "sqp" } else { "rti" };
+        format!("race-{mode}/{}", self.qp_solver.name())
     }
 
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         Some(self.lin0)
+    }
+
+    fn deadline_s(&self) -> Option<f64> {
+        self.converged.flatten()
     }
 }
 

@@ -121,13 +121,6 @@ impl StudySpec {
             return Err(Error::setting("study.solver", &self.solver, "sqp or rti"));
         }
         crate::control::factory::SolverSpec::new(&self.solver, &self.qp).validate()?;
-        if self.objective == crate::control::mpcc::Objective::Race && self.solver != "rti" {
-            return Err(Error::setting(
-                "study.solver",
-                &self.solver,
-                "rti with the race objective (docs/racing.md)",
-            ));
-        }
         let track = load_track(&car, &self.track)?;
         let racing = self.objective == crate::control::mpcc::Objective::Race;
         let race = match (&self.race, racing) {
