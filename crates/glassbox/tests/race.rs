@@ -371,6 +371,50 @@ fn the_converged_racer_iterates_until_the_applied_input_settles() {
 }
 
 #[test]
+fn the_prepared_feedback_is_the_qp_alone_and_the_same_qp_at_the_predicted_state() {
+    let Some(track) = ethz() else { return };
+    let (car, model) = (CarParams::orca(), [1.0, 1.0, 1.0]);
+    // A and B see the same states; until sample 60 neither prepares, so they stay bit-identical
+    let (mut a, mut b) = (racer(&track), racer(&track));
+    let mut x = glassbox::simulation::start_state(&track, 1.0);
+    let mut checked = 0;
+    for k in 0..200 {
+        let prepare = k >= 60 && k % 7 == 0;
+        if prepare {
+            // A prepares; the next measurement is the plan's own prediction, where B's
+            // linearisation at the measurement is the preparation's: the same QP, the same bits
+            a.prepare(&model);
+            x.copy_from_slice(&a.sqp.plan().0[..NX]);
+        }
+        let (ra, rb) = (a.step(&track, &x, &model), b.step(&track, &x, &model));
+        assert!(ra.status.usable() && rb.status.usable(), "sample {k}");
+        assert_eq!(ra.u, rb.u, "sample {k}");
+        assert_eq!(a.sqp.plan(), b.sqp.plan(), "sample {k}");
+        if prepare {
+            // the feedback evaluated nothing: its linearisation came from the preparation
+            assert!(ra.info.time.eval_s == 0.0 && ra.info.time.preparation_s > 0.0, "sample {k}");
+            assert!(rb.info.time.eval_s > 0.0 && rb.info.time.preparation_s == 0.0, "sample {k}");
+            checked += 1;
+        }
+        let u = ra.u;
+        x = Integrator::Rkf45.step(
+            |x: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, x, &u),
+            &x,
+            0.02,
+        );
+    }
+    assert_eq!(checked, 20);
+    // a preparation for other parameters, or of a plan that has moved since, is not used
+    a.prepare(&[0.5, 1.0, 1.0]);
+    let r = a.step(&track, &x, &model);
+    assert!(r.info.time.eval_s > 0.0 && r.info.time.preparation_s == 0.0);
+    a.prepare(&model);
+    a.sqp.shift(&a.ocp, &model);
+    let r = a.step(&track, &x, &model);
+    assert!(r.info.time.eval_s > 0.0 && r.info.time.preparation_s == 0.0);
+}
+
+#[test]
 fn a_start_outside_the_track_is_recovered_through_the_slack() {
     let Some(track) = ethz() else { return };
     let mut ctrl = racer(&track);

@@ -87,7 +87,8 @@ pub enum Command {
         json: bool,
     },
     /// Racing in closed loop: the solve times of the adaptive ensemble racer and of the physics
-    /// racer (the oracle) on the same track and scenario, alternated in one process.
+    /// racer (the oracle) on the same track and scenario, alternated in one process (RTI: the
+    /// feedback, its preparation between samples beside it).
     Race {
         /// orca or f1tenth.
         #[arg(long, default_value = "orca")]
@@ -238,6 +239,7 @@ fn bench_race(
     let w0 = p.experiment.nominal_weights(&p.settings, &p.track).map_err(crate::args::user_error)?;
     let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut qp_iterations: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut preparations: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut summaries = Vec::new();
     for rep in 0..reps {
         for (i, kind) in kinds.iter().enumerate() {
@@ -248,6 +250,9 @@ fn bench_race(
                     if s.sample.latency_ms.is_finite() {
                         times[i].push(s.sample.solve_ms);
                         qp_iterations[i].push(s.sample.qp_iterations as f64);
+                        if s.sample.preparation_ms > 0.0 {
+                            preparations[i].push(s.sample.preparation_ms);
+                        }
                     }
                 })
                 .map_err(crate::args::user_error)?;
@@ -257,6 +262,9 @@ fn bench_race(
         }
     }
     let stats = |v: &[f64]| {
+        if v.is_empty() {
+            return serde_json::json!({ "solves": 0 });
+        }
         let mut s = v.to_vec();
         s.sort_by(f64::total_cmp);
         let q = |p: f64| glassbox::util::stats::quantile(&s, p);
@@ -285,6 +293,10 @@ fn bench_race(
         "physics_solve_ms": ph,
         "ensemble_solve_ms": en,
         "ratio_median": ratio,
+        // RTI's preparation phase (between samples, not in the solve times): the solves that
+        // came from one
+        "physics_preparation_ms": stats(&preparations[0]),
+        "ensemble_preparation_ms": stats(&preparations[1]),
         "physics": race(&summaries[0], &qp_iterations[0]),
         "ensemble": race(&summaries[1], &qp_iterations[1]),
     }))

@@ -132,14 +132,19 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
 
     /// Step 4: the Governor's preparation of the transition that starts at `x_gov` under the
     /// input `u` (the one applied over the coming sample).
+    /// Then the solver's preparation with the weights of the next solve (the consistent
+    /// Governor's are known now; the paper's change at the feedback, and that solve linearises
+    /// again).
     pub fn prepare(&mut self, x_gov: &[f64; NX], u: &[f64; NU]) {
         self.adaptation.prepare(x_gov, u);
+        self.controller.prepare(self.adaptation.weights());
     }
 
     /// Step 4 with the specialists evaluated at `x_reg` (a state estimate) and the velocity
     /// changes from the measurement `x_gov` ([`Adaptation::prepare_with`]).
     pub fn prepare_with(&mut self, x_gov: &[f64; NX], x_reg: &[f64; NX], u: &[f64; NU]) {
         self.adaptation.prepare_with(x_gov, x_reg, u);
+        self.controller.prepare(self.adaptation.weights());
     }
 
     /// Takes out of the blend every specialist that is not finite somewhere on the controller's

@@ -121,6 +121,12 @@ impl<S: NmpcSolver> Controller<S> {
         x
     }
 
+    /// Prepares the next step's solve for the model parameters `model`, between samples
+    /// ([`NmpcSolver::prepare`]; a no-op for the tracking solvers).
+    pub fn prepare(&mut self, model: &[f64]) {
+        self.sqp.prepare(&self.ocp, model);
+    }
+
     /// One control step for measurement `x` with model parameters `model`.
     pub fn step(&mut self, track: &Track, x: &[f64; NX], model: &[f64]) -> StepReport {
         let h = self.ocp.horizon();

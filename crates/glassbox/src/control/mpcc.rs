@@ -32,9 +32,13 @@
 //! makes it infeasible.
 //!
 //! Each sample linearises around the shifted previous plan `(x_bar, u_bar)` (Gauss-Newton on the
-//! errors, the stage tape's `F, A, B` for the dynamics) and solves one QP (RTI), its cost
-//! augmented by a Levenberg-Marquardt term `sum_k ||(D, delta, v)_k - (D, delta, v)_bar_k||^2_L`
-//! (`L = diag(proximal)`). The term vanishes where the plan is the QP's own solution, so the
+//! errors, the stage tape's `F, A, B` for the dynamics) and solves one QP (RTI). As in acados,
+//! the linearisation is the preparation phase, done between samples
+//! ([`NmpcSolver::prepare`], with the model parameters of the next solve, stage 0 at the
+//! plan's own prediction of the next state); the feedback at the measurement is the QP alone. A
+//! solve that finds no preparation for its parameters linearises at the measurement itself. The
+//! QP's cost is augmented by a Levenberg-Marquardt term
+//! `sum_k ||(D, delta, v)_k - (D, delta, v)_bar_k||^2_L` (`L = diag(proximal)`). The term vanishes where the plan is the QP's own solution, so the
 //! iteration's fixed points are the OCP's; away from them it damps the step. Undamped, the plan
 //! moves by most of the inputs' range between samples at the far stages, the next linearisation
 //! point is far from the last and its defects large (yaw rates of 5 rad/s), and the interior
@@ -331,6 +335,11 @@ pub struct Mpcc<Q: QpSolver> {
     pub settings: MpccSettings,
     /// Iterate at each sample ([`Mpcc::converged`]), with this wall-time budget per solve.
     converged: Option<Option<f64>>,
+    /// The QP holds a preparation's linearisation of the current plan, for the model
+    /// `prepared_model`, made in `preparation_s`.
+    prepared: bool,
+    prepared_model: Vec<f64>,
+    preparation_s: f64,
     track: Track,
     half_width: f64,
     qp: OcpQp,
@@ -408,6 +417,9 @@ impl<Q: QpSolver> Mpcc<Q> {
         Ok(Mpcc {
             settings,
             converged: None,
+            prepared: false,
+            prepared_model: Vec::with_capacity(ocp.np),
+            preparation_s: 0.0,
             track: track.clone(),
             half_width,
             sol: QpSolution::new(dims),
@@ -468,6 +480,15 @@ impl<Q: QpSolver> Mpcc<Q> {
         self.half_width
     }
 
+    /// The plan's progress brought back to the lap it is on (`theta_0` in `[0, len)` after a
+    /// lap).
+    fn unwrap_progress(&mut self) {
+        let len = self.track.length();
+        if self.theta[0] >= len {
+            self.theta.iter_mut().for_each(|t| *t -= len);
+        }
+    }
+
     /// A cold start: the centre line ahead of the car's projection at its speed, the input that
     /// was applied last.
     fn cold_start(&mut self, ocp: &Ocp, x0: &[f64; NX], u_prev: &[f64; NU]) {
@@ -493,15 +514,10 @@ impl<Q: QpSolver> Mpcc<Q> {
     }
 
     /// Fills the QP at the current plan for the parameters `p`, from the stage tape's outputs.
-    fn fill(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64) {
+    fn fill(&mut self, ocp: &Ocp, a_max: f64) {
         let h = ocp.horizon();
         let s = &self.settings;
         let hw = self.half_width - s.margin;
-        // the initial augmented state
-        self.qp.x0[..NX].copy_from_slice(p.x0);
-        self.qp.x0[NX..NX + NU].copy_from_slice(p.u_prev);
-        self.qp.x0[THETA] = self.theta[0];
-        self.qp.x0[VPREV] = self.v_prev;
         for k in 0..h {
             // dynamics rows 0..NX: A, B and c = F - A x - B u at the plan
             let a = &mut self.qp.a[k * NXR * NXR..(k + 1) * NXR * NXR];
@@ -595,6 +611,15 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
     }
 
+    /// The QP's initial augmented state: the measurement, the input applied last, the car's
+    /// progress and the last progress speed (all the feedback needs besides the QP).
+    fn fill_initial(&mut self, p: &Params<'_>) {
+        self.qp.x0[..NX].copy_from_slice(p.x0);
+        self.qp.x0[NX..NX + NU].copy_from_slice(p.u_prev);
+        self.qp.x0[THETA] = self.theta[0];
+        self.qp.x0[VPREV] = self.v_prev;
+    }
+
     /// The linearisation point as the QP's primal guess, where a solver starts from it
     /// ([`RiccatiSettings::primal_guess`](crate::control::qp::riccati::RiccatiSettings)): the
     /// plan's states, inputs, progress and virtual speeds, the slacks zero.
@@ -620,16 +645,30 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
     }
 
-    /// One linearisation and QP, its solution the new plan; returns the QP's status.
-    fn iterate(&mut self, ocp: &Ocp, p: &Params<'_>, a_max: f64, info: &mut SolveInfo) -> QpStatus {
+    /// One linearisation and QP, its solution the new plan; returns the QP's status. With
+    /// `prepared` the QP's data are those of [`NmpcSolver::prepare`] (the plan's own stage 0, with
+    /// the model the caller checked) and only the initial state is filled in.
+    fn iterate(
+        &mut self,
+        ocp: &Ocp,
+        p: &Params<'_>,
+        a_max: f64,
+        prepared: bool,
+        info: &mut SolveInfo,
+    ) -> QpStatus {
         let h = ocp.horizon();
-        let t0 = Instant::now();
-        self.x[..NX].copy_from_slice(p.x0);
-        self.eval.load(&self.x, &self.u, p.model, h);
-        self.eval.eval(ocp);
-        info.time.eval_s += t0.elapsed().as_secs_f64();
-        self.lin0 = (*p.x0, [self.u[0], self.u[1]]);
-        self.fill(ocp, p, a_max);
+        if !prepared {
+            let t0 = Instant::now();
+            self.x[..NX].copy_from_slice(p.x0);
+            self.eval.load(&self.x, &self.u, p.model, h);
+            self.eval.eval(ocp);
+            info.time.eval_s += t0.elapsed().as_secs_f64();
+            self.lin0 = (*p.x0, [self.u[0], self.u[1]]);
+            self.fill(ocp, a_max);
+        } else {
+            self.x[..NX].copy_from_slice(p.x0);
+        }
+        self.fill_initial(p);
         self.primal_guess(h, p.u_prev);
         let t1 = Instant::now();
         let status = self.qp_solver.solve(&self.qp, &mut self.sol);
@@ -691,11 +730,15 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         if cold {
             self.cold_start(ocp, p.x0, p.u_prev);
         }
-        // the progress starts at the car's projection, unwrapped to the plan's lap
-        let len = self.track.length();
-        if self.theta[0] >= len {
-            self.theta.iter_mut().for_each(|t| *t -= len);
+        // a preparation of this plan for these parameters is this solve's first linearisation
+        let prepared = self.prepared && !cold && self.prepared_model.as_slice() == p.model;
+        self.prepared = false;
+        if prepared {
+            info.time.preparation_s = self.preparation_s;
         }
+        // the progress starts at the car's projection, unwrapped to the plan's lap
+        self.unwrap_progress();
+        let len = self.track.length();
         let s0 = self.track.project([p.x0[0], p.x0[1]], Some(self.theta[0])).s;
         self.theta[0] += wrap_signed(s0 - self.theta[0], len);
         let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
@@ -719,7 +762,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
             }
             let t_it = Instant::now();
             let before = [self.u[0], self.u[1]];
-            let qs = self.iterate(ocp, p, a_max, &mut info);
+            let qs = self.iterate(ocp, p, a_max, prepared && it == 0, &mut info);
             slowest = slowest.max(t_it.elapsed().as_secs_f64());
             if !matches!(qs, QpStatus::Solved | QpStatus::MaxIterations) {
                 status =
@@ -751,6 +794,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
     }
 
     fn shift(&mut self, ocp: &Ocp, model: &[f64]) {
+        self.prepared = false;
         let h = ocp.horizon();
         let ts = ocp.settings.ts;
         self.v_prev = self.v[0];
@@ -761,7 +805,32 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         self.theta[h] = self.theta[h - 1] + ts * self.v[h - 1];
     }
 
+    /// RTI's preparation phase: the tape evaluated along the shifted plan (its stage 0 at the
+    /// plan's own `x_0`, the prediction of the next measurement) and every QP datum but the
+    /// initial state filled, so that the next solve is the QP alone. The QP's stage-0 dynamics
+    /// are then the linearisation at the prediction, `x_1 = F(x_bar_0, u_bar_0) + A (x_0 -
+    /// x_bar_0) + B (u_0 - u_bar_0)`, with the measured `x_0`.
+    fn prepare(&mut self, ocp: &Ocp, model: &[f64]) {
+        self.prepared = false;
+        if !self.initialized || !model.iter().all(|v| v.is_finite()) || model.len() != ocp.np {
+            return;
+        }
+        let t = Instant::now();
+        self.unwrap_progress();
+        let a_max = lateral_limit(ocp, model, self.settings.friction_use);
+        self.eval.load(&self.x, &self.u, model, ocp.horizon());
+        self.eval.eval(ocp);
+        let x0: [f64; NX] = std::array::from_fn(|i| self.x[i]);
+        self.lin0 = (x0, [self.u[0], self.u[1]]);
+        self.fill(ocp, a_max);
+        self.prepared_model.clear();
+        self.prepared_model.extend_from_slice(model);
+        self.prepared = true;
+        self.preparation_s = t.elapsed().as_secs_f64();
+    }
+
     fn reset(&mut self) {
+        self.prepared = false;
         self.initialized = false;
     }
 

@@ -61,6 +61,9 @@ pub struct TimeSplit {
     pub other_s: f64,
     /// The whole solve.
     pub total_s: f64,
+    /// The preparation this solve's first QP was linearised in, before the measurement
+    /// ([`NmpcSolver::prepare`]: the racing RTI's); not part of `total_s`, 0 without one.
+    pub preparation_s: f64,
 }
 
 impl std::ops::AddAssign for TimeSplit {
@@ -69,6 +72,7 @@ impl std::ops::AddAssign for TimeSplit {
         self.qp_s += o.qp_s;
         self.other_s += o.other_s;
         self.total_s += o.total_s;
+        self.preparation_s += o.preparation_s;
     }
 }
 
@@ -169,6 +173,11 @@ pub trait NmpcSolver {
     fn deadline_s(&self) -> Option<f64> {
         None
     }
+    /// The preparation of the next solve, between samples (acados' RTI preparation phase): the
+    /// linearisation at the shifted plan with the model parameters `model` the next solve is
+    /// expected to take. A solve whose parameters differ linearises again itself. Default:
+    /// nothing (every solve linearises at its measurement).
+    fn prepare(&mut self, _ocp: &Ocp, _model: &[f64]) {}
 }
 
 impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
@@ -192,5 +201,8 @@ impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
     }
     fn deadline_s(&self) -> Option<f64> {
         (**self).deadline_s()
+    }
+    fn prepare(&mut self, ocp: &Ocp, model: &[f64]) {
+        (**self).prepare(ocp, model)
     }
 }

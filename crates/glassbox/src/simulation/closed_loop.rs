@@ -271,6 +271,18 @@ pub fn run<S: NmpcSolver>(
             (true, Latency::Fixed(l)) => l,
             (true, Latency::Measured) => started.elapsed().as_secs_f64(),
         };
+        // the physics racers' preparation of the next solve (the adaptive one's follows the
+        // Governor's, below; the tracking solvers have none)
+        if solved.is_some() {
+            match &mut *driver {
+                Driver::Physics(ctrl, r) => ctrl.prepare(&[r.mu, r.mass, r.drag]),
+                Driver::Oracle(ctrl) => {
+                    let r = cfg.regime_with(shift, t + ts);
+                    ctrl.prepare(&[r.mu, r.mass, r.drag]);
+                }
+                Driver::Adaptive(_) => {}
+            }
+        }
         let rep = match solved {
             Some(r) => {
                 // the input that is sent (one sample late with an actuator-delay fault)
@@ -349,6 +361,7 @@ pub fn run<S: NmpcSolver>(
             solve_ms: rep.info.time.total_s * 1e3,
             iterations: rep.info.iterations,
             qp_iterations: rep.info.qp_iterations,
+            preparation_ms: rep.info.time.preparation_s * 1e3,
             status: rep.status,
             fallback: rep.fallback,
             governor: status,

@@ -293,6 +293,9 @@ pub struct Breakdown {
     #[serde(deserialize_with = "f64_or_nan")]
     /// Everything else.
     pub other: f64,
+    #[serde(default, deserialize_with = "f64_or_nan")]
+    /// The preparations the solves' QPs came from (between samples, not in the solve time).
+    pub preparation: f64,
 }
 
 impl Breakdown {
@@ -304,6 +307,7 @@ impl Breakdown {
             bd.eval += i.time.eval_s * 1e3 / n;
             bd.qp += i.time.qp_s * 1e3 / n;
             bd.other += i.time.other_s * 1e3 / n;
+            bd.preparation += i.time.preparation_s * 1e3 / n;
         }
         bd
     }

@@ -30,6 +30,11 @@ pub struct Sample {
     /// `samples.csv`).
     #[serde(skip)]
     pub qp_iterations: usize,
+    /// Wall-clock time of the preparation the solve's QP came from, ms (between samples, not in
+    /// `solve_ms`; 0 without one, NaN without a solve; in memory for the benches, not in
+    /// `samples.csv`).
+    #[serde(skip)]
+    pub preparation_ms: f64,
     /// How the solve ended.
     pub status: crate::control::solver::SolveStatus,
     /// The input came from the last good plan.
@@ -98,6 +103,7 @@ impl Sample {
             solve_ms: f64::NAN,
             iterations: 0,
             qp_iterations: 0,
+            preparation_ms: f64::NAN,
             status: crate::control::solver::SolveStatus::Solved,
             fallback: false,
             governor: GovernorStatus::Idle,
