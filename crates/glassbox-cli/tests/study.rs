@@ -250,9 +250,12 @@ fn a_racing_study_tabulates_lap_times() {
     }
     let off =
         |c: &str| race.iter().find(|r| r["controller"] == c).unwrap()["off_track_steps"].as_f64().unwrap();
-    // the oracle keeps the track; the adaptive car slides out for a few samples at the shift (5-8
-    // here, docs/racing.md), the frozen one loses it for most of the 10 s after it (93-100+)
-    assert_eq!(off("oracle"), 0.0);
+    // the oracle keeps the track (one sample 0.2 mm over since its RTI's stage 0 is linearised at
+    // the plan's prediction, docs/racing.md "Real time"); the adaptive car slides out for a few
+    // samples at the shift (5-8 here), the frozen one loses it for most of the 10 s after it
+    // (93-100+)
+    let oracle = race.iter().find(|r| r["controller"] == "oracle").unwrap();
+    assert!(off("oracle") <= 1.0 && oracle["boundary_violation_max_m"].as_f64().unwrap() < 1e-3, "{oracle}");
     assert!(off("adaptive") < 20.0 && off("frozen") > 50.0 + 5.0 * off("adaptive"), "{race:?}");
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(md.contains("Racing (objective race"), "{md}");

@@ -85,8 +85,8 @@ pub struct Args {
     #[arg(long, default_value = "")]
     pub faults: String,
     /// The Governor's proximal weight `rho`, relative to the mean diagonal of its window's Gram
-    /// matrix (it keeps the weights where the window does not excite a direction; default: 1e-2
-    /// for the consistent Governor, 1e-6 for the paper's).
+    /// matrix (it keeps the weights where the window does not excite a direction; default: 1e-1
+    /// for the consistent Governor, 1e-2 on noisy measurements, 1e-6 for the paper's).
     #[arg(long)]
     pub rho: Option<f64>,
     /// The Governor: consistent (trapezoidal regression, proximal to the previous weights, at most

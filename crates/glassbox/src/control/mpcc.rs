@@ -513,62 +513,14 @@ impl<Q: QpSolver> Mpcc<Q> {
         self.initialized = true;
     }
 
-    /// Fills the QP at the current plan for the parameters `p`, from the stage tape's outputs.
+    /// Fills the QP at the current plan, from the stage tape's outputs, with the lateral limit
+    /// `a_max` (the parameters' grip).
     fn fill(&mut self, ocp: &Ocp, a_max: f64) {
         let h = ocp.horizon();
-        let s = &self.settings;
-        let hw = self.half_width - s.margin;
         for k in 0..h {
-            // dynamics rows 0..NX: A, B and c = F - A x - B u at the plan
-            let a = &mut self.qp.a[k * NXR * NXR..(k + 1) * NXR * NXR];
-            let b = &mut self.qp.b[k * NXR * NUR..(k + 1) * NXR * NUR];
-            self.eval.linearize_into(
-                k,
-                (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]),
-                (&mut *a, NXR),
-                (&mut *b, NUR),
-                &mut self.qp.c[k * NXR..k * NXR + NX],
-            );
-            let (a, b) = (&*a, &*b);
-            // the next position and lateral acceleration as rows over (x_k, u_k): p = (row 0, row 1),
-            // vx omega ~ omega_bar vx + vx_bar omega - vx_bar omega_bar
-            let xn = &self.x[(k + 1) * NX..(k + 2) * NX];
-            // the half-spaces at the centre-line point nearest the planned position (in a hairpin
-            // the plan's own progress can be centimetres away from it)
-            let near = self.track.project([xn[0], xn[1]], Some(self.theta[k + 1])).s;
-            let cp = CentrePoint::at(&self.track, near);
-            let n = [-cp.tangent[1], cp.tangent[0]];
-            let (vx, om) = (xn[3], xn[5]);
-            let rows = [(1, [n[0], n[1], 0.0, 0.0]), (3, [0.0, 0.0, om, vx])];
-            let g0 = k * NGR;
-            for (r0, wts) in rows {
-                // weights on the next state's X, Y, vx, omega
-                let idx = [0usize, 1, 3, 5];
-                let (mut cst, cg, dg) = (0.0, &mut self.qp.cg, &mut self.qp.dg);
-                for side in 0..2 {
-                    let g = g0 + r0 + side;
-                    for j in 0..NXR {
-                        cg[g * NXR + j] = idx.iter().zip(wts).map(|(i, w)| w * a[i * NXR + j]).sum();
-                    }
-                    for j in 0..NU {
-                        dg[g * NUR + j] = idx.iter().zip(wts).map(|(i, w)| w * b[i * NUR + j]).sum();
-                    }
-                }
-                for (i, w) in idx.iter().zip(wts) {
-                    cst += w * self.qp.c[k * NXR + i];
-                }
-                let (lo, hi) = if r0 == 1 {
-                    let centre = n[0] * cp.point[0] + n[1] * cp.point[1];
-                    (centre - hw - cst, centre + hw - cst)
-                } else {
-                    (-a_max + vx * om - cst, a_max + vx * om - cst)
-                };
-                self.qp.g_ub[g0 + r0] = hi;
-                self.qp.g_lb[g0 + r0] = f64::NEG_INFINITY;
-                self.qp.g_lb[g0 + r0 + 1] = lo;
-                self.qp.g_ub[g0 + r0 + 1] = f64::INFINITY;
-            }
+            self.fill_stage(k, a_max);
         }
+        let s = &self.settings;
         // the progress reward and the proximal term centred at the plan's (D, delta, v):
         // lambda (u - u_bar)^2 = lambda u^2 - 2 lambda u_bar u + const
         let lam = s.proximal;
@@ -611,6 +563,61 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
     }
 
+    /// Stage `k`'s rows of the QP from the tape's outputs at its loaded point: the dynamics
+    /// `A, B, c`, the half-spaces and the friction limit on the next state.
+    fn fill_stage(&mut self, k: usize, a_max: f64) {
+        let hw = self.half_width - self.settings.margin;
+        // dynamics rows 0..NX: A, B and c = F - A x - B u at the plan
+        let a = &mut self.qp.a[k * NXR * NXR..(k + 1) * NXR * NXR];
+        let b = &mut self.qp.b[k * NXR * NUR..(k + 1) * NXR * NUR];
+        self.eval.linearize_into(
+            k,
+            (&self.x[k * NX..(k + 1) * NX], &self.u[k * NU..(k + 1) * NU]),
+            (&mut *a, NXR),
+            (&mut *b, NUR),
+            &mut self.qp.c[k * NXR..k * NXR + NX],
+        );
+        let (a, b) = (&*a, &*b);
+        // the next position and lateral acceleration as rows over (x_k, u_k): p = (row 0, row 1),
+        // vx omega ~ omega_bar vx + vx_bar omega - vx_bar omega_bar
+        let xn = &self.x[(k + 1) * NX..(k + 2) * NX];
+        // the half-spaces at the centre-line point nearest the planned position (in a hairpin
+        // the plan's own progress can be centimetres away from it)
+        let near = self.track.project([xn[0], xn[1]], Some(self.theta[k + 1])).s;
+        let cp = CentrePoint::at(&self.track, near);
+        let n = [-cp.tangent[1], cp.tangent[0]];
+        let (vx, om) = (xn[3], xn[5]);
+        let rows = [(1, [n[0], n[1], 0.0, 0.0]), (3, [0.0, 0.0, om, vx])];
+        let g0 = k * NGR;
+        for (r0, wts) in rows {
+            // weights on the next state's X, Y, vx, omega
+            let idx = [0usize, 1, 3, 5];
+            let (mut cst, cg, dg) = (0.0, &mut self.qp.cg, &mut self.qp.dg);
+            for side in 0..2 {
+                let g = g0 + r0 + side;
+                for j in 0..NXR {
+                    cg[g * NXR + j] = idx.iter().zip(wts).map(|(i, w)| w * a[i * NXR + j]).sum();
+                }
+                for j in 0..NU {
+                    dg[g * NUR + j] = idx.iter().zip(wts).map(|(i, w)| w * b[i * NUR + j]).sum();
+                }
+            }
+            for (i, w) in idx.iter().zip(wts) {
+                cst += w * self.qp.c[k * NXR + i];
+            }
+            let (lo, hi) = if r0 == 1 {
+                let centre = n[0] * cp.point[0] + n[1] * cp.point[1];
+                (centre - hw - cst, centre + hw - cst)
+            } else {
+                (-a_max + vx * om - cst, a_max + vx * om - cst)
+            };
+            self.qp.g_ub[g0 + r0] = hi;
+            self.qp.g_lb[g0 + r0] = f64::NEG_INFINITY;
+            self.qp.g_lb[g0 + r0 + 1] = lo;
+            self.qp.g_ub[g0 + r0 + 1] = f64::INFINITY;
+        }
+    }
+
     /// The QP's initial augmented state: the measurement, the input applied last, the car's
     /// progress and the last progress speed (all the feedback needs besides the QP).
     fn fill_initial(&mut self, p: &Params<'_>) {
@@ -646,8 +653,8 @@ impl<Q: QpSolver> Mpcc<Q> {
     }
 
     /// One linearisation and QP, its solution the new plan; returns the QP's status. With
-    /// `prepared` the QP's data are those of [`NmpcSolver::prepare`] (the plan's own stage 0, with
-    /// the model the caller checked) and only the initial state is filled in.
+    /// `prepared` the QP's data are those of [`NmpcSolver::prepare`] (the plan's own stage 0, for
+    /// the parameters the caller checked) and only the initial state is filled in.
     fn iterate(
         &mut self,
         ocp: &Ocp,
@@ -666,6 +673,8 @@ impl<Q: QpSolver> Mpcc<Q> {
             self.lin0 = (*p.x0, [self.u[0], self.u[1]]);
             self.fill(ocp, a_max);
         } else {
+            // the measurement enters as the initial state only (the initial value embedding);
+            // stage 0 stays linearised at the plan's prediction of it
             self.x[..NX].copy_from_slice(p.x0);
         }
         self.fill_initial(p);
