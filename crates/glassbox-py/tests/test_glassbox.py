@@ -82,6 +82,10 @@ def test_race_from_python():
     assert summary["race"]["laps_pre_shift_s"] == summary["lap_times_s"]
     assert len(summary["lap_times_s"]) == 1 and summary["lap_times_s"][0] < 8.0
     assert summary["off_track_steps"] == 0 and np.max(samples["vx"]) > 2.5
+    # RTI: one QP per sample; the converged racer iterates until the applied input settles
+    assert summary["iterations"]["median"] == 1
+    sqp, _ = glassbox.simulate(timings=False, objective="race", controller="oracle", solver="sqp", duration=3.0)
+    assert sqp["iterations"]["median"] >= 2 and sqp["off_track_steps"] == 0
     with pytest.raises(ValueError, match="race.margin"):
         glassbox.simulate(objective="race", controller="oracle", race={"margin": 0.5}, duration=5.0)
     with pytest.raises(ValueError, match="race.sqp_max_iterations"):
