@@ -363,3 +363,30 @@ fn an_interrupted_run_leaves_a_valid_truncated_record() {
     }
     let _ = std::fs::remove_dir_all(out);
 }
+
+#[test]
+fn bench_race_reports_the_feedback_and_its_preparation() {
+    // tier 1 (no MLPs: quick in a debug build), one race of 2 s per racer
+    let args = ["bench", "race", "--tier", "1", "--duration", "2", "--reps", "1", "--json", "--quiet"];
+    let (ok, stdout, err) = glassbox(&args);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    for racer in ["physics", "ensemble"] {
+        let (solve, prep) = (&v[format!("{racer}_solve_ms")], &v[format!("{racer}_preparation_ms")]);
+        let n = solve["solves"].as_u64().unwrap();
+        // every solve but the cold start's came from a preparation made between samples
+        assert_eq!(n, 100, "{v}");
+        assert_eq!(prep["solves"].as_u64().unwrap(), n - 1, "{v}");
+        assert!(solve["median"].as_f64().unwrap() > 0.0 && prep["median"].as_f64().unwrap() > 0.0, "{v}");
+    }
+    assert!(v["ratio_median"].as_f64().unwrap().is_finite(), "{v}");
+    // the converged racer iterates: more QP iterations per solve than RTI's one QP
+    let (ok, stdout, err) = glassbox(&[&args[..], &["--solver", "sqp"]].concat());
+    assert!(ok, "{err}");
+    let s: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    let its = |j: &serde_json::Value| j["ensemble"]["qp_iterations"]["median"].as_f64().unwrap();
+    assert!(its(&s) > its(&v), "sqp {} against rti {}", its(&s), its(&v));
+    // IPOPT solves the tracking OCP only (or is not built in)
+    let (ok, _, err) = glassbox(&["bench", "race", "--solver", "ipopt", "--duration", "2", "--json"]);
+    assert!(!ok && (err.contains("rti or sqp") || err.contains("feature `ipopt`")), "{err}");
+}
