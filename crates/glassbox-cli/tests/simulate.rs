@@ -378,6 +378,10 @@ fn bench_race_reports_the_feedback_and_its_preparation() {
         assert_eq!(n, 100, "{v}");
         assert_eq!(prep["solves"].as_u64().unwrap(), n - 1, "{v}");
         assert!(solve["median"].as_f64().unwrap() > 0.0 && prep["median"].as_f64().unwrap() > 0.0, "{v}");
+        // a sample costs its feedback and its preparation
+        let all = &v[format!("{racer}_per_sample_ms")];
+        assert_eq!(all["solves"].as_u64().unwrap(), n, "{v}");
+        assert!(all["max"].as_f64().unwrap() >= solve["max"].as_f64().unwrap(), "{v}");
     }
     assert!(v["ratio_median"].as_f64().unwrap().is_finite(), "{v}");
     // the converged racer iterates: more QP iterations per solve than RTI's one QP

@@ -240,6 +240,7 @@ fn bench_race(
     let mut times: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut qp_iterations: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut preparations: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut per_sample: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut summaries = Vec::new();
     for rep in 0..reps {
         for (i, kind) in kinds.iter().enumerate() {
@@ -253,6 +254,7 @@ fn bench_race(
                         if s.sample.preparation_ms > 0.0 {
                             preparations[i].push(s.sample.preparation_ms);
                         }
+                        per_sample[i].push(s.sample.solve_ms + s.sample.preparation_ms.max(0.0));
                     }
                 })
                 .map_err(crate::args::user_error)?;
@@ -297,6 +299,9 @@ fn bench_race(
         // came from one
         "physics_preparation_ms": stats(&preparations[0]),
         "ensemble_preparation_ms": stats(&preparations[1]),
+        // what a sample costs in all: the feedback and the preparation it came from
+        "physics_per_sample_ms": stats(&per_sample[0]),
+        "ensemble_per_sample_ms": stats(&per_sample[1]),
         "physics": race(&summaries[0], &qp_iterations[0]),
         "ensemble": race(&summaries[1], &qp_iterations[1]),
     }))
