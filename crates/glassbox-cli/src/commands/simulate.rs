@@ -139,8 +139,10 @@ pub struct Args {
     #[arg(long)]
     pub deadline_ms: Option<f64>,
     /// State estimator between the sensors and the controller: none (the controller sees the
-    /// measurement, the paper's Tier 2) or ekf (an extended Kalman filter on the controller's own
-    /// model, measurement noise from the tier; the Governor still regresses on the raw measurement).
+    /// measurement, the paper's Tier 2), ekf (an extended Kalman filter on the controller's own
+    /// model, measurement noise from the tier; the Governor still regresses on the raw
+    /// measurement) or joint (the adaptive controller's state and blend weights in one filter, in
+    /// place of the Governor's weights; the physics controllers take the ekf; docs/closed-loop.md).
     #[arg(long, default_value = "none")]
     pub estimator: String,
     /// With --estimator ekf, what the Governor regresses on: raw (the measurement: noisy, but

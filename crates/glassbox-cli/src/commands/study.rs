@@ -76,7 +76,7 @@ struct RunArgs {
     #[arg(long, default_value = "consistent")]
     governor: String,
     /// State estimator of every run: none (the paper's Tier 2: the controller sees the noisy
-    /// measurement) or ekf (see `simulate --estimator`).
+    /// measurement), ekf or joint (see `simulate --estimator`).
     #[arg(long, default_value = "none")]
     estimator: String,
     /// Jitter of the shift time, +- S seconds, per seed (off by default).

@@ -130,6 +130,20 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
         (report, quarantined)
     }
 
+    /// Steps 2 and 3 with the weights `w` instead of the Governor's (a joint state and weight
+    /// filter's).
+    pub fn solve_with_weights(
+        &mut self,
+        track: &Track,
+        x_ctrl: &[f64; NX],
+        w: &[f64],
+    ) -> (StepReport, usize) {
+        self.solved_with.copy_from_slice(w);
+        let report = self.controller.step(track, x_ctrl, &self.solved_with);
+        let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
+        (report, quarantined)
+    }
+
     /// Step 4: the Governor's preparation of the transition that starts at `x_gov` under the
     /// input `u` (the one applied over the coming sample).
     /// Then the solver's preparation with the weights of the next solve (the consistent

@@ -201,7 +201,7 @@ impl Ekf {
 }
 
 /// The lower Cholesky factor of a symmetric positive definite 6 x 6 matrix.
-fn cholesky(a: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
+pub(crate) fn cholesky(a: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
     let mut l = [[0.0; NX]; NX];
     for i in 0..NX {
         for j in 0..=i {
@@ -213,7 +213,7 @@ fn cholesky(a: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
 }
 
 /// Solves `L L' x = b`.
-fn cholesky_solve(l: &[[f64; NX]; NX], b: &[f64; NX]) -> [f64; NX] {
+pub(crate) fn cholesky_solve(l: &[[f64; NX]; NX], b: &[f64; NX]) -> [f64; NX] {
     let mut z = [0.0; NX];
     for i in 0..NX {
         z[i] = (b[i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];

@@ -191,6 +191,9 @@ pub struct ScenarioSettings {
     pub real_time: crate::simulation::RealTime,
     /// The state estimator between the sensors and the controller (`None`: raw measurements).
     pub estimator: Option<crate::estimation::EkfSettings>,
+    /// The adaptive controller's joint state and weight filter in place of the Governor's weights
+    /// (with [`ScenarioSettings::estimator`] for the physics controllers).
+    pub joint: Option<crate::estimation::JointSettings>,
     /// With an estimator: the Governor regresses on the estimate, not the raw measurement.
     pub governor_on_estimate: bool,
     /// With an estimator: the Governor's regressors at the estimate, its velocity changes raw.
@@ -217,6 +220,7 @@ impl ScenarioSettings {
             faults: crate::simulation::Faults::default(),
             real_time: crate::simulation::RealTime::default(),
             estimator: None,
+            joint: None,
             governor_on_estimate: false,
             governor_regressors_on_estimate: false,
         }
@@ -284,11 +288,19 @@ impl ScenarioSettings {
     /// The EKF for the controller's sensors: the noise in effect, unless only the Governor's
     /// measurement is noisy.
     pub fn ekf(&self) -> crate::estimation::EkfSettings {
-        let sigma = self
-            .noise_spec()
+        crate::estimation::EkfSettings::with_measurement_sigma(self.controller_noise_sigma())
+    }
+
+    /// The joint filter's settings for the measurement noise in effect.
+    pub fn joint_filter(&self) -> crate::estimation::JointSettings {
+        crate::estimation::JointSettings::with_measurement_sigma(self.controller_noise_sigma())
+    }
+
+    /// The noise on the controller's measurement (0 where only the Governor's is noisy).
+    fn controller_noise_sigma(&self) -> f64 {
+        self.noise_spec()
             .filter(|n| n.target == crate::specialist::NoiseTarget::GovernorAndController)
-            .map_or(0.0, |n| n.sigma);
-        crate::estimation::EkfSettings::with_measurement_sigma(sigma)
+            .map_or(0.0, |n| n.sigma)
     }
 
     /// The measurement noise in effect.
@@ -371,6 +383,7 @@ impl Experiment {
             faults: s.faults,
             real_time: s.real_time,
             estimator: s.estimator,
+            joint: s.joint,
             governor_on_estimate: s.governor_on_estimate,
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
             objective: self.solver.objective(),
@@ -742,13 +755,18 @@ impl ExperimentSpec {
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
         s.estimator = match self.estimator.as_str() {
             "none" => None,
-            "ekf" => {
+            "ekf" | "joint" => {
                 let e = s.ekf();
                 e.validate()?;
                 Some(e)
             }
-            other => return Err(crate::Error::unknown("estimator", other, "none, ekf")),
+            other => return Err(crate::Error::unknown("estimator", other, "none, ekf, joint")),
         };
+        if self.estimator == "joint" {
+            let j = s.joint_filter();
+            j.validate()?;
+            s.joint = Some(j);
+        }
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input.as_str(), s.estimator.is_some()) {
                 ("raw", _) => (false, false),

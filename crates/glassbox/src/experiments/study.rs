@@ -131,8 +131,8 @@ impl StudySettings {
                 return v("study.measurement_noise", s.to_string(), "in [0, 10]".into());
             }
         }
-        if !matches!(self.estimator.as_str(), "none" | "ekf") {
-            return v("study.estimator", self.estimator.clone(), "none or ekf".into());
+        if !matches!(self.estimator.as_str(), "none" | "ekf" | "joint") {
+            return v("study.estimator", self.estimator.clone(), "none, ekf or joint".into());
         }
         Ok(())
     }
@@ -287,8 +287,11 @@ pub fn scenario_settings(
         }
         _ => None,
     };
-    if settings.estimator == "ekf" {
+    if matches!(settings.estimator.as_str(), "ekf" | "joint") {
         s.estimator = Some(s.ekf());
+    }
+    if settings.estimator == "joint" {
+        s.joint = Some(s.joint_filter());
     }
     s
 }

@@ -126,6 +126,18 @@ pub fn run<S: NmpcSolver>(
     let mut last_report: Option<StepReport> = None;
     let mut ekf = cfg.estimator.map(|s| crate::estimation::Ekf::new(&driver.controller().ocp, s));
     let mut model = vec![0.0; driver.controller().ocp.np];
+    // the adaptive controller's joint state and weight filter (in place of the EKF and of the
+    // Governor's weights), starting at the blend the Governor starts from
+    // (settings it refuses leave the Governor in charge, and the summary says so)
+    let (mut joint, joint_error) = match (&*driver, cfg.joint) {
+        (Driver::Adaptive(m), Some(js)) => {
+            match crate::estimation::JointEkf::new(&m.controller.ocp, js, m.weights()) {
+                Ok(j) => (Some(j), None),
+                Err(e) => (None, Some(format!("joint filter not used, the Governor set the weights: {e}"))),
+            }
+        }
+        _ => (None, None),
+    };
     // the shift in force: at its time, or (racing) when the first lap is completed
     let mut shift = match cfg.shift {
         Some(sh) if cfg.objective == Objective::Race => Some(super::Shift { at: f64::INFINITY, ..sh }),
@@ -174,7 +186,16 @@ pub fn run<S: NmpcSolver>(
         }
         // the estimator: predict over the last sample with the controller's model, correct by the
         // measurement; the controller solves from the estimate
-        if let Some(f) = &mut ekf {
+        if let Some(j) = &mut joint {
+            let u_last = prev.map_or(u_plant, |(_, u)| u);
+            j.step(&driver.controller().ocp, &u_last, &x_ctrl);
+            let est = j.state();
+            if est.iter().all(|v| v.is_finite()) {
+                x_ctrl = est;
+                let e: [f64; NX] = std::array::from_fn(|i| est[i] - x[i]);
+                estimation.add(&e, crate::estimation::nees(&est, &j.state_covariance(), &x));
+            }
+        } else if let Some(f) = &mut ekf {
             let u_last = prev.map_or(u_plant, |(_, u)| u);
             match &*driver {
                 Driver::Physics(_, r) => model.copy_from_slice(&[r.mu, r.mass, r.drag]),
@@ -257,7 +278,10 @@ pub fn run<S: NmpcSolver>(
                     } else {
                         x_ctrl
                     };
-                    m.solve(track, &x0).0
+                    match &joint {
+                        Some(j) => m.solve_with_weights(track, &x0, j.weights()).0,
+                        None => m.solve(track, &x0).0,
+                    }
                 });
                 weights.extend_from_slice(m.weights());
                 let active = m.weights().iter().filter(|w| **w != 0.0).count();
@@ -423,7 +447,14 @@ pub fn run<S: NmpcSolver>(
     }
     summary.faults = counts;
     summary.real_time = Some(real_time_summary(&samples, &reports, rt, driver.controller().sqp.deadline_s()));
-    summary.estimation = ekf.is_some().then(|| estimation.summary());
+    summary.estimation = (ekf.is_some() || joint.is_some()).then(|| {
+        let mut e = estimation.summary();
+        if joint.is_some() {
+            e.estimator = "joint".into();
+        }
+        e
+    });
+    summary.warnings.extend(joint_error);
     summary.progress_m = progress;
     summary.laps = progress / track.length();
     let times: Vec<f64> = samples.iter().map(|s| s.t).collect();

@@ -56,6 +56,10 @@ pub struct SimConfig {
     /// measurement, the paper's protocol). The Governor regresses on the raw measurement either
     /// way (docs/closed-loop.md).
     pub estimator: Option<crate::estimation::EkfSettings>,
+    /// The adaptive controller's estimator in place of [`SimConfig::estimator`] and of the
+    /// Governor's weights: the joint state and weight filter ([`crate::estimation::joint`];
+    /// `None`: the Governor sets the weights).
+    pub joint: Option<crate::estimation::JointSettings>,
     /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
     pub governor_on_estimate: bool,
     /// With an estimator: the Governor evaluates the specialists at the estimate and takes the
@@ -89,6 +93,7 @@ impl SimConfig {
             faults: Faults::default(),
             real_time: Default::default(),
             estimator: None,
+            joint: None,
             governor_on_estimate: false,
             governor_regressors_on_estimate: false,
             objective: Default::default(),
