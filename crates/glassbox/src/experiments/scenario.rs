@@ -546,8 +546,10 @@ pub struct ExperimentSpec {
     pub delay_compensation: bool,
     /// Wall-time budget of each solve, ms; `None`: the sample time under a latency, none without.
     pub deadline_ms: Option<f64>,
-    /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2) or
-    /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier).
+    /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2),
+    /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier) or `joint` (the
+    /// adaptive controller's state and weights in one filter, [`crate::estimation::joint`]; the
+    /// physics controllers take the `ekf`).
     pub estimator: String,
     /// What the Governor regresses on with an estimator: `raw` (the measurement; default),
     /// `filtered` (the estimate), or `regressors` (the specialists evaluated at the estimate, the

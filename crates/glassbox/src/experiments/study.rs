@@ -70,8 +70,8 @@ pub struct StudySettings {
     pub shift_at: f64,
     /// Simulated time, s.
     pub duration: f64,
-    /// The state estimator of every run: `none` (the paper's Tier 2) or `ekf` (left out of the
-    /// configuration when `none`, so that earlier studies keep their hashes).
+    /// The state estimator of every run: `none` (the paper's Tier 2), `ekf` or `joint` (left out
+    /// of the configuration when `none`, so that earlier studies keep their hashes).
     #[serde(default = "no_estimator", skip_serializing_if = "is_no_estimator")]
     pub estimator: String,
     /// What the controllers optimise: `track` (the paper's protocol; left out of the
