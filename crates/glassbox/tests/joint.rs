@@ -253,6 +253,11 @@ fn in_closed_loop_the_joint_filter_sets_the_weights_and_holds_the_nominal_blend(
     let mu: Vec<f64> = run.samples.iter().filter(|x| x.t >= 1.0).map(|x| x.belief[0]).collect();
     let (lo, hi) = mu.iter().fold((f64::MAX, f64::MIN), |(a, b), m| (a.min(*m), b.max(*m)));
     assert!(lo > 0.9 && hi < 1.1, "implied mu {lo:.3} .. {hi:.3}");
+    // the frozen baseline keeps its weights (the EKF estimates its state)
+    let (frozen, _) = p.run(ControllerKind::Frozen, None, |_| {}).unwrap();
+    let w0 = &frozen.weights[..frozen.weights.len() / frozen.samples.len()];
+    assert!(frozen.weights.chunks(w0.len()).all(|w| w == w0), "the frozen weights moved");
+    assert_eq!(frozen.summary.estimation.as_ref().map(|e| e.estimator.as_str()), Some("ekf"));
     // an unknown estimator names the valid ones
     let bad = ExperimentSpec { estimator: "ukf".into(), ..spec };
     assert!(bad.prepare(&[]).err().unwrap().to_string().contains("joint"));

@@ -127,10 +127,11 @@ pub fn run<S: NmpcSolver>(
     let mut ekf = cfg.estimator.map(|s| crate::estimation::Ekf::new(&driver.controller().ocp, s));
     let mut model = vec![0.0; driver.controller().ocp.np];
     // the adaptive controller's joint state and weight filter (in place of the EKF and of the
-    // Governor's weights), starting at the blend the Governor starts from
-    // (settings it refuses leave the Governor in charge, and the summary says so)
+    // Governor's weights), starting at the blend the Governor starts from; a frozen blend keeps
+    // its weights and the EKF (settings the filter refuses leave the Governor in charge, and the
+    // summary says so)
     let (mut joint, joint_error) = match (&*driver, cfg.joint) {
-        (Driver::Adaptive(m), Some(js)) => {
+        (Driver::Adaptive(m), Some(js)) if m.adaptation.adapt => {
             match crate::estimation::JointEkf::new(&m.controller.ocp, js, m.weights()) {
                 Ok(j) => (Some(j), None),
                 Err(e) => (None, Some(format!("joint filter not used, the Governor set the weights: {e}"))),
