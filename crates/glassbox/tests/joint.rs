@@ -189,8 +189,8 @@ fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> Vec<[f64; 
 
 #[test]
 fn on_noisy_measurements_the_joint_filter_holds_the_grip_and_finds_the_wet_one() {
-    // measured (3 seeds): nominal implied mu within 0.958 .. 1.042; the wet grip 0.71-0.75 after
-    // 2 s and 0.52-0.55 at the end, 18-20 s after the switch (with the Euler prediction,
+    // measured (3 seeds): nominal implied mu within 0.967 .. 1.021; the wet grip 0.72-0.76 after
+    // 2 s and 0.53-0.55 at the end, 18-20 s after the switch (with the Euler prediction,
     // `heun: false`, the nominal grip is biased low: docs/closed-loop.md)
     for seed in 1..=3 {
         let v = implied_mu_on_noisy_plant(seed, 20.0, 2000);

@@ -73,7 +73,7 @@ impl JointSettings {
             measurement_sigma: ekf.measurement_sigma,
             process_sigma,
             weight_sigma: 3e-3,
-            prior_sigma: 0.3,
+            prior_sigma: 0.15,
             heun: true,
             nis_alpha: 0.05,
             nis_threshold: 1.2,
@@ -177,7 +177,7 @@ impl JointEkf {
             sorted: vec![0.0; n],
             g0: vec![0.0; NX * n],
             g1: vec![0.0; NX * n],
-            nis: f64::NAN,
+            nis: NX as f64,
             resets: 0,
         })
     }
@@ -367,7 +367,7 @@ impl JointEkf {
         let si = super::ekf::cholesky_solve(&l, &innov);
         let nis: f64 = innov.iter().zip(&si).map(|(a, b)| a * b).sum();
         let st = self.settings;
-        self.nis = if self.nis.is_nan() { nis } else { self.nis + st.nis_alpha * (nis - self.nis) };
+        self.nis += st.nis_alpha * (nis - self.nis);
         if self.nis > st.nis_threshold * NX as f64 {
             for i in NX..m {
                 self.p[i * m + i] += st.reset_sigma.powi(2);

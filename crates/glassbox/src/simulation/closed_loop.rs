@@ -139,6 +139,7 @@ pub fn run<S: NmpcSolver>(
         }
         _ => (None, None),
     };
+    let mut joint_resets: Vec<f64> = Vec::new();
     // the shift in force: at its time, or (racing) when the first lap is completed
     let mut shift = match cfg.shift {
         Some(sh) if cfg.objective == Objective::Race => Some(super::Shift { at: f64::INFINITY, ..sh }),
@@ -189,7 +190,11 @@ pub fn run<S: NmpcSolver>(
         // measurement; the controller solves from the estimate
         if let Some(j) = &mut joint {
             let u_last = prev.map_or(u_plant, |(_, u)| u);
+            let before = j.resets;
             j.step(&driver.controller().ocp, &u_last, &x_ctrl);
+            if j.resets > before {
+                joint_resets.push(t);
+            }
             let est = j.state();
             if est.iter().all(|v| v.is_finite()) {
                 x_ctrl = est;
@@ -452,6 +457,7 @@ pub fn run<S: NmpcSolver>(
         let mut e = estimation.summary();
         if joint.is_some() {
             e.estimator = "joint".into();
+            e.covariance_resets = Some(joint_resets.clone());
         }
         e
     });
@@ -522,6 +528,7 @@ impl EstimationErrors {
             position_rmse_m: ((self.sq[0] + self.sq[1]) / n).sqrt(),
             state_rmse: rmse,
             nees_mean: self.nees / n,
+            covariance_resets: None,
         }
     }
 }

@@ -66,7 +66,7 @@ impl Verdict {
 /// How well the state estimator tracked the truth over a run.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct EstimationSummary {
-    /// `ekf`.
+    /// `ekf` or `joint`.
     pub estimator: String,
     /// Samples with an estimate.
     pub samples: usize,
@@ -79,6 +79,9 @@ pub struct EstimationSummary {
     /// Mean normalised estimation error squared (6 for a consistent filter).
     #[serde(deserialize_with = "f64_or_nan")]
     pub nees_mean: f64,
+    /// The joint filter's covariance resets and the times they came at, s (absent for the EKF).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance_resets: Option<Vec<f64>>,
 }
 
 /// Summary statistics of a run.
