@@ -150,8 +150,9 @@ fn the_heun_prediction_is_second_order_against_the_plants_integrator() {
 }
 
 /// Noisy measurements (sigma 0.05) of the plant under exciting inputs; the regime switches from
-/// nominal to wet at `switch` s. Returns the implied mu and grip per sample.
-fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> Vec<[f64; 2]> {
+/// nominal to wet at `switch` s. Returns the implied mu and grip per sample, and the samples at
+/// which the filter was re-acquiring after a covariance reset.
+fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> (Vec<[f64; 2]>, Vec<usize>) {
     let car = CarParams::orca();
     let (ocp, regimes) = tier1(0.02);
     let n = ocp.np;
@@ -166,11 +167,15 @@ fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> Vec<[f64; 
     let mut duty: f64 = 0.3;
     let mut u_last = [duty, 0.0];
     let mut mus = Vec::with_capacity(steps);
+    let mut reacquiring = Vec::new();
     for step in 0..steps {
         let t = step as f64 * 0.02;
         f.step(&ocp, &u_last, &measure(&x, &mut rng));
         let (theta, grip) = implied_regime(f.weights(), &regimes);
         mus.push([theta[0], grip]);
+        if f.reacquiring() {
+            reacquiring.push(step);
+        }
         // a speed loop around 1.2 m/s with a random walk on top (the plant stays in the
         // specialists' box without resets, which the filter would see as jumps)
         duty = (duty + 0.02 * rng.normal() + 0.05 * (1.2 - x[3])).clamp(0.1, 0.5);
@@ -184,7 +189,7 @@ fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> Vec<[f64; 
         );
         u_last = u;
     }
-    mus
+    (mus, reacquiring)
 }
 
 #[test]
@@ -193,7 +198,12 @@ fn on_noisy_measurements_the_joint_filter_holds_the_grip_and_finds_the_wet_one()
     // 2 s and 0.53-0.55 at the end, 18-20 s after the switch (with the Euler prediction,
     // `heun: false`, the nominal grip is biased low: docs/closed-loop.md)
     for seed in 1..=3 {
-        let v = implied_mu_on_noisy_plant(seed, 20.0, 2000);
+        let (v, reacquiring) = implied_mu_on_noisy_plant(seed, 20.0, 2000);
+        // no reset before the switch; one within 1 s after it, then 0.5 s (25 samples) of
+        // re-acquisition (no faster estimator here: the filter goes on alone)
+        let first = *reacquiring.first().unwrap_or_else(|| panic!("seed {seed}: no reset after the switch"));
+        assert!((1000..1050).contains(&first), "seed {seed}: first reset at sample {first}");
+        assert!(reacquiring.windows(2).take(24).all(|w| w[1] == w[0] + 1), "seed {seed}: {reacquiring:?}");
         let (lo, hi) = v[50..1000].iter().fold((f64::MAX, f64::MIN), |(a, b), m| (a.min(m[0]), b.max(m[0])));
         let grip_2s = v[1100][1];
         let grip_end = v[1900..].iter().map(|m| m[1]).sum::<f64>() / 100.0;
@@ -219,6 +229,8 @@ fn bad_joint_settings_are_refused_with_the_field() {
         (JointSettings { nis_alpha: 0.0, ..d }, "joint.nis_alpha"),
         (JointSettings { nis_threshold: 0.5, ..d }, "joint.nis_threshold"),
         (JointSettings { reset_sigma: f64::INFINITY, ..d }, "joint.reset_sigma"),
+        (JointSettings { reseed_s: -1.0, ..d }, "joint.reseed_s"),
+        (JointSettings { reseed_s: f64::NAN, ..d }, "joint.reseed_s"),
         (JointSettings { process_sigma: [f64::NAN; NX], ..d }, "joint.process_sigma"),
     ] {
         let e = JointEkf::new(&ocp, s, &vec![1.0 / n as f64; n]).err().expect("accepted");
@@ -261,4 +273,42 @@ fn in_closed_loop_the_joint_filter_sets_the_weights_and_holds_the_nominal_blend(
     // an unknown estimator names the valid ones
     let bad = ExperimentSpec { estimator: "ukf".into(), ..spec };
     assert!(bad.prepare(&[]).err().unwrap().to_string().contains("joint"));
+}
+
+#[test]
+fn after_a_shift_the_governor_reseeds_the_joint_filter_and_the_wet_regime_is_found_sooner() {
+    // ETHZ, tier 2, wet, seed 3, RTI: the reset comes 0.2 s after the shift; re-seeded from the
+    // Governor for 0.5 s the implied mu is 0.514 on average after the shift (measured), the
+    // filter alone 0.57
+    use glassbox::prelude::*;
+    let spec = ExperimentSpec {
+        tier: Tier::NoisyOde,
+        scenario: Scenario::Wet,
+        solver: "rti".into(),
+        estimator: "joint".into(),
+        seed: 3,
+        track: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/ethz").display().to_string(),
+        library: Some(library()),
+        ..Default::default()
+    };
+    let mut p = spec.prepare(&[ControllerKind::Adaptive]).unwrap();
+    let mut post_mu = |reseed_s: f64| {
+        p.settings.joint = p.settings.joint.map(|j| JointSettings { reseed_s, ..j });
+        let (run, _) = p.run(ControllerKind::Adaptive, None, |_| {}).unwrap();
+        let s = &run.summary;
+        assert_eq!(s.off_track_steps, 0, "reseed {reseed_s}");
+        let resets = s.estimation.as_ref().and_then(|e| e.covariance_resets.clone()).unwrap();
+        let shift = s.shift_at_s.unwrap();
+        assert!(
+            resets.first().is_some_and(|t| (shift..shift + 0.5).contains(t)),
+            "resets {resets:?}, shift {shift}"
+        );
+        s.belief_post.unwrap()[0]
+    };
+    let (with, without) = (post_mu(0.5), post_mu(0.0));
+    assert!((with - 0.5).abs() < 0.03, "re-seeded: implied mu {with:.3} after the shift");
+    assert!(
+        without - 0.5 > 2.0 * (with - 0.5).abs(),
+        "alone {without:.3} is not clearly slower than re-seeded {with:.3}"
+    );
 }

@@ -19,7 +19,10 @@
 //! that misses for many samples reopens the weights' covariance: when the moving average of the
 //! normalised innovation squared `nu' S^-1 nu` (chi-square with 6 degrees of freedom for a right
 //! model) exceeds [`JointSettings::nis_threshold`] times 6, `reset_sigma^2` is added to each
-//! weight's variance (covariance resetting, as in recursive least squares after a change).
+//! weight's variance (covariance resetting, as in recursive least squares after a change), and
+//! for [`JointSettings::reseed_s`] after it the weights are re-seeded from the Governor's
+//! window estimate, which acquires a new regime within its window where the filter alone would
+//! take seconds.
 //!
 //! Why a filter and not the Governor's window: the covariance keeps what the data have said since
 //! the start, weighted by its noise; where they say nothing (the blends the measurements cannot
@@ -60,6 +63,10 @@ pub struct JointSettings {
     pub nis_threshold: f64,
     /// Standard deviation added to each weight at a reset.
     pub reset_sigma: f64,
+    /// For this long after a reset, s, the weights are re-seeded every sample from a faster
+    /// estimator's ([`JointEkf::reacquiring`], [`JointEkf::reseed_weights`]: the closed loop
+    /// passes the Governor's), which acquires a new regime within its window; 0: never.
+    pub reseed_s: f64,
 }
 
 impl JointSettings {
@@ -78,6 +85,7 @@ impl JointSettings {
             nis_alpha: 0.05,
             nis_threshold: 1.2,
             reset_sigma: 0.3,
+            reseed_s: 0.5,
         }
     }
 
@@ -102,6 +110,9 @@ impl JointSettings {
         }
         if !(self.nis_alpha.is_finite() && self.nis_alpha > 0.0 && self.nis_alpha <= 1.0) {
             return Err(crate::Error::setting("joint.nis_alpha", self.nis_alpha, "in (0, 1]"));
+        }
+        if !(self.reseed_s.is_finite() && (0.0..=60.0).contains(&self.reseed_s)) {
+            return Err(crate::Error::setting("joint.reseed_s", self.reseed_s, "in [0, 60] s"));
         }
         if self.nis_threshold.is_nan() || self.nis_threshold <= 1.0 {
             return Err(crate::Error::setting(
@@ -137,6 +148,10 @@ pub struct JointEkf {
     nis: f64,
     /// Covariance resets so far.
     pub resets: usize,
+    /// Samples since the last reset (`usize::MAX` before the first).
+    since_reset: usize,
+    /// [`JointSettings::reseed_s`] in samples.
+    reseed_samples: usize,
 }
 
 impl JointEkf {
@@ -179,6 +194,8 @@ impl JointEkf {
             g1: vec![0.0; NX * n],
             nis: NX as f64,
             resets: 0,
+            since_reset: usize::MAX,
+            reseed_samples: (settings.reseed_s / ocp.settings.ts).round() as usize,
         })
     }
 
@@ -210,6 +227,7 @@ impl JointEkf {
             self.ready = true;
             return;
         }
+        self.since_reset = self.since_reset.saturating_add(1);
         self.predict(ocp, u);
         if finite {
             self.update(y);
@@ -288,6 +306,19 @@ impl JointEkf {
         self.g1 = g1;
         let next = if heun { std::array::from_fn(|i| 0.5 * (x[i] + x2[i])) } else { x1 };
         (next, &self.phi)
+    }
+
+    /// Whether the filter is re-acquiring the regime after a reset (within
+    /// [`JointSettings::reseed_s`] of it): the caller may then [`JointEkf::reseed_weights`].
+    pub fn reacquiring(&self) -> bool {
+        self.since_reset < self.reseed_samples
+    }
+
+    /// Replaces the weights' estimate by `w` (one per specialist; projected on the simplex),
+    /// the covariance kept.
+    pub fn reseed_weights(&mut self, w: &[f64]) {
+        self.s[NX..].copy_from_slice(w);
+        project_simplex(&mut self.s[NX..], &mut self.sorted);
     }
 
     /// Sets the estimate to the state `x` and the weights `w` (the covariance is that of the
@@ -373,6 +404,7 @@ impl JointEkf {
                 self.p[i * m + i] += st.reset_sigma.powi(2);
             }
             self.resets += 1;
+            self.since_reset = 0;
             // the gain of this very sample with the reopened covariance
             for r in 0..m {
                 let b: [f64; NX] = std::array::from_fn(|i| self.p[i * m + r]);

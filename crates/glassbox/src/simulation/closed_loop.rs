@@ -195,6 +195,12 @@ pub fn run<S: NmpcSolver>(
             if j.resets > before {
                 joint_resets.push(t);
             }
+            // after a reset the Governor's window, which reacts within it, re-seeds the weights
+            if j.reacquiring() {
+                if let Driver::Adaptive(m) = &*driver {
+                    j.reseed_weights(m.adaptation.weights());
+                }
+            }
             let est = j.state();
             if est.iter().all(|v| v.is_finite()) {
                 x_ctrl = est;
