@@ -348,24 +348,8 @@ impl JointEkf {
         let m = self.m;
         let (next, _) = self.transition(ocp, u);
         // tmp = Phi P, P = tmp Phi' + Q
-        for i in 0..m {
-            for j in 0..m {
-                let mut acc = 0.0;
-                for k in 0..m {
-                    acc += self.phi[i * m + k] * self.p[k * m + j];
-                }
-                self.tmp[i * m + j] = acc;
-            }
-        }
-        for i in 0..m {
-            for j in 0..m {
-                let mut acc = 0.0;
-                for k in 0..m {
-                    acc += self.tmp[i * m + k] * self.phi[j * m + k];
-                }
-                self.p[i * m + j] = acc;
-            }
-        }
+        mul_into(&self.phi, (&self.p, false), &mut self.tmp, m);
+        mul_into(&self.tmp, (&self.phi, true), &mut self.p, m);
         for i in 0..NX {
             self.p[i * m + i] += self.settings.process_sigma[i].powi(2);
         }
@@ -434,6 +418,16 @@ impl JointEkf {
                 self.p[i * m + j] = v;
                 self.p[j * m + i] = v;
             }
+        }
+    }
+}
+
+/// `out = a b` (or `a b'` with `transposed`) of `m x m` row-major matrices.
+fn mul_into(a: &[f64], (b, transposed): (&[f64], bool), out: &mut [f64], m: usize) {
+    for i in 0..m {
+        for j in 0..m {
+            out[i * m + j] =
+                (0..m).map(|k| a[i * m + k] * if transposed { b[j * m + k] } else { b[k * m + j] }).sum();
         }
     }
 }
