@@ -365,6 +365,24 @@ fn an_interrupted_run_leaves_a_valid_truncated_record() {
 }
 
 #[test]
+fn bench_estimator_reports_the_ekf_and_the_joint_filters_preparation_and_feedback() {
+    let (ok, stdout, err) = glassbox(&["bench", "estimator", "--runs", "20", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    let med = |k: &str| v[k]["median_us"].as_f64().unwrap();
+    for k in ["ekf_us", "joint_us", "joint_preparation_us", "joint_feedback_us"] {
+        assert_eq!(v[k]["runs"].as_u64(), Some(20), "{k}: {v}");
+        assert!(med(k) > 0.0, "{k}: {v}");
+    }
+    assert_eq!(v["specialists"].as_u64(), Some(8));
+    assert!((v["ratio"].as_f64().unwrap() - med("joint_us") / med("ekf_us")).abs() < 1e-9, "{v}");
+    // the feedback is the update alone: far below the preparation's model evaluations
+    assert!(med("joint_feedback_us") < med("joint_preparation_us"), "{v}");
+    let (ok, _, err) = glassbox(&["bench", "estimator", "--runs", "0"]);
+    assert!(!ok && err.contains("--runs"), "{err}");
+}
+
+#[test]
 fn bench_race_reports_the_feedback_and_its_preparation() {
     // tier 1 (no MLPs: quick in a debug build), one race of 2 s per racer
     let args = ["bench", "race", "--tier", "1", "--duration", "2", "--reps", "1", "--json", "--quiet"];

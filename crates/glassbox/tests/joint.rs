@@ -312,3 +312,33 @@ fn after_a_shift_the_governor_reseeds_the_joint_filter_and_the_wet_regime_is_fou
         "alone {without:.3} is not clearly slower than re-seeded {with:.3}"
     );
 }
+
+#[test]
+fn the_preparation_and_the_feedback_are_the_step_split_in_two() {
+    // prepared between samples (twice is once) and corrected at the measurement, the filter is
+    // the one-call step bit for bit
+    let (ocp, _) = tier1(0.02);
+    let n = ocp.np;
+    let settings = JointSettings::with_measurement_sigma(0.05);
+    let w = vec![1.0 / n as f64; n];
+    let (mut a, mut b) =
+        (JointEkf::new(&ocp, settings, &w).unwrap(), JointEkf::new(&ocp, settings, &w).unwrap());
+    let mut rng = Rng::new(5);
+    for _ in 0..50 {
+        let y = [
+            rng.normal(),
+            rng.normal(),
+            rng.normal(),
+            1.2 + 0.1 * rng.normal(),
+            0.05 * rng.normal(),
+            rng.normal(),
+        ];
+        let u = [0.3, 0.1 * rng.normal()];
+        a.step(&ocp, &u, &y);
+        b.prepare(&ocp, &u);
+        b.prepare(&ocp, &u);
+        b.feedback(&y);
+        assert_eq!(a.state(), b.state());
+        assert_eq!(a.weights(), b.weights());
+    }
+}

@@ -38,6 +38,22 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// State estimators: one step of the EKF and of the joint state and weight filter on the
+    /// hybrid library's ensemble OCP (8 MLP specialists), alternated.
+    Estimator {
+        /// Timed steps of each.
+        #[arg(long, default_value_t = 2000)]
+        runs: usize,
+        /// Seed of the random measurements.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Specialist library (default: models/orca/hybrid).
+        #[arg(long)]
+        library: Option<std::path::PathBuf>,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
     /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel
     /// (Gauss-Newton QPs, which both accept).
     Qp {
@@ -180,6 +196,16 @@ pub fn run(cmd: Command) -> CmdResult {
                 return Err(format!("--runs {runs} must be in 1..=10000000"));
             }
             print_json(&glassbox::experiments::bench::governor_bench(runs, seed))
+        }
+        Command::Estimator { runs, seed, library, json: _ } => {
+            if runs == 0 || runs > 10_000_000 {
+                return Err(format!("--runs {runs} must be in 1..=10000000"));
+            }
+            let car = CarParams::orca();
+            let set = hybrid_library(&car, library.as_deref())?;
+            let ocp =
+                Ocp::ensemble(car, &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
+            print_json(&glassbox::experiments::bench::estimator_bench(&ocp, runs, seed))
         }
         Command::Solve { run, model, library, solver, qp, export_instances, weights_from, json: _ } => {
             bench_solve(

@@ -152,6 +152,8 @@ pub struct JointEkf {
     since_reset: usize,
     /// [`JointSettings::reseed_s`] in samples.
     reseed_samples: usize,
+    /// A prediction is waiting for its measurement.
+    prepared: bool,
 }
 
 impl JointEkf {
@@ -196,6 +198,7 @@ impl JointEkf {
             resets: 0,
             since_reset: usize::MAX,
             reseed_samples: (settings.reseed_s / ocp.settings.ts).round() as usize,
+            prepared: false,
         })
     }
 
@@ -214,25 +217,43 @@ impl JointEkf {
         std::array::from_fn(|i| std::array::from_fn(|j| self.p[i * self.m + j]))
     }
 
-    /// One sample: predict under the input `u` applied over the last sample, correct by `y`
-    /// (a non-finite `y` predicts only).
+    /// One sample: [`JointEkf::prepare`] under the input `u` applied over the last sample, then
+    /// [`JointEkf::feedback`] with `y`.
     pub fn step(&mut self, ocp: &Ocp, u: &[f64; NU], y: &[f64; NX]) {
-        let finite = y.iter().all(|v| v.is_finite());
-        if !self.ready {
-            if !finite {
-                return;
-            }
-            self.s[..NX].copy_from_slice(y);
-            self.init_covariance();
-            self.ready = true;
+        self.prepare(ocp, u);
+        self.feedback(y);
+    }
+
+    /// The preparation: the prediction over the coming sample under the input `u` applied now,
+    /// off the critical path (the plant moves meanwhile; it holds the model evaluations). Nothing
+    /// before the first measurement, nor twice without a feedback between.
+    pub fn prepare(&mut self, ocp: &Ocp, u: &[f64; NU]) {
+        if !self.ready || self.prepared {
             return;
         }
         self.since_reset = self.since_reset.saturating_add(1);
         self.predict(ocp, u);
+        self.prepared = true;
+    }
+
+    /// The feedback: the correction of the prepared prediction by the measurement `y` (a
+    /// non-finite `y` leaves the prediction; the first finite one initialises the state). Without
+    /// a preparation since the last feedback the estimate is corrected as it stands.
+    pub fn feedback(&mut self, y: &[f64; NX]) {
+        let finite = y.iter().all(|v| v.is_finite());
+        if !self.ready {
+            if finite {
+                self.s[..NX].copy_from_slice(y);
+                self.init_covariance();
+                self.ready = true;
+            }
+            return;
+        }
         if finite {
             self.update(y);
         }
         project_simplex(&mut self.s[NX..], &mut self.sorted);
+        self.prepared = false;
     }
 
     /// The stage tape's `F` and `A` at `(x, u; w)` into `f`, `a`, and `G = dF/dw` into `g` (`NX x n`).

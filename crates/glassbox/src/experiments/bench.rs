@@ -412,6 +412,85 @@ pub fn solve_bench_models<S: crate::control::solver::NmpcSolver>(
     infos
 }
 
+/// Results of `glassbox bench estimator`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EstimatorBench {
+    /// Specialists in the ensemble OCP.
+    pub specialists: usize,
+    /// One step of the state EKF on the ensemble (predict and update).
+    pub ekf_us: Timing,
+    /// One step of the joint state and weight filter (Heun prediction of the state and the
+    /// weights' covariance, update, simplex projection).
+    pub joint_us: Timing,
+    /// Its preparation alone (the prediction, between samples).
+    pub joint_preparation_us: Timing,
+    /// Its feedback alone (the update at the measurement: the critical path).
+    pub joint_feedback_us: Timing,
+    /// `joint_us.median_us / ekf_us.median_us`, timed alternately in this process.
+    pub ratio: f64,
+    /// `joint_feedback_us.median_us / ekf_us.median_us`.
+    pub feedback_ratio: f64,
+}
+
+/// Times one step of the EKF and of the joint filter on `ocp` (an ensemble OCP), alternately,
+/// on noisy measurements of random states of the operating box (sigma 0.05), both at uniform
+/// weights (every specialist evaluated).
+pub fn estimator_bench(ocp: &crate::control::ocp::Ocp, runs: usize, seed: u64) -> EstimatorBench {
+    use crate::estimation::{Ekf, EkfSettings, JointEkf, JointSettings};
+    let n = ocp.np;
+    let mut rng = crate::util::rng::Rng::new(seed);
+    let mut ekf = Ekf::new(ocp, EkfSettings::with_measurement_sigma(0.05));
+    let w = vec![1.0 / n as f64; n];
+    let mut joint =
+        JointEkf::new(ocp, JointSettings::with_measurement_sigma(0.05), &w).expect("an ensemble OCP");
+    let samples: Vec<([f64; 6], [f64; 2])> = (0..1024)
+        .map(|_| {
+            let y = [
+                rng.normal(),
+                rng.normal(),
+                rng.normal(),
+                rng.range(0.8, 2.0),
+                rng.range(-0.2, 0.2),
+                rng.range(-3.0, 3.0),
+            ];
+            (y, [rng.range(0.1, 0.5), rng.range(-0.3, 0.3)])
+        })
+        .collect();
+    let (mut te, mut tj) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
+    let (mut tp, mut tf) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
+    for k in 0..runs + runs / 10 + 1 {
+        let (y, u) = &samples[k % samples.len()];
+        // both evaluate every specialist (the projection would otherwise zero some weights and
+        // the gated tapes skip them)
+        joint.reseed_weights(&w);
+        let t0 = Instant::now();
+        ekf.step(ocp, u, &w, y);
+        let t1 = Instant::now();
+        joint.prepare(ocp, u);
+        let t2 = Instant::now();
+        joint.feedback(y);
+        let t3 = Instant::now();
+        if k > runs / 10 {
+            let us = |d: std::time::Duration| d.as_secs_f64() * 1e6;
+            te.push(us(t1 - t0));
+            tj.push(us(t3 - t1));
+            tp.push(us(t2 - t1));
+            tf.push(us(t3 - t2));
+        }
+    }
+    let (ekf_us, joint_us) = (Timing::of(&te), Timing::of(&tj));
+    let (joint_preparation_us, joint_feedback_us) = (Timing::of(&tp), Timing::of(&tf));
+    EstimatorBench {
+        specialists: n,
+        ratio: joint_us.median_us / ekf_us.median_us,
+        feedback_ratio: joint_feedback_us.median_us / ekf_us.median_us,
+        ekf_us,
+        joint_us,
+        joint_preparation_us,
+        joint_feedback_us,
+    }
+}
+
 /// Results of `glassbox bench governor`.
 #[derive(Clone, Debug, Serialize)]
 pub struct GovernorBench {

@@ -189,9 +189,9 @@ pub fn run<S: NmpcSolver>(
         // the estimator: predict over the last sample with the controller's model, correct by the
         // measurement; the controller solves from the estimate
         if let Some(j) = &mut joint {
-            let u_last = prev.map_or(u_plant, |(_, u)| u);
+            // the feedback: its prediction was prepared at the end of the last sample
             let before = j.resets;
-            j.step(&driver.controller().ocp, &u_last, &x_ctrl);
+            j.feedback(&x_ctrl);
             if j.resets > before {
                 joint_resets.push(t);
             }
@@ -356,6 +356,10 @@ pub fn run<S: NmpcSolver>(
                 None => u_plant,
             }
         };
+        if let (Some(j), Driver::Adaptive(m)) = (&mut joint, &*driver) {
+            // the joint filter's preparation: its prediction under the input now applied
+            j.prepare(&m.controller.ocp, &u_gov);
+        }
         if let Driver::Adaptive(m) = driver {
             match x_reg.take() {
                 Some(xr) => m.prepare_with(&x_gov, &xr, &u_gov),
