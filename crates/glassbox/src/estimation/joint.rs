@@ -83,7 +83,7 @@ impl JointSettings {
             prior_sigma: 0.15,
             heun: true,
             nis_alpha: 0.05,
-            nis_threshold: 1.2,
+            nis_threshold: 1.5,
             reset_sigma: 0.3,
             reseed_s: 0.5,
         }
