@@ -158,8 +158,8 @@ fn implied_mu_on_noisy_plant(seed: u64, switch: f64, steps: usize) -> (Vec<[f64;
     let n = ocp.np;
     let mut w0 = vec![0.0; n];
     w0[regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap()] = 1.0;
-    // this plant's gentle steering (0.2 rad at 1.2 m/s) misses the wet model by less than a
-    // closed-loop lap's corners: the reset's threshold is lowered from its default 1.5
+    // this plant's gentle steering (0.2 rad at 1.2 m/s) excites less than a closed-loop lap's
+    // corners: the reset's threshold is lowered from its default 1.5
     let settings = JointSettings { nis_threshold: 1.2, ..JointSettings::with_measurement_sigma(0.05) };
     let mut f = JointEkf::new(&ocp, settings, &w0).unwrap();
     let mut rng = Rng::new(seed);
@@ -280,9 +280,9 @@ fn in_closed_loop_the_joint_filter_sets_the_weights_and_holds_the_nominal_blend(
 
 #[test]
 fn after_a_shift_the_governor_reseeds_the_joint_filter_and_the_wet_regime_is_found_sooner() {
-    // ETHZ, tier 2, wet, seed 3, RTI: the reset comes 0.5 s after the shift; re-seeded from the
-    // Governor for 0.5 s the implied mu is 0.521 on average after the shift (measured), the
-    // filter alone 0.601
+    // ETHZ, tier 2, wet, seed 3, RTI: the reset comes 0.24 s after the shift; re-seeded from
+    // the Governor for 0.5 s the implied mu is 0.515 on average after the shift (measured), the
+    // filter alone 0.576
     use glassbox::prelude::*;
     let spec = ExperimentSpec {
         tier: Tier::NoisyOde,

@@ -17,8 +17,9 @@
 //! (`F_e` is linear in `w`: `G`'s columns are the specialists' accelerations, from the OCP's
 //! specialist tape.) Then `w+` is projected on the simplex (Euclidean; exact zeros), and a model
 //! that misses for many samples reopens the weights' covariance: when the moving average of the
-//! normalised innovation squared `nu' S^-1 nu` (chi-square with 6 degrees of freedom for a right
-//! model) exceeds [`JointSettings::nis_threshold`] times 6, `reset_sigma^2` is added to each
+//! velocities' normalised innovation squared `nu_v' S_vv^-1 nu_v` (chi-square with 3 degrees of
+//! freedom for a right model) exceeds [`JointSettings::nis_threshold`] times 3, `reset_sigma^2`
+//! is added to each
 //! weight's variance (covariance resetting, as in recursive least squares after a change), and
 //! for [`JointSettings::reseed_s`] after it the weights are re-seeded from the Governor's
 //! window estimate, which acquires a new regime within its window where the filter alone would
@@ -56,9 +57,9 @@ pub struct JointSettings {
     /// in corners biases the grip low (ETHZ, tier 2, nominal: implied mu 0.85 on average against
     /// 1.01 with Heun).
     pub heun: bool,
-    /// Smoothing factor of the normalised innovation squared (NIS) average.
+    /// Smoothing factor of the velocities' normalised innovation squared (NIS) average.
     pub nis_alpha: f64,
-    /// A covariance reset when the NIS average exceeds this multiple of its mean `NX` (a model
+    /// A covariance reset when the NIS average exceeds this multiple of its mean, 3 (a model
     /// that has missed for many samples: a regime shift).
     pub nis_threshold: f64,
     /// Standard deviation added to each weight at a reset.
@@ -194,7 +195,7 @@ impl JointEkf {
             sorted: vec![0.0; n],
             g0: vec![0.0; NX * n],
             g1: vec![0.0; NX * n],
-            nis: NX as f64,
+            nis: NV as f64,
             resets: 0,
             since_reset: usize::MAX,
             reseed_samples: (settings.reseed_s / ocp.settings.ts).round() as usize,
@@ -400,11 +401,10 @@ impl JointEkf {
         // the normalised innovation squared (chi-square, NX degrees of freedom, when the model
         // is right) and its moving average: a model that misses for many samples reopens the
         // weights' covariance (covariance resetting)
-        let si = super::ekf::cholesky_solve(&l, &innov);
-        let nis: f64 = innov.iter().zip(&si).map(|(a, b)| a * b).sum();
         let st = self.settings;
+        let nis = velocity_nis(&sm, &innov);
         self.nis += st.nis_alpha * (nis - self.nis);
-        if self.nis > st.nis_threshold * NX as f64 {
+        if self.nis > st.nis_threshold * NV as f64 {
             for i in NX..m {
                 self.p[i * m + i] += st.reset_sigma.powi(2);
             }
@@ -416,7 +416,7 @@ impl JointEkf {
                 let kr = super::ekf::cholesky_solve(&l, &b);
                 self.k[r * NX..(r + 1) * NX].copy_from_slice(&kr);
             }
-            self.nis = NX as f64;
+            self.nis = NV as f64;
         }
         for r in 0..m {
             self.s[r] += (0..NX).map(|j| self.k[r * NX + j] * innov[j]).sum::<f64>();
@@ -441,6 +441,25 @@ impl JointEkf {
             }
         }
     }
+}
+
+/// The normalised innovation squared of the velocities `(vx, vy, omega)`, `nu_v' S_vv^-1 nu_v`
+/// (chi-square with 3 degrees of freedom for a right model): a wrong regime shows in the
+/// velocities, while the pose's innovations are mostly measurement noise, which would dilute it.
+fn velocity_nis(s: &[[f64; NX]; NX], innov: &[f64; NX]) -> f64 {
+    // Cholesky of the 3 x 3 block, then |L^-1 nu_v|^2
+    let mut l = [[0.0; NV]; NV];
+    for i in 0..NV {
+        for j in 0..=i {
+            let v = s[3 + i][3 + j] - (0..j).map(|k| l[i][k] * l[j][k]).sum::<f64>();
+            l[i][j] = if i == j { v.max(1e-300).sqrt() } else { v / l[j][j] };
+        }
+    }
+    let mut z = [0.0; NV];
+    for i in 0..NV {
+        z[i] = (innov[3 + i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];
+    }
+    z.iter().map(|v| v * v).sum()
 }
 
 /// `out = a b` (or `a b'` with `transposed`) of `m x m` row-major matrices.
