@@ -123,11 +123,7 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
     /// quarantine of a non-finite plan's specialists; returns the report and how many left.
     pub fn solve(&mut self, track: &Track, x_ctrl: &[f64; NX]) -> (StepReport, usize) {
         self.solved_with.copy_from_slice(self.adaptation.weights());
-        let report = self.controller.step(track, x_ctrl, &self.solved_with);
-        // quarantine first: it evaluates the specialists on the plan, and the preparation's values
-        // must be the last ones evaluated
-        let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
-        (report, quarantined)
+        self.solve_with_solved(track, x_ctrl)
     }
 
     /// Steps 2 and 3 with the weights `w` instead of the Governor's (a joint state and weight
@@ -139,7 +135,14 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
         w: &[f64],
     ) -> (StepReport, usize) {
         self.solved_with.copy_from_slice(w);
+        self.solve_with_solved(track, x_ctrl)
+    }
+
+    /// The solve with the weights in `solved_with`, then the quarantine.
+    fn solve_with_solved(&mut self, track: &Track, x_ctrl: &[f64; NX]) -> (StepReport, usize) {
         let report = self.controller.step(track, x_ctrl, &self.solved_with);
+        // quarantine first: it evaluates the specialists on the plan, and the preparation's values
+        // must be the last ones evaluated
         let quarantined = if report.status == SolveStatus::NonFinite { self.quarantine_plan() } else { 0 };
         (report, quarantined)
     }

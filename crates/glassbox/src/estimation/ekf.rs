@@ -200,10 +200,11 @@ impl Ekf {
     }
 }
 
-/// The lower Cholesky factor of a symmetric positive definite 6 x 6 matrix.
-pub(crate) fn cholesky(a: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
-    let mut l = [[0.0; NX]; NX];
-    for i in 0..NX {
+/// The lower Cholesky factor of a symmetric positive definite `N x N` matrix (the filters' 6 x 6
+/// innovation covariance, and the joint filter's 3 x 3 block of its velocities).
+pub(crate) fn cholesky<const N: usize>(a: &[[f64; N]; N]) -> [[f64; N]; N] {
+    let mut l = [[0.0; N]; N];
+    for i in 0..N {
         for j in 0..=i {
             let s: f64 = a[i][j] - (0..j).map(|k| l[i][k] * l[j][k]).sum::<f64>();
             l[i][j] = if i == j { s.max(1e-300).sqrt() } else { s / l[j][j] };
@@ -212,15 +213,21 @@ pub(crate) fn cholesky(a: &[[f64; NX]; NX]) -> [[f64; NX]; NX] {
     l
 }
 
-/// Solves `L L' x = b`.
-pub(crate) fn cholesky_solve(l: &[[f64; NX]; NX], b: &[f64; NX]) -> [f64; NX] {
-    let mut z = [0.0; NX];
-    for i in 0..NX {
+/// Solves `L z = b` (forward substitution with the factor of [`cholesky`]).
+pub(crate) fn forward_solve<const N: usize>(l: &[[f64; N]; N], b: &[f64; N]) -> [f64; N] {
+    let mut z = [0.0; N];
+    for i in 0..N {
         z[i] = (b[i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];
     }
-    let mut x = [0.0; NX];
-    for i in (0..NX).rev() {
-        x[i] = (z[i] - (i + 1..NX).map(|k| l[k][i] * x[k]).sum::<f64>()) / l[i][i];
+    z
+}
+
+/// Solves `L L' x = b`.
+pub(crate) fn cholesky_solve<const N: usize>(l: &[[f64; N]; N], b: &[f64; N]) -> [f64; N] {
+    let z = forward_solve(l, b);
+    let mut x = [0.0; N];
+    for i in (0..N).rev() {
+        x[i] = (z[i] - (i + 1..N).map(|k| l[k][i] * x[k]).sum::<f64>()) / l[i][i];
     }
     x
 }

@@ -381,6 +381,17 @@ impl JointEkf {
         }
     }
 
+    /// The gain `K` (`m x NX`) from the factor `l` of `S`: row `r` of `K` is `S^-1 P[x, r]` (`P`
+    /// symmetric).
+    fn gain(&mut self, l: &[[f64; NX]; NX]) {
+        let m = self.m;
+        for r in 0..m {
+            let b: [f64; NX] = std::array::from_fn(|i| self.p[i * m + r]);
+            let kr = super::ekf::cholesky_solve(l, &b);
+            self.k[r * NX..(r + 1) * NX].copy_from_slice(&kr);
+        }
+    }
+
     fn update(&mut self, y: &[f64; NX]) {
         let m = self.m;
         let mut sm = [[0.0; NX]; NX];
@@ -391,16 +402,11 @@ impl JointEkf {
             row[i] += self.settings.measurement_sigma[i].powi(2);
         }
         let l = super::ekf::cholesky(&sm);
-        // K (m x NX): row r of K = S^-1 P[x, r] (P symmetric)
-        for r in 0..m {
-            let b: [f64; NX] = std::array::from_fn(|i| self.p[i * m + r]);
-            let kr = super::ekf::cholesky_solve(&l, &b);
-            self.k[r * NX..(r + 1) * NX].copy_from_slice(&kr);
-        }
+        self.gain(&l);
         let innov: [f64; NX] = std::array::from_fn(|i| y[i] - self.s[i]);
-        // the normalised innovation squared (chi-square, NX degrees of freedom, when the model
-        // is right) and its moving average: a model that misses for many samples reopens the
-        // weights' covariance (covariance resetting)
+        // the velocities' normalised innovation squared (chi-square, 3 degrees of freedom, when
+        // the model is right) and its moving average: a model that misses for many samples
+        // reopens the weights' covariance (covariance resetting)
         let st = self.settings;
         let nis = velocity_nis(&sm, &innov);
         self.nis += st.nis_alpha * (nis - self.nis);
@@ -411,17 +417,13 @@ impl JointEkf {
             self.resets += 1;
             self.since_reset = 0;
             // the gain of this very sample with the reopened covariance
-            for r in 0..m {
-                let b: [f64; NX] = std::array::from_fn(|i| self.p[i * m + r]);
-                let kr = super::ekf::cholesky_solve(&l, &b);
-                self.k[r * NX..(r + 1) * NX].copy_from_slice(&kr);
-            }
+            self.gain(&l);
             self.nis = NV as f64;
         }
         for r in 0..m {
             self.s[r] += (0..NX).map(|j| self.k[r * NX + j] * innov[j]).sum::<f64>();
         }
-        // P - K P_x - P_x' K' + K S K'; K S = P_{:,x}, so K S K' = P_{:,x} K'
+        // P - K P_x: the Joseph form's other terms cancel, -P_{:,x} K' + K S K' = 0 (K S = P_{:,x})
         for i in 0..m {
             for j in 0..m {
                 let mut acc = self.p[i * m + j];
@@ -447,18 +449,9 @@ impl JointEkf {
 /// (chi-square with 3 degrees of freedom for a right model): a wrong regime shows in the
 /// velocities, while the pose's innovations are mostly measurement noise, which would dilute it.
 fn velocity_nis(s: &[[f64; NX]; NX], innov: &[f64; NX]) -> f64 {
-    // Cholesky of the 3 x 3 block, then |L^-1 nu_v|^2
-    let mut l = [[0.0; NV]; NV];
-    for i in 0..NV {
-        for j in 0..=i {
-            let v = s[3 + i][3 + j] - (0..j).map(|k| l[i][k] * l[j][k]).sum::<f64>();
-            l[i][j] = if i == j { v.max(1e-300).sqrt() } else { v / l[j][j] };
-        }
-    }
-    let mut z = [0.0; NV];
-    for i in 0..NV {
-        z[i] = (innov[3 + i] - (0..i).map(|k| l[i][k] * z[k]).sum::<f64>()) / l[i][i];
-    }
+    // |L^-1 nu_v|^2 with L the Cholesky factor of the 3 x 3 block
+    let block: [[f64; NV]; NV] = std::array::from_fn(|i| std::array::from_fn(|j| s[3 + i][3 + j]));
+    let z = super::ekf::forward_solve(&super::ekf::cholesky(&block), &[innov[3], innov[4], innov[5]]);
     z.iter().map(|v| v * v).sum()
 }
 

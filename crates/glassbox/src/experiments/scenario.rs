@@ -291,6 +291,25 @@ impl ScenarioSettings {
         crate::estimation::EkfSettings::with_measurement_sigma(self.controller_noise_sigma())
     }
 
+    /// Sets the state estimator by name, `none`, `ekf` or `joint` (the joint filter for the
+    /// adaptive controller, the EKF for the others), for the measurement noise in effect.
+    pub fn set_estimator(&mut self, name: &str) -> Result<(), crate::Error> {
+        (self.estimator, self.joint) = match name {
+            "none" => (None, None),
+            "ekf" | "joint" => {
+                let e = self.ekf();
+                e.validate()?;
+                let j = (name == "joint").then(|| self.joint_filter());
+                if let Some(j) = &j {
+                    j.validate()?;
+                }
+                (Some(e), j)
+            }
+            other => return Err(crate::Error::unknown("estimator", other, "none, ekf, joint")),
+        };
+        Ok(())
+    }
+
     /// The joint filter's settings for the measurement noise in effect.
     pub fn joint_filter(&self) -> crate::estimation::JointSettings {
         crate::estimation::JointSettings::with_measurement_sigma(self.controller_noise_sigma())
@@ -755,20 +774,7 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
-        s.estimator = match self.estimator.as_str() {
-            "none" => None,
-            "ekf" | "joint" => {
-                let e = s.ekf();
-                e.validate()?;
-                Some(e)
-            }
-            other => return Err(crate::Error::unknown("estimator", other, "none, ekf, joint")),
-        };
-        if self.estimator == "joint" {
-            let j = s.joint_filter();
-            j.validate()?;
-            s.joint = Some(j);
-        }
+        s.set_estimator(&self.estimator)?;
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input.as_str(), s.estimator.is_some()) {
                 ("raw", _) => (false, false),

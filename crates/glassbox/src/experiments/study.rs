@@ -287,12 +287,8 @@ pub fn scenario_settings(
         }
         _ => None,
     };
-    if matches!(settings.estimator.as_str(), "ekf" | "joint") {
-        s.estimator = Some(s.ekf());
-    }
-    if settings.estimator == "joint" {
-        s.joint = Some(s.joint_filter());
-    }
+    s.set_estimator(&settings.estimator)
+        .expect("the name and the noise checked by StudySettings::validate, the filters' defaults valid");
     s
 }
 

@@ -467,7 +467,7 @@ pub fn run<S: NmpcSolver>(
         let mut e = estimation.summary();
         if joint.is_some() {
             e.estimator = "joint".into();
-            e.covariance_resets = Some(joint_resets.clone());
+            e.covariance_resets = Some(std::mem::take(&mut joint_resets));
         }
         e
     });
