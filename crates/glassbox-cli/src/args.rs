@@ -28,6 +28,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.threshold", "--threshold"),
     ("governor.span", "--governor-span"),
     ("governor.window", "--governor-window"),
+    ("governor.regime_prior", "--regime-prior"),
     ("ocp.horizon", "--horizon"),
     ("race.margin", "--race-margin"),
     ("audit.weights", "--weights"),

@@ -169,6 +169,8 @@ fn nonsensical_governor_settings_are_refused() {
         (GovernorSettings { threshold: f64::INFINITY, ..ok.clone() }, "governor.threshold"),
         (GovernorSettings { alpha: 0.0, ..ok.clone() }, "governor.alpha"),
         (GovernorSettings { window: 0, ..ok.clone() }, "governor.window"),
+        (GovernorSettings { regime_prior: -0.1, ..ok.clone() }, "governor.regime_prior"),
+        (GovernorSettings { regime_prior: f64::NAN, ..ok.clone() }, "governor.regime_prior"),
     ] {
         match s.validate(8) {
             Err(glassbox::Error::Setting { field: f, .. }) => assert_eq!(f, field),

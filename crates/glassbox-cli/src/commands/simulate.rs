@@ -108,6 +108,11 @@ pub struct Args {
     /// Transitions in the Governor's sliding window (default 20).
     #[arg(long)]
     pub governor_window: Option<usize>,
+    /// The Governor's regime prior: among the blends the window cannot tell apart, the one whose
+    /// implied mass and drag moved least, with this weight relative to the window's curvature
+    /// (default 0: off; 0.3 acquires the wet mu faster at a biased grip; docs/closed-loop.md).
+    #[arg(long)]
+    pub regime_prior: Option<f64>,
     /// Shooting stages of the NMPC (default 15, the paper's; at most 200: the stages are
     /// evaluated 16 at a time).
     #[arg(long)]
@@ -210,6 +215,7 @@ impl Args {
             threshold: self.threshold,
             governor_span: self.governor_span,
             governor_window: self.governor_window,
+            regime_prior: self.regime_prior,
             horizon: self.horizon,
             objective,
             race: self.race_settings()?,

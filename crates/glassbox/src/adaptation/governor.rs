@@ -4,6 +4,7 @@
 //!
 //! ```text
 //! min_w  sum_k || S (x_k - x_{k-1} - Ts sum_i w_i Psi_i(x_{k-1}, u_{k-1})) ||^2 + rho ||w - w_prev||^2
+//!        + lambda sum_p (theta_p . (w - w_prev))^2
 //! s.t.   w_i >= 0,  sum_i w_i = 1
 //! ```
 //!
@@ -24,7 +25,9 @@
 //!   integrator and still linear in `w` ([`super::Adaptation`] evaluates the end point in the
 //!   preparation phase, so the transition ending at `x_k` enters the window one sample later, off
 //!   the critical path); among the blends the window cannot tell apart it picks the one nearest
-//!   to the previous weights (`rho = 1e-1`), smooths with `alpha = 0.2` (the paper: 0.1), and
+//!   to the previous weights (`rho = 1e-1`; with the optional regime prior `lambda`, off by
+//!   default, the one whose implied mass and drag moved least: over the specialists'
+//!   standardised masses and drags `theta_p`), smooths with `alpha = 0.2` (the paper: 0.1), and
 //!   after the smoothing it keeps at most `support` specialists and zeroes weights below
 //!   `threshold` (renormalised), so that the blend is sparse with exact zeros and the gated tapes
 //!   skip the others. The measurements behind each choice are in docs/closed-loop.md ("The
@@ -90,6 +93,14 @@ pub struct GovernorSettings {
     /// noisy measurements a longer span averages the noise out of the predictions (the
     /// errors-in-variables bias; docs/closed-loop.md).
     pub span: usize,
+    /// Weight of the regime prior, relative to the mean diagonal of the window's Gram matrix:
+    /// `lambda sum_p (theta_p . (w - w_prev))^2` over the specialists' standardised masses and
+    /// drags `theta_p` ([`Governor::set_regimes`]). Among the blends the window cannot tell apart
+    /// it takes the one whose implied mass and drag moved least: grip changes in a sample (a wet
+    /// patch), mass and drag do not. 0 (the default): off. At 0.3 the wet mu is acquired within
+    /// 0.7 s on both tracks, but the sparse blend it settles on believes 13% less grip than the
+    /// plant has, and 0.1 and 1 fail elsewhere (docs/closed-loop.md, "The regime prior").
+    pub regime_prior: f64,
 }
 
 impl Default for GovernorSettings {
@@ -105,6 +116,7 @@ impl Default for GovernorSettings {
             support: 3,
             threshold: 0.02,
             span: 1,
+            regime_prior: 0.0,
         }
     }
 }
@@ -118,6 +130,7 @@ impl GovernorSettings {
             kind: GovernorKind::Paper,
             support: usize::MAX,
             threshold: 0.0,
+            regime_prior: 0.0,
             ..Self::default()
         }
     }
@@ -173,6 +186,9 @@ impl GovernorSettings {
         if !(self.ts.is_finite() && self.ts > 0.0) {
             return Err(crate::Error::setting("governor.ts", self.ts, "finite and positive, s"));
         }
+        if !(self.regime_prior.is_finite() && (0.0..=1e6).contains(&self.regime_prior)) {
+            return Err(crate::Error::setting("governor.regime_prior", self.regime_prior, "in [0, 1e6]"));
+        }
         if self.span == 0 || self.span > 1000 {
             return Err(crate::Error::setting("governor.span", self.span, "in 1..=1000 transitions"));
         }
@@ -212,6 +228,9 @@ pub struct Governor {
     qp: SimplexQp,
     /// Specialists taken out of the blend (weight pinned at exactly 0).
     excluded: Vec<bool>,
+    /// The regime prior's directions, `n` values each: the specialists' standardised masses and
+    /// drags (none until [`Governor::set_regimes`]).
+    prior: Vec<f64>,
 }
 
 impl Governor {
@@ -244,7 +263,33 @@ impl Governor {
             c: vec![0.0; n],
             qp: SimplexQp::new(n),
             excluded: vec![false; n],
+            prior: Vec::with_capacity(2 * n),
         })
+    }
+
+    /// The specialists' regimes, in weight order, for the regime prior
+    /// ([`GovernorSettings::regime_prior`]): its directions are the masses and the drags, each
+    /// centred and divided by its standard deviation over the library (the prior is then in units
+    /// of the library's spread, and a constant offset, which the simplex cancels, does not
+    /// matter). A parameter the library does not vary, or does not record (non-finite), gives no
+    /// direction. Refused (`false`, nothing set) when the count is not one per specialist.
+    pub fn set_regimes(&mut self, regimes: &[crate::vehicle::Regime]) -> bool {
+        if regimes.len() != self.n {
+            return false;
+        }
+        self.prior.clear();
+        for theta in [|r: &crate::vehicle::Regime| r.mass, |r: &crate::vehicle::Regime| r.drag] {
+            let v: Vec<f64> = regimes.iter().map(theta).collect();
+            if !v.iter().all(|x| x.is_finite()) {
+                continue;
+            }
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            let sd = (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt();
+            if sd > 1e-12 * m.abs().max(1.0) {
+                self.prior.extend(v.iter().map(|x| (x - m) / sd));
+            }
+        }
+        true
     }
 
     /// The smoothed weights.
@@ -314,6 +359,19 @@ impl Governor {
         for i in 0..n {
             self.g[i * n + i] += rho;
             self.c[i] += rho * self.weights[i];
+        }
+        // the regime prior: lambda (theta . (w - w_prev))^2 for each direction theta
+        let lam = self.settings.regime_prior * mean_diag.max(1e-300);
+        if lam > 0.0 {
+            for d in self.prior.chunks_exact(n) {
+                let before: f64 = d.iter().zip(&self.weights).map(|(a, b)| a * b).sum();
+                for i in 0..n {
+                    for j in 0..n {
+                        self.g[i * n + j] += lam * d[i] * d[j];
+                    }
+                    self.c[i] += lam * d[i] * before;
+                }
+            }
         }
         self.w_new.copy_from_slice(&self.weights);
         self.qp.solve(&self.g, &self.c, &mut self.w_new);
@@ -709,6 +767,52 @@ mod tests {
         for (w, t) in gov.weights().iter().zip(&truth) {
             assert!((w - t).abs() < 1e-5, "{:?}", gov.weights());
         }
+    }
+
+    #[test]
+    fn the_regime_prior_picks_the_blend_whose_mass_stays() {
+        // specialists 1 and 2 predict the same accelerations (the data cannot tell them apart);
+        // 1 has the previous blend's mass, 2 a heavier one. Without the prior the proximal term
+        // splits the weight evenly; with it the weight goes to the one whose mass stays.
+        use crate::vehicle::Regime;
+        let regimes = [
+            Regime { mu: 1.0, mass: 1.0, drag: 1.0 },
+            Regime { mu: 0.5, mass: 1.0, drag: 1.0 },
+            Regime { mu: 0.5, mass: 1.2, drag: 1.0 },
+        ];
+        let dense = GovernorSettings {
+            alpha: 1.0,
+            support: 3,
+            threshold: 0.0,
+            scales: [1.0, 1.0, 20.0],
+            ..GovernorSettings::default()
+        };
+        let mut kept_mass = 0.5;
+        for (prior, seed) in [(0.0, 3), (0.3, 3), (3.0, 5)] {
+            let settings = GovernorSettings { regime_prior: prior, ..dense.clone() };
+            let mut gov = Governor::new(settings.clone(), &[1.0, 0.0, 0.0]).unwrap();
+            assert!(gov.set_regimes(&regimes));
+            let mut rng = Rng::new(seed);
+            for _ in 0..40 {
+                let p = random_psi(&mut rng, 2);
+                let psi = [p[0], p[1], p[1]];
+                let dv: [f64; 3] = std::array::from_fn(|d| settings.ts * p[1][d]);
+                assert_eq!(gov.update(&dv, &psi), UpdateStatus::Updated);
+            }
+            let w = gov.weights();
+            assert!(w[0] < 1e-3, "prior {prior}: {w:?}");
+            if prior == 0.0 {
+                assert!((w[1] - w[2]).abs() < 1e-9, "{w:?}");
+            } else {
+                // 0.3: 0.935 / 0.065 against rho's 0.1; a stronger prior leans further
+                assert!(w[1] > 0.9 && w[1] > 10.0 * w[2], "prior {prior}: {w:?}");
+                assert!(w[1] > kept_mass, "prior {prior}: {w:?}, weaker prior {kept_mass}");
+                kept_mass = w[1];
+            }
+        }
+        // one regime per specialist, or nothing is set
+        let mut gov = Governor::new(dense, &[1.0, 0.0, 0.0]).unwrap();
+        assert!(!gov.set_regimes(&regimes[..2]));
     }
 
     #[test]

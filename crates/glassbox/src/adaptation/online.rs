@@ -87,7 +87,7 @@ pub struct Adaptation {
 impl Adaptation {
     /// A Governor for the specialists of the ensemble `ocp`, starting at the weights `initial`.
     pub fn new(ocp: &Ocp, settings: GovernorSettings, initial: &[f64]) -> Result<Self, crate::Error> {
-        let (ModelKind::Ensemble { .. }, Some(values)) = (&ocp.model, &ocp.specialist_values) else {
+        let (ModelKind::Ensemble { specialists }, Some(values)) = (&ocp.model, &ocp.specialist_values) else {
             return Err(crate::Error::Unsupported("the Governor needs an ensemble OCP".into()));
         };
         if initial.len() != ocp.np {
@@ -98,8 +98,11 @@ impl Adaptation {
             });
         }
         let n = ocp.np;
+        let mut governor = Governor::new(settings, initial)?;
+        let regimes: Vec<_> = specialists.iter().map(|s| s.1).collect();
+        governor.set_regimes(&regimes);
         Ok(Adaptation {
-            governor: Governor::new(settings, initial)?,
+            governor,
             adapt: true,
             ws: values.workspace(),
             values: values.clone(),

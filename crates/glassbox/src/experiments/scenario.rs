@@ -549,6 +549,9 @@ pub struct ExperimentSpec {
     pub governor_span: Option<usize>,
     /// Transitions in the Governor's window ([`GovernorSettings::window`]); `None`: 20.
     pub governor_window: Option<usize>,
+    /// Weight of the Governor's regime prior ([`GovernorSettings::regime_prior`]); `None`: the
+    /// Governor's default (0: off).
+    pub regime_prior: Option<f64>,
     /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
     pub horizon: Option<usize>,
     /// What the NMPC optimises: `track` (the centre line at `v_ref`, the paper's protocol) or
@@ -603,6 +606,7 @@ impl Default for ExperimentSpec {
             threshold: None,
             governor_span: None,
             governor_window: None,
+            regime_prior: None,
             horizon: None,
             objective: crate::control::mpcc::Objective::Track,
             race: None,
@@ -827,6 +831,9 @@ impl ExperimentSpec {
         if let Some(w) = self.governor_window {
             experiment.governor.window = w;
         }
+        if let Some(l) = self.regime_prior {
+            experiment.governor.regime_prior = l;
+        }
         if let Some(set) = &experiment.set {
             let n = set.specialists.len();
             // the default support limit fits a library smaller than it (one given is checked)
@@ -853,6 +860,7 @@ impl ExperimentSpec {
             v_ref: Some(s.v_ref),
             noise_sigma: s.noise.map(|n| n.sigma),
             rho: Some(experiment.governor.rho),
+            regime_prior: Some(experiment.governor.regime_prior),
             race: experiment.solver.race.clone(),
             deadline_ms,
             ..self.clone()
