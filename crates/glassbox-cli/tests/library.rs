@@ -106,6 +106,20 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert_eq!(v["specialists"][1]["identical"], true);
     let (ok, _, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--slip=-1"]);
     assert!(!ok && err.contains("--slip"), "{err}");
+    // --chirp-margin 0: the held-out chirps stay inside the box (no sample outside it)
+    let (ok, out, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--chirp-margin", "0"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
+    assert_eq!(v["chirp_margin"], 0.0);
+    for sp in v["specialists"].as_array().unwrap() {
+        for r in sp["errors"]["regions"].as_array().unwrap() {
+            if r["inside_box"] == false {
+                assert_eq!(r["samples"], 0, "{r}");
+            }
+        }
+    }
+    let (ok, _, err) = glassbox(&["library", "errors", "--library", &s(&warm), "--chirp-margin=-1"]);
+    assert!(!ok && err.contains("--chirp-margin"), "{err}");
     let bad = s(&root.join("bad"));
     let (ok, _, err) =
         glassbox(&["library", "build", "--quick", "--size", "1", "--out", &bad, "--chirp-margin=-1"]);

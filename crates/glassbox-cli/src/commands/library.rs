@@ -112,6 +112,11 @@ pub enum LibraryCommand {
         /// the same held-out states. Default: each specialist's own box.
         #[arg(long)]
         operating_box: Option<String>,
+        /// Keep the validation set's chirps inside the box widened by this fraction of each range
+        /// (the manifest's otherwise): libraries trained with different margins are then compared
+        /// on the same held-out states.
+        #[arg(long)]
+        chirp_margin: Option<f64>,
         /// Print JSON (the only output format).
         #[arg(long)]
         json: bool,
@@ -192,8 +197,8 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
             return crate::commands::train::run_verify(&library, specialist, from_library.as_deref())
         }
-        LibraryCommand::Errors { library, slip, operating_box, json: _ } => {
-            return crate::commands::train::run_errors(&library, slip, operating_box.as_deref())
+        LibraryCommand::Errors { library, slip, operating_box, chirp_margin, json: _ } => {
+            return crate::commands::train::run_errors(&library, slip, operating_box.as_deref(), chirp_margin)
         }
     };
     let car = CarParams::by_name(&car).map_err(crate::args::user_error)?;

@@ -377,9 +377,17 @@ pub fn run_build(
 }
 
 /// `library errors`: each specialist's validation error by output and region.
-pub fn run_errors(dir: &Path, slip: f64, operating_box: Option<&str>) -> CmdResult {
+pub fn run_errors(
+    dir: &Path,
+    slip: f64,
+    operating_box: Option<&str>,
+    chirp_margin: Option<f64>,
+) -> CmdResult {
     if !(slip.is_finite() && slip >= 0.0) {
         return Err(format!("--slip {slip}: must be a finite angle >= 0 (rad)"));
+    }
+    if let Some(m) = chirp_margin.filter(|m| !(m.is_finite() && *m >= 0.0 && *m <= 10.0)) {
+        return Err(format!("--chirp-margin {m}: must be in [0, 10] (a fraction of each range)"));
     }
     let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
     let bar = Bar::new("errors", specialists.len());
@@ -394,6 +402,9 @@ pub fn run_errors(dir: &Path, slip: f64, operating_box: Option<&str>) -> CmdResu
                 .map_err(|e| format!("--operating-box: {}", crate::args::user_error(e)))?;
             ds.set_operating_box(other, &car);
         }
+        if let Some(m) = chirp_margin {
+            ds.chirp_margin = m;
+        }
         let bx = ds.operating_box(&car);
         let split = data::generate(&car, &m.regime, &bx, &ds);
         let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
@@ -404,6 +415,7 @@ pub fn run_errors(dir: &Path, slip: f64, operating_box: Option<&str>) -> CmdResu
         "car": lib.car,
         "protocol": lib.protocol,
         "operating_box": operating_box.unwrap_or("own"),
+        "chirp_margin": chirp_margin.map_or(serde_json::json!("own"), |m| serde_json::json!(m)),
         "specialists": out,
     }))
 }
