@@ -162,6 +162,9 @@ fn a_racing_library_records_its_operating_box() {
     assert_eq!(bx["vx"], serde_json::json!([0.15, 3.8]), "{bx}");
     assert_eq!(bx["vy"], serde_json::json!([-0.9, 0.9]), "{bx}");
     assert!(manifest(&track)["data"].get("operating_box").is_none(), "a tracking box is not recorded");
+    // the racing box keeps its chirps inside it unless told otherwise; the tracking box, 0.5
+    assert_eq!(manifest(&race)["data"]["chirp_margin"], 0.0);
+    assert_eq!(manifest(&track)["data"]["chirp_margin"], 0.5);
     // the audit measures a point against the library's own box: 3 m/s is inside the racing box,
     // outside the tracking one (and says so)
     let audit = |lib: &str| {

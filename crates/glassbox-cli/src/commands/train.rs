@@ -82,7 +82,10 @@ pub struct TrainingArgs {
 #[derive(clap::Args, Debug, Default)]
 pub struct DataArgs {
     /// Keep chirp trajectories while they stay inside the operating box widened by this fraction
-    /// of each range (default 0.5; 0: inside the box).
+    /// of each range (default 0.5 on the tracking box, 0 on the racing box; 0: inside the box).
+    /// The racing box's lower speed, 0.15 m/s, widened by half its range reaches a standing car,
+    /// where the slip angles are singular: with 0.5 its libraries fit 3-10x worse
+    /// (docs/racing.md).
     #[arg(long)]
     pub chirp_margin: Option<f64>,
     /// The operating box the data cover: tracking (the default: vx 0.5-2.2 m/s, |vy| <= 0.4 m/s,
@@ -94,11 +97,13 @@ pub struct DataArgs {
 
 impl DataArgs {
     fn apply(&self, ds: &mut DataSettings, car: &CarParams) -> Result<(), String> {
-        ds.chirp_margin = self.chirp_margin.unwrap_or(ds.chirp_margin);
         if let Some(name) = &self.operating_box {
             let bx = OperatingBox::by_name(name, car).map_err(|e| format!("--operating-box: {e}"))?;
             ds.set_operating_box(bx, car);
         }
+        // a box other than the tracking one (the racing box) keeps its chirps inside it
+        let own = if ds.operating_box.is_some() { 0.0 } else { ds.chirp_margin };
+        ds.chirp_margin = self.chirp_margin.unwrap_or(own);
         ds.validate().map_err(crate::args::user_error)
     }
 }
