@@ -522,10 +522,12 @@ fn step_tuple(r: &glassbox::control::controller::StepReport) -> StepTuple {
 
 #[pymethods]
 impl AdaptiveMpc {
-    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold` override its defaults.
+    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold`, `regime_prior`
+    /// override its defaults.
     #[new]
     #[pyo3(signature = (library, track, car = "orca", solver = "rti", qp = "riccati", v_ref = 1.0,
-                        governor = "consistent", rho = None, support = None, threshold = None))]
+                        governor = "consistent", rho = None, support = None, threshold = None,
+                        regime_prior = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         library: &Library,
@@ -538,6 +540,7 @@ impl AdaptiveMpc {
         rho: Option<f64>,
         support: Option<usize>,
         threshold: Option<f64>,
+        regime_prior: Option<f64>,
     ) -> PyResult<Self> {
         use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
         let params = self::car(car)?;
@@ -551,6 +554,7 @@ impl AdaptiveMpc {
         settings.rho = rho.unwrap_or(settings.rho);
         settings.support = support.unwrap_or(settings.support);
         settings.threshold = threshold.unwrap_or(settings.threshold);
+        settings.regime_prior = regime_prior.unwrap_or(settings.regime_prior);
         let defaults = glassbox::adaptation::Adaptation::for_ocp(&nmpc.ocp, &params).map_err(to_py)?;
         let initial = defaults.weights().to_vec();
         let adaptation =

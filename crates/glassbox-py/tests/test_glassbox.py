@@ -242,6 +242,8 @@ def test_the_adaptive_mpc_in_a_python_loop_is_simulate_bit_for_bit():
     w = mpc.weights
     assert w.shape == (8,) and abs(w.sum() - 1.0) < 1e-12 and np.count_nonzero(w) <= 3
     assert mpc.implied_regime["mu"] < 0.9  # the blend has moved towards the wet specialists
+    with pytest.raises(ValueError, match="governor.regime_prior"):
+        glassbox.AdaptiveMpc(glassbox.Library.load(LIBRARY), glassbox.Track.builtin(), regime_prior=-1.0)
 
 
 def test_library_audit_equals_the_cli():

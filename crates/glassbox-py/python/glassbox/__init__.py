@@ -302,10 +302,21 @@ class AdaptiveMpc:
         rho: float | None = None,
         support: int | None = None,
         threshold: float | None = None,
+        regime_prior: float | None = None,
     ):
         self._regimes = library.regimes
         self._mpc = _glassbox.AdaptiveMpc(
-            library._lib, track._track, car, solver, qp, float(v_ref), governor, rho, support, threshold
+            library._lib,
+            track._track,
+            car,
+            solver,
+            qp,
+            float(v_ref),
+            governor,
+            rho,
+            support,
+            threshold,
+            regime_prior,
         )
 
     def step(self, x: Any) -> Step:
