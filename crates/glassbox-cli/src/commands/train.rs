@@ -84,7 +84,7 @@ pub struct DataArgs {
     /// Keep chirp trajectories while they stay inside the operating box widened by this fraction
     /// of each range (default 0.5 on the tracking box, 0 on the racing box; 0: inside the box).
     /// The racing box's lower speed, 0.15 m/s, widened by half its range reaches a standing car,
-    /// where the slip angles are singular: with 0.5 its libraries fit 3-10x worse
+    /// where the slip angles are singular: with 0.5 its libraries fit up to 11x worse
     /// (docs/racing.md).
     #[arg(long)]
     pub chirp_margin: Option<f64>,

@@ -433,7 +433,8 @@ pub struct EstimatorBench {
 }
 
 /// Times one step of the EKF and of the joint filter on `ocp` (an ensemble OCP), alternately,
-/// on noisy measurements of random states of the operating box (sigma 0.05), both at uniform
+/// on random measurements (velocities inside the orca operating box, vx 0.8-2 m/s, |vy| <= 0.2
+/// m/s, |omega| <= 3 rad/s; the filters' noise model sigma 0.05), both at uniform
 /// weights (every specialist evaluated).
 pub fn estimator_bench(ocp: &crate::control::ocp::Ocp, runs: usize, seed: u64) -> EstimatorBench {
     use crate::estimation::{Ekf, EkfSettings, JointEkf, JointSettings};

@@ -356,11 +356,11 @@ pub fn run<S: NmpcSolver>(
                 None => u_plant,
             }
         };
-        if let (Some(j), Driver::Adaptive(m)) = (&mut joint, &*driver) {
-            // the joint filter's preparation: its prediction under the input now applied
-            j.prepare(&m.controller.ocp, &u_gov);
-        }
         if let Driver::Adaptive(m) = driver {
+            if let Some(j) = &mut joint {
+                // the joint filter's preparation: its prediction under the input now applied
+                j.prepare(&m.controller.ocp, &u_gov);
+            }
             match x_reg.take() {
                 Some(xr) => m.prepare_with(&x_gov, &xr, &u_gov),
                 None => m.prepare(&x_gov, &u_gov),
