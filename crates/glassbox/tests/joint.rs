@@ -303,7 +303,7 @@ fn after_a_shift_the_governor_reseeds_the_joint_filter_and_the_wet_regime_is_fou
         let resets = s.estimation.as_ref().and_then(|e| e.covariance_resets.clone()).unwrap();
         let shift = s.shift_at_s.unwrap();
         assert!(
-            resets.first().is_some_and(|t| (shift..shift + 1.0).contains(t)),
+            resets.first().is_some_and(|t| (shift..shift + 0.5).contains(t)),
             "resets {resets:?}, shift {shift}"
         );
         s.belief_post.unwrap()[0]
