@@ -1,10 +1,24 @@
 //! Progress bars on stderr (`indicatif`): drawn only when stderr is a terminal, so redirected
-//! output holds no `\r` frames; `--quiet` hides them everywhere.
+//! output holds no `\r` frames; `--quiet` hides them everywhere. Every bar belongs to one
+//! `MultiProgress`, so bars of work running in parallel (`library build --jobs`) stack instead of
+//! overwriting each other, and [`message`] prints a line above them.
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
 
 static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// The process's bars.
+fn bars() -> &'static MultiProgress {
+    static BARS: OnceLock<MultiProgress> = OnceLock::new();
+    BARS.get_or_init(MultiProgress::new)
+}
+
+/// A line on stderr, printed above the bars being drawn (an `eprintln!` would tear them).
+pub fn message(line: &str) {
+    bars().suspend(|| eprintln!("{line}"));
+}
 
 /// Hides every progress bar from now on (`--quiet`).
 pub fn set_quiet(quiet: bool) {
@@ -22,6 +36,8 @@ impl Bar {
             ProgressDrawTarget::stderr()
         };
         let pb = ProgressBar::with_draw_target(Some(total as u64), target);
+        // (a hidden bar stays out of the group: the group would draw it)
+        let pb = if QUIET.load(Ordering::Relaxed) { pb } else { bars().add(pb) };
         pb.set_style(
             ProgressStyle::with_template("{prefix} [{bar:24}] {percent:>3}% {msg} (ETA {eta})")
                 .expect("a valid template")

@@ -1,5 +1,6 @@
-//! `glassbox library build` end to end (quick settings): resumable, and a hybrid library that
-//! starts from an adam library's Adam phase equals one trained from scratch, bit for bit;
+//! `glassbox library build` end to end (quick settings): resumable, the same bits for any
+//! `--jobs`, and a hybrid library that starts from an adam library's Adam phase equals one
+//! trained from scratch, bit for bit;
 //! `library verify` retrains it from its manifests and catches a manifest that does not.
 
 use std::path::Path;
@@ -50,6 +51,12 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert_eq!(h_scratch.len(), 2);
     assert_eq!(h_scratch, h_warm, "the warm-started library differs");
     assert_ne!(h_scratch, hashes(&adam), "L-BFGS changed nothing");
+    // two specialists at a time: the same weights, listed in the same order
+    let parallel = root.join("parallel");
+    build(&["--protocol", "adam", "--out", &s(&parallel), "--jobs", "2"]);
+    assert_eq!(hashes(&parallel), hashes(&adam), "--jobs 2 changed the weights or their order");
+    let (ok, _, err) = quick_build(&["--out", &s(&root.join("nojobs")), "--jobs", "0"]);
+    assert!(!ok && err.contains("--jobs 0"), "{err}");
     // resumable: a second build keeps what is trained
     let err = build(&["--protocol", "hybrid", "--out", &s(&warm), "--from-library", &s(&adam)]);
     assert_eq!(err.matches("already trained").count(), 2, "{err}");

@@ -65,6 +65,11 @@ pub enum LibraryCommand {
         /// from its Adam result (the same weights the Adam phase would give) and runs only L-BFGS.
         #[arg(long)]
         from_library: Option<PathBuf>,
+        /// Specialists trained at a time, one thread each (each training is single-threaded, so
+        /// the weights are the same bits for any value; the 8 of a library take about 1/jobs of
+        /// the time on as many free cores).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
         #[command(flatten)]
         data: crate::commands::train::DataArgs,
         #[command(flatten)]
@@ -183,12 +188,23 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
 pub fn run_library(cmd: LibraryCommand) -> CmdResult {
     let (car, size, probes, seed) = match cmd {
         LibraryCommand::Select { car, size, probes, seed, json: _ } => (car, size, probes, seed),
-        LibraryCommand::Build { car, protocol, out, size, seed, quick, from_library, data, training } => {
+        LibraryCommand::Build {
+            car,
+            protocol,
+            out,
+            size,
+            seed,
+            quick,
+            from_library,
+            jobs,
+            data,
+            training,
+        } => {
             return crate::commands::train::run_build(
                 &car,
                 &protocol,
                 &out,
-                (quick, seed, size),
+                (quick, seed, size, jobs),
                 from_library.as_deref(),
                 (&data, &training),
             )

@@ -298,12 +298,16 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
 }
 
 /// Selects the library's regimes and trains every specialist not yet trained with the same
-/// settings (so an interrupted build resumes where it stopped).
+/// settings (so an interrupted build resumes where it stopped), `jobs` of them at a time.
+///
+/// Each specialist's training is single-threaded and depends only on its own regime, data and
+/// seed, so the weights are the same bits for any `jobs`; `library.json` is rewritten after every
+/// specialist with those finished so far, in the library's order (a partial library is readable).
 pub fn run_build(
     car: &str,
     protocol_name: &str,
     out: &Path,
-    (quick, seed, size): (bool, u64, usize),
+    (quick, seed, size, jobs): (bool, u64, usize, usize),
     from_library: Option<&Path>,
     (data, training): (&DataArgs, &TrainingArgs),
 ) -> CmdResult {
@@ -311,6 +315,9 @@ pub fn run_build(
     let protocol = protocol(protocol_name)?;
     if from_library.is_some() && protocol != Protocol::Hybrid {
         return Err("--from-library: only a hybrid library starts from an adam library".into());
+    }
+    if jobs == 0 {
+        return Err("--jobs 0: at least one specialist must train at a time".into());
     }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
     data.apply(&mut ds, &car)?;
@@ -324,61 +331,109 @@ pub fn run_build(
     let sel = selection::select(&car, &selection::candidate_grid(), &probe, &scales, size);
     let command = command_line();
     let started = std::time::Instant::now();
-    let mut entries = Vec::new();
-    for (i, regime) in sel.regimes.iter().enumerate() {
-        let name = format!("specialist_{i}");
-        let dir = out.join(&name);
-        let done = store::load(&dir).ok().filter(|(m, _)| {
-            same_data(m, &car, regime, &ds) && m.training.as_ref().is_some_and(|t| t.same_training(&ts))
-        });
-        let (m, _) = match done {
-            Some(x) => {
-                eprintln!("{name}: already trained ({:?}), kept", regime);
-                x
-            }
-            None => {
-                let from = from_library.map(|d| d.join(&name));
-                let t0 = std::time::Instant::now();
-                let trained = train_one(
-                    &car,
-                    regime,
-                    (&ds, &ts),
-                    &dir,
-                    &format!("{name} mu={} mass={} drag={}", regime.mu, regime.mass, regime.drag),
-                    &command,
-                    (None, from.as_deref()),
-                )?;
-                eprintln!(
-                    "{name}: validation RMSE {:.3e} (normalised), trained in {:.0} s ({:.1} min so far)",
-                    trained_report(&trained.0)?.val_rmse_normalized,
-                    t0.elapsed().as_secs_f64(),
-                    started.elapsed().as_secs_f64() / 60.0
-                );
-                trained
-            }
-        };
-        entries.push(LibraryEntry {
-            dir: name,
-            regime: *regime,
-            val_rmse_normalized: Some(trained_report(&m)?.val_rmse_normalized),
-            val_rmse_physical: Some(trained_report(&m)?.val_rmse_physical),
-            hash: m.weights_hash.clone(),
-        });
-        // the library manifest after every specialist: a partial library is readable
+    let name = |i: usize| format!("specialist_{i}");
+    let mut done: Vec<Option<Manifest>> = sel
+        .regimes
+        .iter()
+        .enumerate()
+        .map(|(i, regime)| {
+            store::load(&out.join(name(i))).ok().map(|(m, _)| m).filter(|m| {
+                same_data(m, &car, regime, &ds) && m.training.as_ref().is_some_and(|t| t.same_training(&ts))
+            })
+        })
+        .collect();
+    for (i, m) in done.iter().enumerate() {
+        if m.is_some() {
+            crate::progress::message(&format!("{}: already trained ({:?}), kept", name(i), sel.regimes[i]));
+        }
+    }
+    let todo: Vec<usize> = (0..done.len()).filter(|&i| done[i].is_none()).collect();
+    let write_library = |done: &[Option<Manifest>]| -> CmdResult {
+        let mut specialists = Vec::new();
+        for (i, m) in done.iter().enumerate() {
+            let Some(m) = m else { continue };
+            let report = trained_report(m)?;
+            specialists.push(LibraryEntry {
+                dir: name(i),
+                regime: sel.regimes[i],
+                val_rmse_normalized: Some(report.val_rmse_normalized),
+                val_rmse_physical: Some(report.val_rmse_physical),
+                hash: m.weights_hash.clone(),
+            });
+        }
         let lib = LibraryManifest {
             format: store::LIBRARY_FORMAT.into(),
             version: store::LIBRARY_VERSION,
             car: car.name.clone(),
             protocol,
             command: command.clone(),
-            specialists: entries.clone(),
+            specialists,
         };
         crate::write_file(
             &out.join("library.json"),
             &serde_json::to_string_pretty(&lib).expect("serialisable"),
-        )?;
+        )
+    };
+    if done.iter().any(Option::is_some) {
+        write_library(&done)?;
     }
-    run_info(out)
+    // workers take the next untrained specialist; the first failure stops them taking more
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<Manifest, String>, f64)>();
+    let mut first_error = None;
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(todo.len()) {
+            let tx = tx.clone();
+            let (todo, next, failed, sel, car, ds, ts, command) =
+                (&todo, &next, &failed, &sel, &car, &ds, &ts, &command);
+            scope.spawn(move || loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if k >= todo.len() || failed.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let i = todo[k];
+                let regime = &sel.regimes[i];
+                let from = from_library.map(|d| d.join(name(i)));
+                let t0 = std::time::Instant::now();
+                let trained = train_one(
+                    car,
+                    regime,
+                    (ds, ts),
+                    &out.join(name(i)),
+                    &format!("{} mu={} mass={} drag={}", name(i), regime.mu, regime.mass, regime.drag),
+                    command,
+                    (None, from.as_deref()),
+                )
+                .map(|(m, _)| m);
+                if trained.is_err() {
+                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+                let _ = tx.send((i, trained, t0.elapsed().as_secs_f64()));
+            });
+        }
+        drop(tx);
+        for (i, trained, seconds) in rx {
+            let result = trained.and_then(|m| {
+                crate::progress::message(&format!(
+                    "{}: validation RMSE {:.3e} (normalised), trained in {seconds:.0} s ({:.1} min so far)",
+                    name(i),
+                    trained_report(&m)?.val_rmse_normalized,
+                    started.elapsed().as_secs_f64() / 60.0
+                ));
+                done[i] = Some(m);
+                write_library(&done)
+            });
+            if let Err(e) = result {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                first_error.get_or_insert(e);
+            }
+        }
+    });
+    match first_error {
+        Some(e) => Err(e),
+        None => run_info(out),
+    }
 }
 
 /// `library errors`: each specialist's validation error by output and region.
