@@ -79,12 +79,22 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
         assert_eq!(e["errors"]["regions"].as_array().map(|r| r.len()), Some(4));
     }
     // verify retrains from the manifests: the same bits, with or without the Adam library
-    let (ok, out, err) =
-        glassbox(&["library", "verify", "--library", &s(&warm), "--from-library", &s(&adam), "--json"]);
+    let (ok, out, err) = glassbox(&[
+        "library",
+        "verify",
+        "--library",
+        &s(&warm),
+        "--from-library",
+        &s(&adam),
+        "--jobs",
+        "2",
+        "--json",
+    ]);
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");
     assert_eq!(v["identical"], true, "{out}");
     assert_eq!(v["specialists"].as_array().map(|a| a.len()), Some(2));
+    assert_eq!(v["specialists"][1]["dir"], "specialist_1", "listed in the library's order");
     let (ok, out, err) = glassbox(&["library", "verify", "--library", &s(&warm), "--specialist", "1"]);
     assert!(ok && out.contains("\"identical\": true"), "{out}{err}");
     let (ok, _, err) = glassbox(&["library", "verify", "--library", &s(&warm), "--specialist", "2"]);
@@ -105,7 +115,8 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
         }
         std::fs::write(tampered.join(&f), serde_json::to_string_pretty(&m).unwrap()).unwrap();
     }
-    let (ok, out, err) = glassbox(&["library", "verify", "--library", &s(&tampered), "--json"]);
+    let (ok, out, err) =
+        glassbox(&["library", "verify", "--library", &s(&tampered), "--jobs", "2", "--json"]);
     let line = err.lines().find(|l| l.contains("differ")).unwrap_or_default();
     assert!(!ok && line.contains("specialist_0") && !line.contains("specialist_1"), "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("JSON");

@@ -98,6 +98,9 @@ pub enum LibraryCommand {
         /// of repeated (the same weights either way, only faster).
         #[arg(long)]
         from_library: Option<PathBuf>,
+        /// Specialists retrained at a time, one thread each (as `library build --jobs`).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
         /// Print JSON (the only output format).
         #[arg(long)]
         json: bool,
@@ -210,8 +213,8 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::commands::train::run_info(&library),
-        LibraryCommand::Verify { library, specialist, from_library, json: _ } => {
-            return crate::commands::train::run_verify(&library, specialist, from_library.as_deref())
+        LibraryCommand::Verify { library, specialist, from_library, jobs, json: _ } => {
+            return crate::commands::train::run_verify(&library, specialist, from_library.as_deref(), jobs)
         }
         LibraryCommand::Errors { library, slip, operating_box, chirp_margin, json: _ } => {
             return crate::commands::train::run_errors(&library, slip, operating_box.as_deref(), chirp_margin)

@@ -377,63 +377,78 @@ pub fn run_build(
     if done.iter().any(Option::is_some) {
         write_library(&done)?;
     }
-    // workers take the next untrained specialist; the first failure stops them taking more
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let failed = std::sync::atomic::AtomicBool::new(false);
-    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<Manifest, String>, f64)>();
+    let trained = in_parallel(
+        jobs,
+        todo.len(),
+        |k| {
+            let i = todo[k];
+            let regime = &sel.regimes[i];
+            let from = from_library.map(|d| d.join(name(i)));
+            let t0 = std::time::Instant::now();
+            let label = format!("{} mu={} mass={} drag={}", name(i), regime.mu, regime.mass, regime.drag);
+            let (m, _) = train_one(
+                &car,
+                regime,
+                (&ds, &ts),
+                &out.join(name(i)),
+                &label,
+                &command,
+                (None, from.as_deref()),
+            )?;
+            Ok((m, t0.elapsed().as_secs_f64()))
+        },
+        |k, (m, seconds)| {
+            let i = todo[k];
+            crate::progress::message(&format!(
+                "{}: validation RMSE {:.3e} (normalised), trained in {seconds:.0} s ({:.1} min so far)",
+                name(i),
+                trained_report(&m)?.val_rmse_normalized,
+                started.elapsed().as_secs_f64() / 60.0
+            ));
+            done[i] = Some(m);
+            write_library(&done)
+        },
+    );
+    trained.and_then(|()| run_info(out))
+}
+
+/// Runs `work(0..count)` on `jobs` threads, each taking the next index, and hands every result to
+/// `done` on this thread as it comes (in completion order). The first error, from either, stops
+/// the workers taking more and is returned once the running ones have finished.
+fn in_parallel<T: Send>(
+    jobs: usize,
+    count: usize,
+    work: impl Fn(usize) -> Result<T, String> + Sync,
+    mut done: impl FnMut(usize, T) -> CmdResult,
+) -> CmdResult {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let (next, failed) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<T, String>)>();
     let mut first_error = None;
     std::thread::scope(|scope| {
-        for _ in 0..jobs.min(todo.len()) {
-            let tx = tx.clone();
-            let (todo, next, failed, sel, car, ds, ts, command) =
-                (&todo, &next, &failed, &sel, &car, &ds, &ts, &command);
+        for _ in 0..jobs.min(count) {
+            let (tx, next, failed, work) = (tx.clone(), &next, &failed, &work);
             scope.spawn(move || loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if k >= todo.len() || failed.load(std::sync::atomic::Ordering::Relaxed) {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                if k >= count || failed.load(Ordering::Relaxed) {
                     break;
                 }
-                let i = todo[k];
-                let regime = &sel.regimes[i];
-                let from = from_library.map(|d| d.join(name(i)));
-                let t0 = std::time::Instant::now();
-                let trained = train_one(
-                    car,
-                    regime,
-                    (ds, ts),
-                    &out.join(name(i)),
-                    &format!("{} mu={} mass={} drag={}", name(i), regime.mu, regime.mass, regime.drag),
-                    command,
-                    (None, from.as_deref()),
-                )
-                .map(|(m, _)| m);
-                if trained.is_err() {
-                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                let result = work(k);
+                if result.is_err() {
+                    failed.store(true, Ordering::Relaxed);
                 }
-                let _ = tx.send((i, trained, t0.elapsed().as_secs_f64()));
+                let _ = tx.send((k, result));
             });
         }
         drop(tx);
-        for (i, trained, seconds) in rx {
-            let result = trained.and_then(|m| {
-                crate::progress::message(&format!(
-                    "{}: validation RMSE {:.3e} (normalised), trained in {seconds:.0} s ({:.1} min so far)",
-                    name(i),
-                    trained_report(&m)?.val_rmse_normalized,
-                    started.elapsed().as_secs_f64() / 60.0
-                ));
-                done[i] = Some(m);
-                write_library(&done)
-            });
-            if let Err(e) = result {
-                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+        for (k, result) in rx {
+            if let Err(e) = result.and_then(|r| done(k, r)) {
+                failed.store(true, Ordering::Relaxed);
                 first_error.get_or_insert(e);
             }
         }
     });
-    match first_error {
-        Some(e) => Err(e),
-        None => run_info(out),
-    }
+    first_error.map_or(Ok(()), Err)
 }
 
 /// `library errors`: each specialist's validation error by output and region.
@@ -482,50 +497,63 @@ pub fn run_errors(
 
 /// `library verify`: retrains specialists from their manifests into a scratch folder and compares
 /// the weights' hash with the manifest's.
-pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>) -> CmdResult {
+pub fn run_verify(dir: &Path, only: Option<usize>, from_library: Option<&Path>, jobs: usize) -> CmdResult {
     let (lib, specialists) = store::load_library(dir).map_err(crate::args::user_error)?;
     if let Some(k) = only.filter(|&k| k >= specialists.len()) {
         return Err(format!("--specialist {k}: {} has {} specialists", dir.display(), specialists.len()));
     }
-    let scratch = std::env::temp_dir().join(format!("glassbox-verify-{}", std::process::id()));
-    let (mut out, mut differ) = (Vec::new(), Vec::new());
-    for (k, ((m, _), e)) in specialists.iter().zip(&lib.specialists).enumerate() {
-        if only.is_some_and(|o| o != k) {
-            continue;
-        }
-        let car =
-            CarParams::by_name(&m.car).map_err(|err| format!("{}: {err}", dir.join(&e.dir).display()))?;
-        let from = from_library.map(|d| d.join(&e.dir));
-        let t0 = std::time::Instant::now();
-        let tmp = scratch.join(&e.dir);
-        let label = format!("verify {}", e.dir);
-        let trained = train_one(
-            &car,
-            &m.regime,
-            (
-                m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?,
-                m.training.as_ref().ok_or_else(|| no_record(dir, k, m))?,
-            ),
-            &tmp,
-            &label,
-            &m.command,
-            (None, from.as_deref()),
-        );
-        let _ = std::fs::remove_dir_all(&scratch);
-        let (got, _) = trained?;
-        let identical = got.weights_hash == m.weights_hash;
-        if !identical {
-            differ.push(e.dir.clone());
-        }
-        out.push(serde_json::json!({
-            "dir": e.dir,
-            "regime": m.regime,
-            "hash": m.weights_hash,
-            "retrained_hash": got.weights_hash,
-            "identical": identical,
-            "seconds": t0.elapsed().as_secs_f64(),
-        }));
+    if jobs == 0 {
+        return Err("--jobs 0: at least one specialist must train at a time".into());
     }
+    let scratch = std::env::temp_dir().join(format!("glassbox-verify-{}", std::process::id()));
+    let todo: Vec<usize> = (0..specialists.len()).filter(|k| only.is_none_or(|o| o == *k)).collect();
+    let mut results: Vec<Option<serde_json::Value>> = vec![None; specialists.len()];
+    let checked = in_parallel(
+        jobs,
+        todo.len(),
+        |t| {
+            let k = todo[t];
+            let ((m, _), e) = (&specialists[k], &lib.specialists[k]);
+            let car =
+                CarParams::by_name(&m.car).map_err(|err| format!("{}: {err}", dir.join(&e.dir).display()))?;
+            let from = from_library.map(|d| d.join(&e.dir));
+            let t0 = std::time::Instant::now();
+            let tmp = scratch.join(&e.dir);
+            let trained = train_one(
+                &car,
+                &m.regime,
+                (
+                    m.data.as_ref().ok_or_else(|| no_record(dir, k, m))?,
+                    m.training.as_ref().ok_or_else(|| no_record(dir, k, m))?,
+                ),
+                &tmp,
+                &format!("verify {}", e.dir),
+                &m.command,
+                (None, from.as_deref()),
+            );
+            let _ = std::fs::remove_dir_all(&tmp);
+            Ok((trained?.0.weights_hash, t0.elapsed().as_secs_f64()))
+        },
+        |t, (got, seconds)| {
+            let k = todo[t];
+            let ((m, _), e) = (&specialists[k], &lib.specialists[k]);
+            let identical = got == m.weights_hash;
+            results[k] = Some(serde_json::json!({
+                "dir": e.dir,
+                "regime": m.regime,
+                "hash": m.weights_hash,
+                "retrained_hash": got,
+                "identical": identical,
+                "seconds": seconds,
+            }));
+            Ok(())
+        },
+    );
+    let _ = std::fs::remove_dir_all(&scratch);
+    checked?;
+    let out: Vec<serde_json::Value> = results.into_iter().flatten().collect();
+    let differ: Vec<&str> =
+        out.iter().filter(|r| r["identical"] == false).filter_map(|r| r["dir"].as_str()).collect();
     print_json(&serde_json::json!({
         "car": lib.car,
         "protocol": lib.protocol,
