@@ -41,6 +41,8 @@ pub enum DataCommand {
     },
 }
 
+// (parsed once per process: the size of the `Build` variant costs nothing)
+#[allow(clippy::large_enum_variant)]
 #[derive(clap::Subcommand)]
 pub enum LibraryCommand {
     /// Select the regimes and train every specialist of a library (resumable).

@@ -31,9 +31,6 @@ pub struct TrainArgs {
     /// Small data and network: seconds (for tests).
     #[arg(long)]
     pub quick: bool,
-    /// Override the Adam epoch limit.
-    #[arg(long)]
-    pub max_epochs: Option<usize>,
     #[command(flatten)]
     pub data: DataArgs,
     #[command(flatten)]
@@ -50,8 +47,8 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
-/// Overrides of the network and of the L-BFGS phase (`glassbox train` and `glassbox library
-/// build`).
+/// Overrides of the network and of the Adam and L-BFGS phases (`glassbox train` and `glassbox
+/// library build`).
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct TrainingArgs {
     /// Hidden layer widths, e.g. `96,96,96` (default: the paper's 64,64,64; `--quick`: smaller).
@@ -59,6 +56,9 @@ pub struct TrainingArgs {
     /// ensemble's evaluation time in proportion to its weights.
     #[arg(long)]
     pub hidden: Option<String>,
+    /// Override the Adam epoch limit (300, the paper's).
+    #[arg(long)]
+    pub max_epochs: Option<usize>,
     /// Override the L-BFGS iteration limit.
     #[arg(long)]
     pub lbfgs_iterations: Option<usize>,
@@ -76,6 +76,10 @@ pub struct TrainingArgs {
     /// Ridge of the projected output layer (relative to its Gram matrix's mean diagonal).
     #[arg(long)]
     pub lbfgs_ridge: Option<f64>,
+    /// Adam's learning-rate drops: at a validation plateau (the patience) divide the rate by 10
+    /// and go on from the best weights, up to N times (default 0, the paper's: stop there).
+    #[arg(long)]
+    pub lr_drops: Option<usize>,
 }
 
 /// Data overrides shared by `train` and `library build`.
@@ -129,6 +133,8 @@ impl TrainingArgs {
             None => {}
         }
         ts.lbfgs_ridge = self.lbfgs_ridge.unwrap_or(ts.lbfgs_ridge);
+        ts.lr_drops = self.lr_drops.unwrap_or(ts.lr_drops);
+        ts.max_epochs = self.max_epochs.unwrap_or(ts.max_epochs);
         Ok(())
     }
 }
@@ -271,7 +277,6 @@ pub fn run_train(a: TrainArgs) -> CmdResult {
     let regime = Regime::parse(&a.regime).map_err(|e| format!("--regime: {e}"))?;
     let (mut ds, mut ts) = settings(protocol(&a.protocol)?, a.quick, a.seed);
     a.data.apply(&mut ds, &car)?;
-    ts.max_epochs = a.max_epochs.unwrap_or(ts.max_epochs);
     a.training.apply(&mut ts)?;
     ts.validate().map_err(crate::args::user_error)?;
     let (m, _) = train_one(

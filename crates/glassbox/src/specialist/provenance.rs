@@ -142,6 +142,11 @@ pub struct TrainSettings {
     pub max_epochs: usize,
     /// Early stopping: epochs without a better validation loss.
     pub patience: usize,
+    /// Learning-rate drops of the Adam phase: when `patience` epochs bring no better validation
+    /// loss, divide the rate by 10 and go on from the best weights, up to this many times, then
+    /// stop (0, the paper's: stop at the first). Absent in manifests written before it existed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub lr_drops: usize,
     /// `lambda_phy`.
     pub phy_weight: f64,
     /// Collocation states per physics evaluation (taken from the training inputs).
@@ -176,6 +181,7 @@ impl Default for TrainSettings {
             batch: 256,
             max_epochs: 300,
             patience: 25,
+            lr_drops: 0,
             phy_weight: 0.1,
             collocation: 256,
             lbfgs_iterations: 1000,
@@ -190,6 +196,10 @@ impl Default for TrainSettings {
 
 fn default_ridge() -> f64 {
     1e-14
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl TrainSettings {
@@ -207,8 +217,8 @@ impl TrainSettings {
 
     /// Whether `other` runs the same Adam phase (so its Adam result can start this training).
     pub fn same_adam_phase(&self, other: &TrainSettings) -> bool {
-        (&self.hidden, self.lr, self.batch, self.max_epochs, self.patience)
-            == (&other.hidden, other.lr, other.batch, other.max_epochs, other.patience)
+        (&self.hidden, self.lr, self.batch, self.max_epochs, self.patience, self.lr_drops)
+            == (&other.hidden, other.lr, other.batch, other.max_epochs, other.patience, other.lr_drops)
             && (self.phy_weight, self.collocation, self.seed)
                 == (other.phy_weight, other.collocation, other.seed)
     }
@@ -257,11 +267,12 @@ impl TrainSettings {
             return bad("train.lbfgs_memory", "0".into(), "at least 1");
         }
         // upper bounds, so that a typo fails at once instead of allocating or running for days
-        let caps: [(&str, usize, usize); 7] = [
+        let caps: [(&str, usize, usize); 8] = [
             ("train.hidden (widest layer)", self.hidden.iter().copied().max().unwrap_or(0), 4096),
             ("train.batch", self.batch, 1_000_000),
             ("train.max_epochs", self.max_epochs, 1_000_000),
             ("train.patience", self.patience, 1_000_000),
+            ("train.lr_drops", self.lr_drops, 10),
             ("train.collocation", self.collocation, 10_000_000),
             ("train.lbfgs_iterations", self.lbfgs_iterations, 10_000_000),
             ("train.lbfgs_memory", self.lbfgs_memory, 10_000),

@@ -481,6 +481,7 @@ pub fn train_from(
         (best, best_val, epochs) = (theta.clone(), report.adam_best_val_loss, report.adam_epochs);
     }
     let adam_epochs = if start.is_some() { 0 } else { s.max_epochs };
+    let (mut lr, mut drops) = (s.lr, 0);
     for epoch in 0..adam_epochs {
         epochs = epoch + 1;
         for i in (1..n).rev() {
@@ -499,7 +500,7 @@ pub fn train_from(
             for k in 0..np {
                 m[k] = b1 * m[k] + (1.0 - b1) * grad[k];
                 v[k] = b2 * v[k] + (1.0 - b2) * grad[k] * grad[k];
-                theta[k] -= s.lr * (m[k] / c1) / ((v[k] / c2).sqrt() + eps);
+                theta[k] -= lr * (m[k] / c1) / ((v[k] / c2).sqrt() + eps);
             }
         }
         let val = problem.mse(&theta, &xv, &tv, validation.len());
@@ -512,7 +513,12 @@ pub fn train_from(
         } else {
             since += 1;
             if since >= s.patience {
-                break;
+                if drops == s.lr_drops {
+                    break;
+                }
+                // a plateau: a tenth of the rate, from the best weights
+                (lr, drops, since) = (lr * 0.1, drops + 1, 0);
+                theta.copy_from_slice(&best);
             }
         }
     }
@@ -903,6 +909,50 @@ mod tests {
         let mut x = vec![-1.2, 1.0];
         lbfgs(f, &mut x, 200, 5, |_, _, _| true);
         assert!((x[0] - 1.0).abs() < 1e-6 && (x[1] - 1.0).abs() < 1e-6, "{x:?}");
+    }
+
+    #[test]
+    fn a_learning_rate_drop_goes_on_from_the_plateau_and_never_ends_worse() {
+        let car = CarParams::orca();
+        let data = generate(
+            &car,
+            &Regime::NOMINAL,
+            &OperatingBox::for_car(&car),
+            &DataSettings { uniform: 600, chirps: 2, ..DataSettings::quick() },
+        );
+        // a large rate, small batches and a short patience: the paper's Adam stops at a plateau
+        // well before its epoch limit
+        let plain = TrainSettings {
+            protocol: Protocol::Adam,
+            lr: 1e-2,
+            batch: 8,
+            patience: 2,
+            max_epochs: 200,
+            ..TrainSettings::quick()
+        };
+        let run = |s: &TrainSettings| {
+            let mut vals = Vec::new();
+            let (_, r) = train(&data.train, &data.validation, s, |p| {
+                if let Progress::Adam { val_loss, .. } = p {
+                    vals.push(val_loss)
+                }
+            })
+            .unwrap();
+            (r, vals)
+        };
+        let (r0, v0) = run(&plain);
+        assert!(r0.adam_epochs < plain.max_epochs, "no plateau: {} epochs", r0.adam_epochs);
+        for drops in [1, 2] {
+            let (r, v) = run(&TrainSettings { lr_drops: drops, ..plain.clone() });
+            // the same epochs up to the first plateau, bit for bit, then more
+            assert_eq!(v[..v0.len()], v0[..], "{drops} drops: the first phase differs");
+            assert!(r.adam_epochs > r0.adam_epochs, "{drops} drops: {} epochs", r.adam_epochs);
+            assert!(r.adam_best_val_loss <= r0.adam_best_val_loss);
+        }
+        // settings: a drop changes the Adam phase; more than 10 are refused by name
+        assert!(!plain.same_adam_phase(&TrainSettings { lr_drops: 1, ..plain.clone() }));
+        let err = TrainSettings { lr_drops: 11, ..plain }.validate().unwrap_err().to_string();
+        assert!(err.contains("train.lr_drops"), "{err}");
     }
 
     #[test]
