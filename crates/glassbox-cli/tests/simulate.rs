@@ -402,6 +402,10 @@ fn bench_race_reports_the_feedback_and_its_preparation() {
         assert!(all["max"].as_f64().unwrap() >= solve["max"].as_f64().unwrap(), "{v}");
     }
     assert!(v["ratio_median"].as_f64().unwrap().is_finite(), "{v}");
+    assert!(v["library"].as_str().is_some_and(|l| l.contains("hybrid")), "the library it raced with: {v}");
+    // a library that is not there is named
+    let (ok, _, err) = glassbox(&[&args[..], &["--library", "/nonexistent/lib"]].concat());
+    assert!(!ok && err.contains("/nonexistent/lib"), "{err}");
     // the converged racer iterates: more QP iterations per solve than RTI's one QP
     let (ok, stdout, err) = glassbox(&[&args[..], &["--solver", "sqp"]].concat());
     assert!(ok, "{err}");

@@ -130,6 +130,10 @@ pub enum Command {
         /// Races per controller, alternated (the machine is shared: medians over all).
         #[arg(long, default_value_t = 2)]
         reps: usize,
+        /// Specialist library of the ensemble racer (default: the tier's racing library where
+        /// shipped, models/<car>/hybrid-race, else the tracking one).
+        #[arg(long)]
+        library: Option<std::path::PathBuf>,
         /// Print JSON (the only output format of benchmarks).
         #[arg(long)]
         json: bool,
@@ -222,8 +226,8 @@ pub fn run(cmd: Command) -> CmdResult {
             bench_parity(&run, every, [&a, &b], (&model, library.as_deref()), (&qp, ipopt_tol), per_state)
         }
         Command::Qp { run, solver, reps, json: _ } => bench_qp(&run, &solver, reps),
-        Command::Race { car, track, tier, scenario, solver, horizon, duration, reps, json: _ } => {
-            bench_race(&car, &track, &tier, &scenario, &solver, horizon, duration, reps)
+        Command::Race { car, track, tier, scenario, solver, horizon, duration, reps, library, json: _ } => {
+            bench_race(&car, &track, (&tier, library), &scenario, &solver, horizon, duration, reps)
         }
         Command::Phase1(a) => phase1(a),
     }
@@ -234,7 +238,7 @@ pub fn run(cmd: Command) -> CmdResult {
 fn bench_race(
     car: &str,
     track: &str,
-    tier: &str,
+    (tier, library): (&str, Option<std::path::PathBuf>),
     scenario: &str,
     solver: &str,
     horizon: Option<usize>,
@@ -251,7 +255,7 @@ fn bench_race(
         car: car.into(),
         track: track.into(),
         tier,
-        library: Some(default_library_dir_for(car, tier, true)),
+        library: Some(library.unwrap_or_else(|| default_library_dir_for(car, tier, true))),
         scenario: Scenario::parse(scenario)
             .map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
         solver: solver.into(),
@@ -314,6 +318,7 @@ fn bench_race(
         "car": car,
         "track": p.track.name(),
         "tier": tier.name(),
+        "library": spec.library,
         "scenario": scenario,
         "solver": solver,
         "horizon": p.experiment.physics.horizon(),
