@@ -29,6 +29,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.span", "--governor-span"),
     ("governor.window", "--governor-window"),
     ("governor.regime_prior", "--regime-prior"),
+    ("governor.error_move", "--error-move"),
     ("ocp.horizon", "--horizon"),
     ("race.margin", "--race-margin"),
     ("audit.weights", "--weights"),

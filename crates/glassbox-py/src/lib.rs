@@ -522,12 +522,12 @@ fn step_tuple(r: &glassbox::control::controller::StepReport) -> StepTuple {
 
 #[pymethods]
 impl AdaptiveMpc {
-    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold`, `regime_prior`
-    /// override its defaults.
+    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold`, `regime_prior`,
+    /// `error_move` override its defaults.
     #[new]
     #[pyo3(signature = (library, track, car = "orca", solver = "rti", qp = "riccati", v_ref = 1.0,
                         governor = "consistent", rho = None, support = None, threshold = None,
-                        regime_prior = None))]
+                        regime_prior = None, error_move = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         library: &Library,
@@ -541,6 +541,7 @@ impl AdaptiveMpc {
         support: Option<usize>,
         threshold: Option<f64>,
         regime_prior: Option<f64>,
+        error_move: Option<f64>,
     ) -> PyResult<Self> {
         use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
         let params = self::car(car)?;
@@ -555,10 +556,14 @@ impl AdaptiveMpc {
         settings.support = support.unwrap_or(settings.support);
         settings.threshold = threshold.unwrap_or(settings.threshold);
         settings.regime_prior = regime_prior.unwrap_or(settings.regime_prior);
+        settings.error_move = error_move.unwrap_or(settings.error_move);
         let defaults = glassbox::adaptation::Adaptation::for_ocp(&nmpc.ocp, &params).map_err(to_py)?;
         let initial = defaults.weights().to_vec();
-        let adaptation =
+        let mut adaptation =
             glassbox::adaptation::Adaptation::new(&nmpc.ocp, settings, &initial).map_err(to_py)?;
+        if let Some(e) = library.set.model_error {
+            adaptation.governor.set_model_error(e);
+        }
         let controller = glassbox::control::controller::Controller::new(
             nmpc.ocp,
             nmpc.solver,

@@ -171,6 +171,9 @@ fn nonsensical_governor_settings_are_refused() {
         (GovernorSettings { window: 0, ..ok.clone() }, "governor.window"),
         (GovernorSettings { regime_prior: -0.1, ..ok.clone() }, "governor.regime_prior"),
         (GovernorSettings { regime_prior: f64::NAN, ..ok.clone() }, "governor.regime_prior"),
+        (GovernorSettings { error_move: -0.1, ..ok.clone() }, "governor.error_move"),
+        (GovernorSettings { error_move: 1.5, ..ok.clone() }, "governor.error_move"),
+        (GovernorSettings { error_move: f64::NAN, ..ok.clone() }, "governor.error_move"),
     ] {
         match s.validate(8) {
             Err(glassbox::Error::Setting { field: f, .. }) => assert_eq!(f, field),

@@ -113,6 +113,10 @@ pub struct Args {
     /// (default 0: off; 0.3 acquires the wet mu faster at a biased grip; docs/closed-loop.md).
     #[arg(long)]
     pub regime_prior: Option<f64>,
+    /// The most the specialists' own prediction errors (their validation RMSE) may move the
+    /// Governor's weights (default 0.1; 0: off, as the paper's Governor; docs/closed-loop.md).
+    #[arg(long)]
+    pub error_move: Option<f64>,
     /// Shooting stages of the NMPC (default 15, the paper's; at most 200: the stages are
     /// evaluated 16 at a time).
     #[arg(long)]
@@ -216,6 +220,7 @@ impl Args {
             governor_span: self.governor_span,
             governor_window: self.governor_window,
             regime_prior: self.regime_prior,
+            error_move: self.error_move,
             horizon: self.horizon,
             objective,
             race: self.race_settings()?,

@@ -30,8 +30,12 @@
 //!   standardised masses and drags `theta_p`), smooths with `alpha = 0.2` (the paper: 0.1), and
 //!   after the smoothing it keeps at most `support` specialists and zeroes weights below
 //!   `threshold` (renormalised), so that the blend is sparse with exact zeros and the gated tapes
-//!   skip the others. The measurements behind each choice are in docs/closed-loop.md ("The
-//!   Governor in the loop").
+//!   skip the others. Where the specialists' own errors are known (the library's validation
+//!   RMSE, [`Governor::set_model_error`]) the proximal weight has a floor, so that errors of that
+//!   size cannot move the QP's solution by more than `error_move` (0.1): a window that tells the
+//!   specialists apart by less than their errors, a steady straight, keeps the blend
+//!   ([`Governor::error_floor`]). The measurements behind each choice are in docs/closed-loop.md
+//!   ("The Governor in the loop").
 
 /// A direction of the simplex counts as excited when its eigenvalue of the window's Gram matrix
 /// is above this fraction of the largest: the data determine it to ~0.1% of the best one.
@@ -101,6 +105,17 @@ pub struct GovernorSettings {
     /// 0.7 s on both tracks, but the sparse blend it settles on believes 13% less grip than the
     /// plant has, and 0.1 and 1 fail elsewhere (docs/closed-loop.md, "The regime prior").
     pub regime_prior: f64,
+    /// The most the specialists' own prediction errors may move the QP's solution, in the
+    /// Euclidean norm of the weight change (0: off). With the errors' size known
+    /// ([`Governor::set_model_error`]: the library's validation RMSE), the proximal weight is
+    /// kept at least at `||e||^2 / delta^2`, `||e||` the window's residual norm that errors of
+    /// that size can make: a fit of model error alone then moves the weights by at most `delta`,
+    /// below the [`ENTER`] pull a specialist needs to join the blend. What the data determine
+    /// beyond the specialists' errors (a real shift) is not held back. 0.1 (the default): on the
+    /// ETHZ start straight the racing library's nominal specialist (errors 1e-3 m/s^2, within its
+    /// validation RMSE) no longer pulls a wet specialist in (docs/closed-loop.md, "The model-error
+    /// floor"); exact models (tier 1, 2) have no error and are unchanged.
+    pub error_move: f64,
 }
 
 impl Default for GovernorSettings {
@@ -117,12 +132,14 @@ impl Default for GovernorSettings {
             threshold: 0.02,
             span: 1,
             regime_prior: 0.0,
+            error_move: 0.1,
         }
     }
 }
 
 impl GovernorSettings {
-    /// The paper's Governor: Euler regression, `alpha = 0.1`, `rho = 1e-6`, dense weights.
+    /// The paper's Governor: Euler regression, `alpha = 0.1`, `rho = 1e-6`, dense weights, no
+    /// model-error floor.
     pub fn paper() -> Self {
         GovernorSettings {
             alpha: 0.1,
@@ -131,6 +148,7 @@ impl GovernorSettings {
             support: usize::MAX,
             threshold: 0.0,
             regime_prior: 0.0,
+            error_move: 0.0,
             ..Self::default()
         }
     }
@@ -189,6 +207,13 @@ impl GovernorSettings {
         if !(self.regime_prior.is_finite() && (0.0..=1e6).contains(&self.regime_prior)) {
             return Err(crate::Error::setting("governor.regime_prior", self.regime_prior, "in [0, 1e6]"));
         }
+        if !(self.error_move.is_finite() && (0.0..=1.0).contains(&self.error_move)) {
+            return Err(crate::Error::setting(
+                "governor.error_move",
+                self.error_move,
+                "in [0, 1] (0: off), a weight change",
+            ));
+        }
         if self.span == 0 || self.span > 1000 {
             return Err(crate::Error::setting("governor.span", self.span, "in 1..=1000 transitions"));
         }
@@ -231,6 +256,9 @@ pub struct Governor {
     /// The regime prior's directions, `n` values each: the specialists' standardised masses and
     /// drags (none until [`Governor::set_regimes`]).
     prior: Vec<f64>,
+    /// The specialists' prediction error per output `(vx', vy', omega')`, physical units (0 until
+    /// [`Governor::set_model_error`]).
+    model_error: [f64; 3],
 }
 
 impl Governor {
@@ -264,6 +292,7 @@ impl Governor {
             qp: SimplexQp::new(n),
             excluded: vec![false; n],
             prior: Vec::with_capacity(2 * n),
+            model_error: [0.0; 3],
         })
     }
 
@@ -290,6 +319,39 @@ impl Governor {
             }
         }
         true
+    }
+
+    /// The size of the specialists' own prediction errors per output `(vx', vy', omega')`, in
+    /// physical units (the library's validation RMSE, [`crate::specialist::tier::SpecialistSet::model_error`]): the
+    /// floor under the proximal weight ([`GovernorSettings::error_move`]). Refused (`false`,
+    /// nothing set) unless finite and non-negative.
+    pub fn set_model_error(&mut self, sigma: [f64; 3]) -> bool {
+        if !sigma.iter().all(|s| s.is_finite() && *s >= 0.0) {
+            return false;
+        }
+        self.model_error = sigma;
+        true
+    }
+
+    /// The proximal weight's floor for the current window: `||e||^2 / delta^2`, with `||e||^2 =
+    /// rows (m Ts)^2 sum_d (sigma_d / s_d)^2` the squared residual norm the specialists' errors can
+    /// make over the window's rows (each the sum of `m` transitions; the error systematic: at a
+    /// steady state every row carries the same one). Why this bounds the move: when the previous
+    /// weights fit the data but for a residual `e`, the QP's step `dw` (on the simplex, which holds
+    /// `dw = 0`) has `||e - Psi dw||^2 + rho ||dw||^2 <= ||e||^2`, so `||dw|| <= ||e|| /
+    /// sqrt(rho)`, at most `delta` at this floor (without the simplex, `||e|| / (2 sqrt(rho))`).
+    /// 0 when off or without errors.
+    pub fn error_floor(&self) -> f64 {
+        let delta = self.settings.error_move;
+        if delta <= 0.0 || self.len == 0 {
+            return 0.0;
+        }
+        let span = self.settings.span.min(self.len);
+        let rows = (self.len + 1 - span) as f64;
+        let st = span as f64 * self.settings.ts;
+        let e2: f64 =
+            rows * (0..3).map(|d| (st * self.model_error[d] / self.settings.scales[d]).powi(2)).sum::<f64>();
+        e2 / (delta * delta)
     }
 
     /// The smoothed weights.
@@ -355,7 +417,7 @@ impl Governor {
         self.len = (self.len + 1).min(self.cap);
         self.normal_equations();
         let mean_diag = (0..n).map(|i| self.g[i * n + i]).sum::<f64>() / n as f64;
-        let rho = self.settings.rho * mean_diag.max(1e-300);
+        let rho = (self.settings.rho * mean_diag.max(1e-300)).max(self.error_floor());
         for i in 0..n {
             self.g[i * n + i] += rho;
             self.c[i] += rho * self.weights[i];
@@ -878,6 +940,123 @@ mod tests {
         ev.sort_by(f64::total_cmp);
         for (e, want) in ev.iter().zip([1.0, 3.0, 5.0]) {
             assert!((e - want).abs() < 1e-12, "{ev:?}");
+        }
+    }
+
+    /// The ETHZ start straight with the racing library (vx 1 m/s, D 0.2242, no steering): the
+    /// plant's accelerations and the eight tier 3b specialists' (`glassbox audit --library
+    /// models/orca/hybrid-race --tier 1|3b --z 1,0,0,0.2242,0`). The nominal network is off by
+    /// (-8e-4, -6e-4, -1.2e-2), within its validation RMSE; the (0.5, 0.8, 0.7) specialist's
+    /// predictions cancel part of that. Without the floor the Governor pulls it in; with the
+    /// library's errors known the blend stays at the nominal specialist.
+    #[test]
+    fn errors_within_the_validation_rmse_do_not_pull_a_specialist_in() {
+        let plant = [-0.00057, 0.0, 0.0];
+        let psi = [
+            [-0.00140, -0.00063, -0.01159],
+            [-0.00287, -0.00114, -0.02117],
+            [-0.00555, -0.00086, 0.00223],
+            [0.00225, 0.00044, 0.02574],
+            [-0.00341, 0.00043, -0.07702],
+            [-0.00501, 0.00080, -0.02791],
+            [0.00203, -0.00181, 0.00009],
+            [0.00238, -0.00239, -0.02573],
+        ];
+        let scales = crate::adaptation::output_scales(&crate::vehicle::CarParams::orca());
+        let library_rmse = [0.000964, 0.00274, 0.103];
+        let start = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let run = |error_move: f64| {
+            let settings = GovernorSettings { scales, error_move, ..GovernorSettings::default() };
+            let mut gov = Governor::new(settings.clone(), &start).unwrap();
+            assert!(gov.set_model_error(library_rmse));
+            let dv: [f64; 3] = std::array::from_fn(|d| settings.ts * plant[d]);
+            for _ in 0..100 {
+                assert_eq!(gov.update(&dv, &psi), UpdateStatus::Updated);
+            }
+            gov.weights().to_vec()
+        };
+        let free = run(0.0);
+        assert!(free[0] < 0.9 && free[3] > 0.1, "without the floor the error pulls: {free:?}");
+        assert_eq!(run(GovernorSettings::default().error_move), start);
+        // errors are sizes: non-finite or negative ones are refused
+        let mut gov = Governor::new(GovernorSettings::default(), &start).unwrap();
+        assert!(!gov.set_model_error([0.0, -1.0, 0.0]) && !gov.set_model_error([f64::NAN, 0.0, 0.0]));
+        assert_eq!(gov.error_floor(), 0.0);
+    }
+
+    /// The floor's bound on seeded random windows: at every update the QP's step from the previous
+    /// weights is at most `||r(w_prev)|| / sqrt(floor)` (`r` the window's scaled residual at the
+    /// previous weights), and from a blend that fits the data but for errors of the given size, at
+    /// most `error_move`.
+    #[test]
+    fn the_model_error_floor_bounds_the_step() {
+        let mut rng = Rng::new(23);
+        let scales = [2.0, 9.0, 90.0];
+        let sigma = [1e-3, 3e-3, 1e-1];
+        for n in [2usize, 3, 5, 8] {
+            for trial in 0..6 {
+                let delta = [0.05, 0.1, 0.3][trial % 3];
+                let settings = GovernorSettings {
+                    alpha: 1.0,
+                    rho: 0.0,
+                    support: n,
+                    threshold: 0.0,
+                    scales,
+                    error_move: delta,
+                    window: 10,
+                    ..GovernorSettings::default()
+                };
+                // a sparse blend on the simplex
+                let mut truth = vec![0.0; n];
+                for _ in 0..2 {
+                    truth[(rng.range(0.0, n as f64) as usize).min(n - 1)] += rng.range(0.1, 1.0);
+                }
+                let sum: f64 = truth.iter().sum();
+                truth.iter_mut().for_each(|w| *w /= sum);
+                let mut gov = Governor::new(settings.clone(), &truth).unwrap();
+                assert!(gov.set_model_error(sigma));
+                let mut rows: Vec<([f64; 3], Vec<[f64; 3]>)> = Vec::new();
+                for k in 0..30 {
+                    // small differences between the specialists (a weakly exciting window)
+                    let base = [rng.range(-1.0, 1.0), rng.range(-3.0, 3.0), rng.range(-30.0, 30.0)];
+                    let psi: Vec<[f64; 3]> = (0..n)
+                        .map(|_| std::array::from_fn(|d| base[d] + 0.01 * scales[d] * rng.range(-1.0, 1.0)))
+                        .collect();
+                    // the blend's prediction plus an error of at most sigma per output
+                    let dv: [f64; 3] = std::array::from_fn(|d| {
+                        settings.ts
+                            * ((0..n).map(|i| truth[i] * psi[i][d]).sum::<f64>()
+                                + sigma[d] * rng.range(-1.0, 1.0))
+                    });
+                    rows.push((dv, psi.clone()));
+                    let window = &rows[rows.len().saturating_sub(settings.window)..];
+                    let prev = gov.weights().to_vec();
+                    let r2: f64 = window
+                        .iter()
+                        .map(|(dv, psi)| {
+                            (0..3)
+                                .map(|d| {
+                                    let p = (0..n).map(|i| prev[i] * psi[i][d]).sum::<f64>();
+                                    ((dv[d] - settings.ts * p) / scales[d]).powi(2)
+                                })
+                                .sum::<f64>()
+                        })
+                        .sum();
+                    assert_eq!(gov.update(&dv, &psi), UpdateStatus::Updated);
+                    let step =
+                        gov.weights().iter().zip(&prev).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                    let floor = gov.error_floor();
+                    assert!(floor > 0.0);
+                    let bound = (r2 / floor).sqrt();
+                    assert!(
+                        step <= bound * (1.0 + 1e-6) + 1e-12,
+                        "n {n} trial {trial} update {k}: {step} > {bound}"
+                    );
+                    if k == 0 {
+                        assert!(step <= delta * (1.0 + 1e-6), "n {n}: first step {step} > {delta}");
+                    }
+                }
+            }
         }
     }
 

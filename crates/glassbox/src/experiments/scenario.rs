@@ -359,6 +359,16 @@ impl Experiment {
         }
     }
 
+    /// The Governor of scenario `s` on the ensemble OCP, starting at `initial`, told the size of
+    /// its specialists' errors ([`SpecialistSet::model_error`]).
+    pub fn adaptation(&self, s: &ScenarioSettings, initial: &[f64]) -> Result<Adaptation, crate::Error> {
+        let mut adaptation = Adaptation::new(self.ensemble_ocp()?, self.governor_for(s), initial)?;
+        if let Some(e) = self.set.as_ref().and_then(|set| set.model_error) {
+            adaptation.governor.set_model_error(e);
+        }
+        Ok(adaptation)
+    }
+
     /// Builds the OCPs (the ensemble one when `set` is given) with the default OCP settings.
     pub fn new(car: CarParams, set: Option<SpecialistSet>, solver: SolverSpec) -> Result<Self, crate::Error> {
         Self::with_ocp(car, set, solver, OcpSettings::default())
@@ -437,7 +447,7 @@ impl Experiment {
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
         cfg.real_time = crate::simulation::RealTime::default();
-        let adaptation = Adaptation::new(ocp, self.governor_for(s), &prior)?;
+        let adaptation = self.adaptation(s, &prior)?;
         // synchronous and without a deadline: the warm-up is reproducible
         let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build_on(ocp, track)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
@@ -480,7 +490,7 @@ impl Experiment {
                         &owned
                     }
                 };
-                let mut adaptation = Adaptation::new(ocp, self.governor_for(s), w0)?;
+                let mut adaptation = self.adaptation(s, w0)?;
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
                 let solver = self.solver.build_on(ocp, track)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
@@ -552,6 +562,9 @@ pub struct ExperimentSpec {
     /// Weight of the Governor's regime prior ([`GovernorSettings::regime_prior`]); `None`: the
     /// Governor's default (0: off).
     pub regime_prior: Option<f64>,
+    /// The most the specialists' own errors may move the Governor's weights
+    /// ([`GovernorSettings::error_move`]); `None`: the Governor's default (0.1; 0 for the paper's).
+    pub error_move: Option<f64>,
     /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
     pub horizon: Option<usize>,
     /// What the NMPC optimises: `track` (the centre line at `v_ref`, the paper's protocol) or
@@ -607,6 +620,7 @@ impl Default for ExperimentSpec {
             governor_span: None,
             governor_window: None,
             regime_prior: None,
+            error_move: None,
             horizon: None,
             objective: crate::control::mpcc::Objective::Track,
             race: None,
@@ -834,6 +848,9 @@ impl ExperimentSpec {
         if let Some(l) = self.regime_prior {
             experiment.governor.regime_prior = l;
         }
+        if let Some(d) = self.error_move {
+            experiment.governor.error_move = d;
+        }
         if let Some(set) = &experiment.set {
             let n = set.specialists.len();
             // the default support limit fits a library smaller than it (one given is checked)
@@ -861,6 +878,7 @@ impl ExperimentSpec {
             noise_sigma: s.noise.map(|n| n.sigma),
             rho: Some(experiment.governor.rho),
             regime_prior: Some(experiment.governor.regime_prior),
+            error_move: Some(experiment.governor.error_move),
             race: experiment.solver.race.clone(),
             deadline_ms,
             ..self.clone()

@@ -117,6 +117,12 @@ pub struct SpecialistSet {
     /// The operating box the library's specialists were trained on (their manifests' data
     /// settings; the car's tracking box where they record none).
     pub operating_box: super::OperatingBox,
+    /// The size of the specialists' prediction errors per output `(vx', vy', omega')`, physical
+    /// units: the root mean square over the library of its manifests' validation RMSE for the MLP
+    /// tiers, 0 for the exact models (tiers 1 and 2), `None` where a manifest records none
+    /// (networks brought from elsewhere). The Governor does not fit errors of this size
+    /// ([`crate::adaptation::governor::GovernorSettings::error_move`]).
+    pub model_error: Option<[f64; 3]>,
 }
 
 impl SpecialistSet {
@@ -224,7 +230,25 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
                 .collect()
         }
     };
-    Ok(SpecialistSet { tier, library: dir.display().to_string(), regimes, specialists, operating_box })
+    let model_error = match tier {
+        Tier::Ode | Tier::NoisyOde => Some([0.0; 3]),
+        Tier::Adam | Tier::Hybrid => {
+            let recorded: Option<Vec<[f64; 3]>> =
+                lib.specialists.iter().map(|e| e.val_rmse_physical).collect();
+            recorded.map(|v| {
+                let n = v.len() as f64;
+                std::array::from_fn(|d| (v.iter().map(|e| e[d] * e[d]).sum::<f64>() / n).sqrt())
+            })
+        }
+    };
+    Ok(SpecialistSet {
+        tier,
+        library: dir.display().to_string(),
+        regimes,
+        specialists,
+        operating_box,
+        model_error,
+    })
 }
 
 #[cfg(test)]
