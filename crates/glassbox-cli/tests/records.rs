@@ -194,6 +194,8 @@ fn bad_governor_settings_are_refused_before_any_work() {
         ("--threshold", "NaN", "--threshold = NaN"),
         ("--rho", "-1", "--rho = -1"),
         ("--rho", "inf", "--rho = inf"),
+        ("--error-move", "-1", "--error-move = -1: expected in [0, 1]"),
+        ("--error-move", "NaN", "--error-move = NaN"),
         ("--governor", "best", "unknown governor `best`"),
     ] {
         let (ok, _, err) = short_run(&out, &[flag, value]);
