@@ -87,6 +87,12 @@ pub struct StudySettings {
     /// resumed with the new one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub race: Option<crate::control::mpcc::MpccSettings>,
+    /// The Governor's model-error floor
+    /// ([`GovernorSettings::error_move`](crate::adaptation::governor::GovernorSettings::error_move);
+    /// left out when off, as for the paper's Governor and the studies made before it, so that a
+    /// folder made before it came is refused on resume instead of mixing runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_move: Option<f64>,
 }
 
 fn is_track(o: &Objective) -> bool {
@@ -179,9 +185,12 @@ impl StudySettings {
         let a = serde_json::to_value(self).ok()?;
         let b = serde_json::to_value(other).ok()?;
         let (a, b) = (a.as_object()?, b.as_object()?);
-        a.iter()
-            .find(|(k, va)| b.get(*k) != Some(va))
-            .map(|(k, va)| format!("{k}: {va} vs {}", b.get(k).map_or("missing".into(), |v| v.to_string())))
+        let show = |v: Option<&serde_json::Value>| v.map_or("missing".into(), |v| v.to_string());
+        // over both sides' fields: a setting only one of them records differs too
+        a.keys()
+            .chain(b.keys().filter(|k| !a.contains_key(*k)))
+            .find(|k| a.get(*k) != b.get(*k))
+            .map(|k| format!("{k}: {} vs {}", show(a.get(k)), show(b.get(k))))
     }
 }
 
@@ -633,6 +642,41 @@ fn race_rows(settings: &StudySettings, records: &[RunRecord]) -> Vec<RaceRow> {
 mod tests {
     use super::*;
     use crate::util::stats::normal_sf;
+
+    /// A setting recorded by one configuration and not the other is a difference, whichever side
+    /// records it (a study folder made before a setting existed is refused on resume).
+    #[test]
+    fn a_setting_only_one_side_records_is_a_difference() {
+        let old = StudySettings {
+            version: STUDY_VERSION,
+            car: "orca".into(),
+            track: "builtin".into(),
+            track_hash: "0".into(),
+            tiers: vec![Tier::Hybrid],
+            scenarios: vec![Scenario::Wet],
+            seeds: 1,
+            solver: "rti".into(),
+            qp: "riccati".into(),
+            measurement_noise: None,
+            governor: crate::adaptation::governor::GovernorKind::Consistent,
+            shift_jitter: 0.0,
+            libraries: vec![],
+            library_hashes: vec![],
+            v_ref: 1.0,
+            shift_at: 10.0,
+            duration: 20.0,
+            estimator: "none".into(),
+            objective: Objective::Track,
+            race: None,
+            error_move: None,
+        };
+        let new = StudySettings { error_move: Some(0.1), ..old.clone() };
+        assert_eq!(old.difference(&old.clone()), None);
+        let d = old.difference(&new).expect("a difference");
+        assert!(d.starts_with("error_move: missing vs 0.1"), "{d}");
+        let d = new.difference(&old).expect("a difference");
+        assert!(d.starts_with("error_move: 0.1 vs missing"), "{d}");
+    }
 
     #[test]
     fn bootstrap_interval_matches_a_direct_computation() {

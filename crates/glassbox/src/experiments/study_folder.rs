@@ -170,6 +170,10 @@ impl StudySpec {
             estimator: self.estimator.clone(),
             objective: self.objective,
             race,
+            error_move: Some(
+                crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]).error_move,
+            )
+            .filter(|d| *d > 0.0),
         };
         settings.validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
@@ -421,6 +425,7 @@ impl Experiments {
                 Experiment::with_ocp(car.clone(), Some(set), spec.clone(), study::ocp_settings(settings))?;
             e.governor =
                 crate::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
+            e.governor.error_move = settings.error_move.unwrap_or(0.0);
             tiers.insert(*t, e);
         }
         let reference = Experiment::with_ocp(car.clone(), None, spec, study::ocp_settings(settings))?;
