@@ -322,9 +322,10 @@ impl Governor {
     }
 
     /// The size of the specialists' own prediction errors per output `(vx', vy', omega')`, in
-    /// physical units (the library's validation RMSE, [`crate::specialist::tier::SpecialistSet::model_error`]): the
-    /// floor under the proximal weight ([`GovernorSettings::error_move`]). Refused (`false`,
-    /// nothing set) unless finite and non-negative.
+    /// physical units (the library's validation RMSE,
+    /// [`crate::specialist::tier::SpecialistSet::model_error`]): the floor under the proximal
+    /// weight ([`GovernorSettings::error_move`]). Refused (`false`, nothing set) unless finite and
+    /// non-negative.
     pub fn set_model_error(&mut self, sigma: [f64; 3]) -> bool {
         if !sigma.iter().all(|s| s.is_finite() && *s >= 0.0) {
             return false;
