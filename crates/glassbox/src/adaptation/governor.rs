@@ -347,11 +347,10 @@ impl Governor {
         if delta <= 0.0 || self.len == 0 {
             return 0.0;
         }
-        let span = self.settings.span.min(self.len);
-        let rows = (self.len + 1 - span) as f64;
+        let (span, rows) = self.rows();
         let st = span as f64 * self.settings.ts;
-        let e2: f64 =
-            rows * (0..3).map(|d| (st * self.model_error[d] / self.settings.scales[d]).powi(2)).sum::<f64>();
+        let e2: f64 = rows as f64
+            * (0..3).map(|d| (st * self.model_error[d] / self.settings.scales[d]).powi(2)).sum::<f64>();
         e2 / (delta * delta)
     }
 
@@ -481,6 +480,13 @@ impl Governor {
         (kept.len(), top / low)
     }
 
+    /// The transitions per regression row and the rows of the window as it is (`len - m + 1`;
+    /// fewer transitions than `m`: one row of them all). `len >= 1`.
+    fn rows(&self) -> (usize, usize) {
+        let span = self.settings.span.min(self.len);
+        (span, self.len + 1 - span)
+    }
+
     /// The normal equations of the window's scaled residuals into `g_data`, `c`, and `g` (a copy
     /// of `g_data`, the proximal term added by the caller). With span 1 every stored transition
     /// is a row, in storage order; with span `m` the rows are the sums of `m` consecutive
@@ -491,8 +497,7 @@ impl Governor {
         let stride = 3 + 3 * n;
         self.g.fill(0.0);
         self.c.fill(0.0);
-        let span = self.settings.span.min(self.len);
-        let rows = self.len + 1 - span;
+        let (span, rows) = self.rows();
         for k in 0..rows {
             let r: &[f64] = if self.settings.span == 1 {
                 &self.buf[k * stride..(k + 1) * stride]
