@@ -30,6 +30,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.window", "--governor-window"),
     ("governor.regime_prior", "--regime-prior"),
     ("governor.error_move", "--error-move"),
+    ("governor.surprise", "--surprise"),
     ("ocp.horizon", "--horizon"),
     ("race.margin", "--race-margin"),
     ("audit.weights", "--weights"),

@@ -196,6 +196,8 @@ fn bad_governor_settings_are_refused_before_any_work() {
         ("--rho", "inf", "--rho = inf"),
         ("--error-move", "-1", "--error-move = -1: expected in [0, 1]"),
         ("--error-move", "NaN", "--error-move = NaN"),
+        ("--surprise", "-1", "--surprise = -1: expected finite and >= 0"),
+        ("--surprise", "inf", "--surprise = inf"),
         ("--governor", "best", "unknown governor `best`"),
     ] {
         let (ok, _, err) = short_run(&out, &[flag, value]);

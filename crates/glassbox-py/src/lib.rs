@@ -523,11 +523,11 @@ fn step_tuple(r: &glassbox::control::controller::StepReport) -> StepTuple {
 #[pymethods]
 impl AdaptiveMpc {
     /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold`, `regime_prior`,
-    /// `error_move` override its defaults.
+    /// `error_move`, `surprise` override its defaults.
     #[new]
     #[pyo3(signature = (library, track, car = "orca", solver = "rti", qp = "riccati", v_ref = 1.0,
                         governor = "consistent", rho = None, support = None, threshold = None,
-                        regime_prior = None, error_move = None))]
+                        regime_prior = None, error_move = None, surprise = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         library: &Library,
@@ -542,6 +542,7 @@ impl AdaptiveMpc {
         threshold: Option<f64>,
         regime_prior: Option<f64>,
         error_move: Option<f64>,
+        surprise: Option<f64>,
     ) -> PyResult<Self> {
         use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
         let params = self::car(car)?;
@@ -557,6 +558,7 @@ impl AdaptiveMpc {
         settings.threshold = threshold.unwrap_or(settings.threshold);
         settings.regime_prior = regime_prior.unwrap_or(settings.regime_prior);
         settings.error_move = error_move.unwrap_or(settings.error_move);
+        settings.surprise = surprise.unwrap_or(settings.surprise);
         let defaults = glassbox::adaptation::Adaptation::for_ocp(&nmpc.ocp, &params).map_err(to_py)?;
         let initial = defaults.weights().to_vec();
         let mut adaptation =

@@ -146,9 +146,9 @@ fn tier1_experiment() -> Experiment {
 }
 
 /// Tier 1, wet shift (RTI): the Governor's blend predicts the wet car's accelerations to 1e-3
-/// (normalised) 1.06 s after the shift (the window of 20 transitions takes 0.4 s to hold only wet
-/// ones, and the EMA, alpha = 0.1, closes the rest by 0.9 per sample), and it is there at the end
-/// of the run; the adaptive controller tracks better than the frozen one. In between, the blend
+/// (normalised) again 1.34 s after the shift (1.46 s with `surprise` 0: the window of 20
+/// transitions takes 0.4 s to hold only wet ones, and the smoothing closes the rest), and it is
+/// there at the end of the run; the adaptive controller tracks better than the frozen one. In between, the blend
 /// fitted on a straight mispredicts the next hairpin for a moment (1.9e-2 at 8.7 s): a window that
 /// does not excite the lateral dynamics cannot pin their blend down.
 #[test]
@@ -163,10 +163,16 @@ fn governor_recovers_the_wet_blend_with_tier1() {
     let w0 = experiment.nominal_weights(&s, &track).unwrap();
     s.controller = ControllerKind::Adaptive;
     let run = experiment.run(&s, &track, Some(&w0), |_| {}).unwrap();
-    let first = run
+    // from the first sample whose transition the shift made miss, to the first that is predicted
+    // to 1e-3 again
+    let missed = run
         .samples
         .iter()
-        .find(|m| m.t >= s.shift_at && m.prediction_error <= 1e-3)
+        .position(|m| m.t > s.shift_at && m.prediction_error > 0.05)
+        .expect("the shift should be visible");
+    let first = run.samples[missed..]
+        .iter()
+        .find(|m| m.prediction_error <= 1e-3)
         .map(|m| m.t - s.shift_at)
         .expect("the prediction error comes back to 1e-3");
     let end = run
@@ -175,10 +181,16 @@ fn governor_recovers_the_wet_blend_with_tier1() {
         .filter(|m| m.t >= s.duration - 1.0)
         .map(|m| m.prediction_error)
         .fold(0.0, f64::max);
-    let shift_error = run.samples.iter().find(|m| m.t > s.shift_at + 0.1).unwrap().prediction_error;
+    // the largest miss in the first 0.1 s (the surprise re-fits at the first shifted transition)
+    let shift_error = run
+        .samples
+        .iter()
+        .filter(|m| m.t > s.shift_at && m.t <= s.shift_at + 0.1)
+        .map(|m| m.prediction_error)
+        .fold(0.0, f64::max);
     eprintln!("prediction error {shift_error:.2e} just after the shift, <= 1e-3 after {first:.2} s, {end:.2e} in the last second");
     assert!(shift_error > 0.05, "the shift should be visible: {shift_error}");
-    assert!(first <= 1.1, "back to 1e-3 only {first} s after the shift");
+    assert!(first <= 1.5, "back to 1e-3 only {first} s after the shift");
     assert!(end <= 1e-3, "prediction error {end:e} at the end");
     s.controller = ControllerKind::Frozen;
     let frozen = experiment.run(&s, &track, Some(&w0), |_| {}).unwrap();

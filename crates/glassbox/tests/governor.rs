@@ -174,6 +174,9 @@ fn nonsensical_governor_settings_are_refused() {
         (GovernorSettings { error_move: -0.1, ..ok.clone() }, "governor.error_move"),
         (GovernorSettings { error_move: 1.5, ..ok.clone() }, "governor.error_move"),
         (GovernorSettings { error_move: f64::NAN, ..ok.clone() }, "governor.error_move"),
+        (GovernorSettings { surprise: -0.1, ..ok.clone() }, "governor.surprise"),
+        (GovernorSettings { surprise: f64::NAN, ..ok.clone() }, "governor.surprise"),
+        (GovernorSettings { surprise: f64::INFINITY, ..ok.clone() }, "governor.surprise"),
     ] {
         match s.validate(8) {
             Err(glassbox::Error::Setting { field: f, .. }) => assert_eq!(f, field),
@@ -283,11 +286,69 @@ fn a_longer_span_removes_most_of_the_noise_bias() {
 fn noisy_measurements_slow_only_the_default_consistent_governor() {
     let d = GovernorSettings::default();
     let noisy = d.on_noisy_measurements();
-    assert_eq!((noisy.alpha, noisy.rho), (0.1, 1e-2));
-    assert_eq!(GovernorSettings { alpha: d.alpha, rho: d.rho, ..noisy.clone() }, d);
-    let hand = GovernorSettings { rho: 0.5, ..d.clone() };
+    assert_eq!((noisy.alpha, noisy.rho, noisy.surprise), (0.1, 1e-2, 0.0));
+    assert_eq!(GovernorSettings { alpha: d.alpha, rho: d.rho, surprise: d.surprise, ..noisy.clone() }, d);
+    let hand = GovernorSettings { rho: 0.5, surprise: 0.3, ..d.clone() };
     assert_eq!(hand.on_noisy_measurements(), hand);
     let paper = GovernorSettings::paper();
     assert_eq!(paper.on_noisy_measurements(), paper);
     assert_eq!((paper.alpha, paper.rho), (0.1, 1e-6));
+}
+
+/// A regime change in a corner surprises the blend: the first transitions after it miss the
+/// nominal prediction by far more than [`GovernorSettings::surprise`], the window is cut there,
+/// and the weights are re-fitted at that very feedback. Before the change (exact models, exciting
+/// inputs) nothing surprises it; after it the implied grip is near the plant's within a few
+/// samples, where the smoothed window (surprise off) has hardly started.
+#[test]
+fn a_regime_change_surprises_the_blend_and_is_fitted_at_once() {
+    let car = CarParams::orca();
+    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
+    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let n = ocp.np;
+    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
+    let wet = Regime { mu: 0.5, ..Regime::NOMINAL };
+    let mut prior = vec![0.0; n];
+    prior[nominal] = 1.0;
+    // the feedback / preparation order of the closed loop; returns each sample's status and the
+    // implied grip after it
+    let run = |surprise: f64| {
+        let settings =
+            GovernorSettings { scales: output_scales(&car), surprise, ..GovernorSettings::default() };
+        let mut gov = Adaptation::new(&ocp, settings, &prior).unwrap();
+        let mut x = [0.0, 0.0, 0.0, 1.5, 0.0, 0.0];
+        let mut out = Vec::new();
+        for step in 0..400 {
+            let t = step as f64 * 0.02;
+            let st = gov.feedback(&x);
+            out.push((st, implied_regime(gov.weights(), &set.regimes).0[0]));
+            // a steady corner (0.2 rad of steering), so that the grip is excited at the change
+            let u = [0.3, 0.2 + 0.05 * (3.0 * t).sin()];
+            gov.prepare(&x, &u);
+            let r = if step >= 300 { wet } else { Regime::NOMINAL };
+            x = Integrator::Rk4 { substeps: 4 }.step(
+                |s: &[f64; NX]| vehicle::derivative(&car, &r, s, &u),
+                &x,
+                0.02,
+            );
+        }
+        (out, gov.surprises())
+    };
+    let (on, surprises) = run(GovernorSettings::default().surprise);
+    let (off, none) = run(0.0);
+    assert_eq!(none, 0);
+    // the first 300 samples are the nominal plant: no surprise, the nominal blend kept
+    assert!(on[..301].iter().all(|(st, _)| *st != GovernorStatus::Surprised), "a false alarm");
+    assert!(on[..301].iter().all(|(_, mu)| (mu - 1.0).abs() < 1e-9));
+    assert_eq!(on[..301], off[..301]);
+    // the transition 300 -> 301 is the first on the wet plant; it is closed at the feedback of 301
+    let first = on.iter().position(|(st, _)| *st == GovernorStatus::Surprised).expect("no surprise");
+    assert!((301..304).contains(&first), "surprised at {first}");
+    assert!(surprises >= 1);
+    let (mu_on, mu_off) = (on[first + 2].1, off[first + 2].1);
+    eprintln!("implied mu two samples after the surprise: {mu_on:.3} (surprise off: {mu_off:.3})");
+    assert!((mu_on - 0.5).abs() < 0.1, "{mu_on}");
+    assert!((mu_off - 0.5).abs() > 0.3, "{mu_off}");
+    // and both end at the wet grip
+    assert!((on[399].1 - 0.5).abs() < 0.05 && (off[399].1 - 0.5).abs() < 0.05);
 }

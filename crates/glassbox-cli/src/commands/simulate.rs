@@ -117,6 +117,11 @@ pub struct Args {
     /// Governor's weights (default 0.1; 0: off, as the paper's Governor; docs/closed-loop.md).
     #[arg(long)]
     pub error_move: Option<f64>,
+    /// The surprise that cuts the Governor's window: a transition that misses the blend's
+    /// prediction by more than this (scaled residual) starts a new window at once, unsmoothed
+    /// (default 0.1; 0: off, as the paper's Governor and on noisy measurements; docs/closed-loop.md).
+    #[arg(long)]
+    pub surprise: Option<f64>,
     /// Shooting stages of the NMPC (default 15, the paper's; at most 200: the stages are
     /// evaluated 16 at a time).
     #[arg(long)]
@@ -221,6 +226,7 @@ impl Args {
             governor_window: self.governor_window,
             regime_prior: self.regime_prior,
             error_move: self.error_move,
+            surprise: self.surprise,
             horizon: self.horizon,
             objective,
             race: self.race_settings()?,
@@ -393,6 +399,12 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
     );
     let statuses: Vec<String> = s.solve_status.iter().map(|(k, v)| format!("{v} {k}")).collect();
     println!("  solves: {} ({} unusable: fell back)", statuses.join(", "), s.failures);
+    if s.governor_surprises > 0 {
+        println!(
+            "  Governor: {} surprised transitions cut its window (samples.csv: governor = surprised)",
+            s.governor_surprises
+        );
+    }
     if let Some(rt) = s.real_time.as_ref().filter(|rt| rt.latency != "none") {
         let deadline = rt.deadline_ms.map_or("none".to_string(), |d| format!("{d} ms"));
         println!(

@@ -114,8 +114,9 @@ impl<S: NmpcSolver> AdaptiveMpc<S> {
     pub fn feedback(&mut self, x_gov: &[f64; NX]) -> (GovernorStatus, Option<[f64; NV]>) {
         let a = &mut self.adaptation;
         let governor = a.feedback(x_gov);
-        let predicted = matches!(governor, GovernorStatus::Updated | GovernorStatus::Frozen)
-            .then(|| a.blend(a.weights_before()));
+        let predicted =
+            matches!(governor, GovernorStatus::Updated | GovernorStatus::Surprised | GovernorStatus::Frozen)
+                .then(|| a.blend(a.weights_before()));
         (governor, predicted)
     }
 

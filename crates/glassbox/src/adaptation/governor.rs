@@ -116,6 +116,18 @@ pub struct GovernorSettings {
     /// validation RMSE) no longer pulls a wet specialist in (docs/closed-loop.md, "The model-error
     /// floor"); exact models (tier 1, 2) have no error and are unchanged.
     pub error_move: f64,
+    /// The surprise that cuts the window (0: off): when the newest transition misses the current
+    /// blend's trapezoidal prediction by more than this, in the scaled residual norm
+    /// `||S (x_k - x_{k-1} - Ts/2 (a(z_{k-1}) + a(x_k, u_{k-1})))|| / Ts` (`a` the blend's
+    /// accelerations, `S` the inverse output scales), the regime has changed under the window:
+    /// its older transitions describe another car. [`super::Adaptation`] checks it at the
+    /// feedback, and [`Governor::update_surprised`] drops the transitions before it and re-fits
+    /// at once, unsmoothed, so that the next solve (not the one after) plans with the new
+    /// regime. 0.1 (the default): the nominal residual stays below 0.04 on both tracks,
+    /// tracking and racing, tiers 1 and 3b, and a shift's first transition is at 0.14-0.57
+    /// (docs/closed-loop.md, "The surprise"); noisy measurements turn it off
+    /// ([`GovernorSettings::on_noisy_measurements`]: one transition's noise is above it).
+    pub surprise: f64,
 }
 
 impl Default for GovernorSettings {
@@ -133,6 +145,7 @@ impl Default for GovernorSettings {
             span: 1,
             regime_prior: 0.0,
             error_move: 0.1,
+            surprise: 0.1,
         }
     }
 }
@@ -149,6 +162,7 @@ impl GovernorSettings {
             threshold: 0.0,
             regime_prior: 0.0,
             error_move: 0.0,
+            surprise: 0.0,
             ..Self::default()
         }
     }
@@ -156,15 +170,20 @@ impl GovernorSettings {
     /// The settings for noisy measurements (Tier 2, `--measurement-noise`): the consistent
     /// Governor with its default smoothing and proximal weight smooths more slowly there (alpha
     /// 0.1, rho 1e-2): with the EKF on ETHZ, 100 seeds, the faster pair (alpha 0.2, rho 1e-1) lost
-    /// the fleet track in 11 runs, this one in 5 (docs/closed-loop.md). Settings changed from
+    /// the fleet track in 11 runs, this one in 5 (docs/closed-loop.md); and the default surprise
+    /// is off (sigma 0.05 puts one transition's residual far above it). Settings changed from
     /// the defaults, and the paper's Governor, are kept as they are.
     pub fn on_noisy_measurements(&self) -> Self {
         let d = Self::default();
+        let mut s = self.clone();
         if self.kind == GovernorKind::Consistent && self.alpha == d.alpha && self.rho == d.rho {
-            GovernorSettings { alpha: 0.1, rho: 1e-2, ..self.clone() }
-        } else {
-            self.clone()
+            s.alpha = 0.1;
+            s.rho = 1e-2;
         }
+        if self.kind == GovernorKind::Consistent && self.surprise == d.surprise {
+            s.surprise = 0.0;
+        }
+        s
     }
 
     /// The settings of `kind` (its defaults), with `scales`.
@@ -214,6 +233,13 @@ impl GovernorSettings {
                 "in [0, 1] (0: off), a weight change",
             ));
         }
+        if !(self.surprise.is_finite() && self.surprise >= 0.0) {
+            return Err(crate::Error::setting(
+                "governor.surprise",
+                self.surprise,
+                "finite and >= 0 (0: off), a scaled residual",
+            ));
+        }
         if self.span == 0 || self.span > 1000 {
             return Err(crate::Error::setting("governor.span", self.span, "in 1..=1000 transitions"));
         }
@@ -259,6 +285,8 @@ pub struct Governor {
     /// The specialists' prediction error per output `(vx', vy', omega')`, physical units (0 until
     /// [`Governor::set_model_error`]).
     model_error: [f64; 3],
+    /// Transitions added since the window was last cut at a surprise (`usize::MAX`: never).
+    since_cut: usize,
 }
 
 impl Governor {
@@ -293,6 +321,7 @@ impl Governor {
             excluded: vec![false; n],
             prior: Vec::with_capacity(2 * n),
             model_error: [0.0; 3],
+            since_cut: usize::MAX,
         })
     }
 
@@ -397,6 +426,25 @@ impl Governor {
     /// Adds the transition with observed velocity change `dv = v_k - v_{k-1}` and the specialists'
     /// accelerations `psi[i] = Psi_i(x_{k-1}, u_{k-1})`, re-estimates and smooths the weights.
     pub fn update(&mut self, dv: &[f64; 3], psi: &[[f64; 3]]) -> UpdateStatus {
+        self.add_and_fit(dv, psi, false)
+    }
+
+    /// [`Governor::update`] for a transition that surprised the blend
+    /// ([`GovernorSettings::surprise`]): the window is cut first, so that only this transition and
+    /// those after it count (unless it was cut less than a window ago: then it already holds
+    /// only transitions since the change, and keeps them), and the new weights are taken
+    /// unsmoothed. A false alarm costs little: when the blend still fits, the proximal term
+    /// keeps it.
+    pub fn update_surprised(&mut self, dv: &[f64; 3], psi: &[[f64; 3]]) -> UpdateStatus {
+        self.add_and_fit(dv, psi, true)
+    }
+
+    /// Transitions added since the window was last cut at a surprise (`None`: never cut).
+    pub fn since_cut(&self) -> Option<usize> {
+        (self.since_cut != usize::MAX).then_some(self.since_cut)
+    }
+
+    fn add_and_fit(&mut self, dv: &[f64; 3], psi: &[[f64; 3]], surprised: bool) -> UpdateStatus {
         let n = self.n;
         let finite = psi
             .iter()
@@ -406,6 +454,12 @@ impl Governor {
             return UpdateStatus::Rejected;
         }
         let stride = 3 + 3 * n;
+        if surprised && self.since_cut >= self.cap {
+            self.len = 0;
+            self.head = 0;
+            self.since_cut = 0;
+        }
+        self.since_cut = self.since_cut.saturating_add(1);
         let row = &mut self.buf[self.head * stride..(self.head + 1) * stride];
         row[..3].copy_from_slice(dv);
         for (i, p) in psi.iter().enumerate() {
@@ -437,7 +491,7 @@ impl Governor {
         }
         self.w_new.copy_from_slice(&self.weights);
         self.qp.solve(&self.g, &self.c, &mut self.w_new);
-        let a = self.settings.alpha;
+        let a = if surprised { 1.0 } else { self.settings.alpha };
         for (w, wn) in self.weights.iter_mut().zip(&self.w_new) {
             *w = a * wn + (1.0 - a) * *w;
         }
@@ -896,6 +950,44 @@ mod tests {
         assert_eq!(gov.weights()[2], 0.0);
         assert!((gov.weights()[1] - 0.6).abs() < 1e-9, "{:?}", gov.weights());
         assert_eq!(gov.active(), 2);
+    }
+
+    /// A surprised update forgets the window before it and is not smoothed: from the same weights
+    /// it gives, bit for bit, what a Governor with an empty window and `alpha = 1` gives on the
+    /// same transitions; a second surprise within the window does not cut the first one's data.
+    #[test]
+    fn a_surprise_cuts_the_window_and_skips_the_smoothing() {
+        let mut rng = Rng::new(11);
+        for n in [2, 3, 5, 8] {
+            let settings = GovernorSettings {
+                scales: [1.0, 1.0, 20.0],
+                support: 3.min(n),
+                ..GovernorSettings::default()
+            };
+            let mut gov = Governor::new(settings.clone(), &vec![1.0 / n as f64; n]).unwrap();
+            // a window of a blend of specialist 0, then two transitions of specialist n - 1
+            for _ in 0..30 {
+                let psi = random_psi(&mut rng, n);
+                let dv: [f64; 3] = std::array::from_fn(|d| settings.ts * psi[0][d]);
+                gov.update(&dv, &psi);
+            }
+            let start = gov.weights().to_vec();
+            let mut fresh =
+                Governor::new(GovernorSettings { alpha: 1.0, ..settings.clone() }, &start).unwrap();
+            let mut smoothed = gov.clone();
+            for _ in 0..2 {
+                let psi = random_psi(&mut rng, n);
+                let dv: [f64; 3] = std::array::from_fn(|d| settings.ts * psi[n - 1][d]);
+                assert_eq!(gov.update_surprised(&dv, &psi), UpdateStatus::Updated);
+                fresh.update(&dv, &psi);
+                smoothed.update(&dv, &psi);
+                assert_eq!(gov.weights(), fresh.weights(), "n = {n}");
+            }
+            assert_eq!(gov.since_cut(), Some(2));
+            assert_eq!(smoothed.since_cut(), None);
+            // the cut window moved toward specialist n - 1 further than the smoothed one
+            assert!(gov.weights()[n - 1] > smoothed.weights()[n - 1] + 0.1, "n = {n}: {:?}", gov.weights());
+        }
     }
 
     #[test]

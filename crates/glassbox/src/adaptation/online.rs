@@ -34,6 +34,10 @@ pub enum GovernorStatus {
     Frozen,
     /// No transition yet (first sample), or the model is not an ensemble.
     Idle,
+    /// The transition missed the blend's prediction by more than the surprise
+    /// ([`GovernorSettings::surprise`]): the window was cut at it and the weights re-fitted at the
+    /// feedback, unsmoothed, for this sample's solve.
+    Surprised,
 }
 
 impl GovernorStatus {
@@ -44,6 +48,7 @@ impl GovernorStatus {
             GovernorStatus::Rejected => "rejected",
             GovernorStatus::Frozen => "frozen",
             GovernorStatus::Idle => "idle",
+            GovernorStatus::Surprised => "surprised",
         }
     }
 }
@@ -82,6 +87,15 @@ pub struct Adaptation {
     psi_end: Vec<[f64; NV]>,
     psi_avg: Vec<[f64; NV]>,
     pending: Option<GovernorStatus>,
+    /// The surprise check's gated blend `F(x, u; w)` (the ensemble's stage value tape: only the
+    /// specialists in the blend are evaluated), its workspace, inputs and outputs.
+    blend_tape: Function,
+    blend_ws: Workspace,
+    blend_in: Vec<f64>,
+    blend_out: [f64; NX],
+    /// The last feedback's surprise residual (NaN when not checked) and how many cut the window.
+    residual: f64,
+    surprises: usize,
 }
 
 impl Adaptation {
@@ -116,6 +130,12 @@ impl Adaptation {
             psi_end: vec![[0.0; NV]; n],
             psi_avg: vec![[0.0; NV]; n],
             pending: None,
+            blend_ws: ocp.stage_value.workspace(),
+            blend_in: vec![0.0; ocp.stage_value.n_inputs()],
+            blend_tape: ocp.stage_value.clone(),
+            blend_out: [0.0; NX],
+            residual: f64::NAN,
+            surprises: 0,
         })
     }
 
@@ -136,6 +156,17 @@ impl Adaptation {
             None => vec![1.0 / n as f64; ocp.np],
         };
         Self::new(ocp, settings, &initial)
+    }
+
+    /// How many transitions surprised the blend and cut the window ([`GovernorStatus::Surprised`]).
+    pub fn surprises(&self) -> usize {
+        self.surprises
+    }
+
+    /// The last feedback's surprise residual (the scaled trapezoidal miss of the transition it
+    /// closed, [`GovernorSettings::surprise`]); NaN where it was not checked.
+    pub fn surprise_residual(&self) -> f64 {
+        self.residual
     }
 
     /// The current (smoothed) weights: the OCP's model parameters.
@@ -211,6 +242,37 @@ impl Adaptation {
     /// `x_k` or its estimate, [`Adaptation::prepare_with`]) and, when adapting, updates the
     /// weights from the trapezoidal prediction.
     fn close_transition(&mut self, x: &[f64; NX], x_reg: &[f64; NX]) -> GovernorStatus {
+        self.close(x, x_reg, false)
+    }
+
+    /// The scaled trapezoidal residual of the open transition `(x_{k-1}, u_{k-1}) -> x` under the
+    /// current weights, `||S (dv / Ts - (a(z_{k-1}) + a(x, u_{k-1})) / 2)||`: the start's blend
+    /// from the prepared values, the end's from the gated stage tape (only the specialists in the
+    /// blend are evaluated, at the feedback). NaN when a value is not finite.
+    fn trapezoidal_residual(&mut self, x: &[f64; NX]) -> f64 {
+        let w = self.governor.weights();
+        let a = self.blend(w);
+        self.blend_in[..NX].copy_from_slice(x);
+        self.blend_in[NX..NX + NU].copy_from_slice(&self.u_prev);
+        self.blend_in[NX + NU..].copy_from_slice(w);
+        if self.blend_tape.eval(&self.blend_in, &mut self.blend_out, &mut self.blend_ws).is_err() {
+            return f64::NAN;
+        }
+        let ts = self.governor.settings.ts;
+        let s = self.governor.settings.scales;
+        let p = &self.x_prev;
+        let r2: f64 = (0..NV)
+            .map(|d| {
+                let b = (self.blend_out[3 + d] - x[3 + d]) / ts;
+                (((x[3 + d] - p[3 + d]) / ts - 0.5 * (a[d] + b)) / s[d]).powi(2)
+            })
+            .sum();
+        r2.sqrt()
+    }
+
+    /// [`Adaptation::close_transition`]; `surprised`: the window is cut at this transition
+    /// ([`Governor::update_surprised`]).
+    fn close(&mut self, x: &[f64; NX], x_reg: &[f64; NX], surprised: bool) -> GovernorStatus {
         self.w_before.copy_from_slice(self.governor.weights());
         let Some(ok) = self.prepared else { return GovernorStatus::Idle };
         if !(ok && x.iter().chain(x_reg).all(|v| v.is_finite())) {
@@ -238,9 +300,15 @@ impl Adaptation {
         }
         let p = &self.x_prev;
         let dv = [x[3] - p[3], x[4] - p[4], x[5] - p[5]];
-        match self.governor.update(&dv, &self.psi_avg) {
-            UpdateStatus::Updated => GovernorStatus::Updated,
-            UpdateStatus::Rejected => GovernorStatus::Rejected,
+        let status = if surprised {
+            self.governor.update_surprised(&dv, &self.psi_avg)
+        } else {
+            self.governor.update(&dv, &self.psi_avg)
+        };
+        match (status, surprised) {
+            (UpdateStatus::Updated, false) => GovernorStatus::Updated,
+            (UpdateStatus::Updated, true) => GovernorStatus::Surprised,
+            (UpdateStatus::Rejected, _) => GovernorStatus::Rejected,
         }
     }
 
@@ -284,6 +352,23 @@ impl Adaptation {
     /// [`GovernorStatus::Idle`].
     pub fn feedback(&mut self, x: &[f64; NX]) -> GovernorStatus {
         if self.governor.settings.kind == GovernorKind::Consistent {
+            self.residual = f64::NAN;
+            let tau = self.governor.settings.surprise;
+            if tau > 0.0 && self.adapt && self.prepared == Some(true) && x.iter().all(|v| v.is_finite()) {
+                self.residual = self.trapezoidal_residual(x);
+                if self.residual > tau {
+                    // the change is in this transition: close it now (every specialist at the
+                    // end point, as the preparation would), and the solve that follows uses it
+                    let before = self.pending.take();
+                    let st = self.close(x, x, true);
+                    self.prepared = None;
+                    if st == GovernorStatus::Surprised {
+                        self.surprises += 1;
+                        return st;
+                    }
+                    return before.unwrap_or(st);
+                }
+            }
             // the weights were updated in the last preparation; the measurement closes the next
             // transition in the next preparation
             return self.pending.take().unwrap_or(GovernorStatus::Idle);

@@ -565,6 +565,9 @@ pub struct ExperimentSpec {
     /// The most the specialists' own errors may move the Governor's weights
     /// ([`GovernorSettings::error_move`]); `None`: the Governor's default (0.1; 0 for the paper's).
     pub error_move: Option<f64>,
+    /// The surprise that cuts the Governor's window ([`GovernorSettings::surprise`]); `None`: the
+    /// Governor's default (0.1; 0 for the paper's, and on noisy measurements).
+    pub surprise: Option<f64>,
     /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
     pub horizon: Option<usize>,
     /// What the NMPC optimises: `track` (the centre line at `v_ref`, the paper's protocol) or
@@ -621,6 +624,7 @@ impl Default for ExperimentSpec {
             governor_window: None,
             regime_prior: None,
             error_move: None,
+            surprise: None,
             horizon: None,
             objective: crate::control::mpcc::Objective::Track,
             race: None,
@@ -851,6 +855,9 @@ impl ExperimentSpec {
         if let Some(d) = self.error_move {
             experiment.governor.error_move = d;
         }
+        if let Some(t) = self.surprise {
+            experiment.governor.surprise = t;
+        }
         if let Some(set) = &experiment.set {
             let n = set.specialists.len();
             // the default support limit fits a library smaller than it (one given is checked)
@@ -879,6 +886,7 @@ impl ExperimentSpec {
             rho: Some(experiment.governor.rho),
             regime_prior: Some(experiment.governor.regime_prior),
             error_move: Some(experiment.governor.error_move),
+            surprise: Some(experiment.governor.surprise),
             race: experiment.solver.race.clone(),
             deadline_ms,
             ..self.clone()

@@ -93,6 +93,11 @@ pub struct StudySettings {
     /// folder made before it came is refused on resume instead of mixing runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error_move: Option<f64>,
+    /// The surprise that cuts the Governor's window
+    /// ([`GovernorSettings::surprise`](crate::adaptation::governor::GovernorSettings::surprise);
+    /// left out when off, as `error_move`; on noisy measurements the runs turn it off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surprise: Option<f64>,
 }
 
 fn is_track(o: &Objective) -> bool {
@@ -669,8 +674,11 @@ mod tests {
             objective: Objective::Track,
             race: None,
             error_move: None,
+            surprise: None,
         };
         let new = StudySettings { error_move: Some(0.1), ..old.clone() };
+        let d = old.difference(&StudySettings { surprise: Some(0.1), ..old.clone() }).expect("a difference");
+        assert!(d.starts_with("surprise: missing vs 0.1"), "{d}");
         assert_eq!(old.difference(&old.clone()), None);
         let d = old.difference(&new).expect("a difference");
         assert!(d.starts_with("error_move: missing vs 0.1"), "{d}");

@@ -174,6 +174,10 @@ impl StudySpec {
                 crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]).error_move,
             )
             .filter(|d| *d > 0.0),
+            surprise: Some(
+                crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]).surprise,
+            )
+            .filter(|t| *t > 0.0),
         };
         settings.validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
@@ -426,6 +430,7 @@ impl Experiments {
             e.governor =
                 crate::adaptation::governor::GovernorSettings::of(settings.governor, e.governor.scales);
             e.governor.error_move = settings.error_move.unwrap_or(0.0);
+            e.governor.surprise = settings.surprise.unwrap_or(0.0);
             tiers.insert(*t, e);
         }
         let reference = Experiment::with_ocp(car.clone(), None, spec, study::ocp_settings(settings))?;

@@ -187,6 +187,10 @@ pub struct Summary {
     pub weights_final: Option<Vec<f64>>,
     /// Governor transitions rejected (non-finite measurements).
     pub governor_rejected: usize,
+    /// Transitions that surprised the blend and cut the Governor's window
+    /// ([`GovernorStatus::Surprised`]; records written before it read as 0).
+    #[serde(default)]
+    pub governor_surprises: usize,
     /// The faults injected (all 0 without `--faults`; records written before it existed read as 0).
     #[serde(default)]
     pub faults: FaultCounts,
@@ -587,6 +591,7 @@ pub(crate) fn summarize(
         active_specialists_mean: (nw > 0)
             .then(|| samples.iter().map(|s| s.active as f64).sum::<f64>() / samples.len().max(1) as f64),
         governor_rejected: samples.iter().filter(|s| s.governor == GovernorStatus::Rejected).count(),
+        governor_surprises: samples.iter().filter(|s| s.governor == GovernorStatus::Surprised).count(),
         faults: FaultCounts::default(),
         solve_ms: Percentiles::of(&solve),
         iterations: Percentiles::of(&iters),
