@@ -383,6 +383,26 @@ fn bench_estimator_reports_the_ekf_and_the_joint_filters_preparation_and_feedbac
 }
 
 #[test]
+fn bench_surprise_reports_the_check_per_blend_size_against_the_preparation() {
+    let (ok, stdout, err) = glassbox(&["bench", "surprise", "--runs", "20", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    assert_eq!(v["specialists"].as_u64(), Some(8));
+    assert_eq!(v["active"], serde_json::json!([1, 2, 3]));
+    let prep = v["preparation_us"]["median_us"].as_f64().unwrap();
+    for k in 0..3 {
+        let c = &v["check_us"][k];
+        assert_eq!(c["runs"].as_u64(), Some(20), "{v}");
+        let med = c["median_us"].as_f64().unwrap();
+        assert!(med > 0.0 && (v["ratio"][k].as_f64().unwrap() - med / prep).abs() < 1e-9, "{v}");
+    }
+    // one to three gated specialists against all eight in the preparation
+    assert!(v["check_us"][2]["median_us"].as_f64().unwrap() < prep, "{v}");
+    let (ok, _, err) = glassbox(&["bench", "surprise", "--runs", "0"]);
+    assert!(!ok && err.contains("--runs"), "{err}");
+}
+
+#[test]
 fn bench_race_reports_the_feedback_and_its_preparation() {
     // tier 1 (no MLPs: quick in a debug build), one race of 2 s per racer
     let args = ["bench", "race", "--tier", "1", "--duration", "2", "--reps", "1", "--json", "--quiet"];

@@ -563,9 +563,7 @@ impl AdaptiveMpc {
         let initial = defaults.weights().to_vec();
         let mut adaptation =
             glassbox::adaptation::Adaptation::new(&nmpc.ocp, settings, &initial).map_err(to_py)?;
-        if let Some(e) = library.set.model_error {
-            adaptation.governor.set_model_error(e);
-        }
+        adaptation.set_library(&library.set);
         let controller = glassbox::control::controller::Controller::new(
             nmpc.ocp,
             nmpc.solver,

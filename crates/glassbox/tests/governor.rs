@@ -6,6 +6,7 @@ use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
 use glassbox::adaptation::{implied_regime, output_scales, Adaptation, GovernorStatus};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::specialist::tier::{load_tier, Tier};
+use glassbox::specialist::OperatingBox;
 use glassbox::util::rng::Rng;
 use glassbox::vehicle::{self, CarParams, Integrator, Regime, NU, NX};
 use std::path::PathBuf;
@@ -312,10 +313,17 @@ fn a_regime_change_surprises_the_blend_and_is_fitted_at_once() {
     prior[nominal] = 1.0;
     // the feedback / preparation order of the closed loop; returns each sample's status and the
     // implied grip after it
-    let run = |surprise: f64| {
+    let run = |surprise: f64, trained_on: Option<OperatingBox>| {
         let settings =
             GovernorSettings { scales: output_scales(&car), surprise, ..GovernorSettings::default() };
         let mut gov = Adaptation::new(&ocp, settings, &prior).unwrap();
+        if let Some(b) = trained_on {
+            // the same models, declared learned on the box `b`
+            let mut learned = load_tier(&car, Tier::Ode, &library()).unwrap();
+            learned.tier = Tier::Hybrid;
+            learned.operating_box = b;
+            gov.set_library(&learned);
+        }
         let mut x = [0.0, 0.0, 0.0, 1.5, 0.0, 0.0];
         let mut out = Vec::new();
         for step in 0..400 {
@@ -334,9 +342,17 @@ fn a_regime_change_surprises_the_blend_and_is_fitted_at_once() {
         }
         (out, gov.surprises())
     };
-    let (on, surprises) = run(GovernorSettings::default().surprise);
-    let (off, none) = run(0.0);
+    let tau = GovernorSettings::default().surprise;
+    let (on, surprises) = run(tau, None);
+    let (off, none) = run(0.0, None);
     assert_eq!(none, 0);
+    // learned specialists are trusted inside their box only: a car outside it is never
+    // surprised (vx 1.5 m/s against a box from 2 m/s), one inside it is, as the exact models
+    let (outside, not_checked) =
+        run(tau, Some(OperatingBox { vx: [2.0, 3.0], ..OperatingBox::for_car(&car) }));
+    assert_eq!((not_checked, &outside), (0, &off));
+    let (inside, checked) = run(tau, Some(OperatingBox::racing(&car)));
+    assert_eq!((checked, &inside), (surprises, &on));
     // the first 300 samples are the nominal plant: no surprise, the nominal blend kept
     assert!(on[..301].iter().all(|(st, _)| *st != GovernorStatus::Surprised), "a false alarm");
     assert!(on[..301].iter().all(|(_, mu)| (mu - 1.0).abs() < 1e-9));

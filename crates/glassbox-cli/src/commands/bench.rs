@@ -38,6 +38,23 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The Governor's surprise check at the feedback (the blend's end point and residual) with
+    /// 1, 2 and 3 specialists in the blend, against its preparation, on the hybrid library's
+    /// ensemble OCP.
+    Surprise {
+        /// Timed checks per blend size.
+        #[arg(long, default_value_t = 2000)]
+        runs: usize,
+        /// Seed of the random transitions.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Specialist library (default: models/orca/hybrid).
+        #[arg(long)]
+        library: Option<std::path::PathBuf>,
+        /// Print JSON (the only output format of benchmarks).
+        #[arg(long)]
+        json: bool,
+    },
     /// State estimators: one step of the EKF and of the joint state and weight filter on the
     /// hybrid library's ensemble OCP (8 MLP specialists), alternated.
     Estimator {
@@ -200,6 +217,16 @@ pub fn run(cmd: Command) -> CmdResult {
                 return Err(format!("--runs {runs} must be in 1..=10000000"));
             }
             print_json(&glassbox::experiments::bench::governor_bench(runs, seed))
+        }
+        Command::Surprise { runs, seed, library, json: _ } => {
+            if runs == 0 || runs > 10_000_000 {
+                return Err(format!("--runs {runs} must be in 1..=10000000"));
+            }
+            let car = CarParams::orca();
+            let set = hybrid_library(&car, library.as_deref())?;
+            let ocp =
+                Ocp::ensemble(car, &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
+            print_json(&glassbox::experiments::bench::surprise_bench(&ocp, runs, seed))
         }
         Command::Estimator { runs, seed, library, json: _ } => {
             if runs == 0 || runs > 10_000_000 {

@@ -125,7 +125,8 @@ pub struct GovernorSettings {
     /// at once, unsmoothed, so that the next solve (not the one after) plans with the new
     /// regime. 0.1 (the default): the nominal residual stays below 0.04 on both tracks,
     /// tracking and racing, tiers 1 and 3b, and a shift's first transition is at 0.14-0.57
-    /// (docs/closed-loop.md, "The surprise"); noisy measurements turn it off
+    /// (docs/closed-loop.md, "The surprise"); learned specialists are checked only inside their
+    /// training box ([`super::Adaptation::set_library`]); noisy measurements turn it off
     /// ([`GovernorSettings::on_noisy_measurements`]: one transition's noise is above it).
     pub surprise: f64,
 }

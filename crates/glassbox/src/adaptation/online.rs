@@ -96,6 +96,9 @@ pub struct Adaptation {
     /// The last feedback's surprise residual (NaN when not checked) and how many cut the window.
     residual: f64,
     surprises: usize,
+    /// Where the specialists' errors are known (their training box): transitions outside it are
+    /// not checked for a surprise. `None`: everywhere (exact models).
+    trusted: Option<OperatingBox>,
 }
 
 impl Adaptation {
@@ -136,6 +139,7 @@ impl Adaptation {
             blend_out: [0.0; NX],
             residual: f64::NAN,
             surprises: 0,
+            trusted: None,
         })
     }
 
@@ -156,6 +160,23 @@ impl Adaptation {
             None => vec![1.0 / n as f64; ocp.np],
         };
         Self::new(ocp, settings, &initial)
+    }
+
+    /// What a library records of its specialists: the size of their errors (the model-error
+    /// floor, [`Governor::set_model_error`]) and, for learned specialists, the box they were
+    /// trained on. Outside that box a transition is not checked for a surprise
+    /// ([`GovernorSettings::surprise`]): there a large miss may be the networks' own error (tier
+    /// 3a's tracking library racing: residuals up to 0.30 without any shift), not a new regime.
+    pub fn set_library(&mut self, set: &crate::specialist::tier::SpecialistSet) {
+        if let Some(e) = set.model_error {
+            self.governor.set_model_error(e);
+        }
+        self.trusted = match set.tier {
+            crate::specialist::tier::Tier::Adam | crate::specialist::tier::Tier::Hybrid => {
+                Some(set.operating_box)
+            }
+            crate::specialist::tier::Tier::Ode | crate::specialist::tier::Tier::NoisyOde => None,
+        };
     }
 
     /// How many transitions surprised the blend and cut the window ([`GovernorStatus::Surprised`]).
@@ -249,7 +270,7 @@ impl Adaptation {
     /// current weights, `||S (dv / Ts - (a(z_{k-1}) + a(x, u_{k-1})) / 2)||`: the start's blend
     /// from the prepared values, the end's from the gated stage tape (only the specialists in the
     /// blend are evaluated, at the feedback). NaN when a value is not finite.
-    fn trapezoidal_residual(&mut self, x: &[f64; NX]) -> f64 {
+    pub(crate) fn trapezoidal_residual(&mut self, x: &[f64; NX]) -> f64 {
         let w = self.governor.weights();
         let a = self.blend(w);
         self.blend_in[..NX].copy_from_slice(x);
@@ -354,7 +375,18 @@ impl Adaptation {
         if self.governor.settings.kind == GovernorKind::Consistent {
             self.residual = f64::NAN;
             let tau = self.governor.settings.surprise;
-            if tau > 0.0 && self.adapt && self.prepared == Some(true) && x.iter().all(|v| v.is_finite()) {
+            let inside = |z: &[f64; NZ]| self.trusted.as_ref().is_none_or(|b| b.contains(z, 0.0));
+            let (z0, z1) = (
+                crate::vehicle::dynamic_input(&self.x_prev, &self.u_prev),
+                crate::vehicle::dynamic_input(x, &self.u_prev),
+            );
+            if tau > 0.0
+                && self.adapt
+                && self.prepared == Some(true)
+                && x.iter().all(|v| v.is_finite())
+                && inside(&z0)
+                && inside(&z1)
+            {
                 self.residual = self.trapezoidal_residual(x);
                 if self.residual > tau {
                     // the change is in this transition: close it now (every specialist at the

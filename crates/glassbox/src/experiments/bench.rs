@@ -492,6 +492,73 @@ pub fn estimator_bench(ocp: &crate::control::ocp::Ocp, runs: usize, seed: u64) -
     }
 }
 
+/// Results of `glassbox bench surprise`: the cost of the Governor's surprise check on the
+/// critical path.
+#[derive(Clone, Debug, Serialize)]
+pub struct SurpriseBench {
+    /// Specialists in the library.
+    pub specialists: usize,
+    /// Specialists in the blend, per row of `check_us`.
+    pub active: Vec<usize>,
+    /// The check at the feedback (the blend's end point on the gated stage tape, the residual),
+    /// with that many specialists in the blend.
+    pub check_us: Vec<Timing>,
+    /// The Governor's preparation in the same process (every specialist at the start point, the
+    /// window's QP): the baseline.
+    pub preparation_us: Timing,
+    /// `check_us[i].median_us / preparation_us.median_us`.
+    pub ratio: Vec<f64>,
+}
+
+/// Times the surprise check ([`crate::adaptation::Adaptation`]'s feedback on a prepared
+/// transition) with 1, 2 and 3 specialists in the blend, and the preparation beside it, on random
+/// in-box transitions of the ensemble `ocp`.
+pub fn surprise_bench(ocp: &crate::control::ocp::Ocp, runs: usize, seed: u64) -> SurpriseBench {
+    use crate::adaptation::Adaptation;
+    let n = ocp.np;
+    let mut rng = crate::util::rng::Rng::new(seed);
+    let samples: Vec<([f64; 6], [f64; 6], [f64; 2])> = (0..1024)
+        .map(|_| {
+            let x = [0.0, 0.0, 0.0, rng.range(0.8, 2.0), rng.range(-0.2, 0.2), rng.range(-3.0, 3.0)];
+            let mut y = x;
+            for v in &mut y[3..] {
+                *v += 0.01 * rng.normal();
+            }
+            (x, y, [rng.range(0.1, 0.5), rng.range(-0.3, 0.3)])
+        })
+        .collect();
+    let active: Vec<usize> = (1..=3.min(n)).collect();
+    let mut check_us = Vec::new();
+    let mut prep = Vec::new();
+    for &k in &active {
+        let w: Vec<f64> = (0..n).map(|i| if i < k { 1.0 / k as f64 } else { 0.0 }).collect();
+        let settings = crate::adaptation::governor::GovernorSettings {
+            scales: crate::adaptation::output_scales(&ocp.car),
+            ..Default::default()
+        };
+        let mut a = Adaptation::new(ocp, settings, &w).expect("an ensemble OCP");
+        // frozen: the weights stay at `w` (the check does not depend on it)
+        a.adapt = false;
+        let mut t = Vec::with_capacity(runs);
+        for i in 0..runs + runs / 10 + 1 {
+            let (x, y, u) = &samples[i % samples.len()];
+            let t0 = Instant::now();
+            a.prepare(x, u);
+            let t1 = Instant::now();
+            std::hint::black_box(a.trapezoidal_residual(y));
+            let t2 = Instant::now();
+            if i > runs / 10 {
+                t.push((t2 - t1).as_secs_f64() * 1e6);
+                prep.push((t1 - t0).as_secs_f64() * 1e6);
+            }
+        }
+        check_us.push(Timing::of(&t));
+    }
+    let preparation_us = Timing::of(&prep);
+    let ratio = check_us.iter().map(|c| c.median_us / preparation_us.median_us).collect();
+    SurpriseBench { specialists: n, active, check_us, preparation_us, ratio }
+}
+
 /// Results of `glassbox bench governor`.
 #[derive(Clone, Debug, Serialize)]
 pub struct GovernorBench {

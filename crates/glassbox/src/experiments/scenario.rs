@@ -363,8 +363,8 @@ impl Experiment {
     /// its specialists' errors ([`SpecialistSet::model_error`]).
     pub fn adaptation(&self, s: &ScenarioSettings, initial: &[f64]) -> Result<Adaptation, crate::Error> {
         let mut adaptation = Adaptation::new(self.ensemble_ocp()?, self.governor_for(s), initial)?;
-        if let Some(e) = self.set.as_ref().and_then(|set| set.model_error) {
-            adaptation.governor.set_model_error(e);
+        if let Some(set) = &self.set {
+            adaptation.set_library(set);
         }
         Ok(adaptation)
     }
