@@ -178,6 +178,8 @@ fn nonsensical_governor_settings_are_refused() {
         (GovernorSettings { surprise: -0.1, ..ok.clone() }, "governor.surprise"),
         (GovernorSettings { surprise: f64::NAN, ..ok.clone() }, "governor.surprise"),
         (GovernorSettings { surprise: f64::INFINITY, ..ok.clone() }, "governor.surprise"),
+        (GovernorSettings { surprise_rho: -1.0, ..ok.clone() }, "governor.surprise_rho"),
+        (GovernorSettings { surprise_rho: f64::NAN, ..ok.clone() }, "governor.surprise_rho"),
     ] {
         match s.validate(8) {
             Err(glassbox::Error::Setting { field: f, .. }) => assert_eq!(f, field),

@@ -129,6 +129,14 @@ pub struct GovernorSettings {
     /// training box ([`super::Adaptation::set_library`]); noisy measurements turn it off
     /// ([`GovernorSettings::on_noisy_measurements`]: one transition's noise is above it).
     pub surprise: f64,
+    /// The proximal weight of a surprised fit, relative as `rho` (the model-error floor still
+    /// applies): the previous weights are known to be wrong in the directions the new transition
+    /// excites, so they pull less. With `rho` (0.1) there, one transition left a tenth of the
+    /// nominal weight in the blend (the built-in track's wet shift at a corner exit: implied mu
+    /// 0.57 until the next corner, 4.4 s later); 1e-2 (the default) and 1e-3 reach 0.500 in that
+    /// transition on both tracks, tiers 1 and 3b (docs/closed-loop.md, "The surprise"). The
+    /// directions the transition does not excite keep the previous weights either way.
+    pub surprise_rho: f64,
 }
 
 impl Default for GovernorSettings {
@@ -147,6 +155,7 @@ impl Default for GovernorSettings {
             regime_prior: 0.0,
             error_move: 0.1,
             surprise: 0.1,
+            surprise_rho: 1e-2,
         }
     }
 }
@@ -240,6 +249,9 @@ impl GovernorSettings {
                 self.surprise,
                 "finite and >= 0 (0: off), a scaled residual",
             ));
+        }
+        if !(self.surprise_rho.is_finite() && self.surprise_rho >= 0.0) {
+            return Err(crate::Error::setting("governor.surprise_rho", self.surprise_rho, "finite and >= 0"));
         }
         if self.span == 0 || self.span > 1000 {
             return Err(crate::Error::setting("governor.span", self.span, "in 1..=1000 transitions"));
@@ -433,9 +445,8 @@ impl Governor {
     /// [`Governor::update`] for a transition that surprised the blend
     /// ([`GovernorSettings::surprise`]): the window is cut first, so that only this transition and
     /// those after it count (unless it was cut less than a window ago: then it already holds
-    /// only transitions since the change, and keeps them), and the new weights are taken
-    /// unsmoothed. A false alarm costs little: when the blend still fits, the proximal term
-    /// keeps it.
+    /// only transitions since the change, and keeps them), the proximal weight is
+    /// [`GovernorSettings::surprise_rho`], and the new weights are taken unsmoothed.
     pub fn update_surprised(&mut self, dv: &[f64; 3], psi: &[[f64; 3]]) -> UpdateStatus {
         self.add_and_fit(dv, psi, true)
     }
@@ -472,7 +483,8 @@ impl Governor {
         self.len = (self.len + 1).min(self.cap);
         self.normal_equations();
         let mean_diag = (0..n).map(|i| self.g[i * n + i]).sum::<f64>() / n as f64;
-        let rho = (self.settings.rho * mean_diag.max(1e-300)).max(self.error_floor());
+        let rel = if surprised { self.settings.surprise_rho } else { self.settings.rho };
+        let rho = (rel * mean_diag.max(1e-300)).max(self.error_floor());
         for i in 0..n {
             self.g[i * n + i] += rho;
             self.c[i] += rho * self.weights[i];
@@ -973,8 +985,11 @@ mod tests {
                 gov.update(&dv, &psi);
             }
             let start = gov.weights().to_vec();
-            let mut fresh =
-                Governor::new(GovernorSettings { alpha: 1.0, ..settings.clone() }, &start).unwrap();
+            let mut fresh = Governor::new(
+                GovernorSettings { alpha: 1.0, rho: settings.surprise_rho, ..settings.clone() },
+                &start,
+            )
+            .unwrap();
             let mut smoothed = gov.clone();
             for _ in 0..2 {
                 let psi = random_psi(&mut rng, n);
