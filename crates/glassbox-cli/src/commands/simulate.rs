@@ -152,12 +152,13 @@ pub struct Args {
     /// (status `deadline`). Default: the sample time (20 ms) under a latency, none without.
     #[arg(long)]
     pub deadline_ms: Option<f64>,
-    /// State estimator between the sensors and the controller: none (the controller sees the
+    /// State estimator between the sensors and the controller: auto (the default: joint on noisy
+    /// measurements with the consistent Governor, else none), none (the controller sees the
     /// measurement, the paper's Tier 2), ekf (an extended Kalman filter on the controller's own
     /// model, measurement noise from the tier; the Governor still regresses on the raw
     /// measurement) or joint (the adaptive controller's state and blend weights in one filter, in
     /// place of the Governor's weights; the physics controllers take the ekf; docs/closed-loop.md).
-    #[arg(long, default_value = "none")]
+    #[arg(long, default_value = "auto")]
     pub estimator: String,
     /// With --estimator ekf, what the Governor regresses on: raw (the measurement: noisy, but
     /// independent of the blend), filtered (the estimate: smooth, but partly the blend's own

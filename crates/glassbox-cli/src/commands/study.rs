@@ -75,9 +75,10 @@ struct RunArgs {
     /// The Governor: consistent (default) or paper (the paper's, for the fidelity comparison).
     #[arg(long, default_value = "consistent")]
     governor: String,
-    /// State estimator of every run: none (the paper's Tier 2: the controller sees the noisy
-    /// measurement), ekf or joint (see `simulate --estimator`).
-    #[arg(long, default_value = "none")]
+    /// State estimator of every run: auto (the default: joint for the noisy tiers with the
+    /// consistent Governor, none otherwise and for the paper's Governor), none (the paper's Tier
+    /// 2: the controller sees the noisy measurement), ekf or joint (see `simulate --estimator`).
+    #[arg(long, default_value = "auto")]
     estimator: String,
     /// Jitter of the shift time, +- S seconds, per seed (off by default).
     #[arg(long, default_value_t = 0.0)]

@@ -291,6 +291,24 @@ impl ScenarioSettings {
         crate::estimation::EkfSettings::with_measurement_sigma(self.controller_noise_sigma())
     }
 
+    /// The estimator `auto` stands for (the default): on noisy measurements with the consistent
+    /// Governor the joint filter, whose blend holds still where the Governor's chases the noise
+    /// (tier 2, nominal, 10 seeds on each track: largest weight spread 0.08-0.16 against
+    /// 0.77-0.80, docs/closed-loop.md, "The joint filter"); else `none` (exact measurements, and
+    /// the paper's protocol: its Governor reads the raw measurement). Other names as given.
+    pub fn resolve_estimator(name: &str, governor: GovernorKind, noisy: bool) -> &str {
+        match name {
+            "auto" if noisy && governor == GovernorKind::Consistent => "joint",
+            "auto" => "none",
+            other => other,
+        }
+    }
+
+    /// Whether the measurements in effect are noisy (any sigma above 0).
+    pub fn noisy(&self) -> bool {
+        self.noise_spec().is_some_and(|n| n.sigma > 0.0)
+    }
+
     /// Sets the state estimator by name, `none`, `ekf` or `joint` (the joint filter for the
     /// adaptive controller, the EKF for the others), for the measurement noise in effect.
     pub fn set_estimator(&mut self, name: &str) -> Result<(), crate::Error> {
@@ -305,7 +323,7 @@ impl ScenarioSettings {
                 }
                 (Some(e), j)
             }
-            other => return Err(crate::Error::unknown("estimator", other, "none, ekf, joint")),
+            other => return Err(crate::Error::unknown("estimator", other, "auto, none, ekf, joint")),
         };
         Ok(())
     }
@@ -584,7 +602,9 @@ pub struct ExperimentSpec {
     pub delay_compensation: bool,
     /// Wall-time budget of each solve, ms; `None`: the sample time under a latency, none without.
     pub deadline_ms: Option<f64>,
-    /// The state estimator: `none` (the controller sees the measurement, the paper's Tier 2),
+    /// The state estimator: `auto` ([`ScenarioSettings::resolve_estimator`]: `joint` on noisy
+    /// measurements with the consistent Governor, else `none`), `none` (the controller sees the
+    /// measurement, the paper's Tier 2),
     /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier) or `joint` (the
     /// adaptive controller's state and weights in one filter, [`crate::estimation::joint`]; the
     /// physics controllers take the `ekf`).
@@ -631,7 +651,7 @@ impl Default for ExperimentSpec {
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
-            estimator: "none".into(),
+            estimator: "auto".into(),
             governor_input: "raw".into(),
         }
     }
@@ -796,7 +816,8 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
-        s.set_estimator(&self.estimator)?;
+        let estimator = ScenarioSettings::resolve_estimator(&self.estimator, self.governor, s.noisy());
+        s.set_estimator(estimator)?;
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input.as_str(), s.estimator.is_some()) {
                 ("raw", _) => (false, false),

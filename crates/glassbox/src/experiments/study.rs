@@ -70,8 +70,9 @@ pub struct StudySettings {
     pub shift_at: f64,
     /// Simulated time, s.
     pub duration: f64,
-    /// The state estimator of every run: `none` (the paper's Tier 2), `ekf` or `joint` (left out
-    /// of the configuration when `none`, so that earlier studies keep their hashes).
+    /// The state estimator of every run: `auto` (the default: `joint` for the noisy tiers with
+    /// the consistent Governor, else `none`), `none` (the paper's Tier 2), `ekf` or `joint` (left
+    /// out of the configuration when `none`, so that earlier studies keep their hashes).
     #[serde(default = "no_estimator", skip_serializing_if = "is_no_estimator")]
     pub estimator: String,
     /// What the controllers optimise: `track` (the paper's protocol; left out of the
@@ -142,8 +143,8 @@ impl StudySettings {
                 return v("study.measurement_noise", s.to_string(), "in [0, 10]".into());
             }
         }
-        if !matches!(self.estimator.as_str(), "none" | "ekf" | "joint") {
-            return v("study.estimator", self.estimator.clone(), "none, ekf or joint".into());
+        if !matches!(self.estimator.as_str(), "auto" | "none" | "ekf" | "joint") {
+            return v("study.estimator", self.estimator.clone(), "auto, none, ekf or joint".into());
         }
         Ok(())
     }
@@ -301,7 +302,8 @@ pub fn scenario_settings(
         }
         _ => None,
     };
-    s.set_estimator(&settings.estimator)
+    let estimator = ScenarioSettings::resolve_estimator(&settings.estimator, settings.governor, s.noisy());
+    s.set_estimator(estimator)
         .expect("the name and the noise checked by StudySettings::validate, the filters' defaults valid");
     s
 }

@@ -82,7 +82,7 @@ impl Default for StudySpec {
             qp: "riccati".into(),
             measurement_noise: None,
             governor: Default::default(),
-            estimator: "none".into(),
+            estimator: "auto".into(),
             shift_jitter: 0.0,
             library_hybrid: None,
             library_adam: None,
