@@ -15,6 +15,15 @@ fn library() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid")
 }
 
+/// The library's Tier 1 (exact) models, their ensemble OCP and the nominal specialist's index.
+fn exact_library() -> (CarParams, glassbox::specialist::tier::SpecialistSet, Ocp, usize) {
+    let car = CarParams::orca();
+    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
+    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
+    (car, set, ocp, nominal)
+}
+
 /// What the data determine of a blend (DESIGN 2.4): the lateral forces scale with
 /// `sum w mu / mass` (the grip), the drive force with `sum w / mass`, the drag with
 /// `sum w drag / mass`. Each must be recovered to [`TOLERANCE`].
@@ -81,11 +90,8 @@ fn the_trapezoidal_prediction_is_an_order_better_than_euler() {
 
 #[test]
 fn sparse_convex_mixtures_of_the_library_are_recovered() {
-    let car = CarParams::orca();
-    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
-    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let (car, set, ocp, nominal) = exact_library();
     let n = ocp.np;
-    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
     let mut rng = Rng::new(7);
     for case in 0..6 {
         // a random mixture of 1 to 3 of the library's models: the plant
@@ -230,11 +236,8 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
 /// exciting drive, per span, averaged over 3 noise seeds.
 #[test]
 fn a_longer_span_removes_most_of_the_noise_bias() {
-    let car = CarParams::orca();
-    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
-    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let (car, set, ocp, nominal) = exact_library();
     let n = ocp.np;
-    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
     let grip_error = |span: usize, seed: u64| {
         let mut rng = Rng::new(seed);
         let mut prior = vec![0.0; n];
@@ -305,11 +308,8 @@ fn noisy_measurements_slow_only_the_default_consistent_governor() {
 /// samples, where the smoothed window (surprise off) has hardly started.
 #[test]
 fn a_regime_change_surprises_the_blend_and_is_fitted_at_once() {
-    let car = CarParams::orca();
-    let set = load_tier(&car, Tier::Ode, &library()).unwrap();
-    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let (car, set, ocp, nominal) = exact_library();
     let n = ocp.np;
-    let nominal = set.regimes.iter().position(|r| *r == Regime::NOMINAL).unwrap();
     let wet = Regime { mu: 0.5, ..Regime::NOMINAL };
     let mut prior = vec![0.0; n];
     prior[nominal] = 1.0;

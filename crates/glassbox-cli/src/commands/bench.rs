@@ -12,6 +12,36 @@ use glassbox::simulation::{self, Breakdown, Driver, Percentiles, SimConfig};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime};
 
+/// The arguments of a benchmark on the ensemble OCP of a library's MLPs.
+#[derive(clap::Args)]
+pub struct EnsembleBenchArgs {
+    /// Timed calls of each variant.
+    #[arg(long, default_value_t = 2000)]
+    runs: usize,
+    /// Seed of the random states.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Specialist library (default: models/orca/hybrid).
+    #[arg(long)]
+    library: Option<std::path::PathBuf>,
+    /// Print JSON (the only output format of benchmarks).
+    #[arg(long)]
+    json: bool,
+}
+
+impl EnsembleBenchArgs {
+    /// The checked run count and the library's ensemble OCP (orca, default settings).
+    fn ocp(&self) -> Result<(usize, Ocp), String> {
+        if self.runs == 0 || self.runs > 10_000_000 {
+            return Err(format!("--runs {} must be in 1..=10000000", self.runs));
+        }
+        let car = CarParams::orca();
+        let set = hybrid_library(&car, self.library.as_deref())?;
+        let ocp = Ocp::ensemble(car, &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
+        Ok((self.runs, ocp))
+    }
+}
+
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// The symbolic tape: value + Jacobian of 8 blended MLPs (5-64-64-64-3) at 15 stages.
@@ -41,36 +71,10 @@ pub enum Command {
     /// The Governor's surprise check at the feedback (the blend's end point and residual) with
     /// 1, 2 and 3 specialists in the blend, against its preparation, on the hybrid library's
     /// ensemble OCP.
-    Surprise {
-        /// Timed checks per blend size.
-        #[arg(long, default_value_t = 2000)]
-        runs: usize,
-        /// Seed of the random transitions.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Specialist library (default: models/orca/hybrid).
-        #[arg(long)]
-        library: Option<std::path::PathBuf>,
-        /// Print JSON (the only output format of benchmarks).
-        #[arg(long)]
-        json: bool,
-    },
+    Surprise(EnsembleBenchArgs),
     /// State estimators: one step of the EKF and of the joint state and weight filter on the
     /// hybrid library's ensemble OCP (8 MLP specialists), alternated.
-    Estimator {
-        /// Timed steps of each.
-        #[arg(long, default_value_t = 2000)]
-        runs: usize,
-        /// Seed of the random measurements.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Specialist library (default: models/orca/hybrid).
-        #[arg(long)]
-        library: Option<std::path::PathBuf>,
-        /// Print JSON (the only output format of benchmarks).
-        #[arg(long)]
-        json: bool,
-    },
+    Estimator(EnsembleBenchArgs),
     /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel
     /// (Gauss-Newton QPs, which both accept).
     Qp {
@@ -218,25 +222,13 @@ pub fn run(cmd: Command) -> CmdResult {
             }
             print_json(&glassbox::experiments::bench::governor_bench(runs, seed))
         }
-        Command::Surprise { runs, seed, library, json: _ } => {
-            if runs == 0 || runs > 10_000_000 {
-                return Err(format!("--runs {runs} must be in 1..=10000000"));
-            }
-            let car = CarParams::orca();
-            let set = hybrid_library(&car, library.as_deref())?;
-            let ocp =
-                Ocp::ensemble(car, &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
-            print_json(&glassbox::experiments::bench::surprise_bench(&ocp, runs, seed))
+        Command::Surprise(a) => {
+            let (runs, ocp) = a.ocp()?;
+            print_json(&glassbox::experiments::bench::surprise_bench(&ocp, runs, a.seed))
         }
-        Command::Estimator { runs, seed, library, json: _ } => {
-            if runs == 0 || runs > 10_000_000 {
-                return Err(format!("--runs {runs} must be in 1..=10000000"));
-            }
-            let car = CarParams::orca();
-            let set = hybrid_library(&car, library.as_deref())?;
-            let ocp =
-                Ocp::ensemble(car, &set.refs(), OcpSettings::default()).map_err(crate::args::user_error)?;
-            print_json(&glassbox::experiments::bench::estimator_bench(&ocp, runs, seed))
+        Command::Estimator(a) => {
+            let (runs, ocp) = a.ocp()?;
+            print_json(&glassbox::experiments::bench::estimator_bench(&ocp, runs, a.seed))
         }
         Command::Solve { run, model, library, solver, qp, export_instances, weights_from, json: _ } => {
             bench_solve(
