@@ -365,7 +365,7 @@ fn a_regime_change_surprises_the_blend_and_is_fitted_at_once() {
     assert!(surprises >= 1);
     let (mu_on, mu_off) = (on[first + 2].1, off[first + 2].1);
     eprintln!("implied mu two samples after the surprise: {mu_on:.3} (surprise off: {mu_off:.3})");
-    assert!((mu_on - 0.5).abs() < 0.1, "{mu_on}");
+    assert!((mu_on - 0.5).abs() < 0.02, "{mu_on}");
     assert!((mu_off - 0.5).abs() > 0.3, "{mu_off}");
     // and both end at the wet grip
     assert!((on[399].1 - 0.5).abs() < 0.05 && (off[399].1 - 0.5).abs() < 0.05);
