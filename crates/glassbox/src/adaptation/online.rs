@@ -93,8 +93,7 @@ pub struct Adaptation {
     blend_ws: Workspace,
     blend_in: Vec<f64>,
     blend_out: [f64; NX],
-    /// The last feedback's surprise residual (NaN when not checked) and how many cut the window.
-    residual: f64,
+    /// How many transitions cut the window at a surprise.
     surprises: usize,
     /// Where the specialists' errors are known (their training box): transitions outside it are
     /// not checked for a surprise. `None`: everywhere (exact models).
@@ -137,7 +136,6 @@ impl Adaptation {
             blend_in: vec![0.0; ocp.stage_value.n_inputs()],
             blend_tape: ocp.stage_value.clone(),
             blend_out: [0.0; NX],
-            residual: f64::NAN,
             surprises: 0,
             trusted: None,
         })
@@ -182,12 +180,6 @@ impl Adaptation {
     /// How many transitions surprised the blend and cut the window ([`GovernorStatus::Surprised`]).
     pub fn surprises(&self) -> usize {
         self.surprises
-    }
-
-    /// The last feedback's surprise residual (the scaled trapezoidal miss of the transition it
-    /// closed, [`GovernorSettings::surprise`]); NaN where it was not checked.
-    pub fn surprise_residual(&self) -> f64 {
-        self.residual
     }
 
     /// The current (smoothed) weights: the OCP's model parameters.
@@ -243,7 +235,7 @@ impl Adaptation {
     /// shrinks), noise in the velocity change does not.
     pub fn prepare_with(&mut self, x_prev: &[f64; NX], x_reg: &[f64; NX], u_prev: &[f64; NU]) {
         if self.governor.settings.kind == GovernorKind::Consistent {
-            self.pending = Some(self.close_transition(x_prev, x_reg));
+            self.pending = Some(self.close_transition(x_prev, x_reg, false));
         }
         let finite = x_prev.iter().chain(x_reg).chain(u_prev).all(|v| v.is_finite());
         self.x_prev = *x_prev;
@@ -258,12 +250,12 @@ impl Adaptation {
         self.u_prev = *u_prev;
     }
 
-    /// Consistent Governor, in the preparation at `x = x_k`: closes the open transition
-    /// `(x_{k-1}, u_{k-1}) -> x_k` with the end-point values `Psi_i(x_reg, u_{k-1})` (`x_reg`:
-    /// `x_k` or its estimate, [`Adaptation::prepare_with`]) and, when adapting, updates the
-    /// weights from the trapezoidal prediction.
-    fn close_transition(&mut self, x: &[f64; NX], x_reg: &[f64; NX]) -> GovernorStatus {
-        self.close(x, x_reg, false)
+    /// Whether the open transition, from the prepared start to `x`, lies where the specialists'
+    /// errors are known (their training box; everywhere for exact models).
+    fn trusted_at(&self, x: &[f64; NX]) -> bool {
+        self.trusted.as_ref().is_none_or(|b| {
+            [&self.x_prev, x].iter().all(|s| b.contains(&crate::vehicle::dynamic_input(s, &self.u_prev), 0.0))
+        })
     }
 
     /// The scaled trapezoidal residual of the open transition `(x_{k-1}, u_{k-1}) -> x` under the
@@ -291,9 +283,12 @@ impl Adaptation {
         r2.sqrt()
     }
 
-    /// [`Adaptation::close_transition`]; `surprised`: the window is cut at this transition
-    /// ([`Governor::update_surprised`]).
-    fn close(&mut self, x: &[f64; NX], x_reg: &[f64; NX], surprised: bool) -> GovernorStatus {
+    /// Consistent Governor, in the preparation at `x = x_k`: closes the open transition
+    /// `(x_{k-1}, u_{k-1}) -> x_k` with the end-point values `Psi_i(x_reg, u_{k-1})` (`x_reg`:
+    /// `x_k` or its estimate, [`Adaptation::prepare_with`]) and, when adapting, updates the
+    /// weights from the trapezoidal prediction; `surprised` (at the feedback): the window is cut
+    /// at this transition ([`Governor::update_surprised`]).
+    fn close_transition(&mut self, x: &[f64; NX], x_reg: &[f64; NX], surprised: bool) -> GovernorStatus {
         self.w_before.copy_from_slice(self.governor.weights());
         let Some(ok) = self.prepared else { return GovernorStatus::Idle };
         if !(ok && x.iter().chain(x_reg).all(|v| v.is_finite())) {
@@ -373,33 +368,24 @@ impl Adaptation {
     /// [`GovernorStatus::Idle`].
     pub fn feedback(&mut self, x: &[f64; NX]) -> GovernorStatus {
         if self.governor.settings.kind == GovernorKind::Consistent {
-            self.residual = f64::NAN;
             let tau = self.governor.settings.surprise;
-            let inside = |z: &[f64; NZ]| self.trusted.as_ref().is_none_or(|b| b.contains(z, 0.0));
-            let (z0, z1) = (
-                crate::vehicle::dynamic_input(&self.x_prev, &self.u_prev),
-                crate::vehicle::dynamic_input(x, &self.u_prev),
-            );
             if tau > 0.0
                 && self.adapt
                 && self.prepared == Some(true)
                 && x.iter().all(|v| v.is_finite())
-                && inside(&z0)
-                && inside(&z1)
+                && self.trusted_at(x)
+                && self.trapezoidal_residual(x) > tau
             {
-                self.residual = self.trapezoidal_residual(x);
-                if self.residual > tau {
-                    // the change is in this transition: close it now (every specialist at the
-                    // end point, as the preparation would), and the solve that follows uses it
-                    let before = self.pending.take();
-                    let st = self.close(x, x, true);
-                    self.prepared = None;
-                    if st == GovernorStatus::Surprised {
-                        self.surprises += 1;
-                        return st;
-                    }
-                    return before.unwrap_or(st);
+                // the change is in this transition: close it now (every specialist at the end
+                // point, as the preparation would), and the solve that follows uses it
+                let before = self.pending.take();
+                let st = self.close_transition(x, x, true);
+                self.prepared = None;
+                if st == GovernorStatus::Surprised {
+                    self.surprises += 1;
+                    return st;
                 }
+                return before.unwrap_or(st);
             }
             // the weights were updated in the last preparation; the measurement closes the next
             // transition in the next preparation
@@ -427,7 +413,7 @@ impl Adaptation {
         self.prepare(x_prev, u_prev);
         if self.governor.settings.kind == GovernorKind::Consistent {
             self.pending = None;
-            let st = self.close_transition(x, x);
+            let st = self.close_transition(x, x, false);
             // closed: the next preparation opens a new transition and closes none
             self.prepared = None;
             return st;
