@@ -370,7 +370,7 @@ impl Experiment {
     /// The Governor of a run with settings `s`: [`Experiment::governor`], for noisy measurements
     /// [`GovernorSettings::on_noisy_measurements`].
     pub fn governor_for(&self, s: &ScenarioSettings) -> GovernorSettings {
-        if s.noise_spec().is_some_and(|n| n.sigma > 0.0) {
+        if s.noisy() {
             self.governor.on_noisy_measurements()
         } else {
             self.governor.clone()

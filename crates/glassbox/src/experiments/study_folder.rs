@@ -149,6 +149,8 @@ impl StudySpec {
         }
         let (shift_at, duration) =
             run_times(&track, defaults.v_ref, defaults.settle_s, self.shift_at, self.duration);
+        // the Governor's settings the study records (its defaults for the kind)
+        let governor = crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]);
         let settings = StudySettings {
             version: STUDY_VERSION,
             car: car.name.clone(),
@@ -170,14 +172,8 @@ impl StudySpec {
             estimator: self.estimator.clone(),
             objective: self.objective,
             race,
-            error_move: Some(
-                crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]).error_move,
-            )
-            .filter(|d| *d > 0.0),
-            surprise: Some(
-                crate::adaptation::governor::GovernorSettings::of(self.governor, [1.0; 3]).surprise,
-            )
-            .filter(|t| *t > 0.0),
+            error_move: Some(governor.error_move).filter(|d| *d > 0.0),
+            surprise: Some(governor.surprise).filter(|t| *t > 0.0),
         };
         settings.validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
