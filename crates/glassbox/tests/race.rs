@@ -465,6 +465,13 @@ fn a_raced_lap_is_faster_than_the_tracking_lap_and_keeps_the_track() {
     // no shift in a nominal race: every lap before it
     let race = s.race.as_ref().expect("racing metrics");
     assert_eq!(race.laps_pre_shift_s, s.lap_times_s);
+    // the oracle, told every shift as it comes, keeps the shift's share of the margin less; the
+    // controllers that learn or assume the regime keep all of it, and the record says which
+    let d = MpccSettings::default();
+    assert_eq!(race.margin_m, Some(d.margin - d.shift_margin));
+    assert_eq!(p.experiment.race_margin(ControllerKind::Oracle), Some(0.04));
+    assert_eq!(p.experiment.race_margin(ControllerKind::Physics), Some(0.05));
+    assert_eq!(p.experiment.race_margin(ControllerKind::Adaptive), Some(0.05));
     assert!(race.track_slack_max_m >= 0.0 && race.slack_solves <= s.steps);
 }
 
@@ -488,11 +495,19 @@ fn bad_racing_settings_are_refused_by_name() {
     bad(MpccSettings { proximal: [f64::NAN, 3.0, 0.0], ..Default::default() }, "race.proximal[0]");
     bad(MpccSettings { sqp_max_iterations: 0, ..Default::default() }, "race.sqp_max_iterations");
     bad(MpccSettings { sqp_tol: -1e-3, ..Default::default() }, "race.sqp_tol");
+    bad(MpccSettings { shift_margin: -0.01, ..Default::default() }, "race.shift_margin");
+    bad(MpccSettings { shift_margin: f64::NAN, ..Default::default() }, "race.shift_margin");
+    // the oracle's margin: the shift's share less, never below the border
+    assert_eq!(MpccSettings::default().told_the_regime().margin, 0.05 - 0.01);
+    let thin = MpccSettings { margin: 0.005, ..Default::default() }.told_the_regime();
+    assert_eq!((thin.margin, thin.shift_margin), (0.0, 0.0));
+    assert!(thin.validate(&track).is_ok());
     // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
     // ORCA car's
     let f1 = CarParams::by_name("f1tenth").unwrap();
     let (s, big) = (MpccSettings::for_car(&f1), track.scaled(f1.track_scale()));
     assert!((s.margin - 0.05 * 4.3).abs() < 1e-12 && s.validate(&big).is_ok());
+    assert!((s.shift_margin - 0.01 * 4.3).abs() < 1e-12);
     assert_eq!(MpccSettings::for_car(&CarParams::orca()), MpccSettings::default());
     // through the experiment: a margin wider than the half-width, a horizon out of range, race
     // settings without the race objective

@@ -132,12 +132,13 @@ pub struct Args {
     #[arg(long, default_value = "track")]
     pub objective: String,
     /// Racing: distance kept from each border, m (default 0.05, scaled with the track: 0.215 for
-    /// f1tenth).
+    /// f1tenth); the oracle, told each shift as it comes, keeps shift_margin less (0.01, 0.043;
+    /// --race-config '{"shift_margin": 0}' for the same margin). docs/racing.md.
     #[arg(long)]
     pub race_margin: Option<f64>,
     /// Racing: the MPCC's settings as JSON (any of q_contour, q_lag, q_terminal, q_progress, r,
-    /// margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations, proximal; the rest the car's
-    /// defaults).
+    /// margin, shift_margin, friction_use, slack_l1, slack_l2, v_max, cold_iterations, proximal,
+    /// sqp_max_iterations, sqp_tol; the rest the car's defaults).
     #[arg(long)]
     pub race_config: Option<PathBuf>,
     /// When the input reaches the plant: none (synchronous: the plant waits for the solve, the
@@ -356,7 +357,8 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
     if let Some(r) = &s.race {
         let post: Vec<String> = r.laps_post_shift_s.iter().map(|t| format!("{t:.2}")).collect();
         println!(
-            "  race: shift at {}, laps after it {} s (mean {}); slack in {} solves (track {:.3} m, friction {:.2} m/s^2 at most)",
+            "  race: margin {}, shift at {}, laps after it {} s (mean {}); slack in {} solves (track {:.3} m, friction {:.2} m/s^2 at most)",
+            r.margin_m.map_or("-".into(), |m| format!("{m:.3} m")),
             s.shift_at_s.map_or("none (no lap completed)".into(), |t| format!("{t:.2} s")),
             if post.is_empty() { "none".into() } else { post.join(", ") },
             r.lap_post_shift_mean_s.map_or("-".into(), |t| format!("{t:.2} s")),

@@ -103,7 +103,7 @@ struct RunArgs {
     #[arg(long, default_value = "track")]
     objective: String,
     /// Racing: distance kept from each border, m (default 0.05, scaled with the track: 0.215 for
-    /// f1tenth).
+    /// f1tenth); the oracle keeps shift_margin less (0.01, 0.043), as for `simulate`.
     #[arg(long)]
     race_margin: Option<f64>,
     /// Racing: the MPCC's settings as JSON (any of its fields, as for `simulate`; the rest the

@@ -81,13 +81,14 @@ pub fn references_table(t: &glassbox::experiments::study::Table) -> TextTable {
     }
 }
 
-/// A racing study's table: per scenario, tier and controller, the laps before and after the shift,
+/// A racing study's table: per scenario, tier and controller, the margin kept, the laps before and after the shift,
 /// off-track samples, the deepest excursion and the slack share.
 pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
     let header = [
         "scenario",
         "tier",
         "controller",
+        "margin, m",
         "lap before, s",
         "lap after, s",
         "laps after",
@@ -107,6 +108,7 @@ pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
                     r.scenario.name().to_string(),
                     r.tier.map_or("-".to_string(), |t| t.name().to_string()),
                     r.controller.name().to_string(),
+                    r.margin_m.map_or("-".to_string(), |m| format!("{m:.3}")),
                     f(r.lap_pre_s),
                     f(r.lap_post_s),
                     format!("{:.1}", r.laps_post),

@@ -134,6 +134,12 @@ pub struct MpccSettings {
     pub r: [f64; 3],
     /// Distance kept from each border, m (the half-spaces are shrunk by it).
     pub margin: f64,
+    /// The part of `margin` that pays for a regime shift learnt one sample late, m: a racer told
+    /// the plant's regime as it changes (the oracle) keeps only `margin - shift_margin` (at
+    /// least 0; [`MpccSettings::told_the_regime`]). At the ETHZ track's first-lap shift the fleet car
+    /// slides a centimetre further when its regime arrives one sample late (docs/racing.md,
+    /// "Why the margin"), so the oracle, which is never late, needs a centimetre less.
+    pub shift_margin: f64,
     /// Share of the tyres' peak lateral force the plan may use.
     pub friction_use: f64,
     /// L1 weights of the slacks `(s_t per m, s_f per m/s^2)`: exact penalties above the
@@ -165,6 +171,7 @@ impl Default for MpccSettings {
             q_progress: 4.0,
             r: [0.1, 1.0, 0.01],
             margin: 0.05,
+            shift_margin: 0.01,
             friction_use: 0.95,
             slack_l1: [1000.0, 10.0],
             slack_l2: 1.0,
@@ -178,15 +185,21 @@ impl Default for MpccSettings {
 }
 
 impl MpccSettings {
-    /// The defaults for `car`: the margin and the progress speed's bound scale with the car's
-    /// track ([`CarParams::track_scale`]: 0.215 m and 25.8 m/s for f1tenth on the ETHZ track
-    /// scaled by 4.3); the weights are the ORCA car's.
+    /// The defaults for `car`: the margins and the progress speed's bound scale with the car's
+    /// track ([`CarParams::track_scale`]: 0.215 m, 0.043 m and 25.8 m/s for f1tenth on the ETHZ
+    /// track scaled by 4.3); the weights are the ORCA car's.
     ///
     /// [`CarParams::track_scale`]: crate::vehicle::CarParams::track_scale
     pub fn for_car(car: &crate::vehicle::CarParams) -> Self {
         let d = Self::default();
         let s = car.track_scale();
-        MpccSettings { margin: d.margin * s, v_max: d.v_max * s, ..d }
+        MpccSettings { margin: d.margin * s, shift_margin: d.shift_margin * s, v_max: d.v_max * s, ..d }
+    }
+
+    /// The settings of a racer that is told the plant's regime as it changes (the oracle): it
+    /// learns no shift late, so it keeps `max(margin - shift_margin, 0)` from the borders.
+    pub fn told_the_regime(&self) -> Self {
+        MpccSettings { margin: (self.margin - self.shift_margin).max(0.0), shift_margin: 0.0, ..self.clone() }
     }
 
     /// Checks the settings against `track` (the margin must leave some width); the error names
@@ -248,6 +261,9 @@ impl MpccSettings {
                 self.margin,
                 format!("in [0, {half:.3}) m (the track's half-width)"),
             ));
+        }
+        if !(self.shift_margin.is_finite() && self.shift_margin >= 0.0) {
+            return Err(crate::Error::setting("race.shift_margin", self.shift_margin, "finite and >= 0 m"));
         }
         Ok(())
     }

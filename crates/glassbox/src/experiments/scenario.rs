@@ -387,6 +387,22 @@ impl Experiment {
         Ok(adaptation)
     }
 
+    /// The solver of the oracle: the racer keeps the smaller margin of a controller that is told
+    /// the regime ([`MpccSettings::told_the_regime`]); the tracking solver is everyone's.
+    ///
+    /// [`MpccSettings::told_the_regime`]: crate::control::mpcc::MpccSettings::told_the_regime
+    fn oracle_solver(&self) -> SolverSpec {
+        SolverSpec { race: self.solver.race.as_ref().map(|r| r.told_the_regime()), ..self.solver.clone() }
+    }
+
+    /// The distance from the borders the racer of `controller` keeps, m (`None` when tracking).
+    pub fn race_margin(&self, controller: ControllerKind) -> Option<f64> {
+        match controller {
+            ControllerKind::Oracle => self.oracle_solver().race.map(|r| r.margin),
+            _ => self.solver.race.as_ref().map(|r| r.margin),
+        }
+    }
+
     /// Builds the OCPs (the ensemble one when `set` is given) with the default OCP settings.
     pub fn new(car: CarParams, set: Option<SpecialistSet>, solver: SolverSpec) -> Result<Self, crate::Error> {
         Self::with_ocp(car, set, solver, OcpSettings::default())
@@ -487,16 +503,20 @@ impl Experiment {
         s.validate()?;
         let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
         let mpc = MpcSettings { v_ref: s.v_ref };
-        match s.controller {
+        let mut run = match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
-                let solver = self.solver.build_on(&self.physics, track)?;
+                let solver = if s.controller == ControllerKind::Oracle {
+                    self.oracle_solver().build_on(&self.physics, track)?
+                } else {
+                    self.solver.build_on(&self.physics, track)?
+                };
                 let ctrl = Controller::new(self.physics.clone(), solver, mpc);
                 let mut driver = if s.controller == ControllerKind::Physics {
                     Driver::Physics(ctrl, Regime::NOMINAL)
                 } else {
                     Driver::Oracle(ctrl)
                 };
-                Ok(simulation::run(&cfg, track, &mut driver, on_step))
+                simulation::run(&cfg, track, &mut driver, on_step)
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -513,9 +533,13 @@ impl Experiment {
                 let solver = self.solver.build_on(ocp, track)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
                 let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
-                Ok(simulation::run(&cfg, track, &mut driver, on_step))
+                simulation::run(&cfg, track, &mut driver, on_step)
             }
+        };
+        if let Some(race) = run.summary.race.as_mut() {
+            race.margin_m = self.race_margin(s.controller);
         }
+        Ok(run)
     }
 }
 

@@ -458,6 +458,10 @@ pub struct RaceRow {
     pub tier: Option<Tier>,
     /// The controller.
     pub controller: ControllerKind,
+    /// The distance from each border the racer kept, m (the oracle's is smaller by
+    /// `shift_margin`; `null` in records made before it was kept).
+    #[serde(default)]
+    pub margin_m: Option<f64>,
     /// Mean time of the laps before the shift (the first from the standing start), s.
     pub lap_pre_s: Option<f64>,
     /// Mean time of the laps after the shift, s (`null`: none completed).
@@ -625,6 +629,7 @@ fn race_rows(settings: &StudySettings, records: &[RunRecord]) -> Vec<RaceRow> {
                 scenario,
                 tier,
                 controller,
+                margin_m: runs.iter().find_map(|s| race(s).and_then(|r| r.margin_m)),
                 lap_pre_s: mean_of(&pre),
                 lap_post_s: mean_of(&post),
                 laps_post: post.len() as f64 / n,

@@ -220,6 +220,10 @@ pub struct RaceSummary {
     pub track_slack_max_m: f64,
     /// Largest friction slack of a plan, m/s^2 beyond the lateral-acceleration limit.
     pub friction_slack_max_mps2: f64,
+    /// The distance from each border the racer kept, m (the oracle's is smaller by the settings'
+    /// `shift_margin`; `null` in records made before it was kept).
+    #[serde(default)]
+    pub margin_m: Option<f64>,
 }
 
 impl RaceSummary {
@@ -244,6 +248,8 @@ impl RaceSummary {
             slack_solves: reports.iter().filter(|r| r.info.slack.iter().any(|s| *s > 1e-6)).count(),
             track_slack_max_m: slack(0),
             friction_slack_max_mps2: slack(1),
+            // the experiment knows the racer's settings and sets it
+            margin_m: None,
         }
     }
 }
