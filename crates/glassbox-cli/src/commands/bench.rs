@@ -281,6 +281,13 @@ fn bench_race(
         horizon,
         duration: Some(duration),
         objective: glassbox::control::mpcc::Objective::Race,
+        // the two racers solve the same OCP: the oracle keeps the ensemble's margin here
+        race: Some(glassbox::control::mpcc::MpccSettings {
+            shift_margin: 0.0,
+            ..glassbox::control::mpcc::MpccSettings::for_car(
+                &glassbox::vehicle::CarParams::by_name(car).map_err(crate::args::user_error)?,
+            )
+        }),
         ..Default::default()
     };
     let kinds = [ControllerKind::Oracle, ControllerKind::Adaptive];
