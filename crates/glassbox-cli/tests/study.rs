@@ -247,7 +247,11 @@ fn a_racing_study_tabulates_lap_times() {
         if r["controller"] == "oracle" || r["controller"] == "adaptive" {
             assert!(post.is_some_and(|p| p > pre), "the wet lap is slower: {r}");
         }
+        // the oracle, never told a shift late, keeps the shift's centimetre less
+        let margin = if r["controller"] == "oracle" { 0.04 } else { 0.05 };
+        assert!((r["margin_m"].as_f64().unwrap() - margin).abs() < 1e-12, "{r}");
     }
+    assert!(stdout.contains("| margin, m |") && stdout.contains("| 0.040 |"), "{stdout}");
     let off =
         |c: &str| race.iter().find(|r| r["controller"] == c).unwrap()["off_track_steps"].as_f64().unwrap();
     // the oracle keeps the track (one sample 0.2 mm over since its RTI's stage 0 is linearised at

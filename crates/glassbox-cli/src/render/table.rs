@@ -81,8 +81,8 @@ pub fn references_table(t: &glassbox::experiments::study::Table) -> TextTable {
     }
 }
 
-/// A racing study's table: per scenario, tier and controller, the margin kept, the laps before and after the shift,
-/// off-track samples, the deepest excursion and the slack share.
+/// A racing study's table: per scenario, tier and controller, the margin kept, the laps before
+/// and after the shift, off-track samples, the deepest excursion and the slack share.
 pub fn race_table(t: &glassbox::experiments::study::Table) -> TextTable {
     let header = [
         "scenario",
