@@ -188,15 +188,35 @@ impl StudySettings {
 
     /// The first difference between two configurations, named (`None` if equal).
     pub fn difference(&self, other: &StudySettings) -> Option<String> {
-        let a = serde_json::to_value(self).ok()?;
-        let b = serde_json::to_value(other).ok()?;
-        let (a, b) = (a.as_object()?, b.as_object()?);
-        let show = |v: Option<&serde_json::Value>| v.map_or("missing".into(), |v| v.to_string());
-        // over both sides' fields: a setting only one of them records differs too
-        a.keys()
-            .chain(b.keys().filter(|k| !a.contains_key(*k)))
-            .find(|k| a.get(*k) != b.get(*k))
-            .map(|k| format!("{k}: {} vs {}", show(a.get(k)), show(b.get(k))))
+        Self::difference_from_recorded(&serde_json::to_value(self).ok()?, other)
+    }
+
+    /// The first difference between a configuration as a `study.json` records it and `other`,
+    /// named by its path (`race.shift_margin: missing vs 0.01`; `None` if equal). The recorded
+    /// text is compared, not what it parses to: a setting the record lacks, at any depth, is a
+    /// difference (parsed, it would take today's default silently).
+    pub fn difference_from_recorded(recorded: &serde_json::Value, other: &StudySettings) -> Option<String> {
+        json_difference(recorded, &serde_json::to_value(other).ok()?, "")
+    }
+}
+
+/// The first field, at any depth, where `a` and `b` differ, over both sides' fields (a field only
+/// one side has differs too): `path: a vs b`.
+fn json_difference(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Option<String> {
+    use serde_json::Value;
+    let show = |v: Option<&Value>| v.map_or("missing".into(), |v| v.to_string());
+    match (a, b) {
+        (Value::Object(a), Value::Object(b)) => {
+            a.keys().chain(b.keys().filter(|k| !a.contains_key(*k))).find_map(|k| {
+                let at = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                match (a.get(k), b.get(k)) {
+                    (Some(x), Some(y)) => json_difference(x, y, &at),
+                    (x, y) => Some(format!("{at}: {} vs {}", show(x), show(y))),
+                }
+            })
+        }
+        _ if a == b => None,
+        _ => Some(format!("{path}: {a} vs {b}")),
     }
 }
 
@@ -691,6 +711,28 @@ mod tests {
         assert!(d.starts_with("error_move: missing vs 0.1"), "{d}");
         let d = new.difference(&old).expect("a difference");
         assert!(d.starts_with("error_move: 0.1 vs missing"), "{d}");
+        // a nested setting a recorded study.json lacks (the racing settings before
+        // `shift_margin`) differs too, though it parses to today's default
+        let race = StudySettings {
+            objective: Objective::Race,
+            race: Some(crate::control::mpcc::MpccSettings::default()),
+            ..old.clone()
+        };
+        let mut recorded = serde_json::to_value(&race).unwrap();
+        recorded["race"].as_object_mut().unwrap().remove("shift_margin");
+        let parsed: StudySettings = serde_json::from_value(recorded.clone()).unwrap();
+        assert_eq!(parsed.difference(&race), None, "parsed, the default fills it in");
+        let d = StudySettings::difference_from_recorded(&recorded, &race).expect("a difference");
+        assert_eq!(d, "race.shift_margin: missing vs 0.01");
+        let d = race.difference(&StudySettings {
+            race: Some(crate::control::mpcc::MpccSettings { margin: 0.04, ..Default::default() }),
+            ..race.clone()
+        });
+        assert_eq!(d.as_deref(), Some("race.margin: 0.05 vs 0.04"));
+        assert_eq!(
+            StudySettings::difference_from_recorded(&serde_json::to_value(&race).unwrap(), &race),
+            None
+        );
     }
 
     #[test]

@@ -221,8 +221,10 @@ impl StudyFolder {
         let path = dir.join("study.json");
         match std::fs::read_to_string(&path) {
             Ok(text) => {
-                let old = Self::parse_settings(&path, &text)?;
-                if let Some(d) = old.difference(settings) {
+                Self::parse_settings(&path, &text)?;
+                let recorded: serde_json::Value = serde_json::from_str(&text)
+                    .map_err(|e| Error::invalid(&path, format!("not a study configuration: {e}")))?;
+                if let Some(d) = StudySettings::difference_from_recorded(&recorded, settings) {
                     return Err(Error::invalid(
                         &path,
                         format!("holds a study of another configuration ({d}); use another folder"),
