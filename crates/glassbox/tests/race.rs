@@ -502,6 +502,11 @@ fn bad_racing_settings_are_refused_by_name() {
     let thin = MpccSettings { margin: 0.005, ..Default::default() }.told_the_regime();
     assert_eq!((thin.margin, thin.shift_margin), (0.0, 0.0));
     assert!(thin.validate(&track).is_ok());
+    // a record written before `shift_margin` existed means what its oracle did: the full margin
+    let mut old = serde_json::to_value(MpccSettings::default()).unwrap();
+    old.as_object_mut().unwrap().remove("shift_margin");
+    let old: MpccSettings = serde_json::from_value(old).unwrap();
+    assert_eq!((old.shift_margin, old.told_the_regime().margin), (0.0, 0.05));
     // the car's defaults scale with its track: f1tenth's fit its 4.3 times wider track, not the
     // ORCA car's
     let f1 = CarParams::by_name("f1tenth").unwrap();

@@ -138,7 +138,9 @@ pub struct MpccSettings {
     /// the plant's regime as it changes (the oracle) keeps only `margin - shift_margin` (at
     /// least 0; [`MpccSettings::told_the_regime`]). At the ETHZ track's first-lap shift the fleet car
     /// slides a centimetre further when its regime arrives one sample late (docs/racing.md,
-    /// "Why the margin"), so the oracle, which is never late, needs a centimetre less.
+    /// "Why the margin"), so the oracle, which is never late, needs a centimetre less. A record
+    /// written before the setting existed holds none and reads as 0, what its oracle kept.
+    #[serde(default)]
     pub shift_margin: f64,
     /// Share of the tyres' peak lateral force the plan may use.
     pub friction_use: f64,

@@ -711,17 +711,20 @@ mod tests {
         assert!(d.starts_with("error_move: missing vs 0.1"), "{d}");
         let d = new.difference(&old).expect("a difference");
         assert!(d.starts_with("error_move: 0.1 vs missing"), "{d}");
-        // a nested setting a recorded study.json lacks (the racing settings before
-        // `shift_margin`) differs too, though it parses to today's default
+        // a nested setting a recorded study.json lacks differs too, though it parses to today's
+        // default (`sqp_tol`, which came after the racing settings)
         let race = StudySettings {
             objective: Objective::Race,
             race: Some(crate::control::mpcc::MpccSettings::default()),
             ..old.clone()
         };
         let mut recorded = serde_json::to_value(&race).unwrap();
-        recorded["race"].as_object_mut().unwrap().remove("shift_margin");
+        recorded["race"].as_object_mut().unwrap().remove("sqp_tol");
         let parsed: StudySettings = serde_json::from_value(recorded.clone()).unwrap();
         assert_eq!(parsed.difference(&race), None, "parsed, the default fills it in");
+        let d = StudySettings::difference_from_recorded(&recorded, &race).expect("a difference");
+        assert_eq!(d, "race.sqp_tol: missing vs 0.01");
+        recorded["race"].as_object_mut().unwrap().remove("shift_margin");
         let d = StudySettings::difference_from_recorded(&recorded, &race).expect("a difference");
         assert_eq!(d, "race.shift_margin: missing vs 0.01");
         let d = race.difference(&StudySettings {
