@@ -298,8 +298,8 @@ pub struct Governor {
     /// The specialists' prediction error per output `(vx', vy', omega')`, physical units (0 until
     /// [`Governor::set_model_error`]).
     model_error: [f64; 3],
-    /// Transitions added since the window was last cut at a surprise (`usize::MAX`: never).
-    since_cut: usize,
+    /// Transitions added since the window was last cut at a surprise (`None`: never cut).
+    since_cut: Option<usize>,
 }
 
 impl Governor {
@@ -334,7 +334,7 @@ impl Governor {
             excluded: vec![false; n],
             prior: Vec::with_capacity(2 * n),
             model_error: [0.0; 3],
-            since_cut: usize::MAX,
+            since_cut: None,
         })
     }
 
@@ -453,7 +453,7 @@ impl Governor {
 
     /// Transitions added since the window was last cut at a surprise (`None`: never cut).
     pub fn since_cut(&self) -> Option<usize> {
-        (self.since_cut != usize::MAX).then_some(self.since_cut)
+        self.since_cut
     }
 
     fn add_and_fit(&mut self, dv: &[f64; 3], psi: &[[f64; 3]], surprised: bool) -> UpdateStatus {
@@ -466,12 +466,14 @@ impl Governor {
             return UpdateStatus::Rejected;
         }
         let stride = 3 + 3 * n;
-        if surprised && self.since_cut >= self.cap {
+        if surprised && self.since_cut.is_none_or(|c| c >= self.cap) {
             self.len = 0;
             self.head = 0;
-            self.since_cut = 0;
+            self.since_cut = Some(0);
         }
-        self.since_cut = self.since_cut.saturating_add(1);
+        if let Some(c) = &mut self.since_cut {
+            *c += 1;
+        }
         let row = &mut self.buf[self.head * stride..(self.head + 1) * stride];
         row[..3].copy_from_slice(dv);
         for (i, p) in psi.iter().enumerate() {
