@@ -397,10 +397,8 @@ impl Experiment {
 
     /// The distance from the borders the racer of `controller` keeps, m (`None` when tracking).
     pub fn race_margin(&self, controller: ControllerKind) -> Option<f64> {
-        match controller {
-            ControllerKind::Oracle => self.oracle_solver().race.map(|r| r.margin),
-            _ => self.solver.race.as_ref().map(|r| r.margin),
-        }
+        let race = self.solver.race.as_ref()?;
+        Some(if controller == ControllerKind::Oracle { race.told_the_regime().margin } else { race.margin })
     }
 
     /// Builds the OCPs (the ensemble one when `set` is given) with the default OCP settings.

@@ -221,9 +221,7 @@ impl StudyFolder {
         let path = dir.join("study.json");
         match std::fs::read_to_string(&path) {
             Ok(text) => {
-                Self::parse_settings(&path, &text)?;
-                let recorded: serde_json::Value = serde_json::from_str(&text)
-                    .map_err(|e| Error::invalid(&path, format!("not a study configuration: {e}")))?;
+                let (_, recorded) = Self::parse_settings(&path, &text)?;
                 if let Some(d) = StudySettings::difference_from_recorded(&recorded, settings) {
                     return Err(Error::invalid(
                         &path,
@@ -244,12 +242,15 @@ impl StudyFolder {
     pub fn open(dir: &Path) -> Result<Self, Error> {
         let path = dir.join("study.json");
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        Ok(StudyFolder { dir: dir.to_path_buf(), settings: Self::parse_settings(&path, &text)? })
+        Ok(StudyFolder { dir: dir.to_path_buf(), settings: Self::parse_settings(&path, &text)?.0 })
     }
 
-    fn parse_settings(path: &Path, text: &str) -> Result<StudySettings, Error> {
-        serde_json::from_str(text)
-            .map_err(|e| Error::invalid(path, format!("not a study configuration: {e}")))
+    /// A `study.json`'s configuration, and its text as recorded (to compare at any depth,
+    /// [`StudySettings::difference_from_recorded`]).
+    fn parse_settings(path: &Path, text: &str) -> Result<(StudySettings, serde_json::Value), Error> {
+        let bad = |e: serde_json::Error| Error::invalid(path, format!("not a study configuration: {e}"));
+        // the text twice (a small file): the configuration's errors keep their line and column
+        Ok((serde_json::from_str(text).map_err(bad)?, serde_json::from_str(text).map_err(bad)?))
     }
 
     /// The folder.
