@@ -309,9 +309,11 @@ impl ScenarioSettings {
         self.noise_spec().is_some_and(|n| n.sigma > 0.0)
     }
 
-    /// Sets the state estimator by name, `none`, `ekf` or `joint` (the joint filter for the
-    /// adaptive controller, the EKF for the others), for the measurement noise in effect.
-    pub fn set_estimator(&mut self, name: &str) -> Result<(), crate::Error> {
+    /// Sets the state estimator by name, `auto` ([`ScenarioSettings::resolve_estimator`] for
+    /// `governor` and the measurement noise in effect), `none`, `ekf` or `joint` (the joint filter
+    /// for the adaptive controller, the EKF for the others), for the measurement noise in effect.
+    pub fn set_estimator(&mut self, name: &str, governor: GovernorKind) -> Result<(), crate::Error> {
+        let name = Self::resolve_estimator(name, governor, self.noisy());
         (self.estimator, self.joint) = match name {
             "none" => (None, None),
             "ekf" | "joint" => {
@@ -838,8 +840,7 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
-        let estimator = ScenarioSettings::resolve_estimator(&self.estimator, self.governor, s.noisy());
-        s.set_estimator(estimator)?;
+        s.set_estimator(&self.estimator, self.governor)?;
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input.as_str(), s.estimator.is_some()) {
                 ("raw", _) => (false, false),

@@ -322,8 +322,7 @@ pub fn scenario_settings(
         }
         _ => None,
     };
-    let estimator = ScenarioSettings::resolve_estimator(&settings.estimator, settings.governor, s.noisy());
-    s.set_estimator(estimator)
+    s.set_estimator(&settings.estimator, settings.governor)
         .expect("the name and the noise checked by StudySettings::validate, the filters' defaults valid");
     s
 }
