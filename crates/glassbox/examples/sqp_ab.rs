@@ -31,7 +31,7 @@ fn main() -> glassbox::Result<()> {
     let physics = Ocp::physics(car.clone(), OcpSettings::default())?;
     let rti = Sqp::new(&physics, SqpSettings::rti(), RiccatiQp::default())?;
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, 13.0, v_ref);
-    let mut driver = Driver::Physics(Controller::new(physics, rti, MpcSettings { v_ref }), Regime::NOMINAL);
+    let mut driver = Driver::physics(Controller::new(physics, rti, MpcSettings { v_ref }), Regime::NOMINAL);
     let record = run(&cfg, &track, &mut driver, |_| {}).samples;
     let library = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
     let set = load_tier(&car, Tier::Hybrid, &library)?;

@@ -12,7 +12,10 @@
 //!   store and its provenance, tiers); [`training`]: data, trainer, library selection, diagnostics;
 //! * [`control`]: the OCP on the graph, its QPs, the solver interface and backends (SQP, RTI,
 //!   IPOPT), the solver factory and the controller;
-//! * [`adaptation`]: the Governor and the Governor in the loop;
+//! * [`adaptation`]: the Governor and the Governor in the loop; [`estimation`]: state estimators;
+//! * [`driver`]: the controller of a car, everything between a measurement and a command (the
+//!   estimator, the Governor's inputs, delay compensation, the NMPC, fallbacks), for every
+//!   control law;
 //! * [`simulation`]: the closed loop (plant, measurements, faults, metrics, the record) and
 //!   recorded trajectories;
 //! * [`experiments`]: scenarios, the Phase II study, benchmark routines;
@@ -35,11 +38,13 @@
 //! let solver = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default())?;
 //! let governor = Adaptation::for_ocp(&ocp, &car)?;
 //! let controller = Controller::new(ocp, solver, MpcSettings { v_ref: 1.0 });
-//! let mut mpc = AdaptiveMpc::new(controller, governor)?;
+//! let mpc = AdaptiveMpc::new(controller, governor)?;
+//! // the controller of the car: estimator, Governor, delay compensation, NMPC, fallback
+//! let mut driver = Driver::new(Law::Adaptive(Box::new(mpc)), DriverSettings::default())?;
 //! let mut x = start_state(&track, 1.0);
-//! for _ in 0..500 {
-//!     let step = mpc.step(&track, &x); // Governor feedback, solve, preparation
-//!     let u = step.report.u;
+//! for k in 0..500 {
+//!     let u = driver.step(k as f64 * 0.02, &track, &x).command.u; // the critical path
+//!     driver.prepare(); // while the car moves
 //!     x = Integrator::Rkf45.step(|s| vehicle::derivative(&car, &Regime::WET, s, &u), &x, 0.02);
 //! }
 //! # Ok(())
@@ -55,6 +60,7 @@
 pub mod adaptation;
 pub mod audit;
 pub mod control;
+pub mod driver;
 pub mod error;
 pub mod estimation;
 pub mod experiments;
@@ -82,8 +88,9 @@ pub mod prelude {
     pub use crate::control::qp::riccati::RiccatiQp;
     pub use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
     pub use crate::control::sqp::{Sqp, SqpSettings};
+    pub use crate::driver::{Driver, DriverReport, DriverSettings, Law};
     pub use crate::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
-    pub use crate::simulation::{run, start_state, Driver, Run, SimConfig, Summary};
+    pub use crate::simulation::{run, start_state, Run, SimConfig, Summary};
     pub use crate::specialist::tier::{load_tier, SpecialistSet, Tier};
     pub use crate::specialist::{OperatingBox, Specialist};
     pub use crate::track::Track;

@@ -97,49 +97,95 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
     }
 }
 
-/// The adaptive step ([`AdaptiveMpc::step`]: the Governor's update from the measured transition,
-/// the weights injected, the warm-started ensemble solve, the shift, the next preparation)
-/// allocates nothing, with RTI and with SQP.
+/// The controller's sample ([`Driver::step`] and [`Driver::prepare`]: the estimator, the
+/// Governor's update from the measured transition, the weights injected, the warm-started ensemble
+/// solve from the (delay-compensated) estimate, the shift, the next preparation) allocates
+/// nothing, for every control law, with RTI and with SQP, synchronous or under a latency, with
+/// no estimator, the EKF or the joint filter.
 #[test]
-fn the_adaptive_step_does_not_allocate() {
+fn the_controllers_sample_does_not_allocate() {
     use glassbox::adaptation::governor::GovernorSettings;
     use glassbox::adaptation::{output_scales, Adaptation, AdaptiveMpc, GovernorStatus};
     use glassbox::control::controller::{Controller, MpcSettings};
+    use glassbox::driver::{Driver, DriverSettings, Latency, Law, RealTime, Told};
+    use glassbox::estimation::{EkfSettings, JointSettings};
     use glassbox::specialist::tier::{load_tier, Tier};
     use glassbox::vehicle::{self, Integrator, Regime, NX};
     let car = CarParams::orca();
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
     let set = load_tier(&car, Tier::Hybrid, &dir).unwrap();
-    let ocp = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let ensemble = Ocp::ensemble(car.clone(), &set.refs(), OcpSettings::default()).unwrap();
+    let physics = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
     let track = Track::builtin();
+    let late = RealTime { latency: Latency::Fixed(0.03), delay_compensation: true };
+    let configs = [
+        ("sync", DriverSettings::default()),
+        (
+            "ekf, regressors at the estimate",
+            DriverSettings {
+                estimator: Some(EkfSettings::with_measurement_sigma(0.01)),
+                governor_regressors_on_estimate: true,
+                ..Default::default()
+            },
+        ),
+        (
+            "joint, 30 ms compensated",
+            DriverSettings {
+                estimator: Some(EkfSettings::with_measurement_sigma(0.01)),
+                joint: Some(JointSettings::with_measurement_sigma(0.01)),
+                real_time: late,
+                ..Default::default()
+            },
+        ),
+    ];
     for settings in [SqpSettings::rti(), SqpSettings::default()] {
-        let n = ocp.np;
-        let gs = GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
-        let gov = Adaptation::new(&ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
-        let sqp = Sqp::new(&ocp, settings.clone(), RiccatiQp::default()).unwrap();
-        let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
-        let mut mpc = AdaptiveMpc::new(ctrl, gov).unwrap();
-        let mut x = start_state(&track, 1.0);
-        let mut step = |x: &mut [f64; NX], k: usize| {
-            let st = mpc.step(&track, x);
-            // the consistent Governor closes a transition one sample later (in the preparation)
-            let expected = if k < 2 { GovernorStatus::Idle } else { GovernorStatus::Updated };
-            assert_eq!(st.governor, expected, "sample {k}");
-            *x = Integrator::Rkf45.step(
-                |s: &[f64; NX]| vehicle::derivative(&car, &Regime::WET, s, &st.report.u),
-                x,
-                0.02,
-            );
-        };
-        for k in 0..3 {
-            step(&mut x, k);
+        for (name, ds) in &configs {
+            for kind in ["adaptive", "physics", "oracle"] {
+                let ocp = if kind == "adaptive" { &ensemble } else { &physics };
+                let sqp = Sqp::new(ocp, settings.clone(), RiccatiQp::default()).unwrap();
+                let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
+                let law = match kind {
+                    "adaptive" => {
+                        let n = ocp.np;
+                        let gs =
+                            GovernorSettings { scales: output_scales(&car), ..GovernorSettings::default() };
+                        let gov = Adaptation::new(ocp, gs, &vec![1.0 / n as f64; n]).unwrap();
+                        Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, gov).unwrap()))
+                    }
+                    "physics" => Law::Physics(ctrl, Regime::NOMINAL),
+                    _ => Law::Oracle(ctrl),
+                };
+                let mut driver = Driver::new(law, *ds).unwrap();
+                let mut x = start_state(&track, 1.0);
+                let told = Told { last: Regime::WET, now: Regime::WET, next: Regime::WET };
+                let mut step = |x: &mut [f64; NX], k: usize| {
+                    driver.tell_regime(told);
+                    let d = driver.step(k as f64 * 0.02, &track, x);
+                    driver.prepare();
+                    if kind == "adaptive" && ds.joint.is_none() {
+                        // the consistent Governor closes a transition one sample later (in the preparation)
+                        let expected = if k < 2 { GovernorStatus::Idle } else { GovernorStatus::Updated };
+                        assert_eq!(d.governor, expected, "sample {k}");
+                    }
+                    assert!(d.command.u.iter().all(|v| v.is_finite()));
+                    let u = d.command.u;
+                    *x = Integrator::Rkf45.step(
+                        |s: &[f64; NX]| vehicle::derivative(&car, &Regime::WET, s, &u),
+                        x,
+                        0.02,
+                    );
+                };
+                for k in 0..3 {
+                    step(&mut x, k);
+                }
+                let before = allocations();
+                for k in 3..13 {
+                    step(&mut x, k);
+                }
+                let n = allocations() - before;
+                eprintln!("{:?} {kind} ({name}): {n} allocations in 10 samples", settings.mode);
+                assert_eq!(n, 0, "{:?} {kind} ({name}) allocated {n} times", settings.mode);
+            }
         }
-        let before = allocations();
-        for k in 3..13 {
-            step(&mut x, k);
-        }
-        let n = allocations() - before;
-        eprintln!("{:?}: {n} allocations in 10 adaptive steps", settings.mode);
-        assert_eq!(n, 0, "{:?} allocated {n} times", settings.mode);
     }
 }

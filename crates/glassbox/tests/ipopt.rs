@@ -39,9 +39,13 @@ mod with_ipopt {
         let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
         let ctrl = Controller::new(ocp, sqp, MpcSettings::default());
         let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, 0.75);
-        let rec =
-            simulation::run(&cfg, &track, &mut simulation::Driver::Physics(ctrl, Regime::NOMINAL), |_| {})
-                .samples;
+        let rec = simulation::run(
+            &cfg,
+            &track,
+            &mut glassbox::driver::Driver::physics(ctrl, Regime::NOMINAL),
+            |_| {},
+        )
+        .samples;
         (Ocp::physics(car, OcpSettings::default()).unwrap(), track, rec)
     }
 

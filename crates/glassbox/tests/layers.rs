@@ -13,6 +13,7 @@ const LAYERS: &[&[&str]] = &[
     &["specialist"],
     &["control"],
     &["adaptation", "estimation"],
+    &["driver"],
     &["training", "simulation"],
     &["audit", "experiments"],
     &["fuzzing"],

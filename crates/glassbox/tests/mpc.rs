@@ -35,7 +35,7 @@ fn lap(track: &Track) -> simulation::Run {
 
 fn lap_with<Q: QpSolver>(track: &Track, ctrl: Controller<Sqp<Q>>) -> simulation::Run {
     let cfg = SimConfig::steady(CarParams::orca(), Regime::NOMINAL, 13.0, 0.75);
-    simulation::run(&cfg, track, &mut simulation::Driver::Physics(ctrl, Regime::NOMINAL), |_| {})
+    simulation::run(&cfg, track, &mut glassbox::driver::Driver::physics(ctrl, Regime::NOMINAL), |_| {})
 }
 
 #[test]

@@ -8,25 +8,27 @@ use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{Params, SolveStatus};
 use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::driver::{Driver, DriverSettings, Law};
 use glassbox::estimation::{nees, Ekf, EkfSettings};
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec};
-use glassbox::simulation::{self, start_state, Driver, Latency, RealTime, SimConfig};
+use glassbox::simulation::{self, start_state, Latency, RealTime, SimConfig};
 use glassbox::track::Track;
 use glassbox::util::rng::Rng;
 use glassbox::vehicle::{CarParams, Regime, NX};
 
-/// `cfg` on the built-in track, driven by the physics RTI controller at the nominal regime.
-fn run_physics(cfg: &SimConfig) -> simulation::Run {
+/// `cfg` on the built-in track, driven by the physics RTI controller at the nominal regime with
+/// the controller's `settings`.
+fn run_physics(cfg: &SimConfig, settings: DriverSettings) -> simulation::Run {
     let ocp = Ocp::physics(cfg.car.clone(), OcpSettings::default()).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
-    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 }), Regime::NOMINAL);
+    let law = Law::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref: 1.0 }), Regime::NOMINAL);
+    let mut driver = Driver::new(law, settings).unwrap();
     simulation::run(cfg, &Track::builtin(), &mut driver, |_| {})
 }
 
 fn physics_run(real_time: RealTime) -> simulation::Run {
-    let mut cfg = SimConfig::steady(CarParams::orca(), Regime::WET, 6.0, 1.0);
-    cfg.real_time = real_time;
-    run_physics(&cfg)
+    let cfg = SimConfig::steady(CarParams::orca(), Regime::WET, 6.0, 1.0);
+    run_physics(&cfg, DriverSettings { real_time, ..Default::default() })
 }
 
 #[test]
@@ -233,8 +235,8 @@ fn noisy_run(ekf: bool, faults: &str) -> simulation::Run {
         seed: 5,
     });
     cfg.faults = glassbox::simulation::Faults::parse(faults).unwrap();
-    cfg.estimator = ekf.then(|| EkfSettings::with_measurement_sigma(0.05));
-    run_physics(&cfg)
+    let estimator = ekf.then(|| EkfSettings::with_measurement_sigma(0.05));
+    run_physics(&cfg, DriverSettings { estimator, ..Default::default() })
 }
 
 #[test]

@@ -1,4 +1,4 @@
-//! Soak: 100 laps of the adaptive controller (Tier 3b, RTI) on the built-in track, nominal regime.
+//! Soak: 100 laps of the adaptive controller ([`Driver`], Tier 3b, RTI) on the built-in track, nominal regime.
 //! Resident memory stays flat, nothing allocates per sample after warm-up, the weights come back
 //! to the same blend lap after lap, and the solve time does not creep. About a minute in release:
 //!
@@ -9,6 +9,7 @@ use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::sqp::{Sqp, SqpSettings};
+use glassbox::driver::{Driver, DriverSettings, Law};
 use glassbox::simulation::start_state;
 use glassbox::specialist::tier::{load_tier, Tier};
 use glassbox::track::Track;
@@ -45,7 +46,8 @@ fn a_hundred_laps_of_the_adaptive_controller() {
     let gov = Adaptation::for_ocp(&ocp, &car).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
     let ctrl = Controller::new(ocp.clone(), sqp, MpcSettings { v_ref: 1.0 });
-    let mut mpc = AdaptiveMpc::new(ctrl, gov).unwrap();
+    let law = Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, gov).unwrap()));
+    let mut driver = Driver::new(law, DriverSettings::default()).unwrap();
     let laps = 100;
     let steps = (laps as f64 * track.length() / 1.0 / 0.02).round() as usize;
     let mut times = Vec::with_capacity(steps);
@@ -62,8 +64,9 @@ fn a_hundred_laps_of_the_adaptive_controller() {
             alloc0 = allocations();
         }
         let t0 = Instant::now();
-        let rep = mpc.step(&track, &x).report;
-        w.copy_from_slice(mpc.weights());
+        let rep = driver.step(k as f64 * 0.02, &track, &x).command;
+        driver.prepare();
+        w.copy_from_slice(driver.weights());
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         x = Integrator::Rkf45.step(
             |s: &[f64; NX]| vehicle::derivative(&car, &Regime::NOMINAL, s, &rep.u),

@@ -7,7 +7,8 @@ use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{SolveInfo, SolveStatus};
 use glassbox::control::sqp::{Sqp, SqpSettings};
-use glassbox::simulation::{self, replay, Driver, SimConfig};
+use glassbox::driver::Driver;
+use glassbox::simulation::{self, replay, SimConfig};
 use glassbox::specialist::tier::{load_tier, Tier};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime};
@@ -20,7 +21,7 @@ fn bench_states(car: &CarParams, track: &Track, duration: f64) -> Vec<glassbox::
     let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
     let sqp = Sqp::new(&ocp, SqpSettings::rti(), RiccatiQp::default()).unwrap();
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
-    let mut driver = Driver::Physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
+    let mut driver = Driver::physics(Controller::new(ocp, sqp, MpcSettings { v_ref }), Regime::NOMINAL);
     simulation::run(&cfg, track, &mut driver, |_| {}).samples
 }
 

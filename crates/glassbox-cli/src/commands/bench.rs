@@ -7,8 +7,9 @@ use glassbox::control::qp::clarabel::ClarabelQp;
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::NmpcSolver;
 use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
+use glassbox::driver::Driver;
 use glassbox::experiments::bench::{qp_bench, solve_bench, RecordingQp, SolveBench};
-use glassbox::simulation::{self, Breakdown, Driver, Percentiles, SimConfig};
+use glassbox::simulation::{self, Breakdown, Percentiles, SimConfig};
 use glassbox::track::Track;
 use glassbox::vehicle::{CarParams, Regime};
 
@@ -387,7 +388,7 @@ fn record(
     // start at v_ref: a slow start's first samples are far outside the specialists' box
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
     eprintln!("recording {duration} s of closed loop on {} ...", tr.name());
-    let mut driver = Driver::Physics(ctrl, Regime::NOMINAL);
+    let mut driver = Driver::physics(ctrl, Regime::NOMINAL);
     let record = simulation::run(&cfg, &tr, &mut driver, |_| {}).samples;
     Ok((car, tr, v_ref, record))
 }

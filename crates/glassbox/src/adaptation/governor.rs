@@ -287,6 +287,9 @@ pub struct Governor {
     w_new: Vec<f64>,
     /// The data's normal matrix (without the proximal term) and right-hand side.
     g_data: Vec<f64>,
+    /// Scratch of [`Governor::excitation`] (`n x n` and `n`), so that it allocates nothing.
+    ex_m: Vec<f64>,
+    ex_mean: Vec<f64>,
     g: Vec<f64>,
     c: Vec<f64>,
     qp: SimplexQp,
@@ -328,6 +331,8 @@ impl Governor {
             weights: initial.to_vec(),
             w_new: initial.to_vec(),
             g_data: vec![0.0; n * n],
+            ex_m: vec![0.0; n * n],
+            ex_mean: vec![0.0; n],
             g: vec![0.0; n * n],
             c: vec![0.0; n],
             qp: SimplexQp::new(n),
@@ -524,29 +529,33 @@ impl Governor {
     /// differences `Ts (Psi_i - Psi_j)` over the window (directions the data can tell apart, of
     /// `n - 1`), and the ratio of the largest to the smallest eigenvalue of their Gram matrix
     /// kept in that rank (1 for one direction; infinite for none).
-    pub fn excitation(&self) -> (usize, f64) {
+    pub fn excitation(&mut self) -> (usize, f64) {
         let n = self.n;
         if self.len == 0 || n < 2 {
             return (0, f64::INFINITY);
         }
         // the data's Gram matrix G, once; P = I - 11'/n projects onto the simplex's tangent space:
         // P G P = G - (row means) - (column means) + (grand mean); its eigenvalues by Jacobi
-        let mut m = self.g_data.clone();
-        let rmean: Vec<f64> = (0..n).map(|i| m[i * n..(i + 1) * n].iter().sum::<f64>() / n as f64).collect();
+        let (m, rmean) = (&mut self.ex_m, &mut self.ex_mean);
+        m.copy_from_slice(&self.g_data);
+        for i in 0..n {
+            rmean[i] = m[i * n..(i + 1) * n].iter().sum::<f64>() / n as f64;
+        }
         let tmean = rmean.iter().sum::<f64>() / n as f64;
         for i in 0..n {
             for j in 0..n {
                 m[i * n + j] += tmean - rmean[i] - rmean[j];
             }
         }
-        let ev = symmetric_eigenvalues(&mut m, n);
-        let top = ev.iter().copied().fold(0.0, f64::max);
+        symmetric_eigenvalues(m, n);
+        let ev = (0..n).map(|i| m[i * n + i]);
+        let top = ev.clone().fold(0.0, f64::max);
         if top <= 0.0 {
             return (0, f64::INFINITY);
         }
-        let kept: Vec<f64> = ev.into_iter().filter(|e| *e > EXCITATION_CUTOFF * top).collect();
-        let low = kept.iter().copied().fold(f64::INFINITY, f64::min);
-        (kept.len(), top / low)
+        let kept = ev.filter(|e| *e > EXCITATION_CUTOFF * top);
+        let low = kept.clone().fold(f64::INFINITY, f64::min);
+        (kept.count(), top / low)
     }
 
     /// The transitions per regression row and the rows of the window as it is (`len - m + 1`;
@@ -627,8 +636,9 @@ pub fn sparsify(w: &mut [f64], wanted: &[f64], support: usize, threshold: f64) {
     }
 }
 
-/// Eigenvalues of the symmetric `n x n` matrix `a` (row-major, destroyed) by cyclic Jacobi.
-fn symmetric_eigenvalues(a: &mut [f64], n: usize) -> Vec<f64> {
+/// Eigenvalues of the symmetric `n x n` matrix `a` (row-major) by cyclic Jacobi, left on its
+/// diagonal (the rest destroyed).
+fn symmetric_eigenvalues(a: &mut [f64], n: usize) {
     for _sweep in 0..50 {
         let off: f64 = (0..n)
             .flat_map(|i| (0..n).filter(move |j| *j != i).map(move |j| (i, j)))
@@ -662,7 +672,6 @@ fn symmetric_eigenvalues(a: &mut [f64], n: usize) -> Vec<f64> {
             }
         }
     }
-    (0..n).map(|i| a[i * n + i]).collect()
 }
 
 /// Adds one scaled scalar observation `t ~ sum_i w_i p_i` (weight `s2`) to the normal equations
@@ -1052,7 +1061,8 @@ mod tests {
     fn jacobi_finds_the_eigenvalues_of_a_known_matrix() {
         // eigenvalues of [[2,1,0],[1,2,0],[0,0,5]]: 1, 3, 5
         let mut a = [2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 5.0];
-        let mut ev = symmetric_eigenvalues(&mut a, 3);
+        symmetric_eigenvalues(&mut a, 3);
+        let mut ev = [a[0], a[4], a[8]];
         ev.sort_by(f64::total_cmp);
         for (e, want) in ev.iter().zip([1.0, 3.0, 5.0]) {
             assert!((e - want).abs() < 1e-12, "{ev:?}");

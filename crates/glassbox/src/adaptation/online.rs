@@ -57,8 +57,7 @@ impl GovernorStatus {
 /// accelerations over 2000 uniform samples of the operating box (seed 1), so that `omega'` does not
 /// dominate `vx'` and `vy'`.
 pub fn output_scales(car: &CarParams) -> [f64; NV] {
-    let probe = operating_box::probe_states(&OperatingBox::for_car(car), 2000, 1);
-    operating_box::output_scales(car, &probe)
+    operating_box::nominal_output_scales(car)
 }
 
 /// The Governor with the specialists' value tape of an ensemble OCP.

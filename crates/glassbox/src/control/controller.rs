@@ -47,6 +47,22 @@ pub struct StepReport {
     pub linearization: ([f64; NX], [f64; NU]),
 }
 
+impl StepReport {
+    /// The report of a sample without a solve, holding `u` (nothing known of the track yet).
+    pub fn held(u: [f64; NU]) -> Self {
+        StepReport {
+            u,
+            status: SolveStatus::Solved,
+            fallback: false,
+            info: SolveInfo::start(),
+            s: f64::NAN,
+            cross_track: f64::NAN,
+            reference: [f64::NAN; 2],
+            linearization: ([f64::NAN; NX], [f64::NAN; NU]),
+        }
+    }
+}
+
 /// An MPC controller around an NMPC solver.
 pub struct Controller<S: NmpcSolver> {
     /// The OCP, built once.

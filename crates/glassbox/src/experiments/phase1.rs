@@ -14,8 +14,9 @@ use crate::control::factory::SolverSpec;
 use crate::control::ocp::{BuildTimes, Ocp, OcpSettings};
 use crate::control::qp::riccati::RiccatiQp;
 use crate::control::sqp::{Sqp, SqpSettings};
+use crate::driver::Driver;
 use crate::experiments::bench::{solve_bench, time, Timing};
-use crate::simulation::{self, Driver, Percentiles, Sample, SimConfig};
+use crate::simulation::{self, Percentiles, Sample, SimConfig};
 use crate::specialist::tier::SpecialistSet;
 use crate::track::Track;
 use crate::util::stats::{bootstrap_ci_of, median};
@@ -208,7 +209,7 @@ fn record(car: &CarParams, track: &Track, v_ref: f64, duration: f64) -> Result<V
     let sqp = Sqp::new(&ocp, SqpSettings::default(), RiccatiQp::default())?;
     let ctrl = Controller::new(ocp, sqp, MpcSettings { v_ref });
     let cfg = SimConfig::steady(car.clone(), Regime::NOMINAL, duration, v_ref);
-    Ok(simulation::run(&cfg, track, &mut Driver::Physics(ctrl, Regime::NOMINAL), |_| {}).samples)
+    Ok(simulation::run(&cfg, track, &mut Driver::physics(ctrl, Regime::NOMINAL), |_| {}).samples)
 }
 
 /// Runs Phase I for each car with its hybrid library; `progress` hears what is being done.

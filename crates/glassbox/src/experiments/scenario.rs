@@ -23,7 +23,8 @@ use crate::adaptation::{self, Adaptation, AdaptiveMpc};
 use crate::control::controller::{Controller, MpcSettings};
 use crate::control::factory::SolverSpec;
 use crate::control::ocp::{Ocp, OcpSettings};
-use crate::simulation::{self, Driver, MeasurementNoise, Run, Shift, SimConfig};
+use crate::driver::{Driver, DriverSettings, Law};
+use crate::simulation::{self, MeasurementNoise, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
 use crate::track::Track;
@@ -444,13 +445,19 @@ impl Experiment {
             noise,
             settle_s: s.settle_s,
             faults: s.faults,
+            objective: self.solver.objective(),
+            operating_box: self.set.as_ref().map(|set| set.operating_box),
+        }
+    }
+
+    /// The controller's settings of a run with settings `s` beside its law.
+    fn driver_settings(s: &ScenarioSettings) -> DriverSettings {
+        DriverSettings {
             real_time: s.real_time,
             estimator: s.estimator,
             joint: s.joint,
             governor_on_estimate: s.governor_on_estimate,
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
-            objective: self.solver.objective(),
-            operating_box: self.set.as_ref().map(|set| set.operating_box),
         }
     }
 
@@ -480,15 +487,15 @@ impl Experiment {
         let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
-        cfg.real_time = crate::simulation::RealTime::default();
         let adaptation = self.adaptation(s, &prior)?;
         // synchronous and without a deadline: the warm-up is reproducible
         let solver = SolverSpec { deadline_s: None, ..self.solver.clone() }.build_on(ocp, track)?;
         let ctrl = Controller::new(ocp.clone(), solver, MpcSettings { v_ref: s.v_ref });
-        let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+        let law = Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+        let settings = DriverSettings { real_time: Default::default(), ..Self::driver_settings(s) };
+        let mut driver = Driver::new(law, settings)?;
         simulation::run(&cfg, track, &mut driver, |_| {});
-        let Driver::Adaptive(m) = driver else { unreachable!() };
-        Ok(m.weights().to_vec())
+        Ok(driver.weights().to_vec())
     }
 
     /// Runs one experiment; `initial` are the ensemble's starting (and, frozen, fixed) weights
@@ -511,11 +518,12 @@ impl Experiment {
                     self.solver.build_on(&self.physics, track)?
                 };
                 let ctrl = Controller::new(self.physics.clone(), solver, mpc);
-                let mut driver = if s.controller == ControllerKind::Physics {
-                    Driver::Physics(ctrl, Regime::NOMINAL)
+                let law = if s.controller == ControllerKind::Physics {
+                    Law::Physics(ctrl, Regime::NOMINAL)
                 } else {
-                    Driver::Oracle(ctrl)
+                    Law::Oracle(ctrl)
                 };
+                let mut driver = Driver::new(law, Self::driver_settings(s))?;
                 simulation::run(&cfg, track, &mut driver, on_step)
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
@@ -532,7 +540,8 @@ impl Experiment {
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
                 let solver = self.solver.build_on(ocp, track)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
-                let mut driver = Driver::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+                let law = Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
+                let mut driver = Driver::new(law, Self::driver_settings(s))?;
                 simulation::run(&cfg, track, &mut driver, on_step)
             }
         };

@@ -2,7 +2,8 @@
 //!
 //! * [`plant`]: the ground-truth car, its regime shift and its measurement;
 //! * [`faults`]: faults injected into a run;
-//! * [`closed_loop`]: the loop itself, with a [`Driver`] at the wheel;
+//! * [`closed_loop`]: the loop itself, the plant's side, with a [`crate::driver::Driver`] at the
+//!   wheel;
 //! * [`real_time`]: a plant that does not wait (latency, delay compensation);
 //! * [`metrics`]: the summary of a run (RMSE before and after the shift, off-track steps, ...);
 //! * [`record`]: the per-sample record, its CSV writer and reader;
@@ -18,12 +19,12 @@ pub mod record;
 pub mod reference;
 pub mod replay;
 
-pub use closed_loop::{run, Driver, Run, Step};
+pub use closed_loop::{run, Run, Step};
 pub use faults::{FaultCounts, Faults};
 pub use metrics::{
     adaptation_time, lap_times, prediction_error, Breakdown, Percentiles, RaceSummary, Rmse, Summary,
     Verdict, Window, ADAPT_FLOOR,
 };
-pub use plant::{start_state, MeasurementNoise, Shift, SimConfig};
+pub use plant::{start_state, Measurement, MeasurementNoise, Plant, PlantStep, Shift, SimConfig};
 pub use real_time::{Latency, RealTime, RealTimeSummary};
 pub use record::{csv_header, csv_row, to_csv, Sample};

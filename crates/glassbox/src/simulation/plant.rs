@@ -1,12 +1,15 @@
 //! The simulated plant: the ground-truth single-track model at the plant's regime (which may
 //! switch once, [`Shift`]), integrated over each sample with the input held, and its measurement
-//! (Gaussian noise, [`MeasurementNoise`]).
+//! (Gaussian noise, [`MeasurementNoise`], and faults); [`Plant`] is the car of one run, for the
+//! closed loop ([`super::run`]) or a user's own loop around a [`crate::driver::Driver`].
 
-use super::faults::Faults;
+use super::faults::{FaultCounts, Faults};
+use crate::control::mpcc::Objective;
+use crate::driver::{Actuation, Told};
 use crate::specialist::NoiseTarget;
 use crate::track::Track;
 use crate::util::rng::Rng;
-use crate::vehicle::{CarParams, Integrator, Regime, NX};
+use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX};
 use serde::Serialize;
 
 /// A regime shift of the plant.
@@ -29,7 +32,8 @@ pub struct MeasurementNoise {
     pub seed: u64,
 }
 
-/// Configuration of a run.
+/// Configuration of a run: the plant's side only (the controller's settings are its own,
+/// [`crate::driver::DriverSettings`]).
 #[derive(Clone, Debug)]
 pub struct SimConfig {
     /// The car.
@@ -50,21 +54,6 @@ pub struct SimConfig {
     pub settle_s: f64,
     /// Injected faults (none by default).
     pub faults: Faults,
-    /// Latency and delay compensation (synchronous by default).
-    pub real_time: super::real_time::RealTime,
-    /// A state estimator between the sensors and the controller (`None`: the controller sees the
-    /// measurement, the paper's protocol). The Governor regresses on the raw measurement either
-    /// way (docs/closed-loop.md).
-    pub estimator: Option<crate::estimation::EkfSettings>,
-    /// The adaptive controller's estimator in place of [`SimConfig::estimator`] and of the
-    /// Governor's weights: the joint state and weight filter ([`crate::estimation::joint`];
-    /// `None`: the Governor sets the weights).
-    pub joint: Option<crate::estimation::JointSettings>,
-    /// With an estimator: the Governor regresses on the estimate instead of the raw measurement.
-    pub governor_on_estimate: bool,
-    /// With an estimator: the Governor evaluates the specialists at the estimate and takes the
-    /// velocity changes from the raw measurement ([`crate::adaptation::Adaptation::prepare_with`]).
-    pub governor_regressors_on_estimate: bool,
     /// What the controller optimises. Racing ([`Objective::Race`]): the shift comes when the car
     /// completes its first lap (the first sample whose progress reaches the track's length), not
     /// at [`Shift::at`], since the lap time depends on the controller (the summary reports the
@@ -91,11 +80,6 @@ impl SimConfig {
             noise: None,
             settle_s: 1.0,
             faults: Faults::default(),
-            real_time: Default::default(),
-            estimator: None,
-            joint: None,
-            governor_on_estimate: false,
-            governor_regressors_on_estimate: false,
             objective: Default::default(),
             operating_box: None,
         }
@@ -128,4 +112,238 @@ pub fn start_state(track: &Track, v0: f64) -> [f64; NX] {
 
 pub(crate) fn add_noise(x: &[f64; NX], sigma: f64, rng: &mut Rng) -> [f64; NX] {
     std::array::from_fn(|i| x[i] + sigma * rng.normal())
+}
+
+/// The sensors' reading at one sample: what the controller sees and what the Governor sees (the
+/// same unless only the Governor's measurement is noisy), and whether the controller's next
+/// solve is to fail (an injected fault).
+#[derive(Clone, Copy, Debug)]
+pub struct Measurement {
+    /// The controller's measurement.
+    pub controller: [f64; NX],
+    /// The Governor's measurement.
+    pub governor: [f64; NX],
+    /// An injected solver failure at this sample ([`crate::driver::Driver::inject_solver_failure`]).
+    pub fail_solve: bool,
+}
+
+/// What the plant did over one sample ([`Plant::advance`]).
+#[derive(Clone, Copy, Debug)]
+pub struct PlantStep {
+    /// The sample's time, s.
+    pub t: f64,
+    /// The true state at `t` (before the sample's motion).
+    pub x: [f64; NX],
+    /// The plant's regime over the sample.
+    pub regime: Regime,
+    /// The true state's projection on the track: arc length and lateral offset.
+    pub s: f64,
+    /// The lateral offset, m (positive to the left).
+    pub lateral: f64,
+    /// Distance driven along the track so far, m.
+    pub progress: f64,
+    /// Whether the regime shift has come by `t`.
+    pub shifted: bool,
+    /// The input at the wheels at the end of the sample.
+    pub u_end: [f64; NU],
+}
+
+/// The car of one run: its true state, its regime schedule (the shift; when racing, after the
+/// first lap), its sensors (noise and faults) and its wheels (the input held, and the one on its
+/// way under a latency). Per sample: [`Plant::measure`], hand the measurement to the controller,
+/// [`Plant::actuate`] with its command, [`Plant::advance`].
+pub struct Plant {
+    cfg: SimConfig,
+    track: Track,
+    ts: f64,
+    k: usize,
+    x: [f64; NX],
+    rng: Rng,
+    frng: Rng,
+    counts: FaultCounts,
+    last_meas: ([f64; NX], [f64; NX]),
+    delayed: Option<[f64; NU]>,
+    wheels: Actuation,
+    shift: Option<Shift>,
+    progress: f64,
+    last_s: Option<f64>,
+}
+
+impl Plant {
+    /// The plant of `cfg` on `track`, sampled every `ts` s, starting at [`start_state`] with the
+    /// input `u0` at the wheels.
+    pub fn new(cfg: &SimConfig, track: &Track, ts: f64, u0: [f64; NU]) -> Self {
+        // the shift in force: at its time, or (racing) when the first lap is completed
+        let shift = match cfg.shift {
+            Some(sh) if cfg.objective == Objective::Race => Some(Shift { at: f64::INFINITY, ..sh }),
+            other => other,
+        };
+        let x = start_state(track, cfg.v0);
+        Plant {
+            rng: Rng::new(cfg.noise.map_or(0, |n| n.seed)),
+            frng: Rng::new(cfg.faults.seed ^ 0xfa17_5eed),
+            cfg: cfg.clone(),
+            track: track.clone(),
+            ts,
+            k: 0,
+            x,
+            counts: FaultCounts::default(),
+            last_meas: (x, x),
+            delayed: None,
+            wheels: Actuation::new(u0),
+            shift,
+            progress: 0.0,
+            last_s: None,
+        }
+    }
+
+    /// The current sample's time, s.
+    pub fn time(&self) -> f64 {
+        self.k as f64 * self.ts
+    }
+
+    /// Samples taken.
+    pub fn samples(&self) -> usize {
+        self.k
+    }
+
+    /// The true state.
+    pub fn state(&self) -> &[f64; NX] {
+        &self.x
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// The shift as resolved so far (racing: at the first completed lap; `at` infinite before).
+    pub fn shift(&self) -> Option<Shift> {
+        self.shift
+    }
+
+    /// The faults injected so far.
+    pub fn fault_counts(&self) -> FaultCounts {
+        self.counts
+    }
+
+    /// The plant's regime at time `t` (the shift as resolved so far).
+    pub fn regime_at(&self, t: f64) -> Regime {
+        self.cfg.regime_with(self.shift, t)
+    }
+
+    /// What the oracle is told at this sample: the regime over the last sample, now and over the
+    /// next.
+    pub fn told(&self) -> Told {
+        let (t, ts) = (self.time(), self.ts);
+        Told { last: self.regime_at(t - ts), now: self.regime_at(t), next: self.regime_at(t + ts) }
+    }
+
+    /// The true accelerations over the sample that ended now at the point `(x, u)` (a
+    /// prediction's reference).
+    pub fn true_accelerations(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NV] {
+        let z = vehicle::dynamic_input(x, u);
+        vehicle::accelerations(&self.cfg.car, &self.regime_at(self.time() - self.ts), &z)
+    }
+
+    /// The sample's start: an input due by now has reached the wheels; the sensors' reading of
+    /// the current state: noise, then faults (NaN bursts, stale measurements, spikes; uniform
+    /// draws in a fixed order, whichever faults are on).
+    pub fn measure(&mut self) -> Measurement {
+        let (k, ts, x) = (self.k, self.ts, self.x);
+        self.wheels.arrive(self.time(), ts);
+        let (mut y_ctrl, mut y_gov) = match self.cfg.noise {
+            Some(n) if n.sigma > 0.0 => {
+                let y = add_noise(&x, n.sigma, &mut self.rng);
+                match n.target {
+                    NoiseTarget::Governor => (x, y),
+                    NoiseTarget::GovernorAndController => (y, y),
+                }
+            }
+            _ => (x, x),
+        };
+        let mut fail_solve = false;
+        if self.cfg.faults.any() {
+            let f = &self.cfg.faults;
+            let (u_drop, u_spike, u_fail) = (self.frng.uniform(), self.frng.uniform(), self.frng.uniform());
+            let period = (f.nan_period_s / ts).round().max(1.0) as usize;
+            if f.nan_burst > 0 && k >= period && k % period < f.nan_burst {
+                let v = if (k / period) % 2 == 1 { f64::NAN } else { f64::INFINITY };
+                y_ctrl = [v; NX];
+                y_gov = [v; NX];
+                self.counts.nan_measurements += 1;
+            } else if k > 0 && u_drop < f.drop_rate {
+                (y_ctrl, y_gov) = self.last_meas;
+                self.counts.dropped_measurements += 1;
+            } else if u_spike < f.spike_rate {
+                let y = add_noise(&y_ctrl, f.spike_sigma, &mut self.frng);
+                (y_ctrl, y_gov) = (y, y);
+                self.counts.noise_spikes += 1;
+            }
+            if u_fail < f.solver_failure_rate {
+                fail_solve = true;
+                self.counts.injected_solver_failures += 1;
+            }
+            self.last_meas = (y_ctrl, y_gov);
+        }
+        Measurement { controller: y_ctrl, governor: y_gov, fail_solve }
+    }
+
+    /// The controller's command `u`, sent at this sample, reaches the wheels `latency_s` later
+    /// (at once when 0; one sample late with an actuator-delay fault). Call it only for a
+    /// sample at which the controller solved.
+    pub fn actuate(&mut self, u: &[f64; NU], latency_s: f64) {
+        let u = if self.cfg.faults.actuator_delay {
+            self.counts.delayed_inputs += 1;
+            self.delayed.replace(*u).unwrap_or(*u)
+        } else {
+            *u
+        };
+        self.wheels.send(self.time(), latency_s, u);
+    }
+
+    /// The sample's end: the true state's progress along the track (racing: the shift comes with
+    /// the first completed lap), then the motion over the sample, the held input first and the
+    /// arriving one from its arrival. Returns what the record needs of the sample.
+    pub fn advance(&mut self) -> PlantStep {
+        let (t, ts, x) = (self.time(), self.ts, self.x);
+        let regime = self.regime_at(t);
+        let switch = self.wheels.switch(t, ts);
+        let u_end = self.wheels.at_end(t, ts);
+        let pr = self.track.project([x[0], x[1]], self.last_s);
+        if let Some(ls) = self.last_s {
+            let l = self.track.length();
+            let mut ds = pr.s - ls;
+            if ds < -0.5 * l {
+                ds += l;
+            } else if ds > 0.5 * l {
+                ds -= l;
+            }
+            if ds.is_finite() {
+                self.progress += ds;
+            }
+        }
+        self.last_s = Some(pr.s);
+        if let Some(sh) = &mut self.shift {
+            if sh.at == f64::INFINITY && self.progress >= self.track.length() {
+                sh.at = t + ts;
+            }
+        }
+        let shifted = self.shift.is_some_and(|s| t >= s.at);
+        let (car, integrator) = (&self.cfg.car, self.cfg.integrator);
+        let f = |u: [f64; NU]| move |x: &[f64; NX]| vehicle::derivative(car, &regime, x, &u);
+        self.x = match switch {
+            Some((tau, un)) => {
+                let mut x = x;
+                if tau > 0.0 {
+                    x = integrator.step(f(self.wheels.u), &x, tau);
+                }
+                integrator.step(f(un), &x, ts - tau)
+            }
+            None => integrator.step(f(self.wheels.u), &x, ts),
+        };
+        self.wheels.end_sample(t, ts);
+        self.k += 1;
+        PlantStep { t, x, regime, s: pr.s, lateral: pr.lateral, progress: self.progress, shifted, u_end }
+    }
 }

@@ -105,3 +105,9 @@ pub fn output_scales(car: &CarParams, probe: &[[f64; NZ]]) -> [f64; NV] {
     let std = super::mlp::Normalization::of(&ys).std;
     std::array::from_fn(|d| std[d])
 }
+
+/// The nominal model's acceleration scales over 2000 uniform samples of `car`'s tracking box
+/// (seed 1): the Governor's residual scales, and the prediction error's.
+pub fn nominal_output_scales(car: &CarParams) -> [f64; NV] {
+    output_scales(car, &probe_states(&OperatingBox::for_car(car), 2000, 1))
+}
