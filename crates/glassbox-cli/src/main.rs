@@ -123,7 +123,7 @@ pub fn nmpc_solver(
     name: &str,
     qp: &str,
     ocp: &glassbox::control::ocp::Ocp,
-) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
+) -> Result<glassbox::control::factory::BoxedSolver, String> {
     nmpc_solver_with(name, qp, None, ocp)
 }
 
@@ -133,7 +133,7 @@ pub fn nmpc_solver_with(
     qp: &str,
     ipopt_tol: Option<f64>,
     ocp: &glassbox::control::ocp::Ocp,
-) -> Result<Box<dyn glassbox::control::solver::NmpcSolver>, String> {
+) -> Result<glassbox::control::factory::BoxedSolver, String> {
     let spec = glassbox::control::factory::SolverSpec {
         ipopt_tol,
         ..glassbox::control::factory::SolverSpec::new(name, qp)

@@ -8,6 +8,10 @@ use crate::control::sqp::Sqp;
 use crate::track::Track;
 use serde::Serialize;
 
+/// A solver chosen at run time. `Send`, so that a controller can move to the thread that
+/// drives the car (and behind a lock into Python).
+pub type BoxedSolver = Box<dyn NmpcSolver + Send>;
+
 /// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
 /// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -96,7 +100,7 @@ impl SolverSpec {
 
     /// Builds the solver for `ocp` driving on `track`: the racing MPCC when [`SolverSpec::race`]
     /// is set (`rti`, or `sqp`: [`Mpcc::converged`]), else the tracking solver ([`SolverSpec::build`]).
-    pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+    pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<BoxedSolver, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
         use crate::control::qp::riccati::RiccatiQp;
         let Some(race) = &self.race else { return self.build(ocp) };
@@ -111,11 +115,11 @@ impl SolverSpec {
                     "rti or sqp with the race objective (IPOPT solves the tracking OCP only, docs/racing.md)",
                 )),
             };
-        fn racer<Q: crate::control::qp::QpSolver + 'static>(
+        fn racer<Q: crate::control::qp::QpSolver + Send + 'static>(
             m: Mpcc<Q>,
             converged: bool,
             deadline_s: Option<f64>,
-        ) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+        ) -> Result<BoxedSolver, crate::Error> {
             Ok(if converged { Box::new(m.converged(deadline_s)?) } else { Box::new(m) })
         }
         match self.qp.as_str() {
@@ -131,7 +135,7 @@ impl SolverSpec {
 
     /// Builds the tracking solver for `ocp` (a racing spec is refused: it needs the track,
     /// [`SolverSpec::build_on`]).
-    pub fn build(&self, ocp: &Ocp) -> Result<Box<dyn NmpcSolver>, crate::Error> {
+    pub fn build(&self, ocp: &Ocp) -> Result<BoxedSolver, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
         use crate::control::qp::riccati::RiccatiQp;
         use crate::control::sqp::SqpSettings;

@@ -266,6 +266,12 @@ pub struct Ipopt {
     m: usize,
 }
 
+// SAFETY: the IPOPT problem behind `problem` is owned by this value alone (created in `new`,
+// freed in `drop`) and used only through `&mut self`, and `Data::ocp` points at the OCP of the
+// solve in progress only; IPOPT keeps no thread-local state for a problem, so moving the owner
+// to another thread is sound.
+unsafe impl Send for Ipopt {}
+
 impl Drop for Ipopt {
     fn drop(&mut self) {
         if !self.problem.is_null() {

@@ -828,7 +828,9 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         self.eval.shift_plan(ocp, &mut self.x, &mut self.u, model);
         self.theta.copy_within(1.., 0);
         self.v.copy_within(1.., 0);
-        self.v[h - 1] = self.v[h - 2];
+        if h >= 2 {
+            self.v[h - 1] = self.v[h - 2];
+        }
         self.theta[h] = self.theta[h - 1] + ts * self.v[h - 1];
     }
 

@@ -537,8 +537,11 @@ impl StageEval {
         let h = ocp.horizon();
         x.copy_within(NX.., 0);
         u.copy_within(NU.., 0);
-        let ul = [u[(h - 2) * NU], u[(h - 2) * NU + 1]];
-        u[(h - 1) * NU..].copy_from_slice(&ul);
+        if h >= 2 {
+            // (one stage: its input is the last one already)
+            let ul = [u[(h - 2) * NU], u[(h - 2) * NU + 1]];
+            u[(h - 1) * NU..].copy_from_slice(&ul);
+        }
         let last = self.value_one(ocp, &x[(h - 1) * NX..], &u[(h - 1) * NU..], p);
         x[h * NX..].copy_from_slice(&last);
     }

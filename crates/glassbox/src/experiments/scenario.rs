@@ -21,10 +21,10 @@
 use crate::adaptation::governor::{GovernorKind, GovernorSettings};
 use crate::adaptation::{self, Adaptation, AdaptiveMpc};
 use crate::control::controller::{Controller, MpcSettings};
-use crate::control::factory::SolverSpec;
+use crate::control::factory::{BoxedSolver, SolverSpec};
 use crate::control::ocp::{Ocp, OcpSettings};
 use crate::driver::{Driver, DriverSettings, Law};
-use crate::simulation::{self, MeasurementNoise, Run, Shift, SimConfig};
+use crate::simulation::{self, MeasurementNoise, Plant, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
 use crate::track::Track;
@@ -498,19 +498,17 @@ impl Experiment {
         Ok(driver.weights().to_vec())
     }
 
-    /// Runs one experiment; `initial` are the ensemble's starting (and, frozen, fixed) weights
-    /// (from [`Experiment::nominal_weights`]). `on_step` sees every sample.
-    pub fn run(
+    /// The controller of one experiment ([`Driver`]: its law, estimator, real time); `initial`
+    /// are the ensemble's starting (and, frozen, fixed) weights (`None`: from
+    /// [`Experiment::nominal_weights`]).
+    pub fn driver(
         &self,
         s: &ScenarioSettings,
         track: &Track,
         initial: Option<&[f64]>,
-        on_step: impl FnMut(simulation::Step<'_>),
-    ) -> Result<Run, crate::Error> {
-        s.validate()?;
-        let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
+    ) -> Result<Driver<BoxedSolver>, crate::Error> {
         let mpc = MpcSettings { v_ref: s.v_ref };
-        let mut run = match s.controller {
+        let law = match s.controller {
             ControllerKind::Physics | ControllerKind::Oracle => {
                 let solver = if s.controller == ControllerKind::Oracle {
                     self.oracle_solver().build_on(&self.physics, track)?
@@ -518,13 +516,11 @@ impl Experiment {
                     self.solver.build_on(&self.physics, track)?
                 };
                 let ctrl = Controller::new(self.physics.clone(), solver, mpc);
-                let law = if s.controller == ControllerKind::Physics {
+                if s.controller == ControllerKind::Physics {
                     Law::Physics(ctrl, Regime::NOMINAL)
                 } else {
                     Law::Oracle(ctrl)
-                };
-                let mut driver = Driver::new(law, Self::driver_settings(s))?;
-                simulation::run(&cfg, track, &mut driver, on_step)
+                }
             }
             ControllerKind::Adaptive | ControllerKind::Frozen => {
                 let ocp = self.ensemble_ocp()?;
@@ -540,11 +536,37 @@ impl Experiment {
                 adaptation.adapt = s.controller == ControllerKind::Adaptive;
                 let solver = self.solver.build_on(ocp, track)?;
                 let ctrl = Controller::new(ocp.clone(), solver, mpc);
-                let law = Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?));
-                let mut driver = Driver::new(law, Self::driver_settings(s))?;
-                simulation::run(&cfg, track, &mut driver, on_step)
+                Law::Adaptive(Box::new(AdaptiveMpc::new(ctrl, adaptation)?))
             }
         };
+        Driver::new(law, Self::driver_settings(s))
+    }
+
+    /// The plant of one experiment with settings `s` on `track`, for the controller `driver`
+    /// (its sample time and first input).
+    pub fn plant<S: crate::control::solver::NmpcSolver>(
+        &self,
+        s: &ScenarioSettings,
+        track: &Track,
+        driver: &Driver<S>,
+    ) -> Plant {
+        let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
+        Plant::new(&cfg, track, driver.controller().ocp.settings.ts, driver.controller().u_prev())
+    }
+
+    /// Runs one experiment; `initial` are the ensemble's starting (and, frozen, fixed) weights
+    /// (from [`Experiment::nominal_weights`]). `on_step` sees every sample.
+    pub fn run(
+        &self,
+        s: &ScenarioSettings,
+        track: &Track,
+        initial: Option<&[f64]>,
+        on_step: impl FnMut(simulation::Step<'_>),
+    ) -> Result<Run, crate::Error> {
+        s.validate()?;
+        let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
+        let mut driver = self.driver(s, track, initial)?;
+        let mut run = simulation::run(&cfg, track, &mut driver, on_step);
         if let Some(race) = run.summary.race.as_mut() {
             race.margin_m = self.race_margin(s.controller);
         }
@@ -723,6 +745,20 @@ impl Prepared {
         s.controller = controller;
         let run = self.experiment.run(&s, &self.track, initial.as_deref(), on_step)?;
         Ok((run, initial))
+    }
+
+    /// The controller `glassbox simulate` drives for the spec's controller, built the same way
+    /// (an ensemble controller from the Governor's estimate on nominal driving unless `initial`
+    /// is given): hand it measurements from any plant, a car's or [`Prepared::plant`].
+    pub fn controller(&self, initial: Option<&[f64]>) -> Result<Driver<BoxedSolver>, crate::Error> {
+        self.settings.validate()?;
+        self.experiment.driver(&self.settings, &self.track, initial)
+    }
+
+    /// The plant `glassbox simulate` runs the spec's controller `driver` against: the same
+    /// regime schedule, noise, faults and integrator.
+    pub fn plant<S: crate::control::solver::NmpcSolver>(&self, driver: &Driver<S>) -> Plant {
+        self.experiment.plant(&self.settings, &self.track, driver)
     }
 }
 
@@ -1006,5 +1042,66 @@ impl RunManifest {
                 format!("one of the folder's {} runs: {}", self.runs.len(), names()),
             )),
         }
+    }
+}
+
+/// A controller's configuration as a user hands it over: an [`ExperimentSpec`] (any subset of its
+/// fields; the rest default), or a recorded `run.json` ([`RunManifest`]), whose run `name` (or
+/// only run) gives its spec and its initial weights, so that the same controller is built again.
+/// The library defaults to the shipped one for the car and tier, as `glassbox simulate` does.
+/// Errors name the field whose value does not fit, or the run.
+pub fn controller_config(
+    json: &str,
+    name: Option<&str>,
+) -> Result<(ExperimentSpec, Option<Vec<f64>>), crate::Error> {
+    let value: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| crate::Error::invalid("settings", e.to_string()))?;
+    let (mut spec, initial) = if value.get("runs").is_some() {
+        let m: RunManifest = serde_json::from_value(value)
+            .map_err(|e| crate::Error::invalid("settings (run.json)", e.to_string()))?;
+        if m.version != RUN_MANIFEST_VERSION {
+            return Err(crate::Error::setting(
+                "settings.version",
+                m.version,
+                format!("{RUN_MANIFEST_VERSION}, the run.json format this glassbox reads"),
+            ));
+        }
+        let e = m.entry(name)?;
+        (e.spec.clone(), e.initial_weights.clone())
+    } else {
+        if let Some(n) = name {
+            return Err(crate::Error::setting("run", n, "a run name only with a run.json (its `runs`)"));
+        }
+        (ExperimentSpec::from_json(json)?, None)
+    };
+    if spec.library.is_none() {
+        let racing = spec.objective == crate::control::mpcc::Objective::Race;
+        spec.library = Some(crate::specialist::tier::default_library_dir_for(&spec.car, spec.tier, racing));
+    }
+    Ok((spec, initial))
+}
+
+impl ExperimentSpec {
+    /// An experiment from a JSON object of its fields (any subset; unknown names refused). The
+    /// error names the field whose value does not fit (each field is tried alone against the
+    /// defaults to find it).
+    pub fn from_json(json: &str) -> Result<Self, crate::Error> {
+        serde_json::from_str(json).map_err(|e| {
+            let text = e.to_string();
+            let culprit =
+                serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(json).ok().and_then(|m| {
+                    m.into_iter().find(|(k, v)| {
+                        let one = serde_json::Value::Object([(k.clone(), v.clone())].into_iter().collect());
+                        serde_json::from_value::<ExperimentSpec>(one).is_err()
+                    })
+                });
+            let message = text.split(" at line").next().unwrap_or("").to_string();
+            match culprit {
+                Some((k, v)) if !text.starts_with("unknown field") => {
+                    crate::Error::setting(format!("settings.{k}"), v, format!("a valid value ({message})"))
+                }
+                _ => crate::Error::invalid("settings", text),
+            }
+        })
     }
 }
