@@ -1,5 +1,8 @@
 """Binding overhead: `Nmpc.solve` (RTI, physics and the 8-specialist ensemble) from Python against
-the same solve timed inside Rust, in one process, alternating blocks. Prints JSON.
+the same solve timed inside Rust, in one process, alternating blocks; and `Controller.step` (the
+adaptive controller, tier 3b, RTI, two laps of the built-in track against the simulator's plant)
+against the same step timed inside the binding (`Controller.last_step_s`), paired sample by
+sample. Prints JSON.
 
     python examples/python/bench_binding.py [--calls 1000]
 """
@@ -48,7 +51,32 @@ def main():
             "overhead_us": py_s["median_us"] - rust_s["median_us"],
             "ratio": py_s["median_us"] / rust_s["median_us"],
         }
+    out["controller"] = controller_overhead()
     print(json.dumps(out, indent=2))
+
+
+def controller_overhead():
+    """`Controller.step` from Python against the same call's time inside Rust, per sample."""
+    c = glassbox.Controller(tier="3b", scenario="wet", solver="rti")
+    plant = glassbox.Plant(c)
+    py_t, rust_t = [], []
+    for _ in range(1790):
+        m = plant.measure()
+        t = time.perf_counter()
+        r = c.step(plant.time, m.controller)
+        py_t.append(time.perf_counter() - t)
+        rust_t.append(c.last_step_s)
+        plant.actuate(r.u, r.latency_s)
+        c.prepare()
+        plant.advance()
+    paired = np.asarray(py_t) - np.asarray(rust_t)
+    py_s, rust_s = stats(py_t), stats(rust_t)
+    return {
+        "python": py_s,
+        "rust": rust_s,
+        "overhead_us": stats(paired),
+        "ratio": py_s["median_us"] / rust_s["median_us"],
+    }
 
 
 if __name__ == "__main__":

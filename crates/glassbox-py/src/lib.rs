@@ -13,7 +13,6 @@ use glassbox::control::qp::clarabel::ClarabelQp;
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{NmpcSolver, Params};
 use glassbox::control::sqp::{Sqp, SqpSettings};
-use glassbox::experiments::scenario::ExperimentSpec;
 use glassbox::specialist::tier::{load_tier, SpecialistSet, Tier};
 use glassbox::vehicle::{CarParams, NU, NV, NX, NZ};
 use pyo3::buffer::PyBuffer;
@@ -113,6 +112,13 @@ fn read_vector(arg: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64
         return Err(PyValueError::new_err(format!("{name}[{i}] = {}: expected a finite value", v[i])));
     }
     Ok(v)
+}
+
+/// A measurement `name` of `n` values: non-finite ones pass (a sensor fault the controller
+/// handles with its fallback); the length and type are checked.
+fn read_measurement(arg: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; NX]> {
+    let (v, _) = read_array(arg, name, &[Some(NX)])?;
+    Ok(v.try_into().expect("sized by read_array"))
 }
 
 fn parse_tier(tier: &str) -> PyResult<Tier> {
@@ -505,156 +511,216 @@ impl Nmpc {
     }
 }
 
-/// The adaptive ensemble NMPC (`AdaptiveMpc`): the Governor and the controller of one sample,
-/// with the feedback / solve / preparation split.
-#[pyclass(module = "glassbox._glassbox")]
-struct AdaptiveMpc {
-    mpc: glassbox::adaptation::AdaptiveMpc<Box<dyn NmpcSolver + Send + Sync>>,
-    track: glassbox::track::Track,
+/// The controller `glassbox simulate` drives ([`glassbox::driver::Driver`]), built from settings
+/// JSON (an experiment's fields, or a `run.json`): per sample `_step` on the critical path, then
+/// `prepare` while the car moves. Behind a lock, so that the GIL can be released while it solves.
+#[pyclass(module = "glassbox._glassbox", frozen)]
+struct Controller {
+    inner: std::sync::Mutex<ControllerState>,
 }
 
-/// What `step` and `solve` return: `(u, status, fallback, iterations, time_s, cross_track, s)`.
-type StepTuple = ([f64; 2], &'static str, bool, usize, f64, f64, f64);
+struct ControllerState {
+    driver: glassbox::driver::Driver<glassbox::control::factory::BoxedSolver>,
+    track: glassbox::track::Track,
+    /// The wall time of the last step inside Rust, s (the binding's overhead is the rest).
+    last_step_s: f64,
+}
 
-fn step_tuple(r: &glassbox::control::controller::StepReport) -> StepTuple {
-    (r.u, r.status.as_str(), r.fallback, r.info.iterations, r.info.time.total_s, r.cross_track, r.s)
+/// What `_step` returns: `((u, status, fallback, solved, latency_s, governor), (belief, grip,
+/// active), (iterations, qp_iterations, solve_s, cross_track, s))`.
+type ReportTuple = (
+    ([f64; 2], &'static str, bool, bool, f64, &'static str),
+    ([f64; 3], f64, usize),
+    (usize, usize, f64, f64, f64),
+);
+
+fn report_tuple(d: &glassbox::driver::DriverReport) -> ReportTuple {
+    let c = &d.command;
+    (
+        (c.u, c.status.as_str(), c.fallback, d.solved, d.latency_s, d.governor.as_str()),
+        (d.belief, d.belief_grip, d.active),
+        (c.info.iterations, c.info.qp_iterations, c.info.time.total_s, c.cross_track, c.s),
+    )
+}
+
+impl Controller {
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, ControllerState>> {
+        self.inner
+            .lock()
+            .map_err(|_| PyRuntimeError::new_err("the controller failed earlier and is unusable"))
+    }
+}
+
+fn regime(name: &str, v: (f64, f64, f64)) -> PyResult<glassbox::vehicle::Regime> {
+    let (mu, mass, drag) = v;
+    if ![mu, mass, drag].iter().all(|v| v.is_finite() && *v > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "{name} = {v:?}: expected finite positive (mu, mass, drag)"
+        )));
+    }
+    Ok(glassbox::vehicle::Regime { mu, mass, drag })
 }
 
 #[pymethods]
-impl AdaptiveMpc {
-    /// `governor`: `consistent` or `paper`; `rho`, `support`, `threshold`, `regime_prior`,
-    /// `error_move`, `surprise` override its defaults.
+impl Controller {
+    /// `settings_json`: an experiment's fields (`glassbox simulate`'s, unknown names refused) or
+    /// a whole `run.json` (`run` names its run); builds the controller as `simulate` does. The
+    /// GIL is released while it builds (an ensemble controller's warm-up drives 4 s).
     #[new]
-    #[pyo3(signature = (library, track, car = "orca", solver = "rti", qp = "riccati", v_ref = 1.0,
-                        governor = "consistent", rho = None, support = None, threshold = None,
-                        regime_prior = None, error_move = None, surprise = None))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        library: &Library,
-        track: &Track,
-        car: &str,
-        solver: &str,
-        qp: &str,
-        v_ref: f64,
-        governor: &str,
-        rho: Option<f64>,
-        support: Option<usize>,
-        threshold: Option<f64>,
-        regime_prior: Option<f64>,
-        error_move: Option<f64>,
-        surprise: Option<f64>,
-    ) -> PyResult<Self> {
-        use glassbox::adaptation::governor::{GovernorKind, GovernorSettings};
-        let params = self::car(car)?;
-        if !(v_ref.is_finite() && v_ref > 0.0) {
-            return Err(PyValueError::new_err(format!("v_ref = {v_ref}: expected a finite positive speed")));
-        }
-        let nmpc = Nmpc::new(car, "ensemble", Some(library), solver, qp)?;
-        let kind =
-            GovernorKind::parse(governor).map_err(|e| PyValueError::new_err(format!("governor: {e}")))?;
-        let mut settings = GovernorSettings::of(kind, glassbox::adaptation::output_scales(&params));
-        settings.rho = rho.unwrap_or(settings.rho);
-        settings.support = support.unwrap_or(settings.support);
-        settings.threshold = threshold.unwrap_or(settings.threshold);
-        settings.regime_prior = regime_prior.unwrap_or(settings.regime_prior);
-        settings.error_move = error_move.unwrap_or(settings.error_move);
-        settings.surprise = surprise.unwrap_or(settings.surprise);
-        let defaults = glassbox::adaptation::Adaptation::for_ocp(&nmpc.ocp, &params).map_err(to_py)?;
-        let initial = defaults.weights().to_vec();
-        let mut adaptation =
-            glassbox::adaptation::Adaptation::new(&nmpc.ocp, settings, &initial).map_err(to_py)?;
-        adaptation.set_library(&library.set);
-        let controller = glassbox::control::controller::Controller::new(
-            nmpc.ocp,
-            nmpc.solver,
-            glassbox::control::controller::MpcSettings { v_ref },
-        );
-        let mpc = glassbox::adaptation::AdaptiveMpc::new(controller, adaptation).map_err(to_py)?;
-        Ok(AdaptiveMpc { mpc, track: track.track.clone() })
+    #[pyo3(signature = (settings_json, run = None))]
+    fn new(py: Python<'_>, settings_json: &str, run: Option<&str>) -> PyResult<Self> {
+        py.allow_threads(|| {
+            let (spec, initial) =
+                glassbox::experiments::scenario::controller_config(settings_json, run).map_err(to_py)?;
+            let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
+            let driver = p.controller(initial.as_deref()).map_err(to_py)?;
+            let state = ControllerState { driver, track: p.track, last_step_s: f64::NAN };
+            Ok(Controller { inner: std::sync::Mutex::new(state) })
+        })
     }
 
-    /// One sample with the measurement `x`: feedback, solve, preparation; the GIL is released.
-    fn _step(&mut self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<(StepTuple, &'static str)> {
-        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
-        let (mpc, track) = (&mut self.mpc, &self.track);
-        Ok(py.allow_threads(move || {
-            let st = mpc.step(track, &x);
-            (step_tuple(&st.report), st.governor.as_str())
+    /// One sample at time `t` with the measurement `y` (6) (and `y_governor`, the Governor's,
+    /// when it differs); the GIL is released while it solves.
+    #[pyo3(signature = (t, y, y_governor = None))]
+    fn _step(
+        &self,
+        py: Python<'_>,
+        t: f64,
+        y: &Bound<'_, PyAny>,
+        y_governor: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<ReportTuple> {
+        if !t.is_finite() {
+            return Err(PyValueError::new_err(format!("t = {t}: expected a finite time")));
+        }
+        let yc = read_measurement(y, "y")?;
+        let yg = match y_governor {
+            Some(g) => read_measurement(g, "y_governor")?,
+            None => yc,
+        };
+        let mut st = self.lock()?;
+        let st = &mut *st;
+        Ok(py.allow_threads(|| {
+            let start = std::time::Instant::now();
+            let d = st.driver.step_with(t, &st.track, &yc, &yg);
+            st.last_step_s = start.elapsed().as_secs_f64();
+            report_tuple(&d)
         }))
     }
 
-    /// The Governor's feedback on the measurement `x` (step 1); returns its status.
-    fn feedback(&mut self, x: &Bound<'_, PyAny>) -> PyResult<&'static str> {
-        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
-        Ok(self.mpc.feedback(&x).0.as_str())
-    }
-
-    /// The solve from `x` with the Governor's weights (steps 2, 3); the GIL is released.
-    fn _solve(&mut self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<StepTuple> {
-        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
-        let (mpc, track) = (&mut self.mpc, &self.track);
-        Ok(py.allow_threads(move || step_tuple(&mpc.solve(track, &x).0)))
-    }
-
-    /// The preparation of the next feedback (step 4): the transition from `x` under `u`.
-    fn prepare(&mut self, x: &Bound<'_, PyAny>, u: &Bound<'_, PyAny>) -> PyResult<()> {
-        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
-        let u: [f64; NU] = read_vector(u, "u", NU)?.try_into().expect("sized");
-        self.mpc.prepare(&x, &u);
+    /// The preparation after the command went out, while the car moves.
+    fn prepare(&self) -> PyResult<()> {
+        self.lock()?.driver.prepare();
         Ok(())
     }
 
-    /// The blend weights in force (the Governor's current estimate).
-    #[getter]
-    fn weights(&self) -> Vec<f64> {
-        self.mpc.adaptation.weights().to_vec()
+    /// Tells the oracle the plant's regime `(mu, mass, drag)` over the last sample, now and over
+    /// the next (ignored by the other controllers).
+    fn tell_regime(
+        &self,
+        last: (f64, f64, f64),
+        now: (f64, f64, f64),
+        next: (f64, f64, f64),
+    ) -> PyResult<()> {
+        let told = glassbox::driver::Told {
+            last: regime("last", last)?,
+            now: regime("now", now)?,
+            next: regime("next", next)?,
+        };
+        self.lock()?.driver.tell_regime(told);
+        Ok(())
     }
 
-    /// The regime the last solve's blend implies: `((mu, mass, drag), grip = sum w mu / mass)`.
+    /// Makes the next solve fail (an injected fault).
+    fn inject_solver_failure(&self) -> PyResult<()> {
+        self.lock()?.driver.inject_solver_failure();
+        Ok(())
+    }
+
+    /// The blend weights of the last solve (empty without an ensemble).
     #[getter]
-    fn implied_regime(&self) -> ((f64, f64, f64), f64) {
-        let (r, g) = self.mpc.implied_regime();
-        ((r[0], r[1], r[2]), g)
+    fn weights(&self) -> PyResult<Vec<f64>> {
+        Ok(self.lock()?.driver.weights().to_vec())
+    }
+
+    /// The Governor's excitation after the last preparation: `(rank, condition)`.
+    #[getter]
+    fn excitation(&self) -> PyResult<(usize, f64)> {
+        Ok(self.lock()?.driver.excitation())
+    }
+
+    /// The wall time of the last step inside Rust, s.
+    #[getter]
+    fn last_step_s(&self) -> PyResult<f64> {
+        Ok(self.lock()?.last_step_s)
     }
 }
 
-/// The plant: the single-track model at a regime, integrated over a sample by the experiments'
-/// RKF45 (what `simulate` drives).
+/// The simulator's plant of the experiment a controller was built from ([`glassbox::simulation::Plant`]):
+/// its regime schedule, sensors (noise, faults), wheels (latency) and integrator.
 #[pyclass(module = "glassbox._glassbox", frozen)]
 struct Plant {
-    car: CarParams,
-    regime: glassbox::vehicle::Regime,
-    ts: f64,
+    inner: std::sync::Mutex<glassbox::simulation::Plant>,
+}
+
+impl Plant {
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, glassbox::simulation::Plant>> {
+        self.inner.lock().map_err(|_| PyRuntimeError::new_err("the plant failed earlier and is unusable"))
+    }
 }
 
 #[pymethods]
 impl Plant {
-    /// `regime`: the `(mu, mass, drag)` scales (nominal `(1, 1, 1)`; wet `(0.5, 1, 1)`).
+    /// The plant of `settings_json` (as the controller's) for `controller`.
     #[new]
-    #[pyo3(signature = (car = "orca", regime = (1.0, 1.0, 1.0), ts = 0.02))]
-    fn new(car: &str, regime: (f64, f64, f64), ts: f64) -> PyResult<Self> {
-        let (mu, mass, drag) = regime;
-        if ![mu, mass, drag].iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err(PyValueError::new_err(format!(
-                "regime: {regime:?}: expected finite positive scales"
-            )));
-        }
-        if !(ts.is_finite() && ts > 0.0) {
-            return Err(PyValueError::new_err(format!("ts = {ts}: expected a finite positive sample time")));
-        }
-        Ok(Plant { car: self::car(car)?, regime: glassbox::vehicle::Regime { mu, mass, drag }, ts })
+    #[pyo3(signature = (settings_json, controller, run = None))]
+    fn new(settings_json: &str, controller: &Controller, run: Option<&str>) -> PyResult<Self> {
+        let (spec, _) =
+            glassbox::experiments::scenario::controller_config(settings_json, run).map_err(to_py)?;
+        let p = spec.prepare(&[]).map_err(to_py)?;
+        let plant = p.plant(&controller.lock()?.driver);
+        Ok(Plant { inner: std::sync::Mutex::new(plant) })
     }
 
-    /// The state one sample after `x` (6) under the input `u` (2), held.
-    fn _step(&self, x: &Bound<'_, PyAny>, u: &Bound<'_, PyAny>) -> PyResult<[f64; NX]> {
-        let x: [f64; NX] = read_vector(x, "x", NX)?.try_into().expect("sized");
+    /// The sample's start: the sensors' reading `(controller's, Governor's, fail_solve)`.
+    fn measure(&self) -> PyResult<([f64; NX], [f64; NX], bool)> {
+        let m = self.lock()?.measure();
+        Ok((m.controller, m.governor, m.fail_solve))
+    }
+
+    /// What the oracle is told now: the regimes `(mu, mass, drag)` over the last sample, now, next.
+    fn told(&self) -> PyResult<([f64; 3], [f64; 3], [f64; 3])> {
+        let t = self.lock()?.told();
+        let v = |r: glassbox::vehicle::Regime| [r.mu, r.mass, r.drag];
+        Ok((v(t.last), v(t.now), v(t.next)))
+    }
+
+    /// The command `u` (2), sent now, reaches the wheels `latency_s` later.
+    fn actuate(&self, u: &Bound<'_, PyAny>, latency_s: f64) -> PyResult<()> {
         let u: [f64; NU] = read_vector(u, "u", NU)?.try_into().expect("sized");
-        let (car, regime) = (&self.car, &self.regime);
-        Ok(glassbox::vehicle::Integrator::Rkf45.step(
-            |s| glassbox::vehicle::derivative(car, regime, s, &u),
-            &x,
-            self.ts,
-        ))
+        if !(latency_s.is_finite() && latency_s >= 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "latency_s = {latency_s}: expected a finite latency >= 0"
+            )));
+        }
+        self.lock()?.actuate(&u, latency_s);
+        Ok(())
+    }
+
+    /// The sample's end: the plant moves; returns the true state at the sample's start.
+    fn advance(&self) -> PyResult<[f64; NX]> {
+        Ok(self.lock()?.advance().x)
+    }
+
+    /// The current sample's time, s.
+    #[getter]
+    fn time(&self) -> PyResult<f64> {
+        Ok(self.lock()?.time())
+    }
+
+    /// The true state.
+    #[getter]
+    fn state(&self) -> PyResult<[f64; NX]> {
+        Ok(*self.lock()?.state())
     }
 }
 
@@ -685,12 +751,7 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 #[pyfunction]
 #[pyo3(signature = (options_json, timings = true))]
 fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
-    let mut spec: ExperimentSpec = parse_options(options_json)?;
-    if spec.library.is_none() {
-        let racing = spec.objective == glassbox::control::mpcc::Objective::Race;
-        spec.library =
-            Some(glassbox::specialist::tier::default_library_dir_for(&spec.car, spec.tier, racing));
-    }
+    let (spec, _) = glassbox::experiments::scenario::controller_config(options_json, None).map_err(to_py)?;
     py.allow_threads(move || {
         let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
         let (run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
@@ -854,7 +915,7 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Track>()?;
     m.add_class::<Nmpc>()?;
     m.add_class::<Plant>()?;
-    m.add_class::<AdaptiveMpc>()?;
+    m.add_class::<Controller>()?;
     m.add_function(wrap_pyfunction!(_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(_study, m)?)?;
     m.add_function(wrap_pyfunction!(_save_library, m)?)?;

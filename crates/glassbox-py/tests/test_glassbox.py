@@ -4,6 +4,7 @@ The CLI binary is `GLASSBOX_BIN`, else the repository's `target/release/glassbox
 `target/debug/glassbox` (CI builds it before running these tests).
 """
 
+import csv
 import json
 import os
 import pathlib
@@ -225,25 +226,78 @@ def test_solve_reads_lists_ints_and_strided_views_as_the_same_float64_arrays():
         glassbox.Nmpc(model="physics", solver="rti").solve(x0, np.zeros(2, dtype=bool), ref)
 
 
-def test_the_adaptive_mpc_in_a_python_loop_is_simulate_bit_for_bit():
-    # the CLI's closed loop, written out in Python: measurement, Governor, solve, plant
-    summary, smp = glassbox.simulate(
-        controller="adaptive", solver="rti", scenario="wet", duration=4.0, shift_at=2.0, library=LIBRARY, timings=False
-    )
-    x = np.array([smp[c][0] for c in glassbox.STATE])
-    mpc = glassbox.AdaptiveMpc(glassbox.Library.load(LIBRARY), glassbox.Track.builtin(), solver="rti")
-    dry, wet = glassbox.Plant(regime=(1.0, 1.0, 1.0)), glassbox.Plant(regime=(0.5, 1.0, 1.0))
-    for k, t in enumerate(smp["t"]):
-        want = np.array([smp[c][k] for c in glassbox.STATE])
-        assert np.array_equal(x, want), k
-        step = mpc.step(x)
-        assert step.u[0] == smp["D"][k] and step.u[1] == smp["delta"][k] and step.governor == smp["governor"][k]
-        x = (dry if t < 2.0 - 1e-9 else wet).step(x, step.u)
-    w = mpc.weights
-    assert w.shape == (8,) and abs(w.sum() - 1.0) < 1e-12 and np.count_nonzero(w) <= 3
-    assert mpc.implied_regime["mu"] < 0.9  # the blend has moved towards the wet specialists
-    with pytest.raises(ValueError, match="governor.regime_prior"):
-        glassbox.AdaptiveMpc(glassbox.Library.load(LIBRARY), glassbox.Track.builtin(), regime_prior=-1.0)
+def python_loop(controller: glassbox.Controller, samples: int) -> np.ndarray:
+    """The closed loop of ``glassbox simulate``, written out in Python: the true state at every
+    sample."""
+    plant = glassbox.Plant(controller)
+    xs = []
+    while len(xs) < samples:
+        m = plant.measure()
+        if m.fail_solve:
+            controller.inject_solver_failure()
+        controller.tell_regime(*plant.told())
+        r = controller.step(plant.time, m.controller, m.governor)
+        if r.solved:
+            plant.actuate(r.u, r.latency_s)
+        controller.prepare()
+        xs.append(plant.advance())
+    return np.asarray(xs)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"tier": "1", "scenario": "wet", "solver": "rti"},
+        {"tier": "2", "scenario": "wet", "solver": "rti"},  # the default estimator: the joint filter
+        {"tier": "1", "scenario": "fleet", "solver": "rti", "latency": "30", "delay_compensation": True,
+         "deadline_ms": 100000.0},
+        {"tier": "1", "scenario": "wet", "solver": "rti", "controller": "oracle", "faults": "nan=2@1.0,fail=0.05"},
+    ],
+    ids=["tier1-wet", "tier2-wet-joint", "latency-30ms", "oracle-faults"],
+)
+def test_the_controller_in_a_python_loop_is_simulate_bit_for_bit(options):
+    summary, smp = glassbox.simulate(library=LIBRARY, timings=False, **options)
+    controller = glassbox.Controller(library=LIBRARY, **options)
+    xs = python_loop(controller, len(smp["t"]))
+    want = np.stack([smp[c] for c in glassbox.STATE], axis=1)
+    assert xs.shape == want.shape
+    assert np.max(np.abs(xs - want)) == 0.0
+
+
+def test_a_run_json_rebuilds_the_same_controller(tmp_path):
+    out = tmp_path / "run"
+    run_cli("simulate", "--tier", "1", "--solver", "rti", "--duration", "6", "--shift-at", "3", "--no-timings",
+            "--library", str(LIBRARY), "--out", str(out), "--quiet")
+    controller = glassbox.Controller(out)
+    xs = python_loop(controller, 300)
+    with open(out / "samples.csv") as f:
+        rows = list(csv.DictReader(f))
+    want = np.array([[float(r[c]) for c in glassbox.STATE] for r in rows])
+    assert np.max(np.abs(xs - want)) == 0.0
+    with pytest.raises(ValueError, match="options with a run.json"):
+        glassbox.Controller(out, tier="2")
+
+
+def test_the_controller_refuses_bad_input_and_keeps_the_fallback():
+    with pytest.raises(ValueError, match="unknown field `horizon_typo`"):
+        glassbox.Controller(horizon_typo=3)
+    with pytest.raises(ValueError, match="settings.v_ref"):
+        glassbox.Controller(v_ref="fast")
+    with pytest.raises(FileNotFoundError):
+        glassbox.Controller(library="/nonexistent/library")
+    with pytest.raises(FileNotFoundError):
+        glassbox.Controller("/nonexistent/run")
+    c = glassbox.Controller(tier="1", solver="rti", library=LIBRARY)
+    y = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    good = c.step(0.0, y)
+    c.prepare()
+    assert good.status == "solved" and not good.fallback
+    bad = c.step(0.02, np.array([0.0, 0.0, 0.0, np.nan, 0.0, 0.0]))
+    assert bad.fallback and bad.status == "invalid_input" and np.all(np.isfinite(bad.u))
+    with pytest.raises(ValueError, match="y"):
+        c.step(0.04, np.zeros(5))
+    with pytest.raises(ValueError, match="t = nan"):
+        c.step(float("nan"), y)
 
 
 def test_library_audit_equals_the_cli():

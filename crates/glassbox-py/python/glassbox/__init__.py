@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import os
+import pathlib
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -29,9 +30,10 @@ __all__ = [
     "Track",
     "Nmpc",
     "SolveResult",
-    "AdaptiveMpc",
-    "Step",
+    "Controller",
+    "Report",
     "Plant",
+    "Measurement",
     "simulate",
     "study",
     "default_library_path",
@@ -260,105 +262,177 @@ class Nmpc:
 
 
 @dataclass(frozen=True)
-class Step:
-    """One sample of the adaptive NMPC."""
+class Report:
+    """What one sample of the :class:`Controller` did."""
 
-    #: The input applied ``(D, delta)``.
+    #: The command ``(D, delta)``.
     u: np.ndarray
+    #: How the solve ended (``solved``, ``max_iterations``, ``deadline``, ``qp_failure``, ...).
     status: str
-    #: The input came from the last good plan (the solve failed).
+    #: The command came from the last good plan (a non-finite measurement or a failed solve).
     fallback: bool
+    #: A solve started at this sample (``False``: busy with an earlier one under a latency).
+    solved: bool
+    #: When the command reaches the wheels after the measurement, s (NaN when busy).
+    latency_s: float
+    #: What the Governor did (``updated``, ``surprised``, ``frozen``, ``rejected``, ``idle``).
+    governor: str
+    #: The regime the controller's model stands for: ``{"mu", "mass", "drag", "grip"}``.
+    belief: dict
+    #: Specialists with a non-zero weight (0 without an ensemble).
+    active: int
     iterations: int
-    time_s: float
+    qp_iterations: int
+    #: The solve's wall time, s.
+    solve_s: float
     #: Cross-track error, m (positive to the left), and the arc length of the car's projection.
     cross_track: float
     s: float
-    #: What the Governor did at this sample (``updated``, ``frozen``, ``rejected``, ...; ``None``
-    #: for :meth:`AdaptiveMpc.solve` alone).
-    governor: str | None = None
 
 
-def _step(t: tuple, governor: str | None = None) -> Step:
-    u, status, fallback, iterations, time_s, cross_track, s = t
-    return Step(np.asarray(u), status, fallback, iterations, time_s, cross_track, s, governor)
+def _settings(settings: Any, options: dict[str, Any]) -> str:
+    """Settings as the JSON text the Rust side reads: a run folder or ``run.json`` path (its text),
+    a JSON string, or a dict of ``simulate``'s options, with ``options`` on top."""
+    if isinstance(settings, (str, os.PathLike)) and not str(settings).lstrip().startswith("{"):
+        path = pathlib.Path(settings)
+        if path.is_dir():
+            path = path / "run.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"settings: {path}: no such run.json")
+        if options:
+            raise ValueError("options with a run.json: the recorded run is rebuilt as it was")
+        return path.read_text()
+    base = json.loads(settings) if isinstance(settings, str) else dict(settings or {})
+    return json.dumps(_spec_options({**base, **options}))
 
 
-class AdaptiveMpc:
-    """The adaptive ensemble NMPC of one library on one track: per sample the Governor's feedback
-    on the measurement, the solve with the blend it estimates, and the preparation of the next
-    feedback (:meth:`step` does all three; :meth:`feedback`, :meth:`solve`, :meth:`prepare` split
-    them, as a real-time loop does). ``governor``: ``consistent`` (the default) or ``paper``.
+class Controller:
+    """The controller ``glassbox simulate`` drives, for a car's own loop: the estimator, the
+    Governor and its inputs, delay compensation, the NMPC with its deadline and fallback, for
+    every control law (``controller="adaptive"``, ``"frozen"``, ``"physics"``, ``"oracle"``).
+
+    ``settings``: a dict of ``simulate``'s options (or a JSON string), or a run folder /
+    ``run.json`` that ``simulate`` wrote (``run`` names its run; the recorded initial weights
+    make the same controller again); keyword options add to a dict. Per sample::
+
+        report = controller.step(t, y)   # the critical path; send report.u to the car
+        controller.prepare()             # while the car moves
     """
 
-    def __init__(
-        self,
-        library: Library,
-        track: Track,
-        car: str = "orca",
-        solver: str = "rti",
-        qp: str = "riccati",
-        v_ref: float = 1.0,
-        governor: str = "consistent",
-        rho: float | None = None,
-        support: int | None = None,
-        threshold: float | None = None,
-        regime_prior: float | None = None,
-    ):
-        self._regimes = library.regimes
-        self._mpc = _glassbox.AdaptiveMpc(
-            library._lib,
-            track._track,
-            car,
-            solver,
-            qp,
-            float(v_ref),
+    def __init__(self, settings: Any = None, *, run: str | None = None, **options: Any):
+        self.settings_json = _settings(settings, options)
+        self._run = run
+        self._c = _glassbox.Controller(self.settings_json, run)
+
+    def step(self, t: float, y: Any, y_governor: Any = None) -> Report:
+        """One sample at time ``t`` with the measurement ``y`` (6: x, y, psi, vx, vy, omega); a
+        non-finite measurement is a sensor fault: the report's ``fallback`` says the command is
+        the last good plan's. ``y_governor``: the Governor's measurement, when it differs."""
+        (u, status, fallback, solved, latency, governor), (belief, grip, active), rest = self._c._step(
+            float(t), y, y_governor
+        )
+        iterations, qp_iterations, solve_s, cross_track, s = rest
+        mu, mass, drag = belief
+        return Report(
+            np.asarray(u),
+            status,
+            fallback,
+            solved,
+            latency,
             governor,
-            rho,
-            support,
-            threshold,
-            regime_prior,
+            {"mu": mu, "mass": mass, "drag": drag, "grip": grip},
+            active,
+            iterations,
+            qp_iterations,
+            solve_s,
+            cross_track,
+            s,
         )
 
-    def step(self, x: Any) -> Step:
-        """One sample with the measurement ``x`` (6)."""
-        t, governor = self._mpc._step(x)
-        return _step(t, governor)
+    def prepare(self) -> None:
+        """The preparation after the command went out (estimator, Governor, solver)."""
+        self._c.prepare()
 
-    def feedback(self, x: Any) -> str:
-        """The Governor's update on the transition that ended at ``x``; returns its status."""
-        return self._mpc.feedback(x)
+    def tell_regime(self, last: Any, now: Any, next: Any) -> None:  # noqa: A002
+        """Tells the oracle the plant's regime ``(mu, mass, drag)`` over the last sample, now and
+        over the next (:meth:`Plant.told`); the other controllers ignore it."""
+        self._c.tell_regime(tuple(map(float, last)), tuple(map(float, now)), tuple(map(float, next)))
 
-    def solve(self, x: Any) -> Step:
-        """The solve from ``x`` with the Governor's current weights."""
-        return _step(self._mpc._solve(x))
-
-    def prepare(self, x: Any, u: Any) -> None:
-        """Prepares the next feedback: the transition that starts at ``x`` under ``u``."""
-        self._mpc.prepare(x, u)
+    def inject_solver_failure(self) -> None:
+        """Makes the next solve fail (an injected fault)."""
+        self._c.inject_solver_failure()
 
     @property
     def weights(self) -> np.ndarray:
-        """The blend weights in force, one per specialist (exact zeros for those left out)."""
-        return np.asarray(self._mpc.weights)
+        """The blend weights of the last solve (empty without an ensemble)."""
+        return np.asarray(self._c.weights)
 
     @property
-    def implied_regime(self) -> dict[str, float]:
-        """The regime the last solve's blend implies: ``sum_i w_i theta_i`` for ``mu``, ``mass``,
-        ``drag``, and the effective grip ``sum_i w_i mu_i / mass_i``."""
-        (mu, mass, drag), grip = self._mpc.implied_regime
-        return {"mu": mu, "mass": mass, "drag": drag, "grip": grip}
+    def excitation(self) -> tuple[int, float]:
+        """The Governor's excitation after the last preparation: ``(rank, condition number)``."""
+        return self._c.excitation
+
+    @property
+    def last_step_s(self) -> float:
+        """The wall time of the last :meth:`step` inside Rust, s (the rest is the binding's)."""
+        return self._c.last_step_s
+
+
+class Measurement(NamedTuple):
+    """What the plant's sensors read at a sample."""
+
+    #: The controller's measurement (6).
+    controller: np.ndarray
+    #: The Governor's measurement (the same unless only the Governor's is noisy).
+    governor: np.ndarray
+    #: An injected solver failure is due (:meth:`Controller.inject_solver_failure`).
+    fail_solve: bool
 
 
 class Plant:
-    """The plant: the single-track model at a regime ``(mu, mass, drag)``, integrated over each
-    sample by RKF45 (the plant ``simulate`` drives)."""
+    """The simulator's plant of the experiment ``controller`` was built from: the regime schedule
+    (the shift; racing: after the first lap), the sensors (noise, faults), the wheels (latency) and
+    the integrator. With a :class:`Controller` it reproduces ``glassbox simulate`` in a Python loop::
 
-    def __init__(self, car: str = "orca", regime: tuple[float, float, float] = (1.0, 1.0, 1.0), ts: float = 0.02):
-        self._plant = _glassbox.Plant(car, tuple(float(v) for v in regime), float(ts))
+        m = plant.measure()
+        controller.tell_regime(*plant.told())          # the oracle is told the regime
+        r = controller.step(plant.time, m.controller, m.governor)
+        if r.solved:
+            plant.actuate(r.u, r.latency_s)
+        controller.prepare()
+        x = plant.advance()                            # the true state at the sample's start
+    """
 
-    def step(self, x: Any, u: Any) -> np.ndarray:
-        """The state one sample after ``x`` under the input ``u``, held over the sample."""
-        return np.asarray(self._plant._step(x, u))
+    def __init__(self, controller: Controller):
+        self._p = _glassbox.Plant(controller.settings_json, controller._c, controller._run)
+
+    def measure(self) -> Measurement:
+        """The sample's start: the sensors' reading."""
+        c, g, fail = self._p.measure()
+        return Measurement(np.asarray(c), np.asarray(g), fail)
+
+    def told(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """The plant's regime ``(mu, mass, drag)`` over the last sample, now, and over the next."""
+        last, now, nxt = self._p.told()
+        return tuple(last), tuple(now), tuple(nxt)
+
+    def actuate(self, u: Any, latency_s: float = 0.0) -> None:
+        """The command ``u`` (2), sent now, reaches the wheels ``latency_s`` later."""
+        self._p.actuate(u, float(latency_s))
+
+    def advance(self) -> np.ndarray:
+        """The sample's end: the plant moves; returns the true state at the sample's start."""
+        return np.asarray(self._p.advance())
+
+    @property
+    def time(self) -> float:
+        """The current sample's time, s."""
+        return self._p.time
+
+    @property
+    def state(self) -> np.ndarray:
+        """The true state."""
+        return np.asarray(self._p.state)
 
 
 _TEXT_COLUMNS = {"status", "governor"}
@@ -380,6 +454,22 @@ def _columns(text: str) -> dict[str, np.ndarray]:
     return out
 
 
+def _spec_options(options: dict[str, Any]) -> dict[str, Any]:
+    """``simulate``'s options as the experiment's fields (types the JSON side reads)."""
+    opts = dict(options)
+    if opts.get("objective") == "race" and "solver" not in opts:
+        opts["solver"] = "rti"
+    if "tier" in opts:
+        opts["tier"] = str(opts["tier"])
+    if "library" in opts and opts["library"] is not None:
+        opts["library"] = str(opts["library"])
+    if "track" in opts:
+        opts["track"] = str(opts["track"])
+    if "noise_target" in opts:
+        opts["noise_target"] = {"both": "governor_and_controller"}.get(opts["noise_target"], opts["noise_target"])
+    return opts
+
+
 def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """One closed-loop experiment, as ``glassbox simulate`` runs it.
 
@@ -394,18 +484,7 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
     pandas-friendly: ``pandas.DataFrame(samples)``). ``timings=False`` leaves out the wall-clock
     fields, as ``--no-timings``.
     """
-    opts = dict(options)
-    if opts.get("objective") == "race" and "solver" not in opts:
-        opts["solver"] = "rti"
-    if "tier" in opts:
-        opts["tier"] = str(opts["tier"])
-    if "library" in opts and opts["library"] is not None:
-        opts["library"] = str(opts["library"])
-    if "track" in opts:
-        opts["track"] = str(opts["track"])
-    if "noise_target" in opts:
-        opts["noise_target"] = {"both": "governor_and_controller"}.get(opts["noise_target"], opts["noise_target"])
-    summary, samples = _glassbox._simulate(json.dumps(opts), timings)
+    summary, samples = _glassbox._simulate(json.dumps(_spec_options(options)), timings)
     return json.loads(summary), _columns(samples)
 
 
