@@ -296,7 +296,7 @@ def test_the_controller_refuses_bad_input_and_keeps_the_fallback():
     assert bad.fallback and bad.status == "invalid_input" and np.all(np.isfinite(bad.u))
     with pytest.raises(ValueError, match="y"):
         c.step(0.04, np.zeros(5))
-    with pytest.raises(ValueError, match="t = nan"):
+    with pytest.raises(ValueError, match="t = NaN"):
         c.step(float("nan"), y)
 
 

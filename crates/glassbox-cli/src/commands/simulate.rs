@@ -171,6 +171,21 @@ pub struct Args {
     /// byte for byte.
     #[arg(long)]
     pub no_timings: bool,
+    /// Redo a recorded run: its folder or its run.json, or a JSON file of experiment fields
+    /// (simulate's options with underscores). The controller and the plant are built as recorded,
+    /// the initial weights included; no other experiment option may be given with it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// With --config and a run.json of several runs: which one (adaptive, frozen, ...).
+    #[arg(long, requires = "config")]
+    pub run: Option<String>,
+}
+
+/// The flags' defaults, to tell which experiment options were given with `--config`.
+#[derive(clap::Parser)]
+struct Defaults {
+    #[command(flatten)]
+    args: Args,
 }
 
 impl Args {
@@ -295,14 +310,49 @@ pub fn run_controller(
     Ok((run, initial))
 }
 
+/// The experiment and initial weights of `--config` (a run folder, a run.json, or a JSON file of
+/// experiment fields); refuses experiment options given beside it, by name.
+fn recorded(a: &Args, path: &Path) -> Result<(ExperimentSpec, Option<Vec<f64>>), String> {
+    use clap::Parser;
+    let file = if path.is_dir() { path.join("run.json") } else { path.to_path_buf() };
+    let text = std::fs::read_to_string(&file).map_err(|e| format!("--config {}: {e}", file.display()))?;
+    let given = serde_json::to_value(a.spec()?).map_err(|e| e.to_string())?;
+    let defaults =
+        serde_json::to_value(Defaults::parse_from(["simulate"]).args.spec()?).map_err(|e| e.to_string())?;
+    let changed: Vec<String> = given
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(k, v)| defaults.get(k.as_str()) != Some(v))
+        .map(|(k, _)| format!("--{}", k.replace('_', "-")))
+        .collect();
+    if !changed.is_empty() {
+        return Err(format!(
+            "--config {}: {} given beside it; the recorded experiment is redone as it was (edit the file to change it)",
+            file.display(),
+            changed.join(", ")
+        ));
+    }
+    glassbox::experiments::scenario::controller_config(&text, a.run.as_deref())
+        .map_err(|e| format!("--config {}: {}", file.display(), user_error(e)))
+}
+
 pub fn run(a: Args) -> CmdResult {
-    let spec = a.spec()?;
+    let (spec, recorded_initial) = match &a.config {
+        Some(path) => recorded(&a, path)?,
+        None => (a.spec()?, None),
+    };
     let controller = spec.controller;
     let p = prepare(&spec, &[controller])?;
     check_out(&a.out)?;
     let stream = a.out.join("samples.csv");
-    let (run, initial) =
-        run_controller(&p, controller, None, controller.name(), Some((&stream, !a.no_timings)))?;
+    let (run, initial) = run_controller(
+        &p,
+        controller,
+        recorded_initial.as_deref(),
+        controller.name(),
+        Some((&stream, !a.no_timings)),
+    )?;
     let when = match (p.experiment.solver.race.is_some(), run.summary.shift_at_s) {
         (false, _) => format!("at {:.1} s", p.settings.shift_at),
         (true, Some(t)) => format!("after the first lap ({t:.1} s), racing"),
@@ -310,7 +360,7 @@ pub fn run(a: Args) -> CmdResult {
     };
     let title = format!(
         "{} on {}: {} controller, tier {}, {} {when}",
-        a.car,
+        spec.car,
         p.track.name(),
         controller.name(),
         p.settings.tier.name(),
