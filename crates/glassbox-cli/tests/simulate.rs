@@ -436,3 +436,75 @@ fn bench_race_reports_the_feedback_and_its_preparation() {
     let (ok, _, err) = glassbox(&["bench", "race", "--solver", "ipopt", "--duration", "2", "--json"]);
     assert!(!ok && (err.contains("rti or sqp") || err.contains("feature `ipopt`")), "{err}");
 }
+
+#[test]
+fn a_recorded_run_is_redone_as_it_was_by_config() {
+    let first = tmp("config_first");
+    let lib = models().join("orca/hybrid");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "2",
+        "--scenario",
+        "wet",
+        "--duration",
+        "3",
+        "--shift-at",
+        "1.5",
+        "--solver",
+        "rti",
+        "--library",
+        lib.to_str().unwrap(),
+        "--no-timings",
+        "--quiet",
+        "--out",
+        first.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    // the run folder (its run.json: spec and initial weights) gives the same samples, byte for byte
+    let again = tmp("config_again");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--config",
+        first.to_str().unwrap(),
+        "--no-timings",
+        "--quiet",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    for f in ["samples.csv", "summary.json"] {
+        let (a, b) = (std::fs::read(first.join(f)).unwrap(), std::fs::read(again.join(f)).unwrap());
+        assert!(a == b, "{f} differs between the run and its --config redo");
+    }
+    // an experiment option beside it is refused by name, nothing written
+    let refused = tmp("config_refused");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--config",
+        first.to_str().unwrap(),
+        "--tier",
+        "1",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("--tier") && err.contains("given beside it"), "{err}");
+    assert!(!refused.join("samples.csv").exists());
+    // a file that is not there, and a run name the run.json lacks
+    let (ok, _, err) =
+        glassbox(&["simulate", "--config", "/nonexistent/run", "--out", refused.to_str().unwrap()]);
+    assert!(!ok && err.contains("--config /nonexistent/run"), "{err}");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--config",
+        first.to_str().unwrap(),
+        "--run",
+        "oracle",
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("oracle"), "{err}");
+    for d in [first, again, refused] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -799,6 +799,8 @@ impl ExperimentSpec {
             track = track.scaled(scale);
         }
         match (self.track_width, track.width()) {
+            // the track's own width, as a run.json records it: the track as it is
+            (Some(w), Some(own)) if w == own => {}
             (Some(w), _) => {
                 if !(w.is_finite() && w > 0.0 && w <= 100.0) {
                     return Err(crate::Error::setting("experiment.track_width", w, "in (0, 100] m"));
