@@ -136,7 +136,7 @@ pub fn nmpc_solver_with(
 ) -> Result<glassbox::control::factory::BoxedSolver, String> {
     let spec = glassbox::control::factory::SolverSpec {
         ipopt_tol,
-        ..glassbox::control::factory::SolverSpec::new(name, qp)
+        ..glassbox::control::factory::SolverSpec::parse(name, qp).map_err(args::user_error)?
     };
     spec.build(ocp).map_err(args::user_error)
 }

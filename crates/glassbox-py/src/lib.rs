@@ -385,13 +385,13 @@ impl Nmpc {
     #[pyo3(signature = (car = "orca", model = "physics", library = None, solver = "sqp", qp = "riccati"))]
     fn new(car: &str, model: &str, library: Option<&Library>, solver: &str, qp: &str) -> PyResult<Self> {
         let params = self::car(car)?;
-        let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
         if solver != "sqp" && solver != "rti" {
             return Err(PyValueError::new_err(format!(
                 "solver: `{solver}` (valid from Python: sqp, rti; IPOPT is the CLI's `ipopt` feature)"
             )));
         }
-        spec.validate().map_err(|e| PyValueError::new_err(format!("qp: {e}")))?;
+        let spec = glassbox::control::factory::SolverSpec::parse(solver, qp)
+            .map_err(|e| PyValueError::new_err(format!("qp: {e}")))?;
         let ocp = match (model, library) {
             ("physics", _) => Ocp::physics(params, OcpSettings::default()).map_err(to_py)?,
             ("ensemble", Some(lib)) => spec.ensemble_ocp(params, &lib.set.refs()).map_err(to_py)?,

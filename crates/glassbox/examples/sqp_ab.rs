@@ -35,7 +35,7 @@ fn main() -> glassbox::Result<()> {
     let record = run(&cfg, &track, &mut driver, |_| {}).samples;
     let library = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
     let set = load_tier(&car, Tier::Hybrid, &library)?;
-    let ocp = SolverSpec::new("sqp", "riccati").ensemble_ocp(car.clone(), &set.refs())?;
+    let ocp = SolverSpec::parse("sqp", "riccati")?.ensemble_ocp(car.clone(), &set.refs())?;
     let w = vec![1.0 / ocp.np as f64; ocp.np];
     let mut a = Sqp::new(&ocp, settings(false), RiccatiQp::default())?;
     let mut b = Sqp::new(&ocp, settings(true), RiccatiQp::default())?;

@@ -142,7 +142,7 @@ fn zero_weight_skipping_equals_the_full_evaluation() {
 fn tier1_experiment() -> Experiment {
     let car = CarParams::orca();
     let set = load_tier(&car, Tier::Ode, &library("orca", "hybrid")).unwrap();
-    Experiment::new(car, Some(set), SolverSpec::new("rti", "riccati")).unwrap()
+    Experiment::new(car, Some(set), SolverSpec::parse("rti", "riccati").unwrap()).unwrap()
 }
 
 /// Tier 1, wet shift (RTI): the Governor's blend predicts the wet car's accelerations to 1e-3
@@ -280,7 +280,7 @@ fn a_specialist_that_returns_nan_is_quarantined() {
     let car = CarParams::orca();
     let mut set = load_tier(&car, Tier::Hybrid, &library("orca", "hybrid")).unwrap();
     set.inject_nan(1, 1.05).unwrap();
-    let experiment = Experiment::new(car, Some(set), SolverSpec::new("rti", "riccati")).unwrap();
+    let experiment = Experiment::new(car, Some(set), SolverSpec::parse("rti", "riccati").unwrap()).unwrap();
     let track = Track::builtin();
     let mut s = ScenarioSettings::defaults(&experiment.car, &track);
     s.shift_at = 4.0;

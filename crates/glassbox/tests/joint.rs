@@ -2,6 +2,8 @@
 //! against finite differences and the plant's integrator, and what it learns from noisy
 //! measurements.
 
+use glassbox::driver::{EstimatorChoice};
+use glassbox::control::factory::SolverKind;
 use glassbox::adaptation::implied_regime;
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::estimation::joint::project_simplex;
@@ -252,8 +254,8 @@ fn in_closed_loop_the_joint_filter_sets_the_weights_and_holds_the_nominal_blend(
     let spec = ExperimentSpec {
         tier: Tier::NoisyOde,
         scenario: Scenario::Nominal,
-        solver: "rti".into(),
-        estimator: "joint".into(),
+        solver: SolverKind::Rti,
+        estimator: EstimatorChoice::Joint,
         track: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/ethz").display().to_string(),
         duration: Some(20.0),
         library: Some(library()),
@@ -274,8 +276,9 @@ fn in_closed_loop_the_joint_filter_sets_the_weights_and_holds_the_nominal_blend(
     assert!(frozen.weights.chunks(w0.len()).all(|w| w == w0), "the frozen weights moved");
     assert_eq!(frozen.summary.estimation.as_ref().map(|e| e.estimator.as_str()), Some("ekf"));
     // an unknown estimator names the valid ones
-    let bad = ExperimentSpec { estimator: "ukf".into(), ..spec };
-    assert!(bad.prepare(&[]).err().unwrap().to_string().contains("joint"));
+    let _ = spec;
+    let e = ExperimentSpec::from_json(r#"{"estimator": "ukf"}"#).unwrap_err().to_string();
+    assert!(e.contains("settings.estimator") && e.contains("joint"), "{e}");
 }
 
 #[test]
@@ -287,8 +290,8 @@ fn after_a_shift_the_governor_reseeds_the_joint_filter_and_the_wet_regime_is_fou
     let spec = ExperimentSpec {
         tier: Tier::NoisyOde,
         scenario: Scenario::Wet,
-        solver: "rti".into(),
-        estimator: "joint".into(),
+        solver: SolverKind::Rti,
+        estimator: EstimatorChoice::Joint,
         seed: 3,
         track: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/ethz").display().to_string(),
         library: Some(library()),

@@ -1,6 +1,7 @@
 //! Lap timing: on synthetic progress traces whose lap times are known, and on a closed-loop run
 //! whose lap must take the track's length over the speed it was driven at.
 
+use glassbox::control::factory::SolverKind;
 use glassbox::simulation::lap_times;
 
 fn assert_close(got: &[f64], want: &[f64], tol: f64) {
@@ -68,7 +69,7 @@ fn racing_laps_split_at_the_shift() {
 fn a_closed_loop_lap_takes_the_length_over_the_speed() {
     use glassbox::prelude::*;
     let spec =
-        ExperimentSpec { controller: ControllerKind::Physics, solver: "rti".into(), ..Default::default() };
+        ExperimentSpec { controller: ControllerKind::Physics, solver: SolverKind::Rti, ..Default::default() };
     let p = spec.prepare(&[ControllerKind::Physics]).unwrap();
     let (run, _) = p.run(ControllerKind::Physics, None, |_| {}).unwrap();
     let s = &run.summary;

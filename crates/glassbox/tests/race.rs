@@ -6,6 +6,7 @@
 #[path = "support/data.rs"]
 mod support;
 
+use glassbox::control::factory::SolverKind;
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::mpcc::{self, Mpcc, MpccSettings, NGR, NUR, NXR};
 use glassbox::control::ocp::{Ocp, OcpSettings};
@@ -446,7 +447,7 @@ fn a_raced_lap_is_faster_than_the_tracking_lap_and_keeps_the_track() {
     let base = ExperimentSpec {
         controller: ControllerKind::Oracle,
         scenario: Scenario::Nominal,
-        solver: "rti".into(),
+        solver: SolverKind::Rti,
         track,
         duration: Some(10.0),
         ..Default::default()
@@ -543,10 +544,14 @@ fn bad_racing_settings_are_refused_by_name() {
     let e = Mpcc::new(&ocp, &track, MpccSettings::default(), qp).unwrap().converged(Some(0.0)).err();
     assert!(e.expect("refused").to_string().contains("sqp.deadline_s"));
     // IPOPT solves the tracking OCP only
-    let spec = SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::new("ipopt", "riccati") };
+    let spec =
+        SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::parse("ipopt", "riccati").unwrap() };
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
     assert!(spec.build_on(&ocp, &track).is_err());
-    assert!(SolverSpec { race: Some(MpccSettings::default()), ..SolverSpec::new("rti", "riccati") }
-        .build(&ocp)
-        .is_err());
+    assert!(SolverSpec {
+        race: Some(MpccSettings::default()),
+        ..SolverSpec::parse("rti", "riccati").unwrap()
+    }
+    .build(&ocp)
+    .is_err());
 }

@@ -3,6 +3,8 @@
 //! exact measurements and is consistent (its NEES inside the chi-square band) with noisy ones,
 //! and bad latencies and deadlines are refused before any work.
 
+use glassbox::driver::{EstimatorChoice, GovernorInput};
+use glassbox::control::factory::SolverKind;
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
@@ -213,14 +215,14 @@ fn bad_latencies_and_deadlines_are_refused_before_any_work() {
     }
     let spec = ExperimentSpec { delay_compensation: true, ..base.clone() };
     assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.delay_compensation"));
-    let spec = ExperimentSpec { estimator: "ukf".into(), ..base.clone() };
-    assert!(spec.prepare(&[]).err().unwrap().to_string().contains("ukf"));
-    for input in ["filtered", "regressors"] {
-        let spec = ExperimentSpec { governor_input: input.into(), ..base.clone() };
+    let e = ExperimentSpec::from_json(r#"{"estimator": "ukf"}"#).unwrap_err().to_string();
+    assert!(e.contains("settings.estimator") && e.contains("ukf"), "{e}");
+    for input in [GovernorInput::Filtered, GovernorInput::Regressors] {
+        let spec = ExperimentSpec { governor_input: input, ..base.clone() };
         assert!(spec.prepare(&[]).err().unwrap().to_string().contains("experiment.governor_input"));
     }
     // and good ones pass
-    let spec = ExperimentSpec { latency: "measured".into(), estimator: "ekf".into(), ..base };
+    let spec = ExperimentSpec { latency: "measured".into(), estimator: EstimatorChoice::Ekf, ..base };
     let p = spec.prepare(&[]).unwrap();
     assert_eq!(p.spec.deadline_ms, Some(20.0));
 }
@@ -274,9 +276,9 @@ fn regressors_at_the_estimate_remove_the_noise_bias_of_the_fitted_grip() {
         let spec = ExperimentSpec {
             tier: Tier::NoisyOde,
             scenario: Scenario::Nominal,
-            solver: "rti".into(),
-            estimator: "ekf".into(),
-            governor_input: input.into(),
+            solver: SolverKind::Rti,
+            estimator: EstimatorChoice::Ekf,
+            governor_input: GovernorInput::parse(input).unwrap(),
             duration: Some(20.0),
             library: Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid")),
             ..Default::default()

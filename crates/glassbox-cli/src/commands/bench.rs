@@ -278,7 +278,8 @@ fn bench_race(
         library: Some(library.unwrap_or_else(|| default_library_dir_for(car, tier, true))),
         scenario: Scenario::parse(scenario)
             .map_err(|e| format!("--scenario: {}", crate::args::user_error(e)))?,
-        solver: solver.into(),
+        solver: glassbox::control::factory::SolverKind::parse(solver)
+            .map_err(|e| format!("--solver: {}", crate::args::user_error(e)))?,
         horizon,
         duration: Some(duration),
         objective: glassbox::control::mpcc::Objective::Race,
@@ -436,7 +437,7 @@ fn bench_solve(
             Some((entry.spec.clone(), samples, weights))
         }
     };
-    let spec = glassbox::control::factory::SolverSpec::new(solver, qp);
+    let spec = glassbox::control::factory::SolverSpec::parse(solver, qp).map_err(crate::args::user_error)?;
     spec.validate().map_err(crate::args::user_error)?;
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
@@ -460,7 +461,7 @@ fn bench_solve(
     let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
     let write_csv = |csv: &str| -> CmdResult {
         if let Some(path) = export {
-            crate::write_file(path, &format!("{}{csv}", instances_header(&spec.solver)))?;
+            crate::write_file(path, &format!("{}{csv}", instances_header(spec.solver.name())))?;
             eprintln!("wrote the instances to {}", path.display());
         }
         Ok(())
@@ -609,7 +610,7 @@ fn solve_stats(
     Ok(SolveBench {
         car: car.name.clone(),
         model: model.into(),
-        solver: spec.solver.clone(),
+        solver: spec.solver.name().into(),
         qp: sqp.name(),
         track: tr.name().into(),
         build_ms,
@@ -669,7 +670,9 @@ fn bench_parity(
     }
     // the solvers and the library are checked before the recording
     for n in names {
-        glassbox::control::factory::SolverSpec::new(n, qp).validate().map_err(crate::args::user_error)?;
+        glassbox::control::factory::SolverSpec::parse(n, qp)
+            .and_then(|s| s.validate())
+            .map_err(crate::args::user_error)?;
     }
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     let set = if model == "ensemble" { Some(hybrid_library(&car, library)?) } else { None };

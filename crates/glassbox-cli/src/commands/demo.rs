@@ -8,6 +8,7 @@
 use crate::args::user_error;
 use crate::commands::simulate::{self, check_out, prepare, print_summary, run_controller, warn_summary};
 use crate::{print_json, CmdResult};
+use glassbox::control::factory::{QpKind, SolverKind};
 use glassbox::control::mpcc::Objective;
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec, Scenario};
 use glassbox::specialist::tier::Tier;
@@ -42,9 +43,12 @@ pub fn run(a: Args) -> CmdResult {
     let objective = Objective::parse(&a.objective).map_err(|e| format!("--objective: {}", user_error(e)))?;
     let spec = ExperimentSpec {
         scenario,
-        solver: a.solver.clone().unwrap_or_else(|| objective.default_solver().into()),
+        solver: match &a.solver {
+            Some(name) => SolverKind::parse(name).map_err(|e| format!("--solver: {}", user_error(e)))?,
+            None => SolverKind::default_for(objective),
+        },
         objective,
-        qp: a.qp,
+        qp: QpKind::parse(&a.qp).map_err(|e| format!("--qp: {}", user_error(e)))?,
         library: Some(glassbox::specialist::tier::default_library_dir_for(
             "orca",
             Tier::Hybrid,

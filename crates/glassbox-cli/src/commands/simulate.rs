@@ -3,6 +3,7 @@
 
 use crate::args::user_error;
 use crate::{print_json, write_file, CmdResult};
+use glassbox::control::factory::{QpKind, SolverKind};
 use glassbox::experiments::scenario::{
     ControllerKind, ExperimentSpec, Prepared, RunEntry, RunManifest, Scenario, RUN_MANIFEST_VERSION,
 };
@@ -230,8 +231,11 @@ impl Args {
             seed: self.seed,
             noise_sigma: self.noise_sigma,
             noise_target,
-            solver: self.solver.clone().unwrap_or_else(|| objective.default_solver().into()),
-            qp: self.qp.clone(),
+            solver: match &self.solver {
+                Some(name) => SolverKind::parse(name).map_err(|e| format!("--solver: {}", user_error(e)))?,
+                None => SolverKind::default_for(objective),
+            },
+            qp: QpKind::parse(&self.qp).map_err(|e| format!("--qp: {}", user_error(e)))?,
             integrator: self.integrator.clone(),
             faults: self.faults.clone(),
             rho: self.rho,
@@ -250,8 +254,10 @@ impl Args {
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,
-            estimator: self.estimator.clone(),
-            governor_input: self.governor_input.clone(),
+            estimator: glassbox::driver::EstimatorChoice::parse(&self.estimator)
+                .map_err(|e| format!("--estimator: {}", user_error(e)))?,
+            governor_input: glassbox::driver::GovernorInput::parse(&self.governor_input)
+                .map_err(|e| format!("--governor-input: {}", user_error(e)))?,
         })
     }
 }

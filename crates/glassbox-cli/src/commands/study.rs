@@ -158,12 +158,15 @@ fn run_study(a: RunArgs) -> CmdResult {
         tiers: parse_list(&a.tiers, "--tiers", Tier::parse)?,
         scenarios: parse_list(&a.scenarios, "--scenarios", Scenario::parse)?,
         seeds: a.seeds,
-        solver: a.solver.clone(),
-        qp: a.qp.clone(),
+        solver: glassbox::control::factory::SolverKind::parse(&a.solver)
+            .map_err(|e| format!("--solver: {}", user_error(e)))?,
+        qp: glassbox::control::factory::QpKind::parse(&a.qp)
+            .map_err(|e| format!("--qp: {}", user_error(e)))?,
         measurement_noise: a.measurement_noise,
         governor: glassbox::adaptation::governor::GovernorKind::parse(&a.governor)
             .map_err(|e| format!("--governor: {}", user_error(e)))?,
-        estimator: a.estimator.clone(),
+        estimator: glassbox::driver::EstimatorChoice::parse(&a.estimator)
+            .map_err(|e| format!("--estimator: {}", user_error(e)))?,
         shift_jitter: a.shift_jitter,
         library_hybrid: a.library_hybrid.clone(),
         library_adam: a.library_adam.clone(),

@@ -598,7 +598,7 @@ pub fn study_html(
         st.tiers.iter().map(|t| t.name()).collect::<Vec<_>>().join(", "),
         st.scenarios.iter().map(|s| s.name()).collect::<Vec<_>>().join(", "),
         st.seeds,
-        esc(&st.solver),
+        esc(st.solver.name()),
         st.governor.name(),
         st.v_ref,
         st.shift_at,

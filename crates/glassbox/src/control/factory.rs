@@ -8,6 +8,103 @@ use crate::control::sqp::Sqp;
 use crate::track::Track;
 use serde::Serialize;
 
+/// The NMPC solver backends.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub enum SolverKind {
+    /// The native SQP to convergence.
+    #[default]
+    #[serde(rename = "sqp")]
+    Sqp,
+    /// The native real-time iteration (one QP per sample).
+    #[serde(rename = "rti")]
+    Rti,
+    /// IPOPT with the exact Hessian (feature `ipopt`).
+    #[serde(rename = "ipopt")]
+    Ipopt,
+    /// IPOPT with L-BFGS (feature `ipopt`).
+    #[serde(rename = "ipopt-lbfgs")]
+    IpoptLbfgs,
+}
+
+impl SolverKind {
+    /// Every solver, in the order help texts list them.
+    pub const ALL: [SolverKind; 4] =
+        [SolverKind::Sqp, SolverKind::Rti, SolverKind::Ipopt, SolverKind::IpoptLbfgs];
+
+    /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverKind::Sqp => "sqp",
+            SolverKind::Rti => "rti",
+            SolverKind::Ipopt => "ipopt",
+            SolverKind::IpoptLbfgs => "ipopt-lbfgs",
+        }
+    }
+
+    /// The solver called `name`; the error lists the valid names.
+    pub fn parse(name: &str) -> Result<Self, crate::Error> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == name.trim())
+            .ok_or_else(|| crate::Error::unknown("solver", name, "sqp, rti, ipopt, ipopt-lbfgs"))
+    }
+
+    /// The solver when none is named: the converged SQP for tracking, RTI for racing (the
+    /// solver the racing results are measured with).
+    pub fn default_for(objective: Objective) -> Self {
+        match objective {
+            Objective::Track => SolverKind::Sqp,
+            Objective::Race => SolverKind::Rti,
+        }
+    }
+
+    /// The native SQP or RTI (not IPOPT).
+    pub fn native(self) -> bool {
+        matches!(self, SolverKind::Sqp | SolverKind::Rti)
+    }
+}
+
+impl std::fmt::Display for SolverKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The QP backends of the native solvers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpKind {
+    /// The Riccati interior point (ours, allocation-free).
+    #[default]
+    Riccati,
+    /// Clarabel on the condensed-free sparse QP.
+    Clarabel,
+}
+
+impl QpKind {
+    /// `riccati` or `clarabel`.
+    pub fn name(self) -> &'static str {
+        match self {
+            QpKind::Riccati => "riccati",
+            QpKind::Clarabel => "clarabel",
+        }
+    }
+
+    /// The QP backend called `name`; the error lists the valid names.
+    pub fn parse(name: &str) -> Result<Self, crate::Error> {
+        [QpKind::Riccati, QpKind::Clarabel]
+            .into_iter()
+            .find(|k| k.name() == name.trim())
+            .ok_or_else(|| crate::Error::unknown("QP backend", name, "riccati, clarabel"))
+    }
+}
+
+impl std::fmt::Display for QpKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// A solver chosen at run time. `Send`, so that a controller can move to the thread that
 /// drives the car (and behind a lock into Python).
 pub type BoxedSolver = Box<dyn NmpcSolver + Send>;
@@ -16,10 +113,10 @@ pub type BoxedSolver = Box<dyn NmpcSolver + Send>;
 /// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SolverSpec {
-    /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
-    pub solver: String,
-    /// QP backend of `sqp`/`rti`: `riccati` or `clarabel`.
-    pub qp: String,
+    /// The solver.
+    pub solver: SolverKind,
+    /// QP backend of `sqp`/`rti`.
+    pub qp: QpKind,
     /// IPOPT's tolerance (`None`: its default).
     pub ipopt_tol: Option<f64>,
     /// Wall-time budget of a native solve, s ([`SqpSettings::deadline_s`]; `None`: none).
@@ -32,9 +129,14 @@ pub struct SolverSpec {
 }
 
 impl SolverSpec {
-    /// A solver by name, IPOPT at its default tolerance.
-    pub fn new(solver: &str, qp: &str) -> Self {
-        SolverSpec { solver: solver.into(), qp: qp.into(), ipopt_tol: None, deadline_s: None, race: None }
+    /// A solver, IPOPT at its default tolerance.
+    pub fn new(solver: SolverKind, qp: QpKind) -> Self {
+        SolverSpec { solver, qp, ipopt_tol: None, deadline_s: None, race: None }
+    }
+
+    /// A solver by names (at an edge that reads text); the error lists the valid names.
+    pub fn parse(solver: &str, qp: &str) -> Result<Self, crate::Error> {
+        Ok(Self::new(SolverKind::parse(solver)?, QpKind::parse(qp)?))
     }
 
     /// Whether the solver wants the ensemble OCP's full stage Lagrangian Hessian: IPOPT's exact
@@ -43,7 +145,7 @@ impl SolverSpec {
     /// iterations with the kinematic one (RTI does one iteration: it never would; the racers
     /// are Gauss-Newton).
     pub fn needs_hessian(&self) -> bool {
-        self.solver == "ipopt" || self.solver == "sqp" && self.race.is_none()
+        self.solver == SolverKind::Ipopt || self.solver == SolverKind::Sqp && self.race.is_none()
     }
 
     /// The ensemble OCP of `specialists` as this solver needs it (with the Hessian tape or not).
@@ -69,24 +171,15 @@ impl SolverSpec {
         }
     }
 
-    /// Checks the names without building anything.
+    /// Checks that this build has the solver, without building anything.
     pub fn validate(&self) -> Result<(), crate::Error> {
-        match self.solver.as_str() {
-            "sqp" | "rti" => match self.qp.as_str() {
-                "riccati" | "clarabel" => Ok(()),
-                other => Err(crate::Error::unknown("QP backend", other, "riccati, clarabel")),
-            },
-            #[cfg(feature = "ipopt")]
-            "ipopt" | "ipopt-lbfgs" => Ok(()),
-            #[cfg(not(feature = "ipopt"))]
-            "ipopt" | "ipopt-lbfgs" => Err(crate::Error::Unsupported(
+        if !self.solver.native() && !cfg!(feature = "ipopt") {
+            return Err(crate::Error::Unsupported(
                 "the IPOPT solver needs the cargo feature `ipopt`: cargo run --release --features ipopt -- ..."
                     .into(),
-            )),
-            other => {
-                Err(crate::Error::unknown("solver", other, "sqp, rti, ipopt, ipopt-lbfgs"))
-            }
+            ));
         }
+        Ok(())
     }
 
     /// The objective this solver optimises.
@@ -106,12 +199,12 @@ impl SolverSpec {
         let Some(race) = &self.race else { return self.build(ocp) };
         self.validate()?;
         let converged =
-            match self.solver.as_str() {
-                "rti" => false,
-                "sqp" => true,
+            match self.solver {
+                SolverKind::Rti => false,
+                SolverKind::Sqp => true,
                 _ => return Err(crate::Error::setting(
                     "experiment.solver",
-                    &self.solver,
+                    self.solver.name(),
                     "rti or sqp with the race objective (IPOPT solves the tracking OCP only, docs/racing.md)",
                 )),
             };
@@ -122,12 +215,12 @@ impl SolverSpec {
         ) -> Result<BoxedSolver, crate::Error> {
             Ok(if converged { Box::new(m.converged(deadline_s)?) } else { Box::new(m) })
         }
-        match self.qp.as_str() {
-            "riccati" => {
+        match self.qp {
+            QpKind::Riccati => {
                 let qp = RiccatiQp::new(crate::control::mpcc::race_qp_settings())?;
                 racer(Mpcc::new(ocp, track, race.clone(), qp)?, converged, self.deadline_s)
             }
-            _ => {
+            QpKind::Clarabel => {
                 racer(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?, converged, self.deadline_s)
             }
         }
@@ -145,16 +238,21 @@ impl SolverSpec {
                 "the race objective's solver needs the track: SolverSpec::build_on".into(),
             ));
         }
-        let mut settings = if self.solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
+        let mut settings =
+            if self.solver == SolverKind::Rti { SqpSettings::rti() } else { SqpSettings::default() };
         settings.deadline_s = self.deadline_s;
-        match (self.solver.as_str(), self.qp.as_str()) {
-            ("sqp" | "rti", "riccati") => Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?)),
-            ("sqp" | "rti", _) => Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?)),
+        match (self.solver, self.qp) {
+            (SolverKind::Sqp | SolverKind::Rti, QpKind::Riccati) => {
+                Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?))
+            }
+            (SolverKind::Sqp | SolverKind::Rti, QpKind::Clarabel) => {
+                Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?))
+            }
             #[cfg(feature = "ipopt")]
-            (name, _) => {
+            (kind, _) => {
                 let defaults = crate::control::ipopt::IpoptSettings::default();
                 let settings = crate::control::ipopt::IpoptSettings {
-                    exact_hessian: name == "ipopt",
+                    exact_hessian: kind == SolverKind::Ipopt,
                     tol: self.ipopt_tol.unwrap_or(defaults.tol),
                     ..defaults
                 };

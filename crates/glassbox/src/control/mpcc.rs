@@ -96,15 +96,6 @@ impl Objective {
         }
     }
 
-    /// The solver when none is named: the converged SQP for tracking, RTI for racing (the only
-    /// solver that races).
-    pub fn default_solver(self) -> &'static str {
-        match self {
-            Objective::Track => "sqp",
-            Objective::Race => "rti",
-        }
-    }
-
     /// `track` or `race`.
     pub fn name(self) -> &'static str {
         match self {

@@ -64,6 +64,75 @@ impl<S: NmpcSolver> Law<S> {
     }
 }
 
+/// Which state estimator a controller takes, as a user chooses it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorChoice {
+    /// The joint filter on noisy measurements with the consistent Governor, else none.
+    #[default]
+    Auto,
+    /// The controller sees the measurement (the paper's protocol).
+    None,
+    /// The EKF on the controller's own model.
+    Ekf,
+    /// The joint state and weight filter for the adaptive controller (the EKF for the others).
+    Joint,
+}
+
+impl EstimatorChoice {
+    /// `auto`, `none`, `ekf` or `joint`.
+    pub fn name(self) -> &'static str {
+        match self {
+            EstimatorChoice::Auto => "auto",
+            EstimatorChoice::None => "none",
+            EstimatorChoice::Ekf => "ekf",
+            EstimatorChoice::Joint => "joint",
+        }
+    }
+
+    /// The estimator called `name`; the error lists the valid names.
+    pub fn parse(name: &str) -> Result<Self, crate::Error> {
+        use EstimatorChoice::*;
+        [Auto, None, Ekf, Joint]
+            .into_iter()
+            .find(|k| k.name() == name.trim())
+            .ok_or_else(|| crate::Error::unknown("estimator", name, "auto, none, ekf, joint"))
+    }
+}
+
+/// What the Governor regresses on when the controller has an EKF.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GovernorInput {
+    /// The raw measurement (noisy, but independent of the blend).
+    #[default]
+    Raw,
+    /// The estimate (smooth, but partly the blend's own prediction).
+    Filtered,
+    /// The specialists at the estimate, the velocity changes from the measurement.
+    Regressors,
+}
+
+impl GovernorInput {
+    /// `raw`, `filtered` or `regressors`.
+    pub fn name(self) -> &'static str {
+        match self {
+            GovernorInput::Raw => "raw",
+            GovernorInput::Filtered => "filtered",
+            GovernorInput::Regressors => "regressors",
+        }
+    }
+
+    /// The input called `name`; the error lists the valid names.
+    pub fn parse(name: &str) -> Result<Self, crate::Error> {
+        use GovernorInput::*;
+        [Raw, Filtered, Regressors]
+            .into_iter()
+            .find(|k| k.name() == name.trim())
+            .ok_or_else(|| crate::Error::unknown("governor input", name, "raw, filtered, regressors"))
+    }
+}
+
 /// The controller's settings beside its law: estimation, what the Governor sees, real time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct DriverSettings {

@@ -190,7 +190,7 @@ impl Phase1Settings {
             if !matches!(s.as_str(), "ipopt" | "sqp" | "rti") {
                 return Err(crate::Error::unknown("phase 1 solver", s, "ipopt, sqp, rti"));
             }
-            SolverSpec::new(s, "riccati").validate()?;
+            SolverSpec::parse(s, "riccati")?.validate()?;
         }
         if !(self.duration.is_finite() && (10.0..=600.0).contains(&self.duration)) {
             return Err(crate::Error::setting(
@@ -238,7 +238,7 @@ pub fn phase1(
         let mut medians: BTreeMap<String, f64> = BTreeMap::new();
         for model in ["physics", "ensemble"] {
             for solver in &settings.solvers {
-                let spec = SolverSpec::new(solver, "riccati");
+                let spec = SolverSpec::parse(solver, "riccati")?;
                 let t0 = std::time::Instant::now();
                 let ocp = if model == "physics" {
                     Ocp::physics(car.clone(), OcpSettings::default())?

@@ -21,9 +21,9 @@
 use crate::adaptation::governor::{GovernorKind, GovernorSettings};
 use crate::adaptation::{self, Adaptation, AdaptiveMpc};
 use crate::control::controller::{Controller, MpcSettings};
-use crate::control::factory::{BoxedSolver, SolverSpec};
+use crate::control::factory::{BoxedSolver, QpKind, SolverKind, SolverSpec};
 use crate::control::ocp::{Ocp, OcpSettings};
-use crate::driver::{Driver, DriverSettings, Law};
+use crate::driver::{Driver, DriverSettings, EstimatorChoice, GovernorInput, Law};
 use crate::simulation::{self, MeasurementNoise, Plant, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
@@ -297,10 +297,14 @@ impl ScenarioSettings {
     /// (tier 2, nominal, 10 seeds on each track: largest weight spread 0.08-0.16 against
     /// 0.77-0.80, docs/closed-loop.md, "The joint filter"); else `none` (exact measurements, and
     /// the paper's protocol: its Governor reads the raw measurement). Other names as given.
-    pub fn resolve_estimator(name: &str, governor: GovernorKind, noisy: bool) -> &str {
-        match name {
-            "auto" if noisy && governor == GovernorKind::Consistent => "joint",
-            "auto" => "none",
+    pub fn resolve_estimator(
+        choice: EstimatorChoice,
+        governor: GovernorKind,
+        noisy: bool,
+    ) -> EstimatorChoice {
+        match choice {
+            EstimatorChoice::Auto if noisy && governor == GovernorKind::Consistent => EstimatorChoice::Joint,
+            EstimatorChoice::Auto => EstimatorChoice::None,
             other => other,
         }
     }
@@ -313,20 +317,23 @@ impl ScenarioSettings {
     /// Sets the state estimator by name, `auto` ([`ScenarioSettings::resolve_estimator`] for
     /// `governor` and the measurement noise in effect), `none`, `ekf` or `joint` (the joint filter
     /// for the adaptive controller, the EKF for the others), for the measurement noise in effect.
-    pub fn set_estimator(&mut self, name: &str, governor: GovernorKind) -> Result<(), crate::Error> {
-        let name = Self::resolve_estimator(name, governor, self.noisy());
-        (self.estimator, self.joint) = match name {
-            "none" => (None, None),
-            "ekf" | "joint" => {
+    pub fn set_estimator(
+        &mut self,
+        choice: EstimatorChoice,
+        governor: GovernorKind,
+    ) -> Result<(), crate::Error> {
+        let choice = Self::resolve_estimator(choice, governor, self.noisy());
+        (self.estimator, self.joint) = match choice {
+            EstimatorChoice::None | EstimatorChoice::Auto => (None, None),
+            EstimatorChoice::Ekf | EstimatorChoice::Joint => {
                 let e = self.ekf();
                 e.validate()?;
-                let j = (name == "joint").then(|| self.joint_filter());
+                let j = (choice == EstimatorChoice::Joint).then(|| self.joint_filter());
                 if let Some(j) = &j {
                     j.validate()?;
                 }
                 (Some(e), j)
             }
-            other => return Err(crate::Error::unknown("estimator", other, "auto, none, ekf, joint")),
         };
         Ok(())
     }
@@ -613,9 +620,9 @@ pub struct ExperimentSpec {
     /// Who sees the noisy measurement.
     pub noise_target: crate::specialist::NoiseTarget,
     /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
-    pub solver: String,
+    pub solver: SolverKind,
     /// QP backend of `sqp`/`rti`: `riccati` or `clarabel`.
-    pub qp: String,
+    pub qp: QpKind,
     /// The plant's integrator: `rkf45`, `rk4` or `rk4:N`.
     pub integrator: String,
     /// Faults to inject ([`crate::simulation::Faults::parse`]); empty: none.
@@ -663,11 +670,11 @@ pub struct ExperimentSpec {
     /// `ekf` ([`crate::estimation::ekf`], measurement noise from the tier) or `joint` (the
     /// adaptive controller's state and weights in one filter, [`crate::estimation::joint`]; the
     /// physics controllers take the `ekf`).
-    pub estimator: String,
+    pub estimator: EstimatorChoice,
     /// What the Governor regresses on with an estimator: `raw` (the measurement; default),
     /// `filtered` (the estimate), or `regressors` (the specialists evaluated at the estimate, the
     /// velocity changes from the measurement: no errors-in-variables bias, docs/real-time.md).
-    pub governor_input: String,
+    pub governor_input: GovernorInput,
 }
 
 impl Default for ExperimentSpec {
@@ -687,8 +694,8 @@ impl Default for ExperimentSpec {
             seed: 1,
             noise_sigma: None,
             noise_target: crate::specialist::NoiseTarget::GovernorAndController,
-            solver: "sqp".into(),
-            qp: "riccati".into(),
+            solver: SolverKind::Sqp,
+            qp: QpKind::Riccati,
             integrator: "rkf45".into(),
             faults: String::new(),
             rho: None,
@@ -706,8 +713,8 @@ impl Default for ExperimentSpec {
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
-            estimator: "auto".into(),
-            governor_input: "raw".into(),
+            estimator: EstimatorChoice::Auto,
+            governor_input: GovernorInput::Raw,
         }
     }
 }
@@ -788,7 +795,7 @@ impl ExperimentSpec {
                 "rkf45 or rk4 (euler is the controller's discretisation, not a plant)",
             ));
         }
-        let mut solver = SolverSpec::new(&self.solver, &self.qp);
+        let mut solver = SolverSpec::new(self.solver, self.qp);
         solver.validate()?;
         let scale = self.track_scale.unwrap_or(car.track_scale());
         if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
@@ -867,7 +874,7 @@ impl ExperimentSpec {
             ));
         }
         let ts = OcpSettings::default().ts;
-        let native = matches!(self.solver.as_str(), "sqp" | "rti");
+        let native = self.solver.native();
         let deadline_ms = match (self.deadline_ms, latency) {
             (Some(d), _) => {
                 if !(d.is_finite() && d > 0.0 && d <= 1e6) {
@@ -887,21 +894,18 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
-        s.set_estimator(&self.estimator, self.governor)?;
+        s.set_estimator(self.estimator, self.governor)?;
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
-            match (self.governor_input.as_str(), s.estimator.is_some()) {
-                ("raw", _) => (false, false),
-                ("filtered", true) => (true, false),
-                ("regressors", true) => (false, true),
-                (name @ ("filtered" | "regressors"), false) => {
+            match (self.governor_input, s.estimator.is_some()) {
+                (GovernorInput::Raw, _) => (false, false),
+                (GovernorInput::Filtered, true) => (true, false),
+                (GovernorInput::Regressors, true) => (false, true),
+                (input, false) => {
                     return Err(crate::Error::setting(
                         "experiment.governor_input",
-                        name,
+                        input.name(),
                         "an estimator to filter (experiment.estimator: ekf)",
                     ))
-                }
-                (other, _) => {
-                    return Err(crate::Error::unknown("governor input", other, "raw, filtered, regressors"))
                 }
             };
         if let Some(rho) = self.rho {

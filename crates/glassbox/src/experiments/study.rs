@@ -17,8 +17,9 @@
 //! This module plans and runs single experiments and analyses their results; the CLI owns the
 //! files (one atomic JSON per run, resumable), the threads and the report.
 
-use crate::control::factory::SolverSpec;
+use crate::control::factory::{QpKind, SolverKind, SolverSpec};
 use crate::control::mpcc::Objective;
+use crate::driver::EstimatorChoice;
 use crate::experiments::scenario::{ControllerKind, Experiment, Scenario, ScenarioSettings};
 use crate::simulation::{Run, Sample, Summary};
 use crate::specialist::tier::Tier;
@@ -49,9 +50,9 @@ pub struct StudySettings {
     /// Seeds `1..=seeds` for the configurations with randomness.
     pub seeds: u64,
     /// The solver.
-    pub solver: String,
+    pub solver: SolverKind,
     /// The QP backend.
-    pub qp: String,
+    pub qp: QpKind,
     /// Measurement noise on every tier (Tier 2 has 0.05 by default).
     pub measurement_noise: Option<f64>,
     /// Which Governor (studies written before it existed: the paper's).
@@ -74,7 +75,7 @@ pub struct StudySettings {
     /// the consistent Governor, else `none`), `none` (the paper's Tier 2), `ekf` or `joint` (left
     /// out of the configuration when `none`, so that earlier studies keep their hashes).
     #[serde(default = "no_estimator", skip_serializing_if = "is_no_estimator")]
-    pub estimator: String,
+    pub estimator: EstimatorChoice,
     /// What the controllers optimise: `track` (the paper's protocol; left out of the
     /// configuration, so that earlier studies keep their hashes) or `race` (every run races
     /// with the settings [`race`](Self::race) at [`RACE_HORIZON`] stages, the shift after the first
@@ -105,12 +106,12 @@ fn is_track(o: &Objective) -> bool {
     *o == Objective::Track
 }
 
-fn no_estimator() -> String {
-    "none".into()
+fn no_estimator() -> EstimatorChoice {
+    EstimatorChoice::None
 }
 
-fn is_no_estimator(e: &str) -> bool {
-    e == "none"
+fn is_no_estimator(e: &EstimatorChoice) -> bool {
+    *e == EstimatorChoice::None
 }
 
 fn paper_governor() -> crate::adaptation::governor::GovernorKind {
@@ -142,9 +143,6 @@ impl StudySettings {
             if !(s.is_finite() && (0.0..=10.0).contains(&s)) {
                 return v("study.measurement_noise", s.to_string(), "in [0, 10]".into());
             }
-        }
-        if !matches!(self.estimator.as_str(), "auto" | "none" | "ekf" | "joint") {
-            return v("study.estimator", self.estimator.clone(), "auto, none, ekf or joint".into());
         }
         Ok(())
     }
@@ -322,7 +320,7 @@ pub fn scenario_settings(
         }
         _ => None,
     };
-    s.set_estimator(&settings.estimator, settings.governor)
+    s.set_estimator(settings.estimator, settings.governor)
         .expect("the name and the noise checked by StudySettings::validate, the filters' defaults valid");
     s
 }
@@ -371,7 +369,7 @@ pub fn solver_spec(settings: &StudySettings) -> SolverSpec {
         }
         _ => None,
     };
-    SolverSpec { race, ..SolverSpec::new(&settings.solver, &settings.qp) }
+    SolverSpec { race, ..SolverSpec::new(settings.solver, settings.qp) }
 }
 
 /// The OCP settings of a study: the paper's, or the racing horizon.
@@ -686,8 +684,8 @@ mod tests {
             tiers: vec![Tier::Hybrid],
             scenarios: vec![Scenario::Wet],
             seeds: 1,
-            solver: "rti".into(),
-            qp: "riccati".into(),
+            solver: SolverKind::Rti,
+            qp: QpKind::Riccati,
             measurement_noise: None,
             governor: crate::adaptation::governor::GovernorKind::Consistent,
             shift_jitter: 0.0,
@@ -696,7 +694,7 @@ mod tests {
             v_ref: 1.0,
             shift_at: 10.0,
             duration: 20.0,
-            estimator: "none".into(),
+            estimator: EstimatorChoice::None,
             objective: Objective::Track,
             race: None,
             error_move: None,

@@ -13,6 +13,8 @@
 //!
 //! The CLI adds `table.md` and `report.html` (its renderers).
 
+use crate::control::factory::{QpKind, SolverKind};
+use crate::driver::EstimatorChoice;
 use crate::experiments::scenario::{run_times, Experiment, Scenario, ScenarioSettings};
 use crate::experiments::study::{self, RunKey, RunRecord, StudySettings, Table, STUDY_VERSION};
 use crate::specialist::tier::{self, Tier};
@@ -43,15 +45,15 @@ pub struct StudySpec {
     /// Seeds `1..=seeds` of the configurations with randomness.
     pub seeds: u64,
     /// `rti` or `sqp`.
-    pub solver: String,
+    pub solver: SolverKind,
     /// `riccati` or `clarabel`.
-    pub qp: String,
+    pub qp: QpKind,
     /// Measurement noise on every tier (off by default; Tier 2 has its own).
     pub measurement_noise: Option<f64>,
     /// The Governor: `consistent` or `paper`.
     pub governor: crate::adaptation::governor::GovernorKind,
-    /// `none` or `ekf`.
-    pub estimator: String,
+    /// `auto`, `none`, `ekf` or `joint`.
+    pub estimator: EstimatorChoice,
     /// Jitter of the shift time, +- s, per seed.
     pub shift_jitter: f64,
     /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs); `None`:
@@ -78,11 +80,11 @@ impl Default for StudySpec {
             tiers: tier::TIERS.to_vec(),
             scenarios: vec![Scenario::Wet, Scenario::Fleet, Scenario::Nominal],
             seeds: 100,
-            solver: "rti".into(),
-            qp: "riccati".into(),
+            solver: SolverKind::Rti,
+            qp: QpKind::Riccati,
             measurement_noise: None,
             governor: Default::default(),
-            estimator: "auto".into(),
+            estimator: EstimatorChoice::Auto,
             shift_jitter: 0.0,
             library_hybrid: None,
             library_adam: None,
@@ -117,10 +119,9 @@ impl StudySpec {
     /// duration. Errors name the field.
     pub fn settings(&self) -> Result<(StudySettings, Track), Error> {
         let car = CarParams::by_name(&self.car)?;
-        if !matches!(self.solver.as_str(), "sqp" | "rti") {
-            return Err(Error::setting("study.solver", &self.solver, "sqp or rti"));
+        if !self.solver.native() {
+            return Err(Error::setting("study.solver", self.solver.name(), "sqp or rti"));
         }
-        crate::control::factory::SolverSpec::new(&self.solver, &self.qp).validate()?;
         let track = load_track(&car, &self.track)?;
         let racing = self.objective == crate::control::mpcc::Objective::Race;
         let race = match (&self.race, racing) {
@@ -159,8 +160,8 @@ impl StudySpec {
             tiers: self.tiers.clone(),
             scenarios: self.scenarios.clone(),
             seeds: self.seeds,
-            solver: self.solver.clone(),
-            qp: self.qp.clone(),
+            solver: self.solver,
+            qp: self.qp,
             measurement_noise: self.measurement_noise,
             governor: self.governor,
             shift_jitter: self.shift_jitter,
@@ -169,7 +170,7 @@ impl StudySpec {
             v_ref: defaults.v_ref,
             shift_at,
             duration,
-            estimator: self.estimator.clone(),
+            estimator: self.estimator,
             objective: self.objective,
             race,
             error_move: Some(governor.error_move).filter(|d| *d > 0.0),
