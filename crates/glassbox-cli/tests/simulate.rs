@@ -508,3 +508,34 @@ fn a_recorded_run_is_redone_as_it_was_by_config() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn the_console_prints_the_summarys_adaptation_times_under_its_names() {
+    let out = tmp("console_names");
+    let (ok, stdout, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "1",
+        "--scenario",
+        "wet",
+        "--solver",
+        "rti",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let shown = |key: &str| match summary[key].as_f64() {
+        Some(t) => format!("{key} {t:.2} s"),
+        None => format!("{key} never"),
+    };
+    // the wet shift's implied friction settles (the number the console must not hide)
+    assert!(summary["mu_adaptation_time_s"].is_number(), "{summary}");
+    for key in ["mu_adaptation_time_s", "adaptation_time_s"] {
+        assert!(stdout.contains(&shown(key)), "the console lacks `{}`:\n{stdout}", shown(key));
+    }
+    assert!(!stdout.contains("adaptation time "), "the old unnamed line:\n{stdout}");
+    let _ = std::fs::remove_dir_all(out);
+}

@@ -449,9 +449,17 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
             f.nan_measurements, f.dropped_measurements, f.injected_solver_failures, f.noise_spikes, f.delayed_inputs, f.non_finite_solves, s.governor_rejected
         );
     }
-    let adapt = s.adaptation_time_s.map_or("never".to_string(), |t| format!("{t:.2} s"));
+    // the adaptation times under the summary's own names (summary.json)
+    if s.shift_at_s.is_some() {
+        let time = |t: Option<f64>| t.map_or("never".to_string(), |t| format!("{t:.2} s"));
+        println!(
+            "  mu_adaptation_time_s {} (the implied friction within 0.05 of the plant's from then on); adaptation_time_s {} (the one-step prediction error back within twice its pre-shift level)",
+            time(s.mu_adaptation_time_s),
+            time(s.adaptation_time_s)
+        );
+    }
     println!(
-        "  adaptation time {adapt}, out of box {:.1} %, solve median {:.3} ms p95 {:.3} ms",
+        "  out of box {:.1} %, solve median {:.3} ms p95 {:.3} ms",
         100.0 * s.out_of_box_fraction,
         s.solve_ms.median,
         s.solve_ms.p95
@@ -460,7 +468,7 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
     println!("  solves: {} ({} unusable: fell back)", statuses.join(", "), s.failures);
     if s.governor_surprises > 0 {
         println!(
-            "  Governor: {} surprised transitions cut its window (samples.csv: governor = surprised)",
+            "  governor_surprises {}: transitions that cut the Governor's window (samples.csv: governor = surprised)",
             s.governor_surprises
         );
     }
