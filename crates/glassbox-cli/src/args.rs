@@ -8,6 +8,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.integrator", "--integrator"),
     ("experiment.solver", "--solver"),
     ("experiment.race", "--race-config"),
+    ("experiment.track", "--track"),
     ("experiment.track_scale", "--track-scale"),
     ("experiment.track_width", "--track-width"),
     ("experiment.latency", "--latency"),

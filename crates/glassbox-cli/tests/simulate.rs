@@ -539,3 +539,25 @@ fn the_console_prints_the_summarys_adaptation_times_under_its_names() {
     assert!(!stdout.contains("adaptation time "), "the old unnamed line:\n{stdout}");
     let _ = std::fs::remove_dir_all(out);
 }
+
+#[test]
+fn degenerate_options_are_refused_by_their_own_flag() {
+    let out = tmp("degenerate");
+    let o = out.to_str().unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        // a scale that shrinks the track to nothing: named as the scale, not as the duration
+        (&["simulate", "--track-scale", "1e-9", "--out", o], "--track-scale"),
+        // an empty track name
+        (&["simulate", "--track", "", "--out", o], "--track = \"\""),
+        // a racing setting on the tracking objective names itself
+        (&["simulate", "--race-margin", "0.04", "--out", o], "--race-margin"),
+        // a figure written under another format's name
+        (&["track", "plot", "--out", &format!("{o}/x.png")], "*.svg"),
+    ];
+    for (args, want) in cases {
+        let (ok, _, err) = glassbox(args);
+        assert!(!ok && err.contains(want), "{args:?}: {err}");
+    }
+    assert!(!out.join("samples.csv").exists() && !out.join("x.png").exists(), "nothing written");
+    let _ = std::fs::remove_dir_all(out);
+}

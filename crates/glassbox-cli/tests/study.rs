@@ -263,10 +263,10 @@ fn a_racing_study_tabulates_lap_times() {
     assert!(off("adaptive") < 20.0 && off("frozen") > 50.0 + 5.0 * off("adaptive"), "{race:?}");
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(md.contains("Racing (objective race"), "{md}");
-    // the solver is part of the configuration: a resume with the converged racer is refused
+    // the racing study runs rti (as its help and docs say): the converged racer is refused by name
     let (ok, _, err) =
         glassbox(&[&args[..], &["--objective", "race", "--solver", "sqp", "--quiet"]].concat());
-    assert!(!ok && err.contains("another configuration"), "{err}");
+    assert!(!ok && err.contains("--solver `sqp`") && err.contains("rti"), "{err}");
     // the racing settings are the study's: recorded, and a resume with others is refused
     let recorded: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("study.json")).unwrap()).unwrap();
@@ -282,6 +282,6 @@ fn a_racing_study_tabulates_lap_times() {
         glassbox(&[&fresh_args[..], &["--objective", "race", "--race-margin", "0.3", "--quiet"]].concat());
     assert!(!ok && err.contains("--race-margin") && err.contains("half-width"), "{err}");
     let (ok, _, err) = glassbox(&[&fresh_args[..], &["--race-margin", "0.04", "--quiet"]].concat());
-    assert!(!ok && err.contains("--race-config") && err.contains("track objective"), "{err}");
+    assert!(!ok && err.contains("--race-margin") && err.contains("--objective race"), "{err}");
     assert!(!fresh.join("study.json").exists(), "nothing written for a refused study");
 }

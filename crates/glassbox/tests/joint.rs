@@ -2,10 +2,10 @@
 //! against finite differences and the plant's integrator, and what it learns from noisy
 //! measurements.
 
-use glassbox::driver::{EstimatorChoice};
-use glassbox::control::factory::SolverKind;
 use glassbox::adaptation::implied_regime;
+use glassbox::control::factory::SolverKind;
 use glassbox::control::ocp::{Ocp, OcpSettings};
+use glassbox::driver::EstimatorChoice;
 use glassbox::estimation::joint::project_simplex;
 use glassbox::estimation::{JointEkf, JointSettings};
 use glassbox::specialist::tier::{load_tier, Tier};

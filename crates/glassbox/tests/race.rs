@@ -6,8 +6,8 @@
 #[path = "support/data.rs"]
 mod support;
 
-use glassbox::control::factory::SolverKind;
 use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::factory::SolverKind;
 use glassbox::control::mpcc::{self, Mpcc, MpccSettings, NGR, NUR, NXR};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;

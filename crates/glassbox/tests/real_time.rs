@@ -3,14 +3,14 @@
 //! exact measurements and is consistent (its NEES inside the chi-square band) with noisy ones,
 //! and bad latencies and deadlines are refused before any work.
 
-use glassbox::driver::{EstimatorChoice, GovernorInput};
-use glassbox::control::factory::SolverKind;
 use glassbox::control::controller::{Controller, MpcSettings};
+use glassbox::control::factory::SolverKind;
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{Params, SolveStatus};
 use glassbox::control::sqp::{Sqp, SqpSettings};
 use glassbox::driver::{Driver, DriverSettings, Law};
+use glassbox::driver::{EstimatorChoice, GovernorInput};
 use glassbox::estimation::{nees, Ekf, EkfSettings};
 use glassbox::experiments::scenario::{ControllerKind, ExperimentSpec};
 use glassbox::simulation::{self, start_state, Latency, RealTime, SimConfig};

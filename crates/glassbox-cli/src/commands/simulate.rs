@@ -134,7 +134,7 @@ pub struct Args {
     pub objective: String,
     /// Racing: distance kept from each border, m (default 0.05, scaled with the track: 0.215 for
     /// f1tenth); the oracle, told each shift as it comes, keeps shift_margin less (0.01, 0.043;
-    /// --race-config '{"shift_margin": 0}' for the same margin). docs/racing.md.
+    /// for the same margin, a --race-config file holding {"shift_margin": 0}). docs/racing.md.
     #[arg(long)]
     pub race_margin: Option<f64>,
     /// Racing: the MPCC's settings as JSON (any of q_contour, q_lag, q_terminal, q_progress, r,
@@ -192,7 +192,7 @@ struct Defaults {
 impl Args {
     /// The racing settings of `--race-config` and `--race-margin` ([`race_settings`]).
     fn race_settings(&self) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
-        race_settings(&self.car, self.race_config.as_deref(), self.race_margin)
+        race_settings(&self.car, &self.objective, self.race_config.as_deref(), self.race_margin)
     }
 
     /// The experiment these flags describe (names parsed; the library defaulted to
@@ -413,10 +413,10 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
     if let Some(r) = &s.race {
         let post: Vec<String> = r.laps_post_shift_s.iter().map(|t| format!("{t:.2}")).collect();
         println!(
-            "  race: margin {}, shift at {}, laps after it {} s (mean {}); slack in {} solves (track {:.3} m, friction {:.2} m/s^2 at most)",
+            "  race: margin {}, shift at {}, laps after it {} (mean {}); slack in {} solves (track {:.3} m, friction {:.2} m/s^2 at most)",
             r.margin_m.map_or("-".into(), |m| format!("{m:.3} m")),
             s.shift_at_s.map_or("none (no lap completed)".into(), |t| format!("{t:.2} s")),
-            if post.is_empty() { "none".into() } else { post.join(", ") },
+            if post.is_empty() { "none".into() } else { format!("{} s", post.join(", ")) },
             r.lap_post_shift_mean_s.map_or("-".into(), |t| format!("{t:.2} s")),
             r.slack_solves,
             r.track_slack_max_m,
@@ -534,15 +534,23 @@ pub fn write_outputs(
 }
 
 /// The racing settings of `--race-config` (its fields over the car's defaults) and
-/// `--race-margin` (`None`: neither given, the car's defaults).
+/// `--race-margin` (`None`: neither given, the car's defaults); either is refused by its own name
+/// unless `objective` is `race`.
 pub(crate) fn race_settings(
     car: &str,
+    objective: &str,
     config: Option<&Path>,
     margin: Option<f64>,
 ) -> Result<Option<glassbox::control::mpcc::MpccSettings>, String> {
     use glassbox::control::mpcc::MpccSettings;
     if config.is_none() && margin.is_none() {
         return Ok(None);
+    }
+    if objective != "race" {
+        let flag = if margin.is_some() { "--race-margin" } else { "--race-config" };
+        return Err(format!(
+            "{flag}: a racing setting, only with --objective race (the objective is `{objective}`)"
+        ));
     }
     let car = glassbox::vehicle::CarParams::by_name(car).map_err(|e| format!("--car: {}", user_error(e)))?;
     let mut race = MpccSettings::for_car(&car);

@@ -152,6 +152,12 @@ fn run_study(a: RunArgs) -> CmdResult {
     if !matches!(a.solver.as_str(), "sqp" | "rti") {
         return Err(format!("--solver `{}` (valid: sqp, rti)", a.solver));
     }
+    if a.objective == "race" && a.solver != "rti" {
+        return Err(format!(
+            "--solver `{}`: the racing study runs rti (the solver its results are measured with, docs/racing.md)",
+            a.solver
+        ));
+    }
     let spec = StudySpec {
         car: a.car.clone(),
         track: a.track.clone(),
@@ -174,7 +180,12 @@ fn run_study(a: RunArgs) -> CmdResult {
         duration: a.duration,
         objective: glassbox::control::mpcc::Objective::parse(&a.objective)
             .map_err(|e| format!("--objective: {}", user_error(e)))?,
-        race: crate::commands::simulate::race_settings(&a.car, a.race_config.as_deref(), a.race_margin)?,
+        race: crate::commands::simulate::race_settings(
+            &a.car,
+            &a.objective,
+            a.race_config.as_deref(),
+            a.race_margin,
+        )?,
     };
     let (settings, _) = spec.settings().map_err(user_error)?;
     crate::commands::simulate::check_out(&a.out)?;

@@ -50,6 +50,9 @@ pub fn run(cmd: Command) -> CmdResult {
             }
         }
         Command::Plot { track, out } => {
+            if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")) {
+                return Err(format!("--out {}: the figure is SVG; name the file *.svg", out.display()));
+            }
             let t = Track::load(&track).map_err(crate::args::user_error)?;
             let title = format!("{}: {:.2} m", t.name(), t.length());
             write_file(&out, &crate::render::report::track_figure(&t, &title))?;

@@ -855,6 +855,22 @@ impl ExperimentSpec {
             }
             s.v_ref = v;
         }
+        // a track so small at this scale that a lap takes under ten samples is no track to drive
+        // (its default times would round to nothing)
+        let lap = track.length() / s.v_ref;
+        let ts = OcpSettings::default().ts;
+        if lap < 10.0 * ts {
+            return Err(crate::Error::setting(
+                "experiment.track_scale",
+                scale,
+                format!(
+                    "a scale at which a lap takes at least {:.1} s at {} m/s (here the track is {:.3e} m long)",
+                    10.0 * ts,
+                    s.v_ref,
+                    track.length()
+                ),
+            ));
+        }
         (s.shift_at, s.duration) = run_times(&track, s.v_ref, s.settle_s, self.shift_at, self.duration);
         let target = self.noise_target;
         if let Some(sigma) = self.noise_sigma {

@@ -105,6 +105,13 @@ impl Track {
         if source == "builtin" {
             return Ok(Self::builtin());
         }
+        if source.trim().is_empty() {
+            return Err(crate::Error::setting(
+                "experiment.track",
+                "\"\"",
+                "a folder, a *_center.txt, a .csv, or `builtin` (the name is empty)",
+            ));
+        }
         io::load(std::path::Path::new(source))
     }
 
