@@ -24,7 +24,7 @@ for name in ("adaptive", "frozen"):
     plant = glassbox.Plant(controller)
     path, errors, times, mu = [], [], [], []
     steps = int(2 * track.length / 1.0 / 0.02)  # two laps at 1 m/s; the track turns wet after one
-    for k in range(steps):
+    for _ in range(steps):
         m = plant.measure()
         r = controller.step(plant.time, m.controller)  # estimator, Governor, solve
         plant.actuate(r.u, r.latency_s)  # the command goes to the wheels
@@ -53,13 +53,13 @@ else:
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
     c = track.points
     a.plot(c[:, 0], c[:, 1], "k--", lw=0.8, label="centre line")
-    for name, (path, errors, mu) in runs.items():
+    for name, (path, _, _) in runs.items():
         a.plot(path[:, 0], path[:, 1], label=name)
     a.set_aspect("equal")
     a.set_xlabel("x [m]")
     a.set_ylabel("y [m]")
     a.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, frameon=False)
-    for name, (path, errors, mu) in runs.items():
+    for name, (_, errors, _) in runs.items():
         t = 0.02 * np.arange(len(errors))
         b.plot(t, 100 * errors, label=name)
     b.axvline(t[len(t) // 2], color="grey", ls=":", label="track turns wet")

@@ -249,8 +249,14 @@ def python_loop(controller: glassbox.Controller, samples: int) -> np.ndarray:
     [
         {"tier": "1", "scenario": "wet", "solver": "rti"},
         {"tier": "2", "scenario": "wet", "solver": "rti"},  # the default estimator: the joint filter
-        {"tier": "1", "scenario": "fleet", "solver": "rti", "latency": "30", "delay_compensation": True,
-         "deadline_ms": 100000.0},
+        {
+            "tier": "1",
+            "scenario": "fleet",
+            "solver": "rti",
+            "latency": "30",
+            "delay_compensation": True,
+            "deadline_ms": 100000.0,
+        },
         {"tier": "1", "scenario": "wet", "solver": "rti", "controller": "oracle", "faults": "nan=2@1.0,fail=0.05"},
     ],
     ids=["tier1-wet", "tier2-wet-joint", "latency-30ms", "oracle-faults"],
@@ -266,8 +272,23 @@ def test_the_controller_in_a_python_loop_is_simulate_bit_for_bit(options):
 
 def test_a_run_json_rebuilds_the_same_controller(tmp_path):
     out = tmp_path / "run"
-    run_cli("simulate", "--tier", "1", "--solver", "rti", "--duration", "6", "--shift-at", "3", "--no-timings",
-            "--library", str(LIBRARY), "--out", str(out), "--quiet")
+    run_cli(
+        "simulate",
+        "--tier",
+        "1",
+        "--solver",
+        "rti",
+        "--duration",
+        "6",
+        "--shift-at",
+        "3",
+        "--no-timings",
+        "--library",
+        str(LIBRARY),
+        "--out",
+        str(out),
+        "--quiet",
+    )
     controller = glassbox.Controller(out)
     xs = python_loop(controller, 300)
     with open(out / "samples.csv") as f:
