@@ -561,3 +561,39 @@ fn degenerate_options_are_refused_by_their_own_flag() {
     assert!(!out.join("samples.csv").exists() && !out.join("x.png").exists(), "nothing written");
     let _ = std::fs::remove_dir_all(out);
 }
+
+#[test]
+fn an_interrupted_run_leaves_no_record_of_the_earlier_one_beside_its_samples() {
+    let out = tmp("interrupted");
+    let o = out.to_str().unwrap();
+    let short =
+        ["simulate", "--tier", "1", "--solver", "rti", "--duration", "3", "--shift-at", "1.5", "--quiet"];
+    let (ok, _, err) = glassbox(&[&short[..], &["--out", o]].concat());
+    assert!(ok && out.join("run.json").exists(), "{err}");
+    // a long run into the same folder, killed once it is streaming its samples
+    let mut child = Command::new(env!("CARGO_BIN_EXE_glassbox"))
+        .args(["simulate", "--tier", "1", "--solver", "sqp", "--duration", "600", "--quiet", "--out", o])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let samples = out.join("samples.csv");
+    let old = std::fs::read(&samples).unwrap();
+    let started = std::time::Instant::now();
+    // streaming: the file is the new run's (not the earlier one's) and holds some rows
+    while std::fs::read(&samples).map_or(true, |now| now == old || now.len() < 10_000) {
+        assert!(started.elapsed().as_secs() < 120, "the long run never streamed its samples");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    for f in ["run.json", "summary.json", "report.svg"] {
+        assert!(!out.join(f).exists(), "{f} of the earlier run is left beside the interrupted one's samples");
+    }
+    // the truncated record is whole lines, and audit refuses a folder that describes no run
+    let text = std::fs::read_to_string(&samples).unwrap();
+    assert!(text.ends_with('\n') && text.lines().count() > 2);
+    let (ok, _, err) = glassbox(&["audit", "--run", o, "--step", "1"]);
+    assert!(!ok && err.contains("run.json"), "{err}");
+    let _ = std::fs::remove_dir_all(out);
+}

@@ -59,6 +59,7 @@ pub fn run(a: Args) -> CmdResult {
     let controllers = [ControllerKind::Adaptive, ControllerKind::Frozen];
     let p = prepare(&spec, &controllers)?;
     check_out(&a.out)?;
+    simulate::clear_run_record(&a.out, &["adaptive", "frozen"])?;
     if !a.json {
         let n = p.experiment.ensemble.as_ref().map_or(0, |o| o.np);
         if objective == Objective::Race {

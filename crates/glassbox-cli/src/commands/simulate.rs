@@ -281,6 +281,33 @@ pub fn check_out(out: &Path) -> CmdResult {
     glassbox::util::fs::writable_dir(out).map_err(|e| format!("--out {e}"))
 }
 
+/// Removes the record of an earlier run from `out` (its `run.json`, summaries and figure, and the
+/// samples of `names`), before a new run streams its samples there: an interrupted run then
+/// leaves its own truncated samples and nothing that describes another run (`audit --run`
+/// refuses a folder without `run.json`).
+pub fn clear_run_record(out: &Path, names: &[&str]) -> CmdResult {
+    let mut files =
+        vec!["run.json".to_string(), "summary.json".into(), "samples.csv".into(), "report.svg".into()];
+    for n in names {
+        files.push(format!("{n}_samples.csv"));
+        files.push(format!("{n}_summary.json"));
+    }
+    for f in files {
+        let path = out.join(f);
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(format!(
+                    "--out: {}: {e} (the earlier run's record cannot be replaced)",
+                    path.display()
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs one controller of a prepared experiment, with a progress bar. With `stream`, the samples
 /// are also written to that CSV as they come (whole lines), so that an interrupted run leaves a
 /// valid, truncated record; the complete file replaces it at the end.
@@ -351,6 +378,7 @@ pub fn run(a: Args) -> CmdResult {
     let controller = spec.controller;
     let p = prepare(&spec, &[controller])?;
     check_out(&a.out)?;
+    clear_run_record(&a.out, &[])?;
     let stream = a.out.join("samples.csv");
     let (run, initial) = run_controller(
         &p,
