@@ -553,6 +553,9 @@ fn degenerate_options_are_refused_by_their_own_flag() {
         (&["simulate", "--race-margin", "0.04", "--out", o], "--race-margin"),
         // a figure written under another format's name
         (&["track", "plot", "--out", &format!("{o}/x.png")], "*.svg"),
+        // key=value lists: an empty entry, a key given twice (the last would win silently)
+        (&["simulate", "--faults", "drop=0.1,,fail=0.1", "--out", o], "entry 2 is empty"),
+        (&["simulate", "--faults", "drop=0.1,drop=0.2", "--out", o], "`drop` is given twice"),
     ];
     for (args, want) in cases {
         let (ok, _, err) = glassbox(args);

@@ -33,7 +33,8 @@ pub struct Faults {
 
 impl Faults {
     /// Parses `nan=3@2.0,drop=0.05,fail=0.02,spike=0.01:0.5,delay,specialist-nan=3@1.08,seed=1`
-    /// (any subset, comma separated; `none` or empty: no fault). Every value is range checked.
+    /// (any subset, comma separated, each fault once; `none` or empty: no fault). Every value is
+    /// range checked.
     pub fn parse(text: &str) -> Result<Self, crate::Error> {
         let mut f = Faults { seed: 1, nan_period_s: 2.0, ..Faults::default() };
         let rate = |k: &str, v: &str| -> Result<f64, crate::Error> {
@@ -44,8 +45,11 @@ impl Faults {
             }
             Ok(r)
         };
-        for part in text.split(',').map(str::trim).filter(|p| !p.is_empty() && *p != "none") {
-            let (k, v) = part.split_once('=').unwrap_or((part, ""));
+        if text.trim() == "none" {
+            return Ok(f);
+        }
+        for (k, v) in crate::util::list::key_values(text, "faults")? {
+            let v = v.unwrap_or("");
             match k {
                 "nan" => {
                     let (n, p) = v.split_once('@').unwrap_or((v, "2.0"));

@@ -95,18 +95,13 @@ impl Regime<f64> {
     pub fn parse(text: &str) -> Result<Self, crate::Error> {
         let bad = |part: &str, expected: String| crate::Error::setting("regime", part, expected);
         let mut r = Self::NOMINAL;
-        let mut seen: Vec<&str> = Vec::new();
-        for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            let (key, value) = part.split_once('=').ok_or_else(|| bad(part, "key=value".into()))?;
-            let key = key.trim();
-            let v: f64 = value.trim().parse().map_err(|_| bad(part, format!("a number for `{key}`")))?;
+        for (key, value) in crate::util::list::key_values(text, "regime")? {
+            let part = format!("{key}={}", value.unwrap_or(""));
+            let value = value.ok_or_else(|| bad(&part, "key=value".into()))?;
+            let v: f64 = value.parse().map_err(|_| bad(&part, format!("a number for `{key}`")))?;
             if !(v.is_finite() && v > 0.0 && v <= Self::MAX_SCALE) {
-                return Err(bad(part, format!("a finite value in (0, {}]", Self::MAX_SCALE)));
+                return Err(bad(&part, format!("a finite value in (0, {}]", Self::MAX_SCALE)));
             }
-            if seen.contains(&key) {
-                return Err(bad(part, format!("each field once: `{key}` is given twice")));
-            }
-            seen.push(key);
             match key {
                 "mu" => r.mu = v,
                 "mass" => r.mass = v,
