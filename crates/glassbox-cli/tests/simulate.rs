@@ -556,6 +556,20 @@ fn degenerate_options_are_refused_by_their_own_flag() {
         // key=value lists: an empty entry, a key given twice (the last would win silently)
         (&["simulate", "--faults", "drop=0.1,,fail=0.1", "--out", o], "entry 2 is empty"),
         (&["simulate", "--faults", "drop=0.1,drop=0.2", "--out", o], "`drop` is given twice"),
+        // options that would do nothing in the combination given
+        (&["audit", "--library", "../../models/orca/hybrid", "--export", &format!("{o}/g.json")], "--export"),
+        (&["audit", "--library", "../../models/orca/hybrid", "--graph", "--z", "1,0,0,0.3,0"], "--z"),
+        (
+            &["audit", "--library", "../../models/orca/hybrid", "--tier", "2", "--z", "1,0,0,0.3,0"],
+            "--tier `2`",
+        ),
+        (&["simulate", "--controller", "physics", "--rho", "0.1", "--out", o], "--rho"),
+        (&["simulate", "--controller", "oracle", "--governor", "paper", "--out", o], "--governor"),
+        (
+            &["simulate", "--controller", "physics", "--library", "../../models/orca/hybrid", "--out", o],
+            "--library",
+        ),
+        (&["simulate", "--noise-target", "governor", "--out", o], "--noise-target"),
     ];
     for (args, want) in cases {
         let (ok, _, err) = glassbox(args);

@@ -86,7 +86,37 @@ fn load(
     Ok((car, set))
 }
 
+/// Options that would do nothing in the combination given, refused by name.
+fn check_combination(a: &Args) -> CmdResult {
+    let idle = |flag: &str, why: &str| Err(format!("{flag}: {why}; leave it out"));
+    if a.export.is_some() && !a.graph {
+        return idle("--export", "writes the stage graph, only with --graph");
+    }
+    if a.graph && (a.z.is_some() || a.weights.is_some()) {
+        let flag = if a.z.is_some() { "--z" } else { "--weights" };
+        return idle(flag, "a point of the audit at a state, not of --graph (the whole stage graph)");
+    }
+    if let Some(t) = &a.tier {
+        if !matches!(t.as_str(), "1" | "3a" | "3b") {
+            return Err(format!(
+                "--tier `{t}`: the audit evaluates tiers 1, 3a or 3b (tier 2 is tier 1 on noisy measurements: the same specialists)"
+            ));
+        }
+    }
+    if a.run.is_some() && (a.z.is_some() || a.weights.is_some() || a.graph || a.tier.is_some()) {
+        return idle(
+            "--z, --weights, --graph, --tier",
+            "--run audits a recorded sample at its own point and weights",
+        );
+    }
+    if a.normalize && a.weights.is_none() {
+        return idle("--normalize", "only with --weights");
+    }
+    Ok(())
+}
+
 pub fn run(a: Args) -> CmdResult {
+    check_combination(&a)?;
     if let Some(run) = &a.run {
         return audit_run(run, a.name.as_deref(), a.step, a.library.as_deref());
     }

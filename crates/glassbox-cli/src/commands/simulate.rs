@@ -195,6 +195,42 @@ impl Args {
         race_settings(&self.car, &self.objective, self.race_config.as_deref(), self.race_margin)
     }
 
+    /// Flags that would do nothing with the controller and noise given, refused by name.
+    fn check_combination(&self, controller: ControllerKind) -> Result<(), String> {
+        let idle = |flag: &str, why: String| Err(format!("{flag}: {why}; leave it out"));
+        if !controller.uses_ensemble() {
+            let governor = [
+                ("--rho", self.rho.is_some()),
+                ("--support", self.support.is_some()),
+                ("--threshold", self.threshold.is_some()),
+                ("--governor-span", self.governor_span.is_some()),
+                ("--governor-window", self.governor_window.is_some()),
+                ("--regime-prior", self.regime_prior.is_some()),
+                ("--error-move", self.error_move.is_some()),
+                ("--surprise", self.surprise.is_some()),
+                ("--governor", self.governor != "consistent"),
+            ];
+            if let Some((flag, _)) = governor.iter().find(|(_, given)| *given) {
+                return idle(flag, format!("the {} controller has no Governor", controller.name()));
+            }
+            if self.library.is_some() {
+                return idle(
+                    "--library",
+                    format!("the {} controller drives the physics model", controller.name()),
+                );
+            }
+        }
+        let noisy =
+            self.noise_sigma.is_some_and(|s| s > 0.0) || (self.noise_sigma.is_none() && self.tier == "2");
+        if self.noise_target != "both" && !noisy {
+            return idle(
+                "--noise-target",
+                "the measurements are exact (no --noise-sigma, not tier 2)".into(),
+            );
+        }
+        Ok(())
+    }
+
     /// The experiment these flags describe (names parsed; the library defaulted to
     /// `models/<car>/<tier>`).
     pub fn spec(&self) -> Result<ExperimentSpec, String> {
@@ -203,6 +239,7 @@ impl Args {
         let tier = Tier::parse(&self.tier).map_err(|e| format!("--tier: {}", user_error(e)))?;
         let controller = ControllerKind::parse(&self.controller)
             .map_err(|e| format!("--controller: {}", user_error(e)))?;
+        self.check_combination(controller)?;
         let objective = glassbox::control::mpcc::Objective::parse(&self.objective)
             .map_err(|e| format!("--objective: {}", user_error(e)))?;
         let noise_target = match self.noise_target.as_str() {
@@ -377,6 +414,12 @@ pub fn run(a: Args) -> CmdResult {
     };
     let controller = spec.controller;
     let p = prepare(&spec, &[controller])?;
+    if p.settings.estimator.is_some() && !p.settings.noisy() {
+        eprintln!(
+            "warning: --estimator {}: the measurements are exact (no noise): the filter has nothing to remove",
+            spec.estimator.name()
+        );
+    }
     check_out(&a.out)?;
     clear_run_record(&a.out, &[])?;
     let stream = a.out.join("samples.csv");
