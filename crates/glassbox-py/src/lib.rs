@@ -40,6 +40,19 @@ fn to_py(e: glassbox::Error) -> PyErr {
     }
 }
 
+/// Runs `f`, turning a Rust panic (a bug) into a `RuntimeError` that `except Exception` catches,
+/// instead of PyO3's `PanicException` (a `BaseException`): no input crashes through the boundary.
+fn no_panic<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown".into());
+        Err(PyRuntimeError::new_err(format!("internal error in glassbox (a bug; please report it): {what}")))
+    })
+}
+
 /// Reads a float64 array argument `name` of `shape` (`None`: any length on that axis) into a
 /// vector, with an error naming the argument for a wrong dtype or shape. A C-contiguous float64
 /// array is read through the buffer protocol; anything else numeric (a list, an int array, a
@@ -570,12 +583,14 @@ impl Controller {
     #[pyo3(signature = (settings_json, run = None))]
     fn new(py: Python<'_>, settings_json: &str, run: Option<&str>) -> PyResult<Self> {
         py.allow_threads(|| {
-            let (spec, initial) =
-                glassbox::experiments::scenario::controller_config(settings_json, run).map_err(to_py)?;
-            let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
-            let driver = p.controller(initial.as_deref()).map_err(to_py)?;
-            let state = ControllerState { driver, track: p.track, last_step_s: f64::NAN };
-            Ok(Controller { inner: std::sync::Mutex::new(state) })
+            no_panic(|| {
+                let (spec, initial) =
+                    glassbox::experiments::scenario::controller_config(settings_json, run).map_err(to_py)?;
+                let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
+                let driver = p.controller(initial.as_deref()).map_err(to_py)?;
+                let state = ControllerState { driver, track: p.track, last_step_s: f64::NAN };
+                Ok(Controller { inner: std::sync::Mutex::new(state) })
+            })
         })
     }
 
@@ -599,18 +614,22 @@ impl Controller {
         };
         let mut st = self.lock()?;
         let st = &mut *st;
-        Ok(py.allow_threads(|| {
-            let start = std::time::Instant::now();
-            let d = st.driver.step_with(t, &st.track, &yc, &yg);
-            st.last_step_s = start.elapsed().as_secs_f64();
-            report_tuple(&d)
-        }))
+        py.allow_threads(|| {
+            no_panic(|| {
+                let start = std::time::Instant::now();
+                let d = st.driver.step_with(t, &st.track, &yc, &yg);
+                st.last_step_s = start.elapsed().as_secs_f64();
+                Ok(report_tuple(&d))
+            })
+        })
     }
 
     /// The preparation after the command went out, while the car moves.
     fn prepare(&self) -> PyResult<()> {
-        self.lock()?.driver.prepare();
-        Ok(())
+        no_panic(|| {
+            self.lock()?.driver.prepare();
+            Ok(())
+        })
     }
 
     /// Tells the oracle the plant's regime `(mu, mass, drag)` over the last sample, now and over
@@ -683,7 +702,7 @@ impl Plant {
 
     /// The sample's start: the sensors' reading `(controller's, Governor's, fail_solve)`.
     fn measure(&self) -> PyResult<([f64; NX], [f64; NX], bool)> {
-        let m = self.lock()?.measure();
+        let m = no_panic(|| Ok(self.lock()?.measure()))?;
         Ok((m.controller, m.governor, m.fail_solve))
     }
 
@@ -708,7 +727,7 @@ impl Plant {
 
     /// The sample's end: the plant moves; returns the true state at the sample's start.
     fn advance(&self) -> PyResult<[f64; NX]> {
-        Ok(self.lock()?.advance().x)
+        no_panic(|| Ok(self.lock()?.advance().x))
     }
 
     /// The current sample's time, s.
@@ -753,10 +772,12 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
     let (spec, _) = glassbox::experiments::scenario::controller_config(options_json, None).map_err(to_py)?;
     py.allow_threads(move || {
-        let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
-        let (run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
-        let csv = glassbox::simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings);
-        Ok((run.summary.to_json(timings).to_string(), csv))
+        no_panic(|| {
+            let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
+            let (run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
+            let csv = glassbox::simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings);
+            Ok((run.summary.to_json(timings).to_string(), csv))
+        })
     })
 }
 
@@ -777,33 +798,35 @@ fn _study(
     use glassbox::experiments::study_folder::{StudyFolder, StudySpec};
     let spec: StudySpec = parse_options(options_json)?;
     py.allow_threads(|| {
-        let start = std::time::Instant::now();
-        let (settings, _) = spec.settings().map_err(to_py)?;
-        let folder = StudyFolder::create(&out, &settings).map_err(to_py)?;
-        let pending = folder.pending(shard).map_err(to_py)?;
-        let total = pending.todo.len();
-        let done = std::sync::atomic::AtomicUsize::new(0);
-        let report = |_: &_| {
-            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if let Some(cb) = &progress {
-                // a failing callback must not stop the study: its error is printed by Python
-                Python::with_gil(|py| {
-                    if let Err(e) = cb.call1(py, (k, total)) {
-                        e.print(py);
-                    }
-                });
+        no_panic(|| {
+            let start = std::time::Instant::now();
+            let (settings, _) = spec.settings().map_err(to_py)?;
+            let folder = StudyFolder::create(&out, &settings).map_err(to_py)?;
+            let pending = folder.pending(shard).map_err(to_py)?;
+            let total = pending.todo.len();
+            let done = std::sync::atomic::AtomicUsize::new(0);
+            let report = |_: &_| {
+                let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                if let Some(cb) = &progress {
+                    // a failing callback must not stop the study: its error is printed by Python
+                    Python::with_gil(|py| {
+                        if let Err(e) = cb.call1(py, (k, total)) {
+                            e.print(py);
+                        }
+                    });
+                }
+            };
+            folder.run(&pending.todo, jobs, report).map_err(to_py)?;
+            let shard_text = shard.map(|(i, n)| format!("{i}/{n}"));
+            folder
+                .write_timing(start.elapsed().as_secs_f64(), &pending, jobs, shard_text.as_deref())
+                .map_err(to_py)?;
+            if shard.is_some() {
+                return Ok(None);
             }
-        };
-        folder.run(&pending.todo, jobs, report).map_err(to_py)?;
-        let shard_text = shard.map(|(i, n)| format!("{i}/{n}"));
-        folder
-            .write_timing(start.elapsed().as_secs_f64(), &pending, jobs, shard_text.as_deref())
-            .map_err(to_py)?;
-        if shard.is_some() {
-            return Ok(None);
-        }
-        let (table, _) = folder.analyse().map_err(to_py)?;
-        Ok(Some(serde_json::to_string(&table).map_err(|e| PyRuntimeError::new_err(e.to_string()))?))
+            let (table, _) = folder.analyse().map_err(to_py)?;
+            Ok(Some(serde_json::to_string(&table).map_err(|e| PyRuntimeError::new_err(e.to_string()))?))
+        })
     })
 }
 

@@ -373,3 +373,12 @@ def test_study_equals_the_cli_and_resumes(tmp_path):
         glassbox.study(out=tmp_path / "bad", tiers="5")
     with pytest.raises(ValueError, match="study.shard"):
         glassbox.study(out=tmp_path / "bad", tiers="1", scenarios="wet", seeds=1, shard=(3, 2))
+
+
+def test_a_one_stage_horizon_runs_instead_of_panicking():
+    # it panicked with an index out of bounds (a PanicException, which `except Exception` misses)
+    for objective in ("track", "race"):
+        summary, smp = glassbox.simulate(
+            horizon=1, duration=2.0, shift_at=1.5, solver="rti", objective=objective, library=LIBRARY, timings=False
+        )
+        assert summary["steps"] == 100 and len(smp["t"]) == 100
