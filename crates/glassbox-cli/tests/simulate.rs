@@ -570,12 +570,24 @@ fn degenerate_options_are_refused_by_their_own_flag() {
             "--library",
         ),
         (&["simulate", "--noise-target", "governor", "--out", o], "--noise-target"),
+        // library sizes that simulate would refuse, or that the grid cannot give
+        (&["library", "build", "--size", "1", "--out", &format!("{o}/lib")], "--size 1 must be in 2..=36"),
+        (&["library", "build", "--size", "37", "--out", &format!("{o}/lib")], "--size 37 must be in 2..=36"),
     ];
     for (args, want) in cases {
         let (ok, _, err) = glassbox(args);
         assert!(!ok && err.contains(want), "{args:?}: {err}");
     }
+    // a --from-library with fewer specialists than the library to build: refused before training
+    let small = out.join("small");
+    std::fs::create_dir_all(&small).unwrap();
+    std::fs::write(small.join("library.json"), r#"{"specialists": [{}, {}]}"#).unwrap();
+    let lib = format!("{o}/lib");
+    let (ok, _, err) =
+        glassbox(&["library", "build", "--from-library", small.to_str().unwrap(), "--out", &lib, "--quick"]);
+    assert!(!ok && err.contains("2 specialists, this library needs 8"), "{err}");
     assert!(!out.join("samples.csv").exists() && !out.join("x.png").exists(), "nothing written");
+    assert!(!out.join("lib").exists(), "no library written");
     let _ = std::fs::remove_dir_all(out);
 }
 

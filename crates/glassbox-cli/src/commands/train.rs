@@ -324,6 +324,28 @@ pub fn run_build(
     if jobs == 0 {
         return Err("--jobs 0: at least one specialist must train at a time".into());
     }
+    let candidates = selection::candidate_grid().len();
+    if !(2..=candidates).contains(&size) {
+        return Err(format!(
+            "--size {size} must be in 2..={candidates}: a blend needs two specialists, and the candidate grid has {candidates} regimes"
+        ));
+    }
+    if let Some(from) = from_library {
+        // every specialist of this library starts from the one of the same index there: check
+        // before the first training, not after it
+        let path = from.join("library.json");
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| format!("--from-library {}: {e}", path.display()))?;
+        let lib: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("--from-library {}: {e}", path.display()))?;
+        let have = lib["specialists"].as_array().map_or(0, Vec::len);
+        if have < size {
+            return Err(format!(
+                "--from-library {}: {have} specialists, this library needs {size} (--size)",
+                from.display()
+            ));
+        }
+    }
     let (mut ds, mut ts) = settings(protocol, quick, seed);
     data.apply(&mut ds, &car)?;
     training.apply(&mut ts)?;
