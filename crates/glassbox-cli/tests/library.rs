@@ -140,7 +140,7 @@ fn hybrid_from_an_adam_library_equals_hybrid_from_scratch() {
     assert!(!ok && err.contains("--chirp-margin"), "{err}");
     let bad = s(&root.join("bad"));
     let (ok, _, err) =
-        glassbox(&["library", "build", "--quick", "--size", "1", "--out", &bad, "--chirp-margin=-1"]);
+        glassbox(&["library", "build", "--quick", "--size", "2", "--out", &bad, "--chirp-margin=-1"]);
     assert!(!ok && err.contains("--chirp-margin"), "{err}");
     // an adam library cannot start from another, and a mismatched one is refused by name
     let (x, y) = (s(&root.join("x")), s(&root.join("y")));
