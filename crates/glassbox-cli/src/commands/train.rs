@@ -396,10 +396,7 @@ pub fn run_build(
             command: command.clone(),
             specialists,
         };
-        crate::write_file(
-            &out.join("library.json"),
-            &serde_json::to_string_pretty(&lib).expect("serialisable"),
-        )
+        lib.write(out).map_err(crate::args::user_error)
     };
     if done.iter().any(Option::is_some) {
         write_library(&done)?;

@@ -223,10 +223,7 @@ pub fn phase1(
     let mut latency = BTreeMap::new();
     for (car, set) in cars {
         let v_ref = crate::experiments::scenario::default_v_ref(car);
-        let mut tr = Track::load(&settings.track)?;
-        if car.track_scale() != 1.0 {
-            tr = tr.scaled(car.track_scale());
-        }
+        let tr = Track::load_for(&settings.track, car, None)?;
         progress(&format!(
             "{}: recording {} s of closed loop at {v_ref} m/s on {} ...",
             car.name,

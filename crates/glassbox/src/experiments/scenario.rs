@@ -127,11 +127,7 @@ impl Scenario {
 /// its grip, like the 1:43 car's 56% at 1.0 m/s) and stays inside its specialists' box (vx from
 /// 2.15 m/s).
 pub fn default_v_ref(car: &CarParams) -> f64 {
-    if car.name == "f1tenth" {
-        2.5
-    } else {
-        1.0
-    }
+    car.v_ref
 }
 
 /// One lap of `track` at `v_ref`, rounded to 0.1 s: the default shift time (and half the default
@@ -798,13 +794,7 @@ impl ExperimentSpec {
         let mut solver = SolverSpec::new(self.solver, self.qp);
         solver.validate()?;
         let scale = self.track_scale.unwrap_or(car.track_scale());
-        if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
-            return Err(crate::Error::setting("experiment.track_scale", scale, "in (0, 1000]"));
-        }
-        let mut track = Track::load(&self.track)?;
-        if scale != 1.0 {
-            track = track.scaled(scale);
-        }
+        let mut track = Track::load_for(&self.track, &car, Some(scale))?;
         match (self.track_width, track.width()) {
             // the track's own width, as a run.json records it: the track as it is
             (Some(w), Some(own)) if w == own => {}

@@ -98,8 +98,7 @@ impl Default for StudySpec {
 
 /// The track of a study: loaded, and scaled by the car's [`CarParams::track_scale`].
 pub fn load_track(car: &CarParams, source: &str) -> Result<Track, Error> {
-    let t = Track::load(source)?;
-    Ok(if car.track_scale() != 1.0 { t.scaled(car.track_scale()) } else { t })
+    Track::load_for(source, car, None)
 }
 
 /// Content hash of a track's centre line (the configuration records it).

@@ -434,6 +434,15 @@ pub struct LibraryManifest {
     pub specialists: Vec<LibraryEntry>,
 }
 
+impl LibraryManifest {
+    /// Writes this manifest as `dir/library.json` (atomically: a reader never sees half a file).
+    /// The one writer of the file, for trained and for external libraries.
+    pub fn write(&self, dir: &Path) -> crate::Result<()> {
+        let json = serde_json::to_string_pretty(self).expect("serialisable library manifest");
+        crate::util::fs::write_atomic(&dir.join("library.json"), json.as_bytes())
+    }
+}
+
 /// Loads `library.json` of `dir` and every specialist it lists (each checked as in [`load`]).
 pub fn load_library(dir: &Path) -> crate::Result<(LibraryManifest, Vec<(Manifest, Mlp)>)> {
     let path = dir.join("library.json");
@@ -601,7 +610,6 @@ pub fn save_external_library(
         command: command.into(),
         specialists: entries,
     };
-    let json = serde_json::to_string_pretty(&lib).expect("serialisable library manifest");
-    std::fs::write(&path, json).map_err(|e| crate::Error::io(&path, e))?;
+    lib.write(dir)?;
     Ok(lib)
 }

@@ -115,6 +115,22 @@ impl Track {
         io::load(std::path::Path::new(source))
     }
 
+    /// Loads a track for `car`: [`Track::load`], then scaled by `scale` (`None`: the car's
+    /// [`CarParams::track_scale`](crate::vehicle::CarParams::track_scale), 4.3 for the 1:10 car on
+    /// a 1:43 track). The one place a track is fitted to a car.
+    pub fn load_for(
+        source: &str,
+        car: &crate::vehicle::CarParams,
+        scale: Option<f64>,
+    ) -> crate::Result<Self> {
+        let scale = scale.unwrap_or(car.track_scale());
+        if !(scale.is_finite() && scale > 0.0 && scale <= 1000.0) {
+            return Err(crate::Error::setting("experiment.track_scale", scale, "in (0, 1000]"));
+        }
+        let t = Self::load(source)?;
+        Ok(if scale != 1.0 { t.scaled(scale) } else { t })
+    }
+
     /// The built-in 1:43 circuit: straights and arcs, 17.85 m, 0.37 m wide, two 0.2 m and two
     /// 0.25 m hairpins, counter-clockwise. Needs no data files.
     pub fn builtin() -> Self {

@@ -75,6 +75,16 @@ pub struct CarParams {
     pub cr2: f64,
     /// Input limits.
     pub limits: InputLimits,
+    /// The car's size relative to the 1:43 tracks and operating box ([`CarParams::track_scale`]).
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// The reference speed the experiments track by default, m/s.
+    #[serde(default = "one")]
+    pub v_ref: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// The names accepted by [`CarParams::by_name`].
@@ -97,6 +107,8 @@ impl CarParams {
             cr0: 0.0518,
             cr2: 0.00035,
             limits: InputLimits { duty: [-0.1, 1.0], steer: 0.35, steer_rate: 5.0 },
+            scale: 1.0,
+            v_ref: 1.0,
         }
     }
 
@@ -138,6 +150,10 @@ impl CarParams {
             cr0: 0.48,
             cr2: 0.0138,
             limits: InputLimits { duty: [-1.0, 1.0], steer: 0.4189, steer_rate: 3.2 },
+            // the 1:10 car on the 1:43 tracks scaled by 4.3; 2.5 m/s, the speed its library's
+            // box covers as 1 m/s covers the 1:43 car's
+            scale: 4.3,
+            v_ref: 2.5,
         }
     }
 
@@ -145,11 +161,7 @@ impl CarParams {
     /// for f1tenth (1:10), whose runs use the ETHZ track scaled by 4.3 and whose specialists are
     /// trained on the 1:43 box with its speeds scaled by 4.3.
     pub fn track_scale(&self) -> f64 {
-        if self.name == "f1tenth" {
-            4.3
-        } else {
-            1.0
-        }
+        self.scale
     }
 
     /// Looks a parameter set up by name; the error lists the valid names.
