@@ -382,3 +382,8 @@ def test_a_one_stage_horizon_runs_instead_of_panicking():
             horizon=1, duration=2.0, shift_at=1.5, solver="rti", objective=objective, library=LIBRARY, timings=False
         )
         assert summary["steps"] == 100 and len(smp["t"]) == 100
+
+
+def test_a_study_into_an_empty_folder_name_is_refused():
+    with pytest.raises(ValueError, match="out = ''"):
+        glassbox.study(out="", tiers="1", scenarios="wet", seeds=1)

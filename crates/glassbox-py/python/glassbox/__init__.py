@@ -519,6 +519,8 @@ def study(
     ``mitigation_pct``, ...) are ``pandas.DataFrame(table["rows"])``-ready. The GIL is released
     while the runs go.
     """
+    if not str(os.fspath(out)).strip():
+        raise ValueError("out = '': expected a folder for the study (it would write into the current folder)")
     opts = dict(options)
     for key in ("tiers", "scenarios"):
         if key in opts:
