@@ -71,6 +71,10 @@ pub fn user_error(e: glassbox::Error) -> String {
     match &e {
         Error::Setting { field, value, expected } => match flag_of(field) {
             Some(flag) => format!("{flag} = {value}: expected {expected}"),
+            // the racing settings of a --race-config file, named inside it
+            None if field.starts_with("race.") => {
+                format!("--race-config: {field} = {value}: expected {expected}")
+            }
             None => e.to_string(),
         },
         Error::Mismatch { what, expected, found } => match what.split(' ').next().and_then(flag_of) {

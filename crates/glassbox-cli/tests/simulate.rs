@@ -544,6 +544,8 @@ fn the_console_prints_the_summarys_adaptation_times_under_its_names() {
 fn degenerate_options_are_refused_by_their_own_flag() {
     let out = tmp("degenerate");
     let o = out.to_str().unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("race.json"), r#"{"q_contour": 1e308}"#).unwrap();
     let cases: &[(&[&str], &str)] = &[
         // a scale that shrinks the track to nothing: named as the scale, not as the duration
         (&["simulate", "--track-scale", "1e-9", "--out", o], "--track-scale"),
@@ -570,6 +572,13 @@ fn degenerate_options_are_refused_by_their_own_flag() {
             "--library",
         ),
         (&["simulate", "--noise-target", "governor", "--out", o], "--noise-target"),
+        (&["simulate", "--objective", "race", "--shift-at", "5", "--out", o], "--shift-at"),
+        (&["study", "--objective", "race", "--shift-at", "5", "--out", o], "--shift-at"),
+        // a racing weight that would make every solve non-finite, shown short and by its name
+        (
+            &["simulate", "--objective", "race", "--race-config", &format!("{o}/race.json"), "--out", o],
+            "race.q_contour = 1e308",
+        ),
         // library sizes that simulate would refuse, or that the grid cannot give
         (&["library", "build", "--size", "1", "--out", &format!("{o}/lib")], "--size 1 must be in 2..=36"),
         (&["library", "build", "--size", "37", "--out", &format!("{o}/lib")], "--size 37 must be in 2..=36"),

@@ -115,7 +115,13 @@ impl Error {
         value: impl std::fmt::Display,
         expected: impl Into<String>,
     ) -> Self {
-        Error::Setting { field: field.into(), value: value.to_string(), expected: expected.into() }
+        let value = value.to_string();
+        // a number of many digits (1e308 printed in full) is shown in scientific notation
+        let value = match value.parse::<f64>() {
+            Ok(v) if value.len() > 24 && v.is_finite() => format!("{v:e}"),
+            _ => value,
+        };
+        Error::Setting { field: field.into(), value, expected: expected.into() }
     }
     /// An [`Error::UnknownName`].
     pub fn unknown(what: impl Into<String>, name: impl Into<String>, valid: impl Into<String>) -> Self {

@@ -220,6 +220,9 @@ impl Args {
                 );
             }
         }
+        if self.objective == "race" && self.shift_at.is_some() {
+            return idle("--shift-at", "a racer's shift comes when it completes its first lap".into());
+        }
         let noisy =
             self.noise_sigma.is_some_and(|s| s > 0.0) || (self.noise_sigma.is_none() && self.tier == "2");
         if self.noise_target != "both" && !noisy {

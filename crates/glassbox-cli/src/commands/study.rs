@@ -152,6 +152,9 @@ fn run_study(a: RunArgs) -> CmdResult {
     if !matches!(a.solver.as_str(), "sqp" | "rti") {
         return Err(format!("--solver `{}` (valid: sqp, rti)", a.solver));
     }
+    if a.objective == "race" && a.shift_at.is_some() {
+        return Err("--shift-at: a racer's shift comes when it completes its first lap; leave it out".into());
+    }
     if a.objective == "race" && a.solver != "rti" {
         return Err(format!(
             "--solver `{}`: the racing study runs rti (the solver its results are measured with, docs/racing.md)",

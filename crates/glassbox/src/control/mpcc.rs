@@ -155,6 +155,11 @@ pub struct MpccSettings {
     pub sqp_tol: f64,
 }
 
+/// The largest weight a racing setting may take (see [`MpccSettings::validate`]).
+pub const MAX_WEIGHT: f64 = 1e8;
+/// The largest progress speed bound, m/s (the f1tenth car's default is 25.8).
+pub const MAX_SPEED: f64 = 1000.0;
+
 impl Default for MpccSettings {
     fn default() -> Self {
         MpccSettings {
@@ -198,20 +203,28 @@ impl MpccSettings {
     /// Checks the settings against `track` (the margin must leave some width); the error names
     /// the field.
     pub fn validate(&self, track: &Track) -> Result<(), crate::Error> {
+        // weights enter the QP squared with the plan's deviations: beyond 1e8 (the defaults are
+        // 0.01-1000) they overflow or drown the rest, and every solve comes back non-finite
         let positive = |f: &str, v: f64| -> Result<(), crate::Error> {
-            if v.is_finite() && v > 0.0 {
+            if v.is_finite() && v > 0.0 && v <= MAX_WEIGHT {
                 Ok(())
             } else {
-                Err(crate::Error::setting(format!("race.{f}"), v, "finite and positive"))
+                Err(crate::Error::setting(format!("race.{f}"), v, format!("in (0, {MAX_WEIGHT:e}]")))
             }
         };
         positive("q_contour", self.q_contour)?;
         positive("q_lag", self.q_lag)?;
         positive("q_terminal", self.q_terminal)?;
-        positive("v_max", self.v_max)?;
+        if !(self.v_max.is_finite() && self.v_max > 0.0 && self.v_max <= MAX_SPEED) {
+            return Err(crate::Error::setting("race.v_max", self.v_max, format!("in (0, {MAX_SPEED}] m/s")));
+        }
         positive("slack_l2", self.slack_l2)?;
-        if !(self.q_progress.is_finite() && self.q_progress >= 0.0) {
-            return Err(crate::Error::setting("race.q_progress", self.q_progress, "finite and >= 0"));
+        if !(self.q_progress.is_finite() && (0.0..=MAX_WEIGHT).contains(&self.q_progress)) {
+            return Err(crate::Error::setting(
+                "race.q_progress",
+                self.q_progress,
+                format!("in [0, {MAX_WEIGHT:e}]"),
+            ));
         }
         for (i, v) in self.r.iter().enumerate() {
             positive(&format!("r[{i}]"), *v)?;
@@ -220,8 +233,12 @@ impl MpccSettings {
             positive(&format!("slack_l1[{i}]"), *v)?;
         }
         for (i, v) in self.proximal.iter().enumerate() {
-            if !(v.is_finite() && *v >= 0.0) {
-                return Err(crate::Error::setting(format!("race.proximal[{i}]"), *v, "finite and >= 0"));
+            if !(v.is_finite() && (0.0..=MAX_WEIGHT).contains(v)) {
+                return Err(crate::Error::setting(
+                    format!("race.proximal[{i}]"),
+                    *v,
+                    format!("in [0, {MAX_WEIGHT:e}]"),
+                ));
             }
         }
         if self.sqp_max_iterations == 0 || self.sqp_max_iterations > 100 {
