@@ -285,3 +285,28 @@ fn a_racing_study_tabulates_lap_times() {
     assert!(!ok && err.contains("--race-margin") && err.contains("--objective race"), "{err}");
     assert!(!fresh.join("study.json").exists(), "nothing written for a refused study");
 }
+
+#[test]
+fn a_race_too_short_for_a_lap_says_so_instead_of_printing_nan() {
+    let out = tmp("race_short");
+    let (ok, stdout, err) = glassbox(&[
+        "study",
+        "--out",
+        out.to_str().unwrap(),
+        "--tiers",
+        "1",
+        "--scenarios",
+        "wet",
+        "--seeds",
+        "1",
+        "--objective",
+        "race",
+        "--duration",
+        "3",
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("no post-shift samples") && !stdout.contains("NaN"), "{stdout}");
+    assert!(err.contains("1 row has no post-shift samples"), "{err}");
+    let _ = std::fs::remove_dir_all(out);
+}

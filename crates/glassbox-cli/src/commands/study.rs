@@ -243,16 +243,28 @@ fn write_report(
 }
 
 fn print_table_summary(t: &Table, dir: &Path) {
+    let mut empty = 0;
     for r in t.rows.iter().filter(|r| r.metric == "position") {
+        let (b, a, m) = (r.post_frozen.mean, r.post_adaptive.mean, r.mitigation_pct);
+        if !(b.is_finite() && a.is_finite() && m.is_finite()) {
+            empty += 1;
+            println!(
+                "{:>7} tier {:>2}: no post-shift samples (the shift never came: a race with no lap completed?)",
+                r.scenario.name(),
+                r.tier.name()
+            );
+            continue;
+        }
         println!(
-            "{:>7} tier {:>2}: post-shift position RMSE frozen {:.4} m, adaptive {:.4} m, mitigation {:+.1} %{}",
+            "{:>7} tier {:>2}: post-shift position RMSE frozen {b:.4} m, adaptive {a:.4} m, mitigation {m:+.1} % (standardised to the Tier 1 pre-shift RMSE, table.md){}",
             r.scenario.name(),
             r.tier.name(),
-            r.post_frozen.mean,
-            r.post_adaptive.mean,
-            r.mitigation_pct,
             r.p_value.map_or(String::new(), |p| format!(", p = {p:.2e}"))
         );
+    }
+    if empty > 0 {
+        let rows = if empty == 1 { "1 row has".to_string() } else { format!("{empty} rows have") };
+        eprintln!("warning: {rows} no post-shift samples: a longer --duration gives the shift room");
     }
     if !t.race.is_empty() {
         print!("{}", crate::render::table::race_table(t).markdown());
