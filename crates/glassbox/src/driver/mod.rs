@@ -134,7 +134,8 @@ impl GovernorInput {
 }
 
 /// The controller's settings beside its law: estimation, what the Governor sees, real time.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct DriverSettings {
     /// Latency and delay compensation (synchronous by default).
     pub real_time: RealTime,
@@ -154,7 +155,8 @@ pub struct DriverSettings {
 }
 
 impl DriverSettings {
-    /// Checks every value; the error names the setting.
+    /// Checks every value; the error names the setting (also after deserialising: serde checks
+    /// only the types).
     pub fn validate(&self) -> Result<(), crate::Error> {
         if let Some(e) = &self.estimator {
             e.validate()?;
@@ -592,5 +594,31 @@ impl<S: NmpcSolver> Driver<S> {
         }
         self.prev = Some((self.x_gov, u_gov));
         self.actuation.end_sample(t, ts);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_round_trip_through_json_and_refuse_unknown_fields() {
+        let s = DriverSettings {
+            real_time: RealTime { latency: Latency::Fixed(0.03), delay_compensation: true },
+            estimator: Some(EkfSettings::with_measurement_sigma(0.05)),
+            joint: Some(JointSettings::with_measurement_sigma(0.05)),
+            governor_on_estimate: false,
+            governor_regressors_on_estimate: true,
+        };
+        let json = serde_json::to_string(&s).unwrap();
+        let back: DriverSettings = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
+        back.validate().unwrap();
+        assert_eq!(serde_json::from_str::<DriverSettings>("{}").unwrap(), DriverSettings::default());
+        assert!(serde_json::from_str::<DriverSettings>(r#"{"estimater": null}"#).is_err());
+        // a bad value is found by validate, by name
+        let bad =
+            DriverSettings { real_time: RealTime { latency: Latency::Fixed(-1.0), ..s.real_time }, ..s };
+        assert!(bad.validate().unwrap_err().to_string().contains("real_time.latency"));
     }
 }

@@ -70,7 +70,7 @@ impl Latency {
 }
 
 /// The real-time settings of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct RealTime {
     /// When the input reaches the plant.
     pub latency: Latency,

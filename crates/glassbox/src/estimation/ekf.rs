@@ -20,7 +20,7 @@ use serde::Serialize;
 use sx::Workspace;
 
 /// Settings of the filter: standard deviations per state `(X, Y, psi, vx, vy, omega)`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct EkfSettings {
     /// Of the measurement noise `v` (the tier's: 0.05 in every state for Tier 2).
     pub measurement_sigma: [f64; NX],
