@@ -175,7 +175,7 @@ impl SolverSpec {
     pub fn validate(&self) -> Result<(), crate::Error> {
         if !self.solver.native() && !cfg!(feature = "ipopt") {
             return Err(crate::Error::Unsupported(
-                "the IPOPT solver needs the cargo feature `ipopt`: cargo run --release --features ipopt -- ..."
+                "the IPOPT solver needs the cargo feature `ipopt` (and Debian's coinor-libipopt-dev): cargo run --release -p glassbox-cli --features ipopt -- ..."
                     .into(),
             ));
         }
