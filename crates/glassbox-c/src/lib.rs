@@ -293,11 +293,7 @@ fn guard(f: impl FnOnce() -> Result<GbCode, Fail>) -> GbCode {
             code
         }
         Err(panic) => {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown".into());
+            let what = glassbox::util::panic_message(&*panic).unwrap_or("unknown");
             set_message(|m| {
                 let _ = write!(m, "internal error (a panic, caught): {what}");
             });

@@ -44,11 +44,7 @@ fn to_py(e: glassbox::Error) -> PyErr {
 /// instead of PyO3's `PanicException` (a `BaseException`): no input crashes through the boundary.
 fn no_panic<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
-        let what = panic
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| panic.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "unknown".into());
+        let what = glassbox::util::panic_message(&*panic).unwrap_or("unknown");
         Err(PyRuntimeError::new_err(format!("internal error in glassbox (a bug; please report it): {what}")))
     })
 }
