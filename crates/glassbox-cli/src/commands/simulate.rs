@@ -41,7 +41,10 @@ pub struct Args {
     #[arg(long)]
     pub library: Option<PathBuf>,
     /// The plant's regime shift: wet (mu 1 -> 0.5), fleet (mu 0.5, mass 1.2, drag 1.4), nominal
-    /// (none) or grip (mu 1 -> 1.25).
+    /// (none), grip (mu 1 -> 1.25), or a condition: a step to any regime (`mu=0.35,mass=1.3`), a
+    /// ramp from the shift (`ramp:mu=1->0.4:5`, over 5 s), a patch of the track from the shift on
+    /// (`patch:mu=0.5:s=6..11`, arc lengths in m), and the tyre's `b=`/`c=` scales beside any of
+    /// them (docs/beyond-the-library.md).
     #[arg(long, default_value = "wet")]
     pub scenario: String,
     /// Time of the shift, s (default: one lap at v_ref).

@@ -50,7 +50,9 @@ struct RunArgs {
     /// Tiers, comma separated: 1, 2, 3a, 3b.
     #[arg(long, default_value = "1,2,3a,3b")]
     tiers: String,
-    /// Scenarios, comma separated: wet, fleet, nominal, grip.
+    /// Scenarios, comma separated: wet, fleet, nominal, grip, or conditions as `simulate
+    /// --scenario` takes them; separate by `;` when a condition has commas of its own
+    /// (`wet;mu=0.35,mass=1.3`).
     #[arg(long, default_value = "wet,fleet,nominal")]
     scenarios: String,
     /// Seeds of the configurations with randomness (1..=N).
@@ -123,6 +125,26 @@ pub fn run(a: Args) -> CmdResult {
     }
 }
 
+/// The study's scenarios: a comma list, or a `;` list when a condition has commas of its own.
+fn parse_scenarios(text: &str) -> Result<Vec<Scenario>, String> {
+    if !text.contains(';') {
+        return parse_list(text, "--scenarios", Scenario::parse);
+    }
+    let mut out: Vec<Scenario> = Vec::new();
+    for (i, entry) in text.split(';').enumerate() {
+        let entry = entry.trim();
+        if entry.is_empty() {
+            return Err(format!("--scenarios `{text}`: entry {} is empty", i + 1));
+        }
+        let sc = Scenario::parse(entry).map_err(|e| format!("--scenarios: {}", user_error(e)))?;
+        if out.contains(&sc) {
+            return Err(format!("--scenarios `{text}`: `{entry}` is given twice"));
+        }
+        out.push(sc);
+    }
+    Ok(out)
+}
+
 fn parse_list<T: PartialEq>(
     text: &str,
     what: &str,
@@ -165,7 +187,7 @@ fn run_study(a: RunArgs) -> CmdResult {
         car: a.car.clone(),
         track: a.track.clone(),
         tiers: parse_list(&a.tiers, "--tiers", Tier::parse)?,
-        scenarios: parse_list(&a.scenarios, "--scenarios", Scenario::parse)?,
+        scenarios: parse_scenarios(&a.scenarios)?,
         seeds: a.seeds,
         solver: glassbox::control::factory::SolverKind::parse(&a.solver)
             .map_err(|e| format!("--solver: {}", user_error(e)))?,

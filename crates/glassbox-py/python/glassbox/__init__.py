@@ -489,9 +489,10 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
 
 
 def _names(v: Any) -> list[str]:
-    """``"1,3b"``, ``["1", "3b"]`` or ``[1, "3b"]`` as ``["1", "3b"]``."""
+    """``"1,3b"``, ``["1", "3b"]`` or ``[1, "3b"]`` as ``["1", "3b"]``; a string with ``;``
+    splits there (a condition such as ``mu=0.35,mass=1.3`` has commas of its own)."""
     if isinstance(v, str):
-        return [t.strip() for t in v.split(",")]
+        return [t.strip() for t in v.split(";" if ";" in v else ",")]
     return [str(t) for t in v]
 
 
@@ -510,7 +511,7 @@ def study(
     ``governor``, ``estimator``, ``shift_jitter``, ``library_hybrid``, ``library_adam``,
     ``shift_at``, ``duration``, ``objective``, ``race``: the racing settings by name, as for
     :func:`simulate`); ``tiers`` and ``scenarios`` take a list or a comma-separated
-    string. The folder is resumable exactly as the CLI's (runs already there are skipped; the
+    string (``;``-separated when a condition such as ``"mu=0.35,mass=1.3"`` is among them). The folder is resumable exactly as the CLI's (runs already there are skipped; the
     CLI's ``glassbox study report DIR`` renders its table.md and report.html). ``jobs``: parallel
     runs (default: the cores; the results do not depend on it). ``shard``: ``(i, n)`` runs every
     n-th run from the i-th only (then nothing is analysed: returns ``None``). ``progress``:

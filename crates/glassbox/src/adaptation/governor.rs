@@ -303,7 +303,65 @@ pub struct Governor {
     model_error: [f64; 3],
     /// Transitions added since the window was last cut at a surprise (`None`: never cut).
     since_cut: Option<usize>,
+    /// The data's right-hand side (without the proximal and prior terms) and `sum |S dv|^2` over
+    /// the window's rows: with `g_data` the window's residual `R(w)` at any weights.
+    c_data: Vec<f64>,
+    y2: f64,
+    /// The best blend of the window on the simplex without the proximal term (its own QP), and
+    /// the best affine blend (the simplex's sign constraints dropped), with its scratch.
+    ls_qp: SimplexQp,
+    w_ls: Vec<f64>,
+    w_aff: Vec<f64>,
+    aff_m: Vec<f64>,
+    aff_b: Vec<f64>,
+    aff_one: Vec<f64>,
+    /// The measurement noise on the velocities the window's rows difference (0: exact).
+    noise: [f64; 3],
+    fit: WindowFit,
 }
+
+/// How well the window's transitions are explained: by the best blend on the simplex (the
+/// library's hull) and by the best affine blend (weights summing to 1, signs free: a regime
+/// beyond the hull along the library's directions), against what the specialists' own errors and
+/// the measurement noise explain ([`Governor::window_fit`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WindowFit {
+    /// Regression rows in the window (0: nothing fitted yet).
+    pub rows: usize,
+    /// RMS scaled residual per row of the best simplex blend, `sqrt(R(w_hull) / rows)`.
+    pub hull: f64,
+    /// The same of the best affine blend (`<= hull`).
+    pub affine: f64,
+    /// What the specialists' errors and the noise explain per row (the same units).
+    pub floor: f64,
+}
+
+impl WindowFit {
+    /// `hull / floor`: 1 where the library explains the window as well as its own errors allow;
+    /// NaN before anything was fitted.
+    pub fn ratio(&self) -> f64 {
+        if self.rows == 0 {
+            f64::NAN
+        } else {
+            self.hull / self.floor
+        }
+    }
+}
+
+/// The affine fit's ridge toward the best hull blend, relative to the data's mean curvature, on
+/// exact measurements: only the directions the window does not excite stay at the hull (ETHZ,
+/// mu 0.35 and 0.25: the affine blend implies mu 0.340 and 0.269).
+pub const AFFINE_RIDGE: f64 = 1e-3;
+
+/// The same on noisy measurements ([`Governor::set_measurement_noise`]): 1e-3 chased the noise out
+/// of the hull (Tier 2, sigma 0.05, nominal: flags in 5 of 10 seeds, implied mu below 0); at 1e-1
+/// none in those seeds, and the test sees only a shift whose misfit stands above the noise.
+pub const AFFINE_RIDGE_NOISY: f64 = 1e-1;
+
+/// The smallest residual per row the window test takes as explained, relative to the output
+/// scales times `Ts` (1%): exact specialists (tier 1) have no validation error, but a blend of
+/// regimes is exact only where the regime enters linearly (`mu`; not `mass`).
+pub const FIT_FLOOR: f64 = 0.01;
 
 impl Governor {
     /// A Governor for `n` specialists starting at `initial` weights (on the simplex).
@@ -340,6 +398,16 @@ impl Governor {
             prior: Vec::with_capacity(2 * n),
             model_error: [0.0; 3],
             since_cut: None,
+            c_data: vec![0.0; n],
+            y2: 0.0,
+            ls_qp: SimplexQp::new(n),
+            w_ls: initial.to_vec(),
+            w_aff: initial.to_vec(),
+            aff_m: vec![0.0; n * n],
+            aff_b: vec![0.0; n],
+            aff_one: vec![0.0; n],
+            noise: [0.0; 3],
+            fit: WindowFit::default(),
         })
     }
 
@@ -401,6 +469,108 @@ impl Governor {
         e2 / (delta * delta)
     }
 
+    /// The standard deviation of the measurement noise on `(vx, vy, omega)` the window's rows
+    /// difference (0, the default: exact measurements), for the window test's floor
+    /// ([`Governor::window_fit`]). Refused (`false`) unless finite and non-negative.
+    pub fn set_measurement_noise(&mut self, sigma: [f64; 3]) -> bool {
+        if !sigma.iter().all(|s| s.is_finite() && *s >= 0.0) {
+            return false;
+        }
+        self.noise = sigma;
+        true
+    }
+
+    /// How well the library explains the window after the last update ([`WindowFit`]). Its
+    /// floor per row is `sqrt(sum_d ((m Ts sigma_d)^2 + 2 n_d^2 + (FIT_FLOOR Ts)^2) / s_d^2)`
+    /// with `sigma_d` the specialists' validation errors, `n_d` the measurement noise (a velocity
+    /// change differences two measurements), `s_d` the output scales.
+    pub fn window_fit(&self) -> WindowFit {
+        self.fit
+    }
+
+    /// The best affine blend of the window (weights sum to 1, signs free), after the last update:
+    /// where the data point when the hull cannot explain them.
+    pub fn affine_weights(&self) -> &[f64] {
+        &self.w_aff
+    }
+
+    /// The best blend of the window on the simplex without the proximal term.
+    pub fn hull_weights(&self) -> &[f64] {
+        &self.w_ls
+    }
+
+    /// The window's scaled residual `R(w) = sum_rows |S (dv - Ts Psi w)|^2` at weights `w`.
+    fn residual(&self, w: &[f64]) -> f64 {
+        let n = self.n;
+        let mut r = self.y2;
+        for i in 0..n {
+            r -= 2.0 * self.c_data[i] * w[i];
+            for j in 0..n {
+                r += w[i] * self.g_data[i * n + j] * w[j];
+            }
+        }
+        r.max(0.0)
+    }
+
+    /// The window test after an update: the best simplex blend without the proximal term, the
+    /// best affine blend near it (a ridge toward it, [`AFFINE_RIDGE`] or [`AFFINE_RIDGE_NOISY`]), and their residuals against the floor.
+    fn fit_window(&mut self, mean_diag: f64) {
+        let n = self.n;
+        let (span, rows) = self.rows();
+        // the simplex fit: the data alone, a vanishing ridge for the directions not excited
+        self.g.copy_from_slice(&self.g_data);
+        self.c.copy_from_slice(&self.c_data);
+        let ridge = 1e-9 * mean_diag.max(1e-300);
+        for i in 0..n {
+            self.g[i * n + i] += ridge;
+            self.c[i] += ridge * self.weights[i];
+        }
+        self.w_ls.copy_from_slice(&self.weights);
+        self.ls_qp.solve(&self.g, &self.c, &mut self.w_ls);
+        // the affine fit: (G + eps I) w = c + eps w_ls + lambda 1, 1'w = 1 (excluded pinned at 0)
+        let ridge_rel = if self.noise.iter().any(|n| *n > 0.0) { AFFINE_RIDGE_NOISY } else { AFFINE_RIDGE };
+        let eps = ridge_rel * mean_diag.max(1e-300);
+        for i in 0..n {
+            for j in 0..n {
+                let open = !self.excluded[i] && !self.excluded[j];
+                self.aff_m[i * n + j] = if open { self.g_data[i * n + j] } else { 0.0 };
+            }
+            if self.excluded[i] {
+                self.aff_m[i * n + i] = 1.0;
+                self.aff_b[i] = 0.0;
+                self.aff_one[i] = 0.0;
+            } else {
+                self.aff_m[i * n + i] += eps;
+                self.aff_b[i] = self.c_data[i] + eps * self.w_ls[i];
+                self.aff_one[i] = 1.0;
+            }
+        }
+        if cholesky(&mut self.aff_m, n) {
+            cholesky_solve(&self.aff_m, n, &mut self.aff_b);
+            cholesky_solve(&self.aff_m, n, &mut self.aff_one);
+            let sb: f64 = self.aff_b.iter().sum();
+            let so: f64 = self.aff_one.iter().sum();
+            let lambda = (1.0 - sb) / so;
+            for i in 0..n {
+                self.w_aff[i] = self.aff_b[i] + lambda * self.aff_one[i];
+            }
+        } else {
+            self.w_aff.copy_from_slice(&self.w_ls);
+        }
+        let st = span as f64 * self.settings.ts;
+        let floor2: f64 = (0..3)
+            .map(|d| {
+                let e = st * self.model_error[d];
+                let f = FIT_FLOOR * self.settings.ts * self.settings.scales[d];
+                (e * e + 2.0 * self.noise[d] * self.noise[d] + f * f) / self.settings.scales[d].powi(2)
+            })
+            .sum();
+        let per = |r: f64| (r / rows as f64).sqrt();
+        let hull = per(self.residual(&self.w_ls));
+        let affine = per(self.residual(&self.w_aff)).min(hull);
+        self.fit = WindowFit { rows, hull, affine, floor: floor2.sqrt() };
+    }
+
     /// The smoothed weights.
     pub fn weights(&self) -> &[f64] {
         &self.weights
@@ -416,6 +586,7 @@ impl Governor {
         }
         self.excluded[i] = true;
         self.qp.set_fixed(i, true);
+        self.ls_qp.set_fixed(i, true);
         self.weights[i] = 0.0;
         let sum: f64 = self.weights.iter().sum();
         let open = self.excluded.iter().filter(|e| !**e).count() as f64;
@@ -516,6 +687,7 @@ impl Governor {
             *w = a * wn + (1.0 - a) * *w;
         }
         sparsify(&mut self.weights, &self.w_new, self.settings.support, self.settings.threshold);
+        self.fit_window(mean_diag);
         UpdateStatus::Updated
     }
 
@@ -575,6 +747,7 @@ impl Governor {
         let stride = 3 + 3 * n;
         self.g.fill(0.0);
         self.c.fill(0.0);
+        self.y2 = 0.0;
         let (span, rows) = self.rows();
         for k in 0..rows {
             let r: &[f64] = if self.settings.span == 1 {
@@ -594,9 +767,53 @@ impl Governor {
             for d in 0..3 {
                 let s2 = 1.0 / (self.settings.scales[d] * self.settings.scales[d]);
                 add_observation((&mut self.g, &mut self.c), |i| r[3 + 3 * i + d], r[d], s2);
+                self.y2 += s2 * r[d] * r[d];
             }
         }
         self.g_data.copy_from_slice(&self.g);
+        self.c_data.copy_from_slice(&self.c);
+    }
+}
+
+/// In-place Cholesky factor `L` (lower triangle, row-major `n x n`) of a symmetric positive
+/// definite `a`; false if it is not.
+fn cholesky(a: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for k in 0..j {
+                v -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = v / d;
+        }
+    }
+    true
+}
+
+/// Solves `L L' x = b` in place with the factor of [`cholesky`].
+fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut v = b[i];
+        for k in 0..i {
+            v -= l[i * n + k] * b[k];
+        }
+        b[i] = v / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut v = b[i];
+        for k in i + 1..n {
+            v -= l[k * n + i] * b[k];
+        }
+        b[i] = v / l[i * n + i];
     }
 }
 

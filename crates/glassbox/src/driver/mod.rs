@@ -22,9 +22,11 @@
 //! nothing is printed; what happened is in the report.
 
 pub mod actuation;
+pub mod novelty;
 pub mod real_time;
 
 pub use actuation::Actuation;
+pub use novelty::{Novelty, NoveltyMonitor, NoveltySettings};
 pub use real_time::{Latency, RealTime};
 
 use crate::adaptation::{AdaptiveMpc, GovernorStatus};
@@ -152,6 +154,8 @@ pub struct DriverSettings {
     /// With the EKF: the Governor evaluates the specialists at the estimate and takes the
     /// velocity changes from the raw measurement ([`crate::adaptation::Adaptation::prepare_with`]).
     pub governor_regressors_on_estimate: bool,
+    /// The window test of whether the library explains the car ([`novelty`]).
+    pub novelty: NoveltySettings,
 }
 
 impl DriverSettings {
@@ -164,6 +168,7 @@ impl DriverSettings {
         if let Some(j) = &self.joint {
             j.validate()?;
         }
+        self.novelty.validate()?;
         if let Latency::Fixed(l) = self.real_time.latency {
             if !(l.is_finite() && l >= 0.0) {
                 return Err(crate::Error::setting("real_time.latency", l * 1e3, "a finite latency >= 0 ms"));
@@ -226,6 +231,8 @@ pub struct DriverReport {
     pub ekf_estimate: [f64; NX],
     /// The joint filter reset its covariance at this sample.
     pub covariance_reset: bool,
+    /// Whether the library explains the car ([`novelty`]; [`Novelty::NONE`] without a Governor).
+    pub novelty: Novelty,
 }
 
 /// The controller of a car around a control law ([module docs](self)).
@@ -236,6 +243,7 @@ pub struct Driver<S: NmpcSolver> {
     joint: Option<JointEkf>,
     warnings: Vec<String>,
     told: Option<Told>,
+    monitor: NoveltyMonitor,
     /// The controller's account of the input at the wheels.
     actuation: Actuation,
     /// The Governor's last transition start (state, input).
@@ -292,6 +300,7 @@ impl<S: NmpcSolver> Driver<S> {
             joint,
             warnings,
             told: None,
+            monitor: NoveltyMonitor::new(settings.novelty),
             actuation,
             prev: None,
             busy_until: f64::NEG_INFINITY,
@@ -474,6 +483,7 @@ impl<S: NmpcSolver> Driver<S> {
         let transition = self.prev;
         let mut governor = GovernorStatus::Idle;
         let mut prediction = Prediction::None;
+        let mut novelty = Novelty::NONE;
         let started = std::time::Instant::now();
         let (solved, (belief, belief_grip), active) = match &mut self.law {
             // the physics controllers at a regime: solve (from the prediction when compensating)
@@ -496,6 +506,20 @@ impl<S: NmpcSolver> Driver<S> {
                 // the Governor runs at every sample; the solver when it is free
                 let (status, predicted) = m.feedback(&x_gov);
                 governor = status;
+                if m.adaptation.adapt {
+                    let fit = m.adaptation.governor.window_fit();
+                    let unexplained = self.monitor.update(&fit);
+                    novelty = Novelty {
+                        statistic: self.monitor.statistic(&fit),
+                        hull_ratio: fit.ratio(),
+                        unexplained,
+                        ..Novelty::NONE
+                    };
+                    if unexplained {
+                        (novelty.beyond, novelty.beyond_grip) =
+                            Regime::implied(m.adaptation.governor.affine_weights(), m.regimes());
+                    }
+                }
                 if let (Some(p), Some(_)) = (predicted, transition) {
                     prediction = Prediction::Model(p);
                 }
@@ -559,6 +583,7 @@ impl<S: NmpcSolver> Driver<S> {
             estimate,
             ekf_estimate,
             covariance_reset,
+            novelty,
         }
     }
 
@@ -609,6 +634,7 @@ mod tests {
             joint: Some(JointSettings::with_measurement_sigma(0.05)),
             governor_on_estimate: false,
             governor_regressors_on_estimate: true,
+            novelty: NoveltySettings { raise: 5.0, ..Default::default() },
         };
         let json = serde_json::to_string(&s).unwrap();
         let back: DriverSettings = serde_json::from_str(&json).unwrap();

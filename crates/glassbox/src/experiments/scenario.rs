@@ -24,7 +24,7 @@ use crate::control::controller::{Controller, MpcSettings};
 use crate::control::factory::{BoxedSolver, QpKind, SolverKind, SolverSpec};
 use crate::control::ocp::{Ocp, OcpSettings};
 use crate::driver::{Driver, DriverSettings, EstimatorChoice, GovernorInput, Law};
-use crate::simulation::{self, MeasurementNoise, Plant, Run, Shift, SimConfig};
+use crate::simulation::{self, Condition, MeasurementNoise, Plant, Run, Shift, SimConfig};
 use crate::specialist::tier::{SpecialistSet, Tier};
 use crate::specialist::NoiseSpec;
 use crate::track::Track;
@@ -73,9 +73,11 @@ impl ControllerKind {
     }
 }
 
-/// The plant's regime shift.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// The plant's regime shift: a named one of the study, or any [`Condition`] (a step to any
+/// regime, a ramp, a patch of the track, a tyre). Written in files and on the command line by its
+/// name (`wet`, `mu=0.35,mass=1.3`, `ramp:mu=1->0.4:5`, `patch:mu=0.5:s=6..11`), which is also how
+/// it is serialised.
+#[derive(Clone, Copy, Debug)]
 pub enum Scenario {
     /// Friction 1 -> 0.5.
     Wet,
@@ -85,38 +87,100 @@ pub enum Scenario {
     Nominal,
     /// Friction 1 -> 1.25.
     Grip,
+    /// Any other condition ([`crate::simulation::conditions`]).
+    Condition(Condition),
 }
 
 impl Scenario {
-    /// Parses `wet`, `fleet`, `nominal` or `grip`.
+    /// The named scenarios, in the study's order.
+    pub const NAMED: [Scenario; 4] = [Scenario::Wet, Scenario::Fleet, Scenario::Nominal, Scenario::Grip];
+
+    /// Parses `wet`, `fleet`, `nominal`, `grip`, or a condition ([`Condition::parse`]: any text
+    /// with `=` in it).
     pub fn parse(text: &str) -> Result<Self, crate::Error> {
-        match text.trim() {
-            "wet" => Ok(Self::Wet),
-            "fleet" => Ok(Self::Fleet),
-            "nominal" => Ok(Self::Nominal),
-            "grip" => Ok(Self::Grip),
-            other => Err(crate::Error::unknown("scenario", other, "wet, fleet, nominal, grip")),
+        let text = text.trim();
+        if let Some(s) = Self::NAMED.into_iter().find(|s| s.name() == text) {
+            return Ok(s);
         }
+        if text.contains('=') {
+            return Condition::parse(text).map(Self::Condition);
+        }
+        Err(crate::Error::unknown(
+            "scenario",
+            text,
+            "wet, fleet, nominal, grip, or a condition: mu=0.35,mass=1.3 (a step), ramp:mu=1->0.4:5, patch:mu=0.5:s=6..11, b=1.2 or c=0.8 (the tyre)",
+        ))
     }
 
     /// The name used in files and on the command line.
-    pub fn name(self) -> &'static str {
+    pub fn name(&self) -> std::borrow::Cow<'static, str> {
         match self {
-            Self::Wet => "wet",
-            Self::Fleet => "fleet",
-            Self::Nominal => "nominal",
-            Self::Grip => "grip",
+            Self::Wet => "wet".into(),
+            Self::Fleet => "fleet".into(),
+            Self::Nominal => "nominal".into(),
+            Self::Grip => "grip".into(),
+            Self::Condition(c) => c.name().into(),
         }
     }
 
-    /// The regime after the shift (before it: nominal).
-    pub fn after(self) -> Regime {
+    /// The regime after the shift (before it: nominal; at a ramp's end; on a patch).
+    pub fn after(&self) -> Regime {
+        self.condition().regime
+    }
+
+    /// What the plant becomes at the shift.
+    pub fn condition(&self) -> Condition {
         match self {
-            Self::Wet => Regime::WET,
-            Self::Fleet => Regime::FLEET,
-            Self::Nominal => Regime::NOMINAL,
-            Self::Grip => Regime::GRIP,
+            Self::Wet => Condition::step(Regime::WET),
+            Self::Fleet => Condition::step(Regime::FLEET),
+            Self::Nominal => Condition::step(Regime::NOMINAL),
+            Self::Grip => Condition::step(Regime::GRIP),
+            Self::Condition(c) => *c,
         }
+    }
+
+    /// The order of the study's tables: the named ones first, then the conditions by name.
+    fn rank(&self) -> usize {
+        Self::NAMED.iter().position(|s| s.name() == self.name()).unwrap_or(Self::NAMED.len())
+    }
+}
+
+impl PartialEq for Scenario {
+    fn eq(&self, other: &Self) -> bool {
+        self.name() == other.name()
+    }
+}
+
+impl Eq for Scenario {}
+
+impl std::hash::Hash for Scenario {
+    fn hash<H: std::hash::Hasher>(&self, h: &mut H) {
+        self.name().hash(h)
+    }
+}
+
+impl PartialOrd for Scenario {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Scenario {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (self.rank(), self.name()).cmp(&(other.rank(), other.name()))
+    }
+}
+
+impl Serialize for Scenario {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Scenario {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        Scenario::parse(&text).map_err(serde::de::Error::custom)
     }
 }
 
@@ -390,6 +454,10 @@ impl Experiment {
         if let Some(set) = &self.set {
             adaptation.set_library(set);
         }
+        // the window test's floor: the noise on the velocities the Governor differences
+        if let Some(n) = s.noise_spec().filter(|n| n.sigma > 0.0) {
+            adaptation.governor.set_measurement_noise([n.sigma; 3]);
+        }
         Ok(adaptation)
     }
 
@@ -436,12 +504,12 @@ impl Experiment {
             .ok_or_else(|| crate::Error::Unsupported("this controller needs a specialist library".into()))
     }
 
-    fn config(&self, s: &ScenarioSettings, regime_after: Regime, duration: f64, seed: u64) -> SimConfig {
+    fn config(&self, s: &ScenarioSettings, after: &Condition, duration: f64, seed: u64) -> SimConfig {
         let noise = s.noise_spec().map(|n| MeasurementNoise { sigma: n.sigma, target: n.target, seed });
         SimConfig {
             car: self.car.clone(),
             regime: Regime::NOMINAL,
-            shift: Some(Shift { at: s.shift_at.min(duration), regime: regime_after }),
+            shift: Some(Shift::to(s.shift_at.min(duration), after)),
             integrator: s.integrator,
             duration,
             v0: s.v_ref,
@@ -461,6 +529,7 @@ impl Experiment {
             joint: s.joint,
             governor_on_estimate: s.governor_on_estimate,
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
+            novelty: Default::default(),
         }
     }
 
@@ -487,7 +556,7 @@ impl Experiment {
         if s.warmup_s == 0.0 {
             return Ok(prior);
         }
-        let mut cfg = self.config(s, Regime::NOMINAL, s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
+        let mut cfg = self.config(s, &Condition::step(Regime::NOMINAL), s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
         let adaptation = self.adaptation(s, &prior)?;
@@ -553,7 +622,7 @@ impl Experiment {
         track: &Track,
         driver: &Driver<S>,
     ) -> Plant {
-        let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
+        let cfg = self.config(s, &s.scenario.condition(), s.duration, s.seed);
         Plant::new(&cfg, track, driver.controller().ocp.settings.ts, driver.controller().u_prev())
     }
 
@@ -567,7 +636,7 @@ impl Experiment {
         on_step: impl FnMut(simulation::Step<'_>),
     ) -> Result<Run, crate::Error> {
         s.validate()?;
-        let cfg = self.config(s, s.scenario.after(), s.duration, s.seed);
+        let cfg = self.config(s, &s.scenario.condition(), s.duration, s.seed);
         let mut driver = self.driver(s, track, initial)?;
         let mut run = simulation::run(&cfg, track, &mut driver, on_step);
         if let Some(race) = run.summary.race.as_mut() {
@@ -870,6 +939,7 @@ impl ExperimentSpec {
         }
         s.faults = crate::simulation::Faults::parse(&self.faults)?;
         s.validate()?;
+        s.scenario.condition().check_on(track.length())?;
         let latency = crate::simulation::Latency::parse(&self.latency, "experiment.latency", s.duration)?;
         s.real_time = crate::simulation::RealTime { latency, delay_compensation: self.delay_compensation };
         if self.delay_compensation && latency == crate::simulation::Latency::None {

@@ -181,6 +181,9 @@ impl StudySpec {
         probe.shift_at = settings.shift_at;
         probe.duration = settings.duration;
         probe.validate()?;
+        for sc in &settings.scenarios {
+            sc.condition().check_on(track.length())?;
+        }
         Ok((settings, track))
     }
 }

@@ -138,6 +138,10 @@ pub fn run<S: NmpcSolver>(
             excitation_cond: excitation.1,
             latency_ms: d.latency_s * 1e3,
             estimate: d.ekf_estimate,
+            novelty: d.novelty.statistic,
+            novelty_hull: d.novelty.hull_ratio,
+            unexplained: d.novelty.unexplained,
+            beyond: d.novelty.beyond,
         });
         if d.solved {
             reports.push(rep);

@@ -1,6 +1,7 @@
 //! Simulation: the synchronous closed loop and what it records.
 //!
 //! * [`plant`]: the ground-truth car, its regime shift and its measurement;
+//! * [`conditions`]: what the plant becomes at the shift (a step, a ramp, a patch; the tyre);
 //! * [`faults`]: faults injected into a run;
 //! * [`closed_loop`]: the loop itself, the plant's side, with a [`crate::driver::Driver`] at the
 //!   wheel;
@@ -11,6 +12,7 @@
 //! * [`replay`]: the OCP instances of a recorded run, for timing and comparing solvers.
 
 pub mod closed_loop;
+pub mod conditions;
 pub mod faults;
 pub mod metrics;
 pub mod plant;
@@ -20,6 +22,7 @@ pub mod reference;
 pub mod replay;
 
 pub use closed_loop::{run, Run, Step};
+pub use conditions::{Change, Condition, TyreShape};
 pub use faults::{FaultCounts, Faults};
 pub use metrics::{
     adaptation_time, lap_times, prediction_error, Breakdown, Percentiles, RaceSummary, Rmse, Summary,

@@ -3,6 +3,7 @@
 //! (Gaussian noise, [`MeasurementNoise`], and faults); [`Plant`] is the car of one run, for the
 //! closed loop ([`super::run`]) or a user's own loop around a [`crate::driver::Driver`].
 
+use super::conditions::{Change, Condition, TyreShape};
 use super::faults::{FaultCounts, Faults};
 use crate::control::mpcc::Objective;
 use crate::driver::{Actuation, Told};
@@ -12,13 +13,37 @@ use crate::util::rng::Rng;
 use crate::vehicle::{self, CarParams, Integrator, Regime, NU, NV, NX};
 use serde::Serialize;
 
-/// A regime shift of the plant.
+/// A change of the plant's conditions ([`Condition`]): a step, a ramp or a patch of the track, to
+/// a regime and a tyre, from the time `at`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Shift {
     /// Time of the shift, s.
     pub at: f64,
-    /// The regime from then on.
+    /// The regime from then on (at the ramp's end; on the patch).
     pub regime: Regime,
+    /// How it comes: a step (the named scenarios), a ramp or a patch.
+    #[serde(skip_serializing_if = "Change::is_step")]
+    pub change: Change,
+    /// The tyre from then on (the car's own by default).
+    #[serde(skip_serializing_if = "TyreShape::is_nominal")]
+    pub tyre: TyreShape,
+}
+
+impl Shift {
+    /// A step at `at` to `regime` (the named scenarios).
+    pub fn step(at: f64, regime: Regime) -> Self {
+        Shift { at, regime, change: Change::Step, tyre: TyreShape::default() }
+    }
+
+    /// A shift at `at` to `condition`.
+    pub fn to(at: f64, condition: &Condition) -> Self {
+        Shift { at, regime: condition.regime, change: condition.change, tyre: condition.tyre }
+    }
+
+    /// The condition it brings.
+    pub fn condition(&self) -> Condition {
+        Condition { regime: self.regime, change: self.change, tyre: self.tyre }
+    }
 }
 
 /// Gaussian measurement noise on the state, standard deviation `sigma` in each state's units.
@@ -85,16 +110,17 @@ impl SimConfig {
         }
     }
 
-    /// The plant's regime at time `t`.
-    pub fn regime_at(&self, t: f64) -> Regime {
-        self.regime_with(self.shift, t)
+    /// The plant's regime at time `t` and arc length `s` (m; a patch depends on it).
+    pub fn regime_at(&self, t: f64, s: f64) -> Regime {
+        self.regime_with(self.shift, t, s).0
     }
 
-    /// The plant's regime at time `t` with the shift `shift` (the one a run resolved).
-    pub fn regime_with(&self, shift: Option<Shift>, t: f64) -> Regime {
+    /// The plant's regime at time `t` and arc length `s` with the shift `shift` (the one a run
+    /// resolved), and whether the shift's tyre is on.
+    pub fn regime_with(&self, shift: Option<Shift>, t: f64, s: f64) -> (Regime, bool) {
         match shift {
-            Some(s) if t >= s.at => s.regime,
-            _ => self.regime,
+            Some(sh) => sh.condition().at(&self.regime, sh.at, t, s),
+            None => (self.regime, false),
         }
     }
 
@@ -166,7 +192,12 @@ pub struct Plant {
     wheels: Actuation,
     shift: Option<Shift>,
     progress: f64,
+    /// The arc length of the last sample's start (`None` before the first sample).
     last_s: Option<f64>,
+    /// The current state's projection on the track (a patch's regime depends on it).
+    here: crate::track::Projection,
+    /// The car with the shift's tyre (the car's own when the shift keeps it).
+    shifted_car: CarParams,
 }
 
 impl Plant {
@@ -179,7 +210,11 @@ impl Plant {
             other => other,
         };
         let x = start_state(track, cfg.v0);
+        let here = track.project([x[0], x[1]], None);
+        let shifted_car = cfg.shift.map_or(cfg.car.clone(), |sh| sh.tyre.apply(&cfg.car));
         Plant {
+            here,
+            shifted_car,
             rng: Rng::new(cfg.noise.map_or(0, |n| n.seed)),
             frng: Rng::new(cfg.faults.seed ^ 0xfa17_5eed),
             cfg: cfg.clone(),
@@ -227,23 +262,33 @@ impl Plant {
         self.counts
     }
 
-    /// The plant's regime at time `t` (the shift as resolved so far).
-    pub fn regime_at(&self, t: f64) -> Regime {
-        self.cfg.regime_with(self.shift, t)
+    /// The plant's regime at time `t` and arc length `s` (the shift as resolved so far).
+    pub fn regime_at(&self, t: f64, s: f64) -> Regime {
+        self.cfg.regime_with(self.shift, t, s).0
+    }
+
+    /// The car's arc length on the track now, m.
+    pub fn arc_length(&self) -> f64 {
+        self.here.s
     }
 
     /// What the oracle is told at this sample: the regime over the last sample, now and over the
-    /// next.
+    /// next (where the car will be then: its arc length advanced by its speed).
     pub fn told(&self) -> Told {
-        let (t, ts) = (self.time(), self.ts);
-        Told { last: self.regime_at(t - ts), now: self.regime_at(t), next: self.regime_at(t + ts) }
+        let (t, ts, s) = (self.time(), self.ts, self.here.s);
+        let s_next = (s + self.x[3] * ts).rem_euclid(self.track.length());
+        let s_last = self.last_s.unwrap_or(s);
+        Told { last: self.regime_at(t - ts, s_last), now: self.regime_at(t, s), next: self.regime_at(t + ts, s_next) }
     }
 
     /// The true accelerations over the sample that ended now at the point `(x, u)` (a
     /// prediction's reference).
     pub fn true_accelerations(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NV] {
         let z = vehicle::dynamic_input(x, u);
-        vehicle::accelerations(&self.cfg.car, &self.regime_at(self.time() - self.ts), &z)
+        let s_last = self.last_s.unwrap_or(self.here.s);
+        let (regime, tyre) = self.cfg.regime_with(self.shift, self.time() - self.ts, s_last);
+        let car = if tyre { &self.shifted_car } else { &self.cfg.car };
+        vehicle::accelerations(car, &regime, &z)
     }
 
     /// The sample's start: an input due by now has reached the wheels; the sensors' reading of
@@ -307,10 +352,9 @@ impl Plant {
     /// arriving one from its arrival. Returns what the record needs of the sample.
     pub fn advance(&mut self) -> PlantStep {
         let (t, ts, x) = (self.time(), self.ts, self.x);
-        let regime = self.regime_at(t);
         let switch = self.wheels.switch(t, ts);
         let u_end = self.wheels.at_end(t, ts);
-        let pr = self.track.project([x[0], x[1]], self.last_s);
+        let pr = self.here;
         if let Some(ls) = self.last_s {
             let l = self.track.length();
             let mut ds = pr.s - ls;
@@ -330,7 +374,9 @@ impl Plant {
             }
         }
         let shifted = self.shift.is_some_and(|s| t >= s.at);
-        let (car, integrator) = (&self.cfg.car, self.cfg.integrator);
+        let (regime, tyre) = self.cfg.regime_with(self.shift, t, pr.s);
+        let car = if tyre { &self.shifted_car } else { &self.cfg.car };
+        let integrator = self.cfg.integrator;
         let f = |u: [f64; NU]| move |x: &[f64; NX]| vehicle::derivative(car, &regime, x, &u);
         self.x = match switch {
             Some((tau, un)) => {
@@ -344,6 +390,7 @@ impl Plant {
         };
         self.wheels.end_sample(t, ts);
         self.k += 1;
+        self.here = self.track.project([self.x[0], self.x[1]], self.last_s);
         PlantStep { t, x, regime, s: pr.s, lateral: pr.lateral, progress: self.progress, shifted, u_end }
     }
 }

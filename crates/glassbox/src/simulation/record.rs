@@ -88,6 +88,21 @@ pub struct Sample {
     /// The state estimator's estimate, which the controller solved from (NaN without one).
     #[serde(default = "nan6", deserialize_with = "array_or_nan")]
     pub estimate: [f64; NX],
+    /// The window test's statistic: what the library's hull costs the best fit of the
+    /// Governor's window, over what its errors and the noise explain ([`crate::driver::novelty`];
+    /// NaN without a Governor or on a short window).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub novelty: f64,
+    /// The best hull blend's residual over the same floor (1: what the library's errors explain).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub novelty_hull: f64,
+    /// The library does not explain the car at this sample (the test's flag).
+    #[serde(default)]
+    pub unexplained: bool,
+    /// Where the data point when it does not: the best affine blend's implied `(mu, mass, drag)`
+    /// (NaN otherwise).
+    #[serde(default = "nan3", deserialize_with = "array_or_nan")]
+    pub beyond: [f64; 3],
 }
 
 impl Sample {
@@ -120,6 +135,10 @@ impl Sample {
             excitation_cond: f64::NAN,
             latency_ms: f64::NAN,
             estimate: [f64::NAN; NX],
+            novelty: f64::NAN,
+            novelty_hull: f64::NAN,
+            unexplained: false,
+            beyond: nan3(),
         }
     }
 }
@@ -198,7 +217,8 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
         "t,x,y,psi,vx,vy,omega,D,delta,ref_x,ref_y,cross_track,solve_ms,iterations,status,fallback,\
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
          belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active,\
-         excitation_rank,excitation_cond,latency_ms,est_x,est_y,est_psi,est_vx,est_vy,est_omega",
+         excitation_rank,excitation_cond,latency_ms,est_x,est_y,est_psi,est_vx,est_vy,est_omega,\
+         novelty,novelty_hull,unexplained,beyond_mu,beyond_mass,beyond_drag",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -243,6 +263,10 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     }
     let _ = write!(s, ",{},{},{},{}", m.active, m.excitation_rank, m.excitation_cond, m.latency_ms);
     for v in &m.estimate {
+        let _ = write!(s, ",{v}");
+    }
+    let _ = write!(s, ",{},{},{}", m.novelty, m.novelty_hull, m.unexplained);
+    for v in &m.beyond {
         let _ = write!(s, ",{v}");
     }
     for v in weights {
