@@ -635,3 +635,47 @@ fn an_interrupted_run_leaves_no_record_of_the_earlier_one_beside_its_samples() {
     assert!(!ok && err.contains("run.json"), "{err}");
     let _ = std::fs::remove_dir_all(out);
 }
+
+/// A condition beyond the named scenarios runs and is recorded by name in run.json; a degenerate
+/// one is refused before anything is written, naming the value.
+#[test]
+fn conditions_run_and_degenerate_ones_are_refused() {
+    let out = tmp("condition");
+    let o = out.to_str().unwrap();
+    let base = [
+        "simulate",
+        "--tier",
+        "1",
+        "--duration",
+        "3",
+        "--shift-at",
+        "1.5",
+        "--solver",
+        "rti",
+        "--no-timings",
+    ];
+    let (ok, stdout, err) = glassbox(&[&base[..], &["--scenario", "ramp:mu=1->0.4:1", "--out", o]].concat());
+    assert!(ok, "{stdout}\n{err}");
+    let manifest = std::fs::read_to_string(out.join("run.json")).unwrap();
+    assert!(manifest.contains(r#""scenario": "ramp:mu=1->0.4:1""#), "{manifest}");
+    let header = std::fs::read_to_string(out.join("samples.csv")).unwrap();
+    assert!(header.lines().next().unwrap().contains(",novelty,novelty_hull,unexplained,"));
+    for (bad, names) in [
+        ("ramp:mu=1->0.4:0", "(0, 3600]"),
+        ("patch:mu=0.5:s=6..6", "positive length"),
+        ("patch:mu=0.5:s=6..500", "track's length"),
+        ("mu=0", "mu in (0"),
+        ("mu=0.5,mu=0.4", "given twice"),
+        ("rain", "a condition"),
+    ] {
+        let dir = tmp("condition_bad");
+        let (ok, _, err) =
+            glassbox(&[&base[..], &["--scenario", bad, "--out", dir.to_str().unwrap()]].concat());
+        assert!(!ok, "{bad} was accepted");
+        assert!(err.contains(names), "{bad}: {err}");
+        assert!(!dir.exists(), "{bad}: wrote {}", dir.display());
+    }
+    let (ok, _, err) = glassbox(&[&base[..], &["--speed", "fast", "--out", o]].concat());
+    assert!(!ok && err.contains("--speed") && err.contains("auto, fixed, grip"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+}

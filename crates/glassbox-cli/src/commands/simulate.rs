@@ -171,6 +171,12 @@ pub struct Args {
     /// noise no longer shrinks the fitted grip); docs/real-time.md.
     #[arg(long, default_value = "raw")]
     pub governor_input: String,
+    /// The tracking controller's speed: auto (grip with the consistent Governor on the tracking
+    /// objective, else fixed), fixed (v_ref as given: the paper's protocol, and the study's) or
+    /// grip (v_ref as a ceiling under the speed the grip the controller believes can carry in the
+    /// track's tightest corner; lowered at once, raised slowly; docs/beyond-the-library.md).
+    #[arg(long, default_value = "auto")]
+    pub speed: String,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -301,6 +307,8 @@ impl Args {
                 .map_err(|e| format!("--estimator: {}", user_error(e)))?,
             governor_input: glassbox::driver::GovernorInput::parse(&self.governor_input)
                 .map_err(|e| format!("--governor-input: {}", user_error(e)))?,
+            speed: glassbox::driver::SpeedChoice::parse(&self.speed)
+                .map_err(|e| format!("--speed: {}", user_error(e)))?,
         })
     }
 }
@@ -533,6 +541,21 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
             "  mu_adaptation_time_s {} (the implied friction within 0.05 of the plant's from then on); adaptation_time_s {} (the one-step prediction error back within twice its pre-shift level)",
             time(s.mu_adaptation_time_s),
             time(s.adaptation_time_s)
+        );
+    }
+    // what the library could not explain, and what the controller did about it
+    if let Some(t) = s.unexplained_from_s {
+        let beyond = s.unexplained_regime.map_or(String::new(), |r| {
+            format!("; the data point beyond it to mu {:.2}, mass {:.2}, drag {:.2}", r[0], r[1], r[2])
+        });
+        println!(
+            "  unexplained_from_s {t:.2}: from then the library does not explain the car ({:.0} % of the samples, unexplained_fraction){beyond}",
+            100.0 * s.unexplained_fraction.unwrap_or(0.0)
+        );
+    }
+    if let (Some(t), Some(v)) = (s.slowed_from_s, s.v_ref_min_mps) {
+        println!(
+            "  slowed_from_s {t:.2}: the grip it believes cannot carry the reference speed; down to v_ref_min_mps {v:.3} m/s (--speed fixed keeps it)"
         );
     }
     println!(

@@ -24,10 +24,12 @@
 pub mod actuation;
 pub mod novelty;
 pub mod real_time;
+pub mod speed;
 
 pub use actuation::Actuation;
 pub use novelty::{Novelty, NoveltyMonitor, NoveltySettings};
 pub use real_time::{Latency, RealTime};
+pub use speed::{GripSpeed, SpeedCeiling, SpeedChoice};
 
 use crate::adaptation::{AdaptiveMpc, GovernorStatus};
 use crate::control::controller::{Controller, StepReport};
@@ -156,6 +158,9 @@ pub struct DriverSettings {
     pub governor_regressors_on_estimate: bool,
     /// The window test of whether the library explains the car ([`novelty`]).
     pub novelty: NoveltySettings,
+    /// The tracking controller's speed ceiling from the grip it believes ([`speed`]; `None`: the
+    /// reference speed as given, the paper's protocol).
+    pub grip_speed: Option<GripSpeed>,
 }
 
 impl DriverSettings {
@@ -169,6 +174,9 @@ impl DriverSettings {
             j.validate()?;
         }
         self.novelty.validate()?;
+        if let Some(g) = &self.grip_speed {
+            g.validate()?;
+        }
         if let Latency::Fixed(l) = self.real_time.latency {
             if !(l.is_finite() && l >= 0.0) {
                 return Err(crate::Error::setting("real_time.latency", l * 1e3, "a finite latency >= 0 ms"));
@@ -233,6 +241,9 @@ pub struct DriverReport {
     pub covariance_reset: bool,
     /// Whether the library explains the car ([`novelty`]; [`Novelty::NONE`] without a Governor).
     pub novelty: Novelty,
+    /// The reference speed the solve tracked, m/s (below the one asked for where the believed
+    /// grip cannot carry it, [`speed`]).
+    pub v_ref: f64,
 }
 
 /// The controller of a car around a control law ([module docs](self)).
@@ -244,6 +255,9 @@ pub struct Driver<S: NmpcSolver> {
     warnings: Vec<String>,
     told: Option<Told>,
     monitor: NoveltyMonitor,
+    /// The speed ceiling (built at the first sample, on its track) and the speed asked for.
+    ceiling: Option<SpeedCeiling>,
+    v_asked: f64,
     /// The controller's account of the input at the wheels.
     actuation: Actuation,
     /// The Governor's last transition start (state, input).
@@ -293,6 +307,7 @@ impl<S: NmpcSolver> Driver<S> {
         };
         let model = vec![0.0; ocp.np];
         let actuation = Actuation::new(law.controller().u_prev());
+        let v_asked = law.controller().settings.v_ref;
         Driver {
             law,
             settings,
@@ -301,6 +316,8 @@ impl<S: NmpcSolver> Driver<S> {
             warnings,
             told: None,
             monitor: NoveltyMonitor::new(settings.novelty),
+            ceiling: None,
+            v_asked,
             actuation,
             prev: None,
             busy_until: f64::NEG_INFINITY,
@@ -480,6 +497,16 @@ impl<S: NmpcSolver> Driver<S> {
             ctrl.step(track, &x0, &p)
         };
         let fixed = |r: &Regime| ([r.mu, r.mass, r.drag], r.mu / r.mass);
+        if let (Some(g), None) = (self.settings.grip_speed, &self.ceiling) {
+            self.ceiling = Some(SpeedCeiling::new(g, &self.law.controller().ocp.car, track));
+        }
+        let (ceiling, v_asked) = (&mut self.ceiling, self.v_asked);
+        // the speed the believed grip carries, as the reference's ceiling
+        let mut limit = move |ctrl: &mut Controller<S>, grip: f64, unexplained: bool| {
+            if let Some(c) = ceiling.as_mut() {
+                ctrl.settings.v_ref = v_asked.min(c.update(grip, unexplained, ts));
+            }
+        };
         let transition = self.prev;
         let mut governor = GovernorStatus::Idle;
         let mut prediction = Prediction::None;
@@ -493,6 +520,7 @@ impl<S: NmpcSolver> Driver<S> {
                     prediction = Prediction::Model(vehicle::accelerations(&ctrl.ocp.car, r, &z));
                 }
                 let r = *r;
+                limit(ctrl, r.mu / r.mass, false);
                 (free.then(|| physics_step(ctrl, &r)), fixed(&r), 0)
             }
             Law::Oracle(ctrl) => {
@@ -500,6 +528,7 @@ impl<S: NmpcSolver> Driver<S> {
                     prediction = Prediction::Exact;
                 }
                 let now = self.told.map_or(Regime::NOMINAL, |t| t.now);
+                limit(ctrl, now.mu / now.mass, false);
                 (free.then(|| physics_step(ctrl, &now)), fixed(&now), 0)
             }
             Law::Adaptive(m) => {
@@ -523,6 +552,12 @@ impl<S: NmpcSolver> Driver<S> {
                 if let (Some(p), Some(_)) = (predicted, transition) {
                     prediction = Prediction::Model(p);
                 }
+                // the grip believed: the blend's, or where the data point beyond the hull, less
+                let (_, mut grip) = Regime::implied(m.adaptation.weights(), m.regimes());
+                if novelty.unexplained && novelty.beyond_grip.is_finite() {
+                    grip = grip.min(novelty.beyond_grip);
+                }
+                limit(&mut m.controller, grip, novelty.unexplained);
                 let joint = &self.joint;
                 let model = &mut self.model;
                 let rep = free.then(|| {
@@ -570,6 +605,7 @@ impl<S: NmpcSolver> Driver<S> {
         self.x_gov = x_gov;
         self.solved = solved.is_some();
         self.u = command.u;
+        let v_ref = self.law.controller().settings.v_ref;
         DriverReport {
             command,
             solved: self.solved,
@@ -584,6 +620,7 @@ impl<S: NmpcSolver> Driver<S> {
             ekf_estimate,
             covariance_reset,
             novelty,
+            v_ref,
         }
     }
 
@@ -635,6 +672,7 @@ mod tests {
             governor_on_estimate: false,
             governor_regressors_on_estimate: true,
             novelty: NoveltySettings { raise: 5.0, ..Default::default() },
+            grip_speed: Some(GripSpeed::default()),
         };
         let json = serde_json::to_string(&s).unwrap();
         let back: DriverSettings = serde_json::from_str(&json).unwrap();

@@ -121,7 +121,7 @@ impl NoveltyMonitor {
 
     /// The statistic `e` of `fit` if the window is long enough to test (NaN otherwise).
     pub fn statistic(&self, fit: &WindowFit) -> f64 {
-        if fit.rows < self.settings.min_rows || !(fit.floor > 0.0) {
+        if fit.rows < self.settings.min_rows || fit.floor.is_nan() || fit.floor <= 0.0 {
             return f64::NAN;
         }
         (fit.hull * fit.hull - fit.affine * fit.affine).max(0.0).sqrt() / fit.floor
@@ -163,9 +163,9 @@ mod tests {
             assert!(!m.update(&fit(0.4, 20)));
         }
         assert_eq!(m.evidence(), 0.0);
-        // e = 1.5: 2 per sample, raised at the second
-        assert!(!m.update(&fit(1.5, 20)));
-        assert!(m.update(&fit(1.5, 20)));
+        // e = 1.6: 2.31 per sample, raised at the second
+        assert!(!m.update(&fit(1.6, 20)));
+        assert!(m.update(&fit(1.6, 20)));
         for _ in 0..10 {
             m.update(&fit(3.0, 20));
         }

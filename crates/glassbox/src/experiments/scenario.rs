@@ -259,6 +259,9 @@ pub struct ScenarioSettings {
     pub governor_on_estimate: bool,
     /// With an estimator: the Governor's regressors at the estimate, its velocity changes raw.
     pub governor_regressors_on_estimate: bool,
+    /// The tracking controller's grip-aware speed ceiling (`None`: `v_ref` as given, the paper's
+    /// protocol and the study's; [`crate::driver::speed`]).
+    pub grip_speed: Option<crate::driver::GripSpeed>,
 }
 
 impl ScenarioSettings {
@@ -284,6 +287,7 @@ impl ScenarioSettings {
             joint: None,
             governor_on_estimate: false,
             governor_regressors_on_estimate: false,
+            grip_speed: None,
         }
     }
 
@@ -530,6 +534,7 @@ impl Experiment {
             governor_on_estimate: s.governor_on_estimate,
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
             novelty: Default::default(),
+            grip_speed: s.grip_speed,
         }
     }
 
@@ -556,7 +561,8 @@ impl Experiment {
         if s.warmup_s == 0.0 {
             return Ok(prior);
         }
-        let mut cfg = self.config(s, &Condition::step(Regime::NOMINAL), s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
+        let mut cfg =
+            self.config(s, &Condition::step(Regime::NOMINAL), s.warmup_s, s.seed ^ 0x9e37_79b9_7f4a_7c15);
         cfg.shift = None;
         cfg.faults = crate::simulation::Faults::default();
         let adaptation = self.adaptation(s, &prior)?;
@@ -740,6 +746,11 @@ pub struct ExperimentSpec {
     /// `filtered` (the estimate), or `regressors` (the specialists evaluated at the estimate, the
     /// velocity changes from the measurement: no errors-in-variables bias, docs/real-time.md).
     pub governor_input: GovernorInput,
+    /// The tracking controller's speed: `auto` (`grip` with the consistent Governor on the
+    /// tracking objective, else `fixed`), `fixed` (`v_ref` as given, the paper's protocol) or
+    /// `grip` (`v_ref` as a ceiling under the speed the believed grip carries,
+    /// [`crate::driver::speed`]).
+    pub speed: crate::driver::SpeedChoice,
 }
 
 impl Default for ExperimentSpec {
@@ -780,6 +791,7 @@ impl Default for ExperimentSpec {
             deadline_ms: None,
             estimator: EstimatorChoice::Auto,
             governor_input: GovernorInput::Raw,
+            speed: crate::driver::SpeedChoice::Auto,
         }
     }
 }
@@ -971,6 +983,21 @@ impl ExperimentSpec {
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
         s.set_estimator(self.estimator, self.governor)?;
+        use crate::driver::SpeedChoice;
+        let racing = self.objective == crate::control::mpcc::Objective::Race;
+        let speed = match self.speed {
+            SpeedChoice::Auto if self.governor == GovernorKind::Consistent && !racing => SpeedChoice::Grip,
+            SpeedChoice::Auto => SpeedChoice::Fixed,
+            SpeedChoice::Grip if racing => {
+                return Err(crate::Error::setting(
+                    "experiment.speed",
+                    "grip",
+                    "fixed or auto when racing (the MPCC's friction limit sets its speed)",
+                ))
+            }
+            other => other,
+        };
+        s.grip_speed = (speed == SpeedChoice::Grip).then(crate::driver::GripSpeed::default);
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input, s.estimator.is_some()) {
                 (GovernorInput::Raw, _) => (false, false),
@@ -1060,6 +1087,7 @@ impl ExperimentSpec {
             surprise: Some(experiment.governor.surprise),
             race: experiment.solver.race.clone(),
             deadline_ms,
+            speed,
             ..self.clone()
         };
         Ok(Prepared { track, settings: s, experiment, spec })

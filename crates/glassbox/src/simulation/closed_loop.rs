@@ -142,6 +142,7 @@ pub fn run<S: NmpcSolver>(
             novelty_hull: d.novelty.hull_ratio,
             unexplained: d.novelty.unexplained,
             beyond: d.novelty.beyond,
+            v_ref: d.v_ref,
         });
         if d.solved {
             reports.push(rep);

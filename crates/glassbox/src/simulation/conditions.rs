@@ -178,7 +178,8 @@ impl Condition {
             }
             ("patch", Some(t)) => {
                 let range = t.strip_prefix("s=").ok_or_else(|| bad(t, "s=FROM..TO, in m of arc length"))?;
-                let (a, b) = range.split_once("..").ok_or_else(|| bad(t, "s=FROM..TO, in m of arc length"))?;
+                let (a, b) =
+                    range.split_once("..").ok_or_else(|| bad(t, "s=FROM..TO, in m of arc length"))?;
                 let (from_m, to_m) = (number(a, t)?, number(b, t)?);
                 if from_m < 0.0 {
                     return Err(bad(t, "a patch starting at s >= 0 m"));
@@ -271,11 +272,9 @@ impl Condition {
 }
 
 fn number(text: &str, part: &str) -> Result<f64, crate::Error> {
-    text.trim()
-        .parse::<f64>()
-        .ok()
-        .filter(|v| v.is_finite())
-        .ok_or_else(|| crate::Error::setting("scenario", part, format!("a finite number, not `{}`", text.trim())))
+    text.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+        crate::Error::setting("scenario", part, format!("a finite number, not `{}`", text.trim()))
+    })
 }
 
 #[cfg(test)]

@@ -162,6 +162,24 @@ pub struct Summary {
     /// it never does.
     #[serde(default)]
     pub mu_adaptation_time_s: Option<f64>,
+    /// When the library first did not explain the car (the window test's flag,
+    /// [`crate::driver::novelty`]), s; absent when it always did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unexplained_from_s: Option<f64>,
+    /// The fraction of the samples flagged (absent when none was).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unexplained_fraction: Option<f64>,
+    /// Where the data pointed over the flagged samples: the mean of the best affine blend's
+    /// implied `(mu, mass, drag)` (absent when none was flagged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unexplained_regime: Option<[f64; 3]>,
+    /// When the controller first tracked a lower speed than asked for, because the grip it
+    /// believed could not carry it ([`crate::driver::speed`]), s; absent when it never did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slowed_from_s: Option<f64>,
+    /// The lowest reference speed tracked then, m/s (absent as `slowed_from_s`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v_ref_min_mps: Option<f64>,
     /// Mean number of specialists with a non-zero weight per solve (ensemble only).
     #[serde(default)]
     pub active_specialists_mean: Option<f64>,
@@ -592,6 +610,24 @@ pub(crate) fn summarize(
         belief_pre: belief_mean(&pre),
         belief_post: belief_mean(&post),
         mu_adaptation_time_s: mu_adapted,
+        unexplained_from_s: samples.iter().find(|s| s.unexplained).map(|s| s.t),
+        unexplained_fraction: samples
+            .iter()
+            .any(|s| s.unexplained)
+            .then(|| samples.iter().filter(|s| s.unexplained).count() as f64 / samples.len() as f64),
+        unexplained_regime: {
+            let flagged: Vec<&Sample> =
+                samples.iter().filter(|s| s.unexplained && s.beyond.iter().all(|v| v.is_finite())).collect();
+            (!flagged.is_empty()).then(|| {
+                let n = flagged.len() as f64;
+                std::array::from_fn(|i| flagged.iter().map(|s| s.beyond[i]).sum::<f64>() / n)
+            })
+        },
+        slowed_from_s: samples.iter().find(|s| s.v_ref < v_ref * (1.0 - 1e-9)).map(|s| s.t),
+        v_ref_min_mps: samples
+            .iter()
+            .any(|s| s.v_ref < v_ref * (1.0 - 1e-9))
+            .then(|| samples.iter().map(|s| s.v_ref).filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min)),
         belief_mu_max_error_pre: mu_max_error.map(|e| e[0]),
         belief_mu_max_error_post: mu_max_error.map(|e| e[1]).filter(|e| e.is_finite()),
         active_specialists_mean: (nw > 0)

@@ -278,7 +278,11 @@ impl Plant {
         let (t, ts, s) = (self.time(), self.ts, self.here.s);
         let s_next = (s + self.x[3] * ts).rem_euclid(self.track.length());
         let s_last = self.last_s.unwrap_or(s);
-        Told { last: self.regime_at(t - ts, s_last), now: self.regime_at(t, s), next: self.regime_at(t + ts, s_next) }
+        Told {
+            last: self.regime_at(t - ts, s_last),
+            now: self.regime_at(t, s),
+            next: self.regime_at(t + ts, s_next),
+        }
     }
 
     /// The true accelerations over the sample that ended now at the point `(x, u)` (a

@@ -103,6 +103,10 @@ pub struct Sample {
     /// (NaN otherwise).
     #[serde(default = "nan3", deserialize_with = "array_or_nan")]
     pub beyond: [f64; 3],
+    /// The reference speed the solve tracked, m/s (below the one asked for where the grip the
+    /// controller believes cannot carry it, [`crate::driver::speed`]).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub v_ref: f64,
 }
 
 impl Sample {
@@ -139,6 +143,7 @@ impl Sample {
             novelty_hull: f64::NAN,
             unexplained: false,
             beyond: nan3(),
+            v_ref: f64::NAN,
         }
     }
 }
@@ -218,7 +223,7 @@ pub fn csv_header(n_weights: usize, timings: bool) -> String {
          governor,prediction_error,shifted,in_box,lin_x,lin_y,lin_psi,lin_vx,lin_vy,lin_omega,lin_D,lin_delta,\
          belief_mu,belief_mass,belief_drag,belief_grip,true_mu,true_mass,true_drag,active,\
          excitation_rank,excitation_cond,latency_ms,est_x,est_y,est_psi,est_vx,est_vy,est_omega,\
-         novelty,novelty_hull,unexplained,beyond_mu,beyond_mass,beyond_drag",
+         novelty,novelty_hull,unexplained,beyond_mu,beyond_mass,beyond_drag,v_ref",
     );
     if !timings {
         s = s.replace(",solve_ms,", ",");
@@ -269,6 +274,7 @@ pub fn csv_row(m: &Sample, weights: &[f64], timings: bool) -> String {
     for v in &m.beyond {
         let _ = write!(s, ",{v}");
     }
+    let _ = write!(s, ",{}", m.v_ref);
     for v in weights {
         let _ = write!(s, ",{v}");
     }
