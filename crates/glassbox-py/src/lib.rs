@@ -536,11 +536,13 @@ struct ControllerState {
 }
 
 /// What `_step` returns: `((u, status, fallback, solved, latency_s, governor), (belief, grip,
-/// active), (iterations, qp_iterations, solve_s, cross_track, s))`.
+/// active), (iterations, qp_iterations, solve_s, cross_track, s), (novelty, unexplained, beyond,
+/// beyond_grip, v_ref))`.
 type ReportTuple = (
     ([f64; 2], &'static str, bool, bool, f64, &'static str),
     ([f64; 3], f64, usize),
     (usize, usize, f64, f64, f64),
+    (f64, bool, [f64; 3], f64, f64),
 );
 
 fn report_tuple(d: &glassbox::driver::DriverReport) -> ReportTuple {
@@ -549,6 +551,7 @@ fn report_tuple(d: &glassbox::driver::DriverReport) -> ReportTuple {
         (c.u, c.status.as_str(), c.fallback, d.solved, d.latency_s, d.governor.as_str()),
         (d.belief, d.belief_grip, d.active),
         (c.info.iterations, c.info.qp_iterations, c.info.time.total_s, c.cross_track, c.s),
+        (d.novelty.statistic, d.novelty.unexplained, d.novelty.beyond, d.novelty.beyond_grip, d.v_ref),
     )
 }
 
@@ -831,6 +834,48 @@ fn _study(
 /// `{"regime": [mu, mass, drag], "layers": [{"weight": [[...]], "bias": [...]}, ...],
 /// "activations": [...], "input_mean", "input_std", "output_mean", "output_std"}`. Returns the
 /// number of specialists written.
+/// `glassbox library extend`: learns a specialist from a run folder or a log and writes the
+/// extended library into `out`; returns the report as JSON. The GIL is released while it trains.
+#[pyfunction]
+#[pyo3(signature = (from, out, library = None, run = None, car = None, quick = false, seed = 1))]
+#[allow(clippy::too_many_arguments)]
+fn _library_extend(
+    py: Python<'_>,
+    from: PathBuf,
+    out: PathBuf,
+    library: Option<PathBuf>,
+    run: Option<String>,
+    car: Option<String>,
+    quick: bool,
+    seed: u64,
+) -> PyResult<String> {
+    use glassbox::experiments::extend::{extend, ExtendRequest};
+    use glassbox::training::drive::DriveSettings;
+    if out.as_os_str().is_empty() {
+        return Err(PyValueError::new_err("out = '': expected a folder for the new library"));
+    }
+    let mut settings = if quick { DriveSettings::quick() } else { DriveSettings::default() };
+    settings.seed = seed;
+    settings.training.seed = seed;
+    let command = format!(
+        "glassbox.library_extend(from={:?}, out={:?}, library={library:?}, run={run:?}, car={car:?}, quick={quick}, seed={seed})",
+        from.display().to_string(),
+        out.display().to_string()
+    );
+    let req = ExtendRequest { from, run, library, car, out, settings, command };
+    py.allow_threads(|| {
+        no_panic(|| {
+            let done = extend(&req, |_| {}).map_err(to_py)?;
+            let json = serde_json::json!({
+                "out": req.out.display().to_string(),
+                "specialist": done.specialist_dir.display().to_string(),
+                "report": done.report,
+            });
+            Ok(json.to_string())
+        })
+    })
+}
+
 #[pyfunction]
 #[pyo3(signature = (path, car, networks_json, source, overwrite = false))]
 fn _save_library(
@@ -938,6 +983,7 @@ fn _glassbox(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(_study, m)?)?;
     m.add_function(wrap_pyfunction!(_save_library, m)?)?;
+    m.add_function(wrap_pyfunction!(_library_extend, m)?)?;
     m.add_function(wrap_pyfunction!(default_library_path, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     // the hidden activations a user MLP may use, from the enum the Rust side evaluates

@@ -131,6 +131,38 @@ pub enum LibraryCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Grow a library by a specialist learned from a drive: the transitions of a recorded run
+    /// where the library did not explain the car (its samples.csv's `unexplained`), or every
+    /// transition of a car's log (`t,x,y,psi,vx,vy,omega,D,delta`, as `validate` reads). The new
+    /// specialist's regime is where the data point (the library's best affine blend); it is
+    /// checked on held-back transitions and kept only if it predicts them better than the
+    /// library's blend. Writes a new library folder (docs/beyond-the-library.md).
+    Extend {
+        /// A run folder (`simulate --out`) or a log CSV.
+        #[arg(long)]
+        from: PathBuf,
+        /// The run of a folder that holds several.
+        #[arg(long)]
+        run: Option<String>,
+        /// The library to extend (default: the run's).
+        #[arg(long)]
+        library: Option<PathBuf>,
+        /// The car of a log (a run names its own).
+        #[arg(long)]
+        car: Option<String>,
+        /// The new library's folder (must not exist, or be empty).
+        #[arg(long)]
+        out: PathBuf,
+        /// Small networks and data (for tests): seconds instead of minutes.
+        #[arg(long)]
+        quick: bool,
+        /// Seed of the training and the prior's states.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Greedy worst-case selection of the regimes of a library from a candidate grid.
     Select {
         /// orca or f1tenth.
@@ -215,6 +247,9 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
             )
         }
         LibraryCommand::Info { library, json: _ } => return crate::commands::train::run_info(&library),
+        LibraryCommand::Extend { from, run, library, car, out, quick, seed, json } => {
+            return run_extend(from, run, library, car, out, (quick, seed, json))
+        }
         LibraryCommand::Verify { library, specialist, from_library, jobs, json: _ } => {
             return crate::commands::train::run_verify(&library, specialist, from_library.as_deref(), jobs)
         }
@@ -244,4 +279,57 @@ pub fn run_library(cmd: LibraryCommand) -> CmdResult {
         "coverage": sel.coverage,
         "worst_after_each_pick": sel.worst,
     }))
+}
+
+fn run_extend(
+    from: PathBuf,
+    run: Option<String>,
+    library: Option<PathBuf>,
+    car: Option<String>,
+    out: PathBuf,
+    (quick, seed, json): (bool, u64, bool),
+) -> CmdResult {
+    use glassbox::experiments::extend::{extend, ExtendRequest};
+    use glassbox::training::drive::DriveSettings;
+    let mut settings = if quick { DriveSettings::quick() } else { DriveSettings::default() };
+    settings.seed = seed;
+    settings.training.seed = seed;
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let req = ExtendRequest { from, run, library, car, out, settings, command: format!("glassbox {}", args.join(" ")) };
+    let total = req.settings.training.max_epochs + req.settings.training.lbfgs_iterations;
+    let bar = crate::progress::Bar::new("learning from the drive", total);
+    let adam = req.settings.training.max_epochs;
+    let done = extend(&req, |p| match p {
+        glassbox::training::train::Progress::Adam { epoch, val_loss, .. } => {
+            bar.set_with(epoch, &format!("adam {epoch} val {val_loss:.2e}"))
+        }
+        glassbox::training::train::Progress::Lbfgs { iteration, val_loss, .. } => {
+            bar.set_with(adam + iteration, &format!("l-bfgs {iteration} val {val_loss:.2e}"))
+        }
+    })
+    .map_err(crate::args::user_error)?;
+    bar.finish();
+    let r = &done.report;
+    if json {
+        return crate::print_json(&serde_json::json!({
+            "out": req.out.display().to_string(),
+            "specialist": done.specialist_dir.display().to_string(),
+            "report": r,
+        }));
+    }
+    println!(
+        "learned from {} transitions ({} held back): the data point to mu {:.3}, mass {:.3}, drag {:.3}",
+        r.transitions, r.held_out, r.regime.mu, r.regime.mass, r.regime.drag
+    );
+    println!(
+        "  held-back RMSE (scaled): the library's blend {:.3e}, its affine blend {:.3e}, the new specialist {:.3e}",
+        r.held_out_rmse_hull, r.held_out_rmse_affine, r.held_out_rmse_new
+    );
+    println!(
+        "wrote {} ({} specialists; the new one in {})",
+        req.out.display(),
+        done.library.specialists.len(),
+        done.specialist_dir.display()
+    );
+    Ok(())
 }

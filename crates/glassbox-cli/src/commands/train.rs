@@ -165,6 +165,14 @@ fn trained_report(m: &Manifest) -> Result<&glassbox::specialist::provenance::Tra
 
 /// The error for a specialist brought from elsewhere where a training record is needed.
 fn no_record(dir: &Path, k: usize, m: &Manifest) -> String {
+    if let Some(d) = &m.drive {
+        return format!(
+            "{}: specialist {k} was learned from the drive {} (its record is in the manifest's `drive`); redo it with `glassbox library extend --from {}`",
+            dir.display(),
+            d.from,
+            d.from
+        );
+    }
     format!(
         "{}: specialist {k} came from {} and has no training record (data and training settings) to redo",
         dir.display(),
@@ -259,6 +267,7 @@ fn train_one(
         report: Some(report),
         activations: Vec::new(),
         source: None,
+        drive: None,
         weights: "weights.safetensors".into(),
         weights_hash: String::new(),
         command: command.into(),

@@ -36,6 +36,7 @@ __all__ = [
     "Measurement",
     "simulate",
     "study",
+    "library_extend",
     "default_library_path",
     "specialists",
     "to_casadi",
@@ -288,6 +289,15 @@ class Report:
     #: Cross-track error, m (positive to the left), and the arc length of the car's projection.
     cross_track: float
     s: float
+    #: The window test's statistic (NaN without a Governor, or on a short window) and its flag:
+    #: the library does not explain the car (docs/beyond-the-library.md).
+    novelty: float
+    unexplained: bool
+    #: Where the data point when it does not: ``{"mu", "mass", "drag", "grip"}`` (NaN otherwise).
+    beyond: dict
+    #: The reference speed the solve tracked, m/s (lower than asked where the believed grip
+    #: cannot carry it, ``speed="grip"``).
+    v_ref: float
 
 
 def _settings(settings: Any, options: dict[str, Any]) -> str:
@@ -328,10 +338,11 @@ class Controller:
         """One sample at time ``t`` with the measurement ``y`` (6: x, y, psi, vx, vy, omega); a
         non-finite measurement is a sensor fault: the report's ``fallback`` says the command is
         the last good plan's. ``y_governor``: the Governor's measurement, when it differs."""
-        (u, status, fallback, solved, latency, governor), (belief, grip, active), rest = self._c._step(
+        (u, status, fallback, solved, latency, governor), (belief, grip, active), rest, nov = self._c._step(
             float(t), y, y_governor
         )
         iterations, qp_iterations, solve_s, cross_track, s = rest
+        novelty, unexplained, beyond, beyond_grip, v_ref = nov
         mu, mass, drag = belief
         return Report(
             np.asarray(u),
@@ -347,6 +358,10 @@ class Controller:
             solve_s,
             cross_track,
             s,
+            novelty,
+            unexplained,
+            {"mu": beyond[0], "mass": beyond[1], "drag": beyond[2], "grip": beyond_grip},
+            v_ref,
         )
 
     def prepare(self) -> None:
@@ -486,6 +501,30 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
     """
     summary, samples = _glassbox._simulate(json.dumps(_spec_options(options)), timings)
     return json.loads(summary), _columns(samples)
+
+
+def library_extend(
+    from_: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    library: str | os.PathLike[str] | None = None,
+    run: str | None = None,
+    car: str | None = None,
+    quick: bool = False,
+    seed: int = 1,
+) -> dict[str, Any]:
+    """Grows a library by a specialist learned from a drive, as ``glassbox library extend``:
+    ``from_`` is a run folder that :func:`simulate` wrote (its transitions where the library did
+    not explain the car) or a log CSV of a car (``t,x,y,psi,vx,vy,omega,D,delta``, every
+    transition); ``library``: the library to extend (default: the run's; needed for a log);
+    ``out``: the new library's folder (must not exist, or be empty). Returns the report: the
+    regime the data point to, the held-back RMSE of the library's blend, its affine blend and
+    the new specialist. Raises ValueError for bad input (a run that never flagged, too few
+    transitions, a library that already explains the drive), FileNotFoundError for a missing
+    file."""
+    lib = None if library is None else os.fspath(library)
+    text = _glassbox._library_extend(os.fspath(from_), os.fspath(out), lib, run, car, bool(quick), int(seed))
+    return json.loads(text)
 
 
 def _names(v: Any) -> list[str]:

@@ -2,6 +2,7 @@
 //! the Phase II study and its folder on disk, and benchmark routines.
 
 pub mod bench;
+pub mod extend;
 pub mod phase1;
 pub mod scenario;
 pub mod study;

@@ -317,3 +317,54 @@ pub struct TrainReport {
     /// Validation RMSE per output in physical units.
     pub val_rmse_physical: [f64; NV],
 }
+
+/// The settings of a specialist learned from a drive.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DriveSettings {
+    /// Fewest transitions to learn from (after the held-back ones are taken out).
+    pub min_transitions: usize,
+    /// Every `held_out_every`-th transition is held back for the check.
+    pub held_out_every: usize,
+    /// Uniform states of the operating box labelled by the affine blend (the prior).
+    pub prior: usize,
+    /// The trainer's settings.
+    pub training: TrainSettings,
+    /// Seed of the prior's states.
+    pub seed: u64,
+}
+
+impl Default for DriveSettings {
+    fn default() -> Self {
+        DriveSettings {
+            min_transitions: 200,
+            held_out_every: 5,
+            prior: 4000,
+            training: TrainSettings::default(),
+            seed: 1,
+        }
+    }
+}
+
+impl DriveSettings {
+    /// Small data and networks (tests, `--quick`).
+    pub fn quick() -> Self {
+        DriveSettings { prior: 500, training: TrainSettings::quick(), ..Self::default() }
+    }
+
+    /// Checks every value; the error names the setting.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        if self.min_transitions < 10 {
+            return Err(crate::Error::setting("drive.min_transitions", self.min_transitions, "at least 10"));
+        }
+        if !(2..=1000).contains(&self.held_out_every) {
+            return Err(crate::Error::setting("drive.held_out_every", self.held_out_every, "in 2..=1000"));
+        }
+        if self.prior > 10_000_000 {
+            return Err(crate::Error::setting("drive.prior", self.prior, "at most 1e7 states"));
+        }
+        self.training.validate()
+    }
+}
+
+

@@ -52,6 +52,10 @@ pub struct Manifest {
     /// trainer made it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// Learned from a drive ([`crate::training::drive`]): where its data came from (absent for
+    /// a specialist trained on generated data).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drive: Option<DriveProvenance>,
     /// The weights file, relative to the manifest.
     pub weights: String,
     /// FNV-1a 64 of the weights file, hex.
@@ -295,6 +299,7 @@ mod tests {
             data: Some(DataSettings::quick()),
             training: Some(TrainSettings::quick()),
             source: None,
+            drive: None,
             report: Some(TrainReport {
                 protocol: Protocol::Hybrid,
                 adam_epochs: 1,
@@ -397,6 +402,31 @@ mod tests {
 
 /// Format name and version of a library manifest (`library.json`).
 pub const LIBRARY_FORMAT: &str = "glassbox-library";
+/// Where a specialist learned from a drive got its data: enough to find them again and to redo
+/// the training (`glassbox library extend` with the same run and settings).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DriveProvenance {
+    /// The run folder or log file, as given.
+    pub from: String,
+    /// FNV-1a 64 of its samples file, hex.
+    pub samples_hash: String,
+    /// Transitions learned from, and held back for the check.
+    pub transitions: usize,
+    /// See `transitions`.
+    pub held_out: usize,
+    /// The library it extends (its `library.json` hash) and the affine blend of its specialists
+    /// that labelled the prior.
+    pub library_hash: String,
+    /// See `library_hash`.
+    pub affine_weights: Vec<f64>,
+    /// The operating box of the prior's states (the library's).
+    pub operating_box: crate::specialist::OperatingBox,
+    /// The settings (the trainer's are also in the manifest's `training`).
+    pub settings: crate::specialist::provenance::DriveSettings,
+    /// Held-back RMSE, scaled: the hull's blend, the affine blend, the new specialist.
+    pub held_out_rmse: [f64; 3],
+}
+
 /// The version of [`LibraryManifest`]'s format.
 pub const LIBRARY_VERSION: u32 = 1;
 
@@ -589,6 +619,7 @@ pub fn save_external_library(
             training: None,
             report: None,
             source: Some(source.into()),
+            drive: None,
             weights: "weights.safetensors".into(),
             weights_hash: String::new(),
             command: command.into(),

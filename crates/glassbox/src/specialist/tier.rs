@@ -200,7 +200,11 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
     let boxes: Vec<super::OperatingBox> = mlps
         .iter()
         .map(|(m, _)| {
-            m.data.as_ref().map_or_else(|| super::OperatingBox::for_car(car), |d| d.operating_box(car))
+            match (&m.data, &m.drive) {
+                (Some(d), _) => d.operating_box(car),
+                (None, Some(d)) => d.operating_box,
+                (None, None) => super::OperatingBox::for_car(car),
+            }
         })
         .collect();
     if let Some(k) = boxes.iter().position(|b| *b != boxes[0]) {
