@@ -324,3 +324,128 @@ fn the_network_width_is_a_build_setting_recorded_in_the_manifests() {
     assert!(!ok && err.contains("--support") && err.contains("1..=2"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// `library extend` from a run beyond the library (mu 0.35, built-in track, tier 3b): the new
+/// library holds the shipped specialists (same hashes) and one more, labelled near mu 0.35 and
+/// recording its drive; the same condition driven with it is no longer flagged. Degenerate
+/// requests are refused by name, and nothing is written.
+#[test]
+fn extend_learns_the_regime_of_a_drive() {
+    let tmp = std::env::temp_dir().join(format!("glassbox_extend_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
+    let run = tmp.join("run");
+    let drive = |lib: &Path, out: &Path| {
+        glassbox(&[
+            "simulate",
+            "--tier",
+            "3b",
+            "--scenario",
+            "mu=0.35",
+            "--shift-at",
+            "1.5",
+            "--duration",
+            "10",
+            "--solver",
+            "rti",
+            "--no-timings",
+            "--library",
+            lib.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let (ok, stdout, err) = drive(&models, &run);
+    assert!(ok, "{stdout}\n{err}");
+    assert!(stdout.contains("unexplained_from_s"), "{stdout}");
+    let lib = tmp.join("lib");
+    let (ok, stdout, err) = glassbox(&[
+        "library",
+        "extend",
+        "--from",
+        run.to_str().unwrap(),
+        "--out",
+        lib.to_str().unwrap(),
+        "--quick",
+        "--json",
+    ]);
+    assert!(ok, "{stdout}\n{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    let mu = v["report"]["regime"]["mu"].as_f64().unwrap();
+    assert!((mu - 0.35).abs() < 0.05, "labelled mu {mu}");
+    let r = &v["report"];
+    assert!(r["held_out_rmse_new"].as_f64() < r["held_out_rmse_hull"].as_f64());
+    let (old, new) = (hashes(&models), hashes(&lib));
+    assert_eq!(new.len(), old.len() + 1);
+    assert_eq!(new[..old.len()], old[..], "the library's own specialists are copied as they are");
+    let manifest = std::fs::read_to_string(lib.join("specialist_8/manifest.json")).unwrap();
+    assert!(manifest.contains("\"drive\"") && manifest.contains("samples_hash"), "{manifest}");
+    // the same condition with the grown library: explained
+    let second = tmp.join("second");
+    let (ok, stdout, err) = drive(&lib, &second);
+    assert!(ok, "{stdout}\n{err}");
+    assert!(!stdout.contains("unexplained_from_s"), "{stdout}");
+    // refused: a run that never flagged, an existing folder, too few transitions; nothing written
+    let nominal = tmp.join("nominal");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "1",
+        "--scenario",
+        "nominal",
+        "--duration",
+        "3",
+        "--shift-at",
+        "1.5",
+        "--solver",
+        "rti",
+        "--out",
+        nominal.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    for (from, out, names) in
+        [(&nominal, tmp.join("a"), "nothing to learn"), (&run, lib.clone(), "a new folder")]
+    {
+        let (ok, _, err) = glassbox(&[
+            "library",
+            "extend",
+            "--from",
+            from.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quick",
+        ]);
+        assert!(!ok && err.contains(names), "{err}");
+    }
+    assert!(!tmp.join("a").exists());
+    let short = tmp.join("short");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--tier",
+        "3b",
+        "--scenario",
+        "mu=0.35",
+        "--shift-at",
+        "1.5",
+        "--duration",
+        "4",
+        "--solver",
+        "rti",
+        "--no-timings",
+        "--out",
+        short.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = glassbox(&[
+        "library",
+        "extend",
+        "--from",
+        short.to_str().unwrap(),
+        "--out",
+        tmp.join("b").to_str().unwrap(),
+        "--quick",
+    ]);
+    assert!(!ok && err.contains("drive.transitions"), "{err}");
+    assert!(!tmp.join("b").exists());
+    let _ = std::fs::remove_dir_all(&tmp);
+}

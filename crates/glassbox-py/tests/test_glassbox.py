@@ -192,8 +192,10 @@ def test_bad_input_raises_clear_exceptions():
         glassbox.Library.load("/no/such/library")
     with pytest.raises(FileNotFoundError):
         glassbox.Track.load("/no/such/track.csv")
-    with pytest.raises(ValueError, match="unknown field `speed`"):
-        glassbox.simulate(speed=3.0)
+    with pytest.raises(ValueError, match="unknown field `velocity`"):
+        glassbox.simulate(velocity=3.0)
+    with pytest.raises(ValueError, match="speed.*auto.*fixed.*grip"):
+        glassbox.simulate(speed="fast")
     with pytest.raises(ValueError, match="model"):
         glassbox.Nmpc(model="neural")
     with pytest.raises(ValueError, match="library"):
@@ -387,3 +389,40 @@ def test_a_one_stage_horizon_runs_instead_of_panicking():
 def test_a_study_into_an_empty_folder_name_is_refused():
     with pytest.raises(ValueError, match="out = ''"):
         glassbox.study(out="", tiers="1", scenarios="wet", seeds=1)
+
+
+def test_beyond_the_library_from_python(tmp_path):
+    """A condition beyond the hull, as a scenario: the Python loop's reports flag it and slow
+    down as simulate's samples do; library_extend grows the library from the run, and refuses a
+    run that never flagged."""
+    options = {"tier": "3b", "scenario": "mu=0.35", "shift_at": 1.5, "duration": 10.0, "solver": "rti"}
+    summary, smp = glassbox.simulate(library=LIBRARY, timings=False, **options)
+    assert summary["unexplained_from_s"] >= 1.5
+    controller = glassbox.Controller(library=LIBRARY, **options)
+    plant = glassbox.Plant(controller)
+    flags, speeds = [], []
+    for _ in range(len(smp["t"])):
+        m = plant.measure()
+        controller.tell_regime(*plant.told())
+        r = controller.step(plant.time, m.controller, m.governor)
+        plant.actuate(r.u, r.latency_s)
+        controller.prepare()
+        plant.advance()
+        flags.append(r.unexplained)
+        speeds.append(r.v_ref)
+    assert any(flags)
+    assert flags == list(smp["unexplained"])
+    assert np.array_equal(np.asarray(speeds), smp["v_ref"])
+    out = tmp_path / "run"
+    run_cli(
+        "simulate", "--library", str(LIBRARY), "--tier", "3b", "--scenario", "mu=0.35", "--shift-at", "1.5",
+        "--duration", "10", "--solver", "rti", "--no-timings", "--out", str(out),
+    )
+    report = glassbox.library_extend(out, tmp_path / "lib", quick=True)
+    assert abs(report["report"]["regime"]["mu"] - 0.35) < 0.05
+    assert (tmp_path / "lib" / "library.json").is_file()
+    nominal = tmp_path / "nominal"
+    run_cli("simulate", "--tier", "1", "--scenario", "nominal", "--duration", "3", "--shift-at", "1.5", "--out", str(nominal))
+    with pytest.raises(ValueError, match="nothing to learn"):
+        glassbox.library_extend(nominal, tmp_path / "lib2", quick=True)
+    assert not (tmp_path / "lib2").exists()

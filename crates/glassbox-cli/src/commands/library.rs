@@ -295,7 +295,15 @@ fn run_extend(
     settings.seed = seed;
     settings.training.seed = seed;
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let req = ExtendRequest { from, run, library, car, out, settings, command: format!("glassbox {}", args.join(" ")) };
+    let req = ExtendRequest {
+        from,
+        run,
+        library,
+        car,
+        out,
+        settings,
+        command: format!("glassbox {}", args.join(" ")),
+    };
     let total = req.settings.training.max_epochs + req.settings.training.lbfgs_iterations;
     let bar = crate::progress::Bar::new("learning from the drive", total);
     let adam = req.settings.training.max_epochs;

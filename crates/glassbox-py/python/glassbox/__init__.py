@@ -451,7 +451,7 @@ class Plant:
 
 
 _TEXT_COLUMNS = {"status", "governor"}
-_BOOL_COLUMNS = {"fallback", "shifted", "in_box"}
+_BOOL_COLUMNS = {"fallback", "shifted", "in_box", "unexplained"}
 
 
 def _columns(text: str) -> dict[str, np.ndarray]:

@@ -317,6 +317,9 @@ pub struct Governor {
     aff_one: Vec<f64>,
     /// The measurement noise on the velocities the window's rows difference (0: exact).
     noise: [f64; 3],
+    /// The specialists' errors are known ([`Governor::set_model_error`]): without them the
+    /// window test has no floor and is off.
+    floor_known: bool,
     fit: WindowFit,
 }
 
@@ -407,6 +410,7 @@ impl Governor {
             aff_b: vec![0.0; n],
             aff_one: vec![0.0; n],
             noise: [0.0; 3],
+            floor_known: false,
             fit: WindowFit::default(),
         })
     }
@@ -446,6 +450,7 @@ impl Governor {
             return false;
         }
         self.model_error = sigma;
+        self.floor_known = true;
         true
     }
 
@@ -480,12 +485,19 @@ impl Governor {
         true
     }
 
-    /// How well the library explains the window after the last update ([`WindowFit`]). Its
+    /// How well the library explains the window after the last update ([`WindowFit`]; no rows
+    /// when the specialists' errors are unknown, [`Governor::set_model_error`]: a library that
+    /// records none, such as one brought from elsewhere, cannot be tested). Its
     /// floor per row is `sqrt(sum_d ((m Ts sigma_d)^2 + 2 n_d^2 + (FIT_FLOOR Ts)^2) / s_d^2)`
     /// with `sigma_d` the specialists' validation errors, `n_d` the measurement noise (a velocity
     /// change differences two measurements), `s_d` the output scales.
     pub fn window_fit(&self) -> WindowFit {
         self.fit
+    }
+
+    /// Whether the window test runs: the specialists' errors are known.
+    pub fn window_test_on(&self) -> bool {
+        self.floor_known
     }
 
     /// The best affine blend of the window (weights sum to 1, signs free), after the last update:
@@ -515,6 +527,9 @@ impl Governor {
     /// The window test after an update: the best simplex blend without the proximal term, the
     /// best affine blend near it (a ridge toward it, [`AFFINE_RIDGE`] or [`AFFINE_RIDGE_NOISY`]), and their residuals against the floor.
     fn fit_window(&mut self, mean_diag: f64) {
+        if !self.floor_known {
+            return;
+        }
         let n = self.n;
         let (span, rows) = self.rows();
         // the simplex fit: the data alone, a vanishing ridge for the directions not excited

@@ -365,6 +365,8 @@ pub struct Mpcc<Q: QpSolver> {
     /// `prepared_model`, made in `preparation_s`.
     prepared: bool,
     prepared_model: Vec<f64>,
+    /// The cap on the grip of the friction limit ([`NmpcSolver::cap_grip`]).
+    grip_cap: Option<f64>,
     preparation_s: f64,
     track: Track,
     half_width: f64,
@@ -444,6 +446,7 @@ impl<Q: QpSolver> Mpcc<Q> {
             settings,
             converged: None,
             prepared: false,
+            grip_cap: None,
             prepared_model: Vec::with_capacity(ocp.np),
             preparation_s: 0.0,
             track: track.clone(),
@@ -751,7 +754,27 @@ fn wrap_angle(a: f64) -> f64 {
     }
 }
 
+impl<Q: QpSolver> Mpcc<Q> {
+    /// `a_max` under the grip cap, if any.
+    fn capped(&self, ocp: &Ocp, a_max: f64) -> f64 {
+        let car = &ocp.car;
+        match self.grip_cap {
+            Some(g) if g.is_finite() && g > 0.0 => {
+                a_max.min(self.settings.friction_use * g * (car.front.d + car.rear.d) / car.m)
+            }
+            _ => a_max,
+        }
+    }
+}
+
 impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
+    fn cap_grip(&mut self, grip: Option<f64>) {
+        if grip != self.grip_cap {
+            // the prepared linearisation holds the old limit
+            self.grip_cap = grip;
+            self.prepared = false;
+        }
+    }
     fn solve(&mut self, ocp: &Ocp, p: &Params<'_>) -> SolveInfo {
         let start = Instant::now();
         let mut info = SolveInfo::start();
@@ -776,7 +799,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         let len = self.track.length();
         let s0 = self.track.project([p.x0[0], p.x0[1]], Some(self.theta[0])).s;
         self.theta[0] += wrap_signed(s0 - self.theta[0], len);
-        let a_max = lateral_limit(ocp, p.model, self.settings.friction_use);
+        let a_max = self.capped(ocp, lateral_limit(ocp, p.model, self.settings.friction_use));
         // a cold start relinearises a few times at the same sample (the first linearisation is
         // the centre line's); the converged racer until the applied input settles
         let (iterations, settle) = match (cold, self.converged) {
@@ -854,7 +877,7 @@ impl<Q: QpSolver> NmpcSolver for Mpcc<Q> {
         }
         let t = Instant::now();
         self.unwrap_progress();
-        let a_max = lateral_limit(ocp, model, self.settings.friction_use);
+        let a_max = self.capped(ocp, lateral_limit(ocp, model, self.settings.friction_use));
         self.eval.load(&self.x, &self.u, model, ocp.horizon());
         self.eval.eval(ocp);
         let x0: [f64; NX] = std::array::from_fn(|i| self.x[i]);

@@ -178,6 +178,11 @@ pub trait NmpcSolver {
     /// expected to take. A solve whose parameters differ linearises again itself. Default:
     /// nothing (every solve linearises at its measurement).
     fn prepare(&mut self, _ocp: &Ocp, _model: &[f64]) {}
+    /// A cap on the grip `mu / mass` the plan may use beyond its model's (`None`: the model's
+    /// own), for a controller that knows its model overstates the grip
+    /// ([`crate::driver::novelty`]). Default: ignored (the tracking solvers have no friction
+    /// limit; their speed is capped instead, [`crate::driver::speed`]).
+    fn cap_grip(&mut self, _grip: Option<f64>) {}
 }
 
 impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
@@ -195,6 +200,9 @@ impl<S: NmpcSolver + ?Sized> NmpcSolver for Box<S> {
     }
     fn name(&self) -> String {
         (**self).name()
+    }
+    fn cap_grip(&mut self, grip: Option<f64>) {
+        (**self).cap_grip(grip)
     }
     fn linearization(&self) -> Option<([f64; NX], [f64; NU])> {
         (**self).linearization()

@@ -305,6 +305,13 @@ impl<S: NmpcSolver> Driver<S> {
             },
             _ => None,
         };
+        if let Law::Adaptive(m) = &law {
+            if m.adaptation.adapt && !m.adaptation.governor.window_test_on() {
+                warnings.push(
+                    "the library records no validation error of its specialists: the window test of whether it explains the car is off (docs/beyond-the-library.md)".into(),
+                );
+            }
+        }
         let model = vec![0.0; ocp.np];
         let actuation = Actuation::new(law.controller().u_prev());
         let v_asked = law.controller().settings.v_ref;
@@ -554,10 +561,14 @@ impl<S: NmpcSolver> Driver<S> {
                 }
                 // the grip believed: the blend's, or where the data point beyond the hull, less
                 let (_, mut grip) = Regime::implied(m.adaptation.weights(), m.regimes());
-                if novelty.unexplained && novelty.beyond_grip.is_finite() {
-                    grip = grip.min(novelty.beyond_grip);
+                let beyond =
+                    (novelty.unexplained && novelty.beyond_grip > 0.0).then_some(novelty.beyond_grip);
+                if let Some(b) = beyond {
+                    grip = grip.min(b);
                 }
                 limit(&mut m.controller, grip, novelty.unexplained);
+                // the racer's friction limit: where the data point below the blend's grip, theirs
+                m.controller.sqp.cap_grip(beyond);
                 let joint = &self.joint;
                 let model = &mut self.model;
                 let rep = free.then(|| {

@@ -91,14 +91,22 @@ pub fn extend(
     if req.out.exists() {
         let empty = std::fs::read_dir(&req.out).map(|mut d| d.next().is_none()).unwrap_or(false);
         if !empty {
-            return Err(bad("extend.out", req.out.display(), "a new folder (this one exists and is not empty)"));
+            return Err(bad(
+                "extend.out",
+                req.out.display(),
+                "a new folder (this one exists and is not empty)",
+            ));
         }
     }
     let lib_json = lib_dir.join("library.json");
     let lib_bytes = std::fs::read(&lib_json).map_err(|e| crate::Error::io(&lib_json, e))?;
     let (lib, _) = store::load_library(&lib_dir)?;
     if lib.car != car.name {
-        return Err(bad("extend.library", lib_dir.display(), format!("a library of the {} car (it is the {} car's)", car.name, lib.car)));
+        return Err(bad(
+            "extend.library",
+            lib_dir.display(),
+            format!("a library of the {} car (it is the {} car's)", car.name, lib.car),
+        ));
     }
     let tier = match run_tier {
         Some(t @ (Tier::Adam | Tier::Hybrid)) => t,
@@ -115,7 +123,8 @@ pub fn extend(
     let name = req.out.file_name().map_or("library".into(), |n| n.to_string_lossy().into_owned());
     let tmp = parent.join(format!(".{name}.extending-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
-    let written = write_library(&tmp, &lib_dir, &lib, &mlp, &report, req, &car, &samples_path, &lib_bytes, &set);
+    let written =
+        write_library(&tmp, &lib_dir, &lib, &mlp, &report, req, &car, &samples_path, &lib_bytes, &set);
     let out = match written {
         Ok(out) => out,
         Err(e) => {
@@ -151,7 +160,8 @@ fn write_library(
         for f in std::fs::read_dir(&src).map_err(|err| crate::Error::io(&src, err))? {
             let f = f.map_err(|err| crate::Error::io(&src, err))?;
             if f.path().is_file() {
-                std::fs::copy(f.path(), dst.join(f.file_name())).map_err(|err| crate::Error::io(f.path(), err))?;
+                std::fs::copy(f.path(), dst.join(f.file_name()))
+                    .map_err(|err| crate::Error::io(f.path(), err))?;
             }
         }
     }

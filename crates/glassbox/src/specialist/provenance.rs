@@ -366,5 +366,3 @@ impl DriveSettings {
         self.training.validate()
     }
 }
-
-

@@ -199,12 +199,10 @@ pub fn load_tier(car: &CarParams, tier: Tier, dir: &Path) -> Result<SpecialistSe
     // one box for the library: the closed loop reports the time spent outside it
     let boxes: Vec<super::OperatingBox> = mlps
         .iter()
-        .map(|(m, _)| {
-            match (&m.data, &m.drive) {
-                (Some(d), _) => d.operating_box(car),
-                (None, Some(d)) => d.operating_box,
-                (None, None) => super::OperatingBox::for_car(car),
-            }
+        .map(|(m, _)| match (&m.data, &m.drive) {
+            (Some(d), _) => d.operating_box(car),
+            (None, Some(d)) => d.operating_box,
+            (None, None) => super::OperatingBox::for_car(car),
         })
         .collect();
     if let Some(k) = boxes.iter().position(|b| *b != boxes[0]) {

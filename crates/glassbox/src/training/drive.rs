@@ -87,11 +87,21 @@ impl Drive {
         let mut d = Drive::default();
         for (line, f) in records {
             if f.len() != header.len() {
-                return Err(crate::Error::parse(path, line, 1, format!("{} fields, the header has {}", f.len(), header.len())));
+                return Err(crate::Error::parse(
+                    path,
+                    line,
+                    1,
+                    format!("{} fields, the header has {}", f.len(), header.len()),
+                ));
             }
             let num = |c: usize| -> Result<f64, crate::Error> {
                 f[c].parse::<f64>().map_err(|_| {
-                    crate::Error::parse(path, line, c + 1, format!("`{}` in column `{}` is not a number", f[c], header[c]))
+                    crate::Error::parse(
+                        path,
+                        line,
+                        c + 1,
+                        format!("`{}` in column `{}` is not a number", f[c], header[c]),
+                    )
                 })
             };
             d.t.push(num(tc)?);
@@ -105,7 +115,12 @@ impl Drive {
                 "true" => true,
                 "false" => false,
                 other => {
-                    return Err(crate::Error::parse(path, line, fc + 1, format!("`{other}` in column `unexplained`: true or false")))
+                    return Err(crate::Error::parse(
+                        path,
+                        line,
+                        fc + 1,
+                        format!("`{other}` in column `unexplained`: true or false"),
+                    ))
                 }
             });
         }
@@ -162,17 +177,18 @@ pub fn learn(
     let n = set.specialists.len();
     let (mut fit, mut check) = (Dataset::default(), Dataset::default());
     for (k, (z, y)) in drive.z.iter().zip(&drive.y).enumerate() {
-        let to = if k % settings.held_out_every == settings.held_out_every - 1 { &mut check } else { &mut fit };
+        let to =
+            if k % settings.held_out_every == settings.held_out_every - 1 { &mut check } else { &mut fit };
         to.z.push(*z);
         to.y.push(*y);
     }
     if fit.len() < settings.min_transitions || check.is_empty() {
         return Err(crate::Error::setting(
             "drive.transitions",
-            drive.len(),
+            format!("{} (of {}, {} held back)", fit.len(), drive.len(), check.len()),
             format!(
-                "at least {} transitions to learn from (and 1 in {} held back); the drive has {}",
-                settings.min_transitions, settings.held_out_every, drive.len()
+                "at least {} transitions to learn from, after 1 in {} is held back",
+                settings.min_transitions, settings.held_out_every
             ),
         ));
     }
@@ -258,7 +274,7 @@ pub fn learn(
         prior_states: settings.prior,
         training,
     };
-    if !(r_new < r_hull) {
+    if r_new.is_nan() || r_new >= r_hull {
         return Err(crate::Error::Failed(format!(
             "the library already explains the drive: on the {} held-back transitions the new specialist's RMSE {:.3e} is no better than the hull's blend's {:.3e} (nothing to learn)",
             report.held_out, r_new, r_hull
@@ -330,7 +346,8 @@ mod tests {
     #[test]
     fn transitions_take_the_midpoint_and_the_mean_acceleration() {
         let t = [0.0, 0.1, 0.2];
-        let x = [[0.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.1, 0.0, 0.0, 1.2, 0.1, 0.2], [0.2, 0.0, 0.0, 1.2, 0.1, 0.2]];
+        let x =
+            [[0.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.1, 0.0, 0.0, 1.2, 0.1, 0.2], [0.2, 0.0, 0.0, 1.2, 0.1, 0.2]];
         let u = [[0.5, 0.1], [0.5, 0.1]];
         let d = transitions(&t, &x, &u, &[true, false]);
         assert_eq!(d.len(), 1);
