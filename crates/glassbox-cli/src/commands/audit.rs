@@ -253,6 +253,9 @@ fn audit_run(dir: &Path, name: Option<&str>, step: Option<usize>, library: Optio
         });
     }
     out["largest_contributions"] = serde_json::json!(largest);
+    // an extrapolated blend (the opt-in `--extrapolate`) leaves the specialists' hull: say so
+    out["extrapolate"] = serde_json::json!(entry.spec.extrapolate);
+    out["outside_hull"] = serde_json::json!(w.iter().any(|wi| *wi < 0.0));
     print_json(&out)
 }
 

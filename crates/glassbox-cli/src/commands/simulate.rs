@@ -177,6 +177,12 @@ pub struct Args {
     /// track's tightest corner; lowered at once, raised slowly; docs/beyond-the-library.md).
     #[arg(long, default_value = "auto")]
     pub speed: String,
+    /// Opt-in: where the library does not explain the car, the adaptive controller plans with
+    /// the best affine blend of its window (weights >= -1, summing to 1): the model leaves the
+    /// specialists' convex hull along their own directions. Recorded in run.json
+    /// (docs/beyond-the-library.md).
+    #[arg(long)]
+    pub extrapolate: bool,
     /// Leave wall-clock fields (solve times) out of the JSON and CSV, so that two runs compare
     /// byte for byte.
     #[arg(long)]
@@ -309,6 +315,7 @@ impl Args {
                 .map_err(|e| format!("--governor-input: {}", user_error(e)))?,
             speed: glassbox::driver::SpeedChoice::parse(&self.speed)
                 .map_err(|e| format!("--speed: {}", user_error(e)))?,
+            extrapolate: self.extrapolate,
         })
     }
 }
@@ -457,6 +464,8 @@ pub fn run(a: Args) -> CmdResult {
         p.settings.tier.name(),
         p.settings.scenario.name(),
     );
+    let title =
+        if spec.extrapolate { format!("{title}; extrapolating beyond the library's hull") } else { title };
     write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
     warn_summary(controller.name(), &run.summary);
     if a.json {

@@ -82,6 +82,11 @@ struct RunArgs {
     /// 2: the controller sees the noisy measurement), ekf or joint (see `simulate --estimator`).
     #[arg(long, default_value = "auto")]
     estimator: String,
+    /// The tracking controllers' speed: fixed (the default: the paper's protocol, the tables of
+    /// docs/study.md), grip (v_ref as a ceiling under the speed the grip each controller believes
+    /// can carry) or auto (grip with the consistent Governor); see `simulate --speed`.
+    #[arg(long, default_value = "fixed")]
+    speed: String,
     /// Jitter of the shift time, +- S seconds, per seed (off by default).
     #[arg(long, default_value_t = 0.0)]
     shift_jitter: f64,
@@ -198,6 +203,7 @@ fn run_study(a: RunArgs) -> CmdResult {
             .map_err(|e| format!("--governor: {}", user_error(e)))?,
         estimator: glassbox::driver::EstimatorChoice::parse(&a.estimator)
             .map_err(|e| format!("--estimator: {}", user_error(e)))?,
+        speed: glassbox::driver::SpeedChoice::parse(&a.speed).map_err(|e| format!("--speed: {}", user_error(e)))?,
         shift_jitter: a.shift_jitter,
         library_hybrid: a.library_hybrid.clone(),
         library_adam: a.library_adam.clone(),

@@ -161,6 +161,25 @@ pub struct DriverSettings {
     /// The tracking controller's speed ceiling from the grip it believes ([`speed`]; `None`: the
     /// reference speed as given, the paper's protocol).
     pub grip_speed: Option<GripSpeed>,
+    /// Opt-in: where the library does not explain the car, plan with the best affine blend of
+    /// the Governor's window (weights summing to 1, each at least `min_weight`) instead of the
+    /// hull's: the model then leaves the specialists' convex hull along their own directions
+    /// (`None`, the default: the hull, every model a mix of verified specialists).
+    pub extrapolation: Option<Extrapolation>,
+}
+
+/// The opt-in extrapolation beyond the library's hull ([`DriverSettings::extrapolation`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Extrapolation {
+    /// The lowest weight a specialist may take (negative: the blend leaves the hull).
+    pub min_weight: f64,
+}
+
+impl Default for Extrapolation {
+    fn default() -> Self {
+        Extrapolation { min_weight: -1.0 }
+    }
 }
 
 impl DriverSettings {
@@ -176,6 +195,11 @@ impl DriverSettings {
         self.novelty.validate()?;
         if let Some(g) = &self.grip_speed {
             g.validate()?;
+        }
+        if let Some(e) = &self.extrapolation {
+            if !(e.min_weight.is_finite() && (-10.0..=0.0).contains(&e.min_weight)) {
+                return Err(crate::Error::setting("extrapolation.min_weight", e.min_weight, "in [-10, 0]"));
+            }
         }
         if let Latency::Fixed(l) = self.real_time.latency {
             if !(l.is_finite() && l >= 0.0) {
@@ -258,6 +282,8 @@ pub struct Driver<S: NmpcSolver> {
     /// The speed ceiling (built at the first sample, on its track) and the speed asked for.
     ceiling: Option<SpeedCeiling>,
     v_asked: f64,
+    /// The extrapolated blend's weights (opt-in), sized once.
+    extrapolated: Vec<f64>,
     /// The controller's account of the input at the wheels.
     actuation: Actuation,
     /// The Governor's last transition start (state, input).
@@ -315,6 +341,7 @@ impl<S: NmpcSolver> Driver<S> {
         let model = vec![0.0; ocp.np];
         let actuation = Actuation::new(law.controller().u_prev());
         let v_asked = law.controller().settings.v_ref;
+        let np = ocp.np;
         Driver {
             law,
             settings,
@@ -325,6 +352,7 @@ impl<S: NmpcSolver> Driver<S> {
             monitor: NoveltyMonitor::new(settings.novelty),
             ceiling: None,
             v_asked,
+            extrapolated: vec![0.0; np],
             actuation,
             prev: None,
             busy_until: f64::NEG_INFINITY,
@@ -571,6 +599,24 @@ impl<S: NmpcSolver> Driver<S> {
                 m.controller.sqp.cap_grip(beyond);
                 let joint = &self.joint;
                 let model = &mut self.model;
+                // the opt-in extrapolation: the affine blend, clipped below and renormalised
+                let extrapolate = match self.settings.extrapolation {
+                    Some(e) if novelty.unexplained => {
+                        let w = &mut self.extrapolated;
+                        w.copy_from_slice(m.adaptation.governor.affine_weights());
+                        for v in w.iter_mut() {
+                            *v = v.max(e.min_weight);
+                        }
+                        let sum: f64 = w.iter().sum();
+                        let ok = sum > 0.0 && w.iter().all(|v| v.is_finite());
+                        if ok {
+                            w.iter_mut().for_each(|v| *v /= sum);
+                        }
+                        ok
+                    }
+                    _ => false,
+                };
+                let extrapolated = &self.extrapolated;
                 let rep = free.then(|| {
                     let x0 = if compensate {
                         model.copy_from_slice(m.adaptation.weights());
@@ -579,6 +625,7 @@ impl<S: NmpcSolver> Driver<S> {
                         x_ctrl
                     };
                     match joint {
+                        _ if extrapolate => m.solve_with_weights(track, &x0, extrapolated).0,
                         Some(j) => m.solve_with_weights(track, &x0, j.weights()).0,
                         None => m.solve(track, &x0).0,
                     }
@@ -684,6 +731,7 @@ mod tests {
             governor_regressors_on_estimate: true,
             novelty: NoveltySettings { raise: 5.0, ..Default::default() },
             grip_speed: Some(GripSpeed::default()),
+            extrapolation: Some(Extrapolation { min_weight: -0.5 }),
         };
         let json = serde_json::to_string(&s).unwrap();
         let back: DriverSettings = serde_json::from_str(&json).unwrap();

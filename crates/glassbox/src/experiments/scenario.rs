@@ -262,6 +262,9 @@ pub struct ScenarioSettings {
     /// The tracking controller's grip-aware speed ceiling (`None`: `v_ref` as given, the paper's
     /// protocol and the study's; [`crate::driver::speed`]).
     pub grip_speed: Option<crate::driver::GripSpeed>,
+    /// Opt-in: plan beyond the hull where the library does not explain the car
+    /// ([`crate::driver::DriverSettings::extrapolation`]).
+    pub extrapolation: Option<crate::driver::Extrapolation>,
 }
 
 impl ScenarioSettings {
@@ -288,6 +291,7 @@ impl ScenarioSettings {
             governor_on_estimate: false,
             governor_regressors_on_estimate: false,
             grip_speed: None,
+            extrapolation: None,
         }
     }
 
@@ -535,6 +539,7 @@ impl Experiment {
             governor_regressors_on_estimate: s.governor_regressors_on_estimate,
             novelty: Default::default(),
             grip_speed: s.grip_speed,
+            extrapolation: s.extrapolation,
         }
     }
 
@@ -751,6 +756,11 @@ pub struct ExperimentSpec {
     /// `grip` (`v_ref` as a ceiling under the speed the believed grip carries,
     /// [`crate::driver::speed`]).
     pub speed: crate::driver::SpeedChoice,
+    /// Opt-in: where the library does not explain the car, the adaptive controller plans with
+    /// the best affine blend of its window (the model leaves the specialists' hull;
+    /// [`crate::driver::DriverSettings::extrapolation`]). Off by default: the paper's blend stays
+    /// inside the hull on purpose.
+    pub extrapolate: bool,
 }
 
 impl Default for ExperimentSpec {
@@ -792,6 +802,7 @@ impl Default for ExperimentSpec {
             estimator: EstimatorChoice::Auto,
             governor_input: GovernorInput::Raw,
             speed: crate::driver::SpeedChoice::Auto,
+            extrapolate: false,
         }
     }
 }
@@ -998,6 +1009,7 @@ impl ExperimentSpec {
             other => other,
         };
         s.grip_speed = (speed == SpeedChoice::Grip).then(crate::driver::GripSpeed::default);
+        s.extrapolation = self.extrapolate.then(crate::driver::Extrapolation::default);
         (s.governor_on_estimate, s.governor_regressors_on_estimate) =
             match (self.governor_input, s.estimator.is_some()) {
                 (GovernorInput::Raw, _) => (false, false),

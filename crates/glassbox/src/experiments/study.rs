@@ -100,6 +100,20 @@ pub struct StudySettings {
     /// left out when off, as `error_move`; on noisy measurements the runs turn it off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub surprise: Option<f64>,
+    /// The tracking controllers' speed ([`crate::driver::speed`]): `fixed` (the paper's
+    /// protocol, the default; left out of the configuration, so that earlier studies keep their
+    /// hashes), `grip` (the reference speed as a ceiling under the grip each controller
+    /// believes), or `auto` (`grip` with the consistent Governor).
+    #[serde(default = "fixed_speed", skip_serializing_if = "is_fixed_speed")]
+    pub speed: crate::driver::SpeedChoice,
+}
+
+fn fixed_speed() -> crate::driver::SpeedChoice {
+    crate::driver::SpeedChoice::Fixed
+}
+
+fn is_fixed_speed(s: &crate::driver::SpeedChoice) -> bool {
+    *s == crate::driver::SpeedChoice::Fixed
 }
 
 fn is_track(o: &Objective) -> bool {
@@ -322,6 +336,13 @@ pub fn scenario_settings(
     };
     s.set_estimator(settings.estimator, settings.governor)
         .expect("the name and the noise checked by StudySettings::validate, the filters' defaults valid");
+    use crate::driver::SpeedChoice;
+    let grip = match settings.speed {
+        SpeedChoice::Grip => true,
+        SpeedChoice::Auto => settings.governor == crate::adaptation::governor::GovernorKind::Consistent,
+        SpeedChoice::Fixed => false,
+    };
+    s.grip_speed = (grip && settings.objective == Objective::Track).then(crate::driver::GripSpeed::default);
     s
 }
 
@@ -697,6 +718,7 @@ mod tests {
             estimator: EstimatorChoice::None,
             objective: Objective::Track,
             race: None,
+            speed: crate::driver::SpeedChoice::Fixed,
             error_move: None,
             surprise: None,
         };

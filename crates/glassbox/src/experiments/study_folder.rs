@@ -54,6 +54,9 @@ pub struct StudySpec {
     pub governor: crate::adaptation::governor::GovernorKind,
     /// `auto`, `none`, `ekf` or `joint`.
     pub estimator: EstimatorChoice,
+    /// The tracking controllers' speed: `fixed` (the default, the paper's protocol), `grip` or
+    /// `auto` ([`StudySettings::speed`]).
+    pub speed: crate::driver::SpeedChoice,
     /// Jitter of the shift time, +- s, per seed.
     pub shift_jitter: f64,
     /// Hybrid library (tiers 1, 2 take its regimes; 3b its MLPs); `None`:
@@ -85,6 +88,7 @@ impl Default for StudySpec {
             measurement_noise: None,
             governor: Default::default(),
             estimator: EstimatorChoice::Auto,
+            speed: crate::driver::SpeedChoice::Fixed,
             shift_jitter: 0.0,
             library_hybrid: None,
             library_adam: None,
@@ -138,6 +142,13 @@ impl StudySpec {
             }
             (None, false) => None,
         };
+        if racing && self.speed == crate::driver::SpeedChoice::Grip {
+            return Err(crate::Error::setting(
+                "study.speed",
+                "grip",
+                "fixed or auto when racing (the MPCC's friction limit sets its speed)",
+            ));
+        }
         let defaults = ScenarioSettings::defaults(&car, &track);
         let mut libraries = Vec::new();
         let mut library_hashes = Vec::new();
@@ -170,6 +181,7 @@ impl StudySpec {
             shift_at,
             duration,
             estimator: self.estimator,
+            speed: self.speed,
             objective: self.objective,
             race,
             error_move: Some(governor.error_move).filter(|d| *d > 0.0),
