@@ -203,7 +203,8 @@ fn run_study(a: RunArgs) -> CmdResult {
             .map_err(|e| format!("--governor: {}", user_error(e)))?,
         estimator: glassbox::driver::EstimatorChoice::parse(&a.estimator)
             .map_err(|e| format!("--estimator: {}", user_error(e)))?,
-        speed: glassbox::driver::SpeedChoice::parse(&a.speed).map_err(|e| format!("--speed: {}", user_error(e)))?,
+        speed: glassbox::driver::SpeedChoice::parse(&a.speed)
+            .map_err(|e| format!("--speed: {}", user_error(e)))?,
         shift_jitter: a.shift_jitter,
         library_hybrid: a.library_hybrid.clone(),
         library_adam: a.library_adam.clone(),
