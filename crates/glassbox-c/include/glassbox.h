@@ -95,6 +95,17 @@ typedef struct {
   double s;
   // Cross-track error, m (positive to the left).
   double cross_track;
+  // The window test's statistic: what the library's hull costs the fit of the Governor's
+  // window (NaN without a Governor, or on a short window).
+  double novelty;
+  // The library does not explain the car (the test's flag).
+  bool unexplained;
+  // Where the data point when it does not: `(mu, mass, drag)` of the best affine blend (NaN
+  // otherwise).
+  double beyond[3];
+  // The reference speed the solve tracked, m/s (below the one asked for where the believed
+  // grip cannot carry it).
+  double v_ref;
 } GbReport;
 
 // The plant's regime as the oracle is told it: `(mu, mass, drag)` over the last sample, now,

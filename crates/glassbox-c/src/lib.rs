@@ -164,6 +164,17 @@ pub struct GbReport {
     pub s: f64,
     /// Cross-track error, m (positive to the left).
     pub cross_track: f64,
+    /// The window test's statistic: what the library's hull costs the fit of the Governor's
+    /// window (NaN without a Governor, or on a short window).
+    pub novelty: f64,
+    /// The library does not explain the car (the test's flag).
+    pub unexplained: bool,
+    /// Where the data point when it does not: `(mu, mass, drag)` of the best affine blend (NaN
+    /// otherwise).
+    pub beyond: [f64; 3],
+    /// The reference speed the solve tracked, m/s (below the one asked for where the believed
+    /// grip cannot carry it).
+    pub v_ref: f64,
 }
 
 impl From<&DriverReport> for GbReport {
@@ -184,6 +195,10 @@ impl From<&DriverReport> for GbReport {
             solve_s: c.info.time.total_s,
             s: c.s,
             cross_track: c.cross_track,
+            novelty: d.novelty.statistic,
+            unexplained: d.novelty.unexplained,
+            beyond: d.novelty.beyond,
+            v_ref: d.v_ref,
         }
     }
 }
