@@ -111,3 +111,32 @@ fn reusing_the_trial_point_gives_the_same_iterates() {
     }
     assert!(multi > 100, "only {multi} solves took more than one iteration: nothing was reused");
 }
+
+/// RTI along the loop: with the proximal weight carried from sample to sample (the default),
+/// the one-iteration plans of the bench's states (physics model) come within 1e-3 of the
+/// converged SQP's objective (median, relative); started at `prox` again every sample they stop
+/// more than 1e-2 short (a few percent: the proximal term holds each step back).
+#[test]
+fn rti_with_the_proximal_weight_carried_converges_along_the_loop() {
+    let car = CarParams::orca();
+    let track = Track::builtin();
+    let record = bench_states(&car, &track, 6.0);
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let p = [1.0, 1.0, 1.0];
+    let converged = replay_with(&ocp, &p, &track, &record, SqpSettings::default());
+    let median_gap = |settings: SqpSettings| {
+        let rti = replay_with(&ocp, &p, &track, &record, settings);
+        let mut gaps: Vec<f64> = rti
+            .iter()
+            .zip(&converged)
+            .filter(|(_, c)| c.status == SolveStatus::Solved)
+            .map(|(r, c)| ((r.objective - c.objective) / c.objective.abs()).abs())
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        gaps[gaps.len() / 2]
+    };
+    let carried = median_gap(SqpSettings::rti());
+    let restarted = median_gap(SqpSettings { carry_prox: false, ..SqpSettings::rti() });
+    assert!(carried < 1e-3, "carried: median gap {carried:e}");
+    assert!(restarted > 1e-2, "restarted at prox every sample: median gap {restarted:e}");
+}

@@ -573,6 +573,18 @@ fn solve_stats(
     let params = if set.is_some() { vec![1.0 / ocp.np as f64; ocp.np] } else { vec![1.0, 1.0, 1.0] };
     let build_ms = ocp.build_ms;
     let mut sqp = spec.build(&ocp).map_err(crate::args::user_error)?;
+    // RTI's quality: the converged optimum of every instance, by SQP replayed alongside
+    let rti = spec.solver == glassbox::control::factory::SolverKind::Rti;
+    let mut converged = if rti {
+        let s = glassbox::control::factory::SolverSpec {
+            solver: glassbox::control::factory::SolverKind::Sqp,
+            ..spec.clone()
+        };
+        Some(s.build(&ocp).map_err(crate::args::user_error)?)
+    } else {
+        None
+    };
+    let (mut gaps, mut conv_iters) = (Vec::new(), Vec::new());
     eprintln!("replaying {} states with {} ({model}) ...", record.len(), spec.solver);
     let infos = glassbox::experiments::bench::solve_bench_models(
         &ocp,
@@ -599,6 +611,14 @@ fn solve_stats(
                 }
             }
             let _ = writeln!(csv, ",{},{}", info.objective, info.status.as_str());
+            if let Some(c) = converged.as_mut() {
+                let ci = c.solve(&ocp, p);
+                c.shift(&ocp, p.model);
+                if ci.status == glassbox::control::solver::SolveStatus::Solved && ci.objective.is_finite() {
+                    gaps.push(((info.objective - ci.objective) / ci.objective.abs().max(1e-300)).abs());
+                    conv_iters.push(ci.iterations as f64);
+                }
+            }
         },
     );
     let ms: Vec<f64> = infos.iter().map(|i| i.time.total_s * 1e3).collect();
@@ -622,6 +642,8 @@ fn solve_stats(
         qp_iterations: Percentiles::of(&infos.iter().map(|i| i.qp_iterations as f64).collect::<Vec<_>>()),
         breakdown_ms: breakdown,
         status,
+        objective_gap: rti.then(|| Percentiles::of(&gaps)),
+        converged_iterations: rti.then(|| Percentiles::of(&conv_iters)),
     })
 }
 

@@ -136,6 +136,13 @@ pub struct SqpSettings {
     /// same; `F` from the two tapes can differ in the last bits).
     #[serde(default = "yes")]
     pub reuse_trial: bool,
+    /// The proximal weight is carried from one solve to the next, as it is from one iteration to
+    /// the next within a solve: a solve starts from the weight the last one ended with (after a
+    /// [`Sqp::reset`], or the first solve: [`SqpSettings::prox`]). RTI, one iteration per sample,
+    /// otherwise starts every sample at `prox` again and stops 5% above the converged optimum
+    /// (ETHZ adaptive run, median); carried, the weight falls as the samples' steps contract.
+    #[serde(default = "yes")]
+    pub carry_prox: bool,
 }
 
 fn yes() -> bool {
@@ -157,6 +164,7 @@ impl Default for SqpSettings {
             decrease_tol: 1e-7,
             deadline_s: None,
             reuse_trial: true,
+            carry_prox: true,
         }
     }
 }
@@ -223,6 +231,8 @@ pub struct Sqp<Q: QpSolver> {
     ut: Vec<f64>,
     /// Defects `F(x_k, u_k) - x_{k+1}` at the iterate.
     defect: Vec<f64>,
+    /// The proximal weight the last solve ended with ([`SqpSettings::carry_prox`]).
+    prox_carried: Option<f64>,
     initialized: bool,
     /// Stage 0's point of the last linearisation (the `A_0`, `B_0` of the last QP).
     lin0: ([f64; NX], [f64; NU]),
@@ -313,6 +323,7 @@ impl<Q: QpSolver> Sqp<Q> {
             ut: vec![0.0; h * NU],
             defect: vec![0.0; h * NX],
             initialized: false,
+            prox_carried: None,
             lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             mu: 1.0,
             merits: [f64::NEG_INFINITY; 3],
@@ -375,6 +386,7 @@ impl<Q: QpSolver> Sqp<Q> {
         self.initialized = false;
         self.have_lam = false;
         self.have_spec = false;
+        self.prox_carried = None;
     }
 
     /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
@@ -422,7 +434,10 @@ impl<Q: QpSolver> Sqp<Q> {
         self.qp.x0[NX..].copy_from_slice(p.u_prev);
         let max_iter = if self.settings.mode == Mode::Rti { 1 } else { self.settings.max_iter };
         let mut status = SolveStatus::MaxIterations;
-        let mut prox = self.settings.prox;
+        let mut prox = match (self.settings.carry_prox, self.prox_carried) {
+            (true, Some(p)) => p,
+            _ => self.settings.prox,
+        };
         let mut last_step = f64::INFINITY;
         let mut last_alpha = 1.0;
         let mut radius = 1.0;
@@ -631,6 +646,9 @@ impl<Q: QpSolver> Sqp<Q> {
         }
         if !(self.x.iter().chain(&self.u).all(|v| v.is_finite())) {
             status = SolveStatus::NonFinite;
+        }
+        if prox.is_finite() && status != SolveStatus::NonFinite {
+            self.prox_carried = Some(prox);
         }
         info.status = status;
         info.second_order_corrections = self.soc_accepted;

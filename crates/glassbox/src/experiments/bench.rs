@@ -373,6 +373,15 @@ pub struct SolveBench {
     pub breakdown_ms: crate::simulation::Breakdown,
     /// Solves by status.
     pub status: std::collections::BTreeMap<String, usize>,
+    /// RTI only: how far each plan's objective lies above the converged optimum of the same
+    /// instance (SQP to its tolerance, replayed alongside with its own warm start), relative,
+    /// `|J_rti - J_sqp| / |J_sqp|` (RTI's plan satisfies only the linearised dynamics, so its
+    /// objective may also lie below); the quality beside the speed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub objective_gap: Option<crate::simulation::Percentiles>,
+    /// RTI only: the converged SQP's iterations on the same instances.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub converged_iterations: Option<crate::simulation::Percentiles>,
 }
 
 /// Replays a recorded closed-loop sequence of `(state, previous input)` through a fresh solver,
