@@ -415,14 +415,40 @@ def test_beyond_the_library_from_python(tmp_path):
     assert np.array_equal(np.asarray(speeds), smp["v_ref"])
     out = tmp_path / "run"
     run_cli(
-        "simulate", "--library", str(LIBRARY), "--tier", "3b", "--scenario", "mu=0.35", "--shift-at", "1.5",
-        "--duration", "10", "--solver", "rti", "--no-timings", "--out", str(out),
+        "simulate",
+        "--library",
+        str(LIBRARY),
+        "--tier",
+        "3b",
+        "--scenario",
+        "mu=0.35",
+        "--shift-at",
+        "1.5",
+        "--duration",
+        "10",
+        "--solver",
+        "rti",
+        "--no-timings",
+        "--out",
+        str(out),
     )
     report = glassbox.library_extend(out, tmp_path / "lib", quick=True)
     assert abs(report["report"]["regime"]["mu"] - 0.35) < 0.05
     assert (tmp_path / "lib" / "library.json").is_file()
     nominal = tmp_path / "nominal"
-    run_cli("simulate", "--tier", "1", "--scenario", "nominal", "--duration", "3", "--shift-at", "1.5", "--out", str(nominal))
+    run_cli(
+        "simulate",
+        "--tier",
+        "1",
+        "--scenario",
+        "nominal",
+        "--duration",
+        "3",
+        "--shift-at",
+        "1.5",
+        "--out",
+        str(nominal),
+    )
     with pytest.raises(ValueError, match="nothing to learn"):
         glassbox.library_extend(nominal, tmp_path / "lib2", quick=True)
     assert not (tmp_path / "lib2").exists()
