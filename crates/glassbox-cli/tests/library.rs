@@ -418,6 +418,7 @@ fn extend_learns_the_regime_of_a_drive() {
         assert!(!ok && err.contains(names), "{err}");
     }
     assert!(!tmp.join("a").exists());
+    // flagged from the first corner after the shift (4.06 s), a hundred transitions
     let short = tmp.join("short");
     let (ok, _, err) = glassbox(&[
         "simulate",
@@ -428,7 +429,7 @@ fn extend_learns_the_regime_of_a_drive() {
         "--shift-at",
         "1.5",
         "--duration",
-        "4",
+        "6",
         "--solver",
         "rti",
         "--no-timings",
