@@ -369,8 +369,10 @@ def test_study_equals_the_cli_and_resumes(tmp_path):
     # another configuration into that folder is refused, naming the difference
     with pytest.raises(ValueError, match="another configuration.*seeds"):
         glassbox.study(out=tmp_path / "py", scenarios="wet", **{**opts, "seeds": 2})
-    with pytest.raises(ValueError, match="unknown field `speed`"):
-        glassbox.study(out=tmp_path / "bad", speed=2.0)
+    with pytest.raises(ValueError, match="unknown field `velocity`"):
+        glassbox.study(out=tmp_path / "bad", velocity=2.0)
+    with pytest.raises(ValueError, match="speed.*auto.*fixed.*grip"):
+        glassbox.study(out=tmp_path / "bad", speed="fast")
     with pytest.raises(ValueError, match="tiers"):
         glassbox.study(out=tmp_path / "bad", tiers="5")
     with pytest.raises(ValueError, match="study.shard"):
