@@ -335,7 +335,7 @@ fn extend_learns_the_regime_of_a_drive() {
     let _ = std::fs::remove_dir_all(&tmp);
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/orca/hybrid");
     let run = tmp.join("run");
-    let drive = |lib: &Path, out: &Path| {
+    let drive_for = |lib: &Path, out: &Path, duration: &str| {
         glassbox(&[
             "simulate",
             "--tier",
@@ -345,7 +345,7 @@ fn extend_learns_the_regime_of_a_drive() {
             "--shift-at",
             "1.5",
             "--duration",
-            "10",
+            duration,
             "--solver",
             "rti",
             "--no-timings",
@@ -355,6 +355,7 @@ fn extend_learns_the_regime_of_a_drive() {
             out.to_str().unwrap(),
         ])
     };
+    let drive = |lib: &Path, out: &Path| drive_for(lib, out, "10");
     let (ok, stdout, err) = drive(&models, &run);
     assert!(ok, "{stdout}\n{err}");
     assert!(stdout.contains("unexplained_from_s"), "{stdout}");
@@ -448,5 +449,40 @@ fn extend_learns_the_regime_of_a_drive() {
     ]);
     assert!(!ok && err.contains("drive.transitions"), "{err}");
     assert!(!tmp.join("b").exists());
+    // a log at twice the Governor's sample time (every other row of the run after its shift):
+    // learned, with a warning that names both sample times
+    let long = tmp.join("long");
+    let (ok, stdout, err) = drive_for(&models, &long, "22");
+    assert!(ok, "{stdout}\n{err}");
+    let text = std::fs::read_to_string(long.join("samples.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cols: Vec<usize> = ["t", "x", "y", "psi", "vx", "vy", "omega", "D", "delta"]
+        .iter()
+        .map(|c| header.iter().position(|h| h == c).unwrap())
+        .collect();
+    let mut log = String::from("t,x,y,psi,vx,vy,omega,D,delta\n");
+    for (k, line) in lines.enumerate().filter(|(k, _)| k % 2 == 0) {
+        let f: Vec<&str> = line.split(',').collect();
+        if k >= 100 {
+            log += &cols.iter().map(|c| f[*c]).collect::<Vec<_>>().join(",");
+            log += "\n";
+        }
+    }
+    let log_path = tmp.join("log.csv");
+    std::fs::write(&log_path, log).unwrap();
+    let (ok, _, err) = glassbox(&[
+        "library",
+        "extend",
+        "--from",
+        log_path.to_str().unwrap(),
+        "--library",
+        models.to_str().unwrap(),
+        "--out",
+        tmp.join("c").to_str().unwrap(),
+        "--quick",
+    ]);
+    assert!(ok, "{err}");
+    assert!(err.contains("sample time is 0.04 s, not the 0.02 s of the Governor"), "{err}");
     let _ = std::fs::remove_dir_all(&tmp);
 }

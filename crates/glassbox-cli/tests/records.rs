@@ -112,6 +112,42 @@ fn a_track_without_width_is_refused_unless_given_one() {
     let _ = std::fs::remove_dir_all(out);
 }
 
+/// A centre line that crosses itself (a figure-eight of unequal lobes encloses area, so the area
+/// test passes it) and a width beyond a turn's radius (the inner border folds): refused by the
+/// readers and by `--track-width`, naming the file or flag and where.
+#[test]
+fn a_track_that_crosses_itself_or_folds_its_border_is_refused() {
+    let dir = tmp("crossing");
+    std::fs::create_dir_all(&dir).unwrap();
+    let eight = dir.join("eight.csv");
+    let mut text = String::from("x,y\n");
+    for k in 0..40 {
+        let t = std::f64::consts::TAU * (k as f64 + 0.5) / 40.0;
+        let s = if t.sin() > 0.0 { 2.0 } else { 1.0 };
+        text += &format!("{},{}\n", s * t.sin(), s * (2.0 * t).sin());
+    }
+    std::fs::write(&eight, text).unwrap();
+    let (ok, _, err) = glassbox(&["track", "info", "--track", eight.to_str().unwrap()]);
+    assert!(!ok && err.contains("eight.csv") && err.contains("centre line crosses itself"), "{err}");
+    let square = dir.join("square.csv");
+    std::fs::write(&square, "x,y,width\n0,0,5\n1,0,5\n1,1,5\n0,1,5\n").unwrap();
+    let (ok, _, err) = glassbox(&["track", "info", "--track", square.to_str().unwrap()]);
+    assert!(!ok && err.contains("square.csv") && err.contains("wider there than its turn"), "{err}");
+    std::fs::write(&square, "x,y,width\n0,0,0.2\n1,0,0.2\n1,1,0.2\n0,1,0.2\n").unwrap();
+    let (ok, _, err) = glassbox(&["track", "info", "--track", square.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    // the ETHZ centre line without borders, given a width wider than its hairpins
+    let ethz = dir.join("ethz");
+    std::fs::create_dir_all(&ethz).unwrap();
+    std::fs::copy(repo().join("data/ethz/ethz_center.txt"), ethz.join("ethz_center.txt")).unwrap();
+    let out = tmp("crossing_out");
+    let (ok, _, err) = short_run(&out, &["--track", ethz.to_str().unwrap(), "--track-width", "1.5"]);
+    assert!(!ok && err.contains("--track-width") && err.contains("wider there than its turn"), "{err}");
+    assert!(!out.join("samples.csv").exists());
+    let _ = std::fs::remove_dir_all(dir);
+    let _ = std::fs::remove_dir_all(out);
+}
+
 #[test]
 fn short_runs_keep_both_windows_or_are_refused() {
     let out = tmp("short");

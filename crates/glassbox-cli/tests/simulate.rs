@@ -190,6 +190,22 @@ fn audit_a_point_and_a_run_and_refuse_bad_input() {
         "--json",
     ]);
     assert!(ok && err.contains("normalised"), "{err}");
+    // huge weights whose sum overflows: normalised to 1/8 each, not to zeros
+    let (ok, text, err) = glassbox(&[
+        "audit",
+        "--library",
+        lib,
+        "--z",
+        "1,0,0,0.2,0",
+        "--weights",
+        "1e308,1e308,1e308,1e308,1e308,1e308,1e308,1e308",
+        "--normalize",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let w: Vec<f64> = v["weights"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert!(w.len() == 8 && w.iter().all(|x| *x == 0.125), "{w:?}");
     let _ = std::fs::remove_dir_all(out);
     let _ = std::fs::remove_dir_all(empty);
 }
@@ -582,6 +598,11 @@ fn degenerate_options_are_refused_by_their_own_flag() {
         // library sizes that simulate would refuse, or that the grid cannot give
         (&["library", "build", "--size", "1", "--out", &format!("{o}/lib")], "--size 1 must be in 2..=36"),
         (&["library", "build", "--size", "37", "--out", &format!("{o}/lib")], "--size 37 must be in 2..=36"),
+        // sizes that leave the validation set empty
+        (
+            &["data", "generate", "--uniform", "2", "--chirps", "0", "--out", &format!("{o}/d.csv")],
+            "--uniform, --chirps = 2, 0: expected sizes that leave both sets non-empty",
+        ),
     ];
     for (args, want) in cases {
         let (ok, _, err) = glassbox(args);
@@ -597,6 +618,7 @@ fn degenerate_options_are_refused_by_their_own_flag() {
     assert!(!ok && err.contains("2 specialists, this library needs 8"), "{err}");
     assert!(!out.join("samples.csv").exists() && !out.join("x.png").exists(), "nothing written");
     assert!(!out.join("lib").exists(), "no library written");
+    assert!(!out.join("d.csv").exists() && !out.join("d.validation.csv").exists(), "no data set written");
     let _ = std::fs::remove_dir_all(out);
 }
 
@@ -678,4 +700,43 @@ fn conditions_run_and_degenerate_ones_are_refused() {
     let (ok, _, err) = glassbox(&[&base[..], &["--speed", "fast", "--out", o]].concat());
     assert!(!ok && err.contains("--speed") && err.contains("auto, fixed, grip"), "{err}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A `library.json` edited to name another car, or another regime for a specialist, than the
+/// specialists' own manifests: refused by every command that loads it, naming both.
+#[test]
+fn an_edited_library_manifest_is_refused_naming_both_sides() {
+    let root = tmp("edited_library");
+    let lib = root.join("lib");
+    let src = models().join("orca/hybrid");
+    std::fs::create_dir_all(&lib).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &lib.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), lib.join(e.file_name())).unwrap();
+        }
+    }
+    let original = std::fs::read_to_string(lib.join("library.json")).unwrap();
+    let l = lib.to_str().unwrap();
+    let (ok, _, err) = glassbox(&["library", "info", "--library", l]);
+    assert!(ok, "the copy loads: {err}");
+    let edits = [
+        (original.replacen("\"car\": \"orca\"", "\"car\": \"f1tenth\"", 1), "made for the `orca` car"),
+        (original.replacen("\"mu\": 1.0", "\"mu\": 0.9", 1), "regime mu=0.9,mass=1,drag=1 in library.json"),
+    ];
+    for (text, want) in edits {
+        assert_ne!(text, original);
+        std::fs::write(lib.join("library.json"), text).unwrap();
+        for args in [
+            vec!["library", "info", "--library", l],
+            vec!["audit", "--library", l, "--z", "1,0,0,0.2,0"],
+            vec!["simulate", "--library", l, "--duration", "2", "--out", root.join("run").to_str().unwrap()],
+        ] {
+            let (ok, _, err) = glassbox(&args);
+            assert!(!ok && err.contains(want), "{args:?}: expected `{want}` in {err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(root);
 }

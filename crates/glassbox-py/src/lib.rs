@@ -870,6 +870,7 @@ fn _library_extend(
                 "out": req.out.display().to_string(),
                 "specialist": done.specialist_dir.display().to_string(),
                 "report": done.report,
+                "warnings": done.warnings,
             });
             Ok(json.to_string())
         })

@@ -95,6 +95,29 @@ def test_race_from_python():
         )
 
 
+def test_race_config_and_race_margin_as_the_cli_takes_them(tmp_path):
+    # the CLI's --race-config FILE and --race-margin M under their own names
+    config = tmp_path / "race.json"
+    config.write_text('{"margin": 0.5}')
+    with pytest.raises(ValueError, match="race.margin"):
+        glassbox.simulate(objective="race", controller="oracle", race_config=config, duration=5.0)
+    with pytest.raises(ValueError, match="race.margin"):
+        glassbox.simulate(objective="race", controller="oracle", race_margin=0.5, duration=5.0)
+    with pytest.raises(ValueError, match="give the racing settings once"):
+        glassbox.simulate(objective="race", race_config={"margin": 0.05}, race={"margin": 0.05})
+    with pytest.raises(FileNotFoundError, match="nonexistent"):
+        glassbox.simulate(objective="race", race_config=tmp_path / "nonexistent.json")
+    config.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="a JSON object"):
+        glassbox.simulate(objective="race", race_config=config)
+    # a valid file is the same run as the settings by name
+    config.write_text('{"margin": 0.06}')
+    a, _ = glassbox.simulate(timings=False, objective="race", controller="oracle", race_config=config, duration=2.0)
+    b, _ = glassbox.simulate(timings=False, objective="race", controller="oracle", race={"margin": 0.06}, duration=2.0)
+    c, _ = glassbox.simulate(timings=False, objective="race", controller="oracle", race_margin=0.06, duration=2.0)
+    assert a == b == c
+
+
 def test_racing_study_from_python(tmp_path):
     opts = dict(tiers="1", scenarios="nominal", seeds=1, duration=9.0, objective="race", jobs=2)
     table = glassbox.study(out=tmp_path / "race", race={"margin": 0.06}, **opts)

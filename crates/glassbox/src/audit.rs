@@ -202,5 +202,13 @@ pub fn check_weights(w: &[f64], n: usize, normalise: bool) -> Result<(Vec<f64>, 
             "weights on the simplex, summing to 1 (or normalised: audit.normalize divides them by their sum)",
         ));
     }
-    Ok((w.iter().map(|v| v / sum).collect(), true))
+    Ok((normalised(w), true))
+}
+
+/// `w / sum(w)` for finite non-negative weights with a positive sum, scaled by the largest first
+/// so that a sum beyond `f64::MAX` (weights near 1e308) does not turn every weight into 0.
+pub fn normalised(w: &[f64]) -> Vec<f64> {
+    let max = w.iter().copied().fold(0.0, f64::max);
+    let sum: f64 = w.iter().map(|v| v / max).sum();
+    w.iter().map(|v| (v / max) / sum).collect()
 }

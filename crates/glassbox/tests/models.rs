@@ -46,7 +46,8 @@ fn shipped_libraries_reproduce_their_reports() {
                 &m.regime,
                 &OperatingBox::for_car(&car),
                 m.data.as_ref().expect("trained"),
-            );
+            )
+            .unwrap();
             let mut se = 0.0;
             for (z, y) in split.validation.z.iter().zip(&split.validation.y) {
                 let p = mlp.forward(z);

@@ -21,7 +21,8 @@ fn governor_fits_the_scenarios_with_the_selected_ode_library() {
             let s =
                 DataSettings { uniform: 0, chirps: 1, chirp_seconds: 1.0, seed: 5, ..DataSettings::quick() };
             let split =
-                data::generate(&car, &scenario, &bx, &DataSettings { validation_fraction: 0.01, ..s });
+                data::generate(&car, &scenario, &bx, &DataSettings { validation_fraction: 0.01, ..s })
+                    .unwrap();
             let zs: Vec<_> = split.train.z.iter().take(20).copied().collect();
             assert_eq!(zs.len(), 20);
             // the library's convex hull: the dense fit (no support limit)

@@ -428,6 +428,15 @@ fn bench_solve(
             }
             let (samples, weights) = glassbox::simulation::record::read_samples(&dir.join(&entry.samples))
                 .map_err(|e| format!("--weights-from: {}", crate::args::user_error(e)))?;
+            // the instances are the OCP's at its sample time, from consecutive recorded samples
+            let ts = glassbox::control::ocp::OcpSettings::default().ts;
+            let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
+            let what = dir.join(&entry.samples).display().to_string();
+            if let Some(w) = glassbox::util::sampling::Spacing::of(&t)
+                .and_then(|s| s.disagreement(&what, ts, "the benchmark's OCP"))
+            {
+                eprintln!("warning: --weights-from: {w}");
+            }
             if weights.first().is_none_or(|w| w.is_empty()) {
                 return Err(format!(
                     "--weights-from: run `{}` has no blend weights (a physics controller?)",

@@ -192,7 +192,7 @@ pub fn run_data(cmd: DataCommand) -> CmdResult {
     let mut settings = DataSettings { uniform, chirps, chirp_margin, seed, ..DataSettings::default() };
     settings.set_operating_box(bx, &car);
     settings.validate().map_err(crate::args::user_error)?;
-    let split = data::generate(&car, &regime, &bx, &settings);
+    let split = data::generate(&car, &regime, &bx, &settings).map_err(crate::args::user_error)?;
     let stem = out.with_extension("");
     let val_path = PathBuf::from(format!("{}.validation.csv", stem.display()));
     write_file(&out, &split.train.to_csv())?;
@@ -317,12 +317,16 @@ fn run_extend(
     })
     .map_err(crate::args::user_error)?;
     bar.finish();
+    for w in &done.warnings {
+        eprintln!("warning: {w}");
+    }
     let r = &done.report;
     if json {
         return crate::print_json(&serde_json::json!({
             "out": req.out.display().to_string(),
             "specialist": done.specialist_dir.display().to_string(),
             "report": r,
+            "warnings": done.warnings,
         }));
     }
     println!(

@@ -213,7 +213,7 @@ fn train_one(
         None => None,
     };
     let bx = ds.operating_box(car);
-    let split = data::generate(car, regime, &bx, ds);
+    let split = data::generate(car, regime, &bx, ds).map_err(crate::args::user_error)?;
     // (a warm start skips the Adam phase: the bar counts only L-BFGS then)
     let adam_steps = if warm.is_some() { 0 } else { ts.max_epochs };
     let bar =
@@ -514,7 +514,7 @@ pub fn run_errors(
             ds.chirp_margin = m;
         }
         let bx = ds.operating_box(&car);
-        let split = data::generate(&car, &m.regime, &bx, &ds);
+        let split = data::generate(&car, &m.regime, &bx, &ds).map_err(crate::args::user_error)?;
         let b = glassbox::training::diagnostics::breakdown(mlp, &split.validation, &bx, slip);
         out.push(serde_json::json!({ "regime": m.regime, "errors": b }));
     }

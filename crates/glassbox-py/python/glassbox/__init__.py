@@ -16,6 +16,7 @@ import io
 import json
 import os
 import pathlib
+import warnings
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -469,9 +470,43 @@ def _columns(text: str) -> dict[str, np.ndarray]:
     return out
 
 
+def _race_options(opts: dict[str, Any]) -> dict[str, Any]:
+    """The CLI's ``--race-config FILE`` and ``--race-margin M`` as ``race_config`` (a path to the
+    JSON file, or the dict itself) and ``race_margin``, folded into ``race`` (the racing settings
+    by name); given beside ``race`` they are a ValueError, as is a file that is not a JSON object."""
+    config = opts.pop("race_config", None)
+    margin = opts.pop("race_margin", None)
+    if config is None and margin is None:
+        return opts
+    if opts.get("race") is not None:
+        given = "race_config" if config is not None else "race_margin"
+        raise ValueError(f"{given} and race: give the racing settings once (race takes them by name)")
+    if config is None:
+        race: dict[str, Any] = {}
+    elif isinstance(config, dict):
+        race = dict(config)
+    elif isinstance(config, (str, os.PathLike)):
+        path = os.fspath(config)
+        try:
+            with open(path, encoding="utf-8") as f:
+                race = json.load(f)
+        except FileNotFoundError as e:
+            raise FileNotFoundError(f"race_config = {path!r}: no such file") from e
+        except (OSError, ValueError) as e:
+            raise ValueError(f"race_config = {path!r}: {e}") from e
+        if not isinstance(race, dict):
+            raise ValueError(f"race_config = {path!r}: expected a JSON object of racing settings")
+    else:
+        raise ValueError(f"race_config = {config!r}: expected a path to a JSON file or a dict of racing settings")
+    if margin is not None:
+        race["margin"] = margin
+    opts["race"] = race
+    return opts
+
+
 def _spec_options(options: dict[str, Any]) -> dict[str, Any]:
     """``simulate``'s options as the experiment's fields (types the JSON side reads)."""
-    opts = dict(options)
+    opts = _race_options(dict(options))
     if opts.get("objective") == "race" and "solver" not in opts:
         opts["solver"] = "rti"
     if "tier" in opts:
@@ -493,7 +528,8 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
     ``solver``, ``qp``, ``governor``, ``rho``, ``support``, ``threshold``, ``latency``,
     ``deadline_ms``, ``estimator``, ``objective``, ``race``, ...), with the same defaults (with
     ``objective="race"`` the solver defaults to ``"rti"``, the only one that races; ``race`` takes
-    the racing settings as a dict, e.g. ``{"margin": 0.05}``, docs/racing.md); an unknown name is a
+    the racing settings as a dict, e.g. ``{"margin": 0.05}``, docs/racing.md; ``race_config``, a
+    path to such a JSON file or the dict, and ``race_margin`` do as the CLI's flags); an unknown name is a
     ``ValueError``. ``tier`` takes ``"1"``, ``"2"``, ``"3a"``, ``"3b"``. Returns the summary (the
     CLI's ``summary.json`` as a dict) and the samples (``samples.csv``'s columns as arrays,
     pandas-friendly: ``pandas.DataFrame(samples)``). ``timings=False`` leaves out the wall-clock
@@ -519,12 +555,16 @@ def library_extend(
     transition); ``library``: the library to extend (default: the run's; needed for a log);
     ``out``: the new library's folder (must not exist, or be empty). Returns the report: the
     regime the data point to, the held-back RMSE of the library's blend, its affine blend and
-    the new specialist. Raises ValueError for bad input (a run that never flagged, too few
+    the new specialist, and ``warnings`` (e.g. a log whose sample time is not the Governor's
+    20 ms), also issued as :class:`UserWarning`. Raises ValueError for bad input (a run that never flagged, too few
     transitions, a library that already explains the drive), FileNotFoundError for a missing
     file."""
     lib = None if library is None else os.fspath(library)
     text = _glassbox._library_extend(os.fspath(from_), os.fspath(out), lib, run, car, bool(quick), int(seed))
-    return json.loads(text)
+    done = json.loads(text)
+    for w in done.get("warnings", []):
+        warnings.warn(w, UserWarning, stacklevel=2)
+    return done
 
 
 def _names(v: Any) -> list[str]:
@@ -548,8 +588,8 @@ def study(
     The options are the CLI's flags with underscores and the same defaults (``car``, ``track``,
     ``tiers``, ``scenarios``, ``seeds``, ``solver``, ``qp``, ``measurement_noise``,
     ``governor``, ``estimator``, ``shift_jitter``, ``library_hybrid``, ``library_adam``,
-    ``shift_at``, ``duration``, ``objective``, ``race``: the racing settings by name, as for
-    :func:`simulate`); ``tiers`` and ``scenarios`` take a list or a comma-separated
+    ``shift_at``, ``duration``, ``objective``, ``race``: the racing settings by name, or ``race_config``
+    and ``race_margin``, as for :func:`simulate`); ``tiers`` and ``scenarios`` take a list or a comma-separated
     string (``;``-separated when a condition such as ``"mu=0.35,mass=1.3"`` is among them). The folder is resumable exactly as the CLI's (runs already there are skipped; the
     CLI's ``glassbox study report DIR`` renders its table.md and report.html). ``jobs``: parallel
     runs (default: the cores; the results do not depend on it). ``shard``: ``(i, n)`` runs every
@@ -561,7 +601,7 @@ def study(
     """
     if not str(os.fspath(out)).strip():
         raise ValueError("out = '': expected a folder for the study (it would write into the current folder)")
-    opts = dict(options)
+    opts = _race_options(dict(options))
     for key in ("tiers", "scenarios"):
         if key in opts:
             opts[key] = _names(opts[key])

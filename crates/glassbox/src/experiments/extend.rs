@@ -43,6 +43,9 @@ pub struct Extended {
     pub library: LibraryManifest,
     /// The new specialist's folder.
     pub specialist_dir: PathBuf,
+    /// What a person should know before using it (the drive's sample time against the
+    /// Governor's); empty when nothing.
+    pub warnings: Vec<String>,
 }
 
 fn bad(field: &str, value: impl std::fmt::Display, expected: impl Into<String>) -> crate::Error {
@@ -76,6 +79,13 @@ pub fn extend(
         let d = Drive { t: tr.t, x: tr.x, u: tr.u, unexplained: vec![true; n] };
         (d, req.from.clone(), req.car.clone().unwrap_or_else(|| "orca".into()), None, None)
     };
+    // the learnt specialist is differenced at the Governor's sample time: a drive at another
+    // spacing (or with gaps) fits mean accelerations over other intervals than it will predict
+    let governor_ts = crate::adaptation::governor::GovernorSettings::default().ts;
+    let warnings: Vec<String> = crate::util::sampling::Spacing::of(&drive.t)
+        .and_then(|s| s.disagreement(&format!("{}", samples_path.display()), governor_ts, "the Governor"))
+        .into_iter()
+        .collect();
     if let (Some(c), Some(_)) = (&req.car, &run_tier) {
         if *c != car_name {
             return Err(bad("extend.car", c, format!("the run's car, {car_name} (or none)")));
@@ -137,7 +147,7 @@ pub fn extend(
     }
     std::fs::rename(&tmp, &req.out).map_err(|e| crate::Error::io(&req.out, e))?;
     let specialist_dir = req.out.join(&out.1);
-    Ok(Extended { report, library: out.0, specialist_dir })
+    Ok(Extended { report, library: out.0, specialist_dir, warnings })
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -503,9 +503,35 @@ pub fn load_library(dir: &Path) -> crate::Result<(LibraryManifest, Vec<(Manifest
                 ),
             ));
         }
+        // library.json and each specialist's own manifest agree on what it models: an edit of
+        // one (another car, another regime) would otherwise pass with the other's weights
+        if m.car != lib.car {
+            return Err(crate::Error::invalid(
+                &path,
+                format!(
+                    "car `{}`, but specialist `{}` was made for the `{}` car (its manifest)",
+                    lib.car, e.dir, m.car
+                ),
+            ));
+        }
+        if m.regime != e.regime {
+            return Err(crate::Error::invalid(
+                &path,
+                format!(
+                    "specialist `{}`: regime {} in library.json, {} in its manifest",
+                    e.dir,
+                    regime_text(&e.regime),
+                    regime_text(&m.regime)
+                ),
+            ));
+        }
         specialists.push((m, mlp));
     }
     Ok((lib, specialists))
+}
+
+fn regime_text(r: &Regime) -> String {
+    format!("mu={},mass={},drag={}", r.mu, r.mass, r.drag)
 }
 
 /// Checks a network brought from elsewhere: `z` (5) in, accelerations (3) out, layers that chain,

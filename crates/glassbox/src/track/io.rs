@@ -90,7 +90,15 @@ fn load_ethz(centre_path: &Path) -> Result<Track> {
     } else {
         None
     };
-    Ok(Track::from_parts(name, centre, borders))
+    simple(centre_path, Track::from_parts(name, centre, borders))
+}
+
+/// The track if it is a simple loop ([`Track::crossing`]), else the error naming `path`.
+fn simple(path: &Path, track: Track) -> Result<Track> {
+    match track.crossing() {
+        None => Ok(track),
+        Some(c) => Err(Error::invalid(path, c)),
+    }
 }
 
 fn read_text(path: &Path) -> Result<String> {
@@ -191,11 +199,12 @@ fn load_csv(path: &Path) -> Result<Track> {
         widths.pop();
     }
     let name = path.file_stem().and_then(|n| n.to_str()).unwrap_or("track").to_string();
-    if widths.is_empty() {
-        Ok(Track::from_parts(name, pts, None))
+    let track = if widths.is_empty() {
+        Track::from_parts(name, pts, None)
     } else {
-        Ok(Track::with_width(name, pts, &widths))
-    }
+        Track::with_width(name, pts, &widths)
+    };
+    simple(path, track)
 }
 
 /// Checks the point count and that no point repeats its predecessor. A last point that copies the

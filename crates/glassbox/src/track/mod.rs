@@ -5,6 +5,7 @@
 //! `_outer.txt`) in the ETHZ format of BayesRace, a CSV of centre points, or the built-in circuit.
 
 mod builtin;
+mod crossing;
 mod io;
 mod spline;
 
@@ -95,7 +96,13 @@ impl Track {
             return Err(crate::Error::setting("track.width", width, "finite and positive, m"));
         }
         let widths = vec![width; self.points.len()];
-        Ok(Self::with_width(self.name.clone(), self.points.clone(), &widths))
+        let t = Self::with_width(self.name.clone(), self.points.clone(), &widths);
+        match t.crossing() {
+            None => Ok(t),
+            Some(c) => {
+                Err(crate::Error::setting("track.width", width, format!("a width the track allows: {c}")))
+            }
+        }
     }
 
     /// Loads a track: `builtin`, a folder holding one `<name>_center.txt` (ETHZ format, borders from

@@ -59,6 +59,7 @@ fn check_reference_advances(track: &Track) {
 #[test]
 fn builtin_circuit_figures() {
     let t = Track::builtin();
+    assert_eq!(t.crossing(), None);
     let info = t.info();
     assert!((info.length_m - 17.85).abs() < 0.02, "length {}", info.length_m);
     assert!((info.width_m.unwrap() - 0.37).abs() < 1e-12);
@@ -108,6 +109,7 @@ fn ethz_track_figures_and_projection() {
     let Some(dir) = data_dir() else { return };
     let t = Track::load(dir.join("ethz").to_str().unwrap()).unwrap();
     let info = t.info();
+    assert_eq!(t.crossing(), None, "the ETHZ borders are a simple loop");
     assert_eq!(info.points, 666);
     assert!((info.length_m - 17.84).abs() <= 0.01, "length {}", info.length_m);
     assert!((info.width_m.unwrap() - 0.37).abs() < 0.005, "width {:?}", info.width_m);

@@ -54,7 +54,15 @@ pub struct Split {
 /// The hybrid data set of `regime`: uniform samples, then chirp trajectories simulated with the
 /// ground truth (RK4, 4 sub-steps) from random states in the box, kept while they stay within the
 /// box widened by [`DataSettings::chirp_margin`] (half its size by default); shuffled, then split.
-pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSettings) -> Split {
+///
+/// Sizes that leave the training or the validation set empty (too few samples for
+/// `validation_fraction`) are an error naming the sizes, not an empty file later.
+pub fn generate(
+    car: &CarParams,
+    regime: &Regime,
+    bx: &OperatingBox,
+    s: &DataSettings,
+) -> crate::Result<Split> {
     let mut rng = Rng::new(s.seed);
     let mut all = Dataset::default();
     for _ in 0..s.uniform {
@@ -102,8 +110,21 @@ pub fn generate(car: &CarParams, regime: &Regime, bx: &OperatingBox, s: &DataSet
     }
     let n_val = ((all.len() as f64) * s.validation_fraction).round() as usize;
     let n_train = all.len() - n_val;
+    if n_val == 0 || n_train == 0 {
+        return Err(crate::Error::setting(
+            "data.uniform, data.chirps",
+            format!("{}, {}", s.uniform, s.chirps),
+            format!(
+                "sizes that leave both sets non-empty: {} samples ({} of them from chirps) split at \
+                 validation_fraction {} give {n_train} for training and {n_val} for validation",
+                all.len(),
+                chirp_samples,
+                s.validation_fraction
+            ),
+        ));
+    }
     let validation = Dataset { z: all.z.split_off(n_train), y: all.y.split_off(n_train) };
-    Split { train: all, validation, chirp_samples }
+    Ok(Split { train: all, validation, chirp_samples })
 }
 
 #[cfg(test)]
@@ -115,10 +136,10 @@ mod tests {
         let car = CarParams::orca();
         let bx = OperatingBox::for_car(&car);
         let s = DataSettings::quick();
-        let a = generate(&car, &Regime::WET, &bx, &s);
-        let b = generate(&car, &Regime::WET, &bx, &s);
+        let a = generate(&car, &Regime::WET, &bx, &s).unwrap();
+        let b = generate(&car, &Regime::WET, &bx, &s).unwrap();
         assert_eq!(a, b, "same seed, same data");
-        let c = generate(&car, &Regime::WET, &bx, &DataSettings { seed: 2, ..s.clone() });
+        let c = generate(&car, &Regime::WET, &bx, &DataSettings { seed: 2, ..s.clone() }).unwrap();
         assert_ne!(a.train.z, c.train.z);
         let total = a.train.len() + a.validation.len();
         assert_eq!(total, s.uniform + a.chirp_samples);
@@ -132,7 +153,7 @@ mod tests {
         assert!(max_vy > 0.3, "max |vy| {max_vy}");
         assert!(a.train.z.iter().any(|z| !bx.contains(z, 0.0)), "chirps leave the box by default");
         // with no margin every sample is inside the box
-        let d = generate(&car, &Regime::WET, &bx, &DataSettings { chirp_margin: 0.0, ..s.clone() });
+        let d = generate(&car, &Regime::WET, &bx, &DataSettings { chirp_margin: 0.0, ..s.clone() }).unwrap();
         assert!(d.train.z.iter().chain(&d.validation.z).all(|z| bx.contains(z, 0.0)));
         assert!(d.chirp_samples > 0 && d.chirp_samples < a.chirp_samples);
     }
@@ -140,6 +161,16 @@ mod tests {
     #[test]
     fn bad_settings_are_rejected() {
         assert!(DataSettings { validation_fraction: 1.0, ..DataSettings::quick() }.validate().is_err());
+        // valid settings whose sizes leave a set empty: refused when generated, naming the sizes
+        let car = CarParams::orca();
+        let bx = OperatingBox::for_car(&car);
+        let few = DataSettings { uniform: 2, chirps: 0, ..DataSettings::quick() };
+        few.validate().unwrap();
+        let err = generate(&car, &Regime::NOMINAL, &bx, &few).unwrap_err().to_string();
+        assert!(err.contains("2 for training and 0 for validation"), "{err}");
+        let three = DataSettings { uniform: 3, ..few };
+        let s = generate(&car, &Regime::NOMINAL, &bx, &three).unwrap();
+        assert_eq!((s.train.len(), s.validation.len()), (2, 1));
         assert!(DataSettings { uniform: 0, chirps: 0, ..DataSettings::quick() }.validate().is_err());
         assert!(DataSettings { chirp_margin: -0.1, ..DataSettings::quick() }.validate().is_err());
         assert!(DataSettings { chirp_margin: f64::NAN, ..DataSettings::quick() }.validate().is_err());

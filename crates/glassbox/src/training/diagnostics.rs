@@ -96,7 +96,7 @@ mod tests {
     fn breakdown_partitions_the_validation_error() {
         let car = CarParams::orca();
         let bx = OperatingBox::for_car(&car);
-        let split = generate(&car, &Regime::NOMINAL, &bx, &DataSettings::quick());
+        let split = generate(&car, &Regime::NOMINAL, &bx, &DataSettings::quick()).unwrap();
         let s = TrainSettings { lbfgs_iterations: 20, ..TrainSettings::quick() };
         let (mlp, report) = train(&split.train, &split.validation, &s, |_| {}).unwrap();
         let b = breakdown(&mlp, &split.validation, &bx, 0.2);

@@ -919,7 +919,8 @@ mod tests {
             &Regime::NOMINAL,
             &OperatingBox::for_car(&car),
             &DataSettings { uniform: 600, chirps: 2, ..DataSettings::quick() },
-        );
+        )
+        .unwrap();
         // a large rate, small batches and a short patience: the paper's Adam stops at a plateau
         // well before its epoch limit
         let plain = TrainSettings {
@@ -964,7 +965,8 @@ mod tests {
             &Regime::NOMINAL,
             &bx,
             &DataSettings { uniform: 600, chirps: 2, ..DataSettings::quick() },
-        );
+        )
+        .unwrap();
         let adam = TrainSettings { protocol: Protocol::Adam, ..TrainSettings::quick() };
         let (adam_mlp, ra) = train(&data.train, &data.validation, &adam, |_| {}).unwrap();
         let mut vals = Vec::new();

@@ -1,11 +1,12 @@
 //! Small utilities with no domain knowledge: a deterministic random number generator, SIMD
 //! dispatch, statistics, a dot product, comma-separated records (the `csv` crate), atomic file
-//! writes, `key=value` lists.
+//! writes, `key=value` lists, the sample time of a recorded time axis.
 
 pub mod fs;
 pub(crate) mod linalg;
 pub mod list;
 pub mod rng;
+pub mod sampling;
 pub(crate) mod simd;
 pub mod stats;
 pub(crate) mod table;
