@@ -1,6 +1,6 @@
 //! `glassbox study` end to end on a small study: results independent of `--jobs`, shards merged
 //! equal the whole, an interrupted study resumed equals one run straight through, a corrupted run
-//! file is reported and rerun, the report is well-formed and holds every figure, bad input refused.
+//! file is reported and rerun, two identical studies on one folder run each run once, the report is well-formed and holds every figure, bad input refused.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -115,6 +115,39 @@ fn jobs_shards_resume_and_corruption_give_the_same_table() {
     assert!(log.contains("already done"), "{log}");
     assert_eq!(reference, table(&resumed), "resumed study differs");
 
+    // two identical studies started at once into one folder: every run is done once, by one of
+    // them, and both report the same table
+    let twice = tmp("twice");
+    let mut args: Vec<String> =
+        vec!["study".into(), "--out".into(), twice.display().to_string(), "--jobs".into(), "1".into()];
+    args.extend(SMALL.iter().map(|s| s.to_string()));
+    let children: Vec<_> = (0..2)
+        .map(|_| {
+            Command::new(env!("CARGO_BIN_EXE_glassbox"))
+                .args(&args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let mut ran = 0;
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        let line = err.lines().find(|l| l.starts_with("study: ") && l.contains(" runs in ") && !l.contains("plan")).unwrap();
+        ran += line["study: ".len()..].split(' ').next().unwrap().parse::<usize>().unwrap();
+    }
+    assert_eq!(ran, 20, "each of the 20 runs once");
+    assert_eq!(reference, table(&twice), "two processes on one folder");
+    let left: Vec<_> = std::fs::read_dir(twice.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "lock"))
+        .collect();
+    assert!(left.is_empty(), "claims left behind: {left:?}");
+
     // a corrupted run file is named and rerun
     let victim = std::fs::read_dir(&runs)
         .unwrap()
@@ -157,7 +190,7 @@ fn jobs_shards_resume_and_corruption_give_the_same_table() {
     assert!(html.contains("regime shift") && html.contains("X [m]") && html.contains("RMSE [m]"));
     let md = std::fs::read_to_string(one.join("table.md")).unwrap();
     assert!(md.contains("| wet | 2 | position |"));
-    for d in [one, two, s1, s2, merged, resumed] {
+    for d in [one, two, s1, s2, merged, resumed, twice] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -237,10 +237,14 @@ fn run_study(a: RunArgs) -> CmdResult {
     let bar = crate::progress::Bar::new("study", pending.todo.len());
     let result = folder.run(&pending.todo, jobs, |_| bar.inc());
     bar.finish();
-    result.map_err(user_error)?;
+    let ran = result.map_err(user_error)?;
     let wall_s = start.elapsed().as_secs_f64();
     folder.write_timing(wall_s, &pending, jobs, a.shard.as_deref()).map_err(user_error)?;
-    eprintln!("study: {} runs in {wall_s:.1} s", pending.todo.len());
+    let others = pending.todo.len() - ran;
+    eprintln!(
+        "study: {ran} runs in {wall_s:.1} s{}",
+        if others > 0 { format!(" ({others} run by another process on this folder)") } else { String::new() }
+    );
     if shard.is_some() {
         eprintln!("shard done; combine the shards with `glassbox study merge --out DIR SHARD...`");
         return Ok(());

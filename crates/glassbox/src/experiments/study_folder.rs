@@ -9,7 +9,9 @@
 //!   not match is reported ([`Pending::corrupted`]) and rerun;
 //! * `table.json`: the analysis ([`StudyFolder::analyse`]); no wall-clock value in it, so it is
 //!   the same bytes whatever the number of jobs;
-//! * `timing.json`: wall time, runs run and skipped, jobs.
+//! * `timing.json`: wall time, runs run and skipped, jobs;
+//! * `runs/<name>-<hash>.lock`: while a run is under way, its claim (an advisory lock the kernel
+//!   drops when its process ends), so that two processes on one folder never run it twice.
 //!
 //! The CLI adds `table.md` and `report.html` (its renderers).
 
@@ -333,43 +335,110 @@ impl StudyFolder {
         Ok(Pending { planned: plan.len(), mine: mine.len(), todo, corrupted })
     }
 
+    /// The claim file of one run ([`StudyFolder::run`]).
+    fn claim_path(&self, key: &RunKey) -> PathBuf {
+        self.dir.join("runs").join(format!("{}-{}.lock", key.name(), key.hash(&self.settings)))
+    }
+
+    /// Claims one run for this process: an exclusive advisory lock on its claim file, taken
+    /// without waiting (`wait` false: `Ok(None)` while another process holds it) or waiting for
+    /// it. The kernel releases the lock when its holder exits, killed or not, so a cancelled run
+    /// leaves no claim that blocks the next.
+    fn claim(&self, key: &RunKey, wait: bool) -> Result<Option<std::fs::File>, Error> {
+        let path = self.claim_path(key);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        if wait {
+            file.lock().map_err(|e| Error::io(&path, e))?;
+            return Ok(Some(file));
+        }
+        match file.try_lock() {
+            Ok(()) => Ok(Some(file)),
+            Err(std::fs::TryLockError::WouldBlock) => Ok(None),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
+        }
+    }
+
     /// Runs `todo` on `jobs` threads (results do not depend on it), writing each record as it
     /// finishes; `on_done` is called after each run (from the worker threads). Every run is
     /// attempted; the error lists how many failed and the first, named.
-    pub fn run(&self, todo: &[RunKey], jobs: usize, on_done: impl Fn(&RunKey) + Sync) -> Result<(), Error> {
+    ///
+    /// Several processes may run the same folder at once (two identical studies, or shards that
+    /// overlap): each run is claimed first ([`StudyFolder::claim`]) and its record looked for
+    /// again under the claim, so every run is done once. Runs another process holds are left to
+    /// it while there are others to do, then waited for (and done here if it died before
+    /// writing them). Returns how many runs this process ran; the rest were another's.
+    pub fn run(&self, todo: &[RunKey], jobs: usize, on_done: impl Fn(&RunKey) + Sync) -> Result<usize, Error> {
         if jobs == 0 || jobs > 1024 {
             return Err(Error::setting("study.jobs", jobs, "in 1..=1024"));
         }
         let experiments = Experiments::build(&self.settings)?;
         let track = load_track(&experiments.car, &self.settings.track)?;
         let next = AtomicUsize::new(0);
+        let ran = AtomicUsize::new(0);
         let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
+        let held: Mutex<Vec<RunKey>> = Mutex::new(Vec::new());
         let first_seed = 1;
-        std::thread::scope(|scope| {
-            for _ in 0..jobs.min(todo.len().max(1)) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(key) = todo.get(i) else { break };
+        // one run under its claim: skipped when another process wrote it meanwhile
+        let attempt = |key: &RunKey, claim: std::fs::File| {
+            let result = match self.read_run(key) {
+                Ok(Some(_)) => Ok(()),
+                _ => {
                     let experiment = match key.tier {
                         Some(t) => &experiments.tiers[&t],
                         None => &experiments.reference,
                     };
-                    let result =
-                        study::execute(&self.settings, experiment, &track, key, key.seed == first_seed)
-                            .and_then(|r| self.write_run(&r));
-                    if let Err(e) = result {
-                        errors
-                            .lock()
-                            .expect("no panics while holding it")
-                            .push(format!("{}: {e}", key.name()));
+                    ran.fetch_add(1, Ordering::Relaxed);
+                    study::execute(&self.settings, experiment, &track, key, key.seed == first_seed)
+                        .and_then(|r| self.write_run(&r))
+                }
+            };
+            if result.is_ok() {
+                // the record is there: the claim file goes (a process that opened it before
+                // finds the record under it and skips)
+                let _ = std::fs::remove_file(self.claim_path(key));
+            }
+            drop(claim);
+            if let Err(e) = result {
+                errors.lock().expect("no panics while holding it").push(format!("{}: {e}", key.name()));
+            }
+            on_done(key);
+        };
+        let failed = |key: &RunKey, e: Error| {
+            errors.lock().expect("no panics while holding it").push(format!("{}: {e}", key.name()));
+            on_done(key);
+        };
+        std::thread::scope(|scope| {
+            for _ in 0..jobs.min(todo.len().max(1)) {
+                scope.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(key) = todo.get(i) else { break };
+                        match self.claim(key, false) {
+                            Ok(Some(claim)) => attempt(key, claim),
+                            Ok(None) => held.lock().expect("no panics while holding it").push(*key),
+                            Err(e) => failed(key, e),
+                        }
                     }
-                    on_done(key);
+                    // what other processes hold: wait for each, then run it if they did not
+                    loop {
+                        let Some(key) = held.lock().expect("no panics while holding it").pop() else { break };
+                        match self.claim(&key, true) {
+                            Ok(Some(claim)) => attempt(&key, claim),
+                            Ok(None) => unreachable!("a waiting claim is always taken"),
+                            Err(e) => failed(&key, e),
+                        }
+                    }
                 });
             }
         });
         let errors = errors.into_inner().expect("threads joined");
         match errors.first() {
-            None => Ok(()),
+            None => Ok(ran.into_inner()),
             Some(first) => Err(Error::Failed(format!("{} runs failed; first: {first}", errors.len()))),
         }
     }
