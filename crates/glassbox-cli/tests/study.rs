@@ -136,7 +136,10 @@ fn jobs_shards_resume_and_corruption_give_the_same_table() {
         let out = c.wait_with_output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.success(), "{err}");
-        let line = err.lines().find(|l| l.starts_with("study: ") && l.contains(" runs in ") && !l.contains("plan")).unwrap();
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("study: ") && l.contains(" runs in ") && !l.contains("plan"))
+            .unwrap();
         ran += line["study: ".len()..].split(' ').next().unwrap().parse::<usize>().unwrap();
     }
     assert_eq!(ran, 20, "each of the 20 runs once");
@@ -296,6 +299,18 @@ fn a_racing_study_tabulates_lap_times() {
     assert!(off("adaptive") < 20.0 && off("frozen") > 50.0 + 5.0 * off("adaptive"), "{race:?}");
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(md.contains("Racing (objective race"), "{md}");
+    // the report leads a race with its laps: a lap-time chart, and in each run's figure the laps
+    // lap by lap, the speed, and the room to the border with the border marked; the speed scale
+    // starts at the slowest speed driven, not at a stop the car never made
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("wet: mean lap time") && html.contains("before the shift"), "no lap chart");
+    for want in
+        ["lap times (lap 1 from the standing start)", "room to the nearer border", "the border", "speed |v|"]
+    {
+        assert!(html.contains(want), "the racing figure has no `{want}`");
+    }
+    assert!(!html.contains("speed 0.00 m/s"), "the speed scale starts at a stop");
+    assert!(!html.contains("cross-track position error"), "a racer's figure leads with the centre line");
     // the racing study runs rti (as its help and docs say): the converged racer is refused by name
     let (ok, _, err) =
         glassbox(&[&args[..], &["--objective", "race", "--solver", "sqp", "--quiet"]].concat());

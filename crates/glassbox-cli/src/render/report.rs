@@ -2,10 +2,13 @@
 //! libraries, text is left to the viewer).
 //!
 //! [`run_figure`]: first the regime each run's model implies against the plant's, then for each
-//! run the path on the track coloured by the cross-track error (a race: by the speed, the lap
-//! times in the caption), and below the time series of the
-//! cross-track error, the speed and the adaptive runs' blend weights (stacked, labelled by
-//! regime), the shift marked.
+//! run the path on the track coloured by the cross-track error (a race: by the speed, from the
+//! slowest to the fastest driven), beside them the figures a person needs first (off-track
+//! samples, laps or RMSE, the implied regime at the end), and below the time series: tracking,
+//! the cross-track error with the borders marked and the speed; racing, the lap times lap by lap,
+//! the speed and the room to the border (the border and the margin kept marked); then the
+//! adaptive runs' blend weights (stacked, labelled by regime). Every time series shares one time
+//! axis (the same key width beside each), so the shift line sits at one x in every row.
 
 use glassbox::simulation::Run;
 use glassbox::track::Track;
@@ -102,34 +105,52 @@ pub fn cell(
 
 /// The track (centre line grey, borders black), axes in metres, and, with a run, its path
 /// coloured by |cross-track error| and the shift marked.
-/// What colours a run's path: the |cross-track| error (tracking) or the speed (racing), with the
-/// top of the colour scale.
+/// What colours a run's path: the |cross-track| error (tracking, from 0 to its top) or the
+/// speed (racing, from the slowest to the fastest speed driven: no stop the car never made).
 #[derive(Clone, Copy)]
 enum PathColour {
     CrossTrack(f64),
-    Speed(f64),
+    Speed(f64, f64),
 }
 
 impl PathColour {
     fn value(self, s: &glassbox::simulation::Sample) -> f64 {
         match self {
             PathColour::CrossTrack(_) => s.cross_track.abs(),
-            PathColour::Speed(_) => s.x[3].hypot(s.x[4]),
+            PathColour::Speed(..) => s.x[3].hypot(s.x[4]),
         }
     }
 
-    fn max(self) -> f64 {
+    /// The bottom and top of the colour scale.
+    fn range(self) -> (f64, f64) {
         match self {
-            PathColour::CrossTrack(m) | PathColour::Speed(m) => m,
+            PathColour::CrossTrack(m) => (0.0, m),
+            PathColour::Speed(lo, hi) => (lo, hi),
         }
+    }
+
+    fn colour(self, v: f64) -> RGBColor {
+        let (lo, hi) = self.range();
+        error_colour(v - lo, hi - lo)
     }
 
     fn label(self, v: f64) -> String {
         match self {
             PathColour::CrossTrack(_) => format!("|cross-track| {v:.3} m"),
-            PathColour::Speed(_) => format!("speed {v:.2} m/s"),
+            PathColour::Speed(..) => format!("speed {v:.2} m/s"),
         }
     }
+}
+
+/// The extent of a track's centre line and borders, m: `(x0, x1, y0, y1)`, padded.
+fn track_extent(track: &Track) -> (f64, f64, f64, f64) {
+    let mut pts: Vec<[f64; 2]> = track.points().to_vec();
+    if let Some(b) = track.borders() {
+        pts.extend(b.iter().flatten());
+    }
+    let (x0, x1) = finite_range(pts.iter().map(|p| p[0]));
+    let (y0, y1) = finite_range(pts.iter().map(|p| p[1]));
+    (x0, x1, y0, y1)
 }
 
 fn track_panel(
@@ -139,7 +160,6 @@ fn track_panel(
     run: Option<&Run>,
     colour: PathColour,
 ) -> Result<(), String> {
-    let e_max = colour.max();
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let n = 8 * track.points().len();
     let centre: Vec<(f64, f64)> = (0..=n)
@@ -185,7 +205,7 @@ fn track_panel(
     let segs = run.samples.windows(2).filter(|w| w[0].x[0].is_finite() && w[1].x[0].is_finite());
     chart
         .draw_series(segs.map(|w| {
-            let c = error_colour(colour.value(&w[0]), e_max);
+            let c = colour.colour(colour.value(&w[0]));
             PathElement::new(vec![(w[0].x[0], w[0].x[1]), (w[1].x[0], w[1].x[1])], c.stroke_width(3))
         }))
         .map_err(e)?;
@@ -199,33 +219,54 @@ fn track_panel(
                 .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.stroke_width(2)));
         }
     }
-    for (i, f) in [0.0, 0.5, 1.0].iter().enumerate() {
-        let v = f * e_max;
+    let (lo, hi) = colour.range();
+    for f in [0.0, 0.5, 1.0] {
+        let v = lo + f * (hi - lo);
         chart
             .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
             .map_err(e)?
             .label(colour.label(v))
             .legend(move |(x, y)| {
-                let _ = i;
-                PathElement::new(vec![(x, y), (x + 20, y)], error_colour(v, e_max).stroke_width(4))
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.colour(v).stroke_width(4))
             });
     }
     legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
     Ok(())
 }
 
-/// One time-series panel: `series(run)` for every run, with the shift marked.
+/// Width of the key beside every time-series panel, px: the same in every row, so that the rows
+/// share one time axis (the shift line at one x).
+const KEY_W: i32 = 230;
+
+/// The time axis every time-series panel of a figure shares: to the last sample of any run.
+fn t_end(runs: &[(&str, &Run)]) -> f64 {
+    runs.iter().filter_map(|(_, r)| r.samples.last().map(|s| s.t)).fold(0.02, f64::max)
+}
+
+/// A horizontal line across a time-series chart, labelled in the key.
+struct Level {
+    y: f64,
+    label: String,
+    style: ShapeStyle,
+}
+
+/// One time-series panel: `series(run)` for every run, the shift and `levels` marked, the key
+/// beside it.
 fn series_panel(
     area: &Area<'_>,
     runs: &[(&str, &Run)],
     y_desc: &str,
     caption: &str,
     f: &dyn Fn(&glassbox::simulation::Sample) -> f64,
+    levels: &[Level],
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
-    let t_end = runs.iter().filter_map(|(_, r)| r.samples.last().map(|s| s.t)).fold(0.02, f64::max);
-    let (lo, hi) = finite_range(runs.iter().flat_map(|(_, r)| r.samples.iter().map(f)));
-    let mut chart = ChartBuilder::on(area)
+    let t_end = t_end(runs);
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - KEY_W);
+    let (lo, hi) = finite_range(
+        runs.iter().flat_map(|(_, r)| r.samples.iter().map(f)).chain(levels.iter().map(|l| l.y)),
+    );
+    let mut chart = ChartBuilder::on(&plot)
         .caption(caption, ("sans-serif", 14))
         .margin(6)
         .x_label_area_size(28)
@@ -233,7 +274,18 @@ fn series_panel(
         .build_cartesian_2d(0.0..t_end, lo..hi)
         .map_err(e)?;
     chart.configure_mesh().x_desc("t [s]").y_desc(y_desc).light_line_style(WHITE).draw().map_err(e)?;
-    shift_line(&mut chart, runs, lo, hi)?;
+    let mut entries: Vec<(String, ShapeStyle)> = Vec::new();
+    for l in levels {
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(0.0, l.y), (t_end, l.y)], l.style)))
+            .map_err(e)?;
+        entries.push((l.label.clone(), l.style));
+    }
+    if let Some(at) = runs.iter().find_map(|(_, r)| r.summary.shift_at_s) {
+        let style = BLACK.stroke_width(2);
+        chart.draw_series(std::iter::once(PathElement::new(vec![(at, lo), (at, hi)], style))).map_err(e)?;
+        entries.push((format!("regime shift ({at:.1} s)"), style));
+    }
     for (i, (name, run)) in runs.iter().enumerate() {
         let c = RUN_COLOURS[i % RUN_COLOURS.len()];
         chart
@@ -241,21 +293,98 @@ fn series_panel(
                 run.samples.iter().map(|s| (s.t, f(s))).filter(|p| p.1.is_finite()),
                 c.stroke_width(1),
             ))
-            .map_err(e)?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            .map_err(e)?;
+        entries.push((name.to_string(), c.stroke_width(2)));
     }
-    legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
-    Ok(())
+    key_column(&key, &entries)
 }
 
-fn shift_line(chart: &mut Chart<'_, '_>, runs: &[(&str, &Run)], lo: f64, hi: f64) -> Result<(), String> {
-    if let Some(at) = runs.iter().find_map(|(_, r)| r.summary.shift_at_s) {
-        chart
-            .draw_series(std::iter::once(PathElement::new(vec![(at, lo), (at, hi)], BLACK.stroke_width(2))))
-            .map_err(|e| e.to_string())?
-            .label(format!("regime shift ({at:.1} s)"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+/// Lap times, lap by lap, of every run of a race (the first from the standing start), the first
+/// lap after the shift marked.
+fn laps_panel(area: &Area<'_>, runs: &[(&str, &Run)]) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - KEY_W);
+    let most = runs.iter().map(|(_, r)| r.summary.lap_times_s.len()).max().unwrap_or(0).max(1);
+    let (lo, hi) = finite_range(runs.iter().flat_map(|(_, r)| r.summary.lap_times_s.iter().copied()));
+    let mut chart = ChartBuilder::on(&plot)
+        .caption("lap times (lap 1 from the standing start)", ("sans-serif", 14))
+        .margin(6)
+        .x_label_area_size(28)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.5..most as f64 + 0.5, lo..hi)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("lap")
+        .y_desc("lap time [s]")
+        .x_labels(most.min(20) + 1)
+        .x_label_formatter(&|x| if x.fract().abs() < 1e-9 { format!("{x:.0}") } else { String::new() })
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(e)?;
+    let mut entries: Vec<(String, ShapeStyle)> = Vec::new();
+    for (i, (name, run)) in runs.iter().enumerate() {
+        let c = RUN_COLOURS[i % RUN_COLOURS.len()];
+        let laps = &run.summary.lap_times_s;
+        let pts: Vec<(f64, f64)> = laps.iter().enumerate().map(|(k, t)| ((k + 1) as f64, *t)).collect();
+        chart.draw_series(LineSeries::new(pts.clone(), c.stroke_width(1))).map_err(e)?;
+        chart.draw_series(pts.iter().map(|p| Circle::new(*p, 4, c.filled()))).map_err(e)?;
+        let text: Vec<String> = laps.iter().map(|t| format!("{t:.2}")).collect();
+        let text = if text.is_empty() { "no lap completed".into() } else { format!("{} s", text.join(", ")) };
+        entries.push((format!("{name}: {text}"), c.stroke_width(2)));
+        if let Some(first_post) = run.summary.race.as_ref().map(|r| laps.len() - r.laps_post_shift_s.len()) {
+            if i == 0 && first_post < laps.len() && run.summary.shift_at_s.is_some() {
+                let x = first_post as f64 + 0.5;
+                let style = BLACK.stroke_width(2);
+                chart
+                    .draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], style)))
+                    .map_err(e)?;
+                entries.push(("regime shift (laps after it: right)".into(), style));
+            }
+        }
+    }
+    key_column(&key, &entries)
+}
+
+/// The figures a person needs first, beside the maps: did it stay on the track, how it drove,
+/// what its model believes at the end.
+fn figures_panel(area: &Area<'_>, runs: &[(&str, &Run)]) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let mut y = 40;
+    let mut line = |text: String, size: u32| -> Result<(), String> {
+        area.draw(&Text::new(text, (10, y), ("sans-serif", size))).map_err(e)?;
+        y += size as i32 + 6;
+        Ok(())
+    };
+    for (name, run) in runs {
+        let s = &run.summary;
+        line(name.to_string(), 16)?;
+        let half = s.track_half_width_m.map_or(String::new(), |h| format!(" (half-width {h:.3} m)"));
+        line(format!("off-track samples: {}{half}", s.off_track_steps), 13)?;
+        match &s.race {
+            Some(r) => {
+                let laps: Vec<String> = s.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
+                line(
+                    format!("laps: {} s", if laps.is_empty() { "none".into() } else { laps.join(", ") }),
+                    13,
+                )?;
+                if let Some(m) = r.lap_post_shift_mean_s {
+                    line(format!("mean lap after the shift: {m:.2} s"), 13)?;
+                }
+                line(format!("top speed: {:.2} m/s", s.speed_max_mps.unwrap_or(f64::NAN)), 13)?;
+            }
+            None => {
+                line(format!("post-shift position RMSE: {:.4} m", s.post_shift.rmse.position), 13)?;
+                line(format!("max |cross-track|: {:.3} m", s.max_abs_cross_track_m), 13)?;
+            }
+        }
+        if let Some(last) = run.samples.last() {
+            let b = last.belief;
+            if b.iter().all(|v| v.is_finite()) {
+                line(format!("implied at the end: mu {:.2}, mass {:.2}, drag {:.2}", b[0], b[1], b[2]), 13)?;
+            }
+        }
+        line(String::new(), 4)?; // a gap before the next run
     }
     Ok(())
 }
@@ -264,8 +393,8 @@ fn shift_line(chart: &mut Chart<'_, '_>, runs: &[(&str, &Run)], lo: f64, hi: f64
 /// the shift marked: what the Governor learned, the first thing to look at.
 fn belief_panel(area: &Area<'_>, runs: &[(&str, &Run)]) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
-    let t_end = runs.iter().filter_map(|(_, r)| r.samples.last().map(|s| s.t)).fold(0.02, f64::max);
-    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 230);
+    let t_end = t_end(runs);
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - KEY_W);
     let mut chart = ChartBuilder::on(&plot)
         .caption("implied regime sum_i w_i theta_i against the plant's", ("sans-serif", 15))
         .margin(6)
@@ -325,12 +454,11 @@ fn key_column(area: &Area<'_>, entries: &[(String, ShapeStyle)]) -> Result<(), S
 
 /// The blend weights of `run` over time, stacked (they sum to 1), each specialist labelled by its
 /// regime and coloured by its friction (blue: wet 0.5, green: 1, orange: 1.25), the legend beside
-/// the chart.
-fn weights_panel(area: &Area<'_>, name: &str, run: &Run) -> Result<(), String> {
+/// the chart, on the figure's time axis `0..t_end`.
+fn weights_panel(area: &Area<'_>, name: &str, run: &Run, t_end: f64) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let nw = run.n_weights;
-    let t_end = run.samples.last().map_or(0.02, |s| s.t.max(0.02));
-    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 230);
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - KEY_W);
     let mut chart = ChartBuilder::on(&plot)
         .caption(format!("{name}: blend weights of the {nw} specialists, stacked"), ("sans-serif", 14))
         .margin(6)
@@ -436,7 +564,8 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
                 && r.samples.iter().any(|s| s.governor == glassbox::adaptation::GovernorStatus::Updated)
         })
         .collect();
-    let n_series = 2 + ensembles.len();
+    let racing = runs.iter().any(|(_, r)| r.summary.race.is_some());
+    let n_series = 2 + usize::from(racing) + ensembles.len();
     let (w, belief_h, top, row) = (1200u32, 280u32, 520u32, 230u32);
     let h = belief_h + top + row * n_series as u32 + 40;
     let root = SVGBackend::with_string(svg, (w, h)).into_drawing_area();
@@ -446,39 +575,84 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
     let (first, root) = root.split_vertically(belief_h);
     belief_panel(&first, runs)?;
     let (upper, lower) = root.split_vertically(top);
-    let racing = runs.iter().any(|(_, r)| r.summary.race.is_some());
-    let top_of = |f: &dyn Fn(&glassbox::simulation::Sample) -> f64| {
-        runs.iter().flat_map(|(_, r)| r.samples.iter().map(f)).filter(|v| v.is_finite()).fold(1e-3, f64::max)
+    let finite = |f: &dyn Fn(&glassbox::simulation::Sample) -> f64| {
+        runs.iter().flat_map(|(_, r)| r.samples.iter().map(f)).filter(|v| v.is_finite()).collect::<Vec<f64>>()
     };
     let colour = if racing {
-        PathColour::Speed(top_of(&|s| s.x[3].hypot(s.x[4])))
+        let v = finite(&|s| s.x[3].hypot(s.x[4]));
+        let (lo, hi) =
+            (v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(1e-3, f64::max));
+        PathColour::Speed(if lo < hi { lo } else { 0.0 }, hi)
     } else {
-        PathColour::CrossTrack(top_of(&|s| s.cross_track.abs()))
+        PathColour::CrossTrack(finite(&|s| s.cross_track.abs()).into_iter().fold(1e-3, f64::max))
     };
-    let panels = upper.split_evenly((1, runs.len().max(1)));
+    // each map as wide as the track's aspect needs at the panel's height; the width left over
+    // holds the figures a person needs first
+    let (x0, x1, y0, y1) = track_extent(track);
+    let map_w = (((x1 - x0) / (y1 - y0)) * (top as f64 - 70.0) + 70.0).clamp(250.0, w as f64);
+    let n = runs.len().max(1);
+    let maps_w = ((map_w * n as f64).min(w as f64)) as i32;
+    let (maps, rest) = upper.split_horizontally(maps_w);
+    let panels = maps.split_evenly((1, n));
     for (area, (name, run)) in panels.iter().zip(runs) {
         let s = &run.summary;
         let caption = if racing {
-            let laps: Vec<String> = s.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
-            format!(
-                "{name}: laps {} s, top {:.2} m/s, {} off-track samples",
-                if laps.is_empty() { "none".into() } else { laps.join(", ") },
-                s.speed_max_mps.unwrap_or(f64::NAN),
-                s.off_track_steps
-            )
+            format!("{name}: path coloured by speed")
         } else {
-            format!(
-                "{name}: post-shift position RMSE {:.4} m, max |e| {:.3} m",
-                s.post_shift.rmse.position, s.max_abs_cross_track_m
-            )
+            format!("{name}: post-shift position RMSE {:.4} m", s.post_shift.rmse.position)
         };
         track_panel(area, track, &caption, Some(run), colour)?;
     }
+    if rest.dim_in_pixel().0 >= 250 {
+        figures_panel(&rest, runs)?;
+    }
     let rows = lower.split_evenly((n_series, 1));
-    series_panel(&rows[0], runs, "cross-track [m]", "cross-track position error", &|s| s.cross_track)?;
-    series_panel(&rows[1], runs, "vx [m/s]", "forward speed", &|s| s.x[3])?;
-    for (area, (name, run)) in rows[2..].iter().zip(ensembles) {
-        weights_panel(area, name, run)?;
+    let half = runs.iter().find_map(|(_, r)| r.summary.track_half_width_m);
+    let t_end = t_end(runs);
+    let next = if racing {
+        // a racer leaves the centre line on purpose: what counts is the room to the border
+        let mut levels = Vec::new();
+        if half.is_some() {
+            levels.push(Level { y: 0.0, label: "the border".into(), style: RED.stroke_width(2) });
+        }
+        if let Some(m) = runs.iter().find_map(|(_, r)| r.summary.race.as_ref().and_then(|r| r.margin_m)) {
+            levels.push(Level {
+                y: m,
+                label: format!("margin kept ({m:.3} m)"),
+                style: RED.mix(0.5).stroke_width(1),
+            });
+        }
+        let h = half.unwrap_or(f64::NAN);
+        laps_panel(&rows[0], runs)?;
+        series_panel(&rows[1], runs, "speed [m/s]", "speed |v|", &|s| s.x[3].hypot(s.x[4]), &[])?;
+        series_panel(
+            &rows[2],
+            runs,
+            "to the border [m]",
+            &format!("room to the nearer border: half-width {h:.3} m - |cross-track|"),
+            &|s| h - s.cross_track.abs(),
+            &levels,
+        )?;
+        3
+    } else {
+        let levels: Vec<Level> = half
+            .into_iter()
+            .flat_map(|h| [h, -h])
+            .map(|y| Level { y, label: format!("border ({:+.3} m)", y), style: RED.stroke_width(1) })
+            .collect();
+        series_panel(
+            &rows[0],
+            runs,
+            "cross-track [m]",
+            "cross-track position error",
+            &|s| s.cross_track,
+            &levels,
+        )?;
+        series_panel(&rows[1], runs, "vx [m/s]", "forward speed", &|s| s.x[3], &[])?;
+        2
+    };
+    for (area, (name, run)) in rows[next..].iter().zip(ensembles) {
+        weights_panel(area, name, run, t_end)?;
     }
     root.present().map_err(e)?;
     Ok(())
@@ -487,6 +661,102 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
 /// Escapes text for HTML.
 pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+/// Racing study: the mean lap before and after the shift of every tier and controller, one panel
+/// per scenario, the axis from just below the fastest lap (the laps differ by percent).
+fn lap_chart(table: &glassbox::experiments::study::Table) -> Result<String, String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let mut scenarios: Vec<glassbox::experiments::scenario::Scenario> =
+        table.race.iter().map(|r| r.scenario).collect();
+    scenarios.dedup();
+    let mut svg = String::new();
+    {
+        let most = scenarios
+            .iter()
+            .map(|sc| table.race.iter().filter(|r| r.scenario == *sc).count())
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let pw = (90 * most as u32 + 120).max(420);
+        let root =
+            SVGBackend::with_string(&mut svg, (pw * scenarios.len().max(1) as u32, 380)).into_drawing_area();
+        root.fill(&WHITE).map_err(e)?;
+        let panels = root.split_evenly((1, scenarios.len().max(1)));
+        for (area, sc) in panels.iter().zip(&scenarios) {
+            let here: Vec<&glassbox::experiments::study::RaceRow> =
+                table.race.iter().filter(|r| r.scenario == *sc).collect();
+            let labels: Vec<String> = here
+                .iter()
+                .map(|r| match r.tier {
+                    Some(t) => format!("{} {}", t.name(), r.controller.name()),
+                    None => r.controller.name().to_string(),
+                })
+                .collect();
+            let laps: Vec<f64> = here
+                .iter()
+                .flat_map(|r| [r.lap_pre_s, r.lap_post_s])
+                .flatten()
+                .filter(|v| v.is_finite())
+                .collect();
+            let (lo, hi) = finite_range(laps.iter().copied());
+            let (lo, hi) = (lo - 0.5 * (hi - lo), hi + 0.6 * (hi - lo)); // headroom for the legend
+            let n = here.len() as f64;
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{}: mean lap time", sc.name()), ("sans-serif", 15))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(55)
+                .build_cartesian_2d(-0.5..n - 0.5, lo..hi)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_labels(here.len().max(1))
+                .x_label_formatter(&|x| {
+                    let i = x.round();
+                    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                        labels[i as usize].clone()
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_desc("lap [s]")
+                .draw()
+                .map_err(e)?;
+            for (k, (name, colour)) in
+                [("before the shift", RUN_COLOURS[0].mix(0.45)), ("after the shift", RUN_COLOURS[0].mix(1.0))]
+                    .into_iter()
+                    .enumerate()
+            {
+                let off = if k == 0 { -0.2 } else { 0.2 };
+                let bars: Vec<(f64, f64)> = here
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, r)| {
+                        Some((i as f64 + off, if k == 0 { r.lap_pre_s } else { r.lap_post_s }?))
+                    })
+                    .filter(|(_, v)| v.is_finite())
+                    .collect();
+                chart
+                    .draw_series(
+                        bars.iter()
+                            .map(|(x, v)| Rectangle::new([(x - 0.17, lo), (x + 0.17, *v)], colour.filled())),
+                    )
+                    .map_err(e)?
+                    .label(name)
+                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], colour.filled()));
+                chart
+                    .draw_series(bars.iter().map(|(x, v)| {
+                        Text::new(format!("{v:.2}"), (x - 0.17, *v + 0.02 * (hi - lo)), ("sans-serif", 10))
+                    }))
+                    .map_err(e)?;
+            }
+            legend(&mut chart, SeriesLabelPosition::UpperLeft, 12)?;
+        }
+        root.present().map_err(e)?;
+    }
+    Ok(svg)
 }
 
 /// Bar chart: post-shift position RMSE per tier, frozen and adaptive side by side, with the 95%
@@ -614,6 +884,14 @@ pub fn study_html(
     if !table.race.is_empty() {
         let _ = writeln!(h, "<h2>Racing</h2>\n<p>Mean lap times before and after the shift (the first lap from the standing start), off-track samples, the deepest excursion beyond the half-width, the share of solves whose plan used a slack (docs/racing.md).</p>");
         h.push_str(&super::table::race_table(table).html());
+        let _ = writeln!(h, "<figure>");
+        match lap_chart(table) {
+            Ok(svg) => h.push_str(&svg),
+            Err(e) => {
+                let _ = write!(h, "<p>chart failed: {}</p>", esc(&e));
+            }
+        }
+        let _ = writeln!(h, "</figure>");
     }
     if !table.incidents.is_empty() {
         let _ = writeln!(h, "<h2>Runs that left the track</h2>\n<ul>");

@@ -372,7 +372,12 @@ impl StudyFolder {
     /// again under the claim, so every run is done once. Runs another process holds are left to
     /// it while there are others to do, then waited for (and done here if it died before
     /// writing them). Returns how many runs this process ran; the rest were another's.
-    pub fn run(&self, todo: &[RunKey], jobs: usize, on_done: impl Fn(&RunKey) + Sync) -> Result<usize, Error> {
+    pub fn run(
+        &self,
+        todo: &[RunKey],
+        jobs: usize,
+        on_done: impl Fn(&RunKey) + Sync,
+    ) -> Result<usize, Error> {
         if jobs == 0 || jobs > 1024 {
             return Err(Error::setting("study.jobs", jobs, "in 1..=1024"));
         }

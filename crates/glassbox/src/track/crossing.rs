@@ -30,15 +30,22 @@ fn cross(p: [f64; 2], q: [f64; 2], r: [f64; 2], s: [f64; 2]) -> bool {
     d1 * d2 < 0.0 && d3 * d4 < 0.0
 }
 
+/// Segments of one polyline fewer than this many points apart are not tested against each other:
+/// an offset border makes a cusp of a few points at a turn as tight as the half-width (the ETHZ
+/// centre line at its own 0.37 m makes one at its tightest turn, 0.199 m), which
+/// [`Track::too_wide`] judges by the radius instead.
+const LOCAL: usize = 4;
+
 /// The first pair `(i, j)`, `i < j`, of segments `a[i] a[i+1]` and `b[j] b[j+1]` (indices modulo
-/// the length, both polylines closed) that cross; `same` skips a polyline's pairs of neighbours.
+/// the length, both polylines closed) that cross; `same` skips a polyline's pairs of segments
+/// fewer than [`LOCAL`] points apart.
 fn first_crossing(a: &[[f64; 2]], b: &[[f64; 2]], same: bool) -> Option<(usize, usize)> {
     let (n, m) = (a.len(), b.len());
     for i in 0..n {
         let (p, q) = (a[i], a[(i + 1) % n]);
-        let from = if same { i + 2 } else { 0 };
+        let from = if same { i + 1 } else { 0 };
         for j in from..m {
-            if same && i == 0 && j == n - 1 {
+            if same && (j - i).min(n + i - j) < LOCAL {
                 continue;
             }
             if cross(p, q, b[j], b[(j + 1) % m]) {
@@ -50,6 +57,19 @@ fn first_crossing(a: &[[f64; 2]], b: &[[f64; 2]], same: bool) -> Option<(usize, 
 }
 
 impl Track {
+    /// `None` when half of the widest of `widths` (m) is within the tightest radius of the centre
+    /// line ([`Track::min_radius`]); otherwise a sentence naming both: a border offset by more
+    /// than a turn's radius folds over inside it.
+    pub(super) fn too_wide(&self, widths: &[f64]) -> Option<String> {
+        let half = 0.5 * widths.iter().copied().fold(0.0, f64::max);
+        let r = self.min_radius();
+        (half >= r).then(|| {
+            format!(
+                "half the width ({half:.3} m) is more than the tightest radius of the centre line ({r:.3} m): the inner border would fold over there; the track is wider there than its turn's radius allows"
+            )
+        })
+    }
+
     /// `None` for a simple loop; otherwise which line crosses which, between which points
     /// (1-based, as in the files) and where, e.g. "the left border crosses itself between points
     /// 3-4 and 9-10, near (0.512, 0.250) m".
@@ -187,6 +207,7 @@ mod tests {
             assert_eq!(Track::with_width("t".into(), pts.clone(), &vec![0.2; n]).crossing(), None);
             let wt = Track::with_width("t".into(), pts, &vec![5.0; n]);
             let wide = wt.crossing();
+            assert!(wt.too_wide(&[5.0]).is_some() && wt.too_wide(&[0.2]).is_none());
             assert!(wide.as_ref().is_some_and(|m| m.contains("border")), "{wide:?}");
         }
     }

@@ -202,7 +202,11 @@ fn load_csv(path: &Path) -> Result<Track> {
     let track = if widths.is_empty() {
         Track::from_parts(name, pts, None)
     } else {
-        Track::with_width(name, pts, &widths)
+        let t = Track::with_width(name, pts, &widths);
+        if let Some(why) = t.too_wide(&widths) {
+            return Err(Error::invalid(path, why));
+        }
+        t
     };
     simple(path, track)
 }

@@ -97,7 +97,7 @@ impl Track {
         }
         let widths = vec![width; self.points.len()];
         let t = Self::with_width(self.name.clone(), self.points.clone(), &widths);
-        match t.crossing() {
+        match t.too_wide(&widths).or_else(|| t.crossing()) {
             None => Ok(t),
             Some(c) => {
                 Err(crate::Error::setting("track.width", width, format!("a width the track allows: {c}")))
