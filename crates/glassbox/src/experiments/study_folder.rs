@@ -368,10 +368,10 @@ impl StudyFolder {
     /// attempted; the error lists how many failed and the first, named.
     ///
     /// Several processes may run the same folder at once (two identical studies, or shards that
-    /// overlap): each run is claimed first ([`StudyFolder::claim`]) and its record looked for
-    /// again under the claim, so every run is done once. Runs another process holds are left to
-    /// it while there are others to do, then waited for (and done here if it died before
-    /// writing them). Returns how many runs this process ran; the rest were another's.
+    /// overlap): each run is claimed first (an advisory lock on its `.lock` file, which the
+    /// kernel drops when its process ends) and its record looked for again under the claim, so
+    /// every run is done once. Runs another process holds are left to it while there are others
+    /// to do, then waited for (and done here if it died before writing them). Returns how many runs this process ran; the rest were another's.
     pub fn run(
         &self,
         todo: &[RunKey],
