@@ -269,3 +269,27 @@ fn text_and_json_use_the_same_names() {
     assert!(stdout.contains("rmse: vx - v_ref"), "{stdout}");
     let _ = std::fs::remove_dir_all(out);
 }
+
+/// `track plot` gives the longer side of the track 800 px and the other what the aspect needs: the
+/// built-in circuit (long straights) is wide and low, the ETHZ track taller than wide.
+#[test]
+fn track_plot_follows_the_track_aspect() {
+    let dir = tmp("track_plot");
+    std::fs::create_dir_all(&dir).unwrap();
+    let size = |track: &str| {
+        let out = dir.join("t.svg");
+        let (ok, _, err) = glassbox(&["track", "plot", "--track", track, "--out", out.to_str().unwrap()]);
+        assert!(ok, "{err}");
+        let svg = std::fs::read_to_string(&out).unwrap();
+        let attr = |name: &str| -> u32 {
+            let at = svg.find(&format!("{name}=\"")).unwrap() + name.len() + 2;
+            svg[at..].split('"').next().unwrap().parse().unwrap()
+        };
+        (attr("width"), attr("height"))
+    };
+    let (w, h) = size("builtin");
+    assert!(w == 800 && h < 600, "builtin {w}x{h}");
+    let (w, h) = size(repo().join("data/ethz").to_str().unwrap());
+    assert!(h == 800 && w < 800, "ethz {w}x{h}");
+    let _ = std::fs::remove_dir_all(dir);
+}

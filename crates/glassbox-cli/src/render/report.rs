@@ -536,7 +536,16 @@ pub fn run_figure(track: &Track, runs: &[(&str, &Run)], title: &str) -> String {
 pub fn track_figure(track: &Track, title: &str) -> String {
     let mut svg = String::new();
     let result = (|| {
-        let root = SVGBackend::with_string(&mut svg, (800, 800)).into_drawing_area();
+        // 800 px on the longer side, the other as the track's aspect needs (axes and captions
+        // take 70 px)
+        let (x0, x1, y0, y1) = track_extent(track);
+        let aspect = (x1 - x0) / (y1 - y0);
+        let size = if aspect >= 1.0 {
+            (800, ((730.0 / aspect) + 70.0).clamp(250.0, 800.0) as u32)
+        } else {
+            (((730.0 * aspect) + 70.0).clamp(250.0, 800.0) as u32, 800)
+        };
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         track_panel(&root, track, title, None, PathColour::CrossTrack(0.0))?;
         root.present().map_err(|e| e.to_string())
