@@ -7,6 +7,10 @@ use std::path::{Path, PathBuf};
 /// Fewest centre points a track may have.
 const MIN_POINTS: usize = 4;
 
+/// A centre line whose last point lies farther from its first than this many times the widest
+/// spacing of its other points is open (unless the file repeats its first point at the end).
+const OPEN_RATIO: f64 = 4.0;
+
 pub(super) fn load(path: &Path) -> Result<Track> {
     if path.is_dir() {
         let centre = find_centre_file(path)?;
@@ -211,11 +215,13 @@ fn load_csv(path: &Path) -> Result<Track> {
     simple(path, track)
 }
 
-/// Checks the point count and that no point repeats its predecessor. A last point that copies the
-/// first (an explicitly closed loop) is dropped. `rows` says whether positions are reported as
+/// Checks the point count, that no point repeats its predecessor, that the line encloses area and
+/// that it is closed ([`OPEN_RATIO`]). A last point that copies the first (an explicitly closed
+/// loop) is dropped. `rows` says whether positions are reported as
 /// lines (CSV) or as fields (ETHZ, one point per field).
 fn validate(path: &Path, mut pts: Vec<[f64; 2]>, rows: bool) -> Result<Vec<[f64; 2]>> {
-    if pts.len() >= 2 && pts.first() == pts.last() {
+    let closed_explicitly = pts.len() >= 2 && pts.first() == pts.last();
+    if closed_explicitly {
         pts.pop();
     }
     if pts.len() < MIN_POINTS {
@@ -249,6 +255,24 @@ fn validate(path: &Path, mut pts: Vec<[f64; 2]>, rows: bool) -> Result<Vec<[f64;
                 0.5 * area2.abs()
             ),
         ));
+    }
+    // an open line (a lap cut short, a file of one stretch) would be closed by the periodic spline
+    // with a straight it does not have: refused unless the file closes it itself
+    if !closed_explicitly {
+        let widest = pts.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).fold(0.0, f64::max);
+        let (first, last) = (pts[0], pts[n - 1]);
+        let closing = (first[0] - last[0]).hypot(first[1] - last[1]);
+        if closing > OPEN_RATIO * widest {
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "the centre line is open: its last point ({}, {}) is {closing:.3} m from its first, {:.1} times the widest spacing of the others ({widest:.3} m); a track is a closed loop (if it is meant to close with that straight, end the file with its first point again)",
+                    last[0],
+                    last[1],
+                    closing / widest
+                ),
+            ));
+        }
     }
     Ok(pts)
 }

@@ -164,6 +164,21 @@ fn malformed_tracks_are_rejected_with_positions() {
     // a centre line that doubles back on itself encloses no area
     let e = load_err("k.csv", "0,0\n1,0\n2,0\n3,0\n");
     assert!(e.contains("degenerate centre line"), "{e}");
+    // three quarters of a circle: open, unless the file closes it itself
+    let arc: String = (0..=30)
+        .map(|k| {
+            let t = 1.5 * std::f64::consts::PI * k as f64 / 30.0;
+            format!("{},{}\n", t.cos(), t.sin())
+        })
+        .collect();
+    let e = load_err("l.csv", &arc);
+    assert!(e.contains("centre line is open") && e.contains("times the widest spacing"), "{e}");
+    let dir = std::env::temp_dir().join(format!("glassbox_closed_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let closed = dir.join("m.csv");
+    std::fs::write(&closed, format!("{arc}1,0\n")).unwrap();
+    assert!(Track::load(closed.to_str().unwrap()).is_ok(), "explicitly closed");
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
