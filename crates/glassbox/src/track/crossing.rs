@@ -112,29 +112,6 @@ impl Track {
             }
         }
         for (line, name) in [left, right].into_iter().zip(names) {
-            if let Some((i, j)) = first_crossing(line, line, true) {
-                return Some(format!(
-                    "the {name} crosses itself between points {} and {}, {}: the track is wider there than its turn's radius allows",
-                    seg(i, line.len()),
-                    seg(j, line.len()),
-                    near(line[i])
-                ));
-            }
-        }
-        // each border keeps to its side: a fold that crosses nothing (a width beyond every radius
-        // turns the inner border inside out) puts its points on the other side of the centre line
-        let side = |p: [f64; 2]| self.project(p, None).lateral.signum();
-        let first = side(left[0]);
-        for (line, (name, want)) in [left, right].into_iter().zip(names.into_iter().zip([first, -first])) {
-            if let Some(i) = line.iter().position(|&p| side(p) != want) {
-                return Some(format!(
-                    "the {name}'s point {} lies on the other side of the centre line than the rest, {}: the track is wider there than its turn's radius allows",
-                    i + 1,
-                    near(line[i])
-                ));
-            }
-        }
-        for (line, name) in [left, right].into_iter().zip(names) {
             if let Some((i, j)) = first_crossing(line, &self.points, false) {
                 return Some(format!(
                     "the {name} crosses the centre line (border segment {}, centre segment {}), {}: the track is wider there than its turn's radius allows",
