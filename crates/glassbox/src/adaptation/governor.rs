@@ -560,9 +560,11 @@ impl Governor {
                 self.aff_one[i] = 1.0;
             }
         }
+        // the QP's dense kernels (the trainer uses them too)
+        use crate::control::qp::riccati::{chol_solve, cholesky};
         if cholesky(&mut self.aff_m, n) {
-            cholesky_solve(&self.aff_m, n, &mut self.aff_b);
-            cholesky_solve(&self.aff_m, n, &mut self.aff_one);
+            chol_solve(&self.aff_m, n, &mut self.aff_b);
+            chol_solve(&self.aff_m, n, &mut self.aff_one);
             let sb: f64 = self.aff_b.iter().sum();
             let so: f64 = self.aff_one.iter().sum();
             let lambda = (1.0 - sb) / so;
@@ -787,48 +789,6 @@ impl Governor {
         }
         self.g_data.copy_from_slice(&self.g);
         self.c_data.copy_from_slice(&self.c);
-    }
-}
-
-/// In-place Cholesky factor `L` (lower triangle, row-major `n x n`) of a symmetric positive
-/// definite `a`; false if it is not.
-fn cholesky(a: &mut [f64], n: usize) -> bool {
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
-        }
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut v = a[i * n + j];
-            for k in 0..j {
-                v -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = v / d;
-        }
-    }
-    true
-}
-
-/// Solves `L L' x = b` in place with the factor of [`cholesky`].
-fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut v = b[i];
-        for k in 0..i {
-            v -= l[i * n + k] * b[k];
-        }
-        b[i] = v / l[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut v = b[i];
-        for k in i + 1..n {
-            v -= l[k * n + i] * b[k];
-        }
-        b[i] = v / l[i * n + i];
     }
 }
 
