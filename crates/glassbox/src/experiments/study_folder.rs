@@ -340,11 +340,8 @@ impl StudyFolder {
         self.dir.join("runs").join(format!("{}-{}.lock", key.name(), key.hash(&self.settings)))
     }
 
-    /// Claims one run for this process: an exclusive advisory lock on its claim file, taken
-    /// without waiting (`wait` false: `Ok(None)` while another process holds it) or waiting for
-    /// it. The kernel releases the lock when its holder exits, killed or not, so a cancelled run
-    /// leaves no claim that blocks the next.
-    fn claim(&self, key: &RunKey, wait: bool) -> Result<Option<std::fs::File>, Error> {
+    /// The open claim file of one run, created if missing.
+    fn claim_file(&self, key: &RunKey) -> Result<(PathBuf, std::fs::File), Error> {
         let path = self.claim_path(key);
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -352,15 +349,26 @@ impl StudyFolder {
             .write(true)
             .open(&path)
             .map_err(|e| Error::io(&path, e))?;
-        if wait {
-            file.lock().map_err(|e| Error::io(&path, e))?;
-            return Ok(Some(file));
-        }
+        Ok((path, file))
+    }
+
+    /// Claims one run for this process without waiting: an exclusive advisory lock on its claim
+    /// file; `Ok(None)` while another process holds it. The kernel releases the lock when its
+    /// holder exits, killed or not, so a cancelled run leaves no claim that blocks the next.
+    fn try_claim(&self, key: &RunKey) -> Result<Option<std::fs::File>, Error> {
+        let (path, file) = self.claim_file(key)?;
         match file.try_lock() {
             Ok(()) => Ok(Some(file)),
             Err(std::fs::TryLockError::WouldBlock) => Ok(None),
             Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
         }
+    }
+
+    /// Claims one run, waiting while another process holds it ([`StudyFolder::try_claim`]).
+    fn claim(&self, key: &RunKey) -> Result<std::fs::File, Error> {
+        let (path, file) = self.claim_file(key)?;
+        file.lock().map_err(|e| Error::io(&path, e))?;
+        Ok(file)
     }
 
     /// Runs `todo` on `jobs` threads (results do not depend on it), writing each record as it
@@ -389,7 +397,7 @@ impl StudyFolder {
         let held: Mutex<Vec<RunKey>> = Mutex::new(Vec::new());
         let first_seed = 1;
         // one run under its claim: skipped when another process wrote it meanwhile
-        let attempt = |key: &RunKey, claim: std::fs::File| {
+        let attempt = |key: &RunKey, claim: std::fs::File| -> Result<(), Error> {
             let result = match self.read_run(key) {
                 Ok(Some(_)) => Ok(()),
                 _ => {
@@ -408,13 +416,12 @@ impl StudyFolder {
                 let _ = std::fs::remove_file(self.claim_path(key));
             }
             drop(claim);
+            result
+        };
+        let finish = |key: &RunKey, result: Result<(), Error>| {
             if let Err(e) = result {
                 errors.lock().expect("no panics while holding it").push(format!("{}: {e}", key.name()));
             }
-            on_done(key);
-        };
-        let failed = |key: &RunKey, e: Error| {
-            errors.lock().expect("no panics while holding it").push(format!("{}: {e}", key.name()));
             on_done(key);
         };
         std::thread::scope(|scope| {
@@ -423,20 +430,16 @@ impl StudyFolder {
                     loop {
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(key) = todo.get(i) else { break };
-                        match self.claim(key, false) {
-                            Ok(Some(claim)) => attempt(key, claim),
+                        match self.try_claim(key) {
+                            Ok(Some(claim)) => finish(key, attempt(key, claim)),
                             Ok(None) => held.lock().expect("no panics while holding it").push(*key),
-                            Err(e) => failed(key, e),
+                            Err(e) => finish(key, Err(e)),
                         }
                     }
                     // what other processes hold: wait for each, then run it if they did not
                     loop {
                         let Some(key) = held.lock().expect("no panics while holding it").pop() else { break };
-                        match self.claim(&key, true) {
-                            Ok(Some(claim)) => attempt(&key, claim),
-                            Ok(None) => unreachable!("a waiting claim is always taken"),
-                            Err(e) => failed(&key, e),
-                        }
+                        finish(&key, self.claim(&key).and_then(|claim| attempt(&key, claim)));
                     }
                 });
             }
