@@ -672,6 +672,29 @@ pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
 
+/// The label of a bar chart's category at `x` (categories sit at 0, 1, ...; between them, none).
+fn category(labels: &[String], x: f64) -> String {
+    let i = x.round();
+    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+        labels[i as usize].clone()
+    } else {
+        String::new()
+    }
+}
+
+/// A chart into a `<figure>`, or a line that says why it failed.
+fn push_figure(h: &mut String, chart: Result<String, String>) {
+    use std::fmt::Write;
+    let _ = writeln!(h, "<figure>");
+    match chart {
+        Ok(svg) => h.push_str(&svg),
+        Err(e) => {
+            let _ = write!(h, "<p>chart failed: {}</p>", esc(&e));
+        }
+    }
+    let _ = writeln!(h, "</figure>");
+}
+
 /// Racing study: the mean lap before and after the shift of every tier and controller, one panel
 /// per scenario, the axis from just below the fastest lap (the laps differ by percent).
 fn lap_chart(table: &glassbox::experiments::study::Table) -> Result<String, String> {
@@ -722,21 +745,15 @@ fn lap_chart(table: &glassbox::experiments::study::Table) -> Result<String, Stri
                 .configure_mesh()
                 .disable_x_mesh()
                 .x_labels(here.len().max(1))
-                .x_label_formatter(&|x| {
-                    let i = x.round();
-                    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
-                        labels[i as usize].clone()
-                    } else {
-                        String::new()
-                    }
-                })
+                .x_label_formatter(&|x| category(&labels, *x))
                 .y_desc("lap [s]")
                 .draw()
                 .map_err(e)?;
             for (k, (name, colour)) in
-                [("before the shift", RUN_COLOURS[0].mix(0.45)), ("after the shift", RUN_COLOURS[0].mix(1.0))]
-                    .into_iter()
-                    .enumerate()
+                // opaque colours: the grid must not show through the bars
+                [("before the shift", RGBColor(158, 202, 225)), ("after the shift", RUN_COLOURS[0])]
+                        .into_iter()
+                        .enumerate()
             {
                 let off = if k == 0 { -0.2 } else { 0.2 };
                 let bars: Vec<(f64, f64)> = here
@@ -758,6 +775,19 @@ fn lap_chart(table: &glassbox::experiments::study::Table) -> Result<String, Stri
                 chart
                     .draw_series(bars.iter().map(|(x, v)| {
                         Text::new(format!("{v:.2}"), (x - 0.17, *v + 0.02 * (hi - lo)), ("sans-serif", 10))
+                    }))
+                    .map_err(e)?;
+                // a lap that was not completed (off the track, or the run ended first) is said
+                let missing = here.iter().enumerate().filter(|(_, r)| {
+                    !(if k == 0 { r.lap_pre_s } else { r.lap_post_s }).is_some_and(f64::is_finite)
+                });
+                chart
+                    .draw_series(missing.map(|(i, _)| {
+                        Text::new(
+                            "no lap",
+                            (i as f64 + off - 0.17, lo + 0.03 * (hi - lo)),
+                            ("sans-serif", 10),
+                        )
                     }))
                     .map_err(e)?;
             }
@@ -808,14 +838,7 @@ fn bar_chart(table: &glassbox::experiments::study::Table) -> Result<String, Stri
                 .configure_mesh()
                 .disable_x_mesh()
                 .x_labels(tiers.len())
-                .x_label_formatter(&|x| {
-                    let i = x.round();
-                    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
-                        labels[i as usize].clone()
-                    } else {
-                        String::new()
-                    }
-                })
+                .x_label_formatter(&|x| category(&labels, *x))
                 .y_desc("RMSE [m]")
                 .draw()
                 .map_err(e)?;
@@ -893,14 +916,7 @@ pub fn study_html(
     if !table.race.is_empty() {
         let _ = writeln!(h, "<h2>Racing</h2>\n<p>Mean lap times before and after the shift (the first lap from the standing start), off-track samples, the deepest excursion beyond the half-width, the share of solves whose plan used a slack (docs/racing.md).</p>");
         h.push_str(&super::table::race_table(table).html());
-        let _ = writeln!(h, "<figure>");
-        match lap_chart(table) {
-            Ok(svg) => h.push_str(&svg),
-            Err(e) => {
-                let _ = write!(h, "<p>chart failed: {}</p>", esc(&e));
-            }
-        }
-        let _ = writeln!(h, "</figure>");
+        push_figure(&mut h, lap_chart(table));
     }
     if !table.incidents.is_empty() {
         let _ = writeln!(h, "<h2>Runs that left the track</h2>\n<ul>");
@@ -909,14 +925,8 @@ pub fn study_html(
         }
         let _ = writeln!(h, "</ul>");
     }
-    let _ = writeln!(h, "<h2>Post-shift position RMSE</h2>\n<figure>");
-    match bar_chart(table) {
-        Ok(svg) => h.push_str(&svg),
-        Err(e) => {
-            let _ = write!(h, "<p>chart failed: {}</p>", esc(&e));
-        }
-    }
-    let _ = writeln!(h, "</figure>");
+    let _ = writeln!(h, "<h2>Post-shift position RMSE</h2>");
+    push_figure(&mut h, bar_chart(table));
     if let Some(track) = track {
         let _ = writeln!(h, "<h2>Runs (first seed)</h2>");
         for &sc in &st.scenarios {
