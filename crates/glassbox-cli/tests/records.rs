@@ -293,3 +293,84 @@ fn track_plot_follows_the_track_aspect() {
     assert!(h == 800 && w < 800, "ethz {w}x{h}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// `track line`: the racing line's files, its lap against the centre line's and the
+/// minimum-curvature path's, every point inside the margin; under BayesRace's envelope
+/// (`|a| <= g`, 0.95 of the width) the lap is no slower than BayesRace's own line on ETHZ (6.69 s,
+/// from a standing start); bad settings name their flag and write nothing.
+#[test]
+fn track_line_writes_a_line_inside_the_track_and_refuses_what_cannot_race() {
+    let dir = tmp("track_line");
+    let _ = std::fs::remove_dir_all(&dir);
+    let ethz = repo().join("data/ethz");
+    let ethz = ethz.to_str().unwrap();
+    let out = dir.join("line");
+    let args = vec!["track", "line", "--track", ethz, "--out", out.to_str().unwrap(), "--json"];
+    let (ok, stdout, err) = glassbox(&args);
+    assert!(ok, "{err}");
+    let record: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(record["version"], 1);
+    let info = &record["info"];
+    let lap = info["lap_time_s"].as_f64().unwrap();
+    assert!(lap < info["min_curvature_lap_time_s"].as_f64().unwrap(), "{info}");
+    assert!(info["min_curvature_lap_time_s"].as_f64().unwrap() < info["centre_lap_time_s"].as_f64().unwrap());
+    // the oracle racer's lap on ETHZ is 7.5 s: the line must be faster than the MPC
+    assert!((6.5..7.5).contains(&lap), "lap {lap}");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("line.json")).unwrap()).unwrap();
+    assert_eq!(written, record);
+    let csv = std::fs::read_to_string(out.join("line.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("s,x,y,psi,kappa,v,t,offset"));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|x| x.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 1440);
+    let room =
+        0.5 * record["track_width_m"].as_f64().unwrap() - record["settings"]["margin"].as_f64().unwrap();
+    let widest = rows.iter().map(|r| r[7].abs()).fold(0.0, f64::max);
+    assert!(widest <= room + 1e-4 && widest > 0.8 * room, "widest offset {widest} of {room}");
+    assert!(rows.windows(2).all(|w| w[1][6] > w[0][6]), "time increases along the line");
+    assert!(rows.last().unwrap()[6] < lap && rows.last().unwrap()[6] > 0.99 * lap);
+    let svg = std::fs::read_to_string(out.join("line.svg")).unwrap();
+    assert!(svg.contains("racing line") && svg.contains("speed along the line"));
+
+    // BayesRace's point mass on its own 0.95 of the width
+    let bayes = dir.join("bayes");
+    let mut args = vec!["track", "line", "--track", ethz, "--out", bayes.to_str().unwrap(), "--json"];
+    args.extend(["--envelope", "friction-circle", "--friction-use", "1", "--margin", "0.00925"]);
+    let (ok, stdout, err) = glassbox(&args);
+    assert!(ok, "{err}");
+    let record: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let lap = record["info"]["lap_time_s"].as_f64().unwrap();
+    assert!((6.3..6.69).contains(&lap), "BayesRace's envelope: {lap} s against its 6.69 s");
+
+    // bad input: the flag named, nothing written
+    let bad = dir.join("bad");
+    for (extra, expected) in [
+        (vec!["--margin", "0.2"], "--margin = 0.2"),
+        (vec!["--tyre-braking", "2"], "--tyre-braking = 2"),
+        (vec!["--knots", "5"], "--knots = 5"),
+        (vec!["--envelope", "ice"], "--envelope ice"),
+        (vec!["--regime", "mu=0"], "--regime"),
+        (vec!["--smoothing=-1"], "--smoothing = -1"),
+    ] {
+        let mut args = vec!["track", "line", "--track", ethz, "--out", bad.to_str().unwrap()];
+        args.extend(extra.iter().copied());
+        let (ok, _, err) = glassbox(&args);
+        assert!(!ok && err.contains(expected), "{extra:?}: {err}");
+        assert!(!bad.exists(), "{extra:?} wrote {}", bad.display());
+    }
+    // a centre line with no width
+    let open = dir.join("no_width.csv");
+    let text: String = (0..60)
+        .map(|i| {
+            let t = std::f64::consts::TAU * i as f64 / 60.0;
+            format!("{},{}\n", 2.0 * t.cos(), t.sin())
+        })
+        .collect();
+    std::fs::write(&open, text).unwrap();
+    let (ok, _, err) =
+        glassbox(&["track", "line", "--track", open.to_str().unwrap(), "--out", bad.to_str().unwrap()]);
+    assert!(!ok && err.contains("--track-width"), "{err}");
+    assert!(!bad.exists());
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -153,12 +153,34 @@ fn track_extent(track: &Track) -> (f64, f64, f64, f64) {
     (x0, x1, y0, y1)
 }
 
+/// What a map draws over the track: segments coloured by a value, and a marked point.
+struct Overlay {
+    segments: Vec<([f64; 2], [f64; 2], f64)>,
+    colour: PathColour,
+    mark: Option<([f64; 2], String)>,
+}
+
+impl Overlay {
+    /// A run's path, coloured by `colour`, its shift marked.
+    fn of_run(run: &Run, colour: PathColour) -> Self {
+        let segments = run
+            .samples
+            .windows(2)
+            .filter(|w| w[0].x[0].is_finite() && w[1].x[0].is_finite())
+            .map(|w| ([w[0].x[0], w[0].x[1]], [w[1].x[0], w[1].x[1]], colour.value(&w[0])))
+            .collect();
+        let mark = run.summary.shift_at_s.and_then(|at| {
+            run.samples.iter().find(|m| m.t >= at).map(|m| ([m.x[0], m.x[1]], format!("shift at {at:.1} s")))
+        });
+        Overlay { segments, colour, mark }
+    }
+}
+
 fn track_panel(
     area: &Area<'_>,
     track: &Track,
     caption: &str,
-    run: Option<&Run>,
-    colour: PathColour,
+    overlay: Option<Overlay>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
     let n = 8 * track.points().len();
@@ -200,24 +222,19 @@ fn track_panel(
             chart.draw_series(LineSeries::new(line, &BLACK)).map_err(e)?;
         }
     }
-    let Some(run) = run else { return Ok(()) };
-    let s = &run.summary;
-    let segs = run.samples.windows(2).filter(|w| w[0].x[0].is_finite() && w[1].x[0].is_finite());
+    let Some(overlay) = overlay else { return Ok(()) };
+    let colour = overlay.colour;
     chart
-        .draw_series(segs.map(|w| {
-            let c = colour.colour(colour.value(&w[0]));
-            PathElement::new(vec![(w[0].x[0], w[0].x[1]), (w[1].x[0], w[1].x[1])], c.stroke_width(3))
+        .draw_series(overlay.segments.iter().map(|(a, b, v)| {
+            PathElement::new(vec![(a[0], a[1]), (b[0], b[1])], colour.colour(*v).stroke_width(3))
         }))
         .map_err(e)?;
-    // where the shift happened
-    if let Some(at) = s.shift_at_s {
-        if let Some(m) = run.samples.iter().find(|m| m.t >= at) {
-            chart
-                .draw_series(std::iter::once(Circle::new((m.x[0], m.x[1]), 6, BLACK.stroke_width(2))))
-                .map_err(e)?
-                .label(format!("shift at {at:.1} s"))
-                .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.stroke_width(2)));
-        }
+    if let Some((p, label)) = overlay.mark {
+        chart
+            .draw_series(std::iter::once(Circle::new((p[0], p[1]), 6, BLACK.stroke_width(2))))
+            .map_err(e)?
+            .label(label)
+            .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.stroke_width(2)));
     }
     let (lo, hi) = colour.range();
     for f in [0.0, 0.5, 1.0] {
@@ -547,8 +564,82 @@ pub fn track_figure(track: &Track, title: &str) -> String {
         };
         let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        track_panel(&root, track, title, None, PathColour::CrossTrack(0.0))?;
+        track_panel(&root, track, title, None)?;
         root.present().map_err(|e| e.to_string())
+    })();
+    svg_or_error(svg, result)
+}
+
+/// A racing line (`glassbox track line`): the map with the line coloured by speed and its
+/// start marked, beside it the line's figures, below the speed along the line against the
+/// cornering limit `sqrt(a_lat / |kappa|)`.
+pub fn line_figure(track: &Track, line: &glassbox::track::raceline::RacingLine, title: &str) -> String {
+    let mut svg = String::new();
+    let result = (|| {
+        let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+        let (w, top, row) = (1200u32, 640u32, 300u32);
+        let root = SVGBackend::with_string(&mut svg, (w, top + row + 40)).into_drawing_area();
+        root.fill(&WHITE).map_err(e)?;
+        let root = root.titled(title, ("sans-serif", 20)).map_err(e)?;
+        let (upper, lower) = root.split_vertically(top);
+        let (x0, x1, y0, y1) = track_extent(track);
+        let map_w = (((x1 - x0) / (y1 - y0)) * (top as f64 - 70.0) + 70.0).clamp(250.0, 900.0);
+        let (map, rest) = upper.split_horizontally(map_w as i32);
+        let pts = &line.points;
+        let (lo, hi) = (line.info.min_speed_mps, line.info.top_speed_mps.max(line.info.min_speed_mps + 1e-3));
+        let colour = PathColour::Speed(lo, hi);
+        let m = pts.len();
+        let segments = (0..m)
+            .map(|i| ([pts[i].x, pts[i].y], [pts[(i + 1) % m].x, pts[(i + 1) % m].y], pts[i].v))
+            .collect();
+        let mark = pts.first().map(|p| ([p.x, p.y], "start".to_string()));
+        track_panel(&map, track, "racing line coloured by speed", Some(Overlay { segments, colour, mark }))?;
+        let i = &line.info;
+        let mut y = 40;
+        for (text, size) in [
+            (format!("lap {:.3} s", i.lap_time_s), 18),
+            (format!("centre line at the same envelope: {:.3} s", i.centre_lap_time_s), 13),
+            (format!("minimum-curvature path: {:.3} s", i.min_curvature_lap_time_s), 13),
+            (format!("length {:.2} m (centre line {:.2} m)", i.length_m, track.length()), 13),
+            (format!("speed {:.2} to {:.2} m/s", i.min_speed_mps, i.top_speed_mps), 13),
+            (format!("lateral limit {:.2} m/s^2", i.a_lat_mps2), 13),
+            (format!("tightest radius {:.3} m", 1.0 / i.max_curvature.max(1e-12)), 13),
+            (format!("{} iterations, {:?}", i.iterations, i.status), 13),
+        ] {
+            rest.draw(&Text::new(text, (10, y), ("sans-serif", size))).map_err(e)?;
+            y += size + 8;
+        }
+        // the speed along the line
+        let mut dist = Vec::with_capacity(m + 1);
+        let mut acc = 0.0;
+        for k in 0..=m {
+            dist.push(acc);
+            let (a, b) = (&pts[k % m], &pts[(k + 1) % m]);
+            acc += (b.x - a.x).hypot(b.y - a.y);
+        }
+        let limit =
+            |p: &glassbox::track::raceline::LinePoint| (i.a_lat_mps2 / p.kappa.abs().max(1e-12)).sqrt();
+        let y_hi = 1.15 * i.top_speed_mps.max(1e-3);
+        let (plot, key) = lower.split_horizontally(w as i32 - KEY_W);
+        let mut chart = ChartBuilder::on(&plot)
+            .caption("speed along the line", ("sans-serif", 14))
+            .margin(6)
+            .x_label_area_size(28)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..acc, 0.0..y_hi)
+            .map_err(e)?;
+        chart.configure_mesh().x_desc("distance along the line [m]").y_desc("v [m/s]").draw().map_err(e)?;
+        let grey = RGBColor(150, 150, 150).stroke_width(1);
+        chart
+            .draw_series(LineSeries::new((0..m).map(|k| (dist[k], limit(&pts[k]).min(y_hi))), grey))
+            .map_err(e)?;
+        let blue = RUN_COLOURS[0].stroke_width(2);
+        chart.draw_series(LineSeries::new((0..=m).map(|k| (dist[k], pts[k % m].v)), blue)).map_err(e)?;
+        key_column(
+            &key,
+            &[("line's speed".to_string(), blue), ("cornering limit sqrt(a_lat/|kappa|)".to_string(), grey)],
+        )?;
+        root.present().map_err(e)
     })();
     svg_or_error(svg, result)
 }
@@ -610,7 +701,7 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
         } else {
             format!("{name}: post-shift position RMSE {:.4} m", s.post_shift.rmse.position)
         };
-        track_panel(area, track, &caption, Some(run), colour)?;
+        track_panel(area, track, &caption, Some(Overlay::of_run(run, colour)))?;
     }
     if rest.dim_in_pixel().0 >= 250 {
         figures_panel(&rest, runs)?;

@@ -7,6 +7,7 @@
 mod builtin;
 mod crossing;
 mod io;
+pub mod raceline;
 mod spline;
 
 use spline::dist;
