@@ -1,41 +1,54 @@
 //! An offline racing line: the path inside the track and the speed along it that give a car the
 //! shortest lap it can drive at a regime, under the car's g-g-v envelope (a point mass).
 //!
+//! **The reference.** The centre line is resampled at `M` points `c_i` of equal arc length `h`
+//! and smoothed (Whittaker-Henderson, half power at the wavelength `smoothing`): the ETHZ data's
+//! digitisation wiggles would otherwise reach the path's curvature, and the lap time would grow
+//! with the resolution (unsmoothed: 9.02, 9.32, 9.51 s on the centre line at 360, 720, 1440
+//! points). The path is `p_i = c_i + a_i n_i`, `n_i` the reference's left normal, and the offsets
+//! `a = B c` a periodic uniform cubic B-spline of `K` control values `c`, whose box keeps every
+//! point within `w/2 - margin` of the track's own centre line (a B-spline is a convex
+//! combination of its control values). With an offset free at every point (tried: 360 points,
+//! no smoothing) the optimiser folded the curvature into single points, which the trapezoidal
+//! lap time undercounts: the lap was 0.28 s shorter than with 120 control values and its
+//! cornering limit a comb of spikes.
+//!
 //! Two stages, as in TUM's global race trajectory optimisation (Heilmeier et al. 2019,
 //! `trajectory_planning_helpers`):
 //!
-//! 1. **Minimum curvature.** The centre line is resampled at `M` points `c_i` of equal arc length
-//!    `h`, each with its left normal `n_i`; the path is `p_i = c_i + a_i n_i` with
-//!    `|a_i| <= w/2 - margin`. The QP `min sum_i |p_{i+1} - 2 p_i + p_{i-1}|^2` is solved by
-//!    Clarabel. As in TUM's minimum-curvature QP, the second differences are taken at the centre
-//!    line's spacing, not the path's, so the objective is curvature times the path's stretch
-//!    squared: it also shortens the path (on a ring it picks the inner edge, where the curvature
-//!    is largest and the lap shortest). It is a convex start for stage 2.
-//! 2. **Minimum time.** The lap time `T(a)` of the point mass on the path `p(a)` (the speed profile
-//!    below) is minimised over the same box by a spectral projected gradient (Birgin, Martinez and
-//!    Raydan 2000: Barzilai-Borwein steps, a non-monotone Armijo search), started from stage 1. The
-//!    gradient is exact: the speed profile's passes are differentiated in reverse (adjoint) mode
-//!    along the branch each point took, `O(M)` per gradient; `tests` checks it against central
-//!    differences.
+//! 1. **Minimum curvature.** The QP `min sum_i |p_{i+1} - 2 p_i + p_{i-1}|^2` (+ an optional
+//!    weight on the length) over the box, by Clarabel. As in TUM's QP, the second differences
+//!    are taken at the reference's spacing, so the objective is curvature times the path's
+//!    stretch squared: it also shortens the path (on a ring it picks the inner edge).
+//! 2. **Minimum time.** The objective `T(a) + 100 h sum_i max(0, |kappa_i| - kappa_max)^2 +
+//!    1e-4 h sum_i kappa_i^2` (the lap time of the point mass below, the steering's curvature
+//!    limit `kappa_max = tan(delta_max) / (lf + lr)` as a penalty, and a small weight that keeps
+//!    out the wiggles that cost no time where the speed is capped) is minimised over the box by a
+//!    projected L-BFGS (`min_time`), coarse to fine: 15 control values first, doubled up to `K`,
+//!    the coarsest started from stage 1. The gradient is exact: the speed profile's passes are
+//!    differentiated in reverse (adjoint) mode along the branch each point took, `O(M)` per
+//!    gradient; `tests` checks it against central differences.
 //!
 //! **Speed profile** (forward-backward, for a fixed path). With `kappa_i` the signed Menger
 //! curvature of `p_{i-1}, p_i, p_{i+1}` and `d_i = |p_{i+1} - p_i|`:
 //!
 //! ```text
-//! v_lim,i = min(v_top, sqrt(a_lat / |kappa_i|))                     cornering
-//! forward:  v_i^2 <= v_{i-1}^2 + 2 d_{i-1} a_drive(v_{i-1})          drivetrain at D = D_max
-//! backward: v_i^2 <= v_{i+1}^2 - 2 d_i a_brake(v_{i+1})              drivetrain at D = D_min
+//! v_lim,i = min(v_top, sqrt(a_lat / |kappa_i|))                         cornering
+//! forward:  v_i^2 <= v_{i-1}^2 + 2 d_{i-1} a_up(v_{i-1}, kappa_{i-1})
+//! backward: v_i^2 <= v_{i+1}^2 - 2 d_i a_down(v_{i+1}, kappa_{i+1})
 //! T = sum_i 2 d_i / (v_i + v_{i+1})
 //! ```
 //!
 //! both passes starting at the point of the lowest `v_lim` (on a closed lap nothing lowers it).
-//! The envelope is the one the single-track model has: `a_lat = friction_use (mu / mass)
-//! (D_f + D_r) / m`, the racer's own friction limit (`control::mpcc`), and `a_drive`, `a_brake`
-//! the duty-driven force `((Cm1 - Cm2 v) D - Cr0 - drag Cr2 v^2) / (mass m)`. The model has no
-//! combined slip (its drive force does not load the tyres' lateral capacity), so the envelope is a
-//! rectangle in `(a_x, a_y)`, not an ellipse. What the point mass does not see: the front tyre's
-//! force along the car in a corner (`F_fy sin delta`), the yaw dynamics and the steering rate;
-//! docs/racing.md says how far the car is from the line.
+//! The car's envelope ([`EnvelopeKind::Car`]) is the single-track model's: `a_lat =
+//! friction_use (mu / mass) (D_f + D_r) / m`, the racer's own friction limit (`control::mpcc`);
+//! `a_up = ((Cm1 - Cm2 v) D_max - Cr0 - drag Cr2 v^2) / (mass m)`, the drivetrain, which the
+//! model does not couple to the tyres (no combined slip); `a_down` the drivetrain at `D_min`
+//! (about -2 m/s^2 for the ORCA car) minus `tyre_braking` times what the tyres' circle leaves,
+//! `sqrt(a_tyre^2 - (v^2 kappa)^2)`: the car scrubs speed through its slip angles (the oracle
+//! racer decelerates at up to 5 m/s^2, 1st percentile, on ETHZ). What the point mass does not
+//! see: the yaw dynamics and the steering rate; docs/racing.md says how far the car is from the
+//! line. [`EnvelopeKind::FrictionCircle`] is BayesRace's point mass, for comparison.
 
 use crate::track::Track;
 use crate::vehicle::{CarParams, Regime};
