@@ -58,6 +58,7 @@
 use crate::control::ocp::{ModelKind, Ocp, StageEval};
 use crate::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::control::solver::{NmpcSolver, Params, SolveInfo, SolveStatus};
+use crate::track::raceline::{RacingLine, RacingLineSettings, SpeedCeiling};
 use crate::track::Track;
 use crate::vehicle::{Regime, NU, NX};
 use serde::{Deserialize, Serialize};
@@ -153,6 +154,17 @@ pub struct MpccSettings {
     /// The converged racer stops when an iteration moves the applied input `(D, delta)` by less
     /// than this share of its range (docs/racing.md, "The converged racer").
     pub sqp_tol: f64,
+    /// Weight of the terminal speed ceiling, s^2/m^2 (0: none): with a weight, the racer plans an
+    /// offline racing line for its car at its margin (`track::raceline`) and penalises
+    /// `w (vx_H - v_line(theta_H))^2` where the plan's last speed is above the line's at its
+    /// progress, the line's speed profile recomputed for the grip of each solve (docs/racing.md,
+    /// "Following the line").
+    #[serde(skip_serializing_if = "is_zero")]
+    pub terminal_speed: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// The largest weight a racing setting may take (see [`MpccSettings::validate`]).
@@ -178,6 +190,7 @@ impl Default for MpccSettings {
             proximal: [3.0, 3.0, 0.0],
             sqp_max_iterations: 4,
             sqp_tol: 1e-2,
+            terminal_speed: 0.0,
         }
     }
 }
@@ -250,6 +263,13 @@ impl MpccSettings {
         }
         if !(self.sqp_tol.is_finite() && self.sqp_tol >= 0.0) {
             return Err(crate::Error::setting("race.sqp_tol", self.sqp_tol, "finite and >= 0"));
+        }
+        if !(self.terminal_speed.is_finite() && (0.0..=MAX_WEIGHT).contains(&self.terminal_speed)) {
+            return Err(crate::Error::setting(
+                "race.terminal_speed",
+                self.terminal_speed,
+                format!("finite and in [0, {MAX_WEIGHT:e}]"),
+            ));
         }
         if self.cold_iterations == 0 || self.cold_iterations > 100 {
             return Err(crate::Error::setting("race.cold_iterations", self.cold_iterations, "in 1..=100"));
@@ -386,6 +406,8 @@ pub struct Mpcc<Q: QpSolver> {
     lin0: ([f64; NX], [f64; NU]),
     /// The largest slacks `(s_t, s_f)` of the last solve.
     last_slack: [f64; 2],
+    /// The terminal speed ceiling ([`MpccSettings::terminal_speed`]).
+    ceiling: Option<SpeedCeiling>,
 }
 
 impl<Q: QpSolver> Mpcc<Q> {
@@ -442,6 +464,17 @@ impl<Q: QpSolver> Mpcc<Q> {
         }
         qp.hessian_psd = true;
         let half_width = 0.5 * track.width().expect("validate() checked the width");
+        let ceiling = if settings.terminal_speed > 0.0 {
+            let line_settings = RacingLineSettings {
+                margin: settings.margin,
+                friction_use: settings.friction_use,
+                ..RacingLineSettings::for_car(&ocp.car)
+            };
+            let line = RacingLine::plan(track, &ocp.car, &Regime::NOMINAL, &line_settings)?;
+            Some(SpeedCeiling::new(&line, &ocp.car, &Regime::NOMINAL, &line_settings, track.length()))
+        } else {
+            None
+        };
         Ok(Mpcc {
             settings,
             converged: None,
@@ -463,6 +496,7 @@ impl<Q: QpSolver> Mpcc<Q> {
             initialized: false,
             lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             last_slack: [0.0; 2],
+            ceiling,
         })
     }
 
@@ -578,6 +612,19 @@ impl<Q: QpSolver> Mpcc<Q> {
                 ql[i] = 0.0;
                 for &j in &idx {
                     q[i * NXR + j] = 0.0;
+                }
+            }
+            if k == h {
+                // the terminal speed ceiling, Gauss-Newton where the plan is above it
+                q[3 * NXR + 3] = 0.0;
+                ql[3] = 0.0;
+                if let Some(c) = self.ceiling.as_mut() {
+                    c.update(a_max);
+                    let vc = c.at(self.theta[h]);
+                    if self.x[h * NX + 3] > vc {
+                        q[3 * NXR + 3] = 2.0 * s.terminal_speed;
+                        ql[3] = -2.0 * s.terminal_speed * vc;
+                    }
                 }
             }
             for (e, g, w) in [(ec, gc, f * s.q_contour), (el, gl, f * s.q_lag)] {

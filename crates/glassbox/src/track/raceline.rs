@@ -1057,6 +1057,90 @@ impl RacingLine {
     }
 }
 
+/// A line's path with its speed profile recomputed for another grip, without allocating: the
+/// speed a racer may carry at the end of its horizon, from which the rest of the lap can still be
+/// driven (the forward-backward profile is the largest such speed at each point).
+#[derive(Clone, Debug)]
+pub struct SpeedCeiling {
+    /// Arc length of the centre-line point each line point is offset from, ascending.
+    s: Vec<f64>,
+    kappa: Vec<f64>,
+    d: Vec<f64>,
+    env: Envelope,
+    length: f64,
+    /// The profile for `a_lat`.
+    v: Vec<f64>,
+    a_lat: f64,
+}
+
+impl SpeedCeiling {
+    /// The ceiling of `line` with the envelope it was planned with (`car`, `regime`, `settings`).
+    pub fn new(
+        line: &RacingLine,
+        car: &CarParams,
+        regime: &Regime,
+        settings: &RacingLineSettings,
+        length: f64,
+    ) -> Self {
+        let env = Envelope::new(car, regime, settings.friction_use, settings.tyre_braking, settings.envelope);
+        let p: Vec<[f64; 2]> = line.points.iter().map(|p| [p.x, p.y]).collect();
+        let (d, kappa) = geometry(&p);
+        let v = line.points.iter().map(|p| p.v).collect();
+        SpeedCeiling {
+            s: line.points.iter().map(|p| p.s).collect(),
+            kappa,
+            d,
+            env,
+            length,
+            v,
+            a_lat: env.a_lat,
+        }
+    }
+
+    /// Recomputes the profile for the lateral limit `a_lat` (the tyres' circle scaled with it),
+    /// if it changed. `O(points)`, no allocation.
+    pub fn update(&mut self, a_lat: f64) {
+        if a_lat == self.a_lat || !(a_lat.is_finite() && a_lat > 0.0) {
+            return;
+        }
+        let scale = a_lat / self.env.a_lat;
+        let mut env = self.env;
+        env.a_lat = a_lat;
+        env.a_tyre *= scale;
+        if env.kind == EnvelopeKind::FrictionCircle {
+            env.a_drive *= scale;
+        }
+        let m = self.kappa.len();
+        let vlim = |i: usize| (env.a_lat / self.kappa[i].abs()).sqrt().min(env.v_top);
+        let i0 = (0..m).min_by(|&a, &b| vlim(a).total_cmp(&vlim(b))).unwrap_or(0);
+        let v = &mut self.v;
+        v[i0] = vlim(i0);
+        for j in 1..m {
+            let (i, ip) = ((i0 + j) % m, (i0 + j - 1) % m);
+            let cand =
+                (v[ip] * v[ip] + 2.0 * self.d[ip] * env.accel(v[ip], self.kappa[ip]).0).max(0.0).sqrt();
+            v[i] = vlim(i).min(cand);
+        }
+        for j in (1..m).rev() {
+            let (i, inext) = ((i0 + j) % m, (i0 + j + 1) % m);
+            let next = v[inext];
+            let cand = (next * next - 2.0 * self.d[i] * env.decel(next, self.kappa[inext]).0).max(0.0).sqrt();
+            v[i] = v[i].min(cand);
+        }
+        self.a_lat = a_lat;
+    }
+
+    /// The ceiling at the centre line's arc length `s` (any lap), linear between the points.
+    pub fn at(&self, s: f64) -> f64 {
+        let m = self.s.len();
+        let s = s.rem_euclid(self.length);
+        let i = self.s.partition_point(|x| *x <= s).saturating_sub(1);
+        let (s0, s1) = (self.s[i], if i + 1 < m { self.s[i + 1] } else { self.length + self.s[0] });
+        let t = if s1 > s0 { ((s - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 0.0 };
+        self.v[i] + t * (self.v[(i + 1) % m] - self.v[i])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1252,6 +1336,43 @@ mod tests {
             assert!(rel < 10.0 / (n * n) as f64, "r {r}: {} vs {exact}", line.info.lap_time_s);
             assert!(line.info.lap_time_s < line.info.centre_lap_time_s);
         }
+    }
+
+    #[test]
+    fn the_ceiling_is_the_profile_of_the_line_at_each_grip() {
+        let car = CarParams::orca();
+        let track = Track::builtin();
+        let settings = RacingLineSettings { points: 360, knots: 60, ..Default::default() };
+        let line = RacingLine::plan(&track, &car, &Regime::NOMINAL, &settings).unwrap();
+        let mut ceiling = SpeedCeiling::new(&line, &car, &Regime::NOMINAL, &settings, track.length());
+        for (i, p) in line.points.iter().enumerate() {
+            assert_eq!(ceiling.at(p.s), p.v, "point {i}");
+        }
+        // halfway between two points, the mean of their speeds
+        let (a, b) = (&line.points[10], &line.points[11]);
+        assert!((ceiling.at(0.5 * (a.s + b.s)) - 0.5 * (a.v + b.v)).abs() < 1e-12);
+        assert!((ceiling.at(a.s + 3.0 * track.length()) - a.v).abs() < 1e-9, "any lap");
+        // at the wet grip: the profile of the same path with the wet envelope
+        let wet = Envelope::new(
+            &car,
+            &Regime::WET,
+            settings.friction_use,
+            settings.tyre_braking,
+            settings.envelope,
+        );
+        ceiling.update(wet.a_lat);
+        let p: Vec<[f64; 2]> = line.points.iter().map(|p| [p.x, p.y]).collect();
+        let (d, k) = geometry(&p);
+        let expected = profile(&k, &d, &wet, None).v;
+        for (i, p) in line.points.iter().enumerate() {
+            assert!(
+                (ceiling.at(p.s) - expected[i]).abs() < 1e-12,
+                "point {i}: {} vs {}",
+                ceiling.at(p.s),
+                expected[i]
+            );
+        }
+        assert!(expected.iter().zip(&line.points).all(|(w, p)| *w <= p.v + 1e-12));
     }
 
     #[test]
