@@ -310,6 +310,30 @@ impl Track {
         self.track.project([x, y], None).s
     }
 
+    /// The offline racing line of `car` at `regime` (`mu=..,mass=..,drag=..`), the settings a
+    /// JSON object of `RacingLineSettings` fields over the car's defaults (unknown names
+    /// refused): the points flat, `(s, x, y, psi, kappa, v, t, offset)` each, and the line's
+    /// figures as JSON (`glassbox track line`'s `info`).
+    #[pyo3(signature = (car = "orca", regime = "mu=1", settings_json = "{}"))]
+    fn _racing_line(&self, car: &str, regime: &str, settings_json: &str) -> PyResult<(Vec<f64>, String)> {
+        use glassbox::track::raceline::{RacingLine, RacingLineSettings};
+        let car = glassbox::vehicle::CarParams::by_name(car).map_err(to_py)?;
+        let regime = glassbox::vehicle::Regime::parse(regime).map_err(to_py)?;
+        let given: serde_json::Map<String, serde_json::Value> = serde_json::from_str(settings_json)
+            .map_err(|e| PyValueError::new_err(format!("options: {e}")))?;
+        let mut merged = serde_json::to_value(RacingLineSettings::for_car(&car))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        if let serde_json::Value::Object(m) = &mut merged {
+            m.extend(given);
+        }
+        let settings: RacingLineSettings = parse_options(&merged.to_string())?;
+        let line = RacingLine::plan(&self.track, &car, &regime, &settings).map_err(to_py)?;
+        let flat =
+            line.points.iter().flat_map(|p| [p.s, p.x, p.y, p.psi, p.kappa, p.v, p.t, p.offset]).collect();
+        let info = serde_json::to_string(&line.info).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Ok((flat, info))
+    }
+
     fn __repr__(&self) -> String {
         format!("Track('{}', length={:.3} m)", self.track.name(), self.track.length())
     }

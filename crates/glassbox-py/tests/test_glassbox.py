@@ -193,6 +193,31 @@ def test_nmpc_drives_along_the_track_on_its_own_model():
     assert 4.0 <= travelled <= 6.0  # 5 s at 1 m/s
 
 
+def test_racing_line_as_the_cli_computes_it():
+    track = glassbox.Track.builtin()
+    line = track.racing_line(points=360, knots=60)
+    info = line["info"]
+    assert line["x"].shape == (360,) and set(line) >= {"s", "x", "y", "v", "t", "kappa", "offset", "info"}
+    assert info["lap_time_s"] < info["min_curvature_lap_time_s"] < info["centre_lap_time_s"]
+    # inside the track less the margin, time increasing along the line
+    assert np.all(np.abs(line["offset"]) <= 0.5 * track.width - 0.05 + 1e-6)
+    assert np.all(np.diff(line["t"]) > 0)
+    # the lap time is the trapezoidal sum of the points' speeds
+    seg = np.hypot(np.diff(np.append(line["x"], line["x"][0])), np.diff(np.append(line["y"], line["y"][0])))
+    v = line["v"]
+    lap = float(np.sum(2 * seg / (v + np.roll(v, -1))))
+    assert abs(lap - info["lap_time_s"]) < 1e-9 * lap
+    # the wet line is slower everywhere it corners
+    wet = track.racing_line(regime="mu=0.5", points=360, knots=60)
+    assert wet["info"]["lap_time_s"] > info["lap_time_s"]
+    with pytest.raises(ValueError, match="line.margin"):
+        track.racing_line(margin=0.5, points=360, knots=60)
+    with pytest.raises(ValueError, match="tyre_braking"):
+        track.racing_line(tyre_braking=2.0)
+    with pytest.raises(ValueError, match="unknown field"):
+        track.racing_line(speed=3.0)
+
+
 def test_bad_input_raises_clear_exceptions():
     lib = glassbox.Library.load(LIBRARY)
     nmpc = glassbox.Nmpc(model="ensemble", library=lib, solver="rti")

@@ -175,6 +175,22 @@ class Track:
         r = self._track._reference(float(s), float(v_ref), int(horizon), float(ts))
         return np.asarray(r, dtype=np.float64).reshape(-1, 2)
 
+    def racing_line(self, car: str = "orca", regime: str = "mu=1", **settings: Any) -> dict[str, Any]:
+        """The offline racing line of ``car`` at ``regime`` (``"mu=0.5,mass=1.2"``), as
+        ``glassbox track line`` computes it (docs/racing.md, "The racing line").
+
+        ``settings`` are ``RacingLineSettings`` fields over the car's defaults (``points``,
+        ``knots``, ``margin``, ``smoothing``, ``friction_use``, ``tyre_braking``, ``envelope``
+        (``"car"`` or ``"friction-circle"``), ...). Returns a dict of arrays ``s, x, y, psi,
+        kappa, v, t, offset`` (one entry per point) and ``info`` (the lap time, the centre
+        line's and the minimum-curvature path's, the speeds, ...)."""
+        flat, info = self._track._racing_line(str(car), str(regime), json.dumps(settings))
+        a = np.asarray(flat, dtype=np.float64).reshape(-1, 8)
+        names = ("s", "x", "y", "psi", "kappa", "v", "t", "offset")
+        out: dict[str, Any] = {k: a[:, i].copy() for i, k in enumerate(names)}
+        out["info"] = json.loads(info)
+        return out
+
     def __repr__(self) -> str:
         return repr(self._track)
 
