@@ -356,9 +356,9 @@ pub struct LineInfo {
     pub max_curvature: f64,
     /// The steering's limit on it, `tan(delta_max) / (lf + lr)`, 1/m (`null`: none).
     pub steer_curvature_limit: Option<f64>,
-    /// Iterations of the minimum-time stage.
+    /// Iterations of the minimum-time stage, all levels.
     pub iterations: usize,
-    /// How it ended.
+    /// How its finest level ended.
     pub status: LineStatus,
 }
 
