@@ -41,6 +41,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("line.margin", "--margin"),
     ("line.friction_use", "--friction-use"),
     ("line.tyre_braking", "--tyre-braking"),
+    ("line.length_weight", "--length-weight"),
     ("line.max_iterations", "--max-iterations"),
     ("line.regime", "--regime"),
     ("audit.weights", "--weights"),

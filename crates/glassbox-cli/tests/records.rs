@@ -352,6 +352,7 @@ fn track_line_writes_a_line_inside_the_track_and_refuses_what_cannot_race() {
         (vec!["--envelope", "ice"], "--envelope ice"),
         (vec!["--regime", "mu=0"], "--regime"),
         (vec!["--smoothing=-1"], "--smoothing = -1"),
+        (vec!["--length-weight=-1"], "--length-weight = -1"),
     ] {
         let mut args = vec!["track", "line", "--track", ethz, "--out", bad.to_str().unwrap()];
         args.extend(extra.iter().copied());

@@ -140,6 +140,7 @@ fn line(a: LineArgs) -> CmdResult {
         "friction-circle" => EnvelopeKind::FrictionCircle,
         other => return Err(format!("--envelope {other}: expected car or friction-circle")),
     };
+    let defaults = RacingLineSettings::for_car(&car);
     let settings = RacingLineSettings {
         points: a.points,
         knots: a.knots,
@@ -149,9 +150,9 @@ fn line(a: LineArgs) -> CmdResult {
         envelope,
         friction_use: a.friction_use,
         max_iterations: a.max_iterations,
-        margin: a.margin.unwrap_or(RacingLineSettings::for_car(&car).margin),
-        smoothing: a.smoothing.unwrap_or(RacingLineSettings::for_car(&car).smoothing),
-        ..RacingLineSettings::for_car(&car)
+        margin: a.margin.unwrap_or(defaults.margin),
+        smoothing: a.smoothing.unwrap_or(defaults.smoothing),
+        ..defaults
     };
     let started = std::time::Instant::now();
     let line = RacingLine::plan(&track, &car, &regime, &settings).map_err(user_error)?;
@@ -166,7 +167,6 @@ fn line(a: LineArgs) -> CmdResult {
         "regime": regime,
         "settings": settings,
         "info": line.info,
-        "compute_s": seconds,
     });
     let mut csv = String::from("s,x,y,psi,kappa,v,t,offset\n");
     for p in &line.points {

@@ -50,6 +50,7 @@
 //! see: the yaw dynamics and the steering rate; docs/racing.md says how far the car is from the
 //! line. [`EnvelopeKind::FrictionCircle`] is BayesRace's point mass, for comparison.
 
+use crate::track::spline::dist;
 use crate::track::Track;
 use crate::vehicle::{CarParams, Regime};
 use clarabel::algebra::CscMatrix;
@@ -68,8 +69,8 @@ pub struct RacingLineSettings {
     pub points: usize,
     /// Control points of the offset, a periodic uniform cubic B-spline over the lap (fewer
     /// unknowns than points: the lap time's curvature term is then not dominated by
-    /// point-to-point noise, and the projected gradient converges; the offsets stay inside the
-    /// box, a B-spline being a convex combination of its control points).
+    /// point-to-point noise; the offsets stay inside the box, a B-spline being a convex
+    /// combination of its control points).
     pub knots: usize,
     /// Distance the line keeps from each border, m (the racer's `margin`).
     pub margin: f64,
@@ -89,7 +90,7 @@ pub struct RacingLineSettings {
     /// The minimum-time stage starts with this many control points and doubles them up to
     /// `knots` (coarse to fine).
     pub coarsest_knots: usize,
-    /// Most projected-gradient iterations of the minimum-time stage, per level.
+    /// Most iterations of the minimum-time stage, per level.
     pub max_iterations: usize,
     /// The minimum-time stage stops at a level when its last 100 iterations shortened the lap by
     /// less than this share of it.
@@ -144,6 +145,9 @@ impl RacingLineSettings {
         }
         if !(self.friction_use.is_finite() && self.friction_use > 0.0 && self.friction_use <= 1.0) {
             return bad("friction_use", &self.friction_use, "in (0, 1]");
+        }
+        if !(self.length_weight.is_finite() && self.length_weight >= 0.0) {
+            return bad("length_weight", &self.length_weight, "finite and >= 0, 1/m^2");
         }
         if !(self.tyre_braking.is_finite() && (0.0..=1.0).contains(&self.tyre_braking)) {
             return bad("tyre_braking", &self.tyre_braking, "in [0, 1]");
@@ -329,7 +333,8 @@ pub struct LinePoint {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LineStatus {
-    /// The projected gradient step fell below the tolerance.
+    /// The last 100 iterations shortened the lap by less than the tolerance, or no projected
+    /// gradient step shortens it (a kink of the profile).
     Converged,
     /// `max_iterations` were done; the best line found is returned.
     MaxIterations,
@@ -346,7 +351,7 @@ pub struct LineInfo {
     pub min_curvature_lap_time_s: f64,
     /// Length of the line, m.
     pub length_m: f64,
-    /// Fastest and slowest point, m/s.
+    /// Fastest point, m/s.
     pub top_speed_mps: f64,
     /// Slowest point, m/s.
     pub min_speed_mps: f64,
@@ -375,6 +380,7 @@ pub struct RacingLine {
 /// length and smoothed (its digitisation noise would otherwise reach the path's curvature, and a
 /// lap time from it would depend on the resolution), with the box each control value keeps so
 /// that every point stays within `w/2 - margin` of the track's own centre line.
+#[derive(Clone)]
 struct Frame {
     /// Smoothed reference points and their left normals.
     c: Vec<[f64; 2]>,
@@ -383,6 +389,9 @@ struct Frame {
     c0: Vec<[f64; 2]>,
     n0: Vec<[f64; 2]>,
     s: Vec<f64>,
+    /// `w/2 - margin`, and the smoothing the reference was made with.
+    bound: f64,
+    smoothing: f64,
     /// The box of each control value.
     lo: Vec<f64>,
     hi: Vec<f64>,
@@ -441,9 +450,37 @@ impl Frame {
                 [-t[1] / l, t[0] / l]
             })
             .collect();
-        let basis: Vec<[(usize, f64); 4]> = (0..points)
+        let mut frame = Frame {
+            c,
+            n,
+            c0,
+            n0,
+            s,
+            bound,
+            smoothing,
+            lo: Vec::new(),
+            hi: Vec::new(),
+            basis: Vec::new(),
+            knots: 0,
+        };
+        frame.set_knots(knots)?;
+        Ok(frame)
+    }
+
+    /// The same reference with `knots` control values (a level of the coarse-to-fine stage).
+    fn with_knots(&self, knots: usize) -> crate::Result<Self> {
+        let mut frame = self.clone();
+        frame.set_knots(knots)?;
+        Ok(frame)
+    }
+
+    /// The B-spline of `knots` control values over the points, and each control value's box.
+    fn set_knots(&mut self, knots: usize) -> crate::Result<()> {
+        let (m, bound) = (self.c.len(), self.bound);
+        let (c, n, c0, n0) = (&self.c, &self.n, &self.c0, &self.n0);
+        let basis: Vec<[(usize, f64); 4]> = (0..m)
             .map(|i| {
-                let u = (i * knots) as f64 / points as f64;
+                let u = (i * knots) as f64 / m as f64;
                 let k0 = u.floor() as usize;
                 let t = u - k0 as f64;
                 let w = [
@@ -472,7 +509,7 @@ impl Frame {
         if let Some(k) = (0..knots).find(|&k| lo[k] >= hi[k] || lo[k].is_nan() || hi[k].is_nan()) {
             return Err(crate::Error::setting(
                 "line.smoothing",
-                smoothing,
+                self.smoothing,
                 format!(
                     "a smoothing that keeps the reference line inside the track: control point {k} has no room \
                      ({:.4} to {:.4} m)",
@@ -480,7 +517,8 @@ impl Frame {
                 ),
             ));
         }
-        Ok(Frame { c, n, c0, n0, s, lo, hi, basis, knots })
+        (self.basis, self.lo, self.hi, self.knots) = (basis, lo, hi, knots);
+        Ok(())
     }
 
     /// The offset of path point `p` at `i` from the track's centre line, m.
@@ -556,10 +594,6 @@ fn geometry(p: &[[f64; 2]]) -> (Vec<f64>, Vec<f64>) {
     (d, k)
 }
 
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (b[0] - a[0]).hypot(b[1] - a[1])
-}
-
 /// The signed curvature of the circle through `p0, p1, p2`, `2 (u x w) / (|u| |w| |u + w|)` with
 /// `u = p1 - p0`, `w = p2 - p1`, and its gradients with respect to `u` and `w`.
 fn menger(p0: [f64; 2], p1: [f64; 2], p2: [f64; 2]) -> (f64, [f64; 2], [f64; 2]) {
@@ -601,48 +635,63 @@ struct Profile {
     time: f64,
 }
 
-fn profile(kappa: &[f64], d: &[f64], env: &Envelope, grad: Option<(&mut [f64], &mut [f64])>) -> Profile {
+/// The cornering limit of a point: `min(v_top, sqrt(a_lat / |kappa|))`, and which of the two.
+fn corner_limit(env: &Envelope, kappa: f64) -> (f64, Branch) {
+    let v = (env.a_lat / kappa.abs()).sqrt();
+    if v < env.v_top {
+        (v, Branch::Corner)
+    } else {
+        (env.v_top, Branch::Capped)
+    }
+}
+
+/// The forward and backward passes of the speed profile (module doc), allocation-free: `vf`
+/// and `vb` receive the speeds after each pass in the order `j = 0..m` from the point `i0` of
+/// the lowest cornering limit, which is returned (point `j` is `(i0 + j) % m`).
+fn passes(kappa: &[f64], d: &[f64], env: &Envelope, vf: &mut [f64], vb: &mut [f64]) -> usize {
     let m = kappa.len();
-    let vlim: Vec<(f64, Branch)> = kappa
-        .iter()
-        .map(|k| {
-            let v = (env.a_lat / k.abs()).sqrt();
-            if v < env.v_top {
-                (v, Branch::Corner)
-            } else {
-                (env.v_top, Branch::Capped)
-            }
-        })
-        .collect();
-    let i0 = (0..m).min_by(|&a, &b| vlim[a].0.total_cmp(&vlim[b].0)).unwrap_or(0);
+    let i0 = (0..m)
+        .min_by(|&a, &b| corner_limit(env, kappa[a]).0.total_cmp(&corner_limit(env, kappa[b]).0))
+        .unwrap_or(0);
     let idx = |j: usize| (i0 + j) % m;
-    // forward pass, in the order j = 0.. from i0: v_j^2 <= v_{j-1}^2 + 2 d a_accel(v_{j-1}, kappa_{j-1})
-    let mut vf = vec![0.0; m];
-    let mut bf = vec![Branch::Corner; m];
-    vf[0] = vlim[i0].0;
-    bf[0] = vlim[i0].1;
+    // forward, from i0: v_j^2 <= v_{j-1}^2 + 2 d a_up(v_{j-1}, kappa_{j-1})
+    vf[0] = corner_limit(env, kappa[i0]).0;
     for j in 1..m {
         let (i, ip) = (idx(j), idx(j - 1));
         let cand = (vf[j - 1] * vf[j - 1] + 2.0 * d[ip] * env.accel(vf[j - 1], kappa[ip]).0).max(0.0).sqrt();
-        (vf[j], bf[j]) = if vlim[i].0 <= cand { vlim[i] } else { (cand, Branch::Drive) };
+        let lim = corner_limit(env, kappa[i]).0;
+        vf[j] = if lim <= cand { lim } else { cand };
     }
-    // backward pass from i0 (j = m wraps to j = 0): v_j^2 <= v_{j+1}^2 - 2 d a_decel(v_{j+1}, kappa_{j+1})
-    let mut vb = vf.clone();
-    let mut brake = vec![false; m];
+    // backward, from i0 (j = m wraps to j = 0): v_j^2 <= v_{j+1}^2 - 2 d a_down(v_{j+1}, kappa_{j+1})
+    vb.copy_from_slice(vf);
     for j in (1..m).rev() {
         let (i, jn) = (idx(j), (j + 1) % m);
         let next = vb[jn];
         let cand = (next * next - 2.0 * d[i] * env.decel(next, kappa[idx(jn)]).0).max(0.0).sqrt();
         if cand < vf[j] {
             vb[j] = cand;
-            brake[j] = true;
         }
     }
+    i0
+}
+
+fn profile(kappa: &[f64], d: &[f64], env: &Envelope, grad: Option<(&mut [f64], &mut [f64])>) -> Profile {
+    let m = kappa.len();
+    let (mut vf, mut vb) = (vec![0.0; m], vec![0.0; m]);
+    let i0 = passes(kappa, d, env, &mut vf, &mut vb);
+    let idx = |j: usize| (i0 + j) % m;
     let mut time = 0.0;
     for j in 0..m {
         time += 2.0 * d[idx(j)] / (vb[j] + vb[(j + 1) % m]);
     }
     if let Some((gk, gd)) = grad {
+        // the branch each point took: its cornering limit (or the cap) unless the forward pass
+        // lowered it (drive), and braking where the backward pass lowered it
+        let vlim: Vec<(f64, Branch)> = kappa.iter().map(|k| corner_limit(env, *k)).collect();
+        let bf: Vec<Branch> = (0..m)
+            .map(|j| if j > 0 && vf[j] != vlim[idx(j)].0 { Branch::Drive } else { vlim[idx(j)].1 })
+            .collect();
+        let brake: Vec<bool> = (0..m).map(|j| vb[j] < vf[j]).collect();
         gk.fill(0.0);
         gd.fill(0.0);
         let mut gvb = vec![0.0; m];
@@ -864,6 +913,8 @@ fn min_time(
     let mut free = vec![true; m];
     let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(x, y)| x * y).sum::<f64>();
     const WINDOW: usize = 100;
+    // the gradient step that moves the largest control value by 1 mm
+    let mm_step = |g: &[f64]| 1e-3 / g.iter().fold(0.0f64, |acc, x| acc.max(x.abs())).max(1e-300);
     let mut history = std::collections::VecDeque::with_capacity(WINDOW + 1);
     for it in 0..settings.max_iterations {
         history.push_back(f);
@@ -897,8 +948,8 @@ fn min_time(
             d.iter_mut().for_each(|x| *x *= scale);
         } else {
             // first step: at most 1 mm on the largest control value
-            let gmax = g.iter().fold(0.0f64, |acc, x| acc.max(x.abs())).max(1e-300);
-            d.iter_mut().for_each(|x| *x *= 1e-3 / gmax);
+            let scale = mm_step(&g);
+            d.iter_mut().for_each(|x| *x *= scale);
         }
         for ((s, y, rho), al) in pairs.iter().zip(alphas.iter().rev()) {
             let be = rho * dot(y, &d);
@@ -912,9 +963,9 @@ fn min_time(
         if dot(&d, &g) >= 0.0 {
             // not a descent direction: the projected gradient, and a fresh memory
             pairs.clear();
-            let gmax = g.iter().fold(0.0f64, |acc, x| acc.max(x.abs())).max(1e-300);
+            let scale = mm_step(&g);
             for k in 0..m {
-                d[k] = if free[k] { -g[k] * 1e-3 / gmax } else { 0.0 };
+                d[k] = if free[k] { -g[k] * scale } else { 0.0 };
             }
         }
         let mut alpha = 1.0;
@@ -959,12 +1010,12 @@ fn min_time(
 /// one from the coarser one's offsets. Returns the offsets at the points, the iterations of all
 /// levels and how the finest ended.
 fn coarse_to_fine(
-    track: &Track,
+    frame: &Frame,
     env: &Envelope,
     settings: &RacingLineSettings,
     start: Option<f64>,
 ) -> crate::Result<(Vec<f64>, usize, LineStatus)> {
-    let m = settings.points;
+    let m = frame.c.len();
     let mut levels = vec![settings.knots];
     while levels[levels.len() - 1] / 2 >= settings.coarsest_knots.max(8) {
         let next = levels[levels.len() - 1] / 2;
@@ -974,7 +1025,7 @@ fn coarse_to_fine(
     let (mut a, mut iterations, mut status): (Vec<f64>, usize, LineStatus) =
         (Vec::new(), 0, LineStatus::Converged);
     for (l, &knots) in levels.iter().enumerate() {
-        let level = Frame::new(track, m, knots, settings.margin, settings.smoothing)?;
+        let level = frame.with_knots(knots)?;
         let first = match (l, start) {
             (0, None) => min_curvature(&level, settings.length_weight)?,
             (0, Some(x)) => (0..knots).map(|k| x.clamp(level.lo[k], level.hi[k])).collect(),
@@ -1019,7 +1070,7 @@ impl RacingLine {
         let centre_lap = time_of(&vec![0.0; m]);
         let c1 = min_curvature(&frame, settings.length_weight)?;
         let mc_lap = time_of(&frame.offsets(&c1));
-        let (a, iterations, status) = coarse_to_fine(track, &env, settings, None)?;
+        let (a, iterations, status) = coarse_to_fine(&frame, &env, settings, None)?;
         let p = frame.path(&a);
         let (d, kappa) = geometry(&p);
         let prof = profile(&kappa, &d, &env, None);
@@ -1068,8 +1119,10 @@ pub struct SpeedCeiling {
     d: Vec<f64>,
     env: Envelope,
     length: f64,
-    /// The profile for `a_lat`.
+    /// The profile for `a_lat`, and the passes' work space.
     v: Vec<f64>,
+    vf: Vec<f64>,
+    vb: Vec<f64>,
     a_lat: f64,
 }
 
@@ -1085,13 +1138,15 @@ impl SpeedCeiling {
         let env = Envelope::new(car, regime, settings.friction_use, settings.tyre_braking, settings.envelope);
         let p: Vec<[f64; 2]> = line.points.iter().map(|p| [p.x, p.y]).collect();
         let (d, kappa) = geometry(&p);
-        let v = line.points.iter().map(|p| p.v).collect();
+        let v: Vec<f64> = line.points.iter().map(|p| p.v).collect();
         SpeedCeiling {
             s: line.points.iter().map(|p| p.s).collect(),
             kappa,
             d,
             env,
             length,
+            vf: vec![0.0; v.len()],
+            vb: vec![0.0; v.len()],
             v,
             a_lat: env.a_lat,
         }
@@ -1110,22 +1165,10 @@ impl SpeedCeiling {
         if env.kind == EnvelopeKind::FrictionCircle {
             env.a_drive *= scale;
         }
-        let m = self.kappa.len();
-        let vlim = |i: usize| (env.a_lat / self.kappa[i].abs()).sqrt().min(env.v_top);
-        let i0 = (0..m).min_by(|&a, &b| vlim(a).total_cmp(&vlim(b))).unwrap_or(0);
-        let v = &mut self.v;
-        v[i0] = vlim(i0);
-        for j in 1..m {
-            let (i, ip) = ((i0 + j) % m, (i0 + j - 1) % m);
-            let cand =
-                (v[ip] * v[ip] + 2.0 * self.d[ip] * env.accel(v[ip], self.kappa[ip]).0).max(0.0).sqrt();
-            v[i] = vlim(i).min(cand);
-        }
-        for j in (1..m).rev() {
-            let (i, inext) = ((i0 + j) % m, (i0 + j + 1) % m);
-            let next = v[inext];
-            let cand = (next * next - 2.0 * self.d[i] * env.decel(next, self.kappa[inext]).0).max(0.0).sqrt();
-            v[i] = v[i].min(cand);
+        let i0 = passes(&self.kappa, &self.d, &env, &mut self.vf, &mut self.vb);
+        let m = self.v.len();
+        for (j, v) in self.vb.iter().enumerate() {
+            self.v[(i0 + j) % m] = *v;
         }
         self.a_lat = a_lat;
     }
@@ -1321,7 +1364,7 @@ mod tests {
             assert!(off(&a1) < 1e-5, "stage 1: inner edge, {:e} off {a1:?}", off(&a1));
             // stage 2 from the outer edge and from the centre line finds the inner edge
             for start in [-bound, 0.0] {
-                let (a, _, status) = coarse_to_fine(&track, &env, &settings, Some(start)).unwrap();
+                let (a, _, status) = coarse_to_fine(&frame, &env, &settings, Some(start)).unwrap();
                 assert_eq!(status, LineStatus::Converged);
                 let p = frame.path(&a);
                 let a: Vec<f64> = p.iter().enumerate().map(|(i, p)| frame.lateral(i, *p)).collect();
@@ -1388,6 +1431,8 @@ mod tests {
         assert!(e.contains("line.points"), "{e}");
         let e = plan(RacingLineSettings { friction_use: f64::NAN, ..Default::default() });
         assert!(e.contains("line.friction_use"), "{e}");
+        let e = plan(RacingLineSettings { length_weight: -1.0, ..Default::default() });
+        assert!(e.contains("line.length_weight"), "{e}");
         // a car whose drivetrain cannot overcome its rolling resistance
         let weak = CarParams { cr0: 1.0, ..CarParams::orca() };
         let e =
