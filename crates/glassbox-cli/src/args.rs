@@ -34,6 +34,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("governor.error_move", "--error-move"),
     ("governor.surprise", "--surprise"),
     ("ocp.horizon", "--horizon"),
+    ("ocp.substeps", "--substeps"),
     ("race.margin", "--race-margin"),
     ("line.points", "--points"),
     ("line.knots", "--knots"),

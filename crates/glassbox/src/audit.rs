@@ -67,7 +67,7 @@ impl Auditor {
     pub fn new(car: CarParams, specialists: &[&dyn Specialist]) -> Result<Self, crate::Error> {
         let ocp = Ocp::ensemble(car, specialists, OcpSettings::default())?;
         let g = Graph::new();
-        let eg = EnsembleGraph::build(&g, specialists, ocp.settings.ts);
+        let eg = EnsembleGraph::build(&g, specialists, ocp.settings.ts, 1);
         let n = specialists.len();
         let blend = eg.blend();
         let mut outs: Vec<Sx> = blend.to_vec();

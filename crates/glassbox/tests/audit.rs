@@ -175,7 +175,7 @@ fn the_exported_stage_graph_re_evaluates_to_the_same_values() {
     let set = load_tier(&car, Tier::Hybrid, &library("hybrid")).unwrap();
     let refs = set.refs();
     let g = sx::Graph::new();
-    let eg = EnsembleGraph::build(&g, &refs, 0.02);
+    let eg = EnsembleGraph::build(&g, &refs, 0.02, 1);
     let json = sx::export::to_json(&g, &eg.next);
     let hash = sx::export::content_hash(&g, &eg.next);
     let mut inputs: Vec<sx::Sx> = eg.x.clone();

@@ -263,7 +263,7 @@ fn audit_graph(car: CarParams, set: &tier::SpecialistSet, export: Option<&Path>)
     let refs = set.refs();
     let n = refs.len();
     let g = sx::Graph::with_capacity(1 << 18);
-    let eg = EnsembleGraph::build(&g, &refs, 0.02);
+    let eg = EnsembleGraph::build(&g, &refs, 0.02, 1);
     let stats = sx::export::stats(&g, &eg.next);
     let mut per_scope: std::collections::BTreeMap<String, usize> = Default::default();
     for (scope, k) in &stats.scopes {

@@ -130,6 +130,12 @@ pub struct Args {
     /// evaluated 16 at a time).
     #[arg(long)]
     pub horizon: Option<usize>,
+    /// Explicit-Euler steps per stage of the NMPC's prediction (default 1, the paper's; at most
+    /// 16): M steps of Ts/M with the input held. At racing speeds one 20 ms step is centimetres
+    /// off the plant; 4 keep the racer on the track on noisy measurements (docs/racing.md, "The
+    /// prediction"). The estimators predict with the same model.
+    #[arg(long)]
+    pub substeps: Option<usize>,
     /// What the NMPC optimises: track (follow the centre line at --v-ref, the paper's protocol)
     /// or race (maximise progress within the track and tyre limits; the shift comes when the
     /// first lap is completed; --v-ref is the start speed). docs/racing.md.
@@ -304,6 +310,7 @@ impl Args {
             error_move: self.error_move,
             surprise: self.surprise,
             horizon: self.horizon,
+            substeps: self.substeps,
             objective,
             race: self.race_settings()?,
             latency: self.latency.clone(),

@@ -1,7 +1,8 @@
 //! The NMPC's optimal control problem, built once on the symbolic graph.
 //!
 //! Horizon `H`, sample time `Ts`, explicit-Euler multiple shooting
-//! `x_{k+1} = F(x_k, u_k; p) = x_k + Ts f(x_k, u_k; p)`, cost
+//! `x_{k+1} = F(x_k, u_k; p) = x_k + Ts f(x_k, u_k; p)` (the paper's; with `M` substeps, `M` Euler
+//! steps of `Ts / M` under the held input, [`OcpSettings::substeps`]), cost
 //!
 //! ```text
 //! J = ||p_H - r_H||^2_P + sum_{k=0}^{H-1} ( ||p_{k+1} - r_{k+1}||^2_Q + ||u_k - u_{k-1}||^2_R ),
@@ -46,11 +47,28 @@ pub struct OcpSettings {
     pub p_terminal: f64,
     /// Input-rate weights `(R_D, R_delta)`.
     pub r: [f64; 2],
+    /// Explicit-Euler steps per stage `M` (at most [`MAX_SUBSTEPS`]): `F` is `M` steps of
+    /// `Ts / M` with the input held, one graph, so its Jacobians stay exact. 1 is the paper's
+    /// discretisation, centimetres off the plant at racing speeds (docs/racing.md, "The
+    /// prediction"). A record written before the setting existed holds none and reads as 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub substeps: usize,
 }
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(m: &usize) -> bool {
+    *m == 1
+}
+
+/// The most Euler steps a stage may take ([`OcpSettings::substeps`]).
+pub const MAX_SUBSTEPS: usize = 16;
 
 impl Default for OcpSettings {
     fn default() -> Self {
-        OcpSettings { horizon: 15, ts: 0.02, q_pos: 10.0, p_terminal: 10.0, r: [0.1, 1.0] }
+        OcpSettings { horizon: 15, ts: 0.02, q_pos: 10.0, p_terminal: 10.0, r: [0.1, 1.0], substeps: 1 }
     }
 }
 
@@ -72,6 +90,13 @@ impl OcpSettings {
                 "ocp.horizon",
                 self.horizon,
                 format!("in 1..={MAX_HORIZON} stages"),
+            ));
+        }
+        if self.substeps == 0 || self.substeps > MAX_SUBSTEPS {
+            return Err(crate::Error::setting(
+                "ocp.substeps",
+                self.substeps,
+                format!("in 1..={MAX_SUBSTEPS} Euler steps per stage"),
             ));
         }
         for (f, v) in [("ts", self.ts), ("q_pos", self.q_pos), ("p_terminal", self.p_terminal)] {
@@ -128,8 +153,9 @@ pub enum HessianTape {
 }
 
 /// The ensemble stage model on a graph: `F(x, u; w) = x + Ts [kinematics(x); sum_i w_i Psi_i(z)]`
-/// with each specialist in its scope `specialist[i]`. What [`Ocp::ensemble`] compiles, and what
-/// the audit differentiates and exports.
+/// with each specialist in its scope `specialist[i]` (with `M` substeps, `M` such steps of `Ts /
+/// M`, every specialist evaluated at each substep's `z` in its one scope, so that its gate covers
+/// all of them). What [`Ocp::ensemble`] compiles, and what the audit differentiates and exports.
 pub struct EnsembleGraph {
     /// The stage state `x` (6 symbols).
     pub x: Vec<Sx>,
@@ -141,36 +167,42 @@ pub struct EnsembleGraph {
     pub z: [Sx; NZ],
     /// `F`, 6 outputs.
     pub next: Vec<Sx>,
-    /// Each specialist's accelerations.
+    /// Each specialist's accelerations at the stage's `z` (the first substep's).
     pub psi: Vec<[Sx; NV]>,
     /// One gate per specialist.
     pub gates: Vec<Gate>,
 }
 
 impl EnsembleGraph {
-    /// Builds the stage model of `specialists` on `g` with sample time `ts`.
-    pub fn build(g: &Graph, specialists: &[&dyn Specialist], ts: f64) -> Self {
+    /// Builds the stage model of `specialists` on `g` with sample time `ts` in `substeps` Euler
+    /// steps ([`OcpSettings::substeps`]).
+    pub fn build(g: &Graph, specialists: &[&dyn Specialist], ts: f64, substeps: usize) -> Self {
         let n = specialists.len();
         let x = g.symbols("x", NX);
         let u = g.symbols("u", NU);
         let w = g.symbols("w", n);
-        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
         let z: [Sx; NZ] = [x[3], x[4], x[5], u[0], u[1]];
-        let mut acc = [Sx::ZERO; NV];
+        let scopes: Vec<String> = (0..n).map(|i| format!("specialist[{i}]")).collect();
+        let h = ts / substeps.max(1) as f64;
+        let mut xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
         let mut psi = Vec::with_capacity(n);
-        let mut gates = Vec::with_capacity(n);
-        for (i, s) in specialists.iter().enumerate() {
-            let scope = format!("specialist[{i}]");
-            let p = g.scope(&scope, || s.eval_sx(g, &z));
-            for d in 0..NV {
-                acc[d] += w[i] * p[d];
+        for step in 0..substeps.max(1) {
+            let zj: [Sx; NZ] = if step == 0 { z } else { [xs[3], xs[4], xs[5], u[0], u[1]] };
+            let mut acc = [Sx::ZERO; NV];
+            for (i, s) in specialists.iter().enumerate() {
+                let p = g.scope(&scopes[i], || s.eval_sx(g, &zj));
+                for d in 0..NV {
+                    acc[d] += w[i] * p[d];
+                }
+                if step == 0 {
+                    psi.push(p);
+                }
             }
-            psi.push(p);
-            gates.push(Gate { scope, weight: w[i] });
+            let f = vehicle::kinematics_with(&xs, acc);
+            xs = std::array::from_fn(|i| xs[i] + f[i] * h);
         }
-        let f = vehicle::kinematics_with(&xs, acc);
-        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
-        EnsembleGraph { x, u, w, z, next, psi, gates }
+        let gates = scopes.into_iter().zip(&w).map(|(scope, &weight)| Gate { scope, weight }).collect();
+        EnsembleGraph { x, u, w, z, next: xs.to_vec(), psi, gates }
     }
 
     /// The blended accelerations `sum_i w_i Psi_i(z)` (rows 3..6 of `f`).
@@ -273,11 +305,14 @@ impl Ocp {
                 (p, regime)
             }
         };
-        let xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
         let us: [Sx; NU] = [u[0], u[1]];
-        let f = g.scope("physics", || vehicle::derivative(&car, &regime, &xs, &us));
-        let ts = settings.ts;
-        let next: Vec<Sx> = (0..NX).map(|i| xs[i] + f[i] * ts).collect();
+        let h = settings.ts / settings.substeps as f64;
+        let mut xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
+        for _ in 0..settings.substeps {
+            let f = g.scope("physics", || vehicle::derivative(&car, &regime, &xs, &us));
+            xs = std::array::from_fn(|i| xs[i] + f[i] * h);
+        }
+        let next: Vec<Sx> = xs.to_vec();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
         let ([stage, stage_value], [stage_hessian, _], mut build) =
             compile_stage(&g, &x, &u, &p, &next, &[], HessianTape::Full, false)?;
@@ -339,7 +374,7 @@ impl Ocp {
         let start = Instant::now();
         let g = Graph::with_capacity(1 << 18);
         let EnsembleGraph { x, u, w, z, next, psi, gates } =
-            EnsembleGraph::build(&g, specialists, settings.ts);
+            EnsembleGraph::build(&g, specialists, settings.ts, settings.substeps);
         let psi_all: Vec<Sx> = psi.iter().flatten().copied().collect();
         let graph_ms = start.elapsed().as_secs_f64() * 1e3;
         let ([stage, stage_value], [stage_hessian, kinematic_hessian], mut build) =

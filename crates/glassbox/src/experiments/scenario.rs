@@ -726,6 +726,9 @@ pub struct ExperimentSpec {
     pub surprise: Option<f64>,
     /// Shooting stages of the NMPC ([`OcpSettings::horizon`]); `None`: 15, the paper's.
     pub horizon: Option<usize>,
+    /// Euler steps per shooting stage ([`OcpSettings::substeps`]); `None`: 1, the paper's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub substeps: Option<usize>,
     /// What the NMPC optimises: `track` (the centre line at `v_ref`, the paper's protocol) or
     /// `race` (progress within the track and tyre limits, [`crate::control::mpcc`]; the shift
     /// comes when the first lap is completed).
@@ -794,6 +797,7 @@ impl Default for ExperimentSpec {
             error_move: None,
             surprise: None,
             horizon: None,
+            substeps: None,
             objective: crate::control::mpcc::Objective::Track,
             race: None,
             latency: "none".into(),
@@ -867,8 +871,11 @@ impl ExperimentSpec {
             crate::control::mpcc::Objective::Track => OcpSettings::default().horizon,
             crate::control::mpcc::Objective::Race => crate::control::mpcc::RACE_HORIZON,
         };
-        let ocp_settings =
-            OcpSettings { horizon: self.horizon.unwrap_or(default_horizon), ..OcpSettings::default() };
+        let ocp_settings = OcpSettings {
+            horizon: self.horizon.unwrap_or(default_horizon),
+            substeps: self.substeps.unwrap_or(1),
+            ..OcpSettings::default()
+        };
         ocp_settings.validate()?;
         let integrator = Integrator::parse(&self.integrator).map_err(|e| match e {
             crate::Error::Setting { value, expected, .. } => {
