@@ -129,7 +129,8 @@ fn substeps_compose_the_shorter_stage() {
     let set = load_tier(&car, Tier::Ode, &library).unwrap();
     let mut w = vec![0.0; set.specialists.len()];
     (w[0], w[2]) = (0.3, 0.7);
-    let cases: Vec<(&str, Box<dyn Fn(OcpSettings) -> Ocp>, Vec<f64>)> = vec![
+    type Build<'a> = Box<dyn Fn(OcpSettings) -> Ocp + 'a>;
+    let cases: Vec<(&str, Build, Vec<f64>)> = vec![
         ("physics", Box::new(|s| Ocp::physics(car.clone(), s).unwrap()), vec![0.8, 1.1, 1.3]),
         ("ensemble", Box::new(|s| Ocp::ensemble(car.clone(), &set.refs(), s).unwrap()), w),
     ];

@@ -117,6 +117,10 @@ struct RunArgs {
     /// car's defaults).
     #[arg(long)]
     race_config: Option<PathBuf>,
+    /// Explicit-Euler steps per stage of every run's NMPC (default 1, the paper's), as for
+    /// `simulate`.
+    #[arg(long)]
+    substeps: Option<usize>,
     /// The study folder.
     #[arg(long, default_value = "out/study")]
     out: PathBuf,
@@ -218,6 +222,7 @@ fn run_study(a: RunArgs) -> CmdResult {
             a.race_config.as_deref(),
             a.race_margin,
         )?,
+        substeps: a.substeps,
     };
     let (settings, _) = spec.settings().map_err(user_error)?;
     crate::commands::simulate::check_out(&a.out)?;

@@ -106,6 +106,11 @@ pub struct StudySettings {
     /// believes), or `auto` (`grip` with the consistent Governor).
     #[serde(default = "fixed_speed", skip_serializing_if = "is_fixed_speed")]
     pub speed: crate::driver::SpeedChoice,
+    /// Euler steps per shooting stage of every run's NMPC
+    /// ([`OcpSettings::substeps`](crate::control::ocp::OcpSettings::substeps)); left out at 1,
+    /// the paper's, so that earlier studies keep their hashes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub substeps: Option<usize>,
 }
 
 fn fixed_speed() -> crate::driver::SpeedChoice {
@@ -399,6 +404,7 @@ pub fn ocp_settings(settings: &StudySettings) -> crate::control::ocp::OcpSetting
     if settings.objective == Objective::Race {
         ocp.horizon = crate::control::mpcc::RACE_HORIZON;
     }
+    ocp.substeps = settings.substeps.unwrap_or(1);
     ocp
 }
 
@@ -721,6 +727,7 @@ mod tests {
             speed: crate::driver::SpeedChoice::Fixed,
             error_move: None,
             surprise: None,
+            substeps: None,
         };
         let new = StudySettings { error_move: Some(0.1), ..old.clone() };
         let d = old.difference(&StudySettings { surprise: Some(0.1), ..old.clone() }).expect("a difference");

@@ -75,6 +75,8 @@ pub struct StudySpec {
     /// The racing OCP's settings (the race objective only); `None`: the car's defaults
     /// ([`MpccSettings::for_car`](crate::control::mpcc::MpccSettings::for_car)).
     pub race: Option<crate::control::mpcc::MpccSettings>,
+    /// Euler steps per shooting stage ([`StudySettings::substeps`]); `None`: 1.
+    pub substeps: Option<usize>,
 }
 
 impl Default for StudySpec {
@@ -98,6 +100,7 @@ impl Default for StudySpec {
             duration: None,
             objective: Default::default(),
             race: None,
+            substeps: None,
         }
     }
 }
@@ -188,8 +191,10 @@ impl StudySpec {
             race,
             error_move: Some(governor.error_move).filter(|d| *d > 0.0),
             surprise: Some(governor.surprise).filter(|t| *t > 0.0),
+            substeps: self.substeps.filter(|m| *m != 1),
         };
         settings.validate()?;
+        study::ocp_settings(&settings).validate()?;
         // the scenario settings' own checks (duration, shift inside the run)
         let mut probe = defaults;
         probe.shift_at = settings.shift_at;
