@@ -373,5 +373,77 @@ fn track_line_writes_a_line_inside_the_track_and_refuses_what_cannot_race() {
         glassbox(&["track", "line", "--track", open.to_str().unwrap(), "--out", bad.to_str().unwrap()]);
     assert!(!ok && err.contains("--track-width"), "{err}");
     assert!(!bad.exists());
+
+    // a race takes the line back (drawn under the path) ...
+    let run = dir.join("race");
+    let (ok, _, err) = glassbox(&[
+        "simulate",
+        "--track",
+        ethz,
+        "--objective",
+        "race",
+        "--controller",
+        "oracle",
+        "--duration",
+        "2",
+        "--line",
+        out.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    assert!(std::fs::read_to_string(run.join("report.svg")).unwrap().contains("racing line"));
+    // ... and refuses one that does not belong to its track or car, or a tracking run, by
+    // file and value, writing nothing
+    let edited = |name: &str, file: &str, edit: &dyn Fn(&str) -> String| {
+        let d = dir.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        for f in ["line.json", "line.csv"] {
+            let text = std::fs::read_to_string(out.join(f)).unwrap();
+            std::fs::write(d.join(f), if f == file { edit(&text) } else { text }).unwrap();
+        }
+        d
+    };
+    let moved = edited("moved", "line.csv", &|t| {
+        // the 100th point moved 1 m in X
+        t.lines()
+            .enumerate()
+            .map(|(i, l)| {
+                if i != 100 {
+                    return format!("{l}\n");
+                }
+                let mut v: Vec<String> = l.split(',').map(String::from).collect();
+                v[1] = (v[1].parse::<f64>().unwrap() + 1.0).to_string();
+                format!("{}\n", v.join(","))
+            })
+            .collect()
+    });
+    let other_car = edited("car", "line.json", &|t| t.replace("\"car\": \"orca\"", "\"car\": \"f1tenth\""));
+    let version = edited("version", "line.json", &|t| t.replace("\"version\": 1", "\"version\": 2"));
+    let line = out.to_str().unwrap();
+    for (track, objective, dir_, expected) in [
+        ("builtin", "race", line, "does not match the track"),
+        (ethz, "race", moved.to_str().unwrap(), "line.csv:101:2: point"),
+        (ethz, "race", other_car.to_str().unwrap(), "car = f1tenth"),
+        (ethz, "race", version.to_str().unwrap(), "version = 2: expected 1"),
+        (ethz, "track", line, "--line needs --objective race"),
+    ] {
+        let (ok, _, err) = glassbox(&[
+            "simulate",
+            "--track",
+            track,
+            "--objective",
+            objective,
+            "--duration",
+            "2",
+            "--line",
+            dir_,
+            "--out",
+            bad.to_str().unwrap(),
+        ]);
+        assert!(!ok && err.contains(expected), "{track} {dir_}: expected `{expected}` in {err}");
+        assert!(!bad.exists(), "{dir_} wrote {}", bad.display());
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -95,7 +95,7 @@ pub fn run(a: Args) -> CmdResult {
         ),
     };
     let runs = [("adaptive", &adaptive, Some(&w0[..])), ("frozen", &frozen, Some(&w0[..]))];
-    simulate::write_outputs(&a.out, &p, &runs, &title, true)?;
+    simulate::write_outputs(&a.out, &p, &runs, &title, true, None)?;
     warn_summary("adaptive", &adaptive.summary);
     warn_summary("frozen", &frozen.summary);
     if a.json {

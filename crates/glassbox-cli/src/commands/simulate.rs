@@ -193,6 +193,11 @@ pub struct Args {
     /// byte for byte.
     #[arg(long)]
     pub no_timings: bool,
+    /// Racing: a racing line as `glassbox track line` wrote it (its folder): the laps are
+    /// compared with it, sector by sector (summary.json `race.line`, the console), and the
+    /// report draws it under the path. A line planned for another track, scale or car is refused.
+    #[arg(long, value_name = "DIR")]
+    pub line: Option<PathBuf>,
     /// Redo a recorded run: its folder or its run.json, or a JSON file of experiment fields
     /// (simulate's options with underscores). The controller and the plant are built as recorded,
     /// the initial weights included; no other experiment option may be given with it.
@@ -442,6 +447,16 @@ pub fn run(a: Args) -> CmdResult {
     };
     let controller = spec.controller;
     let p = prepare(&spec, &[controller])?;
+    let line = match &a.line {
+        None => None,
+        Some(_) if p.experiment.solver.race.is_none() => {
+            return Err("--line needs --objective race (a tracking run follows the centre line)".into())
+        }
+        Some(dir) => Some(
+            glassbox::track::line_file::read(dir, &p.track, &spec.car)
+                .map_err(|e| format!("--line {}: {}", dir.display(), user_error(e)))?,
+        ),
+    };
     if p.settings.estimator.is_some() && !p.settings.noisy() {
         eprintln!(
             "warning: --estimator {}: the measurements are exact (no noise): the filter has nothing to remove",
@@ -451,13 +466,25 @@ pub fn run(a: Args) -> CmdResult {
     check_out(&a.out)?;
     clear_run_record(&a.out, &[])?;
     let stream = a.out.join("samples.csv");
-    let (run, initial) = run_controller(
+    let (mut run, initial) = run_controller(
         &p,
         controller,
         recorded_initial.as_deref(),
         controller.name(),
         Some((&stream, !a.no_timings)),
     )?;
+    if let (Some((line, record)), Some(race)) = (&line, run.summary.race.as_mut()) {
+        let t: Vec<f64> = run.samples.iter().map(|s| s.t).collect();
+        let xy: Vec<[f64; 2]> = run.samples.iter().map(|s| [s.x[0], s.x[1]]).collect();
+        race.line = glassbox::track::line_file::LineComparison::of(
+            line,
+            record.regime,
+            &p.track,
+            &t,
+            &xy,
+            &run.summary.lap_times_s,
+        );
+    }
     let when = match (p.experiment.solver.race.is_some(), run.summary.shift_at_s) {
         (false, _) => format!("at {:.1} s", p.settings.shift_at),
         (true, Some(t)) => format!("after the first lap ({t:.1} s), racing"),
@@ -473,7 +500,14 @@ pub fn run(a: Args) -> CmdResult {
     );
     let title =
         if spec.extrapolate { format!("{title}; extrapolating beyond the library's hull") } else { title };
-    write_outputs(&a.out, &p, &[(controller.name(), &run, initial.as_deref())], &title, !a.no_timings)?;
+    write_outputs(
+        &a.out,
+        &p,
+        &[(controller.name(), &run, initial.as_deref())],
+        &title,
+        !a.no_timings,
+        line.as_ref().map(|(l, _)| l),
+    )?;
     warn_summary(controller.name(), &run.summary);
     if a.json {
         print_json(&run.summary.to_json(!a.no_timings))?;
@@ -523,6 +557,26 @@ pub fn print_summary(name: &str, s: &simulation::Summary) {
             r.track_slack_max_m,
             r.friction_slack_max_mps2
         );
+        if let Some(l) = &r.line {
+            let gaps: Vec<String> = l.lap_gaps_s.iter().map(|g| format!("{g:+.2}")).collect();
+            let worst =
+                l.sectors.iter().max_by(|a, b| (a.driven_s - a.line_s).total_cmp(&(b.driven_s - b.line_s)));
+            println!(
+                "  against the racing line ({:.3} s a lap, planned at mu {}, mass {}, drag {}): laps {} s{}",
+                l.line_lap_s,
+                l.line_regime.mu,
+                l.line_regime.mass,
+                l.line_regime.drag,
+                gaps.join(", "),
+                worst.map_or(String::new(), |w| format!(
+                    "; the last lap lost most from {:.1} to {:.1} m ({:+.3} s of {:.3} s)",
+                    w.from_m,
+                    w.to_m,
+                    w.driven_s - w.line_s,
+                    w.line_s
+                ))
+            );
+        }
     }
     // (the centre-line RMSEs measure tracking: a racer leaves the centre line on purpose)
     let windows = if s.race.is_some() {
@@ -625,6 +679,7 @@ pub fn write_outputs(
     runs: &[(&str, &simulation::Run, Option<&[f64]>)],
     title: &str,
     timings: bool,
+    line: Option<&glassbox::track::raceline::RacingLine>,
 ) -> CmdResult {
     let mut manifest = RunManifest { version: RUN_MANIFEST_VERSION, runs: Vec::new() };
     for (name, run, initial) in runs {
@@ -645,7 +700,10 @@ pub fn write_outputs(
         });
     }
     let figures: Vec<(&str, &simulation::Run)> = runs.iter().map(|(n, r, _)| (*n, *r)).collect();
-    write_file(&out.join("report.svg"), &crate::render::report::run_figure(&p.track, &figures, title))?;
+    write_file(
+        &out.join("report.svg"),
+        &crate::render::report::run_figure_with_line(&p.track, &figures, title, line),
+    )?;
     write_file(&out.join("run.json"), &crate::json_text(&manifest)?)
 }
 

@@ -168,13 +168,7 @@ fn line(a: LineArgs) -> CmdResult {
         "settings": settings,
         "info": line.info,
     });
-    let mut csv = String::from("s,x,y,psi,kappa,v,t,offset\n");
-    for p in &line.points {
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            p.s, p.x, p.y, p.psi, p.kappa, p.v, p.t, p.offset
-        ));
-    }
+    let csv = glassbox::track::line_file::csv_text(&line);
     let title = format!(
         "{} on {}: racing line {:.3} s (centre line {:.3} s)",
         car.name,

@@ -158,6 +158,8 @@ struct Overlay {
     segments: Vec<([f64; 2], [f64; 2], f64)>,
     colour: PathColour,
     mark: Option<([f64; 2], String)>,
+    /// A racing line drawn under the path (`simulate --line`).
+    line: Option<Vec<[f64; 2]>>,
 }
 
 impl Overlay {
@@ -172,7 +174,7 @@ impl Overlay {
         let mark = run.summary.shift_at_s.and_then(|at| {
             run.samples.iter().find(|m| m.t >= at).map(|m| ([m.x[0], m.x[1]], format!("shift at {at:.1} s")))
         });
-        Overlay { segments, colour, mark }
+        Overlay { segments, colour, mark, line: None }
     }
 }
 
@@ -223,6 +225,19 @@ fn track_panel(
         }
     }
     let Some(overlay) = overlay else { return Ok(()) };
+    if let Some(line) = &overlay.line {
+        let mut path: Vec<(f64, f64)> = line.iter().map(|p| (p[0], p[1])).collect();
+        if let Some(&first) = path.first() {
+            path.push(first);
+        }
+        chart
+            .draw_series(LineSeries::new(path, ShapeStyle::from(&RGBColor(40, 40, 40)).stroke_width(1)))
+            .map_err(e)?
+            .label("racing line")
+            .legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(40, 40, 40).stroke_width(1))
+            });
+    }
     let colour = overlay.colour;
     chart
         .draw_series(overlay.segments.iter().map(|(a, b, v)| {
@@ -544,8 +559,18 @@ fn weights_panel(area: &Area<'_>, name: &str, run: &Run, t_end: f64) -> Result<(
 
 /// The report figure of one or more runs on the same track (module docs).
 pub fn run_figure(track: &Track, runs: &[(&str, &Run)], title: &str) -> String {
+    run_figure_with_line(track, runs, title, None)
+}
+
+/// [`run_figure`] with a racing line drawn under each path (`simulate --line`).
+pub fn run_figure_with_line(
+    track: &Track,
+    runs: &[(&str, &Run)],
+    title: &str,
+    line: Option<&glassbox::track::raceline::RacingLine>,
+) -> String {
     let mut svg = String::new();
-    let result = draw(&mut svg, track, runs, title);
+    let result = draw(&mut svg, track, runs, title, line);
     svg_or_error(svg, result)
 }
 
@@ -593,7 +618,12 @@ pub fn line_figure(track: &Track, line: &glassbox::track::raceline::RacingLine, 
             .map(|i| ([pts[i].x, pts[i].y], [pts[(i + 1) % m].x, pts[(i + 1) % m].y], pts[i].v))
             .collect();
         let mark = pts.first().map(|p| ([p.x, p.y], "start".to_string()));
-        track_panel(&map, track, "racing line coloured by speed", Some(Overlay { segments, colour, mark }))?;
+        track_panel(
+            &map,
+            track,
+            "racing line coloured by speed",
+            Some(Overlay { segments, colour, mark, line: None }),
+        )?;
         let i = &line.info;
         let mut y = 40;
         for (text, size) in [
@@ -655,7 +685,13 @@ fn svg_or_error(svg: String, result: Result<(), String>) -> String {
     }
 }
 
-fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> Result<(), String> {
+fn draw(
+    svg: &mut String,
+    track: &Track,
+    runs: &[(&str, &Run)],
+    title: &str,
+    line: Option<&glassbox::track::raceline::RacingLine>,
+) -> Result<(), String> {
     // a frozen run's weights are flat: it needs no weights panel
     let ensembles: Vec<&(&str, &Run)> = runs
         .iter()
@@ -701,7 +737,9 @@ fn draw(svg: &mut String, track: &Track, runs: &[(&str, &Run)], title: &str) -> 
         } else {
             format!("{name}: post-shift position RMSE {:.4} m", s.post_shift.rmse.position)
         };
-        track_panel(area, track, &caption, Some(Overlay::of_run(run, colour)))?;
+        let mut overlay = Overlay::of_run(run, colour);
+        overlay.line = line.map(|l| l.points.iter().map(|p| [p.x, p.y]).collect());
+        track_panel(area, track, &caption, Some(overlay))?;
     }
     if rest.dim_in_pixel().0 >= 250 {
         figures_panel(&rest, runs)?;

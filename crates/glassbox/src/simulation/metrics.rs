@@ -242,6 +242,9 @@ pub struct RaceSummary {
     /// `shift_margin`; `null` in records made before it was kept).
     #[serde(default)]
     pub margin_m: Option<f64>,
+    /// The laps against a racing line given to the run (`simulate --line`; left out without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub line: Option<crate::track::line_file::LineComparison>,
 }
 
 impl RaceSummary {
@@ -268,6 +271,7 @@ impl RaceSummary {
             friction_slack_max_mps2: slack(1),
             // the experiment knows the racer's settings and sets it
             margin_m: None,
+            line: None,
         }
     }
 }

@@ -7,6 +7,7 @@
 mod builtin;
 mod crossing;
 mod io;
+pub mod line_file;
 pub mod raceline;
 mod spline;
 
