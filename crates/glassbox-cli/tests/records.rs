@@ -393,7 +393,8 @@ fn track_line_writes_a_line_inside_the_track_and_refuses_what_cannot_race() {
         "--quiet",
     ]);
     assert!(ok, "{err}");
-    assert!(std::fs::read_to_string(run.join("report.svg")).unwrap().contains("racing line"));
+    let report = std::fs::read_to_string(run.join("report.svg")).unwrap();
+    assert!(report.contains("racing line") && report.contains("speed along the last full lap"));
     // ... and refuses one that does not belong to its track or car, or a tracking run, by
     // file and value, writing nothing
     let edited = |name: &str, file: &str, edit: &dyn Fn(&str) -> String| {

@@ -331,6 +331,76 @@ fn series_panel(
     key_column(&key, &entries)
 }
 
+/// The speed along the last full lap of every run against the racing line's (`simulate
+/// --line`), over the centre line's arc length from where the car started (as its laps count),
+/// with the lap's time against the line's in the key.
+fn line_speed_panel(
+    area: &Area<'_>,
+    track: &Track,
+    runs: &[(&str, &Run)],
+    line: &glassbox::track::raceline::RacingLine,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<std::io::Error>| e.to_string();
+    let length = track.length();
+    let (plot, key) = area.split_horizontally(area.dim_in_pixel().0 as i32 - KEY_W);
+    // each run's (arc length from its start, speed) over its last full lap
+    let mut laps: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut start = 0.0;
+    for (name, run) in runs {
+        let n = run.summary.lap_times_s.len();
+        let (mut guess, mut progress, mut p0) = (None::<f64>, 0.0, None::<f64>);
+        let mut pts = Vec::new();
+        for s in run.samples.iter().filter(|s| s.x[0].is_finite()) {
+            let pr = track.project([s.x[0], s.x[1]], guess);
+            match guess {
+                Some(g) => progress += (pr.s - g + 1.5 * length).rem_euclid(length) - 0.5 * length,
+                None => progress = pr.s,
+            }
+            guess = Some(pr.s);
+            let base = *p0.get_or_insert(progress);
+            start = base;
+            let along = progress - base - (n.max(1) - 1) as f64 * length;
+            if n > 0 && (0.0..=length).contains(&along) {
+                pts.push((along, s.x[3].hypot(s.x[4])));
+            }
+        }
+        let lap = run.summary.lap_times_s.last().map_or("no full lap".to_string(), |t| {
+            format!("{name}: lap {n} {t:.2} s ({:+.2} s)", t - line.info.lap_time_s)
+        });
+        laps.push((lap, pts));
+    }
+    // the line's speed at the same arc lengths (its points' s are the centre line's)
+    let line_pts: Vec<(f64, f64)> =
+        line.points.iter().map(|p| ((p.s - start).rem_euclid(length), p.v)).collect::<Vec<_>>();
+    let mut line_pts = line_pts;
+    line_pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (lo, hi) =
+        finite_range(line_pts.iter().map(|p| p.1).chain(laps.iter().flat_map(|l| l.1.iter().map(|p| p.1))));
+    let mut chart = ChartBuilder::on(&plot)
+        .caption("speed along the last full lap against the racing line's", ("sans-serif", 14))
+        .margin(6)
+        .x_label_area_size(28)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..length, lo..hi)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("arc length from the start [m]")
+        .y_desc("speed [m/s]")
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(e)?;
+    let grey = RGBColor(40, 40, 40).stroke_width(2);
+    chart.draw_series(LineSeries::new(line_pts, grey)).map_err(e)?;
+    let mut entries = vec![(format!("racing line: {:.2} s", line.info.lap_time_s), grey)];
+    for (i, (label, pts)) in laps.into_iter().enumerate() {
+        let c = RUN_COLOURS[i % RUN_COLOURS.len()];
+        chart.draw_series(LineSeries::new(pts, c.stroke_width(1))).map_err(e)?;
+        entries.push((label, c.stroke_width(2)));
+    }
+    key_column(&key, &entries)
+}
+
 /// Lap times, lap by lap, of every run of a race (the first from the standing start), the first
 /// lap after the shift marked.
 fn laps_panel(area: &Area<'_>, runs: &[(&str, &Run)]) -> Result<(), String> {
@@ -701,7 +771,8 @@ fn draw(
         })
         .collect();
     let racing = runs.iter().any(|(_, r)| r.summary.race.is_some());
-    let n_series = 2 + usize::from(racing) + ensembles.len();
+    let line_row = racing && line.is_some();
+    let n_series = 2 + usize::from(racing) + usize::from(line_row) + ensembles.len();
     let (w, belief_h, top, row) = (1200u32, 280u32, 520u32, 230u32);
     let h = belief_h + top + row * n_series as u32 + 40;
     let root = SVGBackend::with_string(svg, (w, h)).into_drawing_area();
@@ -771,7 +842,13 @@ fn draw(
             &|s| h - s.cross_track.abs(),
             &levels,
         )?;
-        3
+        match line {
+            Some(l) if line_row => {
+                line_speed_panel(&rows[3], track, runs, l)?;
+                4
+            }
+            _ => 3,
+        }
     } else {
         let levels: Vec<Level> = half
             .into_iter()
