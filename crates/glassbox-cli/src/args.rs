@@ -15,6 +15,7 @@ pub const FLAGS: &[(&str, &str)] = &[
     ("experiment.latency", "--latency"),
     ("experiment.delay_compensation", "--delay-compensation"),
     ("experiment.deadline_ms", "--deadline-ms"),
+    ("experiment.advanced_step", "--advanced-step"),
     ("experiment.estimator", "--estimator"),
     ("experiment.governor_input", "--governor-input"),
     ("audit.step", "--step"),

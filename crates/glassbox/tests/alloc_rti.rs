@@ -75,7 +75,8 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
     let mut x0 = start_state(&track, 1.0);
     let reference = track.reference(0.0, 1.5, 0.02, 15);
     let model = [1.0, 1.0, 1.0];
-    for settings in [SqpSettings::rti(), SqpSettings::default()] {
+    let advanced = SqpSettings { advanced_step: true, ..SqpSettings::rti() };
+    for settings in [SqpSettings::rti(), SqpSettings::default(), advanced] {
         let mut sqp = Sqp::new(&ocp, settings.clone(), RiccatiQp::default()).unwrap();
         assert!(sqp.exact_hessian());
         let p = Params { x0: &x0, u_prev: &[0.5, 0.0], reference: &reference, model: &model };
@@ -90,6 +91,8 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
             let info = sqp.solve(&ocp, &p);
             iterations += info.iterations;
             sqp.shift(&ocp, &model);
+            // the advanced step's preparation (nothing for the others)
+            sqp.prepare(&ocp, &model);
         }
         let n = allocations() - before;
         eprintln!("{:?}: {n} allocations in 5 warm-started solves ({iterations} iterations)", settings.mode);

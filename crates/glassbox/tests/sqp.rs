@@ -2,6 +2,9 @@
 //! the curvature between refreshes and carrying it to the next sample changes how the solver gets
 //! to the solution, not the solution.
 
+#[path = "support/data.rs"]
+mod support;
+
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::riccati::RiccatiQp;
@@ -48,6 +51,8 @@ fn replay_with(
     replay::replay_models(track, record, shape, replay::Models::Fixed(w), |_, p| {
         infos.push(sqp.solve(ocp, p));
         sqp.shift(ocp, p.model);
+        // the preparation between samples (the advanced step's; nothing for the others)
+        sqp.prepare(ocp, p.model);
     });
     infos
 }
@@ -139,4 +144,37 @@ fn rti_with_the_proximal_weight_carried_converges_along_the_loop() {
     let restarted = median_gap(SqpSettings { carry_prox: false, ..SqpSettings::rti() });
     assert!(carried < 1e-3, "carried: median gap {carried:e}");
     assert!(restarted > 1e-2, "restarted at prox every sample: median gap {restarted:e}");
+}
+
+/// RTI's advanced step on the ETHZ track's states (the shipped data): each feedback prepared on
+/// the predicted next state comes closer to the converged optimum than plain RTI, in the median
+/// and by more in the tail (`bench solve --solver rti --track data/ethz [--advanced-step]`:
+/// median 1.3e-4 -> 3.7e-5, p95 9.2e-3 -> 1.1e-3).
+#[test]
+fn rti_with_the_advanced_step_comes_closer_to_the_optimum() {
+    let Some(data) = support::data_dir() else { return };
+    let car = CarParams::orca();
+    let track = Track::load(data.join("ethz").to_str().unwrap()).unwrap();
+    let record = bench_states(&car, &track, 8.0);
+    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
+    let p = [1.0, 1.0, 1.0];
+    let converged = replay_with(&ocp, &p, &track, &record, SqpSettings::default());
+    let gaps = |settings: SqpSettings| {
+        let rti = replay_with(&ocp, &p, &track, &record, settings);
+        let mut gaps: Vec<f64> = rti
+            .iter()
+            .zip(&converged)
+            .filter(|(_, c)| c.status == SolveStatus::Solved)
+            .map(|(r, c)| ((r.objective - c.objective) / c.objective.abs()).abs())
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        (gaps[gaps.len() / 2], gaps[gaps.len() * 95 / 100])
+    };
+    let plain = gaps(SqpSettings::rti());
+    let advanced = gaps(SqpSettings { advanced_step: true, ..SqpSettings::rti() });
+    eprintln!("median, p95 gap: plain {plain:?}, advanced {advanced:?}");
+    assert!(
+        advanced.0 < plain.0 && advanced.1 < 0.5 * plain.1,
+        "advanced {advanced:?} against plain {plain:?}"
+    );
 }

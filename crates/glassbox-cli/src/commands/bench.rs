@@ -189,6 +189,10 @@ pub enum Command {
         /// uniform weights (the worst case) and physics on the same states.
         #[arg(long)]
         weights_from: Option<std::path::PathBuf>,
+        /// With `--solver rti`: the advanced step (each solve prepared on the predicted next
+        /// state between samples; its time is not in the solve's), as `simulate --advanced-step`.
+        #[arg(long)]
+        advanced_step: bool,
         /// Print JSON (the only output format of benchmarks).
         #[arg(long)]
         json: bool,
@@ -231,17 +235,25 @@ pub fn run(cmd: Command) -> CmdResult {
             let (runs, ocp) = a.ocp()?;
             print_json(&glassbox::experiments::bench::estimator_bench(&ocp, runs, a.seed))
         }
-        Command::Solve { run, model, library, solver, qp, export_instances, weights_from, json: _ } => {
-            bench_solve(
-                &run,
-                &model,
-                library.as_deref(),
-                &solver,
-                &qp,
-                export_instances.as_deref(),
-                weights_from.as_deref(),
-            )
-        }
+        Command::Solve {
+            run,
+            model,
+            library,
+            solver,
+            qp,
+            export_instances,
+            weights_from,
+            advanced_step,
+            json: _,
+        } => bench_solve(
+            &run,
+            &model,
+            library.as_deref(),
+            (&solver, advanced_step),
+            &qp,
+            export_instances.as_deref(),
+            weights_from.as_deref(),
+        ),
         Command::Parity { run, every, a, b, model, library, qp, ipopt_tol, per_state, json: _ } => {
             bench_parity(&run, every, [&a, &b], (&model, library.as_deref()), (&qp, ipopt_tol), per_state)
         }
@@ -398,7 +410,7 @@ fn bench_solve(
     run: &RecordArgs,
     model: &str,
     library: Option<&std::path::Path>,
-    solver: &str,
+    (solver, advanced_step): (&str, bool),
     qp: &str,
     export: Option<&std::path::Path>,
     weights_from: Option<&std::path::Path>,
@@ -446,7 +458,10 @@ fn bench_solve(
             Some((entry.spec.clone(), samples, weights))
         }
     };
-    let spec = glassbox::control::factory::SolverSpec::parse(solver, qp).map_err(crate::args::user_error)?;
+    let spec = glassbox::control::factory::SolverSpec {
+        advanced_step,
+        ..glassbox::control::factory::SolverSpec::parse(solver, qp).map_err(crate::args::user_error)?
+    };
     spec.validate().map_err(crate::args::user_error)?;
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
@@ -587,6 +602,7 @@ fn solve_stats(
     let mut converged = if rti {
         let s = glassbox::control::factory::SolverSpec {
             solver: glassbox::control::factory::SolverKind::Sqp,
+            advanced_step: false,
             ..spec.clone()
         };
         Some(s.build(&ocp).map_err(crate::args::user_error)?)

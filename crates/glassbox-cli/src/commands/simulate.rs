@@ -163,6 +163,11 @@ pub struct Args {
     /// (status `deadline`). Default: the sample time (20 ms) under a latency, none without.
     #[arg(long)]
     pub deadline_ms: Option<f64>,
+    /// RTI's advanced step: between samples, one damped SQP iteration on the problem of the
+    /// predicted next state, so that the feedback's QP starts nearly at its optimum (the
+    /// tracking rti only; docs/nmpc.md).
+    #[arg(long)]
+    pub advanced_step: bool,
     /// State estimator between the sensors and the controller: auto (the default: joint on noisy
     /// measurements with the consistent Governor, else none), none (the controller sees the
     /// measurement, the paper's Tier 2), ekf (an extended Kalman filter on the controller's own
@@ -321,6 +326,7 @@ impl Args {
             latency: self.latency.clone(),
             delay_compensation: self.delay_compensation,
             deadline_ms: self.deadline_ms,
+            advanced_step: self.advanced_step,
             estimator: glassbox::driver::EstimatorChoice::parse(&self.estimator)
                 .map_err(|e| format!("--estimator: {}", user_error(e)))?,
             governor_input: glassbox::driver::GovernorInput::parse(&self.governor_input)

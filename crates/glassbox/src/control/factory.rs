@@ -126,12 +126,16 @@ pub struct SolverSpec {
     /// The racing objective's settings ([`crate::control::mpcc`]); `None`: the tracking OCP (the
     /// paper's). A racing solver needs the track: [`SolverSpec::build_on`].
     pub race: Option<MpccSettings>,
+    /// RTI's advanced step ([`SqpSettings::advanced_step`]; the tracking `rti` only).
+    ///
+    /// [`SqpSettings::advanced_step`]: crate::control::sqp::SqpSettings::advanced_step
+    pub advanced_step: bool,
 }
 
 impl SolverSpec {
     /// A solver, IPOPT at its default tolerance.
     pub fn new(solver: SolverKind, qp: QpKind) -> Self {
-        SolverSpec { solver, qp, ipopt_tol: None, deadline_s: None, race: None }
+        SolverSpec { solver, qp, ipopt_tol: None, deadline_s: None, race: None, advanced_step: false }
     }
 
     /// A solver by names (at an edge that reads text); the error lists the valid names.
@@ -177,6 +181,13 @@ impl SolverSpec {
             return Err(crate::Error::Unsupported(
                 "the IPOPT solver needs the cargo feature `ipopt` (and Debian's coinor-libipopt-dev): cargo run --release -p glassbox-cli --features ipopt -- ..."
                     .into(),
+            ));
+        }
+        if self.advanced_step && (self.solver != SolverKind::Rti || self.race.is_some()) {
+            return Err(crate::Error::setting(
+                "experiment.advanced_step",
+                true,
+                "the tracking rti only (the racer prepares its own linearisation, SQP and IPOPT converge)",
             ));
         }
         Ok(())
@@ -241,6 +252,7 @@ impl SolverSpec {
         let mut settings =
             if self.solver == SolverKind::Rti { SqpSettings::rti() } else { SqpSettings::default() };
         settings.deadline_s = self.deadline_s;
+        settings.advanced_step = self.advanced_step;
         match (self.solver, self.qp) {
             (SolverKind::Sqp | SolverKind::Rti, QpKind::Riccati) => {
                 Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?))

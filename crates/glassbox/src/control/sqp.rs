@@ -143,6 +143,14 @@ pub struct SqpSettings {
     /// (ETHZ adaptive run, median); carried, the weight falls as the samples' steps contract.
     #[serde(default = "yes")]
     pub carry_prox: bool,
+    /// RTI's advanced step (Nurkanovic et al.'s AS-RTI, as acados's `as_rti_level`): in the
+    /// preparation between samples ([`NmpcSolver::prepare`]), one damped SQP iteration on the
+    /// problem of the predicted next state (the model from the last measurement under the
+    /// applied input, the last reference shifted by one), so that the feedback's one QP starts
+    /// from a plan that is nearly optimal for where the car will be. Off by default (plain RTI,
+    /// the study's); docs/nmpc.md gives the measured gap.
+    #[serde(default)]
+    pub advanced_step: bool,
 }
 
 fn yes() -> bool {
@@ -165,6 +173,7 @@ impl Default for SqpSettings {
             deadline_s: None,
             reuse_trial: true,
             carry_prox: true,
+            advanced_step: false,
         }
     }
 }
@@ -233,6 +242,13 @@ pub struct Sqp<Q: QpSolver> {
     defect: Vec<f64>,
     /// The proximal weight the last solve ended with ([`SqpSettings::carry_prox`]).
     prox_carried: Option<f64>,
+    /// The advanced step's data ([`SqpSettings::advanced_step`]): the last feedback's measured
+    /// state, applied input and reference, and the predicted problem's reference.
+    last_x0: [f64; NX],
+    last_u0: [f64; NU],
+    last_reference: Vec<[f64; 2]>,
+    predicted_reference: Vec<[f64; 2]>,
+    have_last: bool,
     initialized: bool,
     /// Stage 0's point of the last linearisation (the `A_0`, `B_0` of the last QP).
     lin0: ([f64; NX], [f64; NU]),
@@ -324,6 +340,11 @@ impl<Q: QpSolver> Sqp<Q> {
             defect: vec![0.0; h * NX],
             initialized: false,
             prox_carried: None,
+            last_x0: [0.0; NX],
+            last_u0: [0.0; NU],
+            last_reference: vec![[0.0; 2]; h],
+            predicted_reference: vec![[0.0; 2]; h],
+            have_last: false,
             lin0: ([f64::NAN; NX], [f64::NAN; NU]),
             mu: 1.0,
             merits: [f64::NEG_INFINITY; 3],
@@ -387,6 +408,39 @@ impl<Q: QpSolver> Sqp<Q> {
         self.have_lam = false;
         self.have_spec = false;
         self.prox_carried = None;
+        self.have_last = false;
+    }
+
+    /// The advanced step's preparation ([`SqpSettings::advanced_step`]; nothing otherwise, or
+    /// before a feedback): one damped SQP iteration on the predicted next problem, at the
+    /// shifted plan.
+    pub fn prepare(&mut self, ocp: &Ocp, model: &[f64]) {
+        let h = ocp.horizon();
+        if !(self.settings.advanced_step
+            && self.settings.mode == Mode::Rti
+            && self.have_last
+            && self.initialized)
+            || model.len() != ocp.np
+        {
+            return;
+        }
+        let x0 = self.eval.value_one(ocp, &self.last_x0, &self.last_u0, model);
+        if !x0.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        // the reference one sample on: shifted, its last point extrapolated
+        self.predicted_reference[..h - 1].copy_from_slice(&self.last_reference[1..]);
+        let last = self.last_reference[h - 1];
+        let before = if h > 1 { self.last_reference[h - 2] } else { last };
+        self.predicted_reference[h - 1] = [2.0 * last[0] - before[0], 2.0 * last[1] - before[1]];
+        let (u0, reference) = (self.last_u0, std::mem::take(&mut self.predicted_reference));
+        let (mode, max_iter) = (self.settings.mode, self.settings.max_iter);
+        self.settings.mode = Mode::Sqp;
+        self.settings.max_iter = 1;
+        let _ = self.solve(ocp, &Params { x0: &x0, u_prev: &u0, reference: &reference, model });
+        self.settings.mode = mode;
+        self.settings.max_iter = max_iter;
+        self.predicted_reference = reference;
     }
 
     /// Shifts the plan by one stage (warm start for the next sample): `u_k <- u_{k+1}`,
@@ -649,6 +703,13 @@ impl<Q: QpSolver> Sqp<Q> {
         }
         if prox.is_finite() && status != SolveStatus::NonFinite {
             self.prox_carried = Some(prox);
+        }
+        if self.settings.mode == Mode::Rti && self.settings.advanced_step {
+            // what the next preparation predicts from (the input the plan applies now)
+            self.last_x0.copy_from_slice(p.x0);
+            self.last_u0.copy_from_slice(&self.u[..NU]);
+            self.last_reference.copy_from_slice(p.reference);
+            self.have_last = status == SolveStatus::Solved;
         }
         info.status = status;
         info.second_order_corrections = self.soc_accepted;
@@ -936,6 +997,9 @@ impl<Q: QpSolver> NmpcSolver for Sqp<Q> {
     }
     fn deadline_s(&self) -> Option<f64> {
         self.settings.deadline_s
+    }
+    fn prepare(&mut self, ocp: &Ocp, model: &[f64]) {
+        Sqp::prepare(self, ocp, model)
     }
 }
 

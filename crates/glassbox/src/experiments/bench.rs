@@ -416,6 +416,7 @@ pub fn solve_bench_models<S: crate::control::solver::NmpcSolver>(
         let info = solver.solve(ocp, p);
         on_instance(k, p, &info);
         solver.shift(ocp, p.model);
+        solver.prepare(ocp, p.model);
         infos.push(info);
     });
     infos

@@ -743,6 +743,10 @@ pub struct ExperimentSpec {
     pub delay_compensation: bool,
     /// Wall-time budget of each solve, ms; `None`: the sample time under a latency, none without.
     pub deadline_ms: Option<f64>,
+    /// RTI's advanced step ([`SqpSettings::advanced_step`](crate::control::sqp::SqpSettings::advanced_step)):
+    /// the tracking `rti` prepares each solve on the predicted next state.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub advanced_step: bool,
     /// The state estimator: `auto` ([`ScenarioSettings::resolve_estimator`]: `joint` on noisy
     /// measurements with the consistent Governor, else `none`), `none` (the controller sees the
     /// measurement, the paper's Tier 2),
@@ -803,6 +807,7 @@ impl Default for ExperimentSpec {
             latency: "none".into(),
             delay_compensation: false,
             deadline_ms: None,
+            advanced_step: false,
             estimator: EstimatorChoice::Auto,
             governor_input: GovernorInput::Raw,
             speed: crate::driver::SpeedChoice::Auto,
@@ -1000,6 +1005,8 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
+        solver.advanced_step = self.advanced_step;
+        solver.validate()?;
         s.set_estimator(self.estimator, self.governor)?;
         use crate::driver::SpeedChoice;
         let racing = self.objective == crate::control::mpcc::Objective::Race;
