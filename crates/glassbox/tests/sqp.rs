@@ -117,27 +117,33 @@ fn reusing_the_trial_point_gives_the_same_iterates() {
     assert!(multi > 100, "only {multi} solves took more than one iteration: nothing was reused");
 }
 
+/// The physics RTI's plans on the states `record` of `track` against the converged SQP's:
+/// `settings`' relative objective gaps, sorted, over the instances SQP solved.
+fn rti_gaps(track: &Track, record: &[glassbox::simulation::Sample], settings: SqpSettings) -> Vec<f64> {
+    let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
+    let p = [1.0, 1.0, 1.0];
+    let converged = replay_with(&ocp, &p, track, record, SqpSettings::default());
+    let rti = replay_with(&ocp, &p, track, record, settings);
+    let mut gaps: Vec<f64> = rti
+        .iter()
+        .zip(&converged)
+        .filter(|(_, c)| c.status == SolveStatus::Solved)
+        .map(|(r, c)| ((r.objective - c.objective) / c.objective.abs()).abs())
+        .collect();
+    gaps.sort_by(f64::total_cmp);
+    gaps
+}
+
 /// RTI along the loop: with the proximal weight carried from sample to sample (the default),
 /// the one-iteration plans of the bench's states (physics model) come within 1e-3 of the
 /// converged SQP's objective (median, relative); started at `prox` again every sample they stop
 /// more than 1e-2 short (a few percent: the proximal term holds each step back).
 #[test]
 fn rti_with_the_proximal_weight_carried_converges_along_the_loop() {
-    let car = CarParams::orca();
     let track = Track::builtin();
-    let record = bench_states(&car, &track, 6.0);
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-    let p = [1.0, 1.0, 1.0];
-    let converged = replay_with(&ocp, &p, &track, &record, SqpSettings::default());
+    let record = bench_states(&CarParams::orca(), &track, 6.0);
     let median_gap = |settings: SqpSettings| {
-        let rti = replay_with(&ocp, &p, &track, &record, settings);
-        let mut gaps: Vec<f64> = rti
-            .iter()
-            .zip(&converged)
-            .filter(|(_, c)| c.status == SolveStatus::Solved)
-            .map(|(r, c)| ((r.objective - c.objective) / c.objective.abs()).abs())
-            .collect();
-        gaps.sort_by(f64::total_cmp);
+        let gaps = rti_gaps(&track, &record, settings);
         gaps[gaps.len() / 2]
     };
     let carried = median_gap(SqpSettings::rti());
@@ -153,21 +159,10 @@ fn rti_with_the_proximal_weight_carried_converges_along_the_loop() {
 #[test]
 fn rti_with_the_advanced_step_comes_closer_to_the_optimum() {
     let Some(data) = support::data_dir() else { return };
-    let car = CarParams::orca();
     let track = Track::load(data.join("ethz").to_str().unwrap()).unwrap();
-    let record = bench_states(&car, &track, 8.0);
-    let ocp = Ocp::physics(car.clone(), OcpSettings::default()).unwrap();
-    let p = [1.0, 1.0, 1.0];
-    let converged = replay_with(&ocp, &p, &track, &record, SqpSettings::default());
+    let record = bench_states(&CarParams::orca(), &track, 8.0);
     let gaps = |settings: SqpSettings| {
-        let rti = replay_with(&ocp, &p, &track, &record, settings);
-        let mut gaps: Vec<f64> = rti
-            .iter()
-            .zip(&converged)
-            .filter(|(_, c)| c.status == SolveStatus::Solved)
-            .map(|(r, c)| ((r.objective - c.objective) / c.objective.abs()).abs())
-            .collect();
-        gaps.sort_by(f64::total_cmp);
+        let gaps = rti_gaps(&track, &record, settings);
         (gaps[gaps.len() / 2], gaps[gaps.len() * 95 / 100])
     };
     let plain = gaps(SqpSettings::rti());
