@@ -439,12 +439,8 @@ def test_a_one_stage_horizon_runs_instead_of_panicking():
 def test_substeps_change_the_prediction_and_are_checked():
     """``substeps`` as the CLI's ``--substeps``: the racer's plan changes with the finer prediction,
     and a count outside 1..=16 is refused by name."""
-    runs = [
-        glassbox.simulate(
-            controller="oracle", objective="race", duration=3.0, shift_at=2.0, substeps=m, timings=False
-        )[1]
-        for m in (1, 4)
-    ]
+    options = {"controller": "oracle", "objective": "race", "duration": 3.0, "shift_at": 2.0, "timings": False}
+    runs = [glassbox.simulate(substeps=m, **options)[1] for m in (1, 4)]
     assert not np.array_equal(runs[0]["delta"], runs[1]["delta"])
     with pytest.raises(ValueError, match="ocp.substeps = 0"):
         glassbox.simulate(substeps=0, duration=2.0)
