@@ -791,13 +791,18 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 /// options the CLI's (its `ExperimentSpec`, unknown names refused). Returns the summary as JSON
 /// and the samples as CSV text (the CLI's formatters), with or without the wall-clock fields.
 #[pyfunction]
-#[pyo3(signature = (options_json, timings = true))]
-fn _simulate(py: Python<'_>, options_json: &str, timings: bool) -> PyResult<(String, String)> {
+#[pyo3(signature = (options_json, timings = true, line = None))]
+fn _simulate(py: Python<'_>, options_json: &str, timings: bool, line: Option<PathBuf>) -> PyResult<(String, String)> {
     let (spec, _) = glassbox::experiments::scenario::controller_config(options_json, None).map_err(to_py)?;
     py.allow_threads(move || {
         no_panic(|| {
             let p = spec.prepare(&[spec.controller]).map_err(to_py)?;
-            let (run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
+            // a racing line to compare with, checked before the run (`glassbox simulate --line`)
+            let line = line.map(|dir| p.racing_line(&dir)).transpose().map_err(to_py)?;
+            let (mut run, _) = p.run(spec.controller, None, |_| {}).map_err(to_py)?;
+            if let Some(line) = &line {
+                p.compare_to_line(&mut run, line);
+            }
             let csv = glassbox::simulation::to_csv(&run.samples, &run.weights, run.n_weights, timings);
             Ok((run.summary.to_json(timings).to_string(), csv))
         })

@@ -218,6 +218,23 @@ def test_racing_line_as_the_cli_computes_it():
         track.racing_line(speed=3.0)
 
 
+def test_a_race_against_a_line_the_cli_planned(tmp_path):
+    """``simulate(line=DIR)`` as ``glassbox simulate --line DIR``: the same comparison in the
+    summary, and a line of another track refused by its file."""
+    line = tmp_path / "line"
+    subprocess.run([cli(), "track", "line", "--points", "360", "--knots", "60", "--out", line], check=True)
+    options = {"objective": "race", "controller": "oracle", "duration": 9.0, "timings": False}
+    summary, _ = glassbox.simulate(line=line, **options)
+    out = tmp_path / "run"
+    args = ["simulate", "--objective", "race", "--controller", "oracle", "--duration", "9"]
+    subprocess.run([cli(), *args, "--line", line, "--out", out, "--no-timings", "--quiet"], check=True)
+    cli_summary = json.loads((out / "summary.json").read_text())
+    assert summary["race"]["line"] == cli_summary["race"]["line"]
+    assert len(summary["race"]["line"]["sectors"]) == 8
+    with pytest.raises(ValueError, match="does not match the track"):
+        glassbox.simulate(line=line, track=str(REPO / "data" / "ethz"), **options)
+
+
 def test_bad_input_raises_clear_exceptions():
     lib = glassbox.Library.load(LIBRARY)
     nmpc = glassbox.Nmpc(model="ensemble", library=lib, solver="rti")

@@ -458,10 +458,9 @@ pub fn run(a: Args) -> CmdResult {
         Some(_) if p.experiment.solver.race.is_none() => {
             return Err("--line needs --objective race (a tracking run follows the centre line)".into())
         }
-        Some(dir) => Some(
-            glassbox::track::line_file::read(dir, &p.track, &spec.car)
-                .map_err(|e| format!("--line {}: {}", dir.display(), user_error(e)))?,
-        ),
+        Some(dir) => {
+            Some(p.racing_line(dir).map_err(|e| format!("--line {}: {}", dir.display(), user_error(e)))?)
+        }
     };
     if p.settings.estimator.is_some() && !p.settings.noisy() {
         eprintln!(
@@ -479,17 +478,8 @@ pub fn run(a: Args) -> CmdResult {
         controller.name(),
         Some((&stream, !a.no_timings)),
     )?;
-    if let (Some((line, record)), Some(race)) = (&line, run.summary.race.as_mut()) {
-        let t: Vec<f64> = run.samples.iter().map(|s| s.t).collect();
-        let xy: Vec<[f64; 2]> = run.samples.iter().map(|s| [s.x[0], s.x[1]]).collect();
-        race.line = glassbox::track::line_file::LineComparison::of(
-            line,
-            record.regime,
-            &p.track,
-            &t,
-            &xy,
-            &run.summary.lap_times_s,
-        );
+    if let Some(line) = &line {
+        p.compare_to_line(&mut run, line);
     }
     let when = match (p.experiment.solver.race.is_some(), run.summary.shift_at_s) {
         (false, _) => format!("at {:.1} s", p.settings.shift_at),
@@ -512,7 +502,7 @@ pub fn run(a: Args) -> CmdResult {
         &[(controller.name(), &run, initial.as_deref())],
         &title,
         !a.no_timings,
-        line.as_ref().map(|(l, _)| l),
+        line.as_ref().map(|l| &l.line),
     )?;
     warn_summary(controller.name(), &run.summary);
     if a.json {

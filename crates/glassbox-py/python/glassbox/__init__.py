@@ -549,9 +549,13 @@ def simulate(*, timings: bool = True, **options: Any) -> tuple[dict[str, Any], d
     ``ValueError``. ``tier`` takes ``"1"``, ``"2"``, ``"3a"``, ``"3b"``. Returns the summary (the
     CLI's ``summary.json`` as a dict) and the samples (``samples.csv``'s columns as arrays,
     pandas-friendly: ``pandas.DataFrame(samples)``). ``timings=False`` leaves out the wall-clock
-    fields, as ``--no-timings``.
+    fields, as ``--no-timings``. ``line``, a folder ``glassbox track line`` wrote, compares a race
+    with that racing line as ``--line`` does (``summary["race"]["line"]``); a line of another
+    track, scale or car is a ``ValueError``.
     """
-    summary, samples = _glassbox._simulate(json.dumps(_spec_options(options)), timings)
+    line = options.pop("line", None)
+    line = None if line is None else os.fspath(line)
+    summary, samples = _glassbox._simulate(json.dumps(_spec_options(options)), timings, line)
     return json.loads(summary), _columns(samples)
 
 

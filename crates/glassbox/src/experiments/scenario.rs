@@ -829,7 +829,48 @@ pub struct Prepared {
     pub spec: ExperimentSpec,
 }
 
+/// A racing line a run is compared with ([`Prepared::racing_line`]).
+pub struct RunLine {
+    /// The line.
+    pub line: crate::track::raceline::RacingLine,
+    /// What it was planned for (`line.json`).
+    pub record: crate::track::line_file::LineRecord,
+}
+
 impl Prepared {
+    /// The racing line in `dir` (as `glassbox track line` wrote it), checked against this run's
+    /// track and car ([`crate::track::line_file::read`]); a tracking run is refused (it follows
+    /// the centre line).
+    pub fn racing_line(&self, dir: &std::path::Path) -> Result<RunLine, crate::Error> {
+        if self.experiment.solver.race.is_none() {
+            return Err(crate::Error::setting(
+                "experiment.objective",
+                "track",
+                "race with a racing line (a tracking run follows the centre line)",
+            ));
+        }
+        let (line, record) = crate::track::line_file::read(dir, &self.track, &self.spec.car)?;
+        Ok(RunLine { line, record })
+    }
+
+    /// Puts `run`'s laps against `line` into its racing summary
+    /// ([`crate::track::line_file::LineComparison`]).
+    pub fn compare_to_line(&self, run: &mut simulation::Run, line: &RunLine) {
+        let t: Vec<f64> = run.samples.iter().map(|s| s.t).collect();
+        let xy: Vec<[f64; 2]> = run.samples.iter().map(|s| [s.x[0], s.x[1]]).collect();
+        let laps = run.summary.lap_times_s.clone();
+        if let Some(race) = run.summary.race.as_mut() {
+            race.line = crate::track::line_file::LineComparison::of(
+                &line.line,
+                line.record.regime,
+                &self.track,
+                &t,
+                &xy,
+                &laps,
+            );
+        }
+    }
+
     /// Runs `controller` as `glassbox simulate` does: an ensemble controller starts from
     /// `initial`, by default the Governor's estimate on nominal driving
     /// ([`Experiment::nominal_weights`]). Returns the run and the initial weights it used;
