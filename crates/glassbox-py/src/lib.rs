@@ -792,7 +792,12 @@ fn parse_options<T: serde::de::DeserializeOwned>(json: &str) -> PyResult<T> {
 /// and the samples as CSV text (the CLI's formatters), with or without the wall-clock fields.
 #[pyfunction]
 #[pyo3(signature = (options_json, timings = true, line = None))]
-fn _simulate(py: Python<'_>, options_json: &str, timings: bool, line: Option<PathBuf>) -> PyResult<(String, String)> {
+fn _simulate(
+    py: Python<'_>,
+    options_json: &str,
+    timings: bool,
+    line: Option<PathBuf>,
+) -> PyResult<(String, String)> {
     let (spec, _) = glassbox::experiments::scenario::controller_config(options_json, None).map_err(to_py)?;
     py.allow_threads(move || {
         no_panic(|| {
