@@ -271,6 +271,7 @@ fn out_of_range_numbers_are_refused_before_any_work() {
         (vec!["simulate", "--integrator", "rk4:1000000000", "--out", o], "1..=1000"),
         (vec!["simulate", "--v-ref", "1000", "--out", o], "--v-ref = 1000"),
         (vec!["simulate", "--substeps", "0", "--out", o], "--substeps = 0: expected in 1..=16"),
+        (vec!["simulate", "--advanced-step", "--solver", "sqp", "--out", o], "--advanced-step = true"),
         (vec!["study", "--substeps", "17", "--tiers", "1", "--seeds", "1", "--out", o], "--substeps = 17"),
         (vec!["simulate", "--v-ref", "100", "--out", o], "top speed"),
         (

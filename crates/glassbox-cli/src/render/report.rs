@@ -348,18 +348,15 @@ fn line_speed_panel(
     let mut start = 0.0;
     for (name, run) in runs {
         let n = run.summary.lap_times_s.len();
-        let (mut guess, mut progress, mut p0) = (None::<f64>, 0.0, None::<f64>);
+        let samples: Vec<&glassbox::simulation::Sample> =
+            run.samples.iter().filter(|s| s.x[0].is_finite()).collect();
+        let progress = track.project_path(samples.iter().map(|s| [s.x[0], s.x[1]]));
         let mut pts = Vec::new();
-        for s in run.samples.iter().filter(|s| s.x[0].is_finite()) {
-            let pr = track.project([s.x[0], s.x[1]], guess);
-            match guess {
-                Some(g) => progress += (pr.s - g + 1.5 * length).rem_euclid(length) - 0.5 * length,
-                None => progress = pr.s,
-            }
-            guess = Some(pr.s);
-            let base = *p0.get_or_insert(progress);
-            start = base;
-            let along = progress - base - (n.max(1) - 1) as f64 * length;
+        if let Some(first) = progress.first() {
+            start = first.s;
+        }
+        for (s, pr) in samples.iter().zip(&progress) {
+            let along = pr.s - start - (n.max(1) - 1) as f64 * length;
             if n > 0 && (0.0..=length).contains(&along) {
                 pts.push((along, s.x[3].hypot(s.x[4])));
             }
@@ -370,9 +367,8 @@ fn line_speed_panel(
         laps.push((lap, pts));
     }
     // the line's speed at the same arc lengths (its points' s are the centre line's)
-    let line_pts: Vec<(f64, f64)> =
-        line.points.iter().map(|p| ((p.s - start).rem_euclid(length), p.v)).collect::<Vec<_>>();
-    let mut line_pts = line_pts;
+    let mut line_pts: Vec<(f64, f64)> =
+        line.points.iter().map(|p| ((p.s - start).rem_euclid(length), p.v)).collect();
     line_pts.sort_by(|a, b| a.0.total_cmp(&b.0));
     let (lo, hi) =
         finite_range(line_pts.iter().map(|p| p.1).chain(laps.iter().flat_map(|l| l.1.iter().map(|p| p.1))));

@@ -183,10 +183,11 @@ impl EnsembleGraph {
         let w = g.symbols("w", n);
         let z: [Sx; NZ] = [x[3], x[4], x[5], u[0], u[1]];
         let scopes: Vec<String> = (0..n).map(|i| format!("specialist[{i}]")).collect();
-        let h = ts / substeps.max(1) as f64;
+        let m = substeps.max(1);
+        let h = ts / m as f64;
         let mut xs: [Sx; NX] = std::array::from_fn(|i| x[i]);
         let mut psi = Vec::with_capacity(n);
-        for step in 0..substeps.max(1) {
+        for step in 0..m {
             let zj: [Sx; NZ] = if step == 0 { z } else { [xs[3], xs[4], xs[5], u[0], u[1]] };
             let mut acc = [Sx::ZERO; NV];
             for (i, s) in specialists.iter().enumerate() {

@@ -1046,8 +1046,8 @@ impl ExperimentSpec {
             ));
         }
         solver.deadline_s = deadline_ms.map(|d| d * 1e-3);
+        // checked with the rest of the solver's settings by Experiment::with_ocp
         solver.advanced_step = self.advanced_step;
-        solver.validate()?;
         s.set_estimator(self.estimator, self.governor)?;
         use crate::driver::SpeedChoice;
         let racing = self.objective == crate::control::mpcc::Objective::Race;

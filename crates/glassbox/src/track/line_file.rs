@@ -151,7 +151,7 @@ pub fn read(dir: &Path, track: &Track, car: &str) -> crate::Result<(RacingLine, 
         }
         let pr = track.project([p.x, p.y], guess);
         if let Some(g) = guess {
-            progress += (pr.s - g + 1.5 * length).rem_euclid(length) - 0.5 * length;
+            progress += track.arc_step(g, pr.s);
         }
         guess = Some(pr.s);
         if let Some(h) = half {
@@ -239,18 +239,7 @@ impl LineComparison {
         }
         let length = track.length();
         // the car's unwrapped progress along the centre line
-        let mut progress = Vec::with_capacity(t.len());
-        let (mut guess, mut total) = (None::<f64>, 0.0);
-        for p in position {
-            let pr = track.project(*p, guess);
-            if let Some(g) = guess {
-                total += (pr.s - g + 1.5 * length).rem_euclid(length) - 0.5 * length;
-            } else {
-                total = pr.s;
-            }
-            guess = Some(pr.s);
-            progress.push(total);
-        }
+        let progress: Vec<f64> = track.project_path(position.iter().copied()).iter().map(|p| p.s).collect();
         // the time the car first reaches unwrapped progress `target` (interpolated)
         let reach = |target: f64| -> Option<f64> {
             let k = progress.iter().position(|&q| q >= target)?;

@@ -307,6 +307,31 @@ impl Track {
         Projection { s, lateral }
     }
 
+    /// The signed arc length from `from` to `to` along the centre line, the shorter way round the
+    /// lap (both in `[0, length)`).
+    pub fn arc_step(&self, from: f64, to: f64) -> f64 {
+        let length = self.length();
+        (to - from + 1.5 * length).rem_euclid(length) - 0.5 * length
+    }
+
+    /// The projections of a path's `points`, in order, each search started at the last one, with
+    /// the arc length unwrapped: it starts at the first point's and grows past the track's length
+    /// lap after lap (each step taken the shorter way round the lap).
+    pub fn project_path(&self, points: impl IntoIterator<Item = [f64; 2]>) -> Vec<Projection> {
+        let mut out: Vec<Projection> = Vec::new();
+        let (mut guess, mut total) = (None::<f64>, 0.0);
+        for p in points {
+            let pr = self.project(p, guess);
+            total = match guess {
+                Some(g) => total + self.arc_step(g, pr.s),
+                None => pr.s,
+            };
+            guess = Some(pr.s);
+            out.push(Projection { s: total, lateral: pr.lateral });
+        }
+        out
+    }
+
     /// The NMPC position reference: `out[k-1] = c(s0 + k v_ref Ts)` for `k = 1..=out.len()`.
     /// Allocation-free.
     pub fn reference_into(&self, s0: f64, v_ref: f64, ts: f64, out: &mut [[f64; 2]]) {
