@@ -5,6 +5,7 @@
 
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::condensed::CondensedQp;
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::qp::{OcpQp, QpSolution, QpSolver, QpStatus};
 use glassbox::control::solver::Params;
@@ -70,6 +71,16 @@ fn warm_started_solves_do_not_allocate() {
 
 #[test]
 fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
+    no_allocation_with(RiccatiQp::default);
+}
+
+#[test]
+fn warm_started_solves_with_the_condensed_qp_do_not_allocate_at_all() {
+    no_allocation_with(CondensedQp::default);
+}
+
+/// RTI, SQP and the advanced step with the QP backend `make` builds: no allocation per solve.
+fn no_allocation_with<Q: glassbox::control::qp::QpSolver>(make: impl Fn() -> Q) {
     let track = Track::builtin();
     let ocp = Ocp::physics(CarParams::orca(), OcpSettings::default()).unwrap();
     let mut x0 = start_state(&track, 1.0);
@@ -77,7 +88,7 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
     let model = [1.0, 1.0, 1.0];
     let advanced = SqpSettings { advanced_step: true, ..SqpSettings::rti() };
     for settings in [SqpSettings::rti(), SqpSettings::default(), advanced] {
-        let mut sqp = Sqp::new(&ocp, settings.clone(), RiccatiQp::default()).unwrap();
+        let mut sqp = Sqp::new(&ocp, settings.clone(), make()).unwrap();
         assert!(sqp.exact_hessian());
         let p = Params { x0: &x0, u_prev: &[0.5, 0.0], reference: &reference, model: &model };
         // the first solve sizes the QP workspace

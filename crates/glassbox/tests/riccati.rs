@@ -1,10 +1,12 @@
-//! The Riccati interior-point QP solver against Clarabel (the oracle): random feasible OCP-QPs of
-//! several sizes with active bounds and general constraints, QPs recorded in closed loop, and
-//! infeasible QPs.
+//! The interior-point QP backends, the Riccati recursion and the condensed dense method, against
+//! Clarabel (the oracle) and each other: random feasible OCP-QPs of several sizes with active
+//! bounds and general constraints, QPs recorded in closed loop (with the exact, indefinite stage
+//! Hessians the SQP gives them), and infeasible QPs.
 
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use glassbox::control::qp::condensed::CondensedQp;
 use glassbox::control::qp::riccati::{RiccatiQp, RiccatiSettings};
 use glassbox::control::qp::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use glassbox::control::sqp::{Sqp, SqpSettings};
@@ -146,6 +148,15 @@ fn assert_same(qp: &OcpQp, a: &QpSolution, b: &QpSolution, what: &str) {
     let _ = qp;
 }
 
+/// The dynamics multipliers of two solutions agree (relative to their size): the condensed
+/// method recovers them by the adjoint recursion, the Riccati recursion iterates on them.
+fn assert_same_multipliers(a: &QpSolution, b: &QpSolution, what: &str) {
+    let scale = a.pi.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    for (i, (x, y)) in a.pi.iter().zip(&b.pi).enumerate() {
+        assert!((x - y).abs() <= 1e-6 * scale, "{what}: pi[{i}] {x} vs {y}");
+    }
+}
+
 #[test]
 fn random_feasible_qps_match_clarabel() {
     let mut rng = Rng::new(20261213);
@@ -157,6 +168,7 @@ fn random_feasible_qps_match_clarabel() {
                 for ng in [0, 1] {
                     let dims = Dims { n, nx, nu, ng };
                     let mut riccati = RiccatiQp::default();
+                    let mut condensed = CondensedQp::default();
                     for rep in 0..3 {
                         let qp = random_qp(&mut rng, dims);
                         let (mut a, mut b) = (QpSolution::new(dims), QpSolution::new(dims));
@@ -171,6 +183,19 @@ fn random_feasible_qps_match_clarabel() {
                         assert_same(&qp, &a, &b, &what);
                         // the dynamics hold and the multipliers satisfy stationarity in u_0
                         assert!(riccati.info().res_eq <= 1e-8, "{what}");
+                        // condensing is for short horizons: the random dynamics grow like
+                        // 1.2^N, and 50 stages of them leave the dense system ill-conditioned
+                        if n <= 15 {
+                            let mut c = QpSolution::new(dims);
+                            assert_eq!(
+                                condensed.solve(&qp, &mut c),
+                                QpStatus::Solved,
+                                "{what}, condensed: {:?}",
+                                condensed.info()
+                            );
+                            assert_same(&qp, &c, &b, &format!("{what}, condensed"));
+                            assert_same_multipliers(&a, &c, &what);
+                        }
                         total_active += active(&qp, &a);
                         cases += 1;
                     }
@@ -187,7 +212,7 @@ fn warm_start_gives_the_same_solution() {
     let mut rng = Rng::new(7);
     let dims = Dims { n: 15, nx: 6, nu: 2, ng: 1 };
     let settings = RiccatiSettings { warm_start: true, ..RiccatiSettings::default() };
-    let mut warm = RiccatiQp::new(settings).unwrap();
+    let mut warm = RiccatiQp::new(settings.clone()).unwrap();
     let base = random_qp(&mut rng, dims);
     let mut s = QpSolution::new(dims);
     assert_eq!(warm.solve(&base, &mut s), QpStatus::Solved);
@@ -200,6 +225,11 @@ fn warm_start_gives_the_same_solution() {
     assert_eq!(warm.solve(&qp, &mut a), QpStatus::Solved);
     assert_eq!(oracle().solve(&qp, &mut b), QpStatus::Solved);
     assert_same(&qp, &a, &b, "warm");
+    let mut condensed = CondensedQp::new(settings).unwrap();
+    let mut c = QpSolution::new(dims);
+    assert_eq!(condensed.solve(&base, &mut c), QpStatus::Solved);
+    assert_eq!(condensed.solve(&qp, &mut c), QpStatus::Solved);
+    assert_same(&qp, &c, &b, "warm, condensed");
 }
 
 #[test]
@@ -216,6 +246,8 @@ fn unreachable_state_bound_is_infeasible() {
         assert_eq!(oracle().solve(&qp, &mut b), QpStatus::Infeasible);
         let mut riccati = RiccatiQp::default();
         assert_eq!(riccati.solve(&qp, &mut a), QpStatus::Infeasible, "{dims:?}: {:?}", riccati.info());
+        let mut condensed = CondensedQp::default();
+        assert_eq!(condensed.solve(&qp, &mut a), QpStatus::Infeasible, "{dims:?}: {:?}", condensed.info());
     }
 }
 
@@ -230,6 +262,31 @@ fn crossed_bounds_are_infeasible_and_non_finite_data_is_reported() {
     let mut qp = random_qp(&mut rng, dims);
     qp.a[4] = f64::NAN;
     assert_eq!(RiccatiQp::default().solve(&qp, &mut s), QpStatus::NonFinite);
+    assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::NonFinite);
+    let mut qp = random_qp(&mut rng, dims);
+    qp.u_lb[2] = qp.u_ub[2] + 0.1;
+    assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::Infeasible);
+}
+
+/// A Hessian that is indefinite on the dynamics (negative curvature in one input) is reported as
+/// not convex by both backends, and an indefinite stage Hessian that the rest of the problem
+/// makes convex is solved by both, to the same point.
+#[test]
+fn non_convex_qps_are_reported_by_both_backends() {
+    let mut rng = Rng::new(11);
+    let dims = Dims { n: 8, nx: 3, nu: 2, ng: 0 };
+    let mut qp = random_qp(&mut rng, dims);
+    qp.r_mat[3 * 4] -= 50.0;
+    let mut s = QpSolution::new(dims);
+    assert_eq!(RiccatiQp::default().solve(&qp, &mut s), QpStatus::NonConvex);
+    assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::NonConvex);
+    // a slightly negative curvature of one input, outweighed by the states it moves
+    let mut qp = random_qp(&mut rng, dims);
+    qp.r_mat[3 * 4] = -0.02;
+    let (mut a, mut b) = (QpSolution::new(dims), QpSolution::new(dims));
+    assert_eq!(RiccatiQp::default().solve(&qp, &mut a), QpStatus::Solved);
+    assert_eq!(CondensedQp::default().solve(&qp, &mut b), QpStatus::Solved);
+    assert_same(&qp, &b, &a, "indefinite stage, convex on the dynamics");
 }
 
 #[test]
@@ -259,7 +316,8 @@ fn cold_start_options_give_the_same_solution() {
         bound_multipliers_from_gradient: true,
         ..RiccatiSettings::default()
     };
-    let mut riccati = RiccatiQp::new(settings).unwrap();
+    let mut riccati = RiccatiQp::new(settings.clone()).unwrap();
+    let mut condensed = CondensedQp::new(settings).unwrap();
     for n in [5, 15, 50] {
         for (nx, nu, ng) in [(3, 1, 0), (6, 2, 1)] {
             let dims = Dims { n, nx, nu, ng };
@@ -276,8 +334,18 @@ fn cold_start_options_give_the_same_solution() {
                     };
                 }
                 let what = format!("{dims:?}, guess {guess}");
+                let mut c = a.clone();
                 assert_eq!(riccati.solve(&qp, &mut a), QpStatus::Solved, "{what}: {:?}", riccati.info());
                 assert_same(&qp, &a, &exact, &what);
+                if n <= 15 {
+                    assert_eq!(
+                        condensed.solve(&qp, &mut c),
+                        QpStatus::Solved,
+                        "{what}: {:?}",
+                        condensed.info()
+                    );
+                    assert_same(&qp, &c, &exact, &format!("{what}, condensed"));
+                }
             }
         }
     }
@@ -295,6 +363,7 @@ fn closed_loop_nmpc_qps_match_clarabel() {
     let mut x = start_state(&track, 1.0);
     let model = [1.0, 1.0, 1.0];
     let mut riccati = RiccatiQp::default();
+    let mut condensed = CondensedQp::default();
     let mut compared = 0;
     for k in 0..150 {
         let rep = ctrl.step(&track, &x, &model);
@@ -304,6 +373,10 @@ fn closed_loop_nmpc_qps_match_clarabel() {
             assert_eq!(oracle().solve(qp, &mut b), QpStatus::Solved);
             assert_eq!(riccati.solve(qp, &mut a), QpStatus::Solved, "sample {k}: {:?}", riccati.info());
             assert_same(qp, &a, &b, &format!("sample {k}"));
+            let mut c = QpSolution::new(qp.dims);
+            assert_eq!(condensed.solve(qp, &mut c), QpStatus::Solved, "sample {k}: {:?}", condensed.info());
+            assert_same(qp, &c, &b, &format!("sample {k}, condensed"));
+            assert_same_multipliers(&a, &c, &format!("sample {k}"));
             compared += 1;
         }
         x = Integrator::Rkf45.step(

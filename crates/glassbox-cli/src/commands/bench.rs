@@ -4,6 +4,7 @@ use crate::{print_json, CmdResult};
 use glassbox::control::controller::{Controller, MpcSettings};
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::condensed::CondensedQp;
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::NmpcSolver;
 use glassbox::control::sqp::{HessianKind, Sqp, SqpSettings};
@@ -76,7 +77,7 @@ pub enum Command {
     /// State estimators: one step of the EKF and of the joint state and weight filter on the
     /// hybrid library's ensemble OCP (8 MLP specialists), alternated.
     Estimator(EnsembleBenchArgs),
-    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati and clarabel
+    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati, condensed and clarabel
     /// (Gauss-Newton QPs, which both accept).
     Qp {
         #[command(flatten)]
@@ -694,8 +695,9 @@ fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {
     }
     eprintln!("timing {} QPs x {reps} ...", qps.len());
     let mut riccati = RiccatiQp::default();
+    let mut condensed = CondensedQp::default();
     let mut clarabel = ClarabelQp::default();
-    print_json(&qp_bench(&qps, &mut [&mut riccati, &mut clarabel], reps))
+    print_json(&qp_bench(&qps, &mut [&mut riccati, &mut condensed, &mut clarabel], reps))
 }
 
 fn bench_parity(

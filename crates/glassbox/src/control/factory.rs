@@ -79,6 +79,9 @@ pub enum QpKind {
     Riccati,
     /// Clarabel on the condensed-free sparse QP.
     Clarabel,
+    /// The same interior point on the QP condensed to the inputs (ours, allocation-free; short
+    /// horizons, few inputs: the tracking NMPC).
+    Condensed,
 }
 
 impl QpKind {
@@ -87,15 +90,16 @@ impl QpKind {
         match self {
             QpKind::Riccati => "riccati",
             QpKind::Clarabel => "clarabel",
+            QpKind::Condensed => "condensed",
         }
     }
 
     /// The QP backend called `name`; the error lists the valid names.
     pub fn parse(name: &str) -> Result<Self, crate::Error> {
-        [QpKind::Riccati, QpKind::Clarabel]
+        [QpKind::Riccati, QpKind::Clarabel, QpKind::Condensed]
             .into_iter()
             .find(|k| k.name() == name.trim())
-            .ok_or_else(|| crate::Error::unknown("QP backend", name, "riccati, clarabel"))
+            .ok_or_else(|| crate::Error::unknown("QP backend", name, "riccati, clarabel, condensed"))
     }
 }
 
@@ -206,6 +210,7 @@ impl SolverSpec {
     /// is set (`rti`, or `sqp`: [`Mpcc::converged`]), else the tracking solver ([`SolverSpec::build`]).
     pub fn build_on(&self, ocp: &Ocp, track: &Track) -> Result<BoxedSolver, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
+        use crate::control::qp::condensed::CondensedQp;
         use crate::control::qp::riccati::RiccatiQp;
         let Some(race) = &self.race else { return self.build(ocp) };
         self.validate()?;
@@ -234,6 +239,10 @@ impl SolverSpec {
             QpKind::Clarabel => {
                 racer(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?, converged, self.deadline_s)
             }
+            QpKind::Condensed => {
+                let qp = CondensedQp::new(crate::control::mpcc::race_qp_settings())?;
+                racer(Mpcc::new(ocp, track, race.clone(), qp)?, converged, self.deadline_s)
+            }
         }
     }
 
@@ -241,6 +250,7 @@ impl SolverSpec {
     /// [`SolverSpec::build_on`]).
     pub fn build(&self, ocp: &Ocp) -> Result<BoxedSolver, crate::Error> {
         use crate::control::qp::clarabel::ClarabelQp;
+        use crate::control::qp::condensed::CondensedQp;
         use crate::control::qp::riccati::RiccatiQp;
         use crate::control::sqp::SqpSettings;
         self.validate()?;
@@ -259,6 +269,9 @@ impl SolverSpec {
             }
             (SolverKind::Sqp | SolverKind::Rti, QpKind::Clarabel) => {
                 Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?))
+            }
+            (SolverKind::Sqp | SolverKind::Rti, QpKind::Condensed) => {
+                Ok(Box::new(Sqp::new(ocp, settings, CondensedQp::default())?))
             }
             #[cfg(feature = "ipopt")]
             (kind, _) => {

@@ -15,6 +15,7 @@
 //! (`+-inf`) are absent constraints.
 
 pub mod clarabel;
+pub mod condensed;
 pub mod riccati;
 
 use serde::Serialize;

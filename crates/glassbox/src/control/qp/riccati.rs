@@ -821,7 +821,7 @@ fn solve_simd<D: StageDims>(
 /// State and input sizes of the stages: compile-time constants ([`Fixed`]) let the compiler
 /// unroll and vectorise the small dense kernels; [`Dynamic`] serves every other shape with the
 /// same code.
-trait StageDims: Copy {
+pub(super) trait StageDims: Copy {
     fn nx(self) -> usize;
     fn nu(self) -> usize;
 }
@@ -888,7 +888,7 @@ fn riccati_step(nx: usize, nu: usize, s: Step<'_>) -> bool {
 }
 
 #[derive(Clone, Copy)]
-struct Fixed<const NX: usize, const NU: usize>;
+pub(super) struct Fixed<const NX: usize, const NU: usize>;
 
 impl<const NX: usize, const NU: usize> StageDims for Fixed<NX, NU> {
     #[inline(always)]
@@ -902,9 +902,9 @@ impl<const NX: usize, const NU: usize> StageDims for Fixed<NX, NU> {
 }
 
 #[derive(Clone, Copy)]
-struct Dynamic {
-    nx: usize,
-    nu: usize,
+pub(super) struct Dynamic {
+    pub(super) nx: usize,
+    pub(super) nu: usize,
 }
 
 impl StageDims for Dynamic {
@@ -919,12 +919,12 @@ impl StageDims for Dynamic {
 }
 
 /// Largest input and state dimensions (stack scratch of the recursion).
-const MAX_NU: usize = 16;
-const MAX_NX: usize = 64;
+pub(super) const MAX_NU: usize = 16;
+pub(super) const MAX_NX: usize = 64;
 
 /// `y += A' x` for row-major `A` (l x m), by contiguous rows, skipping zeros of `x`.
 #[inline(always)]
-fn atv_acc(y: &mut [f64], a: &[f64], x: &[f64], l: usize, m: usize) {
+pub(super) fn atv_acc(y: &mut [f64], a: &[f64], x: &[f64], l: usize, m: usize) {
     for p in 0..l {
         let xp = x[p];
         if xp != 0.0 {
@@ -937,7 +937,7 @@ fn atv_acc(y: &mut [f64], a: &[f64], x: &[f64], l: usize, m: usize) {
 
 /// `C += A' B` for row-major `A` (l x m) and `B` (l x n), by contiguous rows.
 #[inline(always)]
-fn at_b_acc(c: &mut [f64], a: &[f64], b: &[f64], l: usize, m: usize, n: usize) {
+pub(super) fn at_b_acc(c: &mut [f64], a: &[f64], b: &[f64], l: usize, m: usize, n: usize) {
     for p in 0..l {
         let bp = &b[p * n..(p + 1) * n];
         for i in 0..m {
@@ -998,7 +998,7 @@ fn stationarity<D: StageDims>(qp: &OcpQp, d: D, gx: &[f64], gu: &[f64], pi: &[f6
 
 /// `C += A B` for row-major `A` (m x l) and `B` (l x n), skipping zeros of `A`.
 #[inline(always)]
-fn ab_acc(c: &mut [f64], a: &[f64], b: &[f64], m: usize, l: usize, n: usize) {
+pub(super) fn ab_acc(c: &mut [f64], a: &[f64], b: &[f64], m: usize, l: usize, n: usize) {
     for i in 0..m {
         let ci = &mut c[i * n..(i + 1) * n];
         for p in 0..l {

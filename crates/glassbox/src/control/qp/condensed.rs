@@ -1,0 +1,794 @@
+//! The condensing backend: the states are eliminated once per QP and the same primal-dual
+//! interior-point method as [`super::riccati`] (Mehrotra predictor-corrector, the same settings
+//! [`RiccatiSettings`], the same stopping test) runs on the dense QP in the inputs alone.
+//!
+//! With `x_k = xbar_k + Gamma_k u` (`xbar` the free response from `x_0`, `Gamma_{k+1} = [A_k
+//! Gamma_k, B_k]`) the OCP-QP becomes `min 1/2 u' H u + g' u` subject to the input bounds and
+//! the state bounds and general constraints as dense rows of `u`. `H` is built with the
+//! backward recursion of the stage Hessians' propagation
+//!
+//! ```text
+//! P_N = Q_N,   P_k = Q_k + A_k' P_{k+1} A_k
+//! H_ij = B_i' P_{i+1} Gamma_{i+1,j} + S_i Gamma_{i,j} + R_i [i = j]   (i >= j)
+//! lambda_N = Q_N xbar_N + q_N,   lambda_k = Q_k xbar_k + q_k + A_k' lambda_{k+1}
+//! g_j = r_j + S_j xbar_j + B_j' lambda_{j+1}
+//! ```
+//!
+//! `O(N^2 nx^2 nu + N nx^3)` once per QP; each interior-point iteration is then one dense
+//! Cholesky factorisation of `H + G' W G` (`O((N nu)^3 / 3)`) where the Riccati recursion costs
+//! `O(N (nx + nu)^3)`. For the tracking NMPC (`N = 15`, `nu = 2`, the augmented `nx = 8`) the
+//! condensed system has 30 unknowns and most rows are input bounds or the steering-rate rows
+//! (two non-zeros each): measured with `glassbox bench qp` and `bench solve --qp condensed`
+//! (docs/nmpc.md, "The QP backends"). A long horizon or many inputs (the racer's `N = 40`,
+//! `nu = 5`: 200 unknowns) belong to the Riccati recursion.
+//!
+//! The states follow from the inputs by the dynamics (exactly, up to rounding) and the dynamics
+//! multipliers by the adjoint recursion of the stationarity in `x_k`,
+//! `pi_{k-1} = Q_k x_k + S_k' u_k + q_k + G_xk' lambda_k + A_k' pi_k`. The Hessian is accepted
+//! when `H` (the reduced Hessian) is positive definite, as with the Riccati recursion.
+//!
+//! All memory is allocated when the solver is built (or when the QP's dimensions change).
+
+use super::riccati::{at_b_acc, atv_acc, Dynamic, Fixed, RiccatiInfo, RiccatiSettings, StageDims};
+use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
+use crate::util::linalg::dot;
+
+/// What an inequality row of the condensed QP constrains.
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    /// Input `u[i]` (the stage-major index): a bound on one variable.
+    Input(usize),
+    /// State component `x_k[j]`: dense row `slot`.
+    State { j: usize, slot: usize },
+    /// General constraint `i` of stage `k`: dense row `slot`.
+    General { i: usize, slot: usize },
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Row {
+    kind: Kind,
+    /// The stage the row belongs to.
+    stage: usize,
+    /// `+1` for an upper bound, `-1` for a lower bound.
+    sign: f64,
+    /// Right-hand side in `u`: `sign a' u <= h`.
+    h: f64,
+}
+
+/// The condensing interior-point OCP-QP solver (see the module docs).
+#[derive(Default)]
+pub struct CondensedQp {
+    /// Tolerances, iteration limit and starting point (those of the Riccati backend).
+    pub settings: RiccatiSettings,
+    info: RiccatiInfo,
+    ws: Option<Workspace>,
+}
+
+impl CondensedQp {
+    /// A solver with checked settings.
+    pub fn new(settings: RiccatiSettings) -> Result<Self, crate::Error> {
+        settings.validate()?;
+        Ok(CondensedQp { settings, info: RiccatiInfo::default(), ws: None })
+    }
+
+    /// A solver for QPs of size `dims`, its workspace allocated now.
+    pub fn with_dims(settings: RiccatiSettings, dims: Dims) -> Result<Self, crate::Error> {
+        let mut s = Self::new(settings)?;
+        s.ws = Some(Workspace::new(dims));
+        Ok(s)
+    }
+
+    /// Residuals and iterations of the last solve (`res_eq` is 0: the states are rolled out
+    /// from the inputs).
+    pub fn info(&self) -> RiccatiInfo {
+        self.info
+    }
+}
+
+impl QpSolver for CondensedQp {
+    fn name(&self) -> &'static str {
+        "condensed"
+    }
+
+    fn accepts_indefinite_hessian(&self) -> bool {
+        true
+    }
+
+    fn solve(&mut self, qp: &OcpQp, sol: &mut QpSolution) -> QpStatus {
+        if self.ws.as_ref().is_none_or(|w| w.dims != qp.dims) {
+            self.ws = Some(Workspace::new(qp.dims));
+        }
+        let ws = self.ws.as_mut().expect("just built");
+        let (set, info) = (&self.settings, &mut self.info);
+        let status = crate::util::simd::with_avx2(|| match (qp.dims.nx, qp.dims.nu) {
+            // the NMPC's augmented QP, unrolled by the compiler
+            (8, 2) => ws.solve(Fixed::<8, 2>, set, qp, sol, info),
+            (6, 2) => ws.solve(Fixed::<6, 2>, set, qp, sol, info),
+            (nx, nu) => ws.solve(Dynamic { nx, nu }, set, qp, sol, info),
+        });
+        sol.status = status;
+        sol.iterations = self.info.iterations;
+        sol.objective = qp.objective(&sol.x, &sol.u);
+        status
+    }
+}
+
+/// Everything the method needs, allocated once per size.
+struct Workspace {
+    dims: Dims,
+    /// `N nu`, the unknowns.
+    nv: usize,
+    // condensing
+    xbar: Vec<f64>,
+    /// `Gamma_k`, `k = 0..N`, each `nx x nv` row-major (columns `>= k nu` are zero).
+    gam: Vec<f64>,
+    /// `P_k`, `k = 0..N` (`P_0` unused).
+    p_mat: Vec<f64>,
+    /// `B_k' P_{k+1}` (nu x nx) and `A_k' P_{k+1}`, scratch.
+    m_mat: Vec<f64>,
+    /// `P_{k+1} A_k`, scratch.
+    pa: Vec<f64>,
+    adj: Vec<f64>,
+    h: Vec<f64>,
+    g: Vec<f64>,
+    /// Dense rows (`nv` each) and their non-zero column ranges.
+    dense: Vec<f64>,
+    range: Vec<(usize, usize)>,
+    /// Constant part of each dense row, `a_x' xbar_k`.
+    offset: Vec<f64>,
+    rows: Vec<Row>,
+    // iterate
+    u: Vec<f64>,
+    s: Vec<f64>,
+    lam: Vec<f64>,
+    // residuals, right-hand sides, direction
+    grad: Vec<f64>,
+    gh: Vec<f64>,
+    ri: Vec<f64>,
+    rc: Vec<f64>,
+    du: Vec<f64>,
+    ds: Vec<f64>,
+    dl: Vec<f64>,
+    kkt: Vec<f64>,
+    /// Whether `u` holds a previous solution (warm start).
+    have_previous: bool,
+}
+
+impl Workspace {
+    fn new(dims: Dims) -> Self {
+        let Dims { n, nx, nu, ng } = dims;
+        let nv = n * nu;
+        let slots = n * nx + n * ng;
+        let max_rows = 2 * (n * nu + slots);
+        let z = |len: usize| vec![0.0; len];
+        Workspace {
+            dims,
+            nv,
+            xbar: z((n + 1) * nx),
+            gam: z((n + 1) * nx * nv),
+            p_mat: z((n + 1) * nx * nx),
+            m_mat: z(nx.max(nu) * nx),
+            pa: z(nx * nx),
+            adj: z((n + 1) * nx),
+            h: z(nv * nv),
+            g: z(nv),
+            dense: z(slots * nv),
+            range: vec![(0, 0); slots],
+            offset: z(slots),
+            rows: Vec::with_capacity(max_rows),
+            u: z(nv),
+            s: Vec::with_capacity(max_rows),
+            lam: Vec::with_capacity(max_rows),
+            grad: z(nv),
+            gh: z(nv),
+            ri: Vec::with_capacity(max_rows),
+            rc: Vec::with_capacity(max_rows),
+            du: z(nv),
+            ds: Vec::with_capacity(max_rows),
+            dl: Vec::with_capacity(max_rows),
+            kkt: z(nv * nv),
+            have_previous: false,
+        }
+    }
+
+    /// The free response, `Gamma_k`, `H` and `g` of `qp` (module docs).
+    #[inline(always)]
+    fn condense<D: StageDims>(&mut self, qp: &OcpQp, d: D) {
+        let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
+        let nv = self.nv;
+        // free response
+        self.xbar[..nx].copy_from_slice(&qp.x0);
+        for k in 0..n {
+            let (done, next) = self.xbar.split_at_mut((k + 1) * nx);
+            let xk = &done[k * nx..];
+            for i in 0..nx {
+                next[i] = qp.c[k * nx + i] + dot(&qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx], xk);
+            }
+        }
+        // Gamma_{k+1} = [A_k Gamma_k, B_k]: rows of A_k combine rows of Gamma_k (its zeros skipped)
+        self.gam[..nx * nv].fill(0.0);
+        for k in 0..n {
+            let (done, next) = self.gam.split_at_mut((k + 1) * nx * nv);
+            let gk = &done[k * nx * nv..];
+            let gn = &mut next[..nx * nv];
+            gn.fill(0.0);
+            let w = k * nu;
+            for i in 0..nx {
+                let row = &mut gn[i * nv..(i + 1) * nv];
+                for p in 0..nx {
+                    let a = qp.a[(k * nx + i) * nx + p];
+                    if a != 0.0 {
+                        for (r, v) in row[..w].iter_mut().zip(&gk[p * nv..p * nv + w]) {
+                            *r += a * v;
+                        }
+                    }
+                }
+                row[w..w + nu].copy_from_slice(&qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu]);
+            }
+        }
+        // P_k = Q_k + A_k' P_{k+1} A_k, symmetrised (P_0 is not needed)
+        self.p_mat[n * nx * nx..].copy_from_slice(&qp.q_mat[n * nx * nx..]);
+        for k in (1..n).rev() {
+            let (lo, hi) = self.p_mat.split_at_mut((k + 1) * nx * nx);
+            let pn = &hi[..nx * nx];
+            let a = &qp.a[k * nx * nx..(k + 1) * nx * nx];
+            // A' P by rows of A (its structural zeros skipped), transposed to P A; then A' (P A)
+            self.m_mat.fill(0.0);
+            at_b_acc(&mut self.m_mat, a, pn, nx, nx, nx);
+            for i in 0..nx {
+                for j in 0..nx {
+                    self.pa[i * nx + j] = self.m_mat[j * nx + i];
+                }
+            }
+            let pk = &mut lo[k * nx * nx..];
+            pk.copy_from_slice(&qp.q_mat[k * nx * nx..(k + 1) * nx * nx]);
+            at_b_acc(pk, a, &self.pa, nx, nx, nx);
+            for i in 0..nx {
+                for j in 0..i {
+                    let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
+                    pk[i * nx + j] = m;
+                    pk[j * nx + i] = m;
+                }
+            }
+        }
+        // H by block rows i (lower part, columns 0..(i+1) nu), then mirrored
+        for i in 0..n {
+            let b = &qp.b[i * nx * nu..(i + 1) * nx * nu];
+            self.m_mat[..nu * nx].fill(0.0);
+            at_b_acc(
+                &mut self.m_mat[..nu * nx],
+                b,
+                &self.p_mat[(i + 1) * nx * nx..(i + 2) * nx * nx],
+                nx,
+                nu,
+                nx,
+            );
+            let w = (i + 1) * nu;
+            let g1 = &self.gam[(i + 1) * nx * nv..(i + 2) * nx * nv];
+            let g0 = &self.gam[i * nx * nv..(i + 1) * nx * nv];
+            let sm = &qp.s_mat[i * nu * nx..(i + 1) * nu * nx];
+            for r in 0..nu {
+                let hr = &mut self.h[(i * nu + r) * nv..(i * nu + r + 1) * nv];
+                hr[..w].fill(0.0);
+                for p in 0..nx {
+                    let m = self.m_mat[r * nx + p];
+                    if m != 0.0 {
+                        for (h, v) in hr[..w].iter_mut().zip(&g1[p * nv..p * nv + w]) {
+                            *h += m * v;
+                        }
+                    }
+                    let s = sm[r * nx + p];
+                    if s != 0.0 {
+                        for (h, v) in hr[..i * nu].iter_mut().zip(&g0[p * nv..p * nv + i * nu]) {
+                            *h += s * v;
+                        }
+                    }
+                }
+                for c in 0..nu {
+                    hr[i * nu + c] += qp.r_mat[(i * nu + r) * nu + c];
+                }
+            }
+        }
+        for i in 0..nv {
+            for j in 0..i {
+                self.h[j * nv + i] = self.h[i * nv + j];
+            }
+        }
+        // gradient by the adjoint of the free response
+        for i in 0..nx {
+            let qm = &qp.q_mat[(n * nx + i) * nx..(n * nx + i + 1) * nx];
+            self.adj[n * nx + i] = qp.q[n * nx + i] + dot(qm, &self.xbar[n * nx..]);
+        }
+        for k in (0..n).rev() {
+            let xk = &self.xbar[k * nx..(k + 1) * nx];
+            let (lo, hi) = self.adj.split_at_mut((k + 1) * nx);
+            let next = &hi[..nx];
+            for j in 0..nu {
+                let col = k * nu + j;
+                self.g[col] = qp.r[col] + dot(&qp.s_mat[col * nx..(col + 1) * nx], xk);
+            }
+            atv_acc(&mut self.g[k * nu..(k + 1) * nu], &qp.b[k * nx * nu..(k + 1) * nx * nu], next, nx, nu);
+            if k > 0 {
+                let ak = &mut lo[k * nx..];
+                for i in 0..nx {
+                    let qm = &qp.q_mat[(k * nx + i) * nx..(k * nx + i + 1) * nx];
+                    ak[i] = qp.q[k * nx + i] + dot(qm, xk);
+                }
+                atv_acc(ak, &qp.a[k * nx * nx..(k + 1) * nx * nx], next, nx, nx);
+            }
+        }
+    }
+
+    /// The inequality rows in `u` (after [`Self::condense`]); `false` if some bounds cross.
+    #[inline(always)]
+    fn collect_rows<D: StageDims>(&mut self, qp: &OcpQp, d: D) -> bool {
+        let (n, nx, nu, ng) = (self.dims.n, d.nx(), d.nu(), self.dims.ng);
+        let nv = self.nv;
+        self.rows.clear();
+        let mut consistent = true;
+        let mut push = |rows: &mut Vec<Row>, kind: Kind, stage: usize, lb: f64, ub: f64, off: f64| {
+            consistent &= lb <= ub;
+            if ub < f64::INFINITY {
+                rows.push(Row { kind, stage, sign: 1.0, h: ub - off });
+            }
+            if lb > f64::NEG_INFINITY {
+                rows.push(Row { kind, stage, sign: -1.0, h: off - lb });
+            }
+        };
+        let mut slot = 0;
+        for k in 0..=n {
+            if k > 0 {
+                for j in 0..nx {
+                    let (lb, ub) = (qp.x_lb[k * nx + j], qp.x_ub[k * nx + j]);
+                    if lb == f64::NEG_INFINITY && ub == f64::INFINITY {
+                        continue;
+                    }
+                    let row = &mut self.dense[slot * nv..(slot + 1) * nv];
+                    row.copy_from_slice(&self.gam[(k * nx + j) * nv..(k * nx + j + 1) * nv]);
+                    self.range[slot] = nonzero_range(row);
+                    self.offset[slot] = self.xbar[k * nx + j];
+                    push(&mut self.rows, Kind::State { j, slot }, k, lb, ub, self.offset[slot]);
+                    slot += 1;
+                }
+            }
+            if k < n {
+                for j in 0..nu {
+                    let i = k * nu + j;
+                    push(&mut self.rows, Kind::Input(i), k, qp.u_lb[i], qp.u_ub[i], 0.0);
+                }
+                for i in 0..ng {
+                    let (lb, ub) = (qp.g_lb[k * ng + i], qp.g_ub[k * ng + i]);
+                    if lb == f64::NEG_INFINITY && ub == f64::INFINITY {
+                        continue;
+                    }
+                    let c = &qp.cg[(k * ng + i) * nx..(k * ng + i + 1) * nx];
+                    let row = &mut self.dense[slot * nv..(slot + 1) * nv];
+                    row.fill(0.0);
+                    for (p, cp) in c.iter().enumerate() {
+                        if *cp != 0.0 {
+                            let gp = &self.gam[(k * nx + p) * nv..(k * nx + p) * nv + k * nu];
+                            for (r, v) in row[..k * nu].iter_mut().zip(gp) {
+                                *r += cp * v;
+                            }
+                        }
+                    }
+                    for (r, d) in row[k * nu..(k + 1) * nu].iter_mut().zip(&qp.dg[(k * ng + i) * nu..]) {
+                        *r += d;
+                    }
+                    self.range[slot] = nonzero_range(row);
+                    self.offset[slot] = dot(c, &self.xbar[k * nx..(k + 1) * nx]);
+                    push(&mut self.rows, Kind::General { i, slot }, k, lb, ub, self.offset[slot]);
+                    slot += 1;
+                }
+            }
+        }
+        let m = self.rows.len();
+        for v in [&mut self.s, &mut self.lam, &mut self.ri, &mut self.rc, &mut self.ds, &mut self.dl] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
+        consistent
+    }
+
+    /// `a' v` of row `r` (without its sign).
+    #[inline(always)]
+    fn row_dot(&self, r: &Row, v: &[f64]) -> f64 {
+        match r.kind {
+            Kind::Input(i) => v[i],
+            Kind::State { slot, .. } | Kind::General { slot, .. } => {
+                let (lo, hi) = self.range[slot];
+                dot(&self.dense[slot * self.nv + lo..slot * self.nv + hi], &v[lo..hi])
+            }
+        }
+    }
+
+    /// `y += coef a` for row `r` (without its sign).
+    #[inline(always)]
+    fn row_axpy(dense: &[f64], range: &[(usize, usize)], nv: usize, r: &Row, coef: f64, y: &mut [f64]) {
+        match r.kind {
+            Kind::Input(i) => y[i] += coef,
+            Kind::State { slot, .. } | Kind::General { slot, .. } => {
+                let (lo, hi) = range[slot];
+                for (yi, a) in y[lo..hi].iter_mut().zip(&dense[slot * nv + lo..slot * nv + hi]) {
+                    *yi += coef * a;
+                }
+            }
+        }
+    }
+
+    /// Slacks and multipliers at `u`: the previous solution (warm), the caller's guess already in
+    /// `u` (`given`), or inputs at the middle of their bounds.
+    #[inline(always)]
+    fn initial_point(&mut self, settings: &RiccatiSettings, qp: &OcpQp, given: bool) {
+        let warm = settings.warm_start && self.have_previous;
+        if !warm && !given {
+            for (i, u) in self.u.iter_mut().enumerate() {
+                let (lb, ub) = (qp.u_lb[i], qp.u_ub[i]);
+                *u = match (lb.is_finite(), ub.is_finite()) {
+                    (true, true) => 0.5 * (lb + ub),
+                    (true, false) => lb.max(0.0),
+                    (false, true) => ub.min(0.0),
+                    (false, false) => 0.0,
+                };
+            }
+        }
+        let mu0 = if warm { settings.warm_start_mu } else { settings.cold_start_mu };
+        let from_gradient = !warm && settings.bound_multipliers_from_gradient;
+        if from_gradient {
+            // the condensed gradient H u + g: what an input bound's multiplier balances
+            symv(&self.h, self.nv, &self.u, &mut self.grad);
+            for (gr, g) in self.grad.iter_mut().zip(&self.g) {
+                *gr += g;
+            }
+        }
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
+            let gap = row.h - row.sign * self.row_dot(&row, &self.u);
+            self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
+            self.lam[r] = mu0 / self.s[r];
+            if let (true, Kind::Input(i)) = (from_gradient, row.kind) {
+                self.lam[r] = self.lam[r].max(-row.sign * self.grad[i]);
+            }
+        }
+    }
+
+    /// Residuals: `grad = H u + g + G' lambda`, `ri = G u + s - h`; their infinity norms.
+    #[inline(always)]
+    fn residuals(&mut self) -> (f64, f64) {
+        symv(&self.h, self.nv, &self.u, &mut self.grad);
+        for (gr, g) in self.grad.iter_mut().zip(&self.g) {
+            *gr += g;
+        }
+        let mut rii = 0.0f64;
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
+            let res = row.sign * self.row_dot(&row, &self.u) + self.s[r] - row.h;
+            self.ri[r] = res;
+            rii = rii.max(res.abs());
+            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * self.lam[r], &mut self.grad);
+        }
+        let rd = self.grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        (rd, rii)
+    }
+
+    /// Cholesky factor of `H + G' W G` (`W = lambda / s`; `H` alone without `barrier`) in `kkt`.
+    #[inline(always)]
+    fn factorize(&mut self, barrier: bool) -> bool {
+        let nv = self.nv;
+        self.kkt.copy_from_slice(&self.h);
+        if barrier {
+            for r in 0..self.rows.len() {
+                let w = self.lam[r] / self.s[r];
+                match self.rows[r].kind {
+                    Kind::Input(i) => self.kkt[i * nv + i] += w,
+                    Kind::State { slot, .. } | Kind::General { slot, .. } => {
+                        let (lo, hi) = self.range[slot];
+                        let a = &self.dense[slot * nv..(slot + 1) * nv];
+                        // the upper triangle is what the factorisation reads
+                        for i in lo..hi {
+                            let wa = w * a[i];
+                            if wa != 0.0 {
+                                for (k, aj) in self.kkt[i * nv + i..i * nv + hi].iter_mut().zip(&a[i..hi]) {
+                                    *k += wa * aj;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        upper_cholesky(&mut self.kkt, nv)
+    }
+
+    /// Newton direction for the complementarity right-hand side in `rc`.
+    #[inline(always)]
+    fn direction(&mut self) {
+        self.gh.copy_from_slice(&self.grad);
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
+            let coef = (self.lam[r] * self.ri[r] - self.rc[r]) / self.s[r];
+            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * coef, &mut self.gh);
+        }
+        for (d, g) in self.du.iter_mut().zip(&self.gh) {
+            *d = -g;
+        }
+        upper_solve(&self.kkt, self.nv, &mut self.du);
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
+            let ds = -self.ri[r] - row.sign * self.row_dot(&row, &self.du);
+            self.ds[r] = ds;
+            self.dl[r] = (-self.rc[r] - self.lam[r] * ds) / self.s[r];
+        }
+    }
+
+    /// Largest step in `(0, 1]` that keeps slacks and multipliers non-negative.
+    #[inline(always)]
+    fn max_step(&self) -> f64 {
+        let mut alpha: f64 = 1.0;
+        for r in 0..self.rows.len() {
+            if self.ds[r] < 0.0 {
+                alpha = alpha.min(-self.s[r] / self.ds[r]);
+            }
+            if self.dl[r] < 0.0 {
+                alpha = alpha.min(-self.lam[r] / self.dl[r]);
+            }
+        }
+        alpha
+    }
+
+    /// Whether the multipliers' direction certifies primal infeasibility: `G' lambda ~ 0` with
+    /// `lambda' (G u - h) > 0` (the dynamics are eliminated).
+    #[inline(always)]
+    fn infeasibility_certificate(&mut self) -> bool {
+        let scale = self.lam.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        if scale < 1e6 {
+            return false;
+        }
+        self.gh.fill(0.0);
+        let mut value = 0.0;
+        for r in 0..self.rows.len() {
+            let row = self.rows[r];
+            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * self.lam[r], &mut self.gh);
+            value += self.lam[r] * (self.ri[r] - self.s[r]);
+        }
+        let res = self.gh.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let zmax = self.u.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        res / scale <= 1e-6 && value / scale > 1e-6 * zmax + res / scale * zmax
+    }
+
+    /// The states by the dynamics and the dynamics multipliers by the adjoint recursion.
+    #[inline(always)]
+    fn expand<D: StageDims>(&self, qp: &OcpQp, d: D, sol: &mut QpSolution) {
+        let (n, nx, nu, ng) = (self.dims.n, d.nx(), d.nu(), self.dims.ng);
+        sol.u.copy_from_slice(&self.u);
+        sol.x[..nx].copy_from_slice(&qp.x0);
+        for k in 0..n {
+            let (done, next) = sol.x.split_at_mut((k + 1) * nx);
+            let xk = &done[k * nx..];
+            let uk = &self.u[k * nu..(k + 1) * nu];
+            for i in 0..nx {
+                next[i] = qp.c[k * nx + i]
+                    + dot(&qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx], xk)
+                    + dot(&qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu], uk);
+            }
+        }
+        // pi_{k-1} = Q_k x_k + q_k + S_k' u_k + (row multipliers on x_k) + A_k' pi_k
+        sol.pi.fill(0.0);
+        let mut r = self.rows.len();
+        for k in (1..=n).rev() {
+            let xk = &sol.x[k * nx..(k + 1) * nx];
+            let mut t = [0.0; super::riccati::MAX_NX];
+            let t = &mut t[..nx];
+            for i in 0..nx {
+                t[i] = qp.q[k * nx + i] + dot(&qp.q_mat[(k * nx + i) * nx..(k * nx + i + 1) * nx], xk);
+            }
+            if k < n {
+                atv_acc(t, &qp.s_mat[k * nu * nx..(k + 1) * nu * nx], &self.u[k * nu..(k + 1) * nu], nu, nx);
+                atv_acc(t, &qp.a[k * nx * nx..(k + 1) * nx * nx], &sol.pi[k * nx..(k + 1) * nx], nx, nx);
+            }
+            while r > 0 && self.rows[r - 1].stage >= k {
+                r -= 1;
+                let row = self.rows[r];
+                if row.stage != k {
+                    continue;
+                }
+                let l = row.sign * self.lam[r];
+                match row.kind {
+                    Kind::State { j, .. } => t[j] += l,
+                    Kind::General { i, .. } => {
+                        for (tp, c) in t.iter_mut().zip(&qp.cg[(k * ng + i) * nx..(k * ng + i + 1) * nx]) {
+                            *tp += l * c;
+                        }
+                    }
+                    Kind::Input(_) => {}
+                }
+            }
+            sol.pi[(k - 1) * nx..k * nx].copy_from_slice(t);
+        }
+    }
+
+    #[inline(always)]
+    fn solve<D: StageDims>(
+        &mut self,
+        d: D,
+        settings: &RiccatiSettings,
+        qp: &OcpQp,
+        sol: &mut QpSolution,
+        info: &mut RiccatiInfo,
+    ) -> QpStatus {
+        *info = RiccatiInfo::default();
+        if !qp.data_is_finite() {
+            return QpStatus::NonFinite;
+        }
+        if !qp.bounds_are_valid() {
+            self.have_previous = false;
+            return QpStatus::Infeasible;
+        }
+        if self.dims.nx > super::riccati::MAX_NX {
+            return QpStatus::Failed;
+        }
+        self.condense(qp, d);
+        if !self.collect_rows(qp, d) {
+            self.have_previous = false;
+            return QpStatus::Infeasible;
+        }
+        // residual scales: those of the Riccati backend (the raw bounds, not the condensed ones)
+        let inf_norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let g_scale = 1.0 + inf_norm(&qp.q).max(inf_norm(&qp.r));
+        let finite_max = |v: &[f64]| v.iter().filter(|x| x.is_finite()).fold(0.0f64, |m, x| m.max(x.abs()));
+        let h_scale = 1.0
+            + [&qp.u_lb, &qp.u_ub, &qp.x_lb[self.dims.nx..], &qp.x_ub[self.dims.nx..], &qp.g_lb, &qp.g_ub]
+                .iter()
+                .fold(0.0f64, |m, v| m.max(finite_max(v)));
+        if settings.check_convexity && !qp.hessian_psd && !self.factorize(false) {
+            self.have_previous = false;
+            return QpStatus::NonConvex;
+        }
+        let given = settings.primal_guess
+            && !(settings.warm_start && self.have_previous)
+            && sol.u.len() == self.u.len()
+            && sol.u.iter().all(|v| v.is_finite());
+        if given {
+            self.u.copy_from_slice(&sol.u);
+        }
+        self.initial_point(settings, qp, given);
+        let m = self.rows.len();
+        let mut status = QpStatus::MaxIterations;
+        for it in 0..=settings.max_iter {
+            let (rd, ri) = self.residuals();
+            let mu = if m > 0 { dot(&self.s, &self.lam) / m as f64 } else { 0.0 };
+            let comp_max = self.s.iter().zip(&self.lam).fold(0.0f64, |c, (s, l)| c.max(s * l));
+            *info = RiccatiInfo { iterations: it, res_stat: rd, res_eq: 0.0, res_ineq: ri, mu };
+            if !(rd.is_finite() && ri.is_finite() && mu.is_finite()) {
+                status = QpStatus::NonFinite;
+                break;
+            }
+            if rd <= settings.tol * g_scale && ri <= settings.tol * h_scale && comp_max <= settings.tol_comp {
+                status = QpStatus::Solved;
+                break;
+            }
+            if self.infeasibility_certificate() {
+                status = QpStatus::Infeasible;
+                break;
+            }
+            if it == settings.max_iter {
+                break;
+            }
+            if !self.factorize(true) {
+                status = QpStatus::Failed;
+                break;
+            }
+            // predictor (affine scaling)
+            for r in 0..m {
+                self.rc[r] = self.s[r] * self.lam[r];
+            }
+            self.direction();
+            if m > 0 {
+                let alpha_aff = self.max_step();
+                let mut mu_aff = 0.0;
+                for r in 0..m {
+                    mu_aff += (self.s[r] + alpha_aff * self.ds[r]) * (self.lam[r] + alpha_aff * self.dl[r]);
+                }
+                mu_aff /= m as f64;
+                let sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
+                let target = (sigma * mu).max(0.1 * settings.tol_comp);
+                // corrector: second-order term and centring
+                for r in 0..m {
+                    self.rc[r] = self.s[r] * self.lam[r] + self.ds[r] * self.dl[r] - target;
+                }
+                self.direction();
+            }
+            let alpha = if m == 0 { 1.0 } else { (settings.tau * self.max_step()).min(1.0) };
+            for (u, d) in self.u.iter_mut().zip(&self.du) {
+                *u += alpha * d;
+            }
+            for r in 0..m {
+                self.s[r] += alpha * self.ds[r];
+                self.lam[r] += alpha * self.dl[r];
+            }
+        }
+        self.expand(qp, d, sol);
+        self.have_previous = status == QpStatus::Solved;
+        status
+    }
+}
+
+/// `y = H v` for the symmetric `H` (full storage, row-major), as a sum of rows (contiguous,
+/// vectorisable).
+#[inline(always)]
+fn symv(h: &[f64], n: usize, v: &[f64], y: &mut [f64]) {
+    y[..n].fill(0.0);
+    for (j, vj) in v.iter().enumerate().take(n) {
+        if *vj != 0.0 {
+            for (yi, hji) in y[..n].iter_mut().zip(&h[j * n..(j + 1) * n]) {
+                *yi += vj * hji;
+            }
+        }
+    }
+}
+
+/// In-place upper Cholesky factor `A = U' U` of a symmetric `n x n` matrix (row-major; the upper
+/// triangle is read and overwritten), right-looking: each pivot row updates the rows below it
+/// by contiguous multiply-adds, which vectorise without reordering a sum (the left-looking
+/// [`super::riccati`] kernel's dot products do not: 30 unknowns of the tracking QP took a third
+/// of the solve there). `false` if not positive definite (or a pivot is not finite).
+#[inline(always)]
+fn upper_cholesky(a: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let (head, tail) = a.split_at_mut((j + 1) * n);
+        let rj = &mut head[j * n..];
+        let d = rj[j];
+        // (also rejects NaN and infinity)
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        rj[j] = d;
+        let inv = 1.0 / d;
+        for v in rj[j + 1..].iter_mut() {
+            *v *= inv;
+        }
+        let rj = &head[j * n..];
+        for i in j + 1..n {
+            let f = rj[i];
+            if f != 0.0 {
+                let ri = &mut tail[(i - j - 1) * n..(i - j) * n];
+                for (x, y) in ri[i..].iter_mut().zip(&rj[i..]) {
+                    *x -= f * y;
+                }
+            }
+        }
+    }
+    true
+}
+
+/// Solves `U' U x = b` in place with the factor of [`upper_cholesky`].
+#[inline(always)]
+fn upper_solve(u: &[f64], n: usize, b: &mut [f64]) {
+    // U' y = b: forward, each solved entry eliminated from the rest by a row of U
+    for p in 0..n {
+        let row = &u[p * n..(p + 1) * n];
+        let y = b[p] / row[p];
+        b[p] = y;
+        if y != 0.0 {
+            for (bi, r) in b[p + 1..n].iter_mut().zip(&row[p + 1..]) {
+                *bi -= y * r;
+            }
+        }
+    }
+    // U x = y: backward
+    for i in (0..n).rev() {
+        let row = &u[i * n..(i + 1) * n];
+        let v = b[i] - dot(&row[i + 1..], &b[i + 1..n]);
+        b[i] = v / row[i];
+    }
+}
+
+/// The columns `[lo, hi)` outside which `row` is zero (`(0, 0)` for a zero row).
+#[inline(always)]
+fn nonzero_range(row: &[f64]) -> (usize, usize) {
+    match row.iter().position(|v| *v != 0.0) {
+        Some(lo) => (lo, row.iter().rposition(|v| *v != 0.0).expect("a non-zero exists") + 1),
+        None => (0, 0),
+    }
+}
