@@ -8,8 +8,10 @@
 //! rather than the `numpy` crate: one dependency less to build, and the format check (`float64`,
 //! C-contiguous) gives the clear error the package promises.
 
+use glassbox::control::factory::QpKind;
 use glassbox::control::ocp::{Ocp, OcpSettings};
 use glassbox::control::qp::clarabel::ClarabelQp;
+use glassbox::control::qp::condensed::CondensedQp;
 use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{NmpcSolver, Params};
 use glassbox::control::sqp::{Sqp, SqpSettings};
@@ -413,7 +415,7 @@ impl Nmpc {
 impl Nmpc {
     /// `model`: `physics` (parameters: the regime scales `(mu, mass, drag)`) or `ensemble` (the
     /// blend of `library`'s specialists; parameters: their weights). `solver`: `sqp` or `rti`;
-    /// `qp`: `riccati` or `clarabel`.
+    /// `qp`: `riccati`, `condensed` or `clarabel`.
     #[new]
     #[pyo3(signature = (car = "orca", model = "physics", library = None, solver = "sqp", qp = "riccati"))]
     fn new(car: &str, model: &str, library: Option<&Library>, solver: &str, qp: &str) -> PyResult<Self> {
@@ -436,10 +438,11 @@ impl Nmpc {
             }
         };
         let settings = if solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
-        let solver = match qp {
-            "riccati" => Box::new(Sqp::new(&ocp, settings, RiccatiQp::default()).map_err(to_py)?)
+        let solver = match spec.qp {
+            QpKind::Riccati => Box::new(Sqp::new(&ocp, settings, RiccatiQp::default()).map_err(to_py)?)
                 as Box<dyn NmpcSolver + Send + Sync>,
-            _ => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
+            QpKind::Condensed => Box::new(Sqp::new(&ocp, settings, CondensedQp::default()).map_err(to_py)?),
+            QpKind::Clarabel => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
         };
         let h = ocp.horizon();
         Ok(Nmpc {

@@ -293,6 +293,20 @@ def test_solve_reads_lists_ints_and_strided_views_as_the_same_float64_arrays():
         glassbox.Nmpc(model="physics", solver="rti").solve(x0, np.zeros(2, dtype=bool), ref)
 
 
+def test_the_qp_backends_give_the_same_plan():
+    track = glassbox.Track.builtin()
+    ref = track.reference(0.0, 1.0)
+    p0 = track.points[0]
+    x0 = np.array([p0[0], p0[1], 0.0, 1.0, 0.0, 0.0])
+    plans = {}
+    for qp in ["riccati", "condensed", "clarabel"]:
+        plans[qp] = glassbox.Nmpc(model="physics", solver="sqp", qp=qp).solve(x0, np.zeros(2), ref)
+    for qp in ["condensed", "clarabel"]:
+        np.testing.assert_allclose(plans[qp].u_plan, plans["riccati"].u_plan, atol=1e-6)
+    with pytest.raises(ValueError, match="condensed"):
+        glassbox.Nmpc(model="physics", qp="dense")
+
+
 def python_loop(controller: glassbox.Controller, samples: int) -> np.ndarray:
     """The closed loop of ``glassbox simulate``, written out in Python: the true state at every
     sample."""

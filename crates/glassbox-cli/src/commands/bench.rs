@@ -178,9 +178,13 @@ pub enum Command {
         /// sqp, rti, ipopt or ipopt-lbfgs (feature `ipopt`).
         #[arg(long, default_value = "sqp")]
         solver: String,
-        /// QP backend of sqp/rti: riccati or clarabel.
+        /// QP backend of sqp/rti: riccati, condensed or clarabel.
         #[arg(long, default_value = "riccati")]
         qp: String,
+        /// Replay the same states with this QP backend too, in the same process, and report its
+        /// times as `baseline` and the median ratio `ratio_to_baseline` (per model).
+        #[arg(long)]
+        baseline_qp: Option<String>,
         /// Write the replayed OCP instances (x0, u_prev, the reference, the model parameters) and
         /// each one's optimal objective as CSV, so that another stack can re-solve them.
         #[arg(long)]
@@ -242,6 +246,7 @@ pub fn run(cmd: Command) -> CmdResult {
             library,
             solver,
             qp,
+            baseline_qp,
             export_instances,
             weights_from,
             advanced_step,
@@ -251,7 +256,7 @@ pub fn run(cmd: Command) -> CmdResult {
             &model,
             library.as_deref(),
             (&solver, advanced_step),
-            &qp,
+            (&qp, baseline_qp.as_deref()),
             export_instances.as_deref(),
             weights_from.as_deref(),
         ),
@@ -412,7 +417,7 @@ fn bench_solve(
     model: &str,
     library: Option<&std::path::Path>,
     (solver, advanced_step): (&str, bool),
-    qp: &str,
+    (qp, baseline_qp): (&str, Option<&str>),
     export: Option<&std::path::Path>,
     weights_from: Option<&std::path::Path>,
 ) -> CmdResult {
@@ -464,6 +469,17 @@ fn bench_solve(
         ..glassbox::control::factory::SolverSpec::parse(solver, qp).map_err(crate::args::user_error)?
     };
     spec.validate().map_err(crate::args::user_error)?;
+    let baseline = match baseline_qp {
+        None => None,
+        Some(name) => {
+            if !spec.solver.native() {
+                return Err(format!("--baseline-qp needs a native solver (sqp or rti), not `{solver}`"));
+            }
+            let qp = glassbox::control::factory::QpKind::parse(name)
+                .map_err(|e| format!("--baseline-qp: {}", crate::args::user_error(e)))?;
+            Some(glassbox::control::factory::SolverSpec { qp, ..spec.clone() })
+        }
+    };
     let car = CarParams::by_name(&run.car).map_err(crate::args::user_error)?;
     // the library is loaded (and checked) before the recording
     let set = if model == "ensemble" { Some(hybrid_library(&car, library)?) } else { None };
@@ -484,6 +500,22 @@ fn bench_solve(
     };
     let mut csv = String::new();
     let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
+    // the same states with the baseline backend, right after (same process, same warm starts)
+    let with_baseline =
+        |stats: &SolveBench, set: Option<&glassbox::specialist::tier::SpecialistSet>, what: &str| {
+            let Some(b) = &baseline else { return Ok::<_, String>(None) };
+            let base = solve_stats(&car, &tr, v_ref, &record, b, set, what, &mut String::new())?;
+            let ratio = stats.solve_ms.median / base.solve_ms.median;
+            Ok(Some((base, ratio)))
+        };
+    let physics_baseline = with_baseline(&physics, None, "physics")?;
+    let attach = |out: &mut serde_json::Value, b: Option<(SolveBench, f64)>| -> CmdResult {
+        if let Some((base, ratio)) = b {
+            out["baseline"] = serde_json::to_value(&base).map_err(|e| e.to_string())?;
+            out["ratio_to_baseline"] = serde_json::json!(ratio);
+        }
+        Ok(())
+    };
     let write_csv = |csv: &str| -> CmdResult {
         if let Some(path) = export {
             crate::write_file(path, &format!("{}{csv}", instances_header(spec.solver.name())))?;
@@ -493,16 +525,22 @@ fn bench_solve(
     };
     let Some(set) = set else {
         write_csv(&csv)?;
-        return print_json(&physics);
+        let mut out = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+        attach(&mut out, physics_baseline)?;
+        return print_json(&out);
     };
     let ensemble = solve_stats(&car, &tr, v_ref, &record, &spec, Some(&set), "ensemble", &mut csv)?;
+    let ensemble_baseline = with_baseline(&ensemble, Some(&set), "ensemble")?;
     write_csv(&csv)?;
     let slowdown = ensemble.solve_ms.median / physics.solve_ms.median;
     let mut out = serde_json::to_value(&ensemble).map_err(|e| e.to_string())?;
     out["slowdown"] = serde_json::json!(slowdown);
     out["library"] = serde_json::json!(set.library);
     out["weights"] = serde_json::json!("uniform (every specialist evaluated)");
-    out["physics"] = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+    attach(&mut out, ensemble_baseline)?;
+    let mut physics_out = serde_json::to_value(&physics).map_err(|e| e.to_string())?;
+    attach(&mut physics_out, physics_baseline)?;
+    out["physics"] = physics_out;
     if let Some((_, _, weights)) = &recorded {
         let flat: Vec<f64> = weights.iter().flatten().copied().collect();
         let n = weights[0].len();

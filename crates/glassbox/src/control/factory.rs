@@ -85,7 +85,7 @@ pub enum QpKind {
 }
 
 impl QpKind {
-    /// `riccati` or `clarabel`.
+    /// `riccati`, `clarabel` or `condensed`.
     pub fn name(self) -> &'static str {
         match self {
             QpKind::Riccati => "riccati",
@@ -114,7 +114,7 @@ impl std::fmt::Display for QpKind {
 pub type BoxedSolver = Box<dyn NmpcSolver + Send>;
 
 /// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
-/// `riccati` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
+/// `riccati`, `condensed` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SolverSpec {
     /// The solver.
