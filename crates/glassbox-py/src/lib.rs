@@ -442,6 +442,9 @@ impl Nmpc {
             QpKind::Riccati => Box::new(Sqp::new(&ocp, settings, RiccatiQp::default()).map_err(to_py)?)
                 as Box<dyn NmpcSolver + Send + Sync>,
             QpKind::Condensed => Box::new(Sqp::new(&ocp, settings, CondensedQp::default()).map_err(to_py)?),
+            QpKind::ActiveSet => {
+                Box::new(Sqp::new(&ocp, settings, CondensedQp::active_set()).map_err(to_py)?)
+            }
             QpKind::Clarabel => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
         };
         let h = ocp.horizon();

@@ -77,6 +77,7 @@ fn warm_started_solves_with_the_riccati_qp_do_not_allocate_at_all() {
 #[test]
 fn warm_started_solves_with_the_condensed_qp_do_not_allocate_at_all() {
     no_allocation_with(CondensedQp::default);
+    no_allocation_with(CondensedQp::active_set);
 }
 
 /// RTI, SQP and the advanced step with the QP backend `make` builds: no allocation per solve.

@@ -169,6 +169,7 @@ fn random_feasible_qps_match_clarabel() {
                     let dims = Dims { n, nx, nu, ng };
                     let mut riccati = RiccatiQp::default();
                     let mut condensed = CondensedQp::default();
+                    let mut active_set = CondensedQp::active_set();
                     for rep in 0..3 {
                         let qp = random_qp(&mut rng, dims);
                         let (mut a, mut b) = (QpSolution::new(dims), QpSolution::new(dims));
@@ -186,15 +187,20 @@ fn random_feasible_qps_match_clarabel() {
                         // condensing is for short horizons: the random dynamics grow like
                         // 1.2^N, and 50 stages of them leave the dense system ill-conditioned
                         if n <= 15 {
-                            let mut c = QpSolution::new(dims);
-                            assert_eq!(
-                                condensed.solve(&qp, &mut c),
-                                QpStatus::Solved,
-                                "{what}, condensed: {:?}",
-                                condensed.info()
-                            );
-                            assert_same(&qp, &c, &b, &format!("{what}, condensed"));
-                            assert_same_multipliers(&a, &c, &what);
+                            for solver in [&mut condensed, &mut active_set] {
+                                let mut c = QpSolution::new(dims);
+                                let name = solver.name();
+                                assert_eq!(
+                                    solver.solve(&qp, &mut c),
+                                    QpStatus::Solved,
+                                    "{what}, {name}: {:?}",
+                                    solver.info()
+                                );
+                                assert_same(&qp, &c, &b, &format!("{what}, {name}"));
+                                assert_same_multipliers(&a, &c, &format!("{what}, {name}"));
+                            }
+                            // the active-set method's own solution, not its fallback's
+                            assert_eq!(active_set.fallbacks(), 0, "{what}");
                         }
                         total_active += active(&qp, &a);
                         cases += 1;
@@ -230,6 +236,10 @@ fn warm_start_gives_the_same_solution() {
     assert_eq!(condensed.solve(&base, &mut c), QpStatus::Solved);
     assert_eq!(condensed.solve(&qp, &mut c), QpStatus::Solved);
     assert_same(&qp, &c, &b, "warm, condensed");
+    let mut active_set = CondensedQp::active_set();
+    assert_eq!(active_set.solve(&qp, &mut c), QpStatus::Solved);
+    assert_same(&qp, &c, &b, "active set");
+    assert_eq!(active_set.fallbacks(), 0);
 }
 
 #[test]
@@ -246,8 +256,10 @@ fn unreachable_state_bound_is_infeasible() {
         assert_eq!(oracle().solve(&qp, &mut b), QpStatus::Infeasible);
         let mut riccati = RiccatiQp::default();
         assert_eq!(riccati.solve(&qp, &mut a), QpStatus::Infeasible, "{dims:?}: {:?}", riccati.info());
-        let mut condensed = CondensedQp::default();
-        assert_eq!(condensed.solve(&qp, &mut a), QpStatus::Infeasible, "{dims:?}: {:?}", condensed.info());
+        for mut solver in [CondensedQp::default(), CondensedQp::active_set()] {
+            let st = solver.solve(&qp, &mut a);
+            assert_eq!(st, QpStatus::Infeasible, "{dims:?}, {}: {:?}", solver.name(), solver.info());
+        }
     }
 }
 
@@ -263,9 +275,11 @@ fn crossed_bounds_are_infeasible_and_non_finite_data_is_reported() {
     qp.a[4] = f64::NAN;
     assert_eq!(RiccatiQp::default().solve(&qp, &mut s), QpStatus::NonFinite);
     assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::NonFinite);
+    assert_eq!(CondensedQp::active_set().solve(&qp, &mut s), QpStatus::NonFinite);
     let mut qp = random_qp(&mut rng, dims);
     qp.u_lb[2] = qp.u_ub[2] + 0.1;
     assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::Infeasible);
+    assert_eq!(CondensedQp::active_set().solve(&qp, &mut s), QpStatus::Infeasible);
 }
 
 /// A Hessian that is indefinite on the dynamics (negative curvature in one input) is reported as
@@ -280,6 +294,7 @@ fn non_convex_qps_are_reported_by_both_backends() {
     let mut s = QpSolution::new(dims);
     assert_eq!(RiccatiQp::default().solve(&qp, &mut s), QpStatus::NonConvex);
     assert_eq!(CondensedQp::default().solve(&qp, &mut s), QpStatus::NonConvex);
+    assert_eq!(CondensedQp::active_set().solve(&qp, &mut s), QpStatus::NonConvex);
     // a slightly negative curvature of one input, outweighed by the states it moves
     let mut qp = random_qp(&mut rng, dims);
     qp.r_mat[3 * 4] = -0.02;
@@ -287,6 +302,8 @@ fn non_convex_qps_are_reported_by_both_backends() {
     assert_eq!(RiccatiQp::default().solve(&qp, &mut a), QpStatus::Solved);
     assert_eq!(CondensedQp::default().solve(&qp, &mut b), QpStatus::Solved);
     assert_same(&qp, &b, &a, "indefinite stage, convex on the dynamics");
+    assert_eq!(CondensedQp::active_set().solve(&qp, &mut b), QpStatus::Solved);
+    assert_same(&qp, &b, &a, "indefinite stage, convex on the dynamics (active set)");
 }
 
 #[test]
@@ -364,6 +381,7 @@ fn closed_loop_nmpc_qps_match_clarabel() {
     let model = [1.0, 1.0, 1.0];
     let mut riccati = RiccatiQp::default();
     let mut condensed = CondensedQp::default();
+    let mut active_set = CondensedQp::active_set();
     let mut compared = 0;
     for k in 0..150 {
         let rep = ctrl.step(&track, &x, &model);
@@ -373,10 +391,18 @@ fn closed_loop_nmpc_qps_match_clarabel() {
             assert_eq!(oracle().solve(qp, &mut b), QpStatus::Solved);
             assert_eq!(riccati.solve(qp, &mut a), QpStatus::Solved, "sample {k}: {:?}", riccati.info());
             assert_same(qp, &a, &b, &format!("sample {k}"));
-            let mut c = QpSolution::new(qp.dims);
-            assert_eq!(condensed.solve(qp, &mut c), QpStatus::Solved, "sample {k}: {:?}", condensed.info());
-            assert_same(qp, &c, &b, &format!("sample {k}, condensed"));
-            assert_same_multipliers(&a, &c, &format!("sample {k}"));
+            for solver in [&mut condensed, &mut active_set] {
+                let mut c = QpSolution::new(qp.dims);
+                let name = solver.name();
+                assert_eq!(
+                    solver.solve(qp, &mut c),
+                    QpStatus::Solved,
+                    "sample {k}, {name}: {:?}",
+                    solver.info()
+                );
+                assert_same(qp, &c, &b, &format!("sample {k}, {name}"));
+                assert_same_multipliers(&a, &c, &format!("sample {k}, {name}"));
+            }
             compared += 1;
         }
         x = Integrator::Rkf45.step(
@@ -386,4 +412,6 @@ fn closed_loop_nmpc_qps_match_clarabel() {
         );
     }
     assert_eq!(compared, 30);
+    // the active-set method's own solution: no QP fell back to the interior point
+    assert_eq!(active_set.fallbacks(), 0);
 }

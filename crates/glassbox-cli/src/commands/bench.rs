@@ -181,8 +181,9 @@ pub enum Command {
         /// QP backend of sqp/rti: riccati, condensed or clarabel.
         #[arg(long, default_value = "riccati")]
         qp: String,
-        /// Replay the same states with this QP backend too, in the same process, and report its
-        /// times as `baseline` and the median ratio `ratio_to_baseline` (per model).
+        /// Replay the same states with this QP backend too, in the same process, in 3 alternating
+        /// rounds, and report its times (the last round) as `baseline`, each round's ratio of the
+        /// medians as `ratio_rounds` and their median as `ratio_to_baseline` (per model).
         #[arg(long)]
         baseline_qp: Option<String>,
         /// Write the replayed OCP instances (x0, u_prev, the reference, the model parameters) and
@@ -412,6 +413,9 @@ fn record(
     Ok((car, tr, v_ref, record))
 }
 
+/// Alternating rounds of `bench solve --baseline-qp`.
+const BASELINE_ROUNDS: usize = 3;
+
 fn bench_solve(
     run: &RecordArgs,
     model: &str,
@@ -501,18 +505,28 @@ fn bench_solve(
     let mut csv = String::new();
     let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
     // the same states with the baseline backend, right after (same process, same warm starts)
+    // the same states with the baseline backend, in alternating rounds (the machine's load
+    // drifts between replays): the ratio is the median of the rounds' median ratios
     let with_baseline =
         |stats: &SolveBench, set: Option<&glassbox::specialist::tier::SpecialistSet>, what: &str| {
             let Some(b) = &baseline else { return Ok::<_, String>(None) };
-            let base = solve_stats(&car, &tr, v_ref, &record, b, set, what, &mut String::new())?;
-            let ratio = stats.solve_ms.median / base.solve_ms.median;
-            Ok(Some((base, ratio)))
+            let mut ratios = Vec::with_capacity(BASELINE_ROUNDS);
+            let mut base = solve_stats(&car, &tr, v_ref, &record, b, set, what, &mut String::new())?;
+            ratios.push(stats.solve_ms.median / base.solve_ms.median);
+            for _ in 1..BASELINE_ROUNDS {
+                let again = solve_stats(&car, &tr, v_ref, &record, &spec, set, what, &mut String::new())?;
+                base = solve_stats(&car, &tr, v_ref, &record, b, set, what, &mut String::new())?;
+                ratios.push(again.solve_ms.median / base.solve_ms.median);
+            }
+            let ratio = Percentiles::of(&ratios).median;
+            Ok(Some((base, ratio, ratios)))
         };
     let physics_baseline = with_baseline(&physics, None, "physics")?;
-    let attach = |out: &mut serde_json::Value, b: Option<(SolveBench, f64)>| -> CmdResult {
-        if let Some((base, ratio)) = b {
+    let attach = |out: &mut serde_json::Value, b: Option<(SolveBench, f64, Vec<f64>)>| -> CmdResult {
+        if let Some((base, ratio, rounds)) = b {
             out["baseline"] = serde_json::to_value(&base).map_err(|e| e.to_string())?;
             out["ratio_to_baseline"] = serde_json::json!(ratio);
+            out["ratio_rounds"] = serde_json::json!(rounds);
         }
         Ok(())
     };
@@ -734,8 +748,9 @@ fn bench_qp(run: &RecordArgs, solver: &str, reps: usize) -> CmdResult {
     eprintln!("timing {} QPs x {reps} ...", qps.len());
     let mut riccati = RiccatiQp::default();
     let mut condensed = CondensedQp::default();
+    let mut active_set = CondensedQp::active_set();
     let mut clarabel = ClarabelQp::default();
-    print_json(&qp_bench(&qps, &mut [&mut riccati, &mut condensed, &mut clarabel], reps))
+    print_json(&qp_bench(&qps, &mut [&mut riccati, &mut condensed, &mut active_set, &mut clarabel], reps))
 }
 
 fn bench_parity(

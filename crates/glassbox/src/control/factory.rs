@@ -82,24 +82,31 @@ pub enum QpKind {
     /// The same interior point on the QP condensed to the inputs (ours, allocation-free; short
     /// horizons, few inputs: the tracking NMPC).
     Condensed,
+    /// Goldfarb and Idnani's dual active-set method on the condensed QP (ours, allocation-free;
+    /// the interior point as its fallback).
+    #[serde(rename = "active-set")]
+    ActiveSet,
 }
 
 impl QpKind {
-    /// `riccati`, `clarabel` or `condensed`.
+    /// `riccati`, `clarabel`, `condensed` or `active-set`.
     pub fn name(self) -> &'static str {
         match self {
             QpKind::Riccati => "riccati",
             QpKind::Clarabel => "clarabel",
             QpKind::Condensed => "condensed",
+            QpKind::ActiveSet => "active-set",
         }
     }
 
     /// The QP backend called `name`; the error lists the valid names.
     pub fn parse(name: &str) -> Result<Self, crate::Error> {
-        [QpKind::Riccati, QpKind::Clarabel, QpKind::Condensed]
+        [QpKind::Riccati, QpKind::Clarabel, QpKind::Condensed, QpKind::ActiveSet]
             .into_iter()
             .find(|k| k.name() == name.trim())
-            .ok_or_else(|| crate::Error::unknown("QP backend", name, "riccati, clarabel, condensed"))
+            .ok_or_else(|| {
+                crate::Error::unknown("QP backend", name, "riccati, clarabel, condensed, active-set")
+            })
     }
 }
 
@@ -239,8 +246,11 @@ impl SolverSpec {
             QpKind::Clarabel => {
                 racer(Mpcc::new(ocp, track, race.clone(), ClarabelQp::default())?, converged, self.deadline_s)
             }
-            QpKind::Condensed => {
-                let qp = CondensedQp::new(crate::control::mpcc::race_qp_settings())?;
+            QpKind::Condensed | QpKind::ActiveSet => {
+                let mut qp = CondensedQp::new(crate::control::mpcc::race_qp_settings())?;
+                if self.qp == QpKind::ActiveSet {
+                    qp.method = crate::control::qp::condensed::CondensedMethod::DualActiveSet;
+                }
                 racer(Mpcc::new(ocp, track, race.clone(), qp)?, converged, self.deadline_s)
             }
         }
@@ -272,6 +282,9 @@ impl SolverSpec {
             }
             (SolverKind::Sqp | SolverKind::Rti, QpKind::Condensed) => {
                 Ok(Box::new(Sqp::new(ocp, settings, CondensedQp::default())?))
+            }
+            (SolverKind::Sqp | SolverKind::Rti, QpKind::ActiveSet) => {
+                Ok(Box::new(Sqp::new(ocp, settings, CondensedQp::active_set())?))
             }
             #[cfg(feature = "ipopt")]
             (kind, _) => {

@@ -55,12 +55,27 @@ struct Row {
     h: f64,
 }
 
-/// The condensing interior-point OCP-QP solver (see the module docs).
+/// How the condensed QP is solved.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CondensedMethod {
+    /// The Riccati backend's interior point (module docs).
+    #[default]
+    InteriorPoint,
+    /// Goldfarb and Idnani's dual active-set method (module docs), with the interior point as
+    /// its fallback.
+    DualActiveSet,
+}
+
+/// The condensing OCP-QP solver (see the module docs).
 #[derive(Default)]
 pub struct CondensedQp {
-    /// Tolerances, iteration limit and starting point (those of the Riccati backend).
+    /// Tolerances, iteration limit and starting point of the interior point (those of the
+    /// Riccati backend); the dual active-set method takes its tolerances.
     pub settings: RiccatiSettings,
+    /// The method.
+    pub method: CondensedMethod,
     info: RiccatiInfo,
+    fallbacks: usize,
     ws: Option<Workspace>,
 }
 
@@ -68,7 +83,18 @@ impl CondensedQp {
     /// A solver with checked settings.
     pub fn new(settings: RiccatiSettings) -> Result<Self, crate::Error> {
         settings.validate()?;
-        Ok(CondensedQp { settings, info: RiccatiInfo::default(), ws: None })
+        Ok(CondensedQp { settings, ..Default::default() })
+    }
+
+    /// The dual active-set method with the default settings.
+    pub fn active_set() -> Self {
+        CondensedQp { method: CondensedMethod::DualActiveSet, ..Default::default() }
+    }
+
+    /// Solves of the dual active-set method that ended on the interior point (rounding left its
+    /// residual above the tolerance, or its step limit was reached), since the solver was built.
+    pub fn fallbacks(&self) -> usize {
+        self.fallbacks
     }
 
     /// A solver for QPs of size `dims`, its workspace allocated now.
@@ -87,7 +113,10 @@ impl CondensedQp {
 
 impl QpSolver for CondensedQp {
     fn name(&self) -> &'static str {
-        "condensed"
+        match self.method {
+            CondensedMethod::InteriorPoint => "condensed",
+            CondensedMethod::DualActiveSet => "active-set",
+        }
     }
 
     fn accepts_indefinite_hessian(&self) -> bool {
@@ -99,13 +128,14 @@ impl QpSolver for CondensedQp {
             self.ws = Some(Workspace::new(qp.dims));
         }
         let ws = self.ws.as_mut().expect("just built");
-        let (set, info) = (&self.settings, &mut self.info);
-        let status = crate::util::simd::with_avx2(|| match (qp.dims.nx, qp.dims.nu) {
+        let (set, info, m) = (&self.settings, &mut self.info, self.method);
+        let (status, fell_back) = crate::util::simd::with_avx2(|| match (qp.dims.nx, qp.dims.nu) {
             // the NMPC's augmented QP, unrolled by the compiler
-            (8, 2) => ws.solve(Fixed::<8, 2>, set, qp, sol, info),
-            (6, 2) => ws.solve(Fixed::<6, 2>, set, qp, sol, info),
-            (nx, nu) => ws.solve(Dynamic { nx, nu }, set, qp, sol, info),
+            (8, 2) => ws.solve(Fixed::<8, 2>, set, m, qp, sol, info),
+            (6, 2) => ws.solve(Fixed::<6, 2>, set, m, qp, sol, info),
+            (nx, nu) => ws.solve(Dynamic { nx, nu }, set, m, qp, sol, info),
         });
+        self.fallbacks += usize::from(fell_back);
         sol.status = status;
         sol.iterations = self.info.iterations;
         sol.objective = qp.objective(&sol.x, &sol.u);
@@ -150,6 +180,16 @@ struct Workspace {
     ds: Vec<f64>,
     dl: Vec<f64>,
     kkt: Vec<f64>,
+    // the dual active-set method: J = U^{-1} rotated with the active normals, R (upper
+    // triangular, J' N = [R; 0]), the active rows and their multipliers
+    jmat: Vec<f64>,
+    rmat: Vec<f64>,
+    active: Vec<usize>,
+    is_active: Vec<bool>,
+    mult: Vec<f64>,
+    dvec: Vec<f64>,
+    zvec: Vec<f64>,
+    rvec: Vec<f64>,
     /// Whether `u` holds a previous solution (warm start).
     have_previous: bool,
 }
@@ -187,6 +227,14 @@ impl Workspace {
             ds: Vec::with_capacity(max_rows),
             dl: Vec::with_capacity(max_rows),
             kkt: z(nv * nv),
+            jmat: z(nv * nv),
+            rmat: z(nv * nv),
+            active: Vec::with_capacity(nv),
+            is_active: Vec::with_capacity(max_rows),
+            mult: z(nv),
+            dvec: z(nv),
+            zvec: z(nv),
+            rvec: z(nv),
             have_previous: false,
         }
     }
@@ -607,30 +655,242 @@ impl Workspace {
         }
     }
 
+    /// `d = J' n_r` for the normal `n_r = -sign a_r` of row `r` (rows of `J`, scaled).
+    #[inline(always)]
+    fn normal_times_j(&mut self, r: usize) {
+        let nv = self.nv;
+        let row = self.rows[r];
+        self.dvec.fill(0.0);
+        // (the rotations fill J below its diagonal: whole rows)
+        let acc = |i: usize, c: f64, d: &mut [f64], j: &[f64]| {
+            for (dk, jk) in d.iter_mut().zip(&j[i * nv..(i + 1) * nv]) {
+                *dk += c * jk;
+            }
+        };
+        match row.kind {
+            Kind::Input(i) => acc(i, -row.sign, &mut self.dvec, &self.jmat),
+            Kind::State { slot, .. } | Kind::General { slot, .. } => {
+                let (lo, hi) = self.range[slot];
+                for i in lo..hi {
+                    let a = self.dense[slot * nv + i];
+                    if a != 0.0 {
+                        acc(i, -row.sign * a, &mut self.dvec, &self.jmat);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Rotates the columns `(k, k + 1)` of `J` by `(c, s)`.
+    #[inline(always)]
+    fn rotate_j(&mut self, k: usize, c: f64, s: f64) {
+        let nv = self.nv;
+        for row in self.jmat.chunks_exact_mut(nv) {
+            let (a, b) = (row[k], row[k + 1]);
+            row[k] = c * a + s * b;
+            row[k + 1] = -s * a + c * b;
+        }
+    }
+
+    /// Drops the `l`-th active row: its column leaves `R`, whose triangle is restored by
+    /// rotations of rows that `J`'s columns follow.
+    #[inline(always)]
+    fn drop_active(&mut self, l: usize) {
+        let nv = self.nv;
+        let q = self.active.len();
+        self.is_active[self.active[l]] = false;
+        self.active.remove(l);
+        for k in l..q - 1 {
+            self.mult[k] = self.mult[k + 1];
+            for i in 0..=k + 1 {
+                self.rmat[i * nv + k] = self.rmat[i * nv + k + 1];
+            }
+        }
+        for k in l..q - 1 {
+            let (a, b) = (self.rmat[k * nv + k], self.rmat[(k + 1) * nv + k]);
+            if b == 0.0 {
+                continue;
+            }
+            let h = a.hypot(b);
+            let (c, s) = (a / h, b / h);
+            for j in k..q - 1 {
+                let (x, y) = (self.rmat[k * nv + j], self.rmat[(k + 1) * nv + j]);
+                self.rmat[k * nv + j] = c * x + s * y;
+                self.rmat[(k + 1) * nv + j] = -s * x + c * y;
+            }
+            self.rmat[(k + 1) * nv + k] = 0.0;
+            self.rotate_j(k, c, s);
+        }
+    }
+
+    /// Goldfarb and Idnani's dual active-set method on the condensed QP, from the unconstrained
+    /// minimiser, with the factor `U' U = H` in `kkt`: the most violated row enters; a step that
+    /// would make an active multiplier negative drops that row first. Every iterate is dual
+    /// feasible and the dual objective rises, so it ends in finitely many steps (the limit
+    /// guards against cycling in rounding). Returns the status and the number of additions and
+    /// drops; the multipliers are in `lam`, the slacks in `s`.
+    #[inline(always)]
+    fn dual_active_set(&mut self, tol: f64, max_steps: usize) -> (QpStatus, usize) {
+        let nv = self.nv;
+        let m = self.rows.len();
+        // J = U^{-1} by rows from the bottom (row i is zero left of the diagonal)
+        self.jmat.fill(0.0);
+        for i in (0..nv).rev() {
+            let (head, tail) = self.jmat.split_at_mut((i + 1) * nv);
+            let ji = &mut head[i * nv..];
+            ji[i] = 1.0;
+            for k in i + 1..nv {
+                let f = self.kkt[i * nv + k];
+                if f != 0.0 {
+                    let jk = &tail[(k - i - 1) * nv..(k - i) * nv];
+                    for (x, y) in ji[k..].iter_mut().zip(&jk[k..]) {
+                        *x -= f * y;
+                    }
+                }
+            }
+            let inv = 1.0 / self.kkt[i * nv + i];
+            for x in ji[i..].iter_mut() {
+                *x *= inv;
+            }
+        }
+        // the unconstrained minimiser -J J' g
+        self.dvec.fill(0.0);
+        for (i, gi) in self.g.iter().enumerate() {
+            for (dk, jk) in self.dvec[i..].iter_mut().zip(&self.jmat[i * nv + i..(i + 1) * nv]) {
+                *dk += gi * jk;
+            }
+        }
+        for i in 0..nv {
+            self.u[i] = -dot(&self.jmat[i * nv + i..(i + 1) * nv], &self.dvec[i..]);
+        }
+        self.active.clear();
+        self.is_active.clear();
+        self.is_active.resize(m, false);
+        let mut steps = 0;
+        loop {
+            // the most violated row (slack h - sign a' u below -tol)
+            let mut p = usize::MAX;
+            let mut worst = -tol;
+            for r in 0..m {
+                let row = self.rows[r];
+                let slack = row.h - row.sign * self.row_dot(&row, &self.u);
+                self.s[r] = slack;
+                if !self.is_active[r] && slack < worst {
+                    worst = slack;
+                    p = r;
+                }
+            }
+            if p == usize::MAX {
+                break;
+            }
+            let mut mult_p = 0.0;
+            loop {
+                if steps >= max_steps {
+                    return (QpStatus::MaxIterations, steps);
+                }
+                steps += 1;
+                let q = self.active.len();
+                self.normal_times_j(p);
+                // primal direction z = J_2 d_2, dual direction r = R^{-1} d_1
+                for i in 0..nv {
+                    self.zvec[i] = dot(&self.jmat[i * nv + q..(i + 1) * nv], &self.dvec[q..]);
+                }
+                for i in (0..q).rev() {
+                    let mut v = self.dvec[i];
+                    for k in i + 1..q {
+                        v -= self.rmat[i * nv + k] * self.rvec[k];
+                    }
+                    self.rvec[i] = v / self.rmat[i * nv + i];
+                }
+                // partial step: the first active multiplier to reach zero
+                let (mut t1, mut l) = (f64::INFINITY, usize::MAX);
+                for k in 0..q {
+                    if self.rvec[k] > 0.0 {
+                        let t = self.mult[k] / self.rvec[k];
+                        if t < t1 {
+                            t1 = t;
+                            l = k;
+                        }
+                    }
+                }
+                // full step: row p satisfied (z' n_p is the curvature along n_p in the free space)
+                let row = self.rows[p];
+                let zn = -row.sign * self.row_dot(&row, &self.zvec);
+                let dd = dot(&self.dvec, &self.dvec);
+                let slack = row.h - row.sign * self.row_dot(&row, &self.u);
+                let t2 = if zn > 1e-14 * dd { -slack / zn } else { f64::INFINITY };
+                if t1 == f64::INFINITY && t2 == f64::INFINITY {
+                    return (QpStatus::Infeasible, steps);
+                }
+                let t = t1.min(t2);
+                if t2 < f64::INFINITY {
+                    for (u, z) in self.u.iter_mut().zip(&self.zvec) {
+                        *u += t * z;
+                    }
+                }
+                for k in 0..q {
+                    self.mult[k] -= t * self.rvec[k];
+                }
+                mult_p += t;
+                if t2 <= t1 {
+                    // add p: rotate d below q to zero, its head is R's new column
+                    for j in (q + 1..nv).rev() {
+                        let (a, b) = (self.dvec[j - 1], self.dvec[j]);
+                        if b == 0.0 {
+                            continue;
+                        }
+                        let h = a.hypot(b);
+                        let (c, s) = (a / h, b / h);
+                        self.dvec[j - 1] = h;
+                        self.dvec[j] = 0.0;
+                        self.rotate_j(j - 1, c, s);
+                    }
+                    for i in 0..=q {
+                        self.rmat[i * nv + q] = self.dvec[i];
+                    }
+                    self.active.push(p);
+                    self.is_active[p] = true;
+                    self.mult[q] = mult_p;
+                    break;
+                }
+                self.mult[l] = 0.0;
+                self.drop_active(l);
+            }
+        }
+        for r in 0..m {
+            self.lam[r] = 0.0;
+        }
+        for (k, &r) in self.active.iter().enumerate() {
+            self.lam[r] = self.mult[k];
+        }
+        (QpStatus::Solved, steps)
+    }
+
     #[inline(always)]
     fn solve<D: StageDims>(
         &mut self,
         d: D,
         settings: &RiccatiSettings,
+        method: CondensedMethod,
         qp: &OcpQp,
         sol: &mut QpSolution,
         info: &mut RiccatiInfo,
-    ) -> QpStatus {
+    ) -> (QpStatus, bool) {
         *info = RiccatiInfo::default();
         if !qp.data_is_finite() {
-            return QpStatus::NonFinite;
+            return (QpStatus::NonFinite, false);
         }
         if !qp.bounds_are_valid() {
             self.have_previous = false;
-            return QpStatus::Infeasible;
+            return (QpStatus::Infeasible, false);
         }
         if self.dims.nx > super::riccati::MAX_NX {
-            return QpStatus::Failed;
+            return (QpStatus::Failed, false);
         }
         self.condense(qp, d);
         if !self.collect_rows(qp, d) {
             self.have_previous = false;
-            return QpStatus::Infeasible;
+            return (QpStatus::Infeasible, false);
         }
         // residual scales: those of the Riccati backend (the raw bounds, not the condensed ones)
         let inf_norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -640,10 +900,43 @@ impl Workspace {
             + [&qp.u_lb, &qp.u_ub, &qp.x_lb[self.dims.nx..], &qp.x_ub[self.dims.nx..], &qp.g_lb, &qp.g_ub]
                 .iter()
                 .fold(0.0f64, |m, v| m.max(finite_max(v)));
+        if method == CondensedMethod::DualActiveSet {
+            // the factor of H is the method's start (and its convexity check)
+            if !self.factorize(false) {
+                self.have_previous = false;
+                return (QpStatus::NonConvex, false);
+            }
+            let m = self.rows.len();
+            let (status, steps) = self.dual_active_set(settings.tol * h_scale, 4 * (self.nv + m) + 10);
+            let (rd, ri) = self.residuals();
+            *info = RiccatiInfo { iterations: steps, res_stat: rd, res_eq: 0.0, res_ineq: ri, mu: 0.0 };
+            if status == QpStatus::Solved && rd <= settings.tol * g_scale {
+                self.expand(qp, d, sol);
+                self.have_previous = true;
+                return (QpStatus::Solved, false);
+            }
+            // rounding, cycling or an infeasible QP: the interior point decides (from its own start)
+            self.have_previous = false;
+            return (self.interior_point(d, settings, qp, sol, info, (g_scale, h_scale)), true);
+        }
         if settings.check_convexity && !qp.hessian_psd && !self.factorize(false) {
             self.have_previous = false;
-            return QpStatus::NonConvex;
+            return (QpStatus::NonConvex, false);
         }
+        (self.interior_point(d, settings, qp, sol, info, (g_scale, h_scale)), false)
+    }
+
+    /// The interior point from its starting point (module docs), then the states and multipliers.
+    #[inline(always)]
+    fn interior_point<D: StageDims>(
+        &mut self,
+        d: D,
+        settings: &RiccatiSettings,
+        qp: &OcpQp,
+        sol: &mut QpSolution,
+        info: &mut RiccatiInfo,
+        (g_scale, h_scale): (f64, f64),
+    ) -> QpStatus {
         let given = settings.primal_guess
             && !(settings.warm_start && self.have_previous)
             && sol.u.len() == self.u.len()
