@@ -112,7 +112,7 @@ pub fn json_text<T: serde::Serialize>(value: &T) -> Result<String, String> {
 }
 
 /// The NMPC solver named on the command line: `sqp`, `rti` (native, with the QP backend `qp`:
-/// `riccati`, `condensed` or `clarabel`) or `ipopt` (exact Hessian; `ipopt-lbfgs` for limited memory), the
+/// `riccati`, `condensed`, `active-set` or `clarabel`) or `ipopt` (exact Hessian; `ipopt-lbfgs` for limited memory), the
 /// latter with the `ipopt` feature.
 pub fn nmpc_solver(
     name: &str,

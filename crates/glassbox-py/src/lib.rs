@@ -415,7 +415,7 @@ impl Nmpc {
 impl Nmpc {
     /// `model`: `physics` (parameters: the regime scales `(mu, mass, drag)`) or `ensemble` (the
     /// blend of `library`'s specialists; parameters: their weights). `solver`: `sqp` or `rti`;
-    /// `qp`: `riccati`, `condensed` or `clarabel`.
+    /// `qp`: `riccati`, `condensed`, `active-set` or `clarabel`.
     #[new]
     #[pyo3(signature = (car = "orca", model = "physics", library = None, solver = "sqp", qp = "riccati"))]
     fn new(car: &str, model: &str, library: Option<&Library>, solver: &str, qp: &str) -> PyResult<Self> {

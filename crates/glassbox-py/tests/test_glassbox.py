@@ -299,11 +299,11 @@ def test_the_qp_backends_give_the_same_plan():
     p0 = track.points[0]
     x0 = np.array([p0[0], p0[1], 0.0, 1.0, 0.0, 0.0])
     plans = {}
-    for qp in ["riccati", "condensed", "clarabel"]:
+    for qp in ["riccati", "condensed", "active-set", "clarabel"]:
         plans[qp] = glassbox.Nmpc(model="physics", solver="sqp", qp=qp).solve(x0, np.zeros(2), ref)
-    for qp in ["condensed", "clarabel"]:
+    for qp in ["condensed", "active-set", "clarabel"]:
         np.testing.assert_allclose(plans[qp].u_plan, plans["riccati"].u_plan, atol=1e-6)
-    with pytest.raises(ValueError, match="condensed"):
+    with pytest.raises(ValueError, match="active-set"):
         glassbox.Nmpc(model="physics", qp="dense")
 
 

@@ -178,7 +178,7 @@ pub enum Command {
         /// sqp, rti, ipopt or ipopt-lbfgs (feature `ipopt`).
         #[arg(long, default_value = "sqp")]
         solver: String,
-        /// QP backend of sqp/rti: riccati, condensed or clarabel.
+        /// QP backend of sqp/rti: riccati, condensed, active-set or clarabel.
         #[arg(long, default_value = "riccati")]
         qp: String,
         /// Replay the same states with this QP backend too, in the same process, in 3 alternating

@@ -27,7 +27,7 @@ pub struct Args {
     /// and tyre limits).
     #[arg(long, default_value = "track")]
     objective: String,
-    /// QP backend of sqp/rti: riccati, condensed or clarabel.
+    /// QP backend of sqp/rti: riccati, condensed, active-set or clarabel.
     #[arg(long, default_value = "riccati")]
     qp: String,
     /// Scenario: wet, fleet, nominal or grip.

@@ -71,7 +71,9 @@ pub struct Args {
     /// input settles, docs/racing.md).
     #[arg(long)]
     pub solver: Option<String>,
-    /// QP backend of sqp/rti: riccati (structure-exploiting interior point), condensed (the same on the QP condensed to the inputs: faster for the tracking horizon) or clarabel.
+    /// QP backend of sqp/rti: riccati (structure-exploiting interior point), condensed (the same on
+    /// the QP condensed to the inputs), active-set (Goldfarb-Idnani on the condensed QP: the
+    /// fastest for the tracking horizon; docs/nmpc.md) or clarabel.
     #[arg(long, default_value = "riccati")]
     pub qp: String,
     /// Experiment integrator: rkf45, rk4 (4 sub-steps), rk4:N.

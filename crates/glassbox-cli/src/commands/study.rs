@@ -62,7 +62,7 @@ struct RunArgs {
     /// noisy measurements its solves take many iterations, and the study hours).
     #[arg(long, default_value = "rti")]
     solver: String,
-    /// QP backend: riccati, condensed or clarabel.
+    /// QP backend: riccati, condensed, active-set or clarabel.
     #[arg(long, default_value = "riccati")]
     qp: String,
     /// Parallel runs (default: the cores). Results do not depend on it.

@@ -224,7 +224,7 @@ class Nmpc:
 
     ``model``: ``physics`` (parameters: the regime scales ``(mu, mass, drag)``) or ``ensemble``
     (parameters: the blend weights of ``library``'s specialists, on the simplex). ``solver``:
-    ``sqp`` (converged) or ``rti`` (one QP per call); ``qp``: ``riccati``, ``condensed`` or ``clarabel``.
+    ``sqp`` (converged) or ``rti`` (one QP per call); ``qp``: ``riccati``, ``condensed``, ``active-set`` or ``clarabel``.
     The workspace is allocated once; each :meth:`solve` is warm started from the last plan.
     """
 

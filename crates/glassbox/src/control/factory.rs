@@ -121,7 +121,7 @@ impl std::fmt::Display for QpKind {
 pub type BoxedSolver = Box<dyn NmpcSolver + Send>;
 
 /// An NMPC solver by name: `sqp` (converged), `rti` (one QP per sample), both with the QP backend
-/// `riccati`, `condensed` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
+/// `riccati`, `condensed`, `active-set` or `clarabel`; `ipopt` (exact Hessian) or `ipopt-lbfgs` with the feature `ipopt`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SolverSpec {
     /// The solver.

@@ -697,7 +697,7 @@ pub struct ExperimentSpec {
     pub noise_target: crate::specialist::NoiseTarget,
     /// `sqp`, `rti`, `ipopt` or `ipopt-lbfgs`.
     pub solver: SolverKind,
-    /// QP backend of `sqp`/`rti`: `riccati`, `condensed` or `clarabel`.
+    /// QP backend of `sqp`/`rti`: `riccati`, `condensed`, `active-set` or `clarabel`.
     pub qp: QpKind,
     /// The plant's integrator: `rkf45`, `rk4` or `rk4:N`.
     pub integrator: String,

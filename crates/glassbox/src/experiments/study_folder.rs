@@ -48,7 +48,7 @@ pub struct StudySpec {
     pub seeds: u64,
     /// `rti` or `sqp`.
     pub solver: SolverKind,
-    /// `riccati`, `condensed` or `clarabel`.
+    /// `riccati`, `condensed`, `active-set` or `clarabel`.
     pub qp: QpKind,
     /// Measurement noise on every tier (off by default; Tier 2 has its own).
     pub measurement_noise: Option<f64>,
