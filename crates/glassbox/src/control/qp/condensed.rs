@@ -29,6 +29,7 @@
 //!
 //! All memory is allocated when the solver is built (or when the QP's dimensions change).
 
+use super::ipm::RowIterate;
 use super::riccati::{at_b_acc, atv_acc, Dynamic, Fixed, RiccatiInfo, RiccatiSettings, StageDims};
 use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::util::linalg::dot;
@@ -169,16 +170,12 @@ struct Workspace {
     rows: Vec<Row>,
     // iterate
     u: Vec<f64>,
-    s: Vec<f64>,
-    lam: Vec<f64>,
+    /// Slacks, multipliers and their directions, one per inequality row.
+    ip: RowIterate,
     // residuals, right-hand sides, direction
     grad: Vec<f64>,
     gh: Vec<f64>,
-    ri: Vec<f64>,
-    rc: Vec<f64>,
     du: Vec<f64>,
-    ds: Vec<f64>,
-    dl: Vec<f64>,
     kkt: Vec<f64>,
     // the dual active-set method: J = U^{-1} rotated with the active normals, R (upper
     // triangular, J' N = [R; 0]), the active rows and their multipliers
@@ -217,15 +214,10 @@ impl Workspace {
             offset: z(slots),
             rows: Vec::with_capacity(max_rows),
             u: z(nv),
-            s: Vec::with_capacity(max_rows),
-            lam: Vec::with_capacity(max_rows),
+            ip: RowIterate::with_capacity(max_rows),
             grad: z(nv),
             gh: z(nv),
-            ri: Vec::with_capacity(max_rows),
-            rc: Vec::with_capacity(max_rows),
             du: z(nv),
-            ds: Vec::with_capacity(max_rows),
-            dl: Vec::with_capacity(max_rows),
             kkt: z(nv * nv),
             jmat: z(nv * nv),
             rmat: z(nv * nv),
@@ -431,10 +423,7 @@ impl Workspace {
             }
         }
         let m = self.rows.len();
-        for v in [&mut self.s, &mut self.lam, &mut self.ri, &mut self.rc, &mut self.ds, &mut self.dl] {
-            v.clear();
-            v.resize(m, 0.0);
-        }
+        self.ip.reset(m);
         consistent
     }
 
@@ -492,10 +481,10 @@ impl Workspace {
         for r in 0..self.rows.len() {
             let row = self.rows[r];
             let gap = row.h - row.sign * self.row_dot(&row, &self.u);
-            self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
-            self.lam[r] = mu0 / self.s[r];
+            self.ip.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
+            self.ip.lam[r] = mu0 / self.ip.s[r];
             if let (true, Kind::Input(i)) = (from_gradient, row.kind) {
-                self.lam[r] = self.lam[r].max(-row.sign * self.grad[i]);
+                self.ip.lam[r] = self.ip.lam[r].max(-row.sign * self.grad[i]);
             }
         }
     }
@@ -510,10 +499,17 @@ impl Workspace {
         let mut rii = 0.0f64;
         for r in 0..self.rows.len() {
             let row = self.rows[r];
-            let res = row.sign * self.row_dot(&row, &self.u) + self.s[r] - row.h;
-            self.ri[r] = res;
+            let res = row.sign * self.row_dot(&row, &self.u) + self.ip.s[r] - row.h;
+            self.ip.ri[r] = res;
             rii = rii.max(res.abs());
-            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * self.lam[r], &mut self.grad);
+            Self::row_axpy(
+                &self.dense,
+                &self.range,
+                self.nv,
+                &row,
+                row.sign * self.ip.lam[r],
+                &mut self.grad,
+            );
         }
         let rd = self.grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         (rd, rii)
@@ -526,7 +522,7 @@ impl Workspace {
         self.kkt.copy_from_slice(&self.h);
         if barrier {
             for r in 0..self.rows.len() {
-                let w = self.lam[r] / self.s[r];
+                let w = self.ip.lam[r] / self.ip.s[r];
                 match self.rows[r].kind {
                     Kind::Input(i) => self.kkt[i * nv + i] += w,
                     Kind::State { slot, .. } | Kind::General { slot, .. } => {
@@ -554,7 +550,7 @@ impl Workspace {
         self.gh.copy_from_slice(&self.grad);
         for r in 0..self.rows.len() {
             let row = self.rows[r];
-            let coef = (self.lam[r] * self.ri[r] - self.rc[r]) / self.s[r];
+            let coef = (self.ip.lam[r] * self.ip.ri[r] - self.ip.rc[r]) / self.ip.s[r];
             Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * coef, &mut self.gh);
         }
         for (d, g) in self.du.iter_mut().zip(&self.gh) {
@@ -563,32 +559,17 @@ impl Workspace {
         upper_solve(&self.kkt, self.nv, &mut self.du);
         for r in 0..self.rows.len() {
             let row = self.rows[r];
-            let ds = -self.ri[r] - row.sign * self.row_dot(&row, &self.du);
-            self.ds[r] = ds;
-            self.dl[r] = (-self.rc[r] - self.lam[r] * ds) / self.s[r];
+            let ds = -self.ip.ri[r] - row.sign * self.row_dot(&row, &self.du);
+            self.ip.ds[r] = ds;
+            self.ip.dl[r] = (-self.ip.rc[r] - self.ip.lam[r] * ds) / self.ip.s[r];
         }
-    }
-
-    /// Largest step in `(0, 1]` that keeps slacks and multipliers non-negative.
-    #[inline(always)]
-    fn max_step(&self) -> f64 {
-        let mut alpha: f64 = 1.0;
-        for r in 0..self.rows.len() {
-            if self.ds[r] < 0.0 {
-                alpha = alpha.min(-self.s[r] / self.ds[r]);
-            }
-            if self.dl[r] < 0.0 {
-                alpha = alpha.min(-self.lam[r] / self.dl[r]);
-            }
-        }
-        alpha
     }
 
     /// Whether the multipliers' direction certifies primal infeasibility: `G' lambda ~ 0` with
     /// `lambda' (G u - h) > 0` (the dynamics are eliminated).
     #[inline(always)]
     fn infeasibility_certificate(&mut self) -> bool {
-        let scale = self.lam.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let scale = self.ip.lam.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         if scale < 1e6 {
             return false;
         }
@@ -596,8 +577,8 @@ impl Workspace {
         let mut value = 0.0;
         for r in 0..self.rows.len() {
             let row = self.rows[r];
-            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * self.lam[r], &mut self.gh);
-            value += self.lam[r] * (self.ri[r] - self.s[r]);
+            Self::row_axpy(&self.dense, &self.range, self.nv, &row, row.sign * self.ip.lam[r], &mut self.gh);
+            value += self.ip.lam[r] * (self.ip.ri[r] - self.ip.s[r]);
         }
         let res = self.gh.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let zmax = self.u.iter().fold(1.0f64, |m, v| m.max(v.abs()));
@@ -640,7 +621,7 @@ impl Workspace {
                 if row.stage != k {
                     continue;
                 }
-                let l = row.sign * self.lam[r];
+                let l = row.sign * self.ip.lam[r];
                 match row.kind {
                     Kind::State { j, .. } => t[j] += l,
                     Kind::General { i, .. } => {
@@ -774,7 +755,7 @@ impl Workspace {
             for r in 0..m {
                 let row = self.rows[r];
                 let slack = row.h - row.sign * self.row_dot(&row, &self.u);
-                self.s[r] = slack;
+                self.ip.s[r] = slack;
                 if !self.is_active[r] && slack < worst {
                     worst = slack;
                     p = r;
@@ -858,10 +839,10 @@ impl Workspace {
             }
         }
         for r in 0..m {
-            self.lam[r] = 0.0;
+            self.ip.lam[r] = 0.0;
         }
         for (k, &r) in self.active.iter().enumerate() {
-            self.lam[r] = self.mult[k];
+            self.ip.lam[r] = self.mult[k];
         }
         (QpStatus::Solved, steps)
     }
@@ -949,8 +930,8 @@ impl Workspace {
         let mut status = QpStatus::MaxIterations;
         for it in 0..=settings.max_iter {
             let (rd, ri) = self.residuals();
-            let mu = if m > 0 { dot(&self.s, &self.lam) / m as f64 } else { 0.0 };
-            let comp_max = self.s.iter().zip(&self.lam).fold(0.0f64, |c, (s, l)| c.max(s * l));
+            let mu = if m > 0 { dot(&self.ip.s, &self.ip.lam) / m as f64 } else { 0.0 };
+            let comp_max = self.ip.comp_max();
             *info = RiccatiInfo { iterations: it, res_stat: rd, res_eq: 0.0, res_ineq: ri, mu };
             if !(rd.is_finite() && ri.is_finite() && mu.is_finite()) {
                 status = QpStatus::NonFinite;
@@ -971,34 +952,18 @@ impl Workspace {
                 status = QpStatus::Failed;
                 break;
             }
-            // predictor (affine scaling)
-            for r in 0..m {
-                self.rc[r] = self.s[r] * self.lam[r];
-            }
+            // predictor (affine scaling), then the corrector
+            self.ip.affine_rhs();
             self.direction();
             if m > 0 {
-                let alpha_aff = self.max_step();
-                let mut mu_aff = 0.0;
-                for r in 0..m {
-                    mu_aff += (self.s[r] + alpha_aff * self.ds[r]) * (self.lam[r] + alpha_aff * self.dl[r]);
-                }
-                mu_aff /= m as f64;
-                let sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
-                let target = (sigma * mu).max(0.1 * settings.tol_comp);
-                // corrector: second-order term and centring
-                for r in 0..m {
-                    self.rc[r] = self.s[r] * self.lam[r] + self.ds[r] * self.dl[r] - target;
-                }
+                self.ip.corrector_rhs(mu, settings.tol_comp);
                 self.direction();
             }
-            let alpha = if m == 0 { 1.0 } else { (settings.tau * self.max_step()).min(1.0) };
+            let alpha = if m == 0 { 1.0 } else { (settings.tau * self.ip.max_step()).min(1.0) };
             for (u, d) in self.u.iter_mut().zip(&self.du) {
                 *u += alpha * d;
             }
-            for r in 0..m {
-                self.s[r] += alpha * self.ds[r];
-                self.lam[r] += alpha * self.dl[r];
-            }
+            self.ip.step(alpha);
         }
         self.expand(qp, d, sol);
         self.have_previous = status == QpStatus::Solved;

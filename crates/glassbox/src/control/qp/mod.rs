@@ -16,6 +16,7 @@
 
 pub mod clarabel;
 pub mod condensed;
+mod ipm;
 pub mod riccati;
 
 use serde::Serialize;

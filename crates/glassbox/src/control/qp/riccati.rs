@@ -24,6 +24,7 @@
 //!
 //! All memory is allocated when the solver is built (or when the QP's dimensions change).
 
+use super::ipm::RowIterate;
 use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::util::linalg::dot;
 use serde::{Deserialize, Serialize};
@@ -215,11 +216,10 @@ struct Workspace {
     x: Vec<f64>,
     u: Vec<f64>,
     pi: Vec<f64>,
-    s: Vec<f64>,
-    lam: Vec<f64>,
+    /// Slacks, multipliers and their directions, one per inequality row.
+    ip: RowIterate,
     // residuals: dynamics, inequalities, and the gradient H z + g + G' lambda (without E' pi)
     re: Vec<f64>,
-    ri: Vec<f64>,
     gx: Vec<f64>,
     gu: Vec<f64>,
     // factorisation: P_k (k = 0..N), K_k, Cholesky factors of R^_k
@@ -233,7 +233,6 @@ struct Workspace {
     pa: Vec<f64>,
     pb: Vec<f64>,
     // right-hand side and direction
-    rc: Vec<f64>,
     p_vec: Vec<f64>,
     kff: Vec<f64>,
     v: Vec<f64>,
@@ -242,8 +241,6 @@ struct Workspace {
     dx: Vec<f64>,
     du: Vec<f64>,
     pi_plus: Vec<f64>,
-    ds: Vec<f64>,
-    dl: Vec<f64>,
     /// Whether `x`/`u` hold a previous solution (warm start).
     have_previous: bool,
 }
@@ -260,10 +257,8 @@ impl Workspace {
             x: z((n + 1) * nx),
             u: z(n * nu),
             pi: z(n * nx),
-            s: Vec::with_capacity(max_rows),
-            lam: Vec::with_capacity(max_rows),
+            ip: RowIterate::with_capacity(max_rows),
             re: z(n * nx),
-            ri: Vec::with_capacity(max_rows),
             gx: z((n + 1) * nx),
             gu: z(n * nu),
             p_mat: z((n + 1) * nx * nx),
@@ -274,7 +269,6 @@ impl Workspace {
             rt: z(nu * nu),
             pa: z(nx * nx),
             pb: z(nx * nx.max(nu)),
-            rc: Vec::with_capacity(max_rows),
             p_vec: z((n + 1) * nx),
             kff: z(n * nu),
             v: z(nx.max(nu)),
@@ -283,8 +277,6 @@ impl Workspace {
             dx: z((n + 1) * nx),
             du: z(n * nu),
             pi_plus: z(n * nx),
-            ds: Vec::with_capacity(max_rows),
-            dl: Vec::with_capacity(max_rows),
             have_previous: false,
         }
     }
@@ -323,10 +315,7 @@ impl Workspace {
         }
         self.row_start[n + 1] = self.rows.len();
         let m = self.rows.len();
-        for v in [&mut self.s, &mut self.lam, &mut self.ri, &mut self.rc, &mut self.ds, &mut self.dl] {
-            v.clear();
-            v.resize(m, 0.0);
-        }
+        self.ip.reset(m);
         consistent
     }
 
@@ -418,15 +407,15 @@ impl Workspace {
             for r in self.row_start[k]..self.row_start[k + 1] {
                 let row = &self.rows[r];
                 let gap = row.h - Self::row_dot(qp, d, k, row, xk, uk);
-                self.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
-                self.lam[r] = mu0 / self.s[r];
+                self.ip.s[r] = gap.max(1e-2 * (1.0 + row.h.abs())).max(1e-2);
+                self.ip.lam[r] = mu0 / self.ip.s[r];
                 if let (true, Kind::U(j)) = (from_gradient, row.kind) {
                     // (r + R u + S x)_j: what the bound's multiplier balances at stationarity
                     let i = k * nu + j;
                     let g = qp.r[i]
                         + dot(&qp.r_mat[i * nu..(i + 1) * nu], uk)
                         + dot(&qp.s_mat[i * nx..(i + 1) * nx], xk);
-                    self.lam[r] = self.lam[r].max(-row.sign * g);
+                    self.ip.lam[r] = self.ip.lam[r].max(-row.sign * g);
                 }
             }
         }
@@ -478,10 +467,10 @@ impl Workspace {
             let gu = if k < n { &mut self.gu[k * nu..(k + 1) * nu] } else { &mut [][..] };
             for r in self.row_start[k]..self.row_start[k + 1] {
                 let row = &self.rows[r];
-                let res = Self::row_dot(qp, d, k, row, xk, uk) + self.s[r] - row.h;
-                self.ri[r] = res;
+                let res = Self::row_dot(qp, d, k, row, xk, uk) + self.ip.s[r] - row.h;
+                self.ip.ri[r] = res;
                 rii = rii.max(res.abs());
-                Self::row_axpy(qp, d, k, row, self.lam[r], gx, gu);
+                Self::row_axpy(qp, d, k, row, self.ip.lam[r], gx, gu);
             }
         }
         // stationarity: add E' pi (x_{k+1} enters stage k's dynamics with -I)
@@ -499,7 +488,7 @@ impl Workspace {
             let p = &mut self.p_mat[n * nx * nx..(n + 1) * nx * nx];
             p.copy_from_slice(&qp.q_mat[n * nx * nx..(n + 1) * nx * nx]);
             for r in self.row_start[n]..self.row_start[n + 1] {
-                let w = if barrier { self.lam[r] / self.s[r] } else { 0.0 };
+                let w = if barrier { self.ip.lam[r] / self.ip.s[r] } else { 0.0 };
                 if let Kind::X(j) = self.rows[r].kind {
                     p[j * nx + j] += w;
                 }
@@ -511,7 +500,7 @@ impl Workspace {
             self.st.copy_from_slice(&qp.s_mat[k * nu * nx..(k + 1) * nu * nx]);
             self.rt.copy_from_slice(&qp.r_mat[k * nu * nu..(k + 1) * nu * nu]);
             for r in self.row_start[k]..self.row_start[k + 1] {
-                let w = if barrier { self.lam[r] / self.s[r] } else { 0.0 };
+                let w = if barrier { self.ip.lam[r] / self.ip.s[r] } else { 0.0 };
                 match self.rows[r].kind {
                     Kind::X(j) => self.qt[j * nx + j] += w,
                     Kind::U(j) => self.rt[j * nu + j] += w,
@@ -559,7 +548,7 @@ impl Workspace {
         true
     }
 
-    /// Newton direction for the complementarity right-hand side `rc` (in `self.rc`), with the
+    /// Newton direction for the complementarity right-hand side `rc` (in `self.ip.rc`), with the
     /// factorisation of the last [`Self::factorize`].
     #[inline(always)]
     fn direction<D: StageDims>(&mut self, qp: &OcpQp, d: D) {
@@ -571,7 +560,7 @@ impl Workspace {
             let gx = &mut self.gxh[k * nx..(k + 1) * nx];
             let gu = if k < n { &mut self.guh[k * nu..(k + 1) * nu] } else { &mut [][..] };
             for r in self.row_start[k]..self.row_start[k + 1] {
-                let coef = (self.lam[r] * self.ri[r] - self.rc[r]) / self.s[r];
+                let coef = (self.ip.lam[r] * self.ip.ri[r] - self.ip.rc[r]) / self.ip.s[r];
                 Self::row_axpy(qp, d, k, &self.rows[r], coef, gx, gu);
             }
         }
@@ -629,33 +618,18 @@ impl Workspace {
             let dxk = &self.dx[k * nx..(k + 1) * nx];
             let duk = if k < n { &self.du[k * nu..(k + 1) * nu] } else { &[][..] };
             for r in self.row_start[k]..self.row_start[k + 1] {
-                let ds = -self.ri[r] - Self::row_dot(qp, d, k, &self.rows[r], dxk, duk);
-                self.ds[r] = ds;
-                self.dl[r] = (-self.rc[r] - self.lam[r] * ds) / self.s[r];
+                let ds = -self.ip.ri[r] - Self::row_dot(qp, d, k, &self.rows[r], dxk, duk);
+                self.ip.ds[r] = ds;
+                self.ip.dl[r] = (-self.ip.rc[r] - self.ip.lam[r] * ds) / self.ip.s[r];
             }
         }
-    }
-
-    /// Largest step in `(0, 1]` that keeps slacks and multipliers non-negative.
-    #[inline(always)]
-    fn max_step(&self) -> f64 {
-        let mut alpha: f64 = 1.0;
-        for r in 0..self.rows.len() {
-            if self.ds[r] < 0.0 {
-                alpha = alpha.min(-self.s[r] / self.ds[r]);
-            }
-            if self.dl[r] < 0.0 {
-                alpha = alpha.min(-self.lam[r] / self.dl[r]);
-            }
-        }
-        alpha
     }
 
     /// Whether the multipliers' direction certifies primal infeasibility (module docs).
     #[inline(always)]
     fn infeasibility_certificate<D: StageDims>(&self, qp: &OcpQp, d: D) -> bool {
         let (n, nx, nu) = (self.dims.n, d.nx(), d.nu());
-        let scale = self.lam.iter().chain(&self.pi).fold(0.0f64, |m, v| m.max(v.abs()));
+        let scale = self.ip.lam.iter().chain(&self.pi).fold(0.0f64, |m, v| m.max(v.abs()));
         if scale < 1e6 {
             return false;
         }
@@ -669,7 +643,7 @@ impl Workspace {
             gu[..nu].fill(0.0);
             for r in self.row_start[k]..self.row_start[k + 1] {
                 let gus = if k < n { &mut gu[..nu] } else { &mut [][..] };
-                Self::row_axpy(qp, d, k, &self.rows[r], self.lam[r], &mut gx[..nx], gus);
+                Self::row_axpy(qp, d, k, &self.rows[r], self.ip.lam[r], &mut gx[..nx], gus);
             }
             res = res.max(stage_stationarity(qp, d, k, &gx[..nx], &gu[..nu], &self.pi, &mut t[..nx]));
         }
@@ -679,7 +653,7 @@ impl Workspace {
             value += p * r;
         }
         for r in 0..self.rows.len() {
-            value += self.lam[r] * (self.ri[r] - self.s[r]);
+            value += self.ip.lam[r] * (self.ip.ri[r] - self.ip.s[r]);
         }
         let zmax = self.x.iter().chain(&self.u).fold(1.0f64, |m, v| m.max(v.abs()));
         res / scale <= 1e-6 && value / scale > 1e-6 * zmax.max(1.0) + res / scale * zmax
@@ -733,8 +707,8 @@ impl Workspace {
         let mut status = QpStatus::MaxIterations;
         for it in 0..=settings.max_iter {
             let (rd, re, ri) = self.residuals(qp, d);
-            let mu = if m > 0 { dot(&self.s, &self.lam) / m as f64 } else { 0.0 };
-            let comp_max = self.s.iter().zip(&self.lam).fold(0.0f64, |c, (s, l)| c.max(s * l));
+            let mu = if m > 0 { dot(&self.ip.s, &self.ip.lam) / m as f64 } else { 0.0 };
+            let comp_max = self.ip.comp_max();
             *info = RiccatiInfo { iterations: it, res_stat: rd, res_eq: re, res_ineq: ri, mu };
             if !(rd.is_finite() && re.is_finite() && ri.is_finite() && mu.is_finite()) {
                 status = QpStatus::NonFinite;
@@ -759,29 +733,14 @@ impl Workspace {
                 status = QpStatus::Failed;
                 break;
             }
-            // predictor (affine scaling)
-            for r in 0..m {
-                self.rc[r] = self.s[r] * self.lam[r];
-            }
+            // predictor (affine scaling), then the corrector
+            self.ip.affine_rhs();
             self.direction(qp, d);
-            let alpha_aff = self.max_step();
             if m > 0 {
-                let mut mu_aff = 0.0;
-                for r in 0..m {
-                    mu_aff += (self.s[r] + alpha_aff * self.ds[r]) * (self.lam[r] + alpha_aff * self.dl[r]);
-                }
-                mu_aff /= m as f64;
-                let sigma = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
-                // centring target, kept above a tenth of the tolerance: beyond it the barrier
-                // weights lambda / s only lose conditioning
-                let target = (sigma * mu).max(0.1 * settings.tol_comp);
-                // corrector: second-order term and centring
-                for r in 0..m {
-                    self.rc[r] = self.s[r] * self.lam[r] + self.ds[r] * self.dl[r] - target;
-                }
+                self.ip.corrector_rhs(mu, settings.tol_comp);
                 self.direction(qp, d);
             }
-            let alpha = (settings.tau * self.max_step()).min(1.0);
+            let alpha = (settings.tau * self.ip.max_step()).min(1.0);
             let alpha = if m == 0 { 1.0 } else { alpha };
             for i in 0..(n + 1) * nx {
                 self.x[i] += alpha * self.dx[i];
@@ -792,10 +751,7 @@ impl Workspace {
             for i in 0..n * nx {
                 self.pi[i] += alpha * (self.pi_plus[i] - self.pi[i]);
             }
-            for r in 0..m {
-                self.s[r] += alpha * self.ds[r];
-                self.lam[r] += alpha * self.dl[r];
-            }
+            self.ip.step(alpha);
         }
         sol.x.copy_from_slice(&self.x);
         sol.u.copy_from_slice(&self.u);
