@@ -456,6 +456,31 @@ fn bench_race_reports_the_feedback_and_its_preparation() {
     assert!(!ok && (err.contains("rti or sqp") || err.contains("feature `ipopt`")), "{err}");
 }
 
+/// Two QP backends on the same states in one process: the same solves (every one solved, the
+/// same median SQP iterations: both solve each QP to its optimum), times in one JSON with their
+/// ratio per round; a backend that does not exist, or a baseline for IPOPT, is refused.
+#[test]
+fn bench_solve_replays_a_baseline_qp_beside_the_chosen_one() {
+    let args = ["bench", "solve", "--duration", "2", "--solver", "sqp", "--json", "--quiet"];
+    let (ok, stdout, err) = glassbox(&[&args[..], &["--qp", "active-set", "--baseline-qp", "riccati"]].concat());
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    let (a, b) = (&v, &v["baseline"]);
+    assert_eq!(a["qp"], "sqp/active-set", "{v}");
+    assert_eq!(b["qp"], "sqp/riccati", "{v}");
+    assert_eq!(a["solves"], b["solves"], "{v}");
+    assert_eq!(a["status"], b["status"], "{v}");
+    assert_eq!(a["iterations"]["median"], b["iterations"]["median"], "{v}");
+    let rounds = v["ratio_rounds"].as_array().expect("rounds");
+    assert_eq!(rounds.len(), 3, "{v}");
+    assert!(rounds.iter().all(|r| r.as_f64().is_some_and(|r| r > 0.0)), "{v}");
+    assert!(v["ratio_to_baseline"].as_f64().is_some_and(|r| r > 0.0), "{v}");
+    let (ok, _, err) = glassbox(&[&args[..], &["--baseline-qp", "dense"]].concat());
+    assert!(!ok && err.contains("--baseline-qp") && err.contains("active-set"), "{err}");
+    let (ok, _, err) = glassbox(&["bench", "solve", "--solver", "ipopt", "--baseline-qp", "riccati"]);
+    assert!(!ok && (err.contains("native solver") || err.contains("feature `ipopt`")), "{err}");
+}
+
 #[test]
 fn a_recorded_run_is_redone_as_it_was_by_config() {
     let first = tmp("config_first");
