@@ -1,6 +1,10 @@
-//! The condensing backend: the states are eliminated once per QP and the same primal-dual
-//! interior-point method as [`super::riccati`] (Mehrotra predictor-corrector, the same settings
-//! [`RiccatiSettings`], the same stopping test) runs on the dense QP in the inputs alone.
+//! The condensing backends: the states are eliminated once per QP, and the dense QP in the inputs
+//! alone is solved by one of two methods ([`CondensedMethod`]):
+//!
+//! * the same primal-dual interior-point method as [`super::riccati`] (Mehrotra
+//!   predictor-corrector, the same settings [`RiccatiSettings`], the same stopping test;
+//!   `--qp condensed`);
+//! * Goldfarb and Idnani's dual active-set method (`--qp active-set`), below.
 //!
 //! With `x_k = xbar_k + Gamma_k u` (`xbar` the free response from `x_0`, `Gamma_{k+1} = [A_k
 //! Gamma_k, B_k]`) the OCP-QP becomes `min 1/2 u' H u + g' u` subject to the input bounds and
@@ -26,6 +30,25 @@
 //! multipliers by the adjoint recursion of the stationarity in `x_k`,
 //! `pi_{k-1} = Q_k x_k + S_k' u_k + q_k + G_xk' lambda_k + A_k' pi_k`. The Hessian is accepted
 //! when `H` (the reduced Hessian) is positive definite, as with the Riccati recursion.
+//!
+//! The dual active-set method (Goldfarb and Idnani, Math. Programming 27, 1983; the algorithm of
+//! quadprog) starts from the unconstrained minimiser `-H^{-1} g` with `J = U^{-1}` (`U' U = H`,
+//! the factor that is also the convexity check) and repeatedly adds the most violated row `p`:
+//! with `d = J' n_p` the primal direction is `z = J_2 d_2` (the columns of `J` beyond the `q`
+//! active rows) and the dual direction `r = R^{-1} d_1`; the step is the smaller of the full step
+//! that satisfies row `p` and the partial step at which an active multiplier reaches zero (that
+//! row is dropped first). `J' N = [R; 0]` is kept for the active normals `N` by Givens rotations
+//! of `J`'s columns on adding (zeroing `d` below `q`) and on dropping (restoring `R`'s triangle),
+//! `O((N nu)^2)` each. Every iterate is dual feasible and the dual objective rises, so it ends at
+//! the exact solution in finitely many steps; the tracking NMPC's plan touches no bound in most
+//! samples, where the QP costs the condensing and one factorisation. The stationarity residual
+//! is checked at the end: above the interior point's tolerance, at the step limit, or for a QP
+//! it finds infeasible, the interior point solves the QP instead ([`CondensedQp::fallbacks`]).
+//! Why our own: Clarabel (the conic solver we use elsewhere) takes 1.2 ms on these QPs (`bench
+//! qp`), and the pure-Rust `quadprog` crate (0.0.x, the same method) allocates its result and
+//! workspace in every call, takes the constraints as a dense matrix (here 90 rows of one or two
+//! non-zeros) and factorises `H` itself, where this one reuses the convexity check's factor; it
+//! was not measured here.
 //!
 //! All memory is allocated when the solver is built (or when the QP's dimensions change).
 
