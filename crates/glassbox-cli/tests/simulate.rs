@@ -462,7 +462,8 @@ fn bench_race_reports_the_feedback_and_its_preparation() {
 #[test]
 fn bench_solve_replays_a_baseline_qp_beside_the_chosen_one() {
     let args = ["bench", "solve", "--duration", "2", "--solver", "sqp", "--json", "--quiet"];
-    let (ok, stdout, err) = glassbox(&[&args[..], &["--qp", "active-set", "--baseline-qp", "riccati"]].concat());
+    let (ok, stdout, err) =
+        glassbox(&[&args[..], &["--qp", "active-set", "--baseline-qp", "riccati"]].concat());
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
     let (a, b) = (&v, &v["baseline"]);
