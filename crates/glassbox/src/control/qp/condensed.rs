@@ -129,7 +129,8 @@ impl CondensedQp {
     }
 
     /// Residuals and iterations of the last solve (`res_eq` is 0: the states are rolled out
-    /// from the inputs).
+    /// from the inputs; the dual active-set method's `iterations` are its additions and drops,
+    /// `mu` is 0).
     pub fn info(&self) -> RiccatiInfo {
         self.info
     }
