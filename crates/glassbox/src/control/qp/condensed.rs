@@ -53,7 +53,9 @@
 //! All memory is allocated when the solver is built (or when the QP's dimensions change).
 
 use super::ipm::RowIterate;
-use super::riccati::{at_b_acc, atv_acc, Dynamic, Fixed, RiccatiInfo, RiccatiSettings, StageDims};
+use super::riccati::{
+    at_b_acc, atv_acc, p_times_a, symmetrise, Dynamic, Fixed, RiccatiInfo, RiccatiSettings, StageDims,
+};
 use super::{Dims, OcpQp, QpSolution, QpSolver, QpStatus};
 use crate::util::linalg::dot;
 
@@ -189,8 +191,6 @@ struct Workspace {
     /// Dense rows (`nv` each) and their non-zero column ranges.
     dense: Vec<f64>,
     range: Vec<(usize, usize)>,
-    /// Constant part of each dense row, `a_x' xbar_k`.
-    offset: Vec<f64>,
     rows: Vec<Row>,
     // iterate
     u: Vec<f64>,
@@ -235,7 +235,6 @@ impl Workspace {
             g: z(nv),
             dense: z(slots * nv),
             range: vec![(0, 0); slots],
-            offset: z(slots),
             rows: Vec::with_capacity(max_rows),
             u: z(nv),
             ip: RowIterate::with_capacity(max_rows),
@@ -296,24 +295,11 @@ impl Workspace {
             let (lo, hi) = self.p_mat.split_at_mut((k + 1) * nx * nx);
             let pn = &hi[..nx * nx];
             let a = &qp.a[k * nx * nx..(k + 1) * nx * nx];
-            // A' P by rows of A (its structural zeros skipped), transposed to P A; then A' (P A)
-            self.m_mat.fill(0.0);
-            at_b_acc(&mut self.m_mat, a, pn, nx, nx, nx);
-            for i in 0..nx {
-                for j in 0..nx {
-                    self.pa[i * nx + j] = self.m_mat[j * nx + i];
-                }
-            }
+            p_times_a(&mut self.pa, &mut self.m_mat, a, pn, nx);
             let pk = &mut lo[k * nx * nx..];
             pk.copy_from_slice(&qp.q_mat[k * nx * nx..(k + 1) * nx * nx]);
             at_b_acc(pk, a, &self.pa, nx, nx, nx);
-            for i in 0..nx {
-                for j in 0..i {
-                    let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
-                    pk[i * nx + j] = m;
-                    pk[j * nx + i] = m;
-                }
-            }
+            symmetrise(pk, nx);
         }
         // H by block rows i (lower part, columns 0..(i+1) nu), then mirrored
         for i in 0..n {
@@ -410,8 +396,9 @@ impl Workspace {
                     let row = &mut self.dense[slot * nv..(slot + 1) * nv];
                     row.copy_from_slice(&self.gam[(k * nx + j) * nv..(k * nx + j + 1) * nv]);
                     self.range[slot] = nonzero_range(row);
-                    self.offset[slot] = self.xbar[k * nx + j];
-                    push(&mut self.rows, Kind::State { j, slot }, k, lb, ub, self.offset[slot]);
+                    // the row's constant part, a_x' xbar_k
+                    let off = self.xbar[k * nx + j];
+                    push(&mut self.rows, Kind::State { j, slot }, k, lb, ub, off);
                     slot += 1;
                 }
             }
@@ -440,8 +427,8 @@ impl Workspace {
                         *r += d;
                     }
                     self.range[slot] = nonzero_range(row);
-                    self.offset[slot] = dot(c, &self.xbar[k * nx..(k + 1) * nx]);
-                    push(&mut self.rows, Kind::General { i, slot }, k, lb, ub, self.offset[slot]);
+                    let off = dot(c, &self.xbar[k * nx..(k + 1) * nx]);
+                    push(&mut self.rows, Kind::General { i, slot }, k, lb, ub, off);
                     slot += 1;
                 }
             }
@@ -614,17 +601,7 @@ impl Workspace {
     fn expand<D: StageDims>(&self, qp: &OcpQp, d: D, sol: &mut QpSolution) {
         let (n, nx, nu, ng) = (self.dims.n, d.nx(), d.nu(), self.dims.ng);
         sol.u.copy_from_slice(&self.u);
-        sol.x[..nx].copy_from_slice(&qp.x0);
-        for k in 0..n {
-            let (done, next) = sol.x.split_at_mut((k + 1) * nx);
-            let xk = &done[k * nx..];
-            let uk = &self.u[k * nu..(k + 1) * nu];
-            for i in 0..nx {
-                next[i] = qp.c[k * nx + i]
-                    + dot(&qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx], xk)
-                    + dot(&qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu], uk);
-            }
-        }
+        qp.roll_out(&self.u, &mut sol.x);
         // pi_{k-1} = Q_k x_k + q_k + S_k' u_k + (row multipliers on x_k) + A_k' pi_k
         sol.pi.fill(0.0);
         let mut r = self.rows.len();

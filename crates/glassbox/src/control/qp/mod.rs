@@ -134,6 +134,24 @@ impl OcpQp {
             && upper.iter().all(|v| v.iter().all(|x| !x.is_nan() && *x != f64::NEG_INFINITY))
     }
 
+    /// The states `x_0..x_N` into `x` that the dynamics give from `x_0` under the inputs `u`.
+    #[inline(always)]
+    pub(crate) fn roll_out(&self, u: &[f64], x: &mut [f64]) {
+        let Dims { n, nx, nu, .. } = self.dims;
+        x[..nx].copy_from_slice(&self.x0);
+        for k in 0..n {
+            let (done, next) = x.split_at_mut((k + 1) * nx);
+            let xk = &done[k * nx..];
+            for i in 0..nx {
+                let a = &self.a[(k * nx + i) * nx..(k * nx + i + 1) * nx];
+                let b = &self.b[(k * nx + i) * nu..(k * nx + i + 1) * nu];
+                next[i] = self.c[k * nx + i]
+                    + crate::util::linalg::dot(a, xk)
+                    + crate::util::linalg::dot(b, &u[k * nu..(k + 1) * nu]);
+            }
+        }
+    }
+
     /// Objective value of a candidate `(x_1..x_N, u_0..u_{N-1})` (`x` holds `x_0..x_N`).
     pub fn objective(&self, x: &[f64], u: &[f64]) -> f64 {
         let Dims { n, nx, nu, .. } = self.dims;

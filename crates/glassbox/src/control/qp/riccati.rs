@@ -384,16 +384,7 @@ impl Workspace {
                 };
             }
             // states by rolling the dynamics forward
-            self.x[..nx].copy_from_slice(&qp.x0);
-            for k in 0..n {
-                for i in 0..nx {
-                    let a = &qp.a[(k * nx + i) * nx..(k * nx + i + 1) * nx];
-                    let b = &qp.b[(k * nx + i) * nu..(k * nx + i + 1) * nu];
-                    self.x[(k + 1) * nx + i] = qp.c[k * nx + i]
-                        + dot(a, &self.x[k * nx..(k + 1) * nx])
-                        + dot(b, &self.u[k * nu..(k + 1) * nu]);
-                }
-            }
+            qp.roll_out(&self.u, &mut self.x);
         }
         self.x[..nx].copy_from_slice(&qp.x0);
         self.pi.fill(0.0);
@@ -806,13 +797,7 @@ fn riccati_step(nx: usize, nu: usize, s: Step<'_>) -> bool {
     let Step { a, b, pn, qt, st, rt, lk, kk, pk, pa, pb } = s;
     // P A = (A' P)' and B' P, by rows of A and B: their structural zeros (the linearised
     // dynamics are sparse) are skipped
-    pb.fill(0.0);
-    at_b_acc(pb, a, pn, nx, nx, nx);
-    for i in 0..nx {
-        for j in 0..nx {
-            pa[i * nx + j] = pb[j * nx + i];
-        }
-    }
+    p_times_a(pa, pb, a, pn, nx);
     pb[..nu * nx].fill(0.0);
     at_b_acc(&mut pb[..nu * nx], b, pn, nx, nu, nx);
     // R^ = R~ + (B' P) B, S^ = S~ + B' (P A)
@@ -832,15 +817,35 @@ fn riccati_step(nx: usize, nu: usize, s: Step<'_>) -> bool {
         pk.copy_from_slice(qt);
         at_b_acc(pk, a, pa, nx, nx, nx);
         at_b_acc(pk, st, kk, nu, nx, nx);
-        for i in 0..nx {
-            for j in 0..i {
-                let m = 0.5 * (pk[i * nx + j] + pk[j * nx + i]);
-                pk[i * nx + j] = m;
-                pk[j * nx + i] = m;
-            }
-        }
+        symmetrise(pk, nx);
     }
     true
+}
+
+/// `P A` into `pa` as `(A' P)'` (`A' P` left in `scratch`): by rows of `A`, whose structural
+/// zeros (the linearised dynamics are sparse) are skipped.
+#[inline(always)]
+pub(super) fn p_times_a(pa: &mut [f64], scratch: &mut [f64], a: &[f64], p: &[f64], nx: usize) {
+    scratch[..nx * nx].fill(0.0);
+    at_b_acc(&mut scratch[..nx * nx], a, p, nx, nx, nx);
+    for i in 0..nx {
+        for j in 0..nx {
+            pa[i * nx + j] = scratch[j * nx + i];
+        }
+    }
+}
+
+/// Replaces the symmetric `n x n` matrix `p` by `(p + p') / 2` (rounding keeps the recursions'
+/// products from being exactly symmetric).
+#[inline(always)]
+pub(super) fn symmetrise(p: &mut [f64], n: usize) {
+    for i in 0..n {
+        for j in 0..i {
+            let m = 0.5 * (p[i * n + j] + p[j * n + i]);
+            p[i * n + j] = m;
+            p[j * n + i] = m;
+        }
+    }
 }
 
 #[derive(Clone, Copy)]
