@@ -8,13 +8,8 @@
 //! rather than the `numpy` crate: one dependency less to build, and the format check (`float64`,
 //! C-contiguous) gives the clear error the package promises.
 
-use glassbox::control::factory::QpKind;
 use glassbox::control::ocp::{Ocp, OcpSettings};
-use glassbox::control::qp::clarabel::ClarabelQp;
-use glassbox::control::qp::condensed::CondensedQp;
-use glassbox::control::qp::riccati::RiccatiQp;
 use glassbox::control::solver::{NmpcSolver, Params};
-use glassbox::control::sqp::{Sqp, SqpSettings};
 use glassbox::specialist::tier::{load_tier, SpecialistSet, Tier};
 use glassbox::vehicle::{CarParams, NU, NV, NX, NZ};
 use pyo3::buffer::PyBuffer;
@@ -437,16 +432,7 @@ impl Nmpc {
                 return Err(PyValueError::new_err(format!("model: `{other}` (valid: physics, ensemble)")))
             }
         };
-        let settings = if solver == "rti" { SqpSettings::rti() } else { SqpSettings::default() };
-        let solver = match spec.qp {
-            QpKind::Riccati => Box::new(Sqp::new(&ocp, settings, RiccatiQp::default()).map_err(to_py)?)
-                as Box<dyn NmpcSolver + Send + Sync>,
-            QpKind::Condensed => Box::new(Sqp::new(&ocp, settings, CondensedQp::default()).map_err(to_py)?),
-            QpKind::ActiveSet => {
-                Box::new(Sqp::new(&ocp, settings, CondensedQp::active_set()).map_err(to_py)?)
-            }
-            QpKind::Clarabel => Box::new(Sqp::new(&ocp, settings, ClarabelQp::default()).map_err(to_py)?),
-        };
+        let solver = spec.build_native(&ocp).map_err(to_py)?;
         let h = ocp.horizon();
         Ok(Nmpc {
             np: ocp.np,

@@ -77,8 +77,8 @@ pub enum Command {
     /// State estimators: one step of the EKF and of the joint state and weight filter on the
     /// hybrid library's ensemble OCP (8 MLP specialists), alternated.
     Estimator(EnsembleBenchArgs),
-    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati, condensed and clarabel
-    /// (Gauss-Newton QPs, which both accept).
+    /// QP backends on the NMPC's QPs recorded along a closed-loop run: riccati, condensed,
+    /// active-set and clarabel (Gauss-Newton QPs, which all of them accept).
     Qp {
         #[command(flatten)]
         run: RecordArgs,
@@ -504,7 +504,6 @@ fn bench_solve(
     };
     let mut csv = String::new();
     let physics = solve_stats(&car, &tr, v_ref, &record, &spec, None, "physics", &mut csv)?;
-    // the same states with the baseline backend, right after (same process, same warm starts)
     // the same states with the baseline backend, in alternating rounds (the machine's load
     // drifts between replays): the ratio is the median of the rounds' median ratios
     let with_baseline =

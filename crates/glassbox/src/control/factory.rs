@@ -259,45 +259,56 @@ impl SolverSpec {
     /// Builds the tracking solver for `ocp` (a racing spec is refused: it needs the track,
     /// [`SolverSpec::build_on`]).
     pub fn build(&self, ocp: &Ocp) -> Result<BoxedSolver, crate::Error> {
-        use crate::control::qp::clarabel::ClarabelQp;
-        use crate::control::qp::condensed::CondensedQp;
-        use crate::control::qp::riccati::RiccatiQp;
-        use crate::control::sqp::SqpSettings;
+        if self.solver.native() {
+            return Ok(self.build_native(ocp)?);
+        }
+        self.check_tracking()?;
+        #[cfg(feature = "ipopt")]
+        {
+            let defaults = crate::control::ipopt::IpoptSettings::default();
+            let settings = crate::control::ipopt::IpoptSettings {
+                exact_hessian: self.solver == SolverKind::Ipopt,
+                tol: self.ipopt_tol.unwrap_or(defaults.tol),
+                ..defaults
+            };
+            Ok(Box::new(crate::control::ipopt::Ipopt::new(ocp, settings)?))
+        }
+        #[cfg(not(feature = "ipopt"))]
+        unreachable!("validated")
+    }
+
+    /// [`SolverSpec::validate`], and a racing spec refused (its solver needs the track).
+    fn check_tracking(&self) -> Result<(), crate::Error> {
         self.validate()?;
         if self.race.is_some() {
             return Err(crate::Error::Unsupported(
                 "the race objective's solver needs the track: SolverSpec::build_on".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// The native tracking solver (`sqp` or `rti`, with its QP backend), shareable across
+    /// threads (`Sync`: the Python binding holds it behind a lock); [`SolverSpec::build`] for
+    /// any solver.
+    pub fn build_native(&self, ocp: &Ocp) -> Result<Box<dyn NmpcSolver + Send + Sync>, crate::Error> {
+        use crate::control::qp::clarabel::ClarabelQp;
+        use crate::control::qp::condensed::CondensedQp;
+        use crate::control::qp::riccati::RiccatiQp;
+        use crate::control::sqp::SqpSettings;
+        self.check_tracking()?;
+        if !self.solver.native() {
+            return Err(crate::Error::setting("experiment.solver", self.solver.name(), "sqp or rti"));
+        }
         let mut settings =
             if self.solver == SolverKind::Rti { SqpSettings::rti() } else { SqpSettings::default() };
         settings.deadline_s = self.deadline_s;
         settings.advanced_step = self.advanced_step;
-        match (self.solver, self.qp) {
-            (SolverKind::Sqp | SolverKind::Rti, QpKind::Riccati) => {
-                Ok(Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?))
-            }
-            (SolverKind::Sqp | SolverKind::Rti, QpKind::Clarabel) => {
-                Ok(Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?))
-            }
-            (SolverKind::Sqp | SolverKind::Rti, QpKind::Condensed) => {
-                Ok(Box::new(Sqp::new(ocp, settings, CondensedQp::default())?))
-            }
-            (SolverKind::Sqp | SolverKind::Rti, QpKind::ActiveSet) => {
-                Ok(Box::new(Sqp::new(ocp, settings, CondensedQp::active_set())?))
-            }
-            #[cfg(feature = "ipopt")]
-            (kind, _) => {
-                let defaults = crate::control::ipopt::IpoptSettings::default();
-                let settings = crate::control::ipopt::IpoptSettings {
-                    exact_hessian: kind == SolverKind::Ipopt,
-                    tol: self.ipopt_tol.unwrap_or(defaults.tol),
-                    ..defaults
-                };
-                Ok(Box::new(crate::control::ipopt::Ipopt::new(ocp, settings)?))
-            }
-            #[cfg(not(feature = "ipopt"))]
-            _ => unreachable!("validated"),
-        }
+        Ok(match self.qp {
+            QpKind::Riccati => Box::new(Sqp::new(ocp, settings, RiccatiQp::default())?),
+            QpKind::Clarabel => Box::new(Sqp::new(ocp, settings, ClarabelQp::default())?),
+            QpKind::Condensed => Box::new(Sqp::new(ocp, settings, CondensedQp::default())?),
+            QpKind::ActiveSet => Box::new(Sqp::new(ocp, settings, CondensedQp::active_set())?),
+        })
     }
 }
